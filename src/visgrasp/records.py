@@ -1,0 +1,369 @@
+"""Pydantic records exchanged between the stages: the only shared vocabulary of visgrasp.
+
+Every stage takes records (and the image) and returns a record; every record round-trips through
+JSON. Lengths are in centimetres (suffix ``_cm``), forces in newtons, torques in N*mm, masses in
+grams, angles in degrees unless a field name says otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_validator,
+)
+
+from .errors import ImuError
+
+SCHEMA_VERSION = "1"
+
+FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "little")
+"""Fingertip names in the order of Eq. 22 of the paper."""
+
+MATERIALS: tuple[str, ...] = ("ceramic", "glass", "metal", "plastic", "wood")
+"""The paper's five material classes (the classifier may be configured with others)."""
+
+
+def _finite(v: float) -> float:
+    if not math.isfinite(v):
+        raise ValueError(f"value must be finite, got {v!r}")
+    return v
+
+
+Finite = Annotated[float, AfterValidator(_finite)]
+NonNeg = Annotated[float, Field(ge=0.0), AfterValidator(_finite)]
+Vec2 = tuple[Finite, Finite]
+Vec3 = tuple[Finite, Finite, Finite]
+BBox = tuple[Finite, Finite, Finite, Finite]
+
+
+class Record(BaseModel):
+    """Base of all records: frozen, strict about unknown fields, JSON round-trip."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=False)
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return self.model_dump_json(indent=indent)
+
+    @classmethod
+    def from_json(cls, text: str | bytes):
+        return cls.model_validate_json(text)
+
+
+# --------------------------------------------------------------------------------------------
+# Masks
+
+
+class MaskRLE(Record):
+    """A binary mask as COCO-style uncompressed run-length encoding (column-major, starts with 0s)."""
+
+    height: int = Field(gt=0)
+    width: int = Field(gt=0)
+    counts: list[int]
+
+    @model_validator(mode="after")
+    def _check(self) -> MaskRLE:
+        if any(c < 0 for c in self.counts):
+            raise ValueError("RLE counts must be non-negative")
+        if sum(self.counts) != self.height * self.width:
+            raise ValueError(
+                f"RLE counts sum to {sum(self.counts)}, expected height*width = "
+                f"{self.height * self.width}"
+            )
+        return self
+
+    @classmethod
+    def encode(cls, mask: np.ndarray) -> MaskRLE:
+        m = np.asarray(mask)
+        if m.ndim != 2:
+            raise ValueError(f"mask must be 2-D (H, W), got shape {m.shape}")
+        flat = (m.astype(bool)).flatten(order="F")
+        if flat.size == 0:
+            raise ValueError("mask is empty")
+        change = np.flatnonzero(flat[1:] != flat[:-1]) + 1
+        bounds = np.concatenate([[0], change, [flat.size]])
+        runs = np.diff(bounds).tolist()
+        if flat[0]:
+            runs = [0, *runs]
+        return cls(height=m.shape[0], width=m.shape[1], counts=[int(r) for r in runs])
+
+    def decode(self) -> np.ndarray:
+        flat = np.zeros(self.height * self.width, dtype=bool)
+        pos, val = 0, False
+        for c in self.counts:
+            if val:
+                flat[pos : pos + c] = True
+            pos += c
+            val = not val
+        return flat.reshape((self.height, self.width), order="F")
+
+    def area(self) -> int:
+        return int(sum(self.counts[1::2]))
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs
+
+
+class ImuReading(Record):
+    """One orientation sample of the glove's IMU (the paper: MPU-9250 with EKF fusion).
+
+    The orientation is the rotation from the glove frame (ECS) to the world frame (WCS, z up),
+    given either as roll/pitch/yaw (intrinsic Z-Y-X, degrees) or as a unit quaternion (w, x, y, z).
+    With every angle zero the glove frame coincides with the world frame. The ``accel_mps2`` and
+    ``gyro_dps`` samples are optional raw readings kept for logging.
+    """
+
+    roll_deg: Finite = 0.0
+    pitch_deg: Finite = 0.0
+    yaw_deg: Finite = 0.0
+    quaternion_wxyz: tuple[Finite, Finite, Finite, Finite] | None = None
+    accel_mps2: Vec3 | None = None
+    gyro_dps: Vec3 | None = None
+    timestamp_s: Finite | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _reject_nonfinite(cls, data):
+        # Raise our own error type with the field name so callers see a clear message.
+        if isinstance(data, dict):
+            for key, val in data.items():
+                vals = val if isinstance(val, (list, tuple)) else [val]
+                for v in vals:
+                    if isinstance(v, (int, float)) and not math.isfinite(float(v)):
+                        raise ImuError(f"IMU field '{key}' is not finite: {val!r}")
+        return data
+
+    @model_validator(mode="after")
+    def _check_ranges(self) -> ImuReading:
+        for name in ("roll_deg", "pitch_deg", "yaw_deg"):
+            v = getattr(self, name)
+            if abs(v) > 360.0:
+                raise ImuError(f"IMU field '{name}' = {v} is outside [-360, 360] degrees")
+        if self.quaternion_wxyz is not None:
+            n = math.sqrt(sum(q * q for q in self.quaternion_wxyz))
+            if not 0.9 < n < 1.1:
+                raise ImuError(f"IMU quaternion has norm {n:.3f}; expected a unit quaternion")
+        return self
+
+    def rotation_world_from_glove(self) -> np.ndarray:
+        """3x3 rotation matrix wR_e of Eq. 22 (glove frame -> world frame)."""
+        if self.quaternion_wxyz is not None:
+            w, x, y, z = np.asarray(self.quaternion_wxyz, dtype=float)
+            n = math.sqrt(w * w + x * x + y * y + z * z)
+            w, x, y, z = w / n, x / n, y / n, z / n
+            return np.array(
+                [
+                    [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+                ]
+            )
+        r, p, y = (math.radians(a) for a in (self.roll_deg, self.pitch_deg, self.yaw_deg))
+        cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+        rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+        ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+        rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+        return rz @ ry @ rx
+
+
+# --------------------------------------------------------------------------------------------
+# Stage outputs
+
+
+class Detection(Record):
+    """One detected object: category (COCO name), box in pixels (x0, y0, x1, y1), score."""
+
+    category: str = Field(min_length=1)
+    bbox_xyxy: BBox
+    score: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
+    mask: MaskRLE | None = None
+    source: str = "detector"
+
+    @field_validator("bbox_xyxy")
+    @classmethod
+    def _ordered(cls, b: tuple[float, float, float, float]):
+        if not (b[2] > b[0] and b[3] > b[1]):
+            raise ValueError(f"bbox_xyxy must have x1 > x0 and y1 > y0, got {b}")
+        return b
+
+    @property
+    def center(self) -> tuple[float, float]:
+        x0, y0, x1, y1 = self.bbox_xyxy
+        return ((x0 + x1) / 2.0, (y0 + y1) / 2.0)
+
+
+class MarkerPose(Record):
+    """Pose of the glove's ArUco marker in the camera frame (OpenCV convention, cm).
+
+    ``alternative_*`` hold the second solution of the planar (IPPE) ambiguity; ``ambiguity_ratio``
+    is reprojection error of the chosen pose over that of the other (near 1: ambiguous).
+    """
+
+    marker_id: int
+    dictionary: str
+    side_cm: Annotated[float, Field(gt=0)]
+    corners_px: tuple[Vec2, Vec2, Vec2, Vec2]
+    center_px: Vec2
+    rvec: Vec3
+    tvec_cm: Vec3
+    reprojection_error_px: NonNeg
+    tilt_deg: NonNeg
+    alternative_rvec: Vec3 | None = None
+    alternative_tvec_cm: Vec3 | None = None
+    alternative_reprojection_error_px: NonNeg | None = None
+    ambiguous: bool = False
+    pose_choice: str = "lowest-reprojection"
+
+    def rotation(self) -> np.ndarray:
+        import cv2
+
+        rmat, _ = cv2.Rodrigues(np.asarray(self.rvec, dtype=np.float64))
+        return rmat
+
+
+class TargetSelection(Record):
+    """Result of Eq. 4-5: which detection is the grasp target and the distance of each candidate."""
+
+    index: int = Field(ge=0)
+    target: Detection
+    distances: list[Finite]
+    w0: Finite
+    w1: Finite
+    handedness: Literal["right", "left"]
+
+
+class ObjectSize(Record):
+    """Width and height of the target in the marker plane (Eq. 6-9), cm, with 1-sigma uncertainty."""
+
+    width_cm: Annotated[float, Field(gt=0)]
+    height_cm: Annotated[float, Field(gt=0)]
+    width_std_cm: NonNeg = 0.0
+    height_std_cm: NonNeg = 0.0
+    method: Literal["bbox", "mask", "given"] = "bbox"
+    depth_cm: Annotated[float, Field(gt=0)] | None = None
+    corners_marker_cm: list[Vec3] = Field(default_factory=list)
+
+    @property
+    def area_cm2(self) -> float:
+        return self.width_cm * self.height_cm
+
+
+class MaterialEstimate(Record):
+    """Surface material of the target: label, class probabilities, and where the label came from."""
+
+    label: str
+    probabilities: dict[str, Annotated[float, Field(ge=0.0, le=1.0)]] = Field(default_factory=dict)
+    source: Literal["classifier", "given", "conservative"] = "classifier"
+    confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
+    mask: MaskRLE | None = None
+
+
+class WeightEstimate(Record):
+    """Estimated mass of the target, with bounds and the rule that produced it (Sec. 6)."""
+
+    grams: Annotated[float, Field(gt=0)]
+    lower_g: Annotated[float, Field(gt=0)]
+    upper_g: Annotated[float, Field(gt=0)]
+    rule: str
+    density_g_cm3: Annotated[float, Field(gt=0)] | None = None
+    shell_volume_cm3: NonNeg | None = None
+    fluid_volume_cm3: NonNeg | None = None
+    assumptions: list[str] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _bounds(self) -> WeightEstimate:
+        if not (self.lower_g <= self.grams <= self.upper_g):
+            raise ValueError(
+                f"weight bounds must satisfy lower <= grams <= upper, got "
+                f"{self.lower_g} <= {self.grams} <= {self.upper_g}"
+            )
+        return self
+
+
+class GraspType(str, Enum):
+    """Grasp types the glove can form (the paper's cylinder and tip grasps, plus MagicHand-style)."""
+
+    CYLINDER = "cylinder"  # power wrap: thumb against index..little (bottle, cup, glass)
+    TIP = "tip"  # precision pinch: thumb against index (spoon, fork, knife)
+    SPHERICAL = "spherical"  # power circular: thumb against four fingers (apple, ball)
+    TRIPOD = "tripod"  # precision prismatic: thumb against index + middle (phone, bowl rim)
+
+
+class GraspPlan(Record):
+    """Initial grasp for the slip controller: fingertip normal forces (N) and thumb torque (N*mm).
+
+    ``finger_forces_n`` holds one entry per finger of :data:`FINGERS`; fingers not in contact get
+    0. ``required_total_normal_n`` is what friction equilibrium asks for before any cap.
+    """
+
+    grasp_type: GraspType
+    finger_forces_n: dict[str, NonNeg]
+    thumb_torque_nmm: NonNeg
+    friction_coefficient: Annotated[float, Field(gt=0)]
+    mass_g: Annotated[float, Field(gt=0)]
+    material: str
+    safety_factor: Annotated[float, Field(ge=1.0)]
+    required_total_normal_n: NonNeg
+    force_cap_n: Annotated[float, Field(gt=0)]
+    capped: bool = False
+    contact_fingers: list[str]
+    gravity_in_glove: Vec3 | None = None
+
+    @field_validator("finger_forces_n")
+    @classmethod
+    def _fingers(cls, v: dict[str, float]):
+        unknown = set(v) - set(FINGERS)
+        if unknown:
+            raise ValueError(f"unknown finger name(s) {sorted(unknown)}; expected {FINGERS}")
+        return {f: float(v.get(f, 0.0)) for f in FINGERS}
+
+    @model_validator(mode="after")
+    def _within_cap(self) -> GraspPlan:
+        worst = max(self.finger_forces_n.values())
+        if worst > self.force_cap_n + 1e-9:
+            raise ValueError(f"finger force {worst:.3f} N exceeds the plan's cap {self.force_cap_n} N")
+        return self
+
+
+class GraspResult(Record):
+    """Everything one `Pipeline.run` produced: each stage's record, timings, warnings."""
+
+    schema_version: str = SCHEMA_VERSION
+    image_size: tuple[int, int]  # (width, height)
+    imu: ImuReading | None = None
+    detections: list[Detection] = Field(default_factory=list)
+    marker: MarkerPose | None = None
+    selection: TargetSelection | None = None
+    target: Detection | None = None
+    size: ObjectSize | None = None
+    material: MaterialEstimate | None = None
+    weight: WeightEstimate | None = None
+    plan: GraspPlan | None = None
+    timings_ms: dict[str, NonNeg] = Field(default_factory=dict)
+    warnings: list[str] = Field(default_factory=list)
+
+
+RECORD_TYPES: dict[str, type[Record]] = {
+    cls.__name__: cls
+    for cls in (
+        ImuReading,
+        Detection,
+        MaskRLE,
+        MarkerPose,
+        TargetSelection,
+        ObjectSize,
+        MaterialEstimate,
+        WeightEstimate,
+        GraspPlan,
+        GraspResult,
+    )
+}
