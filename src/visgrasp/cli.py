@@ -1,0 +1,145 @@
+"""The `visgrasp` command line: `run`, `schema`, and the subcommands other folders register.
+
+Every failure the user can cause ends as one line on stderr and a non-zero exit code; a traceback
+is printed only with `--debug`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+
+from .errors import VisgraspError
+
+# Modules that add subcommands: each has `register(subparsers)`; a missing one is skipped so that
+# the command line works with only some extras installed.
+COMMAND_MODULES = (
+    "visgrasp.sim.commands",
+    "visgrasp.eval.commands",
+    "visgrasp.material.commands",
+    "visgrasp.control.commands",
+    "visgrasp.grasp_command",
+)
+
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="image (+ IMU) -> grasp plan", description="Run the pipeline on one image.")
+    p.add_argument("image", help="path to a first-person image (JPEG/PNG)")
+    p.add_argument("--imu", help="JSON file with an ImuReading (roll_deg, pitch_deg, yaw_deg, ...)")
+    p.add_argument("--material", help="surface material of the target, skipping the classifier")
+    p.add_argument("--config", help="pipeline configuration (.toml or .json)")
+    p.add_argument("--calibration", help="camera calibration (.json, .yml, .xml)")
+    p.add_argument("--json", action="store_true", help="print the GraspResult as JSON")
+    p.add_argument("--overlay", help="write an annotated overlay PNG here")
+    p.set_defaults(func=_cmd_run)
+
+
+def _load_config(args):
+    from .config import PipelineConfig
+
+    cfg = PipelineConfig.load(args.config) if getattr(args, "config", None) else PipelineConfig()
+    if getattr(args, "calibration", None):
+        cfg.camera.calibration_file = Path(args.calibration)
+    return cfg
+
+
+def load_imu(path: str | None):
+    """Read an ImuReading from a JSON file (None -> None); errors name the file."""
+    if path is None:
+        return None
+    from pydantic import ValidationError
+
+    from .errors import ImuError
+    from .records import ImuReading
+
+    p = Path(path)
+    if not p.is_file():
+        raise ImuError(f"IMU file not found: {p}")
+    try:
+        return ImuReading.model_validate_json(p.read_text(encoding="utf-8"))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(x) for x in first["loc"]) or "(root)"
+        raise ImuError(f"IMU file {p}: '{loc}': {first['msg']}") from None
+
+
+def _cmd_run(args) -> int:
+    from .pipeline import Pipeline
+
+    pipe = Pipeline(_load_config(args))
+    imu = load_imu(args.imu)
+    result = pipe.run(args.image, imu, material=args.material)
+    if args.overlay:
+        from .overlay import write_overlay
+
+        write_overlay(args.image, result, args.overlay)
+    if args.json:
+        print(result.to_json())
+    else:
+        from .overlay import summary
+
+        print(summary(result))
+        if args.overlay:
+            print(f"overlay written to {args.overlay}")
+    return 0
+
+
+def _add_schema(sub) -> None:
+    p = sub.add_parser("schema", help="print the JSON schema of a record (default GraspResult)")
+    p.add_argument("record", nargs="?", default="GraspResult")
+    p.set_defaults(func=_cmd_schema)
+
+
+def _cmd_schema(args) -> int:
+    from .records import RECORD_TYPES
+
+    if args.record not in RECORD_TYPES:
+        raise VisgraspError(f"unknown record '{args.record}'; choose from {sorted(RECORD_TYPES)}")
+    print(json.dumps(RECORD_TYPES[args.record].model_json_schema(), indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="visgrasp", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    parser.add_argument("--version", action="version", version=f"visgrasp {_version()}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_run(sub)
+    _add_schema(sub)
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name and name.startswith(exc.name):
+                continue  # that folder has no commands (yet)
+            raise
+        mod.register(sub)
+    return parser
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except VisgraspError as exc:
+        if args.debug:
+            raise
+        print(f"visgrasp: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("visgrasp: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
