@@ -75,7 +75,7 @@ def _cmd_run(args) -> int:
     if args.overlay:
         from .overlay import write_overlay
 
-        write_overlay(args.image, result, args.overlay)
+        write_overlay(args.image, result, args.overlay, camera=pipe.camera.scaled_to(*result.image_size))
     if args.json:
         print(result.to_json())
     else:

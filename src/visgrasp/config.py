@@ -25,17 +25,12 @@ DEFAULT_GRASP_TYPES: dict[str, GraspType] = {
     "fork": GraspType.TIP,
     "knife": GraspType.TIP,
     "spoon": GraspType.TIP,
-    "toothbrush": GraspType.TIP,
-    "scissors": GraspType.TIP,
     "bowl": GraspType.TRIPOD,
     "cell phone": GraspType.TRIPOD,
-    "remote": GraspType.TRIPOD,
-    "book": GraspType.TRIPOD,
     "apple": GraspType.SPHERICAL,
     "orange": GraspType.SPHERICAL,
     "sports ball": GraspType.SPHERICAL,
     "banana": GraspType.CYLINDER,
-    "donut": GraspType.SPHERICAL,
 }
 
 
@@ -96,12 +91,22 @@ class ArucoConfig(_Cfg):
     expected_tilt_deg: tuple[float, float] = (0.0, 70.0)
     corner_noise_px: float = Field(0.5, ge=0.0)  # 1-sigma, for the size uncertainty
     max_target_distance_px: float | None = None  # None: any distance; else farther -> NoTarget
+    # IPPE ambiguity prior: with an IMU reading, the pose whose marker normal matches the glove's
+    # orientation (seen by glasses with no roll, pitched down this much) wins.
+    use_orientation_prior: bool = True
+    camera_pitch_down_deg: float = Field(35.0, ge=-90.0, le=90.0)
+    ambiguity_error_ratio: float = Field(3.0, ge=1.0)
+    ambiguity_min_error_px: float = Field(0.3, ge=0.0)
 
 
 class SizingConfig(_Cfg):
     """How the target is measured in the marker plane."""
 
     method: Literal["bbox", "mask"] = "bbox"
+    # "fronto": the paper's Eq. 6-9, the box at the marker's depth in a plane facing the camera
+    # (right for upright objects beside the hand); "marker": the box's rays meet the marker's own
+    # plane (right for flat objects lying in that plane). docs/decisions.md compares them.
+    plane: Literal["fronto", "marker"] = "fronto"
     box_noise_px: float = Field(2.0, ge=0.0)  # 1-sigma of a detector's box edges
 
 
@@ -121,7 +126,7 @@ class WeightConfig(_Cfg):
     wall_cm: float = Field(0.2, gt=0)
     cutlery_thickness_cm: float = Field(0.1, gt=0)
     cone_factor: float = Field(2.0 / 3.0, gt=0, le=1.0)
-    cone_factor_applies_to_fluid: bool = False
+    cone_factor_applies_to_fluid: bool = True
     fill_fraction: float = Field(1.0, ge=0.0, le=1.0)  # paper: containers assumed full
     cup_handle_fraction: float = Field(0.3, ge=0.0, lt=1.0)
     wine_glass_capacity_fraction: float = Field(0.5, ge=0.0, le=1.0)
@@ -136,9 +141,9 @@ class WeightConfig(_Cfg):
             "banana": (80.0, 200.0),
         }
     )
-    ball_bins: list[tuple[float, float]] = Field(
-        default_factory=lambda: [(5.0, 20.0), (10.0, 100.0), (float("inf"), 250.0)]
-    )
+    # Sports ball by diameter: < 5 cm 20 g, 5-10 cm 100 g, > 10 cm 250 g (Sec. 6).
+    ball_diameter_limits_cm: tuple[float, float] = (5.0, 10.0)
+    ball_grams: tuple[float, float, float] = (20.0, 100.0, 250.0)
     bowl_depth_fraction: float = Field(0.45, gt=0, le=1.0)  # bowl depth / rim diameter, when seen side-on
     bowl_fill_fraction: float = Field(0.5, ge=0, le=1.0)
     bounds_size_sigma: float = Field(2.0, ge=0)  # bounds span +-k sigma of the size uncertainty
@@ -172,21 +177,21 @@ class ForceConfig(_Cfg):
     gravity_mps2: float = Field(9.81, gt=0)
     min_contact_force_n: float = Field(0.3, ge=0.0)
     thumb_lever_mm: float = Field(42.0, gt=0)  # Table 5: torque/force 42 mm per opposed finger
-    hardware_max_force_n: float = Field(10.0, gt=0)
-    hardware_max_thumb_torque_nmm: float = Field(1500.0, gt=0)
-    # Fragility caps per material (MagicHand: sturdy / medium / soft), per fingertip, N.
+    hardware_max_force_n: float = Field(15.0, gt=0)
+    hardware_max_thumb_torque_nmm: float = Field(1000.0, gt=0)
+    # Fragility caps per material (MagicHand: sturdy / medium / soft), per contact, N.
     material_cap_n: dict[str, float] = Field(
         default_factory=lambda: {
-            "wood": 10.0,
-            "metal": 10.0,
-            "ceramic": 8.0,
-            "glass": 5.0,
-            "plastic": 4.0,
+            "wood": 15.0,
+            "metal": 15.0,
+            "ceramic": 15.0,
+            "glass": 12.0,
+            "plastic": 10.0,
         }
     )
     # Thin objects squeeze out of a pinch before they break (the paper's plastic spoon).
     category_cap_n: dict[str, float] = Field(
-        default_factory=lambda: {"spoon": 3.0, "fork": 3.0, "knife": 3.0, "toothbrush": 2.5}
+        default_factory=lambda: {"spoon": 3.0, "fork": 3.0, "knife": 3.0}
     )
     grasp_types: dict[str, GraspType] = Field(default_factory=lambda: dict(DEFAULT_GRASP_TYPES))
     # Grasp axis (closing direction thumb -> fingers) in the glove frame.

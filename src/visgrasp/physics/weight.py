@@ -1,0 +1,170 @@
+"""Weight model of Sec. 6: shape rules per category from the measured size and the material's
+density, with lower/upper bounds from the size uncertainty and the unknown fluid level.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from ..config import WeightConfig
+from ..errors import WeightError
+from ..records import ObjectSize, WeightEstimate
+
+
+@dataclass(frozen=True)
+class _Mass:
+    grams: float
+    shell_cm3: float | None = None
+    fluid_cm3: float | None = None
+
+
+def _hollow_cylinder(w: float, h: float, wall: float, inner_h: float, cone: float) -> tuple[float, float]:
+    """(shell volume, inner volume) of Eq. 16/18: cone * (pi (w/2)^2 h - pi (w/2 - wall)^2 inner_h)."""
+    r_out = w / 2.0
+    r_in = max(r_out - wall, 0.0)
+    inner_h = max(inner_h, 0.0)
+    outer = math.pi * r_out**2 * h
+    inner = math.pi * r_in**2 * inner_h
+    return cone * (outer - inner), inner
+
+
+class WeightModel:
+    """Mass of the target from its category, size (cm) and material (Sec. 6 of the paper).
+
+    >>> from visgrasp.records import ObjectSize
+    >>> m = WeightModel()
+    >>> round(m.estimate("fork", ObjectSize(width_cm=12, height_cm=6), "metal").grams, 1)
+    56.5
+    """
+
+    CONTAINERS = ("bottle", "vase", "cup", "wine glass", "bowl")
+
+    def __init__(self, config: WeightConfig | None = None):
+        self.config = config or WeightConfig()
+        self._rules: dict[str, Callable[[float, float, float, float], _Mass]] = {
+            "sports ball": self._ball,
+            "spoon": self._cutlery,
+            "fork": self._cutlery,
+            "knife": self._cutlery,
+            "bottle": self._bottle,
+            "vase": self._bottle,
+            "cup": self._cup,
+            "wine glass": self._wine_glass,
+            "bowl": self._bowl,
+        }
+
+    @property
+    def categories(self) -> list[str]:
+        return sorted(set(self._rules) | set(self.config.category_average_g))
+
+    def density(self, material: str) -> float:
+        try:
+            return self.config.densities[material]
+        except KeyError:
+            raise WeightError(
+                f"no density for material '{material}'; known: {sorted(self.config.densities)}"
+            ) from None
+
+    # ------------------------------------------------------------------ rules (w, h in cm)
+    def _ball(self, w: float, h: float, rho: float, fill: float) -> _Mass:
+        d = (w + h) / 2.0
+        small, large = self.config.ball_diameter_limits_cm
+        g_small, g_mid, g_large = self.config.ball_grams
+        return _Mass(g_small if d < small else g_mid if d <= large else g_large)
+
+    def _cutlery(self, w: float, h: float, rho: float, fill: float) -> _Mass:
+        v = self.config.cutlery_thickness_cm * w * h  # Eq. 14: a plate 0.1 cm thick
+        return _Mass(v * rho, shell_cm3=v)  # Eq. 15
+
+    def _fluid(self, inner: float, fill: float, capacity: float = 1.0) -> float:
+        cone = self.config.cone_factor if self.config.cone_factor_applies_to_fluid else 1.0
+        return cone * inner * capacity * fill
+
+    def _bottle(self, w: float, h: float, rho: float, fill: float) -> _Mass:
+        t = self.config.wall_cm
+        shell, inner = _hollow_cylinder(w, h, t, h - 2 * t, self.config.cone_factor)  # Eq. 16
+        fluid = self._fluid(inner, fill)
+        return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)  # Eq. 17
+
+    def _cup_body(self, w: float, h: float) -> tuple[float, float]:
+        t = self.config.wall_cm
+        if w >= h:  # a handle widens the box: the body is (1 - handle) of the width (Eq. 19)
+            w = (1.0 - self.config.cup_handle_fraction) * w
+        return _hollow_cylinder(w, h, t, h - t, self.config.cone_factor)  # Eq. 18-19: open top
+
+    def _cup(self, w: float, h: float, rho: float, fill: float) -> _Mass:
+        shell, inner = self._cup_body(w, h)
+        fluid = self._fluid(inner, fill)
+        return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)  # Eq. 20
+
+    def _wine_glass(self, w: float, h: float, rho: float, fill: float) -> _Mass:
+        t = self.config.wall_cm
+        shell, inner = _hollow_cylinder(w, h, t, h - t, self.config.cone_factor)  # no handle
+        fluid = self._fluid(inner, fill, self.config.wine_glass_capacity_fraction)  # Eq. 21
+        return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)
+
+    def _bowl(self, w: float, h: float, rho: float, fill: float) -> _Mass:
+        """Not in the paper. A spherical-cap shell of rim radius w/2 and depth d; seen from the
+        side d = h, seen from above (h close to w) d = bowl_depth_fraction * w."""
+        a = w / 2.0
+        d = h if h < 0.6 * w else self.config.bowl_depth_fraction * w
+        t = self.config.wall_cm
+        area = math.pi * (a * a + d * d)  # outer surface of the cap
+        shell = area * t
+        d_in = max(d - t, 0.0)
+        a_in = max(a - t, 0.0)
+        inner = math.pi * d_in * (3 * a_in * a_in + d_in * d_in) / 6.0
+        fluid = inner * fill * self.config.bowl_fill_fraction
+        return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)
+
+    # ------------------------------------------------------------------ public
+    def estimate(self, category: str, size: ObjectSize, material: str) -> WeightEstimate:
+        """Weight of the target with bounds: the paper's assumption (containers full) as `grams`,
+        the lower bound empty and at -k sigma size, the upper full at +k sigma size."""
+        cfg = self.config
+        if category in cfg.category_average_g:
+            g = cfg.category_average_g[category]
+            lo, hi = cfg.category_range_g.get(category, (0.5 * g, 1.5 * g))
+            return WeightEstimate(
+                grams=g, lower_g=min(lo, g), upper_g=max(hi, g), rule=f"category average ({category})",
+                assumptions=[f"{category}: weight hardly depends on size; category average used"],
+            )
+        rule = self._rules.get(category)
+        if rule is None:
+            raise WeightError(f"no weight rule for category '{category}'; known: {self.categories}")
+        rho = self.density(material)
+        w, h = size.width_cm, size.height_cm
+        fill = cfg.fill_fraction
+        nominal = rule(w, h, rho, fill)
+        k = cfg.bounds_size_sigma
+        lo_w, lo_h = max(w - k * size.width_std_cm, 0.05 * w), max(h - k * size.height_std_cm, 0.05 * h)
+        hi_w, hi_h = w + k * size.width_std_cm, h + k * size.height_std_cm
+        container = category in self.CONTAINERS
+        corners = [(a, b) for a in (lo_w, w, hi_w) for b in (lo_h, h, hi_h)]
+        lows = [rule(a, b, rho, 0.0 if container else fill).grams for a, b in corners]
+        highs = [rule(a, b, rho, 1.0 if container else fill).grams for a, b in corners]
+        grams = nominal.grams
+        if not (grams > 0 and math.isfinite(grams)):
+            raise WeightError(f"weight rule for '{category}' gave {grams} g from size {w:.2f} x {h:.2f} cm")
+        assumptions = []
+        if container:
+            assumptions.append(
+                f"container filled to {fill:.0%} with fluid of density {cfg.fluid_density} g/cm^3 "
+                "(lower bound: empty)"
+            )
+        if category == "cup" and w >= h:
+            assumptions.append(f"cup wider than tall: handle taken as {cfg.cup_handle_fraction:.0%} of the width")
+        if category == "bowl":
+            assumptions.append("bowl: spherical-cap shell (no rule in the paper; docs/decisions.md)")
+        return WeightEstimate(
+            grams=grams,
+            lower_g=max(min(min(lows), grams), 1e-3),
+            upper_g=max(max(highs), grams),
+            rule=category,
+            density_g_cm3=rho,
+            shell_volume_cm3=nominal.shell_cm3,
+            fluid_volume_cm3=nominal.fluid_cm3,
+            assumptions=assumptions,
+        )

@@ -1,0 +1,288 @@
+"""The pipeline: image + IMU -> detections -> marker and target -> size -> material -> weight ->
+grasp plan, with per-stage timings and warnings, as one call (`run`) or stage by stage.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .camera import Camera
+from .config import PipelineConfig
+from .detect.aruco import ArucoSizer
+from .detect.detector import Detector, build_detector
+from .errors import ConfigError, MaterialError, MissingDependencyError, VisgraspError, WeightsFileError
+from .images import load_image
+from .physics.force import ForcePlanner
+from .physics.weight import WeightModel
+from .records import (
+    Detection,
+    GraspPlan,
+    GraspResult,
+    ImuReading,
+    MarkerPose,
+    MaterialEstimate,
+    ObjectSize,
+    TargetSelection,
+    WeightEstimate,
+)
+
+STAGES = ("detect", "marker", "target", "size", "material", "weight", "plan")
+
+
+class Pipeline:
+    """Composes the stages. Every stage can be replaced by an object with the same method.
+
+    >>> pipe = Pipeline(detector=None, material_classifier=None)  # doctest: +SKIP
+    >>> result = pipe.run("frame.jpg", ImuReading(pitch_deg=10))  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        config: PipelineConfig | None = None,
+        detector: Detector | None = None,
+        material_classifier: Any | None = None,
+        sizer: ArucoSizer | None = None,
+        weight_model: WeightModel | None = None,
+        planner: ForcePlanner | None = None,
+        load_default_material_classifier: bool = True,
+    ):
+        self.config = config or PipelineConfig()
+        self.camera = Camera.from_config(self.config.camera)
+        self._detector = detector
+        self.sizer = sizer or ArucoSizer(self.config.aruco, self.camera, self.config.sizing)
+        self.weight_model = weight_model or WeightModel(self.config.weight)
+        self.planner = planner or ForcePlanner(self.config.force)
+        self.material_classifier = material_classifier
+        self._material_load_note: str | None = None
+        if material_classifier is None and load_default_material_classifier:
+            self.material_classifier, self._material_load_note = _load_material_classifier(self.config)
+
+    @classmethod
+    def default(cls, config: PipelineConfig | str | Path | None = None) -> Pipeline:
+        """The pipeline with every default stage (COCO SSD detector, shipped material weights)."""
+        if isinstance(config, (str, Path)):
+            config = PipelineConfig.load(config)
+        return cls(config)
+
+    @property
+    def detector(self) -> Detector:
+        if self._detector is None:  # built on first use: loading the graph takes ~0.2 s
+            self._detector = build_detector(self.config.detector)
+        return self._detector
+
+    # ------------------------------------------------------------------------------------ run
+    def run(
+        self, image: np.ndarray | str | Path, imu: ImuReading | None = None, material: str | None = None
+    ) -> GraspResult:
+        """Run every stage; raises the first stage error (with `.partial` holding the result so far)."""
+        result = None
+        for name, record in self.step_through(image, imu, material):
+            if name == "result":
+                result = record
+        assert result is not None
+        return result
+
+    def step_through(
+        self, image: np.ndarray | str | Path, imu: ImuReading | None = None, material: str | None = None
+    ) -> Iterator[tuple[str, Any]]:
+        """Yield (stage name, record) after each stage, then ("result", GraspResult)."""
+        if imu is not None and not isinstance(imu, ImuReading):
+            imu = ImuReading.model_validate(imu)
+        state: dict[str, Any] = {"imu": imu, "timings_ms": {}, "warnings": []}
+        t0 = time.perf_counter()
+        try:
+            img, notes = load_image(image)
+            state["warnings"].extend(notes)
+            h, w = img.shape[:2]
+            state["image_size"] = (w, h)
+            camera = self._camera_for(w, h, state["warnings"])
+            state["timings_ms"]["load"] = (time.perf_counter() - t0) * 1000.0
+
+            with _timed(state, "marker"):
+                marker: MarkerPose = self.sizer.detect_marker(img, imu=imu, camera=camera)
+                state["marker"] = marker
+                state["warnings"].extend(self.sizer.marker_warnings(marker))
+            yield "marker", marker
+
+            t_setup = time.perf_counter()
+            detector = self.detector  # built on first use; model loading is timed apart
+            setup_ms = (time.perf_counter() - t_setup) * 1000.0
+            if setup_ms > 1.0:
+                state["timings_ms"]["model_load"] = setup_ms
+            with _timed(state, "detect"):
+                dets: list[Detection] = detector.detect(img)
+                dets = [d for d in dets if not _covers_marker_only(d, marker)]
+                state["detections"] = dets
+            yield "detect", dets
+
+            with _timed(state, "target"):
+                sel: TargetSelection = self.sizer.select_target(dets, marker)
+                state["selection"], state["target"] = sel, sel.target
+            yield "target", sel
+
+            with _timed(state, "size"):
+                size: ObjectSize = self.sizer.measure(sel.target, marker, camera=camera)
+                state["size"] = size
+                rel = max(size.width_std_cm / size.width_cm, size.height_std_cm / size.height_cm)
+                if rel > 0.15:
+                    state["warnings"].append(f"size uncertainty is high ({rel:.0%} of the size)")
+            yield "size", size
+
+            with _timed(state, "material"):
+                mat: MaterialEstimate = self._material(img, sel.target, material, state["warnings"])
+                state["material"] = mat
+            yield "material", mat
+
+            with _timed(state, "weight"):
+                if mat.source == "conservative":
+                    mat, weight, plan = self._conservative(sel.target.category, size, mat, imu)
+                    state["material"] = mat
+                    state["warnings"].append(
+                        f"conservative material for planning: {mat.label} (the most force), capped at "
+                        f"{plan.force_cap_n:.1f} N (the most fragile plausible material)"
+                    )
+                else:
+                    weight = self.weight_model.estimate(sel.target.category, size, mat.label)
+                    plan = None
+                state["weight"] = weight
+                state["warnings"].extend(weight.assumptions)
+            yield "weight", weight
+
+            with _timed(state, "plan"):
+                if plan is None:
+                    plan = self.planner.plan(sel.target.category, weight, mat.label, imu)
+                state["plan"] = plan
+                if imu is None:
+                    state["warnings"].append(
+                        "no IMU reading: the grasp axis is assumed horizontal (all the load on friction)"
+                    )
+                state["warnings"].extend(self.planner.plan_warnings(plan))
+            yield "plan", plan
+        except VisgraspError as exc:
+            exc.partial = _result(state)  # type: ignore[attr-defined]
+            raise
+        state["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0 - state["timings_ms"].get("model_load", 0.0)
+        yield "result", _result(state)
+
+    # ------------------------------------------------------------------------------ helpers
+    def _camera_for(self, w: int, h: int, warnings: list[str]) -> Camera:
+        cam = self.camera
+        if (w, h) == (cam.width, cam.height):
+            return cam
+        if not self.config.camera.scale_to_image:
+            raise ConfigError(
+                f"image is {w}x{h} but the camera is calibrated for {cam.width}x{cam.height} "
+                "(set camera.scale_to_image = true to rescale the intrinsics)"
+            )
+        if abs(w / h - cam.width / cam.height) > 0.01:
+            warnings.append(
+                f"image aspect {w}x{h} differs from the calibration's {cam.width}x{cam.height}: "
+                "intrinsics rescaled per axis, sizes may be off (calibrate at this resolution)"
+            )
+        else:
+            warnings.append(f"camera intrinsics rescaled from {cam.width}x{cam.height} to {w}x{h}")
+        return cam.scaled_to(w, h)
+
+    def _check_material_label(self, label: str) -> None:
+        known = set(self.config.weight.densities) & set(self.config.force.friction)
+        if label not in known:
+            raise ConfigError(f"unknown material '{label}'; known materials: {sorted(known)}")
+
+    def _material(self, img, target: Detection, given: str | None, warnings: list[str]) -> MaterialEstimate:
+        if given is not None:
+            self._check_material_label(given)
+            return MaterialEstimate(label=given, probabilities={given: 1.0}, source="given", confidence=1.0)
+        if self.material_classifier is None:
+            why = self._material_load_note or "no material classifier configured"
+            warnings.append(f"material unknown ({why}): planning for the conservative material")
+            return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
+        est = self.material_classifier.classify(img, target)
+        if est.confidence < self.config.material.min_confidence or est.label not in self.config.force.friction:
+            warnings.append(
+                f"material classifier unsure ({est.label} at {est.confidence:.0%} < "
+                f"{self.config.material.min_confidence:.0%}): planning for the conservative material"
+            )
+            return est.model_copy(update={"source": "conservative"})
+        return est
+
+    def _conservative(
+        self, category: str, size: ObjectSize, est: MaterialEstimate, imu: ImuReading | None
+    ) -> tuple[MaterialEstimate, WeightEstimate, GraspPlan]:
+        """Plan for the worst plausible material on both sides: the force that the heaviest /
+        most slippery material asks for, capped by the most fragile material's limit."""
+        known = sorted(set(self.config.weight.densities) & set(self.config.force.friction))
+        if est.probabilities:  # the classifier ranked them: keep the plausible ones
+            plausible = [m for m in known if est.probabilities.get(m, 0.0) >= 0.05]
+            known = plausible or known
+        cap = min(self.planner.force_cap(category, m) for m in known)
+        best = None
+        for m in known:
+            weight = self.weight_model.estimate(category, size, m)
+            plan = self.planner.plan(category, weight, m, imu, cap_n=cap)
+            key = (plan.required_total_normal_n, m)
+            if best is None or key > best[0]:
+                best = (key, m, weight, plan)
+        assert best is not None
+        _, m, weight, plan = best
+        return est.model_copy(update={"label": m, "source": "conservative"}), weight, plan
+
+
+class _timed:
+    def __init__(self, state: dict, name: str):
+        self.state, self.name = state, name
+
+    def __enter__(self):
+        self.t = time.perf_counter()
+
+    def __exit__(self, *exc):
+        self.state["timings_ms"][self.name] = (time.perf_counter() - self.t) * 1000.0
+        return False
+
+
+def _covers_marker_only(det: Detection, marker: MarkerPose) -> bool:
+    """A detection no larger than ~2 marker widths centred on the marker is the marker itself
+    (COCO models sometimes call a printed square a 'cell phone')."""
+    corners = np.asarray(marker.corners_px)
+    side = float(np.linalg.norm(corners[0] - corners[1]))
+    x0, y0, x1, y1 = det.bbox_xyxy
+    cx, cy = marker.center_px
+    inside = x0 <= cx <= x1 and y0 <= cy <= y1
+    return inside and (x1 - x0) < 2.0 * side and (y1 - y0) < 2.0 * side
+
+
+def _result(state: dict) -> GraspResult:
+    return GraspResult(
+        image_size=state.get("image_size", (0, 0)),
+        imu=state.get("imu"),
+        detections=state.get("detections", []),
+        marker=state.get("marker"),
+        selection=state.get("selection"),
+        target=state.get("target"),
+        size=state.get("size"),
+        material=state.get("material"),
+        weight=state.get("weight"),
+        plan=state.get("plan"),
+        timings_ms=state.get("timings_ms", {}),
+        warnings=state.get("warnings", []),
+    )
+
+
+def _load_material_classifier(config: PipelineConfig):
+    """The configured or shipped material classifier, or (None, reason) when it is unavailable."""
+    try:
+        from .material.classifier import MaterialClassifier
+    except ImportError as exc:
+        return None, f"material classifier not available: {exc}"
+    try:
+        if config.material.checkpoint is not None:
+            return MaterialClassifier.from_checkpoint(config.material.checkpoint), None
+        return MaterialClassifier.default(), None
+    except (MissingDependencyError, WeightsFileError, MaterialError) as exc:
+        if config.material.checkpoint is not None:
+            raise
+        return None, str(exc)

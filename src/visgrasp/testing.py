@@ -1,0 +1,79 @@
+"""Synthetic marker scenes with exact ground truth: a planar board carrying the glove's marker and
+a rectangle of known size, seen by a known camera pose. For tests and for checking a calibration.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+
+PX_PER_CM = 40  # board texture resolution
+
+
+def board_texture(marker_id: int = 0, side_cm: float = 2.0, rect_cm=(6.0, 10.0), rect_offset_cm=(-6.0, 0.0),
+                  board_cm=(24.0, 18.0), dictionary=cv2.aruco.DICT_4X4_50):
+    """Board (texture, origin) with the marker centred at the board origin and a dark rectangle
+    centred at rect_offset_cm (board x right, y up, cm)."""
+    bw, bh = board_cm
+    tex = np.full((int(bh * PX_PER_CM), int(bw * PX_PER_CM), 3), 235, np.uint8)
+    d = cv2.aruco.getPredefinedDictionary(dictionary)
+    # marker image with a one-cell white quiet zone drawn by the board background
+    side_px = int(side_cm * PX_PER_CM)
+    mk = cv2.aruco.generateImageMarker(d, marker_id, side_px)
+    def to_px(x, y):
+        return int(round((x + bw / 2) * PX_PER_CM)), int(round((bh / 2 - y) * PX_PER_CM))
+    u0, v0 = to_px(-side_cm / 2, side_cm / 2)
+    tex[v0:v0 + side_px, u0:u0 + side_px] = mk[..., None]
+    rw, rh = rect_cm
+    cx, cy = rect_offset_cm
+    a = to_px(cx - rw / 2, cy + rh / 2)
+    b = to_px(cx + rw / 2, cy - rh / 2)
+    cv2.rectangle(tex, a, (b[0] - 1, b[1] - 1), (40, 60, 160), thickness=-1)
+    return tex, board_cm
+
+
+def render_board(tex, board_cm, rvec, tvec_cm, camera: Camera, background=90, supersample=4,
+                 blur_sigma=0.0, noise_sigma=0.0, seed=0):
+    """Project the board texture (plane z=0 of the board frame) into the camera image, anti-aliased
+    by rendering at `supersample` x the resolution and area-averaging down; optional blur and noise."""
+    bw, bh = board_cm
+    R, _ = cv2.Rodrigues(np.asarray(rvec, float))
+    t = np.asarray(tvec_cm, float).reshape(3)
+    # texture pixel (u, v) -> board point (x, y, 0) -> image
+    # texture pixel centres sit at (u + 0.5) / PX_PER_CM from the board edge
+    S = np.array([[1 / PX_PER_CM, 0, 0.5 / PX_PER_CM - bw / 2], [0, -1 / PX_PER_CM, bh / 2 - 0.5 / PX_PER_CM], [0, 0, 1]])
+    k = supersample
+    # pixel-centre convention: big pixel centre (x) <-> small pixel centre k*x + (k-1)/2
+    up = np.array([[k, 0, (k - 1) / 2], [0, k, (k - 1) / 2], [0, 0, 1]])
+    H = up @ camera.K @ np.column_stack([R[:, 0], R[:, 1], t]) @ S
+    size = (camera.width * k, camera.height * k)
+    big = np.full((size[1], size[0], 3), background, np.uint8)
+    warped = cv2.warpPerspective(tex, H, size, flags=cv2.INTER_LINEAR)
+    mask = cv2.warpPerspective(np.full(tex.shape[:2], 255, np.uint8), H, size, flags=cv2.INTER_NEAREST)
+    big[mask > 0] = warped[mask > 0]
+    img = cv2.resize(big, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
+    if blur_sigma > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
+    if noise_sigma > 0:
+        rng = np.random.default_rng(seed)
+        img = np.clip(img + rng.normal(0, noise_sigma, img.shape), 0, 255).astype(np.uint8)
+    return img
+
+
+def rect_bbox(img):
+    """Axis-aligned box of the rendered rectangle (its distinct blue-ish colour)."""
+    m = (img[..., 2] > 130) & (img[..., 0] < 80)
+    ys, xs = np.nonzero(m)
+    return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
+
+
+def pose_looking_at(tilt_x_deg: float, tilt_y_deg: float, distance_cm: float, offset_cm=(0.0, 0.0)):
+    """Board pose: facing the camera, then rotated about its own x (pitch) and y (yaw) axes."""
+    flip = cv2.Rodrigues(np.array([np.pi, 0.0, 0.0]))[0]  # board z towards the camera, y up
+    rx = cv2.Rodrigues(np.array([np.radians(tilt_x_deg), 0.0, 0.0]))[0]
+    ry = cv2.Rodrigues(np.array([0.0, np.radians(tilt_y_deg), 0.0]))[0]
+    R = flip @ rx @ ry
+    rvec = cv2.Rodrigues(R)[0].ravel()
+    return rvec, np.array([offset_cm[0], offset_cm[1], distance_cm])
