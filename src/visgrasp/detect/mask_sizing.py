@@ -1,0 +1,135 @@
+"""Mask sizing: the target's mask mapped into the marker plane and measured along its principal axes,
+so angled spoons and forks are no longer measured by their bounding-box diagonal (scope item 7).
+
+`measure_mask` takes a boolean mask (from the detector, or `refine_mask_in_box` = GrabCut inside the box).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import SizingError
+from ..records import MarkerPose, ObjectSize
+
+MIN_MASK_PIXELS = 20
+
+
+def _to_marker_plane(pts_px: np.ndarray, marker: MarkerPose, camera: Camera) -> np.ndarray:
+    try:
+        from .aruco import pixels_to_marker_plane
+    except ImportError:  # the ArUco module is not there: same ray/plane intersection, done here
+        import cv2
+
+        rmat, _ = cv2.Rodrigues(np.asarray(marker.rvec, np.float64))
+        t = np.asarray(marker.tvec_cm, np.float64)
+        pc = camera.backproject_to_plane(pts_px, t, rmat[:, 2])
+        return (pc - t) @ rmat
+    return pixels_to_marker_plane(pts_px, marker, camera)
+
+
+def _check_mask(mask: np.ndarray) -> np.ndarray:
+    m = np.asarray(mask)
+    if m.ndim != 2:
+        raise SizingError(f"mask must be 2-D (H, W), got shape {m.shape}")
+    m = m.astype(bool)
+    if int(m.sum()) < MIN_MASK_PIXELS:
+        raise SizingError(f"mask has {int(m.sum())} pixels; at least {MIN_MASK_PIXELS} are needed to measure it")
+    return m
+
+
+def principal_axes(xy: np.ndarray) -> np.ndarray:
+    """Unit principal axes (2x2, rows: major, minor) of points (N,2) in the plane, by PCA."""
+    c = xy - xy.mean(0)
+    _, vecs = np.linalg.eigh(c.T @ c / max(1, len(c) - 1))
+    major = vecs[:, 1]
+    return np.stack([major, np.array([-major[1], major[0]])])
+
+
+def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera) -> ObjectSize:
+    """Width x height (cm) of a mask in the marker plane, along the mask's principal axes.
+
+    The boundary pixels' corners are intersected with the marker plane (so a pixel counts whole),
+    the principal axes come from PCA of all mask pixels in the plane, and the extents along them
+    are the size; the extent along the axis nearer the marker's x axis is the width (Table 3's w).
+    """
+    import cv2
+
+    m = _check_mask(mask)
+    h, w = m.shape
+    if (w, h) != (camera.width, camera.height):
+        camera = camera.scaled_to(w, h)
+    contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        raise SizingError("mask has no contour")
+    edge = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    offs = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    edge_pts = (edge[:, None, :] + offs[None]).reshape(-1, 2)
+    ys, xs = np.nonzero(m)
+    step = max(1, len(xs) // 20000)  # PCA needs no more than ~20k samples
+    area_pts = np.stack([xs[::step], ys[::step]], 1).astype(np.float64)
+    plane_edge = _to_marker_plane(edge_pts, marker, camera)[:, :2]
+    plane_area = _to_marker_plane(area_pts, marker, camera)[:, :2]
+    axes = principal_axes(plane_area)
+    proj = plane_edge @ axes.T
+    lo, hi = proj.min(0), proj.max(0)
+    ext = hi - lo
+    if not np.all(ext > 0):
+        raise SizingError("mask is degenerate in the marker plane")
+    # the extent along the axis nearer the marker x axis is the width
+    if abs(axes[0, 0]) >= abs(axes[1, 0]):
+        w_cm, h_cm = ext[0], ext[1]
+    else:
+        w_cm, h_cm = ext[1], ext[0]
+    # one pixel of edge uncertainty at each end, in cm at the mask's centre
+    cpx = area_pts.mean(0)
+    p3 = _to_marker_plane(np.array([cpx, cpx + [1.0, 0.0], cpx + [0.0, 1.0]]), marker, camera)
+    px_cm = float(np.mean([np.linalg.norm(p3[1] - p3[0]), np.linalg.norm(p3[2] - p3[0])]))
+    corners = []
+    for a, b in ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1])):
+        xy = a * axes[0] + b * axes[1]
+        corners.append((float(xy[0]), float(xy[1]), 0.0))
+    return ObjectSize(
+        width_cm=float(w_cm),
+        height_cm=float(h_cm),
+        width_std_cm=px_cm * np.sqrt(2) * 0.5,
+        height_std_cm=px_cm * np.sqrt(2) * 0.5,
+        method="mask",
+        depth_cm=float(np.linalg.norm(marker.tvec_cm)),
+        corners_marker_cm=corners,
+    )
+
+
+def refine_mask_in_box(image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, margin: float = 0.15) -> np.ndarray:
+    """The object's mask inside a detector box by GrabCut, as an (H, W) bool array.
+
+    GrabCut runs on a crop around the box (the box plus ``margin`` of its size on each side) and
+    the largest connected component is kept; if GrabCut finds nothing the box itself is returned.
+    """
+    import cv2
+
+    img = np.asarray(image_bgr)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise SizingError(f"image must be HxWx3 uint8 BGR, got shape {img.shape} dtype {img.dtype}")
+    H, W = img.shape[:2]
+    x0, y0, x1, y1 = (float(v) for v in bbox_xyxy)
+    x0, y0, x1, y1 = max(0.0, x0), max(0.0, y0), min(float(W), x1), min(float(H), y1)
+    if not (x1 - x0 >= 3 and y1 - y0 >= 3):
+        raise SizingError(f"box {tuple(bbox_xyxy)} is empty or outside the {W}x{H} image")
+    mx, my = margin * (x1 - x0) + 4, margin * (y1 - y0) + 4
+    cx0, cy0 = int(max(0, x0 - mx)), int(max(0, y0 - my))
+    cx1, cy1 = int(min(W, np.ceil(x1 + mx))), int(min(H, np.ceil(y1 + my)))
+    crop = np.ascontiguousarray(img[cy0:cy1, cx0:cx1])
+    rect = (int(x0) - cx0, int(y0) - cy0, max(1, int(np.ceil(x1 - x0))), max(1, int(np.ceil(y1 - y0))))
+    gc = np.zeros(crop.shape[:2], np.uint8)
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.grabCut(crop, gc, rect, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
+    fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    out = np.zeros((H, W), bool)
+    if fg.sum() < MIN_MASK_PIXELS:
+        out[int(y0) : int(np.ceil(y1)), int(x0) : int(np.ceil(x1))] = True
+        return out
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
+    keep = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    out[cy0:cy1, cx0:cx1] = labels == keep
+    return out

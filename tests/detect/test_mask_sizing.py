@@ -1,0 +1,116 @@
+"""Mask sizing in the marker plane: angled spoons, rotated phones, and GrabCut inside a box.
+
+Masks are drawn by projecting known outlines through the paper's camera, so no renderer is needed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from visgrasp.camera import Camera
+from visgrasp.detect.mask_sizing import measure_mask, refine_mask_in_box
+from visgrasp.errors import SizingError
+from visgrasp.records import MarkerPose
+
+CAM = Camera.paper_default()
+
+
+def _marker(rvec=(0.35, -0.2, 0.05), tvec=(4.0, 3.0, 40.0)) -> MarkerPose:
+    R, _ = cv2.Rodrigues(np.asarray(rvec, float))
+    c = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + np.asarray(tvec)
+    px = CAM.project(c)
+    return MarkerPose(marker_id=0, dictionary="DICT_4X4_50", side_cm=2.0, corners_px=[tuple(p) for p in px],
+                      center_px=tuple(px.mean(0)), rvec=rvec, tvec_cm=tvec, reprojection_error_px=0.0, tilt_deg=20.0)
+
+
+def _draw(outline_xy_cm: np.ndarray, marker: MarkerPose) -> np.ndarray:
+    """Fill an outline given in the marker plane (cm) as it appears in the image (8x supersampled)."""
+    R = marker.rotation()
+    pts = np.column_stack([outline_xy_cm, np.zeros(len(outline_xy_cm))]) @ R.T + np.asarray(marker.tvec_cm)
+    px = CAM.project(pts)
+    big = np.zeros((CAM.height * 4, CAM.width * 4), np.uint8)
+    cv2.fillPoly(big, [np.round((px + 0.5) * 4 * 8).astype(np.int32)], 255, lineType=cv2.LINE_8, shift=3)
+    return cv2.resize(big, (CAM.width, CAM.height), interpolation=cv2.INTER_AREA) > 127
+
+
+def _rotated(outline: np.ndarray, deg: float, centre=(-12.0, 0.0)) -> np.ndarray:
+    a = math.radians(deg)
+    r = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    return outline @ r.T + np.asarray(centre)
+
+
+def _bbox_size(mask: np.ndarray, marker: MarkerPose) -> tuple[float, float]:
+    """The paper's bounding-box method (Eq. 6-9): box corners into the marker plane, w = |e-f|, h = |f-g|."""
+    ys, xs = np.nonzero(mask)
+    e, f, g = np.array([[xs.min(), ys.max() + 1], [xs.max() + 1, ys.max() + 1], [xs.max() + 1, ys.min()]], float)
+    R = marker.rotation()
+    t = np.asarray(marker.tvec_cm)
+    pm = (CAM.backproject_to_plane(np.array([e, f, g]), t, R[:, 2]) - t) @ R
+    return float(np.linalg.norm(pm[0] - pm[1])), float(np.linalg.norm(pm[1] - pm[2]))
+
+
+def _spoon(length=16.0, width=3.6) -> np.ndarray:
+    from visgrasp.sim.meshes import spoon_outline
+
+    return spoon_outline(length, width, 1.2)
+
+
+@pytest.mark.parametrize("angle", [25.0, 40.0, -55.0])
+def test_angled_spoon_mask_beats_bbox(angle):
+    mk = _marker()
+    spoon = _spoon()
+    mask = _draw(_rotated(spoon, angle), mk)
+    size = measure_mask(mask, mk, CAM)
+    assert size.method == "mask"
+    true_area = 16.0 * 3.6
+    mask_err = abs(size.area_cm2 - true_area) / true_area
+    bw, bh = _bbox_size(mask, mk)
+    bbox_err = abs(bw * bh - true_area) / true_area
+    # w is the extent along the axis nearer the marker's x axis: the length up to 45 degrees
+    length, width = (size.width_cm, size.height_cm) if abs(angle) < 45 else (size.height_cm, size.width_cm)
+    assert length == pytest.approx(16.0, rel=0.02)
+    assert width == pytest.approx(3.6, rel=0.05)
+    assert mask_err < 0.06
+    assert bbox_err > 3 * mask_err
+
+
+@pytest.mark.parametrize(("angle", "w", "h"), [(0.0, 15.0, 7.5), (30.0, 15.0, 7.5), (80.0, 7.5, 15.0)])
+def test_rotated_phone_within_1p5_percent(angle, w, h):
+    mk = _marker(rvec=(0.1, 0.3, 0.0), tvec=(-3.0, 2.0, 45.0))
+    rect = np.array([[-7.5, -3.75], [7.5, -3.75], [7.5, 3.75], [-7.5, 3.75]])
+    size = measure_mask(_draw(_rotated(rect, angle), mk), mk, CAM)
+    assert size.width_cm == pytest.approx(w, rel=0.015)
+    assert size.height_cm == pytest.approx(h, rel=0.015)
+    assert size.width_std_cm > 0 and len(size.corners_marker_cm) == 4
+
+
+@pytest.mark.parametrize(
+    "mask",
+    [np.zeros((720, 1280), bool), np.ones((10, 10, 2), bool), np.pad(np.ones((3, 3), bool), ((0, 717), (0, 1277)))],
+)
+def test_bad_masks_raise(mask):
+    with pytest.raises(SizingError):
+        measure_mask(mask, _marker(), CAM)
+
+
+def test_grabcut_recovers_object_in_box():
+    rng = np.random.default_rng(0)
+    img = (rng.normal(120, 25, (240, 320, 3))).clip(0, 255).astype(np.uint8)
+    img = cv2.GaussianBlur(img, (0, 0), 2)
+    truth = np.zeros((240, 320), np.uint8)
+    cv2.ellipse(truth, (160, 120), (70, 25), 30, 0, 360, 255, -1)
+    img[truth > 0] = (30, 60, 200)
+    ys, xs = np.nonzero(truth)
+    box = (xs.min() - 3, ys.min() - 3, xs.max() + 4, ys.max() + 4)
+    m = refine_mask_in_box(img, box)
+    t = truth > 0
+    iou = (m & t).sum() / (m | t).sum()
+    assert m.shape == t.shape and iou > 0.9
+    with pytest.raises(SizingError):
+        refine_mask_in_box(img, (500, 500, 600, 600))
+    with pytest.raises(SizingError):
+        refine_mask_in_box(img[..., 0], box)
