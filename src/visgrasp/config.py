@@ -177,16 +177,16 @@ class ForceConfig(_Cfg):
     gravity_mps2: float = Field(9.81, gt=0)
     min_contact_force_n: float = Field(0.3, ge=0.0)
     thumb_lever_mm: float = Field(42.0, gt=0)  # Table 5: torque/force 42 mm per opposed finger
-    hardware_max_force_n: float = Field(15.0, gt=0)
+    hardware_max_force_n: float = Field(20.0, gt=0)
     hardware_max_thumb_torque_nmm: float = Field(1000.0, gt=0)
     # Fragility caps per material (MagicHand: sturdy / medium / soft), per contact, N.
     material_cap_n: dict[str, float] = Field(
         default_factory=lambda: {
-            "wood": 15.0,
-            "metal": 15.0,
-            "ceramic": 15.0,
-            "glass": 12.0,
-            "plastic": 10.0,
+            "wood": 20.0,
+            "metal": 20.0,
+            "ceramic": 18.0,
+            "glass": 15.0,
+            "plastic": 15.0,
         }
     )
     # Thin objects squeeze out of a pinch before they break (the paper's plastic spoon).

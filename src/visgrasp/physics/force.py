@@ -129,7 +129,7 @@ class ForcePlanner:
         torque = min(torque, cfg.hardware_max_thumb_torque_nmm)
         return GraspPlan(
             grasp_type=gtype,
-            finger_forces_n={f: round(v, 6) for f, v in forces.items()},
+            finger_forces_n=forces,
             thumb_torque_nmm=torque,
             friction_coefficient=mu,
             mass_g=mass_g,

@@ -1,0 +1,120 @@
+"""WeightModel: each Sec. 6 rule on hand-computed cases, the paper's golden figure, bounds."""
+
+import math
+
+import pytest
+
+from visgrasp.config import WeightConfig
+from visgrasp.errors import WeightError
+from visgrasp.physics.weight import WeightModel
+from visgrasp.records import ObjectSize
+
+PI = math.pi
+
+
+def S(w, h, sw=0.0, sh=0.0):
+    return ObjectSize(width_cm=w, height_cm=h, width_std_cm=sw, height_std_cm=sh)
+
+
+def test_paper_golden_metal_fork_12x6():
+    # 0.1 * 12 * 6 * 7.85 = 56.52 g (paper: 22 g actual + 35 g error = 57 g)
+    est = WeightModel().estimate("fork", S(12, 6), "metal")
+    assert est.grams == pytest.approx(56.52)
+
+
+@pytest.mark.parametrize(
+    "d, grams", [(4.0, 20), (4.99, 20), (5.0, 100), (7.0, 100), (10.0, 100), (10.01, 250), (22.0, 250)]
+)
+def test_ball_bins(d, grams):
+    assert WeightModel().estimate("sports ball", S(d, d), "plastic").grams == grams
+
+
+def test_bottle_eq16_17_full_of_water():
+    w, h = 7.0, 20.0
+    shell = 2 / 3 * (PI * 3.5**2 * 20 - PI * 3.3**2 * 19.6)
+    fluid = 2 / 3 * PI * 3.3**2 * 19.6  # decided: the 2/3 cone factor applies to the inside too
+    est = WeightModel().estimate("bottle", S(w, h), "plastic")
+    assert est.grams == pytest.approx(shell * 0.92 + fluid * 1.0)
+    assert est.shell_volume_cm3 == pytest.approx(shell)
+    assert est.fluid_volume_cm3 == pytest.approx(fluid)
+
+
+def test_bottle_without_cone_factor_on_fluid():
+    cfg = WeightConfig(cone_factor_applies_to_fluid=False)
+    est = WeightModel(cfg).estimate("bottle", S(7, 20), "plastic")
+    assert est.fluid_volume_cm3 == pytest.approx(PI * 3.3**2 * 19.6)
+
+
+def test_cup_taller_than_wide_eq18_20():
+    w, h = 8.0, 10.0
+    shell = 2 / 3 * (PI * 4**2 * 10 - PI * 3.8**2 * 9.8)
+    fluid = 2 / 3 * PI * 3.8**2 * 9.8
+    est = WeightModel().estimate("cup", S(w, h), "glass")
+    assert est.grams == pytest.approx(shell * 2.7 + fluid)
+
+
+def test_cup_wider_than_tall_uses_70pct_width_for_the_handle():
+    w, h = 12.0, 10.0
+    r = 0.7 * 12 / 2
+    shell = 2 / 3 * (PI * r**2 * 10 - PI * (r - 0.2) ** 2 * 9.8)
+    fluid = 2 / 3 * PI * (r - 0.2) ** 2 * 9.8
+    est = WeightModel().estimate("cup", S(w, h), "ceramic")
+    assert est.grams == pytest.approx(shell * 2.4 + fluid)
+    assert any("handle" in a for a in est.assumptions)
+
+
+def test_wine_glass_eq21_half_capacity():
+    w, h = 5.5, 20.0
+    shell = 2 / 3 * (PI * 2.75**2 * 20 - PI * 2.55**2 * 19.8)
+    fluid = 2 / 3 * PI * 2.55**2 * 19.8
+    est = WeightModel().estimate("wine glass", S(w, h), "glass")
+    assert est.grams == pytest.approx(shell * 2.7 + 0.5 * fluid)
+
+
+def test_paper_ceramic_density_is_available():
+    cfg = WeightConfig(densities={**WeightConfig().densities, "ceramic": 6.0})
+    a = WeightModel(cfg).estimate("spoon", S(10, 4), "ceramic").grams
+    assert a == pytest.approx(0.1 * 10 * 4 * 6.0)
+
+
+def test_bowl_side_view_spherical_cap():
+    w, h = 16.0, 7.0
+    a, d, t = 8.0, 7.0, 0.2
+    shell = PI * (a * a + d * d) * t
+    inner = PI * (d - t) * (3 * (a - t) ** 2 + (d - t) ** 2) / 6
+    est = WeightModel().estimate("bowl", S(w, h), "ceramic")
+    assert est.grams == pytest.approx(shell * 2.4 + 0.5 * inner)
+
+
+def test_bowl_top_view_uses_depth_fraction():
+    top = WeightModel().estimate("bowl", S(17.5, 17.5), "ceramic")
+    side = WeightModel().estimate("bowl", S(17.5, 0.45 * 17.5), "ceramic")
+    assert top.grams == pytest.approx(side.grams)
+
+
+@pytest.mark.parametrize("cat, grams", [("apple", 182.0), ("cell phone", 190.0)])
+def test_category_average(cat, grams):
+    est = WeightModel().estimate(cat, S(7, 8), "plastic")
+    assert est.grams == grams and est.lower_g < grams < est.upper_g
+
+
+def test_bounds_cover_empty_to_full_and_size_uncertainty():
+    m = WeightModel()
+    est = m.estimate("bottle", S(7, 20, 0.5, 1.0), "plastic")
+    empty = m.estimate("bottle", S(7, 20), "plastic").shell_volume_cm3 * 0.92
+    assert est.lower_g < empty < est.grams < est.upper_g
+    bigger = m.estimate("bottle", S(8, 22), "plastic").grams
+    assert est.upper_g == pytest.approx(bigger)
+
+
+def test_weight_grows_with_size_and_density():
+    m = WeightModel()
+    assert m.estimate("cup", S(8, 10), "plastic").grams < m.estimate("cup", S(9, 11), "plastic").grams
+    assert m.estimate("spoon", S(15, 4), "wood").grams < m.estimate("spoon", S(15, 4), "metal").grams
+
+
+def test_unknown_category_and_material():
+    with pytest.raises(WeightError, match="no weight rule for category 'chair'"):
+        WeightModel().estimate("chair", S(40, 80), "wood")
+    with pytest.raises(WeightError, match="no density for material 'marble'"):
+        WeightModel().estimate("cup", S(8, 10), "marble")

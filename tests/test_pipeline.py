@@ -1,0 +1,127 @@
+"""Pipeline end to end: the shipped demo frame, synthetic scenes, bad input, step_through."""
+
+import json
+from importlib import resources
+
+import numpy as np
+import pytest
+
+import visgrasp
+from visgrasp.config import PipelineConfig
+from visgrasp.detect.detector import GivenBoxesDetector
+from visgrasp.errors import ConfigError, ImageError, ImuError, NoMarkerError, NoTargetError, VisgraspError
+from visgrasp.pipeline import Pipeline
+from visgrasp.records import Detection, GraspResult, ImuReading
+from visgrasp.testing import board_texture, pose_looking_at, rect_bbox, render_board
+
+DATA = resources.files("visgrasp") / "data"
+
+
+@pytest.fixture(scope="module")
+def demo():
+    return str(DATA / "demo_fpv.jpg"), ImuReading.model_validate_json((DATA / "demo_imu.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    return Pipeline(load_default_material_classifier=False)
+
+
+def synthetic(tilt=(20, 0)):
+    tex, board = board_texture(rect_cm=(6.0, 10.0))
+    rvec, tvec = pose_looking_at(*tilt, 45.0, (2.0, 3.0))
+    cam = visgrasp.Camera.paper_default()
+    img = render_board(tex, board, rvec, tvec, cam)
+    return img, Detection(category="bottle", bbox_xyxy=rect_bbox(img), score=0.9)
+
+
+def test_demo_frame_end_to_end(pipe, demo):
+    path, imu = demo
+    r = pipe.run(path, imu, material="ceramic")
+    assert r.target.category == "cup" and r.material.label == "ceramic" and r.material.source == "given"
+    assert 5 < r.size.width_cm < 25 and 5 < r.size.height_cm < 25
+    assert r.weight.grams > 0 and r.plan.grasp_type.value == "cylinder"
+    assert r.plan.finger_forces_n["index"] > 0 and r.plan.thumb_torque_nmm > 0
+    assert set(r.timings_ms) >= {"marker", "detect", "target", "size", "material", "weight", "plan", "total"}
+    data = json.loads(r.to_json())
+    for key in ("target", "size", "material", "weight", "plan", "timings_ms", "warnings"):
+        assert key in data
+    assert GraspResult.from_json(r.to_json()) == r
+
+
+def test_unknown_material_plans_conservatively_and_says_so(pipe, demo):
+    path, imu = demo
+    r = pipe.run(path, imu)
+    assert r.material.source == "conservative"
+    assert any("conservative material" in w for w in r.warnings)
+    known = {m: pipe.run(path, imu, material=m).plan for m in ("plastic", "metal", "glass", "ceramic", "wood")}
+    # never more force per contact than the most fragile plausible material allows
+    assert max(r.plan.finger_forces_n.values()) <= min(p.force_cap_n for p in known.values()) + 1e-9
+    # and it asks for at least what any known material asks for
+    assert r.plan.required_total_normal_n >= max(p.required_total_normal_n for p in known.values()) - 1e-9
+
+
+def test_step_through_yields_every_stage(demo):
+    path, imu = demo
+    pipe = Pipeline(load_default_material_classifier=False)
+    names = [name for name, _ in pipe.step_through(path, imu, material="glass")]
+    assert names == ["marker", "detect", "target", "size", "material", "weight", "plan", "result"]
+
+
+def test_given_boxes_on_synthetic_scene():
+    img, det = synthetic()
+    p = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False)
+    r = p.run(img, None, material="plastic")
+    assert r.target == det
+    assert any("no IMU" in w for w in r.warnings)
+
+
+def test_no_marker_keeps_partial_result(pipe):
+    img = np.full((720, 1280, 3), 120, np.uint8)
+    with pytest.raises(NoMarkerError) as exc:
+        pipe.run(img)
+    assert exc.value.partial.image_size == (1280, 720)
+
+
+def test_marker_but_no_object():
+    img, _ = synthetic()
+    p = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
+    with pytest.raises(NoTargetError, match="no graspable object") as exc:
+        p.run(img)
+    assert exc.value.partial.marker is not None
+
+
+def test_bad_inputs(pipe, tmp_path):
+    with pytest.raises(ImageError, match="not found"):
+        pipe.run(tmp_path / "none.jpg")
+    with pytest.raises(ImageError, match="at least"):
+        pipe.run(np.zeros((1, 1, 3), np.uint8))
+    img, det = synthetic()
+    p = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False)
+    with pytest.raises(ConfigError, match="unknown material 'marble'"):
+        p.run(img, material="marble")
+    with pytest.raises(ImuError):
+        p.run(img, {"roll_deg": float("nan")})
+
+
+def test_resized_image_rescales_intrinsics():
+    import cv2
+
+    img, det = synthetic()
+    small = cv2.resize(img, (640, 360), interpolation=cv2.INTER_AREA)
+    x0, y0, x1, y1 = det.bbox_xyxy
+    d2 = Detection(category="bottle", bbox_xyxy=(x0 / 2, y0 / 2, x1 / 2, y1 / 2))
+    p = Pipeline(detector=GivenBoxesDetector([d2]), load_default_material_classifier=False)
+    full = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(img, material="plastic")
+    half = p.run(small, material="plastic")
+    assert any("rescaled" in w for w in half.warnings)
+    assert half.size.width_cm == pytest.approx(full.size.width_cm, rel=0.05)
+    strict = PipelineConfig()
+    strict.camera.scale_to_image = False
+    with pytest.raises(ConfigError, match="calibrated for 1280x720"):
+        Pipeline(strict, detector=GivenBoxesDetector([d2]), load_default_material_classifier=False).run(small)
+
+
+def test_all_errors_are_visgrasp_errors():
+    for cls in (NoMarkerError, NoTargetError, ImageError, ImuError, ConfigError):
+        assert issubclass(cls, VisgraspError)
