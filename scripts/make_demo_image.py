@@ -22,8 +22,8 @@ from visgrasp.records import ImuReading
 OUT = Path(__file__).resolve().parent.parent / "src" / "visgrasp" / "data"
 PITCH_DOWN_DEG = 35.0
 IMU = ImuReading(roll_deg=-40.0, pitch_deg=0.0, yaw_deg=0.0)
-MARKER_DEPTH_CM = 52.0
-PX_PER_CM_PHOTO = 24.0  # scale of the cup photo at the marker's depth (cup ~ 11 cm incl. handle)
+MARKER_DEPTH_CM = 35.0
+PHOTO_SCALE = 1.3  # the espresso cup, handle included, about 9 cm wide at the marker's depth
 
 
 def camera_from_world(pitch_down_deg: float) -> np.ndarray:
@@ -45,8 +45,7 @@ def main() -> None:
     frame += rng.normal(0, 3, frame.shape)
     # the cup photo, scaled so the cup is about life-size at the marker's depth
     photo = cv2.cvtColor(data.coffee(), cv2.COLOR_RGB2BGR)
-    s = PX_PER_CM_PHOTO * (cam.fx / MARKER_DEPTH_CM) / (cam.fx / MARKER_DEPTH_CM) * 1.0
-    ph = cv2.resize(photo, None, fx=s / 24.0 * 1.3, fy=s / 24.0 * 1.3, interpolation=cv2.INTER_AREA)
+    ph = cv2.resize(photo, None, fx=PHOTO_SCALE, fy=PHOTO_SCALE, interpolation=cv2.INTER_AREA)
     y0, x0 = 170, 260
     frame[y0:y0 + ph.shape[0], x0:x0 + ph.shape[1]] = ph
     # glove proxy: dark fabric hand shape to the right of the cup

@@ -42,6 +42,22 @@ def summary(result: GraspResult) -> str:
     return "\n".join(lines)
 
 
+def _label_block(img: np.ndarray, lines: list[str], x: int, y_top_of_box: int, scale: int) -> None:
+    """Text lines on a dark band just above the box (inside it when there is no room above)."""
+    font, fs, th = cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, scale
+    lh = int(16 * scale)
+    width = max(cv2.getTextSize(t, font, fs, th)[0][0] for t in lines) + 8
+    height = lh * len(lines) + 6
+    top = y_top_of_box - height - 2
+    if top < 0:
+        top = y_top_of_box + 2
+    x = int(min(max(0, x), max(0, img.shape[1] - width)))
+    sub = img[top : top + height, x : x + width]
+    sub[:] = (sub * 0.35).astype(img.dtype)
+    for i, text in enumerate(lines):
+        cv2.putText(img, text, (x + 4, top + lh * (i + 1) - 2), font, fs, (60, 230, 60), th, cv2.LINE_AA)
+
+
 def draw_overlay(image_bgr: np.ndarray, result: GraspResult, camera: Camera | None = None) -> np.ndarray:
     img = image_bgr.copy()
     scale = max(1, round(img.shape[1] / 640))
@@ -61,14 +77,13 @@ def draw_overlay(image_bgr: np.ndarray, result: GraspResult, camera: Camera | No
         if result.size is not None:
             label.append(f"{result.size.width_cm:.1f}x{result.size.height_cm:.1f} cm")
         if result.material is not None:
-            label.append(result.material.label)
+            m = result.material
+            label.append(m.label if m.source == "classifier" else f"{m.label} ({m.source})")
         if result.weight is not None:
             label.append(f"{result.weight.grams:.0f} g")
         if result.plan is not None:
             label.append(f"idx {result.plan.finger_forces_n['index']:.2f} N, thumb {result.plan.thumb_torque_nmm:.0f} Nmm")
-        y = max(20, y0 - 10 * scale * len(label))
-        for i, text in enumerate(label):
-            cv2.putText(img, text, (x0, y + i * 14 * scale), cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, (0, 200, 0), scale)
+        _label_block(img, label, x0, y0, scale)
     return img
 
 
