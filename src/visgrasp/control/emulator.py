@@ -1,0 +1,318 @@
+"""Glove emulator: the firmware side of docs/protocol.md on a pseudo-terminal or a loopback socket.
+
+`GloveDevice` turns received bytes into replies over the mock physics (link watchdog, latched
+stop, limit checks, sequence checks); `serve_pty` / `serve_tcp` run it as a separate process
+(`visgrasp emulate-glove` or `python -m visgrasp.control.emulator`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import select
+import socket
+import sys
+import time
+import tty
+from dataclasses import dataclass, field
+
+from ..errors import HardwareError, InputError
+from . import protocol as P
+from .sim import OBJECTS, GloveWorld, default_capabilities
+from .types import Capabilities, Command, CommandMode, Fault
+
+LINK_TIMEOUT_RANGE_MS = (20, 2000)
+
+
+@dataclass
+class DeviceCounters:
+    frames_ok: int = 0
+    nacks: int = 0
+    out_of_order: int = 0
+    duplicates: int = 0
+    unknown_type: int = 0
+    bad_payload: int = 0
+    version_errors: int = 0
+    out_of_range: int = 0
+    watchdog_trips: int = 0
+    stops: int = 0
+    replies_dropped: int = 0
+
+
+@dataclass
+class GloveDevice:
+    """Firmware logic: `receive(data, now)` returns the reply bytes; `tick(now)` runs physics and the
+    link watchdog. Faults (WATCHDOG, ESTOP, OVER_LIMIT) are latched until the next HELLO."""
+
+    world: GloveWorld
+    caps: Capabilities = field(default_factory=default_capabilities)
+    drop_every: int = 0  # drop every Nth reply (to exercise host retries); 0: never
+    reply_delay_s: float = 0.0  # answer this late (slow device)
+    counters: DeviceCounters = field(default_factory=DeviceCounters)
+
+    def __post_init__(self) -> None:
+        self.decoder = P.FrameDecoder()
+        self.session = False
+        self.version = P.PROTOCOL_VERSION
+        self.link_timeout_s = 0.1
+        self.last_rx: float | None = None
+        self.last_seq: int | None = None
+        self.latched = Fault.NONE
+        self.t_last: float | None = None
+        self._replies = 0
+
+    # -- time -----------------------------------------------------------------------------
+    def tick(self, now: float) -> None:
+        if self.t_last is None:
+            self.t_last = now
+        dt = min(0.5, max(0.0, now - self.t_last))
+        self.t_last = now
+        if dt > 0:
+            self.world.step(dt)
+        if self.session and self.last_rx is not None and now - self.last_rx > self.link_timeout_s:
+            if not self.latched & Fault.WATCHDOG:
+                self.counters.watchdog_trips += 1
+                self.latched |= Fault.WATCHDOG
+                self.world.release_all()
+
+    # -- bytes in, bytes out --------------------------------------------------------------
+    def receive(self, data: bytes, now: float) -> bytes:
+        self.tick(now)
+        out = bytearray()
+        for frame in self.decoder.feed(data):
+            reply = self._handle(frame, now)
+            if reply is None:
+                continue
+            self._replies += 1
+            if self.drop_every and self._replies % self.drop_every == 0:
+                self.counters.replies_dropped += 1
+                continue
+            out += reply
+        return bytes(out)
+
+    def _nack(self, seq: int, code: P.NackCode, text: str) -> bytes:
+        self.counters.nacks += 1
+        return P.encode(P.Nack(code, text[:200]), seq)
+
+    def _state(self, seq: int) -> bytes:
+        st = self.world.sense(self.latched)
+        return P.encode(P.StateMsg(st), seq)
+
+    def _handle(self, frame: P.Frame, now: float) -> bytes | None:
+        c = self.counters
+        if frame.version not in P.SUPPORTED_VERSIONS:
+            c.version_errors += 1
+            return self._nack(frame.seq, P.NackCode.UNSUPPORTED_VERSION,
+                              f"frame version {frame.version}; supported {P.SUPPORTED_VERSIONS}")
+        try:
+            msg = P.decode_payload(frame.type, frame.payload)
+        except P.ProtocolError as exc:
+            if "unknown message type" in str(exc):
+                c.unknown_type += 1
+                return self._nack(frame.seq, P.NackCode.UNKNOWN_TYPE, str(exc))
+            c.bad_payload += 1
+            return self._nack(frame.seq, P.NackCode.BAD_PAYLOAD, str(exc))
+        c.frames_ok += 1
+        self.last_rx = now
+        if isinstance(msg, P.Hello):
+            common = [v for v in P.SUPPORTED_VERSIONS if msg.min_version <= v <= msg.max_version]
+            if not common:
+                return self._nack(frame.seq, P.NackCode.UNSUPPORTED_VERSION,
+                                  f"host speaks {msg.min_version}..{msg.max_version}; device {P.SUPPORTED_VERSIONS}")
+            lo, hi = LINK_TIMEOUT_RANGE_MS
+            timeout_ms = min(hi, max(lo, msg.link_timeout_ms))
+            self.version, self.link_timeout_s = max(common), timeout_ms / 1000.0
+            self.session, self.last_seq, self.latched = True, None, Fault.NONE
+            self.world.release_all()
+            return P.encode(P.HelloAck(self.version, timeout_ms, self.caps), frame.seq)
+        if isinstance(msg, (P.HelloAck, P.StateMsg, P.HeartbeatAck, P.Nack)):
+            c.unknown_type += 1
+            return self._nack(frame.seq, P.NackCode.UNKNOWN_TYPE, f"{type(msg).__name__} is a device-to-host message")
+        if isinstance(msg, P.Heartbeat):
+            return P.encode(P.HeartbeatAck(int(self.world.t * 1e6), self.latched), frame.seq)
+        if isinstance(msg, P.StateRequest):
+            return self._state(frame.seq)
+        if isinstance(msg, P.Stop):
+            c.stops += 1
+            self.world.release_all()
+            self.latched |= Fault.ESTOP
+            return self._state(frame.seq)
+        # COMMAND
+        if not self.session:
+            return self._nack(frame.seq, P.NackCode.NOT_READY, "no HELLO yet")
+        if self.latched:
+            return self._nack(frame.seq, P.NackCode.LATCHED_STOP,
+                              f"safe state latched ({self.latched!r}); send HELLO to clear")
+        if self.last_seq is not None and frame.seq == self.last_seq:
+            c.duplicates += 1
+            return self._state(frame.seq)  # a retry: answer again, do not re-apply
+        if self.last_seq is not None and not P.seq_newer(frame.seq, self.last_seq):
+            c.out_of_order += 1
+            return self._nack(frame.seq, P.NackCode.OUT_OF_ORDER,
+                              f"command seq {frame.seq} is not newer than {self.last_seq}")
+        cmd = msg.command
+        problem = self._check(cmd)
+        if problem:
+            c.out_of_range += 1
+            self.world.release_all()
+            self.latched |= Fault.OVER_LIMIT
+            return self._nack(frame.seq, P.NackCode.OUT_OF_RANGE, problem)
+        self.last_seq = frame.seq
+        self.world.apply(Command(cmd.mode, cmd.targets, cmd.phase, frame.seq))
+        return self._state(frame.seq)
+
+    def _check(self, cmd: Command) -> str | None:
+        if len(cmd.targets) != self.caps.n_actuators:
+            return f"{len(cmd.targets)} targets for {self.caps.n_actuators} actuators"
+        for spec, v in zip(self.caps.actuators, cmd.targets):
+            if not math.isfinite(v):
+                return f"{spec.name} target {v!r}"
+            if cmd.mode is CommandMode.EFFORT and not 0 <= v <= spec.max_effort:
+                return f"{spec.name} effort {v:g} outside [0, {spec.max_effort:g}] {spec.unit}"
+            if cmd.mode is CommandMode.POSITION and not spec.min_deg <= v <= spec.max_deg:
+                return f"{spec.name} angle {v:g} outside [{spec.min_deg:g}, {spec.max_deg:g}] deg"
+        return None
+
+
+# -- transports ---------------------------------------------------------------------------
+
+
+def _pump(device: GloveDevice, rfd: int, write, stop_after_s: float | None) -> str:
+    """Serve one connection until EOF; returns why it ended."""
+    t_end = None if stop_after_s is None else time.monotonic() + stop_after_s
+    period = device.caps.control_period_s
+    while True:
+        if t_end is not None and time.monotonic() > t_end:
+            return "time limit"
+        r, _, _ = select.select([rfd], [], [], period)
+        now = time.monotonic()
+        if not r:
+            device.tick(now)
+            continue
+        try:
+            data = os.read(rfd, 4096)
+        except OSError:
+            return "read error"
+        if not data:
+            return "eof"
+        reply = device.receive(data, now)
+        if reply:
+            if device.reply_delay_s > 0:
+                time.sleep(device.reply_delay_s)
+            try:
+                write(reply)
+            except OSError:
+                return "write error"
+
+
+def serve_pty(device: GloveDevice, link: str | None = None, announce=print, stop_after_s: float | None = None) -> None:
+    """Open a pty pair, announce the slave path (and make `link` a symlink to it), serve forever."""
+    master, slave = os.openpty()
+    tty.setraw(slave)  # binary frames: no echo, no newline translation
+    path = os.ttyname(slave)
+    if link:
+        tmp = f"{link}.tmp{os.getpid()}"
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
+        os.symlink(path, tmp)
+        os.replace(tmp, link)
+    announce(f"PTY {path}" + (f" LINK {link}" if link else ""))
+
+    def write(data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            n = os.write(master, view)
+            view = view[n:]
+
+    # The slave stays open here too, so a host closing its side does not end the emulator.
+    _pump(device, master, write, stop_after_s)
+
+
+def serve_tcp(device: GloveDevice, port: int = 0, announce=print, stop_after_s: float | None = None) -> None:
+    """Listen on 127.0.0.1 only; serve one client at a time, forever (socket:// URLs)."""
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    srv.bind(("127.0.0.1", port))
+    srv.listen(1)
+    announce(f"TCP 127.0.0.1:{srv.getsockname()[1]}")
+    t_end = None if stop_after_s is None else time.monotonic() + stop_after_s
+    while t_end is None or time.monotonic() < t_end:
+        srv.settimeout(0.2)
+        try:
+            conn, _ = srv.accept()
+        except TimeoutError:
+            device.tick(time.monotonic())
+            continue
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        try:
+            _pump(device, conn.fileno(), conn.sendall,
+                  None if t_end is None else max(0.0, t_end - time.monotonic()))
+        finally:
+            conn.close()
+            device.session = False  # a new connection must say HELLO again
+            device.world.release_all()
+
+
+# -- command line -------------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tcp", type=int, metavar="PORT", help="listen on 127.0.0.1:PORT (0: any free port) instead of a pty")
+    p.add_argument("--link", help="also make this path a symlink to the pty (stable across restarts)")
+    p.add_argument("--object", default="wine glass", help=f"simulated object held: {', '.join(OBJECTS)}, or 'none'")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--period-ms", type=float, default=2.0, help="control period announced in the handshake")
+    p.add_argument("--drop-every", type=int, default=0, help="drop every Nth reply (tests host retries)")
+    p.add_argument("--delay-ms", type=float, default=0.0, help="answer every frame this late")
+    p.add_argument("--exit-after", type=float, default=None, help="stop after this many seconds")
+
+
+def device_from_args(args) -> GloveDevice:
+    if args.object == "none":
+        obj = None
+    elif args.object in OBJECTS:
+        obj = OBJECTS[args.object]
+    else:
+        raise InputError(f"unknown object '{args.object}'; choose from {', '.join(OBJECTS)} or 'none'")
+    if not (0.1 <= args.period_ms <= 1000):
+        raise InputError(f"--period-ms must be in [0.1, 1000], got {args.period_ms}")
+    if args.drop_every < 0 or args.delay_ms < 0:
+        raise InputError("--drop-every and --delay-ms must be >= 0")
+    caps = default_capabilities(args.period_ms / 1000.0, device="visgrasp-emulator")
+    return GloveDevice(GloveWorld(obj, caps, args.seed), caps, args.drop_every, args.delay_ms / 1000.0)
+
+
+def run(args) -> int:
+    device = device_from_args(args)
+
+    def announce(line: str) -> None:
+        print(line, flush=True)
+
+    try:
+        if args.tcp is not None:
+            if not 0 <= args.tcp <= 65535:
+                raise InputError(f"--tcp port must be in 0..65535, got {args.tcp}")
+            serve_tcp(device, args.tcp, announce, args.exit_after)
+        else:
+            serve_pty(device, args.link, announce, args.exit_after)
+    except OSError as exc:
+        raise HardwareError(f"emulator could not open its {'socket' if args.tcp is not None else 'pty'}: {exc}") from None
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="visgrasp-emulate-glove", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except (InputError, HardwareError) as exc:
+        print(f"emulate-glove: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
