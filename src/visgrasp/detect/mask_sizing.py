@@ -46,11 +46,37 @@ def principal_axes(xy: np.ndarray) -> np.ndarray:
     return np.stack([major, np.array([-major[1], major[0]])])
 
 
+def _polygon_axes(polys: list[np.ndarray]) -> np.ndarray:
+    """Principal axes of the area enclosed by polygons in the plane (exact second moments).
+
+    Moments of the region itself, not of pixel samples: pixels sample the plane unevenly under
+    perspective, which would turn the axes of a tilted object by a fraction of a degree.
+    """
+    import cv2
+
+    m00 = m10 = m01 = m20 = m02 = m11 = 0.0
+    for p in polys:
+        if len(p) < 3:
+            continue
+        mo = cv2.moments(p.astype(np.float32))
+        m00 += mo["m00"]
+        m10, m01 = m10 + mo["m10"], m01 + mo["m01"]
+        m20, m02, m11 = m20 + mo["m20"], m02 + mo["m02"], m11 + mo["m11"]
+    if m00 <= 0:
+        pts = np.concatenate(polys)
+        return principal_axes(pts)
+    cx, cy = m10 / m00, m01 / m00
+    cov = np.array([[m20 / m00 - cx * cx, m11 / m00 - cx * cy], [m11 / m00 - cx * cy, m02 / m00 - cy * cy]])
+    _, vecs = np.linalg.eigh(cov)
+    major = vecs[:, 1]
+    return np.stack([major, np.array([-major[1], major[0]])])
+
+
 def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera) -> ObjectSize:
     """Width x height (cm) of a mask in the marker plane, along the mask's principal axes.
 
-    The boundary pixels' corners are intersected with the marker plane (so a pixel counts whole),
-    the principal axes come from PCA of all mask pixels in the plane, and the extents along them
+    The boundary pixels' centres are intersected with the marker plane (plus half a pixel per side),
+    the principal axes come from PCA (second moments) of the mask's outline mapped into the plane, and the extents along them
     are the size; the extent along the axis nearer the marker's x axis is the width (Table 3's w).
     """
     import cv2
@@ -62,17 +88,26 @@ def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera) -> Object
     contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         raise SizingError("mask has no contour")
-    edge = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
-    offs = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
-    edge_pts = (edge[:, None, :] + offs[None]).reshape(-1, 2)
-    ys, xs = np.nonzero(m)
-    step = max(1, len(xs) // 20000)  # PCA needs no more than ~20k samples
-    area_pts = np.stack([xs[::step], ys[::step]], 1).astype(np.float64)
-    plane_edge = _to_marker_plane(edge_pts, marker, camera)[:, :2]
-    plane_area = _to_marker_plane(area_pts, marker, camera)[:, :2]
-    axes = principal_axes(plane_area)
-    proj = plane_edge @ axes.T
+    polys = [_to_marker_plane(c.reshape(-1, 2).astype(np.float64), marker, camera)[:, :2] for c in contours]
+    axes = _polygon_axes(polys)
+    proj = np.concatenate(polys) @ axes.T
     lo, hi = proj.min(0), proj.max(0)
+    # Boundary pixel centres lie inside the object: along a grid axis the extreme centre is on
+    # average half a pixel in from the true edge. Add that half pixel per side, measured in the
+    # plane along each principal axis (its image direction sets how much of a pixel it is).
+    ys, xs = np.nonzero(m)
+    cpx = np.array([xs.mean(), ys.mean()])
+    p3 = _to_marker_plane(np.array([cpx, cpx + [1.0, 0.0], cpx + [0.0, 1.0]]), marker, camera)[:, :2]
+    jac_plane = np.column_stack([p3[1] - p3[0], p3[2] - p3[0]])  # cm per pixel step in u and v
+    if abs(np.linalg.det(jac_plane)) < 1e-12:
+        raise SizingError("the marker plane is seen edge-on at the mask")
+    jac_img = np.linalg.inv(jac_plane)  # pixels per cm of the plane
+    for k in range(2):
+        d = jac_img @ axes[k]
+        n_px = float(np.linalg.norm(d))
+        half = 0.5 * float(np.max(np.abs(d / n_px))) / n_px
+        lo[k] -= half
+        hi[k] += half
     ext = hi - lo
     if not np.all(ext > 0):
         raise SizingError("mask is degenerate in the marker plane")
@@ -82,9 +117,7 @@ def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera) -> Object
     else:
         w_cm, h_cm = ext[1], ext[0]
     # one pixel of edge uncertainty at each end, in cm at the mask's centre
-    cpx = area_pts.mean(0)
-    p3 = _to_marker_plane(np.array([cpx, cpx + [1.0, 0.0], cpx + [0.0, 1.0]]), marker, camera)
-    px_cm = float(np.mean([np.linalg.norm(p3[1] - p3[0]), np.linalg.norm(p3[2] - p3[0])]))
+    px_cm = float(np.mean(np.linalg.norm(jac_plane, axis=0)))
     corners = []
     for a, b in ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1])):
         xy = a * axes[0] + b * axes[1]
