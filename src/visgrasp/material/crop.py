@@ -1,0 +1,75 @@
+"""The crop policy of the material stage: a square region at the target's centre (Sec. 5).
+
+Pure numpy: shared by the classifier, the close-view set generator and the benchmarks, so that the
+network sees crops made the same way in training and at run time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ImageError
+
+MIN_CROP_PX = 16
+"""A crop smaller than this on a side (image too small) is refused: there is no texture to read."""
+
+MIN_SIDE_PX = 96
+"""Small boxes are widened to this side so that some surface is visible around the centre."""
+
+
+def check_image(image: np.ndarray, name: str = "image") -> np.ndarray:
+    """Return an HxWx3 uint8 view of ``image`` or raise ImageError naming the problem."""
+    if not isinstance(image, np.ndarray):
+        raise ImageError(f"{name} must be a numpy array, got {type(image).__name__}")
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise ImageError(f"{name} must be HxWx3 (BGR), got shape {image.shape}")
+    if image.shape[2] == 4:
+        image = image[:, :, :3]
+    if image.dtype != np.uint8:
+        raise ImageError(f"{name} must be uint8, got {image.dtype}")
+    if image.shape[0] < 1 or image.shape[1] < 1:
+        raise ImageError(f"{name} is empty: shape {image.shape}")
+    return image
+
+
+def crop_box(image_hw: tuple[int, int], bbox_xyxy, crop_size: int = 362,
+             min_side: int = MIN_SIDE_PX) -> tuple[int, int, int, int]:
+    """Integer square (x0, y0, x1, y1) centred on the box centre, inside the image.
+
+    Side = the box's longer side clamped to [min_side, crop_size] px (362 by default, the paper's
+    input), then shrunk to fit the image; the square is shifted, not cut, at the image border.
+
+    >>> crop_box((720, 1280), (600, 300, 700, 420))
+    (590, 300, 710, 420)
+    >>> crop_box((720, 1280), (0, 0, 1280, 720))
+    (459, 179, 821, 541)
+    """
+    h, w = int(image_hw[0]), int(image_hw[1])
+    x0, y0, x1, y1 = (float(v) for v in bbox_xyxy)
+    side = int(round(min(max(max(x1 - x0, y1 - y0), min_side), crop_size)))
+    side = max(1, min(side, h, w))
+    cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
+    left = int(round(cx - side / 2.0))
+    top = int(round(cy - side / 2.0))
+    left = min(max(left, 0), w - side)
+    top = min(max(top, 0), h - side)
+    return left, top, left + side, top + side
+
+
+def crop(image: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    x0, y0, x1, y1 = box
+    out = image[y0:y1, x0:x1]
+    if min(out.shape[:2]) < MIN_CROP_PX:
+        raise ImageError(
+            f"material crop is {out.shape[1]}x{out.shape[0]} px, smaller than {MIN_CROP_PX} px: "
+            "the image is too small to read a surface material"
+        )
+    return out
+
+
+def is_blank(crop_bgr: np.ndarray, min_std: float = 2.0) -> bool:
+    """True when the crop has (almost) no texture: luminance std below ``min_std`` grey levels."""
+    grey = crop_bgr.astype(np.float32) @ np.array([0.114, 0.587, 0.299], np.float32)
+    return float(grey.std()) < min_std

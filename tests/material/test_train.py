@@ -1,0 +1,114 @@
+"""Training on a tiny generated ImageFolder: the loss falls, outputs are written, errors are clear.
+
+Uses the tiny backbone from scratch at 64 px, so a run takes a few seconds on 2 cores.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from visgrasp.cli import main
+from visgrasp.errors import DatasetError
+from visgrasp.material import train as T
+from visgrasp.material.classifier import MaterialClassifier
+
+pytest.importorskip("torch")
+
+
+def tiny_cfg(**kw):
+    base = dict(backbone="tiny", init="none", train_stages=-1, epochs=6, views=2, batch_size=16,
+                lr=3e-3, lr_backbone=3e-3, progress=False, half=False)
+    base.update(kw)
+    return T.TrainConfig(**base)
+
+
+def test_a_few_epochs_lower_the_loss_and_write_outputs(tiny_folder, tmp_path):
+    out = tmp_path / "tiny.pt"
+    res = T.train(tiny_folder, out, tiny_cfg())
+    hist = res["history"]
+    assert hist[-1]["train_loss"] < hist[0]["train_loss"]
+    assert min(h["val_loss"] for h in hist) < hist[0]["val_loss"]
+    assert res["test"]["accuracy"] > 0.7  # stripes vs. blobs is easy
+    assert set(res["test"]["per_class"]) == {"blobs", "stripes"}
+    assert res["temperature"] > 0
+    assert out.is_file() and out.with_suffix(".confusion.png").is_file()
+    saved = json.loads(out.with_suffix(".metrics.json").read_text())
+    assert saved["sha256"] == res["sha256"]
+    clf = MaterialClassifier.from_checkpoint(out)
+    assert clf.classes == ["blobs", "stripes"] and clf.temperature == pytest.approx(res["temperature"])
+
+
+def test_transfer_from_a_previous_checkpoint(tiny_folder, tmp_path):
+    first = tmp_path / "a.pt"
+    T.train(tiny_folder, first, tiny_cfg(epochs=2))
+    res = T.train(tiny_folder, tmp_path / "b.pt", tiny_cfg(epochs=1, init=str(first), train_stages=0))
+    assert res["history"][0]["val_loss"] < 0.69  # starts from trained weights, not from chance
+
+
+def test_early_stopping_after_patience(tiny_folder, tmp_path):
+    res = T.train(tiny_folder, tmp_path / "c.pt", tiny_cfg(epochs=50, patience=1, lr=0.0, lr_backbone=0.0))
+    assert res["epochs_run"] == 2  # no change in val loss -> stop one epoch after the first
+
+
+def test_flat_folder_is_split_stratified(tiny_folder):
+    classes, splits = T.discover(tiny_folder / "train", tiny_cfg(val_fraction=0.25, test_fraction=0.25))
+    assert classes == ["blobs", "stripes"]
+    assert [len(splits[s]) for s in ("train", "val", "test")] == [24, 12, 12]
+    paths = [set(p for p, _ in splits[s]) for s in ("train", "val", "test")]
+    assert not (paths[0] & paths[1]) and not (paths[0] & paths[2]) and not (paths[1] & paths[2])
+
+
+@pytest.mark.parametrize(
+    "make, msg",
+    [
+        (lambda r: r / "missing", "not found"),
+        (lambda r: (r / "x").mkdir() or r / "x", "at least 2 class"),
+        (lambda r: ((r / "y" / "val" / "a").mkdir(parents=True)) or r / "y", "no train/ folder"),
+    ],
+)
+def test_dataset_errors(tmp_path, make, msg):
+    with pytest.raises(DatasetError, match=msg):
+        T.discover(make(tmp_path), tiny_cfg())
+
+
+def test_fit_temperature_recovers_a_known_scale():
+    rng = np.random.default_rng(0)
+    true_logits = rng.normal(0, 2, (4000, 4))
+    y = np.array([rng.choice(4, p=p) for p in T.softmax(true_logits)])
+    assert T.fit_temperature(true_logits * 3.0, y) == pytest.approx(3.0, rel=0.1)
+
+
+def test_metrics_per_class():
+    probs = np.array([[0.9, 0.1], [0.2, 0.8], [0.6, 0.4], [0.3, 0.7]])
+    m = T.metrics(probs, np.array([0, 1, 1, 1]), ["a", "b"])
+    assert m["accuracy"] == 0.75 and m["confusion"] == [[1, 0], [1, 2]]
+    assert m["per_class"]["a"]["precision"] == 0.5 and m["per_class"]["b"]["recall"] == pytest.approx(2 / 3)
+
+
+def test_cli_train_material(tiny_folder, tmp_path, capsys):
+    out = tmp_path / "cli.pt"
+    rc = main(["train", "material", str(tiny_folder), "--out", str(out), "--backbone", "tiny", "--init", "none",
+               "--train-stages", "-1", "--epochs", "2", "--views", "1", "--quiet"])
+    assert rc == 0 and out.is_file()
+    assert "sha256" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "extra, msg",
+    [
+        (["--epochs", "0"], "--epochs must be >= 1"),
+        (["--init", "nope.pt"], "--init must be"),
+    ],
+)
+def test_cli_user_errors_are_one_line(tiny_folder, tmp_path, capsys, extra, msg):
+    rc = main(["train", "material", str(tiny_folder), "--out", str(tmp_path / "x.pt"), *extra])
+    assert rc == 2 and msg in capsys.readouterr().err
+
+
+def test_cli_missing_data_dir(tmp_path, capsys):
+    rc = main(["train", "material", str(tmp_path / "none"), "--out", str(tmp_path / "x.pt"), "--backbone",
+               "tiny", "--init", "none", "--quiet"])
+    assert rc == 2 and "training data folder not found" in capsys.readouterr().err
