@@ -125,3 +125,14 @@ def test_resized_image_rescales_intrinsics():
 def test_all_errors_are_visgrasp_errors():
     for cls in (NoMarkerError, NoTargetError, ImageError, ImuError, ConfigError):
         assert issubclass(cls, VisgraspError)
+
+
+def test_mask_sizing_through_grabcut_on_synthetic_scene():
+    img, det = synthetic(tilt=(25, 0))
+    cfg = PipelineConfig()
+    cfg.sizing.method = "mask"
+    cfg.sizing.plane = "marker"
+    p = Pipeline(cfg, detector=GivenBoxesDetector([det]), load_default_material_classifier=False)
+    r = p.run(img, material="plastic")
+    assert r.size.method == "mask"
+    assert r.size.width_cm == pytest.approx(6.0, rel=0.05) and r.size.height_cm == pytest.approx(10.0, rel=0.05)

@@ -126,7 +126,12 @@ class Pipeline:
             yield "target", sel
 
             with _timed(state, "size"):
-                size: ObjectSize = self.sizer.measure(sel.target, marker, camera=camera)
+                mask = None
+                if self.config.sizing.method == "mask" and sel.target.mask is None:
+                    from .detect.mask_sizing import refine_mask_in_box
+
+                    mask = refine_mask_in_box(img, sel.target.bbox_xyxy)  # GrabCut inside the box
+                size: ObjectSize = self.sizer.measure(sel.target, marker, mask=mask, camera=camera)
                 state["size"] = size
                 rel = max(size.width_std_cm / size.width_cm, size.height_std_cm / size.height_cm)
                 if rel > 0.15:

@@ -387,6 +387,8 @@ class ArucoSizer:
             from .mask_sizing import measure_mask
 
             m = mask if mask is not None else target.mask.decode()
+            if plane == "fronto":  # the plane z = d_z facing the camera, as a pose: Eq. 6-7 exactly
+                marker = marker.model_copy(update={"rvec": (math.pi, 0.0, 0.0), "ambiguous": False})
             return measure_mask(m, marker, cam)
         x0, y0, x1, y1 = target.bbox_xyxy
         if x1 - x0 < 1 or y1 - y0 < 1:
