@@ -16,6 +16,7 @@ import sys
 import time
 import tty
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from ..errors import HardwareError, InputError
 from . import protocol as P
@@ -252,6 +253,96 @@ def serve_tcp(device: GloveDevice, port: int = 0, announce=print, stop_after_s: 
             conn.close()
             device.session = False  # a new connection must say HELLO again
             device.world.release_all()
+
+
+# -- as a child process ------------------------------------------------------------------
+
+
+class EmulatorProcess:
+    """Start the emulator in a separate process and wait for its announcement.
+
+    ``url`` is what a SerialBackend opens: the pty path (or its ``--link``), or
+    ``socket://127.0.0.1:PORT`` with ``--tcp``. ``kill()`` ends it with SIGKILL (a crash, as far
+    as the host can tell).
+    """
+
+    def __init__(self, *args: str, startup_timeout_s: float = 15.0, module: str = "visgrasp.control.emulator") -> None:
+        import subprocess
+
+        src = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ)
+        env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+        self.args = args
+        self.proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, env=env)
+        self.line = self._first_line(startup_timeout_s)
+        parts = self.line.split()
+        self.path: str | None = None
+        self.port: int | None = None
+        if parts and parts[0] == "PTY":
+            self.path = parts[1]
+            self.url = parts[3] if len(parts) > 3 and parts[2] == "LINK" else parts[1]
+        elif parts and parts[0] == "TCP":
+            self.port = int(parts[1].rsplit(":", 1)[1])
+            self.url = f"socket://{parts[1]}"
+        else:
+            self.kill()
+            raise HardwareError(f"unexpected emulator announcement {self.line!r}")
+
+    def _first_line(self, timeout_s: float) -> str:
+        import selectors
+
+        sel = selectors.DefaultSelector()
+        sel.register(self.proc.stdout, selectors.EVENT_READ)
+        buf = b""
+        deadline = time.monotonic() + timeout_s
+        try:
+            while b"\n" not in buf:
+                left = deadline - time.monotonic()
+                if left <= 0 or not sel.select(left):
+                    self.kill()
+                    raise HardwareError(f"emulator did not announce itself within {timeout_s:g} s")
+                chunk = os.read(self.proc.stdout.fileno(), 4096)
+                if not chunk:
+                    err = self.proc.stderr.read().decode(errors="replace").strip()
+                    self.kill()
+                    raise HardwareError(f"emulator exited before announcing itself: {err}")
+                buf += chunk
+        finally:
+            sel.close()
+        return buf.split(b"\n", 1)[0].decode()
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def kill(self) -> None:
+        import signal
+        import subprocess
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:  # pragma: no cover
+            pass
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f and not f.closed:
+                f.close()
+
+    def cpu_seconds(self) -> float:
+        """User + system CPU seconds used so far by the emulator process (Linux /proc)."""
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def __enter__(self) -> EmulatorProcess:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.kill()
 
 
 # -- command line -------------------------------------------------------------------------
