@@ -1,0 +1,47 @@
+"""`visgrasp eval DIR`: run the pipeline over an FPV set and print the paper's measures.
+
+Writes Markdown, JSON and PNG plots with `--out`; `--json` prints the measures as one JSON object.
+"""
+
+from __future__ import annotations
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval", help="score the pipeline on an FPV set (R_s, mAP@0.5, size/weight MAPE, latency)",
+        description="Evaluate visgrasp on an FPV dataset folder (images + annotations.json).",
+    )
+    p.add_argument("dir", help="FPV set folder")
+    p.add_argument("--detector", choices=("oracle", "default"), default="default",
+                   help="oracle: ground-truth boxes (isolates sizing and weight); default: the COCO SSD detector")
+    p.add_argument("--sizing", choices=("bbox", "mask"), default="bbox",
+                   help="bbox: the paper's box corners; mask: the mask along its principal axes (GrabCut without a mask)")
+    p.add_argument("--material", choices=("auto", "given", "classifier"), default="auto",
+                   help="auto: the classifier if one is available, else the ground-truth material")
+    p.add_argument("--limit", type=int, default=None, help="only the first N images")
+    p.add_argument("--json", action="store_true", help="print the measures as one JSON object")
+    p.add_argument("--out", help="write report.md, report.json and PNG plots to this folder")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_eval)
+
+
+def _cmd_eval(args) -> int:
+    import json
+    import sys
+
+    from .dataset import load_dataset
+    from .report import summary_json, to_markdown, write_report
+    from .runner import evaluate
+
+    ds = load_dataset(args.dir)
+    report = evaluate(ds, args.detector, args.sizing, args.material,
+                      progress=not args.no_progress and sys.stderr.isatty(), limit=args.limit)
+    if args.out:
+        write_report(report, args.out)
+    if args.json:
+        print(json.dumps(summary_json(report), default=float))
+    else:
+        print(to_markdown(report), end="")
+        if args.out:
+            print(f"report written to {args.out}")
+    return 0
