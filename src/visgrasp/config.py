@@ -90,6 +90,7 @@ class ArucoConfig(_Cfg):
     min_marker_side_px: float = Field(8.0, gt=0)
     expected_tilt_deg: tuple[float, float] = (0.0, 70.0)
     corner_noise_px: float = Field(0.5, ge=0.0)  # 1-sigma, for the size uncertainty
+    corner_refinement: Literal["edges", "opencv"] = "edges"  # edge-line fit, or OpenCV's subpix only
     max_target_distance_px: float | None = None  # None: any distance; else farther -> NoTarget
     # IPPE ambiguity prior: with an IMU reading, the pose whose marker normal matches the glove's
     # orientation (seen by glasses with no roll, pitched down this much) wins.

@@ -209,7 +209,9 @@ class ArucoSizer:
                 f"{len(found)} markers visible (ids {which}); set aruco.marker_id to the glove's marker"
             )
         marker_id, c = found[0]
-        img_pts = refine_corners_by_edges(gray, c.reshape(4, 2))
+        img_pts = c.reshape(4, 2).astype(np.float64)
+        if self.config.corner_refinement == "edges":
+            img_pts = refine_corners_by_edges(gray, img_pts)
         side_px = float(np.mean(np.linalg.norm(img_pts - np.roll(img_pts, 1, axis=0), axis=1)))
         if side_px < self.config.min_marker_side_px:
             raise MarkerError(
