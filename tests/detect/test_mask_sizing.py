@@ -114,3 +114,16 @@ def test_grabcut_recovers_object_in_box():
         refine_mask_in_box(img, (500, 500, 600, 600))
     with pytest.raises(SizingError):
         refine_mask_in_box(img[..., 0], box)
+
+
+def test_category_prior_flat_and_unknown():
+    mk = _marker()
+    rect = np.array([[-7.5, -3.75], [7.5, -3.75], [7.5, 3.75], [-7.5, 3.75]])
+    mask = _draw(_rotated(rect, 10.0), mk)
+    plain = measure_mask(mask, mk, CAM)
+    unknown = measure_mask(mask, mk, CAM, category="teapot")
+    phone = measure_mask(mask, mk, CAM, category="cell phone")
+    assert (unknown.width_cm, unknown.height_cm) == (plain.width_cm, plain.height_cm)
+    # a phone's thickness is taken off along the ray's drift, never more than that
+    assert plain.width_cm - 0.8 <= phone.width_cm < plain.width_cm
+    assert plain.height_cm - 0.8 <= phone.height_cm < plain.height_cm

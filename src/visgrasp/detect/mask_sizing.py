@@ -14,6 +14,30 @@ from ..records import MarkerPose, ObjectSize
 
 MIN_MASK_PIXELS = 20
 
+# Shape priors per COCO category for the depth correction of `measure_mask` (see its docstring):
+# ("lathe", k): a solid of revolution standing along the marker's y axis, whose top and bottom
+#   silhouette points sit k * width in front of / behind each other (neck/rim radius + base
+#   radius over the width: bottles have narrow necks, cup widths include the handle);
+# ("round", 0): a ball; ("flat", t): a plate t cm thick lying in the plane; ("bowl", k): a bowl,
+#   seen side-on (lathe with k) when its outline is elongated, else opening-on (no correction).
+SHAPE_PRIORS: dict[str, tuple[str, float]] = {
+    "bottle": ("lathe", 0.65),
+    "vase": ("lathe", 0.8),
+    "cup": ("lathe", 0.8),
+    "wine glass": ("lathe", 0.8),
+    "bowl": ("bowl", 0.3),
+    "sports ball": ("round", 0.0),
+    "apple": ("round", 0.0),
+    "orange": ("round", 0.0),
+    "spoon": ("flat", 0.2),
+    "fork": ("flat", 0.2),
+    "knife": ("flat", 0.2),
+    "toothbrush": ("flat", 1.0),
+    "cell phone": ("flat", 0.8),
+    "remote": ("flat", 2.0),
+    "book": ("flat", 2.0),
+}
+
 
 def _to_marker_plane(pts_px: np.ndarray, marker: MarkerPose, camera: Camera) -> np.ndarray:
     try:
@@ -72,12 +96,18 @@ def _polygon_axes(polys: list[np.ndarray]) -> np.ndarray:
     return np.stack([major, np.array([-major[1], major[0]])])
 
 
-def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera) -> ObjectSize:
+def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera, category: str | None = None) -> ObjectSize:
     """Width x height (cm) of a mask in the marker plane, along the mask's principal axes.
 
     The boundary pixels' centres are intersected with the marker plane (plus half a pixel per side),
     the principal axes come from PCA (second moments) of the mask's outline mapped into the plane, and the extents along them
     are the size; the extent along the axis nearer the marker's x axis is the width (Table 3's w).
+
+    With ``category`` (a COCO name in SHAPE_PRIORS) the object's depth is corrected for: a solid
+    seen obliquely throws a silhouette onto the marker plane that is longer than its orthographic
+    projection, by its depth times the in-plane drift of the viewing ray per cm of depth
+    (t = r_xy / r_z of the ray in the marker frame). Round sections shrink by sqrt(1 + t^2),
+    upright containers lose k * width * |t| along their axis, flat objects thickness * |t|.
     """
     import cv2
 
@@ -111,6 +141,8 @@ def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera) -> Object
     ext = hi - lo
     if not np.all(ext > 0):
         raise SizingError("mask is degenerate in the marker plane")
+    if category is not None and category in SHAPE_PRIORS:
+        ext = _depth_corrected(ext, axes, cpx, marker, camera, *SHAPE_PRIORS[category])
     # the extent along the axis nearer the marker x axis is the width
     if abs(axes[0, 0]) >= abs(axes[1, 0]):
         w_cm, h_cm = ext[0], ext[1]
@@ -131,6 +163,34 @@ def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera) -> Object
         depth_cm=float(np.linalg.norm(marker.tvec_cm)),
         corners_marker_cm=corners,
     )
+
+
+def _depth_corrected(ext: np.ndarray, axes: np.ndarray, centre_px: np.ndarray, marker: MarkerPose,
+                     camera: Camera, shape: str, k: float) -> np.ndarray:
+    import cv2
+
+    rmat, _ = cv2.Rodrigues(np.asarray(marker.rvec, np.float64))
+    ray = rmat.T @ camera.rays(centre_px.reshape(1, 2))[0]  # viewing ray in the marker frame
+    if abs(ray[2]) < 1e-6:
+        return ext
+    drift = ray[:2] / abs(ray[2])  # in-plane shift per cm of depth along the ray
+    t = np.abs(axes @ drift)  # per principal axis
+    out = ext.astype(np.float64).copy()
+    if shape == "round":
+        out = out / np.sqrt(1.0 + t**2)
+    elif shape == "bowl" and max(ext) / min(ext) < 1.3:
+        # seen into its opening: the rim, a circle parallel to the plane, sits about 0.2 of its
+        # diameter in front of it and is magnified by the nearer depth
+        dist = float(np.linalg.norm(marker.tvec_cm))
+        return out / (1.0 + 0.2 * float(max(out)) / dist)
+    elif shape in ("lathe", "bowl"):
+        ax = int(np.argmax(np.abs(axes[:, 1])))  # the symmetry axis: the one nearer the marker's y
+        cr = 1 - ax
+        out[cr] = out[cr] / np.sqrt(1.0 + t[cr] ** 2)
+        out[ax] = out[ax] - k * out[cr] * t[ax]
+    elif shape == "flat":
+        out = out - k * t
+    return np.maximum(out, 0.5 * ext)  # never more than halve a measurement on a prior
 
 
 def refine_mask_in_box(image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, margin: float = 0.15) -> np.ndarray:

@@ -73,7 +73,8 @@ class _OracleDetector:
 
 
 class _GrabCutSizer:
-    """Wraps an ArucoSizer: targets without a mask get one from GrabCut inside their box."""
+    """Wraps an ArucoSizer for the mask method: the target's mask (GrabCut inside its box when the
+    detector gives none) measured by `measure_mask` in the marker plane with the category's shape prior."""
 
     def __init__(self, sizer):
         self._sizer = sizer
@@ -83,11 +84,16 @@ class _GrabCutSizer:
         return getattr(self._sizer, name)
 
     def measure(self, target, marker, mask=None, camera=None, **kw):
-        if mask is None and target.mask is None and self.image is not None:
-            from ..detect.mask_sizing import refine_mask_in_box
+        from ..detect.mask_sizing import measure_mask, refine_mask_in_box
 
-            mask = refine_mask_in_box(self.image, target.bbox_xyxy)
-        return self._sizer.measure(target, marker, mask=mask, camera=camera, **kw)
+        if mask is None:
+            if target.mask is not None:
+                mask = target.mask.decode()
+            elif self.image is not None:
+                mask = refine_mask_in_box(self.image, target.bbox_xyxy)
+            else:
+                return self._sizer.measure(target, marker, camera=camera, **kw)
+        return measure_mask(mask, marker, camera or self._sizer.camera, category=target.category)
 
 
 def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str):
