@@ -1,5 +1,7 @@
 """ArucoSizer: marker pose, the IPPE ambiguity, target selection (Eq. 4-5), size (Eq. 6-9)."""
 
+import functools
+
 import cv2
 import numpy as np
 import pytest
@@ -15,10 +17,17 @@ CAM = Camera.paper_default()
 RECT_CM = (6.0, 10.0)
 
 
-def scene(tilt_x, tilt_y, distance=45.0, offset=(2.0, 3.0), **kw):
+@functools.lru_cache(maxsize=32)
+def _scene(tilt_x, tilt_y, distance, offset, blur_sigma, noise_sigma):
     tex, board = board_texture(rect_cm=RECT_CM)
     rvec, tvec = pose_looking_at(tilt_x, tilt_y, distance, offset)
-    return render_board(tex, board, rvec, tvec, CAM, **kw), rvec, tvec
+    img = render_board(tex, board, rvec, tvec, CAM, supersample=3, blur_sigma=blur_sigma, noise_sigma=noise_sigma)
+    img.setflags(write=False)
+    return img, rvec, tvec
+
+
+def scene(tilt_x, tilt_y, distance=45.0, offset=(2.0, 3.0), blur_sigma=0.0, noise_sigma=0.0):
+    return _scene(tilt_x, tilt_y, distance, tuple(offset), blur_sigma, noise_sigma)
 
 
 # Tilts about the board's own x (pitch) and y (yaw) axes, up to 40 degrees.
