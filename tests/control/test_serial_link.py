@@ -33,11 +33,13 @@ def exchange(b, value=1.0, n=1, period_s=0.0):
 def test_pty_handshake_and_grasp_with_the_controller(emulator):
     emu = emulator("--object", "wine glass")
     assert emu.path.startswith("/dev/pts/")
-    with SerialBackend(emu.url) as b:
+    # Generous watchdogs: this test is about the link, and the test machine may be loaded.
+    with SerialBackend(emu.url, link_timeout_ms=500) as b:
         caps = b.capabilities
         assert caps.n_actuators == 7 and caps.device == "visgrasp-emulator" and caps.protocol_version == 1
-        assert b.device_link_timeout_ms == 100
-        glog = SlipController(b, ControllerConfig.baseline(hold_s=0.3)).run(grasp_type="cylinder")
+        assert b.device_link_timeout_ms == 500
+        cfg = ControllerConfig.baseline(hold_s=0.3, watchdog_s=0.5, stale_s=0.5)
+        glog = SlipController(b, cfg).run(grasp_type="cylinder")
         assert glog.outcome == "held", glog.error
         assert b.stats.exchanges >= len(glog) - 2
         assert b.stats.retries == 0 and b.decoder.crc_errors == 0

@@ -153,13 +153,13 @@ def test_run_needs_an_active_backend():
 # -- fault injection --------------------------------------------------------------------------
 
 
-def run_with_fault(kind, at_s=0.3, obj="wine glass", **params):
+def run_with_fault(kind, at_s=0.3, obj="wine glass", config=None, **params):
     o = OBJECTS[obj]
     g = MockBackend(o, seed=0)
     g.configure()
     g.activate()
     g.inject_fault(kind, at_s=at_s, **params)
-    glog = SlipController(g).run(true_plan(o))
+    glog = SlipController(g, config).run(true_plan(o))
     return g, glog
 
 
@@ -208,7 +208,8 @@ def test_disconnect_during_hold_is_a_fault_with_release():
 
 
 def test_slow_responses_trip_the_controller_watchdog():
-    g, glog = run_with_fault("slow_response", at_s=0.3, delay_s=0.2)
+    cfg = ControllerConfig(simulated_watchdog_s=0.1)
+    g, glog = run_with_fault("slow_response", at_s=0.3, delay_s=0.3, config=cfg)
     assert_safe(g, glog, "control loop stalled")
 
 

@@ -63,7 +63,10 @@ class ControllerConfig(BaseModel):
     spike_limit: int = Field(5, ge=1)  # consecutive implausible samples -> fault
     tracking_fraction: float = Field(0.6, gt=0, lt=1)
     tracking_timeout_s: float = Field(0.3, gt=0)
-    watchdog_s: float = Field(0.05, gt=0)  # controller loop stall -> safe state
+    watchdog_s: float = Field(0.05, gt=0)  # controller loop stall -> safe state (real backends)
+    # Simulated backends run faster than real time, so a stall there is only CPU contention on the
+    # host; their watchdog (still real time) is looser. Tests of the watchdog set it short.
+    simulated_watchdog_s: float = Field(2.0, gt=0)
 
     @classmethod
     def baseline(cls, **kw) -> ControllerConfig:
@@ -463,7 +466,8 @@ class SlipController:
                                 f"{' (' + b.error + ')' if b.error else ''}")
         self.prepare(plan, grasp_type)
         period = self.caps.control_period_s
-        dog = Watchdog(self.config.watchdog_s, b.emergency_stop, "control loop")
+        timeout = self.config.simulated_watchdog_s if b.simulated else self.config.watchdog_s
+        dog = Watchdog(timeout, b.emergency_stop, "control loop")
         simulated = b.simulated
         t_begin = b.now()
         next_deadline = time.monotonic()
