@@ -18,6 +18,8 @@ def register(subparsers) -> None:
                    help="bbox: the paper's box corners; mask: the mask along its principal axes (GrabCut without a mask)")
     p.add_argument("--material", choices=("auto", "given", "classifier"), default="auto",
                    help="auto: the classifier if one is available, else the ground-truth material")
+    p.add_argument("--score-threshold", type=float, default=None,
+                   help="detector score threshold (default: the config's, the paper's 0.75)")
     p.add_argument("--limit", type=int, default=None, help="only the first N images")
     p.add_argument("--json", action="store_true", help="print the measures as one JSON object")
     p.add_argument("--out", help="write report.md, report.json and PNG plots to this folder")
@@ -35,7 +37,8 @@ def _cmd_eval(args) -> int:
 
     ds = load_dataset(args.dir)
     report = evaluate(ds, args.detector, args.sizing, args.material,
-                      progress=not args.no_progress and sys.stderr.isatty(), limit=args.limit)
+                      progress=not args.no_progress and sys.stderr.isatty(), limit=args.limit,
+                      score_threshold=args.score_threshold)
     if args.out:
         write_report(report, args.out)
     if args.json:

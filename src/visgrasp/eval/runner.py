@@ -96,8 +96,8 @@ class _GrabCutSizer:
         return measure_mask(mask, marker, camera or self._sizer.camera, category=target.category)
 
 
-def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str):
-    from ..config import ArucoConfig, CameraConfig, PipelineConfig, SizingConfig
+def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None):
+    from ..config import ArucoConfig, CameraConfig, DetectorConfig, PipelineConfig, SizingConfig
     from ..detect.aruco import ArucoSizer
     from ..pipeline import Pipeline
 
@@ -108,6 +108,10 @@ def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str):
         aruco=ArucoConfig(dictionary=ds.marker.dictionary, marker_id=ds.marker.marker_id, side_cm=ds.marker.side_cm),
         sizing=SizingConfig(method=sizing),
     )
+    if score_threshold is not None:
+        if not 0.0 <= score_threshold <= 1.0:
+            raise ConfigError(f"score threshold must be in [0, 1], got {score_threshold}")
+        cfg.detector = DetectorConfig(score_threshold=score_threshold)
     oracle = _OracleDetector(with_masks=sizing == "mask") if detector == "oracle" else None
     sizer = ArucoSizer(cfg.aruco, ds.camera, cfg.sizing)
     if sizing == "mask":
@@ -127,15 +131,18 @@ def _material_label(est) -> str | None:
 
 
 def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", material: str = "auto",
-             progress: bool = False, limit: int | None = None) -> dict[str, Any]:
-    """Evaluate the pipeline on ``ds``; returns the report as a JSON-ready dict."""
+             progress: bool = False, limit: int | None = None, score_threshold: float | None = None) -> dict[str, Any]:
+    """Evaluate the pipeline on ``ds``; returns the report as a JSON-ready dict.
+
+    ``score_threshold`` overrides the default detector's (the paper's 0.75).
+    """
     if detector not in DETECTORS:
         raise ConfigError(f"unknown detector '{detector}'; choose from {DETECTORS}")
     if sizing not in SIZINGS:
         raise ConfigError(f"unknown sizing '{sizing}'; choose from {SIZINGS}")
     if material not in MATERIAL_MODES:
         raise ConfigError(f"unknown material mode '{material}'; choose from {MATERIAL_MODES}")
-    pipe, oracle, sizer = _pipeline(ds, detector, sizing, material)
+    pipe, oracle, sizer = _pipeline(ds, detector, sizing, material, score_threshold)
     use_given = material == "given" or (material == "auto" and pipe.material_classifier is None)
     known_materials = set(pipe.config.weight.densities) & set(pipe.config.force.friction)
 
@@ -195,7 +202,9 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
                 res.material_pred, res.material_source = _material_label(out.material), out.material.source
         results.append(res)
     wall_s = time.perf_counter() - t_start
-    return _summarise(results, gt_boxes, det_boxes, ds, detector, sizing, use_given, wall_s)
+    rep = _summarise(results, gt_boxes, det_boxes, ds, detector, sizing, use_given, wall_s)
+    rep["score_threshold"] = None if detector == "oracle" else pipe.config.detector.score_threshold
+    return rep
 
 
 def _score(res: ImageResult, out, ann: ImageAnn, ds: FpvDataset) -> None:
