@@ -106,9 +106,7 @@ def targets_from_plan(
             )
             want = spec.max_effort
         targets.append(want)
-    for ev in events:
-        log.warning("plan: %s", ev.message)
-    return tuple(targets), contact, events
+    return tuple(targets), contact, events  # the caller logs the events (SlipController does)
 
 
 class SafetyGate:
