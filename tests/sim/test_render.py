@@ -117,3 +117,15 @@ def test_depth_prior_corrects_an_obliquely_seen_bottle():
     true_area = 7.0 * 20.0
     assert abs(plain.area_cm2 - true_area) / true_area > 0.10  # the silhouette of a solid is too long
     assert abs(prior.area_cm2 - true_area) / true_area < 0.06
+
+
+def test_cli_render_then_eval(tmp_path, capsys):
+    from visgrasp.cli import main
+
+    out = tmp_path / "set"
+    assert main(["render", str(out), "--n", "1", "--seed", "77", "--no-progress"]) == 0
+    assert len(load_dataset(out)) == 1
+    assert main(["render", str(out), "--n", "1"]) != 0  # never overwrites a set
+    assert "already holds an FPV set" in capsys.readouterr().err
+    assert main(["render", str(tmp_path / "bad"), "--n", "0", "--no-progress"]) != 0
+    assert main(["eval", str(out), "--detector", "oracle", "--material", "given", "--json", "--no-progress"]) == 0
