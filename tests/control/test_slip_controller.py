@@ -80,6 +80,13 @@ def test_baseline_squeezes_out_the_plastic_spoon_vision_does_not():
     assert vis.success
 
 
+def test_object_failing_while_closing_is_lost_not_a_fault():
+    res, glog = run_trial(OBJECTS["plastic fork"], None, mode="baseline", seed=0, keep_log=True)
+    assert res.outcome == "squeezed-out" and glog.outcome == "lost" and glog.error is None
+    assert any("while closing" in e.message for e in glog.events)
+    assert "LIFT" not in glog.phase
+
+
 def test_phases_follow_the_state_machine():
     obj = OBJECTS["metal spoon"]
     _, glog = run_trial(obj, true_plan(obj), seed=0, keep_log=True)

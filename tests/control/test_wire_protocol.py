@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import struct
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -272,3 +273,32 @@ def test_device_survives_any_byte_stream_and_never_applies_bad_values(chunks):
             P.decode_payload(f.type, f.payload)  # every reply is itself a valid message
         for spec, v in zip(dev.caps.actuators, dev.world.target_effort):
             assert math.isfinite(v) and 0.0 <= v <= spec.max_effort
+
+
+def test_documented_example_frames():
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
+    examples = {
+        "a5 5a 01 01 01 00 04 00 01 01 64 00 47 a2": P.encode(P.Hello(1, 1, 100), 1),
+        "a5 5a 01 05 03 00 01 00 01 6d c3": P.encode(P.Stop(1), 3),
+        "a5 5a 01 03 04 00 00 00 93 6f": P.encode(P.Heartbeat(), 4),
+        ("a5 5a 01 02 02 00 1f 00 00 02 07 00 00 48 43 00 00 00 40 00 00 00 40 00 00 00 40 00 00 00 40 "
+         "00 00 00 40 00 00 00 00 24 b7"): P.encode(
+            P.CommandMsg(Command(CommandMode.EFFORT, (200.0, 2.0, 2.0, 2.0, 2.0, 2.0, 0.0), Phase.CLOSE)), 2),
+    }
+    for text, frame in examples.items():
+        assert text in doc
+        assert frame.hex(" ") == text
+
+
+@FUZZ
+@given(st.sampled_from(MESSAGES), st.binary(max_size=20), st.data())
+def test_needed_hint_completes_frames_exactly(msg, junk, data):
+    stream = junk.replace(b"\xa5", b"") + P.encode(msg, 1)
+    dec = P.FrameDecoder()
+    pos, got = 0, []
+    while pos < len(stream):
+        n = dec.needed()
+        assert n >= 1
+        got += dec.feed(stream[pos : pos + n])
+        pos += n
+    assert len(got) == 1 and dec.buffered == 0

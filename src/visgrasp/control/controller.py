@@ -183,6 +183,7 @@ class SlipController:
         self._stale_since: float | None = None
         self._phase_t0 = 0.0
         self._reached_since: float | None = None
+        self._close_peak = 0.0
         self._last_step_t = -math.inf
         self._steps_this_slip = 0
         self._phase_entry_lift = math.inf
@@ -336,6 +337,10 @@ class SlipController:
                 self._enter(Phase.CLOSE, t, "closing to the initial force")
                 self.gate.reset(tuple(0.0 for _ in range(n)), t)
         elif self.phase is Phase.CLOSE:
+            fractions = [self._good_effort[i] / self.targets[i] for i in self._contact_idx if self.targets[i] > 0]
+            self._close_peak = max(self._close_peak, min(fractions, default=0.0))
+            if self._close_peak >= 0.5 and self._check_contact(t, "while closing (crushed, ejected or missing?)") is False:
+                return self._gated(CommandMode.RELEASE, [0.0] * n, t)
             reached = all(self._good_effort[i] >= (1 - cfg.close_tolerance) * self.targets[i]
                           for i in self._contact_idx)
             if reached:
@@ -392,7 +397,7 @@ class SlipController:
         self._gate_n = len(self.gate.events)
         return cmd
 
-    def _check_contact(self, t: float) -> bool:
+    def _check_contact(self, t: float, when: str = "") -> bool:
         cfg = self.config
         eff = self._good_effort
         fsr = self._good_fsr
@@ -402,7 +407,8 @@ class SlipController:
             self._lost_since = self._lost_since if self._lost_since is not None else t
             if t - self._lost_since >= cfg.lost_contact_s:
                 self.outcome = "lost"
-                self._enter(Phase.RELEASE, t, "object lost: no contact force on any fingertip")
+                self._enter(Phase.RELEASE, t, "object lost: no contact force on any fingertip"
+                            + (f" {when}" if when else ""))
                 return False
         else:
             self._lost_since = None

@@ -339,6 +339,20 @@ class FrameDecoder:
     def reset(self) -> None:
         self._buf.clear()
 
+    def needed(self) -> int:
+        """How many more bytes complete the frame being received (a read-size hint, >= 1)."""
+        buf = self._buf
+        start = buf.find(SOF)
+        if start < 0:
+            return HEADER_SIZE - (1 if buf[-1:] == SOF[:1] else 0)
+        avail = len(buf) - start
+        if avail < HEADER_SIZE:
+            return HEADER_SIZE - avail
+        (length,) = struct.unpack_from("<H", buf, start + 6)
+        if length > self.max_payload:
+            return 1
+        return max(1, HEADER_SIZE + length + CRC_SIZE - avail)
+
     def feed(self, data: bytes) -> list[Frame]:
         buf = self._buf
         buf += data

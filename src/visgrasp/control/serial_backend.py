@@ -91,6 +91,14 @@ class SerialBackend(HardwareBackend):
         except (serial.SerialException, ValueError, OSError) as exc:
             raise HardwareError(f"cannot open serial port '{self.url}': {exc}") from None
         self.decoder.reset()
+        sock = getattr(self._port, "_socket", None)  # socket:// : small frames must not wait for Nagle
+        if sock is not None:
+            import socket
+
+            try:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except OSError as exc:
+                log.warning("could not set TCP_NODELAY on %s: %s", self.url, exc)
         try:
             self._port.reset_input_buffer()
         except Exception:  # noqa: BLE001 - not every URL handler supports it
@@ -122,7 +130,9 @@ class SerialBackend(HardwareBackend):
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
-            chunk = port.read(max(1, port.in_waiting))
+            # Ask for exactly what completes the frame (or all that is waiting): pyserial's read
+            # returns once it has that many bytes, instead of one select+recv per byte on sockets.
+            chunk = port.read(max(port.in_waiting, self.decoder.needed()))
             if not chunk:
                 continue
             for frame in self.decoder.feed(chunk):
