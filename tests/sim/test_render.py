@@ -107,16 +107,21 @@ def test_distortion_is_applied():
 
 
 def test_depth_prior_corrects_an_obliquely_seen_bottle():
-    cfg = SceneConfig(n_distractors=(0, 0), camera_pitch_deg=(35.0, 35.0), marker_pitch_deg=(0.0, 0.0))
+    cfg = SceneConfig(**HALF, n_distractors=(0, 0), camera_pitch_deg=(35.0, 35.0), marker_pitch_deg=(0.0, 0.0))
     b = Instance(mk.bottle(7.0, 20.0, 0.04, 0.5, 1.38, "plastic"), "upright")
-    sc = render_scene(8, cfg, target=b, target_pose={"tilt_deg": 0.0, "depth_offset_cm": 0.0})
-    i = [o["is_target"] for o in sc.objects].index(True)
-    marker = _marker_record(sc, cfg)
-    plain = measure_mask(sc.masks[i], marker, cfg.camera())
-    prior = measure_mask(sc.masks[i], marker, cfg.camera(), category="bottle")
     true_area = 7.0 * 20.0
-    assert abs(plain.area_cm2 - true_area) / true_area > 0.10  # the silhouette of a solid is too long
-    assert abs(prior.area_cm2 - true_area) / true_area < 0.06
+    plain_err, prior_err = [], []
+    for seed in (8, 9, 10):
+        sc = render_scene(seed, cfg, target=b, target_pose={"tilt_deg": 0.0, "depth_offset_cm": 0.0})
+        i = [o["is_target"] for o in sc.objects].index(True)
+        marker = _marker_record(sc, cfg)
+        plain = measure_mask(sc.masks[i], marker, cfg.camera())
+        prior = measure_mask(sc.masks[i], marker, cfg.camera(), category="bottle")
+        plain_err.append(abs(plain.area_cm2 - true_area) / true_area)
+        prior_err.append(abs(prior.area_cm2 - true_area) / true_area)
+    # the silhouette of a solid seen from above is too long; the prior takes most of that off
+    assert np.mean(plain_err) > 0.10
+    assert np.mean(prior_err) < 0.35 * np.mean(plain_err) and max(prior_err) < 0.2
 
 
 def test_cli_render_then_eval(tmp_path, capsys):

@@ -184,8 +184,8 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
         if out is not None:
             res.timings_ms = {k2: float(v) for k2, v in out.timings_ms.items()}
         dets = list(out.detections) if out is not None and out.detections else []
-        if out is not None and out.marker is None and detector == "default":
-            dets = pipe.detector.detect(img)  # for mAP only: the pipeline stopped before detection
+        if out is None or out.marker is None:  # for mAP only: the pipeline stopped before detection
+            dets = oracle.detect(img) if oracle is not None else pipe.detector.detect(img)
         for o in ann.objects:
             gt_boxes.append(Box(k, o.category, o.bbox_xyxy))
         for d in dets:

@@ -367,6 +367,17 @@ def _wall_texture(rng: np.random.Generator) -> np.ndarray:
     return (0.35 * t + 0.65 * grey).astype(np.uint8)
 
 
+def _selection_score(box, mu: float, mv: float) -> float:
+    """Eq. 4 with the default ArucoConfig weights and signs (objects right of / above the marker
+    penalised for a right-handed glove): scenes keep distractors well behind the target on it."""
+    from ..config import ArucoConfig
+
+    c = ArucoConfig()
+    xs, ys = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    side = 1.0 if c.handedness == "right" else -1.0
+    return c.w0 * side * (xs - mu) + c.w1 * (mv - ys) + math.hypot(xs - mu, ys - mv)
+
+
 def _bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
     ys, xs = np.nonzero(mask)
     if not len(xs):
@@ -404,34 +415,35 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
     rng = np.random.default_rng([20260, int(seed)])
     u = rng.uniform
 
-    # camera and marker
-    pitch = u(*cfg.camera_pitch_deg)
-    up = world_up(pitch)
-    mu, mv = u(0.55, 0.72) * cfg.width, u(0.5, 0.68) * cfg.height
-    depth = u(*cfg.marker_depth_cm)
-    t_m = pin.rays(np.array([[mu, mv]]))[0] * depth
-    d = t_m / np.linalg.norm(t_m)
-    d_h = d - (d @ up) * up
-    z_m = -d_h / np.linalg.norm(d_h)
-    z_m = rot(up, u(*cfg.marker_yaw_deg)) @ z_m
-    x_m = np.cross(up, z_m)
-    x_m /= np.linalg.norm(x_m)
-    R_cm = rot(x_m, u(*cfg.marker_pitch_deg)) @ np.column_stack([x_m, np.cross(z_m, x_m), z_m])
-    rvec = cv2.Rodrigues(R_cm)[0].ravel()
-
-    # target
     inst = target or _sample_target(cfg, rng)
-    pose_rng = np.random.default_rng([20261, int(seed)])
-    R_t, t_t, pose = _pose_target(inst, R_cm, t_m, cfg, pose_rng)
+    sub = cfg
     if target_pose:
+        if "roll_deg" in target_pose and inst.orientation != "flat":
+            raise ConfigError("target_pose roll_deg is only for flat objects")
         sub = SceneConfig(**{**cfg.model_dump(), **{
             k2: (target_pose[k1], target_pose[k1])
             for k1, k2 in (("roll_deg", "cutlery_roll_deg"), ("tilt_deg", "target_tilt_deg"),
                            ("depth_offset_cm", "target_depth_offset_cm"), ("gap_cm", "target_gap_cm"))
             if k1 in target_pose}})
-        if "roll_deg" in target_pose and inst.orientation != "flat":
-            raise ConfigError("target_pose roll_deg is only for flat objects")
-        R_t, t_t, pose = _pose_target(inst, R_cm, t_m, sub, np.random.default_rng([20261, int(seed)]))
+    pose_rng = np.random.default_rng([20261, int(seed)])
+    for _attempt in range(20):  # camera, marker and target pose; retried until the target is in view
+        pitch = u(*cfg.camera_pitch_deg)
+        up = world_up(pitch)
+        mu, mv = u(0.55, 0.72) * cfg.width, u(0.5, 0.68) * cfg.height
+        depth = u(*cfg.marker_depth_cm)
+        t_m = pin.rays(np.array([[mu, mv]]))[0] * depth
+        d = t_m / np.linalg.norm(t_m)
+        d_h = d - (d @ up) * up
+        z_m = -d_h / np.linalg.norm(d_h)
+        z_m = rot(up, u(*cfg.marker_yaw_deg)) @ z_m
+        x_m = np.cross(up, z_m)
+        x_m /= np.linalg.norm(x_m)
+        R_cm = rot(x_m, u(*cfg.marker_pitch_deg)) @ np.column_stack([x_m, np.cross(z_m, x_m), z_m])
+        R_t, t_t, pose = _pose_target(inst, R_cm, t_m, sub, pose_rng)
+        v_px = pin.project(inst.model.mesh.vertices @ R_t.T + t_t)
+        if v_px.min() >= 8 and v_px[:, 0].max() <= cfg.width - 8 and v_px[:, 1].max() <= cfg.height - 8:
+            break
+    rvec = cv2.Rodrigues(R_cm)[0].ravel()
     placed = [PlacedObject(inst, R_t, t_t, _texture_for(inst, rng, cfg.texture_split), is_target=True)]
 
     # table below the target, wall behind
@@ -440,7 +452,7 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
     n_dis = int(rng.integers(cfg.n_distractors[0], cfg.n_distractors[1] + 1))
     target_px = pin.project(v_t)
     tb = (*target_px.min(0), *target_px.max(0))
-    dist_target = math.hypot((tb[0] + tb[2]) / 2 - mu, (tb[1] + tb[3]) / 2 - mv)
+    score_target = _selection_score(tb, mu, mv)
     for _ in range(n_dis):
         cat = (*TARGET_CATEGORIES, "apple")[int(rng.integers(len(TARGET_CATEGORIES) + 1))]
         dinst = random_instance(cat, rng)
@@ -468,9 +480,10 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
             db = (*px.min(0), *px.max(0))
             ix = max(0, min(db[2], tb[2] + 15) - max(db[0], tb[0] - 15))
             iy = max(0, min(db[3], tb[3] + 15) - max(db[1], tb[1] - 15))
-            near = math.hypot((db[0] + db[2]) / 2 - mu, (db[1] + db[3]) / 2 - mv)
+            inside = db[0] >= 0 and db[1] >= 0 and db[2] <= cfg.width and db[3] <= cfg.height
             on_hand = db[0] < mu + 300 and db[2] > mu - 60 and db[3] > mv - 60
-            if ix * iy > 0 or near < 1.4 * dist_target + 40 or on_hand:
+            # the target must stay the clear choice of Eq. 4 (the distractor is a distractor)
+            if ix * iy > 0 or not inside or on_hand or _selection_score(db, mu, mv) < 1.5 * score_target + 40:
                 continue
             pd.texture_rgb = _texture_for(dinst, rng, cfg.texture_split)
             placed.append(pd)
