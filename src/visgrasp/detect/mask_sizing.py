@@ -15,9 +15,10 @@ from ..records import MarkerPose, ObjectSize
 MIN_MASK_PIXELS = 20
 
 # Shape priors per COCO category for the depth correction of `measure_mask` (see its docstring):
-# ("lathe", k): a solid of revolution standing along the marker's y axis, whose top and bottom
-#   silhouette points sit k * width in front of / behind each other (neck/rim radius + base
-#   radius over the width: bottles have narrow necks, cup widths include the handle);
+# ("lathe", k): a solid of revolution (its axis: the long one, or the one nearer the marker's y
+#   when it is squat) whose two silhouette ends along the axis sit k * width in front of / behind
+#   each other (neck/rim radius + base radius over the width: bottles have narrow necks, cup
+#   widths include the handle);
 # ("round", 0): a ball; ("flat", t): a plate t cm thick lying in the plane; ("bowl", k): a bowl,
 #   seen side-on (lathe with k) when its outline is elongated, else opening-on (no correction).
 SHAPE_PRIORS: dict[str, tuple[str, float]] = {
@@ -25,7 +26,7 @@ SHAPE_PRIORS: dict[str, tuple[str, float]] = {
     "vase": ("lathe", 0.8),
     "cup": ("lathe", 0.8),
     "wine glass": ("lathe", 0.8),
-    "bowl": ("bowl", 0.3),
+    "bowl": ("bowl", 0.5),
     "sports ball": ("round", 0.0),
     "apple": ("round", 0.0),
     "orange": ("round", 0.0),
@@ -184,7 +185,10 @@ def _depth_corrected(ext: np.ndarray, axes: np.ndarray, centre_px: np.ndarray, m
         dist = float(np.linalg.norm(marker.tvec_cm))
         return out / (1.0 + 0.2 * float(max(out)) / dist)
     elif shape in ("lathe", "bowl"):
-        ax = int(np.argmax(np.abs(axes[:, 1])))  # the symmetry axis: the one nearer the marker's y
+        if max(out) / min(out) >= 1.3:  # elongated: bottles and glasses are long along their axis,
+            ax = int(np.argmin(out) if shape == "bowl" else np.argmax(out))  # bowls across it
+        else:  # squat: assume it stands upright, its axis nearer the marker's y
+            ax = int(np.argmax(np.abs(axes[:, 1])))
         cr = 1 - ax
         out[cr] = out[cr] / np.sqrt(1.0 + t[cr] ** 2)
         out[ax] = out[ax] - k * out[cr] * t[ax]

@@ -448,7 +448,9 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
 
     # table below the target, wall behind
     v_t = placed[0].vertices_cam()
-    table_h = float((v_t @ up).min())
+    # the table under the target, and always under the marker and its plate (it must stay visible)
+    plate = np.array([[-1.7, -1.7, 0], [1.7, -1.7, 0], [-1.7, 1.7, 0], [1.7, 1.7, 0]]) @ R_cm.T + t_m
+    table_h = float(min((v_t @ up).min(), (plate @ up).min() - u(0.5, 3.0)))
     n_dis = int(rng.integers(cfg.n_distractors[0], cfg.n_distractors[1] + 1))
     target_px = pin.project(v_t)
     tb = (*target_px.min(0), *target_px.max(0))
