@@ -143,16 +143,19 @@ class SlipController:
         self.contact = tuple(contact)
         # Caps: the smallest of the backend's limit, the configured cap, and (vision) the plan's cap.
         force_cap = min(plan_cap, cfg.max_force_n or math.inf)
-        torque_cap = cfg.max_thumb_torque_nmm or math.inf
-        if math.isfinite(force_cap) and cfg.max_thumb_torque_nmm is None:
-            n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
-            torque_cap = cfg.lever_mm * n_opp * force_cap  # torque consistent with the force cap
+        n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
+        # The thumb opposes all the other contacts. In vision mode the plan's cap is per contact,
+        # the thumb included; in baseline mode a per-fingertip cap allows the thumb their sum.
+        thumb_cap = force_cap if cfg.mode == "vision" else force_cap * n_opp
+        torque_cap = cfg.max_thumb_torque_nmm or (cfg.lever_mm * thumb_cap)  # torque = lever x thumb force
         caps_list = []
         for spec in caps.actuators:
-            cap = torque_cap if spec.kind is ActuatorKind.TORQUE else force_cap
-            if spec.finger == "thumb" and spec.kind is ActuatorKind.FORCE and math.isfinite(force_cap):
-                n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
-                cap = force_cap * n_opp if cfg.mode == "baseline" else force_cap
+            if spec.kind is ActuatorKind.TORQUE:
+                cap = torque_cap
+            elif spec.finger == "thumb":
+                cap = thumb_cap
+            else:
+                cap = force_cap
             caps_list.append(min(spec.max_effort, cap))
         self.effort_caps = tuple(caps_list)
         self.gate = SafetyGate(caps, self.effort_caps)

@@ -234,8 +234,9 @@ class Watchdog:
                 log.error("watchdog: %s", self.reason)
                 try:
                     self._on_timeout(self.reason)
-                finally:
-                    return
+                except Exception:  # noqa: BLE001 - the thread must end cleanly; the error is logged
+                    log.exception("watchdog: the timeout action failed")
+                return
 
     def __enter__(self) -> Watchdog:
         return self.start()
