@@ -282,7 +282,7 @@ def cup(diameter: float, height: float, wall: float, fill: float, density: float
     if handle:
         # a D-shaped handle on +x, its ends buried 0.2 cm in the wall
         hr = max(0.3, 0.5 * wall + 0.25)
-        reach = 0.28 * diameter / 0.72 * 0.72  # handle sticks out ~28% of the rim diameter
+        reach = 0.28 * diameter  # the handle sticks out ~28% of the rim diameter
         zc, span = 0.52 * H, 0.32 * H
         th = np.linspace(-np.pi / 2, np.pi / 2, 16)
         rz = zc + span * np.sin(th)

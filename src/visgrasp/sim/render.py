@@ -329,7 +329,7 @@ def _pose_target(inst: Instance, R_cm: np.ndarray, t_m: np.ndarray, cfg: SceneCo
     return R, t, {"roll_deg": roll, "tilt_deg": tilt, "depth_offset_cm": dz, "gap_cm": gap}
 
 
-def _glove_parts(rng: np.random.Generator) -> list[tuple[Mesh, np.ndarray]]:
+def _glove_parts() -> list[tuple[Mesh, np.ndarray]]:
     """Glove proxy in the marker frame: linkage plate under the marker, index finger, palm,
     the other fingers, thumb and forearm, reaching in from the lower right (right hand)."""
     parts: list[tuple[Mesh, np.ndarray]] = []
@@ -343,7 +343,6 @@ def _glove_parts(rng: np.random.Generator) -> list[tuple[Mesh, np.ndarray]]:
     parts.append((palm, np.array([6.5, -3.0, -2.2])))
     parts.append((mk.tube(np.array([[5.0, -6.5, -1.0], [2.5, -7.8, 0.0], [0.5, -7.5, 0.2]]), 0.9), np.zeros(3)))
     parts.append((mk.tube(np.array([[9.0, -4.0, -2.0], [16.0, -12.0, 4.0], [24.0, -20.0, 10.0]]), 3.2), np.zeros(3)))
-    del rng
     return parts
 
 
@@ -504,7 +503,7 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
           specular=(0, 0, 0))
     glove_rgb = rng.uniform(0.05, 0.35, 3)
     glove_tex = (np.ones((32, 32, 3)) * glove_rgb * (0.85 + 0.3 * rng.random((32, 32, 1))) * 255).clip(0, 255).astype(np.uint8)
-    for mesh, off in _glove_parts(rng):
+    for mesh, off in _glove_parts():
         b.add(mesh, R_cm, t_m + R_cm @ off, glove_tex, specular=(0.05, 0.05, 0.05))
     mtex, ratio = marker_texture(cfg.dictionary, cfg.marker_id)
     half = cfg.marker_side_cm * ratio / 2
