@@ -188,3 +188,37 @@ def test_cli_emulate_glove_is_registered(emulator):
     emu = emulator("emulate-glove", "--tcp", "0", "--object", "none", module="visgrasp.cli")
     with SerialBackend(emu.url) as b:
         assert b.capabilities.device == "visgrasp-emulator"
+
+
+def test_controller_watchdog_stops_a_stalled_loop_over_the_link(emulator):
+    emu = emulator("--object", "wine glass", "--delay-ms", "60")
+    with SerialBackend(emu.url, timeout_s=0.2, handshake_timeout_s=1.0, link_timeout_ms=1000) as b:
+        glog = SlipController(b, ControllerConfig.baseline(watchdog_s=0.02)).run(grasp_type="cylinder")
+        assert glog.outcome == "fault" and "control loop stalled" in glog.error
+        assert b.lifecycle is Lifecycle.ERROR and "emergency stop" in b.error
+
+
+def test_reconnect_gives_up_after_bounded_attempts(tmp_path):
+    b = SerialBackend(str(tmp_path / "no-such-glove"), reconnect_attempts=3, reconnect_backoff_s=0.01)
+    t0 = time.monotonic()
+    with pytest.raises(HardwareError, match="reconnect to .* failed after 3 attempts; last: .*cannot open serial port"):
+        b.reconnect()
+    assert time.monotonic() - t0 < 1.0
+    assert b.lifecycle is Lifecycle.ERROR
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--object", "anvil"], "unknown object 'anvil'"),
+        (["--period-ms", "0"], "--period-ms must be in"),
+        (["--tcp", "70000"], "--tcp port must be in 0..65535"),
+    ],
+)
+def test_emulator_user_errors(args, message):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "visgrasp.control.emulator", *args], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and message in r.stderr and r.stderr.count("\n") == 1

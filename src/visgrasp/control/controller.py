@@ -175,7 +175,6 @@ class SlipController:
         period = caps.control_period_s
         self._win = max(2, int(round(cfg.slip_window_s / period)) + 1)
         self._hist: deque = deque(maxlen=self._win)
-        self._fsr_hist: deque = deque(maxlen=self._win)
         self._filt: list[float] | None = None
         self._fsr_filt: list[float] | None = None
         self._fsr_slow: list[float] | None = None
