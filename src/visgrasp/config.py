@@ -128,7 +128,11 @@ class WeightConfig(_Cfg):
     cutlery_thickness_cm: float = Field(0.1, gt=0)
     cone_factor: float = Field(2.0 / 3.0, gt=0, le=1.0)
     cone_factor_applies_to_fluid: bool = True
-    fill_fraction: float = Field(1.0, ge=0.0, le=1.0)  # paper: containers assumed full
+    # The fluid level cannot be seen in general. `grams` is the estimate at `fill_fraction` (the
+    # middle of the unknown range); the force plan uses `planning_g`, at `plan_fill_fraction`
+    # (the paper's deliberate over-estimate: containers full). Bounds: empty .. full.
+    fill_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    plan_fill_fraction: float = Field(1.0, ge=0.0, le=1.0)
     cup_handle_fraction: float = Field(0.3, ge=0.0, lt=1.0)
     wine_glass_capacity_fraction: float = Field(0.5, ge=0.0, le=1.0)
     category_average_g: dict[str, float] = Field(

@@ -274,6 +274,7 @@ class WeightEstimate(Record):
     lower_g: Annotated[float, Field(gt=0)]
     upper_g: Annotated[float, Field(gt=0)]
     rule: str
+    planning_g: Annotated[float, Field(gt=0)] | None = None  # mass the force plan uses (None: grams)
     density_g_cm3: Annotated[float, Field(gt=0)] | None = None
     shell_volume_cm3: NonNeg | None = None
     fluid_volume_cm3: NonNeg | None = None
@@ -286,7 +287,14 @@ class WeightEstimate(Record):
                 f"weight bounds must satisfy lower <= grams <= upper, got "
                 f"{self.lower_g} <= {self.grams} <= {self.upper_g}"
             )
+        if self.planning_g is not None and not (self.lower_g <= self.planning_g <= self.upper_g):
+            raise ValueError(f"planning_g {self.planning_g} is outside the bounds [{self.lower_g}, {self.upper_g}]")
         return self
+
+    @property
+    def plan_g(self) -> float:
+        """The mass a force plan should use."""
+        return self.planning_g if self.planning_g is not None else self.grams
 
 
 class GraspType(str, Enum):

@@ -34,15 +34,16 @@ def test_bottle_eq16_17_full_of_water():
     shell = 2 / 3 * (PI * 3.5**2 * 20 - PI * 3.3**2 * 19.6)
     fluid = 2 / 3 * PI * 3.3**2 * 19.6  # decided: the 2/3 cone factor applies to the inside too
     est = WeightModel().estimate("bottle", S(w, h), "plastic")
-    assert est.grams == pytest.approx(shell * 0.92 + fluid * 1.0)
+    assert est.planning_g == pytest.approx(shell * 0.92 + fluid * 1.0)  # the paper's: full
+    assert est.grams == pytest.approx(shell * 0.92 + 0.5 * fluid)  # expected: half full
     assert est.shell_volume_cm3 == pytest.approx(shell)
-    assert est.fluid_volume_cm3 == pytest.approx(fluid)
+    assert est.fluid_volume_cm3 == pytest.approx(0.5 * fluid)
 
 
 def test_bottle_without_cone_factor_on_fluid():
     cfg = WeightConfig(cone_factor_applies_to_fluid=False)
     est = WeightModel(cfg).estimate("bottle", S(7, 20), "plastic")
-    assert est.fluid_volume_cm3 == pytest.approx(PI * 3.3**2 * 19.6)
+    assert est.fluid_volume_cm3 == pytest.approx(0.5 * PI * 3.3**2 * 19.6)
 
 
 def test_cup_taller_than_wide_eq18_20():
@@ -50,7 +51,8 @@ def test_cup_taller_than_wide_eq18_20():
     shell = 2 / 3 * (PI * 4**2 * 10 - PI * 3.8**2 * 9.8)
     fluid = 2 / 3 * PI * 3.8**2 * 9.8
     est = WeightModel().estimate("cup", S(w, h), "glass")
-    assert est.grams == pytest.approx(shell * 2.7 + fluid)
+    assert est.planning_g == pytest.approx(shell * 2.7 + fluid)
+    assert est.grams == pytest.approx(shell * 2.7 + 0.5 * fluid)
 
 
 def test_cup_wider_than_tall_uses_70pct_width_for_the_handle():
@@ -59,7 +61,7 @@ def test_cup_wider_than_tall_uses_70pct_width_for_the_handle():
     shell = 2 / 3 * (PI * r**2 * 10 - PI * (r - 0.2) ** 2 * 9.8)
     fluid = 2 / 3 * PI * (r - 0.2) ** 2 * 9.8
     est = WeightModel().estimate("cup", S(w, h), "ceramic")
-    assert est.grams == pytest.approx(shell * 2.4 + fluid)
+    assert est.planning_g == pytest.approx(shell * 2.4 + fluid)
     assert any("handle" in a for a in est.assumptions)
 
 
@@ -68,7 +70,7 @@ def test_wine_glass_eq21_half_capacity():
     shell = 2 / 3 * (PI * 2.75**2 * 20 - PI * 2.55**2 * 19.8)
     fluid = 2 / 3 * PI * 2.55**2 * 19.8
     est = WeightModel().estimate("wine glass", S(w, h), "glass")
-    assert est.grams == pytest.approx(shell * 2.7 + 0.5 * fluid)
+    assert est.planning_g == pytest.approx(shell * 2.7 + 0.5 * fluid)
 
 
 def test_paper_ceramic_density_is_available():
@@ -83,7 +85,8 @@ def test_bowl_side_view_spherical_cap():
     shell = PI * (a * a + d * d) * t
     inner = PI * (d - t) * (3 * (a - t) ** 2 + (d - t) ** 2) / 6
     est = WeightModel().estimate("bowl", S(w, h), "ceramic")
-    assert est.grams == pytest.approx(shell * 2.4 + 0.5 * inner)
+    assert est.planning_g == pytest.approx(shell * 2.4 + 0.5 * inner)
+    assert est.grams == pytest.approx(shell * 2.4 + 0.25 * inner)
 
 
 def test_bowl_top_view_uses_depth_fraction():
@@ -102,9 +105,17 @@ def test_bounds_cover_empty_to_full_and_size_uncertainty():
     m = WeightModel()
     est = m.estimate("bottle", S(7, 20, 0.5, 1.0), "plastic")
     empty = m.estimate("bottle", S(7, 20), "plastic").shell_volume_cm3 * 0.92
-    assert est.lower_g < empty < est.grams < est.upper_g
-    bigger = m.estimate("bottle", S(8, 22), "plastic").grams
+    assert est.lower_g < empty < est.grams < est.planning_g < est.upper_g
+    bigger = m.estimate("bottle", S(8, 22), "plastic").planning_g
     assert est.upper_g == pytest.approx(bigger)
+
+
+def test_force_plan_uses_the_full_container():
+    from visgrasp.physics.force import ForcePlanner
+
+    est = WeightModel().estimate("bottle", S(7, 20), "plastic")
+    assert ForcePlanner().plan("bottle", est, "plastic").mass_g == pytest.approx(est.planning_g)
+    assert est.planning_g > est.grams
 
 
 def test_weight_grows_with_size_and_density():

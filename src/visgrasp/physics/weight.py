@@ -121,8 +121,9 @@ class WeightModel:
 
     # ------------------------------------------------------------------ public
     def estimate(self, category: str, size: ObjectSize, material: str) -> WeightEstimate:
-        """Weight of the target with bounds: the paper's assumption (containers full) as `grams`,
-        the lower bound empty and at -k sigma size, the upper full at +k sigma size."""
+        """Weight of the target with bounds. Containers: `grams` at the expected fill level,
+        `planning_g` at the planning fill level (full, as the paper assumes), lower bound empty
+        at -k sigma size, upper bound full at +k sigma size."""
         cfg = self.config
         if category in cfg.category_average_g:
             g = cfg.category_average_g[category]
@@ -146,13 +147,14 @@ class WeightModel:
         lows = [rule(a, b, rho, 0.0 if container else fill).grams for a, b in corners]
         highs = [rule(a, b, rho, 1.0 if container else fill).grams for a, b in corners]
         grams = nominal.grams
+        planning = rule(w, h, rho, cfg.plan_fill_fraction).grams if container else grams
         if not (grams > 0 and math.isfinite(grams)):
             raise WeightError(f"weight rule for '{category}' gave {grams} g from size {w:.2f} x {h:.2f} cm")
         assumptions = []
         if container:
             assumptions.append(
-                f"container filled to {fill:.0%} with fluid of density {cfg.fluid_density} g/cm^3 "
-                "(lower bound: empty)"
+                f"fluid level unknown: weight estimated {fill:.0%} full, force planned "
+                f"{cfg.plan_fill_fraction:.0%} full (fluid density {cfg.fluid_density} g/cm^3; bounds empty..full)"
             )
         if category == "cup" and w >= h:
             assumptions.append(f"cup wider than tall: handle taken as {cfg.cup_handle_fraction:.0%} of the width")
@@ -160,9 +162,10 @@ class WeightModel:
             assumptions.append("bowl: spherical-cap shell (no rule in the paper; docs/decisions.md)")
         return WeightEstimate(
             grams=grams,
-            lower_g=max(min(min(lows), grams), 1e-3),
-            upper_g=max(max(highs), grams),
+            lower_g=max(min(min(lows), grams, planning), 1e-3),
+            upper_g=max(max(highs), grams, planning),
             rule=category,
+            planning_g=planning,
             density_g_cm3=rho,
             shell_volume_cm3=nominal.shell_cm3,
             fluid_volume_cm3=nominal.fluid_cm3,
