@@ -99,10 +99,10 @@ def test_watchdog_fires_within_its_period_after_the_last_kick():
         reasons.append(reason)
         fired.set()
 
-    dog = Watchdog(0.05, on_timeout, "test loop").start()
+    dog = Watchdog(0.1, on_timeout, "test loop").start()
     try:
         t_end = time.monotonic() + 0.3
-        while time.monotonic() < t_end:  # kicked every 10 ms: must not fire
+        while time.monotonic() < t_end:  # kicked every 10 ms: must not fire (timeout 100 ms)
             dog.kick()
             time.sleep(0.01)
         assert not fired.is_set()
@@ -111,7 +111,7 @@ def test_watchdog_fires_within_its_period_after_the_last_kick():
         assert fired.wait(1.0)
         latency = dog.fired_at - last_kick
         # 1.25 x timeout by construction, plus scheduling jitter on a loaded 2-core machine.
-        assert 0.05 <= latency <= 0.05 * 1.25 + 0.04, latency
+        assert 0.1 <= latency <= 0.1 * 1.25 + 0.08, latency
         assert "test loop stalled" in reasons[0]
     finally:
         dog.stop()

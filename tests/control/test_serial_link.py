@@ -110,10 +110,10 @@ def test_too_slow_device_ends_in_error_after_bounded_retries(emulator):
 
 def test_device_watchdog_releases_when_the_host_goes_quiet(emulator):
     emu = emulator("--object", "none")
-    with SerialBackend(emu.url, link_timeout_ms=50) as b:
+    with SerialBackend(emu.url, link_timeout_ms=100) as b:
         st = exchange(b, 3.0, n=40, period_s=0.003)
         assert st.efforts[2] > 2.5
-        time.sleep(0.25)  # > 50 ms link timeout
+        time.sleep(0.4)  # > 100 ms link timeout
         hb = b.heartbeat()
         assert hb.faults & Fault.WATCHDOG
         b2 = b.read()  # state request: the actuators have been released by the device
