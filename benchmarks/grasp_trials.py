@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.config import ForceConfig  # noqa: E402
-from visgrasp.control.sim import OBJECTS, LiftProfile, perturbed  # noqa: E402
+from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS, LiftProfile, perturbed  # noqa: E402
 from visgrasp.control.trials import equilibrium_plan, group_rates, mean_std_over, run_trial  # noqa: E402
 from visgrasp.records import MATERIALS, WeightEstimate  # noqa: E402
 
@@ -41,6 +41,7 @@ CATEGORY = {
 # material accuracy 96% -> a 4% chance of another material (and its friction and cap).
 MASS_LOG_MEAN, MASS_LOG_SIGMA = math.log(1.2), 0.45
 MATERIAL_ERROR = 0.04
+FMAX, TMAX = DEFAULT_ACTUATORS[2].max_effort, DEFAULT_ACTUATORS[0].max_effort
 
 
 def make_planner():
@@ -128,7 +129,8 @@ def main() -> int:
         "",
         stamp() + f" {seeds} seeds x {trials} trials per object and mode, {len(results)} grasps in {elapsed:.0f} s.",
         "",
-        "Mock glove (7 SEAs, 10 N / 1500 N*mm limits), SlipController defaults. Per trial the object's mass "
+        f"Mock glove (7 SEAs, {FMAX:g} N / {TMAX:g} N*mm limits from ForceConfig), SlipController defaults. "
+        "Per trial the object's mass "
         "(+-10%), fluid level (30-100% of capacity), friction (+-15%) and the arm's lift (1-3 m/s^2) vary; the "
         f"vision plan comes from {planner_name} fed a modelled estimate: mass x lognormal(median 1.2, "
         f"sigma {MASS_LOG_SIGMA}), material wrong with p = {MATERIAL_ERROR}. Baseline: 2 N per fingertip, "

@@ -10,8 +10,12 @@ import pytest
 from visgrasp.cli import main
 from visgrasp.control.emulator import EmulatorProcess
 from visgrasp.control.log import GraspLog
+from visgrasp.control.sim import DEFAULT_ACTUATORS
 from visgrasp.control.trials import equilibrium_plan
 from visgrasp.records import GraspResult
+
+
+FMAX, TMAX = DEFAULT_ACTUATORS[2].max_effort, DEFAULT_ACTUATORS[0].max_effort
 
 
 @pytest.fixture
@@ -60,11 +64,11 @@ def test_a_grasp_result_file_is_accepted_as_a_plan(tmp_path, capsys):
 
 def test_over_limit_plan_is_clamped_and_reported(tmp_path, capsys):
     p = tmp_path / "big.json"
-    p.write_text(equilibrium_plan(2000, 0.3, "cylinder", force_cap_n=30.0).to_json())
+    p.write_text(equilibrium_plan(6000, 0.3, "cylinder", force_cap_n=3 * FMAX).to_json())
     main(["grasp", "--plan", str(p), "--json"])
     s = json.loads(capsys.readouterr().out)
     assert s["clamps"] >= 1
-    assert s["final"]["index_force_n"] <= 10.0 and s["final"]["thumb_torque_nmm"] <= 1500.0
+    assert s["final"]["index_force_n"] <= FMAX and s["final"]["thumb_torque_nmm"] <= TMAX
 
 
 def test_grasp_over_the_serial_emulator(plan_file, capsys):
@@ -132,4 +136,4 @@ def test_image_path_through_the_pipeline(capsys):
     assert s["target"] is not None and s["plan"]["material"] == "metal"
     assert s["outcome"] in ("held", "lost") and rc == (0 if s["outcome"] == "held" else 1)
     # whatever the plan asked for, nothing beyond the glove's limits was commanded
-    assert s["final"]["index_force_n"] <= 10.0 and s["final"]["thumb_torque_nmm"] <= 1500.0
+    assert s["final"]["index_force_n"] <= FMAX and s["final"]["thumb_torque_nmm"] <= TMAX

@@ -8,7 +8,7 @@ import pytest
 
 from visgrasp.control.backend import check_command
 from visgrasp.control.mock import MockBackend
-from visgrasp.control.sim import OBJECTS, default_capabilities
+from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS, default_capabilities
 from visgrasp.control.types import (
     ActuatorKind,
     ActuatorSpec,
@@ -19,6 +19,10 @@ from visgrasp.control.types import (
     Phase,
 )
 from visgrasp.errors import HardwareError
+
+
+TORQUE_MAX = DEFAULT_ACTUATORS[0].max_effort
+FORCE_MAX = DEFAULT_ACTUATORS[2].max_effort
 
 
 def effort(glove, value):
@@ -72,8 +76,8 @@ def test_configure_failure_enters_error_and_recover():
 @pytest.mark.parametrize(
     "targets, problem",
     [
-        ((1500.5,) + (0.0,) * 6, "thumb_rotation' effort 1500.5 N.mm outside"),
-        ((0.0, 0.0, 10.5, 0.0, 0.0, 0.0, 0.0), "index.*outside"),
+        ((TORQUE_MAX + 0.5,) + (0.0,) * 6, f"thumb_rotation' effort {TORQUE_MAX + 0.5:g} N.mm outside"),
+        ((0.0, 0.0, FORCE_MAX + 0.5, 0.0, 0.0, 0.0, 0.0), "index.*outside"),
         ((0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0), "index.*outside"),
         ((0.0, 0.0, math.nan, 0.0, 0.0, 0.0, 0.0), "nan"),
         ((0.0, 0.0, math.inf, 0.0, 0.0, 0.0, 0.0), "inf"),

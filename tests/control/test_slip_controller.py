@@ -11,7 +11,7 @@ import pytest
 from visgrasp.control.controller import ControllerConfig, SlipController
 from visgrasp.control.log import GraspLog
 from visgrasp.control.mock import MockBackend
-from visgrasp.control.sim import OBJECTS, SimObject
+from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS, SimObject
 from visgrasp.control.trials import equilibrium_plan, run_trial
 from visgrasp.control.types import Lifecycle
 from visgrasp.errors import HardwareError, PlanningError
@@ -128,8 +128,10 @@ def test_nan_or_bad_plans_never_reach_an_actuator(changes, match):
 
 
 def test_plan_beyond_the_actuator_limit_is_clamped_and_logged():
-    plan = bad_plan(finger_forces_n={"thumb": 25.0, "index": 25.0, "middle": 25.0, "ring": 25.0, "little": 25.0},
-                    thumb_torque_nmm=5000.0, force_cap_n=30.0)
+    fmax, tmax = DEFAULT_ACTUATORS[2].max_effort, DEFAULT_ACTUATORS[0].max_effort
+    big = fmax + 5.0
+    plan = bad_plan(finger_forces_n={"thumb": big, "index": big, "middle": big, "ring": big, "little": big},
+                    thumb_torque_nmm=5 * tmax, force_cap_n=big + 5)
     with MockBackend(OBJECTS["water bottle"]) as g:
         glog = SlipController(g).run(plan)
         caps = g.capabilities
@@ -137,8 +139,8 @@ def test_plan_beyond_the_actuator_limit_is_clamped_and_logged():
             for spec, v in zip(caps.actuators, cmd.targets):
                 assert v <= spec.max_effort
     msgs = [e.message for e in glog.events if e.kind == "plan-clamped"]
-    assert any("index 25.000 N clamped to the actuator limit 10 N" in m for m in msgs)
-    assert any("thumb_rotation 5000.000 N*mm clamped to the actuator limit 1500 N*mm" in m for m in msgs)
+    assert any(f"index {big:.3f} N clamped to the actuator limit {fmax:g} N" in m for m in msgs)
+    assert any(f"thumb_rotation {5 * tmax:.3f} N*mm clamped to the actuator limit {tmax:g} N*mm" in m for m in msgs)
 
 
 def test_vision_mode_needs_a_plan_and_baseline_a_grasp_type():

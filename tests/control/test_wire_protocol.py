@@ -216,7 +216,7 @@ def test_device_rejects_and_counts_out_of_order_and_answers_duplicates():
     assert dev.world.target_effort == [1.0] * 7  # the stale command was not applied
 
 
-@pytest.mark.parametrize("value", [math.nan, math.inf, -1.0, 10.5])
+@pytest.mark.parametrize("value", [math.nan, math.inf, -1.0, CAPS.actuators[2].max_effort + 0.5])
 def test_device_refuses_out_of_range_commands_and_goes_safe(value):
     dev = device()
     hello(dev)

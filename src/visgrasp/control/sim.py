@@ -19,16 +19,29 @@ from .types import ActuatorKind, ActuatorSpec, Capabilities, Command, CommandMod
 G_MPS2 = 9.81
 THUMB_LEVER_MM = 42.0  # thumb rotary joint: torque / fingertip force (Table 5 of the paper)
 
-# The paper's glove has 7 SEAs but does not list them; this layout is an assumption (docs/control.md).
-DEFAULT_ACTUATORS: tuple[ActuatorSpec, ...] = (
-    ActuatorSpec("thumb_rotation", ActuatorKind.TORQUE, "thumb", 1500.0, 12000.0, 0.0, 90.0),
-    ActuatorSpec("thumb", ActuatorKind.FORCE, "thumb", 10.0, 80.0, 0.0, 90.0),
-    ActuatorSpec("index", ActuatorKind.FORCE, "index", 10.0, 80.0, 0.0, 90.0),
-    ActuatorSpec("middle", ActuatorKind.FORCE, "middle", 10.0, 80.0, 0.0, 90.0),
-    ActuatorSpec("ring", ActuatorKind.FORCE, "ring", 10.0, 80.0, 0.0, 90.0),
-    ActuatorSpec("little", ActuatorKind.FORCE, "little", 10.0, 80.0, 0.0, 90.0),
-    ActuatorSpec("thumb_abduction", ActuatorKind.TORQUE, None, 800.0, 4000.0, -30.0, 60.0),
-)
+def glove_actuators(max_force_n: float | None = None, max_thumb_torque_nmm: float | None = None) -> tuple[ActuatorSpec, ...]:
+    """The simulated glove's 7 SEAs. The paper gives the count, not the list: this layout is an
+    assumption (docs/control.md). Limits default to ForceConfig's hardware_max_* values, so that
+    the mock is the glove the force planner plans for."""
+    if max_force_n is None or max_thumb_torque_nmm is None:
+        from ..config import ForceConfig
+
+        cfg = ForceConfig()
+        max_force_n = cfg.hardware_max_force_n if max_force_n is None else max_force_n
+        max_thumb_torque_nmm = cfg.hardware_max_thumb_torque_nmm if max_thumb_torque_nmm is None else max_thumb_torque_nmm
+    f, tq = float(max_force_n), float(max_thumb_torque_nmm)
+    return (
+        ActuatorSpec("thumb_rotation", ActuatorKind.TORQUE, "thumb", tq, 8.0 * tq, 0.0, 90.0),
+        ActuatorSpec("thumb", ActuatorKind.FORCE, "thumb", f, 80.0, 0.0, 90.0),
+        ActuatorSpec("index", ActuatorKind.FORCE, "index", f, 80.0, 0.0, 90.0),
+        ActuatorSpec("middle", ActuatorKind.FORCE, "middle", f, 80.0, 0.0, 90.0),
+        ActuatorSpec("ring", ActuatorKind.FORCE, "ring", f, 80.0, 0.0, 90.0),
+        ActuatorSpec("little", ActuatorKind.FORCE, "little", f, 80.0, 0.0, 90.0),
+        ActuatorSpec("thumb_abduction", ActuatorKind.TORQUE, None, 800.0, 4000.0, -30.0, 60.0),
+    )
+
+
+DEFAULT_ACTUATORS: tuple[ActuatorSpec, ...] = glove_actuators()
 
 CONTACT_FINGERS: dict[GraspType, tuple[str, ...]] = {
     GraspType.CYLINDER: ("thumb", "index", "middle", "ring", "little"),
