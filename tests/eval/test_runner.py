@@ -121,3 +121,12 @@ def test_eval_rejects_unknown_options(small_set):
     with pytest.raises(ConfigError):
         evaluate(small_set, "oracle", "hull")
     assert math.isfinite(evaluate(small_set, "oracle", "bbox", material="given", limit=1)["r_s"])
+
+
+def test_cli_export_coco(small_set, tmp_path):
+    out = tmp_path / "coco.json"
+    assert main(["eval", str(small_set.root), "--export-coco", str(out)]) == 0
+    coco = json.loads(out.read_text())
+    assert len(coco["images"]) == 6
+    assert sum(len(im.objects) for im in small_set) == len(coco["annotations"])
+    assert all("segmentation" in a for a in coco["annotations"])

@@ -24,6 +24,7 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print the measures as one JSON object")
     p.add_argument("--out", help="write report.md, report.json and PNG plots to this folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--export-coco", metavar="FILE", help="only write the set's boxes and masks as COCO JSON to FILE")
     p.set_defaults(func=_cmd_eval)
 
 
@@ -36,6 +37,14 @@ def _cmd_eval(args) -> int:
     from .runner import evaluate
 
     ds = load_dataset(args.dir)
+    if args.export_coco:
+        from pathlib import Path
+
+        from .dataset import to_coco
+
+        Path(args.export_coco).write_text(json.dumps(to_coco(ds)), encoding="utf-8")
+        print(f"COCO annotations of {len(ds)} images written to {args.export_coco}")
+        return 0
     report = evaluate(ds, args.detector, args.sizing, args.material,
                       progress=not args.no_progress and sys.stderr.isatty(), limit=args.limit,
                       score_threshold=args.score_threshold)
