@@ -52,12 +52,12 @@ EFFICIENTNET_LITE0_IMAGENET = WeightsRecord(
 )
 
 # The shipped material classifier (trained by `visgrasp train material`, see weights/README.md).
-# Its sha256 is filled in when the file is committed; an empty sha256 means "not shipped yet".
+# The file overlays its trained tensors (fp16) on EFFICIENTNET_LITE0_IMAGENET, checked too.
 MATERIAL_DEFAULT = WeightsRecord(
     name="material-lite0-closeview",
     filename="material_lite0.pt",
-    sha256="",
-    description="EfficientNet-Lite0 material classifier (last block + head fine-tuned, fp16 overlay)",
+    sha256="095c9f6809373b07d8035f7d4a24d41276d85ce73a5453b1904ce200e746e800",
+    description="EfficientNet-Lite0 material classifier (head conv + linear head fine-tuned, fp16 overlay)",
 )
 
 KNOWN: dict[str, WeightsRecord] = {
