@@ -199,8 +199,9 @@ class SerialBackend(HardwareBackend):
     def _on_activate(self) -> None:
         # A fresh HELLO clears any latched STOP/WATCHDOG on the device (e.g. after deactivate).
         caps = self._handshake()
-        if caps.n_actuators != self.capabilities.n_actuators:
-            raise HardwareError("device capabilities changed between configure and activate")
+        if caps != self.capabilities:  # another glove, or new limits: the controller's caps are stale
+            raise HardwareError("device capabilities changed between configure and activate; reconfigure "
+                                "(recover() then configure()) to take the new limits")
 
     def _on_shutdown(self) -> None:
         self._close()

@@ -100,22 +100,24 @@ class SimObject:
 
 # The paper's four objects of Fig. 13 (512 g water bottle, 188 g wine glass, 3 g plastic spoon,
 # 48 g metal spoon) and others of the FPV set. Friction and force limits are plausible values for
-# a rubber fingertip pad, not measurements (docs/control.md).
+# a rubber fingertip pad, not measurements (docs/control.md): thin plastic (a disposable cup, a PET
+# bottle) deforms or spills at a few N to ~15 N per contact, thin cutlery pops out of a pinch at
+# about 1.5-5 N (the paper's plastic spoon failed at 2 N), rigid glass/ceramic/metal take far more.
 OBJECTS: dict[str, SimObject] = {
     o.name: o
     for o in (
-        SimObject("water bottle", 22.0, 0.45, GraspType.CYLINDER, 14.0, "crush", fluid_g=490.0, material="plastic"),
-        SimObject("wine glass", 188.0, 0.35, GraspType.CYLINDER, 12.0, "crush", material="glass"),
+        SimObject("water bottle", 22.0, 0.45, GraspType.CYLINDER, 15.0, "crush", fluid_g=490.0, material="plastic"),
+        SimObject("wine glass", 188.0, 0.35, GraspType.CYLINDER, 25.0, "crush", material="glass"),
         SimObject("plastic spoon", 3.0, 0.40, GraspType.TIP, 1.6, "squeeze-out", drop_mm=8.0, material="plastic"),
         SimObject("metal spoon", 48.0, 0.35, GraspType.TIP, 5.0, "squeeze-out", drop_mm=8.0, material="metal"),
         SimObject("plastic fork", 4.0, 0.40, GraspType.TIP, 1.8, "squeeze-out", drop_mm=8.0, material="plastic"),
         SimObject("wood spoon", 25.0, 0.45, GraspType.TIP, 5.0, "squeeze-out", drop_mm=8.0, material="wood"),
-        SimObject("ceramic cup", 300.0, 0.35, GraspType.CYLINDER, 25.0, "crush", material="ceramic"),
-        SimObject("metal cup", 140.0, 0.35, GraspType.CYLINDER, 25.0, "crush", fluid_g=150.0, material="metal"),
+        SimObject("ceramic cup", 300.0, 0.35, GraspType.CYLINDER, 40.0, "crush", material="ceramic"),
+        SimObject("metal cup", 140.0, 0.35, GraspType.CYLINDER, 40.0, "crush", fluid_g=150.0, material="metal"),
         SimObject("plastic cup", 10.0, 0.40, GraspType.CYLINDER, 3.0, "crush", fluid_g=180.0, material="plastic"),
-        SimObject("glass cup", 250.0, 0.30, GraspType.CYLINDER, 12.0, "crush", fluid_g=200.0, material="glass"),
-        SimObject("apple", 182.0, 0.50, GraspType.SPHERICAL, 8.0, "crush", material="wood"),
-        SimObject("cell phone", 190.0, 0.35, GraspType.TRIPOD, 20.0, "crush", material="plastic"),
+        SimObject("glass cup", 250.0, 0.30, GraspType.CYLINDER, 40.0, "crush", fluid_g=200.0, material="glass"),
+        SimObject("apple", 182.0, 0.50, GraspType.SPHERICAL, 12.0, "crush", material="wood"),
+        SimObject("cell phone", 190.0, 0.35, GraspType.TRIPOD, 30.0, "crush", material="plastic"),
     )
 }
 
