@@ -35,3 +35,17 @@ def test_object_images_are_deterministic():
     b = object_image("glass", 5, np.random.default_rng(1), 48)
     assert a.shape == (48, 48, 3) and a.dtype == np.uint8
     np.testing.assert_array_equal(a, b)
+
+
+def test_fpv_crops_are_added_to_the_named_split(tmp_path):
+    from pathlib import Path
+
+    fpv = Path(__file__).resolve().parents[1] / "data" / "fpv"
+    if not (fpv / "annotations.json").is_file():
+        pytest.skip("no FPV set committed")
+    r = MaterialSetRecipe(train_seeds=0, val_seeds=0, test_seeds=0, size=32, fpv=[f"{fpv}:val"])
+    counts = generate(tmp_path, r)
+    assert sum(counts["val"].values()) > 10 and not any(counts["train"].values())
+    assert all("_fpv-fpv-" in f.name for f in (tmp_path / "val").rglob("*.png"))
+    with pytest.raises(Exception, match="DIR:train"):
+        generate(tmp_path, MaterialSetRecipe(train_seeds=0, val_seeds=0, test_seeds=0, fpv=[f"{fpv}:dev"]))

@@ -120,22 +120,8 @@ class MaterialClassifier:
 
     def target_box(self, image_bgr: np.ndarray, target: Detection,
                    mask: np.ndarray | None = None) -> tuple[int, int, int, int]:
-        """The crop square (crop.crop_box). When a mask is given and the box centre misses the
-        object (a fork, a wine glass), the square is centred on the object's most interior pixel
-        and sized to twice its inner radius (at least 96 px), so it shows the object's surface."""
-        h, w = image_bgr.shape[:2]
-        box = target.bbox_xyxy
-        if mask is not None and mask.any():
-            cx, cy = target.center
-            ix, iy = int(np.clip(round(cx), 0, w - 1)), int(np.clip(round(cy), 0, h - 1))
-            if not mask[iy, ix]:
-                import cv2
-
-                dist = cv2.distanceTransform(np.pad(mask, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
-                py, px = np.unravel_index(int(np.argmax(dist)), dist.shape)
-                r = float(dist[py, px])
-                box = (px - r, py - r, px + r, py + r)
-        return C.crop_box((h, w), box, self.config.crop_size)
+        """The crop square of ``target`` (see crop.object_crop_box and :meth:`classify`)."""
+        return C.object_crop_box(image_bgr.shape[:2], target.bbox_xyxy, mask, self.config.crop_size)
 
     def _inputs(self, image_bgr, target, mask):
         image_bgr = C.check_image(image_bgr, "image_bgr")

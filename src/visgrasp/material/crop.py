@@ -58,6 +58,26 @@ def crop_box(image_hw: tuple[int, int], bbox_xyxy, crop_size: int = 362,
     return left, top, left + side, top + side
 
 
+def object_crop_box(image_hw: tuple[int, int], bbox_xyxy, mask: np.ndarray | None = None,
+                    crop_size: int = 362) -> tuple[int, int, int, int]:
+    """crop_box, except that when ``mask`` is given and the box centre misses the object (a fork,
+    a wine glass) the square is centred on the object's most interior pixel and sized to twice its
+    inner radius (at least ``MIN_SIDE_PX``), so that it shows the object's surface."""
+    h, w = int(image_hw[0]), int(image_hw[1])
+    box = tuple(float(v) for v in bbox_xyxy)
+    if mask is not None and mask.any():
+        cx, cy = (box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0
+        ix, iy = int(np.clip(round(cx), 0, w - 1)), int(np.clip(round(cy), 0, h - 1))
+        if not mask[iy, ix]:
+            import cv2
+
+            dist = cv2.distanceTransform(np.pad(mask, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
+            py, px = np.unravel_index(int(np.argmax(dist)), dist.shape)
+            r = float(dist[py, px])
+            box = (px - r, py - r, px + r, py + r)
+    return crop_box((h, w), box, crop_size)
+
+
 def crop(image: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
     x0, y0, x1, y1 = box
     out = image[y0:y1, x0:x1]

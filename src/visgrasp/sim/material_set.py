@@ -10,13 +10,14 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ConfigError, DatasetError
-from ..material.crop import crop_box
+from ..material.crop import object_crop_box
+from ..records import MaskRLE
 from .textures import MATERIAL_CLASSES, render_texture, split_seeds, texture_family
 
 
@@ -31,8 +32,8 @@ class MaterialSetRecipe:
     patches_per_seed: int = 1  # full-frame close-ups of the texture
     objects_per_seed: int = 1  # the texture on a shaded object silhouette over a background
     seed: int = 0  # drives layout, background and photometric choices (not the textures)
-    fpv_dir: str = ""  # optional FPV dataset: crops of its annotated objects are added
-    fpv_split: str = "train"  # which split the FPV crops go to
+    fpv: list[str] = field(default_factory=list)  # "DIR:SPLIT": crops of an FPV set's objects go to SPLIT
+    min_visible: float = 0.3  # FPV objects less visible than this (occluded, cut) are skipped
 
 
 def _smooth_field(rng: np.random.Generator, size: int, cells: int, channels: int = 3) -> np.ndarray:
@@ -127,7 +128,7 @@ def object_image(material: str, tseed: int, rng: np.random.Generator, size: int)
     return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def fpv_crops(fpv_dir: str | Path, size: int) -> list[tuple[str, np.ndarray]]:
+def fpv_crops(fpv_dir: str | Path, size: int, min_visible: float = 0.0) -> list[tuple[str, np.ndarray]]:
     """(material, RGB crop) for every annotated object of an FPV dataset folder, cut as at run time."""
     import cv2
 
@@ -146,7 +147,11 @@ def fpv_crops(fpv_dir: str | Path, size: int) -> list[tuple[str, np.ndarray]]:
             mat, bbox = obj.get("material"), obj.get("bbox_xyxy")
             if mat not in MATERIAL_CLASSES or not bbox:
                 continue
-            x0, y0, x1, y1 = crop_box(img.shape[:2], bbox)
+            if (obj.get("visible_fraction") or 1.0) < min_visible:
+                continue
+            rle = obj.get("mask_rle")
+            mask = MaskRLE.model_validate(rle).decode() if rle else None
+            x0, y0, x1, y1 = object_crop_box(img.shape[:2], bbox, mask)
             c = cv2.resize(img[y0:y1, x0:x1], (size, size), interpolation=cv2.INTER_AREA)
             out.append((mat, cv2.cvtColor(c, cv2.COLOR_BGR2RGB)))
     return out
@@ -184,13 +189,17 @@ def generate(out_dir: str | Path, recipe: MaterialSetRecipe | None = None,
                     k += 1
             counts[split][m] = k
             families[split][m] = sorted(fams)
-    if r.fpv_dir:
-        for i, (m, img) in enumerate(fpv_crops(r.fpv_dir, r.size)):
+    for entry in r.fpv:
+        fdir, _, split = str(entry).rpartition(":")
+        if split not in ("train", "val", "test") or not fdir:
+            raise ConfigError(f"FPV entry must be 'DIR:train|val|test', got '{entry}'")
+        tag = Path(fdir).name
+        for i, (m, img) in enumerate(fpv_crops(fdir, r.size, r.min_visible)):
             if m in classes:
-                d = out / r.fpv_split / m
+                d = out / split / m
                 d.mkdir(parents=True, exist_ok=True)
-                cv2.imwrite(str(d / f"{m}_fpv{i:04d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-                counts[r.fpv_split][m] = counts[r.fpv_split].get(m, 0) + 1
+                cv2.imwrite(str(d / f"{m}_fpv-{tag}-{i:05d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                counts[split][m] = counts[split].get(m, 0) + 1
     (out / "recipe.json").write_text(json.dumps({"recipe": asdict(r), "classes": list(classes),
                                                  "counts": counts, "families": families}, indent=2))
     return counts
@@ -202,8 +211,9 @@ def main(argv: list[str] | None = None) -> int:
     d = MaterialSetRecipe()
     for f in ("train_seeds", "val_seeds", "test_seeds", "size", "patches_per_seed", "objects_per_seed", "seed"):
         p.add_argument("--" + f.replace("_", "-"), type=int, default=getattr(d, f))
-    p.add_argument("--fpv-dir", default="")
-    p.add_argument("--fpv-split", default="train", choices=["train", "val", "test"])
+    p.add_argument("--fpv", action="append", default=[], metavar="DIR:SPLIT",
+                   help="add crops of an FPV set's annotated objects to SPLIT (repeatable)")
+    p.add_argument("--min-visible", type=float, default=d.min_visible)
     a = p.parse_args(argv)
     recipe = MaterialSetRecipe(**{k: getattr(a, k) for k in asdict(d)})
     counts = generate(a.out_dir, recipe)
