@@ -19,7 +19,7 @@ def test_run_json_contract(capsys, tmp_path):
     overlay = tmp_path / "o.png"
     assert main(["run", DEMO, "--imu", IMU, "--material", "glass", "--json", "--overlay", str(overlay)]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["target"]["category"] == "cup"
+    assert data["target"]["category"] == "bottle"
     assert len(data["target"]["bbox_xyxy"]) == 4
     for key in ("width_cm", "height_cm"):
         assert data["size"][key] > 0
@@ -35,7 +35,7 @@ def test_run_json_contract(capsys, tmp_path):
 def test_run_text_summary(capsys):
     assert main(["run", DEMO, "--material", "plastic"]) == 0
     out = capsys.readouterr().out
-    assert "target      cup" in out and "grasp       cylinder" in out
+    assert "target      bottle" in out and "grasp       cylinder" in out
 
 
 def _err(capsys, argv):

@@ -37,9 +37,10 @@ def synthetic(tilt=(20, 0)):
 
 def test_demo_frame_end_to_end(pipe, demo):
     path, imu = demo
-    r = pipe.run(path, imu, material="ceramic")
-    assert r.target.category == "cup" and r.material.label == "ceramic" and r.material.source == "given"
-    assert 5 < r.size.width_cm < 25 and 5 < r.size.height_cm < 25
+    r = pipe.run(path, imu, material="metal")
+    # the frame is tests/data/fpv/000029.jpg: a metal bottle of 7.2 x 17.9 cm
+    assert r.target.category == "bottle" and r.material.label == "metal" and r.material.source == "given"
+    assert r.size.width_cm == pytest.approx(7.2, rel=0.15) and r.size.height_cm == pytest.approx(17.9, rel=0.15)
     assert r.weight.grams > 0 and r.plan.grasp_type.value == "cylinder"
     assert r.plan.finger_forces_n["index"] > 0 and r.plan.thumb_torque_nmm > 0
     assert set(r.timings_ms) >= {"marker", "detect", "target", "size", "material", "weight", "plan", "total"}
@@ -129,6 +130,7 @@ def test_all_errors_are_visgrasp_errors():
 
 def test_mask_sizing_through_grabcut_on_synthetic_scene():
     img, det = synthetic(tilt=(25, 0))
+    det = det.model_copy(update={"category": "spoon"})  # a flat object: the thin-plate shape prior
     cfg = PipelineConfig()
     cfg.sizing.method = "mask"
     cfg.sizing.plane = "marker"

@@ -48,22 +48,9 @@ def _load_config(args):
 
 def load_imu(path: str | None):
     """Read an ImuReading from a JSON file (None -> None); errors name the file."""
-    if path is None:
-        return None
-    from pydantic import ValidationError
-
-    from .errors import ImuError
     from .records import ImuReading
 
-    p = Path(path)
-    if not p.is_file():
-        raise ImuError(f"IMU file not found: {p}")
-    try:
-        return ImuReading.model_validate_json(p.read_text(encoding="utf-8"))
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(x) for x in first["loc"]) or "(root)"
-        raise ImuError(f"IMU file {p}: '{loc}': {first['msg']}") from None
+    return None if path is None else ImuReading.from_file(path)
 
 
 def _cmd_run(args) -> int:

@@ -103,11 +103,13 @@ class ArucoConfig(_Cfg):
 class SizingConfig(_Cfg):
     """How the target is measured in the marker plane."""
 
-    method: Literal["bbox", "mask"] = "bbox"
+    method: Literal["bbox", "mask"] = "mask"
     # "fronto": the paper's Eq. 6-9, the box at the marker's depth in a plane facing the camera
     # (right for upright objects beside the hand); "marker": the box's rays meet the marker's own
     # plane (right for flat objects lying in that plane). docs/decisions.md compares them.
-    plane: Literal["fronto", "marker"] = "fronto"
+    # None: "fronto" for the bbox method, "marker" for the mask method (whose shape priors correct
+    # for the object's depth in the marker plane).
+    plane: Literal["fronto", "marker"] | None = None
     box_noise_px: float = Field(2.0, ge=0.0)  # 1-sigma of a detector's box edges
 
 
@@ -199,8 +201,19 @@ class ForceConfig(_Cfg):
         default_factory=lambda: {"spoon": 3.0, "fork": 3.0, "knife": 3.0}
     )
     grasp_types: dict[str, GraspType] = Field(default_factory=lambda: dict(DEFAULT_GRASP_TYPES))
-    # Grasp axis (closing direction thumb -> fingers) in the glove frame.
-    grasp_normal_glove: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    # How each grasp type holds against gravity, in the glove frame (x along the fingers, y towards
+    # the thumb, z out of the back of the hand). "wrap": the fingers cage the object around an axis
+    # (a cylinder grasp holds a bottle lying along y); friction carries the load along the axis,
+    # the cage the rest. "pinch": two sides oppose along an axis; friction carries the load across
+    # it. "full": friction carries all of it whatever the orientation.
+    grasp_axes: dict[GraspType, tuple[Literal["wrap", "pinch", "full"], tuple[float, float, float]]] = Field(
+        default_factory=lambda: {
+            GraspType.CYLINDER: ("wrap", (0.0, 1.0, 0.0)),
+            GraspType.TIP: ("pinch", (0.0, 1.0, 0.0)),
+            GraspType.TRIPOD: ("pinch", (0.0, 1.0, 0.0)),
+            GraspType.SPHERICAL: ("full", (0.0, 0.0, 1.0)),
+        }
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ForceConfig:
@@ -210,6 +223,12 @@ class ForceConfig(_Cfg):
         for k, v in self.material_cap_n.items():
             if not v > 0:
                 raise ValueError(f"force cap of '{k}' must be > 0, got {v}")
+        for g, (_, axis) in self.grasp_axes.items():
+            if not sum(a * a for a in axis) > 1e-12:
+                raise ValueError(f"grasp axis of '{g.value}' must be a non-zero vector")
+        missing = set(GraspType) - set(self.grasp_axes)
+        if missing:
+            raise ValueError(f"grasp_axes lacks {sorted(m.value for m in missing)}")
         return self
 
 

@@ -105,11 +105,12 @@ def _plan_from_image(args):
         from .pipeline import Pipeline
     except ModuleNotFoundError as exc:  # pragma: no cover - depends on what is installed/written
         raise InputError(f"the vision pipeline is not available ({exc}); use --plan FILE") from None
-    from .cli import load_imu  # noqa: PLC0415 - the CLI's IMU reader, shared on purpose
+    from .records import ImuReading
     from .config import PipelineConfig
 
     cfg = PipelineConfig.load(args.config) if args.config else None
-    result = Pipeline(cfg).run(args.image, load_imu(args.imu), material=args.material)
+    imu = None if args.imu is None else ImuReading.from_file(args.imu)
+    result = Pipeline(cfg).run(args.image, imu, material=args.material)
     if result.plan is None:
         raise InputError(f"the pipeline produced no grasp plan for {args.image}")
     return result.plan, result

@@ -154,6 +154,25 @@ class ImuReading(Record):
                 raise ImuError(f"IMU quaternion has norm {n:.3f}; expected a unit quaternion")
         return self
 
+    @classmethod
+    def from_file(cls, path) -> ImuReading:
+        """Read a reading from a JSON file; errors name the file and the field."""
+        from pathlib import Path
+
+        from pydantic import ValidationError
+
+        p = Path(path)
+        if not p.is_file():
+            raise ImuError(f"IMU file not found: {p}")
+        try:
+            return cls.model_validate_json(p.read_text(encoding="utf-8"))
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            loc = ".".join(str(x) for x in first["loc"]) or "(root)"
+            raise ImuError(f"IMU file {p}: '{loc}': {first['msg']}") from None
+        except UnicodeDecodeError:
+            raise ImuError(f"IMU file {p} is not UTF-8 text") from None
+
     def rotation_world_from_glove(self) -> np.ndarray:
         """3x3 rotation matrix wR_e of Eq. 22 (glove frame -> world frame)."""
         if self.quaternion_wxyz is not None:

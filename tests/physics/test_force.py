@@ -42,23 +42,39 @@ def test_tip_grasp_torque_over_force_is_42mm():
     assert plan.thumb_torque_nmm / plan.finger_forces_n["index"] == pytest.approx(42.0)
 
 
-def test_orientation_grasp_axis_vertical_needs_no_friction():
-    # glove rolled 90 deg: grasp axis (glove y) along world z -> load along the axis
+def test_orientation_wrap_and_pinch():
     planner = ForcePlanner(ForceConfig(min_contact_force_n=0.0))
-    level = planner.plan("bottle", W(300), "glass", ImuReading())
-    rolled = planner.plan("bottle", W(300), "glass", ImuReading(roll_deg=90))
     load = 0.3 * (9.81 + 2.0)
-    assert rolled.required_total_normal_n == pytest.approx(load, rel=1e-3)  # only the pressing side
-    assert level.required_total_normal_n > rolled.required_total_normal_n
-    assert level.gravity_in_glove == pytest.approx((0, 0, -1), abs=1e-9)
+    # cylinder grasp, hand on its side (thumb up): the bottle's axis (glove y) is vertical, so
+    # friction carries everything, as in the paper
+    upright = planner.plan("bottle", W(300), "glass", ImuReading(roll_deg=90))
+    assert upright.required_total_normal_n == pytest.approx(1.5 * load / 0.25, rel=1e-3)
+    # palm down around a lying bottle: the axis is horizontal, the fingers cage the weight
+    lying = planner.plan("bottle", W(300), "glass", ImuReading())
+    assert lying.required_total_normal_n == pytest.approx(load, rel=1e-3)
+    assert lying.gravity_in_glove == pytest.approx((0, 0, -1), abs=1e-9)
+    # tip pinch with the palm down: the pinch axis (y) is horizontal, all on friction
+    flat = planner.plan("spoon", W(40), "metal", ImuReading())
+    assert flat.required_total_normal_n == pytest.approx(1.5 * 0.04 * 11.81 / 0.3, rel=1e-3)
+    # thumb up: the pinch axis is vertical, the spoon rests on the index finger
+    vertical = planner.plan("spoon", W(40), "metal", ImuReading(roll_deg=90))
+    assert vertical.required_total_normal_n == pytest.approx(0.04 * 11.81, rel=1e-3)
+    # spherical grasps never count on the geometry
+    ball = [planner.plan("apple", W(180), "plastic", ImuReading(roll_deg=r)).required_total_normal_n for r in (0, 45, 90)]
+    assert ball[0] == pytest.approx(ball[1]) == pytest.approx(ball[2])
 
 
 def test_no_imu_is_the_worst_case():
     planner = ForcePlanner()
     none = planner.plan("cup", W(200), "ceramic", None)
-    for roll in (0, 20, 45, 70):
-        tilted = planner.plan("cup", W(200), "ceramic", ImuReading(roll_deg=roll))
-        assert tilted.finger_forces_n["index"] <= none.finger_forces_n["index"] + 1e-9
+    def squeeze(p):  # the force on the lighter side: what friction equilibrium sets
+        f = p.finger_forces_n
+        return min(f["thumb"], sum(v for k, v in f.items() if k != "thumb"))
+
+    for roll in (0, 20, 45, 70, 90):
+        for cat in ("cup", "spoon", "bowl", "apple"):
+            tilted = planner.plan(cat, W(200), "ceramic", ImuReading(roll_deg=roll, pitch_deg=roll / 3))
+            assert squeeze(tilted) <= squeeze(planner.plan(cat, W(200), "ceramic", None)) + 1e-9
 
 
 def test_cap_and_warning():

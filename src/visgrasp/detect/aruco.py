@@ -382,7 +382,7 @@ class ArucoSizer:
         corner noise and box-edge noise by Monte Carlo, and adds both IPPE poses when ambiguous.
         """
         cam = camera or self.camera
-        plane = plane or self.sizing.plane
+        plane = plane or self.sizing.plane or ("marker" if self.sizing.method == "mask" else "fronto")
         if plane not in ("marker", "fronto"):
             raise ConfigError(f"plane must be 'marker' or 'fronto', got '{plane}'")
         if self.sizing.method == "mask" and (mask is not None or target.mask is not None):
@@ -391,7 +391,7 @@ class ArucoSizer:
             m = mask if mask is not None else target.mask.decode()
             if plane == "fronto":  # the plane z = d_z facing the camera, as a pose: Eq. 6-7 exactly
                 marker = marker.model_copy(update={"rvec": (math.pi, 0.0, 0.0), "ambiguous": False})
-            return measure_mask(m, marker, cam)
+            return measure_mask(m, marker, cam, category=target.category)
         x0, y0, x1, y1 = target.bbox_xyxy
         if x1 - x0 < 1 or y1 - y0 < 1:
             raise SizingError(f"target box {target.bbox_xyxy} is smaller than one pixel")

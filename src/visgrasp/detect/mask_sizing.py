@@ -197,11 +197,15 @@ def _depth_corrected(ext: np.ndarray, axes: np.ndarray, centre_px: np.ndarray, m
     return np.maximum(out, 0.5 * ext)  # never more than halve a measurement on a prior
 
 
-def refine_mask_in_box(image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, margin: float = 0.15) -> np.ndarray:
+def refine_mask_in_box(
+    image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, margin: float = 0.15, max_side_px: int | None = 200
+) -> np.ndarray:
     """The object's mask inside a detector box by GrabCut, as an (H, W) bool array.
 
     GrabCut runs on a crop around the box (the box plus ``margin`` of its size on each side) and
     the largest connected component is kept; if GrabCut finds nothing the box itself is returned.
+    A crop larger than ``max_side_px`` is segmented at that size and the mask scaled back (GrabCut's
+    cost grows with the pixel count; None keeps full resolution).
     """
     import cv2
 
@@ -217,11 +221,22 @@ def refine_mask_in_box(image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, ma
     cx0, cy0 = int(max(0, x0 - mx)), int(max(0, y0 - my))
     cx1, cy1 = int(min(W, np.ceil(x1 + mx))), int(min(H, np.ceil(y1 + my)))
     crop = np.ascontiguousarray(img[cy0:cy1, cx0:cx1])
-    rect = (int(x0) - cx0, int(y0) - cy0, max(1, int(np.ceil(x1 - x0))), max(1, int(np.ceil(y1 - y0))))
-    gc = np.zeros(crop.shape[:2], np.uint8)
+    scale = 1.0
+    if max_side_px is not None and max(crop.shape[:2]) > max_side_px:
+        scale = max_side_px / max(crop.shape[:2])
+    small = crop if scale == 1.0 else cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    rect = (
+        int((x0 - cx0) * scale), int((y0 - cy0) * scale),
+        max(1, int(np.ceil((x1 - x0) * scale))), max(1, int(np.ceil((y1 - y0) * scale))),
+    )
+    gc = np.zeros(small.shape[:2], np.uint8)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    cv2.grabCut(crop, gc, rect, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
+    cv2.setRNGSeed(0)  # GrabCut seeds its colour models by k-means: make the mask repeatable
+    cv2.grabCut(small, gc, rect, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
     fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    if scale != 1.0:
+        up = cv2.resize(fg.astype(np.float32), (crop.shape[1], crop.shape[0]), interpolation=cv2.INTER_LINEAR)
+        fg = up >= 0.5
     out = np.zeros((H, W), bool)
     if fg.sum() < MIN_MASK_PIXELS:
         out[int(y0) : int(np.ceil(y1)), int(x0) : int(np.ceil(x1))] = True

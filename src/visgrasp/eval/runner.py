@@ -72,30 +72,6 @@ class _OracleDetector:
         return list(self.current)
 
 
-class _GrabCutSizer:
-    """Wraps an ArucoSizer for the mask method: the target's mask (GrabCut inside its box when the
-    detector gives none) measured by `measure_mask` in the marker plane with the category's shape prior."""
-
-    def __init__(self, sizer):
-        self._sizer = sizer
-        self.image: np.ndarray | None = None
-
-    def __getattr__(self, name):
-        return getattr(self._sizer, name)
-
-    def measure(self, target, marker, mask=None, camera=None, **kw):
-        from ..detect.mask_sizing import measure_mask, refine_mask_in_box
-
-        if mask is None:
-            if target.mask is not None:
-                mask = target.mask.decode()
-            elif self.image is not None:
-                mask = refine_mask_in_box(self.image, target.bbox_xyxy)
-            else:
-                return self._sizer.measure(target, marker, camera=camera, **kw)
-        return measure_mask(mask, marker, camera or self._sizer.camera, category=target.category)
-
-
 def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None):
     from ..config import ArucoConfig, CameraConfig, DetectorConfig, PipelineConfig, SizingConfig
     from ..detect.aruco import ArucoSizer
@@ -113,9 +89,8 @@ def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_t
             raise ConfigError(f"score threshold must be in [0, 1], got {score_threshold}")
         cfg.detector = DetectorConfig(score_threshold=score_threshold)
     oracle = _OracleDetector(with_masks=sizing == "mask") if detector == "oracle" else None
+    # the pipeline itself runs GrabCut inside the box when the mask method has no detector mask
     sizer = ArucoSizer(cfg.aruco, ds.camera, cfg.sizing)
-    if sizing == "mask":
-        sizer = _GrabCutSizer(sizer)
     pipe = Pipeline(cfg, detector=oracle, sizer=sizer, load_default_material_classifier=material != "given")
     if material == "classifier" and pipe.material_classifier is None:
         raise ConfigError(f"--material classifier: no material classifier is available ({pipe._material_load_note})")
@@ -163,8 +138,6 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
         img = ds.load_image(ann)
         if oracle is not None:
             oracle.set_image(ds, ann)
-        if isinstance(sizer, _GrabCutSizer):
-            sizer.image = img
         tgt = ann.target
         given = tgt.material if (use_given and tgt is not None and tgt.material in known_materials) else None
         res = ImageResult(file=ann.file, outcome="miss")

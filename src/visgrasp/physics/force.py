@@ -1,10 +1,10 @@
 """Initial grasp forces from friction equilibrium (Eq. 22) and the glove's orientation, capped by
 the object's fragility and the glove's limits.
 
-Model (docs/decisions.md): the thumb opposes the contacting fingers along the grasp axis, so its
-normal force equals their sum; friction at every contact carries the part of the load that lies
-across the grasp axis, `mu * (F_thumb + sum F_f) >= SF * M (g + a_lift) * sin(angle to the axis)`;
-the part along the axis presses on one side and is added there. Thumb torque = lever x thumb force
+Model (docs/decisions.md): the thumb opposes the contacting fingers, so its normal force equals
+their sum; friction at every contact carries the part of the load the grasp geometry cannot
+(`ForceConfig.grasp_axes`: along a wrap's axis, across a pinch's), `mu * (F_thumb + sum F_f) >=
+SF * M (g + a_lift) * that fraction`; the rest presses on one side and is added there. Thumb torque = lever x thumb force
 (42 mm per Table 5, which is why torque/index force is 42 mm for a tip grasp and 168 mm for a
 four-finger cylinder grasp).
 """
@@ -66,16 +66,25 @@ class ForcePlanner:
             caps.append(cfg.category_cap_n[category])
         return float(min(caps))
 
-    def load_split(self, imu: ImuReading | None, load_n: float) -> tuple[float, float, np.ndarray | None]:
-        """(tangential, axial, gravity-in-glove) parts of the load relative to the grasp axis."""
+    def load_split(
+        self, imu: ImuReading | None, load_n: float, grasp_type: GraspType
+    ) -> tuple[float, float, np.ndarray | None]:
+        """(friction, pressing, gravity-in-glove): the part of the load friction must carry and the
+        signed part that presses along the opposition axis (> 0: onto the fingers' side)."""
         if imu is None:  # orientation unknown: the worst case, all the load carried by friction
             return load_n, 0.0, None
         r = imu.rotation_world_from_glove()
         g_glove = r.T @ np.array([0.0, 0.0, -1.0])
-        n = np.asarray(self.config.grasp_normal_glove, dtype=float)
-        n = n / np.linalg.norm(n)
-        c = float(np.clip(g_glove @ n, -1.0, 1.0))
-        return load_n * math.sqrt(max(0.0, 1.0 - c * c)), load_n * c, g_glove
+        mode, axis = self.config.grasp_axes[grasp_type]
+        a = np.asarray(axis, dtype=float)
+        a = a / np.linalg.norm(a)
+        c = float(np.clip(g_glove @ a, -1.0, 1.0))
+        along, across = load_n * abs(c), load_n * math.sqrt(max(0.0, 1.0 - c * c))
+        if mode == "wrap":  # friction along the object's axis, the cage presses the fingers
+            return along, across, g_glove
+        if mode == "pinch":  # friction across the pinch axis, the rest presses one side
+            return across, load_n * c, g_glove
+        return load_n, 0.0, g_glove
 
     def plan(
         self,
@@ -103,14 +112,14 @@ class ForcePlanner:
         if not (mass_g > 0 and math.isfinite(mass_g)):
             raise PlanningError(f"mass must be a positive finite number, got {mass_g}")
         load = mass_g / 1000.0 * (cfg.gravity_mps2 + cfg.lift_acceleration_mps2)
-        tangential, axial, g_glove = self.load_split(imu, load)
+        tangential, axial, g_glove = self.load_split(imu, load, gtype)
         fingers = CONTACTS[gtype]
         # Friction at all contacts: mu * (N_thumb + N_fingers) >= SF * tangential load, with the
         # lighter side at N_low and the side the load presses on at N_low + |axial|.
         n_low = cfg.safety_factor * tangential / (2.0 * mu)
         n_low = max(n_low, cfg.min_contact_force_n * len(fingers))
         n_thumb, n_fingers = n_low, n_low
-        if axial > 0:  # gravity along thumb -> fingers: it presses on the fingers
+        if axial > 0:  # the load presses on the fingers' side
             n_fingers += axial
         else:
             n_thumb += -axial
