@@ -37,8 +37,12 @@ STAGES = ("detect", "marker", "target", "size", "material", "weight", "plan")
 class Pipeline:
     """Composes the stages. Every stage can be replaced by an object with the same method.
 
-    >>> pipe = Pipeline(detector=None, material_classifier=None)  # doctest: +SKIP
-    >>> result = pipe.run("frame.jpg", ImuReading(pitch_deg=10))  # doctest: +SKIP
+    >>> from visgrasp.detect.detector import GivenBoxesDetector
+    >>> pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
+    >>> pipe.run(np.zeros((720, 1280, 3), np.uint8))
+    Traceback (most recent call last):
+    ...
+    visgrasp.errors.NoMarkerError: no ArUco marker of DICT_4X4_50 found in the image (is the glove's marker in view and well lit?)
     """
 
     def __init__(
