@@ -111,6 +111,9 @@ class SizingConfig(_Cfg):
     # for the object's depth in the marker plane).
     plane: Literal["fronto", "marker"] | None = None
     box_noise_px: float = Field(2.0, ge=0.0)  # 1-sigma of a detector's box edges
+    # Model error of the mask method (silhouette vs orthographic size, shape priors), relative,
+    # 1-sigma per dimension: about half its area MAPE on the FPV sets (docs/benchmarks.md).
+    mask_model_rel_std: float = Field(0.04, ge=0.0)
 
 
 class WeightConfig(_Cfg):

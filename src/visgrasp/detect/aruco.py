@@ -391,7 +391,22 @@ class ArucoSizer:
             m = mask if mask is not None else target.mask.decode()
             if plane == "fronto":  # the plane z = d_z facing the camera, as a pose: Eq. 6-7 exactly
                 marker = marker.model_copy(update={"rvec": (math.pi, 0.0, 0.0), "ambiguous": False})
-            return measure_mask(m, marker, cam, category=target.category)
+            size = measure_mask(m, marker, cam, category=target.category)
+            # the marker's scale is known to about corner noise / side length (4 corners averaged)
+            c = np.asarray(marker.corners_px, float)
+            side_px = float(np.mean(np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)))
+            rel = math.hypot(self.config.corner_noise_px / (side_px * math.sqrt(2.0)), self.sizing.mask_model_rel_std)
+            w_std = math.hypot(size.width_std_cm, rel * size.width_cm)
+            h_std = math.hypot(size.height_std_cm, rel * size.height_cm)
+            if marker.ambiguous and marker.alternative_rvec is not None:
+                alt = marker.model_copy(update={"rvec": marker.alternative_rvec, "tvec_cm": marker.alternative_tvec_cm})
+                try:
+                    other = measure_mask(m, alt, cam, category=target.category)
+                    w_std = math.hypot(w_std, (other.width_cm - size.width_cm) / 2.0)
+                    h_std = math.hypot(h_std, (other.height_cm - size.height_cm) / 2.0)
+                except SizingError:
+                    pass
+            return size.model_copy(update={"width_std_cm": w_std, "height_std_cm": h_std})
         x0, y0, x1, y1 = target.bbox_xyxy
         if x1 - x0 < 1 or y1 - y0 < 1:
             raise SizingError(f"target box {target.bbox_xyxy} is smaller than one pixel")
