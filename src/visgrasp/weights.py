@@ -56,7 +56,7 @@ EFFICIENTNET_LITE0_IMAGENET = WeightsRecord(
 MATERIAL_DEFAULT = WeightsRecord(
     name="material-lite0-closeview",
     filename="material_lite0.pt",
-    sha256="095c9f6809373b07d8035f7d4a24d41276d85ce73a5453b1904ce200e746e800",
+    sha256="7bf29b6de3f7bb4c1a72c5ee10f068e94cfe358579ea8996c01feb810b152922",
     description="EfficientNet-Lite0 material classifier (head conv + linear head fine-tuned, fp16 overlay)",
 )
 
