@@ -1,8 +1,5 @@
-"""Material benchmark: held-out accuracy, per-class precision/recall, latency, real photos, FPV targets.
-
-Writes the "material" section of docs/benchmarks.md. Usage:
-    python benchmarks/material.py [--data DIR] [--checkpoint CKPT] [--fpv tests/data/fpv] [--threads 2]
-"""
+"""Material benchmark: held-out accuracy, per-class precision/recall, latency, real photos, FPV.
+Writes section "material" of docs/benchmarks.md: python benchmarks/material.py [--data DIR]."""
 
 from __future__ import annotations
 

@@ -1,7 +1,5 @@
-"""visgrasp.weights: local lookup, sha256 checks, clear errors, and never a download.
-
-Also checks that the shipped material checkpoint matches its recorded sha256 and loads.
-"""
+"""visgrasp.weights: local lookup, sha256 checks, clear errors, never a download.
+Also checks that the shipped material checkpoint matches its recorded sha256 and loads."""
 
 from __future__ import annotations
 

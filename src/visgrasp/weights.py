@@ -1,8 +1,5 @@
 """Where model weight files come from: local paths only, sha256-checked, with clear errors.
-
-Nothing here ever downloads: a missing file raises WeightsFileError (or MissingDependencyError
-when the file ships in a registry package that is not installed) naming what to install.
-"""
+Nothing here ever downloads; a missing file raises an error that names what to install or train."""
 
 from __future__ import annotations
 

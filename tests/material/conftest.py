@@ -1,7 +1,5 @@
 """Fixtures of the material tests: tiny hand-made networks whose right answers are known.
-
-Nothing here loads ImageNet weights; every network is small enough to run in milliseconds.
-"""
+Nothing here loads ImageNet weights; every network runs in milliseconds."""
 
 from __future__ import annotations
 

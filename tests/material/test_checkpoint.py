@@ -1,7 +1,5 @@
 """Checkpoint round trip and refusal of corrupt, tampered or mismatched files with clear messages.
-
-Uses the tiny backbone, so each case takes milliseconds.
-"""
+Uses the tiny backbone (and one offline ResNet-50), so the file runs in seconds."""
 
 from __future__ import annotations
 

@@ -1,7 +1,5 @@
-"""MaterialClassifier on hand-made networks: CAM (Eq. 10), Grad-CAM, segment, and edge-case crops.
-
-The red/blue network of conftest.py has known answers, so these tests check the plumbing exactly.
-"""
+"""MaterialClassifier on hand-made networks: CAM (Eq. 10), Grad-CAM, segment, edge-case crops.
+The red/blue network of conftest.py has known answers, so these tests check the plumbing exactly."""
 
 from __future__ import annotations
 

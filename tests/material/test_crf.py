@@ -1,7 +1,5 @@
 """Dense CRF: output is a per-pixel distribution, cleans a noisy unary, honours the object mask.
-
-Small images keep each case under a second.
-"""
+Small images keep each case under a second."""
 
 from __future__ import annotations
 

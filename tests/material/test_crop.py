@@ -1,7 +1,5 @@
-"""Crop policy of the material stage: square at the target centre, clamped and kept inside the image.
-
-Pure numpy, no torch.
-"""
+"""Crop policy of the material stage: square at the target centre, clamped, kept inside the image.
+Pure numpy, no torch."""
 
 from __future__ import annotations
 

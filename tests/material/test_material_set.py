@@ -1,7 +1,5 @@
-"""The close-view material set generator: ImageFolder layout, disjoint texture seeds, determinism.
-
-Tiny images (32 px) and two seeds per split keep it fast.
-"""
+"""The close-view material set generator: ImageFolder layout, disjoint texture seeds, FPV crops.
+Tiny images (32 px) and a few seeds per split keep it fast."""
 
 from __future__ import annotations
 

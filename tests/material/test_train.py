@@ -1,7 +1,5 @@
 """Training on a tiny generated ImageFolder: the loss falls, outputs are written, errors are clear.
-
-Uses the tiny backbone from scratch at 64 px, so a run takes a few seconds on 2 cores.
-"""
+Uses the tiny backbone from scratch at 64 px, so a run takes a few seconds on 2 cores."""
 
 from __future__ import annotations
 

@@ -1,8 +1,5 @@
-"""Material networks: a backbone cut into stages, global average pooling and a linear head (Sec. 5).
-
-Imports torch; only loaded when a classifier is built. Building a network never downloads: ImageNet
-weights come from a registry package (EfficientNet-Lite0) or from a file the user names.
-"""
+"""Material networks: backbone stages, global average pooling and a linear head (paper Sec. 5).
+Imports torch; building never downloads: ImageNet weights come from a package or a named file."""
 
 from __future__ import annotations
 

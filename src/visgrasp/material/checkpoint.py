@@ -1,8 +1,5 @@
-"""Material checkpoints: a plain dict of tensors plus metadata, written by torch.save.
-
-Loading uses ``torch.load(weights_only=True)`` (no arbitrary unpickling), checks a content sha256 of
-the tensors, and refuses mismatched classes or shapes with a message naming the difference.
-"""
+"""Material checkpoints: a plain dict of tensors + metadata, read with torch.load(weights_only=True).
+Loading checks a content sha256 and refuses mismatched classes or shapes with a clear message."""
 
 from __future__ import annotations
 

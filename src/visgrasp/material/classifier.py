@@ -1,8 +1,5 @@
-"""MaterialClassifier: the target's centre crop -> calibrated material probabilities, CAM + CRF maps.
-
-torch is imported when a classifier is built (never at ``import visgrasp``); the default weights
-ship as package data (``visgrasp/material/weights/``) and are sha256-checked when loaded.
-"""
+"""MaterialClassifier: target centre crop -> calibrated material probabilities, CAM + CRF maps.
+torch loads when a classifier is built; the default weights ship as sha256-checked package data."""
 
 from __future__ import annotations
 

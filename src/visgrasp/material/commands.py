@@ -1,7 +1,5 @@
 """`visgrasp train material DATA_DIR --out CKPT`: the material stage's command-line entry.
-
-Importing this module is cheap (argparse only); torch loads when the command runs.
-"""
+Importing this module is cheap (argparse only); torch loads when the command runs."""
 
 from __future__ import annotations
 

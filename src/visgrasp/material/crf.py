@@ -1,8 +1,5 @@
 """Fully connected CRF over a per-pixel class probability map (Eqs. 11-13, Kraehenbuehl & Koltun).
-
-Uses pydensecrf (pip package pydensecrf2), imported on first call. An optional object mask keeps
-pixels outside the object from voting for any material.
-"""
+pydensecrf (package pydensecrf2) loads on first call; a mask keeps outside pixels from voting."""
 
 from __future__ import annotations
 

@@ -1,8 +1,5 @@
-"""The crop policy of the material stage: a square region at the target's centre (Sec. 5).
-
-Pure numpy: shared by the classifier, the close-view set generator and the benchmarks, so that the
-network sees crops made the same way in training and at run time.
-"""
+"""The crop policy of the material stage: a square region at the target's centre (paper Sec. 5).
+Pure numpy, shared by the classifier and the training-set generator so both cut crops alike."""
 
 from __future__ import annotations
 

@@ -1,8 +1,5 @@
 """Transfer learning of the material classifier on an ImageFolder tree (paper Sec. 5).
-
-The frozen part of the backbone runs once per augmented view and its output is cached, so only the
-trained tail (by default EfficientNet-Lite0's last block, head conv and the linear head) runs per epoch.
-"""
+The frozen backbone runs once per augmented view (cached); each epoch runs only the trained tail."""
 
 from __future__ import annotations
 

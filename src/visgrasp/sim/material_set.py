@@ -1,8 +1,5 @@
-"""Generator of the close-view material set: an ImageFolder tree of texture patches and object crops.
-
-Splits follow ``sim.textures.texture_split``: a test image's texture seed never appears in training.
-Run ``python -m visgrasp.sim.material_set OUT_DIR`` (see ``--help``); the recipe lands in OUT_DIR.
-"""
+"""Generator of the close-view material set: ImageFolder of texture patches and object crops.
+Splits follow sim.textures.texture_split; run `python -m visgrasp.sim.material_set OUT_DIR`."""
 
 from __future__ import annotations
 
