@@ -26,7 +26,7 @@ from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.config import ForceConfig  # noqa: E402
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS, LiftProfile, perturbed  # noqa: E402
-from visgrasp.control.trials import equilibrium_plan, group_rates, mean_std_over, run_trial  # noqa: E402
+from visgrasp.control.trials import group_rates, mean_std_over, run_trial  # noqa: E402
 from visgrasp.records import MATERIALS, WeightEstimate  # noqa: E402
 
 # COCO category of each simulated object (what the detector would report).
@@ -45,29 +45,16 @@ FMAX, TMAX = DEFAULT_ACTUATORS[2].max_effort, DEFAULT_ACTUATORS[0].max_effort
 
 
 def make_planner():
-    """visgrasp.physics.force.ForcePlanner when it exists, else the inline friction-equilibrium rule."""
-    try:
-        from visgrasp.physics.force import ForcePlanner
-    except ImportError:
-        ForcePlanner = None
-    cfg = ForceConfig()
-    if ForcePlanner is not None:
-        planner = ForcePlanner(cfg)
+    """The real visgrasp planner (default ForceConfig), fed the simulated vision estimate."""
+    from visgrasp.physics.force import ForcePlanner
 
-        def plan(category, mass_g, material):
-            w = WeightEstimate(grams=mass_g, lower_g=mass_g * 0.5, upper_g=mass_g * 1.5, rule="simulated estimate")
-            return planner.plan(category, w, material, imu=None)
-
-        return plan, "visgrasp.physics.force.ForcePlanner (default ForceConfig)"
+    planner = ForcePlanner(ForceConfig())
 
     def plan(category, mass_g, material):
-        cap = min(cfg.hardware_max_force_n, cfg.material_cap_n.get(material, cfg.hardware_max_force_n),
-                  cfg.category_cap_n.get(category, math.inf))
-        return equilibrium_plan(mass_g, cfg.friction[material], cfg.grasp_types[category],
-                                safety_factor=cfg.safety_factor, accel_mps2=cfg.lift_acceleration_mps2,
-                                force_cap_n=cap, material=material)
+        w = WeightEstimate(grams=mass_g, lower_g=mass_g * 0.5, upper_g=mass_g * 1.5, rule="simulated estimate")
+        return planner.plan(category, w, material, imu=None)
 
-    return plan, "inline friction equilibrium (benchmarks/grasp_trials.py) with the default ForceConfig"
+    return plan, "visgrasp.physics.force.ForcePlanner (default ForceConfig)"
 
 
 def trial_world(rng: np.random.Generator, name: str):

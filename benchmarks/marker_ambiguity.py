@@ -28,14 +28,9 @@ from visgrasp.config import ArucoConfig  # noqa: E402
 from visgrasp.detect.aruco import ArucoSizer  # noqa: E402
 from visgrasp.errors import MarkerError  # noqa: E402
 from visgrasp.records import ImuReading  # noqa: E402
-from visgrasp.testing import board_texture, render_board  # noqa: E402
+from visgrasp.testing import board_texture, camera_from_world, imu_for_marker, render_board  # noqa: E402
 
 PITCH = 35.0
-
-
-def camera_from_world(p_deg: float) -> np.ndarray:
-    p = math.radians(p_deg)
-    return np.stack([[0.0, -1.0, 0.0], [-math.sin(p), 0.0, -math.cos(p)], [math.cos(p), 0.0, -math.sin(p)]])
 
 
 def normal_err_deg(rvec, r_true) -> float:
@@ -43,11 +38,50 @@ def normal_err_deg(rvec, r_true) -> float:
     return math.degrees(math.acos(float(np.clip(n @ r_true[:, 2], -1, 1))))
 
 
+def fpv_rows(dirs: list[str], rng) -> list[str]:
+    """The same comparison on rendered FPV sets (pybullet), whose annotations hold the true pose."""
+    import json
+
+    rows = ["On rendered FPV sets (`visgrasp render`; the IMU derived from the true marker pose):", "",
+            "| set | views | OpenCV corners, lowest error | edge-fit, lowest error | rule, exact IMU | rule, IMU 5 deg noise | flagged (no IMU) |",
+            "|---|---|---|---|---|---|---|"]
+    cam = Camera.paper_default()
+    for root in dirs:
+        path = Path(root)
+        if not (path / "annotations.json").is_file():
+            continue
+        ann = json.loads((path / "annotations.json").read_text())
+        wrong = {"cv": 0, "low": 0, "imu": 0, "noisy": 0}
+        n = flagged = 0
+        for im in ann["images"]:
+            img = cv2.imread(str(path / im["file"]))
+            r_true = cv2.Rodrigues(np.array(im["marker"]["rvec"], float))[0]
+            pitch = im.get("scene", {}).get("camera_pitch_deg", PITCH)
+            imu = imu_for_marker(im["marker"]["rvec"], pitch)
+            noisy = ImuReading(roll_deg=imu.roll_deg + rng.normal(0, 5), pitch_deg=imu.pitch_deg + rng.normal(0, 5), yaw_deg=imu.yaw_deg)
+            s = ArucoSizer(ArucoConfig(camera_pitch_down_deg=pitch), cam)
+            s_cv = ArucoSizer(ArucoConfig(camera_pitch_down_deg=pitch, corner_refinement="opencv"), cam)
+            try:
+                ms = {"cv": s_cv.detect_marker(img), "low": s.detect_marker(img), "imu": s.detect_marker(img, imu=imu),
+                      "noisy": s.detect_marker(img, imu=noisy)}
+            except MarkerError:
+                continue
+            n += 1
+            flagged += ms["low"].ambiguous
+            for k, m in ms.items():
+                wrong[k] += normal_err_deg(m.rvec, r_true) > 5
+        if n:
+            rows.append(f"| {root} | {n} | {wrong['cv'] / n:.1%} | {wrong['low'] / n:.1%} | {wrong['imu'] / n:.1%} | "
+                        f"{wrong['noisy'] / n:.1%} | {flagged / n:.1%} |")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tilt", type=float, nargs=2, default=(10.0, 35.0), help="true tilt range to the line of sight, deg")
+    ap.add_argument("--fpv", nargs="*", default=["tests/data/fpv"], help="rendered FPV sets to check as well")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     cam = Camera.paper_default()
@@ -117,6 +151,7 @@ def main() -> None:
         f"{np.percentile(pe, 95):.2f} mm; with OpenCV's subpix corners: median {np.median(cv_pos_err):.2f} mm, "
         f"95th percentile {np.percentile(cv_pos_err, 95):.2f} mm.",
     ])
+    md += "\n\n" + "\n".join(fpv_rows(args.fpv, rng))
     write_section("marker-ambiguity", md)
     print(md)
 

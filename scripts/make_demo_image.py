@@ -10,43 +10,15 @@ Run: .venv/bin/python scripts/make_demo_image.py
 from __future__ import annotations
 
 import json
-import math
 import shutil
 from pathlib import Path
 
-import cv2
-import numpy as np
-
-from visgrasp.records import ImuReading
+from visgrasp.testing import imu_for_marker
 
 ROOT = Path(__file__).resolve().parent.parent
 FPV = ROOT / "tests" / "data" / "fpv"
 OUT = ROOT / "src" / "visgrasp" / "data"
 FRAME = "000029.jpg"
-
-
-def camera_from_world(pitch_down_deg: float) -> np.ndarray:
-    """Rows: the camera's x (right), y (down), z (forward) axes in world coordinates (z up)."""
-    p = math.radians(pitch_down_deg)
-    return np.stack([[0.0, -1.0, 0.0], [-math.sin(p), 0.0, -math.cos(p)], [math.cos(p), 0.0, -math.sin(p)]])
-
-
-def imu_for_marker(rvec, pitch_down_deg: float) -> ImuReading:
-    """Roll/pitch/yaw (Z-Y-X) of a glove whose z axis is the marker normal and whose x axis
-    (the fingers) is as close to world-forward as that allows."""
-    n_cam = cv2.Rodrigues(np.asarray(rvec, float))[0][:, 2]
-    z = camera_from_world(pitch_down_deg).T @ n_cam
-    fwd = np.array([1.0, 0.0, 0.0])
-    x = fwd - (fwd @ z) * z
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    r = np.column_stack([x, y, z])  # world_from_glove
-    pitch = math.degrees(math.asin(-r[2, 0]))
-    roll = math.degrees(math.atan2(r[2, 1], r[2, 2]))
-    yaw = math.degrees(math.atan2(r[1, 0], r[0, 0]))
-    imu = ImuReading(roll_deg=round(roll, 2), pitch_deg=round(pitch, 2), yaw_deg=round(yaw, 2))
-    assert np.allclose(imu.rotation_world_from_glove()[:, 2], z, atol=1e-3)
-    return imu
 
 
 def main() -> None:

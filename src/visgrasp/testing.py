@@ -4,10 +4,13 @@ a rectangle of known size, seen by a known camera pose. For tests and for checki
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
 from .camera import Camera
+from .records import ImuReading
 
 PX_PER_CM = 40  # board texture resolution
 
@@ -77,3 +80,27 @@ def pose_looking_at(tilt_x_deg: float, tilt_y_deg: float, distance_cm: float, of
     R = flip @ rx @ ry
     rvec = cv2.Rodrigues(R)[0].ravel()
     return rvec, np.array([offset_cm[0], offset_cm[1], distance_cm])
+
+
+def camera_from_world(pitch_down_deg: float) -> np.ndarray:
+    """Rows: the camera's x (right), y (down), z (forward) axes in world coordinates (z up), for
+    glasses with no roll pitched down by the angle."""
+    p = math.radians(pitch_down_deg)
+    return np.stack([[0.0, -1.0, 0.0], [-math.sin(p), 0.0, -math.cos(p)], [math.cos(p), 0.0, -math.sin(p)]])
+
+
+def imu_for_marker(rvec, pitch_down_deg: float) -> ImuReading:
+    """The glove IMU reading consistent with a marker pose: roll/pitch/yaw (Z-Y-X) of a glove whose
+    z axis is the marker normal and whose x axis (the fingers) is as close to world-forward as that
+    allows, seen by glasses pitched down by `pitch_down_deg`."""
+    n_cam = cv2.Rodrigues(np.asarray(rvec, float))[0][:, 2]
+    z = camera_from_world(pitch_down_deg).T @ n_cam
+    fwd = np.array([1.0, 0.0, 0.0])
+    x = fwd - (fwd @ z) * z
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    r = np.column_stack([x, y, z])  # world_from_glove
+    pitch = math.degrees(math.asin(-r[2, 0]))
+    roll = math.degrees(math.atan2(r[2, 1], r[2, 2]))
+    yaw = math.degrees(math.atan2(r[1, 0], r[0, 0]))
+    return ImuReading(roll_deg=round(roll, 2), pitch_deg=round(pitch, 2), yaw_deg=round(yaw, 2))
