@@ -53,7 +53,7 @@ EFFICIENTNET_LITE0_IMAGENET = WeightsRecord(
 MATERIAL_DEFAULT = WeightsRecord(
     name="material-lite0-closeview",
     filename="material_lite0.pt",
-    sha256="7bf29b6de3f7bb4c1a72c5ee10f068e94cfe358579ea8996c01feb810b152922",
+    sha256="90e842d956e30f6713be2278624fb4308cbfc13ca38e10f2880c4b387068492e",
     description="EfficientNet-Lite0 material classifier (head conv + linear head fine-tuned, fp16 overlay)",
 )
 

@@ -1,4 +1,4 @@
-"""Material checkpoints: a plain dict of tensors + metadata, read with torch.load(weights_only=True).
+"""Material checkpoints: a dict of tensors + metadata, read with torch.load(weights_only=True).
 Loading checks a content sha256 and refuses mismatched classes or shapes with a clear message."""
 
 from __future__ import annotations
