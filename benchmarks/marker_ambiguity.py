@@ -71,7 +71,7 @@ def fpv_rows(dirs: list[str], rng) -> list[str]:
             for k, m in ms.items():
                 wrong[k] += normal_err_deg(m.rvec, r_true) > 5
         if n:
-            rows.append(f"| {root} | {n} | {wrong['cv'] / n:.1%} | {wrong['low'] / n:.1%} | {wrong['imu'] / n:.1%} | "
+            rows.append(f"| {path.name} | {n} | {wrong['cv'] / n:.1%} | {wrong['low'] / n:.1%} | {wrong['imu'] / n:.1%} | "
                         f"{wrong['noisy'] / n:.1%} | {flagged / n:.1%} |")
     return rows
 

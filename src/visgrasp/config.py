@@ -98,6 +98,9 @@ class ArucoConfig(_Cfg):
     camera_pitch_down_deg: float = Field(35.0, ge=-90.0, le=90.0)
     ambiguity_error_ratio: float = Field(3.0, ge=1.0)
     ambiguity_min_error_px: float = Field(0.3, ge=0.0)
+    # the prior decides only when the two poses' "up" cosines differ from the IMU's by more than this
+    # more for one than the other (0.2 ~ 12 deg: well above the error of a fused IMU)
+    ambiguity_prior_margin: float = Field(0.2, ge=0.0)
 
 
 class SizingConfig(_Cfg):

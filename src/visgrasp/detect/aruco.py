@@ -280,7 +280,7 @@ class ArucoSizer:
                     return abs(float(n @ up) - want)
 
                 m_best, m_alt = mismatch(best), mismatch(alt)
-                if abs(m_best - m_alt) > 0.08:  # ~ 5-10 degrees of elevation
+                if abs(m_best - m_alt) > cfg.ambiguity_prior_margin:
                     if m_alt < m_best:
                         best, alt = alt, best
                     choice = "orientation-prior"
