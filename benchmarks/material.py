@@ -153,11 +153,13 @@ def fpv(clf, folder: Path) -> str:
                 low += not clf.is_confident(est)
     if not all_n:
         return f"**FPV set** `{folder}`: no annotated objects with a material."
-    return (f"**FPV set** (`{folder}`, rendered scenes whose objects wear test-split textures): targets "
+    shown = folder.resolve().relative_to(ROOT) if folder.resolve().is_relative_to(ROOT) else folder
+    return (f"**FPV set** (`{shown}`, rendered scenes whose objects wear test-split textures): targets "
             f"**{tgt_ok}/{tgt_n} = {tgt_ok / max(tgt_n, 1):.3f}** (paper 96%), all annotated objects "
             f"{all_ok}/{all_n} = {all_ok / all_n:.3f}; {low} targets below min_confidence "
             f"{clf.config.min_confidence} (the pipeline falls back to the conservative material there). "
-            "Crops use the run-time policy (box centre, the object mask moves an off-object centre).")
+            "Crops use the run-time policy with the annotated object masks (an off-object box centre moves "
+            "onto the object).")
 
 
 def main(argv=None) -> int:
