@@ -22,7 +22,7 @@ def register(subparsers) -> None:
     p.add_argument("--backbone", default="efficientnet_lite0",
                    choices=["efficientnet_lite0", "resnet50", "tiny"])
     p.add_argument("--input-size", type=int, default=None, help="network input side, px")
-    p.add_argument("--train-stages", type=int, default=2,
+    p.add_argument("--train-stages", type=int, default=1,
                    help="trailing backbone stages to train (0: head only, -1: all)")
     p.add_argument("--init", default="imagenet",
                    help="'imagenet', 'none', or a previous material checkpoint to transfer from")
@@ -34,7 +34,7 @@ def register(subparsers) -> None:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lr-backbone", type=float, default=3e-4)
-    p.add_argument("--views", type=int, default=4, help="augmented views cached per training image")
+    p.add_argument("--views", type=int, default=2, help="augmented views cached per training image")
     p.add_argument("--val-fraction", type=float, default=0.15)
     p.add_argument("--test-fraction", type=float, default=0.15)
     p.add_argument("--seed", type=int, default=0)

@@ -20,11 +20,11 @@ SPLITS = ("train", "val", "test")
 
 @dataclass
 class TrainConfig:
-    """Options of ``visgrasp train material`` (defaults: the shipped weights' recipe)."""
+    """Options of ``visgrasp train material``; the shipped weights' exact commands: weights/README.md."""
 
     backbone: str = "efficientnet_lite0"
     input_size: int | None = None  # None: the backbone's default (Lite0 256, ResNet-50 362)
-    train_stages: int = 2  # trailing backbone stages trained; 0 = linear head only; -1 = all
+    train_stages: int = 1  # trailing backbone stages trained; 0 = linear head only; -1 = all
     init: str = "imagenet"  # "imagenet" | "none" | path of a previous material checkpoint
     imagenet_weights: str | None = None  # a torchvision resnet50 state dict for ResNet-50
     classes: list[str] | None = None  # default: sorted folder names
@@ -34,7 +34,7 @@ class TrainConfig:
     lr: float = 1e-3  # linear head
     lr_backbone: float = 3e-4  # trained backbone stages
     weight_decay: float = 1e-4
-    views: int = 4  # augmented views cached per training image
+    views: int = 2  # augmented views cached per training image
     val_fraction: float = 0.15  # used only when DATA_DIR has no val/ folder
     test_fraction: float = 0.15  # used only when DATA_DIR has no split folders at all
     seed: int = 0
