@@ -138,3 +138,37 @@ def test_mask_sizing_through_grabcut_on_synthetic_scene():
     r = p.run(img, material="plastic")
     assert r.size.method == "mask"
     assert r.size.width_cm == pytest.approx(6.0, rel=0.05) and r.size.height_cm == pytest.approx(10.0, rel=0.05)
+
+
+class _FailingClassifier:
+    def classify(self, image, target, mask=None):
+        from visgrasp.errors import ImageError
+
+        raise ImageError("crop is 8 px, under 16 px")
+
+
+class _UnsureClassifier:
+    def classify(self, image, target, mask=None):
+        from visgrasp.records import MaterialEstimate
+
+        return MaterialEstimate(label="glass", probabilities={"glass": 0.4, "plastic": 0.35, "metal": 0.25}, confidence=0.4)
+
+
+@pytest.mark.parametrize("clf, says", [(_FailingClassifier(), "could not run"), (_UnsureClassifier(), "unsure")])
+def test_material_classifier_trouble_falls_back_to_conservative(clf, says):
+    img, det = synthetic()
+    p = Pipeline(detector=GivenBoxesDetector([det]), material_classifier=clf)
+    r = p.run(img)
+    assert r.material.source == "conservative" and any(says in w for w in r.warnings)
+    if isinstance(clf, _UnsureClassifier):  # only the plausible materials are considered
+        assert r.material.label in {"glass", "plastic", "metal"}
+
+
+def test_shipped_material_classifier_is_used_by_default(demo):
+    pytest.importorskip("torch")
+    path, imu = demo
+    pipe = Pipeline()
+    assert pipe.material_classifier is not None, pipe._material_load_note
+    r = pipe.run(path, imu)
+    assert r.material.probabilities and abs(sum(r.material.probabilities.values()) - 1) < 1e-3
+    assert r.material.source in ("classifier", "conservative")

@@ -15,7 +15,14 @@ from .camera import Camera
 from .config import PipelineConfig
 from .detect.aruco import ArucoSizer
 from .detect.detector import Detector, build_detector
-from .errors import ConfigError, MaterialError, MissingDependencyError, VisgraspError, WeightsFileError
+from .errors import (
+    ConfigError,
+    InputError,
+    MaterialError,
+    MissingDependencyError,
+    VisgraspError,
+    WeightsFileError,
+)
 from .images import load_image
 from .physics.force import ForcePlanner
 from .physics.weight import WeightModel
@@ -210,7 +217,11 @@ class Pipeline:
             why = self._material_load_note or "no material classifier configured"
             warnings.append(f"material unknown ({why}): planning for the conservative material")
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
-        est = self.material_classifier.classify(img, target)
+        try:
+            est = self.material_classifier.classify(img, target)
+        except (InputError, MaterialError) as exc:  # e.g. a target too small to classify
+            warnings.append(f"material classifier could not run ({exc}): planning for the conservative material")
+            return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
         if est.confidence < self.config.material.min_confidence or est.label not in self.config.force.friction:
             warnings.append(
                 f"material classifier unsure ({est.label} at {est.confidence:.0%} < "
@@ -289,8 +300,8 @@ def _load_material_classifier(config: PipelineConfig):
         return None, f"material classifier not available: {exc}"
     try:
         if config.material.checkpoint is not None:
-            return MaterialClassifier.from_checkpoint(config.material.checkpoint), None
-        return MaterialClassifier.default(), None
+            return MaterialClassifier.from_checkpoint(config.material.checkpoint, config.material), None
+        return MaterialClassifier.default(config.material), None
     except (MissingDependencyError, WeightsFileError, MaterialError) as exc:
         if config.material.checkpoint is not None:
             raise
