@@ -103,6 +103,10 @@ def test_bad_inputs(pipe, tmp_path):
         p.run(img, material="marble")
     with pytest.raises(ImuError):
         p.run(img, {"roll_deg": float("nan")})
+    with pytest.raises(ImuError, match="roll_deg"):
+        p.run(img, {"roll_deg": "flat"})
+    with pytest.raises(ImuError, match="bogus"):
+        p.run(img, {"bogus": 1.0})
 
 
 def test_resized_image_rescales_intrinsics():

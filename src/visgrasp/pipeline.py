@@ -15,8 +15,11 @@ from .camera import Camera
 from .config import PipelineConfig
 from .detect.aruco import ArucoSizer
 from .detect.detector import Detector, build_detector
+from pydantic import ValidationError
+
 from .errors import (
     ConfigError,
+    ImuError,
     InputError,
     MaterialError,
     MissingDependencyError,
@@ -103,7 +106,12 @@ class Pipeline:
     ) -> Iterator[tuple[str, Any]]:
         """Yield (stage name, record) after each stage, then ("result", GraspResult)."""
         if imu is not None and not isinstance(imu, ImuReading):
-            imu = ImuReading.model_validate(imu)
+            try:
+                imu = ImuReading.model_validate(imu)
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                loc = ".".join(str(x) for x in first["loc"]) or "(root)"
+                raise ImuError(f"IMU reading: '{loc}': {first['msg']}") from None
         state: dict[str, Any] = {"imu": imu, "timings_ms": {}, "warnings": []}
         t0 = time.perf_counter()
         try:
@@ -175,7 +183,7 @@ class Pipeline:
                 state["plan"] = plan
                 if imu is None:
                     state["warnings"].append(
-                        "no IMU reading: the grasp axis is assumed horizontal (all the load on friction)"
+                        "no IMU reading: glove orientation unknown, all of the load assumed on friction (worst case)"
                     )
                 state["warnings"].extend(self.planner.plan_warnings(plan))
             yield "plan", plan
