@@ -10,12 +10,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from .camera import Camera
 from .config import PipelineConfig
 from .detect.aruco import ArucoSizer
 from .detect.detector import Detector, build_detector
-from pydantic import ValidationError
 
 from .errors import (
     ConfigError,
