@@ -106,10 +106,10 @@ def main() -> int:
         "Oracle boxes are the ground-truth boxes (and masks): they isolate sizing and weight, and their "
         "mAP is 1 by construction. Columns R_s give (TP/FP/miss). Size MAPE is on the w*h area over the "
         "TP images; the ground truth is the w x h of the orthographic projection in the marker plane. "
-        "The bbox method is the lead's ArucoSizer (fronto plane by default); the mask method is "
+        "The bbox method is visgrasp's ArucoSizer (fronto plane by default); the mask method is "
         "`detect.mask_sizing.measure_mask` in the marker plane with the category shape prior (GrabCut "
-        "inside the box when the detector gives no mask). Weight uses the lead's WeightModel (containers "
-        "assumed full) against true masses at random fill levels. Material: "
+        "inside the box when the detector gives no mask). Weight uses visgrasp's WeightModel (containers "
+        "estimated half full; the force plan assumes them full) against true masses at random fill levels. Material: "
         f"{res_c[('oracle', 'bbox', None)]['material_mode']}."
     )
     write_section(
