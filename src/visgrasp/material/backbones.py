@@ -83,7 +83,7 @@ def _lite0_key_map(n_blocks: int) -> dict[str, str]:
 
 def _resnet50_stages() -> tuple[list, int]:
     tvm = require("torchvision.models", "material", "the ResNet-50 backbone")
-    net = tvm.resnet50(weights=None)  # never weights=DEFAULT: that would download
+    net = tvm.resnet50(weights=None)  # no pretrained enum: those would download at run time
     stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
     return [stem, net.layer1, net.layer2, net.layer3, net.layer4], 2048
 
