@@ -94,6 +94,14 @@ def test_render_dataset_roundtrip(tmp_path):
     im = ds[0]
     t = im.target
     assert ds.object_mask(im, t).sum() > 0
+    # the IMU reading is consistent with the marker: the glove's z axis is the marker normal
+    import cv2
+
+    pitch = float(im.scene["camera_pitch_deg"])
+    p = np.radians(pitch)
+    cam_from_world = np.stack([[0, -1, 0], [-np.sin(p), 0, -np.cos(p)], [np.cos(p), 0, -np.sin(p)]])
+    n_cam = cv2.Rodrigues(np.asarray(im.marker.rvec, float))[0][:, 2]
+    assert np.allclose(im.imu.rotation_world_from_glove()[:, 2], cam_from_world.T @ n_cam, atol=2e-3)
 
 
 def test_distortion_is_applied():

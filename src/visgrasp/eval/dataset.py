@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ..camera import Camera
 from ..errors import DatasetError
-from ..records import MaskRLE
+from ..records import ImuReading, MaskRLE
 
 ANNOTATIONS = "annotations.json"
 FORMAT = "visgrasp-fpv"
@@ -98,6 +98,7 @@ class ImageAnn(_M):
     width: int = Field(gt=0)
     height: int = Field(gt=0)
     marker: MarkerTruth | None = None  # None: no marker visible in this image
+    imu: ImuReading | None = None  # the glove's IMU reading at capture time, when known
     objects: list[ObjectAnn] = Field(default_factory=list)
     scene: dict[str, float | int | str | bool | list[float]] = Field(default_factory=dict)
 
@@ -260,7 +261,7 @@ class DatasetWriter:
         self.images: list[ImageAnn] = []
 
     def add(self, image_bgr: np.ndarray, objects: list[ObjectAnn], marker: MarkerTruth | None,
-            scene: dict | None = None, file: str | None = None) -> ImageAnn:
+            scene: dict | None = None, file: str | None = None, imu: ImuReading | None = None) -> ImageAnn:
         import cv2
 
         img = np.asarray(image_bgr)
@@ -270,7 +271,7 @@ class DatasetWriter:
         ok = cv2.imwrite(str(self.root / file), img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if not ok:
             raise DatasetError(f"{self.root / file}: cannot write image")
-        ann = ImageAnn(file=file, width=img.shape[1], height=img.shape[0], marker=marker,
+        ann = ImageAnn(file=file, width=img.shape[1], height=img.shape[0], marker=marker, imu=imu,
                        objects=objects, scene=scene or {})
         self.images.append(ann)
         return ann

@@ -146,7 +146,7 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
             res.material_true, res.size_true_cm, res.weight_true_g = tgt.material, tgt.size_cm, tgt.weight_g
         out = None
         try:
-            out = pipe.run(img, None, material=given)
+            out = pipe.run(img, ann.imu, material=given)
         except (MarkerError, NoTargetError) as exc:
             res.reason = type(exc).__name__
             res.error = str(exc)

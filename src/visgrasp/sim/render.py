@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..camera import Camera
 from ..errors import ConfigError, require
 from ..records import MaskRLE
+from ..testing import imu_for_marker
 from . import meshes as mk
 from .catalog import TARGET_CATEGORIES, Instance, paper_instance, random_instance
 from .meshes import Mesh
@@ -584,5 +585,7 @@ def render_dataset(out_dir, n: int, seed: int = 0, cfg: SceneConfig | None = Non
         marker = MarkerTruth(rvec=tuple(map(float, sc.marker_rvec)), tvec_cm=tuple(map(float, sc.marker_tvec_cm)),
                              corners_px=tuple(tuple(map(float, c)) for c in sc.marker_corners_px))
         scene = {k: v for k, v in sc.scene.items() if v is not None}
-        writer.add(sc.image_bgr, to_annotation_objects(sc), marker, scene=scene, file=f"{s:06d}.jpg")
+        # the glove IMU consistent with the rendered marker (its normal is the glove's dorsal axis)
+        imu = imu_for_marker(sc.marker_rvec, float(scene["camera_pitch_deg"]))
+        writer.add(sc.image_bgr, to_annotation_objects(sc), marker, scene=scene, file=f"{s:06d}.jpg", imu=imu)
     return writer.close()
