@@ -8,7 +8,6 @@ stop, limit checks, sequence checks); `serve_pty` / `serve_tcp` run it as a sepa
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import select
 import socket
@@ -20,8 +19,9 @@ from pathlib import Path
 
 from ..errors import HardwareError, InputError
 from . import protocol as P
+from .backend import check_command
 from .sim import OBJECTS, GloveWorld, default_capabilities
-from .types import Capabilities, Command, CommandMode, Fault
+from .types import Capabilities, Command, Fault
 
 LINK_TIMEOUT_RANGE_MS = (20, 2000)
 
@@ -153,7 +153,7 @@ class GloveDevice:
             return self._nack(frame.seq, P.NackCode.OUT_OF_ORDER,
                               f"command seq {frame.seq} is not newer than {self.last_seq}")
         cmd = msg.command
-        problem = self._check(cmd)
+        problem = check_command(cmd, self.caps)  # the host backends' own rule
         if problem:
             c.out_of_range += 1
             self.world.release_all()
@@ -162,18 +162,6 @@ class GloveDevice:
         self.last_seq = frame.seq
         self.world.apply(Command(cmd.mode, cmd.targets, cmd.phase, frame.seq))
         return self._state(frame.seq)
-
-    def _check(self, cmd: Command) -> str | None:
-        if len(cmd.targets) != self.caps.n_actuators:
-            return f"{len(cmd.targets)} targets for {self.caps.n_actuators} actuators"
-        for spec, v in zip(self.caps.actuators, cmd.targets):
-            if not math.isfinite(v):
-                return f"{spec.name} target {v!r}"
-            if cmd.mode is CommandMode.EFFORT and not 0 <= v <= spec.max_effort:
-                return f"{spec.name} effort {v:g} outside [0, {spec.max_effort:g}] {spec.unit}"
-            if cmd.mode is CommandMode.POSITION and not spec.min_deg <= v <= spec.max_deg:
-                return f"{spec.name} angle {v:g} outside [{spec.min_deg:g}, {spec.max_deg:g}] deg"
-        return None
 
 
 # -- transports ---------------------------------------------------------------------------

@@ -92,7 +92,6 @@ class ForcePlanner:
         weight: WeightEstimate,
         material: str,
         imu: ImuReading | None = None,
-        use_upper_bound: bool = False,
         cap_n: float | None = None,
     ) -> GraspPlan:
         """Fingertip forces (N) and thumb torque (N*mm) for an initial grasp.
@@ -108,7 +107,7 @@ class ForcePlanner:
             if not (cap_n > 0 and math.isfinite(cap_n)):
                 raise PlanningError(f"force cap must be a positive finite number, got {cap_n}")
             cap = min(cap, float(cap_n))
-        mass_g = weight.upper_g if use_upper_bound else weight.plan_g
+        mass_g = weight.plan_g
         if not (mass_g > 0 and math.isfinite(mass_g)):
             raise PlanningError(f"mass must be a positive finite number, got {mass_g}")
         load = mass_g / 1000.0 * (cfg.gravity_mps2 + cfg.lift_acceleration_mps2)
