@@ -60,13 +60,13 @@ def _cmd_run(args) -> int:
     imu = load_imu(args.imu)
     result = pipe.run(args.image, imu, material=args.material)
     if args.overlay:
-        from .overlay import write_overlay
+        from .viz import write_overlay
 
         write_overlay(args.image, result, args.overlay, camera=pipe.camera.scaled_to(*result.image_size))
     if args.json:
         print(result.to_json())
     else:
-        from .overlay import summary
+        from .viz import summary
 
         print(summary(result))
         if args.overlay:

@@ -284,6 +284,8 @@ class MaterialEstimate(Record):
     source: Literal["classifier", "given", "conservative"] = "classifier"
     confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
     mask: MaskRLE | None = None
+    # The CAM/CRF material map, one image-sized mask per class (empty unless a map was computed).
+    region_masks: dict[str, MaskRLE] = Field(default_factory=dict)
 
 
 class WeightEstimate(Record):

@@ -242,6 +242,7 @@ class MaterialClassifier:
         full = np.zeros(image_bgr.shape[:2], bool)
         full[y0:y1, x0:x1] = labels == self.classes.index(est.label)
         est = est.model_copy(update={"mask": MaskRLE.encode(full)})
+        est = est.model_copy(update={"region_masks": _region_masks(labels, box, image_bgr.shape[:2], self.classes)})
         return MaterialSegmentation(box=box, classes=list(self.classes), cam=maps, unary=unary,
                                     probs=probs, labels=labels, overlay_bgr=self.overlay(crop, labels),
                                     centre_label=centre_label, estimate=est, method=method)
@@ -262,6 +263,18 @@ class MaterialClassifier:
             cv2.rectangle(out, (4, y - 10), (14, y), PALETTE_BGR[k % len(PALETTE_BGR)], -1)
             cv2.putText(out, name, (18, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
         return out
+
+
+def _region_masks(labels: np.ndarray, box, shape_hw, classes) -> dict[str, MaskRLE]:
+    """Image-sized masks of the crop pixels the CRF gives each class (classes it never gives: absent)."""
+    x0, y0, x1, y1 = box
+    out = {}
+    for k, name in enumerate(classes):
+        if (labels == k).any():
+            full = np.zeros(shape_hw, bool)
+            full[y0:y1, x0:x1] = labels == k
+            out[name] = MaskRLE.encode(full)
+    return out
 
 
 def build_net(state: dict, meta, source: str):
