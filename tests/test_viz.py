@@ -103,8 +103,11 @@ def test_detections_draw_boxes_and_target(demo, run):
     before = img.copy()
     out = viz.draw_detections(img, result)
     assert np.array_equal(img, before), "the input image must not be modified"
+    # the target's label above its box, the others' below theirs
     allowed = rects(img.shape, *[grow(d.bbox_xyxy, 6) for d in result.detections],
-                    *[label_band(d.bbox_xyxy) for d in result.detections])
+                    label_band(result.target.bbox_xyxy),
+                    *[(d.bbox_xyxy[0] - 40, d.bbox_xyxy[3], d.bbox_xyxy[0] + 560, d.bbox_xyxy[3] + 40)
+                      for d in result.detections])
     check_draws(img, out, allowed, border(img.shape, result.target.bbox_xyxy, 1), 0.9)
 
 
@@ -337,7 +340,8 @@ def test_force_trace_plots_the_grasp_log(run):
     ax_f, ax_t = fig.axes[:2]
     measured = {ln.get_label(): ln for ln in ax_f.get_lines()}
     for f in log.contact_fingers:
-        y = measured[f"{f} measured"].get_ydata()
+        y = measured[f].get_ydata()
+        assert np.allclose(measured[f"_{f} command"].get_ydata(), log.column(f, "command"))
         assert np.allclose(y, [np.nan if v is None else v for v in log.column(f)], equal_nan=True)
     torque = [np.nan if v is None else v for v in log.column("thumb_rotation")]
     assert np.allclose(ax_t.get_lines()[0].get_ydata(), torque, equal_nan=True)
@@ -350,3 +354,27 @@ def test_force_trace_plots_the_grasp_log(run):
         viz.force_trace(empty)
     with pytest.raises(InputError, match="needs a GraspLog"):
         viz.force_trace(result)
+
+
+# ------------------------------------------------------------------------- README pictures
+@pytest.mark.slow
+def test_readme_pictures_come_from_the_script(tmp_path):
+    """The committed docs/img pictures are what scripts/make_readme_figures.py draws today."""
+    import importlib.util
+    from pathlib import Path
+
+    pytest.importorskip("PIL")
+    root = Path(__file__).resolve().parent.parent
+    readme = (root / "README.md").read_text(encoding="utf-8")
+    spec = importlib.util.spec_from_file_location("make_readme_figures", root / "scripts" / "make_readme_figures.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    written = mod.make(tmp_path)
+    assert [p.name for p in written] == ["overlay.png", "stages.png"]
+    for p in written:
+        committed = root / "docs" / "img" / p.name
+        assert f"docs/img/{p.name}" in readme and committed.stat().st_size < 400_000
+        new, old = cv2.imread(str(p)), cv2.imread(str(committed))
+        assert new.shape == old.shape
+        # a few pixels may move with another torch or OpenCV build; a changed drawing moves many
+        assert np.mean(np.abs(new.astype(int) - old.astype(int))) < 2.0, f"re-run the script: {p.name} is stale"

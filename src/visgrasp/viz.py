@@ -165,7 +165,8 @@ def draw_detections(image, record: GraspResult | Sequence[Detection], target: De
         if target is not None and d == target:
             continue
         _box(img, d.bbox_xyxy, GREY, th)
-        _text(img, f"{d.category} {d.score:.2f}", (d.bbox_xyxy[0] + 2, d.bbox_xyxy[1] - 4), GREY, s)
+        # under the box: the target's label takes the space above, and boxes often overlap
+        _text(img, f"{d.category} {d.score:.2f}", (d.bbox_xyxy[0] + 2, d.bbox_xyxy[3] + 16 * s), GREY, s)
     if target is not None:
         _box(img, target.bbox_xyxy, TARGET, 2 * th)
         _text(img, f"target: {target.category} {target.score:.2f}", (target.bbox_xyxy[0] + 2, target.bbox_xyxy[1] - 4),
@@ -288,7 +289,10 @@ def _dimension(img, a, b, outward, label: str, rel_std: float, s: float) -> None
         cv2.line(img, _pt(lo), _pt(hi), SIZE, th, cv2.LINE_AA)
         for p in (lo, hi):
             cv2.line(img, _pt(p - outward * 3 * s), _pt(p + outward * 3 * s), SIZE, th, cv2.LINE_AA)
-    mid = (pa + pb) / 2.0 + outward * 14 * s
+    # a label along a steep edge sits near its upper end, clear of the hand below the target
+    steep = abs(along[1]) > abs(along[0])
+    upper, lower = (pa, pb) if pa[1] <= pb[1] else (pb, pa)
+    mid = (upper + 0.2 * (lower - upper) if steep else (pa + pb) / 2.0) + outward * 14 * s
     tw = cv2.getTextSize(label, FONT, 0.42 * s, max(1, round(s)))[0][0]
     x = mid[0] - tw / 2 if abs(outward[1]) >= abs(outward[0]) else (mid[0] if outward[0] > 0 else mid[0] - tw)
     _text(img, label, (x, mid[1] + 5 * s), SIZE, s)
@@ -530,14 +534,15 @@ def draw_overlay(image, result: GraspResult, camera: Camera | None = None) -> np
     img = draw_marker(img, result, camera)
     img = draw_size(img, result, camera=camera)
     if result.target is not None:
-        label = [result.target.category]
+        label = []
         if result.material is not None:
             m = result.material
             label.append(f"{m.label} {m.confidence:.0%}" if m.source == "classifier" else f"{m.label} ({m.source})")
         if result.weight is not None:
             label.append(f"{result.weight.grams:.0f} g")
         x0, y0, _, _ = result.target.bbox_xyxy
-        _label_block(img, label, x0, y0 - 16 * _scale(img), _scale(img))
+        if label:
+            _label_block(img, label, x0, y0 - 16 * _scale(img), _scale(img))
     if result.plan is not None:
         img = draw_plan(img, result.plan, fraction=0.36)
     return img
@@ -591,15 +596,16 @@ def force_trace(log, fingers: Sequence[str] | None = None, figsize=(7.5, 4.2)):
             raise InputError(f"no actuator '{f}' in this log; it has {names}")
         i = names.index(f)
         colour = f"C{k}"
-        ax_f.plot(t, eff[:, i], color=colour, lw=1.2, label=f"{f} measured")
-        ax_f.plot(t, cmd[:, i], color=colour, lw=0.9, ls="--", label=f"{f} command")
+        ax_f.plot(t, eff[:, i], color=colour, lw=1.2, label=f)
+        ax_f.plot(t, cmd[:, i], color=colour, lw=0.9, ls="--", label=f"_{f} command")
+    ax_f.plot([], [], color="0.4", lw=0.9, ls="--", label="command (dashed)")
     if log.plan is not None:
         ax_f.axhline(log.plan.force_cap_n, color="red", lw=0.8, ls=":", label="plan cap")
     ax_f.set_ylabel("fingertip force (N)")
     torque = [i for i, u in enumerate(log.actuator_units) if u.replace(" ", "").lower() in ("n*mm", "nmm")]
     for k, i in enumerate(torque[:1]):  # the thumb rotation: the torque the plan sets
-        ax_t.plot(t, eff[:, i], color="C7", lw=1.2, label=f"{names[i]} measured")
-        ax_t.plot(t, cmd[:, i], color="C7", lw=0.9, ls="--", label=f"{names[i]} command")
+        ax_t.plot(t, eff[:, i], color="C7", lw=1.2, label=names[i])
+        ax_t.plot(t, cmd[:, i], color="C7", lw=0.9, ls="--", label=f"_{names[i]} command")
     ax_t.set_ylabel("torque (N*mm)")
     ax_t.set_xlabel("time (s)")
     # phases as alternating bands, named once at the top
