@@ -180,10 +180,13 @@ def test_material_map_and_probabilities(demo, mapped):
     img, _ = demo
     mat = mapped.material
     assert mat.region_masks, "segment() should record the CAM/CRF map"
-    region = np.zeros(img.shape[:2], bool)
-    for rle in mat.region_masks.values():
-        region |= rle.decode()
+    masks = [rle.decode() for rle in mat.region_masks.values()]
+    region = np.any(masks, axis=0)
+    # without an object mask the CRF labels every crop pixel with exactly one class
+    assert np.array_equal(np.sum(masks, axis=0), region.astype(int))
     ys, xs = np.nonzero(region)
+    assert region.sum() == (xs.max() - xs.min() + 1) * (ys.max() - ys.min() + 1)
+    assert np.array_equal(mat.region_masks[mat.label].decode(), mat.mask.decode())
     x0, y0, x1, y1 = mapped.target.bbox_xyxy
     bars = (x1, y0 - 4, x1 + 520, y0 + 220) if x1 + 420 < img.shape[1] else (x0 - 520, y0 - 4, x0, y0 + 220)
     out = viz.draw_material(img, mapped)

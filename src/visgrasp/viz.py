@@ -1,11 +1,5 @@
-"""Pictures of what each stage saw, drawn from the records alone: detections, marker poses, Eq. 4
-distances, size, material map, weight, the force plan as a hand diagram, the slip controller's trace.
-
-Every ``draw_*`` function takes the image (a path or an HxWx3 uint8 BGR array) and either the whole
-:class:`~visgrasp.records.GraspResult` (from ``Pipeline.run``, an error's ``.partial`` or JSON) or the
-one record ``Pipeline.step_through`` yields for its stage, and returns a new BGR image of the same
-size; the input is never modified. Parts a record lacks (no mask, no IMU, no alternative pose) are
-left out. :func:`force_trace` returns a matplotlib figure (extra ``eval``).
+"""Pictures of what each stage saw, drawn from the records alone (a Pipeline.run result, a
+step_through record or a JSON-loaded one); top floor, beside cli and eval.
 """
 
 from __future__ import annotations
@@ -33,6 +27,11 @@ from .records import (
     TargetSelection,
     WeightEstimate,
 )
+
+# Every draw_* function takes the image (a path or an HxWx3 uint8 BGR array) and either the whole
+# GraspResult or the one record step_through yields for its stage, and returns a new BGR image of
+# the same size, leaving the input untouched. Parts a record lacks (no mask, no IMU, no second
+# pose) are left out rather than guessed. force_trace returns a matplotlib figure (extra "eval").
 
 # Colours (BGR). Axes follow the usual x red, y green, z blue.
 GREY = (170, 170, 170)
@@ -278,8 +277,9 @@ def _dimension(img, a, b, outward, label: str, rel_std: float, s: float) -> None
     th = max(1, round(s))
     off = outward * 12 * s
     pa, pb = a + off, b + off
-    cv2.arrowedLine(img, _pt(pa), _pt(pb), SIZE, th, cv2.LINE_AA, tipLength=min(0.5, 10 * s / max(1.0, np.linalg.norm(pb - pa))))
-    cv2.arrowedLine(img, _pt(pb), _pt(pa), SIZE, th, cv2.LINE_AA, tipLength=min(0.5, 10 * s / max(1.0, np.linalg.norm(pb - pa))))
+    tip = min(0.5, 10 * s / max(1.0, float(np.linalg.norm(pb - pa))))  # arrow heads ~10 px long
+    cv2.arrowedLine(img, _pt(pa), _pt(pb), SIZE, th, cv2.LINE_AA, tipLength=tip)
+    cv2.arrowedLine(img, _pt(pb), _pt(pa), SIZE, th, cv2.LINE_AA, tipLength=tip)
     for p, q in ((a, pa), (b, pb)):
         cv2.line(img, _pt(p), _pt(q + outward * 3 * s), SIZE, 1, cv2.LINE_AA)
     along = (pb - pa) / max(1e-9, np.linalg.norm(pb - pa))
@@ -450,7 +450,7 @@ def hand_diagram(record: GraspResult | GraspPlan, height_px: int = 320) -> np.nd
     img = np.full((H, W, 3), 32, np.uint8)
     s = H / 320.0
     th = max(1, round(2 * s))
-    ox, oy, U = int(0.02 * H), int(0.0 * H), 0.98 * H  # where the unit square of the geometry sits
+    ox, oy, U = int(0.02 * H), 0, 0.98 * H  # where the unit square of the geometry sits
 
     def px(p):
         return int(ox + p[0] * U), int(oy + p[1] * U)
@@ -603,7 +603,8 @@ def force_trace(log, fingers: Sequence[str] | None = None, figsize=(7.5, 4.2)):
         ax_f.axhline(log.plan.force_cap_n, color="red", lw=0.8, ls=":", label="plan cap")
     ax_f.set_ylabel("fingertip force (N)")
     torque = [i for i, u in enumerate(log.actuator_units) if u.replace(" ", "").lower() in ("n*mm", "nmm")]
-    for k, i in enumerate(torque[:1]):  # the thumb rotation: the torque the plan sets
+    if torque:  # the first torque actuator is the thumb rotation, whose torque the plan sets
+        i = torque[0]
         ax_t.plot(t, eff[:, i], color="C7", lw=1.2, label=names[i])
         ax_t.plot(t, cmd[:, i], color="C7", lw=0.9, ls="--", label=f"_{names[i]} command")
     ax_t.set_ylabel("torque (N*mm)")
