@@ -7,12 +7,13 @@ calibration file may be OpenCV YAML/XML (`camera_matrix`, `distortion_coefficien
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .config import CameraConfig
+from .config import MAX_IMAGE_SIDE_PX, CameraConfig
 from .errors import CalibrationError
 
 
@@ -29,13 +30,40 @@ class Camera:
     dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
 
     def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise CalibrationError(f"camera {name} must be a number, got {v!r}")
+            if not math.isfinite(float(v)):
+                raise CalibrationError(f"camera {name} must be finite, got {v}")
+            object.__setattr__(self, name, float(v))
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 < v <= MAX_IMAGE_SIDE_PX:
+                raise CalibrationError(f"camera image {name} must be an integer in 1..{MAX_IMAGE_SIDE_PX} px, got {v!r}")
+            object.__setattr__(self, name, int(v))
         if not (self.fx > 0 and self.fy > 0):
             raise CalibrationError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
-        if self.width <= 0 or self.height <= 0:
-            raise CalibrationError(f"image size must be positive, got {self.width}x{self.height}")
-        d = np.asarray(self.dist, dtype=np.float64).ravel()
+        # A pinhole lens sees between ~1 and ~170 degrees: beyond that fx is a typo (or a unit error)
+        for name, f, side in (("fx", self.fx, self.width), ("fy", self.fy, self.height)):
+            if not 0.04 * side <= f <= 100.0 * side:
+                raise CalibrationError(
+                    f"camera {name} = {f:g} px is implausible for a {side} px wide image "
+                    f"(expected {0.04 * side:g}..{100.0 * side:g} px)"
+                )
+        for name, c, side in (("cx", self.cx, self.width), ("cy", self.cy, self.height)):
+            if not 0.0 <= c <= side:
+                raise CalibrationError(f"camera principal point {name} = {c:g} px lies outside the image (0..{side} px)")
+        try:
+            d = np.asarray(self.dist, dtype=np.float64).ravel()
+        except (TypeError, ValueError):
+            raise CalibrationError(f"distortion coefficients must be numbers, got {self.dist!r}") from None
+        if d.size not in (4, 5, 8, 12, 14):
+            raise CalibrationError(f"distortion coefficients: expected 4, 5, 8, 12 or 14 values, got {d.size}")
         if not np.all(np.isfinite(d)):
             raise CalibrationError("distortion coefficients must be finite")
+        if np.any(np.abs(d) > 1e4):
+            raise CalibrationError(f"distortion coefficients are implausibly large: {d.tolist()}")
         object.__setattr__(self, "dist", d)
 
     # ---------------------------------------------------------------- construction
@@ -60,17 +88,20 @@ class Camera:
         if not p.is_file():
             raise CalibrationError(f"calibration file not found: {p}")
         suffix = p.suffix.lower()
+        if suffix not in (".json", ".yml", ".yaml", ".xml"):
+            raise CalibrationError(f"calibration file must be .json, .yml, .yaml or .xml: {p}")
         try:
             if suffix == ".json":
                 data = json.loads(p.read_text(encoding="utf-8"))
+                if not isinstance(data, dict):
+                    raise CalibrationError(f"expected a JSON object, got {type(data).__name__}")
                 return cls._from_mapping(data, str(p))
-            if suffix in (".yml", ".yaml", ".xml"):
-                return cls._from_filestorage(p)
-        except CalibrationError:
-            raise
-        except (ValueError, KeyError, TypeError) as exc:
+            return cls._from_filestorage(p)
+        except CalibrationError as exc:
+            msg = str(exc)
+            raise CalibrationError(msg if str(p) in msg else f"calibration file {p}: {msg}") from None
+        except (ValueError, KeyError, TypeError, OverflowError, UnicodeDecodeError) as exc:
             raise CalibrationError(f"malformed calibration file {p}: {exc}") from None
-        raise CalibrationError(f"calibration file must be .json, .yml, .yaml or .xml: {p}")
 
     @classmethod
     def _from_mapping(cls, data: dict, origin: str) -> Camera:
@@ -83,20 +114,29 @@ class Camera:
             dist = data.get("distortion_coefficients", data.get("dist", [0, 0, 0, 0, 0]))
             if w is None or h is None:
                 raise CalibrationError(f"{origin}: image_width and image_height are required")
-            return cls(k[0, 0], k[1, 1], k[0, 2], k[1, 2], int(w), int(h), np.asarray(dist, float))
+            if k[0, 1] != 0 or np.any(k[2] != (0, 0, 1)) or k[1, 0] != 0:
+                raise CalibrationError(f"{origin}: camera_matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
+            return cls(k[0, 0], k[1, 1], k[0, 2], k[1, 2], _whole(w, "image_width"), _whole(h, "image_height"),
+                       np.asarray(dist, float))
         missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
         if missing:
             raise CalibrationError(f"{origin}: missing field(s) {missing}")
         return cls(
-            float(data["fx"]), float(data["fy"]), float(data["cx"]), float(data["cy"]),
-            int(data["width"]), int(data["height"]), np.asarray(data.get("dist", [0] * 5), float),
+            _number(data["fx"], "fx"), _number(data["fy"], "fy"), _number(data["cx"], "cx"), _number(data["cy"], "cy"),
+            _whole(data["width"], "width"), _whole(data["height"], "height"),
+            np.asarray(data.get("dist", [0] * 5), float),
         )
 
     @classmethod
     def _from_filestorage(cls, p: Path) -> Camera:
         import cv2
 
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+        # OpenCV's parser reports garbage as cv2.error or SystemError from deep inside; either
+        # way the file is not a calibration
+        try:
+            fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+        except (cv2.error, SystemError) as exc:
+            raise CalibrationError(f"calibration file {p} is not valid OpenCV YAML/XML ({_first_line(exc)})") from None
         if not fs.isOpened():
             raise CalibrationError(f"cannot open calibration file {p}")
         try:
@@ -104,14 +144,16 @@ class Camera:
             d = fs.getNode("distortion_coefficients").mat()
             w = fs.getNode("image_width").real()
             h = fs.getNode("image_height").real()
+        except (cv2.error, SystemError) as exc:
+            raise CalibrationError(f"calibration file {p}: unreadable node ({_first_line(exc)})") from None
         finally:
             fs.release()
         if k is None or k.shape != (3, 3):
             raise CalibrationError(f"{p}: 'camera_matrix' missing or not 3x3")
-        if not (w > 0 and h > 0):
+        if not (math.isfinite(w) and math.isfinite(h) and w > 0 and h > 0):
             raise CalibrationError(f"{p}: 'image_width'/'image_height' missing")
         d = np.zeros(5) if d is None else d.ravel()
-        return cls(k[0, 0], k[1, 1], k[0, 2], k[1, 2], int(w), int(h), d)
+        return cls(k[0, 0], k[1, 1], k[0, 2], k[1, 2], _whole(w, "image_width"), _whole(h, "image_height"), d)
 
     def save_json(self, path: str | Path) -> None:
         Path(path).write_text(
@@ -187,3 +229,29 @@ class Camera:
             raise CalibrationError("a viewing ray is parallel to the marker plane")
         s = (p0 @ n) / denom
         return rays * s[:, None]
+
+
+def _number(v, name: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise CalibrationError(f"'{name}' must be a number, got {v!r}")
+    try:
+        return float(v)
+    except OverflowError:
+        raise CalibrationError(f"'{name}' is out of range") from None
+
+
+def _whole(v, name: str) -> int:
+    """An image side from a file: a whole number in range (4.5 px or 1e300 px is not a side)."""
+    f = _number(v, name)
+    if not (math.isfinite(f) and f == int(f) and 0 < f <= MAX_IMAGE_SIDE_PX):
+        raise CalibrationError(f"'{name}' must be a whole number of pixels in 1..{MAX_IMAGE_SIDE_PX}, got {v!r}")
+    return int(f)
+
+
+def _first_line(exc: BaseException) -> str:
+    inner = exc.__cause__ or exc.__context__  # the SystemError wraps OpenCV's own message
+    text = str(inner if inner is not None else exc).strip().splitlines()
+    line = text[-1] if text else type(exc).__name__
+    if "error: " in line:  # "OpenCV(4.x) /path/file.cpp:681: error: (-212:Parsing error) ... in function"
+        line = line.split("error: ", 1)[1].split(" in function")[0]
+    return line[:120]

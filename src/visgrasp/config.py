@@ -11,10 +11,13 @@ import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .errors import ConfigError
-from .records import MATERIALS, GraspType
+from .errors import ConfigError, from_validation
+from .records import MATERIALS, GraspType, reject_booleans
+
+# Bounds of plausible values: a setting beyond them is a typo, not a camera or a glove.
+MAX_IMAGE_SIDE_PX = 32768
 
 # COCO categories the glove can grasp, with the grasp type each one needs.
 DEFAULT_GRASP_TYPES: dict[str, GraspType] = {
@@ -35,14 +38,20 @@ DEFAULT_GRASP_TYPES: dict[str, GraspType] = {
 
 
 class _Cfg(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # allow_inf_nan: NaN fails every comparison, so `gt=0` alone would let it through
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_booleans(cls, value, info):
+        return reject_booleans(cls, info.field_name, value)
 
 
 class CameraConfig(_Cfg):
     """Pinhole intrinsics and distortion; defaults are the paper's SVWSUN glasses at 1280x720."""
 
-    width: int = Field(1280, gt=0)
-    height: int = Field(720, gt=0)
+    width: int = Field(1280, gt=0, le=MAX_IMAGE_SIDE_PX)
+    height: int = Field(720, gt=0, le=MAX_IMAGE_SIDE_PX)
     fx: float = Field(1184.0, gt=0)
     fy: float = Field(1249.0, gt=0)
     cx: float = 640.0
@@ -82,7 +91,7 @@ class ArucoConfig(_Cfg):
 
     dictionary: str = "DICT_4X4_50"
     marker_id: int | None = None  # None: accept exactly one marker of the dictionary
-    side_cm: float = Field(2.0, gt=0)
+    side_cm: float = Field(2.0, ge=0.1, le=100.0)  # a printed marker, not a speck or a wall
     w0: float = Field(0.5, ge=0.0)
     w1: float = Field(0.5, ge=0.0)
     handedness: Literal["right", "left"] = "right"
@@ -185,9 +194,9 @@ class ForceConfig(_Cfg):
             "wood": 0.40,
         }
     )
-    safety_factor: float = Field(1.5, ge=1.0)
-    lift_acceleration_mps2: float = Field(2.0, ge=0.0)
-    gravity_mps2: float = Field(9.81, gt=0)
+    safety_factor: float = Field(1.5, ge=1.0, le=10.0)
+    lift_acceleration_mps2: float = Field(2.0, ge=0.0, le=50.0)
+    gravity_mps2: float = Field(9.81, gt=0, le=50.0)
     min_contact_force_n: float = Field(0.3, ge=0.0)
     thumb_lever_mm: float = Field(42.0, gt=0)  # Table 5: torque/force 42 mm per opposed finger
     hardware_max_force_n: float = Field(20.0, gt=0)
@@ -280,6 +289,4 @@ class PipelineConfig(_Cfg):
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            loc = ".".join(str(x) for x in first["loc"])
-            raise ConfigError(f"{origin}: '{loc}': {first['msg']}") from None
+            raise from_validation(exc, origin, ConfigError) from None

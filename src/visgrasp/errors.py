@@ -106,3 +106,56 @@ def require(package: str, extra: str, purpose: str = ""):
         return importlib.import_module(package)
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise MissingDependencyError(package, extra, purpose) from exc
+
+
+def _field_path(loc) -> str:
+    """``('images', 3, 'imu', 'roll_deg')`` -> ``images[3].imu.roll_deg``; pydantic's own
+    schema steps (``function-after[...]``, ``tuple[float, ...]``) are dropped."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+            continue
+        part = str(part)
+        if "[" in part or part in ("function-after", "function-before", "function-wrap", "union"):
+            continue
+        out += ("." if out else "") + part
+    return out or "(root)"
+
+
+def _shown(value) -> str:
+    """A short, escaped rendering of an offending scalar (never a 400-digit number in full)."""
+    if isinstance(value, bool) or value is None:
+        return repr(value)
+    if isinstance(value, int):
+        if abs(value) < 10**40:
+            return repr(value)
+        return f"an integer of about {int(value.bit_length() * 0.30103) + 1} digits"
+    if isinstance(value, (float, str)):
+        s = repr(value)
+        return s if len(s) <= 60 else s[:57] + "..."
+    return ""
+
+
+def from_validation(exc, origin: str, cls: type[VisgraspError] | None = None) -> VisgraspError:
+    """One line naming ``origin`` and the first offending field of a pydantic ValidationError.
+
+    The caller raises it ``from None``: ``raise from_validation(exc, "config x.toml", ConfigError) from None``.
+    Works on anything with pydantic's ``errors()`` method, so this module needs no pydantic import.
+
+    >>> class Fake:
+    ...     def errors(self):
+    ...         return [{"loc": ("camera", "cx"), "msg": "Input should be a finite number", "input": float("nan")}]
+    >>> str(from_validation(Fake(), "cfg.toml", ConfigError))
+    "cfg.toml: field 'camera.cx': Input should be a finite number (got nan)"
+    """
+    cls = cls or InputError
+    errors = exc.errors()
+    if not errors:
+        return cls(f"{origin}: invalid value")
+    first = errors[0]
+    got = _shown(first.get("input")) if "input" in first else ""
+    if got and first.get("type") in ("missing", "extra_forbidden"):
+        got = ""
+    suffix = f" (got {got})" if got else ""
+    return cls(f"{origin}: field '{_field_path(first.get('loc', ()))}': {first.get('msg', 'invalid value')}{suffix}")

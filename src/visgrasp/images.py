@@ -20,15 +20,69 @@ def load_image(image: np.ndarray | str | Path) -> tuple[np.ndarray, list[str]]:
         import cv2
 
         p = Path(image)
-        if not p.is_file():
-            raise ImageError(f"image file not found: {p}")
-        data = np.fromfile(str(p), dtype=np.uint8)
-        arr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-        if arr is None:
-            raise ImageError(f"cannot decode image file {p} (not an image, or truncated)")
+        arr = read_image_file(p, cv2.IMREAD_UNCHANGED)
         # OpenCV decodes colour files to BGR(A) already
         return ensure_bgr_uint8(arr, notes, channels_are="bgr", origin=str(p)), notes
     return ensure_bgr_uint8(image, notes, channels_are="bgr", origin="image array"), notes
+
+
+_JPEG_SOI, _JPEG_EOI = b"\xff\xd8", b"\xff\xd9"
+_PNG_SIGNATURE, _PNG_IEND = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
+
+
+def truncation(data: bytes) -> str | None:
+    """Why a JPEG or PNG file's bytes are cut short, or None when they end as the format requires.
+
+    libjpeg decodes a truncated JPEG without an error (the missing rows come out grey), so the
+    file's own end marker is checked: EOI for JPEG, the IEND chunk for PNG. Padding after the end
+    marker (zeros, whitespace) is tolerated; other formats are left to the decoder.
+    """
+    end = data.rstrip(b"\x00\r\n\t ")
+    if data[:2] == _JPEG_SOI and not end.endswith(_JPEG_EOI):
+        return "JPEG without its end-of-image marker"
+    if data[:8] == _PNG_SIGNATURE and not end.endswith(_PNG_IEND):
+        return "PNG without its IEND chunk"
+    return None
+
+
+def read_image_file(path: str | Path, flags: int | None = None) -> np.ndarray:
+    """Decode an image file whole (never a truncated file in part); ImageError names the file."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise ImageError(f"image file not found: {p}")
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ImageError(f"cannot read image file {p}: {exc.strerror or exc}") from None
+    if not data:
+        raise ImageError(f"cannot decode image file {p}: the file is empty")
+    cut = truncation(data)
+    if cut is not None:
+        raise ImageError(f"image file {p} is truncated ({cut})")
+    try:
+        arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED if flags is None else flags)
+    except cv2.error:
+        arr = None
+    if arr is None:
+        raise ImageError(f"cannot decode image file {p} (not an image, or corrupt)")
+    return arr
+
+
+def is_colourless(image_bgr: np.ndarray, tolerance: int = 3) -> bool:
+    """True when an HxWx3 image carries no colour: a grayscale frame, possibly stored in 3 channels.
+
+    JPEG round-trips of a grey frame leave the channels within a level or two of each other; a
+    colour photo of a grey scene still has a few coloured pixels (the tolerance is on the 99.5th
+    percentile of the channel spread, on every 4th pixel).
+    """
+    img = np.asarray(image_bgr)
+    if img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 1):
+        return True
+    sub = img[::4, ::4, :3].astype(np.int16)
+    spread = sub.max(axis=2) - sub.min(axis=2)
+    return float(np.percentile(spread, 99.5)) <= tolerance
 
 
 def ensure_bgr_uint8(arr, notes: list[str], channels_are: str = "bgr", origin: str = "image") -> np.ndarray:

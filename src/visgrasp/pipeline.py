@@ -4,13 +4,13 @@ grasp plan, with per-stage timings and warnings, as one call (`run`) or stage by
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from .camera import Camera
 from .config import PipelineConfig
@@ -26,7 +26,7 @@ from .errors import (
     VisgraspError,
     WeightsFileError,
 )
-from .images import load_image
+from .images import is_colourless, load_image
 from .physics.force import ForcePlanner
 from .physics.weight import WeightModel
 from .records import (
@@ -46,6 +46,13 @@ STAGES = ("detect", "marker", "target", "size", "material", "weight", "plan")
 
 class Pipeline:
     """Composes the stages. Every stage can be replaced by an object with the same method.
+
+    Thread safety: `run` and `step_through` may be called from several threads on one Pipeline.
+    The stages that hold mutable state (the cv2.dnn detector net, the ArUco detector, the
+    material classifier, a lazily built detector) run under one lock per Pipeline; the rest of a
+    run (GrabCut, sizing, weight, planning) works on per-call data. Replacement stages are called
+    under the same lock, so they need not be thread-safe themselves. For parallel throughput use
+    one Pipeline per thread.
 
     >>> from visgrasp.detect.detector import GivenBoxesDetector
     >>> pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
@@ -72,6 +79,7 @@ class Pipeline:
         self.weight_model = weight_model or WeightModel(self.config.weight)
         self.planner = planner or ForcePlanner(self.config.force)
         self.material_classifier = material_classifier
+        self._lock = threading.RLock()  # guards the stateful stages (see the class docstring)
         self._material_load_note: str | None = None
         if material_classifier is None and load_default_material_classifier:
             self.material_classifier, self._material_load_note = _load_material_classifier(self.config)
@@ -85,9 +93,10 @@ class Pipeline:
 
     @property
     def detector(self) -> Detector:
-        if self._detector is None:  # built on first use: loading the graph takes ~0.2 s
-            self._detector = build_detector(self.config.detector)
-        return self._detector
+        with self._lock:
+            if self._detector is None:  # built on first use: loading the graph takes ~0.2 s
+                self._detector = build_detector(self.config.detector)
+            return self._detector
 
     # ------------------------------------------------------------------------------------ run
     def run(
@@ -106,23 +115,23 @@ class Pipeline:
     ) -> Iterator[tuple[str, Any]]:
         """Yield (stage name, record) after each stage, then ("result", GraspResult)."""
         if imu is not None and not isinstance(imu, ImuReading):
-            try:
-                imu = ImuReading.model_validate(imu)
-            except ValidationError as exc:
-                first = exc.errors()[0]
-                loc = ".".join(str(x) for x in first["loc"]) or "(root)"
-                raise ImuError(f"IMU reading: '{loc}': {first['msg']}") from None
+            if not isinstance(imu, dict):
+                raise ImuError(f"IMU reading must be an ImuReading or a dict, got {type(imu).__name__}")
+            imu = ImuReading.parse_input(imu, "IMU reading")
+        if material is not None and not isinstance(material, str):
+            raise ConfigError(f"material must be a name such as 'glass', got {type(material).__name__}")
         state: dict[str, Any] = {"imu": imu, "timings_ms": {}, "warnings": []}
         t0 = time.perf_counter()
         try:
             img, notes = load_image(image)
             state["warnings"].extend(notes)
+            colourless = is_colourless(img)
             h, w = img.shape[:2]
             state["image_size"] = (w, h)
             camera = self._camera_for(w, h, state["warnings"])
             state["timings_ms"]["load"] = (time.perf_counter() - t0) * 1000.0
 
-            with _timed(state, "marker"):
+            with _timed(state, "marker"), self._lock:
                 marker: MarkerPose = self.sizer.detect_marker(img, imu=imu, camera=camera)
                 state["marker"] = marker
                 state["warnings"].extend(self.sizer.marker_warnings(marker))
@@ -133,7 +142,7 @@ class Pipeline:
             setup_ms = (time.perf_counter() - t_setup) * 1000.0
             if setup_ms > 1.0:
                 state["timings_ms"]["model_load"] = setup_ms
-            with _timed(state, "detect"):
+            with _timed(state, "detect"), self._lock:  # cv2.dnn nets are not re-entrant
                 dets: list[Detection] = detector.detect(img)
                 dets = [d for d in dets if not _covers_marker_only(d, marker)]
                 state["detections"] = dets
@@ -149,7 +158,8 @@ class Pipeline:
                 if self.config.sizing.method == "mask" and sel.target.mask is None:
                     from .detect.mask_sizing import refine_mask_in_box
 
-                    mask = refine_mask_in_box(img, sel.target.bbox_xyxy)  # GrabCut inside the box
+                    # GrabCut inside the box
+                    mask = refine_mask_in_box(img, sel.target.bbox_xyxy, notes=state["warnings"])
                 size: ObjectSize = self.sizer.measure(sel.target, marker, mask=mask, camera=camera)
                 state["size"] = size
                 rel = max(size.width_std_cm / size.width_cm, size.height_std_cm / size.height_cm)
@@ -158,7 +168,7 @@ class Pipeline:
             yield "size", size
 
             with _timed(state, "material"):
-                mat: MaterialEstimate = self._material(img, sel.target, material, state["warnings"])
+                mat: MaterialEstimate = self._material(img, sel.target, material, state["warnings"], colourless)
                 state["material"] = mat
             yield "material", mat
 
@@ -217,16 +227,27 @@ class Pipeline:
         if label not in known:
             raise ConfigError(f"unknown material '{label}'; known materials: {sorted(known)}")
 
-    def _material(self, img, target: Detection, given: str | None, warnings: list[str]) -> MaterialEstimate:
+    def _material(
+        self, img, target: Detection, given: str | None, warnings: list[str], colourless: bool = False
+    ) -> MaterialEstimate:
         if given is not None:
             self._check_material_label(given)
             return MaterialEstimate(label=given, probabilities={given: 1.0}, source="given", confidence=1.0)
+        if colourless:
+            # the classifier was trained on colour crops: on a grey one it answers with confidence
+            # and no basis (the demo bottle came out 'glass'), so its answer is not used
+            warnings.append(
+                "GRAYSCALE IMAGE: the material classifier needs colour and was not used; planning for the "
+                "conservative material (pass --material / material= to plan for the real one)"
+            )
+            return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
         if self.material_classifier is None:
             why = self._material_load_note or "no material classifier configured"
             warnings.append(f"material unknown ({why}): planning for the conservative material")
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
         try:
-            est = self.material_classifier.classify(img, target)
+            with self._lock:
+                est = self.material_classifier.classify(img, target)
         except (InputError, MaterialError) as exc:  # e.g. a target too small to classify
             warnings.append(f"material classifier could not run ({exc}): planning for the conservative material")
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)

@@ -8,6 +8,7 @@ grams, angles in degrees unless a field name says otherwise.
 from __future__ import annotations
 
 import math
+import typing
 from enum import Enum
 from typing import Annotated, Literal
 
@@ -45,10 +46,54 @@ Vec3 = tuple[Finite, Finite, Finite]
 BBox = tuple[Finite, Finite, Finite, Finite]
 
 
-class Record(BaseModel):
-    """Base of all records: frozen, strict about unknown fields, JSON round-trip."""
+def _leaf_types(ann) -> set:
+    args = typing.get_args(ann)
+    if not args:
+        return {ann}
+    out: set = set()
+    for a in args:
+        out |= _leaf_types(a)
+    return out
 
-    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=False)
+
+def _holds_bool(value) -> bool:
+    if isinstance(value, bool):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_holds_bool(v) for v in value)
+    if isinstance(value, dict):
+        return any(_holds_bool(v) for v in value.values())
+    return False
+
+
+def reject_booleans(model: type[BaseModel], name: str, value):
+    """Before-validation of one field: a JSON/TOML ``true`` where a number is meant is an error.
+
+    Pydantic reads ``True`` as 1 (and 1.0), so ``{"roll_deg": true}`` would mean one degree.
+    Fields whose type admits ``bool`` are left alone; nested models check their own fields.
+    """
+    field = model.model_fields.get(name)
+    if field is None:
+        return value
+    leaves = _leaf_types(field.annotation)
+    if bool in leaves or typing.Any in leaves:
+        return value
+    if any(isinstance(t, type) and issubclass(t, BaseModel) for t in leaves):
+        return value
+    if _holds_bool(value):
+        raise ValueError("expected a number, got a boolean")
+    return value
+
+
+class Record(BaseModel):
+    """Base of all records: frozen, strict about unknown fields, finite numbers, JSON round-trip."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=False, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_booleans(cls, value, info):
+        return reject_booleans(cls, info.field_name, value)
 
     def to_json(self, indent: int | None = 2) -> str:
         return self.model_dump_json(indent=indent)
@@ -132,14 +177,28 @@ class ImuReading(Record):
 
     @model_validator(mode="before")
     @classmethod
-    def _reject_nonfinite(cls, data):
+    def _check_input(cls, data):
         # Raise our own error type with the field name so callers see a clear message.
-        if isinstance(data, dict):
-            for key, val in data.items():
-                vals = val if isinstance(val, (list, tuple)) else [val]
-                for v in vals:
-                    if isinstance(v, (int, float)) and not math.isfinite(float(v)):
-                        raise ImuError(f"IMU field '{key}' is not finite: {val!r}")
+        if not isinstance(data, dict):
+            return data  # pydantic names the type error
+        for key, val in data.items():
+            vals = val if isinstance(val, (list, tuple)) else [val]
+            for v in vals:
+                if isinstance(v, bool):
+                    raise ImuError(f"IMU field '{key}' must be a number, got a boolean: {val!r}")
+                if isinstance(v, int) and abs(v) > (10**12 if key == "timestamp_s" else 10**6):
+                    shown = f"an integer of about {int(v.bit_length() * 0.30103) + 1} digits" if abs(v) > 10**30 else v
+                    raise ImuError(f"IMU field '{key}' is out of range: {shown}")
+                if isinstance(v, float) and not math.isfinite(v):
+                    raise ImuError(f"IMU field '{key}' is not finite: {val!r}")
+        if any(k not in cls.model_fields for k in data):
+            return data  # pydantic names the unknown field first
+        angles = [k for k in ("roll_deg", "pitch_deg", "yaw_deg") if data.get(k) is not None]
+        if not angles and data.get("quaternion_wxyz") is None:
+            raise ImuError(
+                "IMU reading has no orientation: give roll_deg/pitch_deg/yaw_deg or quaternion_wxyz "
+                "(a level glove is roll_deg = 0)"
+            )
         return data
 
     @model_validator(mode="after")
@@ -152,6 +211,24 @@ class ImuReading(Record):
             n = math.sqrt(sum(q * q for q in self.quaternion_wxyz))
             if not 0.9 < n < 1.1:
                 raise ImuError(f"IMU quaternion has norm {n:.3f}; expected a unit quaternion")
+            given = sorted({"roll_deg", "pitch_deg", "yaw_deg"} & self.model_fields_set)
+            r_q = self.rotation_world_from_glove()
+            if given:
+                # both forms: they must describe the same orientation (a saved reading carries
+                # both); otherwise which one the glove is in cannot be told
+                euler = ImuReading(roll_deg=self.roll_deg, pitch_deg=self.pitch_deg, yaw_deg=self.yaw_deg)
+                cos = (np.trace(euler.rotation_world_from_glove().T @ r_q) - 1.0) / 2.0
+                diff_deg = math.degrees(math.acos(max(-1.0, min(1.0, cos))))
+                if diff_deg > 1.0:
+                    raise ImuError(
+                        f"IMU reading gives both Euler angles ({', '.join(given)}) and quaternion_wxyz, "
+                        f"{diff_deg:.1f} deg apart; give one orientation"
+                    )
+            else:  # the angles of the quaternion, so that both fields describe the reading
+                roll, pitch, yaw = _euler_zyx_deg(r_q)
+                object.__setattr__(self, "roll_deg", roll)
+                object.__setattr__(self, "pitch_deg", pitch)
+                object.__setattr__(self, "yaw_deg", yaw)
         return self
 
     @classmethod
@@ -159,19 +236,29 @@ class ImuReading(Record):
         """Read a reading from a JSON file; errors name the file and the field."""
         from pathlib import Path
 
-        from pydantic import ValidationError
-
         p = Path(path)
         if not p.is_file():
             raise ImuError(f"IMU file not found: {p}")
         try:
-            return cls.model_validate_json(p.read_text(encoding="utf-8"))
-        except ValidationError as exc:
-            first = exc.errors()[0]
-            loc = ".".join(str(x) for x in first["loc"]) or "(root)"
-            raise ImuError(f"IMU file {p}: '{loc}': {first['msg']}") from None
+            return cls.parse_input(p.read_text(encoding="utf-8"), f"IMU file {p}", json_text=True)
         except UnicodeDecodeError:
             raise ImuError(f"IMU file {p} is not UTF-8 text") from None
+
+    @classmethod
+    def parse_input(cls, data, origin: str, json_text: bool = False) -> ImuReading:
+        """Validate a mapping (or JSON text) into a reading; every error is an ImuError naming ``origin``."""
+        from pydantic import ValidationError
+
+        from .errors import from_validation
+
+        if isinstance(data, ImuReading):
+            return data
+        try:
+            return cls.model_validate_json(data) if json_text else cls.model_validate(data)
+        except ValidationError as exc:
+            raise from_validation(exc, origin, ImuError) from None
+        except ImuError as exc:
+            raise ImuError(f"{origin}: {exc}") from None
 
     def rotation_world_from_glove(self) -> np.ndarray:
         """3x3 rotation matrix wR_e of Eq. 22 (glove frame -> world frame)."""
@@ -192,6 +279,14 @@ class ImuReading(Record):
         ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
         rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
         return rz @ ry @ rx
+
+
+def _euler_zyx_deg(r: np.ndarray) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (intrinsic Z-Y-X, degrees) of a rotation matrix, as ImuReading uses them."""
+    pitch = math.asin(max(-1.0, min(1.0, -float(r[2, 0]))))
+    roll = math.atan2(float(r[2, 1]), float(r[2, 2]))
+    yaw = math.atan2(float(r[1, 0]), float(r[0, 0]))
+    return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
 
 
 # --------------------------------------------------------------------------------------------

@@ -100,7 +100,7 @@ def test_orientation_prior_picks_the_pose_matching_the_imu():
     rvec, tvec = cv2.Rodrigues(R)[0].ravel(), np.array([3.0, 2.0, 40.0])
     obj = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float)
     corners = CAM.project(obj @ R.T + tvec)
-    m = sizer.pose_from_corners(corners, 0, imu=ImuReading())
+    m = sizer.pose_from_corners(corners, 0, imu=ImuReading(roll_deg=0.0))
     assert m.pose_choice == "orientation-prior"
     assert np.allclose(cv2.Rodrigues(np.array(m.rvec))[0][:, 2], z, atol=0.05)
     # and with an IMU that says the glove is tipped over, the other solution wins

@@ -50,11 +50,11 @@ def test_orientation_wrap_and_pinch():
     upright = planner.plan("bottle", W(300), "glass", ImuReading(roll_deg=90))
     assert upright.required_total_normal_n == pytest.approx(1.5 * load / 0.25, rel=1e-3)
     # palm down around a lying bottle: the axis is horizontal, the fingers cage the weight
-    lying = planner.plan("bottle", W(300), "glass", ImuReading())
+    lying = planner.plan("bottle", W(300), "glass", ImuReading(roll_deg=0.0))
     assert lying.required_total_normal_n == pytest.approx(load, rel=1e-3)
     assert lying.gravity_in_glove == pytest.approx((0, 0, -1), abs=1e-9)
     # tip pinch with the palm down: the pinch axis (y) is horizontal, all on friction
-    flat = planner.plan("spoon", W(40), "metal", ImuReading())
+    flat = planner.plan("spoon", W(40), "metal", ImuReading(roll_deg=0.0))
     assert flat.required_total_normal_n == pytest.approx(1.5 * 0.04 * 11.81 / 0.3, rel=1e-3)
     # thumb up: the pinch axis is vertical, the spoon rests on the index finger
     vertical = planner.plan("spoon", W(40), "metal", ImuReading(roll_deg=90))

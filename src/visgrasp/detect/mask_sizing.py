@@ -197,13 +197,22 @@ def _depth_corrected(ext: np.ndarray, axes: np.ndarray, centre_px: np.ndarray, m
     return np.maximum(out, 0.5 * ext)  # never more than halve a measurement on a prior
 
 
+# A detector box touches its object on all four sides, so a mask spanning less than this share
+# of the box along both axes is GrabCut losing the object (it does on grey frames, whose colour
+# models degenerate: the demo bottle became a 21 x 6 px speck), not a measurement.
+MIN_MASK_BOX_SPAN = 0.7
+
+
 def refine_mask_in_box(
-    image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, margin: float = 0.15, max_side_px: int | None = 200
+    image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, margin: float = 0.15, max_side_px: int | None = 200,
+    notes: list[str] | None = None,
 ) -> np.ndarray:
     """The object's mask inside a detector box by GrabCut, as an (H, W) bool array.
 
     GrabCut runs on a crop around the box (the box plus ``margin`` of its size on each side) and
-    the largest connected component is kept; if GrabCut finds nothing the box itself is returned.
+    the largest connected component is kept; if GrabCut finds nothing, or a component spanning
+    less than MIN_MASK_BOX_SPAN of the box along both axes, the box itself is returned (and a
+    note saying so is appended to ``notes``).
     A crop larger than ``max_side_px`` is segmented at that size and the mask scaled back (GrabCut's
     cost grows with the pixel count; None keeps full resolution).
     """
@@ -238,10 +247,18 @@ def refine_mask_in_box(
         up = cv2.resize(fg.astype(np.float32), (crop.shape[1], crop.shape[0]), interpolation=cv2.INTER_LINEAR)
         fg = up >= 0.5
     out = np.zeros((H, W), bool)
-    if fg.sum() < MIN_MASK_PIXELS:
-        out[int(y0) : int(np.ceil(y1)), int(x0) : int(np.ceil(x1))] = True
-        return out
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
-    keep = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    out[cy0:cy1, cx0:cx1] = labels == keep
+    if fg.sum() >= MIN_MASK_PIXELS:
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
+        keep = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        span_x = stats[keep, cv2.CC_STAT_WIDTH] / (x1 - x0)  # fg is back at the crop's resolution
+        span_y = stats[keep, cv2.CC_STAT_HEIGHT] / (y1 - y0)
+        if max(span_x, span_y) >= MIN_MASK_BOX_SPAN:
+            out[cy0:cy1, cx0:cx1] = labels == keep
+            return out
+        why = f"spans {span_x:.0%} x {span_y:.0%} of the box"
+    else:
+        why = "found nothing"
+    out[int(y0) : int(np.ceil(y1)), int(x0) : int(np.ceil(x1))] = True
+    if notes is not None:
+        notes.append(f"segmentation inside the target box failed (GrabCut {why}): the box itself was measured")
     return out
