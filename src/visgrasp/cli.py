@@ -42,6 +42,9 @@ def _load_config(args):
 
     cfg = PipelineConfig.load(args.config) if getattr(args, "config", None) else PipelineConfig()
     if getattr(args, "calibration", None):
+        from .camera import Camera
+
+        Camera.load(args.calibration)  # the file's own errors, named, before anything runs
         cfg.camera.calibration_file = Path(args.calibration)
     return cfg
 
@@ -53,11 +56,32 @@ def load_imu(path: str | None):
     return None if path is None else ImuReading.from_file(path)
 
 
+def check_image_output(path: str, option: str = "--overlay") -> None:
+    """Refuse an output image path OpenCV cannot write, before any work is done."""
+    import cv2
+
+    from .errors import InputError
+
+    p = Path(path)
+    if not p.suffix:
+        raise InputError(f"{option} {path}: give a file name with an image extension such as .png or .jpg")
+    try:
+        ok = cv2.haveImageWriter(str(p))
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise InputError(f"{option} {path}: OpenCV cannot write '{p.suffix}' images; use .png or .jpg")
+    if p.is_dir():
+        raise InputError(f"{option} {path} is a folder; give a file name")
+
+
 def _cmd_run(args) -> int:
     from .pipeline import Pipeline
 
+    if args.overlay:
+        check_image_output(args.overlay)
+    imu = load_imu(args.imu)  # every input checked before the models load
     pipe = Pipeline(_load_config(args))
-    imu = load_imu(args.imu)
     result = pipe.run(args.image, imu, material=args.material)
     if args.overlay:
         from .overlay import write_overlay
@@ -131,6 +155,13 @@ def main(argv: list[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except Exception as exc:  # a bug, not a bad input: still one line (the tests fail on this text)
+        if args.debug:
+            raise
+        first = (str(exc).strip().splitlines() or [""])[0][:200]
+        print(f"visgrasp: internal error: {type(exc).__name__}: {first} (rerun with --debug for the traceback)",
+              file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":  # pragma: no cover

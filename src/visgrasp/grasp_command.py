@@ -47,15 +47,15 @@ def load_plan(path: str | Path):
     """A GraspPlan from a JSON file holding a GraspPlan or a GraspResult with a plan."""
     from pydantic import ValidationError
 
+    from .errors import from_validation
     from .records import GraspPlan, GraspResult
 
     p = Path(path)
     if not p.is_file():
         raise InputError(f"plan file not found: {p}")
-    text = p.read_text(encoding="utf-8")
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"plan file {p} is not JSON: {exc}") from None
     try:
         if isinstance(data, dict) and "plan" in data and "grasp_type" not in data:
@@ -65,9 +65,7 @@ def load_plan(path: str | Path):
             return result.plan
         return GraspPlan.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(x) for x in first["loc"]) or "(root)"
-        raise InputError(f"plan file {p}: '{loc}': {first['msg']}") from None
+        raise from_validation(exc, f"plan file {p}", InputError) from None
 
 
 def make_backend(spec: str, obj=None, seed: int = 0, link_timeout_ms: int = 100):

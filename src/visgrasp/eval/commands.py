@@ -33,9 +33,13 @@ def _cmd_eval(args) -> int:
     import sys
 
     from .dataset import load_dataset
-    from .report import summary_json, to_markdown, write_report
+    from .report import dumps_strict, summary_json, to_markdown, write_report
     from .runner import evaluate
 
+    if args.limit is not None and args.limit < 1:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"--limit must be at least 1, got {args.limit}")
     ds = load_dataset(args.dir)
     if args.export_coco:
         from pathlib import Path
@@ -51,7 +55,7 @@ def _cmd_eval(args) -> int:
     if args.out:
         write_report(report, args.out)
     if args.json:
-        print(json.dumps(summary_json(report), default=float))
+        print(dumps_strict(summary_json(report)))
     else:
         print(to_markdown(report), end="")
         if args.out:

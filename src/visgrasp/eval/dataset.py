@@ -7,15 +7,16 @@ the field (``annotations.json: images[3].objects[0].bbox_xyxy: ...``); docs/fpv_
 from __future__ import annotations
 
 import json
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..camera import Camera
-from ..errors import DatasetError
-from ..records import ImuReading, MaskRLE
+from ..errors import CalibrationError, DatasetError, ImageError, ImuError, from_validation
+from ..images import truncation
+from ..records import ImuReading, MaskRLE, reject_booleans
 
 ANNOTATIONS = "annotations.json"
 FORMAT = "visgrasp-fpv"
@@ -25,7 +26,23 @@ Pos = Annotated[float, Field(gt=0)]
 
 
 class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan: `weight_g: Infinity` or NaN corners would otherwise pass `gt=0` or score as TP
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_booleans(cls, value, info):
+        return reject_booleans(cls, info.field_name, value)
+
+
+def _inside(rel: str) -> str:
+    """A path from annotations.json must stay inside the dataset folder: relative, no '..'."""
+    posix, win = PurePosixPath(rel), PureWindowsPath(rel)
+    if posix.is_absolute() or win.is_absolute() or win.drive or ".." in posix.parts or ".." in win.parts:
+        raise ValueError(f"'{rel}' leaves the dataset folder (give a path relative to it, without '..')")
+    if "\x00" in rel:
+        raise ValueError("path holds a NUL character")
+    return rel
 
 
 class CameraInfo(_M):
@@ -38,6 +55,14 @@ class CameraInfo(_M):
     cx: float
     cy: float
     dist: list[float] = Field(default_factory=lambda: [0.0] * 5)
+
+    @model_validator(mode="after")
+    def _plausible(self) -> CameraInfo:
+        try:
+            self.camera()
+        except CalibrationError as exc:  # the same checks as every camera, named as this field
+            raise ValueError(str(exc)) from None
+        return self
 
     def camera(self) -> Camera:
         return Camera(self.fx, self.fy, self.cx, self.cy, self.width, self.height, np.asarray(self.dist, float))
@@ -52,8 +77,8 @@ class MarkerInfo(_M):
     """The glove's ArUco marker: dictionary, id and printed side length (black square, cm)."""
 
     dictionary: str = "DICT_4X4_50"
-    marker_id: int = Field(0, ge=0)
-    side_cm: Pos = 2.0
+    marker_id: int = Field(0, ge=0, le=10**6)
+    side_cm: float = Field(2.0, ge=0.1, le=100.0)  # a printed marker, not a speck or a wall
 
 
 class MarkerTruth(_M):
@@ -71,13 +96,18 @@ class ObjectAnn(_M):
     material: str | None = None
     bbox_xyxy: tuple[float, float, float, float]
     mask_rle: MaskRLE | None = None
-    mask_png: str | None = None  # path relative to the dataset folder
+    mask_png: str | None = None  # path relative to the dataset folder (never outside it)
     size_cm: tuple[Pos, Pos] | None = None  # w x h of the orthographic projection in the marker plane
     weight_g: Pos | None = None
     is_target: bool = False
     name: str | None = None  # e.g. "plastic bottle A"
     fill_fraction: Annotated[float, Field(ge=0, le=1)] | None = None
     visible_fraction: Annotated[float, Field(ge=0, le=1)] | None = None
+
+    @field_validator("mask_png")
+    @classmethod
+    def _confined(cls, v):
+        return None if v is None else _inside(v)
 
     @field_validator("bbox_xyxy")
     @classmethod
@@ -101,6 +131,20 @@ class ImageAnn(_M):
     imu: ImuReading | None = None  # the glove's IMU reading at capture time, when known
     objects: list[ObjectAnn] = Field(default_factory=list)
     scene: dict[str, float | int | str | bool | list[float]] = Field(default_factory=dict)
+
+    @field_validator("file")
+    @classmethod
+    def _confined(cls, v):
+        return _inside(v)
+
+    @field_validator("width", "height")
+    @classmethod
+    def _side(cls, v):
+        from ..config import MAX_IMAGE_SIDE_PX
+
+        if v > MAX_IMAGE_SIDE_PX:
+            raise ValueError(f"must be at most {MAX_IMAGE_SIDE_PX} px, got {v}")
+        return v
 
     @model_validator(mode="after")
     def _one_target(self) -> ImageAnn:
@@ -172,15 +216,28 @@ class FpvDataset:
 
     def image_path(self, ann: ImageAnn | int) -> Path:
         ann = self[ann] if isinstance(ann, int) else ann
-        return self.root / ann.file
+        p = self.root / ann.file
+        if not _within(self.root, p):
+            raise DatasetError(f"{p}: image file resolves outside the dataset folder {self.root}")
+        return p
 
     def load_image(self, ann: ImageAnn | int) -> np.ndarray:
+        """The image as HxWx3 uint8 BGR; a truncated, unreadable or wrongly sized file is a DatasetError."""
         import cv2
 
+        from ..images import read_image_file
+
+        ann = self[ann] if isinstance(ann, int) else ann
         path = self.image_path(ann)
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            raise DatasetError(f"{path}: image file is missing or unreadable")
+        try:
+            img = read_image_file(path, cv2.IMREAD_COLOR)
+        except ImageError as exc:
+            raise DatasetError(f"{path}: image file is missing or unreadable ({exc})") from None
+        if img.shape[:2] != (ann.height, ann.width):
+            raise DatasetError(
+                f"{path}: image is {img.shape[1]}x{img.shape[0]} px but annotations.json says "
+                f"{ann.width}x{ann.height}"
+            )
         return img
 
     def object_mask(self, ann: ImageAnn, obj: ObjectAnn) -> np.ndarray | None:
@@ -190,24 +247,27 @@ class FpvDataset:
         if obj.mask_png is not None:
             import cv2
 
+            from ..images import read_image_file
+
             p = self.root / obj.mask_png
-            m = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-            if m is None:
-                raise DatasetError(f"{p}: mask_png of {ann.file} is missing or unreadable")
+            if not _within(self.root, p):
+                raise DatasetError(f"{p}: mask_png of {ann.file} resolves outside the dataset folder {self.root}")
+            try:
+                m = read_image_file(p, cv2.IMREAD_GRAYSCALE)
+            except ImageError as exc:
+                raise DatasetError(f"{p}: mask_png of {ann.file} is missing or unreadable ({exc})") from None
             if m.shape != (ann.height, ann.width):
                 raise DatasetError(f"{p}: mask is {m.shape[1]}x{m.shape[0]}, image {ann.file} is {ann.width}x{ann.height}")
             return m > 127
         return None
 
 
-def _loc(loc) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + str(part)
-    return out or "(root)"
+def _within(root: Path, p: Path) -> bool:
+    """True when ``p`` resolves (symbolic links followed) inside ``root``."""
+    try:
+        return p.resolve().is_relative_to(root.resolve())
+    except (OSError, RuntimeError):
+        return False
 
 
 def load_dataset(root: str | Path, check_images: bool = True) -> FpvDataset:
@@ -225,11 +285,20 @@ def load_dataset(root: str | Path, check_images: bool = True) -> FpvDataset:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DatasetError(f"{path}: not valid JSON: {exc}") from None
+    # IMU readings first: their errors are ImuErrors raised inside validation, which pydantic
+    # does not locate, so each is checked here with its image index
+    images = data.get("images") if isinstance(data, dict) else None
+    for i, im in enumerate(images if isinstance(images, list) else []):
+        if isinstance(im, dict) and im.get("imu") is not None:
+            where = f"{path}: field 'images[{i}].imu'" + (f" ({im['file']})" if isinstance(im.get("file"), str) else "")
+            try:
+                ImuReading.parse_input(im["imu"], where)
+            except ImuError as exc:
+                raise DatasetError(str(exc)) from None
     try:
         ann = FpvAnnotations.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        raise DatasetError(f"{path}: field '{_loc(first['loc'])}': {first['msg']}") from None
+        raise from_validation(exc, str(path), DatasetError) from None
     for i, im in enumerate(ann.images):
         if (im.width, im.height) != (ann.camera.width, ann.camera.height):
             raise DatasetError(
@@ -237,9 +306,18 @@ def load_dataset(root: str | Path, check_images: bool = True) -> FpvDataset:
                 f"camera's {ann.camera.width}x{ann.camera.height}"
             )
         if check_images:
+            if not _within(root, root / im.file):
+                raise DatasetError(f"{path}: field 'images[{i}].file': '{im.file}' resolves outside {root}")
             if not (root / im.file).is_file():
                 raise DatasetError(f"{path}: field 'images[{i}].file': image '{im.file}' not found in {root}")
+            cut = truncation((root / im.file).read_bytes())
+            if cut is not None:
+                raise DatasetError(f"{path}: field 'images[{i}].file': image '{im.file}' is truncated ({cut})")
             for j, o in enumerate(im.objects):
+                if o.mask_png is not None and not _within(root, root / o.mask_png):
+                    raise DatasetError(
+                        f"{path}: field 'images[{i}].objects[{j}].mask_png': '{o.mask_png}' resolves outside {root}"
+                    )
                 if o.mask_png is not None and not (root / o.mask_png).is_file():
                     raise DatasetError(
                         f"{path}: field 'images[{i}].objects[{j}].mask_png': '{o.mask_png}' not found"

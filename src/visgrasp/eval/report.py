@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -24,13 +25,51 @@ def summary_json(report: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in report.items() if k != "images"}
 
 
+def strict_json_ready(value):
+    """The report with every NaN/inf replaced by None and numpy scalars by Python numbers, so that
+    it serialises as strict JSON (``allow_nan=False``): a measure that could not be computed is null."""
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {str(k): strict_json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [strict_json_ready(v) for v in value]
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return str(value)
+
+
+def dumps_strict(value, indent: int | None = None) -> str:
+    """Strict JSON text of a report (no NaN, no Infinity)."""
+    return json.dumps(strict_json_ready(value), indent=indent, allow_nan=False)
+
+
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")
+
+
+def md_text(value) -> str:
+    """Text from a dataset (names, paths, error messages) made safe for Markdown and a terminal:
+    control characters (NUL, ESC of ANSI sequences, ...) become visible escapes, newlines and
+    table pipes cannot break the layout."""
+    s = str(value)
+    s = _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", s)
+    return s.replace("\r", " ").replace("\n", " ").replace("|", "\\|")
+
+
 def to_markdown(report: dict[str, Any], title: str = "FPV evaluation") -> str:
     r = report
     oc = r["outcomes"]
+    dataset = md_text(r["dataset"]).replace("`", "'")
     lines = [
         f"# {title}",
         "",
-        f"Dataset `{r['dataset']}`: {r['n_images']} images; detector **{r['detector']}**, sizing "
+        f"Dataset `{dataset}`: {r['n_images']} images; detector **{r['detector']}**, sizing "
         f"**{r['sizing']}**, material {r['material_mode']}.",
         "",
         "| measure | value |",
@@ -46,22 +85,22 @@ def to_markdown(report: dict[str, Any], title: str = "FPV evaluation") -> str:
         f"| latency per image (total) | {_f(r['latency_ms'].get('total'), 0, ' ms')} |",
     ]
     if r["failure_reasons"]:
-        lines += ["", "Non-TP images by reason: " + ", ".join(f"{k or 'other'}: {v}" for k, v in r["failure_reasons"].items())]
+        lines += ["", "Non-TP images by reason: " + ", ".join(f"{md_text(k or 'other')}: {v}" for k, v in r["failure_reasons"].items())]
     lines += ["", "## Size per object (Table 3 layout)", "",
               "| object | n | actual w x h (cm) | predicted w x h (cm) | diff % of area | true g | predicted g |",
               "|---|---|---|---|---|---|---|"]
     for row in r["size_table"]:
         lines.append(
-            f"| {row['object']} | {row['n']} | {row['true_w_cm']:.1f} x {row['true_h_cm']:.1f} | "
+            f"| {md_text(row['object'])} | {row['n']} | {row['true_w_cm']:.1f} x {row['true_h_cm']:.1f} | "
             f"{row['pred_w_cm']:.1f} x {row['pred_h_cm']:.1f} | {row['area_ape_pct']:.1f} | "
             f"{_f(row['weight_true_g'])} | {_f(row['weight_pred_g'])} |"
         )
     if r["size_mape_pct_per_category"]:
         lines += ["", "Size MAPE per category: " + ", ".join(
-            f"{k} {v:.1f}%" for k, v in r["size_mape_pct_per_category"].items())]
+            f"{md_text(k)} {v:.1f}%" for k, v in r["size_mape_pct_per_category"].items())]
     lines += ["", "## Latency per stage (Table 6 layout)", "", "| stage | mean ms | images |", "|---|---|---|"]
     for k in sorted(r["latency_ms"], key=lambda s: STAGE_ORDER.index(s) if s in STAGE_ORDER else 99):
-        lines.append(f"| {k} | {r['latency_ms'][k]:.1f} | {r['latency_n'][k]} |")
+        lines.append(f"| {md_text(k)} | {r['latency_ms'][k]:.1f} | {r['latency_n'][k]} |")
     if r.get("material_confusion"):
         cls = r["material_classes"]
         lines += ["", "## Material confusion (rows: true, columns: predicted)", "",
@@ -69,7 +108,7 @@ def to_markdown(report: dict[str, Any], title: str = "FPV evaluation") -> str:
         for c, row in zip(cls, r["material_confusion"], strict=True):
             lines.append(f"| {c} | " + " | ".join(str(v) for v in row) + " |")
     if r["ap50_per_category"]:
-        lines += ["", "AP@0.5 per category: " + ", ".join(f"{k} {v:.2f}" for k, v in r["ap50_per_category"].items())]
+        lines += ["", "AP@0.5 per category: " + ", ".join(f"{md_text(k)} {_f(v, 2)}" for k, v in r["ap50_per_category"].items())]
     return "\n".join(lines) + "\n"
 
 
@@ -86,7 +125,7 @@ def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
     rows = report["size_table"]
     if rows:
         fig, ax = plt.subplots(figsize=(8, 0.35 * len(rows) + 1.5))
-        ax.barh([x["object"] for x in rows], [x["area_ape_pct"] for x in rows], color="tab:blue")
+        ax.barh([md_text(x["object"]) for x in rows], [x["area_ape_pct"] for x in rows], color="tab:blue")
         ax.set_xlabel("size error, % of w*h area")
         ax.set_title(f"size MAPE {report['size_mape_pct']:.1f}% ({report['sizing']}, {report['detector']})")
         fig.tight_layout()
@@ -142,5 +181,5 @@ def write_report(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
     (d / "report.md").write_text(to_markdown(report), encoding="utf-8")
-    (d / "report.json").write_text(json.dumps(report, indent=1, default=float), encoding="utf-8")
+    (d / "report.json").write_text(dumps_strict(report, indent=1), encoding="utf-8")
     return [d / "report.md", d / "report.json", *write_plots(report, d)]

@@ -27,7 +27,7 @@ def _cmd_render(args) -> int:
 
     from pydantic import ValidationError
 
-    from ..errors import ConfigError
+    from ..errors import ConfigError, from_validation
     from .render import SceneConfig, render_dataset
 
     out = Path(args.out_dir)
@@ -40,8 +40,7 @@ def _cmd_render(args) -> int:
             paper_object_fraction=args.paper_fraction, jpeg_quality=args.jpeg_quality,
         )
     except ValidationError as exc:
-        first = exc.errors()[0]
-        raise ConfigError(f"render option '{first['loc'][0]}': {first['msg']}") from None
+        raise from_validation(exc, "render options", ConfigError) from None
     path = render_dataset(out, args.n, args.seed, cfg, progress=not args.no_progress)
     print(f"wrote {args.n} images and {path}")
     return 0
