@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -74,12 +74,12 @@ class DetectorConfig(_Cfg):
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model
-    input_size: tuple[int, int] = (300, 300)
+    input_size: tuple[Annotated[int, Field(gt=0, le=4096)], Annotated[int, Field(gt=0, le=4096)]] = (300, 300)
     swap_rb: bool = True
     score_threshold: float = Field(0.75, ge=0.0, le=1.0)
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
     categories: list[str] = Field(default_factory=lambda: sorted(DEFAULT_GRASP_TYPES))
-    max_detections: int = Field(50, gt=0)
+    max_detections: int = Field(50, gt=0, le=10000)
 
 
 class ArucoConfig(_Cfg):
@@ -90,7 +90,7 @@ class ArucoConfig(_Cfg):
     """
 
     dictionary: str = "DICT_4X4_50"
-    marker_id: int | None = None  # None: accept exactly one marker of the dictionary
+    marker_id: int | None = Field(None, ge=0, le=100000)  # None: accept exactly one marker of the dictionary
     side_cm: float = Field(2.0, ge=0.1, le=100.0)  # a printed marker, not a speck or a wall
     w0: float = Field(0.5, ge=0.0)
     w1: float = Field(0.5, ge=0.0)
@@ -140,7 +140,7 @@ class WeightConfig(_Cfg):
             "wood": 0.9,
         }
     )
-    fluid_density: float = Field(1.0, gt=0)
+    fluid_density: float = Field(1.0, gt=0, le=25.0)
     wall_cm: float = Field(0.2, gt=0)
     cutlery_thickness_cm: float = Field(0.1, gt=0)
     cone_factor: float = Field(2.0 / 3.0, gt=0, le=1.0)
@@ -173,8 +173,8 @@ class WeightConfig(_Cfg):
     @model_validator(mode="after")
     def _positive(self) -> WeightConfig:
         for k, v in self.densities.items():
-            if not v > 0:
-                raise ValueError(f"density of '{k}' must be > 0, got {v}")
+            if not 0 < v <= 25.0:  # osmium, the densest element, is 22.6 g/cm^3
+                raise ValueError(f"density of '{k}' must be in (0, 25] g/cm^3, got {v}")
         return self
 
 
@@ -199,8 +199,9 @@ class ForceConfig(_Cfg):
     gravity_mps2: float = Field(9.81, gt=0, le=50.0)
     min_contact_force_n: float = Field(0.3, ge=0.0)
     thumb_lever_mm: float = Field(42.0, gt=0)  # Table 5: torque/force 42 mm per opposed finger
-    hardware_max_force_n: float = Field(20.0, gt=0)
-    hardware_max_thumb_torque_nmm: float = Field(1000.0, gt=0)
+    # upper bounds: beyond any exoskeleton glove (a strong human pinch is ~100 N)
+    hardware_max_force_n: float = Field(20.0, gt=0, le=100.0)
+    hardware_max_thumb_torque_nmm: float = Field(1000.0, gt=0, le=10000.0)
     # Fragility caps per material (MagicHand: sturdy / medium / soft), per contact, N.
     material_cap_n: dict[str, float] = Field(
         default_factory=lambda: {
@@ -235,9 +236,9 @@ class ForceConfig(_Cfg):
         for k, v in self.friction.items():
             if not 0.0 < v <= 2.0:
                 raise ValueError(f"friction coefficient of '{k}' must be in (0, 2], got {v}")
-        for k, v in self.material_cap_n.items():
-            if not v > 0:
-                raise ValueError(f"force cap of '{k}' must be > 0, got {v}")
+        for k, v in {**self.material_cap_n, **self.category_cap_n}.items():
+            if not 0 < v <= 100.0:
+                raise ValueError(f"force cap of '{k}' must be in (0, 100] N, got {v}")
         for g, (_, axis) in self.grasp_axes.items():
             if not sum(a * a for a in axis) > 1e-12:
                 raise ValueError(f"grasp axis of '{g.value}' must be a non-zero vector")
@@ -253,7 +254,7 @@ class MaterialConfig(_Cfg):
     classes: list[str] = Field(default_factory=lambda: list(MATERIALS))
     checkpoint: Path | None = None
     min_confidence: float = Field(0.6, ge=0.0, le=1.0)
-    crop_size: int = Field(362, gt=0)
+    crop_size: int = Field(362, gt=0, le=4096)
 
 
 class PipelineConfig(_Cfg):

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from .camera import Camera
 from .config import PipelineConfig
@@ -23,8 +24,10 @@ from .errors import (
     InputError,
     MaterialError,
     MissingDependencyError,
+    PlanningError,
     VisgraspError,
     WeightsFileError,
+    from_validation,
 )
 from .images import is_colourless, load_image
 from .physics.force import ForcePlanner
@@ -200,6 +203,13 @@ class Pipeline:
         except VisgraspError as exc:
             exc.partial = _result(state)  # type: ignore[attr-defined]
             raise
+        except ValidationError as exc:
+            # a stage built a record its own checks refuse (e.g. a weight that overflowed): no
+            # plan rather than a wrong one, and one line naming the field
+            err = from_validation(exc, f"pipeline stage after '{_last_stage(state)}' produced an invalid record",
+                                  PlanningError)
+            err.partial = _result(state)  # type: ignore[attr-defined]
+            raise err from None
         state["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0 - state["timings_ms"].get("model_load", 0.0)
         yield "result", _result(state)
 
@@ -291,6 +301,11 @@ class _timed:
     def __exit__(self, *exc):
         self.state["timings_ms"][self.name] = (time.perf_counter() - self.t) * 1000.0
         return False
+
+
+def _last_stage(state: dict) -> str:
+    done = [name for name in ("load", *STAGES) if name in state["timings_ms"]]
+    return done[-1] if done else "start"
 
 
 def _covers_marker_only(det: Detection, marker: MarkerPose) -> bool:
