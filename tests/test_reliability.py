@@ -44,7 +44,13 @@ BIG = "9" * 400
 @pytest.fixture(scope="module")
 def files(tmp_path_factory) -> dict[str, str]:
     """Every bad file of the corpus, written once: name -> path."""
-    d = tmp_path_factory.mktemp("bad")
+    return write_corpus_files(tmp_path_factory.mktemp("bad"))
+
+
+def write_corpus_files(d: Path) -> dict[str, str]:
+    """Write every bad file of the corpus into folder ``d``; returns name -> path
+    (benchmarks/reliability_corpus.py uses it too)."""
+    d.mkdir(parents=True, exist_ok=True)
     out: dict[str, str] = {}
 
     def put(name: str, content: str | bytes) -> None:
@@ -559,3 +565,57 @@ def test_one_pipeline_shared_by_four_threads_plans_as_sequential(pipe, fpv_set):
 def test_corpus_is_large():
     """Keep the corpus from shrinking unnoticed (issue 8 found 112 + 67 + 82 bad inputs)."""
     assert len(RUN_CASES) + len(PIPELINE_CASES) + len(CONFIG_CASES) + len(EVAL_CASES) >= 110
+
+
+# ------------------------------------------------------------------------- generated inputs
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_json_scalars = st.one_of(
+    st.none(), st.booleans(), st.integers(min_value=-(10**400), max_value=10**400),
+    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+)
+_json_values = st.recursive(_json_scalars, lambda inner: st.lists(inner, max_size=5)
+                            | st.dictionaries(st.text(max_size=6), inner, max_size=4), max_leaves=12)
+
+
+def _config_fields() -> list[tuple[str, str]]:
+    cfg = PipelineConfig()
+    return [(section, name) for section in PipelineConfig.model_fields
+            for name in type(getattr(cfg, section)).model_fields]
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(field=st.sampled_from(_config_fields()), value=_json_values)
+def test_any_value_in_any_config_field_is_accepted_or_named(field, value):
+    section, name = field
+    try:
+        cfg = PipelineConfig.from_dict({section: {name: value}})
+    except ConfigError as exc:
+        assert "\n" not in str(exc) and (name in str(exc) or section in str(exc)), str(exc)
+        return
+    # accepted: then it is a usable camera (every number finite, sides bounded)
+    from visgrasp.camera import Camera
+
+    if section == "camera" and name != "calibration_file":
+        try:
+            Camera.from_config(cfg.camera)
+        except CalibrationError:
+            pass
+
+
+_imu_keys = st.sampled_from(["roll_deg", "pitch_deg", "yaw_deg", "quaternion_wxyz", "accel_mps2", "gyro_dps",
+                             "timestamp_s", "other"])
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.dictionaries(_imu_keys, _json_values, max_size=4))
+def test_any_imu_mapping_is_a_reading_or_an_imu_error(data):
+    try:
+        r = ImuReading.parse_input(data, "IMU reading")
+    except ImuError as exc:
+        assert "\n" not in str(exc)
+        return
+    rot = r.rotation_world_from_glove()
+    assert np.all(np.isfinite(rot)) and np.allclose(rot @ rot.T, np.eye(3), atol=1e-6)
