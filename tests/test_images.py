@@ -61,3 +61,34 @@ def test_files(tmp_path):
     cv2.imwrite(str(gray), np.full((120, 130), 50, np.uint8))
     img, notes = load_image(gray)
     assert img.shape == (120, 130, 3) and any("grayscale" in n for n in notes)
+
+
+def test_truncation_is_seen_from_the_end_marker():
+    import cv2
+
+    from visgrasp.images import truncation
+
+    img = np.random.default_rng(0).integers(0, 255, (80, 90, 3), np.uint8)
+    jpg = cv2.imencode(".jpg", img)[1].tobytes()
+    png = cv2.imencode(".png", img)[1].tobytes()
+    assert truncation(jpg) is None and truncation(png) is None
+    assert truncation(jpg + b"\x00" * 16) is None  # padding after EOI is fine
+    assert "JPEG" in truncation(jpg[:-1]) and "JPEG" in truncation(jpg[: len(jpg) // 2])
+    assert "PNG" in truncation(png[:-4])
+    assert truncation(b"BM" + b"\x00" * 100) is None  # other formats: the decoder decides
+
+
+def test_colourless_frames():
+    import cv2
+
+    from visgrasp.images import is_colourless
+
+    rng = np.random.default_rng(1)
+    colour = rng.integers(0, 255, (100, 120, 3), np.uint8)
+    grey = cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY)
+    assert not is_colourless(colour)
+    assert is_colourless(grey) and is_colourless(grey[:, :, None])
+    assert is_colourless(cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
+    nearly = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    nearly[:30, :40, 2] = 255  # one red patch: a colour photo of a mostly grey scene
+    assert not is_colourless(nearly)

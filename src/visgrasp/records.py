@@ -165,6 +165,11 @@ class ImuReading(Record):
     given either as roll/pitch/yaw (intrinsic Z-Y-X, degrees) or as a unit quaternion (w, x, y, z).
     With every angle zero the glove frame coincides with the world frame. The ``accel_mps2`` and
     ``gyro_dps`` samples are optional raw readings kept for logging.
+
+    A reading must state its orientation (``{}`` is an ImuError, not a level glove; a level glove
+    is ``roll_deg = 0``). Given a quaternion, the angles are filled in from it; given both, they
+    must agree within 1 degree (a saved reading carries both). Booleans, NaN/inf and absurd
+    integers are refused by name.
     """
 
     roll_deg: Finite = 0.0

@@ -127,3 +127,20 @@ def test_category_prior_flat_and_unknown():
     # a phone's thickness is taken off along the ray's drift, never more than that
     assert plain.width_cm - 0.8 <= phone.width_cm < plain.width_cm
     assert plain.height_cm - 0.8 <= phone.height_cm < plain.height_cm
+
+
+def test_grabcut_losing_the_object_falls_back_to_the_box():
+    """On a grey frame GrabCut's colour models degenerate (the demo bottle became a 21 x 6 px
+    speck, sized 1.0 x 0.2 cm): a mask spanning under 70% of the box both ways is refused."""
+    from importlib import resources
+
+    bgr = cv2.imread(str(resources.files("visgrasp") / "data" / "demo_fpv.jpg"))
+    grey = cv2.cvtColor(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
+    box = (484.0, 162.0, 701.0, 669.0)  # the detector's box around the bottle
+    notes: list[str] = []
+    m = refine_mask_in_box(grey, box, notes=notes)
+    assert m.sum() == (701 - 484) * (669 - 162) and "box itself was measured" in notes[0]
+    notes.clear()
+    m = refine_mask_in_box(bgr, box, notes=notes)
+    ys, xs = np.nonzero(m)
+    assert not notes and (ys.max() - ys.min()) > 0.9 * (669 - 162) and m.sum() < 0.8 * (701 - 484) * (669 - 162)
