@@ -27,6 +27,7 @@ from visgrasp.errors import (
     ImageError,
     ImuError,
     InputError,
+    VisgraspError,
 )
 from visgrasp.pipeline import Pipeline
 from visgrasp.records import ImuReading
@@ -111,9 +112,19 @@ def write_corpus_files(d: Path) -> dict[str, str]:
         "cfg_nan.json": '{"force": {"safety_factor": NaN}}',
         "cfg_list.json": "[1]",
         "cfg.yaml": "camera: {}\n",
+        "cfg_range.toml": "[weight]\ncategory_range_g = { apple = [300, 100] }\n",
+        "cfg_tilt.toml": "[aruco]\nexpected_tilt_deg = [80, 10]\n",
+        "cfg_ball.toml": "[weight]\nball_grams = [-1, 0, 1]\n",
+        "cfg_density.toml": "[weight]\ndensities = { metal = 1e308 }\n",
+        "cfg_input_size.toml": "[detector]\ninput_size = [" + BIG + ", 300]\n",
     }.items():
         put(name, text)
     put("cfg_latin1.toml", b"# \xe9\n")
+    put("garbage.pt", b"not a checkpoint")
+    put("garbage.onnx", b"not a network")
+    put("cfg_checkpoint.toml", f'[material]\ncheckpoint = "{d / "garbage.pt"}"\n')
+    put("cfg_detector.toml", f'[detector]\nbackend = "opencv-dnn"\nmodel_path = "{d / "garbage.onnx"}"\n')
+    put("cfg_calibration.toml", f'[camera]\ncalibration_file = "{d / "cal_garbage.yml"}"\n')
     # calibrations
     for name, text in {
         "cal_garbage.yml": "%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n  rows: 3\n  cols: [\n",
@@ -190,6 +201,17 @@ RUN_CASES = [
     ("config suffix", ["run", DEMO, "--config", "{cfg.yaml}"], ConfigError, ".toml or .json"),
     ("config not UTF-8", ["run", DEMO, "--config", "{cfg_latin1.toml}"], ConfigError, "cannot parse"),
     ("config missing", ["run", DEMO, "--config", "{d}/none.toml"], ConfigError, "not found"),
+    ("config range inverted", ["run", DEMO, "--config", "{cfg_range.toml}"], ConfigError, "category_range_g"),
+    ("config tilt inverted", ["run", DEMO, "--config", "{cfg_tilt.toml}"], ConfigError, "aruco.expected_tilt_deg"),
+    ("config ball grams", ["run", DEMO, "--config", "{cfg_ball.toml}"], ConfigError, "ball_grams"),
+    ("config density 1e308", ["run", DEMO, "--config", "{cfg_density.toml}"], ConfigError, "density of 'metal'"),
+    ("config input size 400 digits", ["run", DEMO, "--config", "{cfg_input_size.toml}"], ConfigError,
+     "detector.input_size[0]"),
+    ("config garbage checkpoint", ["run", DEMO, "--config", "{cfg_checkpoint.toml}"], VisgraspError, "garbage.pt"),
+    ("config garbage detector model", ["run", DEMO, "--config", "{cfg_detector.toml}"], VisgraspError,
+     "garbage.onnx"),
+    ("config garbage calibration", ["run", DEMO, "--config", "{cfg_calibration.toml}"], CalibrationError,
+     "cal_garbage.yml"),
     # calibration
     ("calibration garbage YAML", ["run", DEMO, "--calibration", "{cal_garbage.yml}"], CalibrationError,
      "cal_garbage.yml"),

@@ -145,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     except VisgraspError as exc:
         if args.debug:
             raise
-        print(f"visgrasp: error: {exc}", file=sys.stderr)
+        # one line whatever the message holds (some come from OpenCV with newlines in them)
+        print("visgrasp: error: " + " ".join(str(exc).split()), file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("visgrasp: interrupted", file=sys.stderr)

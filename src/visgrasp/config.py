@@ -98,6 +98,13 @@ class ArucoConfig(_Cfg):
     max_reprojection_px: float = Field(3.0, gt=0)
     min_marker_side_px: float = Field(8.0, gt=0)
     expected_tilt_deg: tuple[float, float] = (0.0, 70.0)
+
+    @field_validator("expected_tilt_deg")
+    @classmethod
+    def _tilt_range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not 0.0 <= v[0] <= v[1] <= 90.0:
+            raise ValueError(f"must satisfy 0 <= low <= high <= 90 degrees, got {v}")
+        return v
     corner_noise_px: float = Field(0.5, ge=0.0)  # 1-sigma, for the size uncertainty
     corner_refinement: Literal["edges", "opencv"] = "edges"  # edge-line fit, or OpenCV's subpix only
     max_target_distance_px: float | None = None  # None: any distance; else farther -> NoTarget
@@ -175,6 +182,17 @@ class WeightConfig(_Cfg):
         for k, v in self.densities.items():
             if not 0 < v <= 25.0:  # osmium, the densest element, is 22.6 g/cm^3
                 raise ValueError(f"density of '{k}' must be in (0, 25] g/cm^3, got {v}")
+        for k, v in self.category_average_g.items():
+            if not v > 0:
+                raise ValueError(f"category_average_g of '{k}' must be > 0, got {v}")
+        for k, (lo, hi) in self.category_range_g.items():
+            if not 0 < lo <= hi:
+                raise ValueError(f"category_range_g of '{k}' must satisfy 0 < low <= high, got ({lo}, {hi})")
+        lo, hi = self.ball_diameter_limits_cm
+        if not 0 < lo <= hi:
+            raise ValueError(f"ball_diameter_limits_cm must satisfy 0 < low <= high, got ({lo}, {hi})")
+        if not all(g > 0 for g in self.ball_grams):
+            raise ValueError(f"ball_grams must all be > 0, got {self.ball_grams}")
         return self
 
 
