@@ -641,3 +641,23 @@ def test_any_imu_mapping_is_a_reading_or_an_imu_error(data):
         return
     rot = r.rotation_world_from_glove()
     assert np.all(np.isfinite(rot)) and np.allclose(rot @ rot.T, np.eye(3), atol=1e-6)
+
+
+def test_a_stage_building_an_invalid_record_is_a_planning_error():
+    """A weight that overflowed (or any record a stage builds and its own checks refuse) ends the
+    run with a PlanningError naming the stage and field, never a plan and never a raw ValidationError."""
+    from visgrasp.detect.detector import GivenBoxesDetector
+    from visgrasp.errors import PlanningError
+    from visgrasp.records import WeightEstimate
+
+    class OverflowingWeight:
+        def estimate(self, category, size, material):
+            return WeightEstimate(grams=float("inf"), lower_g=1.0, upper_g=float("inf"), rule="overflow")
+
+    demo = ImuReading.from_file(DEMO_IMU)
+    boxes = Pipeline(load_default_material_classifier=False).run(DEMO, demo, material="glass").detections
+    p = Pipeline(detector=GivenBoxesDetector(boxes), weight_model=OverflowingWeight(),
+                 load_default_material_classifier=False)
+    with pytest.raises(PlanningError, match="stage 'weight'.*grams") as exc:
+        p.run(DEMO, demo, material="glass")
+    assert exc.value.partial.plan is None and exc.value.partial.size is not None

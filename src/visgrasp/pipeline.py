@@ -206,7 +206,7 @@ class Pipeline:
         except ValidationError as exc:
             # a stage built a record its own checks refuse (e.g. a weight that overflowed): no
             # plan rather than a wrong one, and one line naming the field
-            err = from_validation(exc, f"pipeline stage after '{_last_stage(state)}' produced an invalid record",
+            err = from_validation(exc, f"pipeline stage '{_last_stage(state)}' produced an invalid record",
                                   PlanningError)
             err.partial = _result(state)  # type: ignore[attr-defined]
             raise err from None
@@ -304,8 +304,9 @@ class _timed:
 
 
 def _last_stage(state: dict) -> str:
-    done = [name for name in ("load", *STAGES) if name in state["timings_ms"]]
-    return done[-1] if done else "start"
+    """The stage running when a run stopped: the last one timed (a stage is timed even when it raises)."""
+    done = [name for name in state["timings_ms"] if name != "model_load"]
+    return done[-1] if done else "load"
 
 
 def _covers_marker_only(det: Detection, marker: MarkerPose) -> bool:

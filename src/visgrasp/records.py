@@ -7,6 +7,7 @@ grams, angles in degrees unless a field name says otherwise.
 
 from __future__ import annotations
 
+import functools
 import math
 import typing
 from enum import Enum
@@ -66,21 +67,25 @@ def _holds_bool(value) -> bool:
     return False
 
 
+@functools.lru_cache(maxsize=None)
+def _numbers_only(model: type[BaseModel], name: str) -> bool:
+    """True when field ``name`` of ``model`` admits no bool (and is no nested model)."""
+    field = model.model_fields.get(name)
+    if field is None:
+        return False
+    leaves = _leaf_types(field.annotation)
+    if bool in leaves or typing.Any in leaves:
+        return False
+    return not any(isinstance(t, type) and issubclass(t, BaseModel) for t in leaves)
+
+
 def reject_booleans(model: type[BaseModel], name: str, value):
     """Before-validation of one field: a JSON/TOML ``true`` where a number is meant is an error.
 
     Pydantic reads ``True`` as 1 (and 1.0), so ``{"roll_deg": true}`` would mean one degree.
     Fields whose type admits ``bool`` are left alone; nested models check their own fields.
     """
-    field = model.model_fields.get(name)
-    if field is None:
-        return value
-    leaves = _leaf_types(field.annotation)
-    if bool in leaves or typing.Any in leaves:
-        return value
-    if any(isinstance(t, type) and issubclass(t, BaseModel) for t in leaves):
-        return value
-    if _holds_bool(value):
+    if _numbers_only(model, name) and _holds_bool(value):
         raise ValueError("expected a number, got a boolean")
     return value
 
