@@ -9,12 +9,15 @@ from __future__ import annotations
 import json
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .errors import ConfigError
-from .records import MATERIALS, GraspType
+from .errors import ConfigError, from_validation
+from .records import MATERIALS, GraspType, reject_booleans
+
+# Bounds of plausible values: a setting beyond them is a typo, not a camera or a glove.
+MAX_IMAGE_SIDE_PX = 32768
 
 # COCO categories the glove can grasp, with the grasp type each one needs.
 DEFAULT_GRASP_TYPES: dict[str, GraspType] = {
@@ -35,14 +38,20 @@ DEFAULT_GRASP_TYPES: dict[str, GraspType] = {
 
 
 class _Cfg(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # allow_inf_nan: NaN fails every comparison, so `gt=0` alone would let it through
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_booleans(cls, value, info):
+        return reject_booleans(cls, info.field_name, value)
 
 
 class CameraConfig(_Cfg):
     """Pinhole intrinsics and distortion; defaults are the paper's SVWSUN glasses at 1280x720."""
 
-    width: int = Field(1280, gt=0)
-    height: int = Field(720, gt=0)
+    width: int = Field(1280, gt=0, le=MAX_IMAGE_SIDE_PX)
+    height: int = Field(720, gt=0, le=MAX_IMAGE_SIDE_PX)
     fx: float = Field(1184.0, gt=0)
     fy: float = Field(1249.0, gt=0)
     cx: float = 640.0
@@ -65,12 +74,12 @@ class DetectorConfig(_Cfg):
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model
-    input_size: tuple[int, int] = (300, 300)
+    input_size: tuple[Annotated[int, Field(gt=0, le=4096)], Annotated[int, Field(gt=0, le=4096)]] = (300, 300)
     swap_rb: bool = True
     score_threshold: float = Field(0.75, ge=0.0, le=1.0)
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
     categories: list[str] = Field(default_factory=lambda: sorted(DEFAULT_GRASP_TYPES))
-    max_detections: int = Field(50, gt=0)
+    max_detections: int = Field(50, gt=0, le=10000)
 
 
 class ArucoConfig(_Cfg):
@@ -81,14 +90,21 @@ class ArucoConfig(_Cfg):
     """
 
     dictionary: str = "DICT_4X4_50"
-    marker_id: int | None = None  # None: accept exactly one marker of the dictionary
-    side_cm: float = Field(2.0, gt=0)
+    marker_id: int | None = Field(None, ge=0, le=100000)  # None: accept exactly one marker of the dictionary
+    side_cm: float = Field(2.0, ge=0.1, le=100.0)  # a printed marker, not a speck or a wall
     w0: float = Field(0.5, ge=0.0)
     w1: float = Field(0.5, ge=0.0)
     handedness: Literal["right", "left"] = "right"
     max_reprojection_px: float = Field(3.0, gt=0)
     min_marker_side_px: float = Field(8.0, gt=0)
     expected_tilt_deg: tuple[float, float] = (0.0, 70.0)
+
+    @field_validator("expected_tilt_deg")
+    @classmethod
+    def _tilt_range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not 0.0 <= v[0] <= v[1] <= 90.0:
+            raise ValueError(f"must satisfy 0 <= low <= high <= 90 degrees, got {v}")
+        return v
     corner_noise_px: float = Field(0.5, ge=0.0)  # 1-sigma, for the size uncertainty
     corner_refinement: Literal["edges", "opencv"] = "edges"  # edge-line fit, or OpenCV's subpix only
     max_target_distance_px: float | None = None  # None: any distance; else farther -> NoTarget
@@ -131,7 +147,7 @@ class WeightConfig(_Cfg):
             "wood": 0.9,
         }
     )
-    fluid_density: float = Field(1.0, gt=0)
+    fluid_density: float = Field(1.0, gt=0, le=25.0)
     wall_cm: float = Field(0.2, gt=0)
     cutlery_thickness_cm: float = Field(0.1, gt=0)
     cone_factor: float = Field(2.0 / 3.0, gt=0, le=1.0)
@@ -164,8 +180,19 @@ class WeightConfig(_Cfg):
     @model_validator(mode="after")
     def _positive(self) -> WeightConfig:
         for k, v in self.densities.items():
+            if not 0 < v <= 25.0:  # osmium, the densest element, is 22.6 g/cm^3
+                raise ValueError(f"density of '{k}' must be in (0, 25] g/cm^3, got {v}")
+        for k, v in self.category_average_g.items():
             if not v > 0:
-                raise ValueError(f"density of '{k}' must be > 0, got {v}")
+                raise ValueError(f"category_average_g of '{k}' must be > 0, got {v}")
+        for k, (lo, hi) in self.category_range_g.items():
+            if not 0 < lo <= hi:
+                raise ValueError(f"category_range_g of '{k}' must satisfy 0 < low <= high, got ({lo}, {hi})")
+        lo, hi = self.ball_diameter_limits_cm
+        if not 0 < lo <= hi:
+            raise ValueError(f"ball_diameter_limits_cm must satisfy 0 < low <= high, got ({lo}, {hi})")
+        if not all(g > 0 for g in self.ball_grams):
+            raise ValueError(f"ball_grams must all be > 0, got {self.ball_grams}")
         return self
 
 
@@ -185,13 +212,14 @@ class ForceConfig(_Cfg):
             "wood": 0.40,
         }
     )
-    safety_factor: float = Field(1.5, ge=1.0)
-    lift_acceleration_mps2: float = Field(2.0, ge=0.0)
-    gravity_mps2: float = Field(9.81, gt=0)
+    safety_factor: float = Field(1.5, ge=1.0, le=10.0)
+    lift_acceleration_mps2: float = Field(2.0, ge=0.0, le=50.0)
+    gravity_mps2: float = Field(9.81, gt=0, le=50.0)
     min_contact_force_n: float = Field(0.3, ge=0.0)
     thumb_lever_mm: float = Field(42.0, gt=0)  # Table 5: torque/force 42 mm per opposed finger
-    hardware_max_force_n: float = Field(20.0, gt=0)
-    hardware_max_thumb_torque_nmm: float = Field(1000.0, gt=0)
+    # upper bounds: beyond any exoskeleton glove (a strong human pinch is ~100 N)
+    hardware_max_force_n: float = Field(20.0, gt=0, le=100.0)
+    hardware_max_thumb_torque_nmm: float = Field(1000.0, gt=0, le=10000.0)
     # Fragility caps per material (MagicHand: sturdy / medium / soft), per contact, N.
     material_cap_n: dict[str, float] = Field(
         default_factory=lambda: {
@@ -226,9 +254,9 @@ class ForceConfig(_Cfg):
         for k, v in self.friction.items():
             if not 0.0 < v <= 2.0:
                 raise ValueError(f"friction coefficient of '{k}' must be in (0, 2], got {v}")
-        for k, v in self.material_cap_n.items():
-            if not v > 0:
-                raise ValueError(f"force cap of '{k}' must be > 0, got {v}")
+        for k, v in {**self.material_cap_n, **self.category_cap_n}.items():
+            if not 0 < v <= 100.0:
+                raise ValueError(f"force cap of '{k}' must be in (0, 100] N, got {v}")
         for g, (_, axis) in self.grasp_axes.items():
             if not sum(a * a for a in axis) > 1e-12:
                 raise ValueError(f"grasp axis of '{g.value}' must be a non-zero vector")
@@ -244,7 +272,7 @@ class MaterialConfig(_Cfg):
     classes: list[str] = Field(default_factory=lambda: list(MATERIALS))
     checkpoint: Path | None = None
     min_confidence: float = Field(0.6, ge=0.0, le=1.0)
-    crop_size: int = Field(362, gt=0)
+    crop_size: int = Field(362, gt=0, le=4096)
 
 
 class PipelineConfig(_Cfg):
@@ -280,6 +308,4 @@ class PipelineConfig(_Cfg):
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            loc = ".".join(str(x) for x in first["loc"])
-            raise ConfigError(f"{origin}: '{loc}': {first['msg']}") from None
+            raise from_validation(exc, origin, ConfigError) from None
