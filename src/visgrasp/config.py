@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -58,13 +58,49 @@ class CameraConfig(_Cfg):
         return self
 
 
+class UserModelConfig(_Cfg):
+    """A user's own detector (YOLO ONNX, Darknet, torchvision): file check, head layout, runtime,
+    and how its classes map to visgrasp categories (docs/detectors.md)."""
+
+    weights: str | None = None  # a name in the weights registry (visgrasp.weights), instead of model_path
+    weights_manifest: Path | None = None  # a TOML/JSON manifest registering such names (docs/detectors.md)
+    sha256: str | None = None  # when set, model_path must have this sha256
+    yolo_head: Literal["auto", "v5", "v8"] = "auto"  # auto: from the output shape
+    runtime: Literal["opencv", "onnxruntime"] = "opencv"  # ONNX YOLO only
+    letterbox: bool | None = None  # None: on for ONNX (as Ultralytics trains), off for Darknet
+    pad_value: int = Field(114, ge=0, le=255)
+    architecture: str | None = None  # torchvision builder, e.g. "fasterrcnn_resnet50_fpn"
+    num_classes: int | None = Field(None, gt=0)  # torchvision: None -> len(labels), else 91 (COCO)
+    min_size: int | None = Field(None, gt=0)  # torchvision input resize (None: the builder's)
+    max_size: int | None = Field(None, gt=0)
+    batch_size: int = Field(4, gt=0)
+    # model class name (or id as a string) -> visgrasp category, e.g. {"mug": "cup", "41": "cup"}
+    category_map: dict[str, str] = Field(default_factory=dict)
+    unknown: Literal["drop", "other"] = "drop"  # classes mapping to no category
+    class_thresholds: dict[str, Annotated[float, Field(ge=0.0, le=1.0)]] = Field(default_factory=dict)
+
+
+class OcclusionConfig(_Cfg):
+    """When the target counts as occluded (overlapped by another detection, or cut by the image
+    border) and how much that widens its size uncertainty (docs/detectors.md)."""
+
+    max_overlap: float = Field(0.15, ge=0.0, le=1.0)  # covered fraction of the target above this: occluded
+    border_margin_px: float = Field(2.0, ge=0.0)  # a box edge this close to the frame edge is cut
+    duplicate_iou: float = Field(0.8, gt=0.0, le=1.0)  # another label on the same object, not an occluder
+    size_rel_std: float = Field(0.25, ge=0.0)  # 1-sigma added, relative, to each affected dimension
+
+
 class DetectorConfig(_Cfg):
     """Object detector: backend, model files, score threshold (paper 0.75) and categories kept."""
 
-    backend: Literal["ssd-mobilenet-v2", "opencv-dnn", "given"] = "ssd-mobilenet-v2"
+    backend: Literal[
+        "ssd-mobilenet-v2", "opencv-dnn", "yolo-onnx", "darknet", "torchvision", "given"
+    ] = "ssd-mobilenet-v2"
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model
+    user_model: UserModelConfig = Field(default_factory=UserModelConfig)
+    occlusion: OcclusionConfig = Field(default_factory=OcclusionConfig)
     input_size: tuple[int, int] = (300, 300)
     swap_rb: bool = True
     score_threshold: float = Field(0.75, ge=0.0, le=1.0)

@@ -16,6 +16,7 @@ from .camera import Camera
 from .config import PipelineConfig
 from .detect.aruco import ArucoSizer
 from .detect.detector import Detector, build_detector
+from .detect.occlusion import assess_occlusion, occlusion_warning, plan_for_upper_bound, widen_size
 
 from .errors import (
     ConfigError,
@@ -142,6 +143,10 @@ class Pipeline:
             with _timed(state, "target"):
                 sel: TargetSelection = self.sizer.select_target(dets, marker)
                 state["selection"], state["target"] = sel, sel.target
+                occ = assess_occlusion(sel.index, dets, (w, h), self.config.detector.occlusion)
+                state["occlusion"] = occ
+                if (note := occlusion_warning(occ, dets)) is not None:
+                    state["warnings"].append(note)
             yield "target", sel
 
             with _timed(state, "size"):
@@ -151,6 +156,7 @@ class Pipeline:
 
                     mask = refine_mask_in_box(img, sel.target.bbox_xyxy)  # GrabCut inside the box
                 size: ObjectSize = self.sizer.measure(sel.target, marker, mask=mask, camera=camera)
+                size = widen_size(size, occ, self.config.detector.occlusion)  # occluded: a lower bound
                 state["size"] = size
                 rel = max(size.width_std_cm / size.width_cm, size.height_std_cm / size.height_cm)
                 if rel > 0.15:
@@ -164,7 +170,7 @@ class Pipeline:
 
             with _timed(state, "weight"):
                 if mat.source == "conservative":
-                    mat, weight, plan = self._conservative(sel.target.category, size, mat, imu)
+                    mat, weight, plan = self._conservative(sel.target.category, size, mat, imu, occ.occluded)
                     state["material"] = mat
                     state["warnings"].append(
                         f"conservative material for planning: {mat.label} (the most force), capped at "
@@ -172,6 +178,8 @@ class Pipeline:
                     )
                 else:
                     weight = self.weight_model.estimate(sel.target.category, size, mat.label)
+                    if occ.occluded:
+                        weight = plan_for_upper_bound(weight)
                     plan = None
                 state["weight"] = weight
                 state["warnings"].extend(weight.assumptions)
@@ -180,6 +188,8 @@ class Pipeline:
             with _timed(state, "plan"):
                 if plan is None:
                     plan = self.planner.plan(sel.target.category, weight, mat.label, imu)
+                if occ.occluded:
+                    plan = plan.model_copy(update={"target_occluded": True})
                 state["plan"] = plan
                 if imu is None:
                     state["warnings"].append(
@@ -239,7 +249,8 @@ class Pipeline:
         return est
 
     def _conservative(
-        self, category: str, size: ObjectSize, est: MaterialEstimate, imu: ImuReading | None
+        self, category: str, size: ObjectSize, est: MaterialEstimate, imu: ImuReading | None,
+        occluded: bool = False,
     ) -> tuple[MaterialEstimate, WeightEstimate, GraspPlan]:
         """Plan for the worst plausible material on both sides: the force that the heaviest /
         most slippery material asks for, capped by the most fragile material's limit."""
@@ -251,6 +262,8 @@ class Pipeline:
         best = None
         for m in known:
             weight = self.weight_model.estimate(category, size, m)
+            if occluded:
+                weight = plan_for_upper_bound(weight)
             plan = self.planner.plan(category, weight, m, imu, cap_n=cap)
             key = (plan.required_total_normal_n, m)
             if best is None or key > best[0]:
@@ -295,6 +308,7 @@ def _result(state: dict) -> GraspResult:
         material=state.get("material"),
         weight=state.get("weight"),
         plan=state.get("plan"),
+        occlusion=state.get("occlusion"),
         timings_ms=state.get("timings_ms", {}),
         warnings=state.get("warnings", []),
     )

@@ -316,6 +316,22 @@ class WeightEstimate(Record):
         return self.planning_g if self.planning_g is not None else self.grams
 
 
+class Occlusion(Record):
+    """Whether the target is hidden in part by another detection or cut by the image border
+    (MetaGraspNetV2's occlusion-aware targets): its size and weight are then unreliable.
+
+    ``overlap_fraction`` is the share of the target's mask (or box) that other detections' masks
+    (or boxes) cover; ``occluders`` their indices in the detections; ``cut_sides`` the image
+    borders the target's box touches.
+    """
+
+    occluded: bool
+    overlap_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    occluders: list[int] = Field(default_factory=list)
+    cut_sides: list[Literal["left", "top", "right", "bottom"]] = Field(default_factory=list)
+    method: Literal["mask", "box"] = "box"
+
+
 class GraspType(str, Enum):
     """Grasp types the glove can form (the paper's cylinder and tip grasps, plus MagicHand-style)."""
 
@@ -344,6 +360,7 @@ class GraspPlan(Record):
     capped: bool = False
     contact_fingers: list[str]
     gravity_in_glove: Vec3 | None = None
+    target_occluded: bool = False  # planned for the weight's upper bound: the size was unreliable
 
     @field_validator("finger_forces_n")
     @classmethod
@@ -375,6 +392,7 @@ class GraspResult(Record):
     material: MaterialEstimate | None = None
     weight: WeightEstimate | None = None
     plan: GraspPlan | None = None
+    occlusion: Occlusion | None = None
     timings_ms: dict[str, NonNeg] = Field(default_factory=dict)
     warnings: list[str] = Field(default_factory=list)
 
@@ -391,6 +409,7 @@ RECORD_TYPES: dict[str, type[Record]] = {
         MaterialEstimate,
         WeightEstimate,
         GraspPlan,
+        Occlusion,
         GraspResult,
     )
 }
