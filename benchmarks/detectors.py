@@ -122,15 +122,28 @@ def main() -> None:
         yolo_shaped_onnx(onnx_path)
         # a threshold every random row passes: decode + NMS run on the full 8400-row head
         base = dict(backend="yolo-onnx", model_path=onnx_path, score_threshold=0.0, max_detections=50)
-        add("yolo-onnx", "YOLO-shaped 6-conv net, v8 head 84x8400", "random (self-built)", "640x640 letterbox",
-            DetectorConfig(**base), args.runs)
         try:
             import onnxruntime  # noqa: F401
 
-            add("yolo-onnx", "same graph through onnxruntime", "random (self-built)", "640x640 letterbox",
-                DetectorConfig(**base, user_model={"runtime": "onnxruntime"}), args.runs)
+            runtimes = ["opencv", "onnxruntime"]
         except ImportError:
             print("onnxruntime not installed: skipped")
+            runtimes = ["opencv"]
+        # interleaved, so that both runtimes see the same load on a shared machine
+        dets = {rt: build_detector(DetectorConfig(**base, user_model={"runtime": rt})) for rt in runtimes}
+        samples: dict[str, list[float]] = {rt: [] for rt in runtimes}
+        for d in dets.values():
+            d.detect(img)
+        for _ in range(args.runs):
+            for rt, d in dets.items():
+                t0 = time.perf_counter()
+                d.detect(img)
+                samples[rt].append((time.perf_counter() - t0) * 1000.0)
+        for rt in runtimes:
+            model = "YOLO-shaped 6-conv net, v8 head 84x8400" if rt == "opencv" else "same graph"
+            rows.append(("yolo-onnx", f"{model}, {'cv2.dnn' if rt == 'opencv' else 'onnxruntime'}",
+                         "random (self-built)", "640x640 letterbox", samples[rt], args.runs))
+            print(f"yolo-onnx {rt:12s} median {statistics.median(samples[rt]):8.1f} ms", flush=True)
 
         # decode + NMS alone on a full-size v8 head, to separate it from the network
         from visgrasp.detect.categories import COCO80, CategoryMapper

@@ -119,11 +119,12 @@ class CategoryMapper:
             raise ValueError(f"boxes {boxes.shape}, scores {scores.shape}, classes {class_ids.shape} differ in length")
         if len(boxes) == 0:
             return []
-        uniq = np.unique(class_ids)
-        cats = {int(c): self.category(int(c)) for c in uniq}
-        names = sorted({c for c in cats.values() if c is not None})
+        # per distinct class id, not per row: a YOLO head has thousands of rows and a few classes
+        uniq, inverse = np.unique(class_ids, return_inverse=True)
+        cats = [self.category(int(c)) for c in uniq]
+        names = sorted({c for c in cats if c is not None})
         cat_index = {n: i for i, n in enumerate(names)}
-        idx = np.array([cat_index.get(cats[int(c)], -1) if cats[int(c)] is not None else -1 for c in class_ids])
+        idx = np.array([cat_index[c] if c is not None else -1 for c in cats], dtype=np.int64)[inverse.reshape(-1)]
         thr = np.array([self.threshold(n) for n in names] + [np.inf])[idx]  # idx -1 -> inf: dropped
         w, h = image_wh
         boxes = boxes.copy()
