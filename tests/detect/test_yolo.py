@@ -462,3 +462,15 @@ def test_darknet_weight_count_matches_what_cv2_loads(tmp_path):
     assert n == loaded
     det = DarknetDetector(DetectorConfig(backend="darknet", model_path=weights, config_path=cfg_path, labels=["cup", "bowl"]))
     assert isinstance(det.detect(np.zeros((64, 64, 3), np.uint8)), list)
+
+
+def test_opencv_dnn_detector_reads_the_same_darknet_model(tmp_path):
+    cfg_path, weights = write_darknet(tmp_path)
+    common = dict(model_path=weights, config_path=cfg_path, labels=["cup", "bowl"], score_threshold=0.5)
+    old = OpenCvDnnDetector(DetectorConfig(backend="opencv-dnn", input_size=(64, 64), **common))
+    new = DarknetDetector(DetectorConfig(backend="darknet", **common))
+    img = np.zeros((128, 256, 3), np.uint8)
+    a, b = old.detect(img), new.detect(img)
+    assert len(a) == len(b) == 4 and [d.category for d in a] == [d.category for d in b]
+    for x, y in zip(sorted(d.bbox_xyxy for d in a), sorted(d.bbox_xyxy for d in b)):
+        assert x == pytest.approx(y, abs=1e-4)
