@@ -165,7 +165,11 @@ def test_model_file_errors_are_one_line(tmp_path, v8_onnx):
     bad.write_bytes(b"not a model")
     with pytest.raises(DetectionError, match="cannot read the ONNX model"):
         YoloOnnxDetector(DetectorConfig(backend="yolo-onnx", model_path=bad))
-    if pytest.importorskip("onnxruntime"):
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        pass
+    else:
         with pytest.raises(DetectionError, match="onnxruntime cannot read"):
             YoloOnnxDetector(DetectorConfig(backend="yolo-onnx", model_path=bad, user_model={"runtime": "onnxruntime"}))
     with pytest.raises(WeightsFileError, match="has sha256"):
@@ -474,3 +478,13 @@ def test_opencv_dnn_detector_reads_the_same_darknet_model(tmp_path):
     assert len(a) == len(b) == 4 and [d.category for d in a] == [d.category for d in b]
     for x, y in zip(sorted(d.bbox_xyxy for d in a), sorted(d.bbox_xyxy for d in b)):
         assert x == pytest.approx(y, abs=1e-4)
+
+
+def test_missing_onnxruntime_names_the_extra(v8_onnx, monkeypatch):
+    import sys
+
+    from visgrasp.errors import MissingDependencyError
+
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # as if not installed
+    with pytest.raises(MissingDependencyError, match=r"visgrasp\[onnx\]"):
+        YoloOnnxDetector(yolo_cfg(v8_onnx, runtime="onnxruntime"))
