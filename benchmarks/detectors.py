@@ -22,6 +22,10 @@ import time
 import warnings
 from pathlib import Path
 
+# As visgrasp's torch stages do (visgrasp.material, detect/torchvision_models): OpenMP threads that
+# spin while they wait make torch many times slower on a busy CPU. Before torch is first imported.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402

@@ -5,9 +5,12 @@ classes, mapped to visgrasp categories, for a batch of images.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads: no spinning on a busy CPU
 torch = pytest.importorskip("torch")
 pytest.importorskip("torchvision")
 
