@@ -194,7 +194,8 @@ def main() -> None:
         "torchvision rows are the real architectures with random weights (the same layers and input sizes, so "
         "the same compute as trained models; post-processing may differ a little with the number of boxes), the "
         "YOLO rows a small self-built network with a full-size v8 head (for cv2.dnn vs onnxruntime on one graph "
-        "and the letterbox/decode/NMS overhead, not the cost of a real YOLO). They count for correctness only "
+        "and the letterbox/decode/NMS overhead, not the cost of a real YOLO; its score threshold is 0, so all "
+        "8400 rows go through NMS, the worst case). They count for correctness only "
         "(tests/detect/test_yolo.py, test_torchvision.py), not for accuracy.",
         "",
         "| backend | model | weights | input | median ms | mean ms | max ms | runs |",
