@@ -7,7 +7,6 @@ maps the boxes back to the frame exactly; NMS is class-aware (`cv2.dnn.NMSBoxesB
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -247,7 +246,8 @@ class YoloOnnxDetector(_YoloBase):
     or `user_model.yolo_head`), letterboxed, through cv2.dnn or onnxruntime (`user_model.runtime`).
 
     `labels` names the classes (index 0 first); COCO's 80 classes when not given.
-    `input_size` defaults to 640x640 when the config does not set it.
+    `input_size` defaults to 640x640 when the config does not set it. Detection exports only:
+    the first output is decoded (a -seg or -pose export's extra channels are not class scores).
     """
 
     def __init__(self, cfg: DetectorConfig):
@@ -290,14 +290,15 @@ def darknet_input_size(cfg_path: str | Path) -> tuple[int, int]:
     >>> darknet_input_size(p)
     (416, 320)
     """
-    text = Path(cfg_path).read_text(encoding="utf-8", errors="replace")
-    net = re.split(r"^\s*\[(?!net\]|network\])", text, maxsplit=1, flags=re.M)[0]
+    sections = _darknet_sections(Path(cfg_path).read_text(encoding="utf-8", errors="replace"))
+    if not sections or sections[0][0] not in ("net", "network"):
+        raise DetectionError(f"Darknet cfg {cfg_path} does not start with a [net] section")
+    net = sections[0][1]
     vals = {}
     for key in ("width", "height"):
-        m = re.search(rf"^\s*{key}\s*=\s*(\d+)", net, flags=re.M)
-        if m is None:
+        if not net.get(key, "").isdigit():
             raise DetectionError(f"Darknet cfg {cfg_path} has no '{key}' in its [net] section")
-        vals[key] = int(m.group(1))
+        vals[key] = int(net[key])
     return vals["width"], vals["height"]
 
 
