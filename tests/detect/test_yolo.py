@@ -488,3 +488,21 @@ def test_missing_onnxruntime_names_the_extra(v8_onnx, monkeypatch):
     monkeypatch.setitem(sys.modules, "onnxruntime", None)  # as if not installed
     with pytest.raises(MissingDependencyError, match=r"visgrasp\[onnx\]"):
         YoloOnnxDetector(yolo_cfg(v8_onnx, runtime="onnxruntime"))
+
+
+def test_the_config_examples_of_docs_detectors_md_validate():
+    import re
+    import tomllib
+    from pathlib import Path
+
+    from visgrasp.config import PipelineConfig
+
+    doc = Path(__file__).resolve().parents[2] / "docs" / "detectors.md"
+    blocks = re.findall(r"```toml\n(.*?)```", doc.read_text(encoding="utf-8"), flags=re.S)
+    configs = [b for b in blocks if b.lstrip().startswith("[detector]")]
+    assert len(configs) >= 4
+    for b in configs:
+        cfg = PipelineConfig.from_dict(tomllib.loads(b), origin="docs/detectors.md")
+        assert cfg.detector.backend in ("yolo-onnx", "darknet", "torchvision")
+    manifests = [b for b in blocks if "[[weights]]" in b]
+    assert manifests and all("sha256" in b and "how_to_get" in b for b in manifests)
