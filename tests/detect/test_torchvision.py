@@ -80,7 +80,9 @@ def test_saved_random_detector_reloads_and_gives_its_own_outputs(tmp_path, arch,
     assert any(len(g) for g in got), "the boosted class should give detections"
     for g, w, im in zip(got, want, imgs):
         names = [LABELS[i] for i in w["labels"].tolist()]
-        keep = [k for k, n in enumerate(names) if n in ("cup", "bottle") and float(w["scores"][k]) >= threshold]
+        size = (w["boxes"][:, 2:] - w["boxes"][:, :2]).min(dim=1).values.tolist()
+        # graspable names over the threshold, at least a pixel wide and high (visgrasp drops the rest)
+        keep = [k for k, n in enumerate(names) if n in ("cup", "bottle") and float(w["scores"][k]) >= threshold and size[k] >= 1.0]
         keep.sort(key=lambda k: -float(w["scores"][k]))
         assert [d.category for d in g] == [names[k] for k in keep]
         for d, k in zip(g, keep):
@@ -90,7 +92,11 @@ def test_saved_random_detector_reloads_and_gives_its_own_outputs(tmp_path, arch,
     # one image alone (a batch pads its images to one size, which moves an R-CNN's boxes a little)
     single = det.detect(imgs[1])
     alone = direct(model, imgs[1:])[0]
-    n_alone = sum(LABELS[int(c)] in ("cup", "bottle") and float(s) >= threshold for c, s in zip(alone["labels"], alone["scores"]))
+    sizes = (alone["boxes"][:, 2:] - alone["boxes"][:, :2]).min(dim=1).values.tolist()
+    n_alone = sum(
+        LABELS[int(c)] in ("cup", "bottle") and float(s) >= threshold and m >= 1.0
+        for c, s, m in zip(alone["labels"], alone["scores"], sizes)
+    )
     assert len(single) == n_alone
 
 
