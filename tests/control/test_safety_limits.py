@@ -207,7 +207,9 @@ def drive(caps, plan, mode, cfg_cap, readings, gate_bug: bool = False, target_bu
     cfg = ControllerConfig(mode=mode, max_force_n=cfg_cap, open_s=0.004, settle_s=0.004, lift_s=0.2, hold_s=0.2)
     ctl = SlipController(b, cfg)
     try:
-        ctl.prepare(plan, grasp_type="cylinder")
+        # A baseline grasp takes no forces from the plan, so it gets none (an invalid plan would
+        # be refused at entry and leave nothing to check).
+        ctl.prepare(plan if mode == "vision" else None, grasp_type="cylinder")
     except PlanningError:
         return ctl, [], None  # refused: nothing is ever sent
     n = caps.n_actuators

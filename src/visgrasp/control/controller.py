@@ -9,68 +9,123 @@ from __future__ import annotations
 
 import logging
 import math
+import numbers
 import time
 from collections import deque
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ..errors import HardwareError, PlanningError
+from ..errors import ConfigError, HardwareError, PlanningError
 from ..records import FINGERS, GraspPlan, GraspType
 from .backend import HardwareBackend
 from .log import GraspLog, LogEvent, finite_or_none
-from .safety import SafetyGate, Watchdog, targets_from_plan
+from .safety import SafetyGate, Watchdog, targets_from_plan, validate_plan
 from .sim import CONTACT_FINGERS
 from .types import ActuatorKind, Capabilities, Command, CommandMode, Fault, GloveState, Lifecycle, Phase
 
 log = logging.getLogger(__name__)
 
+# Upper bounds of the configuration: generous, but finite, so that no product or ratio of two
+# settings can overflow or make a loop, a buffer or a step unbounded.
+_MAX_S = 3600.0  # any duration
+_MAX_N = 1.0e4  # any force
+_MAX_NMM = 1.0e6  # any torque
+_MAX_TICKS = 10**12  # a count of control periods derived from a duration
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _config_error(exc: ValidationError) -> ConfigError:
+    first = exc.errors()[0]
+    loc = ".".join(str(x) for x in first["loc"]) or "config"
+    return ConfigError(f"controller config '{loc}': {first['msg']} (got {_short(first.get('input'))})")
+
 
 class ControllerConfig(BaseModel):
-    """Slip-grasp parameters. Forces in N, torques in N*mm, times in s."""
+    """Slip-grasp parameters. Forces in N, torques in N*mm, times in s.
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    Every value must be finite and within its bounds; a bad one raises ConfigError naming it.
+    """
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
     mode: Literal["vision", "baseline"] = "vision"
-    baseline_force_n: float = Field(2.0, gt=0)  # paper: slip-grasp starts at 2 N per fingertip
-    baseline_thumb_torque_nmm: float = Field(200.0, gt=0)  # ... and 200 N*mm thumb torque
-    lever_mm: float = Field(42.0, gt=0)  # thumb torque / thumb force (Table 5)
-    force_step_n: float = Field(0.25, gt=0)  # added per opposed fingertip at the first step of a slip
-    step_growth: float = Field(1.5, ge=1)  # each further step of the same slip is this much larger
-    step_interval_s: float = Field(0.02, gt=0)  # at most one step per interval (SEA settling)
-    max_force_n: float | None = Field(None, gt=0)  # cap; None: plan cap (vision) / backend limit
-    max_thumb_torque_nmm: float | None = Field(None, gt=0)
-    open_s: float = Field(0.05, ge=0)
-    close_timeout_s: float = Field(1.0, gt=0)
+    baseline_force_n: float = Field(2.0, gt=0, le=_MAX_N)  # paper: slip-grasp starts at 2 N per fingertip
+    baseline_thumb_torque_nmm: float = Field(200.0, gt=0, le=_MAX_NMM)  # ... and 200 N*mm thumb torque
+    lever_mm: float = Field(42.0, gt=0, le=1000)  # thumb torque / thumb force (Table 5)
+    force_step_n: float = Field(0.25, gt=0, le=_MAX_N)  # added per opposed fingertip at the first step of a slip
+    step_growth: float = Field(1.5, ge=1, le=100)  # each further step of the same slip is this much larger
+    step_interval_s: float = Field(0.02, gt=0, le=_MAX_S)  # at most one step per interval (SEA settling)
+    max_force_n: float | None = Field(None, gt=0, le=_MAX_N)  # cap; None: plan cap (vision) / backend limit
+    max_thumb_torque_nmm: float | None = Field(None, gt=0, le=_MAX_NMM)
+    open_s: float = Field(0.05, ge=0, le=_MAX_S)
+    close_timeout_s: float = Field(1.0, gt=0, le=_MAX_S)
     close_tolerance: float = Field(0.15, gt=0, lt=1)  # reached when within this fraction of target
-    settle_s: float = Field(0.04, ge=0)
-    lift_s: float = Field(0.8, gt=0)
-    hold_s: float = Field(1.0, ge=0)
-    release_s: float = Field(0.15, ge=0)
-    recover_settle_s: float = Field(0.08, gt=0)  # no slip for this long ends RECOVER
+    settle_s: float = Field(0.04, ge=0, le=_MAX_S)
+    lift_s: float = Field(0.8, gt=0, le=_MAX_S)
+    hold_s: float = Field(1.0, ge=0, le=_MAX_S)
+    release_s: float = Field(0.15, ge=0, le=_MAX_S)
+    recover_settle_s: float = Field(0.08, gt=0, le=_MAX_S)  # no slip for this long ends RECOVER
     # Slip detection: SEA force falling faster than this (filtered), and FSR drop/vibration.
-    slip_window_s: float = Field(0.01, gt=0)
-    sea_slip_rate: float = Field(6.0, gt=0)  # fraction of target per second (e.g. 6/s: 2 N -> 12 N/s)
+    slip_window_s: float = Field(0.01, gt=0, le=1.0)
+    sea_slip_rate: float = Field(6.0, gt=0, le=1e6)  # fraction of target per second (e.g. 6/s: 2 N -> 12 N/s)
     sea_deficit: float = Field(0.12, gt=0, lt=1)  # ... or settled SEA force this fraction below target
-    sea_settle_s: float = Field(0.05, gt=0)  # the deficit test waits this long after a force step
-    fsr_slip_n: float = Field(0.12, gt=0)  # FSR drop or vibration amplitude
+    sea_settle_s: float = Field(0.05, gt=0, le=_MAX_S)  # the deficit test waits this long after a force step
+    fsr_slip_n: float = Field(0.12, gt=0, le=_MAX_N)  # FSR drop or vibration amplitude
     fusion: Literal["and", "or"] = "and"
-    lost_contact_n: float = Field(0.12, gt=0)
-    lost_contact_s: float = Field(0.02, gt=0)
+    lost_contact_n: float = Field(0.12, gt=0, le=_MAX_N)
+    lost_contact_s: float = Field(0.02, gt=0, le=_MAX_S)
     # Plausibility and watchdogs.
-    stale_s: float = Field(0.05, gt=0)  # device timestamp not advancing this long -> fault
-    spike_margin: float = Field(1.5, gt=1)  # |reading| beyond margin x limit is implausible
-    spike_limit: int = Field(5, ge=1)  # consecutive implausible samples -> fault
+    stale_s: float = Field(0.05, gt=0, le=_MAX_S)  # device timestamp (or backend clock) stuck this long -> fault
+    spike_margin: float = Field(1.5, gt=1, le=1e6)  # |reading| beyond margin x limit is implausible
+    spike_limit: int = Field(5, ge=1, le=10**6)  # consecutive implausible samples -> fault
     tracking_fraction: float = Field(0.6, gt=0, lt=1)
-    tracking_timeout_s: float = Field(0.3, gt=0)
-    watchdog_s: float = Field(0.05, gt=0)  # controller loop stall -> safe state (real backends)
+    tracking_timeout_s: float = Field(0.3, gt=0, le=_MAX_S)
+    watchdog_s: float = Field(0.05, gt=0, le=_MAX_S)  # controller loop stall -> safe state (real backends)
     # Simulated backends run faster than real time, so a stall there is only CPU contention on the
     # host; their watchdog (still real time) is looser. Tests of the watchdog set it short.
-    simulated_watchdog_s: float = Field(2.0, gt=0)
+    simulated_watchdog_s: float = Field(2.0, gt=0, le=_MAX_S)
+
+    def __init__(self, **data) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as exc:
+            raise _config_error(exc) from None
+
+    def __setattr__(self, name: str, value) -> None:
+        try:
+            super().__setattr__(name, value)
+        except ValidationError as exc:
+            raise _config_error(exc) from None
 
     @classmethod
     def baseline(cls, **kw) -> ControllerConfig:
         return cls(mode="baseline", **kw)
+
+    @classmethod
+    def checked(cls, config) -> ControllerConfig:
+        """`config` re-validated (it may have been built with `model_construct`); ConfigError if bad."""
+        if config is None:
+            return cls()
+        if isinstance(config, ControllerConfig):
+            return cls(**dict(config.__dict__))
+        if isinstance(config, dict):
+            return cls(**config)
+        raise ConfigError(f"controller config must be a ControllerConfig or a dict, got {type(config).__name__}")
+
+
+def _ticks(seconds: float, period_s: float) -> int:
+    """How many control periods `seconds` lasts, bounded (a tiny period must not overflow)."""
+    return int(min(seconds / period_s, float(_MAX_TICKS)))
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    return text if isinstance(exc, HardwareError) else f"{type(exc).__name__}: {text}"
 
 
 class SlipController:
@@ -86,7 +141,7 @@ class SlipController:
 
     def __init__(self, backend: HardwareBackend, config: ControllerConfig | None = None) -> None:
         self.backend = backend
-        self.config = config or ControllerConfig()
+        self.config = ControllerConfig.checked(config)
         self.phase = Phase.IDLE
         self._reset_run_state()
 
@@ -100,23 +155,28 @@ class SlipController:
         self.cap_reached = False
         self._rows: list[tuple] = []
         self.overruns = 0
+        self._t_last = 0.0  # the latest controller time (for events logged outside step())
 
     def prepare(self, plan: GraspPlan | None = None, grasp_type: GraspType | str | None = None,
                 caps: Capabilities | None = None) -> None:
         """Turn the plan (vision mode) or the baseline (slip-only mode) into initial targets and caps.
 
-        Raises PlanningError (nothing sent) for a plan holding NaN/inf/negative values or for a
-        baseline run without a grasp type.
+        Raises PlanningError (nothing sent) for a plan that `validate_plan` refuses (NaN/inf/
+        negative/non-numeric values, a force above its own cap), for a baseline run without a grasp
+        type, or when the backend has no actuator for any contact finger.
         """
         self._reset_run_state()
         cfg = self.config
         caps = caps or self.backend.capabilities
         self.caps = caps
-        self.plan = plan
+        self.plan = None
         t0 = 0.0
+        if cfg.mode == "vision" and plan is None:
+            raise PlanningError("vision mode needs a GraspPlan; use mode='baseline' for slip-only grasps")
+        if plan is not None:
+            plan = validate_plan(plan)  # what is logged is then a valid GraspPlan as well
+        self.plan = plan
         if cfg.mode == "vision":
-            if plan is None:
-                raise PlanningError("vision mode needs a GraspPlan; use mode='baseline' for slip-only grasps")
             targets, contact, evs = targets_from_plan(plan, caps, cfg.lever_mm, t0)
             self.grasp_type = GraspType(plan.grasp_type)
             for e in evs:
@@ -128,7 +188,7 @@ class SlipController:
                 raise PlanningError("baseline mode needs a grasp type (or a plan to take it from)")
             try:
                 self.grasp_type = GraspType(gt)
-            except ValueError:
+            except (ValueError, TypeError):
                 raise PlanningError(f"unknown grasp type {gt!r}; choose from {[g.value for g in GraspType]}") from None
             contact = CONTACT_FINGERS[self.grasp_type]
             targets = []
@@ -170,10 +230,16 @@ class SlipController:
         self.targets = list(clamped)
         self._contact_idx = [i for i, s in enumerate(caps.actuators)
                              if s.finger in self.contact and self.initial_targets[i] > 0]
+        if not self._contact_idx:
+            raise PlanningError(f"no actuator of this backend ({', '.join(caps.names)}) would press: "
+                                f"contact fingers {list(self.contact)}, targets {list(self.initial_targets)}")
+        # No force step ever needs to exceed the largest cap; bounding it keeps the growth finite.
+        self._step_ceiling = max(cfg.force_step_n, max(self.effort_caps))
+        self._step_n = cfg.force_step_n
         self._force_idx = [i for i in self._contact_idx if caps.actuators[i].kind is ActuatorKind.FORCE]
         self._fsr_idx = [j for j, f in enumerate(caps.fsr_fingers) if f in self.contact]
         period = caps.control_period_s
-        self._win = max(2, int(round(cfg.slip_window_s / period)) + 1)
+        self._win = max(2, min(1000, _ticks(cfg.slip_window_s, period) + 1))
         self._hist: deque = deque(maxlen=self._win)
         self._filt: list[float] | None = None
         self._fsr_filt: list[float] | None = None
@@ -227,7 +293,7 @@ class SlipController:
         for i, spec in enumerate(caps.actuators):
             v = eff[i]
             lim = self.config.spike_margin * spec.max_effort
-            if not (isinstance(v, float) or isinstance(v, int)) or not math.isfinite(v) or not -lim <= v <= lim:
+            if _implausible(v, lim):
                 bad.append(spec.name)
                 eff[i] = self._good_effort[i]
         fsr = list(state.fsr_n)
@@ -238,7 +304,7 @@ class SlipController:
             if any(s.kind is ActuatorKind.FORCE for s in caps.actuators) else math.inf
         for j, f in enumerate(caps.fsr_fingers):
             v = fsr[j]
-            if not math.isfinite(v) or not -fsr_lim <= v <= fsr_lim:
+            if _implausible(v, fsr_lim):
                 bad.append(f"fsr_{f}")
                 fsr[j] = self._good_fsr[j]
         if bad:
@@ -372,6 +438,7 @@ class SlipController:
                     self._resume_elapsed = dt_phase
                     self._enter(Phase.RECOVER, t, "slip detected (SEA force falling, FSR)")
                     self._steps_this_slip = 0
+                    self._step_n = cfg.force_step_n
                 if t - self._last_step_t >= cfg.step_interval_s:
                     self._add_force(t)
             elif self.phase is Phase.RECOVER and t - self._last_slip_t >= cfg.recover_settle_s:
@@ -441,7 +508,10 @@ class SlipController:
         cfg = self.config
         n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
         before = list(self.targets)
-        step = cfg.force_step_n * cfg.step_growth ** self._steps_this_slip
+        # Grown by multiplication and bounded by the largest cap: never an overflow however long
+        # a slip lasts (force_step_n * step_growth ** steps overflowed after ~1750 steps).
+        step = self._step_n
+        self._step_n = min(self._step_n * cfg.step_growth, self._step_ceiling)
         self._steps_this_slip += 1
         for i, spec in enumerate(self.caps.actuators):
             if i not in self._contact_idx:
@@ -466,56 +536,118 @@ class SlipController:
     # -- the loop -------------------------------------------------------------------------
     def run(self, plan: GraspPlan | None = None, grasp_type: GraspType | str | None = None,
             max_duration_s: float = 10.0) -> GraspLog:
-        """Run one grasp on the (active) backend and return its log; never raises on a hardware
-        failure (the outcome is 'fault' and the backend is in its safe state)."""
+        """Run one grasp on the (active) backend and return its log.
+
+        A bad plan, config or duration raises (PlanningError / ConfigError) before anything is
+        sent. Once the grasp has started it never raises on a failure: any exception (hardware,
+        backend clock, or a bug in this loop) ends it in FAULT with the backend in its safe state,
+        `error` saying why; KeyboardInterrupt and SystemExit release the glove and propagate.
+        """
         b = self.backend
         if b.lifecycle is not Lifecycle.ACTIVE:
             raise HardwareError(f"backend must be ACTIVE to grasp, it is {b.lifecycle.value}"
                                 f"{' (' + b.error + ')' if b.error else ''}")
+        if (isinstance(max_duration_s, bool) or not isinstance(max_duration_s, numbers.Real)
+                or not 0 < max_duration_s <= _MAX_S):
+            raise ConfigError(f"max_duration_s must be a number in (0, {_MAX_S:g}] s, got {_short(max_duration_s)}")
         self.prepare(plan, grasp_type)
-        period = self.caps.control_period_s
         timeout = self.config.simulated_watchdog_s if b.simulated else self.config.watchdog_s
         dog = Watchdog(timeout, b.emergency_stop, "control loop")
-        simulated = b.simulated
-        t_begin = b.now()
-        next_deadline = time.monotonic()
         dog.start()
         try:
-            while True:
-                try:
-                    state = b.read()
-                    t = b.now()
-                    if t - t_begin > max_duration_s:
-                        self._fault(f"grasp exceeded {max_duration_s:g} s", t)
-                        break
-                    cmd = self.step(state, t)
-                    if cmd is None:
-                        self._record(t, state, None)
-                        if self.phase is Phase.DONE:
-                            b.write(Command.release(self.caps.n_actuators, Phase.DONE))
-                        break
-                    b.write(cmd)
-                    self._record(t, state, cmd)
-                except HardwareError as exc:
-                    self.error = dog.reason or str(exc)
-                    self.outcome = "fault"
-                    self._event("fault", self.error, b.now() if b.lifecycle is not Lifecycle.FINALIZED else 0.0)
-                    self.phase = Phase.FAULT
-                    break
-                dog.kick()
-                if not simulated:
-                    next_deadline += period
-                    delay = next_deadline - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                    elif delay < -period:
-                        self.overruns += 1
-                        next_deadline = time.monotonic()
+            self._loop(dog, float(max_duration_s))
+        except BaseException as exc:  # noqa: BLE001 - whatever happened, the glove must let go
+            self._crash(exc)
+            if not isinstance(exc, Exception):
+                raise
         finally:
             dog.stop()
         if dog.fired and self.outcome != "fault":
             self.outcome, self.error = "fault", dog.reason
         return self.to_log()
+
+    def _loop(self, dog: Watchdog, max_duration_s: float) -> None:
+        b = self.backend
+        period = self.caps.control_period_s
+        simulated = b.simulated
+        # Bounded by ticks as well as by time: a backend clock that stops, runs backwards or is NaN
+        # must not keep the loop (and the force) going. Time normally ends it first.
+        max_ticks = _ticks(max_duration_s * 1.05, period) + 10
+        stall_ticks = max(5, _ticks(self.config.stale_s, period))
+        ticks = stalled = 0
+        t_begin: float | None = None
+        next_deadline = time.monotonic()
+        while True:
+            try:
+                state = b.read()
+                raw = b.now()
+                if isinstance(raw, bool) or not isinstance(raw, numbers.Real) or not math.isfinite(raw):
+                    self._fault(f"backend clock returned {_short(raw)}", self._t_last)
+                    return
+                t = float(raw)
+                ticks += 1
+                if t_begin is None:
+                    t_begin = t
+                elif t <= self._t_last:
+                    stalled += 1
+                    if stalled >= stall_ticks:
+                        self._fault(f"backend clock not advancing: {stalled} periods at "
+                                    f"{self._t_last:.6f} s", self._t_last)
+                        return
+                    t = self._t_last  # controller time never runs backwards
+                else:
+                    stalled = 0
+                self._t_last = t
+                if t - t_begin > max_duration_s:
+                    self._fault(f"grasp exceeded {max_duration_s:g} s", t)
+                    return
+                if ticks > max_ticks:
+                    self._fault(f"grasp exceeded {max_ticks} control periods ({max_duration_s:g} s); "
+                                f"the backend clock advanced only {t - t_begin:.6f} s", t)
+                    return
+                cmd = self.step(state, t)
+                if cmd is None:
+                    self._record(t, state, None)
+                    if self.phase is Phase.DONE:
+                        b.write(Command.release(self.caps.n_actuators, Phase.DONE))
+                    return
+                b.write(cmd)
+                self._record(t, state, cmd)
+            except HardwareError as exc:
+                self.error = dog.reason or str(exc)
+                self.outcome = "fault"
+                self._event("fault", self.error, self._t_last)
+                self.phase = Phase.FAULT
+                self._safe_state(self.error)  # a no-op when the backend already went safe
+                return
+            dog.kick()
+            if not simulated:
+                next_deadline += period
+                delay = next_deadline - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -period:
+                    self.overruns += 1
+                    next_deadline = time.monotonic()
+
+    def _crash(self, exc: BaseException) -> None:
+        """Any exception escaping the loop: record it and put the backend in its safe state."""
+        reason = f"controller error: {_describe(exc)}"
+        if isinstance(exc, Exception):
+            log.error("SlipController: %s", reason, exc_info=exc)
+        self.error = reason
+        self.outcome = "fault"
+        self.phase = Phase.FAULT
+        try:
+            self._event("fault", reason, self._t_last)
+        finally:
+            self._safe_state(reason)
+
+    def _safe_state(self, reason: str) -> None:
+        try:
+            self.backend.emergency_stop(reason)
+        except BaseException:  # noqa: BLE001 - nothing more can be done here; the device watchdog remains
+            log.exception("SlipController: emergency stop failed (%s)", reason)
 
     def _record(self, t: float, state: GloveState, cmd: Command | None) -> None:
         targets = cmd.targets if cmd is not None else (0.0,) * self.caps.n_actuators
@@ -552,6 +684,11 @@ class SlipController:
             peak_command=peak,
             overruns=self.overruns,
         )
+
+
+def _implausible(value, limit: float) -> bool:
+    return (isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value)
+            or not -limit <= value <= limit)
 
 
 __all__ = ["ControllerConfig", "SlipController", "FINGERS", "Fault"]

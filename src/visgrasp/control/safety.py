@@ -1,18 +1,21 @@
 """Safety layer between the vision side and the actuators: plan checks, command clamp, watchdog.
 
-`targets_from_plan` rejects NaN/inf/negative plan values and clamps the rest to the backend's
-limits; `SafetyGate` clamps and rate-limits every command before it is written; `Watchdog` puts
-the glove in the safe state when the control loop stops ticking.
+`validate_plan` / `targets_from_plan` reject NaN/inf/negative/non-numeric plan values and clamp the
+rest to the backend's limits; `SafetyGate` clamps and rate-limits every command before it is
+written; `Watchdog` puts the glove in the safe state when the control loop stops ticking.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import numbers
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+
+from pydantic import ValidationError
 
 from ..errors import PlanningError
 from ..records import FINGERS, GraspPlan, GraspType
@@ -38,9 +41,12 @@ def _plan_value(plan, name: str):
 
 
 def _check_number(label: str, value) -> float:
+    # bool is an int and "5" converts with float(): neither is a force anybody meant to send.
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise PlanningError(f"grasp plan {label} is not a number: {value!r}; refusing to drive the glove")
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise PlanningError(f"grasp plan {label} is not a number: {value!r}") from None
     if not math.isfinite(v):
         raise PlanningError(f"grasp plan {label} is not finite: {value!r}; refusing to drive the glove")
@@ -49,46 +55,80 @@ def _check_number(label: str, value) -> float:
     return v
 
 
+def validate_plan(plan) -> GraspPlan:
+    """The plan as a fully validated GraspPlan, or PlanningError naming the first bad field.
+
+    A plan may arrive built with `model_construct`, from an old file or from a bug, so the fields
+    the glove acts on are checked here with stricter rules than pydantic's lax conversion (no
+    strings, no booleans, nothing non-finite, no force above the plan's own cap), and then the
+    whole record is re-validated so that everything logged with it is a valid GraspPlan too.
+    """
+    if plan is None:
+        raise PlanningError("no grasp plan given")
+    forces = _plan_value(plan, "finger_forces_n")
+    if not isinstance(forces, dict):
+        raise PlanningError(f"grasp plan finger_forces_n must be a mapping, got {type(forces).__name__}")
+    unknown = [k for k in forces if k not in FINGERS]
+    if unknown:
+        raise PlanningError(f"grasp plan names unknown finger(s) {sorted(map(str, unknown))}; expected {FINGERS}")
+    f = {name: _check_number(f"force of '{name}'", forces.get(name, 0.0)) for name in FINGERS}
+    _check_number("thumb torque", _plan_value(plan, "thumb_torque_nmm"))
+    cap = _check_number("force cap", _plan_value(plan, "force_cap_n"))
+    if cap == 0:
+        raise PlanningError("grasp plan force cap is 0 N; refusing to drive the glove")
+    for name in FINGERS:
+        if f[name] > cap + 1e-9:
+            raise PlanningError(f"grasp plan force of '{name}' ({f[name]:g} N) exceeds the plan's own cap "
+                                f"{cap:g} N; refusing an inconsistent plan")
+    raw_type = _plan_value(plan, "grasp_type")
+    try:
+        GraspType(raw_type)
+    except (ValueError, TypeError):
+        raise PlanningError(f"grasp plan has unknown grasp type {raw_type!r}; "
+                            f"choose from {[g.value for g in GraspType]}") from None
+    contact = _plan_value(plan, "contact_fingers")
+    if not isinstance(contact, (list, tuple)) or any(not isinstance(c, str) for c in contact):
+        raise PlanningError(f"grasp plan contact_fingers must be a list of finger names, got {contact!r}")
+    bad = [c for c in contact if c not in FINGERS]
+    if bad:
+        raise PlanningError(f"grasp plan contact fingers {bad} are not fingers of {FINGERS}")
+    if contact and not any(f[c] > 0 for c in contact):
+        raise PlanningError(f"grasp plan gives no force to any of its contact fingers {list(contact)}")
+    if isinstance(plan, GraspPlan):
+        data = {name: getattr(plan, name, None) for name in GraspPlan.model_fields}
+    else:
+        data = {name: getattr(plan, name) for name in GraspPlan.model_fields if hasattr(plan, name)}
+    data["finger_forces_n"] = f
+    try:
+        return GraspPlan.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(x) for x in first["loc"]) or "plan"
+        raise PlanningError(f"grasp plan field '{loc}' is invalid: {first['msg']} "
+                            f"(got {first.get('input')!r})") from None
+
+
 def targets_from_plan(
     plan: GraspPlan, caps: Capabilities, lever_mm: float, t_s: float = 0.0
 ) -> tuple[tuple[float, ...], tuple[str, ...], list[SafetyEvent]]:
     """Map a GraspPlan onto the backend's actuators: (effort targets, contact fingers, events).
 
-    The plan is re-checked even though GraspPlan validates itself, because a plan may arrive built
-    with `model_construct`, from an old file or from a bug: NaN, inf or negative forces raise
-    PlanningError (nothing is sent); values beyond the plan's own cap or the actuator's limit are
-    clamped, each clamp logged as an event. A missing thumb torque is derived from the thumb force
+    The plan is re-checked by `validate_plan` even though GraspPlan validates itself, because a
+    plan may arrive built with `model_construct`, from an old file or from a bug: NaN, inf,
+    negative, non-numeric or above-cap forces raise PlanningError (nothing is sent); values beyond
+    an actuator's limit are clamped, each clamp logged as an event. A missing thumb torque is derived from the thumb force
     and the lever (torque = lever x thumb force).
     """
     events: list[SafetyEvent] = []
-    forces = _plan_value(plan, "finger_forces_n")
-    if not isinstance(forces, dict):
-        raise PlanningError(f"grasp plan finger_forces_n must be a mapping, got {type(forces).__name__}")
-    unknown = set(forces) - set(FINGERS)
-    if unknown:
-        raise PlanningError(f"grasp plan names unknown finger(s) {sorted(unknown)}; expected {FINGERS}")
-    f = {name: _check_number(f"force of '{name}'", forces.get(name, 0.0)) for name in FINGERS}
-    torque = _check_number("thumb torque", _plan_value(plan, "thumb_torque_nmm"))
-    cap_raw = _plan_value(plan, "force_cap_n")
-    cap = _check_number("force cap", cap_raw)
-    if cap == 0:
-        raise PlanningError("grasp plan force cap is 0 N; refusing to drive the glove")
-    try:
-        grasp = GraspType(_plan_value(plan, "grasp_type"))
-    except ValueError:
-        raise PlanningError(f"grasp plan has unknown grasp type {plan.grasp_type!r}") from None
-    contact = tuple(_plan_value(plan, "contact_fingers") or ())
-    bad = [c for c in contact if c not in FINGERS]
-    if bad:
-        raise PlanningError(f"grasp plan contact fingers {bad} are not fingers of {FINGERS}")
+    plan = validate_plan(plan)
+    f = dict(plan.finger_forces_n)
+    torque = float(plan.thumb_torque_nmm)
+    grasp = GraspType(plan.grasp_type)
+    contact = tuple(plan.contact_fingers)
     if not contact:
         contact = tuple(n for n in FINGERS if f[n] > 0)
     if not contact:
         raise PlanningError(f"grasp plan ({grasp.value}) has no finger with a force")
-    for name in FINGERS:
-        if f[name] > cap:
-            events.append(SafetyEvent(t_s, "plan-clamped", f"{name} {f[name]:.3f} N clamped to the plan's cap {cap:g} N"))
-            f[name] = cap
     if torque == 0 and f["thumb"] > 0:
         torque = f["thumb"] * lever_mm
     targets = []
