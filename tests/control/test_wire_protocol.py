@@ -108,7 +108,7 @@ def test_decoder_reassembles_byte_by_byte():
     for b in frames:
         got += dec.feed(bytes([b]))
     assert [f.seq for f in got] == list(range(len(MESSAGES)))
-    assert dec.errors() == {"crc": 0, "length": 0, "version": 0, "skipped_bytes": 0}
+    assert dec.errors() == {"crc": 0, "length": 0, "version": 0, "timeout": 0, "skipped_bytes": 0}
 
 
 # -- fuzzing ----------------------------------------------------------------------------------

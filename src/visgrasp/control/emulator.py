@@ -24,6 +24,9 @@ from .sim import OBJECTS, GloveWorld, default_capabilities
 from .types import Capabilities, Command, Fault
 
 LINK_TIMEOUT_RANGE_MS = (20, 2000)
+# Replies waiting for a host that does not read are kept up to this many bytes; later ones are
+# dropped (counted), so memory stays bounded and the loop never blocks on a send.
+MAX_BACKLOG_BYTES = 64 * 1024
 
 
 @dataclass
@@ -39,6 +42,8 @@ class DeviceCounters:
     watchdog_trips: int = 0
     stops: int = 0
     replies_dropped: int = 0
+    send_stalls: int = 0  # the host stopped reading for a link timeout: safe state
+    disconnects: int = 0
 
 
 @dataclass
@@ -77,11 +82,33 @@ class GloveDevice:
                 self.latched |= Fault.WATCHDOG
                 self.world.release_all()
 
+    def send_stalled(self, now: float) -> None:
+        """The host has not read a reply for a link timeout: as good as a dead link, so the link
+        watchdog fires (release, latch WATCHDOG) even while frames keep arriving."""
+        self.tick(now)
+        if self.session and not self.latched & Fault.WATCHDOG:
+            self.counters.send_stalls += 1
+            self.counters.watchdog_trips += 1
+            self.latched |= Fault.WATCHDOG
+            self.world.release_all()
+
+    def disconnect(self) -> None:
+        """The connection ended (TCP): release, forget the session and any half-received frame."""
+        self.counters.disconnects += 1
+        self.session = False  # a new connection must say HELLO again
+        self.last_rx = None
+        self.world.release_all()
+        self.decoder.reset()  # one client's garbage must not stall the next one
+
     # -- bytes in, bytes out --------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> bytes:
+        """Bytes from the host at time `now` (b"" to just let time pass): the reply bytes.
+
+        Also expires a half-received frame older than the decoder's frame timeout, so frames
+        queued behind a stray header are answered at once."""
         self.tick(now)
         out = bytearray()
-        for frame in self.decoder.feed(data):
+        for frame in self.decoder.feed(data, now):
             reply = self._handle(frame, now)
             if reply is None:
                 continue
@@ -167,32 +194,58 @@ class GloveDevice:
 # -- transports ---------------------------------------------------------------------------
 
 
-def _pump(device: GloveDevice, rfd: int, write, stop_after_s: float | None) -> str:
-    """Serve one connection until EOF; returns why it ended."""
+def _pump(device: GloveDevice, fd: int, send_some, stop_after_s: float | None) -> str:
+    """Serve one connection until EOF; returns why it ended.
+
+    `fd` is non-blocking; `send_some(data)` writes what the transport takes now and returns the
+    count. Replies wait in a bounded backlog, so a host that stops reading never blocks this
+    loop: the device keeps ticking, its link watchdog keeps running, and a backlog that does not
+    drain for a link timeout trips it.
+    """
     t_end = None if stop_after_s is None else time.monotonic() + stop_after_s
     period = device.caps.control_period_s
+    backlog = bytearray()
+    stuck_since: float | None = None
     while True:
         if t_end is not None and time.monotonic() > t_end:
             return "time limit"
-        r, _, _ = select.select([rfd], [], [], period)
+        r, w, _ = select.select([fd], [fd] if backlog else [], [], period)
         now = time.monotonic()
-        if not r:
-            device.tick(now)
-            continue
-        try:
-            data = os.read(rfd, 4096)
-        except OSError:
-            return "read error"
-        if not data:
-            return "eof"
-        reply = device.receive(data, now)
+        if w:
+            try:
+                n = send_some(bytes(backlog[:65536]))
+            except (BlockingIOError, InterruptedError):
+                n = 0
+            except OSError:
+                return "write error"
+            if n:
+                del backlog[:n]
+                stuck_since = None
+        data = b""
+        if r:
+            try:
+                data = os.read(fd, 4096)
+            except (BlockingIOError, InterruptedError):
+                data = b""
+            except OSError:
+                return "read error"
+            else:
+                if not data:
+                    return "eof"
+        reply = device.receive(data, now)  # with b"": ticks and expires a stale half frame
         if reply:
             if device.reply_delay_s > 0:
                 time.sleep(device.reply_delay_s)
-            try:
-                write(reply)
-            except OSError:
-                return "write error"
+            if len(backlog) + len(reply) > MAX_BACKLOG_BYTES:
+                device.counters.replies_dropped += 1
+            else:
+                backlog += reply
+        if backlog:
+            stuck_since = now if stuck_since is None else stuck_since
+            if now - stuck_since > device.link_timeout_s:
+                device.send_stalled(now)
+        else:
+            stuck_since = None
 
 
 def serve_pty(device: GloveDevice, link: str | None = None, announce=print, stop_after_s: float | None = None) -> None:
@@ -207,15 +260,22 @@ def serve_pty(device: GloveDevice, link: str | None = None, announce=print, stop
         os.symlink(path, tmp)
         os.replace(tmp, link)
     announce(f"PTY {path}" + (f" LINK {link}" if link else ""))
+    os.set_blocking(master, False)  # a host that stops reading fills the pty: never block on it
 
-    def write(data: bytes) -> None:
-        view = memoryview(data)
-        while view:
-            n = os.write(master, view)
-            view = view[n:]
+    def send_some(data: bytes) -> int:
+        return os.write(master, data)
 
     # The slave stays open here too, so a host closing its side does not end the emulator.
-    _pump(device, master, write, stop_after_s)
+    _pump(device, master, send_some, stop_after_s)
+
+
+def serve_connection(device: GloveDevice, conn: socket.socket, stop_after_s: float | None = None) -> str:
+    """Serve one stream-socket connection until it ends; then the device forgets the session."""
+    conn.setblocking(False)
+    try:
+        return _pump(device, conn.fileno(), conn.send, stop_after_s)
+    finally:
+        device.disconnect()
 
 
 def serve_tcp(device: GloveDevice, port: int = 0, announce=print, stop_after_s: float | None = None) -> None:
@@ -235,12 +295,9 @@ def serve_tcp(device: GloveDevice, port: int = 0, announce=print, stop_after_s: 
             continue
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         try:
-            _pump(device, conn.fileno(), conn.sendall,
-                  None if t_end is None else max(0.0, t_end - time.monotonic()))
+            serve_connection(device, conn, None if t_end is None else max(0.0, t_end - time.monotonic()))
         finally:
             conn.close()
-            device.session = False  # a new connection must say HELLO again
-            device.world.release_all()
 
 
 # -- as a child process ------------------------------------------------------------------

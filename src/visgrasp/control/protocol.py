@@ -9,6 +9,7 @@ from __future__ import annotations
 import binascii
 import math
 import struct
+from collections import deque
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -23,6 +24,9 @@ HEADER = struct.Struct("<2sBBHH")  # sof, version, type, seq, payload length
 HEADER_SIZE = HEADER.size  # 8
 CRC_SIZE = 2
 MAX_PAYLOAD = 1024
+# A frame not complete this long after its first byte arrived is abandoned (resync one byte
+# after its start of frame). 50 ms is five times the longest frame at 1 Mbaud.
+FRAME_TIMEOUT_S = 0.05
 
 
 class MsgType(IntEnum):
@@ -35,6 +39,22 @@ class MsgType(IntEnum):
     STATE = 0x82
     HEARTBEAT_ACK = 0x83
     NACK = 0xFF
+
+
+# The longest valid payload of each version-1 message type (32 actuators, 5 FSRs, 255-byte strings).
+# A header announcing more cannot start a valid frame, so the receiver resynchronises at once
+# instead of swallowing the following frames as its "payload". Unknown types: MAX_PAYLOAD.
+MAX_PAYLOAD_OF = {
+    MsgType.HELLO: 4,
+    MsgType.COMMAND: 3 + 4 * 32,
+    MsgType.HEARTBEAT: 0,
+    MsgType.STATE_REQUEST: 0,
+    MsgType.STOP: 1,
+    MsgType.HELLO_ACK: MAX_PAYLOAD,
+    MsgType.STATE: 13 + 2 * 4 * 32 + 1 + 4 * 5 + 24,
+    MsgType.HEARTBEAT_ACK: 10,
+    MsgType.NACK: 2 + 255,
+}
 
 
 class NackCode(IntEnum):
@@ -316,17 +336,24 @@ def decode(frame_bytes: bytes) -> Frame:
 class FrameDecoder:
     """Incremental frame parser: feed it bytes, get complete valid frames back.
 
-    Garbage before a start-of-frame, bad lengths, wrong versions and CRC errors are skipped and
-    counted (a frame whose CRC fails is resynchronised one byte after its SOF), never raised.
+    Garbage before a start-of-frame, lengths beyond the message type's maximum, wrong versions and
+    CRC errors are skipped and counted (a bad frame is resynchronised one byte after its SOF),
+    never raised. Given the time (`feed(data, now)`, `poll(now)`), a frame still incomplete
+    `frame_timeout_s` after its first byte arrived is abandoned the same way, so a stray header
+    cannot hold back the frames that follow it. Without a time, nothing expires.
     """
 
     max_payload: int = MAX_PAYLOAD
+    frame_timeout_s: float = FRAME_TIMEOUT_S
     frames_ok: int = 0
     crc_errors: int = 0
     length_errors: int = 0
     version_errors: int = 0
+    timeouts: int = 0
     bytes_skipped: int = 0
     _buf: bytearray = field(default_factory=bytearray)
+    _base: int = 0  # stream offset of _buf[0]
+    _arrivals: deque = field(default_factory=deque)  # (stream offset of a chunk, its arrival time or None)
 
     @property
     def buffered(self) -> int:
@@ -334,10 +361,18 @@ class FrameDecoder:
 
     def errors(self) -> dict[str, int]:
         return {"crc": self.crc_errors, "length": self.length_errors, "version": self.version_errors,
-                "skipped_bytes": self.bytes_skipped}
+                "timeout": self.timeouts, "skipped_bytes": self.bytes_skipped}
 
     def reset(self) -> None:
         self._buf.clear()
+        self._arrivals.clear()
+        self._base = 0
+
+    def limit(self, version: int, mtype: int) -> int:
+        """The longest payload a frame of this version and type may announce."""
+        if version not in SUPPORTED_VERSIONS:
+            return self.max_payload
+        return min(self.max_payload, MAX_PAYLOAD_OF.get(mtype, self.max_payload))
 
     def needed(self) -> int:
         """How many more bytes complete the frame being received (a read-size hint, >= 1)."""
@@ -348,45 +383,81 @@ class FrameDecoder:
         avail = len(buf) - start
         if avail < HEADER_SIZE:
             return HEADER_SIZE - avail
-        (length,) = struct.unpack_from("<H", buf, start + 6)
-        if length > self.max_payload:
+        _, version, mtype, _, length = HEADER.unpack_from(buf, start)
+        if length > self.limit(version, mtype):
             return 1
         return max(1, HEADER_SIZE + length + CRC_SIZE - avail)
 
-    def feed(self, data: bytes) -> list[Frame]:
+    def poll(self, now: float) -> list[Frame]:
+        """Expire an incomplete frame that is too old; returns the frames found behind it."""
+        return self.feed(b"", now)
+
+    def _drop(self, n: int) -> None:
+        del self._buf[:n]
+        self._base += n
+        arr = self._arrivals
+        if not self._buf:
+            arr.clear()
+            return
+        while len(arr) > 1 and arr[1][0] <= self._base:
+            arr.popleft()
+
+    def _stale(self, now: float | None) -> bool:
+        """True when the first buffered byte arrived more than frame_timeout_s before `now`."""
+        if now is None or not self._arrivals:
+            return False
+        t0 = self._arrivals[0][1]
+        return t0 is not None and now - t0 > self.frame_timeout_s
+
+    def feed(self, data: bytes, now: float | None = None) -> list[Frame]:
+        if data:
+            self._arrivals.append((self._base + len(self._buf), now))
+            self._buf += data
         buf = self._buf
-        buf += data
         out: list[Frame] = []
         while True:
             start = buf.find(SOF)
             if start < 0:
-                # Keep a trailing 0xA5: it may be the first half of the next SOF.
+                # Keep a trailing 0xA5 (it may be the first half of the next SOF) unless it is stale.
                 keep = 1 if buf[-1:] == SOF[:1] else 0
                 self.bytes_skipped += len(buf) - keep
-                del buf[: len(buf) - keep]
+                self._drop(len(buf) - keep)
+                if keep and self._stale(now):
+                    self.bytes_skipped += 1
+                    self._drop(1)
                 return out
             if start:
                 self.bytes_skipped += start
-                del buf[:start]
+                self._drop(start)
             if len(buf) < HEADER_SIZE:
+                if self._stale(now):
+                    self.timeouts += 1
+                    self.bytes_skipped += 1
+                    self._drop(1)
+                    continue
                 return out
             _, version, mtype, seq, length = HEADER.unpack_from(buf, 0)
-            if length > self.max_payload:
+            if length > self.limit(version, mtype):
                 self.length_errors += 1
                 self.bytes_skipped += 1
-                del buf[:1]
+                self._drop(1)
                 continue
             total = HEADER_SIZE + length + CRC_SIZE
             if len(buf) < total:
+                if self._stale(now):
+                    self.timeouts += 1
+                    self.bytes_skipped += 1
+                    self._drop(1)
+                    continue
                 return out
             body = bytes(buf[2 : HEADER_SIZE + length])
             (crc,) = struct.unpack_from("<H", buf, HEADER_SIZE + length)
             if crc != crc16(body):
                 self.crc_errors += 1
                 self.bytes_skipped += 1
-                del buf[:1]
+                self._drop(1)
                 continue
-            del buf[:total]
+            self._drop(total)
             if version not in SUPPORTED_VERSIONS:
                 self.version_errors += 1
                 out.append(Frame(version, mtype, seq, body[HEADER_SIZE - 2 :]))  # caller NACKs it

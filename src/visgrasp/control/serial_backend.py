@@ -63,6 +63,8 @@ class SerialBackend(HardwareBackend):
             raise HardwareError("serial URL is empty; give a device path, socket://127.0.0.1:PORT or loop://")
         if not (timeout_s > 0 and retries >= 0 and handshake_timeout_s > 0):
             raise HardwareError("timeout_s and handshake_timeout_s must be > 0 and retries >= 0")
+        if not baudrate > 0:
+            raise HardwareError(f"baudrate must be > 0, got {baudrate!r}")
         self.url = url
         self.baudrate = baudrate
         self.timeout_s = timeout_s
@@ -72,7 +74,10 @@ class SerialBackend(HardwareBackend):
         self.reconnect_attempts = reconnect_attempts
         self.reconnect_backoff_s = reconnect_backoff_s
         self.stats = LinkStats()
-        self.decoder = P.FrameDecoder()
+        # A half-received frame is abandoned after the frame timeout, or after twice the time the
+        # longest frame takes at this baud rate when that is longer (slow UARTs).
+        longest_s = (P.HEADER_SIZE + P.MAX_PAYLOAD + P.CRC_SIZE) * 10 / baudrate if baudrate > 0 else 0.0
+        self.decoder = P.FrameDecoder(frame_timeout_s=max(P.FRAME_TIMEOUT_S, 2 * longest_s))
         self._port = None
         self._tx_seq = 0
         self._pending: tuple[int, bytes] | None = None  # (seq, frame) of the command awaiting its STATE
@@ -133,9 +138,8 @@ class SerialBackend(HardwareBackend):
             # Ask for exactly what completes the frame (or all that is waiting): pyserial's read
             # returns once it has that many bytes, instead of one select+recv per byte on sockets.
             chunk = port.read(max(port.in_waiting, self.decoder.needed()))
-            if not chunk:
-                continue
-            for frame in self.decoder.feed(chunk):
+            # Fed with the time even when empty, so a stray header from the device expires.
+            for frame in self.decoder.feed(chunk, time.monotonic()):
                 if frame.version not in P.SUPPORTED_VERSIONS:
                     continue  # counted by the decoder
                 self.stats.frames_received += 1
