@@ -23,6 +23,8 @@ from .types import ActuatorKind, Capabilities, Command, CommandMode, Phase
 
 log = logging.getLogger(__name__)
 
+MAX_RATE_PERIODS = 5
+
 
 @dataclass(frozen=True)
 class SafetyEvent:
@@ -154,7 +156,8 @@ class SafetyGate:
 
     Every effort target is made finite (non-finite -> 0, the safe value), clamped to
     [0, min(actuator limit, cap)], and rate-limited to the actuator's max_rate since the previous
-    command; joint angles are clamped to the joint range. Each change is logged as an event.
+    command (at most MAX_RATE_PERIODS control periods' worth per command); joint angles are
+    clamped to the joint range. Each change is logged as an event.
     Release is never rate-limited (letting go must be immediate).
     """
 
@@ -190,6 +193,10 @@ class SafetyGate:
         dt = None if self._last_t is None else max(0.0, t_s - self._last_t)
         if dt is not None and not math.isfinite(dt):
             dt = 0.0
+        if dt is not None:
+            # A clock that jumps ahead must not allow a step: no single command rises by more than
+            # MAX_RATE_PERIODS control periods' worth of max_rate, whatever the clock says.
+            dt = min(dt, MAX_RATE_PERIODS * self.caps.control_period_s)
         out = []
         for i, spec in enumerate(self.caps.actuators):
             try:
