@@ -687,8 +687,10 @@ class SlipController:
 
 
 def _implausible(value, limit: float) -> bool:
-    return (isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value)
-            or not -limit <= value <= limit)
+    # Fast path for the usual float (this runs for every sensor, every period).
+    if type(value) is not float and (isinstance(value, bool) or not isinstance(value, numbers.Real)):
+        return True
+    return not (math.isfinite(value) and -limit <= value <= limit)
 
 
 __all__ = ["ControllerConfig", "SlipController", "FINGERS", "Fault"]

@@ -89,6 +89,8 @@ class FuzzBackend(HardwareBackend):
         self._frozen: float | None = None
         self._lifted = False  # slips happen only once the arm lifts (a command cued LIFT or later)
         self.injected = False
+        self._force_idx = [i for i, a in enumerate(scenario.caps.actuators)
+                           if a.unit == "N" and a.finger is not None]
 
     def _inject(self, where: str) -> None:
         if self.s.inject == where and self.tick == self.s.inject_tick and not self.injected:
@@ -116,7 +118,7 @@ class FuzzBackend(HardwareBackend):
         eff = [v * factor for v in self.applied]
         if s.spike_p and rng.random() < s.spike_p:
             eff[rng.randrange(len(eff))] = rng.choice((math.nan, math.inf, -math.inf, 1e9, -50.0))
-        force = [self.applied[i] for i, a in enumerate(s.caps.actuators) if a.unit == "N" and a.finger is not None]
+        force = [self.applied[i] for i in self._force_idx]
         mean = sum(force) / len(force) if force else 0.0
         fsr = tuple(mean * factor for _ in s.caps.fsr_fingers)
         if not (s.stale_p and rng.random() < s.stale_p):
@@ -202,23 +204,32 @@ def check_commands(scn: Scenario, backend: FuzzBackend, ctl: SlipController | No
     out: list[str] = []
     prev_tick, prev = None, None
     cap_n = _plan_caps(scn, cfg, ctl) if (ctl is not None and cfg is not None) else math.inf
+    specs = caps.actuators
+    finger_force = [a.unit == "N" and a.finger not in (None, "thumb") for a in specs]
+    ctl_caps = getattr(ctl, "effort_caps", None) or [math.inf] * len(specs)
+    normal_clock = scn.clock == "normal"
     for tick, cmd in backend.written:
         problem = check_command(cmd, caps)
         if problem:
             out.append(f"tick {tick}: {problem}")
-        for i, (spec, v) in enumerate(zip(caps.actuators, cmd.targets)):
-            if cmd.mode is CommandMode.RELEASE and v != 0.0:
-                out.append(f"tick {tick}: RELEASE with {spec.name} = {v!r}")
-            if cmd.mode is not CommandMode.EFFORT:
-                continue
-            if ctl is not None and v > ctl.effort_caps[i] + 1e-9:
-                out.append(f"tick {tick}: {spec.name} {v:g} above the controller's cap {ctl.effort_caps[i]:g}")
-            if spec.unit == "N" and spec.finger not in (None, "thumb") and v > cap_n + 1e-9:
+        mode = cmd.mode
+        if mode is CommandMode.RELEASE:
+            if any(v != 0.0 for v in cmd.targets):
+                out.append(f"tick {tick}: RELEASE with non-zero targets {cmd.targets}")
+        true_dt = (tick - prev_tick) * period if prev_tick is not None else period
+        for i, v in enumerate(cmd.targets):
+            if mode is not CommandMode.EFFORT:
+                break
+            spec = specs[i]
+            if v > ctl_caps[i] + 1e-9:
+                out.append(f"tick {tick}: {spec.name} {v:g} above the controller's cap {ctl_caps[i]:g}")
+            if finger_force[i] and v > cap_n + 1e-9:
                 out.append(f"tick {tick}: {spec.name} {v:g} N above the force cap {cap_n:g} N")
             before = prev.targets[i] if prev is not None and prev.mode is CommandMode.EFFORT else 0.0
-            true_dt = (tick - prev_tick) * period if prev_tick is not None else period
+            if v - before <= 0.0:
+                continue
             allowed = spec.max_rate * period * MAX_RATE_PERIODS
-            if scn.clock == "normal":
+            if normal_clock:
                 allowed = min(allowed, spec.max_rate * max(true_dt, period))
             if v - before > allowed + 1e-9:
                 out.append(f"tick {tick}: {spec.name} rose {v - before:g} {spec.unit} in one command "
