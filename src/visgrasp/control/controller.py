@@ -48,10 +48,11 @@ def _config_error(exc: ValidationError) -> ConfigError:
 class ControllerConfig(BaseModel):
     """Slip-grasp parameters. Forces in N, torques in N*mm, times in s.
 
-    Every value must be finite and within its bounds; a bad one raises ConfigError naming it.
+    Every value must be finite and within its bounds, and a number where a number is meant (strict:
+    no "0.5" strings, no booleans); a bad one raises ConfigError naming it.
     """
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False, strict=True)
 
     mode: Literal["vision", "baseline"] = "vision"
     baseline_force_n: float = Field(2.0, gt=0, le=_MAX_N)  # paper: slip-grasp starts at 2 N per fingertip
@@ -143,6 +144,7 @@ class SlipController:
         self.backend = backend
         self.config = ControllerConfig.checked(config)
         self.phase = Phase.IDLE
+        self.plan: GraspPlan | None = None
         self._reset_run_state()
 
     # -- setup ----------------------------------------------------------------------------
