@@ -29,7 +29,6 @@ from visgrasp.control import protocol as P  # noqa: E402
 from visgrasp.control.emulator import EmulatorProcess  # noqa: E402
 from visgrasp.control.fuzz import random_scenario, run_scenario  # noqa: E402
 from visgrasp.control.serial_backend import SerialBackend  # noqa: E402
-from visgrasp.control.types import Lifecycle  # noqa: E402
 
 HANDSHAKE_S = 0.5
 

@@ -241,7 +241,7 @@ class SlipController:
         self._force_idx = [i for i in self._contact_idx if caps.actuators[i].kind is ActuatorKind.FORCE]
         self._fsr_idx = [j for j, f in enumerate(caps.fsr_fingers) if f in self.contact]
         period = caps.control_period_s
-        self._win = max(2, min(1000, _ticks(cfg.slip_window_s, period) + 1))
+        self._win = max(2, min(1000, round(min(cfg.slip_window_s / period, 1e6)) + 1))  # bounded: tiny periods
         self._hist: deque = deque(maxlen=self._win)
         self._filt: list[float] | None = None
         self._fsr_filt: list[float] | None = None

@@ -195,7 +195,8 @@ def _plan_caps(scn: Scenario, cfg: ControllerConfig, ctl: SlipController) -> flo
     return cap
 
 
-def check_commands(scn: Scenario, backend: FuzzBackend, ctl: SlipController | None, cfg: ControllerConfig | None) -> list[str]:
+def check_commands(scn: Scenario, backend: FuzzBackend, ctl: SlipController | None,
+                   cfg: ControllerConfig | None) -> list[str]:
     """Every written command against the capabilities, the controller's caps, the configured and
     planned force caps, and the rise limit (max_rate over the true time, at most
     MAX_RATE_PERIODS periods' worth per command when the clock misbehaves)."""
