@@ -11,7 +11,7 @@ from visgrasp.cli import main
 from visgrasp.control.emulator import EmulatorProcess
 from visgrasp.control.log import GraspLog
 from visgrasp.control.sim import DEFAULT_ACTUATORS
-from visgrasp.control.trials import equilibrium_plan
+from visgrasp.sim.trials import equilibrium_plan
 from visgrasp.records import GraspResult
 
 

@@ -170,7 +170,10 @@ class WeightConfig(_Cfg):
 
 
 class ForceConfig(_Cfg):
-    """Friction equilibrium (Eq. 22), safety margins and force caps.
+    """Friction equilibrium (Eq. 22), safety margins, force caps and planning under uncertainty.
+
+    The glove itself (contact fingers, pad normals, thumb lever, g) is described by `glove_file`
+    (visgrasp.glove); fragility by `fragility_file` (visgrasp.fragility).
 
     Friction coefficients are fingertip-pad-on-material values, kept at the low end of published
     dry ranges on purpose (underestimating mu raises the force); sources in docs/decisions.md.
@@ -187,54 +190,38 @@ class ForceConfig(_Cfg):
     )
     safety_factor: float = Field(1.5, ge=1.0)
     lift_acceleration_mps2: float = Field(2.0, ge=0.0)
-    gravity_mps2: float = Field(9.81, gt=0)
     min_contact_force_n: float = Field(0.3, ge=0.0)
-    thumb_lever_mm: float = Field(42.0, gt=0)  # Table 5: torque/force 42 mm per opposed finger
     hardware_max_force_n: float = Field(20.0, gt=0)
     hardware_max_thumb_torque_nmm: float = Field(1000.0, gt=0)
-    # Fragility caps per material (MagicHand: sturdy / medium / soft), per contact, N.
-    material_cap_n: dict[str, float] = Field(
-        default_factory=lambda: {
-            "wood": 20.0,
-            "metal": 20.0,
-            "ceramic": 18.0,
-            "glass": 15.0,
-            "plastic": 15.0,
-        }
-    )
-    # Thin objects squeeze out of a pinch before they break (the paper's plastic spoon).
-    category_cap_n: dict[str, float] = Field(
-        default_factory=lambda: {"spoon": 3.0, "fork": 3.0, "knife": 3.0}
-    )
+    # Extra per-contact caps (N) on top of the fragility table (visgrasp/data/fragility.toml), per
+    # material and per category; empty by default: fragility is one table (docs/physics.md).
+    material_cap_n: dict[str, float] = Field(default_factory=dict)
+    category_cap_n: dict[str, float] = Field(default_factory=dict)
+    glove_file: Path | None = None  # None: visgrasp/data/glove.toml (the paper's glove)
+    fragility_file: Path | None = None  # None: visgrasp/data/fragility.toml
+    friction_cone_edges: int = Field(8, ge=3, le=64)  # polyhedral cone, inscribed (conservative)
+    share_equally: bool = True  # the opposed fingers press equally (one target per grasp)
+    # Planning under uncertainty: Monte Carlo over size, material, density, fill and friction; the
+    # plan holds the object at `force_quantile` of the required force, capped at `crush_quantile`
+    # of the failure force; where the two overlap it maximises P(hold) and warns.
+    planning: Literal["quantile", "safety-factor"] = "quantile"
+    force_quantile: float = Field(0.95, gt=0.5, lt=1.0)
+    crush_quantile: float = Field(0.05, gt=0.0, lt=0.5)
+    mc_samples: int = Field(2000, ge=100, le=200000)
+    mc_seed: int = 0
+    friction_log_sigma: float = Field(0.2, ge=0.0, le=1.0)  # spread of mu around the table value
+    density_log_sigma: float = Field(0.1, ge=0.0, le=1.0)  # spread of density within a material
     grasp_types: dict[str, GraspType] = Field(default_factory=lambda: dict(DEFAULT_GRASP_TYPES))
-    # How each grasp type holds against gravity, in the glove frame (x along the fingers, y towards
-    # the thumb, z out of the back of the hand). "wrap": the fingers cage the object around an axis
-    # (a cylinder grasp holds a bottle lying along y); friction carries the load along the axis,
-    # the cage the rest. "pinch": two sides oppose along an axis; friction carries the load across
-    # it. "full": friction carries all of it whatever the orientation.
-    grasp_axes: dict[GraspType, tuple[Literal["wrap", "pinch", "full"], tuple[float, float, float]]] = Field(
-        default_factory=lambda: {
-            GraspType.CYLINDER: ("wrap", (0.0, 1.0, 0.0)),
-            GraspType.TIP: ("pinch", (0.0, 1.0, 0.0)),
-            GraspType.TRIPOD: ("pinch", (0.0, 1.0, 0.0)),
-            GraspType.SPHERICAL: ("full", (0.0, 0.0, 1.0)),
-        }
-    )
+    grasp_overrides_file: Path | None = None  # user-taught category -> grasp type (physics/grasp_select.py)
 
     @model_validator(mode="after")
     def _check(self) -> ForceConfig:
         for k, v in self.friction.items():
             if not 0.0 < v <= 2.0:
                 raise ValueError(f"friction coefficient of '{k}' must be in (0, 2], got {v}")
-        for k, v in self.material_cap_n.items():
+        for k, v in {**self.material_cap_n, **self.category_cap_n}.items():
             if not v > 0:
                 raise ValueError(f"force cap of '{k}' must be > 0, got {v}")
-        for g, (_, axis) in self.grasp_axes.items():
-            if not sum(a * a for a in axis) > 1e-12:
-                raise ValueError(f"grasp axis of '{g.value}' must be a non-zero vector")
-        missing = set(GraspType) - set(self.grasp_axes)
-        if missing:
-            raise ValueError(f"grasp_axes lacks {sorted(m.value for m in missing)}")
         return self
 
 

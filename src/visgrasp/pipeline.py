@@ -178,14 +178,21 @@ class Pipeline:
             yield "weight", weight
 
             with _timed(state, "plan"):
-                if plan is None:
-                    plan = self.planner.plan(sel.target.category, weight, mat.label, imu)
+                if self.config.force.planning == "quantile":  # Monte Carlo over size, material, fill, mu
+                    from .physics.uncertainty import UncertaintyPlanner
+
+                    uplanner = UncertaintyPlanner(self.planner, self.weight_model)
+                    plan = uplanner.plan(sel.target.category, size, mat, imu)
+                    state["warnings"].extend(uplanner.warnings(plan))
+                else:
+                    if plan is None:
+                        plan = self.planner.plan(sel.target.category, weight, mat.label, imu)
+                    state["warnings"].extend(self.planner.plan_warnings(plan))
                 state["plan"] = plan
                 if imu is None:
                     state["warnings"].append(
-                        "no IMU reading: glove orientation unknown, all of the load assumed on friction (worst case)"
+                        "no IMU reading: glove orientation unknown, planned for the worst orientation"
                     )
-                state["warnings"].extend(self.planner.plan_warnings(plan))
             yield "plan", plan
         except VisgraspError as exc:
             exc.partial = _result(state)  # type: ignore[attr-defined]

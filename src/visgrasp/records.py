@@ -344,6 +344,18 @@ class GraspPlan(Record):
     capped: bool = False
     contact_fingers: list[str]
     gravity_in_glove: Vec3 | None = None
+    # Eq. 22 as a linear program: False when no force within the caps holds the object (past the
+    # cap, or an orientation the grasp cannot hold); the forces are then the capped best effort.
+    feasible: bool = True
+    infeasible_reason: str | None = None
+    # Planning under uncertainty (physics/uncertainty.py): quantiles of the largest contact force the
+    # object needs ("q05", "q50", "q95", ...), the quantile planned at, the crush-force quantile
+    # that caps it, and the predicted probability that the planned force holds without failure.
+    planning: Literal["safety-factor", "quantile"] = "safety-factor"
+    force_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
+    required_force_quantiles_n: dict[str, NonNeg] = Field(default_factory=dict)
+    crush_quantile_n: Annotated[float, Field(gt=0)] | None = None
+    p_hold: Annotated[float, Field(ge=0.0, le=1.0)] | None = None
 
     @field_validator("finger_forces_n")
     @classmethod

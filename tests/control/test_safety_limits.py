@@ -16,7 +16,7 @@ from visgrasp.control.controller import ControllerConfig, SlipController
 from visgrasp.control.mock import MockBackend
 from visgrasp.control.safety import SafetyGate, Watchdog, targets_from_plan
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS
-from visgrasp.control.trials import equilibrium_plan
+from visgrasp.sim.trials import equilibrium_plan
 from visgrasp.control.types import (
     ActuatorSpec,
     Capabilities,

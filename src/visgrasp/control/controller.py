@@ -16,11 +16,11 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..errors import HardwareError, PlanningError
+from ..glove import CONTACT_FINGERS, THUMB_LEVER_MM
 from ..records import FINGERS, GraspPlan, GraspType
 from .backend import HardwareBackend
 from .log import GraspLog, LogEvent, finite_or_none
 from .safety import SafetyGate, Watchdog, targets_from_plan
-from .sim import CONTACT_FINGERS
 from .types import ActuatorKind, Capabilities, Command, CommandMode, Fault, GloveState, Lifecycle, Phase
 
 log = logging.getLogger(__name__)
@@ -34,7 +34,7 @@ class ControllerConfig(BaseModel):
     mode: Literal["vision", "baseline"] = "vision"
     baseline_force_n: float = Field(2.0, gt=0)  # paper: slip-grasp starts at 2 N per fingertip
     baseline_thumb_torque_nmm: float = Field(200.0, gt=0)  # ... and 200 N*mm thumb torque
-    lever_mm: float = Field(42.0, gt=0)  # thumb torque / thumb force (Table 5)
+    lever_mm: float = Field(THUMB_LEVER_MM, gt=0)  # thumb torque / thumb force (the glove's, Table 5)
     force_step_n: float = Field(0.25, gt=0)  # added per opposed fingertip at the first step of a slip
     step_growth: float = Field(1.5, ge=1)  # each further step of the same slip is this much larger
     step_interval_s: float = Field(0.02, gt=0)  # at most one step per interval (SEA settling)

@@ -13,11 +13,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import HardwareError
+from ..fragility import default_fragility
+from ..glove import CONTACT_FINGERS, G_MPS2, THUMB_LEVER_MM
 from ..records import FINGERS, GraspType
 from .types import ActuatorKind, ActuatorSpec, Capabilities, Command, CommandMode, Fault, GloveState, Phase
 
-G_MPS2 = 9.81
-THUMB_LEVER_MM = 42.0  # thumb rotary joint: torque / fingertip force (Table 5 of the paper)
+# G_MPS2, THUMB_LEVER_MM and CONTACT_FINGERS are the glove's (visgrasp.glove, data/glove.toml).
 
 def glove_actuators(max_force_n: float | None = None, max_thumb_torque_nmm: float | None = None) -> tuple[ActuatorSpec, ...]:
     """The simulated glove's 7 SEAs. The paper gives the count, not the list: this layout is an
@@ -42,15 +43,6 @@ def glove_actuators(max_force_n: float | None = None, max_thumb_torque_nmm: floa
 
 
 DEFAULT_ACTUATORS: tuple[ActuatorSpec, ...] = glove_actuators()
-
-CONTACT_FINGERS: dict[GraspType, tuple[str, ...]] = {
-    GraspType.CYLINDER: ("thumb", "index", "middle", "ring", "little"),
-    GraspType.SPHERICAL: ("thumb", "index", "middle", "ring", "little"),
-    GraspType.TRIPOD: ("thumb", "index", "middle"),
-    GraspType.TIP: ("thumb", "index"),
-}
-"""Fingertips touching the object in each grasp type (thumb opposes all the others)."""
-
 
 def default_capabilities(period_s: float = 0.002, device: str = "mock-glove") -> Capabilities:
     return Capabilities(DEFAULT_ACTUATORS, FINGERS, period_s, device, "sim-1", 1)
@@ -77,6 +69,7 @@ class SimObject:
     slosh_hz: float = 2.5
     slosh_fraction: float = 0.25
     material: str = "plastic"
+    category: str = ""  # the COCO category a detector would report (fragility table key)
 
     def __post_init__(self) -> None:
         for attr in ("mass_g", "friction", "drop_mm"):
@@ -98,26 +91,34 @@ class SimObject:
         return self.mass_g + self.fluid_g
 
 
+def _object(name: str, mass_g: float, friction: float, grasp_type: GraspType, material: str, category: str,
+            **kw) -> SimObject:
+    """A SimObject whose failure force and mode are the fragility table's median for its
+    (material, category): the planner's table and the simulated world share one fact."""
+    fr = default_fragility().lookup(material, category)
+    return SimObject(name, mass_g, friction, grasp_type, fr.median_n, fr.mode, material=material,
+                     category=category, **kw)
+
+
 # The paper's four objects of Fig. 13 (512 g water bottle, 188 g wine glass, 3 g plastic spoon,
-# 48 g metal spoon) and others of the FPV set. Friction and force limits are plausible values for
-# a rubber fingertip pad, not measurements (docs/control.md): thin plastic (a disposable cup, a PET
-# bottle) deforms or spills at a few N to ~15 N per contact, thin cutlery pops out of a pinch at
-# about 1.5-5 N (the paper's plastic spoon failed at 2 N), rigid glass/ceramic/metal take far more.
+# 48 g metal spoon) and others of the FPV set. Friction values are plausible for a rubber
+# fingertip pad, not measurements (docs/control.md); failure forces come from the fragility table
+# (visgrasp/data/fragility.toml, sources in docs/physics.md).
 OBJECTS: dict[str, SimObject] = {
     o.name: o
     for o in (
-        SimObject("water bottle", 22.0, 0.45, GraspType.CYLINDER, 15.0, "crush", fluid_g=490.0, material="plastic"),
-        SimObject("wine glass", 188.0, 0.35, GraspType.CYLINDER, 25.0, "crush", material="glass"),
-        SimObject("plastic spoon", 3.0, 0.40, GraspType.TIP, 1.6, "squeeze-out", drop_mm=8.0, material="plastic"),
-        SimObject("metal spoon", 48.0, 0.35, GraspType.TIP, 5.0, "squeeze-out", drop_mm=8.0, material="metal"),
-        SimObject("plastic fork", 4.0, 0.40, GraspType.TIP, 1.8, "squeeze-out", drop_mm=8.0, material="plastic"),
-        SimObject("wood spoon", 25.0, 0.45, GraspType.TIP, 5.0, "squeeze-out", drop_mm=8.0, material="wood"),
-        SimObject("ceramic cup", 300.0, 0.35, GraspType.CYLINDER, 40.0, "crush", material="ceramic"),
-        SimObject("metal cup", 140.0, 0.35, GraspType.CYLINDER, 40.0, "crush", fluid_g=150.0, material="metal"),
-        SimObject("plastic cup", 10.0, 0.40, GraspType.CYLINDER, 3.0, "crush", fluid_g=180.0, material="plastic"),
-        SimObject("glass cup", 250.0, 0.30, GraspType.CYLINDER, 40.0, "crush", fluid_g=200.0, material="glass"),
-        SimObject("apple", 182.0, 0.50, GraspType.SPHERICAL, 12.0, "crush", material="wood"),
-        SimObject("cell phone", 190.0, 0.35, GraspType.TRIPOD, 30.0, "crush", material="plastic"),
+        _object("water bottle", 22.0, 0.45, GraspType.CYLINDER, "plastic", "bottle", fluid_g=490.0),
+        _object("wine glass", 188.0, 0.35, GraspType.CYLINDER, "glass", "wine glass"),
+        _object("plastic spoon", 3.0, 0.40, GraspType.TIP, "plastic", "spoon", drop_mm=8.0),
+        _object("metal spoon", 48.0, 0.35, GraspType.TIP, "metal", "spoon", drop_mm=8.0),
+        _object("plastic fork", 4.0, 0.40, GraspType.TIP, "plastic", "fork", drop_mm=8.0),
+        _object("wood spoon", 25.0, 0.45, GraspType.TIP, "wood", "spoon", drop_mm=8.0),
+        _object("ceramic cup", 300.0, 0.35, GraspType.CYLINDER, "ceramic", "cup"),
+        _object("metal cup", 140.0, 0.35, GraspType.CYLINDER, "metal", "cup", fluid_g=150.0),
+        _object("plastic cup", 10.0, 0.40, GraspType.CYLINDER, "plastic", "cup", fluid_g=180.0),
+        _object("glass cup", 250.0, 0.30, GraspType.CYLINDER, "glass", "cup", fluid_g=200.0),
+        _object("apple", 182.0, 0.50, GraspType.SPHERICAL, "wood", "apple"),
+        _object("cell phone", 190.0, 0.35, GraspType.TRIPOD, "plastic", "cell phone"),
     )
 }
 

@@ -1,7 +1,6 @@
-"""Simulated grasp trials on the mock: one trial, a friction-equilibrium plan, success statistics.
-
-Used by tests and benchmarks/grasp_trials.py to compare "vision initial force + slip" with "slip
-only from 2 N / 200 N*mm"; the ground truth (held, dropped, crushed) comes from the simulation.
+"""Simulated grasp trials on the mock: one trial from a given plan (or none: slip only), success
+statistics. Needs no planner: plans come through GraspPlan records (visgrasp.sim.trials makes them
+with the physics planner for benchmarks/grasp_trials.py); ground truth comes from the simulation.
 """
 
 from __future__ import annotations
@@ -11,60 +10,11 @@ import statistics
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 
-from ..records import FINGERS, GraspPlan, GraspType
+from ..records import GraspPlan
 from .controller import ControllerConfig, SlipController
 from .log import GraspLog
 from .mock import MockBackend
-from .sim import CONTACT_FINGERS, G_MPS2, THUMB_LEVER_MM, LiftProfile, SimObject
-
-
-def equilibrium_plan(
-    mass_g: float,
-    friction: float,
-    grasp_type: GraspType | str,
-    *,
-    safety_factor: float = 1.5,
-    accel_mps2: float = 2.0,
-    force_cap_n: float = 10.0,
-    min_force_n: float = 0.3,
-    lever_mm: float = THUMB_LEVER_MM,
-    material: str = "unknown",
-) -> GraspPlan:
-    """A GraspPlan from friction equilibrium: sum_i mu F_i = M (g + a) x safety factor.
-
-    The thumb opposes the other contact fingers, so F_thumb = sum of the opposed forces and the
-    sum over all contacts is 2 F_thumb; opposed fingers share equally; thumb torque = lever x
-    F_thumb. Forces are capped at `force_cap_n` per fingertip.
-
-    >>> p = equilibrium_plan(188, 0.35, "cylinder", safety_factor=1.0, accel_mps2=0.0)
-    >>> round(p.finger_forces_n["index"], 3), round(p.thumb_torque_nmm, 1)
-    (0.659, 110.7)
-    """
-    gt = GraspType(grasp_type)
-    contact = CONTACT_FINGERS[gt]
-    opposed = [f for f in contact if f != "thumb"]
-    required = (mass_g / 1000.0) * (G_MPS2 + accel_mps2) * safety_factor / friction
-    thumb = required / 2.0
-    per_finger = max(min_force_n, thumb / len(opposed))
-    thumb = max(thumb, per_finger * len(opposed))
-    capped = per_finger > force_cap_n or thumb > force_cap_n
-    per_finger = min(per_finger, force_cap_n)
-    thumb = min(thumb, force_cap_n)
-    forces = {f: (per_finger if f in opposed else 0.0) for f in FINGERS}
-    forces["thumb"] = thumb
-    return GraspPlan(
-        grasp_type=gt,
-        finger_forces_n=forces,
-        thumb_torque_nmm=lever_mm * thumb,
-        friction_coefficient=friction,
-        mass_g=mass_g,
-        material=material,
-        safety_factor=safety_factor,
-        required_total_normal_n=required,
-        force_cap_n=force_cap_n,
-        capped=capped,
-        contact_fingers=list(contact),
-    )
+from .sim import LiftProfile, SimObject
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,220 @@
+"""Planning under uncertainty: Monte Carlo over size, material, density, fill level and friction to
+the mass and the required fingertip force; plan at a quantile, never past the crush quantile.
+
+Where the required-force quantile lies above the crush-force quantile (the two distributions
+overlap), the plan takes the force that maximises the predicted P(hold and no failure) and warns;
+the slip controller closes the rest up to the crush quantile. docs/physics.md has the model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import PlanningError, WeightError
+from ..records import GraspPlan, GraspType, ImuReading, MaterialEstimate, ObjectSize
+from .force import ForcePlanner, support_direction_in_glove
+from .weight import WeightModel
+
+_MU_GRID = np.geomspace(0.05, 2.0, 14)
+
+
+@dataclass(frozen=True)
+class ForceSamples:
+    """Monte Carlo draws: mass (g), material index, friction, and the largest contact force (N)
+    each draw needs (no safety factor: the quantile is the margin)."""
+
+    grams: np.ndarray
+    material_idx: np.ndarray
+    materials: tuple[str, ...]
+    mu: np.ndarray
+    required_n: np.ndarray
+
+
+class UncertaintyPlanner:
+    """ForcePlanner + WeightModel under uncertainty (`ForceConfig.planning = "quantile"`).
+
+    >>> from visgrasp.records import ObjectSize, MaterialEstimate
+    >>> up = UncertaintyPlanner()
+    >>> p = up.plan("bottle", ObjectSize(width_cm=7, height_cm=20, width_std_cm=0.3, height_std_cm=0.5),
+    ...             MaterialEstimate(label="plastic", probabilities={"plastic": 1.0}))
+    >>> p.planning, p.force_quantile, 0.0 < p.p_hold <= 1.0
+    ('quantile', 0.95, True)
+    """
+
+    def __init__(self, planner: ForcePlanner | None = None, weight_model: WeightModel | None = None):
+        self.planner = planner or ForcePlanner()
+        self.weight_model = weight_model or WeightModel()
+        self._curves: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = {}
+
+    # ------------------------------------------------------------------ force per unit load
+    def unit_curve(self, gtype: GraspType, direction: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Largest contact force per newton of load on the mu grid, along `direction` (None: the
+        worst direction at the middle of the grid). Linear in the load (no minimum force)."""
+        key = (gtype, None if direction is None else tuple(np.round(direction, 6)))
+        if key not in self._curves:
+            d = direction
+            if d is None:
+                worst = self.planner.solve(gtype, 0.35, 1.0, None, min_force_n=0.0)
+                if worst is None:
+                    raise PlanningError(f"the {gtype.value} grasp cannot hold any load")
+                d = worst.load_n / np.linalg.norm(worst.load_n)
+            vals = []
+            for mu in _MU_GRID:
+                sol = self.planner.solve(gtype, float(mu), 1.0, d, min_force_n=0.0)
+                vals.append(np.inf if sol is None else float(sol.normal_n.max()))
+            self._curves[key] = (np.asarray(vals), d)
+        vals, d = self._curves[key]
+        return vals, d
+
+    def force_per_newton(self, gtype: GraspType, direction: np.ndarray | None, mu: np.ndarray) -> np.ndarray:
+        vals, _ = self.unit_curve(gtype, direction)
+        finite = np.isfinite(vals)
+        if not finite.any():
+            return np.full_like(np.asarray(mu, dtype=float), np.inf)
+        lv = np.interp(np.log(np.clip(mu, _MU_GRID[0], _MU_GRID[-1])), np.log(_MU_GRID[finite]), np.log(vals[finite]))
+        return np.exp(lv)
+
+    # ------------------------------------------------------------------ sampling
+    def _materials(self, material: MaterialEstimate) -> tuple[tuple[str, ...], np.ndarray]:
+        known = [m for m in self.planner.config.friction if m in self.weight_model.config.densities]
+        probs = {m: p for m, p in material.probabilities.items() if m in known and p > 0}
+        if not probs:
+            probs = {material.label: 1.0} if material.label in known else {m: 1.0 for m in known}
+        names = tuple(sorted(probs))
+        p = np.array([probs[m] for m in names], dtype=float)
+        return names, p / p.sum()
+
+    def sample_mass(
+        self, category: str, size: ObjectSize, materials: tuple[str, ...], probs: np.ndarray,
+        rng: np.random.Generator, n: int, fill_fraction: float | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Mass draws (g) and material indices from the size, material, density and fill spread."""
+        wm, cfg = self.weight_model, self.planner.config
+        idx = rng.choice(len(materials), size=n, p=probs)
+        wcfg = wm.config
+        if category in wcfg.category_average_g:
+            g = wcfg.category_average_g[category]
+            lo, hi = wcfg.category_range_g.get(category, (0.5 * g, 1.5 * g))
+            sigma = max(math.log(hi / lo) / 4.0, 1e-3)  # the range as +-2 sigma
+            return g * np.exp(sigma * rng.standard_normal(n)), idx
+        rule = wm._rules.get(category)
+        if rule is None:
+            raise WeightError(f"no weight rule for category '{category}'; known: {wm.categories}")
+        w = np.clip(size.width_cm + size.width_std_cm * rng.standard_normal(n), 0.3 * size.width_cm, None)
+        h = np.clip(size.height_cm + size.height_std_cm * rng.standard_normal(n), 0.3 * size.height_cm, None)
+        rho = np.array([wm.density(materials[i]) for i in idx]) * np.exp(cfg.density_log_sigma * rng.standard_normal(n))
+        if category in wm.CONTAINERS:
+            fill = np.full(n, fill_fraction) if fill_fraction is not None else rng.uniform(0.0, 1.0, n)
+        else:
+            fill = np.full(n, wcfg.fill_fraction)
+        grams = np.array([rule(float(a), float(b), float(r), float(f)).grams for a, b, r, f in zip(w, h, rho, fill)])
+        return np.clip(grams, 1e-3, None), idx
+
+    def required(
+        self, gtype: GraspType, grams: np.ndarray, idx: np.ndarray, materials: tuple[str, ...],
+        direction: np.ndarray | None, rng: np.random.Generator,
+    ) -> ForceSamples:
+        cfg, planner = self.planner.config, self.planner
+        mu0 = np.array([planner.friction(m) for m in materials])[idx]
+        mu = mu0 * np.exp(cfg.friction_log_sigma * rng.standard_normal(len(grams)))
+        load = planner.load_magnitude_n(1.0) * grams  # N: M (g + a_lift), no safety factor
+        f = load * self.force_per_newton(gtype, direction, mu)
+        n_opp = len(planner.glove.opposed_fingers(gtype))
+        f = np.maximum(f, cfg.min_contact_force_n * (n_opp if cfg.share_equally else 1))
+        return ForceSamples(grams, idx, materials, mu, f)
+
+    # ------------------------------------------------------------------ the plan
+    def crush_quantile(self, category: str, materials: tuple[str, ...], probs: np.ndarray, q: float) -> float:
+        """Force at which a fraction q of the plausible objects (mixture over materials) fail."""
+        frs = [self.planner.fragility(category, m) for m in materials]
+        lo, hi = 1e-3, 1e4
+        for _ in range(80):
+            mid = math.sqrt(lo * hi)
+            p = sum(w * fr.p_fail(mid) for w, fr in zip(probs, frs))
+            lo, hi = (mid, hi) if p < q else (lo, mid)
+        return math.sqrt(lo * hi)
+
+    def plan(
+        self, category: str, size: ObjectSize, material: MaterialEstimate, imu: ImuReading | None = None,
+        *, fill_fraction: float | None = None,
+    ) -> GraspPlan:
+        """A plan at `force_quantile` from the perception records (Monte Carlo, fixed seed)."""
+        cfg = self.planner.config
+        rng = np.random.default_rng(cfg.mc_seed)
+        materials, probs = self._materials(material)
+        grams, idx = self.sample_mass(category, size, materials, probs, rng, cfg.mc_samples, fill_fraction)
+        label = material.label if material.label in materials else materials[int(np.argmax(probs))]
+        if material.source != "conservative":
+            return self.plan_from_samples(category, grams, idx, materials, probs, imu, label, rng)
+        # Material unknown: plan for the worst plausible material on both sides, as the
+        # deterministic path does: the force the most demanding one needs, the most fragile one's cap.
+        plausible = [m for m, p in zip(materials, probs) if p >= 0.05] or list(materials)
+        known = [m for m in cfg.friction if m in self.weight_model.config.densities]
+        cap = min(self.crush_quantile(category, (m,), np.ones(1), cfg.crush_quantile) for m in known)
+        plans = []
+        for m in plausible:
+            r = np.random.default_rng(cfg.mc_seed)
+            g, i = self.sample_mass(category, size, (m,), np.ones(1), r, cfg.mc_samples, fill_fraction)
+            plans.append(self.plan_from_samples(category, g, i, (m,), np.ones(1), imu, m, r, cap_n=cap))
+        return max(plans, key=lambda p: (p.required_total_normal_n, p.material))
+
+    def plan_from_samples(
+        self, category: str, grams: np.ndarray, idx: np.ndarray, materials: tuple[str, ...], probs: np.ndarray,
+        imu: ImuReading | None, label: str, rng: np.random.Generator | None = None, cap_n: float | None = None,
+    ) -> GraspPlan:
+        planner, cfg = self.planner, self.planner.config
+        rng = rng or np.random.default_rng(cfg.mc_seed)
+        gtype = planner.grasp_type(category)
+        direction = None if imu is None else support_direction_in_glove(imu)
+        s = self.required(gtype, np.asarray(grams, float), np.asarray(idx), materials, direction, rng)
+        cap_hw = planner.hardware_cap()
+        extra = [cfg.material_cap_n[m] for m in materials if m in cfg.material_cap_n]
+        if category in cfg.category_cap_n:
+            extra.append(cfg.category_cap_n[category])
+        crush_q = self.crush_quantile(category, materials, probs, cfg.crush_quantile)
+        if cap_n is not None:
+            extra.append(cap_n)
+        cap = float(min([cap_hw, crush_q, *extra]))
+        finite = s.required_n[np.isfinite(s.required_n)]
+        if finite.size == 0:
+            raise PlanningError(f"the {gtype.value} grasp cannot hold a {category} at this orientation")
+        f_q = float(np.quantile(s.required_n, cfg.force_quantile)) if finite.size == s.required_n.size else math.inf
+        frs = [planner.fragility(category, m) for m in materials]
+
+        def p_hold(force: float) -> float:
+            ok = s.required_n <= force
+            survive = np.array([1.0 - frs[i].p_fail(force) for i in range(len(materials))])[s.material_idx]
+            return float(np.mean(ok * survive))
+
+        overlap = not f_q <= cap
+        if overlap:
+            grid = np.linspace(min(float(finite.min()), cap) * 0.5, cap, 240)
+            ph = np.array([p_hold(float(x)) for x in grid])
+            force = float(grid[int(np.argmax(ph))])
+        else:
+            force = f_q
+        quantiles = {f"q{int(round(q * 100)):02d}": float(np.quantile(s.required_n, q)) for q in (0.05, 0.5, 0.95)}
+        quantiles[f"q{cfg.force_quantile * 100:g}"] = f_q if math.isfinite(f_q) else float(finite.max())
+        mu_label = planner.friction(label)
+        median_load = planner.load_magnitude_n(float(np.median(grams)))
+        plan = planner.plan_from_load(
+            gtype, category, label, mu_label, median_load, direction, cap, mass_g=float(np.quantile(grams, cfg.force_quantile)),
+            scale_to_n=force, required_max_n=f_q if math.isfinite(f_q) else float(finite.max()), planning="quantile", force_quantile=cfg.force_quantile,
+            required_force_quantiles_n=quantiles, crush_quantile_n=crush_q, p_hold=min(1.0, max(0.0, p_hold(force))),
+        )
+        if overlap:
+            plan = plan.model_copy(update={
+                "infeasible_reason": (
+                    f"required force (q{cfg.force_quantile:.0%} {f_q:.2f} N) and failure force "
+                    f"(q{cfg.crush_quantile:.0%} {crush_q:.2f} N) overlap: planned {force:.2f} N, "
+                    f"the most likely to hold (P = {plan.p_hold:.0%}); slip control closes the rest"),
+            })
+        return plan
+
+    def warnings(self, plan: GraspPlan) -> list[str]:
+        if plan.planning == "quantile" and plan.infeasible_reason and plan.feasible:
+            return [f"force plan: {plan.infeasible_reason}"]
+        return self.planner.plan_warnings(plan)

@@ -1,0 +1,153 @@
+"""Simulated grasp trials that need the planner: plans from the physics planner for the mock glove's
+objects, fed a modelled perception estimate, and vision + slip vs slip-only in the same run.
+
+Top floor (sim/): composes physics (planner) and control (mock glove, slip controller, trial runner).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import ForceConfig
+from ..control.sim import OBJECTS, LiftProfile, SimObject, perturbed
+from ..control.trials import TrialResult, run_trial
+from ..fragility import default_fragility
+from ..glove import default_glove
+from ..records import MATERIALS, GraspPlan, GraspType
+
+# The vision side's errors, modelled on the paper's figures: weight MAPE 59.8% with deliberate
+# over-estimation (containers assumed full) -> a log-normal factor, median x1.2, sigma 0.45;
+# material accuracy 96% -> a 4% chance of another material (and its friction and fragility).
+MASS_LOG_MEAN, MASS_LOG_SIGMA = math.log(1.2), 0.45
+MATERIAL_ERROR = 0.04
+ESTIMATE_LABEL = "controller test: modelled perception estimate"
+
+
+def equilibrium_plan(
+    mass_g: float,
+    friction: float,
+    grasp_type: GraspType | str,
+    *,
+    safety_factor: float = 1.5,
+    accel_mps2: float = 2.0,
+    force_cap_n: float = 10.0,
+    min_force_n: float = 0.3,
+    lever_mm: float | None = None,
+    material: str = "unknown",
+) -> GraspPlan:
+    """A safety-factor plan from the physics planner (Eq. 22, worst orientation) for a known mass
+    and friction: what tests of the controller need. Capped at `force_cap_n` per contact.
+
+    >>> p = equilibrium_plan(188, 0.35, "cylinder", safety_factor=1.0, accel_mps2=0.0)
+    >>> round(p.finger_forces_n["index"], 3), round(p.thumb_torque_nmm, 1)
+    (0.659, 110.7)
+    """
+    from ..physics.force import ForcePlanner
+
+    glove = default_glove()
+    if lever_mm is not None:
+        glove = glove.model_copy(update={"thumb_lever_mm": float(lever_mm)})
+    cfg = ForceConfig(friction={material: friction} if 0 < friction <= 2 else {}, safety_factor=max(1.0, safety_factor),
+                      lift_acceleration_mps2=accel_mps2, min_contact_force_n=min_force_n, planning="safety-factor")
+    planner = ForcePlanner(cfg, glove=glove)
+    gt = GraspType(grasp_type)
+    load = planner.load_magnitude_n(mass_g, safety_factor)
+    return planner.plan_from_load(gt, "", material, friction, load, None, force_cap_n, mass_g=mass_g,
+                                  safety_factor=safety_factor)
+
+
+@dataclass(frozen=True)
+class ModelledEstimate:
+    """What the perception side is modelled to report for one trial."""
+
+    mass_g: float
+    material: str
+    probabilities: dict[str, float]
+
+
+def trial_world(rng: np.random.Generator, name: str, crush_spread: bool = True) -> tuple[SimObject, LiftProfile]:
+    """The object as it really is in this trial (mass, fluid level, friction, and, with
+    `crush_spread`, its failure force drawn from the fragility table's spread) and the arm's lift."""
+    base = OBJECTS[name]
+    fluid = base.fluid_g * rng.uniform(0.3, 1.0) if base.fluid_g > 0 else 0.0  # containers are rarely full
+    changes = dict(mass_g=base.mass_g * rng.uniform(0.9, 1.1), fluid_g=fluid,
+                   friction=base.friction * rng.uniform(0.85, 1.15))
+    z = rng.standard_normal()
+    if crush_spread:
+        fr = default_fragility().lookup(base.material, base.category)
+        changes["crush_force_n"] = fr.median_n * math.exp(fr.log_sigma * z)
+    obj = perturbed(base, **changes)
+    lift = LiftProfile(peak_accel_mps2=rng.uniform(1.0, 3.0), duration_s=rng.uniform(0.5, 0.8))
+    return obj, lift
+
+
+def modelled_estimate(rng: np.random.Generator, obj: SimObject) -> ModelledEstimate:
+    mass = obj.total_g * math.exp(rng.normal(MASS_LOG_MEAN, MASS_LOG_SIGMA))
+    material = obj.material
+    if rng.uniform() < MATERIAL_ERROR:
+        material = str(rng.choice([m for m in MATERIALS if m != obj.material]))
+    others = [m for m in MATERIALS if m != material]
+    probs = {material: 1.0 - MATERIAL_ERROR, **{m: MATERIAL_ERROR / len(others) for m in others}}
+    return ModelledEstimate(mass, material, probs)
+
+
+class TrialPlanner:
+    """Plans for the modelled estimate with the physics planner: at a quantile under the estimate's
+    uncertainty (default), or with the safety factor on the point estimate."""
+
+    def __init__(self, config: ForceConfig | None = None, samples: int = 1000):
+        from ..physics.force import ForcePlanner
+        from ..physics.uncertainty import UncertaintyPlanner
+
+        self.config = config or ForceConfig()
+        self.uncertain = UncertaintyPlanner(ForcePlanner(self.config))
+        self.samples = samples
+
+    @property
+    def name(self) -> str:
+        c = self.config
+        if c.planning == "quantile":
+            return (f"visgrasp.physics.uncertainty.UncertaintyPlanner (required-force quantile {c.force_quantile:g}, "
+                    f"crush quantile {c.crush_quantile:g}, Eq. 22 LP, worst orientation)")
+        return f"visgrasp.physics.force.ForcePlanner (safety factor {c.safety_factor:g}, Eq. 22 LP, worst orientation)"
+
+    def plan(self, category: str, est: ModelledEstimate, seed: int = 0) -> GraspPlan:
+        from ..records import WeightEstimate
+
+        planner = self.uncertain.planner
+        if self.config.planning == "safety-factor":
+            m = est.mass_g
+            w = WeightEstimate(grams=m, lower_g=m * 0.5, upper_g=m * 1.5, rule=ESTIMATE_LABEL)
+            return planner.plan(category, w, est.material, imu=None)
+        rng = np.random.default_rng(seed)
+        names = tuple(sorted(est.probabilities))
+        p = np.array([est.probabilities[m] for m in names])
+        p = p / p.sum()
+        idx = rng.choice(len(names), size=self.samples, p=p)
+        grams = est.mass_g * np.exp(MASS_LOG_SIGMA * rng.standard_normal(self.samples))
+        return self.uncertain.plan_from_samples(category, grams, idx, names, p, None, est.material, rng)
+
+
+def compare(
+    names: list[str] | None = None, seeds: int = 5, trials: int = 6, planner: TrialPlanner | None = None,
+    crush_spread: bool = True,
+) -> list[tuple[int, TrialResult]]:
+    """Every object, seed and trial: the same world and lift for vision + slip and for slip only."""
+    planner = planner or TrialPlanner()
+    names = names or list(OBJECTS)
+    results = []
+    for seed in range(seeds):
+        for oi, name in enumerate(names):
+            for k in range(trials):
+                rng = np.random.default_rng([seed, oi, k])
+                obj, lift = trial_world(rng, name, crush_spread)
+                est = modelled_estimate(rng, obj)
+                plan = planner.plan(obj.category, est, seed=int(rng.integers(1 << 30)))
+                sensor_seed = int(rng.integers(1 << 30))
+                for mode in ("vision", "baseline"):
+                    res, _ = run_trial(obj, plan if mode == "vision" else None, mode=mode, seed=sensor_seed, lift=lift)
+                    results.append((seed, res))
+    return results
