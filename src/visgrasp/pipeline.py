@@ -71,6 +71,7 @@ class Pipeline:
         self.sizer = sizer or ArucoSizer(self.config.aruco, self.camera, self.config.sizing)
         self.weight_model = weight_model or WeightModel(self.config.weight)
         self.planner = planner or ForcePlanner(self.config.force)
+        self.imu_calibration = None  # an ImuCalibration for raw IMU windows (None: uncalibrated)
         self.material_classifier = material_classifier
         self._material_load_note: str | None = None
         if material_classifier is None and load_default_material_classifier:
@@ -105,6 +106,14 @@ class Pipeline:
         self, image: np.ndarray | str | Path, imu: ImuReading | None = None, material: str | None = None
     ) -> Iterator[tuple[str, Any]]:
         """Yield (stage name, record) after each stage, then ("result", GraspResult)."""
+        if isinstance(imu, dict) and "samples" in imu:  # a short raw window: fuse it (EKF)
+            from .records import ImuWindow
+
+            imu = ImuWindow.parse(imu)
+        if imu is not None and type(imu).__name__ == "ImuWindow":
+            from .physics.imu import orientation_from_window
+
+            imu = orientation_from_window(imu, self.imu_calibration)
         if imu is not None and not isinstance(imu, ImuReading):
             try:
                 imu = ImuReading.model_validate(imu)

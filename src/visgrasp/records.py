@@ -194,6 +194,94 @@ class ImuReading(Record):
         return rz @ ry @ rx
 
 
+def _imu_loc(exc) -> tuple[str, str]:
+    first = exc.errors()[0]
+    return ".".join(str(x) for x in first["loc"]) or "(root)", first["msg"]
+
+
+class ImuSample(Record):
+    """One raw 9-DoF sample of the glove's IMU (MPU-9250): accelerometer m/s^2 (specific force,
+    +g up at rest), gyroscope rad/s, optional magnetometer uT, all in the glove frame."""
+
+    timestamp_s: Finite
+    accel_mps2: Vec3
+    gyro_rps: Vec3
+    mag_ut: Vec3 | None = None
+
+
+class ImuWindow(Record):
+    """A short raw stream (strictly increasing timestamps) to fuse into one orientation."""
+
+    samples: list[ImuSample] = Field(min_length=2)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _finite(cls, data):
+        if isinstance(data, dict) and isinstance(data.get("samples"), list):
+            for i, smp in enumerate(data["samples"]):
+                if not isinstance(smp, dict):
+                    continue
+                for key, val in smp.items():
+                    vals = val if isinstance(val, (list, tuple)) else [val]
+                    for v in vals:
+                        if isinstance(v, (int, float)) and not math.isfinite(float(v)):
+                            raise ImuError(f"IMU window field 'samples.{i}.{key}' is not finite: {val!r}")
+        return data
+
+    @model_validator(mode="after")
+    def _increasing(self) -> ImuWindow:
+        for i in range(1, len(self.samples)):
+            if not self.samples[i].timestamp_s > self.samples[i - 1].timestamp_s:
+                raise ValueError(f"samples.{i}.timestamp_s must be later than the sample before it")
+        return self
+
+    @classmethod
+    def parse(cls, data) -> ImuWindow:
+        """Validate a dict/JSON text; errors are one-line ImuError naming the field."""
+        from pydantic import ValidationError
+
+        try:
+            return cls.model_validate_json(data) if isinstance(data, (str, bytes)) else cls.model_validate(data)
+        except ValidationError as exc:
+            loc, msg = _imu_loc(exc)
+            raise ImuError(f"IMU window: '{loc}': {msg}") from None
+
+
+class ImuCalibration(Record):
+    """Calibration of the glove's IMU (the JSON file format): gyro bias (rad/s), accelerometer
+    bias (m/s^2), magnetometer hard iron (uT) and soft iron (3x3, calibrated = soft @ (raw - hard))."""
+
+    gyro_bias_rps: Vec3 = (0.0, 0.0, 0.0)
+    accel_bias_mps2: Vec3 = (0.0, 0.0, 0.0)
+    mag_hard_iron_ut: Vec3 = (0.0, 0.0, 0.0)
+    mag_soft_iron: tuple[Vec3, Vec3, Vec3] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    field_ut: Annotated[float, Field(gt=0)] | None = None
+
+    @field_validator("mag_soft_iron")
+    @classmethod
+    def _invertible(cls, v):
+        if abs(float(np.linalg.det(np.asarray(v, dtype=float)))) < 1e-9:
+            raise ValueError("mag_soft_iron must be an invertible 3x3 matrix")
+        return v
+
+    @classmethod
+    def from_file(cls, path) -> ImuCalibration:
+        from pathlib import Path
+
+        from pydantic import ValidationError
+
+        p = Path(path)
+        if not p.is_file():
+            raise ImuError(f"IMU calibration file not found: {p}")
+        try:
+            return cls.model_validate_json(p.read_text(encoding="utf-8"))
+        except ValidationError as exc:
+            loc, msg = _imu_loc(exc)
+            raise ImuError(f"IMU calibration file {p}: '{loc}': {msg}") from None
+        except UnicodeDecodeError:
+            raise ImuError(f"IMU calibration file {p} is not UTF-8 text") from None
+
+
 # --------------------------------------------------------------------------------------------
 # Stage outputs
 
@@ -395,6 +483,9 @@ RECORD_TYPES: dict[str, type[Record]] = {
     cls.__name__: cls
     for cls in (
         ImuReading,
+        ImuSample,
+        ImuWindow,
+        ImuCalibration,
         Detection,
         MaskRLE,
         MarkerPose,
