@@ -7,7 +7,6 @@ import pytest
 
 from visgrasp.errors import ImuError
 from visgrasp.physics.imu import (
-    OrientationEkf,
     calibrate_magnetometer,
     gyro_bias,
     orientation_from_window,
@@ -20,11 +19,14 @@ def _err(a, b):
     return abs(((a - b + 180.0) % 360.0) - 180.0)
 
 
+@pytest.mark.parametrize("method", ["visgrasp", "ahrs"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_ekf_recovers_a_known_rotation(seed):
+def test_ekf_recovers_a_known_rotation(seed, method):
+    if method == "ahrs":
+        pytest.importorskip("ahrs", reason="extra 'imu' not installed")
     win, (roll, pitch, yaw) = synthetic_window(seed=seed)
     bias = gyro_bias(ImuWindow(samples=win.samples[:40]))  # the first 0.4 s are still
-    r = OrientationEkf(ImuCalibration(gyro_bias_rps=tuple(bias))).fuse(win)
+    r = orientation_from_window(win, ImuCalibration(gyro_bias_rps=tuple(bias)), method=method)
     assert _err(r.roll_deg, roll) < 1.0 and _err(r.pitch_deg, pitch) < 1.0
     assert _err(r.yaw_deg, yaw) < 3.0
     assert r.quaternion_wxyz is not None
@@ -52,7 +54,8 @@ def test_rls_recovers_hard_and_soft_iron():
     assert np.allclose(np.linalg.norm(cal, axis=1), 48.0, rtol=0.01)
 
 
-def test_ekf_with_calibrated_magnetometer():
+@pytest.mark.parametrize("method", ["visgrasp", "auto"])
+def test_ekf_with_calibrated_magnetometer(method):
     soft = np.array([[1.1, 0.05, 0.0], [0.05, 0.95, 0.0], [0.0, 0.0, 1.0]])
     hard = (10.0, -5.0, 3.0)
     win, (roll, pitch, yaw) = synthetic_window(seed=5, hard_iron_ut=hard, soft_iron=soft)
@@ -62,7 +65,7 @@ def test_ekf_with_calibrated_magnetometer():
     h, s, _ = calibrate_magnetometer((soft @ (48 * dirs).T).T + hard)
     bias = gyro_bias(ImuWindow(samples=win.samples[:40]))
     cal = ImuCalibration(gyro_bias_rps=tuple(bias), mag_hard_iron_ut=tuple(h), mag_soft_iron=tuple(map(tuple, s)))
-    r = orientation_from_window(win, cal)
+    r = orientation_from_window(win, cal, method=method)
     assert _err(r.roll_deg, roll) < 1.0 and _err(r.pitch_deg, pitch) < 1.0 and _err(r.yaw_deg, yaw) < 3.0
 
 
@@ -104,3 +107,18 @@ def test_bad_calibration_file_names_the_field(tmp_path):
     good = ImuCalibration(gyro_bias_rps=(0.01, 0, 0))
     f.write_text(good.to_json())
     assert ImuCalibration.from_file(f) == good
+
+
+def test_pipeline_accepts_a_raw_window(monkeypatch):
+    from visgrasp.pipeline import Pipeline
+    from visgrasp.detect.detector import GivenBoxesDetector
+    from visgrasp.errors import NoMarkerError
+
+    win, (roll, pitch, _) = synthetic_window(seed=2, gyro_bias_rps=(0.0, 0.0, 0.0))
+    pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
+    with pytest.raises(NoMarkerError) as info:  # a blank frame: fails at the marker, after fusing the IMU
+        pipe.run(np.zeros((720, 1280, 3), np.uint8), win.model_dump())
+    imu = info.value.partial.imu
+    assert _err(imu.roll_deg, roll) < 1.0 and _err(imu.pitch_deg, pitch) < 1.0
+    with pytest.raises(ImuError, match=r"samples\.0"):
+        pipe.run(np.zeros((720, 1280, 3), np.uint8), {"samples": [{"timestamp_s": 0}, {"timestamp_s": 1}]})

@@ -240,9 +240,58 @@ def _jacobian(fn, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     return j
 
 
-def orientation_from_window(window: ImuWindow | dict, calibration: ImuCalibration | None = None) -> ImuReading:
-    """The glove's orientation at the end of a raw window (EKF)."""
-    return OrientationEkf(calibration).fuse(window)
+def orientation_from_window(
+    window: ImuWindow | dict, calibration: ImuCalibration | None = None, method: str = "auto"
+) -> ImuReading:
+    """The glove's orientation at the end of a raw window.
+
+    method "ahrs": the `ahrs` package's EKF (extra `imu`), fed calibrated samples and the magnetic
+    dip that visgrasp measures on the first sample (ahrs needs it given); "visgrasp": the EKF of
+    this module (no dependency; gyro bias in its state); "auto": ahrs when installed.
+    benchmarks/imu_fusion.py compares them (docs/benchmarks.md, "imu-fusion").
+    """
+    win = window if isinstance(window, ImuWindow) else ImuWindow.parse(window)
+    if method == "auto":
+        try:
+            import ahrs  # noqa: F401
+
+            method = "ahrs"
+        except ImportError:
+            method = "visgrasp"
+    if method == "visgrasp":
+        return OrientationEkf(calibration).fuse(win)
+    if method != "ahrs":
+        raise ImuError(f"unknown IMU fusion method '{method}'; choose auto, ahrs or visgrasp")
+    return _fuse_with_ahrs(win, calibration or ImuCalibration())
+
+
+def _fuse_with_ahrs(win: ImuWindow, cal: ImuCalibration) -> ImuReading:
+    from ..errors import require
+
+    filters = require("ahrs.filters", "imu")
+    ekf = OrientationEkf(cal)
+    prepped = [ekf._prep(s) for s in win.samples]
+    acc = np.array([p[0] for p in prepped])
+    gyr = np.array([p[1] for p in prepped])
+    if not np.linalg.norm(acc[0]) > 1.0:
+        raise ImuError("IMU window field 'samples.0.accel_mps2' is near zero: cannot find gravity")
+    t = np.array([s.timestamp_s for s in win.samples])
+    rate = 1.0 / float(np.median(np.diff(t)))
+    kw = {}
+    if all(p[2] is not None for p in prepped):
+        mag = np.array([p[2] for p in prepped])
+        q0 = OrientationEkf._initial(acc[0], mag[0])
+        m_world = quat_to_matrix(q0) @ (mag[0] / np.linalg.norm(mag[0]))
+        dip_deg = math.degrees(math.atan2(-m_world[2], math.hypot(m_world[0], m_world[1])))
+        kw = dict(mag=mag, magnetic_ref=-dip_deg)  # ahrs' NED frame: the dip counts downwards
+    e = filters.EKF(gyr=gyr, acc=acc, frequency=rate, frame="NED", **kw)
+    q = np.asarray(e.Q[-1], dtype=float)
+    q = q / np.linalg.norm(q) * (1 if q[0] >= 0 else -1)
+    roll, pitch, yaw = rpy_deg(q)
+    last = win.samples[-1]
+    return ImuReading(roll_deg=roll, pitch_deg=pitch, yaw_deg=yaw, quaternion_wxyz=tuple(float(v) for v in q),
+                      accel_mps2=last.accel_mps2, gyro_dps=tuple(math.degrees(v) for v in last.gyro_rps),
+                      timestamp_s=last.timestamp_s)
 
 
 # ---------------------------------------------------------------------------- synthetic data
