@@ -213,6 +213,9 @@ class ForceConfig(_Cfg):
     density_log_sigma: float = Field(0.1, ge=0.0, le=1.0)  # spread of density within a material
     grasp_types: dict[str, GraspType] = Field(default_factory=lambda: dict(DEFAULT_GRASP_TYPES))
     grasp_overrides_file: Path | None = None  # user-taught category -> grasp type (physics/grasp_select.py)
+    # "category": the table above (the paper); "features": rules over MagicHand's features
+    # [length, height, width, mass, shape, rigidity, material]. A taught override wins over both.
+    grasp_selection: Literal["category", "features"] = "category"
 
     @model_validator(mode="after")
     def _check(self) -> ForceConfig:

@@ -156,9 +156,15 @@ class ForcePlanner:
         self._normals: dict[GraspType, np.ndarray] = {}
 
     # ------------------------------------------------------------------ lookups
-    def grasp_type(self, category: str) -> GraspType:
+    def grasp_type(self, category: str, features=None) -> GraspType:
+        """The user's taught override, else (grasp_selection = "features" and features given)
+        the feature rules, else the category table."""
         if category in self.overrides:
             return self.overrides[category]
+        if features is not None and self.config.grasp_selection == "features":
+            from .grasp_select import GraspSelector
+
+            return GraspSelector().select(features)[0]
         try:
             return self.config.grasp_types[category]
         except KeyError:

@@ -147,8 +147,15 @@ class UncertaintyPlanner:
         materials, probs = self._materials(material)
         grams, idx = self.sample_mass(category, size, materials, probs, rng, cfg.mc_samples, fill_fraction)
         label = material.label if material.label in materials else materials[int(np.argmax(probs))]
+        gtype = None
+        if cfg.grasp_selection == "features":
+            from .grasp_select import GraspFeatures
+
+            feats = GraspFeatures.from_estimates(category, size.width_cm, size.height_cm, float(np.median(grams)),
+                                                 label, size.depth_cm)
+            gtype = self.planner.grasp_type(category, feats)
         if material.source != "conservative":
-            return self.plan_from_samples(category, grams, idx, materials, probs, imu, label, rng)
+            return self.plan_from_samples(category, grams, idx, materials, probs, imu, label, rng, grasp_type=gtype)
         # Material unknown: plan for the worst plausible material on both sides, as the
         # deterministic path does: the force the most demanding one needs, the most fragile one's cap.
         plausible = [m for m, p in zip(materials, probs) if p >= 0.05] or list(materials)
@@ -158,16 +165,17 @@ class UncertaintyPlanner:
         for m in plausible:
             r = np.random.default_rng(cfg.mc_seed)
             g, i = self.sample_mass(category, size, (m,), np.ones(1), r, cfg.mc_samples, fill_fraction)
-            plans.append(self.plan_from_samples(category, g, i, (m,), np.ones(1), imu, m, r, cap_n=cap))
+            plans.append(self.plan_from_samples(category, g, i, (m,), np.ones(1), imu, m, r, cap_n=cap, grasp_type=gtype))
         return max(plans, key=lambda p: (p.required_total_normal_n, p.material))
 
     def plan_from_samples(
         self, category: str, grams: np.ndarray, idx: np.ndarray, materials: tuple[str, ...], probs: np.ndarray,
         imu: ImuReading | None, label: str, rng: np.random.Generator | None = None, cap_n: float | None = None,
+        grasp_type: GraspType | None = None,
     ) -> GraspPlan:
         planner, cfg = self.planner, self.planner.config
         rng = rng or np.random.default_rng(cfg.mc_seed)
-        gtype = planner.grasp_type(category)
+        gtype = grasp_type or planner.grasp_type(category)
         direction = None if imu is None else support_direction_in_glove(imu)
         s = self.required(gtype, np.asarray(grams, float), np.asarray(idx), materials, direction, rng)
         cap_hw = planner.hardware_cap()
