@@ -2,6 +2,7 @@
 to the "fpv-*" sections of docs/benchmarks.md (size MAPE bbox vs mask, weight, R_s, mAP@0.5, latency).
 
 Usage: python benchmarks/fpv_eval.py [--n 150] [--seed 1000] [--cache DIR]
+       python benchmarks/fpv_eval.py --weight-only [--n 60] [--seed 5000]   # section "fpv-weight" only
 """
 
 from __future__ import annotations
@@ -80,13 +81,55 @@ def _run_all(ds, label: str) -> dict:
     return out
 
 
+def _weight_table(results: dict) -> str:
+    lines = ["| set, sizing | targets | weight MAPE, fill unknown (half full) | fill given (all / containers) "
+             "| paper's protocol, containers full (all / containers) | size MAPE |",
+             "|---|---|---|---|---|---|"]
+    for (set_name, siz), r in results.items():
+        lines.append(
+            f"| {set_name}, oracle boxes, {siz} sizing | {r['n_weighed']} | {_pct(r['weight_mape_pct'])} "
+            f"| {_pct(r['weight_mape_pct_fill_given'])} / {_pct(r['weight_mape_pct_fill_given_containers'])} "
+            f"| {_pct(r['weight_mape_pct_full'])} / {_pct(r['weight_mape_pct_full_containers'])} "
+            f"| {_pct(r['size_mape_pct'])} |")
+    return "\n".join(lines)
+
+
+def weight_only(args) -> int:
+    """Weight MAPE three ways (fill unknown, fill given, containers full) with oracle boxes and the
+    true material, on the committed set and a fresh render: isolates the shape x density model."""
+    committed = load_dataset(ROOT / "tests" / "data" / "fpv")
+    cache = Path(args.cache) / f"seed{args.seed}_n{args.n}"
+    if not (cache / "annotations.json").exists():
+        from visgrasp.sim.render import render_dataset
+
+        render_dataset(cache, args.n, args.seed, progress=True)
+    rendered = load_dataset(cache)
+    res = {}
+    for name, ds in (("committed (30)", committed), (f"rendered ({args.n}, seeds {args.seed}-{args.seed + args.n - 1})", rendered)):
+        for siz in ("bbox", "mask"):
+            res[(name, siz)] = evaluate(ds, "oracle", siz, material="given", progress=False)
+    text = (
+        "## FPV: weight with the fill level given (`benchmarks/fpv_eval.py --weight-only`)\n\n" + stamp() + "\n\n"
+        "Oracle boxes (and masks), material given from the ground truth, so that only sizing and the weight "
+        "model remain. The same WeightModel (visgrasp defaults: walls by category/material, lying bottles and "
+        "glasses, hollow balls; docs/physics.md) three ways: containers half full (the fill cannot be seen), "
+        "at the annotated `fill_fraction` (isolates the shape x density model from the unknowable fill), and "
+        "full (the paper's protocol). True masses are the rendered objects' own.\n\n" + _weight_table(res))
+    print(text)
+    write_section("fpv-weight", text)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weight-only", action="store_true", help="only the weight section (oracle boxes, material given)")
     ap.add_argument("--n", type=int, default=150, help="images in the rendered set")
     ap.add_argument("--seed", type=int, default=1000, help="first seed of the rendered set (the committed set uses 0-29)")
     ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "visgrasp-fpv-bench"),
                     help="where the rendered set goes (reused when present)")
     args = ap.parse_args()
+    if args.weight_only:
+        return weight_only(args)
 
     committed = load_dataset(ROOT / "tests" / "data" / "fpv")
     res_c = _run_all(committed, "committed")

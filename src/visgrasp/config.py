@@ -160,6 +160,18 @@ class WeightConfig(_Cfg):
     bowl_depth_fraction: float = Field(0.45, gt=0, le=1.0)  # bowl depth / rim diameter, when seen side-on
     bowl_fill_fraction: float = Field(0.5, ge=0, le=1.0)
     bounds_size_sigma: float = Field(2.0, ge=0)  # bounds span +-k sigma of the size uncertainty
+    # Wall thickness by "category/material" (cm), typical of real objects (docs/physics.md); the
+    # paper's single 0.2 cm (`wall_cm`) for anything not listed.
+    wall_cm_by_kind: dict[str, float] = Field(default_factory=lambda: {
+        "bottle/plastic": 0.05, "bottle/glass": 0.3, "bottle/metal": 0.06,
+        "cup/ceramic": 0.45, "cup/plastic": 0.15, "cup/metal": 0.08, "cup/glass": 0.3,
+        "bowl/ceramic": 0.5, "bowl/plastic": 0.2, "bowl/wood": 0.6, "bowl/metal": 0.1,
+        "wine glass/glass": 0.15, "sports ball/plastic": 0.2, "sports ball/wood": 0.5,
+    })
+    # A bottle or wine glass wider than tall lies on its side: its diameter is the height.
+    lying_containers: bool = True
+    # "paper": the Sec. 6 buckets (20 / 100 / 250 g); "shell": a hollow sphere of the material
+    ball_rule: Literal["paper", "shell"] = "shell"
 
     @model_validator(mode="after")
     def _positive(self) -> WeightConfig:

@@ -44,6 +44,8 @@ class ImageResult:
     weight_true_g: float | None = None
     weight_pred_g: float | None = None
     weight_ape_pct: float | None = None
+    weight_fill_given_g: float | None = None  # the same shape x density model at the true fill level
+    weight_full_g: float | None = None  # the paper's protocol: every container full
     timings_ms: dict[str, float] = field(default_factory=dict)
     error: str | None = None
 
@@ -171,6 +173,15 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
             if out.weight is not None and tgt is not None and tgt.weight_g is not None:
                 res.weight_pred_g = out.weight.grams
                 res.weight_ape_pct = abs(out.weight.grams - tgt.weight_g) / tgt.weight_g * 100.0
+                if out.size is not None and out.material is not None:
+                    label = out.target.category if out.target is not None else res.category
+                    mat = out.material.label
+                    try:
+                        res.weight_fill_given_g = pipe.weight_model.estimate(
+                            label, out.size, mat, fill_fraction=tgt.fill_fraction).grams
+                        res.weight_full_g = pipe.weight_model.estimate(label, out.size, mat, fill_fraction=1.0).grams
+                    except VisgraspError:
+                        pass
             if out.material is not None:
                 res.material_pred, res.material_source = _material_label(out.material), out.material.source
         results.append(res)
@@ -216,6 +227,18 @@ def _score(res: ImageResult, out, ann: ImageAnn, ds: FpvDataset) -> None:
 def _mean(xs) -> float | None:
     xs = [x for x in xs if x is not None]
     return float(np.mean(xs)) if xs else None
+
+
+def _weight_protocols(weighed: list[ImageResult], cont: list[ImageResult]) -> dict[str, Any]:
+    """Weight MAPE with the true fill level given (isolates the shape x density model from the
+    unknowable fill) and under the paper's protocol (containers full)."""
+    out: dict[str, Any] = {}
+    for key, attr in (("fill_given", "weight_fill_given_g"), ("full", "weight_full_g")):
+        for suffix, rows in (("", weighed), ("_containers", cont)):
+            rs = [r for r in rows if getattr(r, attr) is not None]
+            out[f"weight_mape_pct_{key}{suffix}"] = (
+                mape_pct([r.weight_true_g for r in rs], [getattr(r, attr) for r in rs]) if rs else None)
+    return out
 
 
 def _summarise(results: list[ImageResult], gt_boxes, det_boxes, ds: FpvDataset, detector: str, sizing: str,
@@ -283,6 +306,7 @@ def _summarise(results: list[ImageResult], gt_boxes, det_boxes, ds: FpvDataset, 
         "weight_mape_pct": mape_pct([r.weight_true_g for r in weighed], [r.weight_pred_g for r in weighed]) if weighed else None,
         "weight_mad_g": mad([r.weight_true_g for r in weighed], [r.weight_pred_g for r in weighed]) if weighed else None,
         "weight_mape_pct_containers": mape_pct([r.weight_true_g for r in cont], [r.weight_pred_g for r in cont]) if cont else None,
+        **_weight_protocols(weighed, cont),
         "material_accuracy": mat_acc,
         "material_classes": classes,
         "material_confusion": cm,

@@ -110,7 +110,9 @@ class UncertaintyPlanner:
             fill = np.full(n, fill_fraction) if fill_fraction is not None else rng.uniform(0.0, 1.0, n)
         else:
             fill = np.full(n, wcfg.fill_fraction)
-        grams = np.array([rule(float(a), float(b), float(r), float(f)).grams for a, b, r, f in zip(w, h, rho, fill)])
+        walls = [wm.wall(category, m) for m in materials]
+        grams = np.array([rule(float(a), float(b), float(r), float(f), walls[i]).grams
+                          for a, b, r, f, i in zip(w, h, rho, fill, idx)])
         return np.clip(grams, 1e-3, None), idx
 
     def required(

@@ -43,7 +43,7 @@ class WeightModel:
 
     def __init__(self, config: WeightConfig | None = None):
         self.config = config or WeightConfig()
-        self._rules: dict[str, Callable[[float, float, float, float], _Mass]] = {
+        self._rules: dict[str, Callable[..., _Mass]] = {
             "sports ball": self._ball,
             "spoon": self._cutlery,
             "fork": self._cutlery,
@@ -59,6 +59,10 @@ class WeightModel:
     def categories(self) -> list[str]:
         return sorted(set(self._rules) | set(self.config.category_average_g))
 
+    def wall(self, category: str, material: str) -> float:
+        """Wall thickness (cm) of a (category, material): the table, else the paper's 0.2 cm."""
+        return float(self.config.wall_cm_by_kind.get(f"{category}/{material}", self.config.wall_cm))
+
     def density(self, material: str) -> float:
         try:
             return self.config.densities[material]
@@ -68,13 +72,17 @@ class WeightModel:
             ) from None
 
     # ------------------------------------------------------------------ rules (w, h in cm)
-    def _ball(self, w: float, h: float, rho: float, fill: float) -> _Mass:
+    def _ball(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
         d = (w + h) / 2.0
+        if self.config.ball_rule == "shell":  # a hollow ball: outer sphere minus inner sphere
+            t = min(wall or self.config.wall_cm, d / 2.0)
+            shell = math.pi / 6.0 * (d**3 - (d - 2 * t) ** 3)
+            return _Mass(shell * rho, shell_cm3=shell)
         small, large = self.config.ball_diameter_limits_cm
         g_small, g_mid, g_large = self.config.ball_grams
         return _Mass(g_small if d < small else g_mid if d <= large else g_large)
 
-    def _cutlery(self, w: float, h: float, rho: float, fill: float) -> _Mass:
+    def _cutlery(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
         v = self.config.cutlery_thickness_cm * w * h  # Eq. 14: a plate 0.1 cm thick
         return _Mass(v * rho, shell_cm3=v)  # Eq. 15
 
@@ -82,35 +90,41 @@ class WeightModel:
         cone = self.config.cone_factor if self.config.cone_factor_applies_to_fluid else 1.0
         return cone * inner * capacity * fill
 
-    def _bottle(self, w: float, h: float, rho: float, fill: float) -> _Mass:
-        t = self.config.wall_cm
+    def _bottle(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
+        w, h = self._upright(w, h)
+        t = wall or self.config.wall_cm
         shell, inner = _hollow_cylinder(w, h, t, h - 2 * t, self.config.cone_factor)  # Eq. 16
         fluid = self._fluid(inner, fill)
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)  # Eq. 17
 
-    def _cup_body(self, w: float, h: float) -> tuple[float, float]:
-        t = self.config.wall_cm
+    def _upright(self, w: float, h: float) -> tuple[float, float]:
+        """A bottle or glass seen wider than tall lies on its side: swap to (diameter, length)."""
+        return (h, w) if self.config.lying_containers and w > h else (w, h)
+
+    def _cup_body(self, w: float, h: float, wall: float | None = None) -> tuple[float, float]:
+        t = wall or self.config.wall_cm
         if w >= h:  # a handle widens the box: the body is (1 - handle) of the width (Eq. 19)
             w = (1.0 - self.config.cup_handle_fraction) * w
         return _hollow_cylinder(w, h, t, h - t, self.config.cone_factor)  # Eq. 18-19: open top
 
-    def _cup(self, w: float, h: float, rho: float, fill: float) -> _Mass:
-        shell, inner = self._cup_body(w, h)
+    def _cup(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
+        shell, inner = self._cup_body(w, h, wall)
         fluid = self._fluid(inner, fill)
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)  # Eq. 20
 
-    def _wine_glass(self, w: float, h: float, rho: float, fill: float) -> _Mass:
-        t = self.config.wall_cm
+    def _wine_glass(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
+        w, h = self._upright(w, h)
+        t = wall or self.config.wall_cm
         shell, inner = _hollow_cylinder(w, h, t, h - t, self.config.cone_factor)  # no handle
         fluid = self._fluid(inner, fill, self.config.wine_glass_capacity_fraction)  # Eq. 21
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)
 
-    def _bowl(self, w: float, h: float, rho: float, fill: float) -> _Mass:
+    def _bowl(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
         """Not in the paper. A spherical-cap shell of rim radius w/2 and depth d; seen from the
         side d = h, seen from above (h close to w) d = bowl_depth_fraction * w."""
         a = w / 2.0
         d = h if h < 0.6 * w else self.config.bowl_depth_fraction * w
-        t = self.config.wall_cm
+        t = wall or self.config.wall_cm
         area = math.pi * (a * a + d * d)  # outer surface of the cap
         shell = area * t
         d_in = max(d - t, 0.0)
@@ -120,11 +134,16 @@ class WeightModel:
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)
 
     # ------------------------------------------------------------------ public
-    def estimate(self, category: str, size: ObjectSize, material: str) -> WeightEstimate:
-        """Weight of the target with bounds. Containers: `grams` at the expected fill level,
-        `planning_g` at the planning fill level (full, as the paper assumes), lower bound empty
-        at -k sigma size, upper bound full at +k sigma size."""
+    def estimate(
+        self, category: str, size: ObjectSize, material: str, fill_fraction: float | None = None
+    ) -> WeightEstimate:
+        """Weight of the target with bounds. Containers: `grams` at the expected fill level (or at
+        `fill_fraction` when it is known, e.g. from annotations), `planning_g` at the planning fill
+        level (full, as the paper assumes), lower bound empty at -k sigma size, upper bound full at
+        +k sigma size."""
         cfg = self.config
+        if fill_fraction is not None and not 0.0 <= fill_fraction <= 1.0:
+            raise WeightError(f"fill_fraction must be in [0, 1], got {fill_fraction}")
         if category in cfg.category_average_g:
             g = cfg.category_average_g[category]
             lo, hi = cfg.category_range_g.get(category, (0.5 * g, 1.5 * g))
@@ -136,24 +155,26 @@ class WeightModel:
         if rule is None:
             raise WeightError(f"no weight rule for category '{category}'; known: {self.categories}")
         rho = self.density(material)
+        t = self.wall(category, material)
         w, h = size.width_cm, size.height_cm
-        fill = cfg.fill_fraction
-        nominal = rule(w, h, rho, fill)
+        fill = cfg.fill_fraction if fill_fraction is None else float(fill_fraction)
+        nominal = rule(w, h, rho, fill, t)
         k = cfg.bounds_size_sigma
         lo_w, lo_h = max(w - k * size.width_std_cm, 0.05 * w), max(h - k * size.height_std_cm, 0.05 * h)
         hi_w, hi_h = w + k * size.width_std_cm, h + k * size.height_std_cm
         container = category in self.CONTAINERS
         corners = [(a, b) for a in (lo_w, w, hi_w) for b in (lo_h, h, hi_h)]
-        lows = [rule(a, b, rho, 0.0 if container else fill).grams for a, b in corners]
-        highs = [rule(a, b, rho, 1.0 if container else fill).grams for a, b in corners]
+        lows = [rule(a, b, rho, 0.0 if container else fill, t).grams for a, b in corners]
+        highs = [rule(a, b, rho, 1.0 if container else fill, t).grams for a, b in corners]
         grams = nominal.grams
-        planning = rule(w, h, rho, cfg.plan_fill_fraction).grams if container else grams
+        planning = rule(w, h, rho, cfg.plan_fill_fraction, t).grams if container else grams
         if not (grams > 0 and math.isfinite(grams)):
             raise WeightError(f"weight rule for '{category}' gave {grams} g from size {w:.2f} x {h:.2f} cm")
         assumptions = []
         if container:
+            known = "given" if fill_fraction is not None else "unknown"
             assumptions.append(
-                f"fluid level unknown: weight estimated {fill:.0%} full, force planned "
+                f"fluid level {known}: weight estimated {fill:.0%} full, force planned "
                 f"{cfg.plan_fill_fraction:.0%} full (fluid density {cfg.fluid_density} g/cm^3; bounds empty..full)"
             )
         if category == "cup" and w >= h:
