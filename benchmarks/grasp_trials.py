@@ -40,18 +40,24 @@ def main() -> int:
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--planning", choices=["quantile", "safety-factor"], default="quantile")
     ap.add_argument("--fixed-crush", action="store_true", help="every object fails at its table median")
+    ap.add_argument("--also-quantile", type=float, default=0.95,
+                    help="also run the vision plan at this required-force quantile (0: no)")
     args = ap.parse_args()
     logging.getLogger("visgrasp").setLevel(logging.CRITICAL)  # clamps and faults are counted, not printed
     seeds, trials = (2, 2) if args.quick else (args.seeds, args.trials)
     planner = TrialPlanner(ForceConfig(planning=args.planning))
+    alt = f"vision q{args.also_quantile:g}"
+    variants = {alt: TrialPlanner(ForceConfig(force_quantile=args.also_quantile))} if args.also_quantile else {}
     names = list(OBJECTS)
     t0 = time.perf_counter()
-    results = compare(names, seeds=seeds, trials=trials, planner=planner, crush_spread=not args.fixed_crush)
+    results = compare(names, seeds=seeds, trials=trials, planner=planner, crush_spread=not args.fixed_crush,
+                      variants=variants)
+    modes = ("vision", *variants, "baseline")
     elapsed = time.perf_counter() - t0
 
     def rate_table(key):
         rows = {}
-        for mode in ("vision", "baseline"):
+        for mode in modes:
             per_seed = []
             for seed in range(seeds):
                 rs = [r for s, r in results if s == seed and r.mode == mode and key(r)]
@@ -76,8 +82,10 @@ def main() -> int:
         "200 N*mm thumb torque, slip steps up to the actuator limits. Success = lifted and still held when "
         "set down (ground truth of the simulation). Rates: mean (std) over seeds.",
         "",
-        "| object | mass (g) | grasp | vision + slip | slip only | vision: peak index N / thumb N*mm | slip only: peak index N / thumb N*mm | slip-only failures |",
-        "|---|---|---|---|---|---|---|---|",
+        "| object | mass (g) | grasp | vision + slip | "
+        + "".join(f"vision + slip, required-force quantile {args.also_quantile:g} | " for _ in variants)
+        + "slip only | vision: peak index N / thumb N*mm | slip only: peak index N / thumb N*mm | slip-only failures |",
+        "|---|---|---|---|" + "---|" * len(variants) + "---|---|---|---|",
     ]
     for name in names:
         o = OBJECTS[name]
@@ -93,24 +101,29 @@ def main() -> int:
         fail_txt = ", ".join(f"{k} {v}" for k, v in sorted(fails.items())) or "-"
         lines.append(
             f"| {name} | {o.total_g:.0f} | {o.grasp_type.value} | {rt['vision'][0]:.0%} ({rt['vision'][1]:.0%}) | "
-            f"{rt['baseline'][0]:.0%} ({rt['baseline'][1]:.0%}) | {peaks['vision'][0]:.2f} / {peaks['vision'][1]:.0f} | "
+            + "".join(f"{rt[v][0]:.0%} ({rt[v][1]:.0%}) | " for v in variants)
+            + f"{rt['baseline'][0]:.0%} ({rt['baseline'][1]:.0%}) | {peaks['vision'][0]:.2f} / {peaks['vision'][1]:.0f} | "
             f"{peaks['baseline'][0]:.2f} / {peaks['baseline'][1]:.0f} | {fail_txt} |"
         )
     overall = rate_table(lambda r: True)
     totals = group_rates([r for _, r in results], key=lambda r: r.mode)
     lines += [
         f"| **all** | | | **{overall['vision'][0]:.1%} ({overall['vision'][1]:.1%})** | "
-        f"**{overall['baseline'][0]:.1%} ({overall['baseline'][1]:.1%})** | | | |",
+        + "".join(f"**{overall[v][0]:.1%} ({overall[v][1]:.1%})** | " for v in variants)
+        + f"**{overall['baseline'][0]:.1%} ({overall['baseline'][1]:.1%})** | | | |",
         "",
         f"Totals: vision + slip {totals['vision'].successes}/{totals['vision'].trials}, slip only "
         f"{totals['baseline'].successes}/{totals['baseline'].trials}. The paper reports 87.5% (56/64) vs 71.9% "
         "(46/64) on a real glove; these simulated figures test the controller and the comparison, not that result.",
     ]
-    vfails = {}
-    for _, r in results:
-        if r.mode == "vision" and not r.success:
-            vfails[r.outcome] = vfails.get(r.outcome, 0) + 1
-    lines.append("Vision + slip failures by kind: " + (", ".join(f"{k} {v}" for k, v in sorted(vfails.items())) or "none") + ".")
+    for mode in ("vision", *variants):
+        vfails = {}
+        for _, r in results:
+            if r.mode == mode and not r.success:
+                vfails[r.outcome] = vfails.get(r.outcome, 0) + 1
+        what = "Vision + slip" if mode == "vision" else f"Vision + slip at quantile {args.also_quantile:g}"
+        lines.append(f"{what} failures by kind: " + (", ".join(f"{k} {v}" for k, v in sorted(vfails.items())) or "none")
+                     + f" ({totals[mode].successes}/{totals[mode].trials} held).")
     text = "\n".join(lines)
     print(text)
     if not args.no_write:

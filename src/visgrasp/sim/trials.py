@@ -133,9 +133,12 @@ class TrialPlanner:
 
 def compare(
     names: list[str] | None = None, seeds: int = 5, trials: int = 6, planner: TrialPlanner | None = None,
-    crush_spread: bool = True,
+    crush_spread: bool = True, variants: dict[str, TrialPlanner] | None = None,
 ) -> list[tuple[int, TrialResult]]:
-    """Every object, seed and trial: the same world and lift for vision + slip and for slip only."""
+    """Every object, seed and trial: the same world and lift for vision + slip and for slip only
+    (and for each named planner variant, whose results carry its name as `mode`)."""
+    from dataclasses import replace
+
     planner = planner or TrialPlanner()
     names = names or list(OBJECTS)
     results = []
@@ -145,9 +148,14 @@ def compare(
                 rng = np.random.default_rng([seed, oi, k])
                 obj, lift = trial_world(rng, name, crush_spread)
                 est = modelled_estimate(rng, obj)
-                plan = planner.plan(obj.category, est, seed=int(rng.integers(1 << 30)))
+                plan_seed = int(rng.integers(1 << 30))
+                plan = planner.plan(obj.category, est, seed=plan_seed)
                 sensor_seed = int(rng.integers(1 << 30))
                 for mode in ("vision", "baseline"):
                     res, _ = run_trial(obj, plan if mode == "vision" else None, mode=mode, seed=sensor_seed, lift=lift)
                     results.append((seed, res))
+                for label, other in (variants or {}).items():
+                    p2 = other.plan(obj.category, est, seed=plan_seed)
+                    res, _ = run_trial(obj, p2, mode="vision", seed=sensor_seed, lift=lift)
+                    results.append((seed, replace(res, mode=label)))
     return results
