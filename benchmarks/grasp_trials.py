@@ -40,7 +40,7 @@ def main() -> int:
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--planning", choices=["quantile", "safety-factor"], default="quantile")
     ap.add_argument("--fixed-crush", action="store_true", help="every object fails at its table median")
-    ap.add_argument("--also-quantile", type=float, default=0.95,
+    ap.add_argument("--also-quantile", type=float, default=0.8,
                     help="also run the vision plan at this required-force quantile (0: no)")
     args = ap.parse_args()
     logging.getLogger("visgrasp").setLevel(logging.CRITICAL)  # clamps and faults are counted, not printed

@@ -215,11 +215,10 @@ class ForceConfig(_Cfg):
     share_equally: bool = True  # the opposed fingers press equally (one target per grasp)
     # Planning under uncertainty: Monte Carlo over size, material, density, fill and friction; the
     # plan holds the object at `force_quantile` of the required force, capped at `crush_quantile`
-    # of the failure force; where the two overlap it maximises P(hold) and warns. 0.8, not 0.95:
-    # the slip controller recovers a force that was too low, nothing recovers a crushed object
-    # (docs/physics.md; benchmarks.md's grasp trials run both).
+    # of the failure force; where the two overlap it maximises P(hold) and warns. benchmarks.md's
+    # grasp trials also run 0.8 (a lower start that slip control raises): no better there.
     planning: Literal["quantile", "safety-factor"] = "quantile"
-    force_quantile: float = Field(0.8, gt=0.5, lt=1.0)
+    force_quantile: float = Field(0.95, gt=0.5, lt=1.0)
     crush_quantile: float = Field(0.05, gt=0.0, lt=0.5)
     mc_samples: int = Field(2000, ge=100, le=200000)
     mc_seed: int = 0

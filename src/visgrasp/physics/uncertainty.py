@@ -41,7 +41,7 @@ class UncertaintyPlanner:
     >>> p = up.plan("bottle", ObjectSize(width_cm=7, height_cm=20, width_std_cm=0.3, height_std_cm=0.5),
     ...             MaterialEstimate(label="plastic", probabilities={"plastic": 1.0}))
     >>> p.planning, p.force_quantile, 0.0 < p.p_hold <= 1.0
-    ('quantile', 0.8, True)
+    ('quantile', 0.95, True)
     """
 
     def __init__(self, planner: ForcePlanner | None = None, weight_model: WeightModel | None = None):
