@@ -444,6 +444,7 @@ class GraspPlan(Record):
     required_force_quantiles_n: dict[str, NonNeg] = Field(default_factory=dict)
     crush_quantile_n: Annotated[float, Field(gt=0)] | None = None
     p_hold: Annotated[float, Field(ge=0.0, le=1.0)] | None = None
+    planning_note: str | None = None  # e.g. required and failure forces overlap
 
     @field_validator("finger_forces_n")
     @classmethod

@@ -173,3 +173,21 @@ def test_force_falls_with_friction(g, mu, k, roll):
     # the LP's objective (the total normal force) can only fall when the cones widen; how it is
     # shared between thumb and fingers may shift
     assert hi.required_total_normal_n <= lo.required_total_normal_n * (1 + 1e-9) + 1e-9
+
+
+def test_a_glove_that_cannot_oppose_is_reported_infeasible():
+    """A (broken) glove whose thumb pad faces the same way as the index's cannot hold a pinch in
+    every orientation: the plan says so instead of planning for the orientations it can hold."""
+    from visgrasp.physics.uncertainty import UncertaintyPlanner
+    from visgrasp.records import MaterialEstimate, ObjectSize
+
+    g = default_glove()
+    fingers = dict(g.fingers)
+    fingers["thumb"] = fingers["thumb"].model_copy(update={"base_rpy_deg": (0.0, 0.0, 0.0)})
+    bad = g.model_copy(update={"fingers": fingers})
+    planner = ForcePlanner(glove=bad)
+    plan = planner.plan("spoon", W(40), "metal")
+    assert not plan.feasible and "cannot hold" in plan.infeasible_reason
+    assert max(plan.finger_forces_n.values()) <= plan.force_cap_n + 1e-9
+    up = UncertaintyPlanner(planner).plan("spoon", ObjectSize(width_cm=15, height_cm=3), MaterialEstimate(label="metal"))
+    assert not up.feasible and up.p_hold == 0.0

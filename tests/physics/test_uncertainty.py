@@ -43,7 +43,7 @@ def test_overlap_maximises_p_hold_and_warns():
     fq = plan.required_force_quantiles_n["q95"]
     assert fq > plan.crush_quantile_n
     assert max(plan.finger_forces_n.values()) <= plan.crush_quantile_n + 1e-9
-    assert "overlap" in u.warnings(plan)[0]
+    assert any("overlap" in w for w in u.warnings(plan)) and "overlap" in plan.planning_note
     assert plan.feasible and plan.p_hold < 0.95
 
 

@@ -229,9 +229,7 @@ class ForcePlanner:
             load = load_mag_n * d
             sol = solve_contact_forces(nrm, load, mu, edges=cfg.friction_cone_edges, equal_groups=groups,
                                        min_force_n=fmin, max_force_n=max_force_n)
-            if sol is None:
-                if direction is None:
-                    continue
+            if sol is None:  # some orientation it cannot hold: so not the worst case either
                 return None
             cs = ContactSolution(fingers, sol[0], sol[1], nrm, load)
             if best is None or cs.total_n > best.total_n + 1e-12:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import PlanningError, WeightError
+from ..errors import WeightError
 from ..records import GraspPlan, GraspType, ImuReading, MaterialEstimate, ObjectSize
 from .force import ForcePlanner, support_direction_in_glove
 from .weight import WeightModel
@@ -58,8 +58,9 @@ class UncertaintyPlanner:
             d = direction
             if d is None:
                 worst = self.planner.solve(gtype, 0.35, 1.0, None, min_force_n=0.0)
-                if worst is None:
-                    raise PlanningError(f"the {gtype.value} grasp cannot hold any load")
+                if worst is None:  # some orientation cannot be held: every draw is infeasible
+                    self._curves[key] = (np.full(_MU_GRID.size, np.inf), None)
+                    return self._curves[key]
                 d = worst.load_n / np.linalg.norm(worst.load_n)
             vals = []
             for mu in _MU_GRID:
@@ -189,8 +190,11 @@ class UncertaintyPlanner:
             extra.append(cap_n)
         cap = float(min([cap_hw, crush_q, *extra]))
         finite = s.required_n[np.isfinite(s.required_n)]
-        if finite.size == 0:
-            raise PlanningError(f"the {gtype.value} grasp cannot hold a {category} at this orientation")
+        if finite.size == 0:  # the geometry cannot hold it: the planner's infeasible result says why
+            return planner.plan_from_load(gtype, category, label, planner.friction(label),
+                                          planner.load_magnitude_n(float(np.median(grams))), direction, cap,
+                                          mass_g=float(np.median(grams)), planning="quantile",
+                                          force_quantile=cfg.force_quantile, crush_quantile_n=crush_q, p_hold=0.0)
         f_q = float(np.quantile(s.required_n, cfg.force_quantile)) if finite.size == s.required_n.size else math.inf
         frs = [planner.fragility(category, m) for m in materials]
 
@@ -217,7 +221,7 @@ class UncertaintyPlanner:
         )
         if overlap:
             plan = plan.model_copy(update={
-                "infeasible_reason": (
+                "planning_note": (
                     f"required force (q{cfg.force_quantile:.0%} {f_q:.2f} N) and failure force "
                     f"(q{cfg.crush_quantile:.0%} {crush_q:.2f} N) overlap: planned {force:.2f} N, "
                     f"the most likely to hold (P = {plan.p_hold:.0%}); slip control closes the rest"),
@@ -225,6 +229,7 @@ class UncertaintyPlanner:
         return plan
 
     def warnings(self, plan: GraspPlan) -> list[str]:
-        if plan.planning == "quantile" and plan.infeasible_reason and plan.feasible:
-            return [f"force plan: {plan.infeasible_reason}"]
-        return self.planner.plan_warnings(plan)
+        out = self.planner.plan_warnings(plan)
+        if plan.planning_note:
+            out.append(f"force plan: {plan.planning_note}")
+        return out
