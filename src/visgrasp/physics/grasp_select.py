@@ -139,14 +139,15 @@ class GraspOverrides:
             self.table[category] = GraspType(grasp)
         except ValueError:
             raise ConfigError(f"unknown grasp type {grasp!r}; choose from {[t.value for t in GraspType]}") from None
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(self.path.suffix + ".tmp")
-        tmp.write_text(json.dumps({k: v.value for k, v in sorted(self.table.items())}, indent=2), encoding="utf-8")
-        tmp.replace(self.path)
+        self._write()
 
     def forget(self, category: str) -> None:
+        """Drop what was taught for `category` (the table or the feature rules decide again)."""
         self.table.pop(category, None)
-        self.teach_all()
+        self._write()
 
-    def teach_all(self) -> None:
-        self.path.write_text(json.dumps({k: v.value for k, v in sorted(self.table.items())}, indent=2), encoding="utf-8")
+    def _write(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(self.path.suffix + ".tmp")  # never leave a half-written file
+        tmp.write_text(json.dumps({k: v.value for k, v in sorted(self.table.items())}, indent=2), encoding="utf-8")
+        tmp.replace(self.path)
