@@ -64,6 +64,7 @@ class Pipeline:
         weight_model: WeightModel | None = None,
         planner: ForcePlanner | None = None,
         load_default_material_classifier: bool = True,
+        imu_calibration=None,
     ):
         self.config = config or PipelineConfig()
         self.camera = Camera.from_config(self.config.camera)
@@ -71,7 +72,12 @@ class Pipeline:
         self.sizer = sizer or ArucoSizer(self.config.aruco, self.camera, self.config.sizing)
         self.weight_model = weight_model or WeightModel(self.config.weight)
         self.planner = planner or ForcePlanner(self.config.force)
-        self.imu_calibration = None  # an ImuCalibration for raw IMU windows (None: uncalibrated)
+        # an ImuCalibration (or the path of its JSON file) for raw IMU windows; None: uncalibrated
+        if imu_calibration is not None and not type(imu_calibration).__name__ == "ImuCalibration":
+            from .records import ImuCalibration
+
+            imu_calibration = ImuCalibration.from_file(imu_calibration)
+        self.imu_calibration = imu_calibration
         self.material_classifier = material_classifier
         self._material_load_note: str | None = None
         if material_classifier is None and load_default_material_classifier:

@@ -122,3 +122,17 @@ def test_pipeline_accepts_a_raw_window(monkeypatch):
     assert _err(imu.roll_deg, roll) < 1.0 and _err(imu.pitch_deg, pitch) < 1.0
     with pytest.raises(ImuError, match=r"samples\.0"):
         pipe.run(np.zeros((720, 1280, 3), np.uint8), {"samples": [{"timestamp_s": 0}, {"timestamp_s": 1}]})
+
+
+def test_pipeline_reads_an_imu_calibration_file(tmp_path):
+    from visgrasp.detect.detector import GivenBoxesDetector
+    from visgrasp.pipeline import Pipeline
+
+    f = tmp_path / "imu_cal.json"
+    cal = ImuCalibration(gyro_bias_rps=(0.01, -0.02, 0.015))
+    f.write_text(cal.to_json())
+    pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False, imu_calibration=f)
+    assert pipe.imu_calibration == cal
+    f.write_text('{"mag_hard_iron_ut": "north"}')
+    with pytest.raises(ImuError, match="mag_hard_iron_ut"):
+        Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False, imu_calibration=f)
