@@ -154,6 +154,7 @@ class ForcePlanner:
 
             self.overrides = GraspOverrides.load(cfg.grasp_overrides_file).table
         self._normals: dict[GraspType, np.ndarray] = {}
+        self._worst: dict[tuple, np.ndarray | None] = {}
 
     # ------------------------------------------------------------------ lookups
     def grasp_type(self, category: str, features=None) -> GraspType:
@@ -219,11 +220,12 @@ class ForcePlanner:
         if direction is not None:
             dirs = [np.asarray(direction, dtype=float) / np.linalg.norm(direction)]
         else:
-            dirs = list(_CUBE)
-            for v in nrm[:1]:  # directions tangential to the thumb's pad: the friction-only worst case
-                t1 = np.cross(v, [0.0, 1.0, 0.0])
-                t1 = t1 / np.linalg.norm(t1) if np.linalg.norm(t1) > 1e-6 else np.array([1.0, 0.0, 0.0])
-                dirs += [t1, -t1, np.cross(v, t1), -np.cross(v, t1)]
+            key = (gtype, round(float(mu), 9))
+            if key not in self._worst:
+                self._worst[key] = self._worst_direction(gtype, mu, nrm, groups)
+            if self._worst[key] is None:
+                return None
+            dirs = [self._worst[key]]
         best: ContactSolution | None = None
         for d in dirs:
             load = load_mag_n * d
@@ -234,6 +236,25 @@ class ForcePlanner:
             cs = ContactSolution(fingers, sol[0], sol[1], nrm, load)
             if best is None or cs.total_n > best.total_n + 1e-12:
                 best = cs
+        return best
+
+    def _worst_direction(self, gtype: GraspType, mu: float, nrm: np.ndarray, groups) -> np.ndarray | None:
+        """The load direction needing the most total normal force, over the 26 directions of a
+        cube and four tangential to the thumb's pad; None if some direction cannot be held. Found
+        without the minimum contact force (the LP is then linear in the load, so the direction
+        does not depend on the mass) and cached per (grasp, mu)."""
+        dirs = list(_CUBE)
+        for v in nrm[:1]:  # directions tangential to the thumb's pad: the friction-only worst case
+            t1 = np.cross(v, [0.0, 1.0, 0.0])
+            t1 = t1 / np.linalg.norm(t1) if np.linalg.norm(t1) > 1e-6 else np.array([1.0, 0.0, 0.0])
+            dirs += [t1, -t1, np.cross(v, t1), -np.cross(v, t1)]
+        best, best_total = None, -1.0
+        for d in dirs:
+            sol = solve_contact_forces(nrm, d, mu, edges=self.config.friction_cone_edges, equal_groups=groups)
+            if sol is None:  # some orientation it cannot hold: so not the worst case either
+                return None
+            if sol[0].sum() > best_total + 1e-12:
+                best, best_total = d, float(sol[0].sum())
         return best
 
     def load_magnitude_n(self, mass_g: float, safety_factor: float = 1.0) -> float:

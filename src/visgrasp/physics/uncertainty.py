@@ -222,8 +222,8 @@ class UncertaintyPlanner:
         if overlap:
             plan = plan.model_copy(update={
                 "planning_note": (
-                    f"required force (q{cfg.force_quantile:.0%} {f_q:.2f} N) and failure force "
-                    f"(q{cfg.crush_quantile:.0%} {crush_q:.2f} N) overlap: planned {force:.2f} N, "
+                    f"required force ({cfg.force_quantile:.0%} quantile {f_q:.2f} N) and failure force "
+                    f"({cfg.crush_quantile:.0%} quantile {crush_q:.2f} N) overlap: planned {force:.2f} N, "
                     f"the most likely to hold (P = {plan.p_hold:.0%}); slip control closes the rest"),
             })
         return plan
