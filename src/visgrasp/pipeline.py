@@ -75,6 +75,7 @@ class Pipeline:
         weight_model: WeightModel | None = None,
         planner: ForcePlanner | None = None,
         load_default_material_classifier: bool = True,
+        imu_calibration=None,
     ):
         self.config = config or PipelineConfig()
         self.camera = Camera.from_config(self.config.camera)
@@ -82,6 +83,12 @@ class Pipeline:
         self.sizer = sizer or ArucoSizer(self.config.aruco, self.camera, self.config.sizing)
         self.weight_model = weight_model or WeightModel(self.config.weight)
         self.planner = planner or ForcePlanner(self.config.force)
+        # an ImuCalibration (or the path of its JSON file) for raw IMU windows; None: uncalibrated
+        if imu_calibration is not None and not type(imu_calibration).__name__ == "ImuCalibration":
+            from .records import ImuCalibration
+
+            imu_calibration = ImuCalibration.from_file(imu_calibration)
+        self.imu_calibration = imu_calibration
         self.material_classifier = material_classifier
         self._lock = threading.RLock()  # guards the stateful stages (see the class docstring)
         self._material_load_note: str | None = None
@@ -118,6 +125,14 @@ class Pipeline:
         self, image: np.ndarray | str | Path, imu: ImuReading | None = None, material: str | None = None
     ) -> Iterator[tuple[str, Any]]:
         """Yield (stage name, record) after each stage, then ("result", GraspResult)."""
+        if isinstance(imu, dict) and "samples" in imu:  # a short raw window: fuse it (EKF)
+            from .records import ImuWindow
+
+            imu = ImuWindow.parse(imu)
+        if imu is not None and type(imu).__name__ == "ImuWindow":
+            from .physics.imu import orientation_from_window
+
+            imu = orientation_from_window(imu, self.imu_calibration)
         if imu is not None and not isinstance(imu, ImuReading):
             if not isinstance(imu, dict):
                 raise ImuError(f"IMU reading must be an ImuReading or a dict, got {type(imu).__name__}")
@@ -199,16 +214,23 @@ class Pipeline:
             yield "weight", weight
 
             with _timed(state, "plan"):
-                if plan is None:
-                    plan = self.planner.plan(sel.target.category, weight, mat.label, imu)
+                if self.config.force.planning == "quantile":  # Monte Carlo over size, material, fill, mu
+                    from .physics.uncertainty import UncertaintyPlanner
+
+                    uplanner = UncertaintyPlanner(self.planner, self.weight_model)
+                    plan = uplanner.plan(sel.target.category, size, mat, imu)
+                    state["warnings"].extend(uplanner.warnings(plan))
+                else:
+                    if plan is None:
+                        plan = self.planner.plan(sel.target.category, weight, mat.label, imu)
+                    state["warnings"].extend(self.planner.plan_warnings(plan))
                 if occ.occluded:
                     plan = plan.model_copy(update={"target_occluded": True})
                 state["plan"] = plan
                 if imu is None:
                     state["warnings"].append(
-                        "no IMU reading: glove orientation unknown, all of the load assumed on friction (worst case)"
+                        "no IMU reading: glove orientation unknown, planned for the worst orientation"
                     )
-                state["warnings"].extend(self.planner.plan_warnings(plan))
             yield "plan", plan
         except VisgraspError as exc:
             exc.partial = _result(state)  # type: ignore[attr-defined]

@@ -115,8 +115,8 @@ def scene():
     return img, Detection(category="bottle", bbox_xyxy=rect_bbox(img), score=0.9)
 
 
-def run(img, dets):
-    cfg = PipelineConfig.from_dict({"sizing": {"method": "bbox"}})
+def run(img, dets, planning="quantile"):
+    cfg = PipelineConfig.from_dict({"sizing": {"method": "bbox"}, "force": {"planning": planning}})
     return Pipeline(cfg, detector=GivenBoxesDetector(dets), load_default_material_classifier=False).run(img, material="plastic")
 
 
@@ -138,6 +138,18 @@ def test_occluded_target_reaches_warnings_size_and_plan(scene):
     assert hidden.size.width_std_cm > clear.size.width_std_cm and hidden.size.height_std_cm > clear.size.height_std_cm
     assert hidden.plan.target_occluded
     assert hidden.weight.planning_g == hidden.weight.upper_g > clear.weight.plan_g
-    assert hidden.plan.mass_g == pytest.approx(hidden.weight.upper_g)
+    # the default (quantile) planner sees the widened size: the required force spreads upwards
+    q_hidden, q_clear = hidden.plan.required_force_quantiles_n, clear.plan.required_force_quantiles_n
+    assert q_hidden["q95"] > q_clear["q95"] and q_hidden["q50"] == pytest.approx(q_clear["q50"], rel=0.25)
     assert max(hidden.plan.finger_forces_n.values()) <= hidden.plan.force_cap_n
     assert visgrasp.GraspResult.from_json(hidden.to_json()).occlusion == occ
+
+
+def test_occluded_target_plans_for_the_upper_bound_with_a_safety_factor(scene):
+    img, target = scene
+    x0, y0, x1, y1 = target.bbox_xyxy
+    cup = Detection(category="cup", bbox_xyxy=(x0 - 20, y0 - 30, x1 + 20, (y0 + y1) / 2), score=0.8)
+    hidden = run(img, [target, cup], planning="safety-factor")
+    assert hidden.plan.target_occluded
+    assert hidden.plan.mass_g == pytest.approx(hidden.weight.upper_g)
+    assert max(hidden.plan.finger_forces_n.values()) <= hidden.plan.force_cap_n
