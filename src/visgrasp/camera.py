@@ -160,7 +160,7 @@ class Camera:
         """Camera-frame points (N,3) -> distorted pixel points (N,2)."""
         import cv2
 
-        pts = np.asarray(pts_cam, dtype=np.float64).reshape(-1, 3)
+        pts = np.ascontiguousarray(np.asarray(pts_cam, dtype=np.float64).reshape(-1, 3))
         out, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.K, self.dist)
         return out.reshape(-1, 2)
 

@@ -104,3 +104,55 @@ def imu_for_marker(rvec, pitch_down_deg: float) -> ImuReading:
     roll = math.degrees(math.atan2(r[2, 1], r[2, 2]))
     yaw = math.degrees(math.atan2(r[1, 0], r[0, 0]))
     return ImuReading(roll_deg=round(roll, 2), pitch_deg=round(pitch, 2), yaw_deg=round(yaw, 2))
+
+
+def level_camera_up(pitch_down_deg: float, roll_deg: float = 0.0) -> np.ndarray:
+    """World up in the OpenCV camera frame for glasses pitched down by the angle and rolled (right
+    side down for positive roll)."""
+    p, r = math.radians(pitch_down_deg), math.radians(roll_deg)
+    up = np.array([0.0, -math.cos(p), -math.sin(p)])
+    rz = np.array([[math.cos(r), -math.sin(r), 0.0], [math.sin(r), math.cos(r), 0.0], [0.0, 0.0, 1.0]])
+    return rz @ up
+
+
+def lathe_silhouette(profile_rz, base_cam, up_cam, camera: Camera, supersample: int = 4,
+                     n_theta: int = 180) -> np.ndarray:
+    """Exact silhouette (H, W bool) of a solid of revolution about ``up_cam`` standing with its
+    base centre at ``base_cam`` (camera frame, cm); ``profile_rz`` (N, 2) lists (radius, height)
+    from the base up. Each slab between two profile rings is a convex frustum, whose projection is
+    the convex hull of its two projected rings; the union of the slabs is drawn at ``supersample``
+    times the resolution and area-averaged (a pixel is in when more than half of it is covered)."""
+    prof = np.asarray(profile_rz, float)
+    u = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
+    a = np.cross(u, [1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.cross(u, [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(u, a)
+    th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
+    ring = np.outer(np.cos(th), a) + np.outer(np.sin(th), b)
+    base = np.asarray(base_cam, float)
+    k = supersample
+    big = np.zeros((camera.height * k, camera.width * k), np.uint8)
+    rings = [camera.project(base + z * u + r * ring) for r, z in prof]
+    for p0, p1 in zip(rings[:-1], rings[1:], strict=True):
+        hull = cv2.convexHull(np.round((np.concatenate([p0, p1]) * k + (k - 1) / 2) * 16).astype(np.int32))
+        cv2.fillConvexPoly(big, hull, 255, lineType=cv2.LINE_8, shift=4)
+    return cv2.resize(big, (camera.width, camera.height), interpolation=cv2.INTER_AREA) > 127
+
+
+def sphere_silhouette(centre_cam, radius_cm: float, camera: Camera, supersample: int = 4) -> np.ndarray:
+    """Exact silhouette of a sphere: the pixels whose ray passes within ``radius_cm`` of the centre."""
+    k = supersample
+    ys, xs = np.mgrid[0 : camera.height * k, 0 : camera.width * k].astype(np.float64)
+    pts = np.stack([(xs.ravel() - (k - 1) / 2) / k, (ys.ravel() - (k - 1) / 2) / k], 1)
+    c = np.asarray(centre_cam, float)
+    out = np.zeros(len(pts), bool)
+    # only rays near the centre's image can hit it: test a box around it
+    cu, cv_ = camera.project(c.reshape(1, 3))[0]
+    ext = 1.5 * radius_cm / c[2] * max(camera.fx, camera.fy) + 4
+    sel = (np.abs(pts[:, 0] - cu) < ext) & (np.abs(pts[:, 1] - cv_) < ext)
+    r = camera.rays(pts[sel])
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    d2 = (c @ c) - (r @ c) ** 2
+    out[sel] = d2 < radius_cm**2
+    big = out.reshape(camera.height * k, camera.width * k).astype(np.float32)
+    return cv2.resize(big, (camera.width, camera.height), interpolation=cv2.INTER_AREA) > 0.5

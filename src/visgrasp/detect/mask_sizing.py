@@ -6,6 +6,9 @@ so angled spoons and forks are no longer measured by their bounding-box diagonal
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..camera import Camera
@@ -245,3 +248,415 @@ def refine_mask_in_box(
     keep = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     out[cy0:cy1, cx0:cx1] = labels == keep
     return out
+
+
+# ------------------------------------------------------------------------------------------------
+# World sizing: the object's own dimensions from its silhouette, the world's up and the marker.
+
+# How each COCO category stands in the world (docs/decisions.md, "Size in the world"):
+# "upright": a solid of revolution about world-up standing on its support (cup, bottle, glass, bowl);
+# "round": a ball (the silhouette is a circular cone of rays); "lying": flat on its support plane.
+WORLD_SHAPES: dict[str, str] = {
+    "bottle": "upright", "vase": "upright", "cup": "upright", "wine glass": "upright", "bowl": "upright",
+    "sports ball": "round", "apple": "round", "orange": "round",
+    "spoon": "lying", "fork": "lying", "knife": "lying", "toothbrush": "lying", "cell phone": "lying",
+    "remote": "lying", "book": "lying", "banana": "lying",
+}
+
+
+class _SignedDistance:
+    """Signed distance (px) to a mask's outline, positive inside, sampled bilinearly at sub-pixel points.
+
+    Pixel (i, j) covers [j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]: distances between pixel centres are
+    moved half a pixel so that zero is on the outline of the pixel area, not on boundary centres.
+    """
+
+    def __init__(self, mask: np.ndarray, pad: int = 4) -> None:
+        import cv2
+
+        ys, xs = np.nonzero(mask)
+        h, w = mask.shape
+        self.x0, self.y0 = max(0, int(xs.min()) - pad), max(0, int(ys.min()) - pad)
+        x1, y1 = min(w, int(xs.max()) + pad + 1), min(h, int(ys.max()) + pad + 1)
+        m = np.zeros((y1 - self.y0 + 2, x1 - self.x0 + 2), np.uint8)  # a zero border: outside exists
+        m[1:-1, 1:-1] = mask[self.y0 : y1, self.x0 : x1]
+        self.x0, self.y0 = self.x0 - 1, self.y0 - 1
+        d_in = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        d_out = cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        self.sdf = np.where(m > 0, d_in - 0.5, 0.5 - d_out).astype(np.float32)
+
+    def __call__(self, uv: np.ndarray) -> np.ndarray:
+        u = np.asarray(uv[..., 0], float) - self.x0
+        v = np.asarray(uv[..., 1], float) - self.y0
+        h, w = self.sdf.shape
+        ok = (u >= 0) & (v >= 0) & (u <= w - 1.001) & (v <= h - 1.001) & np.isfinite(u) & np.isfinite(v)
+        uc, vc = np.where(ok, u, 0.0), np.where(ok, v, 0.0)
+        i0, j0 = np.floor(vc).astype(int), np.floor(uc).astype(int)
+        fu, fv = uc - j0, vc - i0
+        s = self.sdf
+        val = (s[i0, j0] * (1 - fu) * (1 - fv) + s[i0, j0 + 1] * fu * (1 - fv)
+               + s[i0 + 1, j0] * (1 - fu) * fv + s[i0 + 1, j0 + 1] * fu * fv)
+        return np.where(ok, val, -1e3)
+
+
+@dataclass(frozen=True)
+class WorldFit:
+    """A silhouette measured in the world: w x h (cm) and what the fit found."""
+
+    width_cm: float
+    height_cm: float
+    model: str  # "upright", "round", "lying"
+    depth_cm: float  # horizontal distance camera -> object axis (upright/round) or support-plane point
+    fit_std_cm: tuple[float, float]  # from the fit's residual and the parts the view hides
+    coverage: float  # share of the mask the fitted solid explains (1: all of it)
+    details: dict
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+class _Level:
+    """A level frame at the camera: e_u world-up, e1 horizontal towards the marker, e2 = e_u x e1."""
+
+    def __init__(self, up_cam: np.ndarray, marker_cam: np.ndarray) -> None:
+        self.e_u = _unit(up_cam)
+        h = np.asarray(marker_cam, float) - (np.asarray(marker_cam, float) @ self.e_u) * self.e_u
+        if np.linalg.norm(h) < 1e-6:
+            raise SizingError("the marker is straight below or above the camera: no horizontal direction to it")
+        self.e1 = _unit(h)
+        self.e2 = np.cross(self.e_u, self.e1)
+        self.marker_range_cm = float(np.linalg.norm(h))
+
+    def facing(self, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+        """Horizontal unit vectors towards azimuth alpha (e_a) and across it (e_b)."""
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        return ca * self.e1 + sa * self.e2, ca * self.e2 - sa * self.e1
+
+
+def _outline_rays(m: np.ndarray, camera: Camera) -> np.ndarray:
+    """Unit viewing rays through the outer edge midpoints of the mask's boundary pixels."""
+    import cv2
+
+    contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        raise SizingError("mask has no contour")
+    px = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    off = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.5], [0.0, -0.5]])
+    pts = (px[:, None, :] + off[None]).reshape(-1, 2)
+    r = camera.rays(pts)
+    return r / np.linalg.norm(r, axis=1, keepdims=True)
+
+
+class _Discs:
+    """Horizontal discs centred on a vertical axis, tested for lying inside the silhouette."""
+
+    def __init__(self, sdf: _SignedDistance, camera: Camera, lv: _Level, alpha: float, dist_cm: float,
+                 tol_px: float, n_theta: int = 48) -> None:
+        self.sdf, self.camera, self.lv, self.tol = sdf, camera, lv, tol_px
+        self.e_a, self.e_b = lv.facing(alpha)
+        self.D = dist_cm
+        th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
+        self.ring = np.outer(np.cos(th), self.e_a) + np.outer(np.sin(th), self.e_b)  # (n, 3)
+
+    def points(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
+        z, r = np.broadcast_arrays(np.asarray(z, float), np.asarray(r, float))
+        c = self.D * self.e_a + z[..., None] * self.lv.e_u  # (..., 3)
+        return c[..., None, :] + r[..., None, None] * self.ring  # (..., n, 3)
+
+    def inside(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
+        p = self.points(z, r)
+        shp = p.shape[:-1]
+        flat = p.reshape(-1, 3)
+        front = flat[:, 2] > 1e-3
+        uv = self.camera.project(np.where(front[:, None], flat, [0.0, 0.0, 1.0]))
+        s = np.where(front, self.sdf(uv), -1e3).reshape(shp)
+        return s.min(axis=-1) >= -self.tol
+
+    def largest(self, z_of_r, r_hi: float, n_scan: int = 24, n_bisect: int = 12) -> float:
+        """Largest r in [0, r_hi] whose disc (at height z_of_r(r)) lies inside; 0 if none does."""
+        rs = np.linspace(0.0, r_hi, n_scan + 1)
+        ok = self.inside(z_of_r(rs), rs)
+        if not ok.any():
+            return 0.0
+        k = int(np.flatnonzero(ok).max())
+        if k == n_scan:
+            return float(r_hi)
+        lo, hi = rs[k], rs[k + 1]
+        for _ in range(n_bisect):
+            mid = 0.5 * (lo + hi)
+            if self.inside(np.array([z_of_r(np.array([mid]))[0]]), np.array([mid]))[0]:
+                lo = mid
+            else:
+                hi = mid
+        return float(lo)
+
+    def profile(self, z: np.ndarray, r_hi: float, n_bisect: int = 14) -> np.ndarray:
+        """Largest inside radius at each height (discs of one centre are nested, so bisection holds)."""
+        z = np.asarray(z, float)
+        lo, hi = np.zeros_like(z), np.full_like(z, r_hi)
+        ok0 = self.inside(z, lo)
+        for _ in range(n_bisect):
+            mid = 0.5 * (lo + hi)
+            ok = self.inside(z, mid)
+            lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+        return np.where(ok0, lo, -1.0)
+
+
+def _virtual_y(rays: np.ndarray, lv: _Level, alpha: float) -> np.ndarray:
+    """Image y (down, in units of focal length) of rays in a level camera facing azimuth alpha."""
+    e_a, _ = lv.facing(alpha)
+    return -(rays @ lv.e_u) / (rays @ e_a)
+
+
+def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: float = 0.6) -> WorldFit:
+    """Diameter and height of a solid of revolution about world-up whose projection is the mask.
+
+    Geometry (docs/decisions.md): in a level camera facing the object's vertical axis at horizontal
+    distance D, every horizontal disc (height z, radius r) of the solid projects to an ellipse whose
+    azimuth half-width is asin(r / D), whatever z is, so the silhouette's azimuth extent gives the
+    widest diameter. Its topmost image point is the top disc's back point (the front point when the
+    disc is above eye level) and its lowest point the base's front point, so with y = -z / depth,
+    z_top = -y_top (D + r_top), z_base = -y_bot (D - r_base). r_top and r_base are the largest discs
+    with that top (bottom) point that still fit inside the silhouette. Everything scales with D,
+    which is the marker's horizontal range (the axis stands in the vertical plane through the marker
+    facing the camera); its unknown offset is the caller's uncertainty.
+
+    When the lowest outline point is not a flat base (a bowl's rounded wall hides its foot), the
+    hidden bottom comes from a bowl's profile fitted to the visible wall (`_hidden_bottom`).
+    """
+    m = _check_mask(mask)
+    h, w = m.shape
+    if (w, h) != (camera.width, camera.height):
+        camera = camera.scaled_to(w, h)
+    lv = _Level(np.asarray(up_cam, float), np.asarray(marker_cam, float))
+    rays = _outline_rays(m, camera)
+    fwd = rays @ lv.e1
+    if np.any(fwd <= 0):
+        raise SizingError("the object reaches behind the camera's horizontal (looking straight down?)")
+    az = np.arctan2(rays @ lv.e2, fwd)
+    a_min, a_max = float(az.min()), float(az.max())
+    half = 0.5 * (a_max - a_min)
+    sdf = _SignedDistance(m)
+
+    def discs_at(alpha: float) -> _Discs:
+        return _Discs(sdf, camera, lv, alpha, lv.marker_range_cm / math.cos(alpha), tol_px)
+
+    def carve(alpha: float, n_z: int = 24):
+        dsc = discs_at(alpha)
+        y = _virtual_y(rays, lv, alpha)
+        zs = np.linspace(-float(y.max()) * dsc.D, -float(y.min()) * dsc.D, n_z)
+        r_hi = dsc.D * math.sin(max(alpha - a_min, a_max - alpha))
+        return dsc, zs, dsc.profile(zs, r_hi, n_bisect=10)
+
+    # the axis: the middle of the azimuth extent, unless a handle or another one-sided part widens
+    # the silhouette on one side; then it is where the widest disc fits
+    mid = 0.5 * (a_min + a_max)
+    alpha = mid
+    r_sym = lv.marker_range_cm / math.cos(mid) * math.sin(half)
+    if carve(mid)[2].max() < 0.97 * r_sym:
+        def body(a: float) -> float:
+            return float(carve(a)[2].max())
+
+        cands = mid + half * np.linspace(-0.6, 0.6, 13)
+        vals = [body(a) for a in cands]
+        k = int(np.argmax(vals))
+        lo, hi = cands[max(0, k - 1)], cands[min(len(cands) - 1, k + 1)]
+        for _ in range(8):  # golden-section search around the best candidate
+            a1, a2 = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
+            if body(a1) >= body(a2):
+                hi = a2
+            else:
+                lo = a1
+        alpha = 0.5 * (lo + hi)
+    dsc = discs_at(alpha)
+    D = dsc.D
+    y = _virtual_y(rays, lv, alpha)
+    y_top, y_bot = _axis_extent(dsc, float(y.min()), float(y.max()))
+    r_hi = D * math.sin(max(alpha - a_min, a_max - alpha))
+
+    def z_top(r):  # disc whose topmost image point is y_top
+        return -y_top * (D + np.sign(y_top) * r)
+
+    def z_bot(r):  # disc whose lowest image point is y_bot
+        return -y_bot * (D - np.sign(y_bot) * r)
+
+    r_top = dsc.largest(z_top, r_hi)
+    r_base = dsc.largest(z_bot, r_hi)
+    zt, zb = float(z_top(np.array([r_top]))[0]), float(z_bot(np.array([r_base]))[0])
+    contact = _front_contact(dsc, zb, r_base)
+    height = zt - zb
+    width = D * (math.sin(alpha - a_min) + math.sin(a_max - alpha))
+    # the solid between base and top, carved to the silhouette, and how much of the mask it explains
+    zs = np.linspace(zb, zt, 32) if height > 0 else np.array([zb])
+    prof = dsc.profile(zs, r_hi)
+    r_body = float(prof.max()) if len(prof) else 0.0
+    coverage = _coverage(m, camera, dsc, zs, np.maximum(prof, 0.0))
+    hidden_std = 0.0
+    z_foot = zb
+    if contact < BASE_CONTACT_MIN and height > 0:
+        # the lowest outline point is where a rounded wall turns away from the view, not a flat
+        # base: the bottom is hidden below it, inside the cone of rays through that point
+        z_foot, hidden_std = _hidden_bottom(zs, prof, zb, zt, r_base, r_body, D)
+        height = zt - z_foot
+    px_cm = D / float(np.sqrt(camera.fx * camera.fy))
+    perim = max(1.0, len(rays) / 4.0)
+    gap_px = (1.0 - coverage) * float(m.sum()) / perim
+    s = px_cm * math.hypot(0.5, gap_px)
+    return WorldFit(
+        width_cm=float(width), height_cm=float(height), model="upright", depth_cm=float(D),
+        fit_std_cm=(s, math.hypot(s, hidden_std)), coverage=float(coverage),
+        details={"axis_azimuth_deg": math.degrees(alpha), "r_top_cm": r_top, "r_base_cm": r_base,
+                 "r_body_cm": r_body, "z_top_cm": zt, "z_base_cm": zb, "y_top": y_top, "y_bot": y_bot,
+                 "base_contact": contact, "z_foot_cm": z_foot},
+    )
+
+
+BASE_CONTACT_MIN = 0.8  # flat bases measured 0.92-1.0 on exact silhouettes, rounded bowl walls 0.3-0.64
+
+
+def _hidden_bottom(zs, prof, zb: float, zt: float, r_base: float, r_body: float, D: float):
+    """Height of a bottom hidden below a tangent slice (zb, r_base), and its 1-sigma uncertainty.
+
+    Category profile of a bowl-like wall: a quarter ellipse from a flat foot (radius f, horizontal
+    tangent, height z_foot) to the widest radius at the rim (vertical tangent, height zt),
+    r(z) = f + (R - f) sqrt(1 - ((zt - z) / (zt - z_foot))^2), a hemisphere when f = 0. The visible
+    carved profile fixes its depth and foot; the depth is bounded by the tangent slice and by the
+    cone of rays through the slice's front point, which hides everything below it.
+    """
+    z_low = zb - r_base * abs(zb) / max(1e-6, D - r_base)  # that cone reaches the axis here
+    k_max = int(np.argmax(prof))
+    sel = prof[: k_max + 1] >= 0
+    r_v, z_v = prof[: k_max + 1][sel], zs[: k_max + 1][sel]
+    if len(r_v) < 3 or zt <= zb:
+        return zb, (zb - z_low) / math.sqrt(12.0)
+    best = (math.inf, zb)
+    for depth in np.linspace(zt - zb, zt - z_low, 80):
+        s = np.sqrt(np.clip(1.0 - ((zt - z_v) / depth) ** 2, 0.0, 1.0))
+        g = 1.0 - s
+        f = float(np.clip(np.sum((r_v - r_body * s) * g) / max(1e-12, np.sum(g * g)), 0.0, r_base))
+        res = float(np.sum((r_v - r_body * s - f * g) ** 2))
+        if res < best[0]:
+            best = (res, zt - depth)
+    z_est = best[1]
+    # uncertainty: a quarter of the range the view leaves open (the model is a category prior)
+    return z_est, 0.25 * (zb - z_low)
+
+
+def _front_contact(dsc: _Discs, z: float, r: float, tol_px: float = 1.0) -> float:
+    """Share of a disc's front half-circle that lies on the silhouette's outline (within tol_px).
+
+    A flat base seen from above draws the lower outline with its whole front arc; a disc where a
+    rounded wall turns away from the view (the bottom of a bowl) touches it only at its front point.
+    """
+    if r <= 0:
+        return 0.0
+    p = dsc.points(np.array([z]), np.array([r]))[0]
+    n = len(p)
+    front = p[n // 4 : 3 * n // 4 + 1]  # theta in [pi/2, 3pi/2]: the half nearer the camera
+    s = dsc.sdf(dsc.camera.project(front))
+    return float(np.mean(np.abs(s) <= tol_px))
+
+
+def _axis_extent(dsc: _Discs, y_min: float, y_max: float, n: int = 400) -> tuple[float, float]:
+    """Topmost and lowest image y (level camera facing the axis) where the axis line is inside."""
+    span = y_max - y_min
+    ys = np.linspace(y_min - 0.05 * span, y_max + 0.05 * span, n)
+    s = dsc.sdf(dsc.camera.project(dsc.points(-ys * dsc.D, np.zeros_like(ys))[:, 0, :]))
+    inside = np.flatnonzero(s >= 0)
+    if not len(inside):
+        return y_min, y_max
+    i, j = int(inside[0]), int(inside[-1])
+
+    def cross(a: int, b: int) -> float:  # linear zero crossing of the sdf between samples a, b
+        if a < 0 or a >= n or s[a] == s[b]:
+            return float(ys[b])
+        return float(ys[a] + (ys[b] - ys[a]) * s[a] / (s[a] - s[b]))
+
+    return cross(i - 1, i), cross(j + 1, j)
+
+
+def _coverage(m: np.ndarray, camera: Camera, dsc: _Discs, zs: np.ndarray, rs: np.ndarray) -> float:
+    """Share of the mask's pixels inside the projection of the stacked discs (frustum slabs)."""
+    import cv2
+
+    if len(zs) < 2:
+        return 0.0
+    pts = dsc.points(zs, rs)  # (K, n, 3)
+    if np.any(pts[..., 2] <= 1e-3):
+        return 0.0
+    uv = camera.project(pts.reshape(-1, 3)).reshape(pts.shape[0], pts.shape[1], 2)
+    canvas = np.zeros(m.shape, np.uint8)
+    for k in range(len(zs) - 1):
+        hull = cv2.convexHull(np.round(np.concatenate([uv[k], uv[k + 1]]) * 16).astype(np.int32))
+        cv2.fillConvexPoly(canvas, hull, 1, lineType=cv2.LINE_8, shift=4)
+    return float((canvas.astype(bool) & m).sum()) / float(m.sum())
+
+
+def fit_round(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
+    """Diameter of a ball: its outline's rays form a circular cone of half-angle asin(R / distance).
+
+    The cone's axis and half-angle come from a least-squares fit to the outline rays; the centre
+    stands at the marker's horizontal range (as for `fit_upright`), which sets the distance.
+    """
+    from scipy.optimize import least_squares
+
+    m = _check_mask(mask)
+    h, w = m.shape
+    if (w, h) != (camera.width, camera.height):
+        camera = camera.scaled_to(w, h)
+    lv = _Level(np.asarray(up_cam, float), np.asarray(marker_cam, float))
+    ys, xs = np.nonzero(m)
+    rays = _outline_rays(m, camera)
+    c0 = _unit(camera.rays(np.array([[xs.mean(), ys.mean()]]))[0])
+    g0 = float(np.median(np.arccos(np.clip(rays @ c0, -1, 1))))
+
+    def resid(p):
+        c = _unit(np.array([p[0], p[1], 1.0]))
+        return np.arccos(np.clip(rays @ c, -1, 1)) - p[2]
+
+    sol = least_squares(resid, np.array([c0[0] / c0[2], c0[1] / c0[2], g0]), loss="soft_l1", f_scale=1e-3)
+    c = _unit(np.array([sol.x[0], sol.x[1], 1.0]))
+    gamma = float(sol.x[2])
+    ch = c - (c @ lv.e_u) * lv.e_u
+    cos_az = float(_unit(ch) @ lv.e1)
+    dist = lv.marker_range_cm / max(1e-6, cos_az) / max(1e-6, float(np.linalg.norm(ch)))
+    radius = dist * math.sin(gamma)
+    res_rad = float(np.sqrt(np.mean(sol.fun**2)))
+    px_cm = dist / float(np.sqrt(camera.fx * camera.fy))
+    s = 2.0 * math.hypot(0.5 * px_cm, res_rad * dist)
+    return WorldFit(width_cm=2 * radius, height_cm=2 * radius, model="round", depth_cm=float(dist * np.linalg.norm(ch)),
+                    fit_std_cm=(s, s), coverage=1.0, details={"cone_half_angle_deg": math.degrees(gamma),
+                                                             "residual_px": res_rad / px_cm * dist})
+
+
+def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
+    """w x h of a flat object on a horizontal support: the mask mapped onto that plane, placed so
+    that the object's centre lies at the marker's horizontal range, measured along its principal
+    axes; w is the extent across its long axis, h along it."""
+    import cv2
+
+    m = _check_mask(mask)
+    h, w = m.shape
+    if (w, h) != (camera.width, camera.height):
+        camera = camera.scaled_to(w, h)
+    lv = _Level(np.asarray(up_cam, float), np.asarray(marker_cam, float))
+    ys, xs = np.nonzero(m)
+    c = camera.rays(np.array([[xs.mean(), ys.mean()]]))[0]
+    down = -(c @ lv.e_u)
+    if down <= 1e-3:
+        raise SizingError("a lying object must be seen below the horizon")
+    ch = c - (c @ lv.e_u) * lv.e_u
+    cos_az = float(_unit(ch) @ lv.e1)
+    s_ray = lv.marker_range_cm / max(1e-6, cos_az) / float(np.linalg.norm(ch))
+    plane_pt = c * s_ray
+    R = np.column_stack([lv.e1, lv.e2, lv.e_u])  # plane frame: x, y horizontal, z up (proper rotation)
+    rvec = cv2.Rodrigues(R)[0].ravel()
+    fake = MarkerPose(marker_id=0, dictionary="plane", side_cm=1.0, corners_px=((0, 0),) * 4, center_px=(0, 0),
+                      rvec=tuple(map(float, rvec)), tvec_cm=tuple(map(float, plane_pt)),
+                      reprojection_error_px=0.0, tilt_deg=0.0)
+    size = measure_mask(m, fake, camera)
+    a, b = sorted((size.width_cm, size.height_cm))
+    return WorldFit(width_cm=a, height_cm=b, model="lying", depth_cm=float(np.linalg.norm(plane_pt)),
+                    fit_std_cm=(size.width_std_cm, size.height_std_cm), coverage=1.0, details={})
