@@ -101,6 +101,16 @@ class ArucoConfig(_Cfg):
     # the prior decides only when the two poses' "up" cosines differ from the IMU's by more than this
     # more for one than the other (0.2 ~ 12 deg: well above the error of a fused IMU)
     ambiguity_prior_margin: float = Field(0.2, ge=0.0)
+    # How the marker sits on the glove: its frame is the glove frame turned about the common z axis
+    # (the marker normal, the back of the hand) by this angle. 180: the marker's x points from the
+    # fingertips towards the wrist and its y away from the thumb (the rendered glove proxy).
+    marker_mount_yaw_deg: float = Field(180.0, ge=-360.0, le=360.0)
+    # With the glove's full orientation each IPPE pose implies a camera orientation in the world;
+    # glasses on a head have little roll and look down within this range. The pose whose camera is
+    # the more plausible wins when the two differ by more than the margin (deg).
+    camera_pitch_range_deg: tuple[float, float] = (-10.0, 80.0)
+    max_camera_roll_deg: float = Field(25.0, gt=0.0)
+    ambiguity_prior_margin_deg: float = Field(6.0, ge=0.0)
 
 
 class SizingConfig(_Cfg):
@@ -117,6 +127,24 @@ class SizingConfig(_Cfg):
     # Model error of the mask method (silhouette vs orthographic size, shape priors), relative,
     # 1-sigma per dimension: about half its area MAPE on the FPV sets (docs/benchmarks.md).
     mask_model_rel_std: float = Field(0.04, ge=0.0)
+    # World sizing (docs/decisions.md, "Size in the world"): masks of known categories are fitted
+    # as solids standing on a horizontal support (`detect.mask_sizing.WORLD_SHAPES`) instead of
+    # being measured in the marker plane; "off" keeps the marker-plane measure with shape priors.
+    world: Literal["on", "off"] = "on"
+    world_fit_boxes: bool = False  # also fit a bbox (as a rectangle silhouette: a cylinder)
+    # the object's axis stands within this many cm of the marker's horizontal range (uniform)
+    object_depth_bound_cm: float = Field(5.0, ge=0.0)
+    # The support (table) lies this far below the marker's centre (cm, a uniform range): the glove
+    # rests on or hovers just above the table the object stands on. The object's lowest point on
+    # that plane bounds its depth a second time; the two bounds are intersected (when they do not
+    # overlap the support is ignored, with a note). None: no support-plane cue.
+    support_below_marker_cm: tuple[float, float] | None = (1.5, 5.0)
+    # without an IMU the glasses' pitch is the config's, known to about this much (1 sigma, deg)
+    no_imu_pitch_std_deg: float = Field(10.0, ge=0.0)
+    # an upright fit that explains less of the mask than this is rejected (a lying bottle)
+    upright_min_coverage: float = Field(0.85, gt=0.0, le=1.0)
+    # relative model error of a world fit, 1 sigma per dimension (exact silhouettes: within 1%)
+    world_model_rel_std: float = Field(0.02, ge=0.0)
 
 
 class WeightConfig(_Cfg):

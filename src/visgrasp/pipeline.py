@@ -152,6 +152,7 @@ class Pipeline:
                     mask = refine_mask_in_box(img, sel.target.bbox_xyxy)  # GrabCut inside the box
                 size: ObjectSize = self.sizer.measure(sel.target, marker, mask=mask, camera=camera)
                 state["size"] = size
+                state["warnings"].extend(size.notes)
                 rel = max(size.width_std_cm / size.width_cm, size.height_std_cm / size.height_cm)
                 if rel > 0.15:
                     state["warnings"].append(f"size uncertainty is high ({rel:.0%} of the size)")

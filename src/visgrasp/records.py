@@ -241,6 +241,11 @@ class MarkerPose(Record):
     alternative_reprojection_error_px: NonNeg | None = None
     ambiguous: bool = False
     pose_choice: str = "lowest-reprojection"
+    # world up (unit, camera frame) implied by this pose and the glove IMU ("imu"), by the marker
+    # normal's elevation alone with level glasses ("imu-normal"), or assumed from the config ("config")
+    world_up_cam: Vec3 | None = None
+    alternative_world_up_cam: Vec3 | None = None
+    world_up_source: Literal["imu", "imu-normal", "config"] = "config"
 
     def rotation(self) -> np.ndarray:
         import cv2
@@ -261,7 +266,13 @@ class TargetSelection(Record):
 
 
 class ObjectSize(Record):
-    """Width and height of the target in the marker plane (Eq. 6-9), cm, with 1-sigma uncertainty."""
+    """Width and height of the target, cm, with 1-sigma uncertainty.
+
+    With a world fit (``model`` "upright", "round" or "lying") these are the object's own
+    dimensions: its widest extent across its axis x its extent along it (Table 3's actual size);
+    otherwise (``model`` None) its extent in the marker plane (Eq. 6-9). ``notes`` say what the
+    sizing assumed.
+    """
 
     width_cm: Annotated[float, Field(gt=0)]
     height_cm: Annotated[float, Field(gt=0)]
@@ -270,6 +281,9 @@ class ObjectSize(Record):
     method: Literal["bbox", "mask", "given"] = "bbox"
     depth_cm: Annotated[float, Field(gt=0)] | None = None
     corners_marker_cm: list[Vec3] = Field(default_factory=list)
+    model: Literal["upright", "round", "lying"] | None = None
+    world_up_cam: Vec3 | None = None  # world up (camera frame) the world fit used
+    notes: list[str] = Field(default_factory=list)
 
     @property
     def area_cm2(self) -> float:

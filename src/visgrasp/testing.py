@@ -89,21 +89,31 @@ def camera_from_world(pitch_down_deg: float) -> np.ndarray:
     return np.stack([[0.0, -1.0, 0.0], [-math.sin(p), 0.0, -math.cos(p)], [math.cos(p), 0.0, -math.sin(p)]])
 
 
-def imu_for_marker(rvec, pitch_down_deg: float) -> ImuReading:
-    """The glove IMU reading consistent with a marker pose: roll/pitch/yaw (Z-Y-X) of a glove whose
-    z axis is the marker normal and whose x axis (the fingers) is as close to world-forward as that
-    allows, seen by glasses pitched down by `pitch_down_deg`."""
-    n_cam = cv2.Rodrigues(np.asarray(rvec, float))[0][:, 2]
-    z = camera_from_world(pitch_down_deg).T @ n_cam
-    fwd = np.array([1.0, 0.0, 0.0])
-    x = fwd - (fwd @ z) * z
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    r = np.column_stack([x, y, z])  # world_from_glove
+def imu_for_marker(rvec, pitch_down_deg: float, mount_yaw_deg: float = 180.0, roll_deg: float = 0.0) -> ImuReading:
+    """The glove IMU reading consistent with a marker pose seen by glasses pitched down by
+    `pitch_down_deg` (and rolled by `roll_deg`): the glove's full orientation, with the marker
+    mounted on it turned by `mount_yaw_deg` about the common z axis (`aruco.marker_mount_yaw_deg`).
+
+    R_world_glove = R_world_cam . R_cam_marker . R_marker_glove."""
+    r_cam_marker = cv2.Rodrigues(np.asarray(rvec, float))[0]
+    up = level_camera_up(pitch_down_deg, roll_deg)
+    # camera axes in the world (z up): x right, y down, z forward, with forward along world x
+    fwd = np.array([0.0, 0.0, 1.0]) - up * up[2]
+    fwd /= np.linalg.norm(fwd)
+    left = np.cross(up, fwd)
+    r_cam_world = np.column_stack([fwd, left, up])  # world basis vectors in the camera frame
+    a = math.radians(mount_yaw_deg)
+    r_glove_marker = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    r = r_cam_world.T @ r_cam_marker @ r_glove_marker.T  # world_from_glove
+    if abs(r[2, 0]) > 0.999:  # gimbal lock of Z-Y-X angles: give the quaternion
+        from scipy.spatial.transform import Rotation
+
+        x, y, z, w = Rotation.from_matrix(r).as_quat()
+        return ImuReading(quaternion_wxyz=(float(w), float(x), float(y), float(z)))
     pitch = math.degrees(math.asin(-r[2, 0]))
     roll = math.degrees(math.atan2(r[2, 1], r[2, 2]))
     yaw = math.degrees(math.atan2(r[1, 0], r[0, 0]))
-    return ImuReading(roll_deg=round(roll, 2), pitch_deg=round(pitch, 2), yaw_deg=round(yaw, 2))
+    return ImuReading(roll_deg=round(roll, 3), pitch_deg=round(pitch, 3), yaw_deg=round(yaw, 3))
 
 
 def level_camera_up(pitch_down_deg: float, roll_deg: float = 0.0) -> np.ndarray:

@@ -56,6 +56,43 @@ def world_up_in_camera(camera_pitch_down_deg: float) -> np.ndarray:
     return np.array([0.0, -math.cos(p), -math.sin(p)])
 
 
+def marker_in_glove(mount_yaw_deg: float) -> np.ndarray:
+    """Rotation marker frame -> glove frame: the marker turned about the common z by the angle."""
+    a = math.radians(mount_yaw_deg)
+    return np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def camera_up_from_imu(rmat_cam_marker: np.ndarray, imu: ImuReading, mount_yaw_deg: float) -> np.ndarray:
+    """World up in the camera frame from a marker pose and the glove's IMU.
+
+    R_world_cam = R_world_glove . R_glove_marker . R_marker_cam, so up_cam = R_world_cam^T e_z.
+    """
+    r_world_cam = imu.rotation_world_from_glove() @ marker_in_glove(mount_yaw_deg) @ np.asarray(rmat_cam_marker).T
+    up = r_world_cam.T @ np.array([0.0, 0.0, 1.0])
+    return up / np.linalg.norm(up)
+
+
+def camera_roll_pitch_deg(up_cam: np.ndarray) -> tuple[float, float]:
+    """(roll, pitch down) of glasses whose camera sees world up as ``up_cam`` (OpenCV frame)."""
+    u = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
+    return math.degrees(math.atan2(u[0], -u[1])), math.degrees(math.asin(float(np.clip(-u[2], -1.0, 1.0))))
+
+
+def camera_up_from_normal(n_cam: np.ndarray, up_cosine: float, pitch_hint_deg: float) -> np.ndarray | None:
+    """World up for level glasses (no roll) such that the marker normal ``n_cam`` makes the given
+    cosine with it: -n_y cos p - n_z sin p = c. Of the two pitches the one nearer the hint; None if
+    no level camera agrees."""
+    a, b = -float(n_cam[1]), -float(n_cam[2])
+    rho = math.hypot(a, b)
+    if rho < 1e-9 or abs(up_cosine) > rho:
+        return None
+    base, off = math.atan2(b, a), math.acos(up_cosine / rho)
+    cands = [math.degrees(base + off), math.degrees(base - off)]
+    cands = [((p + 180.0) % 360.0) - 180.0 for p in cands]
+    p = min(cands, key=lambda q: abs(q - pitch_hint_deg))
+    return world_up_in_camera(p)
+
+
 def refine_corners_by_edges(gray: np.ndarray, corners: np.ndarray, iterations: int = 2) -> np.ndarray:
     """Sub-pixel marker corners from straight-line fits to the marker's four outer edges.
 
@@ -154,6 +191,17 @@ def _fronto_to_marker(pts_px: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, ca
     rmat, _ = cv2.Rodrigues(rvec)
     pc = camera.backproject_at_depth(pts_px, float(tvec[2]))
     return (pc - tvec) @ rmat
+
+
+WORLD_POSE_MARGIN = 0.004  # unexplained share of the mask by which one IPPE pose must beat the other
+
+
+def _box_mask(bbox_xyxy, camera: Camera) -> np.ndarray:
+    """A detector box as a filled silhouette, for the world fits."""
+    x0, y0, x1, y1 = (float(v) for v in bbox_xyxy)
+    m = np.zeros((camera.height, camera.width), bool)
+    m[max(0, int(round(y0))) : int(round(y1)), max(0, int(round(x0))) : int(round(x1))] = True
+    return m
 
 
 class ArucoSizer:
@@ -262,31 +310,47 @@ class ArucoSizer:
         which widens the size uncertainty to cover both solutions.
         """
         cam = camera or self.camera
+        cfg = self.config
         cands = self._solve(img_pts, cam)
         best = cands[0]
         alt = cands[1] if len(cands) > 1 else None
         choice, ambiguous = "lowest-reprojection", False
+        ups = {}
+        source = "config"
+        if imu is not None:
+            source = "imu"
+            for p in cands[:2]:
+                ups[id(p)] = camera_up_from_imu(cv2.Rodrigues(p.rvec)[0], imu, cfg.marker_mount_yaw_deg)
         if alt is not None:
-            cfg = self.config
             separated = alt.error_px > max(cfg.ambiguity_error_ratio * best.error_px, cfg.ambiguity_min_error_px)
             if not separated and not (cfg.use_orientation_prior and imu is not None):
                 ambiguous, choice = True, "ambiguous-lowest-reprojection"
             elif not separated:
-                up = world_up_in_camera(cfg.camera_pitch_down_deg)
-                want = self.expected_up_cosine(imu)
-
-                def mismatch(p: _PoseCandidate) -> float:
-                    n = cv2.Rodrigues(p.rvec)[0][:, 2]
-                    return abs(float(n @ up) - want)
-
-                m_best, m_alt = mismatch(best), mismatch(alt)
-                if abs(m_best - m_alt) > cfg.ambiguity_prior_margin:
-                    if m_alt < m_best:
+                # each pose, with the glove's full orientation, implies where the glasses look:
+                # the one with level, plausibly pitched glasses wins
+                s_best, s_alt = self._implausibility(ups[id(best)]), self._implausibility(ups[id(alt)])
+                if abs(s_best - s_alt) > cfg.ambiguity_prior_margin_deg:
+                    if s_alt < s_best:
                         best, alt = alt, best
                     choice = "orientation-prior"
                 else:
                     ambiguous = True
                     choice = "ambiguous-lowest-reprojection"
+        up_best = ups.get(id(best)) if imu is not None else None
+        up_alt = ups.get(id(alt)) if (imu is not None and alt is not None) else None
+        if up_best is not None and abs(camera_roll_pitch_deg(up_best)[0]) > cfg.max_camera_roll_deg:
+            # the full orientation says the glasses are rolled far over: more likely the marker's
+            # mounting differs from the config. Keep only what does not depend on it: the marker
+            # normal is the glove's z axis, whose elevation the IMU knows.
+            c = self.expected_up_cosine(imu)
+            fb = [camera_up_from_normal(cv2.Rodrigues(p.rvec)[0][:, 2], c, cfg.camera_pitch_down_deg)
+                  if p is not None else None for p in (best, alt)]
+            up_best, up_alt = fb
+            source = "imu-normal" if up_best is not None else "config"
+        if up_best is None:
+            up_best = world_up_in_camera(cfg.camera_pitch_down_deg)
+        if up_alt is None and alt is not None:
+            up_alt = up_best
         if best.error_px > self.config.max_reprojection_px:
             raise MarkerError(
                 f"marker pose reprojection error {best.error_px:.2f} px exceeds "
@@ -308,7 +372,16 @@ class ArucoSizer:
             alternative_reprojection_error_px=None if alt is None else alt.error_px,
             ambiguous=ambiguous,
             pose_choice=choice,
+            world_up_cam=tuple(map(float, up_best)),
+            alternative_world_up_cam=None if up_alt is None else tuple(map(float, up_alt)),
+            world_up_source=source,
         )
+
+    def _implausibility(self, up_cam: np.ndarray) -> float:
+        """Degrees by which glasses seeing world up as ``up_cam`` are rolled or pitched out of range."""
+        roll, pitch = camera_roll_pitch_deg(up_cam)
+        lo, hi = self.config.camera_pitch_range_deg
+        return math.hypot(roll, max(0.0, lo - pitch, pitch - hi))
 
     def marker_warnings(self, marker: MarkerPose) -> list[str]:
         out = []
@@ -321,6 +394,18 @@ class ArucoSizer:
             out.append(
                 "marker pose is ambiguous (two IPPE solutions fit equally well and the orientation "
                 "prior cannot tell them apart); the size uncertainty includes both"
+            )
+        if marker.world_up_source == "config":
+            out.append(
+                f"no IMU reading: world up assumed from glasses level in roll and pitched down "
+                f"{self.config.camera_pitch_down_deg:.0f} deg (aruco.camera_pitch_down_deg); "
+                "the size uncertainty is wider"
+            )
+        elif marker.world_up_source == "imu-normal":
+            out.append(
+                "the glove orientation and the marker pose imply glasses rolled more than "
+                f"{self.config.max_camera_roll_deg:.0f} deg (is aruco.marker_mount_yaw_deg right?); "
+                "world up taken from the marker normal's elevation with level glasses"
             )
         return out
 
@@ -385,6 +470,17 @@ class ArucoSizer:
         plane = plane or self.sizing.plane or ("marker" if self.sizing.method == "mask" else "fronto")
         if plane not in ("marker", "fronto"):
             raise ConfigError(f"plane must be 'marker' or 'fronto', got '{plane}'")
+        if self.sizing.world == "on":
+            from .mask_sizing import WORLD_SHAPES
+
+            if target.category in WORLD_SHAPES:
+                m = None
+                if self.sizing.method == "mask" and (mask is not None or target.mask is not None):
+                    m = mask if mask is not None else target.mask.decode()
+                elif self.sizing.world_fit_boxes:
+                    m = _box_mask(target.bbox_xyxy, cam)
+                if m is not None:
+                    return self.measure_world(m, target.category, marker, cam)
         if self.sizing.method == "mask" and (mask is not None or target.mask is not None):
             from .mask_sizing import measure_mask
 
@@ -448,6 +544,115 @@ class ArucoSizer:
         return ObjectSize(
             width_cm=w, height_cm=h, width_std_cm=w_std, height_std_cm=h_std, method="bbox",
             depth_cm=float(tvec[2]), corners_marker_cm=[tuple(map(float, p)) for p in corners_m],
+        )
+
+    def measure_world(self, mask: np.ndarray, category: str, marker: MarkerPose, camera: Camera | None = None) -> ObjectSize:
+        """The object's own w x h (cm) from its mask, the world's up and the marker (docs/decisions.md).
+
+        Upright categories are fitted as solids of revolution about world up (a silhouette no
+        upright solid explains falls back to the lying path, with a note), balls as spheres, flat
+        ones in a horizontal support plane; the object stands at the marker's horizontal range.
+        The 1-sigma uncertainty combines the fit's residual and hidden parts, the depth bound
+        (uniform +-sizing.object_depth_bound_cm), the marker's scale, the world-up source (the
+        config's pitch without an IMU: refitted at +-no_imu_pitch_std_deg) and both IPPE poses
+        when ambiguous.
+        """
+        from .mask_sizing import FLAT_THICKNESS_CM, ROUNDED_BASE, WORLD_SHAPES, fit_lying, fit_round, fit_upright
+
+        cam = camera or self.camera
+        sz = self.sizing
+        shape = WORLD_SHAPES[category]
+        notes: list[str] = []
+
+        def fit(up, t):
+            if shape == "round":
+                return fit_round(mask, cam, up, t)
+            if shape == "lying":
+                return fit_lying(mask, cam, up, t, plane="horizontal", thickness_cm=FLAT_THICKNESS_CM.get(category, 0.0))
+            f = fit_upright(mask, cam, up, t, rounded_base=category in ROUNDED_BASE)
+            if f.coverage >= sz.upright_min_coverage and f.height_cm > 0:
+                return f
+            return fit_lying(mask, cam, up, t, plane="vertical")
+
+        up = np.asarray(marker.world_up_cam if marker.world_up_cam is not None
+                        else world_up_in_camera(self.config.camera_pitch_down_deg), float)
+        up = up / np.linalg.norm(up)
+        t = np.asarray(marker.tvec_cm, float)
+
+        def placed(up_v, t_v):
+            """The fit at the depth both bounds allow: (fit, 1-sigma of the depth, note or None)."""
+            f0 = fit(up_v, t_v)
+            d0, b = f0.depth_cm, sz.object_depth_bound_cm
+            lo, hi = d0 - b, d0 + b
+            note = None
+            if sz.support_below_marker_cm is not None and f0.base_height_cm < -1e-3:
+                zm = float(t_v @ up_v)
+                s_lo, s_hi = sz.support_below_marker_cm
+                # the lowest point at depth d is at base * d / d0; it must lie on the support
+                p_lo, p_hi = sorted(((zm - s_lo) * d0 / f0.base_height_cm, (zm - s_hi) * d0 / f0.base_height_cm))
+                if p_lo <= hi and p_hi >= lo:
+                    lo, hi = max(lo, p_lo), min(hi, p_hi)
+                else:
+                    note = (f"the support plane ({s_lo:g}-{s_hi:g} cm below the marker) puts the object "
+                            f"{0.5 * (p_lo + p_hi) - d0:+.0f} cm off the marker's range, beyond the "
+                            f"{b:g} cm bound: the support is ignored")
+            d = 0.5 * (lo + hi)
+            return f0.scaled(d / d0), (hi - lo) / math.sqrt(12.0), note
+
+        res, depth_sd, note = placed(up, t)
+        ambiguous = marker.ambiguous and marker.alternative_tvec_cm is not None
+        up_alt = np.asarray(marker.alternative_world_up_cam if marker.alternative_world_up_cam is not None else up, float)
+        t_alt = np.asarray(marker.alternative_tvec_cm, float) if marker.alternative_tvec_cm is not None else t
+        if ambiguous and res.model == "upright":
+            # the scene's consistency: under the wrong pose world up is off, and no solid standing
+            # upright explains the silhouette as well (measured: 0.995-1.0 of the mask explained
+            # under the true pose, 0.69-0.99 under the other on rendered scenes)
+            try:
+                other, o_sd, o_note = placed(up_alt, t_alt)
+            except SizingError:
+                other = None
+            if other is not None and other.model == "upright":
+                miss, o_miss = 1.0 - res.coverage, 1.0 - other.coverage
+                if max(miss, o_miss) - min(miss, o_miss) > WORLD_POSE_MARGIN and max(miss, o_miss) > 2 * min(miss, o_miss):
+                    if o_miss < miss:
+                        res, depth_sd, note, up, t = other, o_sd, o_note, up_alt, t_alt
+                        notes.append("the other IPPE pose explains the silhouette as an upright solid better: sized with it")
+                    ambiguous = False
+        if note:
+            notes.append(note)
+        if shape == "upright" and res.model == "lying":
+            notes.append(f"the {category}'s silhouette fits no upright solid (lying?): measured in a vertical plane at the marker's range")
+        w, h = res.width_cm, res.height_cm
+        var_w, var_h = res.fit_std_cm[0] ** 2, res.fit_std_cm[1] ** 2
+        # scale: the depth bounds, the marker's own scale, the model error
+        c = np.asarray(marker.corners_px, float)
+        side_px = float(np.mean(np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)))
+        rel = math.sqrt((depth_sd / max(res.depth_cm, 1e-6)) ** 2
+                        + (self.config.corner_noise_px / (side_px * math.sqrt(2.0))) ** 2
+                        + sz.world_model_rel_std**2)
+        var_w += (rel * w) ** 2
+        var_h += (rel * h) ** 2
+        if marker.world_up_source == "config" and sz.no_imu_pitch_std_deg > 0:
+            notes.append("world up from the configured glasses pitch (no IMU): size uncertainty widened")
+            for sgn in (-1.0, 1.0):
+                rx = cv2.Rodrigues(np.array([sgn * math.radians(sz.no_imu_pitch_std_deg), 0.0, 0.0]))[0]
+                try:
+                    o = placed(rx @ up, t)[0]
+                except SizingError:
+                    continue
+                var_w += 0.5 * (o.width_cm - w) ** 2
+                var_h += 0.5 * (o.height_cm - h) ** 2
+        if ambiguous:
+            try:
+                o = placed(up_alt, t_alt)[0]
+                var_w += ((o.width_cm - w) / 2.0) ** 2
+                var_h += ((o.height_cm - h) / 2.0) ** 2
+            except SizingError:
+                pass
+        return ObjectSize(
+            width_cm=float(w), height_cm=float(h), width_std_cm=math.sqrt(var_w), height_std_cm=math.sqrt(var_h),
+            method="mask", depth_cm=float(res.depth_cm), model=res.model, notes=notes,
+            world_up_cam=tuple(map(float, up)),
         )
 
     def _box_size(self, box: np.ndarray, rvec, tvec, cam: Camera, plane: str):

@@ -260,7 +260,17 @@ WORLD_SHAPES: dict[str, str] = {
     "bottle": "upright", "vase": "upright", "cup": "upright", "wine glass": "upright", "bowl": "upright",
     "sports ball": "round", "apple": "round", "orange": "round",
     "spoon": "lying", "fork": "lying", "knife": "lying", "toothbrush": "lying", "cell phone": "lying",
-    "remote": "lying", "book": "lying", "banana": "lying",
+    "remote": "lying", "book": "lying",
+}
+
+
+# categories whose wall curves in under the widest part, so that a view from above can hide the foot
+ROUNDED_BASE = frozenset({"bowl"})
+
+
+# thickness of flat objects (cm), for the side wall a view from above adds to their outline
+FLAT_THICKNESS_CM: dict[str, float] = {
+    k: v[1] for k, v in SHAPE_PRIORS.items() if v[0] == "flat"
 }
 
 
@@ -310,6 +320,13 @@ class WorldFit:
     fit_std_cm: tuple[float, float]  # from the fit's residual and the parts the view hides
     coverage: float  # share of the mask the fitted solid explains (1: all of it)
     details: dict
+    base_height_cm: float = math.nan  # the object's lowest point along world up, camera at 0
+
+    def scaled(self, k: float) -> WorldFit:
+        """The same fit with the object k times as far (a silhouette fixes shape, not scale)."""
+        return WorldFit(self.width_cm * k, self.height_cm * k, self.model, self.depth_cm * k,
+                        (self.fit_std_cm[0] * k, self.fit_std_cm[1] * k), self.coverage, self.details,
+                        self.base_height_cm * k)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -410,7 +427,8 @@ def _virtual_y(rays: np.ndarray, lv: _Level, alpha: float) -> np.ndarray:
     return -(rays @ lv.e_u) / (rays @ e_a)
 
 
-def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: float = 0.6) -> WorldFit:
+def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: float = 0.6,
+                rounded_base: bool = False) -> WorldFit:
     """Diameter and height of a solid of revolution about world-up whose projection is the mask.
 
     Geometry (docs/decisions.md): in a level camera facing the object's vertical axis at horizontal
@@ -423,8 +441,10 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     which is the marker's horizontal range (the axis stands in the vertical plane through the marker
     facing the camera); its unknown offset is the caller's uncertainty.
 
-    When the lowest outline point is not a flat base (a bowl's rounded wall hides its foot), the
-    hidden bottom comes from a bowl's profile fitted to the visible wall (`_hidden_bottom`).
+    With ``rounded_base`` (bowls: `ROUNDED_BASE`) and a lowest outline point that is not a flat
+    base's front arc (the rounded wall hides the foot), the hidden bottom comes from a bowl's
+    profile fitted to the visible wall (`_hidden_bottom`). Cups, bottles and glasses stand on flat
+    bases (a chamfer at the base touches the outline less, but hides next to nothing).
     """
     m = _check_mask(mask)
     h, w = m.shape
@@ -495,7 +515,7 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     coverage = _coverage(m, camera, dsc, zs, np.maximum(prof, 0.0))
     hidden_std = 0.0
     z_foot = zb
-    if contact < BASE_CONTACT_MIN and height > 0:
+    if rounded_base and contact < BASE_CONTACT_MIN and height > 0:
         # the lowest outline point is where a rounded wall turns away from the view, not a flat
         # base: the bottom is hidden below it, inside the cone of rays through that point
         z_foot, hidden_std = _hidden_bottom(zs, prof, zb, zt, r_base, r_body, D)
@@ -510,6 +530,7 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
         details={"axis_azimuth_deg": math.degrees(alpha), "r_top_cm": r_top, "r_base_cm": r_base,
                  "r_body_cm": r_body, "z_top_cm": zt, "z_base_cm": zb, "y_top": y_top, "y_bot": y_bot,
                  "base_contact": contact, "z_foot_cm": z_foot},
+        base_height_cm=float(z_foot),
     )
 
 
@@ -628,13 +649,19 @@ def fit_round(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
     s = 2.0 * math.hypot(0.5 * px_cm, res_rad * dist)
     return WorldFit(width_cm=2 * radius, height_cm=2 * radius, model="round", depth_cm=float(dist * np.linalg.norm(ch)),
                     fit_std_cm=(s, s), coverage=1.0, details={"cone_half_angle_deg": math.degrees(gamma),
-                                                             "residual_px": res_rad / px_cm * dist})
+                                                             "residual_px": res_rad / px_cm * dist},
+                    base_height_cm=float(dist * (c @ lv.e_u) - radius))
 
 
-def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
-    """w x h of a flat object on a horizontal support: the mask mapped onto that plane, placed so
-    that the object's centre lies at the marker's horizontal range, measured along its principal
-    axes; w is the extent across its long axis, h along it."""
+def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam, plane: str = "horizontal",
+              thickness_cm: float = 0.0) -> WorldFit:
+    """w x h of an object lying on a horizontal support: the mask mapped onto a plane through its
+    centre at the marker's horizontal range and measured along its principal axes; w is the extent
+    across its long axis, h along it. ``plane`` "horizontal" is the support itself (flat objects:
+    cutlery, phones); "vertical" faces the camera (a lying bottle or glass, whose silhouette spans
+    its diameter across the view, not its footprint). On the horizontal plane an object
+    ``thickness_cm`` thick shows its near side wall too, which lengthens the outline along the
+    line of sight by thickness / tan(depression); that is taken off."""
     import cv2
 
     m = _check_mask(mask)
@@ -644,19 +671,32 @@ def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
     lv = _Level(np.asarray(up_cam, float), np.asarray(marker_cam, float))
     ys, xs = np.nonzero(m)
     c = camera.rays(np.array([[xs.mean(), ys.mean()]]))[0]
-    down = -(c @ lv.e_u)
-    if down <= 1e-3:
-        raise SizingError("a lying object must be seen below the horizon")
+    if plane == "horizontal" and -(c @ lv.e_u) <= 1e-3:
+        raise SizingError("an object lying on a support must be seen below the horizon")
     ch = c - (c @ lv.e_u) * lv.e_u
     cos_az = float(_unit(ch) @ lv.e1)
     s_ray = lv.marker_range_cm / max(1e-6, cos_az) / float(np.linalg.norm(ch))
     plane_pt = c * s_ray
-    R = np.column_stack([lv.e1, lv.e2, lv.e_u])  # plane frame: x, y horizontal, z up (proper rotation)
+    if plane == "horizontal":
+        R = np.column_stack([lv.e1, lv.e2, lv.e_u])  # x, y horizontal, z (the normal) up
+    else:
+        R = np.column_stack([-lv.e2, lv.e_u, -lv.e1])  # x across the view, y up, z towards the camera
     rvec = cv2.Rodrigues(R)[0].ravel()
     fake = MarkerPose(marker_id=0, dictionary="plane", side_cm=1.0, corners_px=((0, 0),) * 4, center_px=(0, 0),
                       rvec=tuple(map(float, rvec)), tvec_cm=tuple(map(float, plane_pt)),
                       reprojection_error_px=0.0, tilt_deg=0.0)
     size = measure_mask(m, fake, camera)
-    a, b = sorted((size.width_cm, size.height_cm))
-    return WorldFit(width_cm=a, height_cm=b, model="lying", depth_cm=float(np.linalg.norm(plane_pt)),
-                    fit_std_cm=(size.width_std_cm, size.height_std_cm), coverage=1.0, details={})
+    ext = np.array([size.width_cm, size.height_cm])
+    if plane == "horizontal" and thickness_cm > 0 and len(size.corners_marker_cm) == 4:
+        q = np.asarray(size.corners_marker_cm)[:, :2]
+        ax = np.stack([q[1] - q[0], q[3] - q[0]])
+        ext = np.linalg.norm(ax, axis=1)
+        ax = ax / ext[:, None]
+        los = np.array([ch @ lv.e1, ch @ lv.e2]) / float(np.linalg.norm(ch))  # line of sight, plane x/y
+        cot = float(np.linalg.norm(ch)) / max(1e-6, -(c @ lv.e_u))
+        ext = np.maximum(ext - thickness_cm * cot * np.abs(ax @ los), 0.5 * ext)
+    a, b = sorted(map(float, ext))
+    base = float(plane_pt @ lv.e_u) - (0.0 if plane == "horizontal" else a / 2.0)
+    return WorldFit(width_cm=a, height_cm=b, model="lying", depth_cm=float(np.linalg.norm(ch) * s_ray),
+                    fit_std_cm=(size.width_std_cm, size.height_std_cm), coverage=1.0, details={"plane": plane},
+                    base_height_cm=base)

@@ -72,7 +72,9 @@ class ObjectAnn(_M):
     bbox_xyxy: tuple[float, float, float, float]
     mask_rle: MaskRLE | None = None
     mask_png: str | None = None  # path relative to the dataset folder
-    size_cm: tuple[Pos, Pos] | None = None  # w x h of the orthographic projection in the marker plane
+    # the object's own w x h: its widest extent across its axis x its extent along it (Table 3)
+    size_cm: tuple[Pos, Pos] | None = None
+    size_marker_plane_cm: tuple[Pos, Pos] | None = None  # optional: its projection onto the marker plane
     weight_g: Pos | None = None
     is_target: bool = False
     name: str | None = None  # e.g. "plastic bottle A"

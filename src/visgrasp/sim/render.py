@@ -44,12 +44,18 @@ class SceneConfig(BaseModel):
     marker_id: int = Field(0, ge=0)
     marker_side_cm: float = Field(2.0, gt=0)
     marker_depth_cm: tuple[float, float] = (30.0, 50.0)
-    camera_pitch_deg: tuple[float, float] = (15.0, 35.0)  # glasses looking down at the table
+    camera_pitch_deg: tuple[float, float] = (15.0, 50.0)  # glasses looking down at the table
+    # the marker is held upright (its normal horizontal, towards the glasses) or turned towards the
+    # glasses (normal along the line of sight); then turned by yaw (about world up) and pitch
+    marker_facing_fraction: float = Field(0.5, ge=0, le=1)
     marker_yaw_deg: tuple[float, float] = (-20.0, 20.0)
     marker_pitch_deg: tuple[float, float] = (-10.0, 10.0)
-    target_depth_offset_cm: tuple[float, float] = (-1.5, 1.5)  # target centre off the marker plane
-    target_tilt_deg: tuple[float, float] = (-15.0, 15.0)  # out of the marker plane (about its x axis)
-    cutlery_roll_deg: tuple[float, float] = (-50.0, 50.0)  # in-plane angle of spoons, forks, phones
+    hand_clearance_cm: tuple[float, float] = (0.5, 3.0)  # glove plate above the table
+    # the target stands on the table beside the glove, its axis this far behind (+) or in front of
+    # the vertical plane through the marker that faces the glasses (along the line of sight)
+    target_depth_offset_cm: tuple[float, float] = (-5.0, 5.0)
+    target_tilt_deg: tuple[float, float] = (0.0, 0.0)  # an upright target's axis off world up
+    cutlery_roll_deg: tuple[float, float] = (-50.0, 50.0)  # angle of spoons, forks, phones on the table
     target_gap_cm: tuple[float, float] = (1.0, 3.0)  # marker edge to target edge
     n_distractors: tuple[int, int] = (1, 3)
     categories: list[str] = Field(default_factory=lambda: list(TARGET_CATEGORIES))
@@ -122,7 +128,7 @@ def base_rotation(orientation: str) -> np.ndarray:
 
 def main_axis_local(instance: Instance) -> np.ndarray:
     """The object's own long axis in its frame: the lathe axis, or the length of a flat object."""
-    if instance.model.kind == "flat" or instance.orientation == "facing":
+    if instance.model.kind == "flat":
         return np.array([1.0, 0.0, 0.0])
     return np.array([0.0, 0.0, 1.0])
 
@@ -140,6 +146,21 @@ def size_in_marker_plane(verts_marker: np.ndarray, axis_marker: np.ndarray) -> t
     ea = float(np.ptp(xy @ a))
     eb = float(np.ptp(xy @ b))
     return (ea, eb) if abs(a[0]) >= abs(b[0]) else (eb, ea)
+
+
+def own_size(verts: np.ndarray, axis: np.ndarray, n_dirs: int = 180) -> tuple[float, float]:
+    """The object's own w x h (cm): its widest extent across its axis x its extent along it
+    (Table 3's actual size), from its vertices (N, 3) and axis (3,) in any common frame."""
+    v = np.asarray(verts, float)
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    h = float(np.ptp(v @ a))
+    b = np.cross(a, [1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.cross(a, [0.0, 1.0, 0.0])
+    b /= np.linalg.norm(b)
+    c = np.cross(a, b)
+    th = np.linspace(0.0, np.pi, n_dirs, endpoint=False)
+    dirs = np.outer(np.cos(th), b) + np.outer(np.sin(th), c)
+    w = float(np.ptp(v @ dirs.T, axis=0).max())
+    return w, h
 
 
 def marker_texture(dictionary: str, marker_id: int, cells_px: int = 32) -> np.ndarray:
@@ -304,30 +325,38 @@ def _texture_for(instance: Instance, rng: np.random.Generator, split: str) -> np
     return render_texture(mat, seed, (256, 256))
 
 
-def _pose_target(inst: Instance, R_cm: np.ndarray, t_m: np.ndarray, cfg: SceneConfig,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Rotation object->camera and origin (cm) of the target beside the marker, in the marker plane."""
+def _pose_target(inst: Instance, up: np.ndarray, e1: np.ndarray, t_m: np.ndarray, x_m: np.ndarray,
+                 table_h: float, cfg: SceneConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Rotation object->camera and origin (cm) of the target standing (or lying) on the table at
+    height ``table_h`` (along ``up``), on the glove's left, near the marker's range along ``e1``."""
     u = rng.uniform
-    if inst.orientation == "flat":
-        roll = u(*cfg.cutlery_roll_deg)
-    elif inst.orientation == "lying":
-        roll = u(-10, 10)
-    else:
-        roll = u(-5, 5)
+    e2 = np.cross(up, e1)  # horizontal, to the left in the image
+    xh = x_m - (x_m @ up) * up
+    xh = xh / np.linalg.norm(xh) if np.linalg.norm(xh) > 1e-6 else -e2
     tilt = u(*cfg.target_tilt_deg)
-    yaw = u(-30, 30) if inst.orientation == "upright" else 0.0  # turn a cup about its own axis
-    R_om = rot([0, 0, 1], roll) @ rot([1, 0, 0], tilt) @ base_rotation(inst.orientation) @ rot([0, 0, 1], yaw)
-    v = inst.model.mesh.vertices @ R_om.T
-    centre = (v.min(0) + v.max(0)) / 2
-    half_w = (v.max(0) - v.min(0))[0] / 2
+    roll = 0.0
+    if inst.orientation == "flat":  # on the table, face up, turned in the table plane
+        roll = u(*cfg.cutlery_roll_deg)
+        R_w = rot(up, roll) @ np.column_stack([xh, np.cross(up, xh), up])
+    elif inst.orientation == "lying":  # axis (local z) horizontal, roughly across the view
+        roll = u(-20, 20)
+        ax = rot(up, roll) @ xh
+        R_w = np.column_stack([np.cross(up, ax), up, ax]) @ rot([0, 0, 1], u(0, 360))
+    else:  # upright and facing (bowls) stand on their base: local z up, turned about it
+        yaw = u(-30, 30)
+        R_w = rot(e2, tilt) @ np.column_stack([xh, np.cross(up, xh), up]) @ rot([0, 0, 1], yaw)
+        roll = yaw
+    v = inst.model.mesh.vertices @ R_w.T
+    lat = v @ e2
     gap = u(*cfg.target_gap_cm)
-    x = -(cfg.marker_side_cm / 2 + 0.6 + gap + half_w)
-    y = u(-2.0, 2.0)
     dz = u(*cfg.target_depth_offset_cm)
-    origin_m = np.array([x, y, dz]) - centre  # object origin in the marker frame
-    R = R_cm @ R_om
-    t = R_cm @ origin_m + t_m
-    return R, t, {"roll_deg": roll, "tilt_deg": tilt, "depth_offset_cm": dz, "gap_cm": gap}
+    # horizontal place: left of the marker (its half side, the plate's margin and the gap), at the
+    # marker's range along the line of sight plus the offset; the lowest point on the table
+    along = (t_m @ e1) + dz - ((v @ e1).max() + (v @ e1).min()) / 2
+    side = (t_m @ e2) + cfg.marker_side_cm / 2 + 0.6 + gap - lat.min()
+    height = table_h - (v @ up).min()
+    origin = along * e1 + side * e2 + height * up
+    return R_w, origin, {"roll_deg": roll, "tilt_deg": tilt, "depth_offset_cm": dz, "gap_cm": gap}
 
 
 def _glove_parts() -> list[tuple[Mesh, np.ndarray]]:
@@ -426,7 +455,7 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
                            ("depth_offset_cm", "target_depth_offset_cm"), ("gap_cm", "target_gap_cm"))
             if k1 in target_pose}})
     pose_rng = np.random.default_rng([20261, int(seed)])
-    for _attempt in range(20):  # camera, marker and target pose; retried until the target is in view
+    for _attempt in range(40):  # camera, marker and target pose; retried until the target is in view
         pitch = u(*cfg.camera_pitch_deg)
         up = world_up(pitch)
         mu, mv = u(0.55, 0.72) * cfg.width, u(0.5, 0.68) * cfg.height
@@ -434,23 +463,24 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
         t_m = pin.rays(np.array([[mu, mv]]))[0] * depth
         d = t_m / np.linalg.norm(t_m)
         d_h = d - (d @ up) * up
-        z_m = -d_h / np.linalg.norm(d_h)
+        e1 = d_h / np.linalg.norm(d_h)  # horizontal line of sight to the marker
+        facing = u(0, 1) < cfg.marker_facing_fraction
+        z_m = -d if facing else -e1
         z_m = rot(up, u(*cfg.marker_yaw_deg)) @ z_m
         x_m = np.cross(up, z_m)
         x_m /= np.linalg.norm(x_m)
         R_cm = rot(x_m, u(*cfg.marker_pitch_deg)) @ np.column_stack([x_m, np.cross(z_m, x_m), z_m])
-        R_t, t_t, pose = _pose_target(inst, R_cm, t_m, sub, pose_rng)
+        # the table just under the glove's plate (the hand hovers over it), the target on it
+        plate = np.array([[-1.7, -1.7, -0.52], [1.7, -1.7, -0.52], [-1.7, 1.7, -0.52], [1.7, 1.7, -0.52]])
+        table_h = float(((plate @ R_cm.T + t_m) @ up).min() - u(*sub.hand_clearance_cm))
+        R_t, t_t, pose = _pose_target(inst, up, e1, t_m, R_cm[:, 0], table_h, sub, pose_rng)
         v_px = pin.project(inst.model.mesh.vertices @ R_t.T + t_t)
         if v_px.min() >= 8 and v_px[:, 0].max() <= cfg.width - 8 and v_px[:, 1].max() <= cfg.height - 8:
             break
+    pose["marker_facing"] = bool(facing)
     rvec = cv2.Rodrigues(R_cm)[0].ravel()
     placed = [PlacedObject(inst, R_t, t_t, _texture_for(inst, rng, cfg.texture_split), is_target=True)]
-
-    # table below the target, wall behind
     v_t = placed[0].vertices_cam()
-    # the table under the target, and always under the marker and its plate (it must stay visible)
-    plate = np.array([[-1.7, -1.7, 0], [1.7, -1.7, 0], [-1.7, 1.7, 0], [1.7, 1.7, 0]]) @ R_cm.T + t_m
-    table_h = float(min((v_t @ up).min(), (plate @ up).min() - u(0.5, 3.0)))
     n_dis = int(rng.integers(cfg.n_distractors[0], cfg.n_distractors[1] + 1))
     target_px = pin.project(v_t)
     tb = (*target_px.min(0), *target_px.max(0))
@@ -539,9 +569,10 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
             "is_target": pobj.is_target, "name": m.name, "fill_fraction": m.fill_fraction,
         }
         if pobj.is_target:
+            axis_c = pobj.R @ main_axis_local(pobj.instance)
+            rec["size_cm"] = own_size(pobj.vertices_cam(), axis_c)
             v_m = (pobj.vertices_cam() - t_m) @ R_cm  # camera -> marker frame
-            axis_m = R_cm.T @ (pobj.R @ main_axis_local(pobj.instance))
-            rec["size_cm"] = size_in_marker_plane(v_m, axis_m)
+            rec["size_marker_plane_cm"] = size_in_marker_plane(v_m, R_cm.T @ axis_c)
         objects.append(rec)
         masks.append(mask)
     scene = {"seed": int(seed), "camera_pitch_deg": pitch, "marker_depth_cm": depth,
