@@ -129,7 +129,8 @@ class SizingConfig(_Cfg):
     mask_model_rel_std: float = Field(0.04, ge=0.0)
     # World sizing (docs/decisions.md, "Size in the world"): masks of known categories are fitted
     # as solids standing on a horizontal support (`detect.mask_sizing.WORLD_SHAPES`) instead of
-    # being measured in the marker plane; "off" keeps the marker-plane measure with shape priors.
+    # being measured in the marker plane; "off" keeps the marker-plane measure with shape priors,
+    # and so does naming a `plane` explicitly.
     world: Literal["on", "off"] = "on"
     world_fit_boxes: bool = False  # also fit a bbox (as a rectangle silhouette: a cylinder)
     # the object's axis stands within this many cm of the marker's horizontal range (uniform)

@@ -456,9 +456,11 @@ class ArucoSizer:
         n_samples: int = 48,
         seed: int = 0,
     ) -> ObjectSize:
-        """Width and height of the target in the marker plane, cm, with a 1-sigma uncertainty.
+        """Width and height of the target, cm, with a 1-sigma uncertainty.
 
-        ``plane`` (default: the sizing config's) is ``"fronto"`` for the paper's Eq. 6-9 as
+        With the mask method (and ``sizing.world_fit_boxes`` for boxes), a category of
+        `mask_sizing.WORLD_SHAPES` and no plane asked for, this is `measure_world`: the object's own
+        dimensions. Otherwise the target is measured in a plane: ``plane`` (default: the sizing config's) is ``"fronto"`` for the paper's Eq. 6-9 as
         printed (corners at the marker depth, in a plane facing the camera) or ``"marker"`` to
         intersect the box corners' rays with the marker's own plane. With the bbox method the
         box is a quadrilateral in the plane, and each dimension is the shorter of its two opposite
@@ -467,10 +469,11 @@ class ArucoSizer:
         corner noise and box-edge noise by Monte Carlo, and adds both IPPE poses when ambiguous.
         """
         cam = camera or self.camera
-        plane = plane or self.sizing.plane or ("marker" if self.sizing.method == "mask" else "fronto")
+        explicit_plane = plane or self.sizing.plane
+        plane = explicit_plane or ("marker" if self.sizing.method == "mask" else "fronto")
         if plane not in ("marker", "fronto"):
             raise ConfigError(f"plane must be 'marker' or 'fronto', got '{plane}'")
-        if self.sizing.world == "on":
+        if self.sizing.world == "on" and explicit_plane is None:  # a plane asked for is measured in
             from .mask_sizing import WORLD_SHAPES
 
             if target.category in WORLD_SHAPES:

@@ -14,8 +14,9 @@ def register(subparsers) -> None:
     p.add_argument("out_dir", help="folder to write (created if missing)")
     p.add_argument("--n", type=int, default=30, help="number of images (default 30)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed; scene i uses seed+i (default 0)")
-    p.add_argument("--tilt-max", type=float, default=15.0, help="target tilt out of the marker plane, +-deg")
-    p.add_argument("--depth-offset-max", type=float, default=1.5, help="target centre off the marker plane, +-cm")
+    p.add_argument("--tilt-max", type=float, default=0.0, help="an upright target's axis off world up, +-deg")
+    p.add_argument("--depth-offset-max", type=float, default=5.0,
+                   help="target axis off the marker's range along the line of sight, +-cm")
     p.add_argument("--paper-fraction", type=float, default=0.3, help="share of targets built from Table 3")
     p.add_argument("--jpeg-quality", type=int, default=90)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
