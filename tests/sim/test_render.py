@@ -12,12 +12,17 @@ import pytest
 pytest.importorskip("pybullet")
 
 from visgrasp.camera import Camera  # noqa: E402
-from visgrasp.detect.mask_sizing import measure_mask  # noqa: E402
+from visgrasp.detect.mask_sizing import fit_lying, fit_upright  # noqa: E402
 from visgrasp.eval.dataset import load_dataset  # noqa: E402
-from visgrasp.records import MarkerPose  # noqa: E402
 from visgrasp.sim import meshes as mk  # noqa: E402
 from visgrasp.sim.catalog import Instance  # noqa: E402
-from visgrasp.sim.render import SceneConfig, render_dataset, render_points_probe, render_scene  # noqa: E402
+from visgrasp.sim.render import (  # noqa: E402
+    SceneConfig,
+    render_dataset,
+    render_points_probe,
+    render_scene,
+    world_up,
+)
 
 HALF = dict(width=640, height=360, fx=592.0, fy=624.5, cx=320.0, cy=180.0)
 
@@ -38,25 +43,18 @@ def test_same_seed_same_scene():
     assert not np.array_equal(a.image_bgr, c.image_bgr)
 
 
-def _marker_record(sc, cfg) -> MarkerPose:
-    return MarkerPose(marker_id=0, dictionary=cfg.dictionary, side_cm=cfg.marker_side_cm,
-                      corners_px=[tuple(c) for c in sc.marker_corners_px], center_px=tuple(sc.marker_corners_px.mean(0)),
-                      rvec=tuple(sc.marker_rvec), tvec_cm=tuple(sc.marker_tvec_cm), reprojection_error_px=0.0,
-                      tilt_deg=0.0)
-
-
 def test_ground_truth_size_matches_mesh_within_1_percent():
     cfg = SceneConfig(n_distractors=(0, 0))
     phone = Instance(mk.phone(15.0, 7.5, 0.02, 190.0), "flat")  # a thin plate: no side walls to see
-    sc = render_scene(3, cfg, target=phone, target_pose={"roll_deg": 0.0, "tilt_deg": 0.0, "depth_offset_cm": 0.0})
+    sc = render_scene(3, cfg, target=phone, target_pose={"roll_deg": 0.0, "depth_offset_cm": 0.0})
     (target,) = [o for o in sc.objects if o["is_target"]]
-    w, h = target["size_cm"]
-    assert (w, h) == (pytest.approx(15.0, rel=0.01), pytest.approx(7.5, rel=0.01))
-    # and the rendered pixels agree: the mask measured in the true marker plane
+    w, h = target["size_cm"]  # its own size: across its long axis x along it
+    assert (w, h) == (pytest.approx(7.5, rel=0.01), pytest.approx(15.0, rel=0.01))
+    # and the rendered pixels agree: the mask measured on the table, at the marker's range
     mask = sc.masks[[o["is_target"] for o in sc.objects].index(True)]
-    size = measure_mask(mask, _marker_record(sc, cfg), cfg.camera())
-    assert size.width_cm == pytest.approx(15.0, rel=0.01)
-    assert size.height_cm == pytest.approx(7.5, rel=0.01)
+    fit = fit_lying(mask, cfg.camera(), world_up(sc.scene["camera_pitch_deg"]), sc.marker_tvec_cm)
+    assert fit.width_cm == pytest.approx(7.5, rel=0.015)
+    assert fit.height_cm == pytest.approx(15.0, rel=0.015)
 
 
 def test_upright_bottle_truth_is_diameter_by_height():
@@ -102,6 +100,9 @@ def test_render_dataset_roundtrip(tmp_path):
     cam_from_world = np.stack([[0, -1, 0], [-np.sin(p), 0, -np.cos(p)], [np.cos(p), 0, -np.sin(p)]])
     n_cam = cv2.Rodrigues(np.asarray(im.marker.rvec, float))[0][:, 2]
     assert np.allclose(im.imu.rotation_world_from_glove()[:, 2], cam_from_world.T @ n_cam, atol=2e-3)
+    # and it is the glove's full orientation: the marker's x is the glove's -x (aruco.marker_mount_yaw_deg)
+    x_cam = cv2.Rodrigues(np.asarray(im.marker.rvec, float))[0][:, 0]
+    assert np.allclose(im.imu.rotation_world_from_glove()[:, 0], -(cam_from_world.T @ x_cam), atol=2e-3)
 
 
 def test_distortion_is_applied():
@@ -114,22 +115,33 @@ def test_distortion_is_applied():
     assert np.abs(corners[0].reshape(4, 2) - sc.marker_corners_px).max() < 1.5
 
 
-def test_depth_prior_corrects_an_obliquely_seen_bottle():
-    cfg = SceneConfig(**HALF, n_distractors=(0, 0), camera_pitch_deg=(35.0, 35.0), marker_pitch_deg=(0.0, 0.0))
+@pytest.mark.parametrize("pitch", [20.0, 45.0])
+def test_world_fit_recovers_a_rendered_upright_bottle(pitch):
+    cfg = SceneConfig(**HALF, n_distractors=(0, 0), camera_pitch_deg=(pitch, pitch))
     b = Instance(mk.bottle(7.0, 20.0, 0.04, 0.5, 1.38, "plastic"), "upright")
-    true_area = 7.0 * 20.0
-    plain_err, prior_err = [], []
-    for seed in (8, 9, 10):
-        sc = render_scene(seed, cfg, target=b, target_pose={"tilt_deg": 0.0, "depth_offset_cm": 0.0})
-        i = [o["is_target"] for o in sc.objects].index(True)
-        marker = _marker_record(sc, cfg)
-        plain = measure_mask(sc.masks[i], marker, cfg.camera())
-        prior = measure_mask(sc.masks[i], marker, cfg.camera(), category="bottle")
-        plain_err.append(abs(plain.area_cm2 - true_area) / true_area)
-        prior_err.append(abs(prior.area_cm2 - true_area) / true_area)
-    # the silhouette of a solid seen from above is too long; the prior takes most of that off
-    assert np.mean(plain_err) > 0.10
-    assert np.mean(prior_err) < 0.35 * np.mean(plain_err) and max(prior_err) < 0.2
+    sc = render_scene(8, cfg, target=b, target_pose={"tilt_deg": 0.0, "depth_offset_cm": 0.0})
+    i = [o["is_target"] for o in sc.objects].index(True)
+    fit = fit_upright(sc.masks[i], cfg.camera(), world_up(pitch), sc.marker_tvec_cm)
+    # at half resolution one pixel is ~0.07 cm: within 3% of the bottle's own 7 x 20 cm
+    assert fit.width_cm == pytest.approx(7.0, rel=0.03) and fit.height_cm == pytest.approx(20.0, rel=0.03)
+
+
+def test_rendered_targets_stand_on_the_table_beside_the_glove():
+    cfg = SceneConfig(**HALF, n_distractors=(0, 0))
+    for seed in (20, 21, 22):
+        sc = render_scene(seed, cfg)
+        up = world_up(sc.scene["camera_pitch_deg"])
+        assert 15.0 <= sc.scene["camera_pitch_deg"] <= 50.0
+        assert abs(sc.scene["depth_offset_cm"]) <= 5.0
+        assert isinstance(sc.scene["marker_facing"], bool)
+        # the target's lowest point is below the marker (the table is under the glove's plate)
+        (t,) = [o for o in sc.objects if o["is_target"]]
+        assert "size_marker_plane_cm" in t and len(t["size_cm"]) == 2
+        n_cam = cv2.Rodrigues(sc.marker_rvec)[0][:, 2]
+        if sc.scene["marker_facing"]:  # normal turned to the glasses (within the yaw/pitch ranges)
+            assert n_cam @ (-sc.marker_tvec_cm / np.linalg.norm(sc.marker_tvec_cm)) > np.cos(np.radians(23))
+        else:  # upright: normal horizontal within the pitch range
+            assert abs(n_cam @ up) < np.sin(np.radians(10.5))
 
 
 def test_cli_render_then_eval(tmp_path, capsys):

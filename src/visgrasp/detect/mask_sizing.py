@@ -293,7 +293,10 @@ class _SignedDistance:
         self.x0, self.y0 = self.x0 - 1, self.y0 - 1
         d_in = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         d_out = cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        self.sdf = np.where(m > 0, d_in - 0.5, 0.5 - d_out).astype(np.float32)
+        sdf = np.where(m > 0, d_in - 0.5, 0.5 - d_out).astype(np.float32)
+        # a slanted or curved outline is a staircase of pixels, half a pixel either side of the true
+        # edge; smoothing the (locally linear) distance over ~2 px follows the edge instead
+        self.sdf = cv2.GaussianBlur(sdf, (0, 0), 1.0)
 
     def __call__(self, uv: np.ndarray) -> np.ndarray:
         u = np.asarray(uv[..., 0], float) - self.x0
@@ -375,6 +378,7 @@ class _Discs:
         self.e_a, self.e_b = lv.facing(alpha)
         self.D = dist_cm
         th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
+        self.theta = th
         self.ring = np.outer(np.cos(th), self.e_a) + np.outer(np.sin(th), self.e_b)  # (n, 3)
 
     def points(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -382,8 +386,12 @@ class _Discs:
         c = self.D * self.e_a + z[..., None] * self.lv.e_u  # (..., 3)
         return c[..., None, :] + r[..., None, None] * self.ring  # (..., n, 3)
 
-    def inside(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
+    def inside(self, z: np.ndarray, r: np.ndarray, arc: np.ndarray | None = None) -> np.ndarray:
+        """Whether each disc lies inside the silhouette (within tol_px); ``arc`` (bool per ring
+        point) restricts the test to part of its rim."""
         p = self.points(z, r)
+        if arc is not None:
+            p = p[..., arc, :]
         shp = p.shape[:-1]
         flat = p.reshape(-1, 3)
         front = flat[:, 2] > 1e-3
@@ -391,10 +399,11 @@ class _Discs:
         s = np.where(front, self.sdf(uv), -1e3).reshape(shp)
         return s.min(axis=-1) >= -self.tol
 
-    def largest(self, z_of_r, r_hi: float, n_scan: int = 24, n_bisect: int = 12) -> float:
+    def largest(self, z_of_r, r_hi: float, arc: np.ndarray | None = None, n_scan: int = 24,
+                n_bisect: int = 12) -> float:
         """Largest r in [0, r_hi] whose disc (at height z_of_r(r)) lies inside; 0 if none does."""
         rs = np.linspace(0.0, r_hi, n_scan + 1)
-        ok = self.inside(z_of_r(rs), rs)
+        ok = self.inside(z_of_r(rs), rs, arc)
         if not ok.any():
             return 0.0
         k = int(np.flatnonzero(ok).max())
@@ -403,7 +412,7 @@ class _Discs:
         lo, hi = rs[k], rs[k + 1]
         for _ in range(n_bisect):
             mid = 0.5 * (lo + hi)
-            if self.inside(np.array([z_of_r(np.array([mid]))[0]]), np.array([mid]))[0]:
+            if self.inside(np.array([z_of_r(np.array([mid]))[0]]), np.array([mid]), arc)[0]:
                 lo = mid
             else:
                 hi = mid
@@ -502,8 +511,13 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     def z_bot(r):  # disc whose lowest image point is y_bot
         return -y_bot * (D - np.sign(y_bot) * r)
 
-    r_top = dsc.largest(z_top, r_hi)
-    r_base = dsc.largest(z_bot, r_hi)
+    # Only the far (near) part of the top (base) disc is tested against the outline: its sides are
+    # limited by the widest disc anyway, and there a fraction of a pixel of axis error would count.
+    # The result is kept within the widest disc that fits across the silhouette.
+    back = np.cos(dsc.theta) >= math.cos(math.radians(75.0))
+    r_wide = D * math.sin(half) if alpha == mid else r_hi
+    r_top = min(dsc.largest(z_top, r_hi, back), r_wide)
+    r_base = min(dsc.largest(z_bot, r_hi, ~back & (np.cos(dsc.theta) <= -math.cos(math.radians(75.0)))), r_wide)
     zt, zb = float(z_top(np.array([r_top]))[0]), float(z_bot(np.array([r_base]))[0])
     contact = _front_contact(dsc, zb, r_base)
     height = zt - zb
@@ -680,7 +694,8 @@ def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam, plane: str =
     if plane == "horizontal":
         R = np.column_stack([lv.e1, lv.e2, lv.e_u])  # x, y horizontal, z (the normal) up
     else:
-        R = np.column_stack([-lv.e2, lv.e_u, -lv.e1])  # x across the view, y up, z towards the camera
+        f = _unit(ch)  # facing the object's own line of sight: x across it, y up, z to the camera
+        R = np.column_stack([-np.cross(lv.e_u, f), lv.e_u, -f])
     rvec = cv2.Rodrigues(R)[0].ravel()
     fake = MarkerPose(marker_id=0, dictionary="plane", side_cm=1.0, corners_px=((0, 0),) * 4, center_px=(0, 0),
                       rvec=tuple(map(float, rvec)), tvec_cm=tuple(map(float, plane_pt)),
@@ -697,6 +712,13 @@ def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam, plane: str =
         ext = np.maximum(ext - thickness_cm * cot * np.abs(ax @ los), 0.5 * ext)
     a, b = sorted(map(float, ext))
     base = float(plane_pt @ lv.e_u) - (0.0 if plane == "horizontal" else a / 2.0)
-    return WorldFit(width_cm=a, height_cm=b, model="lying", depth_cm=float(np.linalg.norm(ch) * s_ray),
-                    fit_std_cm=(size.width_std_cm, size.height_std_cm), coverage=1.0, details={"plane": plane},
-                    base_height_cm=base)
+    fit = WorldFit(width_cm=a, height_cm=b, model="lying", depth_cm=float(np.linalg.norm(ch) * s_ray),
+                   fit_std_cm=(size.width_std_cm, size.height_std_cm), coverage=1.0, details={"plane": plane},
+                   base_height_cm=base)
+    # the plane went through the mask's centroid, which perspective pulls towards the camera: put
+    # the outline's own centre (that of its extents) at the marker's range instead
+    if len(size.corners_marker_cm) == 4:
+        centre = plane_pt + R[:, :2] @ np.asarray(size.corners_marker_cm)[:, :2].mean(0)
+        k = lv.marker_range_cm / float(centre @ lv.e1) if centre @ lv.e1 > 1e-6 else 1.0
+        fit = fit.scaled(k)
+    return fit

@@ -1,0 +1,179 @@
+"""Sizing in the world: exact silhouettes of solids of revolution standing on a table, seen by glasses
+pitched 15-50 deg, give back their own diameter and height; world up from the marker and the IMU.
+
+Silhouettes are drawn analytically (`visgrasp.testing.lathe_silhouette`, `sphere_silhouette`): no
+renderer is involved, so the geometry is checked against itself only through the projection.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from visgrasp.camera import Camera
+from visgrasp.config import ArucoConfig
+from visgrasp.detect.aruco import ArucoSizer, camera_roll_pitch_deg, camera_up_from_imu
+from visgrasp.detect.mask_sizing import fit_round, fit_upright
+from visgrasp.records import MarkerPose
+from visgrasp.testing import imu_for_marker, lathe_silhouette, level_camera_up, sphere_silhouette
+
+CAM = Camera.paper_default()
+
+SOLIDS = {
+    "cylinder": (np.array([[0, 0], [4.0, 0], [4.0, 10.0], [0, 10.0]]), False),
+    "frustum": (np.array([[0, 0], [3.0, 0], [4.5, 9.0], [0, 9.0]]), False),  # a tapered cup
+    "narrow top": (np.array([[0, 0], [3.5, 0], [3.5, 12.0], [1.2, 16.0], [1.2, 20.0], [0, 20.0]]), False),  # a bottle
+}
+
+
+def _scene(pitch_deg: float, lateral_cm: float, roll_deg: float = 0.0, range_cm: float = 40.0):
+    """World up, the marker's centre (camera frame) and a base point 4 cm below it, beside it on its
+    left, at the marker's horizontal range."""
+    up = level_camera_up(pitch_deg, roll_deg)
+    fwd = np.array([0.0, 0.0, 1.0]) - up * up[2]
+    fwd /= np.linalg.norm(fwd)
+    left = np.cross(up, fwd)
+    marker = fwd * range_cm - left * 3.0 - up * range_cm * math.tan(math.radians(pitch_deg + 4.0))
+    e1 = marker - (marker @ up) * up
+    d_m = np.linalg.norm(e1)
+    e1 /= d_m
+    e2 = np.cross(up, e1)
+    base = e1 * d_m + e2 * lateral_cm + up * (marker @ up - 4.0)
+    return up, marker, base
+
+
+def _in_view(mask: np.ndarray) -> bool:
+    return not (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
+@pytest.mark.parametrize("name", sorted(SOLIDS))
+@pytest.mark.parametrize("pitch", [15.0, 25.0, 35.0, 50.0])
+def test_exact_solids_of_revolution_recover_diameter_and_height(name, pitch):
+    prof, _ = SOLIDS[name]
+    true_w, true_h = 2 * prof[:, 0].max(), np.ptp(prof[:, 1])
+    checked = 0
+    for lateral, range_cm in ((7.0, 40.0), (12.0, 40.0), (7.0, 60.0)):  # tall ones farther off
+        up, marker, base = _scene(pitch, lateral, range_cm=range_cm)
+        mask = lathe_silhouette(prof, base, up, CAM)
+        if not _in_view(mask):
+            continue
+        fit = fit_upright(mask, CAM, up, marker)
+        assert fit.model == "upright" and fit.coverage > 0.98
+        assert fit.width_cm == pytest.approx(true_w, rel=0.02)
+        assert fit.height_cm == pytest.approx(true_h, rel=0.02)
+        checked += 1
+    assert checked >= 1
+
+
+@pytest.mark.parametrize("pitch", [15.0, 30.0, 50.0])
+def test_exact_sphere_recovers_its_diameter(pitch):
+    up, marker, base = _scene(pitch, 8.0)
+    centre = base + up * 3.5
+    mask = sphere_silhouette(centre, 3.5, CAM)
+    fit = fit_round(mask, CAM, up, marker)
+    assert fit.width_cm == pytest.approx(7.0, rel=0.02) and fit.height_cm == pytest.approx(7.0, rel=0.02)
+    assert fit.base_height_cm == pytest.approx(float(base @ up), abs=0.2)
+
+
+def test_rolled_glasses_and_a_handle_side_do_not_break_the_fit():
+    # glasses rolled 8 deg: the level frame comes from world up, not from the image axes
+    prof, _ = SOLIDS["cylinder"]
+    up, marker, base = _scene(30.0, 9.0, roll_deg=8.0)
+    fit = fit_upright(lathe_silhouette(prof, base, up, CAM), CAM, up, marker)
+    assert fit.width_cm == pytest.approx(8.0, rel=0.02) and fit.height_cm == pytest.approx(10.0, rel=0.02)
+
+
+def test_the_depth_scales_the_size_and_the_uncertainty_covers_the_bound():
+    prof, _ = SOLIDS["frustum"]
+    up, marker, base = _scene(35.0, 8.0)
+    mask = lathe_silhouette(prof, base, up, CAM)
+    near = fit_upright(mask, CAM, up, marker * 0.9)  # the same silhouette with the marker 10% nearer
+    far = fit_upright(mask, CAM, up, marker)
+    assert near.width_cm / far.width_cm == pytest.approx(0.9, rel=0.005)
+    assert near.height_cm / far.height_cm == pytest.approx(0.9, rel=0.005)
+
+
+def _marker_record(rvec, tvec, **kw) -> MarkerPose:
+    R = cv2.Rodrigues(np.asarray(rvec, float))[0]
+    c = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + np.asarray(tvec)
+    px = CAM.project(c)
+    return MarkerPose(marker_id=0, dictionary="DICT_4X4_50", side_cm=2.0, corners_px=[tuple(p) for p in px],
+                      center_px=tuple(px.mean(0)), rvec=tuple(map(float, rvec)), tvec_cm=tuple(map(float, tvec)),
+                      reprojection_error_px=0.0, tilt_deg=20.0, **kw)
+
+
+def _upright_marker(pitch: float, marker_cam: np.ndarray) -> np.ndarray:
+    """rvec of a marker standing upright, its normal horizontal towards the glasses."""
+    up = level_camera_up(pitch)
+    d = marker_cam / np.linalg.norm(marker_cam)
+    z = -(d - (d @ up) * up)
+    z /= np.linalg.norm(z)
+    x = np.cross(up, z)
+    return cv2.Rodrigues(np.column_stack([x, np.cross(z, x), z]))[0].ravel()
+
+
+@pytest.mark.parametrize("pitch", [15.0, 32.0, 50.0])
+def test_world_up_from_marker_pose_and_full_imu_orientation(pitch):
+    up, marker, _ = _scene(pitch, 8.0)
+    rvec = _upright_marker(pitch, marker)
+    imu = imu_for_marker(rvec, pitch)
+    got = camera_up_from_imu(cv2.Rodrigues(rvec)[0], imu, ArucoConfig().marker_mount_yaw_deg)
+    assert math.degrees(math.acos(min(1.0, float(got @ up)))) < 0.05
+    roll, p = camera_roll_pitch_deg(got)
+    assert abs(roll) < 0.05 and p == pytest.approx(pitch, abs=0.05)
+
+
+def test_without_imu_the_config_pitch_is_used_with_a_warning_and_wider_uncertainty():
+    pitch = 35.0  # the config's default
+    prof, _ = SOLIDS["frustum"]
+    up, marker, base = _scene(pitch, 8.0)
+    rvec = _upright_marker(pitch, marker)
+    mask = lathe_silhouette(prof, base, up, CAM)
+    sizer = ArucoSizer(ArucoConfig(), CAM)
+    with_imu = sizer.pose_from_corners(np.asarray(_marker_record(rvec, marker).corners_px), 0,
+                                       imu=imu_for_marker(rvec, pitch))
+    no_imu = sizer.pose_from_corners(np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=None)
+    assert with_imu.world_up_source == "imu" and no_imu.world_up_source == "config"
+    assert any("no IMU reading" in w for w in sizer.marker_warnings(no_imu))
+    assert not any("no IMU reading" in w for w in sizer.marker_warnings(with_imu))
+    a = sizer.measure_world(mask, "cup", with_imu)
+    b = sizer.measure_world(mask, "cup", no_imu)
+    assert b.height_std_cm > 1.2 * a.height_std_cm and any("no IMU" in n for n in b.notes)
+    assert a.width_cm == pytest.approx(9.0, rel=0.08) and a.height_cm == pytest.approx(9.0, rel=0.08)
+
+
+def test_a_lying_bottle_is_not_taken_for_an_upright_one():
+    # a cylinder 7 cm across and 20 cm long lying on the table across the view
+    pitch = 30.0
+    up, marker, base = _scene(pitch, 12.0)
+    axis = np.cross(up, base - (base @ up) * up)
+    axis /= np.linalg.norm(axis)
+    start = base - axis * 10.0 + up * 3.5
+    prof = np.array([[0, 0], [3.5, 0], [3.5, 20.0], [0, 20.0]])
+    mask = lathe_silhouette(prof, start, axis, CAM)
+    rvec = _upright_marker(pitch, marker)
+    sizer = ArucoSizer(ArucoConfig(), CAM)
+    mk = sizer.pose_from_corners(np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=imu_for_marker(rvec, pitch))
+    size = sizer.measure_world(mask, "bottle", mk)
+    assert size.model == "lying" and any("fits no upright solid" in n for n in size.notes)
+    assert size.height_cm == pytest.approx(20.0, rel=0.12)  # along its axis
+    assert size.width_cm == pytest.approx(7.0, rel=0.2)
+
+
+def test_world_sizing_uncertainty_reaches_the_weight():
+    from visgrasp.physics.weight import WeightModel
+
+    prof, _ = SOLIDS["frustum"]
+    up, marker, base = _scene(35.0, 8.0)
+    rvec = _upright_marker(35.0, marker)
+    sizer = ArucoSizer(ArucoConfig(), CAM)
+    mk = sizer.pose_from_corners(np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=imu_for_marker(rvec, 35.0))
+    size = sizer.measure_world(lathe_silhouette(prof, base, up, CAM), "cup", mk)
+    assert size.width_std_cm > 0.02 * size.width_cm  # at least the depth bound's share
+    tight = size.model_copy(update={"width_std_cm": 0.0, "height_std_cm": 0.0})
+    wm = WeightModel()
+    wide, narrow = wm.estimate("cup", size, "ceramic"), wm.estimate("cup", tight, "ceramic")
+    assert wide.upper_g - wide.lower_g > narrow.upper_g - narrow.lower_g
