@@ -111,6 +111,11 @@ class ArucoConfig(_Cfg):
     camera_pitch_range_deg: tuple[float, float] = (-10.0, 80.0)
     max_camera_roll_deg: float = Field(25.0, gt=0.0)
     ambiguity_prior_margin_deg: float = Field(6.0, ge=0.0)
+    # A marker seen nearly face-on fixes its own tilt poorly (degrees from a fraction of a pixel);
+    # with an IMU, a pose tilted less than refine_below_tilt_deg is refined towards level glasses
+    # (roll ~ N(0, camera_roll_std_deg)) within what its corners allow. 0 turns this off.
+    refine_below_tilt_deg: float = Field(25.0, ge=0.0)
+    camera_roll_std_deg: float = Field(3.0, gt=0.0)
 
 
 class SizingConfig(_Cfg):

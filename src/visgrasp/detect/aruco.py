@@ -336,6 +336,9 @@ class ArucoSizer:
                 else:
                     ambiguous = True
                     choice = "ambiguous-lowest-reprojection"
+        if imu is not None and cfg.refine_below_tilt_deg > 0 and _tilt_deg(best.rvec, best.tvec) < cfg.refine_below_tilt_deg:
+            best = self._refine_level(best, img_pts, cam, imu)
+            ups[id(best)] = camera_up_from_imu(cv2.Rodrigues(best.rvec)[0], imu, cfg.marker_mount_yaw_deg)
         up_best = ups.get(id(best)) if imu is not None else None
         up_alt = ups.get(id(alt)) if (imu is not None and alt is not None) else None
         if up_best is not None and abs(camera_roll_pitch_deg(up_best)[0]) > cfg.max_camera_roll_deg:
@@ -376,6 +379,29 @@ class ArucoSizer:
             alternative_world_up_cam=None if up_alt is None else tuple(map(float, up_alt)),
             world_up_source=source,
         )
+
+    def _refine_level(self, cand: _PoseCandidate, img_pts: np.ndarray, cam: Camera, imu: ImuReading) -> _PoseCandidate:
+        """The pose that fits the corners (to corner_noise_px) with the least camera roll implied
+        by it and the IMU (to camera_roll_std_deg): a nearly face-on marker's tilt is poorly fixed
+        by its corners, and level glasses are the likelier explanation within that freedom."""
+        from scipy.optimize import least_squares
+
+        cfg = self.config
+        sig_px = max(cfg.corner_noise_px, 1e-3)
+
+        def resid(x):
+            proj, _ = cv2.projectPoints(self._object_points, x[:3], x[3:], cam.K, cam.dist)
+            r_px = (proj.reshape(-1, 2) - img_pts).ravel() / sig_px
+            up = camera_up_from_imu(cv2.Rodrigues(x[:3])[0], imu, cfg.marker_mount_yaw_deg)
+            return np.append(r_px, camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg)
+
+        x0 = np.concatenate([cand.rvec, cand.tvec])
+        sol = least_squares(resid, x0, method="lm", x_scale=np.array([0.01, 0.01, 0.01, 0.1, 0.1, 1.0]))
+        if not sol.success:
+            return cand
+        proj, _ = cv2.projectPoints(self._object_points, sol.x[:3], sol.x[3:], cam.K, cam.dist)
+        err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img_pts) ** 2, axis=1))))
+        return _PoseCandidate(sol.x[:3].copy(), sol.x[3:].copy(), err)
 
     def _implausibility(self, up_cam: np.ndarray) -> float:
         """Degrees by which glasses seeing world up as ``up_cam`` are rolled or pitched out of range."""
@@ -621,6 +647,35 @@ class ArucoSizer:
                         res, depth_sd, note, up, t = other, o_sd, o_note, up_alt, t_alt
                         notes.append("the other IPPE pose explains the silhouette as an upright solid better: sized with it")
                     ambiguous = False
+        if (res.model == "upright" and marker.world_up_source == "imu" and self.config.refine_below_tilt_deg > 0
+                and marker.tilt_deg < self.config.refine_below_tilt_deg):
+            # a marker seen nearly face-on leaves the glasses' pitch uncertain by degrees; the
+            # upright solid's silhouette fixes it (the misfit grows ~0.5-1% of the mask per degree)
+            from .mask_sizing import _Level
+
+            axis = _Level(up, t).e2
+            deltas = np.arange(-10.0, 10.01, 2.5)
+            misfit = []
+            for dlt in deltas:
+                u2 = cv2.Rodrigues(axis * math.radians(dlt))[0] @ up
+                try:
+                    misfit.append(1.0 - fit(u2, t).coverage if dlt != 0 else 1.0 - res.coverage)
+                except SizingError:
+                    misfit.append(1.0)
+            k = int(np.argmin(misfit))
+            # a minimum on the edge of the scan is no minimum: the silhouette is not telling
+            if 0 < k < len(deltas) - 1 and misfit[k] < misfit[len(deltas) // 2] - WORLD_POSE_MARGIN:
+                dlt = float(deltas[k])
+                if 0 < k < len(deltas) - 1:  # the parabola through the three best
+                    a, b, c = misfit[k - 1], misfit[k], misfit[k + 1]
+                    den = a - 2 * b + c
+                    if den > 1e-12:
+                        dlt += 2.5 * 0.5 * (a - c) / den
+                u2 = cv2.Rodrigues(axis * math.radians(dlt))[0] @ up
+                r2 = placed(u2, t)
+                if r2[0].model == "upright":
+                    up, (res, depth_sd, note) = u2, r2
+                    notes.append(f"world up turned {dlt:+.1f} deg in pitch to fit the upright silhouette (marker seen nearly face-on)")
         if note:
             notes.append(note)
         if shape == "upright" and res.model == "lying":

@@ -523,16 +523,18 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     height = zt - zb
     width = D * (math.sin(alpha - a_min) + math.sin(a_max - alpha))
     # the solid between base and top, carved to the silhouette, and how much of the mask it explains
-    zs = np.linspace(zb, zt, 32) if height > 0 else np.array([zb])
+    zs = np.linspace(zb, zt, 32) if height > 0 else np.array([zb, zb])
     prof = dsc.profile(zs, r_hi)
     r_body = float(prof.max()) if len(prof) else 0.0
     coverage = _coverage(m, camera, dsc, zs, np.maximum(prof, 0.0))
     hidden_std = 0.0
     z_foot = zb
-    if rounded_base and contact < BASE_CONTACT_MIN and height > 0:
-        # the lowest outline point is where a rounded wall turns away from the view, not a flat
-        # base: the bottom is hidden below it, inside the cone of rays through that point
-        z_foot, hidden_std = _hidden_bottom(zs, prof, zb, zt, r_base, r_body, D)
+    if rounded_base and (contact < BASE_CONTACT_MIN or height < 0.1 * r_hi):
+        # the lowest outline point is where a rounded wall turns away from the view (or the rim's
+        # own front), not a flat base: the bottom is hidden below it, inside the cone of rays
+        # through that point
+        zb = min(zb, zt)
+        z_foot, hidden_std = _hidden_bottom(zs, prof, zb, zt, r_base, max(r_body, r_top), D)
         height = zt - z_foot
     px_cm = D / float(np.sqrt(camera.fx * camera.fy))
     perim = max(1.0, len(rays) / 4.0)
@@ -548,6 +550,7 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     )
 
 
+BOWL_DEPTH_FRACTION = 0.4  # depth over rim diameter of a bowl whose wall the view cannot see (0.3-0.45)
 BASE_CONTACT_MIN = 0.8  # flat bases measured 0.92-1.0 on exact silhouettes, rounded bowl walls 0.3-0.64
 
 
@@ -564,8 +567,10 @@ def _hidden_bottom(zs, prof, zb: float, zt: float, r_base: float, r_body: float,
     k_max = int(np.argmax(prof))
     sel = prof[: k_max + 1] >= 0
     r_v, z_v = prof[: k_max + 1][sel], zs[: k_max + 1][sel]
-    if len(r_v) < 3 or zt <= zb:
-        return zb, (zb - z_low) / math.sqrt(12.0)
+    if len(r_v) < 3 or zt - zb < 0.1 * r_body:
+        # seen from so high that the rim hides the whole wall: the category's depth, within the cone
+        z_est = float(np.clip(zt - BOWL_DEPTH_FRACTION * 2.0 * r_body, z_low, zb))
+        return z_est, (zb - z_low) / math.sqrt(12.0)
     best = (math.inf, zb)
     for depth in np.linspace(zt - zb, zt - z_low, 80):
         s = np.sqrt(np.clip(1.0 - ((zt - z_v) / depth) ** 2, 0.0, 1.0))

@@ -72,7 +72,7 @@ class _OracleDetector:
         return list(self.current)
 
 
-def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None):
+def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None, world: str = "on"):
     from ..config import ArucoConfig, CameraConfig, DetectorConfig, PipelineConfig, SizingConfig
     from ..detect.aruco import ArucoSizer
     from ..pipeline import Pipeline
@@ -82,7 +82,7 @@ def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_t
         camera=CameraConfig(width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
                             dist=list(cam.dist)),
         aruco=ArucoConfig(dictionary=ds.marker.dictionary, marker_id=ds.marker.marker_id, side_cm=ds.marker.side_cm),
-        sizing=SizingConfig(method=sizing),
+        sizing=SizingConfig(method=sizing, world=world),
     )
     if score_threshold is not None:
         if not 0.0 <= score_threshold <= 1.0:
@@ -106,10 +106,13 @@ def _material_label(est) -> str | None:
 
 
 def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", material: str = "auto",
-             progress: bool = False, limit: int | None = None, score_threshold: float | None = None) -> dict[str, Any]:
+             progress: bool = False, limit: int | None = None, score_threshold: float | None = None,
+             world: str = "on") -> dict[str, Any]:
     """Evaluate the pipeline on ``ds``; returns the report as a JSON-ready dict.
 
-    ``score_threshold`` overrides the default detector's (the paper's 0.75).
+    ``score_threshold`` overrides the default detector's (the paper's 0.75). Sizes are scored
+    against each target's ``size_cm``, the object's own w x h; ``world`` "off" measures masks in
+    the marker plane instead of fitting them in the world (`SizingConfig.world`), for comparison.
     """
     if detector not in DETECTORS:
         raise ConfigError(f"unknown detector '{detector}'; choose from {DETECTORS}")
@@ -117,7 +120,7 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
         raise ConfigError(f"unknown sizing '{sizing}'; choose from {SIZINGS}")
     if material not in MATERIAL_MODES:
         raise ConfigError(f"unknown material mode '{material}'; choose from {MATERIAL_MODES}")
-    pipe, oracle, sizer = _pipeline(ds, detector, sizing, material, score_threshold)
+    pipe, oracle, sizer = _pipeline(ds, detector, sizing, material, score_threshold, world)
     use_given = material == "given" or (material == "auto" and pipe.material_classifier is None)
     known_materials = set(pipe.config.weight.densities) & set(pipe.config.force.friction)
 

@@ -1,0 +1,226 @@
+"""World sizing benchmark: size MAPE (w*h area) of the object's own size with oracle masks, on exact
+synthetic projections made here (not by visgrasp's renderer) and on a freshly rendered FPV set;
+writes the "world-size" section of docs/benchmarks.md.
+
+Exact set: solids of revolution whose profiles are defined below (cups as frusta, bottles with a
+shoulder and neck, wine glasses with foot, stem and bowl, parabolic and spherical-cap bowls,
+balls), standing on a table beside the marker at their own depth (+-5 cm along the line of
+sight), glasses pitched 15-50 deg, the marker upright or turned to the glasses (+-20 deg yaw,
++-10 deg pitch), drawn analytically with cv2 (`visgrasp.testing.lathe_silhouette`), the marker's
+corners projected with 0.2 px noise and the glove IMU exact (`visgrasp.testing.imu_for_marker`).
+Variant "table free": the table anywhere 0-15 cm below the marker, which breaks the default
+support-plane assumption (`sizing.support_below_marker_cm` = 1.5-5 cm).
+
+Usage: python benchmarks/world_size.py [--n-exact 200] [--n-render 60] [--seed 5000] [--cache DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _report import stamp, write_section  # noqa: E402
+
+from visgrasp.camera import Camera  # noqa: E402
+from visgrasp.config import ArucoConfig, SizingConfig  # noqa: E402
+from visgrasp.detect.aruco import ArucoSizer  # noqa: E402
+from visgrasp.errors import VisgraspError  # noqa: E402
+from visgrasp.testing import imu_for_marker, lathe_silhouette, level_camera_up, sphere_silhouette  # noqa: E402
+
+CAM = Camera.paper_default()
+
+
+# ----------------------------------------------------------------------------- exact profiles
+def _cup(rng):
+    rb, rt, h = rng.uniform(2.8, 3.8), rng.uniform(3.5, 4.8), rng.uniform(7.0, 12.0)
+    return "cup", np.array([[0, 0], [rb, 0], [rt, h], [0, h]])
+
+
+def _bottle(rng):
+    r, h = rng.uniform(2.8, 4.5), rng.uniform(14.0, 28.0)
+    neck = rng.uniform(1.0, 1.5)
+    t = np.linspace(0, 1, 12)
+    sh = np.column_stack([r - (r - neck) * np.sin(t * np.pi / 2) ** 2, 0.6 * h + t * 0.22 * h])
+    return "bottle", np.concatenate([[[0, 0], [r, 0]], sh, [[neck, h], [0, h]]])
+
+
+def _wine_glass(rng):
+    rf, rb, h = rng.uniform(2.8, 3.6), rng.uniform(3.2, 4.5), rng.uniform(14.0, 22.0)
+    stem = 0.42 * h
+    t = np.linspace(0, 1, 16)
+    bowl = np.column_stack([0.4 + (rb - 0.4) * np.sin(np.minimum(t / 0.7, 1) * np.pi / 2) * (1 - 0.08 * np.maximum(t - 0.7, 0) / 0.3),
+                            stem + t * (h - stem)])
+    return "wine glass", np.concatenate([[[0, 0], [rf, 0], [rf, 0.3], [0.4, 0.6], [0.4, stem]], bowl[1:], [[0, h]]])
+
+
+def _bowl(rng):
+    R = rng.uniform(6.0, 10.0)
+    d = R * rng.uniform(0.6, 0.9)  # depth 0.3-0.45 of the rim diameter
+    z = np.linspace(0, d, 16)
+    if rng.random() < 0.5:  # parabolic wall from a foot
+        f = R * rng.uniform(0.3, 0.5)
+        r = f + (R - f) * np.sqrt(z / d)
+    else:  # a spherical cap cut flat at the bottom
+        rho = (R * R + d * d) / (2 * d)
+        z0 = d * rng.uniform(0.05, 0.15)
+        zz = z0 + z * (d - z0) / d
+        r = np.sqrt(np.maximum(2 * rho * zz - zz * zz, 0.0))
+        z = zz - z0
+    return "bowl", np.concatenate([[[0, 0]], np.column_stack([r, z]), [[0, z[-1]]]])
+
+
+SHAPES = (_cup, _bottle, _wine_glass, _bowl)
+
+
+def _exact_scene(rng, table_free: bool):
+    """(category, mask, true (w, h), marker corners, rvec, tvec, imu) of one exact scene, or None."""
+    pitch = rng.uniform(15.0, 50.0)
+    up = level_camera_up(pitch)
+    mu, mv = rng.uniform(0.55, 0.72) * CAM.width, rng.uniform(0.5, 0.68) * CAM.height
+    t_m = CAM.rays(np.array([[mu, mv]]))[0] * rng.uniform(30.0, 50.0)
+    d = t_m / np.linalg.norm(t_m)
+    e1 = d - (d @ up) * up
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    z = -d if rng.random() < 0.5 else -e1  # facing the glasses, or upright
+    yaw = math.radians(rng.uniform(-20, 20))
+    z = math.cos(yaw) * z + math.sin(yaw) * np.cross(up, z) + (1 - math.cos(yaw)) * (up @ z) * up
+    x = np.cross(up, z)
+    x /= np.linalg.norm(x)
+    R = np.column_stack([x, np.cross(z, x), z])
+    R = cv2.Rodrigues(x * math.radians(rng.uniform(-10, 10)))[0] @ R
+    rvec = cv2.Rodrigues(R)[0].ravel()
+    table = float(t_m @ up) - (rng.uniform(0.0, 15.0) if table_free else rng.uniform(1.5, 5.0))
+    if rng.random() < 0.2:
+        cat, r = "sports ball", rng.uniform(3.0, 6.0)
+        half, true = r, (2 * r, 2 * r)
+    else:
+        cat, prof = SHAPES[int(rng.integers(len(SHAPES)))](rng)
+        half, true = float(prof[:, 0].max()), (2 * float(prof[:, 0].max()), float(np.ptp(prof[:, 1])))
+    lateral = float(t_m @ e2) + 1.6 + rng.uniform(1.0, 3.0) + half
+    along = float(t_m @ e1) + rng.uniform(-5.0, 5.0)
+    base = along * e1 + lateral * e2 + table * up
+    mask = sphere_silhouette(base + up * half, half, CAM) if cat == "sports ball" else lathe_silhouette(prof, base, up, CAM)
+    if mask.sum() < 200 or mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
+        return None
+    corners = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + t_m
+    px = CAM.project(corners) + rng.normal(0.0, 0.2, (4, 2))
+    return cat, mask, true, px, rvec, t_m, imu_for_marker(rvec, pitch), up
+
+
+def run_exact(n: int, seed: int, table_free: bool, sizing: SizingConfig | None = None) -> dict:
+    rng = np.random.default_rng([seed, int(table_free)])
+    sizer = ArucoSizer(ArucoConfig(), CAM, sizing or SizingConfig())
+    ape, by_cat, up_err, pose_bad, amb, fails, times = [], defaultdict(list), [], 0, 0, 0, []
+    done = 0
+    while done < n:
+        sc = _exact_scene(rng, table_free)
+        if sc is None:
+            continue
+        cat, mask, true, px, rvec, t_m, imu, up = sc
+        done += 1
+        t0 = time.perf_counter()
+        try:
+            mk = sizer.pose_from_corners(px, 0, imu=imu)
+            size = sizer.measure_world(mask, cat, mk)
+        except VisgraspError:
+            fails += 1
+            continue
+        times.append(time.perf_counter() - t0)
+        r_err = cv2.Rodrigues(cv2.Rodrigues(np.asarray(mk.rvec))[0].T @ cv2.Rodrigues(rvec)[0])[0]
+        pose_bad += math.degrees(float(np.linalg.norm(r_err))) > 5.0
+        amb += mk.ambiguous
+        up_err.append(math.degrees(math.acos(min(1.0, float(np.dot(size.world_up_cam, up))))))
+        a = abs(size.width_cm * size.height_cm / (true[0] * true[1]) - 1) * 100
+        ape.append(a)
+        by_cat[cat].append(a)
+    return {"n": done, "mape": float(np.mean(ape)), "median": float(np.median(ape)), "fails": fails,
+            "per_cat": {k: (len(v), float(np.mean(v))) for k, v in sorted(by_cat.items())},
+            "up_err_median": float(np.median(up_err)), "up_err_p95": float(np.percentile(up_err, 95)),
+            "pose_bad": pose_bad, "ambiguous": amb, "ms": 1000 * float(np.mean(times))}
+
+
+def run_render(n: int, seed: int, cache: Path | None) -> dict:
+    from visgrasp.eval.dataset import load_dataset
+    from visgrasp.eval.runner import evaluate
+    from visgrasp.sim.render import render_dataset
+
+    out = (cache or Path(tempfile.mkdtemp(prefix="visgrasp-world-"))) / f"render-{seed}-{n}"
+    if not (out / "annotations.json").exists():
+        t0 = time.perf_counter()
+        render_dataset(out, n, seed)
+        print(f"rendered {n} scenes in {time.perf_counter() - t0:.0f} s", flush=True)
+    ds = load_dataset(out)
+    res = {}
+    for label, sizing, world in (("mask, world fit", "mask", "on"), ("mask, marker plane + shape priors", "mask", "off"),
+                                 ("bbox (Eq. 6-9, fronto)", "bbox", "on")):
+        res[label] = evaluate(ds, "oracle", sizing, material="given", world=world)
+    return {"n": len(ds), "results": res, "path": out}
+
+
+def _fmt_cat(pc: dict) -> str:
+    return ", ".join(f"{k} {v:.1f}% (n={m})" for k, (m, v) in pc.items())
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n-exact", type=int, default=200)
+    ap.add_argument("--n-render", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=5000)
+    ap.add_argument("--cache", type=Path, default=None, help="keep the rendered set here")
+    args = ap.parse_args()
+
+    ex = {}
+    for label, free, sizing in (("table 1.5-5 cm below the marker", False, None),
+                                ("table free (0-15 cm below), support cue on", True, None),
+                                ("table free, support cue off", True, SizingConfig(support_below_marker_cm=None))):
+        ex[label] = run_exact(args.n_exact, args.seed, free, sizing)
+        print(label, ex[label], flush=True)
+    rd = run_render(args.n_render, args.seed, args.cache)
+    for k, r in rd["results"].items():
+        print(k, r["size_mape_pct"], r["size_mape_pct_per_category"], flush=True)
+
+    lines = ["## World sizing: the object's own size (issue 10)", "", stamp(), "",
+             "Size MAPE is on the w*h area against the object's own size (widest extent across its axis x "
+             "extent along it), with oracle masks. The world fit is `ArucoSizer.measure_world` "
+             "(docs/decisions.md, \"Size in the world\").", "",
+             f"**Exact synthetic projections** ({args.n_exact} scenes each, seed {args.seed}; made by "
+             "`benchmarks/world_size.py`, not by visgrasp's renderer: lathe profiles and spheres drawn "
+             "analytically with cv2, glasses pitched 15-50 deg, marker upright or facing the glasses with "
+             "+-20 deg yaw / +-10 deg pitch and 0.2 px corner noise, exact full IMU orientation, objects "
+             "on the table beside the glove with depth offsets +-5 cm):", "",
+             "| scenes | size MAPE | median | per category | world up error median / 95th pct | poses > 5 deg off | ambiguous | ms/fit |",
+             "|---|---|---|---|---|---|---|---|"]
+    for label, r in ex.items():
+        lines.append(f"| {label} | {r['mape']:.1f}% (n={r['n'] - r['fails']}) | {r['median']:.1f}% | {_fmt_cat(r['per_cat'])} "
+                     f"| {r['up_err_median']:.2f} / {r['up_err_p95']:.2f} deg | {r['pose_bad']} | {r['ambiguous']} | {r['ms']:.0f} |")
+    lines += ["", f"**Rendered FPV set** (`visgrasp render`, {rd['n']} scenes from seed {args.seed}, the "
+              "renderer's default geometry: targets standing on the table at +-5 cm depth offsets, pitch "
+              "15-50 deg, marker upright or facing; scored by `visgrasp eval --detector oracle`):", "",
+              "| method | size MAPE | per category | weight MAPE |", "|---|---|---|---|"]
+    for label, r in rd["results"].items():
+        pc = ", ".join(f"{k} {v:.1f}%" for k, v in r["size_mape_pct_per_category"].items())
+        lines.append(f"| {label} | {r['size_mape_pct']:.1f}% (n={r['n_sized']}) | {pc} | {r['weight_mape_pct']:.1f}% |")
+    lines += ["", "The support-plane cue (the table 1.5-5 cm below the marker's centre, the glove resting on "
+              "or hovering just above it) narrows the object's depth; where the table is elsewhere the cue "
+              "is wrong or rejected (its bound does not overlap the +-5 cm depth bound) and the depth is "
+              "the marker's range with its +-5 cm uncertainty, which alone costs about 2 x 2.5/40 = 12% of "
+              "area on average at 40 cm."]
+    write_section("world-size", "\n".join(lines))
+    print("wrote the world-size section of docs/benchmarks.md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
