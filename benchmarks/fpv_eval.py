@@ -105,10 +105,11 @@ def main() -> int:
     note = (
         "Oracle boxes are the ground-truth boxes (and masks): they isolate sizing and weight, and their "
         "mAP is 1 by construction. Columns R_s give (TP/FP/miss). Size MAPE is on the w*h area over the "
-        "TP images; the ground truth is the w x h of the orthographic projection in the marker plane. "
-        "The bbox method is visgrasp's ArucoSizer (fronto plane by default); the mask method is "
-        "`detect.mask_sizing.measure_mask` in the marker plane with the category shape prior (GrabCut "
-        "inside the box when the detector gives no mask). Weight uses visgrasp's WeightModel (containers "
+        "TP images; the ground truth is the object's own size (widest extent across its axis x extent "
+        "along it, Table 3's actual size). The bbox method is visgrasp's ArucoSizer (the paper's Eq. 6-9, "
+        "fronto plane); the mask method is `ArucoSizer.measure_world` (solids standing on the table about "
+        "world up from the marker pose and the glove IMU, docs/decisions.md; GrabCut inside the box when "
+        "the detector gives no mask). Weight uses visgrasp's WeightModel (containers "
         "estimated half full; the force plan assumes them full) against true masses at random fill levels. Material: "
         f"{res_c[('oracle', 'bbox', None)]['material_mode']}."
     )

@@ -25,7 +25,7 @@ from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.camera import Camera  # noqa: E402
 from visgrasp.config import ArucoConfig  # noqa: E402
-from visgrasp.detect.aruco import ArucoSizer  # noqa: E402
+from visgrasp.detect.aruco import ArucoSizer, marker_in_glove  # noqa: E402
 from visgrasp.errors import MarkerError  # noqa: E402
 from visgrasp.records import ImuReading  # noqa: E402
 from visgrasp.testing import board_texture, camera_from_world, imu_for_marker, render_board  # noqa: E402
@@ -96,7 +96,8 @@ def main() -> None:
     tilts = []
     while n_ok < args.n:
         imu = ImuReading(roll_deg=rng.uniform(-45, 45), pitch_deg=rng.uniform(-45, 45), yaw_deg=rng.uniform(-180, 180))
-        r_cm = r_cw @ imu.rotation_world_from_glove()
+        # the marker sits on the glove as configured (aruco.marker_mount_yaw_deg)
+        r_cm = r_cw @ imu.rotation_world_from_glove() @ marker_in_glove(ArucoConfig().marker_mount_yaw_deg)
         if r_cm[:, 2] @ np.array([0, 0, 1.0]) > -0.2:  # marker facing away from the glasses: not visible
             continue
         depth = rng.uniform(35, 60)

@@ -177,3 +177,21 @@ def test_world_sizing_uncertainty_reaches_the_weight():
     wm = WeightModel()
     wide, narrow = wm.estimate("cup", size, "ceramic"), wm.estimate("cup", tight, "ceramic")
     assert wide.upper_g - wide.lower_g > narrow.upper_g - narrow.lower_g
+
+
+def test_imu_world_up_matches_the_truth_on_the_rendered_set(fpv_set):
+    from visgrasp.records import Detection
+
+    sizer = ArucoSizer(ArucoConfig(), fpv_set.camera)
+    errs = []
+    for k, im in enumerate(fpv_set):
+        mk = sizer.detect_marker(fpv_set.load_image(k), imu=im.imu)
+        t = im.target
+        size = sizer.measure(Detection(category=t.category, bbox_xyxy=t.bbox_xyxy, mask=t.mask_rle), mk)
+        assert mk.world_up_source == "imu" and size.world_up_cam is not None
+        truth = level_camera_up(float(im.scene["camera_pitch_deg"]))
+        errs.append(math.degrees(math.acos(min(1.0, float(np.dot(size.world_up_cam, truth))))))
+    errs = np.asarray(errs)
+    # within 1 deg on 28 of the 30 rendered scenes (measured: median 0.24, max 1.75 deg); the two
+    # others are nearly face-on markers whose corners fix their tilt only to 1.6-2 deg
+    assert np.median(errs) < 0.5 and np.mean(errs <= 1.0) >= 0.9 and errs.max() < 2.0

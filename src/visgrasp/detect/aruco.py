@@ -329,7 +329,16 @@ class ArucoSizer:
                 # each pose, with the glove's full orientation, implies where the glasses look:
                 # the one with level, plausibly pitched glasses wins
                 s_best, s_alt = self._implausibility(ups[id(best)]), self._implausibility(ups[id(alt)])
-                if abs(s_best - s_alt) > cfg.ambiguity_prior_margin_deg:
+                if min(s_best, s_alt) > cfg.max_camera_roll_deg:
+                    # neither makes sense (the mounting is not the configured one): fall back on
+                    # what does not depend on it, the marker normal's elevation, seen by level
+                    # glasses pitched as configured
+                    up_cfg, want = world_up_in_camera(cfg.camera_pitch_down_deg), self.expected_up_cosine(imu)
+                    s_best, s_alt = (abs(float(cv2.Rodrigues(p.rvec)[0][:, 2] @ up_cfg) - want) for p in (best, alt))
+                    margin = cfg.ambiguity_prior_margin
+                else:
+                    margin = cfg.ambiguity_prior_margin_deg
+                if abs(s_best - s_alt) > margin:
                     if s_alt < s_best:
                         best, alt = alt, best
                     choice = "orientation-prior"
