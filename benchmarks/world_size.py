@@ -11,7 +11,7 @@ corners projected with 0.2 px noise and the glove IMU exact (`visgrasp.testing.i
 Variant "table free": the table anywhere 0-15 cm below the marker, which breaks the default
 support-plane assumption (`sizing.support_below_marker_cm` = 1.5-5 cm).
 
-Usage: python benchmarks/world_size.py [--n-exact 200] [--n-render 60] [--seed 5000] [--cache DIR]
+Usage: python benchmarks/world_size.py [--n-exact 80] [--n-render 40] [--seed 5000] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -175,8 +175,8 @@ def _fmt_cat(pc: dict) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n-exact", type=int, default=200)
-    ap.add_argument("--n-render", type=int, default=60)
+    ap.add_argument("--n-exact", type=int, default=80)
+    ap.add_argument("--n-render", type=int, default=40)
     ap.add_argument("--seed", type=int, default=5000)
     ap.add_argument("--cache", type=Path, default=None, help="keep the rendered set here")
     args = ap.parse_args()

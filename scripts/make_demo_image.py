@@ -2,7 +2,7 @@
 (tests/data/fpv, made by `visgrasp render`), and writes an IMU reading consistent with it: the
 glove orientation whose dorsal axis (the marker's normal) matches the rendered marker pose, seen
 by glasses pitched down as in the scene. The frame is one where the default COCO detector finds
-the target (a metal bottle).
+the target (a glass bottle).
 
 Run: .venv/bin/python scripts/make_demo_image.py
 """
@@ -18,7 +18,7 @@ from visgrasp.testing import imu_for_marker
 ROOT = Path(__file__).resolve().parent.parent
 FPV = ROOT / "tests" / "data" / "fpv"
 OUT = ROOT / "src" / "visgrasp" / "data"
-FRAME = "000029.jpg"
+FRAME = "000012.jpg"
 
 
 def main() -> None:

@@ -38,9 +38,9 @@ def synthetic(tilt=(20, 0)):
 def test_demo_frame_end_to_end(pipe, demo):
     path, imu = demo
     r = pipe.run(path, imu, material="metal")
-    # the frame is tests/data/fpv/000029.jpg: a metal bottle of 7.2 x 17.9 cm
+    # the frame is tests/data/fpv/000012.jpg: a glass bottle of 8.7 x 15.2 cm (its own size)
     assert r.target.category == "bottle" and r.material.label == "metal" and r.material.source == "given"
-    assert r.size.width_cm == pytest.approx(7.2, rel=0.15) and r.size.height_cm == pytest.approx(17.9, rel=0.15)
+    assert r.size.width_cm == pytest.approx(8.66, rel=0.15) and r.size.height_cm == pytest.approx(15.16, rel=0.15)
     assert r.weight.grams > 0 and r.plan.grasp_type.value == "cylinder"
     assert r.plan.finger_forces_n["index"] > 0 and r.plan.thumb_torque_nmm > 0
     assert set(r.timings_ms) >= {"marker", "detect", "target", "size", "material", "weight", "plan", "total"}

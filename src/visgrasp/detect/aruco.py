@@ -610,6 +610,10 @@ class ArucoSizer:
             f = fit_upright(mask, cam, up, t, rounded_base=category in ROUNDED_BASE)
             if f.coverage >= sz.upright_min_coverage and f.height_cm > 0:
                 return f
+            # a rough mask (GrabCut, a handle, a shadow) also leaves some of itself unexplained;
+            # a lying solid leaves the widest upright disc far narrower than the silhouette is wide
+            if f.height_cm > 0 and f.details["r_body_cm"] >= 0.7 * f.width_cm / 2:
+                return f
             return fit_lying(mask, cam, up, t, plane="vertical")
 
         up = np.asarray(marker.world_up_cam if marker.world_up_cam is not None
@@ -687,6 +691,8 @@ class ArucoSizer:
                     notes.append(f"world up turned {dlt:+.1f} deg in pitch to fit the upright silhouette (marker seen nearly face-on)")
         if note:
             notes.append(note)
+        if res.model == "upright" and res.coverage < sz.upright_min_coverage:
+            notes.append(f"the upright fit explains only {res.coverage:.0%} of the {category}'s mask (a rough mask?)")
         if shape == "upright" and res.model == "lying":
             notes.append(f"the {category}'s silhouette fits no upright solid (lying?): measured in a vertical plane at the marker's range")
         w, h = res.width_cm, res.height_cm
