@@ -186,6 +186,7 @@ class Pipeline:
                 size: ObjectSize = self.sizer.measure(sel.target, marker, mask=mask, camera=camera)
                 size = widen_size(size, occ, self.config.detector.occlusion)  # occluded: a lower bound
                 state["size"] = size
+                state["warnings"].extend(size.notes)
                 rel = max(size.width_std_cm / size.width_cm, size.height_std_cm / size.height_cm)
                 if rel > 0.15:
                     state["warnings"].append(f"size uncertainty is high ({rel:.0%} of the size)")
