@@ -71,6 +71,30 @@ class DetectorConfig(_Cfg):
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
     categories: list[str] = Field(default_factory=lambda: sorted(DEFAULT_GRASP_TYPES))
     max_detections: int = Field(50, gt=0)
+    # per-category score thresholds; a category not named here uses score_threshold
+    class_thresholds: dict[str, float] = Field(default_factory=dict)
+    # Marker-guided region of interest (detect/roi.py): a square of roi_marker_sides marker sides
+    # around the glove's marker, run through the detector at its own input size. "add" merges it
+    # with the full frame, "only" replaces the full-frame pass (the full frame runs when no marker).
+    roi: Literal["off", "add", "only"] = "off"
+    roi_marker_sides: float = Field(18.0, gt=1.0)
+    # rotation test-time augmentation (detect/tta.py): extra passes on the image turned by these angles
+    tta_rotations_deg: list[Literal[90, 180, 270]] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _thresholds(self) -> DetectorConfig:
+        for cat, thr in self.class_thresholds.items():
+            if not 0.0 <= thr <= 1.0:
+                raise ValueError(f"class_thresholds['{cat}'] must be in [0, 1], got {thr}")
+        return self
+
+    def threshold_for(self, category: str) -> float:
+        """The score a detection of `category` needs."""
+        return self.class_thresholds.get(category, self.score_threshold)
+
+    def lowest_threshold(self) -> float:
+        """The lowest score any category needs (decoders pre-filter with it)."""
+        return min([self.score_threshold, *self.class_thresholds.values()])
 
 
 class ArucoConfig(_Cfg):

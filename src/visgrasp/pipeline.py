@@ -16,6 +16,7 @@ from .camera import Camera
 from .config import PipelineConfig
 from .detect.aruco import ArucoSizer
 from .detect.detector import Detector, build_detector
+from .detect.multipass import detect_with_marker, wrap_for_config
 
 from .errors import (
     ConfigError,
@@ -86,7 +87,7 @@ class Pipeline:
     @property
     def detector(self) -> Detector:
         if self._detector is None:  # built on first use: loading the graph takes ~0.2 s
-            self._detector = build_detector(self.config.detector)
+            self._detector = wrap_for_config(build_detector(self.config.detector), self.config.detector)
         return self._detector
 
     # ------------------------------------------------------------------------------------ run
@@ -134,7 +135,7 @@ class Pipeline:
             if setup_ms > 1.0:
                 state["timings_ms"]["model_load"] = setup_ms
             with _timed(state, "detect"):
-                dets: list[Detection] = detector.detect(img)
+                dets: list[Detection] = detect_with_marker(detector, img, marker.corners_px)
                 dets = [d for d in dets if not _covers_marker_only(d, marker)]
                 state["detections"] = dets
             yield "detect", dets

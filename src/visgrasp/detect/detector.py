@@ -65,7 +65,7 @@ class _DnnBase:
 
     def _make_detection(self, class_id: int, score: float, box, w: int, h: int) -> Detection | None:
         name = self.labels.get(class_id)
-        if name is None or name not in self.config.categories:
+        if name is None or name not in self.config.categories or score < self.config.threshold_for(name):
             return None
         x0, y0, x1, y1 = (float(v) for v in box)
         x0, x1 = max(0.0, min(x0, w)), max(0.0, min(x1, w))
@@ -91,9 +91,10 @@ class _DnnBase:
 
     def _decode_ssd(self, out: np.ndarray, w: int, h: int) -> list[Detection]:
         dets = []
+        floor = self.config.lowest_threshold()
         for row in out.reshape(-1, 7):
             score = float(row[2])
-            if score < self.config.score_threshold:
+            if score < floor:
                 continue
             box = (row[3] * w, row[4] * h, row[5] * w, row[6] * h)
             d = self._make_detection(int(row[1]), score, box, w, h)
@@ -106,6 +107,7 @@ class _DnnBase:
         pixels (ONNX exports); both are handled."""
         dets = []
         iw, ih = self.config.input_size
+        floor = self.config.lowest_threshold()
         for out in outs:
             rows = out.reshape(-1, out.shape[-1])
             for r in rows:
@@ -114,7 +116,7 @@ class _DnnBase:
                     continue
                 c = int(np.argmax(cls_scores))
                 score = float(r[4] * cls_scores[c])
-                if score < self.config.score_threshold:
+                if score < floor:
                     continue
                 cx, cy, bw, bh = (float(v) for v in r[:4])
                 if max(cx, cy, bw, bh) > 2.0:  # input-pixel units

@@ -72,7 +72,8 @@ class _OracleDetector:
         return list(self.current)
 
 
-def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None):
+def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None,
+              detector_config=None):
     from ..config import ArucoConfig, CameraConfig, DetectorConfig, PipelineConfig, SizingConfig
     from ..detect.aruco import ArucoSizer
     from ..pipeline import Pipeline
@@ -84,10 +85,12 @@ def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_t
         aruco=ArucoConfig(dictionary=ds.marker.dictionary, marker_id=ds.marker.marker_id, side_cm=ds.marker.side_cm),
         sizing=SizingConfig(method=sizing),
     )
+    if detector_config is not None:
+        cfg.detector = detector_config
     if score_threshold is not None:
         if not 0.0 <= score_threshold <= 1.0:
             raise ConfigError(f"score threshold must be in [0, 1], got {score_threshold}")
-        cfg.detector = DetectorConfig(score_threshold=score_threshold)
+        cfg.detector = cfg.detector.model_copy(update={"score_threshold": score_threshold})
     oracle = _OracleDetector(with_masks=sizing == "mask") if detector == "oracle" else None
     # the pipeline itself runs GrabCut inside the box when the mask method has no detector mask
     sizer = ArucoSizer(cfg.aruco, ds.camera, cfg.sizing)
@@ -106,10 +109,13 @@ def _material_label(est) -> str | None:
 
 
 def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", material: str = "auto",
-             progress: bool = False, limit: int | None = None, score_threshold: float | None = None) -> dict[str, Any]:
+             progress: bool = False, limit: int | None = None, score_threshold: float | None = None,
+             detector_config=None, default_detector=None) -> dict[str, Any]:
     """Evaluate the pipeline on ``ds``; returns the report as a JSON-ready dict.
 
-    ``score_threshold`` overrides the default detector's (the paper's 0.75).
+    ``score_threshold`` overrides the default detector's (the paper's 0.75); ``detector_config``
+    replaces the whole DetectorConfig of the "default" detector, and ``default_detector`` an
+    already built detector for it (benchmarks share one loaded model across variants).
     """
     if detector not in DETECTORS:
         raise ConfigError(f"unknown detector '{detector}'; choose from {DETECTORS}")
@@ -117,7 +123,9 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
         raise ConfigError(f"unknown sizing '{sizing}'; choose from {SIZINGS}")
     if material not in MATERIAL_MODES:
         raise ConfigError(f"unknown material mode '{material}'; choose from {MATERIAL_MODES}")
-    pipe, oracle, sizer = _pipeline(ds, detector, sizing, material, score_threshold)
+    pipe, oracle, sizer = _pipeline(ds, detector, sizing, material, score_threshold, detector_config)
+    if detector == "default" and default_detector is not None:
+        pipe._detector = default_detector
     use_given = material == "given" or (material == "auto" and pipe.material_classifier is None)
     known_materials = set(pipe.config.weight.densities) & set(pipe.config.force.friction)
 

@@ -1,0 +1,81 @@
+"""A detector run several times per frame (full frame, the marker's region of interest, the image
+turned by quarter turns), each pass's boxes mapped back to the frame and merged by class-aware NMS.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..config import DetectorConfig
+from ..errors import DetectionError
+from ..records import Detection
+from .detector import Detector, _nms
+from .roi import boxes_to_frame, marker_roi
+from .tta import detections_to_original, rotate_image
+
+
+def merge_detections(passes: Sequence[Sequence[Detection]], nms_iou: float, max_detections: int | None = None) -> list[Detection]:
+    """All passes' detections (already in frame pixels) after per-category NMS, best score first."""
+    pooled = [d for p in passes for d in p]
+    kept = _nms(pooled, nms_iou) if pooled else []
+    return kept[:max_detections] if max_detections else kept
+
+
+class MultiPassDetector:
+    """Wraps any `Detector`. `detect(image, marker_corners_px)` runs the passes the config names.
+
+    roi = "add": full frame + the marker ROI; "only": the ROI alone (the full frame when no marker
+    is given); "off": the full frame. Each of `tta_rotations_deg` adds the same passes on the turned
+    image. Without any of them it is the wrapped detector itself.
+    """
+
+    uses_marker = True  # the pipeline hands it the glove marker's corners
+
+    def __init__(self, base: Detector, cfg: DetectorConfig | None = None, drop_cut: bool = True):
+        self.base = base
+        self.config = cfg or DetectorConfig()
+        self.drop_cut = drop_cut
+        self.last_passes: list[str] = []  # names of the passes the last call ran, for benchmarks and tests
+
+    def detect(self, image_bgr: np.ndarray, marker_corners_px: Sequence[Sequence[float]] | None = None) -> list[Detection]:
+        if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim != 3:
+            raise DetectionError("detector input must be an HxWx3 image array")
+        h, w = image_bgr.shape[:2]
+        cfg = self.config
+        roi = None
+        if cfg.roi != "off" and marker_corners_px is not None:
+            roi = marker_roi(marker_corners_px, (w, h), cfg.roi_marker_sides)
+            if roi == (0, 0, w, h):
+                roi = None  # the ROI is the whole frame: one pass does both
+        full = roi is None or cfg.roi == "add"
+        passes: list[list[Detection]] = []
+        self.last_passes = []
+        for angle in (0, *cfg.tta_rotations_deg):
+            if full:
+                dets = self.base.detect(rotate_image(image_bgr, angle) if angle else image_bgr)
+                passes.append(detections_to_original(dets, angle, (w, h)))
+                self.last_passes.append(f"full@{angle}")
+            if roi is not None:
+                x0, y0, x1, y1 = roi
+                crop = image_bgr[y0:y1, x0:x1]
+                dets = self.base.detect(rotate_image(crop, angle) if angle else np.ascontiguousarray(crop))
+                dets = detections_to_original(dets, angle, (x1 - x0, y1 - y0))
+                passes.append(boxes_to_frame(dets, roi, (w, h), drop_cut=self.drop_cut))
+                self.last_passes.append(f"roi@{angle}")
+        return merge_detections(passes, cfg.nms_iou, cfg.max_detections)
+
+
+def detect_with_marker(detector: Detector, image_bgr: np.ndarray, marker_corners_px) -> list[Detection]:
+    """Run `detector` on the frame, handing it the marker's corners when it can use them."""
+    if getattr(detector, "uses_marker", False):
+        return detector.detect(image_bgr, marker_corners_px=marker_corners_px)
+    return detector.detect(image_bgr)
+
+
+def wrap_for_config(base: Detector, cfg: DetectorConfig) -> Detector:
+    """`base` wrapped in a MultiPassDetector when the config asks for an ROI or rotations."""
+    if cfg.roi == "off" and not cfg.tta_rotations_deg:
+        return base
+    return MultiPassDetector(base, cfg)
