@@ -76,10 +76,14 @@ class DetectorConfig(_Cfg):
     # Marker-guided region of interest (detect/roi.py): a square of roi_marker_sides marker sides
     # around the glove's marker, run through the detector at its own input size. "add" merges it
     # with the full frame, "only" replaces the full-frame pass (the full frame runs when no marker).
-    roi: Literal["off", "add", "only"] = "off"
+    # Defaults from benchmarks/detection.py (docs/benchmarks.md, "detection").
+    roi: Literal["off", "add", "only"] = "only"
     roi_marker_sides: float = Field(18.0, gt=1.0)
-    # rotation test-time augmentation (detect/tta.py): extra passes on the image turned by these angles
-    tta_rotations_deg: list[Literal[90, 180, 270]] = Field(default_factory=list)
+    # rotation test-time augmentation (detect/tta.py): extra passes on the image turned by these angles,
+    # on every frame ("always") or only when the upright passes find nothing ("empty": no extra cost
+    # on frames where the upright view already finds an object)
+    tta_rotations_deg: list[Literal[90, 180, 270]] = Field(default_factory=lambda: [90, 270])
+    tta_when: Literal["always", "empty"] = "empty"
 
     @model_validator(mode="after")
     def _thresholds(self) -> DetectorConfig:

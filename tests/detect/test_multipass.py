@@ -112,7 +112,7 @@ def test_multipass_finds_the_exact_box_in_every_mode(mode, angles):
     img[300:420, 500:590] = 255  # the object, left of the marker
     marker = _square(650, 360, 40)
     base = BrightBoxDetector()
-    det = MultiPassDetector(base, DetectorConfig(roi=mode, roi_marker_sides=8, tta_rotations_deg=angles))
+    det = MultiPassDetector(base, DetectorConfig(roi=mode, roi_marker_sides=8, tta_rotations_deg=angles, tta_when="always"))
     [d] = det.detect(img, marker_corners_px=marker)
     assert d.bbox_xyxy == (500.0, 300.0, 590.0, 420.0)
     assert np.array_equal(d.mask.decode(), img[..., 0] > 128)
@@ -122,6 +122,34 @@ def test_multipass_finds_the_exact_box_in_every_mode(mode, angles):
     roi_shape = (320, 320)  # 8 sides of 40 px
     assert (roi_shape in base.shapes) == (mode != "off")
     assert len(base.shapes) == n_rot * len(expected)
+
+
+def test_rotations_run_only_when_the_upright_pass_finds_nothing():
+    img = np.zeros((720, 1280, 3), np.uint8)
+    img[300:420, 500:590] = 255
+    marker = _square(650, 360, 40)
+
+    class UprightBlind(BrightBoxDetector):  # sees the object only in images taller than wide
+        def detect(self, image_bgr):
+            dets = super().detect(image_bgr)
+            return dets if image_bgr.shape[0] > image_bgr.shape[1] else []
+
+    cfg = DetectorConfig(roi="add", roi_marker_sides=8, tta_rotations_deg=[90, 270], tta_when="empty")
+    det = MultiPassDetector(UprightBlind(), cfg)
+    [d] = det.detect(img, marker_corners_px=marker)
+    assert d.bbox_xyxy == (500.0, 300.0, 590.0, 420.0)
+    assert det.last_passes == ["full@0", "roi@0", "full@90", "roi@90"]  # 270 not needed: 90 found it
+    seeing = MultiPassDetector(BrightBoxDetector(), cfg)
+    assert len(seeing.detect(img, marker_corners_px=marker)) == 1
+    assert seeing.last_passes == ["full@0", "roi@0"]
+
+
+def test_wrapper_applies_its_own_per_class_thresholds():
+    dets = [Detection(category="cup", bbox_xyxy=(0, 0, 10, 10), score=0.6),
+            Detection(category="bowl", bbox_xyxy=(20, 0, 30, 10), score=0.6)]
+    cfg = DetectorConfig(roi="off", tta_rotations_deg=[], class_thresholds={"bowl": 0.5})
+    out = MultiPassDetector(GivenBoxesDetector(dets), cfg).detect(np.zeros((50, 50, 3), np.uint8))
+    assert [d.category for d in out] == ["bowl"]
 
 
 def test_roi_only_falls_back_to_the_full_frame_without_a_marker():
@@ -134,7 +162,8 @@ def test_roi_only_falls_back_to_the_full_frame_without_a_marker():
 
 def test_wrapping_and_dispatch():
     base = GivenBoxesDetector([Detection(category="cup", bbox_xyxy=(1, 2, 30, 40))])
-    assert wrap_for_config(base, DetectorConfig(roi="off")) is base
+    assert wrap_for_config(base, DetectorConfig(roi="off", tta_rotations_deg=[])) is base
+    assert isinstance(wrap_for_config(base, DetectorConfig()), MultiPassDetector)  # the default uses ROI + TTA
     wrapped = wrap_for_config(base, DetectorConfig(roi="add"))
     assert isinstance(wrapped, MultiPassDetector)
     img = np.zeros((100, 100, 3), np.uint8)

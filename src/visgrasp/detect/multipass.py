@@ -28,7 +28,7 @@ class MultiPassDetector:
 
     roi = "add": full frame + the marker ROI; "only": the ROI alone (the full frame when no marker
     is given); "off": the full frame. Each of `tta_rotations_deg` adds the same passes on the turned
-    image. Without any of them it is the wrapped detector itself.
+    image (with tta_when = "empty" only while the passes so far found nothing).
     """
 
     uses_marker = True  # the pipeline hands it the glove marker's corners
@@ -53,6 +53,8 @@ class MultiPassDetector:
         passes: list[list[Detection]] = []
         self.last_passes = []
         for angle in (0, *cfg.tta_rotations_deg):
+            if angle and cfg.tta_when == "empty" and any(self._kept(p) for p in passes):
+                break
             if full:
                 dets = self.base.detect(rotate_image(image_bgr, angle) if angle else image_bgr)
                 passes.append(detections_to_original(dets, angle, (w, h)))
@@ -64,7 +66,11 @@ class MultiPassDetector:
                 dets = detections_to_original(dets, angle, (x1 - x0, y1 - y0))
                 passes.append(boxes_to_frame(dets, roi, (w, h), drop_cut=self.drop_cut))
                 self.last_passes.append(f"roi@{angle}")
-        return merge_detections(passes, cfg.nms_iou, cfg.max_detections)
+        return merge_detections([self._kept(p) for p in passes], cfg.nms_iou, cfg.max_detections)
+
+    def _kept(self, dets: list[Detection]) -> list[Detection]:
+        # the wrapped detector thresholds with its own config; this one's thresholds apply on top
+        return [d for d in dets if d.score >= self.config.threshold_for(d.category)]
 
 
 def detect_with_marker(detector: Detector, image_bgr: np.ndarray, marker_corners_px) -> list[Detection]:
