@@ -291,7 +291,7 @@ def main() -> int:
             "pipeline would run them with the glove next to each labelled object in turn: ROI only (18 sides) around "
             "a 17 px marker square (2 cm at these scenes' scale) 50 px right of the object (the corners are given; no "
             "marker is drawn); counted per object.", "",
-            "| variant | threshold | TrashNet: true category found | TrashNet: another category | real-scenes: found | real-scenes: unmatched detections | real-scenes, marker beside each object: found | unmatched | coffee.png |",
+            "| variant | threshold | TrashNet: true category found | TrashNet: another category | real-scenes: found | real-scenes: unmatched detections | real-scenes, marker beside each object (ROI only + the row's TTA): found | unmatched | coffee.png |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
         can_notes = []
@@ -311,12 +311,16 @@ def main() -> int:
                 print(name, thr, p, s, file=sys.stderr)
         lines += ["", "What it calls the 4 whole cans (no COCO category; not in the recall): " + "; ".join(can_notes) + ".", ""]
 
-    lines += ["**Latency**: warm pipeline total on the shipped demo frame (median of 20 runs, shipped material "
-              "classifier, ms). Before this work: full frame only.", "",
-              "| variant | detect ms | total ms | target |", "|---|---|---|---|"]
+    load0 = os.getloadavg()[0]
+    rows = []
     for name, fields in var.items():
         lat = pipeline_latency(fields)
-        lines.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")
+        rows.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")
+    lines += ["**Latency**: warm pipeline total on the shipped demo frame (median of 20 runs, shipped material "
+              "classifier, ms). Before this work: full frame only. The machine's 1-minute load average was "
+              f"{load0:.1f} before and {os.getloadavg()[0]:.1f} after these runs (other jobs share its cores), so compare "
+              "the rows with each other; the `pipeline-latency` section has the figures of a quiet machine.", "",
+              "| variant | detect ms | total ms | target |", "|---|---|---|---|", *rows]
     write_section("detection", "\n".join(lines))
     print("\n".join(lines))
     return 0
