@@ -182,3 +182,23 @@ def test_per_class_thresholds_are_validated_and_applied(tmp_path):
     bad.write_text('[detector]\nroi = "sideways"\n')
     with pytest.raises(ConfigError, match="roi"):
         PipelineConfig.load(bad)
+
+
+def test_pipeline_hands_the_found_marker_to_a_marker_aware_detector(fpv_sample):
+    from visgrasp.pipeline import Pipeline
+
+    class Spy:
+        uses_marker = True
+
+        def __init__(self):
+            self.corners = None
+
+        def detect(self, image_bgr, marker_corners_px=None):
+            self.corners = marker_corners_px
+            return []
+
+    spy = Spy()
+    pipe = Pipeline(detector=spy, load_default_material_classifier=False)
+    stages = dict(s for _, s in zip(range(2), pipe.step_through(fpv_sample.image_bgr)))  # marker, detect
+    assert np.allclose(spy.corners, stages["marker"].corners_px)
+    assert np.allclose(spy.corners, fpv_sample.annotation.marker.corners_px, atol=1.5)
