@@ -74,7 +74,7 @@ class _OracleDetector:
 
 def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None,
               detector_config=None):
-    from ..config import ArucoConfig, CameraConfig, DetectorConfig, PipelineConfig, SizingConfig
+    from ..config import ArucoConfig, CameraConfig, PipelineConfig, SizingConfig
     from ..detect.aruco import ArucoSizer
     from ..pipeline import Pipeline
 
