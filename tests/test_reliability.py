@@ -560,8 +560,17 @@ def _outcome(pipe, path, imu):
 @pytest.mark.slow
 def test_one_pipeline_shared_by_four_threads_plans_as_sequential(pipe, fpv_set):
     """The contract in the README: Pipeline.run is thread-safe (the stateful stages run under a lock)."""
-    jobs = [(DEMO, ImuReading.from_file(DEMO_IMU))] + [(str(fpv_set.image_path(a)), a.imu) for a in list(fpv_set)[:3]]
-    expected = [_outcome(pipe, path, imu) for path, imu in jobs]
+    jobs = [(DEMO, ImuReading.from_file(DEMO_IMU))]
+    expected = [_outcome(pipe, *jobs[0])]
+    for a in list(fpv_set)[:12]:  # the first frames that plan, and the first that does not, in set order
+        job = (str(fpv_set.image_path(a)), a.imu)
+        out = _outcome(pipe, *job)
+        n_plan, n_err = sum(e[0] == "plan" for e in expected), sum(e[0] == "error" for e in expected)
+        if (out[0] == "plan" and n_plan < 2) or (out[0] == "error" and n_err < 1):
+            jobs.append(job)
+            expected.append(out)
+        if len(jobs) == 4:
+            break
     assert sum(e[0] == "plan" for e in expected) >= 2, expected  # the test must compare real plans
     assert all(e[0] == "plan" or e[1].endswith(("TargetError", "MarkerError")) for e in expected), expected
     results: dict[tuple[int, int], tuple] = {}

@@ -98,8 +98,9 @@ class CategoryMapper:
         return cat
 
     def threshold(self, category: str) -> float:
-        """Score threshold of a category: its own if configured, else ``detector.score_threshold``."""
-        return float(self.config.user_model.class_thresholds.get(category, self.config.score_threshold))
+        """Score threshold of a category: the user model's own if configured, else the detector's
+        (``detector.class_thresholds``, then ``detector.score_threshold``)."""
+        return float(self.config.user_model.class_thresholds.get(category, self.config.threshold_for(category)))
 
     def to_detections(
         self,

@@ -74,8 +74,9 @@ class _OracleDetector:
         return list(self.current)
 
 
-def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None, world: str = "on"):
-    from ..config import ArucoConfig, CameraConfig, DetectorConfig, PipelineConfig, SizingConfig
+def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None,
+              world: str = "on", detector_config=None):
+    from ..config import ArucoConfig, CameraConfig, PipelineConfig, SizingConfig
     from ..detect.aruco import ArucoSizer
     from ..pipeline import Pipeline
 
@@ -86,10 +87,12 @@ def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_t
         aruco=ArucoConfig(dictionary=ds.marker.dictionary, marker_id=ds.marker.marker_id, side_cm=ds.marker.side_cm),
         sizing=SizingConfig(method=sizing, world=world),
     )
+    if detector_config is not None:
+        cfg.detector = detector_config
     if score_threshold is not None:
         if not 0.0 <= score_threshold <= 1.0:
             raise ConfigError(f"score threshold must be in [0, 1], got {score_threshold}")
-        cfg.detector = DetectorConfig(score_threshold=score_threshold)
+        cfg.detector = cfg.detector.model_copy(update={"score_threshold": score_threshold})
     oracle = _OracleDetector(with_masks=sizing == "mask") if detector == "oracle" else None
     # the pipeline itself runs GrabCut inside the box when the mask method has no detector mask
     sizer = ArucoSizer(cfg.aruco, ds.camera, cfg.sizing)
@@ -109,12 +112,14 @@ def _material_label(est) -> str | None:
 
 def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", material: str = "auto",
              progress: bool = False, limit: int | None = None, score_threshold: float | None = None,
-             world: str = "on") -> dict[str, Any]:
+             world: str = "on", detector_config=None, default_detector=None) -> dict[str, Any]:
     """Evaluate the pipeline on ``ds``; returns the report as a JSON-ready dict.
 
-    ``score_threshold`` overrides the default detector's (the paper's 0.75). Sizes are scored
-    against each target's ``size_cm``, the object's own w x h; ``world`` "off" measures masks in
-    the marker plane instead of fitting them in the world (`SizingConfig.world`), for comparison.
+    ``score_threshold`` overrides the default detector's (the paper's 0.75); ``detector_config``
+    replaces the whole DetectorConfig of the "default" detector, and ``default_detector`` an
+    already built detector for it (benchmarks share one loaded model across variants). Sizes are
+    scored against each target's ``size_cm``, the object's own w x h; ``world`` "off" measures
+    masks in the marker plane instead of fitting them in the world (`SizingConfig.world`), for comparison.
     """
     if detector not in DETECTORS:
         raise ConfigError(f"unknown detector '{detector}'; choose from {DETECTORS}")
@@ -122,7 +127,9 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
         raise ConfigError(f"unknown sizing '{sizing}'; choose from {SIZINGS}")
     if material not in MATERIAL_MODES:
         raise ConfigError(f"unknown material mode '{material}'; choose from {MATERIAL_MODES}")
-    pipe, oracle, sizer = _pipeline(ds, detector, sizing, material, score_threshold, world)
+    pipe, oracle, sizer = _pipeline(ds, detector, sizing, material, score_threshold, world, detector_config)
+    if detector == "default" and default_detector is not None:
+        pipe._detector = default_detector
     use_given = material == "given" or (material == "auto" and pipe.material_classifier is None)
     known_materials = set(pipe.config.weight.densities) & set(pipe.config.force.friction)
 
