@@ -1,5 +1,5 @@
-"""Material benchmark: held-out accuracy, per-class precision/recall, latency, real photos, FPV.
-Writes section "material" of docs/benchmarks.md: python benchmarks/material.py [--data DIR]."""
+"""Material benchmark: real held-out photos, object-level fusion, synthetic held-out set, FPV, latency.
+Writes sections "material" and "real-photos-material" of docs/benchmarks.md: python benchmarks/material.py."""
 
 from __future__ import annotations
 
@@ -125,8 +125,8 @@ def coffee(clf) -> str:
         right += ok
         rows.append([name, truth, est.label, f"{est.confidence:.2f}", ", ".join(f"{k} {v:.2f}" for k, v in top),
                      "yes" if ok else "no"])
-    return (f"**Real photo** (scikit-image `coffee.png`, hand-drawn boxes; a synthetic-only training set "
-            f"meets a real photo here): {right}/{len(rows)} correct.\n\n"
+    return (f"**Real photo** (scikit-image `coffee.png`, hand-drawn boxes, never trained on): "
+            f"{right}/{len(rows)} correct.\n\n"
             + _table(rows, ["region", "truth", "predicted", "confidence", "top-2", "correct"]))
 
 
@@ -135,31 +135,158 @@ def fpv(clf, folder: Path) -> str:
     from visgrasp.records import Detection
 
     ds = load_dataset(folder)
-    tgt_ok = tgt_n = all_ok = all_n = 0
-    low = 0
+    counts = {"centre": [0, 0, 0, 0, 0], "tiles": [0, 0, 0, 0, 0]}  # tgt ok, tgt n, all ok, all n, low
     for im in ds:
         img = ds.load_image(im)
         for obj in im.objects:
             if not obj.material or obj.material not in clf.classes:
                 continue
             mask = ds.object_mask(im, obj)
-            est = clf.classify(img, Detection(category=obj.category, bbox_xyxy=obj.bbox_xyxy), mask=mask)
-            ok = est.label == obj.material
-            all_ok += ok
-            all_n += 1
-            if obj.is_target:
-                tgt_ok += ok
-                tgt_n += 1
-                low += not clf.is_confident(est)
-    if not all_n:
+            det = Detection(category=obj.category, bbox_xyxy=obj.bbox_xyxy)
+            for mode, est in (("centre", clf.classify(img, det, mask=mask)),
+                              ("tiles", clf.classify_object(img, det, mask=mask))):
+                c = counts[mode]
+                ok = est.label == obj.material
+                c[2] += ok
+                c[3] += 1
+                if obj.is_target:
+                    c[0] += ok
+                    c[1] += 1
+                    c[4] += not clf.is_confident(est)
+    if not counts["centre"][3]:
         return f"**FPV set** `{folder}`: no annotated objects with a material."
     shown = folder.resolve().relative_to(ROOT) if folder.resolve().is_relative_to(ROOT) else folder
-    return (f"**FPV set** (`{shown}`, rendered scenes whose objects wear test-split textures): targets "
-            f"**{tgt_ok}/{tgt_n} = {tgt_ok / max(tgt_n, 1):.3f}** (paper 96%), all annotated objects "
-            f"{all_ok}/{all_n} = {all_ok / all_n:.3f}; {low} targets below min_confidence "
-            f"{clf.config.min_confidence} (the pipeline falls back to the conservative material there). "
+    rows = [[mode, f"{c[0]}/{c[1]} = {c[0] / max(c[1], 1):.3f}", f"{c[2]}/{c[3]} = {c[2] / c[3]:.3f}", str(c[4])]
+            for mode, c in counts.items()]
+    return (f"**FPV set** (`{shown}`, rendered scenes whose objects wear test-split textures; paper 96%). "
             "Crops use the run-time policy with the annotated object masks (an off-object box centre moves "
-            "onto the object).")
+            "onto the object; tiles must lie 60% on the mask).\n\n"
+            + _table(rows, ["decision", "targets", "all annotated objects",
+                            f"targets below min_confidence {clf.config.min_confidence}"]))
+
+
+def _fg_box(img) -> tuple[int, int, int, int]:
+    """A detector-like box of the object on a plain board (TrashNet): the pixels that differ from
+    the border's median colour, cleaned by opening; the whole image when nothing stands out."""
+    import cv2
+
+    h, w = img.shape[:2]
+    lab = cv2.cvtColor(cv2.GaussianBlur(img, (5, 5), 0), cv2.COLOR_BGR2LAB).astype(np.float32)
+    border = np.concatenate([lab[:4].reshape(-1, 3), lab[-4:].reshape(-1, 3), lab[:, :4].reshape(-1, 3),
+                             lab[:, -4:].reshape(-1, 3)])
+    d = np.linalg.norm(lab - np.median(border, axis=0), axis=2)
+    fg = cv2.morphologyEx((d > 18).astype(np.uint8), cv2.MORPH_OPEN, np.ones((7, 7), np.uint8))
+    ys, xs = np.nonzero(fg)
+    if len(xs) < 0.01 * h * w:
+        return 0, 0, w, h
+    x0, x1 = np.percentile(xs, [1, 99])
+    y0, y1 = np.percentile(ys, [1, 99])
+    return int(x0), int(y0), int(x1) + 1, int(y1) + 1
+
+
+def real_split(clf, root: Path):
+    """The held-out (test) split of materials-real: the training command's deterministic split."""
+    from visgrasp.material.train import TrainConfig, discover
+
+    classes, splits = discover(root, TrainConfig(classes=list(clf.classes)))
+    return splits["test"]
+
+
+def real_heldout(clf, root: Path, label: str = "") -> tuple[str, dict]:
+    """Whole held-out photos through the run-time crop policy (box = the image)."""
+    import cv2
+
+    from visgrasp.material.realdata import source_of
+    from visgrasp.material.train import metrics
+    from visgrasp.records import Detection
+
+    items = real_split(clf, root)
+    probs, ys, srcs = [], [], []
+    for f, y in items:
+        img = cv2.imread(str(f))
+        h, w = img.shape[:2]
+        est = clf.classify(img, Detection(category="object", bbox_xyxy=(0, 0, w, h)))
+        probs.append([est.probabilities[c] for c in clf.classes])
+        ys.append(y)
+        srcs.append(source_of(f))
+    probs, y, srcs = np.array(probs), np.array(ys), np.array(srcs)
+    m = metrics(probs, y, clf.classes)
+    pred = probs.argmax(1)
+    rows = [[c, f"{v['recall']:.3f}", f"{v['precision']:.3f}", str(v["n"])] for c, v in m["per_class"].items()]
+    src_rows = []
+    for src in sorted(set(srcs)):
+        for ci, c in enumerate(clf.classes):
+            sel = (srcs == src) & (y == ci)
+            if sel.any():
+                src_rows.append([src, c, f"{(pred[sel] == ci).mean():.3f}", str(int(sel.sum()))])
+    cm = m["confusion"]
+    cm_rows = [[clf.classes[i], *[str(x) for x in cm[i]]] for i in range(len(cm))]
+    md = (f"**Held-out real photos{label}** ({len(items)} photos of `materials-real`, the test split of the "
+          "training command's deterministic split by class, source and object group; never used for any "
+          f"choice): mean per-class accuracy **{m['mean_class_accuracy']:.3f}**, accuracy {m['accuracy']:.3f}, "
+          f"ECE **{m['ece']:.3f}** (15 bins, T = {clf.temperature:.3f}), NLL {m['nll']:.3f}. Each photo is "
+          "classified as the pipeline would, with the box = the whole photo (the run-time centre crop).\n\n"
+          + _table(rows, ["class", "recall (accuracy)", "precision", "n"]) + "\n\nPer source:\n\n"
+          + _table(src_rows, ["source", "class", "accuracy", "n"]) + "\n\nConfusion (rows true, columns "
+          "predicted):\n\n" + _table(cm_rows, ["true \\ pred", *clf.classes]))
+    return md, m
+
+
+def fusion(clf, root: Path) -> str:
+    """Centre crop vs the object-level decision on held-out photos of whole objects."""
+    import cv2
+
+    from visgrasp.material.classifier import fuse
+    from visgrasp.material.realdata import source_of
+    from visgrasp.material.train import metrics
+    from visgrasp.records import Detection
+
+    items = [(f, y) for f, y in real_split(clf, root) if source_of(f) == "trashnet"
+             or "_object_" in f.name]
+    res = {"centre": [], "tiles, mean": [], "tiles, log-mean": []}
+    ys = []
+    for f, y in items:
+        img = cv2.imread(str(f))
+        h, w = img.shape[:2]
+        box = _fg_box(img) if source_of(f) == "trashnet" else (0, 0, w, h)
+        det = Detection(category="object", bbox_xyxy=box)
+        boxes = clf.object_boxes(img, det)
+        crops = [img[b[1]:b[3], b[0]:b[2]] for b in boxes]
+        p = clf.batch_probabilities(crops)
+        res["centre"].append(p[0])
+        res["tiles, mean"].append(fuse(p, "mean"))
+        res["tiles, log-mean"].append(fuse(p, "logmean"))
+        ys.append(y)
+    y = np.array(ys)
+    rows = []
+    for name, ps in res.items():
+        m = metrics(np.array(ps), y, clf.classes)
+        low = float((np.array(ps).max(1) < clf.config.min_confidence).mean())
+        rows.append([name, f"{m['mean_class_accuracy']:.3f}", f"{m['accuracy']:.3f}", f"{m['ece']:.3f}",
+                     f"{low:.1%}"])
+    # latency of one centre crop vs one batch of centre + tiles
+    img = cv2.imread(str(items[0][0]))
+    det = Detection(category="object", bbox_xyxy=_fg_box(img))
+    t1, t5 = [], []
+    for _ in range(3):
+        clf.classify(img, det), clf.classify_object(img, det)
+    for _ in range(20):
+        t0 = time.perf_counter()
+        clf.classify(img, det)
+        t1.append((time.perf_counter() - t0) * 1000)
+        t0 = time.perf_counter()
+        clf.classify_object(img, det)
+        t5.append((time.perf_counter() - t0) * 1000)
+    n_crops = len(clf.object_boxes(img, det))
+    classes = sorted({clf.classes[v] for v in y})
+    return (f"**Object-level decision** ({len(items)} held-out photos of whole objects: TrashNet with a "
+            "box around the object on its board, FMD 'object' photos with the whole photo as the box; "
+            f"classes {', '.join(classes)}): the centre crop alone against the centre plus up to "
+            f"{clf.config.tiles} tiles inside the box, fused. 'Fallback' is the share under min_confidence "
+            f"{clf.config.min_confidence}, where the pipeline plans for the conservative material.\n\n"
+            + _table(rows, ["decision", "mean per-class accuracy", "accuracy", "ECE", "fallback"])
+            + f"\n\nLatency on one such photo: centre crop median {statistics.median(t1):.1f} ms, centre + "
+            f"tiles ({n_crops} crops in one batch) median {statistics.median(t5):.1f} ms.")
 
 
 def main(argv=None) -> int:
@@ -168,6 +295,7 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", help="checkpoint to measure (default: the shipped weights)")
     p.add_argument("--fpv", default=str(ROOT / "tests" / "data" / "fpv"))
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--real", default=None, help="materials-real folder (default: ../shared/data/materials-real)")
     p.add_argument("--no-write", action="store_true", help="print only")
     a = p.parse_args(argv)
     import torch
@@ -195,8 +323,22 @@ def main(argv=None) -> int:
         parts.append(f"**FPV set**: `{a.fpv}` has no annotations.json; not measured.")
     text = "## Material recognition (`benchmarks/material.py`)\n\n" + "\n\n".join(parts) + "\n"
     print(text)
+    from visgrasp.material.realdata import shared_data_dir
+
+    real = Path(a.real) if a.real else shared_data_dir() / "materials-real"
+    if real.is_dir():
+        rparts = [stamp(), f"Checkpoint: `{a.checkpoint or 'shipped default (weights/README.md)'}`."]
+        rparts.append(real_heldout(clf, real)[0])
+        rparts.append(fusion(clf, real))
+        rtext = "## Real photos: material (`benchmarks/material.py`)\n\n" + "\n\n".join(rparts) + "\n"
+        print(rtext)
+    else:
+        rtext = None
+        print(f"{real} not found: real-photo figures not measured")
     if not a.no_write:
         write_section("material", text)
+        if rtext:
+            write_section("real-photos-material", rtext)
     return 0
 
 

@@ -245,6 +245,10 @@ class MaterialConfig(_Cfg):
     checkpoint: Path | None = None
     min_confidence: float = Field(0.6, ge=0.0, le=1.0)
     crop_size: int = Field(362, gt=0)
+    # Object-level decision: "centre" classifies the centre crop only; "tiles" adds up to
+    # `tiles` squares inside the object's box/mask and fuses them (docs/material.md).
+    fusion: Literal["centre", "tiles"] = "centre"
+    tiles: int = Field(4, ge=1, le=8)
 
 
 class PipelineConfig(_Cfg):

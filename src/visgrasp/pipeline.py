@@ -226,7 +226,9 @@ class Pipeline:
             warnings.append(f"material unknown ({why}): planning for the conservative material")
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
         try:
-            est = self.material_classifier.classify(img, target)
+            # estimate() applies the configured object-level fusion; plain classifiers only classify()
+            run = getattr(self.material_classifier, "estimate", None) or self.material_classifier.classify
+            est = run(img, target)
         except (InputError, MaterialError) as exc:  # e.g. a target too small to classify
             warnings.append(f"material classifier could not run ({exc}): planning for the conservative material")
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)

@@ -148,6 +148,52 @@ class MaterialClassifier:
         _, _, _, crop = self._inputs(image_bgr, target, mask)
         return self._estimate(crop)
 
+    def batch_probabilities(self, crops_bgr: list[np.ndarray]) -> np.ndarray:
+        """Temperature-calibrated probabilities (N, K) of several crops in ONE forward pass."""
+        if not crops_bgr:
+            raise InputError("batch_probabilities needs at least one crop")
+        x = self.torch.cat([self.preprocess(c) for c in crops_bgr])
+        with self.torch.inference_mode():
+            z = self.net(x).numpy().astype(np.float64) / self.temperature
+        e = np.exp(z - z.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+
+    def object_boxes(self, image_bgr: np.ndarray, target: Detection,
+                     mask: np.ndarray | None = None) -> list[tuple[int, int, int, int]]:
+        """The centre crop square followed by the tiles inside the object (crop.tile_boxes)."""
+        centre = self.target_box(image_bgr, target, mask)
+        tiles = C.tile_boxes(image_bgr.shape[:2], target.bbox_xyxy, mask, n=self.config.tiles)
+        return [centre] + [b for b in tiles if b != centre]
+
+    def classify_object(self, image_bgr: np.ndarray, target: Detection,
+                        mask: np.ndarray | None = None) -> MaterialEstimate:
+        """Object-level material: the centre crop plus tiles inside the box (or mask), fused.
+
+        All crops go through the network as one batch. Fusion is the mean of the calibrated
+        probabilities (each crop one vote of equal weight), which stays calibrated when the
+        crops agree and lowers the confidence when they disagree, so that the pipeline's
+        ``min_confidence`` fallback takes over. Blank tiles are skipped (a blank centre alone
+        gives the uniform answer of :meth:`classify`).
+        """
+        image_bgr, mask, _, _ = self._inputs(image_bgr, target, mask)
+        boxes = self.object_boxes(image_bgr, target, mask)
+        crops = [C.crop(image_bgr, boxes[0])] + [image_bgr[b[1]:b[3], b[0]:b[2]] for b in boxes[1:]]
+        crops = [crops[0]] + [c for c in crops[1:] if min(c.shape[:2]) >= C.MIN_CROP_PX and not C.is_blank(c)]
+        if len(crops) == 1:
+            return self._estimate(crops[0])
+        p = fuse(self.batch_probabilities(crops))
+        return MaterialEstimate(label=self.classes[int(np.argmax(p))],
+                                probabilities={c: float(np.clip(v, 0.0, 1.0)) for c, v in zip(self.classes, p)},
+                                source="classifier", confidence=float(np.clip(p.max(), 0.0, 1.0)))
+
+    def estimate(self, image_bgr: np.ndarray, target: Detection,
+                 mask: np.ndarray | None = None) -> MaterialEstimate:
+        """What the pipeline calls: :meth:`classify_object` when ``config.fusion == "tiles"``,
+        else :meth:`classify` (the centre crop)."""
+        if self.config.fusion == "tiles":
+            return self.classify_object(image_bgr, target, mask)
+        return self.classify(image_bgr, target, mask)
+
     def _estimate(self, crop_bgr: np.ndarray, mask_rle: MaskRLE | None = None) -> MaterialEstimate:
         p = self.probabilities(crop_bgr)
         label = self.classes[int(np.argmax(p))]
@@ -262,6 +308,28 @@ class MaterialClassifier:
             cv2.rectangle(out, (4, y - 10), (14, y), PALETTE_BGR[k % len(PALETTE_BGR)], -1)
             cv2.putText(out, name, (18, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
         return out
+
+
+def fuse(probs: np.ndarray, rule: str = "mean") -> np.ndarray:
+    """Fuse per-crop class probabilities (N, K) into one distribution (K,).
+
+    ``mean``: the average of the probabilities. ``logmean``: the normalised geometric mean (mean
+    of log-probabilities), a product of experts that is sharper when the crops agree.
+
+    >>> fuse(np.array([[0.9, 0.1], [0.5, 0.5]])).round(2).tolist()
+    [0.7, 0.3]
+    """
+    p = np.asarray(probs, dtype=np.float64)
+    if p.ndim != 2 or len(p) == 0 or not np.isfinite(p).all() or (p < 0).any():
+        raise MaterialError(f"fuse needs an (N, K) array of probabilities, got shape {p.shape}")
+    if rule == "mean":
+        out = p.mean(axis=0)
+    elif rule == "logmean":
+        lp = np.log(np.clip(p, 1e-12, 1.0)).mean(axis=0)
+        out = np.exp(lp - lp.max())
+    else:
+        raise MaterialError(f"unknown fusion rule '{rule}'; use 'mean' or 'logmean'")
+    return out / out.sum()
 
 
 def build_net(state: dict, meta, source: str):

@@ -16,7 +16,9 @@ def register(subparsers) -> None:
     p = sub.add_parser(
         "material", help="transfer-learn the material classifier on an ImageFolder tree",
         description=("Transfer-learn the material classifier. DATA_DIR holds train/ val/ test/ "
-                     "folders of CLASS/ image folders, or CLASS/ folders directly (split at random)."))
+                     "folders of CLASS/ image folders, or CLASS/ folders of photos directly (split "
+                     "deterministically by file-name source and object group; see docs/material.md). "
+                     "--synthetic adds the train split of a generated material set."))
     p.add_argument("data_dir", metavar="DATA_DIR")
     p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write (.pt)")
     p.add_argument("--backbone", default="efficientnet_lite0",
@@ -35,8 +37,20 @@ def register(subparsers) -> None:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lr-backbone", type=float, default=3e-4)
     p.add_argument("--views", type=int, default=2, help="augmented views cached per training image")
+    p.add_argument("--max-views", type=int, default=None,
+                   help="scarce classes get up to this many views per image (default: --views)")
+    p.add_argument("--synthetic", action="append", default=[], metavar="SET_DIR",
+                   help="a `python -m visgrasp.sim.material_set` folder: its train split joins training, "
+                        "its val split is reported (repeatable)")
+    p.add_argument("--synthetic-views", type=int, default=1, help="augmented views per synthetic image")
+    p.add_argument("--real-share", type=float, default=0.5,
+                   help="within a class, sampling share of DATA_DIR images against synthetic ones")
+    p.add_argument("--no-balance", action="store_true", help="sample views uniformly, not class-balanced")
+    p.add_argument("--cache-stages", type=int, default=0,
+                   help="trailing stages run per epoch even if frozen, so runs that train fewer share a cache")
+    p.add_argument("--cache-dir", default=None, help="keep frozen-trunk features here and reuse them")
     p.add_argument("--val-fraction", type=float, default=0.15)
-    p.add_argument("--test-fraction", type=float, default=0.15)
+    p.add_argument("--test-fraction", type=float, default=0.2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--full-precision", action="store_true", help="store float32 instead of float16")
@@ -46,11 +60,13 @@ def register(subparsers) -> None:
 
 
 def _cmd_train_material(args) -> int:
-    for name in ("epochs", "patience", "batch_size", "views"):
+    for name in ("epochs", "patience", "batch_size", "views", "synthetic_views"):
         if getattr(args, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if not 0 <= args.val_fraction < 1 or not 0 <= args.test_fraction < 1:
         raise ConfigError("--val-fraction and --test-fraction must be in [0, 1)")
+    if not 0 <= args.real_share <= 1:
+        raise ConfigError(f"--real-share must be in [0, 1], got {args.real_share}")
     from .train import TrainConfig, train
 
     cfg = TrainConfig(
@@ -58,7 +74,11 @@ def _cmd_train_material(args) -> int:
         init=args.init, imagenet_weights=args.imagenet_weights,
         classes=[c.strip() for c in args.classes.split(",")] if args.classes else None,
         epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-        lr_backbone=args.lr_backbone, views=args.views, val_fraction=args.val_fraction,
+        lr_backbone=args.lr_backbone, views=args.views,
+        max_views=args.max_views if args.max_views is not None else args.views,
+        synthetic=list(args.synthetic), synthetic_views=args.synthetic_views, real_share=args.real_share,
+        balanced=not args.no_balance, cache_stages=args.cache_stages, cache_dir=args.cache_dir,
+        val_fraction=args.val_fraction,
         test_fraction=args.test_fraction, seed=args.seed, threads=args.threads,
         half=not args.full_precision, data_description=args.data_description,
         progress=not args.quiet)
@@ -66,6 +86,7 @@ def _cmd_train_material(args) -> int:
         raise ConfigError(f"--init must be 'imagenet', 'none' or an existing checkpoint, got '{cfg.init}'")
     res = train(args.data_dir, args.out, cfg)
     split = "test" if "test" in res else "val"
-    print(f"{split} accuracy {res[split]['accuracy']:.3f} on {res[split]['n']} images; temperature "
+    print(f"{split} accuracy {res[split]['accuracy']:.3f} (mean per class "
+          f"{res[split]['mean_class_accuracy']:.3f}) on {res[split]['n']} images; temperature "
           f"{res['temperature']:.3f}; checkpoint {res['checkpoint']} sha256 {res['sha256']}")
     return 0

@@ -90,3 +90,45 @@ def is_blank(crop_bgr: np.ndarray, min_std: float = 2.0) -> bool:
     """True when the crop has (almost) no texture: luminance std below ``min_std`` grey levels."""
     grey = crop_bgr.astype(np.float32) @ np.array([0.114, 0.587, 0.299], np.float32)
     return float(grey.std()) < min_std
+
+
+def tile_boxes(image_hw: tuple[int, int], bbox_xyxy, mask: np.ndarray | None = None, n: int = 4,
+               min_inside: float = 0.6, min_side: int = 48) -> list[tuple[int, int, int, int]]:
+    """Up to ``n`` square tiles inside the object, for the object-level decision.
+
+    The tiles sit on the object's long axis (a bottle, a spoon) or on a 2x2 grid (a round or
+    square box), each of side ``0.5 * min(box w, box h)`` (at least ``min_side``) so that they
+    show the object's surface rather than its outline. With ``mask`` (H, W) bool, a tile is kept
+    only when at least ``min_inside`` of its pixels are on the object.
+
+    >>> tile_boxes((720, 1280), (100, 100, 300, 300))
+    [(125, 125, 225, 225), (175, 125, 275, 225), (125, 175, 225, 275), (175, 175, 275, 275)]
+    >>> tile_boxes((720, 1280), (100, 100, 160, 400), n=3)
+    [(106, 151, 154, 199), (106, 226, 154, 274), (106, 301, 154, 349)]
+    """
+    h, w = int(image_hw[0]), int(image_hw[1])
+    x0, y0, x1, y1 = (float(v) for v in bbox_xyxy)
+    x0, y0, x1, y1 = max(0.0, x0), max(0.0, y0), min(float(w), x1), min(float(h), y1)
+    bw, bh = x1 - x0, y1 - y0
+    if n < 1 or bw < 1 or bh < 1:
+        return []
+    side = int(round(max(min_side, 0.5 * min(bw, bh))))
+    side = max(1, min(side, h, w))
+    if max(bw, bh) >= 1.8 * min(bw, bh):  # elongated: tiles along the long axis
+        ts = [(i + 1) / (n + 1) for i in range(n)]
+        centres = [(x0 + bw / 2, y0 + t * bh) if bh >= bw else (x0 + t * bw, y0 + bh / 2) for t in ts]
+    else:
+        grid = [(0.375, 0.375), (0.625, 0.375), (0.375, 0.625), (0.625, 0.625)]
+        centres = [(x0 + fx * bw, y0 + fy * bh) for fx, fy in grid[:n]]
+    out = []
+    for cx, cy in centres:
+        left = min(max(int(round(cx - side / 2.0)), 0), w - side)
+        top = min(max(int(round(cy - side / 2.0)), 0), h - side)
+        box = (left, top, left + side, top + side)
+        if mask is not None and mask.any():
+            inside = float(mask[box[1]:box[3], box[0]:box[2]].mean())
+            if inside < min_inside:
+                continue
+        if box not in out:
+            out.append(box)
+    return out

@@ -35,8 +35,15 @@ class TrainConfig:
     lr_backbone: float = 3e-4  # trained backbone stages
     weight_decay: float = 1e-4
     views: int = 2  # augmented views cached per training image
+    max_views: int = 2  # scarce classes get up to this many views per image (balances the cache)
+    synthetic: list[str] = field(default_factory=list)  # material_set folders (train/ val/ [test/])
+    synthetic_views: int = 1  # augmented views per synthetic training image
+    real_share: float = 0.5  # within a class, sampling share of DATA_DIR images when both kinds exist
+    balanced: bool = True  # sample training views so that every class weighs the same
+    cache_stages: int = 0  # trailing stages run per epoch (frozen ones too): runs then share a cache
+    cache_dir: str | None = None  # reuse frozen-trunk features across runs (keyed by data + options)
     val_fraction: float = 0.15  # used only when DATA_DIR has no val/ folder
-    test_fraction: float = 0.15  # used only when DATA_DIR has no split folders at all
+    test_fraction: float = 0.2  # used only when DATA_DIR has no split folders at all
     seed: int = 0
     half: bool = True  # store floating tensors as float16
     threads: int | None = None
@@ -51,11 +58,12 @@ def discover(data_dir: str | Path, cfg: TrainConfig) -> tuple[list[str], dict[st
     """Classes and (path, class index) lists per split from an ImageFolder tree.
 
     Layouts: ``DIR/{train,val,test}/CLASS/*.png`` (given splits; missing val/ is cut from train),
-    or ``DIR/CLASS/*.png`` (stratified random split by ``val_fraction``/``test_fraction``).
+    or ``DIR/CLASS/*.jpg`` (the deterministic split of :func:`realdata.grouped_split`: per class
+    and file-name source, grouped so that photos of one object stay together).
     """
-    root = Path(data_dir)
-    if not root.is_dir():
-        raise DatasetError(f"training data folder not found: {root}")
+    from .realdata import check_folder, grouped_split
+
+    root = check_folder(data_dir)
     given = {s: root / s for s in SPLITS if (root / s).is_dir()}
     if given and "train" not in given:
         raise DatasetError(f"{root} has {sorted(given)} folders but no train/ folder")
@@ -91,13 +99,9 @@ def discover(data_dir: str | Path, cfg: TrainConfig) -> tuple[list[str], dict[st
                 splits["train"] = [(f, y) for f, y in splits["train"] if not (y == ci and f in
                                    {files[i] for i in pick})]
         else:
-            files = trees["all"][c]
-            order = rng.permutation(len(files))
-            n_val = max(1, int(round(len(files) * cfg.val_fraction)))
-            n_test = int(round(len(files) * cfg.test_fraction))
-            splits["val"] += [(files[i], ci) for i in order[:n_val]]
-            splits["test"] += [(files[i], ci) for i in order[n_val:n_val + n_test]]
-            splits["train"] += [(files[i], ci) for i in order[n_val + n_test:]]
+            parts = grouped_split(trees["all"][c], cfg.val_fraction, cfg.test_fraction)
+            for s in SPLITS:
+                splits[s] += [(f, ci) for f in parts[s]]
     if not splits["train"] or not splits["val"]:
         raise DatasetError(f"{root}: the train and val splits must both hold images")
     return classes, splits
@@ -112,15 +116,75 @@ def read_bgr(path: Path) -> np.ndarray:
     return img
 
 
-def augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Photometric + geometric augmentation of one BGR uint8 image (kept material-preserving)."""
+AUGMENT_VERSION = 2
+"""Bumped whenever :func:`augment` changes, so that cached features are not reused across versions."""
+
+
+def whole_view(img: np.ndarray, crop_size: int = 362) -> np.ndarray:
+    """What the run-time crop policy cuts from a photo whose box is the whole image: the centre
+    square (side min(H, W), at most ``crop_size``). Validation and test images are seen this way."""
+    from .crop import crop_box
+
+    h, w = img.shape[:2]
+    x0, y0, x1, y1 = crop_box((h, w), (0, 0, w, h), crop_size)
+    return img[y0:y1, x0:x1]
+
+
+def _rotate_inside(img: np.ndarray, angle_deg: float) -> np.ndarray:
+    """Rotate about the centre and keep the largest axis-aligned rectangle with no empty corners."""
     import cv2
 
     h, w = img.shape[:2]
-    # random resized crop: 35-100% of the area, aspect 0.8-1.25 (close-view zoom changes)
+    a = math.radians(abs(angle_deg) % 180)
+    if a > math.pi / 2:
+        a = math.pi - a
+    sin, cos = math.sin(a), math.cos(a)
+    # largest inscribed rectangle of a w x h rectangle rotated by a
+    side_long, side_short = max(w, h), min(w, h)
+    if side_short <= 2 * sin * cos * side_long or abs(sin - cos) < 1e-10:
+        x = 0.5 * side_short
+        wr, hr = (x / sin, x / cos) if w >= h else (x / cos, x / sin)
+    else:
+        cos2 = cos * cos - sin * sin
+        wr, hr = (w * cos - h * sin) / cos2, (h * cos - w * sin) / cos2
+    m = cv2.getRotationMatrix2D((w / 2.0, h / 2.0), angle_deg, 1.0)
+    rot = cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    wr, hr = int(max(8, min(w, wr))), int(max(8, min(h, hr)))
+    x0, y0 = (w - wr) // 2, (h - hr) // 2
+    return rot[y0:y0 + hr, x0:x0 + wr]
+
+
+def _glare(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Add a soft specular highlight (an elongated bright ellipse), as lamps leave on glossy objects."""
+    import cv2
+
+    h, w = x.shape[:2]
+    m = np.zeros((h, w), np.float32)
+    c = (int(rng.uniform(0.1, 0.9) * w), int(rng.uniform(0.1, 0.9) * h))
+    axes = (max(2, int(rng.uniform(0.03, 0.2) * w)), max(2, int(rng.uniform(0.01, 0.08) * h)))
+    cv2.ellipse(m, c, axes, float(rng.uniform(0, 180)), 0, 360, 1.0, -1)
+    k = int(2 * round(rng.uniform(0.01, 0.05) * max(h, w)) + 1)
+    m = cv2.GaussianBlur(m, (k, k), 0)
+    return x + (255.0 - x) * (m * rng.uniform(0.4, 0.95))[:, :, None]
+
+
+def augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Material-preserving augmentation of one BGR uint8 image, as real views of a surface vary.
+
+    Geometry: random resized crop (20-100% of the area, aspect 3:4-4:3, i.e. distance and framing),
+    any in-plane rotation (tilted head or hand), flips, a resolution drop (far objects). Photometry:
+    white balance (per-channel gains), brightness/contrast/gamma/saturation, noise, Gaussian or
+    motion blur, glare, JPEG. No hue rotation: colour is evidence of the material.
+    """
+    import cv2
+
+    h, w = img.shape[:2]
+    if rng.random() < 0.4:
+        img = _rotate_inside(img, float(rng.uniform(-180, 180)))
+        h, w = img.shape[:2]
     for _ in range(10):
-        area = rng.uniform(0.35, 1.0) * h * w
-        ar = math.exp(rng.uniform(math.log(0.8), math.log(1.25)))
+        area = rng.uniform(0.2, 1.0) * h * w
+        ar = math.exp(rng.uniform(math.log(0.75), math.log(4 / 3)))
         cw, ch = int(round(math.sqrt(area * ar))), int(round(math.sqrt(area / ar)))
         if 8 <= cw <= w and 8 <= ch <= h:
             x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
@@ -132,21 +196,37 @@ def augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         img = img[::-1]
     if rng.random() < 0.25:
         img = np.rot90(img, int(rng.integers(1, 4)))
-    x = np.ascontiguousarray(img).astype(np.float32)
-    # brightness, contrast, gamma, mild saturation; no hue shift (colour is evidence of material)
-    x = (x - x.mean()) * rng.uniform(0.75, 1.3) + x.mean() * rng.uniform(0.7, 1.3)
+    img = np.ascontiguousarray(img)
+    if rng.random() < 0.25 and min(img.shape[:2]) >= 32:  # seen from further away
+        f = rng.uniform(0.3, 0.7)
+        hh, ww = img.shape[:2]
+        small = cv2.resize(img, (max(8, int(ww * f)), max(8, int(hh * f))), interpolation=cv2.INTER_AREA)
+        img = cv2.resize(small, (ww, hh), interpolation=cv2.INTER_LINEAR)
+    x = img.astype(np.float32)
+    x = x * rng.uniform(0.85, 1.15, 3)[None, None, :]  # white balance
+    x = (x - x.mean()) * rng.uniform(0.7, 1.3) + x.mean() * rng.uniform(0.65, 1.35)
     x = np.clip(x, 0, 255)
-    x = 255.0 * (x / 255.0) ** rng.uniform(0.8, 1.25)
+    x = 255.0 * (x / 255.0) ** rng.uniform(0.75, 1.3)
     grey = x.mean(axis=2, keepdims=True)
-    x = grey + (x - grey) * rng.uniform(0.7, 1.3)
-    if rng.random() < 0.3:
-        x = x + rng.normal(0, rng.uniform(1, 6), x.shape)
-    x = np.clip(x, 0, 255).astype(np.uint8)
+    x = grey + (x - grey) * rng.uniform(0.6, 1.35)
     if rng.random() < 0.2:
-        k = int(rng.choice([3, 5]))
-        x = cv2.GaussianBlur(x, (k, k), 0)
+        x = _glare(x, rng)
     if rng.random() < 0.3:
-        ok, enc = cv2.imencode(".jpg", x, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(40, 95))])
+        x = x + rng.normal(0, rng.uniform(1, 8), x.shape)
+    x = np.clip(x, 0, 255).astype(np.uint8)
+    r = rng.random()
+    if r < 0.15:
+        k = int(rng.choice([3, 5, 7]))
+        x = cv2.GaussianBlur(x, (k, k), 0)
+    elif r < 0.25:  # motion blur along a random direction (head movement)
+        k = int(rng.choice([5, 7, 9]))
+        kern = np.zeros((k, k), np.float32)
+        kern[k // 2, :] = 1.0 / k
+        kern = cv2.warpAffine(kern, cv2.getRotationMatrix2D((k / 2 - 0.5, k / 2 - 0.5),
+                                                           float(rng.uniform(0, 180)), 1.0), (k, k))
+        x = cv2.filter2D(x, -1, kern / max(kern.sum(), 1e-6))
+    if rng.random() < 0.4:
+        ok, enc = cv2.imencode(".jpg", x, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 95))])
         if ok:
             x = cv2.imdecode(enc, cv2.IMREAD_COLOR)
     return x
@@ -160,7 +240,8 @@ def confusion(y_true: np.ndarray, y_pred: np.ndarray, k: int) -> np.ndarray:
 
 
 def metrics(probs: np.ndarray, y: np.ndarray, classes: list[str]) -> dict:
-    """Accuracy, per-class precision/recall, NLL, ECE (15 bins) and the confusion matrix."""
+    """Accuracy, mean per-class accuracy (mean recall), per-class precision/recall, NLL, ECE
+    (15 equal-width confidence bins) and the confusion matrix."""
     k = len(classes)
     pred = probs.argmax(1)
     cm = confusion(y, pred, k)
@@ -174,6 +255,8 @@ def metrics(probs: np.ndarray, y: np.ndarray, classes: list[str]) -> dict:
             "recall": float(tp / cm[i].sum()) if cm[i].sum() else float("nan"),
             "n": int(cm[i].sum()),
         }
+    recalls = [v["recall"] for v in out["per_class"].values() if v["n"]]
+    out["mean_class_accuracy"] = float(np.mean(recalls)) if recalls else float("nan")
     conf = probs.max(1)
     bins = np.linspace(0, 1, 16)
     ece = 0.0
@@ -265,8 +348,9 @@ def _initial_net(cfg: TrainConfig, classes: list[str], size: int):
     if cfg.init == "imagenet":
         state = B.imagenet_state(cfg.backbone, n_blocks, cfg.imagenet_weights)
         B.load_backbone_state(net, state, f"ImageNet weights of {cfg.backbone}")
-        if cfg.backbone == "efficientnet_lite0" and not cfg.imagenet_weights:
-            rec = W.EFFICIENTNET_LITE0_IMAGENET
+        bases = {"efficientnet_lite0": W.EFFICIENTNET_LITE0_IMAGENET, "mobilenet_v2": W.MOBILENETV2_IMAGENET}
+        if cfg.backbone in bases and not cfg.imagenet_weights:
+            rec = bases[cfg.backbone]
             return net, rec.name, rec.sha256, 0
         return net, "", "", -1
     # a previous material checkpoint: the paper's ImageNet -> MINC -> close-view chain
@@ -283,32 +367,111 @@ def _initial_net(cfg: TrainConfig, classes: list[str], size: int):
     return net, meta.base, meta.base_sha256, meta.trained_stages if meta.base else -1
 
 
+def _synthetic_splits(folder: str | Path, classes: list[str], cfg: TrainConfig) -> dict[str, list[tuple[Path, int]]]:
+    """train/val lists of a synthetic material set (``sim.material_set`` layout); its test split
+    is left to the benchmarks. Classes the set lacks are allowed; folders of other classes not."""
+    from .realdata import check_folder
+
+    root = check_folder(folder)
+    if not (root / "train").is_dir():
+        raise DatasetError(f"synthetic set {root} has no train/ folder (make one with "
+                           "python -m visgrasp.sim.material_set)")
+    out: dict[str, list[tuple[Path, int]]] = {"train": [], "val": []}
+    for s in out:
+        d = root / s
+        if not d.is_dir():
+            continue
+        for cdir in sorted(p for p in d.iterdir() if p.is_dir()):
+            if cdir.name not in classes:
+                raise DatasetError(f"synthetic set {root}: class folder '{cdir.name}' is not one of {classes}")
+            ci = classes.index(cdir.name)
+            out[s] += [(f, ci) for f in sorted(cdir.rglob("*")) if f.suffix.lower() in IMAGE_SUFFIXES]
+    if not out["train"]:
+        raise DatasetError(f"synthetic set {root}: no images under train/")
+    return out
+
+
+def _views_per_class(items: list[tuple[Path, int]], k: int, views: int, max_views: int) -> list[int]:
+    """Augmented views per image of each class: scarce classes get more, up to ``max_views``, so
+    that each class has about as many cached views as the median class."""
+    counts = np.bincount([y for _, y in items], minlength=k)
+    present = counts[counts > 0]
+    median = float(np.median(present)) if len(present) else 0.0
+    out = []
+    for n in counts:
+        v = views if n == 0 else int(math.ceil(views * median / n))
+        out.append(int(min(max(views, max_views), max(views, v))))
+    return out
+
+
+def sample_weights(y: np.ndarray, real: np.ndarray, k: int, real_share: float) -> np.ndarray:
+    """Per-view sampling probabilities: every class the same mass; inside a class, DATA_DIR views
+    (``real``) share ``real_share`` of it when synthetic views of that class exist too."""
+    w = np.zeros(len(y), np.float64)
+    present = [c for c in range(k) if (y == c).any()]
+    for c in present:
+        sel = y == c
+        r, s = sel & real, sel & ~real
+        if r.any() and s.any():
+            w[r] = real_share / r.sum()
+            w[s] = (1 - real_share) / s.sum()
+        else:
+            w[sel] = 1.0 / sel.sum()
+    return w / w.sum()
+
+
+def balanced_nll(logits: np.ndarray, y: np.ndarray) -> float:
+    """Mean over the classes present of each class's mean NLL (so a scarce class counts fully)."""
+    p = softmax(logits)
+    nll = -np.log(np.clip(p[np.arange(len(y)), y], 1e-12, 1))
+    return float(np.mean([nll[y == c].mean() for c in np.unique(y)]))
+
+
+def _cache_key(parts: dict) -> str:
+    import hashlib
+
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
 def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None) -> dict:
     """Train, calibrate, evaluate and save a material checkpoint; returns the metrics dict.
 
-    Writes ``out`` (checkpoint), ``out`` with suffix ``.confusion.png`` and ``.metrics.json``.
+    DATA_DIR is the primary data (real photos): its val split chooses the epoch and calibrates the
+    temperature, its test split is reported. ``cfg.synthetic`` folders add their train split to
+    training and their val split to a reported secondary validation. Writes ``out`` (checkpoint),
+    ``out`` with suffix ``.confusion.png`` and ``.metrics.json`` (history, metrics and the split).
     """
     cfg = cfg or TrainConfig()
     torch = require("torch", "material", "training the material classifier")
     from . import backbones as B
     from . import checkpoint as ckpt
     from .classifier import MaterialClassifier
+    from .realdata import source_of
 
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
+    if not 0.0 <= cfg.real_share <= 1.0:
+        raise MaterialError(f"real_share must be in [0, 1], got {cfg.real_share}")
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     t_start = time.perf_counter()
     classes, splits = discover(data_dir, cfg)
+    synth = {"train": [], "val": []}
+    for folder in cfg.synthetic:
+        part = _synthetic_splits(folder, classes, cfg)
+        for s in synth:
+            synth[s] += part[s]
     size = int(cfg.input_size or B.DEFAULT_INPUT.get(cfg.backbone, 224))
     mean, std = B.DEFAULT_NORM[cfg.backbone]
     net, base, base_sha, base_trained = _initial_net(cfg, classes, size)
     n_stages = len(net.stages)
     trained = n_stages if cfg.train_stages < 0 else min(int(cfg.train_stages), n_stages)
     split = n_stages - trained
+    boundary = max(0, n_stages - max(trained, int(cfg.cache_stages)))
+    k = len(classes)
     _say(cfg, f"classes {classes}; images train {len(splits['train'])}, val {len(splits['val'])}, "
-              f"test {len(splits['test'])}; backbone {cfg.backbone} @ {size}px, training the last "
-              f"{trained} of {n_stages} stages + head")
+              f"test {len(splits['test'])}; synthetic train {len(synth['train'])}, val {len(synth['val'])}; "
+              f"backbone {cfg.backbone} @ {size}px, training the last {trained} of {n_stages} stages + head")
     for i, stage in enumerate(net.stages):
         for p in stage.parameters():
             p.requires_grad_(i >= split)
@@ -317,47 +480,91 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
                                std=list(std))
     clf = MaterialClassifier(net, meta)  # reuse the inference preprocessing exactly
 
-    def encode(items, views: int, desc: str):
+    def _prefix(x):
+        for stage in net.stages[:boundary]:
+            x = stage(x)
+        if boundary == n_stages:
+            x = x.mean(dim=(2, 3), keepdim=True)  # head only: cache the pooled vector
+        return x.half()
+
+    def encode(items, views: list[int] | int, desc: str, aug: bool):
+        """Frozen-trunk features of every (image, view); ``views`` per item or per class."""
         feats, ys = [], []
         net.eval()
-        total = len(items) * views
-        work = ((v, f, y) for v in range(views) for f, y in items)
+        per = [views if isinstance(views, int) else views[y] for _, y in items]
+        work = [(f, y) for v in range(max(per, default=0)) for (f, y), n in zip(items, per) if v < n]
         batch, by = [], []
         with torch.inference_mode():
-            for v, f, y in _bar(work, cfg, total, desc):
+            for f, y in _bar(work, cfg, len(work), desc):
                 img = read_bgr(f)
-                if views > 1 or desc == "train":
-                    img = augment(img, rng)
+                img = augment(img, rng) if aug else whole_view(img)
                 batch.append(clf.preprocess(img))
                 by.append(y)
-                if len(batch) == 8:  # larger batches thrash the allocator on CPU
+                if len(batch) == 16:
                     feats.append(_prefix(torch.cat(batch)))
                     ys += by
                     batch, by = [], []
             if batch:
                 feats.append(_prefix(torch.cat(batch)))
                 ys += by
+        if not feats:
+            return None, None
         return torch.cat(feats), torch.tensor(ys, dtype=torch.long)
 
-    def _prefix(x):
-        m = net.feature_maps(x, 0) if split == n_stages else _run(x, 0, split)
-        if split == n_stages:
-            m = m.mean(dim=(2, 3), keepdim=True)  # head only: cache the pooled vector
-        return m.half()
-
-    def _run(x, a, b):
-        for stage in net.stages[a:b]:
-            x = stage(x)
-        return x
-
-    def suffix_logits(f):
-        return net(f.float(), start=split) if split < n_stages else net.head(f.float())
-
+    real_views = _views_per_class(splits["train"], k, max(1, cfg.views), cfg.max_views)
+    cache_file = None
+    if cfg.cache_dir:
+        key = _cache_key({"v": AUGMENT_VERSION, "backbone": cfg.backbone, "size": size, "boundary": boundary,
+                          "init": cfg.init, "seed": cfg.seed, "views": real_views, "sv": cfg.synthetic_views,
+                          "classes": classes,
+                          "files": {s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in splits.items()},
+                          "synth": {s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in synth.items()}})
+        cache_file = Path(cfg.cache_dir) / f"features-{key}.pt"
     t0 = time.perf_counter()
-    xtr, ytr = encode(splits["train"], max(1, cfg.views), "train")
-    xva, yva = encode(splits["val"], 1, "val")
-    xte, yte = encode(splits["test"], 1, "test") if splits["test"] else (None, None)
-    _say(cfg, f"cached frozen features {tuple(xtr.shape)} in {time.perf_counter() - t0:.0f} s")
+    if cache_file is not None and cache_file.is_file():
+        cached = torch.load(cache_file, map_location="cpu", weights_only=True)
+        _say(cfg, f"frozen features from the cache {cache_file}")
+    else:
+        cached = {}
+        cached["xr"], cached["yr"] = encode(splits["train"], real_views, "train", True)
+        cached["xs"], cached["ys"] = encode(synth["train"], max(1, cfg.synthetic_views), "synthetic", True)
+        cached["xva"], cached["yva"] = encode(splits["val"], 1, "val", False)
+        cached["xsv"], cached["ysv"] = encode(synth["val"], 1, "synthetic val", False)
+        cached["xte"], cached["yte"] = encode(splits["test"], 1, "test", False)
+        cached = {kk: v for kk, v in cached.items() if v is not None}
+        if cache_file is not None:
+            cache_file.parent.mkdir(parents=True, exist_ok=True)
+            torch.save(cached, cache_file)
+    parts_x = [cached[n] for n in ("xr", "xs") if n in cached]
+    parts_y = [cached[n] for n in ("yr", "ys") if n in cached]
+    xtr, ytr = torch.cat(parts_x), torch.cat(parts_y)
+    is_real = np.concatenate([np.full(len(cached["yr"]), True)] +
+                             ([np.full(len(cached["ys"]), False)] if "ys" in cached else []))
+    xva, yva = cached["xva"], cached["yva"]
+    xte, yte = cached.get("xte"), cached.get("yte")
+    xsv, ysv = cached.get("xsv"), cached.get("ysv")
+    start = boundary
+    if boundary < split:
+        # Stages between the cache and the trained tail are frozen: run them once, not per epoch.
+        def advance(x):
+            if x is None:
+                return None
+            out = []
+            net.eval()
+            with torch.inference_mode():
+                for i in range(0, len(x), 64):
+                    f = x[i:i + 64].float()
+                    for stage in net.stages[boundary:split]:
+                        f = stage(f)
+                    if split == n_stages:
+                        f = f.mean(dim=(2, 3), keepdim=True)
+                    out.append(f.half())
+            return torch.cat(out)
+
+        xtr, xva, xte, xsv = advance(xtr), advance(xva), advance(xte), advance(xsv)
+        start = split
+    _say(cfg, f"frozen features {tuple(xtr.shape)} ({int(is_real.sum())} real views, per-class views "
+              f"{real_views}) in {time.perf_counter() - t0:.0f} s")
 
     head_params = list(net.fc.parameters())
     body_params = [p for s in net.stages[split:] for p in s.parameters()]
@@ -367,19 +574,30 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
     opt = torch.optim.AdamW(groups, weight_decay=cfg.weight_decay)
     lossf = torch.nn.CrossEntropyLoss()
 
+    def suffix_logits(f):
+        f = f.float()
+        if start == n_stages:
+            return net.head(f)
+        return net(f, start=start)
+
     def evaluate(x, y):
         net.eval()
         with torch.inference_mode():
-            z = torch.cat([suffix_logits(x[i:i + 256]) for i in range(0, len(x), 256)])
+            z = torch.cat([suffix_logits(x[i:i + 128]) for i in range(0, len(x), 128)])
             return float(lossf(z, y)), z.numpy().astype(np.float64)
 
+    weights = torch.from_numpy(sample_weights(ytr.numpy(), is_real, k, cfg.real_share)) if cfg.balanced else None
+    gen = torch.Generator().manual_seed(cfg.seed)
     best = (float("inf"), None, -1)
     history, steps, since = [], 0, 0
     for epoch in range(1, cfg.epochs + 1):
         net.train()
         for s in net.stages[:split]:
             s.eval()
-        perm = torch.randperm(len(xtr))
+        if weights is not None:
+            perm = torch.multinomial(weights, len(xtr), replacement=True, generator=gen)
+        else:
+            perm = torch.randperm(len(xtr), generator=gen)
         tot, correct, n = 0.0, 0, 0
         nb = math.ceil(len(perm) / cfg.batch_size)
         for bi in _bar(range(nb), cfg, nb, f"epoch {epoch}"):
@@ -395,19 +613,25 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
             n += len(idx)
             if cfg.max_steps and steps >= cfg.max_steps:
                 break
-        vloss, vz = evaluate(xva, yva)
-        vacc = float((vz.argmax(1) == yva.numpy()).mean())
+        _, vz = evaluate(xva, yva)
+        vloss = balanced_nll(vz, yva.numpy())
+        vm = metrics(softmax(vz), yva.numpy(), classes)
         rec = {"epoch": epoch, "train_loss": tot / max(n, 1), "train_acc": correct / max(n, 1),
-               "val_loss": vloss, "val_acc": vacc}
+               "val_loss": vloss, "val_acc": vm["accuracy"], "val_mean_class_acc": vm["mean_class_accuracy"]}
+        if xsv is not None:
+            _, sz = evaluate(xsv, ysv)
+            rec["synthetic_val_acc"] = float((sz.argmax(1) == ysv.numpy()).mean())
         history.append(rec)
         improved = vloss < best[0] - 1e-6
         if improved:
-            best = (vloss, {k: v.detach().clone() for k, v in net.state_dict().items()}, epoch)
+            best = (vloss, {kk: v.detach().clone() for kk, v in net.state_dict().items()}, epoch)
             since = 0
         else:
             since += 1
         _say(cfg, f"epoch {epoch:3d}  train loss {rec['train_loss']:.4f} acc {rec['train_acc']:.3f}  "
-                  f"val loss {vloss:.4f} acc {vacc:.3f}{'  *' if improved else ''}")
+                  f"val loss {vloss:.4f} acc {vm['accuracy']:.3f} mean-class {vm['mean_class_accuracy']:.3f}"
+                  + (f"  synthetic val acc {rec['synthetic_val_acc']:.3f}" if "synthetic_val_acc" in rec else "")
+                  + ("  *" if improved else ""))
         if since >= cfg.patience:
             _say(cfg, f"early stop: no val-loss improvement for {cfg.patience} epochs (best epoch {best[2]})")
             break
@@ -418,41 +642,57 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
     temperature = fit_temperature(vz, yva.numpy())
     result = {"classes": classes, "best_epoch": best[2], "epochs_run": len(history), "temperature": temperature,
               "history": history, "val": metrics(softmax(vz / temperature), yva.numpy(), classes),
-              "train_seconds": round(time.perf_counter() - t_start, 1), "steps": steps}
+              "train_seconds": round(time.perf_counter() - t_start, 1), "steps": steps,
+              "views_per_class": dict(zip(classes, real_views))}
+    if xsv is not None:
+        _, sz = evaluate(xsv, ysv)
+        result["synthetic_val"] = metrics(softmax(sz / temperature), ysv.numpy(), classes)
     if xte is not None:
         _, tz = evaluate(xte, yte)
-        result["test"] = metrics(softmax(tz / temperature), yte.numpy(), classes)
+        tp = softmax(tz / temperature)
+        result["test"] = metrics(tp, yte.numpy(), classes)
         result["test_uncalibrated_ece"] = metrics(softmax(tz), yte.numpy(), classes)["ece"]
-    _say(cfg, f"temperature {temperature:.3f}; val acc {result['val']['accuracy']:.3f}"
-              + (f"; test acc {result['test']['accuracy']:.3f}" if "test" in result else ""))
+        srcs = np.array([source_of(f) for f, _ in splits["test"]])
+        result["test_per_source"] = {
+            src: {"n": int((srcs == src).sum()),
+                  "accuracy": float((tp[srcs == src].argmax(1) == yte.numpy()[srcs == src]).mean())}
+            for src in sorted(set(srcs))}
+    _say(cfg, f"temperature {temperature:.3f}; val acc {result['val']['accuracy']:.3f} mean-class "
+              f"{result['val']['mean_class_accuracy']:.3f}"
+              + (f"; test acc {result['test']['accuracy']:.3f} mean-class "
+                 f"{result['test']['mean_class_accuracy']:.3f}" if "test" in result else ""))
 
     # Overlay on the base weights when the frozen prefix is exactly the base's (small file).
     state = net.state_dict()
     overlay = bool(base) and split > 0 and (base_trained <= trained)
     if overlay:
         keep = tuple(f"stages.{i}." for i in range(split, n_stages)) + ("fc.",)
-        state = {k: v for k, v in state.items() if k.startswith(keep)}
+        state = {kk: v for kk, v in state.items() if kk.startswith(keep)}
     out = Path(out)
-    summary = {k: result[k] for k in ("best_epoch", "epochs_run", "temperature", "train_seconds")}
+    summary = {kk: result[kk] for kk in ("best_epoch", "epochs_run", "temperature", "train_seconds")}
     summary["val_accuracy"] = result["val"]["accuracy"]
+    summary["val_mean_class_accuracy"] = result["val"]["mean_class_accuracy"]
     if "test" in result:
         summary["test_accuracy"] = result["test"]["accuracy"]
+        summary["test_mean_class_accuracy"] = result["test"]["mean_class_accuracy"]
+    desc = cfg.data_description or (f"ImageFolder {Path(data_dir).name}: " + ", ".join(
+        f"{s} {len(v)}" for s, v in splits.items()) + "".join(
+        f"; synthetic {Path(f).name}" for f in cfg.synthetic))
     meta = ckpt.CheckpointMeta(
         backbone=cfg.backbone, classes=classes, input_size=size, mean=list(mean), std=list(std),
         temperature=temperature, base=base if overlay else "", base_sha256=base_sha if overlay else "",
-        trained_stages=trained if trained < n_stages else -1,
-        data=cfg.data_description or f"ImageFolder {Path(data_dir).name}: " + ", ".join(
-            f"{s} {len(v)}" for s, v in splits.items()),
+        trained_stages=trained if trained < n_stages else -1, data=desc,
         command=" ".join(sys.argv) if sys.argv and "visgrasp" in sys.argv[0] else "",
         metrics=summary)
     sha = ckpt.save(out, state, meta, half=cfg.half)
     result["sha256"] = sha
     result["checkpoint"] = str(out)
     result["overlay_on"] = base if overlay else ""
+    result["split"] = {s: [f"{Path(f).parent.name}/{Path(f).name}" for f, _ in v] for s, v in splits.items()}
     cm = np.array(result.get("test", result["val"])["confusion"])
     confusion_png(cm, classes, out.with_suffix(".confusion.png"),
                   f"{'test' if 'test' in result else 'val'} acc {result.get('test', result['val'])['accuracy']:.3f}")
     out.with_suffix(".metrics.json").write_text(json.dumps({**result, "config": {
-        k: v for k, v in asdict(cfg).items() if k != "log"}}, indent=2, default=str))
+        kk: v for kk, v in asdict(cfg).items() if kk != "log"}}, indent=2, default=str))
     _say(cfg, f"wrote {out} (sha256 {sha}), {out.with_suffix('.confusion.png')}")
     return result
