@@ -192,7 +192,7 @@ def real_split(clf, root: Path):
     return splits["test"]
 
 
-def real_heldout(clf, root: Path, label: str = "") -> tuple[str, dict]:
+def real_heldout(clf, root: Path, label: str = "", dump: str | None = None) -> tuple[str, dict]:
     """Whole held-out photos through the run-time crop policy (box = the image)."""
     import cv2
 
@@ -210,6 +210,11 @@ def real_heldout(clf, root: Path, label: str = "") -> tuple[str, dict]:
         ys.append(y)
         srcs.append(source_of(f))
     probs, y, srcs = np.array(probs), np.array(ys), np.array(srcs)
+    if dump:
+        import json
+
+        Path(dump).write_text(json.dumps({f"{f.parent.name}/{f.name}": [float(v) for v in p]
+                                          for (f, _), p in zip(items, probs)}, indent=0))
     m = metrics(probs, y, clf.classes)
     pred = probs.argmax(1)
     rows = [[c, f"{v['recall']:.3f}", f"{v['precision']:.3f}", str(v["n"])] for c, v in m["per_class"].items()]
@@ -232,8 +237,9 @@ def real_heldout(clf, root: Path, label: str = "") -> tuple[str, dict]:
     return md, m
 
 
-def fusion(clf, root: Path) -> str:
-    """Centre crop vs the object-level decision on held-out photos of whole objects."""
+def fusion(clf, root: Path, per_class: int = 40) -> str:
+    """Centre crop vs the object-level decision on held-out photos of whole objects (at most
+    ``per_class`` per class, the first by file name, to bound the run time)."""
     import cv2
 
     from visgrasp.material.classifier import fuse
@@ -243,6 +249,7 @@ def fusion(clf, root: Path) -> str:
 
     items = [(f, y) for f, y in real_split(clf, root) if source_of(f) == "trashnet"
              or "_object_" in f.name]
+    items = [it for c in range(len(clf.classes)) for it in [x for x in items if x[1] == c][:per_class]]
     res = {"centre": [], "tiles, mean": [], "tiles, log-mean": []}
     ys = []
     for f, y in items:
@@ -297,6 +304,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--real", default=None, help="materials-real folder (default: ../shared/data/materials-real)")
     p.add_argument("--no-write", action="store_true", help="print only")
+    p.add_argument("--only-real", action="store_true", help="only the held-out real photos (implies --no-write)")
+    p.add_argument("--dump", default=None, help="write per-photo probabilities of the real held-out split here")
     a = p.parse_args(argv)
     import torch
 
@@ -304,6 +313,12 @@ def main(argv=None) -> int:
     from visgrasp.material.classifier import MaterialClassifier
 
     clf = MaterialClassifier.from_checkpoint(a.checkpoint) if a.checkpoint else MaterialClassifier.default()
+    if a.only_real:
+        from visgrasp.material.realdata import shared_data_dir
+
+        real = Path(a.real) if a.real else shared_data_dir() / "materials-real"
+        print(real_heldout(clf, real, dump=a.dump)[0])
+        return 0
     if a.data:
         data = Path(a.data)
     else:
@@ -328,7 +343,7 @@ def main(argv=None) -> int:
     real = Path(a.real) if a.real else shared_data_dir() / "materials-real"
     if real.is_dir():
         rparts = [stamp(), f"Checkpoint: `{a.checkpoint or 'shipped default (weights/README.md)'}`."]
-        rparts.append(real_heldout(clf, real)[0])
+        rparts.append(real_heldout(clf, real, dump=a.dump)[0])
         rparts.append(fusion(clf, real))
         rtext = "## Real photos: material (`benchmarks/material.py`)\n\n" + "\n\n".join(rparts) + "\n"
         print(rtext)

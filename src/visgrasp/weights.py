@@ -61,13 +61,14 @@ MOBILENETV2_IMAGENET = WeightsRecord(
     meta={"input_size": 224, "mean": [0.485, 0.456, 0.406], "std": [0.229, 0.224, 0.225]},
 )
 
-# The shipped material classifier (trained by `visgrasp train material`, see weights/README.md).
-# The file overlays its trained tensors (fp16) on EFFICIENTNET_LITE0_IMAGENET, checked too.
+# The shipped material classifier (trained by `visgrasp train material`, see weights/README.md) on
+# real photos + synthetic textures and FPV crops. It overlays its trained tensors (fp16: the last
+# MBConv block, the head convolution and the linear head) on EFFICIENTNET_LITE0_IMAGENET.
 MATERIAL_DEFAULT = WeightsRecord(
-    name="material-lite0-closeview",
-    filename="material_lite0.pt",
-    sha256="90e842d956e30f6713be2278624fb4308cbfc13ca38e10f2880c4b387068492e",
-    description="EfficientNet-Lite0 material classifier (head conv + linear head fine-tuned, fp16 overlay)",
+    name="material-lite0-real",
+    filename="material_real_lite0.pt",
+    sha256="2789d1db7cbb36c7ca35f3b3c2270f90e61eac4555ecb68946e44aa28b1591f2",
+    description="EfficientNet-Lite0 material classifier trained on real photos + synthetic (fp16 overlay)",
 )
 
 KNOWN: dict[str, WeightsRecord] = {
@@ -127,7 +128,7 @@ def locate(record: WeightsRecord | str, check: bool = True) -> Path:
     >>> locate("no-such-weights")
     Traceback (most recent call last):
     ...
-    visgrasp.errors.WeightsFileError: unknown weights 'no-such-weights'; known: efficientnet-lite0-imagenet, mobilenetv2-imagenet, material-lite0-closeview
+    visgrasp.errors.WeightsFileError: unknown weights 'no-such-weights'; known: efficientnet-lite0-imagenet, mobilenetv2-imagenet, material-lite0-real
     """
     if isinstance(record, str):
         if record not in KNOWN:

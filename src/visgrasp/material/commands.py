@@ -22,7 +22,7 @@ def register(subparsers) -> None:
     p.add_argument("data_dir", metavar="DATA_DIR")
     p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write (.pt)")
     p.add_argument("--backbone", default="efficientnet_lite0",
-                   choices=["efficientnet_lite0", "resnet50", "tiny"])
+                   choices=["efficientnet_lite0", "mobilenet_v2", "resnet50", "tiny"])
     p.add_argument("--input-size", type=int, default=None, help="network input side, px")
     p.add_argument("--train-stages", type=int, default=1,
                    help="trailing backbone stages to train (0: head only, -1: all)")
@@ -49,6 +49,8 @@ def register(subparsers) -> None:
     p.add_argument("--cache-stages", type=int, default=0,
                    help="trailing stages run per epoch even if frozen, so runs that train fewer share a cache")
     p.add_argument("--cache-dir", default=None, help="keep frozen-trunk features here and reuse them")
+    p.add_argument("--skip-test", action="store_true",
+                   help="do not evaluate the test split (saves time; benchmarks/material.py measures it)")
     p.add_argument("--val-fraction", type=float, default=0.15)
     p.add_argument("--test-fraction", type=float, default=0.2)
     p.add_argument("--seed", type=int, default=0)
@@ -77,7 +79,8 @@ def _cmd_train_material(args) -> int:
         lr_backbone=args.lr_backbone, views=args.views,
         max_views=args.max_views if args.max_views is not None else args.views,
         synthetic=list(args.synthetic), synthetic_views=args.synthetic_views, real_share=args.real_share,
-        balanced=not args.no_balance, cache_stages=args.cache_stages, cache_dir=args.cache_dir,
+        balanced=not args.no_balance, skip_test=args.skip_test, cache_stages=args.cache_stages,
+        cache_dir=args.cache_dir,
         val_fraction=args.val_fraction,
         test_fraction=args.test_fraction, seed=args.seed, threads=args.threads,
         half=not args.full_precision, data_description=args.data_description,

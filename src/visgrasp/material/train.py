@@ -42,6 +42,7 @@ class TrainConfig:
     balanced: bool = True  # sample training views so that every class weighs the same
     cache_stages: int = 0  # trailing stages run per epoch (frozen ones too): runs then share a cache
     cache_dir: str | None = None  # reuse frozen-trunk features across runs (keyed by data + options)
+    skip_test: bool = False  # do not encode the test split (benchmarks/material.py measures it)
     val_fraction: float = 0.15  # used only when DATA_DIR has no val/ folder
     test_fraction: float = 0.2  # used only when DATA_DIR has no split folders at all
     seed: int = 0
@@ -515,8 +516,8 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
     cache_file = None
     if cfg.cache_dir:
         key = _cache_key({"v": AUGMENT_VERSION, "backbone": cfg.backbone, "size": size, "boundary": boundary,
-                          "init": cfg.init, "seed": cfg.seed, "views": real_views, "sv": cfg.synthetic_views,
-                          "classes": classes,
+                          "init": cfg.init, "seed": cfg.seed, "skip_test": cfg.skip_test, "views": real_views,
+                          "sv": cfg.synthetic_views, "classes": classes,
                           "files": {s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in splits.items()},
                           "synth": {s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in synth.items()}})
         cache_file = Path(cfg.cache_dir) / f"features-{key}.pt"
@@ -530,7 +531,7 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         cached["xs"], cached["ys"] = encode(synth["train"], max(1, cfg.synthetic_views), "synthetic", True)
         cached["xva"], cached["yva"] = encode(splits["val"], 1, "val", False)
         cached["xsv"], cached["ysv"] = encode(synth["val"], 1, "synthetic val", False)
-        cached["xte"], cached["yte"] = encode(splits["test"], 1, "test", False)
+        cached["xte"], cached["yte"] = (None, None) if cfg.skip_test else encode(splits["test"], 1, "test", False)
         cached = {kk: v for kk, v in cached.items() if v is not None}
         if cache_file is not None:
             cache_file.parent.mkdir(parents=True, exist_ok=True)
