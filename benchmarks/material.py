@@ -96,8 +96,11 @@ def latency(clf, crf_repeats: int = 5) -> str:
         t0 = time.perf_counter()
         clf.segment(tex, target)
         ss.append((time.perf_counter() - t0) * 1000)
+    import os
+
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     return (f"**Latency** (1280x720 image, 362x362 crop resized to {clf.input_size} px, torch threads "
-            f"{_threads()}): classify median **{statistics.median(ts):.1f} ms** per crop "
+            f"{_threads()}, load average {load} while measuring): classify median **{statistics.median(ts):.1f} ms** per crop "
             f"(p90 {np.percentile(ts, 90):.1f} ms, 40 runs; paper 228 ms on an E5-1260); dense CRF "
             f"({clf.crf.iterations} iterations, {len(clf.classes)} labels) on the {crop.shape[0]}x{crop.shape[1]} "
             f"crop median **{statistics.median(cs):.0f} ms**; full segment() (CAM + bicubic + CRF + overlay) "

@@ -1,0 +1,69 @@
+"""The shipped classifier on real photos of ../shared/data that the previous (synthetic-only)
+weights got wrong; all from the held-out test split. Skipped where the shared data is absent."""
+
+from __future__ import annotations
+
+import pytest
+
+from visgrasp.material.realdata import shared_data_dir
+
+pytest.importorskip("torch")
+pytest.importorskip("efficientnet_lite_pytorch")
+
+REAL = shared_data_dir() / "materials-real"
+
+# (class folder, file): held-out test photos that the previous weights
+# (material-lite0-closeview, sha256 90e842d9...) classified wrongly, with what they said.
+CASES = [
+    ("ceramic", "minc2500_ceramic_001675.jpg", "glass"),
+    ("ceramic", "minc2500_ceramic_001284.jpg", "glass"),
+    ("ceramic", "minc2500_ceramic_000248.jpg", "plastic"),
+    ("ceramic", "minc2500_ceramic_000098.jpg", "glass"),
+    ("glass", "trashnet_glass352.jpg", "ceramic"),
+    ("glass", "trashnet_glass398.jpg", "ceramic"),
+    ("glass", "trashnet_glass358.jpg", "metal"),
+    ("glass", "trashnet_glass152.jpg", "plastic"),
+    ("metal", "trashnet_metal215.jpg", "ceramic"),
+    ("metal", "trashnet_metal316.jpg", "ceramic"),
+    ("metal", "trashnet_metal62.jpg", "plastic"),
+    ("plastic", "trashnet_plastic251.jpg", "metal"),
+    ("plastic", "trashnet_plastic256.jpg", "ceramic"),
+    ("plastic", "trashnet_plastic254.jpg", "glass"),
+    ("plastic", "trashnet_plastic142.jpg", "glass"),
+    ("wood", "woodentify_rockler_cherry__20170923_162847.jpg", "metal"),
+    ("wood", "woodentify_red_oak_home_depot__20170920_202750.jpg", "metal"),
+    ("wood", "woodentify_red_oak_home_depot__20170920_202756.jpg", "metal"),
+    ("wood", "woodentify_red_oak_home_depot__20170920_202743.jpg", "metal"),
+]
+
+
+@pytest.fixture(scope="module")
+def clf():
+    from visgrasp.material.classifier import MaterialClassifier
+
+    return MaterialClassifier.default()
+
+
+@pytest.mark.skipif(not REAL.is_dir(), reason=f"real photos not available at {REAL} (a fresh clone)")
+@pytest.mark.parametrize("folder, name, old", CASES, ids=[c[1] for c in CASES])
+def test_photo_that_failed_before_is_now_right(clf, folder, name, old):
+    import cv2
+
+    from visgrasp.records import Detection
+
+    path = REAL / folder / name
+    if not path.is_file():
+        pytest.skip(f"{path} not in this copy of the shared data")
+    img = cv2.imread(str(path))
+    h, w = img.shape[:2]
+    est = clf.classify(img, Detection(category="object", bbox_xyxy=(0, 0, w, h)))
+    assert est.label == folder, f"{name}: {est.label} ({est.confidence:.2f}); before: {old}"
+
+
+def test_at_least_three_cases_per_class():
+    from collections import Counter
+
+    counts = Counter(c[0] for c in CASES)
+    assert set(counts) == {"ceramic", "glass", "metal", "plastic", "wood"}
+    assert min(counts.values()) >= 3
+    assert all(old != folder for folder, _, old in CASES)
