@@ -127,7 +127,7 @@ def test_each_bad_file_gives_one_message(tmp_path, registry, data, kw, pattern):
 
 
 def test_unknown_name_and_bad_registrations(tmp_path, registry):
-    with pytest.raises(WeightsFileError, match="unknown weights 'nope'; known: .*material-lite0-closeview"):
+    with pytest.raises(WeightsFileError, match="unknown weights 'nope'; known: .*material-lite0-real"):
         W.locate("nope")
     W.register(_record(tmp_path))
     with pytest.raises(WeightsFileError, match="already registered"):
