@@ -18,6 +18,7 @@ from .errors import VisgraspError
 # the command line works with only some extras installed.
 COMMAND_MODULES = (
     "visgrasp.sim.commands",
+    "visgrasp.sim.e2e_trials",  # `trials`: end-to-end grasp trials (issue 13)
     "visgrasp.eval.commands",
     "visgrasp.material.commands",
     "visgrasp.control.commands",
