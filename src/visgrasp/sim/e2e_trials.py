@@ -114,6 +114,8 @@ def true_object(model, rng: np.random.Generator, paper_row: str | None = None) -
     closest mock object's, or the material's) with a +-15% spread, and a failure force drawn from
     the fragility table's log-normal spread for its material and category; and the arm's lift."""
     cat, mat = model.category, model.material
+    if mat not in MATERIAL_FRICTION:  # apple skin: the five-class material set's closest, as the mock's apple
+        mat = "wood"
     fluid = float(model.fluid_volume_cm3) if model.fixed_mass_g is None else 0.0
     total = float(model.mass_g)
     shell = max(total - fluid, 0.5)
@@ -237,7 +239,8 @@ def trial_targets(protocol: str, n: int, seed: int):
 def run_trials(settings: TrialSettings, pipeline=None, progress: bool = False, perceive=None) -> list[Trial]:
     """Every trial of the protocol; the same world, lift and sensor noise for each arm.
 
-    `perceive(scene, instance) -> (GraspPlan | None, Trial fields)` replaces the render + pipeline
+    `perceive(render seed, instance, scene config, pipeline, true object) -> (GraspPlan | None, dict
+    of Trial fields)` replaces the render + pipeline
     step (tests use it to feed known estimates); by default the scene is rendered and the default
     Pipeline runs on it with the IMU reading consistent with the rendered marker."""
     for a in settings.arms:
@@ -268,7 +271,7 @@ def run_trials(settings: TrialSettings, pipeline=None, progress: bool = False, p
         sensor_seed = int(rng.integers(1 << 30))
         plan, info = None, {}
         if needs_vision:
-            plan, info = (perceive or _perceive_rendered)(rseed, inst, cfg, pipeline)
+            plan, info = (perceive or _perceive_rendered)(rseed, inst, cfg, pipeline, obj)
         trial = Trial(i, rseed, obj.name, obj.category, obj.material, obj.grasp_type.value, obj.total_g,
                       obj.friction, obj.crush_force_n, **info)
         for arm in settings.arms:
@@ -299,7 +302,7 @@ def _perception_cause_name(info: dict) -> str:
     return info.get("perception_cause") or "perception"
 
 
-def _perceive_rendered(rseed: int, inst, cfg, pipeline) -> tuple[GraspPlan | None, dict]:
+def _perceive_rendered(rseed: int, inst, cfg, pipeline, obj=None) -> tuple[GraspPlan | None, dict]:
     from ..testing import imu_for_marker
     from .render import render_scene
 

@@ -1,0 +1,158 @@
+"""End-to-end grasp trials: outcomes and causes on the mock physics, determinism, report counts, and a
+small `visgrasp trials --protocol paper --limit` run through the real renderer and pipeline.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from visgrasp.control.sim import OBJECTS, LiftProfile, perturbed
+from visgrasp.records import WeightEstimate
+from visgrasp.sim.e2e_trials import (
+    ARMS,
+    TrialSettings,
+    execute,
+    markdown_report,
+    run_trials,
+    summarize,
+    truth_plan,
+    write_report,
+)
+
+LIFT = LiftProfile(peak_accel_mps2=2.0, duration_s=0.6)
+
+
+def _truth(rseed, inst, cfg, pipeline, obj):
+    """Perception that reports the object's true category, material and mass."""
+    return truth_plan(obj), {"perceived_category": obj.category, "perceived_material": obj.material,
+                             "perceived_mass_g": obj.total_g, "target_ok": True}
+
+
+@pytest.mark.parametrize("name", ["water bottle", "wine glass", "plastic spoon", "ceramic cup", "cell phone"])
+def test_true_properties_succeed(name):
+    obj = OBJECTS[name]
+    plan = truth_plan(obj)
+    for arm in ("vision_slip", "vision_only"):
+        res = execute(obj, plan, arm, seed=3, lift=LIFT)
+        assert res.success, (arm, res)
+        assert res.cause is None and res.time_to_stable_s is not None and res.time_to_stable_s > 0
+        assert res.final_index_n == pytest.approx(plan.finger_forces_n["index"], rel=1e-6)
+
+
+def test_mass_underestimated_tenfold_without_slip_control_fails_by_slip():
+    obj = OBJECTS["water bottle"]  # 512 g
+    light = perturbed(obj, mass_g=obj.mass_g / 10, fluid_g=obj.fluid_g / 10)
+    plan = truth_plan(light)
+    res = execute(obj, plan, "vision_only", seed=1, lift=LIFT)
+    assert not res.success and res.cause == "slip" and res.outcome == "dropped"
+    # with slip control the same plan's slip is felt and the force raised (whether in time is the
+    # controller's matter: on this 512 g bottle it is not, see docs/benchmarks.md)
+    rec = execute(obj, plan, "vision_slip", seed=1, lift=LIFT)
+    assert rec.slip_events >= 1 and rec.peak_index_n > 2 * plan.finger_forces_n["index"]
+
+
+def test_fragile_object_with_excessive_force_fails_by_crush():
+    glass = perturbed(OBJECTS["wine glass"], crush_force_n=1.2)  # breaks above 1.2 N per fingertip
+    res = execute(glass, None, "slip_only", seed=0, lift=LIFT)  # 2 N per fingertip
+    assert not res.success and res.cause == "crush" and res.outcome == "crushed"
+    spoon = OBJECTS["plastic spoon"]  # a squeeze-out failure (fragility table) below 2 N
+    assert execute(spoon, None, "slip_only", seed=0, lift=LIFT).cause == "squeeze-out"
+    assert execute(spoon, truth_plan(spoon), "vision_slip", seed=0, lift=LIFT).success
+
+
+def test_bad_arm_is_a_clear_error():
+    from visgrasp.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown arm 'both'"):
+        execute(OBJECTS["apple"], None, "both")
+    with pytest.raises(ConfigError, match="needs a grasp plan"):
+        execute(OBJECTS["apple"], None, "vision_slip")
+
+
+def test_runner_is_deterministic_and_arms_share_the_trials():
+    st = TrialSettings(protocol="paper", seed=4, limit=6)
+    a = run_trials(st, perceive=_truth)
+    b = run_trials(st, perceive=_truth)
+    assert [t.to_dict() for t in a] == [t.to_dict() for t in b]
+    c = run_trials(replace(st, seed=5), perceive=_truth)
+    assert [t.true_mass_g for t in a] != [t.true_mass_g for t in c]
+    assert [t.object for t in a] == ["plastic bottle A", "plastic bottle B", "plastic spoon", "plastic fork",
+                                     "plastic cup", "plastic ball"]
+    assert all(set(t.arms) == set(ARMS) for t in a)
+
+
+def _estimate_off(rseed, inst, cfg, pipeline, obj):
+    """A perception that fails on every third trial and underestimates the mass tenfold otherwise."""
+    from visgrasp.physics.force import ForcePlanner
+    from visgrasp.config import ForceConfig
+
+    if rseed % 3 == 0:
+        return None, {"perception_error": "detection: nothing found", "perception_cause": "detection"}
+    m = obj.total_g / 10
+    plan = ForcePlanner(ForceConfig()).plan(obj.category, WeightEstimate(grams=m, lower_g=m, upper_g=m, rule="t"),
+                                            obj.material)
+    return plan, {"perceived_material": obj.material, "target_ok": True}
+
+
+def test_report_numbers_equal_the_per_trial_counts(tmp_path):
+    trials = run_trials(TrialSettings(protocol="extended", seed=2, limit=9), perceive=_estimate_off)
+    s = summarize(trials)
+    for arm in ARMS:
+        outs = [t.arms[arm] for t in trials]
+        a = s["arms"][arm]
+        assert a["trials"] == len(trials) == 9
+        assert a["successes"] == sum(o.success for o in outs)
+        assert a["success_rate"] == pytest.approx(a["successes"] / 9)
+        fails = {}
+        for o in outs:
+            if not o.success:
+                fails[o.cause] = fails.get(o.cause, 0) + 1
+        assert a["failures"] == fails
+        assert sum(a["failures"].values()) == 9 - a["successes"]
+        assert sum(g["trials"] for g in a["per_object"].values()) == 9
+        assert sum(g["successes"] for g in a["per_grasp_type"].values()) == a["successes"]
+    assert s["arms"]["vision_slip"]["perception_failures"] == 3  # render seeds 200000..200008
+    assert s["arms"]["vision_only"]["failures"]["detection"] == 3
+    assert s["arms"]["slip_only"]["perception_failures"] == 0
+    md = markdown_report({2: s}, "extended")
+    vs = s["arms"]["vision_slip"]
+    assert f"| vision_slip | {vs['success_rate']:.1%} (0.0%) | 9 | 3 |" in md
+    write_report(tmp_path, {2: trials}, "extended")
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["per_seed"]["2"]["arms"]["vision_slip"]["successes"] == vs["successes"]
+    logged = json.loads((tmp_path / "trials.json").read_text())["2"]
+    assert sum(t["arms"]["slip_only"]["success"] for t in logged) == s["arms"]["slip_only"]["successes"]
+    for png in ("success_per_arm", "success_per_grasp_type", "success_per_object", "forces"):
+        assert (tmp_path / f"{png}.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_cli_paper_protocol_end_to_end(tmp_path, capsys):
+    pytest.importorskip("pybullet")
+    from visgrasp.cli import main
+
+    out = tmp_path / "rep"
+    rc = main(["trials", "--protocol", "paper", "--seed", "0", "--limit", "2", "--scale", "0.5", "--json",
+               "--out", str(out)])
+    assert rc == 0
+    obj = json.loads(capsys.readouterr().out)
+    logged = json.loads((out / "trials.json").read_text())["0"]
+    assert len(logged) == 2
+    for arm in ARMS:
+        a = obj["arms"][arm]
+        assert a["trials"] == 2
+        assert a["success_rate"] == sum(t["arms"][arm]["success"] for t in logged) / 2
+        assert set(a) >= {"success_rate", "trials", "mean_index_force_n", "failures"}
+    assert obj["arms"]["slip_only"]["perception_failures"] == 0
+    assert (out / "report.md").read_text().startswith("### End-to-end grasp trials")
+
+
+def test_cli_refuses_a_bad_arm(capsys):
+    from visgrasp.cli import main
+
+    rc = main(["trials", "--arms", "nope", "--limit", "1"])
+    err = capsys.readouterr().err
+    assert rc != 0 and err.count("\n") == 1 and "unknown arm 'nope'" in err
