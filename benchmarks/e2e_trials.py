@@ -77,8 +77,9 @@ def main() -> int:
         "Arms: `vision_slip` = the pipeline's plan + slip control; `slip_only` = 2 N per fingertip / 200 N*mm, "
         "slip steps up to the actuator limits; `vision_only` = the pipeline's plan, slip detection off. "
         "A trial where the pipeline raised (no marker, no target detected, ...) is a failure of both vision arms; "
-        "a failed grasp on a plan for the wrong detected object (IoU < 0.5 with the true box) counts as "
-        "`detection`, on a wrong material as `material`.",
+        "a failed grasp on a plan for the wrong detected object (IoU < 0.5 with the true box) or the wrong "
+        "category (so often the wrong grasp type: fingers pressing on nothing end in a close-timeout fault) "
+        "counts as `detection`, on a wrong material as `material`; `other` is a grasp that never lifted.",
         "",
         markdown_report(summaries, "paper"),
         f"Vision + slip {vs['successes']}/{vs['trials']} ({vs['perception_failures']} perception failures) "

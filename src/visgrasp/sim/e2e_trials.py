@@ -282,8 +282,9 @@ def run_trials(settings: TrialSettings, pipeline=None, progress: bool = False, p
                 continue
             res = execute(obj, plan, arm, seed=sensor_seed, lift=lift)
             if not res.success and arm != "slip_only":
-                # the grasp failed on a plan made for the wrong object or material: perception's fault
-                if info.get("target_ok") is False:
+                # the grasp failed on a plan made for the wrong object, category (hence grasp type) or
+                # material: perception's fault
+                if info.get("target_ok") is False or info.get("perceived_category") not in (None, obj.category):
                     res = _with_cause(res, "detection")
                 elif info.get("perceived_material") not in (None, obj.material):
                     res = _with_cause(res, "material")
@@ -417,7 +418,7 @@ def markdown_report(summaries: dict[int, dict], protocol: str) -> str:
     agg = over_seeds([summaries[s] for s in seeds])
     lines = [f"### End-to-end grasp trials (`--protocol {protocol}`, seeds {', '.join(map(str, seeds))})", ""]
     lines += ["| arm | success, mean (std) over seeds | trials per seed | perception failures | failures by cause "
-              "| mean index force (N) | mean time to stable grasp (s) |", "|---|---|---|---|---|---|---|"]
+              "| mean final index force over the grasps run (N) | mean time to stable grasp, successes (s) |", "|---|---|---|---|---|---|---|"]
     for a in arms:
         g = agg[a]
         fails = Counter()
