@@ -543,6 +543,8 @@ def cmd_trials(args) -> int:
     for a in args.arms:
         if a not in ARMS:
             raise ConfigError(f"unknown arm '{a}'; choose from {list(ARMS)}")
+    if args.limit is not None and args.limit < 1:  # checked before the models load
+        raise ConfigError(f"--limit must be >= 1, got {args.limit}")
     if not 0.1 <= args.scale <= 2.0:
         raise ConfigError(f"--scale must be in [0.1, 2], got {args.scale}")
     pipeline = None
