@@ -179,10 +179,18 @@ class Pipeline:
             with _timed(state, "size"):
                 mask = None
                 if self.config.sizing.method == "mask" and sel.target.mask is None:
-                    from .detect.mask_sizing import refine_mask_in_box
+                    if colourless:
+                        # GrabCut separates by colour: on a grey frame its models degenerate and a
+                        # sliver can still span the box one way (the demo bottle: 2.9 x 21.1 cm,
+                        # fitted as lying). Measure the box itself, as the sizing config says.
+                        state["warnings"].append(
+                            "colourless frame: no segmentation inside the target box, the box itself was measured"
+                        )
+                    else:
+                        from .detect.mask_sizing import refine_mask_in_box
 
-                    # GrabCut inside the box
-                    mask = refine_mask_in_box(img, sel.target.bbox_xyxy, notes=state["warnings"])
+                        # GrabCut inside the box
+                        mask = refine_mask_in_box(img, sel.target.bbox_xyxy, notes=state["warnings"])
                 size: ObjectSize = self.sizer.measure(sel.target, marker, mask=mask, camera=camera)
                 size = widen_size(size, occ, self.config.detector.occlusion)  # occluded: a lower bound
                 state["size"] = size

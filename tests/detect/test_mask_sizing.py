@@ -130,17 +130,22 @@ def test_category_prior_flat_and_unknown():
 
 
 def test_grabcut_losing_the_object_falls_back_to_the_box():
-    """On a grey frame GrabCut's colour models degenerate (the demo bottle became a 21 x 6 px
-    speck, sized 1.0 x 0.2 cm): a mask spanning under 70% of the box both ways is refused."""
-    from importlib import resources
+    """On a grey frame GrabCut's colour models degenerate: on frame 000002 of the committed FPV
+    set the bottle's grey mask spans 9% x 53% of its box. A mask spanning under 70% of the box
+    both ways is refused and the box measured; the colour frame's mask is kept."""
+    import json
+    from pathlib import Path
 
-    bgr = cv2.imread(str(resources.files("visgrasp") / "data" / "demo_fpv.jpg"))
+    fpv = Path(__file__).resolve().parent.parent / "data" / "fpv"
+    ann = next(im for im in json.loads((fpv / "annotations.json").read_text())["images"] if im["file"] == "000002.jpg")
+    box = next(o["bbox_xyxy"] for o in ann["objects"] if o["is_target"])  # the bottle's box
+    x0, y0, x1, y1 = (int(v) for v in box)
+    bgr = cv2.imread(str(fpv / "000002.jpg"))
     grey = cv2.cvtColor(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
-    box = (484.0, 162.0, 701.0, 669.0)  # the detector's box around the bottle
     notes: list[str] = []
     m = refine_mask_in_box(grey, box, notes=notes)
-    assert m.sum() == (701 - 484) * (669 - 162) and "box itself was measured" in notes[0]
+    assert m.sum() == (x1 - x0) * (y1 - y0) and m[y0:y1, x0:x1].all() and "box itself was measured" in notes[0]
     notes.clear()
     m = refine_mask_in_box(bgr, box, notes=notes)
     ys, xs = np.nonzero(m)
-    assert not notes and (ys.max() - ys.min()) > 0.9 * (669 - 162) and m.sum() < 0.8 * (701 - 484) * (669 - 162)
+    assert not notes and (ys.max() - ys.min()) > 0.9 * (y1 - y0) and m.sum() < 0.8 * (x1 - x0) * (y1 - y0)
