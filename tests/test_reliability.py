@@ -394,6 +394,9 @@ def test_grey_frame_never_plans_less_than_the_colour_frame(pipe, demo_bgr, varia
     grey = pipe.run(_grey_variants(demo_bgr)[variant], imu)
     assert any(w.startswith("GRAYSCALE IMAGE") for w in grey.warnings), grey.warnings
     assert grey.material.source == "conservative"
+    # GrabCut separates by colour: on a grey frame the box is measured (a grey mask of the demo
+    # bottle passed the span check as a sliver, fitted as lying: 2.9 x 21.1 cm)
+    assert any("box itself was measured" in w for w in grey.warnings), grey.warnings
     # the reproducer measured 1.0 x 0.2 cm and planned 1.2 N / 0.30 N against 15 N / 4.41 N
     assert grey.size.width_cm > 0.8 * colour.size.width_cm and grey.size.height_cm > 0.8 * colour.size.height_cm
     for finger, f in colour.plan.finger_forces_n.items():

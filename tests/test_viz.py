@@ -92,6 +92,16 @@ def label_band(box):
     return (x0 + LABEL_ABOVE[0], y0 + LABEL_ABOVE[1], x0 + LABEL_ABOVE[2], y0 + LABEL_ABOVE[3] + 12)
 
 
+def text_scale(img) -> float:
+    """viz's line and text scale: 1 at 640 px wide, 2 on the 1280 px demo frame."""
+    return max(1.0, img.shape[1] / 640.0)
+
+
+# a dimension line sits 12 s px outside its edge and its label 19 s px further, the label's band
+# reaching a few px below its baseline: everything within 40 s px of the edge
+DIM_REACH = 40
+
+
 def grow(box, px):
     return (box[0] - px, box[1] - px, box[2] + px, box[3] + px)
 
@@ -103,10 +113,12 @@ def test_detections_draw_boxes_and_target(demo, run):
     before = img.copy()
     out = viz.draw_detections(img, result)
     assert np.array_equal(img, before), "the input image must not be modified"
-    # the target's label above its box, the others' below theirs
+    # the target's label above its box, the others' below theirs (baseline 16 s px under the box,
+    # its band reaching a few px lower)
+    below = 26 * text_scale(img)
     allowed = rects(img.shape, *[grow(d.bbox_xyxy, 6) for d in result.detections],
                     label_band(result.target.bbox_xyxy),
-                    *[(d.bbox_xyxy[0] - 40, d.bbox_xyxy[3], d.bbox_xyxy[0] + 560, d.bbox_xyxy[3] + 40)
+                    *[(d.bbox_xyxy[0] - 40, d.bbox_xyxy[3], d.bbox_xyxy[0] + 560, d.bbox_xyxy[3] + below)
                       for d in result.detections])
     check_draws(img, out, allowed, border(img.shape, result.target.bbox_xyxy, 1), 0.9)
 
@@ -160,7 +172,8 @@ def test_size_draws_dimension_lines_along_the_measured_axes(demo, run):
     ys, xs = np.nonzero(diff)
     x0, y0, x1, y1 = result.target.bbox_xyxy
     # the drawing hugs the target: the measured outline and its dimension labels
-    allowed = rects(img.shape, (x0 - 250, y0 - 70, x1 + 400, y1 + 70))
+    reach = DIM_REACH * text_scale(img)
+    allowed = rects(img.shape, (x0 - 250, y0 - reach, x1 + 400, y1 + reach))
     check_draws(img, out, allowed, border(img.shape, (xs.min(), ys.min(), xs.max(), ys.max()), 0), 0.02)
     assert diff[int(y0):int(y1), int(x0):int(x1)].any()
     assert not diff[:, : int(x0) - 250].any()
@@ -172,8 +185,45 @@ def test_size_draws_the_box_for_the_bbox_method(demo, run):
     size = result.size.model_copy(update={"method": "bbox"})
     out = viz.draw_size(img, result.model_copy(update={"size": size}))
     b = result.target.bbox_xyxy
-    check_draws(img, out, rects(img.shape, (b[0] - 250, b[1] - 70, b[2] + 400, b[3] + 70)),
+    reach = DIM_REACH * text_scale(img)
+    check_draws(img, out, rects(img.shape, (b[0] - 250, b[1] - reach, b[2] + 400, b[3] + reach)),
                 border(img.shape, b, 1), 0.8)
+
+
+def test_size_draws_a_world_fit_along_the_target_box(demo, run):
+    """A world fit measures the object itself and has no plane corners: its dimensions go on the
+    target's box, not into a corner label block (they did, off the target, after issue 10)."""
+    img, _ = demo
+    result, _ = run
+    assert result.size.model == "upright" and not result.size.corners_marker_cm
+    out = viz.draw_size(img, result)
+    b = result.target.bbox_xyxy
+    reach = DIM_REACH * text_scale(img)
+    check_draws(img, out, rects(img.shape, (b[0] - 250, b[1] - reach, b[2] + 400, b[3] + reach)),
+                border(img.shape, b, 1), 0.8)
+    # lying, h is the longer extent: on a wide box h goes under it, upright the box's width is w
+    wide = result.target.model_copy(update={"bbox_xyxy": (b[0] - 150, b[1] + 150, b[2] + 150, b[3] - 50)})
+    s = text_scale(img)
+    for model, first in (("upright", "w"), ("lying", "h")):
+        size = result.size.model_copy(update={"model": model})
+        out2 = viz.draw_size(img, size, result.marker, wide)
+        x0, _, x1, y1 = wide.bbox_xyxy
+        # the label's dark band, centred under the box: the run of changed columns through its middle
+        cols = changed(img, out2)[int(y1 + 26 * s): int(y1 + reach)].any(axis=0)
+        mid = int((x0 + x1) / 2)
+        lo, hi = mid, mid
+        while cols[lo - 1]:
+            lo -= 1
+        while cols[hi + 1]:
+            hi += 1
+        xs = np.array([lo, hi])
+        label = (f"w {size.width_cm:.1f} +- {size.width_std_cm:.1f} cm ({model})" if first == "w"
+                 else f"h {size.height_cm:.1f} +- {size.height_std_cm:.1f} cm")
+        tw = cv2.getTextSize(label, viz.FONT, 0.42 * s, max(1, round(s)))[0][0]
+        assert abs((xs.max() - xs.min() + 1) - (tw + 4)) <= 4, (model, xs.max() - xs.min() + 1, tw)
+    # without a target to place it on, the numbers alone
+    alone = viz.draw_size(img, result.size)
+    assert changed(img, alone)[: int(reach * 2), : img.shape[1] // 3].any()
 
 
 def test_material_map_and_probabilities(demo, mapped):

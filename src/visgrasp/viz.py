@@ -252,8 +252,11 @@ def draw_selection(image, record: GraspResult | TargetSelection, marker: MarkerP
 # ------------------------------------------------------------------------------------- size
 def _size_quad(size: ObjectSize, marker: MarkerPose | None, target: Detection | None,
                cam: Camera) -> np.ndarray | None:
-    """The measured quadrilateral in pixels, corners in the order of ``corners_marker_cm``."""
-    if size.method == "bbox" and target is not None:
+    """The measured quadrilateral in pixels, corners in the order of ``corners_marker_cm``.
+
+    A world fit (``size.model`` set) measures the object itself, not an outline in a plane: it
+    has no plane corners, and its dimensions are drawn along the target's box."""
+    if (size.method == "bbox" or _world_fit(size)) and target is not None:
         x0, y0, x1, y1 = target.bbox_xyxy  # e, f, g, h of Eq. 6 by construction
         return np.array([[x0, y1], [x1, y1], [x1, y0], [x0, y0]], float)
     if marker is None or len(size.corners_marker_cm) != 4:
@@ -269,6 +272,10 @@ def _size_quad(size: ObjectSize, marker: MarkerPose | None, target: Detection | 
         return quads[0]
     centre = np.asarray(target.center, float)
     return min(quads, key=lambda q: float(np.linalg.norm(q.mean(axis=0) - centre)))
+
+
+def _world_fit(size: ObjectSize) -> bool:
+    return size.model is not None and len(size.corners_marker_cm) != 4
 
 
 def _dimension(img, a, b, outward, label: str, rel_std: float, s: float) -> None:
@@ -302,7 +309,8 @@ def draw_size(image, record: GraspResult | ObjectSize, marker: MarkerPose | None
               target: Detection | None = None, camera: Camera | None = None) -> np.ndarray:
     """The measured width and height (cm, +-1 sigma) as dimension lines along the measured axes:
     the box edges (bbox method) or the mask's principal axes (mask method), projected from the
-    marker plane with the marker pose."""
+    marker plane with the marker pose. A world fit's own dimensions (no plane corners) are drawn
+    along the target's box, the width label naming the fit's model."""
     size, result = _parts(record, ObjectSize)
     img = _canvas(image, result)
     if result is not None:
@@ -311,6 +319,8 @@ def draw_size(image, record: GraspResult | ObjectSize, marker: MarkerPose | None
         return img
     s = _scale(img)
     label_w = f"w {size.width_cm:.1f} +- {size.width_std_cm:.1f} cm"
+    if size.model is not None:
+        label_w += f" ({size.model})"
     label_h = f"h {size.height_cm:.1f} +- {size.height_std_cm:.1f} cm"
     quad = _size_quad(size, marker, target, _camera(img, camera))
     if quad is None:  # nothing to place it on: the numbers alone
@@ -319,7 +329,11 @@ def draw_size(image, record: GraspResult | ObjectSize, marker: MarkerPose | None
     cv2.polylines(img, [np.round(quad).astype(np.int32)], True, SIZE, max(1, round(s)), cv2.LINE_AA)
     # which edge is the width: e-f for the box; for a mask the axis nearer the marker's x axis
     width_edge = 0
-    if size.method != "bbox" and len(size.corners_marker_cm) == 4:
+    if _world_fit(size) and target is not None and size.model == "lying":
+        # lying: w is the shorter extent, h the longer: put h along the box's longer side
+        x0, y0, x1, y1 = target.bbox_xyxy
+        width_edge = 1 if (x1 - x0) > (y1 - y0) else 0
+    elif size.method != "bbox" and len(size.corners_marker_cm) == 4:
         cm = np.asarray(size.corners_marker_cm, float)[:, :2]
         e01, e12 = cm[1] - cm[0], cm[2] - cm[1]
         if abs(e12[0]) / max(1e-9, np.linalg.norm(e12)) > abs(e01[0]) / max(1e-9, np.linalg.norm(e01)):
