@@ -399,8 +399,15 @@ def test_grey_frame_never_plans_less_than_the_colour_frame(pipe, demo_bgr, varia
     assert any("box itself was measured" in w for w in grey.warnings), grey.warnings
     # the reproducer measured 1.0 x 0.2 cm and planned 1.2 N / 0.30 N against 15 N / 4.41 N
     assert grey.size.width_cm > 0.8 * colour.size.width_cm and grey.size.height_cm > 0.8 * colour.size.height_cm
-    for finger, f in colour.plan.finger_forces_n.items():
-        assert grey.plan.finger_forces_n[finger] >= 0.95 * f, (finger, grey.plan.finger_forces_n, f)
+    # grey plans at least the colour frame's force, unless the conservative plan already stands at
+    # the fragility cap of the most fragile plausible material (then it says so in its warnings)
+    at_cap = max(grey.plan.finger_forces_n.values()) >= 0.99 * grey.plan.force_cap_n
+    if at_cap:
+        assert any("conservative material" in w for w in grey.warnings), grey.warnings
+    else:
+        for finger, f in colour.plan.finger_forces_n.items():
+            assert grey.plan.finger_forces_n[finger] >= 0.95 * f, (finger, grey.plan.finger_forces_n, f)
+    assert max(grey.plan.finger_forces_n.values()) > 0.5 * max(colour.plan.finger_forces_n.values())
 
 
 def test_colour_photo_of_a_grey_scene_is_not_called_grayscale(demo_bgr):

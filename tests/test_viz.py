@@ -89,6 +89,8 @@ LABEL_ABOVE = (-40, -150, 560, 0)  # label bands: from the element's top-left, u
 
 def label_band(box):
     x0, y0 = box[0], box[1]
+    if y0 < -LABEL_ABOVE[1]:  # maybe no room above for a tall block: viz then puts it just below the top
+        return (x0 + LABEL_ABOVE[0], y0 + LABEL_ABOVE[1], x0 + LABEL_ABOVE[2], y0 - LABEL_ABOVE[1])
     return (x0 + LABEL_ABOVE[0], y0 + LABEL_ABOVE[1], x0 + LABEL_ABOVE[2], y0 + LABEL_ABOVE[3] + 12)
 
 
