@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -27,13 +28,18 @@ COMMAND_MODULES = (
 
 def _add_run(sub) -> None:
     p = sub.add_parser("run", help="image (+ IMU) -> grasp plan", description="Run the pipeline on one image.")
-    p.add_argument("image", help="path to a first-person image (JPEG/PNG)")
+    p.add_argument("image", help="path to a first-person image (JPEG/PNG); with --stream a video file or a camera index")
     p.add_argument("--imu", help="JSON file with an ImuReading (roll_deg, pitch_deg, yaw_deg, ...)")
     p.add_argument("--material", help="surface material of the target, skipping the classifier")
     p.add_argument("--config", help="pipeline configuration (.toml or .json)")
     p.add_argument("--calibration", help="camera calibration (.json, .yml, .xml)")
     p.add_argument("--json", action="store_true", help="print the GraspResult as JSON")
     p.add_argument("--overlay", help="write an annotated overlay PNG here")
+    p.add_argument("--stream", action="store_true",
+                   help="video mode: IMAGE is a video file or a camera device index (0, 1, ...); one record per frame")
+    p.add_argument("--jsonl", action="store_true", help="with --stream: print one JSON line (a StreamFrame) per frame")
+    p.add_argument("--detect-every", type=int, default=15, metavar="N",
+                   help="with --stream: rerun the full pipeline at least every N frames (0: only on scene change)")
     p.set_defaults(func=_cmd_run)
 
 
@@ -78,6 +84,10 @@ def check_image_output(path: str, option: str = "--overlay") -> None:
 def _cmd_run(args) -> int:
     from .pipeline import Pipeline
 
+    if args.stream:
+        return _cmd_stream(args)
+    if args.jsonl:
+        raise VisgraspError("--jsonl is for --stream (one line per frame); use --json for one image")
     if args.overlay:
         check_image_output(args.overlay)
     imu = load_imu(args.imu)  # every input checked before the models load
@@ -95,6 +105,33 @@ def _cmd_run(args) -> int:
         print(summary(result))
         if args.overlay:
             print(f"overlay written to {args.overlay}")
+    return 0
+
+
+def _cmd_stream(args) -> int:
+    from .pipeline import Pipeline
+    from .stream import StreamOptions, video_frames
+
+    if args.overlay:
+        raise VisgraspError("--overlay writes one image; it cannot be used with --stream")
+    opts = StreamOptions(detect_every=args.detect_every)
+    imu = load_imu(args.imu)
+    frames = video_frames(args.image)
+    end = object()
+    first = next(frames, end)  # the source is opened before the models load: a bad one fails fast
+    if first is end:
+        raise VisgraspError(f"{args.image}: the video has no frames")
+    pipe = Pipeline(_load_config(args))
+    for rec in pipe.stream(itertools.chain([first], frames), itertools.repeat(imu), options=opts,
+                           material=args.material):
+        if args.jsonl:
+            print(rec.to_json(indent=None), flush=True)
+        else:
+            plan = rec.plan
+            forces = f"{sum(plan.finger_forces_n.values()):.2f} N" if plan is not None else "no plan"
+            age = f" (age {rec.plan_age_frames} frames)" if rec.plan_age_frames else ""
+            note = f": {rec.message}" if rec.message else ""
+            print(f"frame {rec.index}: {rec.status} {rec.mode} target {rec.track_id} {forces}{age}{note}", flush=True)
     return 0
 
 

@@ -113,6 +113,13 @@ class Pipeline:
         assert result is not None
         return result
 
+    def stream(self, frames, imu_stream=None, options=None, material: str | None = None):
+        """Yield a `visgrasp.stream.StreamFrame` per frame of `frames` (arrays, paths, or None for a
+        dropped frame), with the IMU readings of `imu_stream` taken one per frame (see visgrasp.stream)."""
+        from .stream import stream
+
+        return stream(self, frames, imu_stream, options, material)
+
     def step_through(
         self, image: np.ndarray | str | Path, imu: ImuReading | None = None, material: str | None = None
     ) -> Iterator[tuple[str, Any]]:

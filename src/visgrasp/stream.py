@@ -1,0 +1,403 @@
+"""Video mode: a stream of frames (+ IMU readings) -> one StreamFrame record per frame, with the
+marker found every frame, the target tracked between full detections and its size fused over views.
+
+A full detection is `Pipeline.run` on that frame (so its result equals `run`'s); between them the
+target box follows a normalised cross-correlation template search on a downscaled grey frame, and
+the plan is rebuilt from the fused size, the last material and the current IMU reading (weight and
+planning cost about a millisecond). Bad frames (dropped, corrupt, no marker, no target) give a
+record with a status and a one-line message, and the stream goes on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from .errors import ConfigError, ImageError, MarkerError, NoTargetError, VisgraspError
+from .images import load_image
+from .records import (
+    Detection,
+    GraspPlan,
+    GraspResult,
+    ImuReading,
+    MarkerPose,
+    MaterialEstimate,
+    NonNeg,
+    ObjectSize,
+    Record,
+    WeightEstimate,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .pipeline import Pipeline
+
+Status = Literal["ok", "dropped", "corrupt", "no-marker", "no-target", "error"]
+
+
+class StreamFrame(Record):
+    """What the stream knows after one frame.
+
+    ``mode`` is "detect" when the frame ran the whole pipeline (``result`` then holds exactly what
+    `Pipeline.run` returns for it), "track" when the target box was carried over from the previous
+    frame, "none" when the frame could not be used (see ``status`` and ``message``). ``size`` and
+    ``weight`` are the estimates fused over ``size_views`` full detections of the current track;
+    ``plan`` is the latest plan (rebuilt every usable frame from the fused size, the last material
+    and this frame's IMU reading) and ``plan_age_frames`` / ``plan_age_s`` say how old the vision
+    evidence behind it (the last full detection) is.
+    """
+
+    index: int = Field(ge=0)
+    status: Status
+    mode: Literal["detect", "track", "none"]
+    message: str | None = None
+    refresh_reason: str | None = None
+    marker: MarkerPose | None = None
+    track_id: int | None = None
+    target: Detection | None = None
+    track_score: float | None = None
+    size: ObjectSize | None = None
+    size_views: int = Field(0, ge=0)
+    weight: WeightEstimate | None = None
+    material: MaterialEstimate | None = None
+    plan: GraspPlan | None = None
+    plan_age_frames: int | None = None
+    plan_age_s: NonNeg | None = None
+    result: GraspResult | None = None
+    timings_ms: dict[str, NonNeg] = Field(default_factory=dict)
+    warnings: list[str] = Field(default_factory=list)
+
+
+@dataclass
+class StreamOptions:
+    """How often and when the stream reruns the full pipeline, and how the tracker works."""
+
+    detect_every: int = 15  # frames between full detections (0: only when the scene changes)
+    track_scale: float = 0.5  # the tracker searches a frame downscaled by this factor
+    min_track_score: float = 0.6  # normalised correlation below this: the target is lost, detect again
+    search_margin: float = 0.5  # search window = the box grown by this fraction of its size per side
+    max_marker_shift_sides: float = 3.0  # the hand moved this many marker sides since the last detection
+    same_track_iou: float = 0.3  # a new detection overlapping the tracked box this much keeps its identity
+
+    def __post_init__(self) -> None:
+        if self.detect_every < 0:
+            raise ConfigError(f"detect_every must be >= 0 frames, got {self.detect_every}")
+        if not 0.05 <= self.track_scale <= 1.0:
+            raise ConfigError(f"track_scale must be in [0.05, 1], got {self.track_scale}")
+        if not 0.0 < self.min_track_score < 1.0:
+            raise ConfigError(f"min_track_score must be in (0, 1), got {self.min_track_score}")
+        if self.search_margin <= 0 or self.max_marker_shift_sides <= 0 or not 0 < self.same_track_iou <= 1:
+            raise ConfigError("search_margin and max_marker_shift_sides must be > 0, same_track_iou in (0, 1]")
+
+
+def iou(a, b) -> float:
+    """Intersection over union of two (x0, y0, x1, y1) boxes."""
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+class SizeFusion:
+    """Inverse-variance fusion of per-view sizes (width and height separately).
+
+    Each view's 1-sigma (floored at 0.5 % of the size, so a view claiming no error cannot take
+    over) weighs it by 1/sigma^2; the fused sigma is 1/sqrt(sum of weights), so it falls as
+    1/sqrt(n) for views of equal quality. That treats the views' errors as independent: the part
+    of the sizing model's error that repeats from one view to the next does not average out.
+    """
+
+    def __init__(self) -> None:
+        self.views: list[ObjectSize] = []
+
+    def add(self, size: ObjectSize) -> ObjectSize:
+        self.views.append(size)
+        return self.fused()
+
+    def fused(self) -> ObjectSize:
+        if not self.views:
+            raise ValueError("no views to fuse")
+        last = self.views[-1]
+        if len(self.views) == 1:
+            return last
+        out = {}
+        for dim in ("width", "height"):
+            vals = np.array([getattr(s, f"{dim}_cm") for s in self.views])
+            std = np.array([max(getattr(s, f"{dim}_std_cm"), 0.005 * getattr(s, f"{dim}_cm")) for s in self.views])
+            w = 1.0 / std**2
+            out[f"{dim}_cm"] = float((w * vals).sum() / w.sum())
+            out[f"{dim}_std_cm"] = float(1.0 / math.sqrt(w.sum()))
+        depths = [s.depth_cm for s in self.views if s.depth_cm is not None]
+        return last.model_copy(update={**out, "depth_cm": float(np.mean(depths)) if depths else None})
+
+
+class _Track:
+    """The target being followed: identity, box, keyframe template, fused size, material."""
+
+    def __init__(self, track_id: int, result: GraspResult, grey_small: np.ndarray, scale: float, index: int):
+        self.id = track_id
+        self.fusion = SizeFusion()
+        self.update(result, grey_small, scale, index)
+
+    def update(self, result: GraspResult, grey_small: np.ndarray, scale: float, index: int) -> None:
+        assert result.target is not None and result.size is not None and result.marker is not None
+        self.category = result.target.category
+        self.box = np.array(result.target.bbox_xyxy, float)
+        self.template = _crop(grey_small, self.box * scale)
+        self.size = self.fusion.add(result.size)
+        self.material = result.material
+        self.key_index = index
+        self.key_time = time.perf_counter()
+        self.key_marker_center = np.array(result.marker.center_px, float)
+
+
+def _crop(img: np.ndarray, box: np.ndarray) -> np.ndarray:
+    h, w = img.shape[:2]
+    x0, y0 = int(max(0, math.floor(box[0]))), int(max(0, math.floor(box[1])))
+    x1, y1 = int(min(w, math.ceil(box[2]))), int(min(h, math.ceil(box[3])))
+    return img[y0:y1, x0:x1].copy()
+
+
+def _small_grey(img: np.ndarray, scale: float) -> np.ndarray:
+    import cv2
+
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if scale == 1.0:
+        return grey
+    return cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+
+
+def _track_box(track: _Track, grey_small: np.ndarray, scale: float, margin: float) -> tuple[np.ndarray, float]:
+    """Search the keyframe template around the last box; (new box in full-res pixels, NCC score)."""
+    import cv2
+
+    tpl = track.template
+    th, tw = tpl.shape[:2]
+    if th < 4 or tw < 4:
+        return track.box, 0.0
+    b = track.box * scale
+    mx, my = margin * (b[2] - b[0]) + 4, margin * (b[3] - b[1]) + 4
+    h, w = grey_small.shape[:2]
+    x0, y0 = int(max(0, b[0] - mx)), int(max(0, b[1] - my))
+    x1, y1 = int(min(w, b[2] + mx)), int(min(h, b[3] + my))
+    win = grey_small[y0:y1, x0:x1]
+    if win.shape[0] < th or win.shape[1] < tw:
+        return track.box, 0.0
+    res = cv2.matchTemplate(win, tpl, cv2.TM_CCOEFF_NORMED)
+    _, score, _, loc = cv2.minMaxLoc(res)
+    if not math.isfinite(score):  # a flat template or window
+        return track.box, 0.0
+    # the template was cut at integer pixels of the keyframe's box: keep the box's sub-pixel offset
+    ox, oy = b[0] - math.floor(max(0.0, b[0])), b[1] - math.floor(max(0.0, b[1]))
+    nx0, ny0 = x0 + loc[0] + ox, y0 + loc[1] + oy
+    box = np.array([nx0, ny0, nx0 + (b[2] - b[0]), ny0 + (b[3] - b[1])]) / scale
+    return box, float(score)
+
+
+def _as_imu(imu: Any, index: int) -> ImuReading | None:
+    if imu is None or isinstance(imu, ImuReading):
+        return imu
+    if isinstance(imu, dict):
+        return ImuReading.parse_input(imu, f"IMU reading of frame {index}")
+    from .errors import ImuError
+
+    raise ImuError(f"IMU reading of frame {index} must be an ImuReading or a dict, got {type(imu).__name__}")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+class Streamer:
+    """Runs a Pipeline over a sequence of frames; `Pipeline.stream` is the usual way in."""
+
+    def __init__(self, pipeline: Pipeline, options: StreamOptions | None = None, material: str | None = None):
+        self.pipe = pipeline
+        self.opt = options or StreamOptions()
+        self.material = material
+        self.track: _Track | None = None
+        self._next_id = 0
+        self._need_detect = "first frame"
+        self.plan: GraspPlan | None = None
+        self.weight: WeightEstimate | None = None
+
+    # ------------------------------------------------------------------------------------ api
+    def frames(self, frames: Iterable[Any], imu_stream: Iterable[Any] | None = None) -> Iterator[StreamFrame]:
+        imus = iter(imu_stream) if imu_stream is not None else None
+        for index, frame in enumerate(frames):
+            imu_raw = next(imus, None) if imus is not None else None
+            yield self.step(index, frame, imu_raw)
+
+    def step(self, index: int, frame: Any, imu_raw: Any = None) -> StreamFrame:
+        t0 = time.perf_counter()
+        base: dict[str, Any] = {"index": index, "timings_ms": {}, "warnings": []}
+        if frame is None:
+            return self._bad(base, "dropped", "frame dropped (no image from the source)", t0)
+        try:
+            imu = _as_imu(imu_raw, index)
+        except VisgraspError as exc:
+            return self._bad(base, "error", _one_line(exc), t0)
+        try:
+            img, notes = load_image(frame)
+        except ImageError as exc:
+            return self._bad(base, "corrupt", _one_line(exc), t0)
+        base["warnings"].extend(notes)
+        base["timings_ms"]["load"] = (time.perf_counter() - t0) * 1000.0
+        if self._need_detect:
+            return self._detect(base, img, imu, self._need_detect, t0)
+        return self._follow(base, img, imu, t0)
+
+    # ------------------------------------------------------------------------------ helpers
+    def _detect(self, base: dict, img: np.ndarray, imu: ImuReading | None, reason: str, t0: float) -> StreamFrame:
+        try:
+            result = self.pipe.run(img, imu, material=self.material)
+        except VisgraspError as exc:
+            partial = getattr(exc, "partial", None)
+            status: Status = "no-marker" if isinstance(exc, MarkerError) else (
+                "no-target" if isinstance(exc, NoTargetError) else "error")
+            self._need_detect = reason if status != "no-marker" else "after the marker was lost"
+            if status == "no-marker":
+                self.track = None  # the marker defines the plane the size is measured in
+            extra = {"marker": partial.marker, "result": partial} if partial is not None else {}
+            return self._bad({**base, **extra}, status, _one_line(exc), t0)
+        scale = self.opt.track_scale
+        grey = _small_grey(img, scale)
+        box = result.target.bbox_xyxy
+        if self.track is not None and result.target.category == self.track.category and \
+                iou(box, self.track.box) >= self.opt.same_track_iou:
+            self.track.update(result, grey, scale, base["index"])
+        else:
+            self.track = _Track(self._next_id, result, grey, scale, base["index"])
+            self._next_id += 1
+        self._need_detect = ""
+        base["warnings"].extend(result.warnings)
+        return self._finish(base, "detect", reason, result.marker, imu, t0, result=result, score=1.0)
+
+    def _follow(self, base: dict, img: np.ndarray, imu: ImuReading | None, t0: float) -> StreamFrame:
+        pipe, track = self.pipe, self.track
+        assert track is not None
+        h, w = img.shape[:2]
+        t = time.perf_counter()
+        try:
+            camera = pipe._camera_for(w, h, base["warnings"])
+            with pipe._lock:
+                marker = pipe.sizer.detect_marker(img, imu=imu, camera=camera)
+            base["warnings"].extend(pipe.sizer.marker_warnings(marker))
+        except MarkerError as exc:
+            self.track, self._need_detect = None, "after the marker was lost"
+            return self._bad(base, "no-marker", _one_line(exc), t0)
+        except VisgraspError as exc:
+            return self._bad(base, "error", _one_line(exc), t0)
+        base["timings_ms"]["marker"] = (time.perf_counter() - t) * 1000.0
+        t = time.perf_counter()
+        scale = self.opt.track_scale
+        box, score = _track_box(track, _small_grey(img, scale), scale, self.opt.search_margin)
+        base["timings_ms"]["track"] = (time.perf_counter() - t) * 1000.0
+        side = float(np.linalg.norm(np.subtract(marker.corners_px[0], marker.corners_px[1])))
+        shift = float(np.linalg.norm(np.asarray(marker.center_px) - track.key_marker_center))
+        reason = ""
+        if score < self.opt.min_track_score:
+            reason = f"target lost by the tracker (match {score:.2f} < {self.opt.min_track_score:.2f})"
+        elif shift > self.opt.max_marker_shift_sides * side:
+            reason = "the hand moved since the last detection"
+        elif self.opt.detect_every and base["index"] - track.key_index >= self.opt.detect_every:
+            reason = f"period ({self.opt.detect_every} frames)"
+        if reason:
+            return self._detect(base, img, imu, reason, t0)
+        box = np.clip(box, [0, 0, 0, 0], [w, h, w, h])
+        if box[2] - box[0] < 1 or box[3] - box[1] < 1:
+            return self._detect(base, img, imu, "target left the frame", t0)
+        track.box = box
+        return self._finish(base, "track", None, marker, imu, t0, score=score)
+
+    def _finish(self, base: dict, mode: str, reason: str | None, marker: MarkerPose, imu: ImuReading | None,
+                t0: float, result: GraspResult | None = None, score: float | None = None) -> StreamFrame:
+        track = self.track
+        assert track is not None
+        t = time.perf_counter()
+        if result is not None and track.fusion.views and len(track.fusion.views) == 1:
+            weight, plan, material = result.weight, result.plan, result.material  # exactly run's
+        else:
+            material, weight, plan = self._plan(track, imu)
+        self.weight, self.plan = weight, plan
+        base["timings_ms"]["plan"] = (time.perf_counter() - t) * 1000.0
+        base["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0
+        target = Detection(category=track.category, bbox_xyxy=tuple(float(v) for v in track.box),
+                           score=result.target.score if result is not None else 1.0,
+                           source="detector" if result is not None else "tracker")
+        return StreamFrame(
+            **base, status="ok", mode=mode, refresh_reason=reason, marker=marker, track_id=track.id,
+            target=target, track_score=score, size=track.size, size_views=len(track.fusion.views),
+            weight=weight, material=material, plan=plan,
+            plan_age_frames=base["index"] - track.key_index, plan_age_s=time.perf_counter() - track.key_time,
+            result=result,
+        )
+
+    def _plan(self, track: _Track, imu: ImuReading | None):
+        """Weight and plan from the fused size, the track's material and this frame's IMU reading."""
+        pipe = self.pipe
+        mat = track.material
+        assert mat is not None
+        if mat.source == "conservative":
+            mat, weight, plan = pipe._conservative(track.category, track.size, mat, imu)
+        else:
+            weight = pipe.weight_model.estimate(track.category, track.size, mat.label)
+            plan = pipe.planner.plan(track.category, weight, mat.label, imu)
+        return mat, weight, plan
+
+    def _bad(self, base: dict, status: Status, message: str, t0: float) -> StreamFrame:
+        base["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0
+        track = self.track
+        extra: dict[str, Any] = {}
+        if track is not None:  # the last plan stays available, with its age
+            extra = dict(track_id=track.id, size=track.size, size_views=len(track.fusion.views),
+                         weight=self.weight, material=track.material, plan=self.plan,
+                         plan_age_frames=base["index"] - track.key_index,
+                         plan_age_s=time.perf_counter() - track.key_time)
+        return StreamFrame(**base, **extra, status=status, mode="none", message=message)
+
+
+def stream(pipeline: Pipeline, frames: Iterable[Any], imu_stream: Iterable[Any] | None = None,
+           options: StreamOptions | None = None, material: str | None = None) -> Iterator[StreamFrame]:
+    """Yield one StreamFrame per frame (see `Pipeline.stream`)."""
+    return Streamer(pipeline, options, material).frames(frames, imu_stream)
+
+
+def video_frames(source: str) -> Iterator[np.ndarray | None]:
+    """Frames of a video file or a camera (a device index such as "0") through cv2.VideoCapture.
+
+    A read that fails inside a file that says it has more frames yields None (a dropped frame);
+    the end of the file or the camera closing ends the iteration.
+    """
+    import cv2
+
+    from pathlib import Path
+
+    dev = source.isdigit()
+    if not dev and not Path(source).is_file():
+        raise ImageError(f"video file not found: {source}")
+    cap = cv2.VideoCapture(int(source) if dev else source)
+    if not cap.isOpened():
+        raise ImageError(f"cannot open {'camera device' if dev else 'video'} {source}")
+    total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if not dev else -1
+    misses, read = 0, 0
+    try:
+        while True:
+            ok, frame = cap.read()
+            if ok and frame is not None:
+                misses, read = 0, read + 1
+                yield frame
+                continue
+            misses += 1
+            if (not dev and (total <= 0 or read + misses > total)) or misses > 30:
+                return
+            read += 1
+            yield None
+    finally:
+        cap.release()

@@ -1,0 +1,212 @@
+"""Video mode: identity kept and size fused over a rendered moving-camera sequence, bad frames
+reported per frame without ending the stream, detection frames equal to `Pipeline.run`, the CLI.
+
+The sequence is one half-resolution render (a known phone in the marker plane beside two other
+phones) seen by a camera that pans and tilts: a pure camera rotation moves every image point by
+the homography K R K^-1, so each frame is the render warped by it, with fresh sensor noise, and
+the true boxes are the warped true masks' boxes.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+
+import cv2
+import numpy as np
+import pytest
+
+from visgrasp.errors import ConfigError
+from visgrasp.pipeline import Pipeline
+from visgrasp.records import Detection, ImuReading, ObjectSize
+from visgrasp.stream import SizeFusion, StreamFrame, StreamOptions, iou
+
+HALF = dict(width=640, height=360, fx=592.0, fy=624.5, cx=320.0, cy=180.0)
+N_FRAMES = 8
+
+
+class FrameOracle:
+    """A detector that knows the true boxes of each frame it is shown (looked up by the pixels)."""
+
+    def __init__(self):
+        self.boxes: dict[bytes, list[Detection]] = {}
+        self.calls = 0
+
+    def detect(self, image_bgr):
+        self.calls += 1
+        return list(self.boxes.get(image_bgr.tobytes(), []))
+
+
+@pytest.fixture(scope="module")
+def video():
+    pytest.importorskip("pybullet")
+    from visgrasp.sim import meshes as mk
+    from visgrasp.sim.catalog import Instance
+    from visgrasp.sim.render import SceneConfig, render_scene
+
+    cfg = SceneConfig(**HALF, n_distractors=(2, 2), noise_sigma=0.0)
+    # a known phone lying in the marker plane (the sizing is then unbiased: see tests/sim/test_render.py)
+    phone = Instance(mk.phone(15.0, 7.5, 0.6, 190.0), "flat")
+    sc = render_scene(3, cfg, target=phone, target_pose={"roll_deg": 0.0, "tilt_deg": 0.0, "depth_offset_cm": 0.0})
+    assert [o["category"] for o in sc.objects].count("cell phone") == 3  # distractors of the same category
+    k = np.array([[cfg.fx, 0, cfg.cx], [0, cfg.fy, cfg.cy], [0, 0, 1.0]])
+    rng = np.random.default_rng(14)
+    oracle, frames, truth_boxes = FrameOracle(), [], []
+    for i in range(N_FRAMES):
+        r = cv2.Rodrigues(np.array([-0.3 * i, 0.6 * i, 0.1 * i]) * np.pi / 180)[0]
+        h = k @ r @ np.linalg.inv(k)
+        img = cv2.warpPerspective(sc.image_bgr, h, (cfg.width, cfg.height), flags=cv2.INTER_LINEAR)
+        img = np.clip(img + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+        dets = []
+        for obj, mask in zip(sc.objects, sc.masks, strict=True):
+            ys, xs = np.nonzero(cv2.warpPerspective(mask.astype(np.uint8), h, (cfg.width, cfg.height),
+                                                    flags=cv2.INTER_NEAREST))
+            box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+            dets.append(Detection(category=obj["category"], bbox_xyxy=box, score=0.9))
+            if obj["is_target"]:
+                truth_boxes.append(box)
+        oracle.boxes[img.tobytes()] = dets
+        frames.append(img)
+    (target,) = [o for o in sc.objects if o["is_target"]]
+    return frames, truth_boxes, oracle, target["size_cm"]
+
+
+def _pipe(oracle):
+    return Pipeline(detector=oracle, load_default_material_classifier=False)
+
+
+def test_rendered_video_keeps_identity_and_size_uncertainty_falls_with_views(video):
+    frames, truth_boxes, oracle, (true_w, true_h) = video
+    recs = list(_pipe(oracle).stream(frames, options=StreamOptions(detect_every=2), material="plastic"))
+    assert [r.status for r in recs] == ["ok"] * N_FRAMES
+    assert [r.mode for r in recs] == ["detect", "track"] * (N_FRAMES // 2)
+    assert {r.track_id for r in recs} == {0}  # the same phone all the way, not another one
+    for r, truth in zip(recs, truth_boxes, strict=True):  # tracked boxes follow the camera's motion
+        assert iou(r.target.bbox_xyxy, truth) > 0.8, (r.index, r.mode, r.target.bbox_xyxy, truth)
+    detects = [r for r in recs if r.mode == "detect"]
+    assert [r.size_views for r in detects] == [1, 2, 3, 4]
+    w_std = [r.size.width_std_cm for r in detects]
+    h_std = [r.size.height_std_cm for r in detects]
+    assert all(a > b for a, b in zip(w_std, w_std[1:])) and all(a > b for a, b in zip(h_std, h_std[1:]))
+    single = detects[0].result.size
+    fused = recs[-1].size
+    assert abs(fused.width_cm - true_w) <= single.width_std_cm
+    assert abs(fused.height_cm - true_h) <= single.height_std_cm
+    # the plan is there on every frame, its age counted from the last full detection
+    assert all(r.plan is not None for r in recs)
+    assert [r.plan_age_frames for r in recs] == [0, 1] * (N_FRAMES // 2)
+    assert all(r.weight.plan_g > 0 for r in recs)
+    assert StreamFrame.from_json(recs[-1].to_json()) == recs[-1]
+
+
+def test_detection_frames_equal_run(video):
+    frames, _, oracle, _ = video
+    pipe = _pipe(oracle)
+    recs = list(pipe.stream(frames[:4], options=StreamOptions(detect_every=2)))
+    detects = [r for r in recs if r.mode == "detect"]
+    assert len(detects) == 2
+    for r in detects:
+        alone = pipe.run(frames[r.index])
+        assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(update={"timings_ms": {}})
+    first = detects[0]  # one view: the stream's plan is run's plan
+    assert first.plan == first.result.plan and first.size == first.result.size
+
+
+def test_demo_frame_stream_equals_run():
+    data = resources.files("visgrasp") / "data"
+    imu = ImuReading.model_validate_json((data / "demo_imu.json").read_text())
+    img = cv2.imread(str(data / "demo_fpv.jpg"))
+    pipe = Pipeline(load_default_material_classifier=False)
+    try:
+        alone = pipe.run(img, imu, material="metal")
+    except Exception as exc:  # the default detector's model is an optional extra
+        pytest.skip(f"default detector unavailable: {exc}")
+    recs = list(pipe.stream([img, img.copy(), img.copy()], [imu] * 3, options=StreamOptions(detect_every=2),
+                            material="metal"))
+    assert [r.mode for r in recs] == ["detect", "track", "detect"]
+    for r in (recs[0], recs[2]):
+        assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(update={"timings_ms": {}})
+    assert recs[1].track_score > 0.99 and recs[1].target.bbox_xyxy == pytest.approx(alone.target.bbox_xyxy, abs=2.5)
+
+
+def test_bad_frames_are_reported_and_the_stream_goes_on(video, tmp_path):
+    frames, truth_boxes, oracle, _ = video
+    cut = tmp_path / "cut.jpg"
+    cut.write_bytes(cv2.imencode(".jpg", frames[2])[1].tobytes()[:5000])
+    no_marker = np.full_like(frames[0], 128)
+    seq = [frames[0], None, frames[1], no_marker, frames[2], cut, np.zeros((5,), np.uint8), frames[3], frames[4]]
+    recs = list(_pipe(oracle).stream(seq, options=StreamOptions(detect_every=0)))
+    assert [r.status for r in recs] == ["ok", "dropped", "ok", "no-marker", "ok", "corrupt", "corrupt", "ok", "ok"]
+    assert [r.mode for r in recs] == ["detect", "none", "track", "none", "detect", "none", "none", "track", "track"]
+    for r in recs:
+        assert (r.message is None) == (r.status == "ok")
+        if r.message:
+            assert "\n" not in r.message
+    assert "dropped" in recs[1].message and "marker" in recs[3].message
+    assert "cut.jpg" in recs[5].message and "shape" in recs[6].message
+    assert recs[4].refresh_reason == "after the marker was lost"
+    # a dropped or corrupt frame keeps the last plan, with its age; losing the marker drops the track
+    assert recs[1].plan is not None and recs[1].plan_age_frames == 1
+    assert recs[3].plan is None and recs[3].track_id is None
+    assert recs[6].plan is not None and recs[6].plan_age_frames == 2
+    assert recs[4].track_id == 1 and recs[-1].track_id == 1  # a new track after the marker came back
+    assert iou(recs[-1].target.bbox_xyxy, truth_boxes[4]) > 0.8
+
+
+def test_a_bad_imu_reading_is_reported_per_frame(video):
+    frames, _, oracle, _ = video
+    recs = list(_pipe(oracle).stream(frames[:3], [{"roll_deg": 0.0}, {"roll_deg": True}, None]))
+    assert [r.status for r in recs] == ["ok", "error", "ok"]
+    assert "frame 1" in recs[1].message and "boolean" in recs[1].message
+
+
+def test_size_fusion_is_inverse_variance():
+    a = ObjectSize(width_cm=10.0, height_cm=20.0, width_std_cm=1.0, height_std_cm=2.0)
+    b = ObjectSize(width_cm=12.0, height_cm=20.0, width_std_cm=2.0, height_std_cm=2.0)
+    f = SizeFusion()
+    assert f.add(a) == a
+    got = f.add(b)
+    assert got.width_cm == pytest.approx((10 / 1 + 12 / 4) / (1 + 1 / 4))
+    assert got.width_std_cm == pytest.approx((1 + 1 / 4) ** -0.5)
+    assert got.height_cm == pytest.approx(20.0) and got.height_std_cm == pytest.approx(2 / 2**0.5)
+
+
+@pytest.mark.parametrize("kw", [dict(detect_every=-1), dict(track_scale=0.0), dict(min_track_score=1.5),
+                                dict(same_track_iou=0.0)])
+def test_stream_options_are_checked(kw):
+    with pytest.raises(ConfigError):
+        StreamOptions(**kw)
+
+
+def test_cli_stream_prints_one_json_line_per_frame(video, tmp_path, capsys):
+    from visgrasp.cli import main
+
+    frames = video[0][:4]
+    path = tmp_path / "clip.avi"
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (HALF["width"], HALF["height"]))
+    if not out.isOpened():
+        pytest.skip("OpenCV here cannot write MJPG video")
+    for f in frames:
+        out.write(f)
+    out.release()
+    cfg = tmp_path / "given.toml"
+    cfg.write_text('[detector]\nbackend = "given"\n')
+    assert main(["run", str(path), "--stream", "--jsonl", "--config", str(cfg), "--material", "plastic"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(frames)
+    recs = [StreamFrame.model_validate(json.loads(line)) for line in lines]
+    assert [r.index for r in recs] == list(range(len(frames)))
+    assert recs[0].status == "no-target"  # the given-boxes detector has no boxes: said per frame
+    assert recs[0].marker is not None
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["run", "missing.mp4", "--stream"], "video file not found"),
+    (["run", "x.jpg", "--jsonl"], "--jsonl is for --stream"),
+])
+def test_cli_stream_errors_are_one_line(argv, text, capsys):
+    from visgrasp.cli import main
+
+    assert main(argv) != 0
+    err = capsys.readouterr().err
+    assert text in err and len(err.strip().splitlines()) == 1
