@@ -210,3 +210,30 @@ def test_cli_stream_errors_are_one_line(argv, text, capsys):
     assert main(argv) != 0
     err = capsys.readouterr().err
     assert text in err and len(err.strip().splitlines()) == 1
+
+
+def test_import_and_command_line_stay_light():
+    """`import visgrasp` and building the command line load neither torch, cv2 nor the renderer."""
+    import subprocess
+    import sys
+
+    code = ("import sys, visgrasp; from visgrasp.cli import build_parser; build_parser(); "
+            "heavy = [m for m in ('torch', 'cv2', 'pybullet', 'torchvision', 'scipy', 'matplotlib') if m in sys.modules]; "
+            "assert not heavy, heavy")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_material_classifier_loaded_in_the_background_gives_the_same_result():
+    data = resources.files("visgrasp") / "data"
+    img = cv2.imread(str(data / "demo_fpv.jpg"))
+    now = Pipeline()
+    if now.material_classifier is None:
+        pytest.skip(f"no shipped material classifier here: {now._material_load_note}")
+    try:
+        ref = now.run(img)
+    except Exception as exc:
+        pytest.skip(f"default detector unavailable: {exc}")
+    later = Pipeline(load_in_background=True)
+    got = later.run(img)
+    assert later.material_classifier is not None
+    assert got.model_copy(update={"timings_ms": {}}) == ref.model_copy(update={"timings_ms": {}})

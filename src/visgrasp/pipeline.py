@@ -74,6 +74,7 @@ class Pipeline:
         weight_model: WeightModel | None = None,
         planner: ForcePlanner | None = None,
         load_default_material_classifier: bool = True,
+        load_in_background: bool = False,
     ):
         self.config = config or PipelineConfig()
         self.camera = Camera.from_config(self.config.camera)
@@ -81,11 +82,37 @@ class Pipeline:
         self.sizer = sizer or ArucoSizer(self.config.aruco, self.camera, self.config.sizing)
         self.weight_model = weight_model or WeightModel(self.config.weight)
         self.planner = planner or ForcePlanner(self.config.force)
-        self.material_classifier = material_classifier
+        self._material_classifier = material_classifier
         self._lock = threading.RLock()  # guards the stateful stages (see the class docstring)
         self._material_load_note: str | None = None
+        self._material_loader: threading.Thread | None = None
         if material_classifier is None and load_default_material_classifier:
-            self.material_classifier, self._material_load_note = _load_material_classifier(self.config)
+            if load_in_background and self.config.material.checkpoint is None:
+                # importing torch is most of a cold start; it overlaps the marker, detector and
+                # GrabCut work, which runs in OpenCV with the GIL released. Only the shipped
+                # weights load this way: their failures are notes, never errors to raise later.
+                self._material_loader = threading.Thread(target=self._load_material, name="visgrasp-material-load")
+                self._material_loader.start()
+            else:
+                self._load_material()
+
+    def _load_material(self) -> None:
+        self._material_classifier, self._material_load_note = _load_material_classifier(self.config)
+
+    @property
+    def material_classifier(self) -> Any | None:
+        loader = self._material_loader
+        if loader is not None:  # loading in the background: wait for it
+            loader.join()
+            self._material_loader = None
+        return self._material_classifier
+
+    @material_classifier.setter
+    def material_classifier(self, value: Any | None) -> None:
+        if self._material_loader is not None:
+            self._material_loader.join()
+            self._material_loader = None
+        self._material_classifier = value
 
     @classmethod
     def default(cls, config: PipelineConfig | str | Path | None = None) -> Pipeline:
