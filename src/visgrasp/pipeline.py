@@ -169,7 +169,7 @@ class Pipeline:
             state["timings_ms"]["load"] = (time.perf_counter() - t0) * 1000.0
 
             with _timed(state, "marker"), self._lock:
-                marker: MarkerPose = self.sizer.detect_marker(img, imu=imu, camera=camera)
+                marker: MarkerPose = self._detect_marker(img, imu, camera)
                 state["marker"] = marker
                 state["warnings"].extend(self.sizer.marker_warnings(marker))
             yield "marker", marker
@@ -248,6 +248,28 @@ class Pipeline:
         yield "result", _result(state)
 
     # ------------------------------------------------------------------------------ helpers
+    # The marker is first looked for on the frame downscaled by this factor, then read at full
+    # resolution in the region found (the same corners as a full-frame search, at a fraction of
+    # its cost: docs/benchmarks.md); None searches the full frame only.
+    marker_coarse_scale: float | None = 0.5
+
+    def _detect_marker(self, img: np.ndarray, imu: ImuReading | None, camera: Camera,
+                       roi: tuple[int, int, int, int] | None = None) -> MarkerPose:
+        import cv2
+
+        from .errors import MarkerError
+
+        if roi is None and self.marker_coarse_scale is not None and hasattr(self.sizer, "find_marker_roi"):
+            gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            roi = self.sizer.find_marker_roi(gray, self.marker_coarse_scale)
+            img = gray
+        if roi is not None:
+            try:
+                return self.sizer.detect_marker(img, imu=imu, camera=camera, roi_xyxy=roi)
+            except MarkerError:
+                pass  # not (only) there: the full-frame search decides, with its own error
+        return self.sizer.detect_marker(img, imu=imu, camera=camera)
+
     def _camera_for(self, w: int, h: int, warnings: list[str]) -> Camera:
         cam = self.camera
         if (w, h) == (cam.width, cam.height):

@@ -226,6 +226,7 @@ class Streamer:
         self._need_detect = "first frame"
         self.plan: GraspPlan | None = None
         self.weight: WeightEstimate | None = None
+        self._last_marker: MarkerPose | None = None
 
     # ------------------------------------------------------------------------------------ api
     def frames(self, frames: Iterable[Any], imu_stream: Iterable[Any] | None = None) -> Iterator[StreamFrame]:
@@ -276,6 +277,7 @@ class Streamer:
             self.track = _Track(self._next_id, result, grey, scale, base["index"])
             self._next_id += 1
         self._need_detect = ""
+        self._last_marker = result.marker
         base["warnings"].extend(result.warnings)
         return self._finish(base, "detect", reason, result.marker, imu, t0, result=result, score=1.0)
 
@@ -286,15 +288,16 @@ class Streamer:
         t = time.perf_counter()
         try:
             camera = pipe._camera_for(w, h, base["warnings"])
-            with pipe._lock:
-                marker = pipe.sizer.detect_marker(img, imu=imu, camera=camera)
+            with pipe._lock:  # searched next to where it was (then the whole frame)
+                marker = pipe._detect_marker(img, imu, camera, roi=self._marker_roi(w, h))
             base["warnings"].extend(pipe.sizer.marker_warnings(marker))
         except MarkerError as exc:
-            self.track, self._need_detect = None, "after the marker was lost"
+            self.track, self._need_detect, self._last_marker = None, "after the marker was lost", None
             return self._bad(base, "no-marker", _one_line(exc), t0)
         except VisgraspError as exc:
             return self._bad(base, "error", _one_line(exc), t0)
         base["timings_ms"]["marker"] = (time.perf_counter() - t) * 1000.0
+        self._last_marker = marker
         t = time.perf_counter()
         scale = self.opt.track_scale
         box, score = _track_box(track, _small_grey(img, scale), scale, self.opt.search_margin)
@@ -315,6 +318,17 @@ class Streamer:
             return self._detect(base, img, imu, "target left the frame", t0)
         track.box = box
         return self._finish(base, "track", None, marker, imu, t0, score=score)
+
+    def _marker_roi(self, w: int, h: int) -> tuple[int, int, int, int] | None:
+        """The region of the last marker, grown by two of its sides for the motion between frames."""
+        m = self._last_marker
+        if m is None:
+            return None
+        pts = np.asarray(m.corners_px)
+        grow = max(48.0, 2.0 * float(np.linalg.norm(pts[0] - pts[1])))
+        x0, y0 = pts.min(axis=0) - grow
+        x1, y1 = pts.max(axis=0) + grow
+        return int(max(0, x0)), int(max(0, y0)), int(min(w, x1 + 1)), int(min(h, y1 + 1))
 
     def _finish(self, base: dict, mode: str, reason: str | None, marker: MarkerPose, imu: ImuReading | None,
                 t0: float, result: GraspResult | None = None, score: float | None = None) -> StreamFrame:

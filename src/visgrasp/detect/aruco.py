@@ -184,12 +184,22 @@ class ArucoSizer:
 
     # ------------------------------------------------------------------------------- marker
     def detect_marker(
-        self, image_bgr: np.ndarray, imu: ImuReading | None = None, camera: Camera | None = None
+        self, image_bgr: np.ndarray, imu: ImuReading | None = None, camera: Camera | None = None,
+        roi_xyxy: tuple[int, int, int, int] | None = None,
     ) -> MarkerPose:
-        """Find the configured marker and estimate its pose; raises NoMarker/MultipleMarkers/MarkerError."""
+        """Find the configured marker and estimate its pose; raises NoMarker/MultipleMarkers/MarkerError.
+
+        ``roi_xyxy`` searches only that region of the image (corners are still full-image pixels;
+        ArUco's search is local, so a marker well inside the region gets the same corners).
+        """
         cam = camera or self.camera
         gray = image_bgr if image_bgr.ndim == 2 else cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)
-        corners, ids, _ = self._detector.detectMarkers(gray)
+        if roi_xyxy is None:
+            corners, ids, _ = self._detector.detectMarkers(gray)
+        else:
+            rx0, ry0 = max(0, int(roi_xyxy[0])), max(0, int(roi_xyxy[1]))
+            corners, ids, _ = self._detector.detectMarkers(np.ascontiguousarray(gray[ry0:int(roi_xyxy[3]), rx0:int(roi_xyxy[2])]))
+            corners = tuple(c + np.float32([rx0, ry0]) for c in corners)
         if ids is None or len(ids) == 0:
             raise NoMarkerError(
                 f"no ArUco marker of {self.config.dictionary} found in the image "
@@ -219,6 +229,20 @@ class ArucoSizer:
                 f"{self.config.min_marker_side_px} px): too far or too small for a reliable pose"
             )
         return self.pose_from_corners(img_pts, int(marker_id), imu=imu, camera=cam)
+
+    def find_marker_roi(self, gray: np.ndarray, scale: float = 0.5, margin_px: int = 48) -> tuple[int, int, int, int] | None:
+        """Where the one marker is, from a search on the frame downscaled by ``scale``: a full-resolution
+        region around it, or None when that search does not find exactly one marker (then search it all)."""
+        small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        corners, ids, _ = self._detector.detectMarkers(small)
+        if ids is None or len(ids) != 1:
+            return None
+        pts = corners[0].reshape(4, 2) / scale
+        side = float(np.linalg.norm(pts[0] - pts[1]))
+        m = max(margin_px, side)
+        x0, y0 = pts.min(axis=0) - m
+        x1, y1 = pts.max(axis=0) + m
+        return int(max(0, x0)), int(max(0, y0)), int(min(gray.shape[1], x1 + 1)), int(min(gray.shape[0], y1 + 1))
 
     def _solve(self, img_pts: np.ndarray, cam: Camera) -> list[_PoseCandidate]:
         ok, rvecs, tvecs, errs = cv2.solvePnPGeneric(
