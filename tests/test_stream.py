@@ -126,7 +126,7 @@ def test_demo_frame_stream_equals_run():
     assert [r.mode for r in recs] == ["detect", "track", "detect"]
     for r in (recs[0], recs[2]):
         assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(update={"timings_ms": {}})
-    assert recs[1].track_score > 0.99 and recs[1].target.bbox_xyxy == pytest.approx(alone.target.bbox_xyxy, abs=2.5)
+    assert recs[1].track_score > 0.95 and recs[1].target.bbox_xyxy == pytest.approx(alone.target.bbox_xyxy, abs=2.5)
 
 
 def test_bad_frames_are_reported_and_the_stream_goes_on(video, tmp_path):

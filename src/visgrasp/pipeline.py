@@ -260,7 +260,7 @@ class Pipeline:
         from .errors import MarkerError
 
         if roi is None and self.marker_coarse_scale is not None and hasattr(self.sizer, "find_marker_roi"):
-            gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
             roi = self.sizer.find_marker_roi(gray, self.marker_coarse_scale)
             img = gray
         if roi is not None:

@@ -2,7 +2,7 @@
 marker found every frame, the target tracked between full detections and its size fused over views.
 
 A full detection is `Pipeline.run` on that frame (so its result equals `run`'s); between them the
-target box follows a normalised cross-correlation template search on a downscaled grey frame, and
+target box follows a normalised cross-correlation template search, at a reduced scale, and
 the plan is rebuilt from the fused size, the last material and the current IMU reading (weight and
 planning cost about a millisecond). Bad frames (dropped, corrupt, no marker, no target) give a
 record with a status and a one-line message, and the stream goes on.
@@ -78,7 +78,7 @@ class StreamOptions:
     """How often and when the stream reruns the full pipeline, and how the tracker works."""
 
     detect_every: int = 15  # frames between full detections (0: only when the scene changes)
-    track_scale: float = 0.5  # the tracker searches a frame downscaled by this factor
+    track_scale: float = 0.5  # the tracker matches at most at this scale (less for large boxes)
     min_track_score: float = 0.6  # normalised correlation below this: the target is lost, detect again
     search_margin: float = 0.5  # search window = the box grown by this fraction of its size per side
     max_marker_shift_sides: float = 3.0  # the hand moved this many marker sides since the last detection
@@ -140,16 +140,20 @@ class SizeFusion:
 class _Track:
     """The target being followed: identity, box, keyframe template, fused size, material."""
 
-    def __init__(self, track_id: int, result: GraspResult, grey_small: np.ndarray, scale: float, index: int):
+    def __init__(self, track_id: int, result: GraspResult, grey: np.ndarray, opt: StreamOptions, index: int):
         self.id = track_id
         self.fusion = SizeFusion()
-        self.update(result, grey_small, scale, index)
+        self.update(result, grey, opt, index)
 
-    def update(self, result: GraspResult, grey_small: np.ndarray, scale: float, index: int) -> None:
+    def update(self, result: GraspResult, grey: np.ndarray, opt: StreamOptions, index: int) -> None:
         assert result.target is not None and result.size is not None and result.marker is not None
         self.category = result.target.category
         self.box = np.array(result.target.bbox_xyxy, float)
-        self.template = _crop(grey_small, self.box * scale)
+        # the template is matched at a scale that makes it at most TEMPLATE_SIDE_PX long: the
+        # search costs template x window pixels, and a large box needs no fine scale to be found
+        side = max(self.box[2] - self.box[0], self.box[3] - self.box[1], 1.0)
+        self.scale = float(min(opt.track_scale, max(0.05, TEMPLATE_SIDE_PX / side)))
+        self.template = _scaled_crop(grey, self.box, self.scale)[0]
         self.size = self.fusion.add(result.size)
         self.material = result.material
         self.key_index = index
@@ -157,47 +161,48 @@ class _Track:
         self.key_marker_center = np.array(result.marker.center_px, float)
 
 
-def _crop(img: np.ndarray, box: np.ndarray) -> np.ndarray:
-    h, w = img.shape[:2]
-    x0, y0 = int(max(0, math.floor(box[0]))), int(max(0, math.floor(box[1])))
-    x1, y1 = int(min(w, math.ceil(box[2]))), int(min(h, math.ceil(box[3])))
-    return img[y0:y1, x0:x1].copy()
+TEMPLATE_SIDE_PX = 64
 
 
-def _small_grey(img: np.ndarray, scale: float) -> np.ndarray:
+def _scaled_crop(grey: np.ndarray, box, scale: float) -> tuple[np.ndarray, int, int, float, float]:
+    """The integer-pixel crop of ``box`` (full-resolution pixels) resized by about ``scale``: the
+    crop, its origin, and the exact x and y scales (the resized sides are whole pixels)."""
     import cv2
 
-    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if scale == 1.0:
-        return grey
-    return cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    h, w = grey.shape[:2]
+    x0, y0 = int(max(0, math.floor(box[0]))), int(max(0, math.floor(box[1])))
+    x1, y1 = int(min(w, math.ceil(box[2]))), int(min(h, math.ceil(box[3])))
+    crop = grey[y0:y1, x0:x1]
+    if crop.size == 0 or scale == 1.0:
+        return crop, x0, y0, 1.0, 1.0
+    ch, cw = crop.shape[:2]
+    sw, sh = max(1, round(cw * scale)), max(1, round(ch * scale))
+    small = cv2.resize(crop, (sw, sh), interpolation=cv2.INTER_AREA)
+    return small, x0, y0, sw / cw, sh / ch
 
 
-def _track_box(track: _Track, grey_small: np.ndarray, scale: float, margin: float) -> tuple[np.ndarray, float]:
+def _track_box(track: _Track, grey: np.ndarray, margin: float) -> tuple[np.ndarray, float]:
     """Search the keyframe template around the last box; (new box in full-res pixels, NCC score)."""
     import cv2
 
-    tpl = track.template
+    tpl, s = track.template, track.scale
     th, tw = tpl.shape[:2]
     if th < 4 or tw < 4:
         return track.box, 0.0
-    b = track.box * scale
-    mx, my = margin * (b[2] - b[0]) + 4, margin * (b[3] - b[1]) + 4
-    h, w = grey_small.shape[:2]
-    x0, y0 = int(max(0, b[0] - mx)), int(max(0, b[1] - my))
-    x1, y1 = int(min(w, b[2] + mx)), int(min(h, b[3] + my))
-    win = grey_small[y0:y1, x0:x1]
+    b = track.box
+    bw, bh = b[2] - b[0], b[3] - b[1]
+    mx, my = margin * bw + 4 / s, margin * bh + 4 / s
+    win, wx0, wy0, sx, sy = _scaled_crop(grey, (b[0] - mx, b[1] - my, b[2] + mx, b[3] + my), s)
     if win.shape[0] < th or win.shape[1] < tw:
         return track.box, 0.0
     res = cv2.matchTemplate(win, tpl, cv2.TM_CCOEFF_NORMED)
     _, score, _, loc = cv2.minMaxLoc(res)
     if not math.isfinite(score):  # a flat template or window
         return track.box, 0.0
-    # the template was cut at integer pixels of the keyframe's box: keep the box's sub-pixel offset
+    # the template was cut at the keyframe box's integer pixels: keep the box's sub-pixel offset
     ox, oy = b[0] - math.floor(max(0.0, b[0])), b[1] - math.floor(max(0.0, b[1]))
-    nx0, ny0 = x0 + loc[0] + ox, y0 + loc[1] + oy
-    box = np.array([nx0, ny0, nx0 + (b[2] - b[0]), ny0 + (b[3] - b[1])]) / scale
-    return box, float(score)
+    nx0, ny0 = wx0 + loc[0] / sx + ox, wy0 + loc[1] / sy + oy
+    return np.array([nx0, ny0, nx0 + bw, ny0 + bh]), float(score)
 
 
 def _as_imu(imu: Any, index: int) -> ImuReading | None:
@@ -267,14 +272,13 @@ class Streamer:
                 self.track = None  # the marker defines the plane the size is measured in
             extra = {"marker": partial.marker, "result": partial} if partial is not None else {}
             return self._bad({**base, **extra}, status, _one_line(exc), t0)
-        scale = self.opt.track_scale
-        grey = _small_grey(img, scale)
+        grey = _grey(img)
         box = result.target.bbox_xyxy
         if self.track is not None and result.target.category == self.track.category and \
                 iou(box, self.track.box) >= self.opt.same_track_iou:
-            self.track.update(result, grey, scale, base["index"])
+            self.track.update(result, grey, self.opt, base["index"])
         else:
-            self.track = _Track(self._next_id, result, grey, scale, base["index"])
+            self.track = _Track(self._next_id, result, grey, self.opt, base["index"])
             self._next_id += 1
         self._need_detect = ""
         self._last_marker = result.marker
@@ -286,10 +290,11 @@ class Streamer:
         assert track is not None
         h, w = img.shape[:2]
         t = time.perf_counter()
+        grey = _grey(img)  # once, for the marker search and the tracker
         try:
             camera = pipe._camera_for(w, h, base["warnings"])
             with pipe._lock:  # searched next to where it was (then the whole frame)
-                marker = pipe._detect_marker(img, imu, camera, roi=self._marker_roi(w, h))
+                marker = pipe._detect_marker(grey, imu, camera, roi=self._marker_roi(w, h))
             base["warnings"].extend(pipe.sizer.marker_warnings(marker))
         except MarkerError as exc:
             self.track, self._need_detect, self._last_marker = None, "after the marker was lost", None
@@ -299,8 +304,7 @@ class Streamer:
         base["timings_ms"]["marker"] = (time.perf_counter() - t) * 1000.0
         self._last_marker = marker
         t = time.perf_counter()
-        scale = self.opt.track_scale
-        box, score = _track_box(track, _small_grey(img, scale), scale, self.opt.search_margin)
+        box, score = _track_box(track, grey, self.opt.search_margin)
         base["timings_ms"]["track"] = (time.perf_counter() - t) * 1000.0
         side = float(np.linalg.norm(np.subtract(marker.corners_px[0], marker.corners_px[1])))
         shift = float(np.linalg.norm(np.asarray(marker.center_px) - track.key_marker_center))
@@ -415,3 +419,9 @@ def video_frames(source: str) -> Iterator[np.ndarray | None]:
             yield None
     finally:
         cap.release()
+
+
+def _grey(img: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
