@@ -237,3 +237,26 @@ def test_material_classifier_loaded_in_the_background_gives_the_same_result():
     got = later.run(img)
     assert later.material_classifier is not None
     assert got.model_copy(update={"timings_ms": {}}) == ref.model_copy(update={"timings_ms": {}})
+
+
+def test_a_view_that_disagrees_restarts_the_size_fusion():
+    f, notes = SizeFusion(), []
+    for _ in range(3):
+        f.add(ObjectSize(width_cm=7.0, height_cm=20.0, width_std_cm=0.3, height_std_cm=0.8), notes)
+    assert len(f.views) == 3 and not notes
+    got = f.add(ObjectSize(width_cm=12.0, height_cm=20.0, width_std_cm=0.3, height_std_cm=0.8), notes)
+    assert len(f.views) == 1 and got.width_cm == 12.0 and "restarted" in notes[0]
+
+
+def test_a_scene_change_under_the_target_calls_a_full_detection(video):
+    frames, truth_boxes, oracle, _ = video
+    changed = frames[2].copy()
+    x0, y0, x1, y1 = (int(v) for v in truth_boxes[2])
+    changed[y0:y1, x0:x1] = np.random.default_rng(1).integers(0, 255, (y1 - y0, x1 - x0, 3), dtype=np.uint8)
+    recs = list(_pipe(oracle).stream([frames[0], frames[1], changed, frames[3]],
+                                     options=StreamOptions(detect_every=0)))
+    assert [r.mode for r in recs] == ["detect", "track", "none", "detect"]
+    assert recs[2].status == "no-target" and recs[2].refresh_reason is None
+    assert recs[2].plan is not None  # the last plan stays available meanwhile
+    assert recs[3].refresh_reason.startswith("target lost by the tracker")
+    assert recs[3].track_id == recs[0].track_id  # the same object when it is seen again

@@ -47,6 +47,7 @@ class StreamFrame(Record):
     `Pipeline.run` returns for it), "track" when the target box was carried over from the previous
     frame, "none" when the frame could not be used (see ``status`` and ``message``). ``size`` and
     ``weight`` are the estimates fused over ``size_views`` full detections of the current track;
+    (the weight is estimated from the fused size, so its bounds narrow with it);
     ``plan`` is the latest plan (rebuilt every usable frame from the fused size, the last material
     and this frame's IMU reading) and ``plan_age_frames`` / ``plan_age_s`` say how old the vision
     evidence behind it (the last full detection) is.
@@ -116,7 +117,20 @@ class SizeFusion:
     def __init__(self) -> None:
         self.views: list[ObjectSize] = []
 
-    def add(self, size: ObjectSize) -> ObjectSize:
+    def add(self, size: ObjectSize, notes: list[str] | None = None) -> ObjectSize:
+        """Add a view; one that disagrees with the fused size by more than 3 sigma (of both) in
+        either dimension starts the fusion again from it (the earlier views measured something else)."""
+        if self.views:
+            cur = self.fused()
+            for dim in ("width", "height"):
+                a, b = getattr(size, f"{dim}_cm"), getattr(cur, f"{dim}_cm")
+                sa, sb = getattr(size, f"{dim}_std_cm"), getattr(cur, f"{dim}_std_cm")
+                if abs(a - b) > 3.0 * math.hypot(max(sa, 0.005 * a), max(sb, 0.005 * b)):
+                    if notes is not None:
+                        notes.append(f"target {dim} {a:.1f} cm disagrees with the {len(self.views)} earlier "
+                                     f"view(s) ({b:.1f} +- {sb:.1f} cm): size fusion restarted")
+                    self.views = []
+                    break
         self.views.append(size)
         return self.fused()
 
@@ -145,7 +159,8 @@ class _Track:
         self.fusion = SizeFusion()
         self.update(result, grey, opt, index)
 
-    def update(self, result: GraspResult, grey: np.ndarray, opt: StreamOptions, index: int) -> None:
+    def update(self, result: GraspResult, grey: np.ndarray, opt: StreamOptions, index: int,
+               notes: list[str] | None = None) -> None:
         assert result.target is not None and result.size is not None and result.marker is not None
         self.category = result.target.category
         self.box = np.array(result.target.bbox_xyxy, float)
@@ -154,7 +169,7 @@ class _Track:
         side = max(self.box[2] - self.box[0], self.box[3] - self.box[1], 1.0)
         self.scale = float(min(opt.track_scale, max(0.05, TEMPLATE_SIDE_PX / side)))
         self.template = _scaled_crop(grey, self.box, self.scale)[0]
-        self.size = self.fusion.add(result.size)
+        self.size = self.fusion.add(result.size, notes)
         self.material = result.material
         self.key_index = index
         self.key_time = time.perf_counter()
@@ -276,7 +291,7 @@ class Streamer:
         box = result.target.bbox_xyxy
         if self.track is not None and result.target.category == self.track.category and \
                 iou(box, self.track.box) >= self.opt.same_track_iou:
-            self.track.update(result, grey, self.opt, base["index"])
+            self.track.update(result, grey, self.opt, base["index"], base["warnings"])
         else:
             self.track = _Track(self._next_id, result, grey, self.opt, base["index"])
             self._next_id += 1
@@ -315,12 +330,13 @@ class Streamer:
             reason = "the hand moved since the last detection"
         elif self.opt.detect_every and base["index"] - track.key_index >= self.opt.detect_every:
             reason = f"period ({self.opt.detect_every} frames)"
+        box = np.clip(box, [0, 0, 0, 0], [w, h, w, h])
+        if not reason and (box[2] - box[0] < 1 or box[3] - box[1] < 1):
+            reason = "target left the frame"
+        elif score >= self.opt.min_track_score:
+            track.box = box  # where the new detection is matched against
         if reason:
             return self._detect(base, img, imu, reason, t0)
-        box = np.clip(box, [0, 0, 0, 0], [w, h, w, h])
-        if box[2] - box[0] < 1 or box[3] - box[1] < 1:
-            return self._detect(base, img, imu, "target left the frame", t0)
-        track.box = box
         return self._finish(base, "track", None, marker, imu, t0, score=score)
 
     def _marker_roi(self, w: int, h: int) -> tuple[int, int, int, int] | None:
