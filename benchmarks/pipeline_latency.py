@@ -108,12 +108,14 @@ def demo_video(img: np.ndarray, cam, n: int, seed: int = 14) -> list[np.ndarray]
     return frames
 
 
-def measure_stream(pipe: Pipeline, frames, imu, detect_every: int) -> dict:
+def measure_stream(pipe: Pipeline, frames, imu, detect_every: int, background: bool = False) -> dict:
     t0 = time.perf_counter()
-    recs = list(pipe.stream(frames, [imu] * len(frames), options=StreamOptions(detect_every=detect_every)))
+    opts = StreamOptions(detect_every=detect_every, background_detection=background)
+    recs = list(pipe.stream(frames, [imu] * len(frames), options=opts))
     wall = time.perf_counter() - t0
     track = [r.timings_ms["total"] for r in recs if r.mode == "track"]
     detect = [r.timings_ms["total"] for r in recs if r.mode == "detect"]
+    worst = max(r.timings_ms["total"] for r in recs[1:]) if len(recs) > 1 else float("nan")
     track_marker = [r.timings_ms["marker"] for r in recs if r.mode == "track"]
     track_tracker = [r.timings_ms["track"] for r in recs if r.mode == "track"]
     ids = {r.track_id for r in recs if r.status == "ok"}
@@ -124,10 +126,29 @@ def measure_stream(pipe: Pipeline, frames, imu, detect_every: int) -> dict:
         "track_marker_ms": statistics.median(track_marker) if track_marker else float("nan"),
         "track_tracker_ms": statistics.median(track_tracker) if track_tracker else float("nan"),
         "detect_ms": statistics.median(detect) if detect else float("nan"),
+        "worst_ms": worst, "results": sum(r.result is not None for r in recs),
         "std_first": next(r.size.width_std_cm for r in recs if r.size is not None),
         "std_last": recs[-1].size.width_std_cm if recs[-1].size is not None else float("nan"),
         "views_last": recs[-1].size_views,
     }
+
+
+def _stream_rows(cols: list[dict]) -> list[str]:
+    def row(label, fmt):
+        return f"| {label} | " + " | ".join(fmt(c) for c in cols) + " |"
+
+    return [
+        row("frames per second (wall, all frames)", lambda c: f"{c['fps']:.1f}"),
+        row("tracking frame, median ms (marker / tracker)",
+            lambda c: f"{c['track_ms']:.1f} ({c['track_marker_ms']:.1f} / {c['track_tracker_ms']:.1f})"),
+        row("detection frame (the stream waits), median ms", lambda c: f"{c['detect_ms']:.1f}"),
+        row("slowest frame after the first, ms", lambda c: f"{c['worst_ms']:.1f}"),
+        row("frames ok / detection / tracking / full results taken in",
+            lambda c: f"{c['ok']} / {c['detect_n']} / {c['track_n']} / {c['results']}"),
+        row("target identities seen", lambda c: f"{c['ids']}"),
+        row("fused width 1-sigma, first -> last frame (views)",
+            lambda c: f"{c['std_first']:.2f} -> {c['std_last']:.2f} cm ({c['views_last']})"),
+    ]
 
 
 COLD_CODE = """
@@ -216,6 +237,7 @@ def main() -> None:
     frames = demo_video(img, pipe.camera, args.frames)
     pipe.run(frames[0], imu)
     st = measure_stream(pipe, frames, imu, args.detect_every)
+    st_bg = measure_stream(pipe, frames, imu, args.detect_every, background=True)
 
     # the same with every core kept busy by another process (a control loop, a logger, ...)
     spinners = [mp.Process(target=_spin, args=(900.0,), daemon=True) for _ in range(mp.cpu_count())]
@@ -228,6 +250,7 @@ def main() -> None:
             for k, v in r.timings_ms.items():
                 busy.setdefault(k, []).append(v)
         st_busy = measure_stream(pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every)
+        st_busy_bg = measure_stream(pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every, background=True)
     finally:
         for p in spinners:
             p.terminate()
@@ -268,21 +291,14 @@ def main() -> None:
             "under a slow pan and tilt (+-1.5 / +-0.8 deg) with sensor noise",
             "",
             f"Full detection every {args.detect_every} frames (or on a lost target); between them the marker "
-            "is searched next to its last position and the target box follows an NCC template search on "
-            "the frame at 1/2.",
+            "is searched next to its last position and the target box follows an NCC template search (a "
+            "template of at most 64 px). Synchronous: the stream waits for each detection. Background "
+            "(`StreamOptions(background_detection=True)`): periodic detections run in a worker thread while "
+            "the stream goes on tracking, and their result is taken in when it is ready.",
             "",
-            "| | as the machine was | + every core kept busy |",
-            "|---|---|---|",
-            f"| frames per second (wall, all frames) | {st['fps']:.1f} | {st_busy['fps']:.1f} |",
-            f"| tracking frame, median ms (marker / tracker) | {st['track_ms']:.1f} ({st['track_marker_ms']:.1f} / "
-            f"{st['track_tracker_ms']:.1f}) | {st_busy['track_ms']:.1f} ({st_busy['track_marker_ms']:.1f} / "
-            f"{st_busy['track_tracker_ms']:.1f}) |",
-            f"| detection frame, median ms | {st['detect_ms']:.1f} | {st_busy['detect_ms']:.1f} |",
-            f"| frames ok / detection frames / tracking frames | {st['ok']} / {st['detect_n']} / {st['track_n']} | "
-            f"{st_busy['ok']} / {st_busy['detect_n']} / {st_busy['track_n']} |",
-            f"| target identities seen | {st['ids']} | {st_busy['ids']} |",
-            f"| fused width 1-sigma, first -> last frame (views) | {st['std_first']:.2f} -> {st['std_last']:.2f} cm "
-            f"({st['views_last']}) | {st_busy['std_first']:.2f} -> {st_busy['std_last']:.2f} cm ({st_busy['views_last']}) |",
+            "| | synchronous | background detection | synchronous, every core busy | background, every core busy |",
+            "|---|---|---|---|---|",
+            *_stream_rows([st, st_bg, st_busy, st_busy_bg]),
             "",
             f"### Cold start (a fresh process per run, median of {args.cold}; peak memory = max RSS)",
             "",

@@ -191,7 +191,8 @@ def test_cli_stream_prints_one_json_line_per_frame(video, tmp_path, capsys):
     out.release()
     cfg = tmp_path / "given.toml"
     cfg.write_text('[detector]\nbackend = "given"\n')
-    assert main(["run", str(path), "--stream", "--jsonl", "--config", str(cfg), "--material", "plastic"]) == 0
+    assert main(["run", str(path), "--stream", "--jsonl", "--config", str(cfg), "--material", "plastic",
+                 "--background-detect"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == len(frames)
     recs = [StreamFrame.model_validate(json.loads(line)) for line in lines]
@@ -260,3 +261,28 @@ def test_a_scene_change_under_the_target_calls_a_full_detection(video):
     assert recs[2].plan is not None  # the last plan stays available meanwhile
     assert recs[3].refresh_reason.startswith("target lost by the tracker")
     assert recs[3].track_id == recs[0].track_id  # the same object when it is seen again
+
+
+def test_background_detection_keeps_tracking_and_takes_results_in_later(video):
+    from visgrasp.stream import Streamer
+
+    frames, truth_boxes, oracle, _ = video
+    pipe = _pipe(oracle)
+    st = Streamer(pipe, StreamOptions(detect_every=2, background_detection=True), material="plastic")
+    recs = []
+    for i, f in enumerate(frames):
+        recs.append(st.step(i, f))
+        st.wait()  # the test waits for each detection, so that it is taken in at the next frame
+    st.close()
+    assert [r.status for r in recs] == ["ok"] * N_FRAMES
+    assert [r.mode for r in recs] == ["detect"] + ["track"] * (N_FRAMES - 1)  # never stopped to detect
+    assert {r.track_id for r in recs} == {0}
+    merged = [r for r in recs if r.result is not None and r.mode == "track"]
+    assert [r.result_index for r in merged] == [2, 4, 6] and [r.index for r in merged] == [3, 5, 7]
+    for r in merged:  # each one is run's result on the frame it is of
+        alone = pipe.run(frames[r.result_index], material="plastic")
+        assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(update={"timings_ms": {}})
+        assert r.plan_age_frames == 1
+    assert recs[-1].size_views == 4
+    for r, truth in zip(recs, truth_boxes, strict=True):
+        assert iou(r.target.bbox_xyxy, truth) > 0.8

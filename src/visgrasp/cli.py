@@ -40,6 +40,8 @@ def _add_run(sub) -> None:
     p.add_argument("--jsonl", action="store_true", help="with --stream: print one JSON line (a StreamFrame) per frame")
     p.add_argument("--detect-every", type=int, default=15, metavar="N",
                    help="with --stream: rerun the full pipeline at least every N frames (0: only on scene change)")
+    p.add_argument("--background-detect", action="store_true",
+                   help="with --stream: periodic full detections run beside the tracking instead of pausing it")
     p.set_defaults(func=_cmd_run)
 
 
@@ -116,7 +118,7 @@ def _cmd_stream(args) -> int:
 
     if args.overlay:
         raise VisgraspError("--overlay writes one image; it cannot be used with --stream")
-    opts = StreamOptions(detect_every=args.detect_every)
+    opts = StreamOptions(detect_every=args.detect_every, background_detection=args.background_detect)
     imu = load_imu(args.imu)
     frames = video_frames(args.image)
     end = object()

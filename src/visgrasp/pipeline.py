@@ -254,21 +254,22 @@ class Pipeline:
     marker_coarse_scale: float | None = 0.5
 
     def _detect_marker(self, img: np.ndarray, imu: ImuReading | None, camera: Camera,
-                       roi: tuple[int, int, int, int] | None = None) -> MarkerPose:
+                       roi: tuple[int, int, int, int] | None = None, sizer: Any | None = None) -> MarkerPose:
         import cv2
 
         from .errors import MarkerError
 
-        if roi is None and self.marker_coarse_scale is not None and hasattr(self.sizer, "find_marker_roi"):
+        sizer = sizer or self.sizer
+        if roi is None and self.marker_coarse_scale is not None and hasattr(sizer, "find_marker_roi"):
             gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-            roi = self.sizer.find_marker_roi(gray, self.marker_coarse_scale)
+            roi = sizer.find_marker_roi(gray, self.marker_coarse_scale)
             img = gray
         if roi is not None:
             try:
-                return self.sizer.detect_marker(img, imu=imu, camera=camera, roi_xyxy=roi)
+                return sizer.detect_marker(img, imu=imu, camera=camera, roi_xyxy=roi)
             except MarkerError:
                 pass  # not (only) there: the full-frame search decides, with its own error
-        return self.sizer.detect_marker(img, imu=imu, camera=camera)
+        return sizer.detect_marker(img, imu=imu, camera=camera)
 
     def _camera_for(self, w: int, h: int, warnings: list[str]) -> Camera:
         cam = self.camera

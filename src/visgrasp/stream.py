@@ -70,6 +70,7 @@ class StreamFrame(Record):
     plan_age_frames: int | None = None
     plan_age_s: NonNeg | None = None
     result: GraspResult | None = None
+    result_index: int | None = None
     timings_ms: dict[str, NonNeg] = Field(default_factory=dict)
     warnings: list[str] = Field(default_factory=list)
 
@@ -84,6 +85,10 @@ class StreamOptions:
     search_margin: float = 0.5  # search window = the box grown by this fraction of its size per side
     max_marker_shift_sides: float = 3.0  # the hand moved this many marker sides since the last detection
     same_track_iou: float = 0.3  # a new detection overlapping the tracked box this much keeps its identity
+    # periodic and hand-moved refreshes run in a worker thread while the stream goes on tracking;
+    # their result arrives a few frames later (``result_index`` says which frame it is of). A lost
+    # target is always detected again at once.
+    background_detection: bool = False
 
     def __post_init__(self) -> None:
         if self.detect_every < 0:
@@ -160,7 +165,7 @@ class _Track:
         self.update(result, grey, opt, index)
 
     def update(self, result: GraspResult, grey: np.ndarray, opt: StreamOptions, index: int,
-               notes: list[str] | None = None) -> None:
+               notes: list[str] | None = None, key_time: float | None = None) -> None:
         assert result.target is not None and result.size is not None and result.marker is not None
         self.category = result.target.category
         self.box = np.array(result.target.bbox_xyxy, float)
@@ -172,7 +177,7 @@ class _Track:
         self.size = self.fusion.add(result.size, notes)
         self.material = result.material
         self.key_index = index
-        self.key_time = time.perf_counter()
+        self.key_time = key_time if key_time is not None else time.perf_counter()
         self.key_marker_center = np.array(result.marker.center_px, float)
 
 
@@ -247,13 +252,38 @@ class Streamer:
         self.plan: GraspPlan | None = None
         self.weight: WeightEstimate | None = None
         self._last_marker: MarkerPose | None = None
+        self._pending: tuple | None = None  # (future, frame index, grey frame, box then, time then)
+        self._executor = None
+        self._sizer = None  # the tracking frames' own marker finder, so they never wait for the worker
+        if self.opt.background_detection:
+            from concurrent.futures import ThreadPoolExecutor
+
+            from .detect.aruco import ArucoSizer
+
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visgrasp-detect")
+            if type(pipeline.sizer) is ArucoSizer:
+                sz = pipeline.sizer
+                self._sizer = ArucoSizer(sz.config, sz.camera, sz.sizing)
 
     # ------------------------------------------------------------------------------------ api
     def frames(self, frames: Iterable[Any], imu_stream: Iterable[Any] | None = None) -> Iterator[StreamFrame]:
         imus = iter(imu_stream) if imu_stream is not None else None
-        for index, frame in enumerate(frames):
-            imu_raw = next(imus, None) if imus is not None else None
-            yield self.step(index, frame, imu_raw)
+        try:
+            for index, frame in enumerate(frames):
+                imu_raw = next(imus, None) if imus is not None else None
+                yield self.step(index, frame, imu_raw)
+        finally:
+            self.close()
+
+    def wait(self) -> None:
+        """Wait for a background detection in flight (its result is taken in at the next frame)."""
+        if self._pending is not None:
+            self._pending[0].exception()
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            self._executor = None
 
     def step(self, index: int, frame: Any, imu_raw: Any = None) -> StreamFrame:
         t0 = time.perf_counter()
@@ -308,8 +338,11 @@ class Streamer:
         grey = _grey(img)  # once, for the marker search and the tracker
         try:
             camera = pipe._camera_for(w, h, base["warnings"])
-            with pipe._lock:  # searched next to where it was (then the whole frame)
-                marker = pipe._detect_marker(grey, imu, camera, roi=self._marker_roi(w, h))
+            if self._sizer is not None:
+                marker = pipe._detect_marker(grey, imu, camera, roi=self._marker_roi(w, h), sizer=self._sizer)
+            else:
+                with pipe._lock:  # searched next to where it was (then the whole frame)
+                    marker = pipe._detect_marker(grey, imu, camera, roi=self._marker_roi(w, h))
             base["warnings"].extend(pipe.sizer.marker_warnings(marker))
         except MarkerError as exc:
             self.track, self._need_detect, self._last_marker = None, "after the marker was lost", None
@@ -318,6 +351,9 @@ class Streamer:
             return self._bad(base, "error", _one_line(exc), t0)
         base["timings_ms"]["marker"] = (time.perf_counter() - t) * 1000.0
         self._last_marker = marker
+        merged = self._take_background(base)
+        track = self.track
+        assert track is not None
         t = time.perf_counter()
         box, score = _track_box(track, grey, self.opt.search_margin)
         base["timings_ms"]["track"] = (time.perf_counter() - t) * 1000.0
@@ -335,9 +371,39 @@ class Streamer:
             reason = "target left the frame"
         elif score >= self.opt.min_track_score:
             track.box = box  # where the new detection is matched against
+        if reason and self._executor is not None and score >= self.opt.min_track_score:
+            if self._pending is None:  # a refresh in the background; this frame is tracked
+                self._pending = (self._executor.submit(self.pipe.run, img, imu, self.material), base["index"],
+                                 grey, box.copy(), t0)
+            reason = ""
         if reason:
             return self._detect(base, img, imu, reason, t0)
-        return self._finish(base, "track", None, marker, imu, t0, score=score)
+        return self._finish(base, "track", None, marker, imu, t0, score=score,
+                            result=merged[0] if merged else None, result_index=merged[1] if merged else None)
+
+    def _take_background(self, base: dict) -> tuple[GraspResult, int] | None:
+        """Take in a finished background detection: the track's template, size and material
+        now come from that frame."""
+        if self._pending is None or not self._pending[0].done():
+            return None
+        future, k, grey_k, box_k, t_k = self._pending
+        self._pending = None
+        try:
+            result = future.result()
+        except VisgraspError as exc:
+            base["warnings"].append(f"background detection of frame {k} failed: {_one_line(exc)}")
+            return None
+        track = self.track
+        if track is None or k < track.key_index:  # a detection since then is newer
+            return None
+        if result.target.category == track.category and iou(result.target.bbox_xyxy, box_k) >= self.opt.same_track_iou:
+            track.update(result, grey_k, self.opt, k, base["warnings"], key_time=t_k)
+        else:
+            self.track = _Track(self._next_id, result, grey_k, self.opt, k)
+            self.track.key_time = t_k
+            self._next_id += 1
+        base["warnings"].extend(f"frame {k}: {w}" for w in result.warnings)
+        return result, k
 
     def _marker_roi(self, w: int, h: int) -> tuple[int, int, int, int] | None:
         """The region of the last marker, grown by two of its sides for the motion between frames."""
@@ -351,26 +417,29 @@ class Streamer:
         return int(max(0, x0)), int(max(0, y0)), int(min(w, x1 + 1)), int(min(h, y1 + 1))
 
     def _finish(self, base: dict, mode: str, reason: str | None, marker: MarkerPose, imu: ImuReading | None,
-                t0: float, result: GraspResult | None = None, score: float | None = None) -> StreamFrame:
+                t0: float, result: GraspResult | None = None, score: float | None = None,
+                result_index: int | None = None) -> StreamFrame:
         track = self.track
         assert track is not None
         t = time.perf_counter()
-        if result is not None and track.fusion.views and len(track.fusion.views) == 1:
+        if result is not None and result_index is None:
+            result_index = base["index"]
+        if result is not None and result_index == base["index"] and len(track.fusion.views) == 1:
             weight, plan, material = result.weight, result.plan, result.material  # exactly run's
         else:
             material, weight, plan = self._plan(track, imu)
         self.weight, self.plan = weight, plan
         base["timings_ms"]["plan"] = (time.perf_counter() - t) * 1000.0
         base["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0
+        fresh = result is not None and mode == "detect"
         target = Detection(category=track.category, bbox_xyxy=tuple(float(v) for v in track.box),
-                           score=result.target.score if result is not None else 1.0,
-                           source="detector" if result is not None else "tracker")
+                           score=result.target.score if fresh else 1.0, source="detector" if fresh else "tracker")
         return StreamFrame(
             **base, status="ok", mode=mode, refresh_reason=reason, marker=marker, track_id=track.id,
             target=target, track_score=score, size=track.size, size_views=len(track.fusion.views),
             weight=weight, material=material, plan=plan,
             plan_age_frames=base["index"] - track.key_index, plan_age_s=time.perf_counter() - track.key_time,
-            result=result,
+            result=result, result_index=result_index,
         )
 
     def _plan(self, track: _Track, imu: ImuReading | None):
