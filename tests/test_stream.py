@@ -286,3 +286,17 @@ def test_background_detection_keeps_tracking_and_takes_results_in_later(video):
     assert recs[-1].size_views == 4
     for r, truth in zip(recs, truth_boxes, strict=True):
         assert iou(r.target.bbox_xyxy, truth) > 0.8
+
+
+def test_a_periodic_detection_that_misses_keeps_the_tracked_target(video):
+    frames, truth_boxes, oracle, _ = video
+    blind = FrameOracle()
+    blind.boxes = dict(oracle.boxes)
+    blind.boxes[frames[2].tobytes()] = []  # the detector misses the target in frame 2 only
+    recs = list(_pipe(blind).stream(frames[:6], options=StreamOptions(detect_every=2), material="plastic"))
+    assert [r.status for r in recs] == ["ok"] * 6
+    assert [r.mode for r in recs] == ["detect", "track", "track", "track", "detect", "track"]
+    assert any("found no target" in w and "tracked target is kept" in w for w in recs[2].warnings)
+    assert recs[3].plan_age_frames == 3 and recs[4].plan_age_frames == 0
+    assert {r.track_id for r in recs} == {0}
+    assert iou(recs[3].target.bbox_xyxy, truth_boxes[3]) > 0.8

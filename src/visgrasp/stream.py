@@ -179,6 +179,7 @@ class _Track:
         self.key_index = index
         self.key_time = key_time if key_time is not None else time.perf_counter()
         self.key_marker_center = np.array(result.marker.center_px, float)
+        self.failed_refresh_index = -1
 
 
 TEMPLATE_SIDE_PX = 64
@@ -360,11 +361,15 @@ class Streamer:
         side = float(np.linalg.norm(np.subtract(marker.corners_px[0], marker.corners_px[1])))
         shift = float(np.linalg.norm(np.asarray(marker.center_px) - track.key_marker_center))
         reason = ""
+        # after a refresh that found nothing while the tracker held on, wait a period (5 frames
+        # when there is none) before the next one rather than detecting again every frame
+        since = base["index"] - max(track.key_index, track.failed_refresh_index)
+        backoff = track.failed_refresh_index > track.key_index and since < (self.opt.detect_every or 5)
         if score < self.opt.min_track_score:
             reason = f"target lost by the tracker (match {score:.2f} < {self.opt.min_track_score:.2f})"
-        elif shift > self.opt.max_marker_shift_sides * side:
+        elif shift > self.opt.max_marker_shift_sides * side and not backoff:
             reason = "the hand moved since the last detection"
-        elif self.opt.detect_every and base["index"] - track.key_index >= self.opt.detect_every:
+        elif self.opt.detect_every and since >= self.opt.detect_every:
             reason = f"period ({self.opt.detect_every} frames)"
         box = np.clip(box, [0, 0, 0, 0], [w, h, w, h])
         if not reason and (box[2] - box[0] < 1 or box[3] - box[1] < 1):
@@ -375,6 +380,16 @@ class Streamer:
             if self._pending is None:  # a refresh in the background; this frame is tracked
                 self._pending = (self._executor.submit(self.pipe.run, img, imu, self.material), base["index"],
                                  grey, box.copy(), t0)
+            reason = ""
+        if reason and score >= self.opt.min_track_score:
+            rec = self._detect(base, img, imu, reason, t0)
+            if rec.status != "no-target" or self.track is not track:
+                return rec
+            # the detector missed what the tracker still holds: keep the tracked target
+            self._need_detect = ""
+            track.failed_refresh_index = base["index"]
+            base["warnings"].append(f"{reason}: the detection found no target ({rec.message}); "
+                                    "the tracked target is kept")
             reason = ""
         if reason:
             return self._detect(base, img, imu, reason, t0)
@@ -392,6 +407,8 @@ class Streamer:
             result = future.result()
         except VisgraspError as exc:
             base["warnings"].append(f"background detection of frame {k} failed: {_one_line(exc)}")
+            if self.track is not None:
+                self.track.failed_refresh_index = k
             return None
         track = self.track
         if track is None or k < track.key_index:  # a detection since then is newer
