@@ -27,6 +27,8 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "Pipeline": "visgrasp.pipeline",
+    "StreamFrame": "visgrasp.stream",
+    "StreamOptions": "visgrasp.stream",
     "PipelineConfig": "visgrasp.config",
     "Camera": "visgrasp.camera",
     "SsdMobileNetDetector": "visgrasp.detect.detector",
