@@ -300,3 +300,24 @@ def test_a_periodic_detection_that_misses_keeps_the_tracked_target(video):
     assert recs[3].plan_age_frames == 3 and recs[4].plan_age_frames == 0
     assert {r.track_id for r in recs} == {0}
     assert iou(recs[3].target.bbox_xyxy, truth_boxes[3]) > 0.8
+
+
+def test_a_planning_failure_on_a_tracked_frame_is_reported_not_raised(video):
+    from visgrasp.errors import WeightError
+    from visgrasp.physics.weight import WeightModel
+
+    class FailsAfterFirst(WeightModel):
+        calls = 0
+
+        def estimate(self, *a, **k):
+            FailsAfterFirst.calls += 1
+            if FailsAfterFirst.calls > 1:
+                raise WeightError("weight out of range")
+            return super().estimate(*a, **k)
+
+    frames, _, oracle, _ = video
+    pipe = Pipeline(detector=oracle, weight_model=FailsAfterFirst(), load_default_material_classifier=False)
+    recs = list(pipe.stream(frames[:3], options=StreamOptions(detect_every=0), material="plastic"))
+    assert [r.status for r in recs] == ["ok", "error", "error"]
+    assert "weight out of range" in recs[1].message
+    assert recs[1].plan is not None and recs[1].plan == recs[0].plan  # the last good plan, with its age

@@ -14,12 +14,21 @@ import math
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, ValidationError
 
-from .errors import ConfigError, ImageError, MarkerError, NoTargetError, VisgraspError
+from .errors import (
+    ConfigError,
+    ImageError,
+    MarkerError,
+    NoTargetError,
+    PlanningError,
+    VisgraspError,
+    from_validation,
+)
 from .images import load_image
 from .records import (
     Detection,
@@ -444,7 +453,13 @@ class Streamer:
         if result is not None and result_index == base["index"] and len(track.fusion.views) == 1:
             weight, plan, material = result.weight, result.plan, result.material  # exactly run's
         else:
-            material, weight, plan = self._plan(track, imu)
+            try:
+                material, weight, plan = self._plan(track, imu)
+            except ValidationError as exc:  # a record its own checks refuse: no plan rather than a wrong one
+                err = from_validation(exc, "stream planning produced an invalid record", PlanningError)
+                return self._bad(base, "error", _one_line(err), t0)
+            except VisgraspError as exc:
+                return self._bad(base, "error", _one_line(exc), t0)
         self.weight, self.plan = weight, plan
         base["timings_ms"]["plan"] = (time.perf_counter() - t) * 1000.0
         base["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0
@@ -496,8 +511,6 @@ def video_frames(source: str) -> Iterator[np.ndarray | None]:
     the end of the file or the camera closing ends the iteration.
     """
     import cv2
-
-    from pathlib import Path
 
     dev = source.isdigit()
     if not dev and not Path(source).is_file():
