@@ -151,6 +151,46 @@ def _stream_rows(cols: list[dict]) -> list[str]:
     ]
 
 
+def grabcut_sides(sides=(200, 160, 128, 96)) -> list[str]:
+    """GrabCut's working size (the crop's longer side) against time and size error on the committed
+    FPV set (tests/data/fpv: the true target boxes, the marker as detected)."""
+    from visgrasp.detect.aruco import ArucoSizer
+    from visgrasp.detect.mask_sizing import refine_mask_in_box
+    from visgrasp.errors import MarkerError
+    from visgrasp.eval.dataset import load_dataset
+    from visgrasp.records import Detection
+
+    ds = load_dataset(Path(__file__).resolve().parent.parent / "tests" / "data" / "fpv")
+    sizer = ArucoSizer(camera=ds.camera)
+    items = []
+    for ann in ds:
+        img = ds.load_image(ann)
+        try:
+            marker = sizer.detect_marker(img)
+        except MarkerError:
+            continue
+        t = ann.target
+        items.append((img, marker, Detection(category=t.category, bbox_xyxy=t.bbox_xyxy), t.size_cm))
+    rows = []
+    for rnd in range(2):  # two interleaved passes; the timing is the median over both
+        for side in sides:
+            for img, marker, det, truth in items:
+                a = time.perf_counter()
+                mask = refine_mask_in_box(img, det.bbox_xyxy, max_side_px=side)
+                ms = (time.perf_counter() - a) * 1000.0
+                size = sizer.measure(det, marker, mask=mask, camera=ds.camera)
+                rows.append((side, ms, abs(size.width_cm - truth[0]) / truth[0], abs(size.height_cm - truth[1]) / truth[1]))
+    out = []
+    for side in sides:
+        r = [x for x in rows if x[0] == side]
+        mape = 100.0 * float(np.mean([x[2] for x in r] + [x[3] for x in r]))
+        out.append(f"| {side}{' (default)' if side == 200 else ''} | {statistics.median(x[1] for x in r):.1f} | "
+                   f"{mape:.2f} |")
+    return [f"GrabCut's working size on the {len(items)} committed FPV images (true boxes): the mask's cost "
+            "against the size error (mean of |width| and |height| relative errors)", "",
+            "| crop's longer side px | GrabCut median ms | size MAPE % |", "|---|---|---|", *out]
+
+
 COLD_CODE = """
 import resource, sys, time
 t0 = time.perf_counter()
@@ -234,6 +274,7 @@ def main() -> None:
     _set_threads(None)
     kept = levers[LEVERS[1][0]]
 
+    grabcut_rows = grabcut_sides()
     frames = demo_video(img, pipe.camera, args.frames)
     pipe.run(frames[0], imu)
     st = measure_stream(pipe, frames, imu, args.detect_every)
@@ -280,6 +321,11 @@ def main() -> None:
             "0.5`, the same pose as the full-frame search: tests/detect/test_marker_roi.py). Thread counts are "
             "process-wide settings left to the application (`cv2.setNumThreads`, `torch.set_num_threads`); "
             "the tables below use the defaults.",
+            "",
+            *grabcut_rows,
+            "",
+            "A smaller GrabCut crop is kept only if it loses no accuracy; the default stays at 200 px unless "
+            "the table says otherwise.",
             "",
             "### Warm single frame, per stage (the package's defaults: the second row above)",
             "",
