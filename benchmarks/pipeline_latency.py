@@ -210,7 +210,7 @@ print("COLD", time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF)
 COLD_VARIANTS = [
     ("`Pipeline().run(demo, imu)`, classifier loaded first (before)", COLD_API_CODE, [IMAGE, IMU_FILE, "0"]),
     ("`Pipeline(load_in_background=True).run(demo, imu)`", COLD_API_CODE, [IMAGE, IMU_FILE, "1"]),
-    ("`visgrasp run demo.jpg --imu demo_imu.json --json` (loads in the background)", COLD_CODE,
+    ("`visgrasp run demo.jpg --imu demo_imu.json --json`", COLD_CODE,
      ["run", IMAGE, "--imu", IMU_FILE, "--json"]),
     ("`visgrasp run ... --material metal` (no classifier loaded)", COLD_CODE,
      ["run", IMAGE, "--imu", IMU_FILE, "--json", "--material", "metal"]),

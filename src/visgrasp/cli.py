@@ -93,9 +93,9 @@ def _cmd_run(args) -> int:
     if args.overlay:
         check_image_output(args.overlay)
     imu = load_imu(args.imu)  # every input checked before the models load
-    # the material classifier (torch) loads while the marker, detector and GrabCut run, and not
-    # at all when the material is given
-    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None, load_in_background=True)
+    # no material classifier (torch: most of a cold start) when the material is given. Loading it
+    # in the background beside the first frame was slower here (docs/benchmarks.md, cold start).
+    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
     result = pipe.run(args.image, imu, material=args.material)
     if args.overlay:
         from .viz import write_overlay
@@ -125,7 +125,7 @@ def _cmd_stream(args) -> int:
     first = next(frames, end)  # the source is opened before the models load: a bad one fails fast
     if first is end:
         raise VisgraspError(f"{args.image}: the video has no frames")
-    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None, load_in_background=True)
+    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
     for rec in pipe.stream(itertools.chain([first], frames), itertools.repeat(imu), options=opts,
                            material=args.material):
         if args.jsonl:

@@ -88,9 +88,10 @@ class Pipeline:
         self._material_loader: threading.Thread | None = None
         if material_classifier is None and load_default_material_classifier:
             if load_in_background and self.config.material.checkpoint is None:
-                # importing torch is most of a cold start; it overlaps the marker, detector and
-                # GrabCut work, which runs in OpenCV with the GIL released. Only the shipped
-                # weights load this way: their failures are notes, never errors to raise later.
+                # importing torch is most of a cold start; this overlaps it with the marker,
+                # detector and GrabCut work (OpenCV releases the GIL). It did not pay on the loaded
+                # 2-core machine of docs/benchmarks.md, so it is opt-in. Only the shipped weights
+                # load this way: their failures are notes, never errors to raise later.
                 self._material_loader = threading.Thread(target=self._load_material, name="visgrasp-material-load")
                 self._material_loader.start()
             else:
