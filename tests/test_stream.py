@@ -321,3 +321,11 @@ def test_a_planning_failure_on_a_tracked_frame_is_reported_not_raised(video):
     assert [r.status for r in recs] == ["ok", "error", "error"]
     assert "weight out of range" in recs[1].message
     assert recs[1].plan is not None and recs[1].plan == recs[0].plan  # the last good plan, with its age
+
+
+def test_schema_command_knows_the_stream_record(capsys):
+    from visgrasp.cli import main
+
+    assert main(["schema", "StreamFrame"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    assert {"index", "status", "mode", "plan", "plan_age_frames", "size_views"} <= set(schema["properties"])

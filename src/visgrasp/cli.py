@@ -147,10 +147,12 @@ def _add_schema(sub) -> None:
 
 def _cmd_schema(args) -> int:
     from .records import RECORD_TYPES
+    from .stream import StreamFrame
 
-    if args.record not in RECORD_TYPES:
-        raise VisgraspError(f"unknown record '{args.record}'; choose from {sorted(RECORD_TYPES)}")
-    print(json.dumps(RECORD_TYPES[args.record].model_json_schema(), indent=2))
+    types = {**RECORD_TYPES, "StreamFrame": StreamFrame}  # the video mode's line (above the records)
+    if args.record not in types:
+        raise VisgraspError(f"unknown record '{args.record}'; choose from {sorted(types)}")
+    print(json.dumps(types[args.record].model_json_schema(), indent=2))
     return 0
 
 
