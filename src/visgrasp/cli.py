@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -28,13 +29,20 @@ COMMAND_MODULES = (
 
 def _add_run(sub) -> None:
     p = sub.add_parser("run", help="image (+ IMU) -> grasp plan", description="Run the pipeline on one image.")
-    p.add_argument("image", help="path to a first-person image (JPEG/PNG)")
+    p.add_argument("image", help="path to a first-person image (JPEG/PNG); with --stream a video file or a camera index")
     p.add_argument("--imu", help="JSON file with an ImuReading (roll_deg, pitch_deg, yaw_deg, ...)")
     p.add_argument("--material", help="surface material of the target, skipping the classifier")
     p.add_argument("--config", help="pipeline configuration (.toml or .json)")
     p.add_argument("--calibration", help="camera calibration (.json, .yml, .xml)")
     p.add_argument("--json", action="store_true", help="print the GraspResult as JSON")
     p.add_argument("--overlay", help="write an annotated overlay PNG here")
+    p.add_argument("--stream", action="store_true",
+                   help="video mode: IMAGE is a video file or a camera device index (0, 1, ...); one record per frame")
+    p.add_argument("--jsonl", action="store_true", help="with --stream: print one JSON line (a StreamFrame) per frame")
+    p.add_argument("--detect-every", type=int, default=15, metavar="N",
+                   help="with --stream: rerun the full pipeline at least every N frames (0: only on scene change)")
+    p.add_argument("--background-detect", action="store_true",
+                   help="with --stream: periodic full detections run beside the tracking instead of pausing it")
     p.set_defaults(func=_cmd_run)
 
 
@@ -79,10 +87,16 @@ def check_image_output(path: str, option: str = "--overlay") -> None:
 def _cmd_run(args) -> int:
     from .pipeline import Pipeline
 
+    if args.stream:
+        return _cmd_stream(args)
+    if args.jsonl:
+        raise VisgraspError("--jsonl is for --stream (one line per frame); use --json for one image")
     if args.overlay:
         check_image_output(args.overlay)
     imu = load_imu(args.imu)  # every input checked before the models load
-    pipe = Pipeline(_load_config(args))
+    # no material classifier (torch: most of a cold start) when the material is given. Loading it
+    # in the background beside the first frame was slower here (docs/benchmarks.md, cold start).
+    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
     result = pipe.run(args.image, imu, material=args.material)
     if args.overlay:
         from .viz import write_overlay
@@ -99,6 +113,33 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_stream(args) -> int:
+    from .pipeline import Pipeline
+    from .stream import StreamOptions, video_frames
+
+    if args.overlay:
+        raise VisgraspError("--overlay writes one image; it cannot be used with --stream")
+    opts = StreamOptions(detect_every=args.detect_every, background_detection=args.background_detect)
+    imu = load_imu(args.imu)
+    frames = video_frames(args.image)
+    end = object()
+    first = next(frames, end)  # the source is opened before the models load: a bad one fails fast
+    if first is end:
+        raise VisgraspError(f"{args.image}: the video has no frames")
+    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
+    for rec in pipe.stream(itertools.chain([first], frames), itertools.repeat(imu), options=opts,
+                           material=args.material):
+        if args.jsonl:
+            print(rec.to_json(indent=None), flush=True)
+        else:
+            plan = rec.plan
+            forces = f"{sum(plan.finger_forces_n.values()):.2f} N" if plan is not None else "no plan"
+            age = f" (age {rec.plan_age_frames} frames)" if rec.plan_age_frames else ""
+            note = f": {rec.message}" if rec.message else ""
+            print(f"frame {rec.index}: {rec.status} {rec.mode} target {rec.track_id} {forces}{age}{note}", flush=True)
+    return 0
+
+
 def _add_schema(sub) -> None:
     p = sub.add_parser("schema", help="print the JSON schema of a record (default GraspResult)")
     p.add_argument("record", nargs="?", default="GraspResult")
@@ -107,10 +148,12 @@ def _add_schema(sub) -> None:
 
 def _cmd_schema(args) -> int:
     from .records import RECORD_TYPES
+    from .stream import StreamFrame
 
-    if args.record not in RECORD_TYPES:
-        raise VisgraspError(f"unknown record '{args.record}'; choose from {sorted(RECORD_TYPES)}")
-    print(json.dumps(RECORD_TYPES[args.record].model_json_schema(), indent=2))
+    types = {**RECORD_TYPES, "StreamFrame": StreamFrame}  # the video mode's line (above the records)
+    if args.record not in types:
+        raise VisgraspError(f"unknown record '{args.record}'; choose from {sorted(types)}")
+    print(json.dumps(types[args.record].model_json_schema(), indent=2))
     return 0
 
 

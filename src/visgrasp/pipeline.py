@@ -77,6 +77,7 @@ class Pipeline:
         planner: ForcePlanner | None = None,
         load_default_material_classifier: bool = True,
         imu_calibration=None,
+        load_in_background: bool = False,
     ):
         self.config = config or PipelineConfig()
         self.camera = Camera.from_config(self.config.camera)
@@ -90,11 +91,38 @@ class Pipeline:
 
             imu_calibration = ImuCalibration.from_file(imu_calibration)
         self.imu_calibration = imu_calibration
-        self.material_classifier = material_classifier
+        self._material_classifier = material_classifier
         self._lock = threading.RLock()  # guards the stateful stages (see the class docstring)
         self._material_load_note: str | None = None
+        self._material_loader: threading.Thread | None = None
         if material_classifier is None and load_default_material_classifier:
-            self.material_classifier, self._material_load_note = _load_material_classifier(self.config)
+            if load_in_background and self.config.material.checkpoint is None:
+                # importing torch is most of a cold start; this overlaps it with the marker,
+                # detector and GrabCut work (OpenCV releases the GIL). It did not pay on the loaded
+                # 2-core machine of docs/benchmarks.md, so it is opt-in. Only the shipped weights
+                # load this way: their failures are notes, never errors to raise later.
+                self._material_loader = threading.Thread(target=self._load_material, name="visgrasp-material-load")
+                self._material_loader.start()
+            else:
+                self._load_material()
+
+    def _load_material(self) -> None:
+        self._material_classifier, self._material_load_note = _load_material_classifier(self.config)
+
+    @property
+    def material_classifier(self) -> Any | None:
+        loader = self._material_loader
+        if loader is not None:  # loading in the background: wait for it
+            loader.join()
+            self._material_loader = None
+        return self._material_classifier
+
+    @material_classifier.setter
+    def material_classifier(self, value: Any | None) -> None:
+        if self._material_loader is not None:
+            self._material_loader.join()
+            self._material_loader = None
+        self._material_classifier = value
 
     @classmethod
     def default(cls, config: PipelineConfig | str | Path | None = None) -> Pipeline:
@@ -121,6 +149,13 @@ class Pipeline:
                 result = record
         assert result is not None
         return result
+
+    def stream(self, frames, imu_stream=None, options=None, material: str | None = None):
+        """Yield a `visgrasp.stream.StreamFrame` per frame of `frames` (arrays, paths, or None for a
+        dropped frame), with the IMU readings of `imu_stream` taken one per frame (see visgrasp.stream)."""
+        from .stream import stream
+
+        return stream(self, frames, imu_stream, options, material)
 
     def step_through(
         self, image: np.ndarray | str | Path, imu: ImuReading | None = None, material: str | None = None
@@ -152,7 +187,7 @@ class Pipeline:
             state["timings_ms"]["load"] = (time.perf_counter() - t0) * 1000.0
 
             with _timed(state, "marker"), self._lock:
-                marker: MarkerPose = self.sizer.detect_marker(img, imu=imu, camera=camera)
+                marker: MarkerPose = self._detect_marker(img, imu, camera)
                 state["marker"] = marker
                 state["warnings"].extend(self.sizer.marker_warnings(marker))
             yield "marker", marker
@@ -256,6 +291,29 @@ class Pipeline:
         yield "result", _result(state)
 
     # ------------------------------------------------------------------------------ helpers
+    # The marker is first looked for on the frame downscaled by this factor, then read at full
+    # resolution in the region found (the same corners as a full-frame search, at a fraction of
+    # its cost: docs/benchmarks.md); None searches the full frame only.
+    marker_coarse_scale: float | None = 0.5
+
+    def _detect_marker(self, img: np.ndarray, imu: ImuReading | None, camera: Camera,
+                       roi: tuple[int, int, int, int] | None = None, sizer: Any | None = None) -> MarkerPose:
+        import cv2
+
+        from .errors import MarkerError
+
+        sizer = sizer or self.sizer
+        if roi is None and self.marker_coarse_scale is not None and hasattr(sizer, "find_marker_roi"):
+            gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            roi = sizer.find_marker_roi(gray, self.marker_coarse_scale)
+            img = gray
+        if roi is not None:
+            try:
+                return sizer.detect_marker(img, imu=imu, camera=camera, roi_xyxy=roi)
+            except MarkerError:
+                pass  # not (only) there: the full-frame search decides, with its own error
+        return sizer.detect_marker(img, imu=imu, camera=camera)
+
     def _camera_for(self, w: int, h: int, warnings: list[str]) -> Camera:
         cam = self.camera
         if (w, h) == (cam.width, cam.height):
