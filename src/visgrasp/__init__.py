@@ -38,7 +38,7 @@ _LAZY = {
     "WeightModel": "visgrasp.physics.weight",
     "ForcePlanner": "visgrasp.physics.force",
     "MaterialClassifier": "visgrasp.material.classifier",
-    "SlipController": "visgrasp.control.slip",
+    "SlipController": "visgrasp.control.controller",
     "MockBackend": "visgrasp.control.mock",
     "SerialBackend": "visgrasp.control.serial_backend",
 }
