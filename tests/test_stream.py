@@ -44,7 +44,7 @@ def video():
     from visgrasp.sim.catalog import Instance
     from visgrasp.sim.render import SceneConfig, render_scene
 
-    cfg = SceneConfig(**HALF, n_distractors=(2, 2), noise_sigma=0.0)
+    cfg = SceneConfig(**HALF, n_distractors=(2, 2), distractor_categories=("cell phone",), noise_sigma=0.0)
     # a known phone lying in the marker plane (the sizing is then unbiased: see tests/sim/test_render.py)
     phone = Instance(mk.phone(15.0, 7.5, 0.6, 190.0), "flat")
     sc = render_scene(3, cfg, target=phone, target_pose={"roll_deg": 0.0, "tilt_deg": 0.0, "depth_offset_cm": 0.0})

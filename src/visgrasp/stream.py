@@ -211,6 +211,19 @@ def _scaled_crop(grey: np.ndarray, box, scale: float) -> tuple[np.ndarray, int, 
     return small, x0, y0, sw / cw, sh / ch
 
 
+def _subpixel_peak(res: np.ndarray, loc: tuple[int, int]) -> tuple[float, float]:
+    """The correlation peak refined by a parabola through it and its two neighbours on each axis."""
+    x, y = int(loc[0]), int(loc[1])
+
+    def offset(lo: float, mid: float, hi: float) -> float:
+        den = lo - 2.0 * mid + hi
+        return float(np.clip(0.5 * (lo - hi) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+    dx = offset(res[y, x - 1], res[y, x], res[y, x + 1]) if 0 < x < res.shape[1] - 1 else 0.0
+    dy = offset(res[y - 1, x], res[y, x], res[y + 1, x]) if 0 < y < res.shape[0] - 1 else 0.0
+    return x + dx, y + dy
+
+
 def _track_box(track: _Track, grey: np.ndarray, margin: float) -> tuple[np.ndarray, float]:
     """Search the keyframe template around the last box; (new box in full-res pixels, NCC score)."""
     import cv2
@@ -229,9 +242,10 @@ def _track_box(track: _Track, grey: np.ndarray, margin: float) -> tuple[np.ndarr
     _, score, _, loc = cv2.minMaxLoc(res)
     if not math.isfinite(score):  # a flat template or window
         return track.box, 0.0
+    px, py = _subpixel_peak(res, loc)  # one template pixel is 1/s image pixels: refine the peak
     # the template was cut at the keyframe box's integer pixels: keep the box's sub-pixel offset
     ox, oy = b[0] - math.floor(max(0.0, b[0])), b[1] - math.floor(max(0.0, b[1]))
-    nx0, ny0 = wx0 + loc[0] / sx + ox, wy0 + loc[1] / sy + oy
+    nx0, ny0 = wx0 + px / sx + ox, wy0 + py / sy + oy
     return np.array([nx0, ny0, nx0 + bw, ny0 + bh]), float(score)
 
 

@@ -58,6 +58,8 @@ class SceneConfig(BaseModel):
     cutlery_roll_deg: tuple[float, float] = (-50.0, 50.0)  # angle of spoons, forks, phones on the table
     target_gap_cm: tuple[float, float] = (1.0, 3.0)  # marker edge to target edge
     n_distractors: tuple[int, int] = (1, 3)
+    # categories the distractors are drawn from; None: any target category or an apple
+    distractor_categories: tuple[str, ...] | None = None
     categories: list[str] = Field(default_factory=lambda: list(TARGET_CATEGORIES))
     paper_object_fraction: float = Field(0.3, ge=0, le=1)  # share of targets built from Table 3
     texture_split: str = "test"  # which split of sim.textures seeds the objects wear
@@ -486,7 +488,8 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
     tb = (*target_px.min(0), *target_px.max(0))
     score_target = _selection_score(tb, mu, mv)
     for _ in range(n_dis):
-        cat = (*TARGET_CATEGORIES, "apple")[int(rng.integers(len(TARGET_CATEGORIES) + 1))]
+        pool = cfg.distractor_categories or (*TARGET_CATEGORIES, "apple")
+        cat = pool[int(rng.integers(len(pool)))]
         dinst = random_instance(cat, rng)
         for _try in range(25):
             pu, pv = u(0.05, 0.95) * cfg.width, u(0.35, 0.95) * cfg.height
