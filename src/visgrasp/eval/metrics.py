@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..detect.occlusion import box_iou
 from ..errors import VisgraspError
 
 # Table 3 of the paper: (object, true w, true h, predicted w, predicted h), cm. Golden MAPE 26.86%.
@@ -32,17 +33,7 @@ PAPER_TABLE3: tuple[tuple[str, float, float, float, float], ...] = (
 )
 
 
-def iou(a: Sequence[float], b: Sequence[float]) -> float:
-    """Intersection over union of two (x0, y0, x1, y1) boxes.
-
-    >>> iou((0, 0, 2, 2), (1, 0, 3, 2))
-    0.3333333333333333
-    """
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
+iou = box_iou  # the detect stage's box IoU, under the name the metrics have always used
 
 
 def ape_pct(true: float, pred: float) -> float:
