@@ -203,6 +203,11 @@ class Camera:
         import cv2
 
         pts = np.ascontiguousarray(np.asarray(pts_cam, dtype=np.float64).reshape(-1, 3))
+        if not np.any(self.dist):  # pinhole: the same numbers without cv2's per-call overhead (hot in sizing)
+            k = self.K
+            with np.errstate(divide="ignore", invalid="ignore"):  # as cv2: a point at z = 0 is not finite
+                x, y = pts[:, 0] / pts[:, 2], pts[:, 1] / pts[:, 2]
+            return np.stack([k[0, 0] * x + k[0, 1] * y + k[0, 2], k[1, 1] * y + k[1, 2]], axis=1)
         out, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.K, self.dist)
         return out.reshape(-1, 2)
 
