@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import ConfigError
+from .errors import ConfigError, from_validation
 from .records import FINGERS, GraspType
 
 _DEFAULT_FILE = "glove.toml"
@@ -110,9 +110,7 @@ class GloveModel(_Strict):
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            loc = ".".join(str(x) for x in first["loc"]) or "(root)"
-            raise ConfigError(f"{origin}: '{loc}': {first['msg']}") from None
+            raise from_validation(exc, origin, ConfigError) from None
 
     # ------------------------------------------------------------------ vocabulary
     def contact_fingers(self, grasp_type: GraspType | str) -> tuple[str, ...]:

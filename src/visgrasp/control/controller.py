@@ -16,7 +16,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ..errors import ConfigError, HardwareError, PlanningError
+from ..errors import ConfigError, HardwareError, PlanningError, from_validation
 from ..glove import CONTACT_FINGERS, THUMB_LEVER_MM
 from ..records import FINGERS, GraspPlan, GraspType
 from .backend import HardwareBackend
@@ -40,9 +40,7 @@ def _short(value) -> str:
 
 
 def _config_error(exc: ValidationError) -> ConfigError:
-    first = exc.errors()[0]
-    loc = ".".join(str(x) for x in first["loc"]) or "config"
-    return ConfigError(f"controller config '{loc}': {first['msg']} (got {_short(first.get('input'))})")
+    return from_validation(exc, "controller config", ConfigError)
 
 
 class ControllerConfig(BaseModel):
