@@ -122,29 +122,40 @@ def photo_recall(data: Path, labels: dict, base, fields: dict, threshold: float)
     return {"n": n, "found": found, "wrong": wrong, "cans": cans}
 
 
+def _hits(d, o) -> bool:
+    """A detection of the object's category whose box holds the object's labelled point."""
+    x, y = o["point_xy"]
+    return d.category == o["category"] and d.bbox_xyxy[0] <= x <= d.bbox_xyxy[2] and d.bbox_xyxy[1] <= y <= d.bbox_xyxy[3]
+
+
+def _count_object(o, dets, by_cat: dict[str, list[int]]) -> bool:
+    ok = any(_hits(d, o) for d in dets)
+    by_cat.setdefault(o["category"], [0, 0])
+    by_cat[o["category"]][0] += ok
+    by_cat[o["category"]][1] += 1
+    return ok
+
+
+def _count_false_positives(dets, objs, tally: dict[str, int]) -> None:
+    for d in dets:
+        tally["n_det"] += 1
+        tally["fp"] += not any(_hits(d, o) for o in objs)
+
+
 def scene_recall(data: Path, labels: dict, base, fields: dict, threshold: float) -> dict:
     """real-scenes: a labelled object is found when a detection of its category contains its point;
     a detection containing no labelled point of its category is counted as a false positive."""
     det = _multipass(base, fields, threshold)
-    n = found = n_det = fp = 0
+    tally = {"n": 0, "found": 0, "n_det": 0, "fp": 0}
     by_cat: dict[str, list[int]] = {}
     for f, objs in labels["scenes"].items():
         img = cv2.imread(str(data / f))
         dets = det.detect(img)
         for o in objs:
-            x, y = o["point_xy"]
-            ok = any(d.category == o["category"] and d.bbox_xyxy[0] <= x <= d.bbox_xyxy[2]
-                     and d.bbox_xyxy[1] <= y <= d.bbox_xyxy[3] for d in dets)
-            n += 1
-            found += ok
-            by_cat.setdefault(o["category"], [0, 0])
-            by_cat[o["category"]][0] += ok
-            by_cat[o["category"]][1] += 1
-        for d in dets:
-            n_det += 1
-            fp += not any(o["category"] == d.category and d.bbox_xyxy[0] <= o["point_xy"][0] <= d.bbox_xyxy[2]
-                          and d.bbox_xyxy[1] <= o["point_xy"][1] <= d.bbox_xyxy[3] for o in objs)
-    return {"n": n, "found": found, "n_det": n_det, "fp": fp, "by_cat": by_cat}
+            tally["found"] += _count_object(o, dets, by_cat)
+            tally["n"] += 1
+        _count_false_positives(dets, objs, tally)
+    return {**tally, "by_cat": by_cat}
 
 
 def scene_recall_marker(data: Path, labels: dict, base, fields: dict, threshold: float, side_px: float = 17.0,
@@ -153,7 +164,7 @@ def scene_recall_marker(data: Path, labels: dict, base, fields: dict, threshold:
     marker's corners (no marker is drawn) a square of `side_px` (a 2 cm marker at these scenes' scale)
     `offset_px` (about 6 cm) right of the object's point. Same counting as `scene_recall`, per object."""
     det = _multipass(base, fields, threshold)
-    n = found = n_det = fp = 0
+    tally = {"n": 0, "found": 0, "n_det": 0, "fp": 0}
     by_cat: dict[str, list[int]] = {}
     for f, objs in labels["scenes"].items():
         img = cv2.imread(str(data / f))
@@ -161,18 +172,10 @@ def scene_recall_marker(data: Path, labels: dict, base, fields: dict, threshold:
             x, y = o["point_xy"]
             mx, s = x + offset_px, side_px / 2.0
             dets = det.detect(img, marker_corners_px=[(mx - s, y - s), (mx + s, y - s), (mx + s, y + s), (mx - s, y + s)])
-            ok = any(d.category == o["category"] and d.bbox_xyxy[0] <= x <= d.bbox_xyxy[2]
-                     and d.bbox_xyxy[1] <= y <= d.bbox_xyxy[3] for d in dets)
-            n += 1
-            found += ok
-            by_cat.setdefault(o["category"], [0, 0])
-            by_cat[o["category"]][0] += ok
-            by_cat[o["category"]][1] += 1
-            for d in dets:
-                n_det += 1
-                fp += not any(q["category"] == d.category and d.bbox_xyxy[0] <= q["point_xy"][0] <= d.bbox_xyxy[2]
-                              and d.bbox_xyxy[1] <= q["point_xy"][1] <= d.bbox_xyxy[3] for q in objs)
-    return {"n": n, "found": found, "n_det": n_det, "fp": fp, "by_cat": by_cat}
+            tally["found"] += _count_object(o, dets, by_cat)
+            tally["n"] += 1
+            _count_false_positives(dets, objs, tally)
+    return {**tally, "by_cat": by_cat}
 
 
 def coffee(base, fields: dict, threshold: float) -> str:
