@@ -15,7 +15,7 @@ from pydantic import ValidationError
 
 from .camera import Camera
 from .config import PipelineConfig
-from .detect.aruco import ArucoSizer
+from .detect.marker import ArucoSizer
 from .detect.detector import Detector, build_detector
 from .detect.occlusion import assess_occlusion, occlusion_warning, plan_for_upper_bound, widen_size
 from .detect.multipass import detect_with_marker, wrap_for_config
@@ -223,7 +223,7 @@ class Pipeline:
                             "colourless frame: no segmentation inside the target box, the box itself was measured"
                         )
                     else:
-                        from .detect.mask_sizing import refine_mask_in_box
+                        from .detect.world_fit import refine_mask_in_box
 
                         # GrabCut inside the box
                         mask = refine_mask_in_box(img, sel.target.bbox_xyxy, notes=state["warnings"])

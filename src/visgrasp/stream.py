@@ -282,7 +282,7 @@ class Streamer:
         if self.opt.background_detection:
             from concurrent.futures import ThreadPoolExecutor
 
-            from .detect.aruco import ArucoSizer
+            from .detect.marker import ArucoSizer
 
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visgrasp-detect")
             if type(pipeline.sizer) is ArucoSizer:

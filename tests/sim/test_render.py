@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("pybullet")
 
 from visgrasp.camera import Camera  # noqa: E402
-from visgrasp.detect.mask_sizing import fit_lying, fit_upright  # noqa: E402
+from visgrasp.detect.world_fit import fit_lying, fit_upright  # noqa: E402
 from visgrasp.eval.dataset import load_dataset  # noqa: E402
 from visgrasp.sim import meshes as mk  # noqa: E402
 from visgrasp.sim.catalog import Instance  # noqa: E402

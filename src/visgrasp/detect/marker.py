@@ -533,7 +533,7 @@ class ArucoSizer:
         if plane not in ("marker", "fronto"):
             raise ConfigError(f"plane must be 'marker' or 'fronto', got '{plane}'")
         if self.sizing.world == "on" and explicit_plane is None:  # a plane asked for is measured in
-            from .mask_sizing import WORLD_SHAPES
+            from .world_fit import WORLD_SHAPES
 
             if target.category in WORLD_SHAPES:
                 m = None
@@ -544,7 +544,7 @@ class ArucoSizer:
                 if m is not None:
                     return self.measure_world(m, target.category, marker, cam)
         if self.sizing.method == "mask" and (mask is not None or target.mask is not None):
-            from .mask_sizing import measure_mask
+            from .world_fit import measure_mask
 
             m = mask if mask is not None else target.mask.decode()
             if plane == "fronto":  # the plane z = d_z facing the camera, as a pose: Eq. 6-7 exactly
@@ -619,7 +619,7 @@ class ArucoSizer:
         config's pitch without an IMU: refitted at +-no_imu_pitch_std_deg) and both IPPE poses
         when ambiguous.
         """
-        from .mask_sizing import FLAT_THICKNESS_CM, ROUNDED_BASE, WORLD_SHAPES, fit_lying, fit_round, fit_upright
+        from .world_fit import FLAT_THICKNESS_CM, ROUNDED_BASE, WORLD_SHAPES, fit_lying, fit_round, fit_upright
 
         cam = camera or self.camera
         sz = self.sizing
@@ -688,7 +688,7 @@ class ArucoSizer:
                 and marker.tilt_deg < self.config.refine_below_tilt_deg):
             # a marker seen nearly face-on leaves the glasses' pitch uncertain by degrees; the
             # upright solid's silhouette fixes it (the misfit grows ~0.5-1% of the mask per degree)
-            from .mask_sizing import _Level
+            from .world_fit import _Level
 
             axis = _Level(up, t).e2
             deltas = np.arange(-10.0, 10.01, 2.5)

@@ -45,7 +45,7 @@ SHAPE_PRIORS: dict[str, tuple[str, float]] = {
 
 def _to_marker_plane(pts_px: np.ndarray, marker: MarkerPose, camera: Camera) -> np.ndarray:
     try:
-        from .aruco import pixels_to_marker_plane
+        from .marker import pixels_to_marker_plane
     except ImportError:  # the ArUco module is not there: same ray/plane intersection, done here
         import cv2
 

@@ -77,7 +77,7 @@ class _OracleDetector:
 def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None,
               world: str = "on", detector_config=None):
     from ..config import ArucoConfig, CameraConfig, PipelineConfig, SizingConfig
-    from ..detect.aruco import ArucoSizer
+    from ..detect.marker import ArucoSizer
     from ..pipeline import Pipeline
 
     cam = ds.annotations.camera
