@@ -25,7 +25,8 @@ from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.camera import Camera  # noqa: E402
 from visgrasp.config import ArucoConfig  # noqa: E402
-from visgrasp.detect.marker import ArucoSizer, marker_in_glove  # noqa: E402
+from visgrasp.detect.marker import marker_in_glove  # noqa: E402
+from visgrasp.detect.sizing import ArucoSizer  # noqa: E402
 from visgrasp.errors import MarkerError  # noqa: E402
 from visgrasp.records import ImuReading  # noqa: E402
 from visgrasp.testing import board_texture, camera_from_world, imu_for_marker, render_board  # noqa: E402

@@ -154,8 +154,7 @@ def _stream_rows(cols: list[dict]) -> list[str]:
 def grabcut_sides(sides=(200, 160, 128, 96)) -> list[str]:
     """GrabCut's working size (the crop's longer side) against time and size error on the committed
     FPV set (tests/data/fpv: the true target boxes, the marker as detected)."""
-    from visgrasp.detect.marker import ArucoSizer
-    from visgrasp.detect.world_fit import refine_mask_in_box
+    from visgrasp.detect.sizing import ArucoSizer, refine_mask_in_box
     from visgrasp.errors import MarkerError
     from visgrasp.eval.dataset import load_dataset
     from visgrasp.records import Detection

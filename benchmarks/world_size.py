@@ -34,7 +34,7 @@ from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.camera import Camera  # noqa: E402
 from visgrasp.config import ArucoConfig, SizingConfig  # noqa: E402
-from visgrasp.detect.marker import ArucoSizer  # noqa: E402
+from visgrasp.detect.sizing import ArucoSizer  # noqa: E402
 from visgrasp.errors import VisgraspError  # noqa: E402
 from visgrasp.testing import imu_for_marker, lathe_silhouette, level_camera_up, sphere_silhouette  # noqa: E402
 

@@ -172,7 +172,7 @@ def test_shipped_material_classifier_is_used_by_default(demo):
     pytest.importorskip("torch")
     path, imu = demo
     pipe = Pipeline()
-    assert pipe.material_classifier is not None, pipe._material_load_note
+    assert pipe.material_classifier is not None, pipe.material_load_note
     r = pipe.run(path, imu)
     assert r.material.probabilities and abs(sum(r.material.probabilities.values()) - 1) < 1e-3
     assert r.material.source in ("classifier", "conservative")

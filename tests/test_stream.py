@@ -229,7 +229,7 @@ def test_material_classifier_loaded_in_the_background_gives_the_same_result():
     img = cv2.imread(str(data / "demo_fpv.jpg"))
     now = Pipeline()
     if now.material_classifier is None:
-        pytest.skip(f"no shipped material classifier here: {now._material_load_note}")
+        pytest.skip(f"no shipped material classifier here: {now.material_load_note}")
     try:
         ref = now.run(img)
     except Exception as exc:

@@ -34,7 +34,7 @@ _LAZY = {
     "SsdMobileNetDetector": "visgrasp.detect.detector",
     "OpenCvDnnDetector": "visgrasp.detect.detector",
     "GivenBoxesDetector": "visgrasp.detect.detector",
-    "ArucoSizer": "visgrasp.detect.marker",
+    "ArucoSizer": "visgrasp.detect.sizing",
     "WeightModel": "visgrasp.physics.weight",
     "ForcePlanner": "visgrasp.physics.force",
     "MaterialClassifier": "visgrasp.material.classifier",

@@ -1,4 +1,5 @@
-"""Camera intrinsics, distortion, projection and back-projection onto a plane.
+"""Camera intrinsics, distortion, projection and back-projection onto a plane; the world-up
+convention and the ray-plane geometry every stage shares.
 
 Defaults are the paper's SVWSUN glasses (fx 1184, fy 1249, cx 640, cy 360 at 1280x720). A
 calibration file may be OpenCV YAML/XML (`camera_matrix`, `distortion_coefficients`) or JSON.
@@ -260,3 +261,53 @@ def _first_line(exc: BaseException) -> str:
     if "error: " in line:  # "OpenCV(4.x) /path/file.cpp:681: error: (-212:Parsing error) ... in function"
         line = line.split("error: ", 1)[1].split(" in function")[0]
     return line[:120]
+
+
+# ------------------------------------------------------------------------ world and plane geometry
+# The one convention for "up": world z up; the OpenCV camera frame has x right, y down, z forward.
+# Detection, sizing, the renderer and the synthetic scenes all take world up from here.
+
+
+def world_up_in_camera(pitch_down_deg: float, roll_deg: float = 0.0) -> np.ndarray:
+    """World up in the OpenCV camera frame for glasses pitched down by ``pitch_down_deg`` and
+    rolled by ``roll_deg`` (right side down for positive roll; 0: level glasses)."""
+    p = math.radians(pitch_down_deg)
+    up = np.array([0.0, -math.cos(p), -math.sin(p)])
+    if roll_deg == 0.0:
+        return up
+    r = math.radians(roll_deg)
+    rz = np.array([[math.cos(r), -math.sin(r), 0.0], [math.sin(r), math.cos(r), 0.0], [0.0, 0.0, 1.0]])
+    return rz @ up
+
+
+def pixels_to_plane_frame(pts_px: np.ndarray, rvec, tvec, camera: Camera) -> np.ndarray:
+    """Intersect the viewing rays of pixel points (N,2) with the z = 0 plane of the frame whose
+    pose in the camera is (rvec, tvec); returns the points in that frame (N,3), z ~ 0."""
+    import cv2
+
+    rvec = np.asarray(rvec, dtype=np.float64)
+    tvec = np.asarray(tvec, dtype=np.float64)
+    rmat, _ = cv2.Rodrigues(rvec)
+    pc = camera.backproject_to_plane(pts_px, tvec, rmat[:, 2])
+    return (pc - tvec) @ rmat  # p_m = R^T (p_c - t), Eq. 8
+
+
+def pixels_at_depth_in_frame(pts_px: np.ndarray, rvec, tvec, camera: Camera) -> np.ndarray:
+    """The paper's Eq. 6-8 literally: back-project at the frame origin's depth d_z (a plane
+    facing the camera), then express the points in the frame (rvec, tvec)."""
+    import cv2
+
+    rvec = np.asarray(rvec, dtype=np.float64)
+    tvec = np.asarray(tvec, dtype=np.float64)
+    rmat, _ = cv2.Rodrigues(rvec)
+    pc = camera.backproject_at_depth(pts_px, float(tvec[2]))
+    return (pc - tvec) @ rmat
+
+
+def pixels_to_marker_plane(pts_px: np.ndarray, marker, camera: Camera) -> np.ndarray:
+    """Intersect the viewing rays of pixel points (N,2) with the plane of a marker pose (anything
+    with ``rvec`` and ``tvec_cm``, e.g. a `records.MarkerPose`). Returns marker-frame points
+    (N,3), cm; z is ~0 by construction.
+    """
+    return pixels_to_plane_frame(np.asarray(pts_px, dtype=np.float64).reshape(-1, 2), marker.rvec,
+                                 marker.tvec_cm, camera)

@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError, from_validation
-from .records import MATERIALS, GraspType, reject_booleans
+from .records import MATERIALS, GraspType, MaterialEstimate, reject_booleans
 
 # Bounds of plausible values: a setting beyond them is a typo, not a camera or a glove.
 MAX_IMAGE_SIDE_PX = 32768
@@ -138,12 +138,18 @@ class DetectorConfig(_Cfg):
         return self
 
     def threshold_for(self, category: str) -> float:
-        """The score a detection of `category` needs."""
+        """The score a detection of `category` needs, the one rule every detector and wrapper
+        applies: a user model's own `user_model.class_thresholds` (keyed by visgrasp category,
+        after mapping), then `class_thresholds`, then `score_threshold`."""
+        um = self.user_model.class_thresholds
+        if category in um:
+            return float(um[category])
         return self.class_thresholds.get(category, self.score_threshold)
 
     def lowest_threshold(self) -> float:
         """The lowest score any category needs (decoders pre-filter with it)."""
-        return min([self.score_threshold, *self.class_thresholds.values()])
+        return min([self.score_threshold, *self.class_thresholds.values(),
+                    *self.user_model.class_thresholds.values()])
 
 
 class ArucoConfig(_Cfg):
@@ -172,6 +178,9 @@ class ArucoConfig(_Cfg):
     corner_noise_px: float = Field(0.5, ge=0.0)  # 1-sigma, for the size uncertainty
     corner_refinement: Literal["edges", "opencv"] = "edges"  # edge-line fit, or OpenCV's subpix only
     max_target_distance_px: float | None = None  # None: any distance; else farther -> NoTarget
+    # a detection centred on the marker and under this many marker sides across is the printed
+    # marker itself (COCO models call it a 'cell phone'): dropped. None keeps every detection.
+    marker_only_max_sides: float | None = Field(2.0, gt=0.0)
     # IPPE ambiguity prior: with an IMU reading, the pose whose marker normal matches the glove's
     # orientation (seen by glasses with no roll, pitched down this much) wins.
     use_orientation_prior: bool = True
@@ -213,7 +222,7 @@ class SizingConfig(_Cfg):
     # 1-sigma per dimension: about half its area MAPE on the FPV sets (docs/benchmarks.md).
     mask_model_rel_std: float = Field(0.04, ge=0.0)
     # World sizing (docs/decisions.md, "Size in the world"): masks of known categories are fitted
-    # as solids standing on a horizontal support (`detect.mask_sizing.WORLD_SHAPES`) instead of
+    # as solids standing on a horizontal support (`detect.world_fit.WORLD_SHAPES`) instead of
     # being measured in the marker plane; "off" keeps the marker-plane measure with shape priors,
     # and so does naming a `plane` explicitly.
     world: Literal["on", "off"] = "on"
@@ -231,6 +240,11 @@ class SizingConfig(_Cfg):
     upright_min_coverage: float = Field(0.85, gt=0.0, le=1.0)
     # relative model error of a world fit, 1 sigma per dimension (exact silhouettes: within 1%)
     world_model_rel_std: float = Field(0.02, ge=0.0)
+    # a size whose 1-sigma exceeds this share of either dimension gets a warning in the result
+    high_uncertainty_rel: float = Field(0.15, gt=0.0)
+    # a target with no mask of its own is segmented inside its box (GrabCut) for the mask
+    # method; "off" measures the box itself. Colourless frames always measure the box.
+    segmentation: Literal["grabcut", "off"] = "grabcut"
 
 
 class WeightConfig(_Cfg):
@@ -378,6 +392,15 @@ class MaterialConfig(_Cfg):
     # `tiles` squares inside the object's box/mask and fuses them (docs/material.md).
     fusion: Literal["centre", "tiles"] = "centre"
     tiles: int = Field(4, ge=1, le=8)
+
+    def is_confident(self, estimate: MaterialEstimate) -> bool:
+        """Whether a classifier's estimate is sure enough to plan with (``min_confidence``)."""
+        return estimate.confidence >= self.min_confidence
+
+    def unsure_note(self, estimate: MaterialEstimate) -> str:
+        """The one wording of an estimate below ``min_confidence``, for results and logs."""
+        return (f"material classifier unsure ({estimate.label} at {estimate.confidence:.0%} < "
+                f"min_confidence {self.min_confidence:.0%}): planning for the conservative material")
 
 
 class PipelineConfig(_Cfg):

@@ -15,11 +15,12 @@ from pydantic import ValidationError
 
 from .camera import Camera
 from .config import PipelineConfig
-from .detect.marker import ArucoSizer
 from .detect.detector import Detector, build_detector
-from .detect.occlusion import assess_occlusion, occlusion_warning, plan_for_upper_bound, widen_size
+from .detect.marker import locate_marker
 from .detect.multipass import detect_with_marker, wrap_for_config
-
+from .detect.occlusion import assess_occlusion, occlusion_warning, plan_for_upper_bound, widen_size
+from .detect.sizing import ArucoSizer, segment_target, size_warnings
+from .detect.target import drop_marker_only
 from .errors import (
     ConfigError,
     ImuError,
@@ -32,13 +33,16 @@ from .errors import (
     from_validation,
 )
 from .images import is_colourless, load_image
+from .physics.conservative import conservative_note, plan_conservative
 from .physics.force import ForcePlanner
 from .physics.weight import WeightModel
 from .records import (
     Detection,
     GraspPlan,
     GraspResult,
+    ImuCalibration,
     ImuReading,
+    ImuWindow,
     MarkerPose,
     MaterialEstimate,
     ObjectSize,
@@ -46,7 +50,9 @@ from .records import (
     WeightEstimate,
 )
 
-STAGES = ("detect", "marker", "target", "size", "material", "weight", "plan")
+# The stages in the order `step_through` runs them (the marker first: it is 20x cheaper than the
+# detector and a frame without the glove's marker cannot give a grasp), each timed under its name.
+STAGES = ("marker", "detect", "target", "size", "material", "weight", "plan")
 
 
 class Pipeline:
@@ -86,9 +92,7 @@ class Pipeline:
         self.weight_model = weight_model or WeightModel(self.config.weight)
         self.planner = planner or ForcePlanner(self.config.force)
         # an ImuCalibration (or the path of its JSON file) for raw IMU windows; None: uncalibrated
-        if imu_calibration is not None and not type(imu_calibration).__name__ == "ImuCalibration":
-            from .records import ImuCalibration
-
+        if imu_calibration is not None and not isinstance(imu_calibration, ImuCalibration):
             imu_calibration = ImuCalibration.from_file(imu_calibration)
         self.imu_calibration = imu_calibration
         self._material_classifier = material_classifier
@@ -123,6 +127,12 @@ class Pipeline:
             self._material_loader.join()
             self._material_loader = None
         self._material_classifier = value
+
+    @property
+    def material_load_note(self) -> str | None:
+        """Why the shipped material classifier is not available (None when it is, or was not asked for)."""
+        _ = self.material_classifier  # a background load finishes first
+        return self._material_load_note
 
     @classmethod
     def default(cls, config: PipelineConfig | str | Path | None = None) -> Pipeline:
@@ -160,123 +170,21 @@ class Pipeline:
     def step_through(
         self, image: np.ndarray | str | Path, imu: ImuReading | None = None, material: str | None = None
     ) -> Iterator[tuple[str, Any]]:
-        """Yield (stage name, record) after each stage, then ("result", GraspResult)."""
-        if isinstance(imu, dict) and "samples" in imu:  # a short raw window: fuse it (EKF)
-            from .records import ImuWindow
-
-            imu = ImuWindow.parse(imu)
-        if imu is not None and type(imu).__name__ == "ImuWindow":
-            from .physics.imu import orientation_from_window
-
-            imu = orientation_from_window(imu, self.imu_calibration)
-        if imu is not None and not isinstance(imu, ImuReading):
-            if not isinstance(imu, dict):
-                raise ImuError(f"IMU reading must be an ImuReading or a dict, got {type(imu).__name__}")
-            imu = ImuReading.parse_input(imu, "IMU reading")
+        """Yield (stage name, record) after each stage of `STAGES`, then ("result", GraspResult)."""
+        imu = self._imu_reading(imu)
         if material is not None and not isinstance(material, str):
             raise ConfigError(f"material must be a name such as 'glass', got {type(material).__name__}")
-        state: dict[str, Any] = {"imu": imu, "timings_ms": {}, "warnings": []}
+        run = _Run(imu=imu, given_material=material)
+        state = run.state
         t0 = time.perf_counter()
         try:
-            img, notes = load_image(image)
-            state["warnings"].extend(notes)
-            colourless = is_colourless(img)
-            h, w = img.shape[:2]
-            state["image_size"] = (w, h)
-            camera = self._camera_for(w, h, state["warnings"])
+            self._load(run, image)
             state["timings_ms"]["load"] = (time.perf_counter() - t0) * 1000.0
-
-            with _timed(state, "marker"), self._lock:
-                marker: MarkerPose = self._detect_marker(img, imu, camera)
-                state["marker"] = marker
-                state["warnings"].extend(self.sizer.marker_warnings(marker))
-            yield "marker", marker
-
-            t_setup = time.perf_counter()
-            detector = self.detector  # built on first use; model loading is timed apart
-            setup_ms = (time.perf_counter() - t_setup) * 1000.0
-            if setup_ms > 1.0:
-                state["timings_ms"]["model_load"] = setup_ms
-            with _timed(state, "detect"), self._lock:  # cv2.dnn nets are not re-entrant
-                dets: list[Detection] = detect_with_marker(detector, img, marker.corners_px)
-                dets = [d for d in dets if not _covers_marker_only(d, marker)]
-                state["detections"] = dets
-            yield "detect", dets
-
-            with _timed(state, "target"):
-                sel: TargetSelection = self.sizer.select_target(dets, marker)
-                state["selection"], state["target"] = sel, sel.target
-                occ = assess_occlusion(sel.index, dets, (w, h), self.config.detector.occlusion)
-                state["occlusion"] = occ
-                if (note := occlusion_warning(occ, dets)) is not None:
-                    state["warnings"].append(note)
-            yield "target", sel
-
-            with _timed(state, "size"):
-                mask = None
-                if self.config.sizing.method == "mask" and sel.target.mask is None:
-                    if colourless:
-                        # GrabCut separates by colour: on a grey frame its models degenerate and a
-                        # sliver can still span the box one way (the demo bottle: 2.9 x 21.1 cm,
-                        # fitted as lying). Measure the box itself, as the sizing config says.
-                        state["warnings"].append(
-                            "colourless frame: no segmentation inside the target box, the box itself was measured"
-                        )
-                    else:
-                        from .detect.world_fit import refine_mask_in_box
-
-                        # GrabCut inside the box
-                        mask = refine_mask_in_box(img, sel.target.bbox_xyxy, notes=state["warnings"])
-                size: ObjectSize = self.sizer.measure(sel.target, marker, mask=mask, camera=camera)
-                size = widen_size(size, occ, self.config.detector.occlusion)  # occluded: a lower bound
-                state["size"] = size
-                state["warnings"].extend(size.notes)
-                rel = max(size.width_std_cm / size.width_cm, size.height_std_cm / size.height_cm)
-                if rel > 0.15:
-                    state["warnings"].append(f"size uncertainty is high ({rel:.0%} of the size)")
-            yield "size", size
-
-            with _timed(state, "material"):
-                mat: MaterialEstimate = self._material(img, sel.target, material, state["warnings"], colourless)
-                state["material"] = mat
-            yield "material", mat
-
-            with _timed(state, "weight"):
-                if mat.source == "conservative":
-                    mat, weight, plan = self._conservative(sel.target.category, size, mat, imu, occ.occluded)
-                    state["material"] = mat
-                    state["warnings"].append(
-                        f"conservative material for planning: {mat.label} (the most force), capped at "
-                        f"{plan.force_cap_n:.1f} N (the most fragile plausible material)"
-                    )
-                else:
-                    weight = self.weight_model.estimate(sel.target.category, size, mat.label)
-                    if occ.occluded:
-                        weight = plan_for_upper_bound(weight)
-                    plan = None
-                state["weight"] = weight
-                state["warnings"].extend(weight.assumptions)
-            yield "weight", weight
-
-            with _timed(state, "plan"):
-                if self.config.force.planning == "quantile":  # Monte Carlo over size, material, fill, mu
-                    from .physics.uncertainty import UncertaintyPlanner
-
-                    uplanner = UncertaintyPlanner(self.planner, self.weight_model)
-                    plan = uplanner.plan(sel.target.category, size, mat, imu)
-                    state["warnings"].extend(uplanner.warnings(plan))
-                else:
-                    if plan is None:
-                        plan = self.planner.plan(sel.target.category, weight, mat.label, imu)
-                    state["warnings"].extend(self.planner.plan_warnings(plan))
-                if occ.occluded:
-                    plan = plan.model_copy(update={"target_occluded": True})
-                state["plan"] = plan
-                if imu is None:
-                    state["warnings"].append(
-                        "no IMU reading: glove orientation unknown, planned for the worst orientation"
-                    )
-            yield "plan", plan
+            for name in STAGES:
+                self._set_up(name, state)
+                with _timed(state, name):
+                    record = getattr(self, f"_{name}_stage")(run)
+                yield name, record
         except VisgraspError as exc:
             exc.partial = _result(state)  # type: ignore[attr-defined]
             raise
@@ -290,6 +198,115 @@ class Pipeline:
         state["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0 - state["timings_ms"].get("model_load", 0.0)
         yield "result", _result(state)
 
+    # ------------------------------------------------------------------------------ stages
+    # Each maps the records so far (in `run.state`) to its own record; the decisions are the
+    # stage modules' and their config's.
+
+    def _imu_reading(self, imu: Any) -> ImuReading | None:
+        if isinstance(imu, dict) and "samples" in imu:  # a short raw window: fuse it (EKF)
+            imu = ImuWindow.parse(imu)
+        if isinstance(imu, ImuWindow):
+            from .physics.imu import orientation_from_window
+
+            imu = orientation_from_window(imu, self.imu_calibration)
+        if imu is not None and not isinstance(imu, ImuReading):
+            if not isinstance(imu, dict):
+                raise ImuError(f"IMU reading must be an ImuReading or a dict, got {type(imu).__name__}")
+            imu = ImuReading.parse_input(imu, "IMU reading")
+        return imu
+
+    def _load(self, run: _Run, image: np.ndarray | str | Path) -> None:
+        img, notes = load_image(image)
+        run.warnings.extend(notes)
+        run.image, run.colourless = img, is_colourless(img)
+        h, w = img.shape[:2]
+        run.state["image_size"] = (w, h)
+        run.camera = self._camera_for(w, h, run.warnings)
+
+    def _set_up(self, stage: str, state: dict) -> None:
+        """What a stage needs built on first use, timed apart from the frame (`model_load`)."""
+        if stage == "detect":
+            t_setup = time.perf_counter()
+            self.detector  # noqa: B018 - built on first use
+            setup_ms = (time.perf_counter() - t_setup) * 1000.0
+            if setup_ms > 1.0:
+                state["timings_ms"]["model_load"] = setup_ms
+
+    def _marker_stage(self, run: _Run) -> MarkerPose:
+        with self._lock:
+            marker = self._detect_marker(run.image, run.imu, run.camera)
+            run.state["marker"] = marker
+            run.warnings.extend(self.sizer.marker_warnings(marker))
+        return marker
+
+    def _detect_stage(self, run: _Run) -> list[Detection]:
+        marker = run.state["marker"]
+        with self._lock:  # cv2.dnn nets are not re-entrant
+            dets = detect_with_marker(self.detector, run.image, marker.corners_px)
+        dets = drop_marker_only(dets, marker, self.config.aruco)
+        run.state["detections"] = dets
+        return dets
+
+    def _target_stage(self, run: _Run) -> TargetSelection:
+        dets, marker = run.state["detections"], run.state["marker"]
+        sel: TargetSelection = self.sizer.select_target(dets, marker)
+        run.state["selection"], run.state["target"] = sel, sel.target
+        occ = assess_occlusion(sel.index, dets, run.state["image_size"], self.config.detector.occlusion)
+        run.state["occlusion"] = occ
+        if (note := occlusion_warning(occ, dets)) is not None:
+            run.warnings.append(note)
+        return sel
+
+    def _size_stage(self, run: _Run) -> ObjectSize:
+        target, marker = run.state["target"], run.state["marker"]
+        mask = segment_target(run.image, target, self.config.sizing, run.colourless, run.warnings)
+        size: ObjectSize = self.sizer.measure(target, marker, mask=mask, camera=run.camera)
+        size = widen_size(size, run.state["occlusion"], self.config.detector.occlusion)  # occluded: a lower bound
+        run.state["size"] = size
+        run.warnings.extend(size_warnings(size, self.config.sizing))
+        return size
+
+    def _material_stage(self, run: _Run) -> MaterialEstimate:
+        mat = self._material(run.image, run.state["target"], run.given_material, run.warnings, run.colourless)
+        run.state["material"] = mat
+        return mat
+
+    def _weight_stage(self, run: _Run) -> WeightEstimate:
+        category, size, mat = run.state["target"].category, run.state["size"], run.state["material"]
+        adjust = plan_for_upper_bound if run.state["occlusion"].occluded else None
+        if mat.source == "conservative":
+            mat, weight, run.plan = plan_conservative(
+                category, size, mat, run.imu, self.weight_model, self.planner,
+                materials=self._known_materials(), adjust_weight=adjust,
+            )
+            run.state["material"] = mat
+            run.warnings.append(conservative_note(mat, run.plan))
+        else:
+            weight = self.weight_model.estimate(category, size, mat.label)
+            if adjust is not None:
+                weight = adjust(weight)
+        run.state["weight"] = weight
+        run.warnings.extend(weight.assumptions)
+        return weight
+
+    def _plan_stage(self, run: _Run) -> GraspPlan:
+        category, mat, imu = run.state["target"].category, run.state["material"], run.imu
+        if self.config.force.planning == "quantile":  # Monte Carlo over size, material, fill, mu
+            from .physics.uncertainty import UncertaintyPlanner
+
+            uplanner = UncertaintyPlanner(self.planner, self.weight_model)
+            plan = uplanner.plan(category, run.state["size"], mat, imu)
+            run.warnings.extend(uplanner.warnings(plan))
+        else:
+            plan = run.plan or self.planner.plan(category, run.state["weight"], mat.label, imu)
+            run.warnings.extend(self.planner.plan_warnings(plan))
+        if run.state["occlusion"].occluded:
+            plan = plan.model_copy(update={"target_occluded": True})
+        run.state["plan"] = plan
+        if imu is None:
+            run.warnings.append("no IMU reading: glove orientation unknown, planned for the worst orientation")
+        return plan
+
     # ------------------------------------------------------------------------------ helpers
     # The marker is first looked for on the frame downscaled by this factor, then read at full
     # resolution in the region found (the same corners as a full-frame search, at a fraction of
@@ -298,21 +315,7 @@ class Pipeline:
 
     def _detect_marker(self, img: np.ndarray, imu: ImuReading | None, camera: Camera,
                        roi: tuple[int, int, int, int] | None = None, sizer: Any | None = None) -> MarkerPose:
-        import cv2
-
-        from .errors import MarkerError
-
-        sizer = sizer or self.sizer
-        if roi is None and self.marker_coarse_scale is not None and hasattr(sizer, "find_marker_roi"):
-            gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-            roi = sizer.find_marker_roi(gray, self.marker_coarse_scale)
-            img = gray
-        if roi is not None:
-            try:
-                return sizer.detect_marker(img, imu=imu, camera=camera, roi_xyxy=roi)
-            except MarkerError:
-                pass  # not (only) there: the full-frame search decides, with its own error
-        return sizer.detect_marker(img, imu=imu, camera=camera)
+        return locate_marker(sizer or self.sizer, img, imu, camera, self.marker_coarse_scale, roi)
 
     def _camera_for(self, w: int, h: int, warnings: list[str]) -> Camera:
         cam = self.camera
@@ -332,8 +335,11 @@ class Pipeline:
             warnings.append(f"camera intrinsics rescaled from {cam.width}x{cam.height} to {w}x{h}")
         return cam.scaled_to(w, h)
 
+    def _known_materials(self) -> list[str]:
+        return sorted(set(self.config.weight.densities) & set(self.config.force.friction))
+
     def _check_material_label(self, label: str) -> None:
-        known = set(self.config.weight.densities) & set(self.config.force.friction)
+        known = set(self._known_materials())
         if label not in known:
             raise ConfigError(f"unknown material '{label}'; known materials: {sorted(known)}")
 
@@ -352,7 +358,7 @@ class Pipeline:
             )
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
         if self.material_classifier is None:
-            why = self._material_load_note or "no material classifier configured"
+            why = self.material_load_note or "no material classifier configured"
             warnings.append(f"material unknown ({why}): planning for the conservative material")
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
         try:
@@ -363,37 +369,33 @@ class Pipeline:
         except (InputError, MaterialError) as exc:  # e.g. a target too small to classify
             warnings.append(f"material classifier could not run ({exc}): planning for the conservative material")
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
-        if est.confidence < self.config.material.min_confidence or est.label not in self.config.force.friction:
-            warnings.append(
-                f"material classifier unsure ({est.label} at {est.confidence:.0%} < "
-                f"{self.config.material.min_confidence:.0%}): planning for the conservative material"
-            )
+        if not self.config.material.is_confident(est) or est.label not in self.config.force.friction:
+            warnings.append(self.config.material.unsure_note(est))
             return est.model_copy(update={"source": "conservative"})
         return est
 
-    def _conservative(
+    def plan_conservative(
         self, category: str, size: ObjectSize, est: MaterialEstimate, imu: ImuReading | None,
         occluded: bool = False,
     ) -> tuple[MaterialEstimate, WeightEstimate, GraspPlan]:
-        """Plan for the worst plausible material on both sides: the force that the heaviest /
-        most slippery material asks for, capped by the most fragile material's limit."""
-        known = sorted(set(self.config.weight.densities) & set(self.config.force.friction))
-        if est.probabilities:  # the classifier ranked them: keep the plausible ones
-            plausible = [m for m in known if est.probabilities.get(m, 0.0) >= 0.05]
-            known = plausible or known
-        cap = min(self.planner.force_cap(category, m) for m in known)
-        best = None
-        for m in known:
-            weight = self.weight_model.estimate(category, size, m)
-            if occluded:
-                weight = plan_for_upper_bound(weight)
-            plan = self.planner.plan(category, weight, m, imu, cap_n=cap)
-            key = (plan.required_total_normal_n, m)
-            if best is None or key > best[0]:
-                best = (key, m, weight, plan)
-        assert best is not None
-        _, m, weight, plan = best
-        return est.model_copy(update={"label": m, "source": "conservative"}), weight, plan
+        """The plan for an unknown material (`physics.conservative.plan_conservative`) with this
+        pipeline's models and materials; an occluded target is planned for its upper weight."""
+        return plan_conservative(category, size, est, imu, self.weight_model, self.planner,
+                                 materials=self._known_materials(),
+                                 adjust_weight=plan_for_upper_bound if occluded else None)
+
+
+class _Run:
+    """One call's inputs and the records so far (`state`, read by `_result`)."""
+
+    def __init__(self, imu: ImuReading | None, given_material: str | None) -> None:
+        self.imu, self.given_material = imu, given_material
+        self.state: dict[str, Any] = {"imu": imu, "timings_ms": {}, "warnings": []}
+        self.warnings: list[str] = self.state["warnings"]
+        self.image: np.ndarray | None = None
+        self.colourless = False
+        self.camera: Camera | None = None
+        self.plan: GraspPlan | None = None  # planned with the weight (the conservative material)
 
 
 class _timed:
@@ -412,17 +414,6 @@ def _last_stage(state: dict) -> str:
     """The stage running when a run stopped: the last one timed (a stage is timed even when it raises)."""
     done = [name for name in state["timings_ms"] if name != "model_load"]
     return done[-1] if done else "load"
-
-
-def _covers_marker_only(det: Detection, marker: MarkerPose) -> bool:
-    """A detection no larger than ~2 marker widths centred on the marker is the marker itself
-    (COCO models sometimes call a printed square a 'cell phone')."""
-    corners = np.asarray(marker.corners_px)
-    side = float(np.linalg.norm(corners[0] - corners[1]))
-    x0, y0, x1, y1 = det.bbox_xyxy
-    cx, cy = marker.center_px
-    inside = x0 <= cx <= x1 and y0 <= cy <= y1
-    return inside and (x1 - x0) < 2.0 * side and (y1 - y0) < 2.0 * side
 
 
 def _result(state: dict) -> GraspResult:

@@ -282,12 +282,13 @@ class Streamer:
         if self.opt.background_detection:
             from concurrent.futures import ThreadPoolExecutor
 
-            from .detect.marker import ArucoSizer
+            from .detect.marker import MarkerDetector
+            from .detect.sizing import ArucoSizer
 
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visgrasp-detect")
             if type(pipeline.sizer) is ArucoSizer:
                 sz = pipeline.sizer
-                self._sizer = ArucoSizer(sz.config, sz.camera, sz.sizing)
+                self._sizer = MarkerDetector(sz.config, sz.camera)
 
     # ------------------------------------------------------------------------------------ api
     def frames(self, frames: Iterable[Any], imu_stream: Iterable[Any] | None = None) -> Iterator[StreamFrame]:
@@ -494,7 +495,7 @@ class Streamer:
         mat = track.material
         assert mat is not None
         if mat.source == "conservative":
-            mat, weight, plan = pipe._conservative(track.category, track.size, mat, imu)
+            mat, weight, plan = pipe.plan_conservative(track.category, track.size, mat, imu)
         else:
             weight = pipe.weight_model.estimate(track.category, track.size, mat.label)
             plan = pipe.planner.plan(track.category, weight, mat.label, imu)

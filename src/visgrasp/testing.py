@@ -9,7 +9,7 @@ import math
 import cv2
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, world_up_in_camera
 from .records import ImuReading
 
 PX_PER_CM = 40  # board texture resolution
@@ -118,11 +118,8 @@ def imu_for_marker(rvec, pitch_down_deg: float, mount_yaw_deg: float = 180.0, ro
 
 def level_camera_up(pitch_down_deg: float, roll_deg: float = 0.0) -> np.ndarray:
     """World up in the OpenCV camera frame for glasses pitched down by the angle and rolled (right
-    side down for positive roll)."""
-    p, r = math.radians(pitch_down_deg), math.radians(roll_deg)
-    up = np.array([0.0, -math.cos(p), -math.sin(p)])
-    rz = np.array([[math.cos(r), -math.sin(r), 0.0], [math.sin(r), math.cos(r), 0.0], [0.0, 0.0, 1.0]])
-    return rz @ up
+    side down for positive roll): `camera.world_up_in_camera`."""
+    return world_up_in_camera(pitch_down_deg, roll_deg)
 
 
 def lathe_silhouette(profile_rz, base_cam, up_cam, camera: Camera, supersample: int = 4,

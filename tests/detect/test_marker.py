@@ -8,7 +8,8 @@ import pytest
 
 from visgrasp.camera import Camera
 from visgrasp.config import ArucoConfig, SizingConfig
-from visgrasp.detect.marker import ArucoSizer, pixels_to_marker_plane
+from visgrasp.camera import pixels_to_marker_plane
+from visgrasp.detect.sizing import ArucoSizer
 from visgrasp.errors import MarkerError, MultipleMarkersError, NoMarkerError, NoTargetError
 from visgrasp.records import Detection, ImuReading, MarkerPose
 from visgrasp.testing import board_texture, pose_looking_at, rect_bbox, render_board

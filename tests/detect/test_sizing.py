@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from visgrasp.camera import Camera
-from visgrasp.detect.world_fit import measure_mask, refine_mask_in_box
+from visgrasp.detect.sizing import measure_mask, refine_mask_in_box
 from visgrasp.errors import SizingError
 from visgrasp.records import MarkerPose
 

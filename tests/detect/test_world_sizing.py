@@ -15,7 +15,8 @@ import pytest
 
 from visgrasp.camera import Camera
 from visgrasp.config import ArucoConfig
-from visgrasp.detect.marker import ArucoSizer, camera_roll_pitch_deg, camera_up_from_imu
+from visgrasp.detect.marker import camera_roll_pitch_deg, camera_up_from_imu
+from visgrasp.detect.sizing import ArucoSizer
 from visgrasp.detect.world_fit import fit_round, fit_upright
 from visgrasp.records import MarkerPose
 from visgrasp.testing import imu_for_marker, lathe_silhouette, level_camera_up, sphere_silhouette

@@ -1,7 +1,8 @@
-"""Mask sizing: the target's mask mapped into the marker plane and measured along its principal axes,
-so angled spoons and forks are no longer measured by their bounding-box diagonal (scope item 7).
+"""The target's own size from its silhouette: the world fit (solids of revolution about world up,
+balls, objects lying on the support) and the mask measured along its principal axes in a plane.
 
-`measure_mask` takes a boolean mask (from the detector, or `refine_mask_in_box` = GrabCut inside the box).
+`measure_mask` measures a boolean mask (from the detector, or `sizing.refine_mask_in_box`) in the
+marker plane; the lying fit measures it in the support plane. `sizing.ArucoSizer` drives both.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Camera
+from ..camera import pixels_to_marker_plane as _to_marker_plane
 from ..errors import SizingError
 from ..records import MarkerPose, ObjectSize
 
@@ -41,19 +43,6 @@ SHAPE_PRIORS: dict[str, tuple[str, float]] = {
     "remote": ("flat", 2.0),
     "book": ("flat", 2.0),
 }
-
-
-def _to_marker_plane(pts_px: np.ndarray, marker: MarkerPose, camera: Camera) -> np.ndarray:
-    try:
-        from .marker import pixels_to_marker_plane
-    except ImportError:  # the ArUco module is not there: same ray/plane intersection, done here
-        import cv2
-
-        rmat, _ = cv2.Rodrigues(np.asarray(marker.rvec, np.float64))
-        t = np.asarray(marker.tvec_cm, np.float64)
-        pc = camera.backproject_to_plane(pts_px, t, rmat[:, 2])
-        return (pc - t) @ rmat
-    return pixels_to_marker_plane(pts_px, marker, camera)
 
 
 def _check_mask(mask: np.ndarray) -> np.ndarray:
@@ -198,73 +187,6 @@ def _depth_corrected(ext: np.ndarray, axes: np.ndarray, centre_px: np.ndarray, m
     elif shape == "flat":
         out = out - k * t
     return np.maximum(out, 0.5 * ext)  # never more than halve a measurement on a prior
-
-
-# A detector box touches its object on all four sides, so a mask spanning less than this share
-# of the box along both axes is GrabCut losing the object (it does on grey frames, whose colour
-# models degenerate: the demo bottle became a 21 x 6 px speck), not a measurement.
-MIN_MASK_BOX_SPAN = 0.7
-
-
-def refine_mask_in_box(
-    image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, margin: float = 0.15, max_side_px: int | None = 200,
-    notes: list[str] | None = None,
-) -> np.ndarray:
-    """The object's mask inside a detector box by GrabCut, as an (H, W) bool array.
-
-    GrabCut runs on a crop around the box (the box plus ``margin`` of its size on each side) and
-    the largest connected component is kept; if GrabCut finds nothing, or a component spanning
-    less than MIN_MASK_BOX_SPAN of the box along both axes, the box itself is returned (and a
-    note saying so is appended to ``notes``).
-    A crop larger than ``max_side_px`` is segmented at that size and the mask scaled back (GrabCut's
-    cost grows with the pixel count; None keeps full resolution).
-    """
-    import cv2
-
-    img = np.asarray(image_bgr)
-    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-        raise SizingError(f"image must be HxWx3 uint8 BGR, got shape {img.shape} dtype {img.dtype}")
-    H, W = img.shape[:2]
-    x0, y0, x1, y1 = (float(v) for v in bbox_xyxy)
-    x0, y0, x1, y1 = max(0.0, x0), max(0.0, y0), min(float(W), x1), min(float(H), y1)
-    if not (x1 - x0 >= 3 and y1 - y0 >= 3):
-        raise SizingError(f"box {tuple(bbox_xyxy)} is empty or outside the {W}x{H} image")
-    mx, my = margin * (x1 - x0) + 4, margin * (y1 - y0) + 4
-    cx0, cy0 = int(max(0, x0 - mx)), int(max(0, y0 - my))
-    cx1, cy1 = int(min(W, np.ceil(x1 + mx))), int(min(H, np.ceil(y1 + my)))
-    crop = np.ascontiguousarray(img[cy0:cy1, cx0:cx1])
-    scale = 1.0
-    if max_side_px is not None and max(crop.shape[:2]) > max_side_px:
-        scale = max_side_px / max(crop.shape[:2])
-    small = crop if scale == 1.0 else cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    rect = (
-        int((x0 - cx0) * scale), int((y0 - cy0) * scale),
-        max(1, int(np.ceil((x1 - x0) * scale))), max(1, int(np.ceil((y1 - y0) * scale))),
-    )
-    gc = np.zeros(small.shape[:2], np.uint8)
-    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    cv2.setRNGSeed(0)  # GrabCut seeds its colour models by k-means: make the mask repeatable
-    cv2.grabCut(small, gc, rect, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
-    fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
-    if scale != 1.0:
-        up = cv2.resize(fg.astype(np.float32), (crop.shape[1], crop.shape[0]), interpolation=cv2.INTER_LINEAR)
-        fg = up >= 0.5
-    out = np.zeros((H, W), bool)
-    if fg.sum() >= MIN_MASK_PIXELS:
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
-        keep = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        span_x = stats[keep, cv2.CC_STAT_WIDTH] / (x1 - x0)  # fg is back at the crop's resolution
-        span_y = stats[keep, cv2.CC_STAT_HEIGHT] / (y1 - y0)
-        if max(span_x, span_y) >= MIN_MASK_BOX_SPAN:
-            out[cy0:cy1, cx0:cx1] = labels == keep
-            return out
-        why = f"spans {span_x:.0%} x {span_y:.0%} of the box"
-    else:
-        why = "found nothing"
-    out[int(y0) : int(np.ceil(y1)), int(x0) : int(np.ceil(x1))] = True
-    if notes is not None:
-        notes.append(f"segmentation inside the target box failed (GrabCut {why}): the box itself was measured")
-    return out
 
 
 # ------------------------------------------------------------------------------------------------

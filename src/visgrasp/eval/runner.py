@@ -77,7 +77,7 @@ class _OracleDetector:
 def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None,
               world: str = "on", detector_config=None):
     from ..config import ArucoConfig, CameraConfig, PipelineConfig, SizingConfig
-    from ..detect.marker import ArucoSizer
+    from ..detect.sizing import ArucoSizer
     from ..pipeline import Pipeline
 
     cam = ds.annotations.camera
@@ -98,7 +98,7 @@ def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_t
     sizer = ArucoSizer(cfg.aruco, ds.camera, cfg.sizing)
     pipe = Pipeline(cfg, detector=oracle, sizer=sizer, load_default_material_classifier=material != "given")
     if material == "classifier" and pipe.material_classifier is None:
-        raise ConfigError(f"--material classifier: no material classifier is available ({pipe._material_load_note})")
+        raise ConfigError(f"--material classifier: no material classifier is available ({pipe.material_load_note})")
     return pipe, oracle, sizer
 
 
@@ -110,7 +110,7 @@ def _material_label(est) -> str | None:
     return est.label
 
 
-def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", material: str = "auto",
+def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str | None = None, material: str = "auto",
              progress: bool = False, limit: int | None = None, score_threshold: float | None = None,
              world: str = "on", detector_config=None, default_detector=None) -> dict[str, Any]:
     """Evaluate the pipeline on ``ds``; returns the report as a JSON-ready dict.
@@ -118,11 +118,16 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
     ``score_threshold`` overrides the default detector's (the paper's 0.75); ``detector_config``
     replaces the whole DetectorConfig of the "default" detector, and ``default_detector`` an
     already built detector for it (benchmarks share one loaded model across variants). Sizes are
-    scored against each target's ``size_cm``, the object's own w x h; ``world`` "off" measures
+    scored against each target's ``size_cm``, the object's own w x h; ``sizing`` None is the
+    pipeline's own method (`SizingConfig.method`); ``world`` "off" measures
     masks in the marker plane instead of fitting them in the world (`SizingConfig.world`), for comparison.
     """
     if detector not in DETECTORS:
         raise ConfigError(f"unknown detector '{detector}'; choose from {DETECTORS}")
+    if sizing is None:  # what the pipeline itself does
+        from ..config import SizingConfig
+
+        sizing = SizingConfig().method
     if sizing not in SIZINGS:
         raise ConfigError(f"unknown sizing '{sizing}'; choose from {SIZINGS}")
     if material not in MATERIAL_MODES:

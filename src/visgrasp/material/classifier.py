@@ -206,15 +206,13 @@ class MaterialClassifier:
 
     def is_confident(self, estimate: MaterialEstimate) -> bool:
         """True when the top probability reaches ``config.min_confidence``."""
-        return estimate.confidence >= self.config.min_confidence
+        return self.config.is_confident(estimate)
 
     def warnings_for(self, estimate: MaterialEstimate) -> list[str]:
         """Human-readable warnings for the pipeline's GraspResult (empty when confident)."""
         if self.is_confident(estimate):
             return []
-        return [f"material classifier is unsure: top class '{estimate.label}' has probability "
-                f"{estimate.confidence:.2f} < min_confidence {self.config.min_confidence:.2f}; "
-                "use the conservative material"]
+        return [self.config.unsure_note(estimate)]
 
     # ------------------------------------------------------------------ maps
     def cam(self, crop_bgr: np.ndarray) -> np.ndarray:

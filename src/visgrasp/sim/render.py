@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from ..camera import Camera
+from ..camera import Camera, world_up_in_camera
 from ..errors import ConfigError, require
 from ..records import MaskRLE
 from ..testing import imu_for_marker
@@ -113,8 +113,8 @@ def rot(axis: np.ndarray, deg: float) -> np.ndarray:
 
 
 def world_up(pitch_deg: float) -> np.ndarray:
-    p = math.radians(pitch_deg)
-    return np.array([0.0, -math.cos(p), -math.sin(p)])
+    """World up in the camera frame of level glasses pitched down by the angle (`camera`'s convention)."""
+    return world_up_in_camera(pitch_deg)
 
 
 def base_rotation(orientation: str) -> np.ndarray:
