@@ -135,7 +135,7 @@ def _cmd_grasp(args) -> int:
     cfg = ControllerConfig(mode=args.mode, watchdog_s=args.watchdog_ms / 1000.0)
     with backend:
         glog = SlipController(backend, cfg).run(plan, grasp_type=plan.grasp_type)
-        truth = backend.world.status if args.backend == "mock" else None
+        truth = backend.object_status() if args.backend == "mock" else None
         link = backend.link_stats() if hasattr(backend, "link_stats") else None
     if args.log:
         glog.write(args.log)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from ..errors import HardwareError
 from .backend import HardwareBackend
-from .sim import GloveWorld, LiftProfile, SensorNoise, SimObject, default_capabilities
+from .sim import GloveWorld, LiftProfile, SensorNoise, SimObject, WorldStatus, default_capabilities
 from .types import Capabilities, Command, Fault, GloveState
 
 FAULT_KINDS = ("lost_feedback", "stuck_actuator", "sensor_spike", "disconnect", "slow_response")
@@ -137,3 +137,8 @@ class MockBackend(HardwareBackend):
 
     def now(self) -> float:
         return self.world.t if self.world is not None else 0.0
+
+    def object_status(self) -> WorldStatus | None:
+        """What happened to the simulated object (held, slipped, crushed...); None before the
+        glove was configured. Only a simulation knows this: a real glove cannot tell."""
+        return self.world.status if self.world is not None else None
