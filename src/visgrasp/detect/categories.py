@@ -100,7 +100,7 @@ class CategoryMapper:
     def threshold(self, category: str) -> float:
         """Score threshold of a category: the user model's own if configured, else the detector's
         (``detector.class_thresholds``, then ``detector.score_threshold``)."""
-        return float(self.config.user_model.class_thresholds.get(category, self.config.threshold_for(category)))
+        return float(self.config.threshold_for(category))
 
     def to_detections(
         self,

@@ -124,7 +124,7 @@ class TorchvisionDetector:
         num_classes = um.num_classes or meta.get("num_classes") or n_labels or COCO_NUM_CLASSES
         self.labels = label_map(labels_src, COCO_TF_LABELS)
         self.mapper = CategoryMapper(cfg, self.labels)
-        lowest = min([cfg.lowest_threshold(), *um.class_thresholds.values()])
+        lowest = cfg.lowest_threshold()
         self.model = build_model(
             str(arch), int(num_classes), um.min_size, um.max_size,
             score_thresh=lowest, detections_per_img=max(cfg.max_detections, 100),
