@@ -176,3 +176,61 @@ def test_shipped_material_classifier_is_used_by_default(demo):
     r = pipe.run(path, imu)
     assert r.material.probabilities and abs(sum(r.material.probabilities.values()) - 1) < 1e-3
     assert r.material.source in ("classifier", "conservative")
+
+
+def test_step_through_runs_pipeline_STAGES_in_order_and_times_each(demo):
+    from visgrasp.pipeline import STAGES
+
+    path, imu = demo
+    pipe = Pipeline(load_default_material_classifier=False)
+    steps = list(pipe.step_through(path, imu, material="glass"))
+    assert tuple(name for name, _ in steps[:-1]) == STAGES and steps[-1][0] == "result"
+    assert set(STAGES) | {"load", "total"} <= set(steps[-1][1].timings_ms)
+
+
+def _marker_box(img):
+    """A detection around the synthetic board's printed marker, a 'cell phone' of marker size."""
+    from visgrasp.detect.marker import MarkerDetector
+
+    m = MarkerDetector().detect_marker(img)
+    xs, ys = zip(*m.corners_px)
+    return Detection(category="cell phone", bbox_xyxy=(min(xs) - 3, min(ys) - 3, max(xs) + 3, max(ys) + 3), score=0.95)
+
+
+def test_marker_only_detections_are_dropped_unless_configured():
+    img, _ = synthetic()
+    phone = _marker_box(img)
+    p = Pipeline(detector=GivenBoxesDetector([phone]), load_default_material_classifier=False)
+    with pytest.raises(NoTargetError) as e:
+        p.run(img, material="plastic")
+    assert e.value.partial.detections == []
+    cfg = PipelineConfig()
+    cfg.aruco.marker_only_max_sides = None
+    keep = Pipeline(cfg, detector=GivenBoxesDetector([phone]), load_default_material_classifier=False)
+    stages = dict(s for _, s in zip(range(2), keep.step_through(img, material="plastic")))
+    assert stages["detect"] == [phone]
+
+
+def test_size_stage_policy_lives_in_the_sizing_config():
+    img, det = synthetic()
+    r = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(img, material="plastic")
+    assert r.size.method == "mask"  # GrabCut inside the box, then the world fit
+    assert not any("size uncertainty is high" in w for w in r.warnings)
+    cfg = PipelineConfig()
+    cfg.sizing.segmentation = "off"
+    cfg.sizing.high_uncertainty_rel = 1e-6
+    r2 = Pipeline(cfg, detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(img, material="plastic")
+    assert r2.size.method == "bbox"  # no segmentation: the box itself
+    assert any("size uncertainty is high" in w for w in r2.warnings)
+
+
+def test_an_imu_calibration_object_is_used_as_given():
+    from visgrasp.records import ImuCalibration
+
+    cal = ImuCalibration()
+    p = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False, imu_calibration=cal)
+    assert p.imu_calibration is cal
+
+
+def test_material_load_note_is_public():
+    assert Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False).material_load_note is None

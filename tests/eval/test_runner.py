@@ -95,6 +95,15 @@ def test_cli_eval_json_and_report(small_set, tmp_path, capsys):
     assert any(p.suffix == ".png" for p in out.iterdir())
 
 
+def test_cli_eval_sizes_as_the_pipeline_does_by_default(small_set, tmp_path, capsys):
+    from visgrasp.config import SizingConfig
+
+    out = tmp_path / "report"
+    assert main(["eval", str(small_set.root), "--detector", "oracle", "--material", "given", "--limit", "1",
+                 "--out", str(out), "--no-progress"]) == 0
+    assert json.loads((out / "report.json").read_text())["sizing"] == SizingConfig().method == "mask"
+
+
 def test_cli_eval_corrupt_set_names_file_and_field(small_set, tmp_path, capsys):
     import shutil
 
