@@ -194,7 +194,8 @@ def _marker_box(img):
 
     m = MarkerDetector().detect_marker(img)
     xs, ys = zip(*m.corners_px)
-    return Detection(category="cell phone", bbox_xyxy=(min(xs) - 3, min(ys) - 3, max(xs) + 3, max(ys) + 3), score=0.95)
+    box = (min(xs) - 3, min(ys) - 3, max(xs) + 3, max(ys) + 3)
+    return Detection(category="cell phone", bbox_xyxy=box, score=0.95)
 
 
 def test_marker_only_detections_are_dropped_unless_configured():
@@ -206,20 +207,23 @@ def test_marker_only_detections_are_dropped_unless_configured():
     assert e.value.partial.detections == []
     cfg = PipelineConfig()
     cfg.aruco.marker_only_max_sides = None
-    keep = Pipeline(cfg, detector=GivenBoxesDetector([phone]), load_default_material_classifier=False)
+    keep = Pipeline(cfg, detector=GivenBoxesDetector([phone]),
+                    load_default_material_classifier=False)
     stages = dict(s for _, s in zip(range(2), keep.step_through(img, material="plastic")))
     assert stages["detect"] == [phone]
 
 
 def test_size_stage_policy_lives_in_the_sizing_config():
     img, det = synthetic()
-    r = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(img, material="plastic")
+    r = Pipeline(detector=GivenBoxesDetector([det]),
+                 load_default_material_classifier=False).run(img, material="plastic")
     assert r.size.method == "mask"  # GrabCut inside the box, then the world fit
     assert not any("size uncertainty is high" in w for w in r.warnings)
     cfg = PipelineConfig()
     cfg.sizing.segmentation = "off"
     cfg.sizing.high_uncertainty_rel = 1e-6
-    r2 = Pipeline(cfg, detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(img, material="plastic")
+    r2 = Pipeline(cfg, detector=GivenBoxesDetector([det]),
+                  load_default_material_classifier=False).run(img, material="plastic")
     assert r2.size.method == "bbox"  # no segmentation: the box itself
     assert any("size uncertainty is high" in w for w in r2.warnings)
 
@@ -228,9 +232,11 @@ def test_an_imu_calibration_object_is_used_as_given():
     from visgrasp.records import ImuCalibration
 
     cal = ImuCalibration()
-    p = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False, imu_calibration=cal)
+    p = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False,
+                 imu_calibration=cal)
     assert p.imu_calibration is cal
 
 
 def test_material_load_note_is_public():
-    assert Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False).material_load_note is None
+    p = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
+    assert p.material_load_note is None

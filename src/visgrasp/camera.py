@@ -276,8 +276,8 @@ def world_up_in_camera(pitch_down_deg: float, roll_deg: float = 0.0) -> np.ndarr
     if roll_deg == 0.0:
         return up
     r = math.radians(roll_deg)
-    rz = np.array([[math.cos(r), -math.sin(r), 0.0], [math.sin(r), math.cos(r), 0.0], [0.0, 0.0, 1.0]])
-    return rz @ up
+    c, s = math.cos(r), math.sin(r)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ up
 
 
 def pixels_to_plane_frame(pts_px: np.ndarray, rvec, tvec, camera: Camera) -> np.ndarray:

@@ -400,7 +400,8 @@ class MaterialConfig(_Cfg):
     def unsure_note(self, estimate: MaterialEstimate) -> str:
         """The one wording of an estimate below ``min_confidence``, for results and logs."""
         return (f"material classifier unsure ({estimate.label} at {estimate.confidence:.0%} < "
-                f"min_confidence {self.min_confidence:.0%}): planning for the conservative material")
+                f"min_confidence {self.min_confidence:.0%}): "
+                "planning for the conservative material")
 
 
 class PipelineConfig(_Cfg):

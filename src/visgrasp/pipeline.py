@@ -130,7 +130,8 @@ class Pipeline:
 
     @property
     def material_load_note(self) -> str | None:
-        """Why the shipped material classifier is not available (None when it is, or was not asked for)."""
+        """Why the shipped material classifier is not available (None when it is, or when it
+        was not asked for)."""
         _ = self.material_classifier  # a background load finishes first
         return self._material_load_note
 
@@ -211,7 +212,8 @@ class Pipeline:
             imu = orientation_from_window(imu, self.imu_calibration)
         if imu is not None and not isinstance(imu, ImuReading):
             if not isinstance(imu, dict):
-                raise ImuError(f"IMU reading must be an ImuReading or a dict, got {type(imu).__name__}")
+                raise ImuError("IMU reading must be an ImuReading or a dict, "
+                               f"got {type(imu).__name__}")
             imu = ImuReading.parse_input(imu, "IMU reading")
         return imu
 
@@ -251,7 +253,8 @@ class Pipeline:
         dets, marker = run.state["detections"], run.state["marker"]
         sel: TargetSelection = self.sizer.select_target(dets, marker)
         run.state["selection"], run.state["target"] = sel, sel.target
-        occ = assess_occlusion(sel.index, dets, run.state["image_size"], self.config.detector.occlusion)
+        occ = assess_occlusion(sel.index, dets, run.state["image_size"],
+                               self.config.detector.occlusion)
         run.state["occlusion"] = occ
         if (note := occlusion_warning(occ, dets)) is not None:
             run.warnings.append(note)
@@ -261,13 +264,15 @@ class Pipeline:
         target, marker = run.state["target"], run.state["marker"]
         mask = segment_target(run.image, target, self.config.sizing, run.colourless, run.warnings)
         size: ObjectSize = self.sizer.measure(target, marker, mask=mask, camera=run.camera)
-        size = widen_size(size, run.state["occlusion"], self.config.detector.occlusion)  # occluded: a lower bound
+        # occluded: the measured size is a lower bound
+        size = widen_size(size, run.state["occlusion"], self.config.detector.occlusion)
         run.state["size"] = size
         run.warnings.extend(size_warnings(size, self.config.sizing))
         return size
 
     def _material_stage(self, run: _Run) -> MaterialEstimate:
-        mat = self._material(run.image, run.state["target"], run.given_material, run.warnings, run.colourless)
+        mat = self._material(run.image, run.state["target"], run.given_material, run.warnings,
+                             run.colourless)
         run.state["material"] = mat
         return mat
 
@@ -304,7 +309,8 @@ class Pipeline:
             plan = plan.model_copy(update={"target_occluded": True})
         run.state["plan"] = plan
         if imu is None:
-            run.warnings.append("no IMU reading: glove orientation unknown, planned for the worst orientation")
+            run.warnings.append(
+                "no IMU reading: glove orientation unknown, planned for the worst orientation")
         return plan
 
     # ------------------------------------------------------------------------------ helpers
@@ -369,8 +375,9 @@ class Pipeline:
         except (InputError, MaterialError) as exc:  # e.g. a target too small to classify
             warnings.append(f"material classifier could not run ({exc}): planning for the conservative material")
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
-        if not self.config.material.is_confident(est) or est.label not in self.config.force.friction:
-            warnings.append(self.config.material.unsure_note(est))
+        mcfg = self.config.material
+        if not mcfg.is_confident(est) or est.label not in self.config.force.friction:
+            warnings.append(mcfg.unsure_note(est))
             return est.model_copy(update={"source": "conservative"})
         return est
 

@@ -6,7 +6,12 @@ import pytest
 
 from visgrasp.config import ArucoConfig
 from visgrasp.detect.sizing import ArucoSizer
-from visgrasp.detect.target import covers_marker_only, drop_marker_only, select_target, selection_distances
+from visgrasp.detect.target import (
+    covers_marker_only,
+    drop_marker_only,
+    select_target,
+    selection_distances,
+)
 from visgrasp.errors import NoTargetError
 from visgrasp.records import Detection, MarkerPose
 
@@ -16,20 +21,36 @@ SIDE_PX = 40.0
 def _marker(cx: float = 600.0, cy: float = 400.0) -> MarkerPose:
     h = SIDE_PX / 2
     corners = ((cx - h, cy - h), (cx + h, cy - h), (cx + h, cy + h), (cx - h, cy + h))
-    return MarkerPose(marker_id=0, dictionary="DICT_4X4_50", side_cm=2.0, corners_px=corners, center_px=(cx, cy),
-                      rvec=(3.14159, 0.0, 0.0), tvec_cm=(0.0, 0.0, 40.0), reprojection_error_px=0.1, tilt_deg=0.0)
+    return MarkerPose(
+        marker_id=0,
+        dictionary="DICT_4X4_50",
+        side_cm=2.0,
+        corners_px=corners,
+        center_px=(cx, cy),
+        rvec=(3.14159, 0.0, 0.0),
+        tvec_cm=(0.0, 0.0, 40.0),
+        reprojection_error_px=0.1,
+        tilt_deg=0.0,
+    )
 
 
-def _box(cx: float, cy: float, w: float, h: float, category: str = "cell phone", score: float = 0.9) -> Detection:
-    return Detection(category=category, bbox_xyxy=(cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), score=score)
+def _box(
+    cx: float, cy: float, w: float, h: float, category: str = "cell phone", score: float = 0.9
+) -> Detection:
+    return Detection(
+        category=category, bbox_xyxy=(cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), score=score
+    )
 
 
-@pytest.mark.parametrize("w_sides, h_sides, offset_px, is_marker", [
-    (1.2, 1.2, 0.0, True),     # the printed marker called a phone
-    (1.9, 1.5, 5.0, True),
-    (2.1, 1.5, 0.0, False),    # wider than two sides: an object
-    (1.2, 1.2, 60.0, False),   # marker-sized but not on the marker
-])
+@pytest.mark.parametrize(
+    "w_sides, h_sides, offset_px, is_marker",
+    [
+        (1.2, 1.2, 0.0, True),  # the printed marker called a phone
+        (1.9, 1.5, 5.0, True),
+        (2.1, 1.5, 0.0, False),  # wider than two sides: an object
+        (1.2, 1.2, 60.0, False),  # marker-sized but not on the marker
+    ],
+)
 def test_covers_marker_only(w_sides, h_sides, offset_px, is_marker):
     m = _marker()
     det = _box(600.0 + offset_px, 400.0, w_sides * SIDE_PX, h_sides * SIDE_PX)
@@ -49,8 +70,8 @@ def test_drop_marker_only_follows_the_config():
 
 def test_select_target_is_eq5_with_the_configured_weights():
     m = _marker()
-    left = _box(500.0, 400.0, 60.0, 120.0, "bottle")    # 100 px left of the marker
-    right = _box(690.0, 400.0, 60.0, 120.0, "cup")      # 90 px right: nearer, on the thumb side
+    left = _box(500.0, 400.0, 60.0, 120.0, "bottle")  # 100 px left of the marker
+    right = _box(690.0, 400.0, 60.0, 120.0, "cup")  # 90 px right: nearer, on the thumb side
     cfg = ArucoConfig(w0=0.5, w1=0.5)
     assert selection_distances([left, right], m, cfg) == pytest.approx([100.0 - 50.0, 90.0 + 45.0])
     assert select_target([left, right], m, cfg).target == left

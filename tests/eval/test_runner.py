@@ -99,9 +99,10 @@ def test_cli_eval_sizes_as_the_pipeline_does_by_default(small_set, tmp_path, cap
     from visgrasp.config import SizingConfig
 
     out = tmp_path / "report"
-    assert main(["eval", str(small_set.root), "--detector", "oracle", "--material", "given", "--limit", "1",
-                 "--out", str(out), "--no-progress"]) == 0
-    assert json.loads((out / "report.json").read_text())["sizing"] == SizingConfig().method == "mask"
+    assert main(["eval", str(small_set.root), "--detector", "oracle", "--material", "given",
+                 "--limit", "1", "--out", str(out), "--no-progress"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["sizing"] == SizingConfig().method == "mask"
 
 
 def test_cli_eval_corrupt_set_names_file_and_field(small_set, tmp_path, capsys):

@@ -27,7 +27,6 @@ from .world_fit import (
     measure_mask,
 )
 
-
 WORLD_POSE_MARGIN = 0.004  # unexplained share of the mask by which one IPPE pose must beat the other
 
 
@@ -399,14 +398,15 @@ class ArucoSizer(MarkerDetector):
 def segment_target(image_bgr: np.ndarray, target: Detection, sizing: SizingConfig, colourless: bool,
                    notes: list[str]) -> np.ndarray | None:
     """The mask the size stage measures when the target has none of its own: GrabCut inside the
-    box for the mask method (``sizing.segmentation``); None measures the target's own mask or box."""
+    box for the mask method (``sizing.segmentation``); None: the target's own mask or box."""
     if sizing.method != "mask" or target.mask is not None or sizing.segmentation == "off":
         return None
     if colourless:
         # GrabCut separates by colour: on a grey frame its models degenerate and a sliver can
         # still span the box one way (the demo bottle: 2.9 x 21.1 cm, fitted as lying). Measure
         # the box itself, as the sizing config says.
-        notes.append("colourless frame: no segmentation inside the target box, the box itself was measured")
+        notes.append("colourless frame: no segmentation inside the target box, "
+                     "the box itself was measured")
         return None
     return refine_mask_in_box(image_bgr, target.bbox_xyxy, notes=notes)
 

@@ -24,8 +24,9 @@ def covers_marker_only(det: Detection, marker: MarkerPose, max_sides: float = 2.
     return inside and (x1 - x0) < max_sides * side and (y1 - y0) < max_sides * side
 
 
-def drop_marker_only(detections: list[Detection], marker: MarkerPose,
-                     config: ArucoConfig | None = None) -> list[Detection]:
+def drop_marker_only(
+    detections: list[Detection], marker: MarkerPose, config: ArucoConfig | None = None
+) -> list[Detection]:
     """The detections without those that are only the glove's marker (`covers_marker_only` at
     ``aruco.marker_only_max_sides``; None keeps them all)."""
     max_sides = (config or ArucoConfig()).marker_only_max_sides
@@ -34,8 +35,9 @@ def drop_marker_only(detections: list[Detection], marker: MarkerPose,
     return [d for d in detections if not covers_marker_only(d, marker, max_sides)]
 
 
-def selection_distances(detections: list[Detection], marker: MarkerPose,
-                        config: ArucoConfig | None = None) -> list[float]:
+def selection_distances(
+    detections: list[Detection], marker: MarkerPose, config: ArucoConfig | None = None
+) -> list[float]:
     """Eq. 4 with the signs made penalties (docs/decisions.md):
 
     d_n = w0 * s * (x_s - x_m) + w1 * (y_m - y_s) + ||s_n - s_m||, where s = +1 for a
@@ -53,15 +55,18 @@ def selection_distances(detections: list[Detection], marker: MarkerPose,
     return out
 
 
-def select_target(detections: list[Detection], marker: MarkerPose,
-                  config: ArucoConfig | None = None) -> TargetSelection:
+def select_target(
+    detections: list[Detection], marker: MarkerPose, config: ArucoConfig | None = None
+) -> TargetSelection:
     """Eq. 5: the detection with the smallest weighted distance; ties go to the higher score,
     then to the earlier detection. ``aruco.max_target_distance_px`` rejects far ones."""
     cfg = config or ArucoConfig()
     if not detections:
         raise NoTargetError("marker found but no graspable object was detected in the image")
     dists = selection_distances(detections, marker, cfg)
-    order = sorted(range(len(detections)), key=lambda i: (round(dists[i], 6), -detections[i].score, i))
+    order = sorted(
+        range(len(detections)), key=lambda i: (round(dists[i], 6), -detections[i].score, i)
+    )
     idx = order[0]
     limit = cfg.max_target_distance_px
     if limit is not None:
@@ -71,6 +76,10 @@ def select_target(detections: list[Detection], marker: MarkerPose,
                 f"no object within {limit:.0f} px of the marker (nearest is farther away)"
             )
     return TargetSelection(
-        index=idx, target=detections[idx], distances=dists,
-        w0=cfg.w0, w1=cfg.w1, handedness=cfg.handedness,
+        index=idx,
+        target=detections[idx],
+        distances=dists,
+        w0=cfg.w0,
+        w1=cfg.w1,
+        handedness=cfg.handedness,
     )

@@ -15,8 +15,8 @@ def register(subparsers) -> None:
     p.add_argument("--detector", choices=("oracle", "default"), default="default",
                    help="oracle: ground-truth boxes (isolates sizing and weight); default: the COCO SSD detector")
     p.add_argument("--sizing", choices=("bbox", "mask"), default=None,
-                   help="bbox: the paper's box corners; mask: the mask (GrabCut without one), fitted in the "
-                        "world; default: the pipeline's own method (sizing.method, mask)")
+                   help="bbox: the paper's box corners; mask: the mask (GrabCut without one), "
+                        "fitted in the world; default: the pipeline's own (sizing.method, mask)")
     p.add_argument("--material", choices=("auto", "given", "classifier"), default="auto",
                    help="auto: the classifier if one is available, else the ground-truth material")
     p.add_argument("--score-threshold", type=float, default=None,

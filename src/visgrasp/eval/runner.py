@@ -98,7 +98,8 @@ def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_t
     sizer = ArucoSizer(cfg.aruco, ds.camera, cfg.sizing)
     pipe = Pipeline(cfg, detector=oracle, sizer=sizer, load_default_material_classifier=material != "given")
     if material == "classifier" and pipe.material_classifier is None:
-        raise ConfigError(f"--material classifier: no material classifier is available ({pipe.material_load_note})")
+        raise ConfigError("--material classifier: no material classifier is available "
+                          f"({pipe.material_load_note})")
     return pipe, oracle, sizer
 
 
@@ -110,7 +111,8 @@ def _material_label(est) -> str | None:
     return est.label
 
 
-def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str | None = None, material: str = "auto",
+def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str | None = None,
+             material: str = "auto",
              progress: bool = False, limit: int | None = None, score_threshold: float | None = None,
              world: str = "on", detector_config=None, default_detector=None) -> dict[str, Any]:
     """Evaluate the pipeline on ``ds``; returns the report as a JSON-ready dict.

@@ -38,7 +38,9 @@ def plan_conservative(
     """
     known = sorted(materials) if materials is not None else known_materials(weight_model, planner)
     if estimate.probabilities:  # the classifier ranked them: keep the plausible ones
-        plausible = [m for m in known if estimate.probabilities.get(m, 0.0) >= PLAUSIBLE_PROBABILITY]
+        plausible = [
+            m for m in known if estimate.probabilities.get(m, 0.0) >= PLAUSIBLE_PROBABILITY
+        ]
         known = plausible or known
     cap = min(planner.force_cap(category, m) for m in known)
     best = None
@@ -57,5 +59,7 @@ def plan_conservative(
 
 def conservative_note(material: MaterialEstimate, plan: GraspPlan) -> str:
     """The warning that says which material the plan assumed and at what cap."""
-    return (f"conservative material for planning: {material.label} (the most force), capped at "
-            f"{plan.force_cap_n:.1f} N (the most fragile plausible material)")
+    return (
+        f"conservative material for planning: {material.label} (the most force), capped at "
+        f"{plan.force_cap_n:.1f} N (the most fragile plausible material)"
+    )

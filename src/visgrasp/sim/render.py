@@ -113,7 +113,8 @@ def rot(axis: np.ndarray, deg: float) -> np.ndarray:
 
 
 def world_up(pitch_deg: float) -> np.ndarray:
-    """World up in the camera frame of level glasses pitched down by the angle (`camera`'s convention)."""
+    """World up in the camera frame of level glasses pitched down by the angle
+    (`camera.world_up_in_camera`)."""
     return world_up_in_camera(pitch_deg)
 
 
