@@ -1,5 +1,5 @@
-"""The pipeline: image + IMU -> detections -> marker and target -> size -> material -> weight ->
-grasp plan, with per-stage timings and warnings, as one call (`run`) or stage by stage.
+"""The pipeline: image + IMU -> marker -> detections -> target -> size -> material -> weight ->
+grasp plan (`STAGES`), with per-stage timings and warnings, as one call (`run`) or stage by stage.
 """
 
 from __future__ import annotations
@@ -303,7 +303,9 @@ class Pipeline:
             plan = uplanner.plan(category, run.state["size"], mat, imu)
             run.warnings.extend(uplanner.warnings(plan))
         else:
-            plan = run.plan or self.planner.plan(category, run.state["weight"], mat.label, imu)
+            plan = run.plan
+            if plan is None:
+                plan = self.planner.plan(category, run.state["weight"], mat.label, imu)
             run.warnings.extend(self.planner.plan_warnings(plan))
         if run.state["occlusion"].occluded:
             plan = plan.model_copy(update={"target_occluded": True})
