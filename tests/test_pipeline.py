@@ -240,3 +240,22 @@ def test_an_imu_calibration_object_is_used_as_given():
 def test_material_load_note_is_public():
     p = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
     assert p.material_load_note is None
+
+
+def test_one_object_per_stage_and_an_all_in_one_sizer_still_serves():
+    from visgrasp.detect.marker import MarkerDetector
+    from visgrasp.detect.sizing import ArucoSizer
+    from visgrasp.detect.target import TargetSelector
+
+    p = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
+    assert type(p.marker_detector) is MarkerDetector and type(p.target_selector) is TargetSelector
+    assert p.marker_detector is not p.sizer
+    sizer = ArucoSizer(p.config.aruco, p.camera, p.config.sizing)
+    q = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False, sizer=sizer)
+    assert q.sizer is q.marker_detector is q.target_selector is sizer
+    img, det = synthetic()
+    r1 = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(
+        img, material="plastic")
+    r2 = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False,
+                  sizer=sizer).run(img, material="plastic")
+    assert r1.marker == r2.marker and r1.size == r2.size and r1.selection == r2.selection

@@ -16,11 +16,11 @@ from pydantic import ValidationError
 from .camera import Camera
 from .config import PipelineConfig
 from .detect.detector import Detector, build_detector
-from .detect.marker import locate_marker
+from .detect.marker import MarkerDetector, locate_marker
 from .detect.multipass import detect_with_marker, wrap_for_config
 from .detect.occlusion import assess_occlusion, occlusion_warning, plan_for_upper_bound, widen_size
 from .detect.sizing import ArucoSizer, segment_target, size_warnings
-from .detect.target import drop_marker_only
+from .detect.target import TargetSelector, drop_marker_only
 from .errors import (
     ConfigError,
     ImuError,
@@ -84,11 +84,19 @@ class Pipeline:
         load_default_material_classifier: bool = True,
         imu_calibration=None,
         load_in_background: bool = False,
+        marker_detector: MarkerDetector | None = None,
+        target_selector: TargetSelector | None = None,
     ):
         self.config = config or PipelineConfig()
         self.camera = Camera.from_config(self.config.camera)
         self._detector = detector
+        # one object per stage; a sizer passed in that also finds the marker and picks the target
+        # (an ArucoSizer, or a replacement with its methods) serves those stages too
         self.sizer = sizer or ArucoSizer(self.config.aruco, self.camera, self.config.sizing)
+        self.marker_detector = marker_detector or (
+            sizer if hasattr(sizer, "detect_marker") else MarkerDetector(self.config.aruco, self.camera))
+        self.target_selector = target_selector or (
+            sizer if hasattr(sizer, "select_target") else TargetSelector(self.config.aruco))
         self.weight_model = weight_model or WeightModel(self.config.weight)
         self.planner = planner or ForcePlanner(self.config.force)
         # an ImuCalibration (or the path of its JSON file) for raw IMU windows; None: uncalibrated
@@ -238,7 +246,7 @@ class Pipeline:
         with self._lock:
             marker = self._detect_marker(run.image, run.imu, run.camera)
             run.state["marker"] = marker
-            run.warnings.extend(self.sizer.marker_warnings(marker))
+            run.warnings.extend(self.marker_detector.marker_warnings(marker))
         return marker
 
     def _detect_stage(self, run: _Run) -> list[Detection]:
@@ -251,7 +259,7 @@ class Pipeline:
 
     def _target_stage(self, run: _Run) -> TargetSelection:
         dets, marker = run.state["detections"], run.state["marker"]
-        sel: TargetSelection = self.sizer.select_target(dets, marker)
+        sel: TargetSelection = self.target_selector.select_target(dets, marker)
         run.state["selection"], run.state["target"] = sel, sel.target
         occ = assess_occlusion(sel.index, dets, run.state["image_size"],
                                self.config.detector.occlusion)
@@ -323,7 +331,8 @@ class Pipeline:
 
     def _detect_marker(self, img: np.ndarray, imu: ImuReading | None, camera: Camera,
                        roi: tuple[int, int, int, int] | None = None, sizer: Any | None = None) -> MarkerPose:
-        return locate_marker(sizer or self.sizer, img, imu, camera, self.marker_coarse_scale, roi)
+        finder = sizer or self.marker_detector
+        return locate_marker(finder, img, imu, camera, self.marker_coarse_scale, roi)
 
     def _camera_for(self, w: int, h: int, warnings: list[str]) -> Camera:
         cam = self.camera

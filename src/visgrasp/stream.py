@@ -286,9 +286,9 @@ class Streamer:
             from .detect.sizing import ArucoSizer
 
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visgrasp-detect")
-            if type(pipeline.sizer) is ArucoSizer:
-                sz = pipeline.sizer
-                self._sizer = MarkerDetector(sz.config, sz.camera)
+            if type(pipeline.marker_detector) in (MarkerDetector, ArucoSizer):
+                md = pipeline.marker_detector
+                self._sizer = MarkerDetector(md.config, md.camera)
 
     # ------------------------------------------------------------------------------------ api
     def frames(self, frames: Iterable[Any], imu_stream: Iterable[Any] | None = None) -> Iterator[StreamFrame]:
@@ -368,7 +368,7 @@ class Streamer:
             else:
                 with pipe._lock:  # searched next to where it was (then the whole frame)
                     marker = pipe._detect_marker(grey, imu, camera, roi=self._marker_roi(w, h))
-            base["warnings"].extend(pipe.sizer.marker_warnings(marker))
+            base["warnings"].extend(pipe.marker_detector.marker_warnings(marker))
         except MarkerError as exc:
             self.track, self._need_detect, self._last_marker = None, "after the marker was lost", None
             return self._bad(base, "no-marker", _one_line(exc), t0)

@@ -46,11 +46,11 @@ def test_coarse_to_fine_marker_equals_full_frame_search(fpv_set):
 def test_a_region_without_the_marker_falls_back_to_the_full_frame(fpv_set):
     pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
     img, cam = fpv_set.load_image(0), fpv_set.camera
-    full = pipe.sizer.detect_marker(img, camera=cam)
+    full = pipe.marker_detector.detect_marker(img, camera=cam)
     assert _same(pipe._detect_marker(img, None, cam, roi=(0, 0, 40, 40)), full)
     with pytest.raises(NoMarkerError):
-        pipe.sizer.detect_marker(img, camera=cam, roi_xyxy=(0, 0, 40, 40))
+        pipe.marker_detector.detect_marker(img, camera=cam, roi_xyxy=(0, 0, 40, 40))
     c = np.asarray(full.corners_px)
     x0, y0 = (c.min(0) - 60).astype(int)
     x1, y1 = (c.max(0) + 60).astype(int)
-    assert _same(pipe.sizer.detect_marker(img, camera=cam, roi_xyxy=(x0, y0, x1, y1)), full)
+    assert _same(pipe.marker_detector.detect_marker(img, camera=cam, roi_xyxy=(x0, y0, x1, y1)), full)

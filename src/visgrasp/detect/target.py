@@ -83,3 +83,17 @@ def select_target(
         w1=cfg.w1,
         handedness=cfg.handedness,
     )
+
+
+class TargetSelector:
+    """The target stage's object: `select_target` with a marker config (Eq. 4-5's weights, the
+    handedness, the distance limit)."""
+
+    def __init__(self, config: ArucoConfig | None = None) -> None:
+        self.config = config or ArucoConfig()
+
+    def selection_distances(self, detections: list[Detection], marker: MarkerPose) -> list[float]:
+        return selection_distances(detections, marker, self.config)
+
+    def select_target(self, detections: list[Detection], marker: MarkerPose) -> TargetSelection:
+        return select_target(detections, marker, self.config)
