@@ -251,7 +251,8 @@ def test_one_object_per_stage_and_an_all_in_one_sizer_still_serves():
     assert type(p.marker_detector) is MarkerDetector and type(p.target_selector) is TargetSelector
     assert p.marker_detector is not p.sizer
     sizer = ArucoSizer(p.config.aruco, p.camera, p.config.sizing)
-    q = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False, sizer=sizer)
+    q = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False,
+                 sizer=sizer)
     assert q.sizer is q.marker_detector is q.target_selector is sizer
     img, det = synthetic()
     r1 = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(

@@ -93,10 +93,13 @@ class Pipeline:
         # one object per stage; a sizer passed in that also finds the marker and picks the target
         # (an ArucoSizer, or a replacement with its methods) serves those stages too
         self.sizer = sizer or ArucoSizer(self.config.aruco, self.camera, self.config.sizing)
-        self.marker_detector = marker_detector or (
-            sizer if hasattr(sizer, "detect_marker") else MarkerDetector(self.config.aruco, self.camera))
-        self.target_selector = target_selector or (
-            sizer if hasattr(sizer, "select_target") else TargetSelector(self.config.aruco))
+        if marker_detector is None:
+            own = hasattr(sizer, "detect_marker")
+            marker_detector = sizer if own else MarkerDetector(self.config.aruco, self.camera)
+        if target_selector is None:
+            own = hasattr(sizer, "select_target")
+            target_selector = sizer if own else TargetSelector(self.config.aruco)
+        self.marker_detector, self.target_selector = marker_detector, target_selector
         self.weight_model = weight_model or WeightModel(self.config.weight)
         self.planner = planner or ForcePlanner(self.config.force)
         # an ImuCalibration (or the path of its JSON file) for raw IMU windows; None: uncalibrated

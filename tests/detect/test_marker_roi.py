@@ -53,4 +53,5 @@ def test_a_region_without_the_marker_falls_back_to_the_full_frame(fpv_set):
     c = np.asarray(full.corners_px)
     x0, y0 = (c.min(0) - 60).astype(int)
     x1, y1 = (c.max(0) + 60).astype(int)
-    assert _same(pipe.marker_detector.detect_marker(img, camera=cam, roi_xyxy=(x0, y0, x1, y1)), full)
+    md = pipe.marker_detector
+    assert _same(md.detect_marker(img, camera=cam, roi_xyxy=(x0, y0, x1, y1)), full)
