@@ -367,6 +367,16 @@ class ForceConfig(_Cfg):
         return self
 
 
+def known_materials(weight: WeightConfig, force: ForceConfig) -> tuple[str, ...]:
+    """The materials a plan can be made for: those with both a density and a friction coefficient,
+    in the friction table's order (the one set the planner, the pipeline and the evaluation use).
+
+    >>> known_materials(WeightConfig(), ForceConfig())
+    ('plastic', 'metal', 'glass', 'ceramic', 'wood')
+    """
+    return tuple(m for m in force.friction if m in weight.densities)
+
+
 class MaterialConfig(_Cfg):
     """Material stage: classifier checkpoint, classes, and the low-confidence fallback."""
 
@@ -407,6 +417,10 @@ class PipelineConfig(_Cfg):
         except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"cannot parse config file {p}: {exc}") from None
         return cls.from_dict(data, origin=str(p))
+
+    def known_materials(self) -> tuple[str, ...]:
+        """Materials with a density and a friction coefficient (`known_materials`)."""
+        return known_materials(self.weight, self.force)
 
     @classmethod
     def from_dict(cls, data: dict, origin: str = "config") -> PipelineConfig:

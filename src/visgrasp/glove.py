@@ -1,7 +1,7 @@
 """The glove vocabulary every floor reads: fingers in contact per grasp type, the thumb's lever, g,
 and a forward-kinematic model of the five distal links (joint angles -> fingertip frame and normal).
 
-Ground floor: imports only `records` and `errors`. Parameters live in a TOML file
+Ground floor: imports only `vocabulary` and `errors`. Parameters live in a TOML file
 (`visgrasp/data/glove.toml` by default), so another glove or gripper is a different file.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import ConfigError, from_validation
-from .records import FINGERS, GraspType
+from .vocabulary import FINGERS, GraspType
 
 _DEFAULT_FILE = "glove.toml"
 

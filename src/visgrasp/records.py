@@ -10,7 +10,6 @@ from __future__ import annotations
 import functools
 import math
 import typing
-from enum import Enum
 from typing import Annotated, Literal
 
 import numpy as np
@@ -24,14 +23,10 @@ from pydantic import (
 )
 
 from .errors import ImuError
+from .vocabulary import FINGERS, MATERIALS, GraspType  # re-exported: records speak these names
 
 SCHEMA_VERSION = "1"
 
-FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "little")
-"""Fingertip names in the order of Eq. 22 of the paper."""
-
-MATERIALS: tuple[str, ...] = ("ceramic", "glass", "metal", "plastic", "wood")
-"""The paper's five material classes (the classifier may be configured with others)."""
 
 
 def _finite(v: float) -> float:
@@ -539,15 +534,6 @@ class Occlusion(Record):
     occluders: list[int] = Field(default_factory=list)
     cut_sides: list[Literal["left", "top", "right", "bottom"]] = Field(default_factory=list)
     method: Literal["mask", "box"] = "box"
-
-
-class GraspType(str, Enum):
-    """Grasp types the glove can form (the paper's cylinder and tip grasps, plus MagicHand-style)."""
-
-    CYLINDER = "cylinder"  # power wrap: thumb against index..little (bottle, cup, glass)
-    TIP = "tip"  # precision pinch: thumb against index (spoon, fork, knife)
-    SPHERICAL = "spherical"  # power circular: thumb against four fingers (apple, ball)
-    TRIPOD = "tripod"  # precision prismatic: thumb against index + middle (phone, bowl rim)
 
 
 class GraspPlan(Record):

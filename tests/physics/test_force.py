@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 from visgrasp.config import ForceConfig
 from visgrasp.errors import PlanningError
-from visgrasp.glove import default_glove
-from visgrasp.physics.force import CONTACTS, ForcePlanner, solve_contact_forces
+from visgrasp.glove import CONTACT_FINGERS, default_glove
+from visgrasp.physics.force import ForcePlanner, solve_contact_forces
 from visgrasp.records import GraspType, ImuReading, WeightEstimate
 
 MATS = ["plastic", "metal", "glass", "ceramic", "wood"]
@@ -149,7 +149,7 @@ def test_never_exceeds_cap_and_torque_matches_lever(cat, mat, g, roll, pitch):
     expected = min(plan.finger_forces_n["thumb"] * 42.0, PLANNER.config.hardware_max_thumb_torque_nmm)
     assert plan.thumb_torque_nmm == pytest.approx(expected)
     touching = {f for f, v in plan.finger_forces_n.items() if v > 0}
-    assert touching == {"thumb", *CONTACTS[plan.grasp_type]}
+    assert touching == set(CONTACT_FINGERS[plan.grasp_type])
 
 
 @settings(max_examples=30, deadline=None)

@@ -6,7 +6,7 @@ import pytest
 from visgrasp.control import controller, sim
 from visgrasp.errors import ConfigError
 from visgrasp.glove import CONTACT_FINGERS, THUMB_LEVER_MM, GloveModel, default_glove
-from visgrasp.physics.force import CONTACTS, ForcePlanner
+from visgrasp.physics.force import ForcePlanner
 from visgrasp.records import GraspType
 
 
@@ -16,7 +16,7 @@ def test_one_vocabulary():
     assert sim.THUMB_LEVER_MM == THUMB_LEVER_MM == g.thumb_lever_mm == 42.0
     assert controller.ControllerConfig().lever_mm == THUMB_LEVER_MM
     for gt in GraspType:
-        assert CONTACT_FINGERS[gt] == ("thumb", *CONTACTS[gt])
+        assert tuple(g.contact_frames(gt)) == CONTACT_FINGERS[gt] == ("thumb", *g.opposed_fingers(gt))
 
 
 def test_forward_kinematics_of_a_straight_and_a_curled_finger():

@@ -13,11 +13,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import ConfigError, HardwareError, PlanningError
+from ..glove import CONTACT_FINGERS, THUMB_LEVER_MM
 from ..records import FINGERS, GraspPlan, GraspType
 from .backend import HardwareBackend, check_command
 from .controller import ControllerConfig, SlipController
 from .safety import MAX_RATE_PERIODS
-from .sim import CONTACT_FINGERS, DEFAULT_ACTUATORS
+from .sim import DEFAULT_ACTUATORS
 from .types import ActuatorSpec, Capabilities, Command, CommandMode, Fault, GloveState, Lifecycle, Phase
 
 #: What the backend's clock does from `clock_tick` on.
@@ -278,7 +279,7 @@ def run_scenario(scn: Scenario) -> Result:
 def random_caps(rng: random.Random) -> Capabilities:
     acts = []
     for a in DEFAULT_ACTUATORS:
-        scale = 42.0 if a.unit == "N*mm" else 1.0
+        scale = THUMB_LEVER_MM if a.unit == "N*mm" else 1.0  # a torque limit is a force x lever
         acts.append(ActuatorSpec(a.name, a.kind, a.finger, rng.uniform(0.5, 20.0) * scale,
                                  rng.uniform(20.0, 500.0) * scale, a.min_deg, a.max_deg))
     fsr = tuple(f for f in FINGERS if rng.random() < 0.9)

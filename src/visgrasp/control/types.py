@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from enum import Enum, IntEnum, IntFlag
 
 from ..errors import HardwareError
+from ..glove import G_MPS2
 from ..records import FINGERS
 
 
@@ -207,7 +208,7 @@ class GloveState:
     efforts: tuple[float, ...]
     joint_deg: tuple[float, ...]
     fsr_n: tuple[float, ...]
-    accel_mps2: tuple[float, float, float] = (0.0, 0.0, 9.81)
+    accel_mps2: tuple[float, float, float] = (0.0, 0.0, G_MPS2)
     gyro_dps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     faults: Fault = Fault.NONE
     ack_seq: int = 0

@@ -14,13 +14,13 @@ import numpy as np
 
 from ..errors import ConfigError, MarkerError, NoTargetError, VisgraspError
 from ..records import MATERIALS, Detection
+from ..vocabulary import CONTAINERS
 from .dataset import FpvDataset, ImageAnn
 from .metrics import Box, confusion_matrix, iou, mad, mape_pct, mean_average_precision, size_area_ape_pct
 
 DETECTORS = ("oracle", "default")
 SIZINGS = ("bbox", "mask")
 MATERIAL_MODES = ("auto", "given", "classifier")
-CONTAINERS = ("bottle", "cup", "wine glass", "bowl")
 IOU_THRESHOLD = 0.5
 
 
@@ -131,7 +131,7 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str = "bbox", mat
     if detector == "default" and default_detector is not None:
         pipe._detector = default_detector
     use_given = material == "given" or (material == "auto" and pipe.material_classifier is None)
-    known_materials = set(pipe.config.weight.densities) & set(pipe.config.force.friction)
+    known_materials = set(pipe.config.known_materials())
 
     images = list(ds)[: limit or None]
     it = images

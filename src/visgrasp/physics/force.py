@@ -25,8 +25,6 @@ from ..fragility import Fragility, FragilityTable, default_fragility
 from ..glove import GloveModel, default_glove
 from ..records import FINGERS, GraspPlan, GraspType, ImuReading, WeightEstimate
 
-CONTACTS: dict[GraspType, tuple[str, ...]] = {gt: default_glove().opposed_fingers(gt) for gt in GraspType}
-"""Fingers that oppose the thumb in each grasp type (of the default glove)."""
 
 _MAX_SOLVE_N = 1.0e4  # an LP bound only: "any force at all" for the geometry test
 

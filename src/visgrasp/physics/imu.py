@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from ..errors import ImuError
+from ..glove import G_MPS2
 from ..records import ImuCalibration, ImuReading, ImuSample, ImuWindow
 
 
@@ -213,7 +214,7 @@ class OrientationEkf:
                 return self._h(xx[:4], ref)
 
             # accelerometers see gravity only when the hand does not accelerate: trust them less then
-            a_dev = abs(np.linalg.norm(acc) - 9.81) / 9.81
+            a_dev = abs(np.linalg.norm(acc) - G_MPS2) / G_MPS2
             r_acc = (self.ra * (1.0 + 20.0 * a_dev)) ** 2
             rdiag = [r_acc] * 3 + ([self.rm**2] * 3 if use_mag else [])
             jh = _jacobian(h, x)
@@ -316,7 +317,7 @@ def synthetic_window(
         still = t < 0.5 or t > duration_s - 0.3
         w = np.zeros(3) if still else w_amp * math.sin(math.pi * (t - 0.5) / (duration_s - 0.8))
         rt = quat_to_matrix(q).T
-        acc = rt @ np.array([0.0, 0.0, 9.81])
+        acc = rt @ np.array([0.0, 0.0, G_MPS2])
         mag = d @ (rt @ m_world) + np.asarray(hard_iron_ut)
         gyr = w + np.asarray(gyro_bias_rps)
         if noise:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import known_materials
 from ..errors import WeightError
 from ..records import GraspPlan, GraspType, ImuReading, MaterialEstimate, ObjectSize
 from .force import ForcePlanner, support_direction_in_glove
@@ -80,7 +81,7 @@ class UncertaintyPlanner:
 
     # ------------------------------------------------------------------ sampling
     def _materials(self, material: MaterialEstimate) -> tuple[tuple[str, ...], np.ndarray]:
-        known = [m for m in self.planner.config.friction if m in self.weight_model.config.densities]
+        known = known_materials(self.weight_model.config, self.planner.config)
         probs = {m: p for m, p in material.probabilities.items() if m in known and p > 0}
         if not probs:
             probs = {material.label: 1.0} if material.label in known else {m: 1.0 for m in known}
@@ -162,7 +163,7 @@ class UncertaintyPlanner:
         # Material unknown: plan for the worst plausible material on both sides, as the
         # deterministic path does: the force the most demanding one needs, the most fragile one's cap.
         plausible = [m for m, p in zip(materials, probs) if p >= 0.05] or list(materials)
-        known = [m for m in cfg.friction if m in self.weight_model.config.densities]
+        known = known_materials(self.weight_model.config, cfg)
         cap = min(self.crush_quantile(category, (m,), np.ones(1), cfg.crush_quantile) for m in known)
         plans = []
         for m in plausible:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from ..config import WeightConfig
 from ..errors import WeightError
 from ..records import ObjectSize, WeightEstimate
+from ..vocabulary import CONTAINERS as VESSELS
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class WeightModel:
     56.5
     """
 
-    CONTAINERS = ("bottle", "vase", "cup", "wine glass", "bowl")
+    CONTAINERS = VESSELS  # the shared list (visgrasp.vocabulary.CONTAINERS)
 
     def __init__(self, config: WeightConfig | None = None):
         self.config = config or WeightConfig()
