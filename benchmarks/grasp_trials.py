@@ -26,7 +26,7 @@ from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.config import ForceConfig  # noqa: E402
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS  # noqa: E402
-from visgrasp.control.trials import group_rates, mean_std_over  # noqa: E402
+from visgrasp.sim.trials import group_rates, mean_std_over  # noqa: E402
 from visgrasp.sim.trials import ESTIMATE_LABEL, MASS_LOG_SIGMA, MATERIAL_ERROR, TrialPlanner, compare  # noqa: E402
 
 FMAX, TMAX = DEFAULT_ACTUATORS[2].max_effort, DEFAULT_ACTUATORS[0].max_effort

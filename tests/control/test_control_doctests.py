@@ -7,8 +7,8 @@ import importlib
 
 import pytest
 
-MODULES = ["visgrasp.control.mock", "visgrasp.control.controller", "visgrasp.control.trials",
-           "visgrasp.control.protocol"]
+MODULES = ["visgrasp.control.mock", "visgrasp.control.controller", "visgrasp.control.protocol",
+           "visgrasp.sim.trials"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -49,7 +49,7 @@ def test_pyserial_is_not_imported_by_importing_control():
     code = (
         "import sys\n"
         "import visgrasp.control.commands, visgrasp.control.controller, visgrasp.control.serial_backend\n"
-        "import visgrasp.control.emulator, visgrasp.control.trials, visgrasp.control.mock\n"
+        "import visgrasp.control.emulator, visgrasp.control.mock\n"
         "assert 'serial' not in sys.modules, 'pyserial imported at module level'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)

@@ -12,8 +12,7 @@ from visgrasp.control.controller import ControllerConfig, SlipController
 from visgrasp.control.log import GraspLog
 from visgrasp.control.mock import MockBackend
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS, SimObject
-from visgrasp.control.trials import run_trial
-from visgrasp.sim.trials import equilibrium_plan
+from visgrasp.sim.trials import equilibrium_plan, run_trial
 from visgrasp.control.types import Lifecycle
 from visgrasp.errors import HardwareError, PlanningError
 from visgrasp.records import GraspPlan, GraspType

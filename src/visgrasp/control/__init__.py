@@ -18,7 +18,6 @@ _EXPORTS = {
     "SafetyGate": "safety", "Watchdog": "safety", "targets_from_plan": "safety",
     "SimObject": "sim", "OBJECTS": "sim", "GloveWorld": "sim", "CONTACT_FINGERS": "sim",
     "EmulatorProcess": "emulator", "GloveDevice": "emulator",
-    "TrialResult": "trials", "run_trial": "trials", "success_rate": "trials",
     "ActuatorSpec": "types", "ActuatorKind": "types", "Capabilities": "types", "Command": "types",
     "CommandMode": "types", "GloveState": "types", "Fault": "types", "Lifecycle": "types", "Phase": "types",
 }
