@@ -386,7 +386,7 @@ def test_force_trace_plots_the_grasp_log(run):
     pytest.importorskip("matplotlib")
     from visgrasp.control.controller import ControllerConfig, SlipController
     from visgrasp.control.log import GraspLog
-    from visgrasp.grasp_command import make_backend, simulated_object
+    from visgrasp.cli.grasp import make_backend, simulated_object
 
     result, _ = run
     with make_backend("mock", simulated_object(None, result.plan)) as backend:

@@ -48,7 +48,7 @@ def test_control_modules_import_no_pixels(path):
 def test_pyserial_is_not_imported_by_importing_control():
     code = (
         "import sys\n"
-        "import visgrasp.control.commands, visgrasp.control.controller, visgrasp.control.serial_backend\n"
+        "import visgrasp.cli.emulate, visgrasp.control.controller, visgrasp.control.serial_backend\n"
         "import visgrasp.control.emulator, visgrasp.control.mock\n"
         "assert 'serial' not in sys.modules, 'pyserial imported at module level'\n"
     )

@@ -145,7 +145,7 @@ def test_bad_inputs(red_blue, image, mask, err):
 def test_importing_visgrasp_and_the_material_modules_does_not_import_torch():
     code = (
         "import sys, visgrasp, visgrasp.cli, visgrasp.material.classifier, visgrasp.material.crf, "
-        "visgrasp.material.crop, visgrasp.material.commands, visgrasp.weights; "
+        "visgrasp.material.crop, visgrasp.cli.train, visgrasp.weights; "
         "visgrasp.cli.build_parser(); "
         "assert 'torch' not in sys.modules and 'pydensecrf' not in sys.modules, 'heavy import'"
     )

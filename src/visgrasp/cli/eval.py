@@ -32,9 +32,9 @@ def _cmd_eval(args) -> int:
     import json
     import sys
 
-    from .dataset import load_dataset
-    from .report import dumps_strict, summary_json, to_markdown, write_report
-    from .runner import evaluate
+    from ..eval.dataset import load_dataset
+    from ..eval.report import dumps_strict, summary_json, to_markdown, write_report
+    from ..eval.runner import evaluate
 
     if args.limit is not None and args.limit < 1:
         from ..errors import ConfigError
@@ -44,7 +44,7 @@ def _cmd_eval(args) -> int:
     if args.export_coco:
         from pathlib import Path
 
-        from .dataset import to_coco
+        from ..eval.dataset import to_coco
 
         Path(args.export_coco).write_text(json.dumps(to_coco(ds)), encoding="utf-8")
         print(f"COCO annotations of {len(ds)} images written to {args.export_coco}")

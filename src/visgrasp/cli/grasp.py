@@ -10,7 +10,7 @@ import json
 import math
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
 
 EXIT_HELD, EXIT_NOT_HELD = 0, 1
 
@@ -47,8 +47,8 @@ def load_plan(path: str | Path):
     """A GraspPlan from a JSON file holding a GraspPlan or a GraspResult with a plan."""
     from pydantic import ValidationError
 
-    from .errors import from_validation
-    from .records import GraspPlan, GraspResult
+    from ..errors import from_validation
+    from ..records import GraspPlan, GraspResult
 
     p = Path(path)
     if not p.is_file():
@@ -71,14 +71,14 @@ def load_plan(path: str | Path):
 def make_backend(spec: str, obj=None, seed: int = 0, link_timeout_ms: int = 100):
     """'mock' -> MockBackend(obj); 'serial:URL' -> SerialBackend(URL)."""
     if spec == "mock":
-        from .control.mock import MockBackend
+        from ..control.mock import MockBackend
 
         return MockBackend(obj, seed=seed)
     if spec.startswith("serial:"):
         url = spec[len("serial:"):]
         if not url:
             raise InputError("--backend serial: needs a URL, e.g. serial:/dev/ttyACM0 or serial:socket://127.0.0.1:7000")
-        from .control.serial_backend import SerialBackend
+        from ..control.serial_backend import SerialBackend
 
         return SerialBackend(url, link_timeout_ms=link_timeout_ms)
     raise InputError(f"unknown backend '{spec}'; use 'mock' or 'serial:URL'")
@@ -86,7 +86,7 @@ def make_backend(spec: str, obj=None, seed: int = 0, link_timeout_ms: int = 100)
 
 def simulated_object(name: str | None, plan):
     """The mock's object: a named one, or one with the plan's own mass and friction."""
-    from .control.sim import OBJECTS, SimObject
+    from ..control.sim import OBJECTS, SimObject
 
     if name is not None:
         if name not in OBJECTS:
@@ -100,11 +100,11 @@ def simulated_object(name: str | None, plan):
 
 def _plan_from_image(args):
     try:
-        from .pipeline import Pipeline
+        from ..pipeline import Pipeline
     except ModuleNotFoundError as exc:  # pragma: no cover - depends on what is installed/written
         raise InputError(f"the vision pipeline is not available ({exc}); use --plan FILE") from None
-    from .records import ImuReading
-    from .config import PipelineConfig
+    from ..config import PipelineConfig
+    from ..records import ImuReading
 
     cfg = PipelineConfig.load(args.config) if args.config else None
     imu = None if args.imu is None else ImuReading.from_file(args.imu)
@@ -115,7 +115,7 @@ def _plan_from_image(args):
 
 
 def _cmd_grasp(args) -> int:
-    from .control.controller import ControllerConfig, SlipController
+    from ..control.controller import ControllerConfig, SlipController
 
     if (args.image is None) == (args.plan is None):
         raise InputError("give either an IMAGE or --plan FILE (not both)")

@@ -69,7 +69,7 @@ def _cmd_train_material(args) -> int:
         raise ConfigError("--val-fraction and --test-fraction must be in [0, 1)")
     if not 0 <= args.real_share <= 1:
         raise ConfigError(f"--real-share must be in [0, 1], got {args.real_share}")
-    from .train import TrainConfig, train
+    from ..material.train import TrainConfig, train
 
     cfg = TrainConfig(
         backbone=args.backbone, input_size=args.input_size, train_stages=args.train_stages,

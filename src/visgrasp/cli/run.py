@@ -1,30 +1,17 @@
-"""The `visgrasp` command line: `run`, `schema`, and the subcommands other folders register.
-
-Every failure the user can cause ends as one line on stderr and a non-zero exit code; a traceback
-is printed only with `--debug`.
+"""`visgrasp run IMAGE`: one image (or, with --stream, a video) through the pipeline, printed as a
+summary or as the GraspResult's JSON; `load_imu` and `check_image_output` serve the other commands.
 """
 
 from __future__ import annotations
 
-import argparse
-import importlib
 import itertools
-import json
-import sys
 from pathlib import Path
 
-from .errors import VisgraspError
+from ..errors import VisgraspError
 
-# Modules that add subcommands: each has `register(subparsers)`; a missing one is skipped so that
-# the command line works with only some extras installed.
-COMMAND_MODULES = (
-    "visgrasp.sim.commands",
-    "visgrasp.sim.e2e_trials",  # `trials`: end-to-end grasp trials (issue 13)
-    "visgrasp.eval.commands",
-    "visgrasp.material.commands",
-    "visgrasp.control.commands",
-    "visgrasp.grasp_command",
-)
+
+def register(sub) -> None:
+    _add_run(sub)
 
 
 def _add_run(sub) -> None:
@@ -47,11 +34,11 @@ def _add_run(sub) -> None:
 
 
 def _load_config(args):
-    from .config import PipelineConfig
+    from ..config import PipelineConfig
 
     cfg = PipelineConfig.load(args.config) if getattr(args, "config", None) else PipelineConfig()
     if getattr(args, "calibration", None):
-        from .camera import Camera
+        from ..camera import Camera
 
         Camera.load(args.calibration)  # the file's own errors, named, before anything runs
         cfg.camera.calibration_file = Path(args.calibration)
@@ -60,7 +47,7 @@ def _load_config(args):
 
 def load_imu(path: str | None):
     """Read an ImuReading from a JSON file (None -> None); errors name the file."""
-    from .records import ImuReading
+    from ..records import ImuReading
 
     return None if path is None else ImuReading.from_file(path)
 
@@ -69,7 +56,7 @@ def check_image_output(path: str, option: str = "--overlay") -> None:
     """Refuse an output image path OpenCV cannot write, before any work is done."""
     import cv2
 
-    from .errors import InputError
+    from ..errors import InputError
 
     p = Path(path)
     if not p.suffix:
@@ -85,7 +72,7 @@ def check_image_output(path: str, option: str = "--overlay") -> None:
 
 
 def _cmd_run(args) -> int:
-    from .pipeline import Pipeline
+    from ..pipeline import Pipeline
 
     if args.stream:
         return _cmd_stream(args)
@@ -99,13 +86,13 @@ def _cmd_run(args) -> int:
     pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
     result = pipe.run(args.image, imu, material=args.material)
     if args.overlay:
-        from .viz import write_overlay
+        from ..viz import write_overlay
 
         write_overlay(args.image, result, args.overlay, camera=pipe.camera.scaled_to(*result.image_size))
     if args.json:
         print(result.to_json())
     else:
-        from .viz import summary
+        from ..viz import summary
 
         print(summary(result))
         if args.overlay:
@@ -114,8 +101,8 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_stream(args) -> int:
-    from .pipeline import Pipeline
-    from .stream import StreamOptions, video_frames
+    from ..pipeline import Pipeline
+    from ..stream import StreamOptions, video_frames
 
     if args.overlay:
         raise VisgraspError("--overlay writes one image; it cannot be used with --stream")
@@ -138,76 +125,3 @@ def _cmd_stream(args) -> int:
             note = f": {rec.message}" if rec.message else ""
             print(f"frame {rec.index}: {rec.status} {rec.mode} target {rec.track_id} {forces}{age}{note}", flush=True)
     return 0
-
-
-def _add_schema(sub) -> None:
-    p = sub.add_parser("schema", help="print the JSON schema of a record (default GraspResult)")
-    p.add_argument("record", nargs="?", default="GraspResult")
-    p.set_defaults(func=_cmd_schema)
-
-
-def _cmd_schema(args) -> int:
-    from .records import RECORD_TYPES
-    from .stream import StreamFrame
-
-    types = {**RECORD_TYPES, "StreamFrame": StreamFrame}  # the video mode's line (above the records)
-    if args.record not in types:
-        raise VisgraspError(f"unknown record '{args.record}'; choose from {sorted(types)}")
-    print(json.dumps(types[args.record].model_json_schema(), indent=2))
-    return 0
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="visgrasp", description=__doc__.splitlines()[0])
-    parser.add_argument("--debug", action="store_true", help="show tracebacks")
-    parser.add_argument("--version", action="version", version=f"visgrasp {_version()}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    _add_run(sub)
-    _add_schema(sub)
-    for name in COMMAND_MODULES:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name and name.startswith(exc.name):
-                continue  # that folder has no commands (yet)
-            raise
-        mod.register(sub)
-    return parser
-
-
-def _version() -> str:
-    from . import __version__
-
-    return __version__
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except VisgraspError as exc:
-        if args.debug:
-            raise
-        # one line whatever the message holds (some come from OpenCV with newlines in them)
-        print("visgrasp: error: " + " ".join(str(exc).split()), file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("visgrasp: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:  # output piped into `head` and the like: not an error
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    except Exception as exc:  # a bug, not a bad input: still one line (the tests fail on this text)
-        if args.debug:
-            raise
-        first = (str(exc).strip().splitlines() or [""])[0][:200]
-        print(f"visgrasp: internal error: {type(exc).__name__}: {first} (rerun with --debug for the traceback)",
-              file=sys.stderr)
-        return 3
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -29,7 +29,7 @@ def _cmd_render(args) -> int:
     from pydantic import ValidationError
 
     from ..errors import ConfigError, from_validation
-    from .render import SceneConfig, render_dataset
+    from ..sim.render import SceneConfig, render_dataset
 
     out = Path(args.out_dir)
     if (out / "annotations.json").exists():

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 
 def register(subparsers) -> None:
-    from . import emulator
+    from ..control import emulator
 
     p = subparsers.add_parser(
         "emulate-glove",
@@ -20,6 +20,6 @@ def register(subparsers) -> None:
 
 
 def _cmd_emulate(args) -> int:
-    from . import emulator
+    from ..control import emulator
 
     return emulator.run(args)
