@@ -23,7 +23,8 @@ from pydantic import (
 )
 
 from .errors import ImuError
-from .vocabulary import FINGERS, MATERIALS, GraspType  # re-exported: records speak these names
+from .vocabulary import FINGERS, GraspType
+from .vocabulary import MATERIALS as MATERIALS  # re-exported: records speak the shared names
 
 SCHEMA_VERSION = "1"
 
