@@ -68,7 +68,7 @@ def main() -> int:
         "`visgrasp.sim.catalog.paper_instance` with a random fill level, rendered at 1280x720 in a random FPV "
         "scene (camera pitch, marker pose, distractors, lighting) by `visgrasp.sim.render.render_scene`; the "
         "default `Pipeline` (COCO SSD detector, shipped material classifier, weight model, planner) runs on the "
-        "image with the glove IMU consistent with the rendered marker (`visgrasp.testing.imu_for_marker`). The "
+        "image with the glove IMU consistent with the rendered marker (`visgrasp.sim.geometry.imu_for_marker`). The "
         "grasp runs on the MockBackend with the rendered object's true mass and fluid, the fingertip friction of "
         "the mock's closest object (+-15%) and a failure force drawn from the fragility table for the object's "
         "material and category. Closest mock objects: "

@@ -28,7 +28,7 @@ from visgrasp.config import ArucoConfig  # noqa: E402
 from visgrasp.detect.aruco import ArucoSizer, marker_in_glove  # noqa: E402
 from visgrasp.errors import MarkerError  # noqa: E402
 from visgrasp.records import ImuReading  # noqa: E402
-from visgrasp.testing import board_texture, camera_from_world, imu_for_marker, render_board  # noqa: E402
+from visgrasp.sim.geometry import board_texture, camera_from_world, imu_for_marker, render_board  # noqa: E402
 
 PITCH = 35.0
 

@@ -6,8 +6,8 @@ Exact set: solids of revolution whose profiles are defined below (cups as frusta
 shoulder and neck, wine glasses with foot, stem and bowl, parabolic and spherical-cap bowls,
 balls), standing on a table beside the marker at their own depth (+-5 cm along the line of
 sight), glasses pitched 15-50 deg, the marker upright or turned to the glasses (+-20 deg yaw,
-+-10 deg pitch), drawn analytically with cv2 (`visgrasp.testing.lathe_silhouette`), the marker's
-corners projected with 0.2 px noise and the glove IMU exact (`visgrasp.testing.imu_for_marker`).
++-10 deg pitch), drawn analytically with cv2 (`visgrasp.sim.geometry.lathe_silhouette`), the marker's
+corners projected with 0.2 px noise and the glove IMU exact (`visgrasp.sim.geometry.imu_for_marker`).
 Variant "table free": the table anywhere 0-15 cm below the marker, which breaks the default
 support-plane assumption (`sizing.support_below_marker_cm` = 1.5-5 cm).
 
@@ -36,7 +36,7 @@ from visgrasp.camera import Camera  # noqa: E402
 from visgrasp.config import ArucoConfig, SizingConfig  # noqa: E402
 from visgrasp.detect.aruco import ArucoSizer  # noqa: E402
 from visgrasp.errors import VisgraspError  # noqa: E402
-from visgrasp.testing import imu_for_marker, lathe_silhouette, level_camera_up, sphere_silhouette  # noqa: E402
+from visgrasp.sim.geometry import imu_for_marker, lathe_silhouette, level_camera_up, sphere_silhouette  # noqa: E402
 
 CAM = Camera.paper_default()
 

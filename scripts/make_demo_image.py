@@ -13,7 +13,7 @@ import json
 import shutil
 from pathlib import Path
 
-from visgrasp.testing import imu_for_marker
+from visgrasp.sim.geometry import imu_for_marker
 
 ROOT = Path(__file__).resolve().parent.parent
 FPV = ROOT / "tests" / "data" / "fpv"

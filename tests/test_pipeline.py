@@ -12,7 +12,9 @@ from visgrasp.detect.detector import GivenBoxesDetector
 from visgrasp.errors import ConfigError, ImageError, ImuError, NoMarkerError, NoTargetError, VisgraspError
 from visgrasp.pipeline import Pipeline
 from visgrasp.records import Detection, GraspResult, ImuReading
-from visgrasp.testing import board_texture, pose_looking_at, rect_bbox, render_board
+from visgrasp.sim.geometry import board_texture, render_board
+
+from helpers import pose_looking_at, rect_bbox
 
 DATA = resources.files("visgrasp") / "data"
 

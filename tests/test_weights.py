@@ -10,6 +10,8 @@ import pytest
 from visgrasp import weights as W
 from visgrasp.errors import MaterialError, MissingDependencyError, WeightsFileError
 
+from helpers import export_constant_onnx
+
 
 def test_sha256_of(tmp_path):
     p = tmp_path / "f.bin"
@@ -191,7 +193,7 @@ def test_a_detector_found_by_registry_name(tmp_path, registry):
     rows = np.zeros((1, 5, 1), np.float32)  # one v8 row (4 + 1 class), normalised box, score 0.9
     rows[0, :, 0] = [0.5, 0.5, 0.25, 0.25, 0.9]
     model = tmp_path / "one.onnx"
-    _export_constant(model, rows)
+    export_constant_onnx(model, rows, size=(64, 64))
     man = tmp_path / "w.toml"
     man.write_text(f'[[weights]]\nname = "one"\nfilename = "one.onnx"\nsha256 = "{W.sha256_of(model)}"\n')
     cfg = DetectorConfig(
@@ -205,21 +207,3 @@ def test_a_detector_found_by_registry_name(tmp_path, registry):
         build_detector(cfg)
     with pytest.raises(DetectionError, match="needs detector.model_path"):
         build_detector(DetectorConfig(backend="yolo-onnx"))
-
-
-def _export_constant(path, output):
-    import warnings
-
-    torch = pytest.importorskip("torch")
-
-    class Const(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.register_buffer("out", torch.from_numpy(output.copy()))
-
-        def forward(self, x):
-            return self.out + 0.0 * x.mean()
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(Const(), torch.zeros(1, 3, 64, 64), str(path), dynamo=False, opset_version=13)

@@ -11,7 +11,9 @@ from visgrasp.config import ArucoConfig, SizingConfig
 from visgrasp.detect.aruco import ArucoSizer, pixels_to_marker_plane
 from visgrasp.errors import MarkerError, MultipleMarkersError, NoMarkerError, NoTargetError
 from visgrasp.records import Detection, ImuReading, MarkerPose
-from visgrasp.testing import board_texture, pose_looking_at, rect_bbox, render_board
+from visgrasp.sim.geometry import board_texture, render_board
+
+from helpers import pose_looking_at, rect_bbox
 
 CAM = Camera.paper_default()
 RECT_CM = (6.0, 10.0)

@@ -19,7 +19,9 @@ from visgrasp.detect.occlusion import (
 from visgrasp.errors import InputError
 from visgrasp.pipeline import Pipeline
 from visgrasp.records import Detection, MaskRLE, ObjectSize, WeightEstimate
-from visgrasp.testing import board_texture, pose_looking_at, rect_bbox, render_board
+from visgrasp.sim.geometry import board_texture, render_board
+
+from helpers import pose_looking_at, rect_bbox
 
 WH = (640, 480)
 

@@ -1,7 +1,7 @@
 """Sizing in the world: exact silhouettes of solids of revolution standing on a table, seen by glasses
 pitched 15-50 deg, give back their own diameter and height; world up from the marker and the IMU.
 
-Silhouettes are drawn analytically (`visgrasp.testing.lathe_silhouette`, `sphere_silhouette`): no
+Silhouettes are drawn analytically (`visgrasp.sim.geometry.lathe_silhouette`, `sphere_silhouette`): no
 renderer is involved, so the geometry is checked against itself only through the projection.
 """
 
@@ -18,7 +18,12 @@ from visgrasp.config import ArucoConfig
 from visgrasp.detect.aruco import ArucoSizer, camera_roll_pitch_deg, camera_up_from_imu
 from visgrasp.detect.mask_sizing import fit_round, fit_upright
 from visgrasp.records import MarkerPose
-from visgrasp.testing import imu_for_marker, lathe_silhouette, level_camera_up, sphere_silhouette
+from visgrasp.sim.geometry import (
+    imu_for_marker,
+    lathe_silhouette,
+    level_camera_up,
+    sphere_silhouette,
+)
 
 CAM = Camera.paper_default()
 

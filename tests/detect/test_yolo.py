@@ -8,7 +8,6 @@ boxes, scores and classes are worked out by hand.
 from __future__ import annotations
 
 import math
-import warnings
 
 import cv2
 import numpy as np
@@ -26,6 +25,8 @@ from visgrasp.detect.yolo import (
 )
 from visgrasp.errors import ConfigError, DetectionError, WeightsFileError
 from visgrasp.records import Detection
+
+from helpers import export_constant_onnx
 
 LABELS = ["bottle", "cup", "bowl"]
 FRAME = np.zeros((720, 1280, 3), np.uint8)  # 16:9, letterboxed into 640x640: scale 0.5, 140 px bars
@@ -56,28 +57,6 @@ def v5_rows() -> np.ndarray:
     cls = V8_ROWS[:, 4:] / obj[:, None]
     cls[4] = [1.0, 0.1 / 0.95, 0.0]
     return np.concatenate([V8_ROWS[:, :4], obj[:, None], cls], axis=1).astype(np.float32)
-
-
-def export_constant_onnx(path, output: np.ndarray, size=(640, 640)) -> None:
-    """A torch model whose output is ``output`` whatever the image, exported to ONNX."""
-    torch = pytest.importorskip("torch")
-    pytest.importorskip("onnx")
-
-    class Head(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.register_buffer("out", torch.from_numpy(output.copy()))
-
-        def forward(self, x):
-            # keep the input in the graph (a model must read its image) without changing the values
-            return self.out + 0.0 * x.mean()
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(
-            Head(), torch.zeros(1, 3, size[1], size[0]), str(path), dynamo=False,
-            input_names=["images"], output_names=["output0"], opset_version=13,
-        )
 
 
 def check_expected(dets: list[Detection], expected=EXPECTED) -> None:

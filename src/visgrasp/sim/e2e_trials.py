@@ -304,7 +304,7 @@ def _perception_cause_name(info: dict) -> str:
 
 
 def _perceive_rendered(rseed: int, inst, cfg, pipeline, obj=None) -> tuple[GraspPlan | None, dict]:
-    from ..testing import imu_for_marker
+    from .geometry import imu_for_marker
     from .render import render_scene
 
     scene = render_scene(rseed, cfg, target=inst)

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..camera import Camera
 from ..errors import ConfigError, require
 from ..records import MaskRLE
-from ..testing import imu_for_marker
+from .geometry import imu_for_marker
 from . import meshes as mk
 from .catalog import TARGET_CATEGORIES, Instance, paper_instance, random_instance
 from .meshes import Mesh

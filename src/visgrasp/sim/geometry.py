@@ -1,5 +1,6 @@
-"""Synthetic marker scenes with exact ground truth: a planar board carrying the glove's marker and
-a rectangle of known size, seen by a known camera pose. For tests and for checking a calibration.
+"""Synthetic scene geometry with exact ground truth: a planar board carrying the glove's marker and
+a rectangle of known size, the glove IMU reading that agrees with a marker pose, and exact
+silhouettes of solids of revolution and spheres. Used by the renderer, the benchmarks and the tests.
 """
 
 from __future__ import annotations
@@ -9,8 +10,8 @@ import math
 import cv2
 import numpy as np
 
-from .camera import Camera
-from .records import ImuReading
+from ..camera import Camera
+from ..records import ImuReading
 
 PX_PER_CM = 40  # board texture resolution
 
@@ -63,23 +64,6 @@ def render_board(tex, board_cm, rvec, tvec_cm, camera: Camera, background=90, su
         rng = np.random.default_rng(seed)
         img = np.clip(img + rng.normal(0, noise_sigma, img.shape), 0, 255).astype(np.uint8)
     return img
-
-
-def rect_bbox(img):
-    """Axis-aligned box of the rendered rectangle (its distinct blue-ish colour)."""
-    m = (img[..., 2] > 130) & (img[..., 0] < 80)
-    ys, xs = np.nonzero(m)
-    return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
-
-
-def pose_looking_at(tilt_x_deg: float, tilt_y_deg: float, distance_cm: float, offset_cm=(0.0, 0.0)):
-    """Board pose: facing the camera, then rotated about its own x (pitch) and y (yaw) axes."""
-    flip = cv2.Rodrigues(np.array([np.pi, 0.0, 0.0]))[0]  # board z towards the camera, y up
-    rx = cv2.Rodrigues(np.array([np.radians(tilt_x_deg), 0.0, 0.0]))[0]
-    ry = cv2.Rodrigues(np.array([0.0, np.radians(tilt_y_deg), 0.0]))[0]
-    R = flip @ rx @ ry
-    rvec = cv2.Rodrigues(R)[0].ravel()
-    return rvec, np.array([offset_cm[0], offset_cm[1], distance_cm])
 
 
 def camera_from_world(pitch_down_deg: float) -> np.ndarray:

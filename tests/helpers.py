@@ -1,0 +1,58 @@
+"""Helpers the tests share (not part of the package): finding the rectangle of a synthetic board,
+posing the board in front of the camera, and exporting a constant ONNX model.
+
+The tests import this as `helpers` (pyproject's pytest `pythonpath` puts tests/ on the path).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+
+
+def rect_bbox(img):
+    """Axis-aligned box of the rendered rectangle (its distinct blue-ish colour)."""
+    m = (img[..., 2] > 130) & (img[..., 0] < 80)
+    ys, xs = np.nonzero(m)
+    return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
+
+
+def pose_looking_at(tilt_x_deg: float, tilt_y_deg: float, distance_cm: float, offset_cm=(0.0, 0.0)):
+    """Board pose: facing the camera, then rotated about its own x (pitch) and y (yaw) axes."""
+    flip = cv2.Rodrigues(np.array([np.pi, 0.0, 0.0]))[0]  # board z towards the camera, y up
+    rx = cv2.Rodrigues(np.array([np.radians(tilt_x_deg), 0.0, 0.0]))[0]
+    ry = cv2.Rodrigues(np.array([0.0, np.radians(tilt_y_deg), 0.0]))[0]
+    R = flip @ rx @ ry
+    rvec = cv2.Rodrigues(R)[0].ravel()
+    return rvec, np.array([offset_cm[0], offset_cm[1], distance_cm])
+
+
+def export_constant_onnx(path, output: np.ndarray, size=(640, 640)) -> None:
+    """A torch model whose output is ``output`` whatever the image, exported to ONNX with the input
+    and output names of an Ultralytics export (skips the test when torch or onnx is missing)."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+
+    class Head(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.register_buffer("out", torch.from_numpy(output.copy()))
+
+        def forward(self, x):
+            # keep the input in the graph (a model must read its image) without changing the values
+            return self.out + 0.0 * x.mean()
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            Head(),
+            torch.zeros(1, 3, size[1], size[0]),
+            str(path),
+            dynamo=False,
+            input_names=["images"],
+            output_names=["output0"],
+            opset_version=13,
+        )
