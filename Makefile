@@ -4,7 +4,10 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.visgrasp-installed
 
-.PHONY: demo test bench clean
+# what ruff lints and formats (mypy's files are in pyproject.toml: src/visgrasp)
+LINT_PATHS := src tests benchmarks scripts
+
+.PHONY: demo test lint fmt bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,8 +19,19 @@ demo: $(STAMP)
 	mkdir -p out
 	$(VENV)/bin/visgrasp run src/visgrasp/data/demo_fpv.jpg --imu src/visgrasp/data/demo_imu.json --overlay out/demo_overlay.png
 
-test: $(STAMP)
+# the same checks CI runs: lint (ruff, format, mypy) first, then the suite
+test: lint
 	$(PY) -m pytest -q src tests
+
+lint: $(STAMP)
+	$(PY) -m ruff check $(LINT_PATHS)
+	$(PY) -m ruff format --check $(LINT_PATHS)
+	$(PY) -m mypy
+
+# rewrite: the formatter, then ruff's safe fixes (import order, ...); review the diff
+fmt: $(STAMP)
+	$(PY) -m ruff format $(LINT_PATHS)
+	$(PY) -m ruff check --fix --exit-zero $(LINT_PATHS)
 
 bench: $(STAMP)
 	$(PY) benchmarks/pipeline_latency.py

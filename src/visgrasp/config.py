@@ -99,6 +99,9 @@ class OcclusionConfig(_Cfg):
     size_rel_std: float = Field(0.25, ge=0.0)  # 1-sigma added, relative, to each affected dimension
 
 
+_TTA_DEG: tuple[Literal[90, 180, 270], ...] = (90, 270)  # typed, so the default is a list of these
+
+
 class DetectorConfig(_Cfg):
     """Object detector: backend, model files, score threshold (paper 0.75) and categories kept."""
 
@@ -127,7 +130,7 @@ class DetectorConfig(_Cfg):
     # rotation test-time augmentation (detect/tta.py): extra passes on the image turned by these angles,
     # on every frame ("always") or only when the upright passes find nothing ("empty": no extra cost
     # on frames where the upright view already finds an object)
-    tta_rotations_deg: list[Literal[90, 180, 270]] = Field(default_factory=lambda: [90, 270])
+    tta_rotations_deg: list[Literal[90, 180, 270]] = Field(default_factory=lambda: list(_TTA_DEG))
     tta_when: Literal["always", "empty"] = "empty"
 
     @model_validator(mode="after")

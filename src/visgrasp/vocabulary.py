@@ -1,5 +1,5 @@
-"""The names every floor shares: fingers, grasp types, material classes, and which categories are
-containers. Ground floor: imports nothing of visgrasp, so records, glove, physics and control read it.
+"""The names every floor shares: fingers, grasp types, material classes, which categories are
+containers. Ground floor, imports nothing of visgrasp: records, glove, physics and control read it.
 
 The glove's own facts (which fingers touch in each grasp type, the thumb's lever, g) come from its
 description file and live in `visgrasp.glove`, which builds on these names.
@@ -23,7 +23,7 @@ the weight model sizes it with the bottle's rule, fluid included."""
 
 
 class GraspType(str, Enum):
-    """Grasp types the glove can form (the paper's cylinder and tip grasps, plus MagicHand-style)."""
+    """Grasp types the glove can form: the paper's cylinder and tip grasps, and MagicHand's."""
 
     CYLINDER = "cylinder"  # power wrap: thumb against index..little (bottle, cup, glass)
     TIP = "tip"  # precision pinch: thumb against index (spoon, fork, knife)

@@ -11,9 +11,8 @@ from visgrasp.cli import main
 from visgrasp.control.emulator import EmulatorProcess
 from visgrasp.control.log import GraspLog
 from visgrasp.control.sim import DEFAULT_ACTUATORS
-from visgrasp.sim.trials import equilibrium_plan
 from visgrasp.records import GraspResult
-
+from visgrasp.sim.trials import equilibrium_plan
 
 FMAX, TMAX = DEFAULT_ACTUATORS[2].max_effort, DEFAULT_ACTUATORS[0].max_effort
 

@@ -12,10 +12,10 @@ from visgrasp.control.controller import ControllerConfig, SlipController
 from visgrasp.control.log import GraspLog
 from visgrasp.control.mock import MockBackend
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS, SimObject
-from visgrasp.sim.trials import equilibrium_plan, run_trial
 from visgrasp.control.types import Lifecycle
 from visgrasp.errors import HardwareError, PlanningError
 from visgrasp.records import GraspPlan, GraspType
+from visgrasp.sim.trials import equilibrium_plan, run_trial
 
 
 def true_plan(obj: SimObject, **kw) -> GraspPlan:

@@ -16,10 +16,15 @@ def register(sub) -> None:
 
 
 def _cmd_schema(args) -> int:
+    from pydantic import BaseModel
+
     from ..records import RECORD_TYPES
     from ..stream import StreamFrame
 
-    types = {**RECORD_TYPES, "StreamFrame": StreamFrame}  # the video mode's line (above the records)
+    types: dict[str, type[BaseModel]] = {
+        **RECORD_TYPES,
+        "StreamFrame": StreamFrame,
+    }  # the video mode's line (above the records)
     if args.record not in types:
         raise VisgraspError(f"unknown record '{args.record}'; choose from {sorted(types)}")
     print(json.dumps(types[args.record].model_json_schema(), indent=2))

@@ -21,13 +21,23 @@ from ..sim.e2e_trials import (
 
 
 def register(sub) -> None:
-    p = sub.add_parser("trials", help="end-to-end grasp trials: render, pipeline, mock glove",
-                       description="Render FPV scenes, run the default pipeline, grasp on the mock glove's physics.")
+    p = sub.add_parser(
+        "trials",
+        help="end-to-end grasp trials: render, pipeline, mock glove",
+        description="Render FPV scenes, run the default pipeline, grasp on the mock glove's "
+        "physics.",
+    )
     p.add_argument("--protocol", choices=PROTOCOLS, default="paper")
-    p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (mean (std) over seeds)")
-    p.add_argument("--arms", nargs="+", default=list(ARMS), help=f"arms to run, from {', '.join(ARMS)}")
+    p.add_argument(
+        "--seed", type=int, nargs="+", default=[0], help="one or more seeds (mean (std) over seeds)"
+    )
+    p.add_argument(
+        "--arms", nargs="+", default=list(ARMS), help=f"arms to run, from {', '.join(ARMS)}"
+    )
     p.add_argument("--limit", type=int, help="run only the first N trials of the protocol")
-    p.add_argument("--scale", type=float, default=1.0, help="render resolution as a fraction of 1280x720")
+    p.add_argument(
+        "--scale", type=float, default=1.0, help="render resolution as a fraction of 1280x720"
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", help="write report.md, PNG plots, trials.json and summary.json here")
     p.set_defaults(func=cmd_trials)
@@ -48,7 +58,13 @@ def cmd_trials(args) -> int:
         pipeline = Pipeline.default()
     by_seed = {}
     for s in args.seed:
-        st = TrialSettings(protocol=args.protocol, seed=s, arms=tuple(args.arms), limit=args.limit, scale=args.scale)
+        st = TrialSettings(
+            protocol=args.protocol,
+            seed=s,
+            arms=tuple(args.arms),
+            limit=args.limit,
+            scale=args.scale,
+        )
         by_seed[s] = run_trials(st, pipeline=pipeline, progress=True)
     summaries = {s: summarize(t, tuple(args.arms)) for s, t in by_seed.items()}
     if args.out:

@@ -203,10 +203,13 @@ def run_trial(
 ) -> tuple[TrialResult, GraspLog | None]:
     """Run one grasp of `obj` on a fresh MockBackend; success = lifted and still held at release."""
     cfg = (config or ControllerConfig()).model_copy(update={"mode": mode})
-    with MockBackend(obj, seed=seed, lift=lift) as glove:
+    mock = MockBackend(obj, seed=seed, lift=lift)
+    with mock as glove:
         ctl = SlipController(glove, cfg)
         glog = ctl.run(plan, grasp_type=obj.grasp_type)
-        st = glove.world.status
+        world = mock.world
+        assert world is not None  # entering the context configured it
+        st = world.status
         names = list(glove.capabilities.names)
     def peak(name: str) -> float:
         return glog.peak_command[names.index(name)] if name in names else 0.0
