@@ -47,8 +47,9 @@ class _Cfg(BaseModel):
         return reject_booleans(cls, info.field_name, value)
 
 
-class CameraConfig(_Cfg):
-    """Pinhole intrinsics and distortion; defaults are the paper's SVWSUN glasses at 1280x720."""
+class CameraIntrinsics(_Cfg):
+    """Pinhole intrinsics and distortion; defaults are the paper's SVWSUN glasses at 1280x720.
+    The pipeline's CameraConfig and the renderer's SceneConfig are both built on these fields."""
 
     width: int = Field(1280, gt=0, le=MAX_IMAGE_SIDE_PX)
     height: int = Field(720, gt=0, le=MAX_IMAGE_SIDE_PX)
@@ -57,14 +58,19 @@ class CameraConfig(_Cfg):
     cx: float = 640.0
     cy: float = 360.0
     dist: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0])
-    calibration_file: Path | None = None
-    scale_to_image: bool = True  # rescale intrinsics when the image size differs
 
     @model_validator(mode="after")
-    def _dist(self) -> CameraConfig:
+    def _dist(self) -> CameraIntrinsics:
         if len(self.dist) not in (4, 5, 8, 12, 14):
             raise ValueError(f"dist must have 4, 5, 8, 12 or 14 coefficients, got {len(self.dist)}")
         return self
+
+
+class CameraConfig(CameraIntrinsics):
+    """The pipeline's camera: the intrinsics above, or a calibration file that replaces them."""
+
+    calibration_file: Path | None = None
+    scale_to_image: bool = True  # rescale intrinsics when the image size differs
 
 
 class UserModelConfig(_Cfg):

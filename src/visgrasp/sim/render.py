@@ -13,14 +13,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from ..camera import Camera
+from ..config import CameraIntrinsics
 from ..errors import ConfigError, require
 from ..records import MaskRLE
-from .geometry import imu_for_marker
 from . import meshes as mk
 from .catalog import TARGET_CATEGORIES, Instance, paper_instance, random_instance
+from .geometry import imu_for_marker
 from .meshes import Mesh
 from .textures import MATERIAL_CLASSES, render_texture, split_seeds
 
@@ -28,18 +29,10 @@ NEAR_M, FAR_M = 0.05, 10.0
 PIXEL_SHIFT = (0.0, 1.0)  # measured: TinyRenderer rows sit one pixel off the GL convention
 
 
-class SceneConfig(BaseModel):
-    """What a rendered FPV scene may contain; every range is sampled uniformly per scene."""
+class SceneConfig(CameraIntrinsics):
+    """What a rendered FPV scene may contain; every range is sampled uniformly per scene. The camera
+    is CameraIntrinsics' fields (the distortion `dist`, k1 k2 p1 p2 k3, is applied after rendering)."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    width: int = Field(1280, gt=0)
-    height: int = Field(720, gt=0)
-    fx: float = Field(1184.0, gt=0)
-    fy: float = Field(1249.0, gt=0)
-    cx: float = 640.0
-    cy: float = 360.0
-    dist: list[float] = Field(default_factory=lambda: [0.0] * 5)  # radial k1,k2,p1,p2,k3 applied after rendering
     dictionary: str = "DICT_4X4_50"
     marker_id: int = Field(0, ge=0)
     marker_side_cm: float = Field(2.0, gt=0)
