@@ -137,11 +137,18 @@ def _shown(value) -> str:
     return ""
 
 
-def from_validation(exc, origin: str, cls: type[VisgraspError] | None = None) -> VisgraspError:
+_WORDING = "{origin}: field '{field}': {msg}{got}"
+
+
+def from_validation(
+    exc, origin: str, cls: type[VisgraspError] | None = None, *, wording: str = _WORDING
+) -> VisgraspError:
     """One line naming ``origin`` and the first offending field of a pydantic ValidationError.
 
     The caller raises it ``from None``: ``raise from_validation(exc, "config x.toml", ConfigError) from None``.
     Works on anything with pydantic's ``errors()`` method, so this module needs no pydantic import.
+    ``wording`` may rearrange the parts (``{origin}``, ``{field}``, ``{msg}``, ``{got}``: empty or
+    `` (got X)``) for a message whose wording callers rely on.
 
     >>> class Fake:
     ...     def errors(self):
@@ -158,4 +165,6 @@ def from_validation(exc, origin: str, cls: type[VisgraspError] | None = None) ->
     if got and first.get("type") in ("missing", "extra_forbidden"):
         got = ""
     suffix = f" (got {got})" if got else ""
-    return cls(f"{origin}: field '{_field_path(first.get('loc', ()))}': {first.get('msg', 'invalid value')}{suffix}")
+    field = _field_path(first.get("loc", ()))
+    msg = first.get("msg", "invalid value")
+    return cls(wording.format(origin=origin, field=field, msg=msg, got=suffix))

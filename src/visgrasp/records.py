@@ -22,7 +22,7 @@ from pydantic import (
     model_validator,
 )
 
-from .errors import ImuError
+from .errors import ImuError, from_validation
 from .vocabulary import FINGERS, GraspType
 from .vocabulary import MATERIALS as MATERIALS  # re-exported: records speak the shared names
 
@@ -255,8 +255,6 @@ class ImuReading(Record):
         """Validate a mapping (or JSON text) into a reading; every error is an ImuError naming ``origin``."""
         from pydantic import ValidationError
 
-        from .errors import from_validation
-
         if isinstance(data, ImuReading):
             return data
         try:
@@ -293,11 +291,6 @@ def _euler_zyx_deg(r: np.ndarray) -> tuple[float, float, float]:
     roll = math.atan2(float(r[2, 1]), float(r[2, 2]))
     yaw = math.atan2(float(r[1, 0]), float(r[0, 0]))
     return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
-
-
-def _imu_loc(exc) -> tuple[str, str]:
-    first = exc.errors()[0]
-    return ".".join(str(x) for x in first["loc"]) or "(root)", first["msg"]
 
 
 class ImuSample(Record):
@@ -344,8 +337,7 @@ class ImuWindow(Record):
         try:
             return cls.model_validate_json(data) if isinstance(data, (str, bytes)) else cls.model_validate(data)
         except ValidationError as exc:
-            loc, msg = _imu_loc(exc)
-            raise ImuError(f"IMU window: '{loc}': {msg}") from None
+            raise from_validation(exc, "IMU window", ImuError) from None
 
 
 class ImuCalibration(Record):
@@ -377,8 +369,7 @@ class ImuCalibration(Record):
         try:
             return cls.model_validate_json(p.read_text(encoding="utf-8"))
         except ValidationError as exc:
-            loc, msg = _imu_loc(exc)
-            raise ImuError(f"IMU calibration file {p}: '{loc}': {msg}") from None
+            raise from_validation(exc, f"IMU calibration file {p}", ImuError) from None
         except UnicodeDecodeError:
             raise ImuError(f"IMU calibration file {p} is not UTF-8 text") from None
 

@@ -75,7 +75,7 @@ def test_bad_raw_window_names_the_field():
     ImuWindow.parse(good)
     bad = json.loads(json.dumps(good))
     bad["samples"][1]["gyro_rps"] = [0, 0]
-    with pytest.raises(ImuError, match=r"samples\.1\.gyro_rps"):
+    with pytest.raises(ImuError, match=r"samples\[1\]\.gyro_rps"):
         ImuWindow.parse(bad)
     bad = json.loads(json.dumps(good))
     bad["samples"][1]["timestamp_s"] = 0.0
@@ -120,7 +120,7 @@ def test_pipeline_accepts_a_raw_window(monkeypatch):
         pipe.run(np.zeros((720, 1280, 3), np.uint8), win.model_dump())
     imu = info.value.partial.imu
     assert _err(imu.roll_deg, roll) < 1.0 and _err(imu.pitch_deg, pitch) < 1.0
-    with pytest.raises(ImuError, match=r"samples\.0"):
+    with pytest.raises(ImuError, match=r"samples\[0\]"):
         pipe.run(np.zeros((720, 1280, 3), np.uint8), {"samples": [{"timestamp_s": 0}, {"timestamp_s": 1}]})
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from pydantic import ValidationError
 
-from ..errors import PlanningError
+from ..errors import PlanningError, from_validation
 from ..records import FINGERS, GraspPlan, GraspType
 from .types import ActuatorKind, Capabilities, Command, CommandMode, Phase
 
@@ -104,10 +104,8 @@ def validate_plan(plan) -> GraspPlan:
     try:
         return GraspPlan.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(x) for x in first["loc"]) or "plan"
-        raise PlanningError(f"grasp plan field '{loc}' is invalid: {first['msg']} "
-                            f"(got {first.get('input')!r})") from None
+        wording = "{origin} field '{field}' is invalid: {msg}{got}"  # the controller's own wording
+        raise from_validation(exc, "grasp plan", PlanningError, wording=wording) from None
 
 
 def targets_from_plan(
