@@ -15,7 +15,7 @@ from visgrasp.camera import (
     world_up_in_camera,
 )
 from visgrasp.sim.render import world_up
-from visgrasp.testing import level_camera_up
+from visgrasp.sim.geometry import level_camera_up
 
 
 @pytest.mark.parametrize(

@@ -47,8 +47,9 @@ class _Cfg(BaseModel):
         return reject_booleans(cls, info.field_name, value)
 
 
-class CameraConfig(_Cfg):
-    """Pinhole intrinsics and distortion; defaults are the paper's SVWSUN glasses at 1280x720."""
+class CameraIntrinsics(_Cfg):
+    """Pinhole intrinsics and distortion; defaults are the paper's SVWSUN glasses at 1280x720.
+    The pipeline's CameraConfig and the renderer's SceneConfig are both built on these fields."""
 
     width: int = Field(1280, gt=0, le=MAX_IMAGE_SIDE_PX)
     height: int = Field(720, gt=0, le=MAX_IMAGE_SIDE_PX)
@@ -57,14 +58,19 @@ class CameraConfig(_Cfg):
     cx: float = 640.0
     cy: float = 360.0
     dist: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0])
-    calibration_file: Path | None = None
-    scale_to_image: bool = True  # rescale intrinsics when the image size differs
 
     @model_validator(mode="after")
-    def _dist(self) -> CameraConfig:
+    def _dist(self) -> CameraIntrinsics:
         if len(self.dist) not in (4, 5, 8, 12, 14):
             raise ValueError(f"dist must have 4, 5, 8, 12 or 14 coefficients, got {len(self.dist)}")
         return self
+
+
+class CameraConfig(CameraIntrinsics):
+    """The pipeline's camera: the intrinsics above, or a calibration file that replaces them."""
+
+    calibration_file: Path | None = None
+    scale_to_image: bool = True  # rescale intrinsics when the image size differs
 
 
 class UserModelConfig(_Cfg):
@@ -99,6 +105,9 @@ class OcclusionConfig(_Cfg):
     size_rel_std: float = Field(0.25, ge=0.0)  # 1-sigma added, relative, to each affected dimension
 
 
+_TTA_DEG: tuple[Literal[90, 180, 270], ...] = (90, 270)  # typed, so the default is a list of these
+
+
 class DetectorConfig(_Cfg):
     """Object detector: backend, model files, score threshold (paper 0.75) and categories kept."""
 
@@ -127,7 +136,7 @@ class DetectorConfig(_Cfg):
     # rotation test-time augmentation (detect/tta.py): extra passes on the image turned by these angles,
     # on every frame ("always") or only when the upright passes find nothing ("empty": no extra cost
     # on frames where the upright view already finds an object)
-    tta_rotations_deg: list[Literal[90, 180, 270]] = Field(default_factory=lambda: [90, 270])
+    tta_rotations_deg: list[Literal[90, 180, 270]] = Field(default_factory=lambda: list(_TTA_DEG))
     tta_when: Literal["always", "empty"] = "empty"
 
     @model_validator(mode="after")
@@ -381,6 +390,16 @@ class ForceConfig(_Cfg):
         return self
 
 
+def known_materials(weight: WeightConfig, force: ForceConfig) -> tuple[str, ...]:
+    """The materials a plan can be made for: those with both a density and a friction coefficient,
+    in the friction table's order (the one set the planner, the pipeline and the evaluation use).
+
+    >>> known_materials(WeightConfig(), ForceConfig())
+    ('plastic', 'metal', 'glass', 'ceramic', 'wood')
+    """
+    return tuple(m for m in force.friction if m in weight.densities)
+
+
 class MaterialConfig(_Cfg):
     """Material stage: classifier checkpoint, classes, and the low-confidence fallback."""
 
@@ -431,6 +450,10 @@ class PipelineConfig(_Cfg):
         except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"cannot parse config file {p}: {exc}") from None
         return cls.from_dict(data, origin=str(p))
+
+    def known_materials(self) -> tuple[str, ...]:
+        """Materials with a density and a friction coefficient (`known_materials`)."""
+        return known_materials(self.weight, self.force)
 
     @classmethod
     def from_dict(cls, data: dict, origin: str = "config") -> PipelineConfig:
