@@ -44,18 +44,6 @@ HEAVY = (
     "ahrs",
 )
 
-# Import circles left in detect/, each with what ends it. Each has a strict xfail below: when the
-# circle is gone that test fails, and the entry is removed here.
-_ARUCO = frozenset({"visgrasp.detect.aruco", "visgrasp.detect.mask_sizing"})
-_TORCHVISION = frozenset({"visgrasp.detect.detector", "visgrasp.detect.torchvision_models"})
-KNOWN_CIRCLES = {
-    _ARUCO: "aruco.py and mask_sizing.py import each other (lazily); issue 11's detect/ split "
-    "ends it",
-    _TORCHVISION: "torchvision_models.py imports COCO_TF_LABELS from detector.py, which builds its "
-    "class; the label table belongs in categories.py",
-}
-
-
 def room(module: str) -> str:
     """'visgrasp.detect.aruco' -> 'detect'; 'visgrasp.records' -> 'records'; the root -> ''."""
     parts = module.split(".")
@@ -219,22 +207,9 @@ def test_optional_extras_are_imported_inside_functions(module):
             )
 
 
-def test_no_import_circles_but_the_known_ones():
-    found = [c for c in cycles() if c not in KNOWN_CIRCLES]
+def test_no_import_circles():
+    found = cycles()
     assert not found, "import circles: " + "; ".join(" <-> ".join(sorted(c)) for c in found)
-
-
-@pytest.mark.parametrize(
-    "circle",
-    [
-        pytest.param(
-            c, marks=pytest.mark.xfail(strict=True, reason=why), id=" <-> ".join(sorted(c))
-        )
-        for c, why in KNOWN_CIRCLES.items()
-    ],
-)
-def test_known_circle_is_gone(circle):
-    assert circle not in cycles()
 
 
 def test_the_checker_sees_imports_and_circles():

@@ -16,7 +16,7 @@ import numpy as np
 from ..config import DetectorConfig
 from ..errors import ConfigError, DetectionError, require
 from ..records import Detection
-from .categories import CategoryMapper, label_map
+from .categories import COCO_TF_LABELS, CategoryMapper, label_map
 from .yolo import check_model_file
 
 # Spinning OpenMP waits make torch crawl on a busy CPU (see visgrasp.material); set before torch loads.
@@ -100,7 +100,6 @@ class TorchvisionDetector:
     """
 
     def __init__(self, cfg: DetectorConfig):
-        from .detector import COCO_TF_LABELS  # lazily: detector.py builds this class lazily too
 
         self.config = cfg
         self.torch = require("torch", "torch", "torchvision detectors")
