@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import json
 import tomllib
+import warnings
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from .errors import ConfigError, from_validation
 from .records import MATERIALS, GraspType, reject_booleans
@@ -306,6 +308,31 @@ class WeightConfig(_Cfg):
         return self
 
 
+# ForceConfig fields removed when the glove got its own file (issue 12): where each one went. A file
+# that still gives one at its old default loads with a DeprecationWarning (the value is the glove's
+# anyway); any other value is refused, naming the field and its new place, never silently dropped.
+_REMOVED_FORCE_FIELDS: dict[str, tuple[object, str]] = {
+    "gravity_mps2": (9.81, "the glove file's gravity_mps2 (force.glove_file; default visgrasp/data/glove.toml)"),
+    "thumb_lever_mm": (42.0, "the glove file's thumb_lever_mm (force.glove_file; default visgrasp/data/glove.toml)"),
+    "grasp_axes": (None, "the glove's kinematics: pad normals per grasp type in the glove file (force.glove_file)"),
+}
+_OLD_GRASP_AXES = {"cylinder": ("wrap", (0.0, 1.0, 0.0)), "tip": ("pinch", (0.0, 1.0, 0.0)),
+                   "tripod": ("pinch", (0.0, 1.0, 0.0)), "spherical": ("full", (0.0, 0.0, 1.0))}
+
+
+def _is_old_default(name: str, value) -> bool:
+    if name == "grasp_axes":
+        try:
+            got = {str(getattr(k, "value", k)): (str(v[0]), tuple(float(x) for x in v[1]))
+                   for k, v in dict(value).items()}
+        except (TypeError, ValueError, IndexError, KeyError):
+            return False
+        return got == _OLD_GRASP_AXES
+    default = _REMOVED_FORCE_FIELDS[name][0]
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and abs(float(value) - float(default)) < 1e-9)
+
+
 class ForceConfig(_Cfg):
     """Friction equilibrium (Eq. 22), safety margins, force caps and planning under uncertainty.
 
@@ -355,6 +382,26 @@ class ForceConfig(_Cfg):
     # "category": the table above (the paper); "features": rules over MagicHand's features
     # [length, height, width, mass, shape, rigidity, material]. A taught override wins over both.
     grasp_selection: Literal["category", "features"] = "category"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _removed_fields(cls, data):
+        """Old files: a removed field at its old default warns and is dropped; another value is
+        refused with its replacement named (it would change the plan, so it is not ignored)."""
+        if not isinstance(data, dict) or not set(data) & set(_REMOVED_FORCE_FIELDS):
+            return data
+        data = dict(data)
+        for name, (_, where) in _REMOVED_FORCE_FIELDS.items():
+            if name not in data:
+                continue
+            value = data.pop(name)
+            if not _is_old_default(name, value):
+                raise PydanticCustomError(
+                    "removed_field", "'{name}' was removed; set it in {where} (got {got})",
+                    {"name": name, "where": where, "got": repr(value)[:60]})
+            warnings.warn(f"force.{name} is deprecated and ignored (it equals the default); it now lives in "
+                          f"{where}", DeprecationWarning, stacklevel=2)
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> ForceConfig:
