@@ -30,7 +30,9 @@ COMMAND_MODULES = (
 def _add_run(sub) -> None:
     p = sub.add_parser("run", help="image (+ IMU) -> grasp plan", description="Run the pipeline on one image.")
     p.add_argument("image", help="path to a first-person image (JPEG/PNG); with --stream a video file or a camera index")
-    p.add_argument("--imu", help="JSON file with an ImuReading (roll_deg, pitch_deg, yaw_deg, ...)")
+    p.add_argument("--imu", help="JSON file with an ImuReading (roll_deg, pitch_deg, yaw_deg, ...) or a raw "
+                   "window ({\"samples\": [{timestamp_s, accel_mps2, gyro_rps, mag_ut}, ...]}, fused by the EKF)")
+    p.add_argument("--imu-calibration", help="with a raw --imu window: the IMU calibration JSON (ImuCalibration)")
     p.add_argument("--material", help="surface material of the target, skipping the classifier")
     p.add_argument("--config", help="pipeline configuration (.toml or .json)")
     p.add_argument("--calibration", help="camera calibration (.json, .yml, .xml)")
@@ -58,11 +60,43 @@ def _load_config(args):
     return cfg
 
 
-def load_imu(path: str | None):
-    """Read an ImuReading from a JSON file (None -> None); errors name the file."""
-    from .records import ImuReading
+def load_imu(path: str | None, calibration: str | None = None):
+    """Read an ImuReading from a JSON file (None -> None), or a raw window (an object with
+    "samples") fused into one orientation with the calibration file if given; every error is one
+    ImuError line naming the file and the field."""
+    import json
 
-    return None if path is None else ImuReading.from_file(path)
+    from .errors import ImuError
+    from .records import ImuCalibration, ImuReading, ImuWindow
+
+    cal = None if calibration is None else ImuCalibration.from_file(calibration)
+    if path is None:
+        if cal is not None:
+            raise ImuError("--imu-calibration calibrates a raw --imu window; give --imu as well")
+        return None
+    p = Path(path)
+    if not p.is_file():
+        raise ImuError(f"IMU file not found: {p}")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ImuError(f"IMU file {p} is not UTF-8 text") from None
+    except json.JSONDecodeError as exc:
+        raise ImuError(f"IMU file {p}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    if not (isinstance(data, dict) and "samples" in data):
+        if cal is not None:
+            raise ImuError(f"IMU file {p} holds an orientation, not a raw window: --imu-calibration does not apply")
+        return ImuReading.from_file(p)
+    try:
+        window = ImuWindow.parse(data)
+    except ImuError as exc:
+        raise ImuError(f"IMU file {p}: {str(exc).removeprefix('IMU window: ')}") from None
+    from .physics.imu import orientation_from_window
+
+    try:
+        return orientation_from_window(window, cal)
+    except ImuError as exc:
+        raise ImuError(f"IMU file {p}: {exc}") from None
 
 
 def check_image_output(path: str, option: str = "--overlay") -> None:
@@ -93,7 +127,7 @@ def _cmd_run(args) -> int:
         raise VisgraspError("--jsonl is for --stream (one line per frame); use --json for one image")
     if args.overlay:
         check_image_output(args.overlay)
-    imu = load_imu(args.imu)  # every input checked before the models load
+    imu = load_imu(args.imu, args.imu_calibration)  # every input checked before the models load
     # no material classifier (torch: most of a cold start) when the material is given. Loading it
     # in the background beside the first frame was slower here (docs/benchmarks.md, cold start).
     pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
@@ -120,7 +154,7 @@ def _cmd_stream(args) -> int:
     if args.overlay:
         raise VisgraspError("--overlay writes one image; it cannot be used with --stream")
     opts = StreamOptions(detect_every=args.detect_every, background_detection=args.background_detect)
-    imu = load_imu(args.imu)
+    imu = load_imu(args.imu, args.imu_calibration)
     frames = video_frames(args.image)
     end = object()
     first = next(frames, end)  # the source is opened before the models load: a bad one fails fast
