@@ -191,3 +191,30 @@ def test_a_glove_that_cannot_oppose_is_reported_infeasible():
     assert max(plan.finger_forces_n.values()) <= plan.force_cap_n + 1e-9
     up = UncertaintyPlanner(planner).plan("spoon", ObjectSize(width_cm=15, height_cm=3), MaterialEstimate(label="metal"))
     assert not up.feasible and up.p_hold == 0.0
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from([GraspType.CYLINDER, GraspType.TIP, GraspType.TRIPOD]),
+       st.lists(st.floats(-30, 30), min_size=3, max_size=3), st.floats(0.1, 1.5),
+       st.sampled_from([0.0, 0.3, 1.0]), st.sampled_from([None, 2.0, 8.0]))
+def test_opposed_closed_form_is_the_lp_optimum(gtype, load, mu, fmin, fmax):
+    """Opposed pads pressing equally: the closed form gives the LP's own normal forces (and the
+    same infeasibility), with a balanced wrench inside every cone."""
+    import visgrasp.physics.force as force
+
+    nrm = ForcePlanner().normals(gtype)
+    groups = [list(range(1, len(nrm)))] if len(nrm) > 2 else None
+    kw = dict(equal_groups=groups, min_force_n=fmin, max_force_n=fmax)
+    fast = solve_contact_forces(nrm, np.array(load), mu, **kw)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(force, "_opposed_closed_form", lambda *a, **k: force._NOT_OPPOSED)
+        lp = solve_contact_forces(nrm, np.array(load), mu, **kw)
+    assert (fast is None) == (lp is None)
+    if lp is None:
+        return
+    assert np.allclose(fast[0], lp[0], rtol=1e-7, atol=1e-7)
+    assert np.allclose(fast[1].sum(axis=0), load, atol=1e-7)
+    unit = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    for v, n_i, f_n in zip(fast[1], unit, fast[0]):
+        assert v @ n_i == pytest.approx(f_n, abs=1e-9)
+        assert np.linalg.norm(v - (v @ n_i) * n_i) <= mu * f_n + 1e-9

@@ -70,12 +70,16 @@ def solve_contact_forces(
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Minimal normal forces F_i >= 0 with sum_i (F_i n_i + f_i) = load_n, |f_i| inside the
     inscribed polyhedral cone of `edges` generators. Returns (F, contact force vectors), or None
-    when no solution exists within [min_force_n, max_force_n]."""
-    from scipy.optimize import linprog
-
+    when no solution exists within [min_force_n, max_force_n]. Opposed pads (the thumb against
+    fingers whose normals are its opposite, pressing equally) have the LP's optimum in closed form."""
     n = np.asarray(normals, dtype=float)
     k = n.shape[0]
     load = np.asarray(load_n, dtype=float)
+    closed = _opposed_closed_form(n, load, mu, equal_groups, min_force_n, max_force_n)
+    if closed is not _NOT_OPPOSED:
+        return closed
+    from scipy.optimize import linprog
+
     gens = np.empty((k, edges, 3))
     for i in range(k):
         ni = n[i] / np.linalg.norm(n[i])
@@ -118,6 +122,42 @@ def solve_contact_forces(
     lam = np.clip(res.x.reshape(k, edges), 0.0, None)
     forces = lam.sum(axis=1)
     vectors = np.einsum("ij,ijd->id", lam, gens)
+    return forces, vectors
+
+
+_NOT_OPPOSED = object()
+
+
+def _opposed_closed_form(
+    n: np.ndarray, load: np.ndarray, mu: float, equal_groups: list[list[int]] | None,
+    min_force_n: float, max_force_n: float | None,
+):
+    """The LP's optimum when pad 0 (the thumb) faces k pads of exactly opposite normal that press
+    equally (k = 1, or one equal group of them all): the normal forces then only differ along n_0,
+    F_0 - k F_f = load . n_0, and friction carries the tangential load, |load_t| <= mu (F_0 + k F_f)
+    (exact: every cone has an edge along load_t). The least sum S = F_0 + k F_f is
+    max(|load_t| / mu, 2 F_min - d, 2 k F_min + d) with d = load . n_0; F_0 = (S + d) / 2,
+    F_f = (S - d) / 2k. Returns _NOT_OPPOSED when the geometry is not this one (then: the LP)."""
+    k = n.shape[0] - 1
+    if k < 1 or not (k == 1 or equal_groups == [list(range(1, k + 1))]):
+        return _NOT_OPPOSED
+    unit = n / np.linalg.norm(n, axis=1, keepdims=True)
+    n0 = unit[0]
+    if not np.all(unit[1:] @ n0 < -1.0 + 1e-9):
+        return _NOT_OPPOSED
+    d = float(load @ n0)
+    tang = load - d * n0
+    t_mag = float(np.linalg.norm(tang))
+    fmin = max(0.0, float(min_force_n))
+    total = max(t_mag / mu, 2.0 * fmin - d, 2.0 * k * fmin + d, 0.0)
+    f0, ff = (total + d) / 2.0, (total - d) / (2.0 * k)
+    f0, ff = max(f0, 0.0), max(ff, 0.0)  # rounding only: both are >= F_min by construction
+    if max_force_n is not None and max(f0, ff) > max_force_n * (1.0 + 1e-9):
+        return None
+    forces = np.array([f0] + [ff] * k)
+    # each pad takes its share of the friction: |f_i| = F_i |load_t| / S <= mu F_i
+    share = tang / total if total > 0 else np.zeros(3)
+    vectors = forces[:, None] * (unit + share[None, :])
     return forces, vectors
 
 
