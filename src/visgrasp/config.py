@@ -258,7 +258,13 @@ class WeightConfig(_Cfg):
     fill_fraction: float = Field(0.5, ge=0.0, le=1.0)
     plan_fill_fraction: float = Field(1.0, ge=0.0, le=1.0)
     cup_handle_fraction: float = Field(0.3, ge=0.0, lt=1.0)
-    wine_glass_capacity_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    wine_glass_capacity_fraction: float = Field(0.5, ge=0.0, le=1.0)  # wine_glass_rule "paper" only
+    # "stemware": bowl + solid stem + foot (docs/physics.md); "paper": Eq. 21, a cup's shell at
+    # half a cup's capacity, which counts glass all the way down the stem.
+    wine_glass_rule: Literal["paper", "stemware"] = "stemware"
+    wine_glass_bowl_fraction: float = Field(0.55, gt=0.0, le=1.0)
+    wine_glass_stem_radius_cm: float = Field(0.4, gt=0.0, le=5.0)
+    wine_glass_foot_cm: float = Field(0.3, ge=0.0, le=5.0)
     category_average_g: dict[str, float] = Field(
         default_factory=lambda: {"apple": 182.0, "orange": 140.0, "cell phone": 190.0, "banana": 120.0}
     )
@@ -284,6 +290,16 @@ class WeightConfig(_Cfg):
         "bowl/ceramic": 0.5, "bowl/plastic": 0.2, "bowl/wood": 0.6, "bowl/metal": 0.1,
         "wine glass/glass": 0.15, "sports ball/plastic": 0.2, "sports ball/wood": 0.5,
     })
+    # Container volume / bounding cylinder by "category/material" (the paper's 2/3, `cone_factor`,
+    # for anything not listed) and the flat plate's effective thickness of cutlery (cm; the paper's
+    # 0.1 cm, `cutlery_thickness_cm`, where not listed). Values and reasoning: docs/physics.md.
+    cone_factor_by_kind: dict[str, float] = Field(default_factory=lambda: {
+        "cup/plastic": 0.67, "cup/ceramic": 0.95, "cup/metal": 0.95, "cup/glass": 0.82,
+        "bottle/plastic": 0.75, "bottle/glass": 0.6, "bottle/metal": 0.8,
+    })
+    cutlery_thickness_cm_by_kind: dict[str, float] = Field(default_factory=lambda: {
+        "spoon/metal": 0.08, "fork/metal": 0.08, "knife/metal": 0.08, "spoon/plastic": 0.063,
+    })
     # A bottle or wine glass wider than tall lies on its side: its diameter is the height.
     lying_containers: bool = True
     # "paper": the Sec. 6 buckets (20 / 100 / 250 g); "shell": a hollow sphere of the material
@@ -305,6 +321,12 @@ class WeightConfig(_Cfg):
             raise ValueError(f"ball_diameter_limits_cm must satisfy 0 < low <= high, got ({lo}, {hi})")
         if not all(g > 0 for g in self.ball_grams):
             raise ValueError(f"ball_grams must all be > 0, got {self.ball_grams}")
+        for k, v in self.cone_factor_by_kind.items():
+            if not 0 < v <= 1.0:
+                raise ValueError(f"cone_factor_by_kind of '{k}' must be in (0, 1], got {v}")
+        for k, v in {**self.cutlery_thickness_cm_by_kind, **self.wall_cm_by_kind}.items():
+            if not 0 < v <= 5.0:
+                raise ValueError(f"thickness of '{k}' must be in (0, 5] cm, got {v}")
         return self
 
 

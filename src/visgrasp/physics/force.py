@@ -195,6 +195,8 @@ class ForcePlanner:
             self.overrides = GraspOverrides.load(cfg.grasp_overrides_file).table
         self._normals: dict[GraspType, np.ndarray] = {}
         self._worst: dict[tuple, np.ndarray | None] = {}
+        # physics.uncertainty's force-per-newton curves, (grasp, load direction) -> values on its mu grid
+        self.curve_cache: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = {}
 
     # ------------------------------------------------------------------ lookups
     def grasp_type(self, category: str, features=None) -> GraspType:

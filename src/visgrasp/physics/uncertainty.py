@@ -19,6 +19,7 @@ from .force import ForcePlanner, support_direction_in_glove
 from .weight import WeightModel
 
 _MU_GRID = np.geomspace(0.05, 2.0, 14)
+_CURVE_CACHE_SIZE = 256
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,20 @@ class ForceSamples:
     materials: tuple[str, ...]
     mu: np.ndarray
     required_n: np.ndarray
+
+
+def _p_fail(fr, forces: np.ndarray) -> np.ndarray:
+    """Fragility.p_fail on an array of forces (log-normal CDF)."""
+    from scipy.special import ndtr
+
+    f = np.asarray(forces, dtype=float)
+    out = np.zeros(f.shape)
+    pos = f > 0
+    if fr.log_sigma == 0:
+        out[pos] = (f[pos] >= fr.median_n).astype(float)
+    else:
+        out[pos] = ndtr(np.log(f[pos] / fr.median_n) / fr.log_sigma)
+    return out
 
 
 class UncertaintyPlanner:
@@ -47,7 +62,8 @@ class UncertaintyPlanner:
     def __init__(self, planner: ForcePlanner | None = None, weight_model: WeightModel | None = None):
         self.planner = planner or ForcePlanner()
         self.weight_model = weight_model or WeightModel()
-        self._curves: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = {}
+        # kept on the ForcePlanner: the pipeline makes one UncertaintyPlanner per frame
+        self._curves: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = self.planner.curve_cache
 
     # ------------------------------------------------------------------ force per unit load
     def unit_curve(self, gtype: GraspType, direction: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -66,6 +82,8 @@ class UncertaintyPlanner:
             for mu in _MU_GRID:
                 sol = self.planner.solve(gtype, float(mu), 1.0, d, min_force_n=0.0)
                 vals.append(np.inf if sol is None else float(sol.normal_n.max()))
+            if len(self._curves) >= _CURVE_CACHE_SIZE:  # a moving hand: every frame a new direction
+                self._curves.pop(next(iter(self._curves)))
             self._curves[key] = (np.asarray(vals), d)
         vals, d = self._curves[key]
         return vals, d
@@ -106,14 +124,16 @@ class UncertaintyPlanner:
             raise WeightError(f"no weight rule for category '{category}'; known: {wm.categories}")
         w = np.clip(size.width_cm + size.width_std_cm * rng.standard_normal(n), 0.3 * size.width_cm, None)
         h = np.clip(size.height_cm + size.height_std_cm * rng.standard_normal(n), 0.3 * size.height_cm, None)
-        rho = np.array([wm.density(materials[i]) for i in idx]) * np.exp(cfg.density_log_sigma * rng.standard_normal(n))
+        rho = np.array([wm.density(m) for m in materials])[idx] * np.exp(cfg.density_log_sigma * rng.standard_normal(n))
         if category in wm.CONTAINERS:
             fill = np.full(n, fill_fraction) if fill_fraction is not None else rng.uniform(0.0, 1.0, n)
         else:
             fill = np.full(n, wcfg.fill_fraction)
-        walls = [wm.wall(category, m) for m in materials]
-        grams = np.array([rule(float(a), float(b), float(r), float(f), walls[i]).grams
-                          for a, b, r, f, i in zip(w, h, rho, fill, idx)])
+        grams = np.empty(n)
+        for i, m in enumerate(materials):  # one vectorised rule per material (its wall, its shape)
+            sel = idx == i
+            if sel.any():
+                grams[sel] = wm.grams_array(category, w[sel], h[sel], rho[sel], fill[sel], m)
         return np.clip(grams, 1e-3, None), idx
 
     def required(
@@ -197,16 +217,25 @@ class UncertaintyPlanner:
                                           force_quantile=cfg.force_quantile, crush_quantile_n=crush_q, p_hold=0.0)
         f_q = float(np.quantile(s.required_n, cfg.force_quantile)) if finite.size == s.required_n.size else math.inf
         frs = [planner.fragility(category, m) for m in materials]
+        # P(hold at F) = sum over materials m of P(m and F_req <= F) x (1 - P_fail,m(F)): sorted
+        # required forces per material make the first factor a search, for a whole grid at once.
+        by_mat = [np.sort(s.required_n[s.material_idx == i]) for i in range(len(materials))]
+        n_draws = s.required_n.size
+
+        def p_hold_grid(forces: np.ndarray) -> np.ndarray:
+            out = np.zeros(forces.shape)
+            for fr, req in zip(frs, by_mat):
+                if req.size:
+                    out += np.searchsorted(req, forces, side="right") / n_draws * (1.0 - _p_fail(fr, forces))
+            return out
 
         def p_hold(force: float) -> float:
-            ok = s.required_n <= force
-            survive = np.array([1.0 - frs[i].p_fail(force) for i in range(len(materials))])[s.material_idx]
-            return float(np.mean(ok * survive))
+            return float(p_hold_grid(np.array([force]))[0])
 
         overlap = not f_q <= cap
         if overlap:
             grid = np.linspace(min(float(finite.min()), cap) * 0.5, cap, 240)
-            ph = np.array([p_hold(float(x)) for x in grid])
+            ph = p_hold_grid(grid)
             force = float(grid[int(np.argmax(ph))])
         else:
             force = f_q

@@ -8,6 +8,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..config import WeightConfig
 from ..errors import WeightError
 from ..records import ObjectSize, WeightEstimate
@@ -15,16 +17,19 @@ from ..records import ObjectSize, WeightEstimate
 
 @dataclass(frozen=True)
 class _Mass:
-    grams: float
-    shell_cm3: float | None = None
-    fluid_cm3: float | None = None
+    """Grams and volumes of one rule: floats, or arrays when the rule is given arrays (the Monte
+    Carlo of physics.uncertainty evaluates every draw at once; each rule is elementwise)."""
+
+    grams: float | np.ndarray
+    shell_cm3: float | np.ndarray | None = None
+    fluid_cm3: float | np.ndarray | None = None
 
 
-def _hollow_cylinder(w: float, h: float, wall: float, inner_h: float, cone: float) -> tuple[float, float]:
+def _hollow_cylinder(w, h, wall, inner_h, cone):
     """(shell volume, inner volume) of Eq. 16/18: cone * (pi (w/2)^2 h - pi (w/2 - wall)^2 inner_h)."""
     r_out = w / 2.0
-    r_in = max(r_out - wall, 0.0)
-    inner_h = max(inner_h, 0.0)
+    r_in = np.maximum(r_out - wall, 0.0)
+    inner_h = np.maximum(inner_h, 0.0)
     outer = math.pi * r_out**2 * h
     inner = math.pi * r_in**2 * inner_h
     return cone * (outer - inner), inner
@@ -40,6 +45,7 @@ class WeightModel:
     """
 
     CONTAINERS = ("bottle", "vase", "cup", "wine glass", "bowl")
+    CUTLERY = ("spoon", "fork", "knife")
 
     def __init__(self, config: WeightConfig | None = None):
         self.config = config or WeightConfig()
@@ -60,8 +66,17 @@ class WeightModel:
         return sorted(set(self._rules) | set(self.config.category_average_g))
 
     def wall(self, category: str, material: str) -> float:
-        """Wall thickness (cm) of a (category, material): the table, else the paper's 0.2 cm."""
-        return float(self.config.wall_cm_by_kind.get(f"{category}/{material}", self.config.wall_cm))
+        """Wall thickness (cm) of a (category, material): the table, else the paper's 0.2 cm. For
+        cutlery: the flat plate's effective thickness (the table, else the paper's 0.1 cm)."""
+        key = f"{category}/{material}"
+        if category in self.CUTLERY:
+            return float(self.config.cutlery_thickness_cm_by_kind.get(key, self.config.cutlery_thickness_cm))
+        return float(self.config.wall_cm_by_kind.get(key, self.config.wall_cm))
+
+    def shape_factor(self, category: str, material: str) -> float:
+        """Volume of a container / that of its bounding cylinder: the table by (category,
+        material), else the paper's 2/3 (its truncated cone)."""
+        return float(self.config.cone_factor_by_kind.get(f"{category}/{material}", self.config.cone_factor))
 
     def density(self, material: str) -> float:
         try:
@@ -72,68 +87,107 @@ class WeightModel:
             ) from None
 
     # ------------------------------------------------------------------ rules (w, h in cm)
-    def _ball(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
+    def _ball(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
+              cone: float | None = None) -> _Mass:
         d = (w + h) / 2.0
         if self.config.ball_rule == "shell":  # a hollow ball: outer sphere minus inner sphere
-            t = min(wall or self.config.wall_cm, d / 2.0)
+            t = np.minimum(wall or self.config.wall_cm, d / 2.0)
             shell = math.pi / 6.0 * (d**3 - (d - 2 * t) ** 3)
             return _Mass(shell * rho, shell_cm3=shell)
         small, large = self.config.ball_diameter_limits_cm
         g_small, g_mid, g_large = self.config.ball_grams
-        return _Mass(g_small if d < small else g_mid if d <= large else g_large)
+        return _Mass(np.where(d < small, g_small, np.where(d <= large, g_mid, g_large)) + 0.0 * rho)
 
-    def _cutlery(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
-        v = self.config.cutlery_thickness_cm * w * h  # Eq. 14: a plate 0.1 cm thick
+    def _cutlery(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
+              cone: float | None = None) -> _Mass:
+        v = (wall or self.config.cutlery_thickness_cm) * w * h  # Eq. 14: a plate (0.1 cm in the paper)
         return _Mass(v * rho, shell_cm3=v)  # Eq. 15
 
-    def _fluid(self, inner: float, fill: float, capacity: float = 1.0) -> float:
-        cone = self.config.cone_factor if self.config.cone_factor_applies_to_fluid else 1.0
+    def _fluid(self, inner, fill, capacity: float = 1.0, cone: float | None = None):
+        if not self.config.cone_factor_applies_to_fluid:
+            cone = 1.0
+        elif cone is None:
+            cone = self.config.cone_factor
         return cone * inner * capacity * fill
 
-    def _bottle(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
+    def _bottle(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
+              cone: float | None = None) -> _Mass:
         w, h = self._upright(w, h)
         t = wall or self.config.wall_cm
-        shell, inner = _hollow_cylinder(w, h, t, h - 2 * t, self.config.cone_factor)  # Eq. 16
-        fluid = self._fluid(inner, fill)
+        k = self.config.cone_factor if cone is None else cone
+        shell, inner = _hollow_cylinder(w, h, t, h - 2 * t, k)  # Eq. 16
+        fluid = self._fluid(inner, fill, cone=k)
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)  # Eq. 17
 
-    def _upright(self, w: float, h: float) -> tuple[float, float]:
+    def _upright(self, w, h):
         """A bottle or glass seen wider than tall lies on its side: swap to (diameter, length)."""
-        return (h, w) if self.config.lying_containers and w > h else (w, h)
+        if not self.config.lying_containers:
+            return w, h
+        lying = w > h
+        return np.where(lying, h, w), np.where(lying, w, h)
 
-    def _cup_body(self, w: float, h: float, wall: float | None = None) -> tuple[float, float]:
+    def _cup_body(self, w, h, wall: float | None = None, cone: float | None = None):
         t = wall or self.config.wall_cm
-        if w >= h:  # a handle widens the box: the body is (1 - handle) of the width (Eq. 19)
-            w = (1.0 - self.config.cup_handle_fraction) * w
-        return _hollow_cylinder(w, h, t, h - t, self.config.cone_factor)  # Eq. 18-19: open top
+        # a handle widens the box: the body is (1 - handle) of the width (Eq. 19)
+        w = np.where(w >= h, (1.0 - self.config.cup_handle_fraction) * w, w)
+        k = self.config.cone_factor if cone is None else cone
+        return _hollow_cylinder(w, h, t, h - t, k)  # Eq. 18-19: open top
 
-    def _cup(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
-        shell, inner = self._cup_body(w, h, wall)
-        fluid = self._fluid(inner, fill)
+    def _cup(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
+              cone: float | None = None) -> _Mass:
+        shell, inner = self._cup_body(w, h, wall, cone)
+        fluid = self._fluid(inner, fill, cone=cone)
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)  # Eq. 20
 
-    def _wine_glass(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
+    def _wine_glass(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
+              cone: float | None = None) -> _Mass:
         w, h = self._upright(w, h)
         t = wall or self.config.wall_cm
-        shell, inner = _hollow_cylinder(w, h, t, h - t, self.config.cone_factor)  # no handle
-        fluid = self._fluid(inner, fill, self.config.wine_glass_capacity_fraction)  # Eq. 21
-        return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)
+        k = self.config.cone_factor if cone is None else cone
+        cfg = self.config
+        if cfg.wine_glass_rule == "paper":  # Eq. 21: a cup's shell, half a cup's capacity
+            shell, inner = _hollow_cylinder(w, h, t, h - t, k)  # no handle
+            fluid = self._fluid(inner, fill, cfg.wine_glass_capacity_fraction, cone=k)
+            return _Mass(shell * rho + fluid * cfg.fluid_density, shell, fluid)
+        # Stemware: an open bowl over the top `wine_glass_bowl_fraction` of the height, a solid
+        # stem and a foot disc (0.75 of the bowl's radius); the capacity is the bowl's.
+        bowl_h = cfg.wine_glass_bowl_fraction * h
+        bowl_shell, inner = _hollow_cylinder(w, bowl_h, t, bowl_h - t, k)
+        foot_r = 0.75 * w / 2.0
+        foot = math.pi * foot_r**2 * cfg.wine_glass_foot_cm
+        stem = math.pi * cfg.wine_glass_stem_radius_cm**2 * np.maximum(h - bowl_h - cfg.wine_glass_foot_cm, 0.0)
+        shell = bowl_shell + stem + foot
+        fluid = self._fluid(inner, fill, cone=k)
+        return _Mass(shell * rho + fluid * cfg.fluid_density, shell, fluid)
 
-    def _bowl(self, w: float, h: float, rho: float, fill: float, wall: float | None = None) -> _Mass:
+    def _bowl(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
+              cone: float | None = None) -> _Mass:
         """Not in the paper. A spherical-cap shell of rim radius w/2 and depth d; seen from the
         side d = h, seen from above (h close to w) d = bowl_depth_fraction * w."""
         a = w / 2.0
-        d = h if h < 0.6 * w else self.config.bowl_depth_fraction * w
+        d = np.where(h < 0.6 * w, h, self.config.bowl_depth_fraction * w)
         t = wall or self.config.wall_cm
         area = math.pi * (a * a + d * d)  # outer surface of the cap
         shell = area * t
-        d_in = max(d - t, 0.0)
-        a_in = max(a - t, 0.0)
+        d_in = np.maximum(d - t, 0.0)
+        a_in = np.maximum(a - t, 0.0)
         inner = math.pi * d_in * (3 * a_in * a_in + d_in * d_in) / 6.0
         fluid = inner * fill * self.config.bowl_fill_fraction
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)
 
     # ------------------------------------------------------------------ public
+    def grams_array(self, category: str, w: np.ndarray, h: np.ndarray, rho: np.ndarray, fill: np.ndarray,
+                    material: str) -> np.ndarray:
+        """The shape rule of `category` on arrays of sizes (cm), densities and fill levels of one
+        material (its wall and shape factor): the same formulas as `estimate`, every draw of a
+        Monte Carlo at once."""
+        rule = self._rules.get(category)
+        if rule is None:
+            raise WeightError(f"no weight rule for category '{category}'; known: {self.categories}")
+        out = rule(np.asarray(w, float), np.asarray(h, float), np.asarray(rho, float), np.asarray(fill, float),
+                   self.wall(category, material), self.shape_factor(category, material))
+        return np.broadcast_to(np.asarray(out.grams, dtype=float), np.shape(w)).copy()
+
     def estimate(
         self, category: str, size: ObjectSize, material: str, fill_fraction: float | None = None
     ) -> WeightEstimate:
@@ -156,18 +210,19 @@ class WeightModel:
             raise WeightError(f"no weight rule for category '{category}'; known: {self.categories}")
         rho = self.density(material)
         t = self.wall(category, material)
+        shape = self.shape_factor(category, material)
         w, h = size.width_cm, size.height_cm
         fill = cfg.fill_fraction if fill_fraction is None else float(fill_fraction)
-        nominal = rule(w, h, rho, fill, t)
+        nominal = rule(w, h, rho, fill, t, shape)
         k = cfg.bounds_size_sigma
         lo_w, lo_h = max(w - k * size.width_std_cm, 0.05 * w), max(h - k * size.height_std_cm, 0.05 * h)
         hi_w, hi_h = w + k * size.width_std_cm, h + k * size.height_std_cm
         container = category in self.CONTAINERS
         corners = [(a, b) for a in (lo_w, w, hi_w) for b in (lo_h, h, hi_h)]
-        lows = [rule(a, b, rho, 0.0 if container else fill, t).grams for a, b in corners]
-        highs = [rule(a, b, rho, 1.0 if container else fill, t).grams for a, b in corners]
-        grams = nominal.grams
-        planning = rule(w, h, rho, cfg.plan_fill_fraction, t).grams if container else grams
+        lows = [float(rule(a, b, rho, 0.0 if container else fill, t, shape).grams) for a, b in corners]
+        highs = [float(rule(a, b, rho, 1.0 if container else fill, t, shape).grams) for a, b in corners]
+        grams = float(nominal.grams)
+        planning = float(rule(w, h, rho, cfg.plan_fill_fraction, t, shape).grams) if container else grams
         if not (grams > 0 and math.isfinite(grams)):
             raise WeightError(f"weight rule for '{category}' gave {grams} g from size {w:.2f} x {h:.2f} cm")
         assumptions = []
@@ -188,7 +243,7 @@ class WeightModel:
             rule=category,
             planning_g=planning,
             density_g_cm3=rho,
-            shell_volume_cm3=nominal.shell_cm3,
-            fluid_volume_cm3=nominal.fluid_cm3,
+            shell_volume_cm3=None if nominal.shell_cm3 is None else float(nominal.shell_cm3),
+            fluid_volume_cm3=None if nominal.fluid_cm3 is None else float(nominal.fluid_cm3),
             assumptions=assumptions,
         )
