@@ -27,7 +27,14 @@ from _report import stamp, write_section  # noqa: E402
 from visgrasp.config import ForceConfig  # noqa: E402
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS  # noqa: E402
 from visgrasp.control.trials import group_rates, mean_std_over  # noqa: E402
-from visgrasp.sim.trials import ESTIMATE_LABEL, MASS_LOG_SIGMA, MATERIAL_ERROR, TrialPlanner, compare  # noqa: E402
+from visgrasp.sim.trials import (  # noqa: E402
+    ESTIMATE_LABEL,
+    MASS_LOG_SIGMA,
+    MATERIAL_ERROR,
+    TrialPlanner,
+    compare,
+    world_limits,
+)
 
 FMAX, TMAX = DEFAULT_ACTUATORS[2].max_effort, DEFAULT_ACTUATORS[0].max_effort
 
@@ -116,6 +123,21 @@ def main() -> int:
         f"{totals['baseline'].successes}/{totals['baseline'].trials}. The paper reports 87.5% (56/64) vs 71.9% "
         "(46/64) on a real glove; these simulated figures test the controller and the comparison, not that result.",
     ]
+    limits = world_limits(names, seeds=seeds, trials=trials, planner=planner, crush_spread=not args.fixed_crush)
+    lines += [
+        "",
+        "Why an object fails, on the same worlds: the least thumb force that holds its lift (largest load "
+        "/ 2 mu, `visgrasp.control.sim.required_squeeze_n`) against the object's own failure force (past "
+        "it no controller can hold it) and against the vision plan's cap, the failure force's "
+        f"{planner.config.crush_quantile:g} quantile (slip control may not go past it).",
+        "",
+        "| object | required force >= its failure force | required force > the vision plan's cap |",
+        "|---|---|---|",
+    ]
+    for name in names:
+        lim = limits[name]
+        lines.append(f"| {name} | {lim['past_failure']:.0%} | {lim['past_cap']:.0%} |")
+    lines.append("")
     for mode in ("vision", *variants):
         vfails = {}
         for _, r in results:

@@ -142,6 +142,25 @@ class LiftProfile:
         return max(0.0, 1.0 - t / self.support_release_s)
 
 
+def lift_load_n(obj: SimObject, lift: LiftProfile, t_s: float, mass_kg: float | None = None) -> float:
+    """The load the grasp must hold t_s after the lift starts: M (g + a(t)) plus the fluid's slosh,
+    less what the table still carries."""
+    m = obj.total_g / 1000.0 if mass_kg is None else mass_kg
+    slosh = 0.0
+    if obj.fluid_g > 0:
+        slosh = (obj.fluid_g / 1000.0) * G_MPS2 * obj.slosh_fraction * math.sin(
+            2 * math.pi * obj.slosh_hz * t_s) * math.exp(-t_s / 0.8)
+    return max(0.0, m * (G_MPS2 + lift.accel(t_s)) + slosh) * (1.0 - lift.support(t_s))
+
+
+def required_squeeze_n(obj: SimObject, lift: LiftProfile, horizon_s: float = 3.0, step_s: float = 0.001) -> float:
+    """The least thumb (squeeze) force that holds the object through the whole lift without slipping:
+    the largest load over 2 mu (static friction at the thumb and at the opposed pads)."""
+    n = int(horizon_s / step_s) + 1
+    peak = max(lift_load_n(obj, lift, i * step_s) for i in range(n))
+    return peak / (2.0 * obj.friction)
+
+
 @dataclass
 class SensorNoise:
     sea_force_n: float = 0.02
@@ -304,11 +323,7 @@ class GloveWorld:
             return
         tl = self.t - self.lift_t0
         self.hand_accel = self.lift.accel(tl)
-        slosh = 0.0
-        if obj.fluid_g > 0:
-            slosh = (obj.fluid_g / 1000.0) * G_MPS2 * obj.slosh_fraction * math.sin(
-                2 * math.pi * obj.slosh_hz * tl) * math.exp(-tl / 0.8)
-        load = max(0.0, m * (G_MPS2 + self.hand_accel) + slosh) * (1.0 - self.lift.support(tl))
+        load = lift_load_n(obj, self.lift, tl, m)
         st.max_load_n = max(st.max_load_n, load)
         static_cap = obj.friction * 2.0 * squeeze  # Eq. 22: mu * (thumb + opposed) normal forces
         kinetic_cap = obj.kinetic_ratio * static_cap

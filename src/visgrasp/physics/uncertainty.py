@@ -66,9 +66,13 @@ class UncertaintyPlanner:
         self._curves: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = self.planner.curve_cache
 
     # ------------------------------------------------------------------ force per unit load
-    def unit_curve(self, gtype: GraspType, direction: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def unit_curve(
+        self, gtype: GraspType, direction: np.ndarray | None, mu_range: tuple[float, float] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """Largest contact force per newton of load on the mu grid, along `direction` (None: the
-        worst direction at the middle of the grid). Linear in the load (no minimum force)."""
+        worst direction at the middle of the grid). Linear in the load (no minimum force). With
+        `mu_range`, only the grid points bracketing it are solved (NaN: not solved yet; the rest
+        are solved when asked for): interpolation inside the range needs no others."""
         key = (gtype, None if direction is None else tuple(np.round(direction, 6)))
         if key not in self._curves:
             d = direction
@@ -78,22 +82,35 @@ class UncertaintyPlanner:
                     self._curves[key] = (np.full(_MU_GRID.size, np.inf), None)
                     return self._curves[key]
                 d = worst.load_n / np.linalg.norm(worst.load_n)
-            vals = []
-            for mu in _MU_GRID:
-                sol = self.planner.solve(gtype, float(mu), 1.0, d, min_force_n=0.0)
-                vals.append(np.inf if sol is None else float(sol.normal_n.max()))
             if len(self._curves) >= _CURVE_CACHE_SIZE:  # a moving hand: every frame a new direction
                 self._curves.pop(next(iter(self._curves)))
-            self._curves[key] = (np.asarray(vals), d)
+            self._curves[key] = (np.full(_MU_GRID.size, np.nan), d)
         vals, d = self._curves[key]
+        if d is None:
+            return vals, d
+        lo, hi = 0, _MU_GRID.size - 1
+        if mu_range is not None:
+            lo = max(int(np.searchsorted(_MU_GRID, mu_range[0], side="right")) - 1, 0)
+            hi = min(int(np.searchsorted(_MU_GRID, mu_range[1], side="left")), _MU_GRID.size - 1)
+        self._solve_grid(gtype, d, vals, range(lo, hi + 1))
+        if not np.all(np.isfinite(vals[lo : hi + 1])):  # an infeasible point: interpolate over the whole grid
+            self._solve_grid(gtype, d, vals, range(_MU_GRID.size))
         return vals, d
 
+    def _solve_grid(self, gtype: GraspType, d: np.ndarray, vals: np.ndarray, indices) -> None:
+        for i in indices:
+            if np.isnan(vals[i]):
+                sol = self.planner.solve(gtype, float(_MU_GRID[i]), 1.0, d, min_force_n=0.0)
+                vals[i] = np.inf if sol is None else float(sol.normal_n.max())
+
     def force_per_newton(self, gtype: GraspType, direction: np.ndarray | None, mu: np.ndarray) -> np.ndarray:
-        vals, _ = self.unit_curve(gtype, direction)
-        finite = np.isfinite(vals)
+        mu = np.clip(np.asarray(mu, dtype=float), _MU_GRID[0], _MU_GRID[-1])
+        rng = (float(mu.min()), float(mu.max())) if mu.size else None
+        vals, _ = self.unit_curve(gtype, direction, rng)
+        finite = np.isfinite(vals)  # NaN (not solved) and inf (infeasible) both left out
         if not finite.any():
-            return np.full_like(np.asarray(mu, dtype=float), np.inf)
-        lv = np.interp(np.log(np.clip(mu, _MU_GRID[0], _MU_GRID[-1])), np.log(_MU_GRID[finite]), np.log(vals[finite]))
+            return np.full_like(mu, np.inf)
+        lv = np.interp(np.log(mu), np.log(_MU_GRID[finite]), np.log(vals[finite]))
         return np.exp(lv)
 
     # ------------------------------------------------------------------ sampling

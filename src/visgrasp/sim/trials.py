@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import ForceConfig
-from ..control.sim import OBJECTS, LiftProfile, SimObject, perturbed
+from ..control.sim import OBJECTS, LiftProfile, SimObject, perturbed, required_squeeze_n
 from ..control.trials import TrialResult, run_trial
 from ..fragility import default_fragility
 from ..glove import default_glove
@@ -159,3 +159,30 @@ def compare(
                     res, _ = run_trial(obj, p2, mode="vision", seed=sensor_seed, lift=lift)
                     results.append((seed, replace(res, mode=label)))
     return results
+
+
+def world_limits(
+    names: list[str] | None = None, seeds: int = 5, trials: int = 6, planner: TrialPlanner | None = None,
+    crush_spread: bool = True,
+) -> dict[str, dict[str, float]]:
+    """For the very worlds `compare` runs: per object, the share of trials whose required squeeze
+    (the least thumb force holding the lift, `required_squeeze_n`) exceeds the object's own failure
+    force (no force can hold it: the ceiling of any controller with perfect knowledge) and the share
+    exceeding the vision plan's cap (the most slip control may add in vision mode)."""
+    planner = planner or TrialPlanner()
+    names = names or list(OBJECTS)
+    out = {}
+    for oi, name in enumerate(names):
+        n = past_failure = past_cap = 0
+        for seed in range(seeds):
+            for k in range(trials):
+                rng = np.random.default_rng([seed, oi, k])
+                obj, lift = trial_world(rng, name, crush_spread)
+                est = modelled_estimate(rng, obj)
+                plan = planner.plan(obj.category, est, seed=int(rng.integers(1 << 30)))
+                req = required_squeeze_n(obj, lift)
+                n += 1
+                past_failure += req >= obj.crush_force_n
+                past_cap += req > plan.force_cap_n
+        out[name] = {"trials": n, "past_failure": past_failure / n, "past_cap": past_cap / n}
+    return out
