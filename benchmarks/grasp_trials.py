@@ -49,12 +49,17 @@ def main() -> int:
     ap.add_argument("--fixed-crush", action="store_true", help="every object fails at its table median")
     ap.add_argument("--also-quantile", type=float, default=0.8,
                     help="also run the vision plan at this required-force quantile (0: no)")
+    ap.add_argument("--no-imu-variant", action="store_true", help="skip the variant planned without an IMU")
     args = ap.parse_args()
     logging.getLogger("visgrasp").setLevel(logging.CRITICAL)  # clamps and faults are counted, not printed
     seeds, trials = (2, 2) if args.quick else (args.seeds, args.trials)
     planner = TrialPlanner(ForceConfig(planning=args.planning))
     alt = f"vision q{args.also_quantile:g}"
     variants = {alt: TrialPlanner(ForceConfig(force_quantile=args.also_quantile))} if args.also_quantile else {}
+    if not args.no_imu_variant:
+        variants["vision no IMU"] = TrialPlanner(ForceConfig(planning=args.planning), imu=False)
+    titles = {alt: f"vision + slip, required-force quantile {args.also_quantile:g}",
+              "vision no IMU": "vision + slip, no IMU (worst orientation)"}
     names = list(OBJECTS)
     t0 = time.perf_counter()
     results = compare(names, seeds=seeds, trials=trials, planner=planner, crush_spread=not args.fixed_crush,
@@ -85,12 +90,15 @@ def main() -> int:
         + f"vary; the vision plan comes from {planner.name} fed a modelled perception estimate (not the "
         f"vision pipeline): mass x lognormal(median 1.2, sigma {MASS_LOG_SIGMA}), told to the planner as "
         f"its uncertainty, material wrong with p = {MATERIAL_ERROR} (probability {1 - MATERIAL_ERROR:g} on the "
-        "label). Vision + slip and slip only run on the same worlds and lifts. Baseline: 2 N per fingertip, "
+        "label). The mock lifts with the load tangential to every pad (hand on its side, object upright): "
+        "the IMU reports that orientation (world up along glove y) with 1 deg sd of error per axis; the "
+        "no-IMU variant plans for the worst orientation instead. Vision + slip and slip only run on the "
+        "same worlds and lifts. Baseline: 2 N per fingertip, "
         "200 N*mm thumb torque, slip steps up to the actuator limits. Success = lifted and still held when "
         "set down (ground truth of the simulation). Rates: mean (std) over seeds.",
         "",
         "| object | mass (g) | grasp | vision + slip | "
-        + "".join(f"vision + slip, required-force quantile {args.also_quantile:g} | " for _ in variants)
+        + "".join(f"{titles[v]} | " for v in variants)
         + "slip only | vision: peak index N / thumb N*mm | slip only: peak index N / thumb N*mm | slip-only failures |",
         "|---|---|---|---|" + "---|" * len(variants) + "---|---|---|---|",
     ]
@@ -143,7 +151,7 @@ def main() -> int:
         for _, r in results:
             if r.mode == mode and not r.success:
                 vfails[r.outcome] = vfails.get(r.outcome, 0) + 1
-        what = "Vision + slip" if mode == "vision" else f"Vision + slip at quantile {args.also_quantile:g}"
+        what = "Vision + slip" if mode == "vision" else titles[mode][0].upper() + titles[mode][1:]
         lines.append(f"{what} failures by kind: " + (", ".join(f"{k} {v}" for k, v in sorted(vfails.items())) or "none")
                      + f" ({totals[mode].successes}/{totals[mode].trials} held).")
     text = "\n".join(lines)

@@ -53,6 +53,9 @@ def run(rounds: int) -> dict:
     from visgrasp.physics.uncertainty import UncertaintyPlanner
     from visgrasp.physics.weight import WeightModel
 
+    import scipy.optimize  # noqa: F401  (imported once by any process: not a cost of the first frame)
+    import scipy.special  # noqa: F401
+
     out = {}
     for name, cat, size, mat, imu in _cases():
         # first frame: a fresh planner (no cached worst direction or curve), as a new Pipeline
@@ -98,7 +101,7 @@ def main() -> int:
         stamp() + f" {args.rounds} warm frames per case, each with a slightly different IMU orientation "
         "(a moving hand: no two frames share a load direction); a fresh UncertaintyPlanner per frame as "
         "the pipeline makes one, over a kept ForcePlanner; \"first\" is a fresh ForcePlanner (a new Pipeline's "
-        "first frame). Monte Carlo: 2000 draws (`force.mc_samples`).",
+        "first frame: nothing cached; scipy already imported). Monte Carlo: 2000 draws (`force.mc_samples`).",
         "",
     ]
     if before:

@@ -24,6 +24,10 @@ from ..records import MATERIALS, GraspPlan, GraspType
 MASS_LOG_MEAN, MASS_LOG_SIGMA = math.log(1.2), 0.45
 MATERIAL_ERROR = 0.04
 ESTIMATE_LABEL = "controller test: modelled perception estimate"
+# The mock glove lifts with the load tangential to every pad (its one-axis friction model): the
+# hand on its side around an upright object, world up along glove y (roll -90 deg). The IMU reports
+# that orientation with an error of the EKF's size (benchmarks.md "imu-fusion": <1 deg): 1 deg sd.
+LIFT_ROLL_DEG, IMU_ERROR_DEG = -90.0, 1.0
 
 
 def equilibrium_plan(
@@ -98,21 +102,33 @@ class TrialPlanner:
     """Plans for the modelled estimate with the physics planner: at a quantile under the estimate's
     uncertainty (default), or with the safety factor on the point estimate."""
 
-    def __init__(self, config: ForceConfig | None = None, samples: int = 1000):
+    def __init__(self, config: ForceConfig | None = None, samples: int = 1000, imu: bool = True):
         from ..physics.force import ForcePlanner
         from ..physics.uncertainty import UncertaintyPlanner
 
         self.config = config or ForceConfig()
         self.uncertain = UncertaintyPlanner(ForcePlanner(self.config))
         self.samples = samples
+        self.imu = imu  # False: no orientation, the plan is for the worst one
 
     @property
     def name(self) -> str:
         c = self.config
+        where = (f"IMU orientation of the lift +-{IMU_ERROR_DEG:g} deg" if self.imu else "worst orientation")
         if c.planning == "quantile":
             return (f"visgrasp.physics.uncertainty.UncertaintyPlanner (required-force quantile {c.force_quantile:g}, "
-                    f"crush quantile {c.crush_quantile:g}, Eq. 22 LP, worst orientation)")
-        return f"visgrasp.physics.force.ForcePlanner (safety factor {c.safety_factor:g}, Eq. 22 LP, worst orientation)"
+                    f"crush quantile {c.crush_quantile:g}, Eq. 22 LP, {where})")
+        return f"visgrasp.physics.force.ForcePlanner (safety factor {c.safety_factor:g}, Eq. 22 LP, {where})"
+
+    def reading(self, seed: int):
+        """The IMU's report of the mock's lift orientation (None without an IMU): its own
+        generator, so that the trial's other draws stay as they are."""
+        from ..records import ImuReading
+
+        if not self.imu:
+            return None
+        err = np.random.default_rng([seed, 7]).normal(0.0, IMU_ERROR_DEG, 3)
+        return ImuReading(roll_deg=LIFT_ROLL_DEG + err[0], pitch_deg=err[1], yaw_deg=err[2])
 
     def plan(self, category: str, est: ModelledEstimate, seed: int = 0) -> GraspPlan:
         from ..records import WeightEstimate
@@ -121,14 +137,14 @@ class TrialPlanner:
         if self.config.planning == "safety-factor":
             m = est.mass_g
             w = WeightEstimate(grams=m, lower_g=m * 0.5, upper_g=m * 1.5, rule=ESTIMATE_LABEL)
-            return planner.plan(category, w, est.material, imu=None)
+            return planner.plan(category, w, est.material, imu=self.reading(seed))
         rng = np.random.default_rng(seed)
         names = tuple(sorted(est.probabilities))
         p = np.array([est.probabilities[m] for m in names])
         p = p / p.sum()
         idx = rng.choice(len(names), size=self.samples, p=p)
         grams = est.mass_g * np.exp(MASS_LOG_SIGMA * rng.standard_normal(self.samples))
-        return self.uncertain.plan_from_samples(category, grams, idx, names, p, None, est.material, rng)
+        return self.uncertain.plan_from_samples(category, grams, idx, names, p, self.reading(seed), est.material, rng)
 
 
 def compare(
