@@ -49,7 +49,8 @@ def main() -> int:
     ap.add_argument("--fixed-crush", action="store_true", help="every object fails at its table median")
     ap.add_argument("--also-quantile", type=float, default=0.8,
                     help="also run the vision plan at this required-force quantile (0: no)")
-    ap.add_argument("--no-imu-variant", action="store_true", help="skip the variant planned without an IMU")
+    ap.add_argument("--no-imu-variant", action="store_true",
+                    help="skip the variant planned without an IMU")
     args = ap.parse_args()
     logging.getLogger("visgrasp").setLevel(logging.CRITICAL)  # clamps and faults are counted, not printed
     seeds, trials = (2, 2) if args.quick else (args.seeds, args.trials)
@@ -90,10 +91,10 @@ def main() -> int:
         + f"vary; the vision plan comes from {planner.name} fed a modelled perception estimate (not the "
         f"vision pipeline): mass x lognormal(median 1.2, sigma {MASS_LOG_SIGMA}), told to the planner as "
         f"its uncertainty, material wrong with p = {MATERIAL_ERROR} (probability {1 - MATERIAL_ERROR:g} on the "
-        "label). The mock lifts with the load tangential to every pad (hand on its side, object upright): "
-        "the IMU reports that orientation (world up along glove y) with 1 deg sd of error per axis; the "
-        "no-IMU variant plans for the worst orientation instead. Vision + slip and slip only run on the "
-        "same worlds and lifts. Baseline: 2 N per fingertip, "
+        "label). The mock lifts with the load tangential to every pad (hand on its side, object "
+        "upright): the IMU reports that orientation (world up along glove y) with 1 deg sd of "
+        "error per axis; the no-IMU variant plans for the worst orientation instead. Vision + "
+        "slip and slip only run on the same worlds and lifts. Baseline: 2 N per fingertip, "
         "200 N*mm thumb torque, slip steps up to the actuator limits. Success = lifted and still held when "
         "set down (ground truth of the simulation). Rates: mean (std) over seeds.",
         "",
@@ -131,12 +132,14 @@ def main() -> int:
         f"{totals['baseline'].successes}/{totals['baseline'].trials}. The paper reports 87.5% (56/64) vs 71.9% "
         "(46/64) on a real glove; these simulated figures test the controller and the comparison, not that result.",
     ]
-    limits = world_limits(names, seeds=seeds, trials=trials, planner=planner, crush_spread=not args.fixed_crush)
+    limits = world_limits(names, seeds=seeds, trials=trials, planner=planner,
+                          crush_spread=not args.fixed_crush)
     lines += [
         "",
-        "Why an object fails, on the same worlds: the least thumb force that holds its lift (largest load "
-        "/ 2 mu, `visgrasp.control.sim.required_squeeze_n`) against the object's own failure force (past "
-        "it no controller can hold it) and against the vision plan's cap, the failure force's "
+        "Why an object fails, on the same worlds: the least thumb force that holds its lift "
+        "(largest load / 2 mu, `visgrasp.control.sim.required_squeeze_n`) against the object's own "
+        "failure force (past it no controller can hold it) and against the vision plan's cap, the "
+        "failure force's "
         f"{planner.config.crush_quantile:g} quantile (slip control may not go past it).",
         "",
         "| object | required force >= its failure force | required force > the vision plan's cap |",

@@ -30,9 +30,11 @@ COMMAND_MODULES = (
 def _add_run(sub) -> None:
     p = sub.add_parser("run", help="image (+ IMU) -> grasp plan", description="Run the pipeline on one image.")
     p.add_argument("image", help="path to a first-person image (JPEG/PNG); with --stream a video file or a camera index")
-    p.add_argument("--imu", help="JSON file with an ImuReading (roll_deg, pitch_deg, yaw_deg, ...) or a raw "
-                   "window ({\"samples\": [{timestamp_s, accel_mps2, gyro_rps, mag_ut}, ...]}, fused by the EKF)")
-    p.add_argument("--imu-calibration", help="with a raw --imu window: the IMU calibration JSON (ImuCalibration)")
+    p.add_argument("--imu", help="JSON file with an ImuReading (roll_deg, pitch_deg, yaw_deg, ...) "
+                   "or a raw window ({\"samples\": [{timestamp_s, accel_mps2, gyro_rps, mag_ut}, "
+                   "...]}, fused by the EKF)")
+    p.add_argument("--imu-calibration",
+                   help="with a raw --imu window: the IMU calibration JSON (ImuCalibration)")
     p.add_argument("--material", help="surface material of the target, skipping the classifier")
     p.add_argument("--config", help="pipeline configuration (.toml or .json)")
     p.add_argument("--calibration", help="camera calibration (.json, .yml, .xml)")
@@ -85,7 +87,8 @@ def load_imu(path: str | None, calibration: str | None = None):
         raise ImuError(f"IMU file {p}: not JSON ({exc.msg} at line {exc.lineno})") from None
     if not (isinstance(data, dict) and "samples" in data):
         if cal is not None:
-            raise ImuError(f"IMU file {p} holds an orientation, not a raw window: --imu-calibration does not apply")
+            raise ImuError(f"IMU file {p} holds an orientation, not a raw window: "
+                           "--imu-calibration does not apply")
         return ImuReading.from_file(p)
     try:
         window = ImuWindow.parse(data)

@@ -333,10 +333,12 @@ class WeightConfig(_Cfg):
 # ForceConfig fields removed when the glove got its own file (issue 12): where each one went. A file
 # that still gives one at its old default loads with a DeprecationWarning (the value is the glove's
 # anyway); any other value is refused, naming the field and its new place, never silently dropped.
+_GLOVE_FILE = "the glove file's {} (force.glove_file; default visgrasp/data/glove.toml)"
 _REMOVED_FORCE_FIELDS: dict[str, tuple[object, str]] = {
-    "gravity_mps2": (9.81, "the glove file's gravity_mps2 (force.glove_file; default visgrasp/data/glove.toml)"),
-    "thumb_lever_mm": (42.0, "the glove file's thumb_lever_mm (force.glove_file; default visgrasp/data/glove.toml)"),
-    "grasp_axes": (None, "the glove's kinematics: pad normals per grasp type in the glove file (force.glove_file)"),
+    "gravity_mps2": (9.81, _GLOVE_FILE.format("gravity_mps2")),
+    "thumb_lever_mm": (42.0, _GLOVE_FILE.format("thumb_lever_mm")),
+    "grasp_axes": (None, "the glove's kinematics: pad normals per grasp type in the glove file "
+                   + "(force.glove_file)"),
 }
 _OLD_GRASP_AXES = {"cylinder": ("wrap", (0.0, 1.0, 0.0)), "tip": ("pinch", (0.0, 1.0, 0.0)),
                    "tripod": ("pinch", (0.0, 1.0, 0.0)), "spherical": ("full", (0.0, 0.0, 1.0))}
@@ -421,8 +423,8 @@ class ForceConfig(_Cfg):
                 raise PydanticCustomError(
                     "removed_field", "'{name}' was removed; set it in {where} (got {got})",
                     {"name": name, "where": where, "got": repr(value)[:60]})
-            warnings.warn(f"force.{name} is deprecated and ignored (it equals the default); it now lives in "
-                          f"{where}", DeprecationWarning, stacklevel=2)
+            warnings.warn(f"force.{name} is deprecated and ignored (it equals the default); it now "
+                          f"lives in {where}", DeprecationWarning, stacklevel=2)
         return data
 
     @model_validator(mode="after")

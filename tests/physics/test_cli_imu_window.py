@@ -31,7 +31,11 @@ def test_raw_window_file_is_fused_with_its_calibration(tmp_path, window_and_trut
     wfile = tmp_path / "window.json"
     wfile.write_text(win.to_json())
     cal = tmp_path / "cal.json"
-    cal.write_text(ImuCalibration(gyro_bias_rps=(0.01, -0.02, 0.015), mag_hard_iron_ut=(12.0, -8.0, 5.0)).to_json())
+    cal.write_text(
+        ImuCalibration(
+            gyro_bias_rps=(0.01, -0.02, 0.015), mag_hard_iron_ut=(12.0, -8.0, 5.0)
+        ).to_json()
+    )
     got = load_imu(str(wfile), str(cal))
     assert _angle_err(got.roll_deg, roll) < 1.5 and _angle_err(got.pitch_deg, pitch) < 1.5
     assert _angle_err(got.yaw_deg, yaw) < 4.0
@@ -42,11 +46,28 @@ def test_run_with_a_raw_window(capsys, tmp_path, window_and_truth):
     wfile = tmp_path / "window.json"
     wfile.write_text(win.to_json())
     cal = tmp_path / "cal.json"
-    cal.write_text(ImuCalibration(gyro_bias_rps=(0.01, -0.02, 0.015), mag_hard_iron_ut=(12.0, -8.0, 5.0)).to_json())
-    argv = ["run", DEMO, "--imu", str(wfile), "--imu-calibration", str(cal), "--material", "glass", "--json"]
+    cal.write_text(
+        ImuCalibration(
+            gyro_bias_rps=(0.01, -0.02, 0.015), mag_hard_iron_ut=(12.0, -8.0, 5.0)
+        ).to_json()
+    )
+    argv = [
+        "run",
+        DEMO,
+        "--imu",
+        str(wfile),
+        "--imu-calibration",
+        str(cal),
+        "--material",
+        "glass",
+        "--json",
+    ]
     assert main(argv) == 0
     data = json.loads(capsys.readouterr().out)
-    assert _angle_err(data["imu"]["roll_deg"], roll) < 1.5 and _angle_err(data["imu"]["pitch_deg"], pitch) < 1.5
+    assert (
+        _angle_err(data["imu"]["roll_deg"], roll) < 1.5
+        and _angle_err(data["imu"]["pitch_deg"], pitch) < 1.5
+    )
     assert data["plan"]["gravity_in_glove"] is not None  # the plan used the fused orientation
 
 
@@ -66,7 +87,9 @@ def _err(capsys, argv) -> str:
         (lambda d: d.update(samples=d["samples"][:1]), "samples"),
     ],
 )
-def test_malformed_window_is_one_line_naming_the_field(capsys, tmp_path, window_and_truth, mutate, field):
+def test_malformed_window_is_one_line_naming_the_field(
+    capsys, tmp_path, window_and_truth, mutate, field
+):
     data = json.loads(window_and_truth[0].to_json())
     mutate(data)
     wfile = tmp_path / "window.json"
@@ -88,6 +111,8 @@ def test_bad_files_are_one_line(capsys, tmp_path, window_and_truth):
     ori = tmp_path / "ori.json"
     ori.write_text('{"roll_deg": 0, "pitch_deg": 0, "yaw_deg": 0}')
     cal.write_text("{}")
-    assert "not a raw window" in _err(capsys, ["run", DEMO, "--imu", str(ori), "--imu-calibration", str(cal)])
+    assert "not a raw window" in _err(
+        capsys, ["run", DEMO, "--imu", str(ori), "--imu-calibration", str(cal)]
+    )
     with pytest.raises(ImuError, match="give --imu"):
         load_imu(None, str(cal))

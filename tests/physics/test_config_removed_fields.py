@@ -1,5 +1,6 @@
 """ForceConfig fields removed by issue 12 (gravity_mps2, thumb_lever_mm, grasp_axes): an old file
-at the old defaults still loads with a DeprecationWarning; any other value is one ConfigError line."""
+at the old defaults still loads with a DeprecationWarning; any other value is one ConfigError
+line."""
 
 from __future__ import annotations
 
@@ -19,7 +20,9 @@ spherical = ["full", [0, 0, 1]]
 
 def test_old_defaults_load_with_a_deprecation_warning(tmp_path):
     p = tmp_path / "old.toml"
-    p.write_text("[force]\ngravity_mps2 = 9.81\nthumb_lever_mm = 42\nsafety_factor = 2.0\n" + OLD_AXES)
+    p.write_text(
+        "[force]\ngravity_mps2 = 9.81\nthumb_lever_mm = 42\nsafety_factor = 2.0\n" + OLD_AXES
+    )
     with pytest.warns(DeprecationWarning) as rec:
         cfg = PipelineConfig.load(p)
     names = " ".join(str(w.message) for w in rec)
@@ -43,7 +46,9 @@ def test_other_values_are_refused_naming_the_field_and_its_replacement(tmp_path,
     with pytest.raises(ConfigError) as ei:
         PipelineConfig.load(p)
     msg = str(ei.value)
-    assert "\n" not in msg and field in msg and "removed" in msg and "glove" in msg and str(p) in msg
+    assert (
+        "\n" not in msg and field in msg and "removed" in msg and "glove" in msg and str(p) in msg
+    )
 
 
 def test_direct_construction_refuses_a_changed_removed_field():

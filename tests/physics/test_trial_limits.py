@@ -15,10 +15,14 @@ FROZEN = ControllerConfig(force_step_n=1e-6, step_growth=1.0)
 
 
 def _plan_with_thumb(obj, thumb_n: float):
-    plan = equilibrium_plan(obj.total_g, obj.friction, obj.grasp_type, force_cap_n=50.0, min_force_n=0.0)
+    plan = equilibrium_plan(
+        obj.total_g, obj.friction, obj.grasp_type, force_cap_n=50.0, min_force_n=0.0
+    )
     k = len([f for f in plan.contact_fingers if f != "thumb"])
-    forces = {f: (thumb_n if f == "thumb" else thumb_n / k) if f in plan.contact_fingers else 0.0
-              for f in plan.finger_forces_n}
+    forces = {
+        f: (thumb_n if f == "thumb" else thumb_n / k) if f in plan.contact_fingers else 0.0
+        for f in plan.finger_forces_n
+    }
     return plan.model_copy(update={"finger_forces_n": forces, "thumb_torque_nmm": thumb_n * 42.0})
 
 
@@ -36,5 +40,11 @@ def test_required_squeeze_is_the_mock_threshold(name):
 def test_world_limits_report_shares():
     lim = world_limits(["plastic cup", "ceramic cup"], seeds=1, trials=4)
     for v in lim.values():
-        assert v["trials"] == 4 and 0.0 <= v["past_failure"] <= v["past_cap"] + 1.0 and 0 <= v["past_cap"] <= 1
-    assert lim["ceramic cup"]["past_failure"] == 0.0  # a mug fails far beyond any force the lift needs
+        assert (
+            v["trials"] == 4
+            and 0.0 <= v["past_failure"] <= v["past_cap"] + 1.0
+            and 0 <= v["past_cap"] <= 1
+        )
+    assert (
+        lim["ceramic cup"]["past_failure"] == 0.0
+    )  # a mug fails far beyond any force the lift needs

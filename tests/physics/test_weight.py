@@ -12,8 +12,9 @@ from visgrasp.records import ObjectSize
 PI = math.pi
 
 # The paper's Sec. 6 as printed: one 0.2 cm wall, the ball buckets, no lying containers.
-PAPER = WeightConfig(wall_cm_by_kind={}, ball_rule="paper", lying_containers=False, cone_factor_by_kind={},
-                     cutlery_thickness_cm_by_kind={}, wine_glass_rule="paper")
+PAPER = WeightConfig(wall_cm_by_kind={}, ball_rule="paper", lying_containers=False,
+                     cone_factor_by_kind={}, cutlery_thickness_cm_by_kind={},
+                     wine_glass_rule="paper")
 
 
 def S(w, h, sw=0.0, sh=0.0):
@@ -157,9 +158,11 @@ def test_known_fill_fraction():
         m.estimate("bottle", S(7, 20), "glass", fill_fraction=1.5)
 
 
-@pytest.mark.parametrize("category", ["bottle", "cup", "wine glass", "bowl", "spoon", "fork", "sports ball"])
+@pytest.mark.parametrize(
+    "category", ["bottle", "cup", "wine glass", "bowl", "spoon", "fork", "sports ball"])
 def test_vectorised_rules_are_the_estimate(category):
-    """The Monte Carlo's array path (WeightModel.grams_array) gives estimate()'s grams draw by draw."""
+    """The Monte Carlo's array path (WeightModel.grams_array) is estimate()'s grams, draw by
+    draw."""
     import numpy as np
 
     from visgrasp.records import ObjectSize
@@ -171,8 +174,8 @@ def test_vectorised_rules_are_the_estimate(category):
     for mat in ("plastic", "glass", "wood"):
         rho = np.full(40, m.density(mat))
         got = m.grams_array(category, w, h, rho, fill, mat)
-        want = [m.estimate(category, ObjectSize(width_cm=a, height_cm=b), mat, fill_fraction=f).grams
-                for a, b, f in zip(w, h, fill)]
+        want = [m.estimate(category, ObjectSize(width_cm=a, height_cm=b), mat,
+                           fill_fraction=f).grams for a, b, f in zip(w, h, fill)]
         assert np.allclose(got, want, rtol=1e-12)
 
 
@@ -186,17 +189,20 @@ def test_stemware_counts_glass_in_the_bowl_stem_and_foot_not_a_full_height_cup()
     foot = PI * (0.75 * 3.5) ** 2 * cfg.wine_glass_foot_cm
     est = WeightModel(cfg).estimate("wine glass", S(w, h), "glass", fill_fraction=0.0)
     assert est.shell_volume_cm3 == pytest.approx(bowl + stem + foot)
-    paper = WeightModel(cfg.model_copy(update={"wine_glass_rule": "paper"})).estimate("wine glass", S(w, h), "glass",
-                                                                                       fill_fraction=0.0)
+    paper_cfg = cfg.model_copy(update={"wine_glass_rule": "paper"})
+    paper = WeightModel(paper_cfg).estimate("wine glass", S(w, h), "glass", fill_fraction=0.0)
     assert est.grams < paper.grams  # the paper's Eq. 21 counts a cup's wall down the stem
     full = WeightModel(cfg).estimate("wine glass", S(w, h), "glass", fill_fraction=1.0)
-    assert full.fluid_volume_cm3 == pytest.approx(k * PI * (3.5 - t) ** 2 * (bowl_h - t))  # the bowl holds it
+    # the bowl holds the contents
+    assert full.fluid_volume_cm3 == pytest.approx(k * PI * (3.5 - t) ** 2 * (bowl_h - t))
 
 
 def test_shape_factor_and_cutlery_plate_by_kind():
     m = WeightModel()
-    assert m.shape_factor("cup", "ceramic") > m.shape_factor("cup", "plastic") == pytest.approx(0.67)
-    assert m.shape_factor("vase", "glass") == pytest.approx(2 / 3)  # not listed: the paper's truncated cone
-    assert m.wall("fork", "metal") == 0.08 and m.wall("fork", "wood") == 0.1  # not listed: the paper's plate
+    assert m.shape_factor("cup", "plastic") == pytest.approx(0.67)
+    assert m.shape_factor("cup", "ceramic") > m.shape_factor("cup", "plastic")
+    # not listed: the paper's truncated cone and the paper's plate
+    assert m.shape_factor("vase", "glass") == pytest.approx(2 / 3)
+    assert m.wall("fork", "metal") == 0.08 and m.wall("fork", "wood") == 0.1
     with pytest.raises(ValueError, match="cone_factor_by_kind"):
         WeightConfig(cone_factor_by_kind={"cup/glass": 1.5})

@@ -142,7 +142,8 @@ class LiftProfile:
         return max(0.0, 1.0 - t / self.support_release_s)
 
 
-def lift_load_n(obj: SimObject, lift: LiftProfile, t_s: float, mass_kg: float | None = None) -> float:
+def lift_load_n(obj: SimObject, lift: LiftProfile, t_s: float,
+                mass_kg: float | None = None) -> float:
     """The load the grasp must hold t_s after the lift starts: M (g + a(t)) plus the fluid's slosh,
     less what the table still carries."""
     m = obj.total_g / 1000.0 if mass_kg is None else mass_kg
@@ -153,9 +154,10 @@ def lift_load_n(obj: SimObject, lift: LiftProfile, t_s: float, mass_kg: float | 
     return max(0.0, m * (G_MPS2 + lift.accel(t_s)) + slosh) * (1.0 - lift.support(t_s))
 
 
-def required_squeeze_n(obj: SimObject, lift: LiftProfile, horizon_s: float = 3.0, step_s: float = 0.001) -> float:
-    """The least thumb (squeeze) force that holds the object through the whole lift without slipping:
-    the largest load over 2 mu (static friction at the thumb and at the opposed pads)."""
+def required_squeeze_n(obj: SimObject, lift: LiftProfile, horizon_s: float = 3.0,
+                       step_s: float = 0.001) -> float:
+    """The least thumb (squeeze) force that holds the object through the whole lift without
+    slipping: the largest load over 2 mu (static friction at the thumb and at the opposed pads)."""
     n = int(horizon_s / step_s) + 1
     peak = max(lift_load_n(obj, lift, i * step_s) for i in range(n))
     return peak / (2.0 * obj.friction)

@@ -71,7 +71,8 @@ def solve_contact_forces(
     """Minimal normal forces F_i >= 0 with sum_i (F_i n_i + f_i) = load_n, |f_i| inside the
     inscribed polyhedral cone of `edges` generators. Returns (F, contact force vectors), or None
     when no solution exists within [min_force_n, max_force_n]. Opposed pads (the thumb against
-    fingers whose normals are its opposite, pressing equally) have the LP's optimum in closed form."""
+    fingers whose normals are its opposite, pressing equally) have the LP's optimum in closed
+    form."""
     n = np.asarray(normals, dtype=float)
     k = n.shape[0]
     load = np.asarray(load_n, dtype=float)
@@ -195,7 +196,7 @@ class ForcePlanner:
             self.overrides = GraspOverrides.load(cfg.grasp_overrides_file).table
         self._normals: dict[GraspType, np.ndarray] = {}
         self._worst: dict[tuple, np.ndarray | None] = {}
-        # physics.uncertainty's force-per-newton curves, (grasp, load direction) -> values on its mu grid
+        # physics.uncertainty's force-per-newton curves: (grasp, load direction) -> its mu grid
         self.curve_cache: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = {}
 
     # ------------------------------------------------------------------ lookups

@@ -67,7 +67,8 @@ class UncertaintyPlanner:
 
     # ------------------------------------------------------------------ force per unit load
     def unit_curve(
-        self, gtype: GraspType, direction: np.ndarray | None, mu_range: tuple[float, float] | None = None,
+        self, gtype: GraspType, direction: np.ndarray | None,
+        mu_range: tuple[float, float] | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Largest contact force per newton of load on the mu grid, along `direction` (None: the
         worst direction at the middle of the grid). Linear in the load (no minimum force). With
@@ -93,7 +94,7 @@ class UncertaintyPlanner:
             lo = max(int(np.searchsorted(_MU_GRID, mu_range[0], side="right")) - 1, 0)
             hi = min(int(np.searchsorted(_MU_GRID, mu_range[1], side="left")), _MU_GRID.size - 1)
         self._solve_grid(gtype, d, vals, range(lo, hi + 1))
-        if not np.all(np.isfinite(vals[lo : hi + 1])):  # an infeasible point: interpolate over the whole grid
+        if not np.all(np.isfinite(vals[lo : hi + 1])):  # infeasible somewhere: the whole grid
             self._solve_grid(gtype, d, vals, range(_MU_GRID.size))
         return vals, d
 
@@ -141,7 +142,8 @@ class UncertaintyPlanner:
             raise WeightError(f"no weight rule for category '{category}'; known: {wm.categories}")
         w = np.clip(size.width_cm + size.width_std_cm * rng.standard_normal(n), 0.3 * size.width_cm, None)
         h = np.clip(size.height_cm + size.height_std_cm * rng.standard_normal(n), 0.3 * size.height_cm, None)
-        rho = np.array([wm.density(m) for m in materials])[idx] * np.exp(cfg.density_log_sigma * rng.standard_normal(n))
+        rho = np.array([wm.density(m) for m in materials])[idx]
+        rho = rho * np.exp(cfg.density_log_sigma * rng.standard_normal(n))
         if category in wm.CONTAINERS:
             fill = np.full(n, fill_fraction) if fill_fraction is not None else rng.uniform(0.0, 1.0, n)
         else:
@@ -243,7 +245,8 @@ class UncertaintyPlanner:
             out = np.zeros(forces.shape)
             for fr, req in zip(frs, by_mat):
                 if req.size:
-                    out += np.searchsorted(req, forces, side="right") / n_draws * (1.0 - _p_fail(fr, forces))
+                    held = np.searchsorted(req, forces, side="right") / n_draws
+                    out += held * (1.0 - _p_fail(fr, forces))
             return out
 
         def p_hold(force: float) -> float:

@@ -70,13 +70,15 @@ class WeightModel:
         cutlery: the flat plate's effective thickness (the table, else the paper's 0.1 cm)."""
         key = f"{category}/{material}"
         if category in self.CUTLERY:
-            return float(self.config.cutlery_thickness_cm_by_kind.get(key, self.config.cutlery_thickness_cm))
+            plates = self.config.cutlery_thickness_cm_by_kind
+            return float(plates.get(key, self.config.cutlery_thickness_cm))
         return float(self.config.wall_cm_by_kind.get(key, self.config.wall_cm))
 
     def shape_factor(self, category: str, material: str) -> float:
         """Volume of a container / that of its bounding cylinder: the table by (category,
         material), else the paper's 2/3 (its truncated cone)."""
-        return float(self.config.cone_factor_by_kind.get(f"{category}/{material}", self.config.cone_factor))
+        key = f"{category}/{material}"
+        return float(self.config.cone_factor_by_kind.get(key, self.config.cone_factor))
 
     def density(self, material: str) -> float:
         try:
@@ -100,7 +102,7 @@ class WeightModel:
 
     def _cutlery(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
               cone: float | None = None) -> _Mass:
-        v = (wall or self.config.cutlery_thickness_cm) * w * h  # Eq. 14: a plate (0.1 cm in the paper)
+        v = (wall or self.config.cutlery_thickness_cm) * w * h  # Eq. 14: a plate (paper: 0.1 cm)
         return _Mass(v * rho, shell_cm3=v)  # Eq. 15
 
     def _fluid(self, inner, fill, capacity: float = 1.0, cone: float | None = None):
@@ -155,7 +157,8 @@ class WeightModel:
         bowl_shell, inner = _hollow_cylinder(w, bowl_h, t, bowl_h - t, k)
         foot_r = 0.75 * w / 2.0
         foot = math.pi * foot_r**2 * cfg.wine_glass_foot_cm
-        stem = math.pi * cfg.wine_glass_stem_radius_cm**2 * np.maximum(h - bowl_h - cfg.wine_glass_foot_cm, 0.0)
+        stem_h = np.maximum(h - bowl_h - cfg.wine_glass_foot_cm, 0.0)
+        stem = math.pi * cfg.wine_glass_stem_radius_cm**2 * stem_h
         shell = bowl_shell + stem + foot
         fluid = self._fluid(inner, fill, cone=k)
         return _Mass(shell * rho + fluid * cfg.fluid_density, shell, fluid)
@@ -176,16 +179,16 @@ class WeightModel:
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)
 
     # ------------------------------------------------------------------ public
-    def grams_array(self, category: str, w: np.ndarray, h: np.ndarray, rho: np.ndarray, fill: np.ndarray,
-                    material: str) -> np.ndarray:
+    def grams_array(self, category: str, w: np.ndarray, h: np.ndarray, rho: np.ndarray,
+                    fill: np.ndarray, material: str) -> np.ndarray:
         """The shape rule of `category` on arrays of sizes (cm), densities and fill levels of one
         material (its wall and shape factor): the same formulas as `estimate`, every draw of a
         Monte Carlo at once."""
         rule = self._rules.get(category)
         if rule is None:
             raise WeightError(f"no weight rule for category '{category}'; known: {self.categories}")
-        out = rule(np.asarray(w, float), np.asarray(h, float), np.asarray(rho, float), np.asarray(fill, float),
-                   self.wall(category, material), self.shape_factor(category, material))
+        arrays = [np.asarray(x, float) for x in (w, h, rho, fill)]
+        out = rule(*arrays, self.wall(category, material), self.shape_factor(category, material))
         return np.broadcast_to(np.asarray(out.grams, dtype=float), np.shape(w)).copy()
 
     def estimate(
@@ -219,10 +222,13 @@ class WeightModel:
         hi_w, hi_h = w + k * size.width_std_cm, h + k * size.height_std_cm
         container = category in self.CONTAINERS
         corners = [(a, b) for a in (lo_w, w, hi_w) for b in (lo_h, h, hi_h)]
-        lows = [float(rule(a, b, rho, 0.0 if container else fill, t, shape).grams) for a, b in corners]
-        highs = [float(rule(a, b, rho, 1.0 if container else fill, t, shape).grams) for a, b in corners]
+        lo_fill, hi_fill = (0.0, 1.0) if container else (fill, fill)
+        lows = [float(rule(a, b, rho, lo_fill, t, shape).grams) for a, b in corners]
+        highs = [float(rule(a, b, rho, hi_fill, t, shape).grams) for a, b in corners]
         grams = float(nominal.grams)
-        planning = float(rule(w, h, rho, cfg.plan_fill_fraction, t, shape).grams) if container else grams
+        planning = grams
+        if container:
+            planning = float(rule(w, h, rho, cfg.plan_fill_fraction, t, shape).grams)
         if not (grams > 0 and math.isfinite(grams)):
             raise WeightError(f"weight rule for '{category}' gave {grams} g from size {w:.2f} x {h:.2f} cm")
         assumptions = []

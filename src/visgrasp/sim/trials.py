@@ -114,11 +114,14 @@ class TrialPlanner:
     @property
     def name(self) -> str:
         c = self.config
-        where = (f"IMU orientation of the lift +-{IMU_ERROR_DEG:g} deg" if self.imu else "worst orientation")
+        where = "worst orientation"
+        if self.imu:
+            where = f"IMU orientation of the lift +-{IMU_ERROR_DEG:g} deg"
         if c.planning == "quantile":
             return (f"visgrasp.physics.uncertainty.UncertaintyPlanner (required-force quantile {c.force_quantile:g}, "
                     f"crush quantile {c.crush_quantile:g}, Eq. 22 LP, {where})")
-        return f"visgrasp.physics.force.ForcePlanner (safety factor {c.safety_factor:g}, Eq. 22 LP, {where})"
+        return (f"visgrasp.physics.force.ForcePlanner (safety factor {c.safety_factor:g}, "
+                f"Eq. 22 LP, {where})")
 
     def reading(self, seed: int):
         """The IMU's report of the mock's lift orientation (None without an IMU): its own
@@ -144,7 +147,8 @@ class TrialPlanner:
         p = p / p.sum()
         idx = rng.choice(len(names), size=self.samples, p=p)
         grams = est.mass_g * np.exp(MASS_LOG_SIGMA * rng.standard_normal(self.samples))
-        return self.uncertain.plan_from_samples(category, grams, idx, names, p, self.reading(seed), est.material, rng)
+        return self.uncertain.plan_from_samples(category, grams, idx, names, p, self.reading(seed),
+                                                est.material, rng)
 
 
 def compare(
@@ -178,8 +182,8 @@ def compare(
 
 
 def world_limits(
-    names: list[str] | None = None, seeds: int = 5, trials: int = 6, planner: TrialPlanner | None = None,
-    crush_spread: bool = True,
+    names: list[str] | None = None, seeds: int = 5, trials: int = 6,
+    planner: TrialPlanner | None = None, crush_spread: bool = True,
 ) -> dict[str, dict[str, float]]:
     """For the very worlds `compare` runs: per object, the share of trials whose required squeeze
     (the least thumb force holding the lift, `required_squeeze_n`) exceeds the object's own failure
