@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import json
 import tomllib
+import warnings
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from .errors import ConfigError, from_validation
 from .records import MATERIALS, GraspType, MaterialEstimate, reject_booleans
@@ -279,7 +281,13 @@ class WeightConfig(_Cfg):
     fill_fraction: float = Field(0.5, ge=0.0, le=1.0)
     plan_fill_fraction: float = Field(1.0, ge=0.0, le=1.0)
     cup_handle_fraction: float = Field(0.3, ge=0.0, lt=1.0)
-    wine_glass_capacity_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    wine_glass_capacity_fraction: float = Field(0.5, ge=0.0, le=1.0)  # wine_glass_rule "paper" only
+    # "stemware": bowl + solid stem + foot (docs/physics.md); "paper": Eq. 21, a cup's shell at
+    # half a cup's capacity, which counts glass all the way down the stem.
+    wine_glass_rule: Literal["paper", "stemware"] = "stemware"
+    wine_glass_bowl_fraction: float = Field(0.55, gt=0.0, le=1.0)
+    wine_glass_stem_radius_cm: float = Field(0.4, gt=0.0, le=5.0)
+    wine_glass_foot_cm: float = Field(0.3, ge=0.0, le=5.0)
     category_average_g: dict[str, float] = Field(
         default_factory=lambda: {"apple": 182.0, "orange": 140.0, "cell phone": 190.0, "banana": 120.0}
     )
@@ -305,6 +313,16 @@ class WeightConfig(_Cfg):
         "bowl/ceramic": 0.5, "bowl/plastic": 0.2, "bowl/wood": 0.6, "bowl/metal": 0.1,
         "wine glass/glass": 0.15, "sports ball/plastic": 0.2, "sports ball/wood": 0.5,
     })
+    # Container volume / bounding cylinder by "category/material" (the paper's 2/3, `cone_factor`,
+    # for anything not listed) and the flat plate's effective thickness of cutlery (cm; the paper's
+    # 0.1 cm, `cutlery_thickness_cm`, where not listed). Values and reasoning: docs/physics.md.
+    cone_factor_by_kind: dict[str, float] = Field(default_factory=lambda: {
+        "cup/plastic": 0.67, "cup/ceramic": 0.95, "cup/metal": 0.95, "cup/glass": 0.82,
+        "bottle/plastic": 0.75, "bottle/glass": 0.6, "bottle/metal": 0.8,
+    })
+    cutlery_thickness_cm_by_kind: dict[str, float] = Field(default_factory=lambda: {
+        "spoon/metal": 0.08, "fork/metal": 0.08, "knife/metal": 0.08, "spoon/plastic": 0.063,
+    })
     # A bottle or wine glass wider than tall lies on its side: its diameter is the height.
     lying_containers: bool = True
     # "paper": the Sec. 6 buckets (20 / 100 / 250 g); "shell": a hollow sphere of the material
@@ -326,7 +344,40 @@ class WeightConfig(_Cfg):
             raise ValueError(f"ball_diameter_limits_cm must satisfy 0 < low <= high, got ({lo}, {hi})")
         if not all(g > 0 for g in self.ball_grams):
             raise ValueError(f"ball_grams must all be > 0, got {self.ball_grams}")
+        for k, v in self.cone_factor_by_kind.items():
+            if not 0 < v <= 1.0:
+                raise ValueError(f"cone_factor_by_kind of '{k}' must be in (0, 1], got {v}")
+        for k, v in {**self.cutlery_thickness_cm_by_kind, **self.wall_cm_by_kind}.items():
+            if not 0 < v <= 5.0:
+                raise ValueError(f"thickness of '{k}' must be in (0, 5] cm, got {v}")
         return self
+
+
+# ForceConfig fields removed when the glove got its own file (issue 12): where each one went. A file
+# that still gives one at its old default loads with a DeprecationWarning (the value is the glove's
+# anyway); any other value is refused, naming the field and its new place, never silently dropped.
+_GLOVE_FILE = "the glove file's {} (force.glove_file; default visgrasp/data/glove.toml)"
+_REMOVED_FORCE_FIELDS: dict[str, tuple[object, str]] = {
+    "gravity_mps2": (9.81, _GLOVE_FILE.format("gravity_mps2")),
+    "thumb_lever_mm": (42.0, _GLOVE_FILE.format("thumb_lever_mm")),
+    "grasp_axes": (None, "the glove's kinematics: pad normals per grasp type in the glove file "
+                   + "(force.glove_file)"),
+}
+_OLD_GRASP_AXES = {"cylinder": ("wrap", (0.0, 1.0, 0.0)), "tip": ("pinch", (0.0, 1.0, 0.0)),
+                   "tripod": ("pinch", (0.0, 1.0, 0.0)), "spherical": ("full", (0.0, 0.0, 1.0))}
+
+
+def _is_old_default(name: str, value) -> bool:
+    if name == "grasp_axes":
+        try:
+            got = {str(getattr(k, "value", k)): (str(v[0]), tuple(float(x) for x in v[1]))
+                   for k, v in dict(value).items()}
+        except (TypeError, ValueError, IndexError, KeyError):
+            return False
+        return got == _OLD_GRASP_AXES
+    default = _REMOVED_FORCE_FIELDS[name][0]
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and abs(float(value) - float(default)) < 1e-9)
 
 
 class ForceConfig(_Cfg):
@@ -378,6 +429,26 @@ class ForceConfig(_Cfg):
     # "category": the table above (the paper); "features": rules over MagicHand's features
     # [length, height, width, mass, shape, rigidity, material]. A taught override wins over both.
     grasp_selection: Literal["category", "features"] = "category"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _removed_fields(cls, data):
+        """Old files: a removed field at its old default warns and is dropped; another value is
+        refused with its replacement named (it would change the plan, so it is not ignored)."""
+        if not isinstance(data, dict) or not set(data) & set(_REMOVED_FORCE_FIELDS):
+            return data
+        data = dict(data)
+        for name, (_, where) in _REMOVED_FORCE_FIELDS.items():
+            if name not in data:
+                continue
+            value = data.pop(name)
+            if not _is_old_default(name, value):
+                raise PydanticCustomError(
+                    "removed_field", "'{name}' was removed; set it in {where} (got {got})",
+                    {"name": name, "where": where, "got": repr(value)[:60]})
+            warnings.warn(f"force.{name} is deprecated and ignored (it equals the default); it now "
+                          f"lives in {where}", DeprecationWarning, stacklevel=2)
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> ForceConfig:

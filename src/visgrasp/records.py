@@ -319,14 +319,14 @@ class ImuWindow(Record):
                     vals = val if isinstance(val, (list, tuple)) else [val]
                     for v in vals:
                         if isinstance(v, (int, float)) and not math.isfinite(float(v)):
-                            raise ImuError(f"IMU window field 'samples.{i}.{key}' is not finite: {val!r}")
+                            raise ImuError(f"IMU window field 'samples[{i}].{key}' is not finite: {val!r}")
         return data
 
     @model_validator(mode="after")
     def _increasing(self) -> ImuWindow:
         for i in range(1, len(self.samples)):
             if not self.samples[i].timestamp_s > self.samples[i - 1].timestamp_s:
-                raise ValueError(f"samples.{i}.timestamp_s must be later than the sample before it")
+                raise ValueError(f"samples[{i}].timestamp_s must be later than the sample before it")
         return self
 
     @classmethod

@@ -18,7 +18,7 @@ from ..config import ForceConfig
 from ..control.controller import ControllerConfig, SlipController
 from ..control.log import GraspLog
 from ..control.mock import MockBackend
-from ..control.sim import OBJECTS, LiftProfile, SimObject, perturbed
+from ..control.sim import OBJECTS, LiftProfile, SimObject, perturbed, required_squeeze_n
 from ..fragility import default_fragility
 from ..glove import default_glove
 from ..records import MATERIALS, GraspPlan, GraspType
@@ -29,6 +29,10 @@ from ..records import MATERIALS, GraspPlan, GraspType
 MASS_LOG_MEAN, MASS_LOG_SIGMA = math.log(1.2), 0.45
 MATERIAL_ERROR = 0.04
 ESTIMATE_LABEL = "controller test: modelled perception estimate"
+# The mock glove lifts with the load tangential to every pad (its one-axis friction model): the
+# hand on its side around an upright object, world up along glove y (roll -90 deg). The IMU reports
+# that orientation with an error of the EKF's size (benchmarks.md "imu-fusion": <1 deg): 1 deg sd.
+LIFT_ROLL_DEG, IMU_ERROR_DEG = -90.0, 1.0
 
 
 def equilibrium_plan(
@@ -103,21 +107,36 @@ class TrialPlanner:
     """Plans for the modelled estimate with the physics planner: at a quantile under the estimate's
     uncertainty (default), or with the safety factor on the point estimate."""
 
-    def __init__(self, config: ForceConfig | None = None, samples: int = 1000):
+    def __init__(self, config: ForceConfig | None = None, samples: int = 1000, imu: bool = True):
         from ..physics.force import ForcePlanner
         from ..physics.uncertainty import UncertaintyPlanner
 
         self.config = config or ForceConfig()
         self.uncertain = UncertaintyPlanner(ForcePlanner(self.config))
         self.samples = samples
+        self.imu = imu  # False: no orientation, the plan is for the worst one
 
     @property
     def name(self) -> str:
         c = self.config
+        where = "worst orientation"
+        if self.imu:
+            where = f"IMU orientation of the lift +-{IMU_ERROR_DEG:g} deg"
         if c.planning == "quantile":
             return (f"visgrasp.physics.uncertainty.UncertaintyPlanner (required-force quantile {c.force_quantile:g}, "
-                    f"crush quantile {c.crush_quantile:g}, Eq. 22 LP, worst orientation)")
-        return f"visgrasp.physics.force.ForcePlanner (safety factor {c.safety_factor:g}, Eq. 22 LP, worst orientation)"
+                    f"crush quantile {c.crush_quantile:g}, Eq. 22 LP, {where})")
+        return (f"visgrasp.physics.force.ForcePlanner (safety factor {c.safety_factor:g}, "
+                f"Eq. 22 LP, {where})")
+
+    def reading(self, seed: int):
+        """The IMU's report of the mock's lift orientation (None without an IMU): its own
+        generator, so that the trial's other draws stay as they are."""
+        from ..records import ImuReading
+
+        if not self.imu:
+            return None
+        err = np.random.default_rng([seed, 7]).normal(0.0, IMU_ERROR_DEG, 3)
+        return ImuReading(roll_deg=LIFT_ROLL_DEG + err[0], pitch_deg=err[1], yaw_deg=err[2])
 
     def plan(self, category: str, est: ModelledEstimate, seed: int = 0) -> GraspPlan:
         from ..records import WeightEstimate
@@ -126,14 +145,15 @@ class TrialPlanner:
         if self.config.planning == "safety-factor":
             m = est.mass_g
             w = WeightEstimate(grams=m, lower_g=m * 0.5, upper_g=m * 1.5, rule=ESTIMATE_LABEL)
-            return planner.plan(category, w, est.material, imu=None)
+            return planner.plan(category, w, est.material, imu=self.reading(seed))
         rng = np.random.default_rng(seed)
         names = tuple(sorted(est.probabilities))
         p = np.array([est.probabilities[m] for m in names])
         p = p / p.sum()
         idx = rng.choice(len(names), size=self.samples, p=p)
         grams = est.mass_g * np.exp(MASS_LOG_SIGMA * rng.standard_normal(self.samples))
-        return self.uncertain.plan_from_samples(category, grams, idx, names, p, None, est.material, rng)
+        return self.uncertain.plan_from_samples(category, grams, idx, names, p, self.reading(seed),
+                                                est.material, rng)
 
 
 def compare(
@@ -252,3 +272,29 @@ def mean_std_over(rates: Iterable[float]) -> tuple[float, float]:
     if not xs:
         return math.nan, math.nan
     return statistics.fmean(xs), (statistics.stdev(xs) if len(xs) > 1 else 0.0)
+
+def world_limits(
+    names: list[str] | None = None, seeds: int = 5, trials: int = 6,
+    planner: TrialPlanner | None = None, crush_spread: bool = True,
+) -> dict[str, dict[str, float]]:
+    """For the very worlds `compare` runs: per object, the share of trials whose required squeeze
+    (the least thumb force holding the lift, `required_squeeze_n`) exceeds the object's own failure
+    force (no force can hold it: the ceiling of any controller with perfect knowledge) and the share
+    exceeding the vision plan's cap (the most slip control may add in vision mode)."""
+    planner = planner or TrialPlanner()
+    names = names or list(OBJECTS)
+    out = {}
+    for oi, name in enumerate(names):
+        n = past_failure = past_cap = 0
+        for seed in range(seeds):
+            for k in range(trials):
+                rng = np.random.default_rng([seed, oi, k])
+                obj, lift = trial_world(rng, name, crush_spread)
+                est = modelled_estimate(rng, obj)
+                plan = planner.plan(obj.category, est, seed=int(rng.integers(1 << 30)))
+                req = required_squeeze_n(obj, lift)
+                n += 1
+                past_failure += req >= obj.crush_force_n
+                past_cap += req > plan.force_cap_n
+        out[name] = {"trials": n, "past_failure": past_failure / n, "past_cap": past_cap / n}
+    return out
