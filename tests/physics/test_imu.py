@@ -83,7 +83,7 @@ def test_bad_raw_window_names_the_field():
         ImuWindow.parse(bad)
     bad = json.loads(json.dumps(good))
     bad["samples"][0]["accel_mps2"] = [float("nan"), 0, 9.8]
-    with pytest.raises(ImuError, match=r"samples\.0\.accel_mps2"):
+    with pytest.raises(ImuError, match=r"samples\[0\]\.accel_mps2"):
         ImuWindow.parse(bad)
     with pytest.raises(ImuError, match="samples"):
         ImuWindow.parse({"samples": []})

@@ -180,7 +180,7 @@ class OrientationEkf:
         win = window if isinstance(window, ImuWindow) else ImuWindow.parse(window)
         acc0, _, mag0 = self._prep(win.samples[0])
         if not np.linalg.norm(acc0) > 1.0:
-            raise ImuError("IMU window field 'samples.0.accel_mps2' is near zero: cannot find gravity")
+            raise ImuError("IMU window field 'samples[0].accel_mps2' is near zero: cannot find gravity")
         q = self._initial(acc0, mag0)
         m_ref = None
         if mag0 is not None:
@@ -275,7 +275,7 @@ def _fuse_with_ahrs(win: ImuWindow, cal: ImuCalibration) -> ImuReading:
     acc = np.array([p[0] for p in prepped])
     gyr = np.array([p[1] for p in prepped])
     if not np.linalg.norm(acc[0]) > 1.0:
-        raise ImuError("IMU window field 'samples.0.accel_mps2' is near zero: cannot find gravity")
+        raise ImuError("IMU window field 'samples[0].accel_mps2' is near zero: cannot find gravity")
     t = np.array([s.timestamp_s for s in win.samples])
     rate = 1.0 / float(np.median(np.diff(t)))
     kw = {}
