@@ -52,7 +52,7 @@ def test_drops_objects_when_the_cap_is_too_low(name):
 
 
 def test_slip_is_detected_and_force_added_from_the_baseline():
-    obj = OBJECTS["wine glass"]
+    obj = OBJECTS["water bottle"]  # the paper's slip-grasp raised its force too (Table 5)
     res, glog = run_trial(obj, None, mode="baseline", seed=0, keep_log=True)
     assert res.success
     assert glog.slip_events >= 1 and glog.force_steps >= 1

@@ -197,6 +197,13 @@ class SlipController:
                     targets.append(0.0)
                 elif spec.kind is ActuatorKind.TORQUE:
                     targets.append(cfg.baseline_thumb_torque_nmm)
+                elif spec.finger == "thumb":
+                    # The paper sets the thumb by its torque (200 N*mm). The thumb's flexion SEA
+                    # acts in series with the rotary joint on the same pad, so it gets the pad
+                    # force that torque makes: at 2 N it would throttle the torque to 2 N of squeeze
+                    # (against 8 N of fingertips in a cylinder grasp), and the torque, which the
+                    # paper names as the cause of its slip-only drops, would not matter at all.
+                    targets.append(cfg.baseline_thumb_torque_nmm / cfg.lever_mm)
                 else:
                     targets.append(cfg.baseline_force_n)
             plan_cap = math.inf
@@ -253,6 +260,12 @@ class SlipController:
         self._reached_since: float | None = None
         self._close_peak = 0.0
         self._last_step_t = -math.inf
+        # (time, targets) of the commands sent while holding, for the deficit test's settled
+        # reference: at most ~64 per sea_settle_s are kept (a subset only ever gives an older,
+        # lower reference, never a false deficit) and the newest is kept apart, so the history
+        # stays short whatever the control period.
+        self._cmd_hist: deque = deque([(-math.inf, tuple(self.initial_targets))])
+        self._cmd_last: tuple[float, tuple] = self._cmd_hist[0]
         self._steps_this_slip = 0
         self._phase_entry_lift = math.inf
         self._last_slip_t = -math.inf
@@ -339,6 +352,11 @@ class SlipController:
         if dt <= 0:
             return False
         sea = False
+        # The deficit test compares each SEA with the target it has had sea_settle_s to reach: the
+        # one in force that long ago. Blanking the test for sea_settle_s after every step (as it
+        # once did) left an object that kept slipping undetected between steps, for most of the
+        # time it needed to slide out of the fingers.
+        ref = self._settled_targets(t) if t - self._phase_entry_lift >= cfg.sea_settle_s else None
         for i in self._force_idx:
             target = self.targets[i]
             if target <= 0:
@@ -347,8 +365,7 @@ class SlipController:
             if rate < -cfg.sea_slip_rate * max(target, 0.5):
                 sea = True
                 break
-            settled = t - max(self._last_step_t, self._phase_entry_lift) >= cfg.sea_settle_s
-            if settled and self._filt[i] < (1.0 - cfg.sea_deficit) * target:
+            if ref is not None and self._filt[i] < (1.0 - cfg.sea_deficit) * ref[i]:
                 sea = True
                 break
         fsr_slip = False
@@ -361,6 +378,28 @@ class SlipController:
         if not self._fsr_idx:
             fsr_slip = sea
         return (sea and fsr_slip) if cfg.fusion == "and" else (sea or fsr_slip)
+
+    def _settled_targets(self, t: float) -> tuple:
+        """The efforts commanded at t - sea_settle_s: what each SEA has had that long to reach.
+
+        Not the controller's own targets: the gate lets a command rise only at the actuator's
+        max_rate, so after a large step the target is ahead of anything the SEA could have shown.
+        While a grasp is held commands only rise, so an older entry is a lower reference.
+        """
+        horizon = t - self.config.sea_settle_s
+        if self._cmd_last[0] <= horizon:
+            return self._cmd_last[1]
+        hist = self._cmd_hist
+        while len(hist) > 1 and hist[1][0] <= horizon:
+            hist.popleft()  # an older entry can no longer be the one in force
+        return hist[0][1]
+
+    def _note_command(self, cmd: Command, t: float) -> None:
+        if cmd.mode is not CommandMode.EFFORT or cmd.targets == self._cmd_last[1]:
+            return
+        self._cmd_last = (t, cmd.targets)
+        if t - self._cmd_hist[-1][0] >= self.config.sea_settle_s / 64:
+            self._cmd_hist.append(self._cmd_last)
 
     # -- the state machine ----------------------------------------------------------------
     def step(self, state: GloveState, t: float) -> Command | None:
@@ -461,6 +500,8 @@ class SlipController:
 
     def _gated(self, mode: CommandMode, targets, t: float) -> Command:
         cmd = self.gate.apply(mode, targets, self.phase, t)
+        if self.phase in (Phase.LIFT, Phase.HOLD, Phase.RECOVER):
+            self._note_command(cmd, t)
         for ev in self.gate.events[self._gate_n:]:
             self._event(ev.kind, ev.message, ev.t_s)
         self._gate_n = len(self.gate.events)
@@ -513,16 +554,25 @@ class SlipController:
         step = self._step_n
         self._step_n = min(self._step_n * cfg.step_growth, self._step_ceiling)
         self._steps_this_slip += 1
+        incs = {}
         for i, spec in enumerate(self.caps.actuators):
             if i not in self._contact_idx:
                 continue
             if spec.kind is ActuatorKind.TORQUE:
-                inc = cfg.lever_mm * step * n_opp
+                incs[i] = cfg.lever_mm * step * n_opp
             elif spec.finger == "thumb":
-                inc = step * n_opp
+                incs[i] = step * n_opp
             else:
-                inc = step
-            self.targets[i] = min(self.effort_caps[i], self.targets[i] + inc)
+                incs[i] = step
+        # No actuator is asked for more than it can deliver before the next step (max_rate x
+        # step_interval_s): a larger step only runs the target ahead of the force, and what is
+        # still owed when the slip stops is overshoot (the geometric growth once took a 450 g
+        # cup's fingertips to the 20 N limit). All increments shrink together, so the thumb still
+        # balances the opposed fingertips.
+        scale = min([1.0] + [self.caps.actuators[i].max_rate * cfg.step_interval_s / v
+                             for i, v in incs.items() if v > 0])
+        for i, v in incs.items():
+            self.targets[i] = min(self.effort_caps[i], self.targets[i] + v * scale)
         self._last_step_t = t
         if self.targets == before:
             if not self.cap_reached:

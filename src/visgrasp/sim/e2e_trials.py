@@ -24,6 +24,11 @@ from ..fragility import default_fragility
 from ..records import GraspPlan, WeightEstimate
 
 ARMS = ("vision_slip", "slip_only", "vision_only")
+# With --oracle-perception: the scene's true detections and marker pose, the rest of the pipeline
+# real, slip control on. Against vision_slip it separates the detector from everything after it.
+ORACLE_ARM = "oracle_slip"
+ALL_ARMS = (*ARMS, ORACLE_ARM)
+VISION_ARMS = ("vision_slip", "vision_only")
 PROTOCOLS = ("paper", "extended")
 PAPER_TRIALS_PER_ARM = 64  # the paper's 64 real trials per arm over its 15 objects
 
@@ -93,6 +98,10 @@ class Trial:
     perceived_material: str | None = None
     perceived_mass_g: float | None = None
     target_ok: bool | None = None
+    # > 1: the glove can hold the object through its lift at its true friction without breaking
+    # it; < 1: no arm can (docs/benchmarks.md counts these apart)
+    holding_margin: float | None = None
+    oracle: dict | None = None  # the oracle perception's fields (as above), when that arm ran
     arms: dict[str, ArmOutcome] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
@@ -131,11 +140,42 @@ def true_object(model, rng: np.random.Generator, paper_row: str | None = None) -
     return obj, lift
 
 
+def holding_margin(obj: SimObject, lift: LiftProfile, caps=None) -> float:
+    """The most friction the glove can give `obj` over the largest load of its lift, as a ratio
+    (< 1: no controller can hold it). Ground truth of the mock's one-axis model: the squeeze is
+    bounded by the thumb pad (its flexion SEA and its torque over the lever), by the opposed
+    fingertips' sum, and by the object's own failure force (more breaks or ejects it)."""
+    from ..control.sim import default_capabilities
+    from ..control.types import ActuatorKind
+    from ..glove import CONTACT_FINGERS, G_MPS2, THUMB_LEVER_MM
+
+    caps = caps or default_capabilities()
+    contact = CONTACT_FINGERS[obj.grasp_type]
+    thumb, opposed = [], 0.0
+    for a in caps.actuators:
+        if a.finger == "thumb":
+            torque = a.kind is ActuatorKind.TORQUE
+            thumb.append(a.max_effort / THUMB_LEVER_MM if torque else a.max_effort)
+        elif a.finger in contact and a.kind is ActuatorKind.FORCE:
+            opposed += a.max_effort
+    squeeze = min(min(thumb, default=0.0), opposed, obj.crush_force_n)
+    t = np.arange(0.0, lift.duration_s + 1.0, 0.001)
+    accel = np.where(t <= lift.duration_s,
+                     lift.peak_accel_mps2 * np.sin(2 * np.pi * t / lift.duration_s), 0.0)
+    slosh = 0.0
+    if obj.fluid_g > 0:
+        slosh = (obj.fluid_g / 1000.0) * G_MPS2 * obj.slosh_fraction * np.sin(
+            2 * np.pi * obj.slosh_hz * t) * np.exp(-t / 0.8)
+    support = np.clip(1.0 - t / lift.support_release_s, 0.0, 1.0)
+    load = np.maximum(0.0, obj.total_g / 1000.0 * (G_MPS2 + accel) + slosh) * (1.0 - support)
+    return float(obj.friction * 2.0 * squeeze / max(float(load.max()), 1e-9))
+
+
 def execute(obj: SimObject, plan: GraspPlan | None, arm: str, *, seed: int = 0,
             lift: LiftProfile | None = None) -> ArmOutcome:
     """Grasp `obj` on a fresh MockBackend: `plan` for the vision arms, none for slip only."""
-    if arm not in ARMS:
-        raise ConfigError(f"unknown arm '{arm}'; choose from {list(ARMS)}")
+    if arm not in ALL_ARMS:
+        raise ConfigError(f"unknown arm '{arm}'; choose from {list(ALL_ARMS)}")
     if arm == "slip_only":
         cfg, plan = ControllerConfig.baseline(), None
     elif plan is None:
@@ -182,13 +222,15 @@ def _iou(a, b) -> float:
 
 
 def _perception_cause(exc: VisgraspError) -> str:
+    """The stage perception stopped at: the first record its partial result lacks."""
     partial = getattr(exc, "partial", None)
     if isinstance(exc, MarkerError) or (partial is not None and partial.marker is None):
         return "marker"
     if isinstance(exc, NoTargetError) or (partial is not None and partial.target is None):
         return "detection"
-    if partial is not None and partial.material is None:
-        return "material"
+    for stage in ("size", "material", "weight", "plan"):
+        if partial is not None and getattr(partial, stage, None) is None:
+            return stage  # a stage after the target: not the detector's failure
     return "perception"
 
 
@@ -236,23 +278,29 @@ def trial_targets(protocol: str, n: int, seed: int):
         yield i, int(seed) * 100_000 + i, inst, rng
 
 
-def run_trials(settings: TrialSettings, pipeline=None, progress: bool = False, perceive=None) -> list[Trial]:
+def run_trials(settings: TrialSettings, pipeline=None, progress: bool = False, perceive=None,
+               perceive_oracle=None) -> list[Trial]:
     """Every trial of the protocol; the same world, lift and sensor noise for each arm.
 
-    `perceive(render seed, instance, scene config, pipeline, true object) -> (GraspPlan | None, dict
-    of Trial fields)` replaces the render + pipeline
-    step (tests use it to feed known estimates); by default the scene is rendered and the default
-    Pipeline runs on it with the IMU reading consistent with the rendered marker."""
+    Each trial's scene is rendered once and shared by every arm that looks at it: the vision arms
+    run the default Pipeline on it (with the IMU reading consistent with the rendered marker), the
+    `oracle_slip` arm the same pipeline with the scene's true detections and marker pose.
+    `perceive(render seed, instance, scene config, pipeline, true object) -> (GraspPlan | None,
+    dict of perception fields)` replaces the render + pipeline step (tests use it to feed known
+    estimates), `perceive_oracle` the oracle's (default: `perceive`)."""
     for a in settings.arms:
-        if a not in ARMS:
-            raise ConfigError(f"unknown arm '{a}'; choose from {list(ARMS)}")
+        if a not in ALL_ARMS:
+            raise ConfigError(f"unknown arm '{a}'; choose from {list(ALL_ARMS)}")
     n = settings.n_trials or (PAPER_TRIALS_PER_ARM if settings.protocol == "paper" else 128)
     if settings.limit is not None:
         if settings.limit < 1:
             raise ConfigError(f"--limit must be >= 1, got {settings.limit}")
         n = min(n, settings.limit)
-    needs_vision = any(a != "slip_only" for a in settings.arms)
-    if needs_vision and perceive is None and pipeline is None:
+    needs_vision = any(a in VISION_ARMS for a in settings.arms)
+    needs_oracle = ORACLE_ARM in settings.arms
+    perceive_oracle = perceive_oracle or perceive
+    renders = (needs_vision and perceive is None) or (needs_oracle and perceive_oracle is None)
+    if renders and pipeline is None:
         from ..pipeline import Pipeline
 
         pipeline = Pipeline.default()
@@ -269,24 +317,40 @@ def run_trials(settings: TrialSettings, pipeline=None, progress: bool = False, p
     for i, rseed, inst, rng in it:
         obj, lift = true_object(inst.model, rng, inst.paper_row)
         sensor_seed = int(rng.integers(1 << 30))
+        scene = None
+        if renders:
+            from .render import render_scene
+
+            scene = render_scene(rseed, cfg, target=inst)  # once per trial, for every arm
         plan, info = None, {}
         if needs_vision:
-            plan, info = (perceive or _perceive_rendered)(rseed, inst, cfg, pipeline, obj)
+            plan, info = (perceive(rseed, inst, cfg, pipeline, obj) if perceive is not None
+                          else _perceive_scene(scene, pipeline))
+        oplan, oinfo = None, None
+        if needs_oracle:
+            if perceive_oracle is not None:
+                oplan, oinfo = perceive_oracle(rseed, inst, cfg, pipeline, obj)
+            else:
+                oplan, oinfo = _perceive_scene(scene, pipeline, oracle=cfg)
         trial = Trial(i, rseed, obj.name, obj.category, obj.material, obj.grasp_type.value, obj.total_g,
-                      obj.friction, obj.crush_force_n, **info)
+                      obj.friction, obj.crush_force_n, holding_margin=holding_margin(obj, lift),
+                      oracle=oinfo, **info)
         for arm in settings.arms:
-            if arm != "slip_only" and plan is None:
-                cause = _perception_cause_name(info)
+            p, inf = (oplan, oinfo) if arm == ORACLE_ARM else (plan, info)
+            if arm != "slip_only" and p is None:
+                cause = _perception_cause_name(inf, oracle=arm == ORACLE_ARM)
                 trial.arms[arm] = ArmOutcome(arm, False, cause, "not-run", None, 0.0, 0.0, 0.0, 0.0,
-                                             error=info.get("perception_error"))
+                                             error=inf.get("perception_error"))
                 continue
-            res = execute(obj, plan, arm, seed=sensor_seed, lift=lift)
+            res = execute(obj, p, arm, seed=sensor_seed, lift=lift)
             if not res.success and arm != "slip_only":
-                # the grasp failed on a plan made for the wrong object, category (hence grasp type) or
-                # material: perception's fault
-                if info.get("target_ok") is False or info.get("perceived_category") not in (None, obj.category):
-                    res = _with_cause(res, "detection")
-                elif info.get("perceived_material") not in (None, obj.material):
+                # the grasp failed on a plan made for the wrong object, category (hence grasp
+                # type) or material: perception's fault (with true boxes: the target choice's)
+                seen = inf.get("perceived_category")
+                wrong_object = inf.get("target_ok") is False or seen not in (None, obj.category)
+                if wrong_object:
+                    res = _with_cause(res, "target" if arm == ORACLE_ARM else "detection")
+                elif inf.get("perceived_material") not in (None, obj.material):
                     res = _with_cause(res, "material")
             trial.arms[arm] = res
         out.append(trial)
@@ -299,20 +363,34 @@ def _with_cause(res: ArmOutcome, cause: str) -> ArmOutcome:
     return replace(res, cause=cause)
 
 
-def _perception_cause_name(info: dict) -> str:
-    return info.get("perception_cause") or "perception"
+def _perception_cause_name(info: dict, oracle: bool = False) -> str:
+    cause = info.get("perception_cause") or "perception"
+    # with the true boxes, finding no target near the marker is the target choice's failure
+    return "target" if oracle and cause == "detection" else cause
 
 
 def _perceive_rendered(rseed: int, inst, cfg, pipeline, obj=None) -> tuple[GraspPlan | None, dict]:
-    from ..testing import imu_for_marker
+    """Render the trial's scene and run `pipeline` on it (the default perception step)."""
     from .render import render_scene
 
-    scene = render_scene(rseed, cfg, target=inst)
+    return _perceive_scene(render_scene(rseed, cfg, target=inst), pipeline)
+
+
+def _perceive_scene(scene, pipeline, oracle=None) -> tuple[GraspPlan | None, dict]:
+    """Run `pipeline` on a rendered scene; with `oracle` (the scene config), on its true detections
+    and marker pose instead of the detector's and the marker search's."""
+    from ..testing import imu_for_marker
+
     imu = imu_for_marker(scene.marker_rvec, float(scene.scene["camera_pitch_deg"]),
                          pipeline.config.aruco.marker_mount_yaw_deg)
     truth = next((o for o in scene.objects if o["is_target"]), None)
+    pipe = pipeline
+    if oracle is not None:
+        from .oracle_perception import oracle_pipeline
+
+        pipe = oracle_pipeline(pipeline, scene, oracle)
     try:
-        res = pipeline.run(scene.image_bgr, imu)
+        res = pipe.run(scene.image_bgr, imu)
     except VisgraspError as exc:
         cause = _perception_cause(exc)
         return None, {"perception_error": f"{cause}: {' '.join(str(exc).split())[:160]}",
@@ -339,9 +417,13 @@ def truth_plan(obj: SimObject, config=None) -> GraspPlan:
 # Summary and report
 
 
-def summarize(trials: list[Trial], arms: tuple[str, ...] = ARMS) -> dict:
+def summarize(trials: list[Trial], arms: tuple[str, ...] = ALL_ARMS) -> dict:
     """The figures of the report, all counted from the per-trial outcomes."""
-    summary: dict = {"trials": len(trials), "arms": {}}
+    summary: dict = {"trials": len(trials), "arms": {},
+                     "beyond_glove": sum(1 for t in trials if _beyond(t)),
+                     "object_mass_g": {
+                         name: _mean([t.true_mass_g for t in trials if t.object == name])
+                         for name in sorted({t.object for t in trials})}}
     for arm in arms:
         outs = [(t, t.arms[arm]) for t in trials if arm in t.arms]
         if not outs:
@@ -364,6 +446,7 @@ def summarize(trials: list[Trial], arms: tuple[str, ...] = ARMS) -> dict:
             "successes": len(ok),
             "success_rate": len(ok) / len(outs),
             "perception_failures": sum(1 for _, o in outs if o.outcome == "not-run"),
+            "failures_beyond_glove": sum(1 for t, o in outs if not o.success and _beyond(t)),
             "failures": dict(sorted(fails.items())),
             "mean_index_force_n": _mean([o.final_index_n for o in ran]),
             "std_index_force_n": _std([o.final_index_n for o in ran]),
@@ -380,6 +463,10 @@ def summarize(trials: list[Trial], arms: tuple[str, ...] = ARMS) -> dict:
                 for name in sorted({t.object for t, _ in outs})},
         }
     return summary
+
+
+def _beyond(t: Trial) -> bool:
+    return t.holding_margin is not None and t.holding_margin < 1.0
 
 
 def _mean(xs) -> float | None:
@@ -430,6 +517,18 @@ def markdown_report(summaries: dict[int, dict], protocol: str) -> str:
                      f"{first['arms'][a]['trials']} | {pf} | "
                      f"{', '.join(f'{k} {v}' for k, v in sorted(fails.items())) or 'none'} | "
                      f"{_f(g['mean_index_force_n_mean'])} | {_f(tts)} |")
+    beyond = sum(summaries[sd].get("beyond_glove", 0) for sd in seeds)
+    if beyond:
+        per_arm = ", ".join(
+            f"{a} {sum(summaries[sd]['arms'][a].get('failures_beyond_glove', 0) for sd in seeds)}"
+            for a in arms)
+        n_all = sum(summaries[sd]["trials"] for sd in seeds)
+        lines += ["", (f"{beyond} of the {n_all} trials ask more than the glove can give: at the "
+                       "object's true friction, the largest squeeze its actuators allow without "
+                       "breaking it (thumb pad, opposed fingertips, failure force) holds less than "
+                       "the lift's peak load, so no arm can hold them. Failures among them: "
+                       f"{per_arm}.")]
+    lines += _light_objects(summaries, seeds, arms)
     lines += ["", f"Per grasp type (seed {seeds[0]}; successes / trials):", "",
               "| grasp type | " + " | ".join(arms) + " |", "|---" * (len(arms) + 1) + "|"]
     gts = sorted({k for a in arms for k in first["arms"][a]["per_grasp_type"]})
@@ -448,6 +547,27 @@ def markdown_report(summaries: dict[int, dict], protocol: str) -> str:
             cells += [_cell(first["arms"][a]["per_object"].get(o)), f"{_f(fp.get('index_n'))} / {_f(fp.get('thumb_nmm'), '{:.0f}')}"]
         lines.append(f"| {o} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+LIGHT_OBJECT_G = 100.0  # "light": the cutlery of Table 3 (the paper's spoons: 3 g and 48 g)
+
+
+def _light_objects(summaries: dict[int, dict], seeds: list[int], arms: list[str]) -> list[str]:
+    """Mean final index force per light object and arm, the mean over seeds of each seed's mean
+    over the grasps run (the paper's Table 5: plastic spoon 0.75 N vision against 2 N slip only)."""
+    light = sorted({o for sd in seeds for o, m in summaries[sd].get("object_mass_g", {}).items()
+                    if m < LIGHT_OBJECT_G})
+    if not light:
+        return []
+    out = ["", (f"Light objects (true mass < {LIGHT_OBJECT_G:.0f} g), mean final index force over "
+                "the grasps run, N (mean over seeds):"), "",
+           "| object | mean mass (g) | " + " | ".join(arms) + " |", "|---" * (len(arms) + 2) + "|"]
+    for o in light:
+        mass = _mean([summaries[sd]["object_mass_g"].get(o) for sd in seeds])
+        cells = [_f(_mean([summaries[sd]["arms"][a]["force_per_object"].get(o, {}).get("index_n")
+                           for sd in seeds if a in summaries[sd]["arms"]])) for a in arms]
+        out.append(f"| {o} | {_f(mass, '{:.0f}')} | " + " | ".join(cells) + " |")
+    return out
 
 
 def _cell(g) -> str:
@@ -477,7 +597,8 @@ def write_report(out_dir: Path, trials_by_seed: dict[int, list[Trial]], protocol
     agg = over_seeds(list(summaries.values()))
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.bar(arms, [agg[a]["success_rate_mean"] * 100 for a in arms],
-           yerr=[(agg[a]["success_rate_std"] or 0) * 100 for a in arms], color=["C0", "C1", "C2"][: len(arms)])
+           yerr=[(agg[a]["success_rate_std"] or 0) * 100 for a in arms],
+           color=["C0", "C1", "C2", "C3"][: len(arms)])
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 100)
     ax.set_title(f"grasp success per arm ({protocol})")
@@ -531,7 +652,11 @@ def register(sub) -> None:
                        description="Render FPV scenes, run the default pipeline, grasp on the mock glove's physics.")
     p.add_argument("--protocol", choices=PROTOCOLS, default="paper")
     p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (mean (std) over seeds)")
-    p.add_argument("--arms", nargs="+", default=list(ARMS), help=f"arms to run, from {', '.join(ARMS)}")
+    p.add_argument("--arms", nargs="+", default=list(ARMS),
+                   help=f"arms to run, from {', '.join(ALL_ARMS)}")
+    p.add_argument("--oracle-perception", action="store_true",
+                   help=f"add the '{ORACLE_ARM}' arm: true detections and marker pose, the rest of "
+                        "the pipeline real (separates the detector from everything after it)")
     p.add_argument("--limit", type=int, help="run only the first N trials of the protocol")
     p.add_argument("--scale", type=float, default=1.0, help="render resolution as a fraction of 1280x720")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -540,9 +665,11 @@ def register(sub) -> None:
 
 
 def cmd_trials(args) -> int:
+    if args.oracle_perception and ORACLE_ARM not in args.arms:
+        args.arms = [*args.arms, ORACLE_ARM]
     for a in args.arms:
-        if a not in ARMS:
-            raise ConfigError(f"unknown arm '{a}'; choose from {list(ARMS)}")
+        if a not in ALL_ARMS:
+            raise ConfigError(f"unknown arm '{a}'; choose from {list(ALL_ARMS)}")
     if args.limit is not None and args.limit < 1:  # checked before the models load
         raise ConfigError(f"--limit must be >= 1, got {args.limit}")
     if not 0.1 <= args.scale <= 2.0:
