@@ -1,14 +1,16 @@
 """Benchmark: end-to-end grasp trials (`visgrasp trials --protocol paper`): rendered FPV scenes, the
-whole default Pipeline, grasps on the mock glove's physics; writes section "e2e-trials" of
-docs/benchmarks.md with the figures, the wall time and the command.
+whole default Pipeline, grasps on the mock glove's physics; writes section "e2e-trials" (or
+"e2e-trials-extended") of docs/benchmarks.md with the figures, the wall time and the command.
 
-Run: nice -n 10 .venv/bin/python benchmarks/e2e_trials.py [--seed 0 ...] [--limit N] [--out DIR]
+Run: nice -n 15 env PYTHONPATH=src .venv/bin/python benchmarks/e2e_trials.py
+     [--protocol paper|extended] [--seed 0 1 2] [--limit N] [--no-oracle] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -19,82 +21,128 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.sim.e2e_trials import (  # noqa: E402
+    ARMS,
+    ORACLE_ARM,
     PAPER_PHYSICS,
     TrialSettings,
     markdown_report,
+    over_seeds,
     run_trials,
     summarize,
     write_report,
 )
 
+SCENE = (
+    "rendered at 1280x720 in a random FPV scene (camera pitch, marker pose, distractors, "
+    "lighting) by `visgrasp.sim.render.render_scene`; the default `Pipeline` (detector, shipped "
+    "material classifier, weight model, planner) runs on the image with the glove IMU consistent "
+    "with the rendered marker (`visgrasp.testing.imu_for_marker`). The grasp runs on the "
+    "MockBackend with the rendered object's true mass and fluid, the fingertip friction of the "
+    "mock's closest object (+-15%) and a failure force drawn from the fragility table for the "
+    "object's material and category. Closest mock objects: "
+)
+ARMS_TEXT = (
+    "Arms: `vision_slip` = the pipeline's plan + slip control; `slip_only` = 2 N per fingertip / "
+    "200 N*mm thumb torque (the thumb pad gets the 4.76 N that torque gives over the 42 mm "
+    "lever), slip steps up to the actuator limits; `vision_only` = the pipeline's plan, slip "
+    "detection off; `oracle_slip` = the same pipeline on the same image with the scene's true "
+    "detections (every visible object's category and box) and true marker pose "
+    "(`visgrasp.sim.oracle_perception`), everything after them real (target choice, GrabCut, "
+    "world sizing, material, weight, plan), slip control on: `vision_slip` against `oracle_slip` "
+    "separates the detector and marker search from everything after them. A trial where the "
+    "pipeline raised is a failure of that arm, named by the stage it stopped at (`marker`, "
+    "`detection`; with true boxes no target near the marker is `target`; later stages by name). A"
+    " failed grasp on a plan for the wrong object (IoU < 0.5 with the true box) or category (so "
+    "often the wrong grasp type: fingers pressing on nothing end in a close-timeout fault) counts"
+    " as `detection` (`target` for the oracle arm), on a wrong material as `material`; `slip`, "
+    "`crush` and `squeeze-out` are what the simulated object did; `other` is a grasp that never "
+    "lifted."
+)
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seed", type=int, nargs="+", default=[0])
+    ap.add_argument("--protocol", choices=("paper", "extended"), default="paper")
+    ap.add_argument("--seed", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--limit", type=int)
+    ap.add_argument("--no-oracle", action="store_true", help=f"leave out the {ORACLE_ARM} arm")
     ap.add_argument("--out", default="", help="also write the full report (markdown + PNG) here")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
-    logging.disable(logging.WARNING)
+    logging.disable(logging.ERROR)
     from visgrasp.pipeline import Pipeline
 
+    arms = ARMS if args.no_oracle else (*ARMS, ORACLE_ARM)
+    load_avg = [os.getloadavg()[0]]
     t0 = time.perf_counter()
-    pipe = Pipeline.default()
-    by_seed = {}
+    pipe = Pipeline.default()  # loaded once for every seed
+    load_s = time.perf_counter() - t0
+    by_seed, wall = {}, {}
     for s in args.seed:
-        by_seed[s] = run_trials(TrialSettings(protocol="paper", seed=s, limit=args.limit), pipeline=pipe, progress=True)
-    wall_s = time.perf_counter() - t0
-    summaries = {s: summarize(t) for s, t in by_seed.items()}
+        ts = time.perf_counter()
+        st = TrialSettings(protocol=args.protocol, seed=s, arms=arms, limit=args.limit)
+        by_seed[s] = run_trials(st, pipeline=pipe, progress=True)
+        wall[s] = time.perf_counter() - ts
+    load_avg.append(os.getloadavg()[0])
+    summaries = {s: summarize(t, arms) for s, t in by_seed.items()}
     if args.out:
-        write_report(Path(args.out), by_seed, "paper")
-    n = sum(len(t) for t in by_seed.values())
-    cmd = "nice -n 10 .venv/bin/python benchmarks/e2e_trials.py --seed " + " ".join(map(str, args.seed))
-    if args.limit:
-        cmd += f" --limit {args.limit}"
-    first = summaries[args.seed[0]]
-    vs, so = first["arms"]["vision_slip"], first["arms"]["slip_only"]
-    spoon = {a: first["arms"][a]["force_per_object"].get("plastic spoon", {}).get("index_n") for a in first["arms"]}
+        write_report(Path(args.out), by_seed, args.protocol)
+    n = len(by_seed[args.seed[0]])
+    seeds = " ".join(map(str, args.seed))
+    cmd = ("nice -n 15 env PYTHONPATH=src .venv/bin/python benchmarks/e2e_trials.py "
+           f"--protocol {args.protocol} --seed {seeds}")
+    cmd += f" --limit {args.limit}" if args.limit else ""
+    cmd += " --no-oracle" if args.no_oracle else ""
+    cli = f"visgrasp trials --protocol {args.protocol} --seed {seeds}"
+    cli += "" if args.no_oracle else " --oracle-perception"
+    agg = over_seeds(list(summaries.values()))
+    tot = {a: (sum(summaries[s]["arms"][a]["successes"] for s in args.seed),
+               sum(summaries[s]["arms"][a]["trials"] for s in args.seed)) for a in arms}
+    pf = {a: sum(summaries[s]["arms"][a]["perception_failures"] for s in args.seed) for a in arms}
+    if args.protocol == "paper":
+        what = ("Per trial: one of the paper's 15 Table 3 objects (cycled, 64 trials), built to its "
+                "Table 3 size by `visgrasp.sim.catalog.paper_instance` with a random fill level, ")
+    else:
+        what = ("Per trial: a random catalogue instance of a target category or an apple "
+                "(`visgrasp.sim.catalog.random_instance`: random material, size, fill level), ")
+    seed_list = ", ".join(map(str, args.seed))
+    timing = (f"{stamp()} {n} trials per arm and seed, seeds {seed_list}, "
+              f"{len(arms)} arms on the same trials. Wall time per seed (one render per trial, one "
+              f"pipeline run per perception, {len(arms)} grasps): "
+              + ", ".join(f"seed {s} {wall[s]:.0f} s" for s in args.seed)
+              + f"; models loaded once ({load_s:.0f} s). Run at nice 15 on a 2-core machine shared "
+              f"with other jobs (1-minute load average {load_avg[0]:.1f} at the start, "
+              f"{load_avg[1]:.1f} at the end).")
+    totals = ("Totals over the seeds: "
+              + "; ".join(f"{a} {tot[a][0]}/{tot[a][1]}"
+                          + (f" ({pf[a]} perception failures)" if pf[a] else "") for a in arms)
+              + ". Success, mean (std) over seeds: "
+              + ", ".join(f"{a} {agg[a]['success_rate_mean']:.1%} "
+                          f"({agg[a]['success_rate_std']:.1%})" for a in arms)
+              + ". The paper: 87.5% (56/64) vision + slip against 71.9% (46/64) slip only, on a "
+              "real glove.")
     lines = [
-        "## End-to-end grasp trials (`visgrasp trials --protocol paper`): rendered scenes, full pipeline, mock glove",
+        (f"## End-to-end grasp trials (`visgrasp trials --protocol {args.protocol}`): rendered "
+         "scenes, full pipeline, mock glove"),
         "",
-        f"{stamp()} {n} trials per arm ({len(args.seed)} seed(s)), three arms on the same trials; "
-        f"wall time {wall_s:.0f} s for the whole run (render + pipeline once per trial, three grasps), "
-        "niced, on a machine shared with other jobs.",
+        timing,
         "",
-        f"Command: `{cmd}` (the same figures: `visgrasp trials --protocol paper --seed "
-        + " ".join(map(str, args.seed)) + " --json`).",
+        f"Command: `{cmd}` (the same figures: `{cli} --json`).",
         "",
-        "Per trial: one of the paper's 15 Table 3 objects (cycled, 64 trials), built to its Table 3 size by "
-        "`visgrasp.sim.catalog.paper_instance` with a random fill level, rendered at 1280x720 in a random FPV "
-        "scene (camera pitch, marker pose, distractors, lighting) by `visgrasp.sim.render.render_scene`; the "
-        "default `Pipeline` (COCO SSD detector, shipped material classifier, weight model, planner) runs on the "
-        "image with the glove IMU consistent with the rendered marker (`visgrasp.testing.imu_for_marker`). The "
-        "grasp runs on the MockBackend with the rendered object's true mass and fluid, the fingertip friction of "
-        "the mock's closest object (+-15%) and a failure force drawn from the fragility table for the object's "
-        "material and category. Closest mock objects: "
-        + "; ".join(f"{k} -> {v}" for k, v in PAPER_PHYSICS.items()) + ".",
+        what + SCENE + "; ".join(f"{k} -> {v}" for k, v in PAPER_PHYSICS.items()) + ".",
         "",
-        "Arms: `vision_slip` = the pipeline's plan + slip control; `slip_only` = 2 N per fingertip / 200 N*mm, "
-        "slip steps up to the actuator limits; `vision_only` = the pipeline's plan, slip detection off. "
-        "A trial where the pipeline raised (no marker, no target detected, ...) is a failure of both vision arms; "
-        "a failed grasp on a plan for the wrong detected object (IoU < 0.5 with the true box) or the wrong "
-        "category (so often the wrong grasp type: fingers pressing on nothing end in a close-timeout fault) "
-        "counts as `detection`, on a wrong material as `material`; `other` is a grasp that never lifted.",
+        ARMS_TEXT,
         "",
-        markdown_report(summaries, "paper"),
-        f"Vision + slip {vs['successes']}/{vs['trials']} ({vs['perception_failures']} perception failures) "
-        f"against slip only {so['successes']}/{so['trials']}; the paper: 87.5% (56/64) against 71.9% (46/64) "
-        "on a real glove. Plastic spoon, mean final index force: "
-        + ", ".join(f"{a} {v:.2f} N" if v is not None else f"{a} -" for a, v in spoon.items())
-        + " (paper: 0.75 N vision against 2 N slip only).",
+        markdown_report(summaries, args.protocol),
+        totals,
         "",
-        "The modelled-estimate section (\"Grasp trials ... controller test\") stays: it tests the controller "
-        "with a modelled perception error, this one runs perception.",
+        ("The modelled-estimate section (\"Grasp trials ... controller test\") stays: it tests "
+         "the controller with a modelled perception error, this one runs perception."),
     ]
     text = "\n".join(lines)
     print(text)
     if not args.no_write:
-        write_section("e2e-trials", text)
+        write_section("e2e-trials" if args.protocol == "paper" else "e2e-trials-extended", text)
     return 0
 
 

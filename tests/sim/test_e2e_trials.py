@@ -13,6 +13,7 @@ from visgrasp.control.sim import OBJECTS, LiftProfile, perturbed
 from visgrasp.records import WeightEstimate
 from visgrasp.sim.e2e_trials import (
     ARMS,
+    ORACLE_ARM,
     TrialSettings,
     execute,
     markdown_report,
@@ -136,12 +137,18 @@ def test_cli_paper_protocol_end_to_end(tmp_path, capsys):
 
     out = tmp_path / "rep"
     rc = main(["trials", "--protocol", "paper", "--seed", "0", "--limit", "2", "--scale", "0.5", "--json",
-               "--out", str(out)])
+               "--out", str(out), "--oracle-perception"])
     assert rc == 0
     obj = json.loads(capsys.readouterr().out)
     logged = json.loads((out / "trials.json").read_text())["0"]
     assert len(logged) == 2
-    for arm in ARMS:
+    # the oracle arm ran on the same rendered scenes: its marker and boxes are true, so it never
+    # fails by the marker or the detector
+    assert set(obj["arms"]) == {*ARMS, ORACLE_ARM}
+    assert not {"marker", "detection"} & set(obj["arms"][ORACLE_ARM]["failures"])
+    for t in logged:
+        assert t["oracle"] is not None and t["holding_margin"] > 0
+    for arm in (*ARMS, ORACLE_ARM):
         a = obj["arms"][arm]
         assert a["trials"] == 2
         assert a["success_rate"] == sum(t["arms"][arm]["success"] for t in logged) / 2
@@ -156,3 +163,58 @@ def test_cli_refuses_a_bad_arm(capsys):
     rc = main(["trials", "--arms", "nope", "--limit", "1"])
     err = capsys.readouterr().err
     assert rc != 0 and err.count("\n") == 1 and "unknown arm 'nope'" in err
+
+
+def _fails_detection(rseed, inst, cfg, pipeline, obj):
+    return None, {"perception_error": "detection: nothing found", "perception_cause": "detection"}
+
+
+def _oracle_truth(rseed, inst, cfg, pipeline, obj):
+    return _truth(rseed, inst, cfg, pipeline, obj)[0], {"perceived_category": obj.category,
+                                                        "perceived_material": obj.material,
+                                                        "target_ok": True}
+
+
+def test_oracle_arm_separates_the_detector_from_the_rest():
+    st = TrialSettings(protocol="paper", seed=1, limit=4, arms=(*ARMS, ORACLE_ARM))
+    trials = run_trials(st, perceive=_fails_detection, perceive_oracle=_oracle_truth)
+    s = summarize(trials)
+    assert s["arms"]["vision_slip"]["failures"] == {"detection": 4}
+    assert s["arms"]["vision_slip"]["perception_failures"] == 4
+    assert s["arms"][ORACLE_ARM]["perception_failures"] == 0
+    assert s["arms"][ORACLE_ARM]["trials"] == 4 and s["arms"][ORACLE_ARM]["successes"] >= 3
+    assert all(t.oracle is not None and t.arms[ORACLE_ARM].outcome != "not-run" for t in trials)
+    # the oracle's "no target near the marker" is the target choice's failure, not the detector's
+    none = run_trials(replace(st, limit=1), perceive=_fails_detection, perceive_oracle=_fails_detection)
+    assert none[0].arms[ORACLE_ARM].cause == "target"
+    md = markdown_report({1: s}, "paper")
+    assert f"| {ORACLE_ARM} |" in md
+
+
+def test_perception_failures_are_named_by_the_stage_that_stopped():
+    from visgrasp.errors import NoTargetError, PlanningError
+    from visgrasp.records import GraspResult
+    from visgrasp.sim.e2e_trials import _perception_cause
+
+    def failed(exc, **records):
+        fields = dict.fromkeys(("marker", "target", "size", "material", "weight", "plan"))
+        exc.partial = GraspResult.model_construct(**{**fields, **records})
+        return exc
+
+    marker, target = object(), object()
+    assert _perception_cause(failed(PlanningError("x"))) == "marker"
+    assert _perception_cause(failed(NoTargetError("x"), marker=marker)) == "detection"
+    # a failure in sizing is not a material failure (it once was: the first missing record
+    # looked for after the target was the material)
+    assert _perception_cause(failed(PlanningError("x"), marker=marker, target=target)) == "size"
+    assert _perception_cause(failed(PlanningError("x"), marker=marker, target=target,
+                                    size=object())) == "material"
+
+
+def test_trials_beyond_the_glove_are_counted_apart():
+    trials = run_trials(TrialSettings(protocol="paper", seed=0, limit=15, arms=("slip_only",)))
+    s = summarize(trials)
+    beyond = [t for t in trials if t.holding_margin < 1.0]
+    assert beyond and s["beyond_glove"] == len(beyond)  # the 1.5 kg glass cup of trial 10
+    assert all(not t.arms["slip_only"].success for t in beyond)  # no arm holds what the glove cannot
+    assert s["arms"]["slip_only"]["failures_beyond_glove"] == len(beyond)
