@@ -35,8 +35,9 @@ def test_replay_a_plan_on_the_mock(plan_file, capsys):
 
 def test_json_summary_and_log_files(plan_file, tmp_path, capsys):
     log = tmp_path / "g.csv"
-    rc = main(["grasp", "--plan", str(plan_file), "--object", "wine glass", "--mode", "baseline", "--json",
-               "--log", str(log)])
+    # the water bottle: from 2 N / 200 N*mm the slip-grasp must raise its force (Table 5)
+    rc = main(["grasp", "--plan", str(plan_file), "--object", "water bottle", "--mode", "baseline",
+               "--json", "--log", str(log)])
     s = json.loads(capsys.readouterr().out)
     assert rc == 0 and s["outcome"] == "held" and s["mode"] == "baseline"
     assert s["initial"] == {"index_force_n": 2.0, "thumb_torque_nmm": 200.0}
