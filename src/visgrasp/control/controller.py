@@ -352,8 +352,8 @@ class SlipController:
         if dt <= 0:
             return False
         sea = False
-        # The deficit test compares each SEA with the target it has had sea_settle_s to reach: the
-        # one in force that long ago. Blanking the test for sea_settle_s after every step (as it
+        # The deficit test compares each SEA with the effort it has had sea_settle_s to reach: the
+        # one commanded that long ago. Blanking the test for sea_settle_s after every step (as it
         # once did) left an object that kept slipping undetected between steps, for most of the
         # time it needed to slide out of the fingers.
         ref = self._settled_targets(t) if t - self._phase_entry_lift >= cfg.sea_settle_s else None
