@@ -22,6 +22,7 @@ from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.sim.e2e_trials import (  # noqa: E402
     ARMS,
+    MATERIAL_FRICTION,
     ORACLE_ARM,
     PAPER_PHYSICS,
     TrialSettings,
@@ -106,6 +107,12 @@ def main() -> int:
         what = ("Per trial: a random catalogue instance of a target category or an apple "
                 "(`visgrasp.sim.catalog.random_instance`: random material, size, fill level), ")
     seed_list = ", ".join(map(str, args.seed))
+    if args.protocol == "paper":
+        physics = "; ".join(f"{k} -> {v}" for k, v in PAPER_PHYSICS.items()) + "."
+    else:
+        physics = ("none (random instances): the fingertip friction is the material's, "
+                   + ", ".join(f"{k} {v:.2f}" for k, v in MATERIAL_FRICTION.items())
+                   + " (+-15%).")
     timing = (f"{stamp()} {n} trials per arm and seed, seeds {seed_list}, "
               f"{len(arms)} arms on the same trials. Wall time per seed (one render per trial, one "
               f"pipeline run per perception, {len(arms)} grasps): "
@@ -129,7 +136,7 @@ def main() -> int:
         "",
         f"Command: `{cmd}` (the same figures: `{cli} --json`).",
         "",
-        what + SCENE + "; ".join(f"{k} -> {v}" for k, v in PAPER_PHYSICS.items()) + ".",
+        what + SCENE + physics,
         "",
         ARMS_TEXT,
         "",
