@@ -102,7 +102,8 @@ def main() -> int:
     pf = {a: sum(summaries[s]["arms"][a]["perception_failures"] for s in args.seed) for a in arms}
     if args.protocol == "paper":
         what = ("Per trial: one of the paper's 15 Table 3 objects (cycled, 64 trials), built to "
-                "its Table 3 size by `visgrasp.sim.catalog.paper_instance` with a random fill level, ")
+                "its Table 3 size by `visgrasp.sim.catalog.paper_instance` with a random fill "
+                "level, ")
     else:
         what = ("Per trial: a random catalogue instance of a target category or an apple "
                 "(`visgrasp.sim.catalog.random_instance`: random material, size, fill level), ")
