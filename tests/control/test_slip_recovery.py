@@ -33,7 +33,8 @@ def _run_watching(obj, config: ControllerConfig, plan=None, seed: int = 1, lift=
                 break
             glove.write(cmd)
             w = glove.world
-            rows.append((ctl.phase.name, ctl._slip_now, w.v_rel, w.normals["thumb"], w.status.outcome))
+            rows.append((ctl.phase.name, ctl._slip_now, w.v_rel, w.normals["thumb"],
+                         w.status.outcome))
         return ctl, glove.world.status, rows
 
 
@@ -93,7 +94,8 @@ def test_force_steps_never_run_ahead_of_what_the_actuators_deliver():
 def test_slip_only_catches_what_the_papers_slip_grasp_caught(seed):
     # Table 5: from 2 N / 200 N*mm the paper's slip-grasp held the 512 g water bottle (3 of 6,
     # ending at 3.67 N / 367 N*mm), the 188 g wine glass (6/6) and the 48 g metal spoon (3/4).
-    bottle, glog = run_trial(OBJECTS["water bottle"], None, mode="baseline", seed=seed, keep_log=True)
+    bottle, glog = run_trial(OBJECTS["water bottle"], None, mode="baseline", seed=seed,
+                             keep_log=True)
     assert bottle.success and bottle.slip_events >= 1 and glog.force_steps >= 1
     assert 2.0 < glog.final_targets[glog.actuator_names.index("index")] < 5.0
     for name in ("wine glass", "metal spoon"):

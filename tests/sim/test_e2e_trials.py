@@ -185,7 +185,8 @@ def test_oracle_arm_separates_the_detector_from_the_rest():
     assert s["arms"][ORACLE_ARM]["trials"] == 4 and s["arms"][ORACLE_ARM]["successes"] >= 3
     assert all(t.oracle is not None and t.arms[ORACLE_ARM].outcome != "not-run" for t in trials)
     # the oracle's "no target near the marker" is the target choice's failure, not the detector's
-    none = run_trials(replace(st, limit=1), perceive=_fails_detection, perceive_oracle=_fails_detection)
+    none = run_trials(replace(st, limit=1), perceive=_fails_detection,
+                      perceive_oracle=_fails_detection)
     assert none[0].arms[ORACLE_ARM].cause == "target"
     md = markdown_report({1: s}, "paper")
     assert f"| {ORACLE_ARM} |" in md
@@ -216,5 +217,6 @@ def test_trials_beyond_the_glove_are_counted_apart():
     s = summarize(trials)
     beyond = [t for t in trials if t.holding_margin < 1.0]
     assert beyond and s["beyond_glove"] == len(beyond)  # the 1.5 kg glass cup of trial 10
-    assert all(not t.arms["slip_only"].success for t in beyond)  # no arm holds what the glove cannot
+    # no arm holds what the glove cannot
+    assert all(not t.arms["slip_only"].success for t in beyond)
     assert s["arms"]["slip_only"]["failures_beyond_glove"] == len(beyond)

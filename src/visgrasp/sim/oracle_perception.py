@@ -61,8 +61,8 @@ def true_marker_pose(scene, dictionary: str, side_cm: float, marker_id: int) -> 
 def true_detections(scene) -> list[Detection]:
     """Every visible object of the scene (target and distractors) as a detection with its true
     category and box, score 1 and no mask: the pipeline's own target choice and segmentation run."""
-    return [Detection(category=o["category"], bbox_xyxy=tuple(map(float, o["bbox_xyxy"])), score=1.0,
-                      source="oracle") for o in scene.objects]
+    return [Detection(category=o["category"], bbox_xyxy=tuple(map(float, o["bbox_xyxy"])),
+                      score=1.0, source="oracle") for o in scene.objects]
 
 
 def oracle_pipeline(pipeline, scene, scene_config):
