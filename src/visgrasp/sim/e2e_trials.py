@@ -523,10 +523,11 @@ def markdown_report(summaries: dict[int, dict], protocol: str) -> str:
             f"{a} {sum(summaries[sd]['arms'][a].get('failures_beyond_glove', 0) for sd in seeds)}"
             for a in arms)
         n_all = sum(summaries[sd]["trials"] for sd in seeds)
-        lines += ["", (f"{beyond} of the {n_all} trials ask more than the glove can give: at the "
+        ask, them = ("asks", "it") if beyond == 1 else ("ask", "them")
+        lines += ["", (f"{beyond} of the {n_all} trials {ask} more than the glove can give: at the "
                        "object's true friction, the largest squeeze its actuators allow without "
                        "breaking it (thumb pad, opposed fingertips, failure force) holds less than "
-                       "the lift's peak load, so no arm can hold them. Failures among them: "
+                       f"the lift's peak load, so no arm can hold {them}. Failures among them: "
                        f"{per_arm}.")]
     lines += _light_objects(summaries, seeds, arms)
     lines += ["", f"Per grasp type (seed {seeds[0]}; successes / trials):", "",
