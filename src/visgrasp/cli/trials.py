@@ -9,7 +9,9 @@ from pathlib import Path
 
 from ..errors import ConfigError
 from ..sim.e2e_trials import (
+    ALL_ARMS,
     ARMS,
+    ORACLE_ARM,
     PROTOCOLS,
     TrialSettings,
     markdown_report,
@@ -32,7 +34,13 @@ def register(sub) -> None:
         "--seed", type=int, nargs="+", default=[0], help="one or more seeds (mean (std) over seeds)"
     )
     p.add_argument(
-        "--arms", nargs="+", default=list(ARMS), help=f"arms to run, from {', '.join(ARMS)}"
+        "--arms", nargs="+", default=list(ARMS), help=f"arms to run, from {', '.join(ALL_ARMS)}"
+    )
+    p.add_argument(
+        "--oracle-perception",
+        action="store_true",
+        help=f"add the '{ORACLE_ARM}' arm: true detections and marker pose, the rest of the "
+        "pipeline real (separates the detector from everything after it)",
     )
     p.add_argument("--limit", type=int, help="run only the first N trials of the protocol")
     p.add_argument(
@@ -44,9 +52,11 @@ def register(sub) -> None:
 
 
 def cmd_trials(args) -> int:
+    if args.oracle_perception and ORACLE_ARM not in args.arms:
+        args.arms = [*args.arms, ORACLE_ARM]
     for a in args.arms:
-        if a not in ARMS:
-            raise ConfigError(f"unknown arm '{a}'; choose from {list(ARMS)}")
+        if a not in ALL_ARMS:
+            raise ConfigError(f"unknown arm '{a}'; choose from {list(ALL_ARMS)}")
     if args.limit is not None and args.limit < 1:  # checked before the models load
         raise ConfigError(f"--limit must be >= 1, got {args.limit}")
     if not 0.1 <= args.scale <= 2.0:
