@@ -94,9 +94,10 @@ def _cmd_run(args) -> int:
     if args.overlay:
         check_image_output(args.overlay)
     imu = load_imu(args.imu)  # every input checked before the models load
-    # no material classifier (torch: most of a cold start) when the material is given. Loading it
-    # in the background beside the first frame was slower here (docs/benchmarks.md, cold start).
-    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
+    # no material classifier when the material is given; the models load in threads beside the
+    # marker search and the sizing (docs/benchmarks.md, cold start)
+    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None,
+                    load_in_background=True)
     result = pipe.run(args.image, imu, material=args.material)
     if args.overlay:
         from .viz import write_overlay

@@ -378,6 +378,10 @@ class MaterialConfig(_Cfg):
     # `tiles` squares inside the object's box/mask and fuses them (docs/material.md).
     fusion: Literal["centre", "tiles"] = "centre"
     tiles: int = Field(4, ge=1, le=8)
+    # Where the network runs: "auto" is ONNX Runtime on a cached export when onnxruntime is
+    # installed, else torch (material/runtime.py; measured in docs/benchmarks.md, pipeline-latency).
+    backend: Literal["auto", "torch", "onnxruntime"] = "auto"
+    threads: int | None = Field(None, ge=1, le=64)  # ONNX Runtime intra-op threads (None: 1)
 
 
 class PipelineConfig(_Cfg):

@@ -95,12 +95,20 @@ class Pipeline:
         self._lock = threading.RLock()  # guards the stateful stages (see the class docstring)
         self._material_load_note: str | None = None
         self._material_loader: threading.Thread | None = None
+        self._detector_loader: threading.Thread | None = None
+        self._detector_error: BaseException | None = None
+        if detector is None and load_in_background:
+            # the cv2.dnn graph load and its first forward pass run in C++ without the GIL: they
+            # overlap the imports and the marker search (docs/benchmarks.md, cold start)
+            self._detector_loader = threading.Thread(target=self._load_detector, name="visgrasp-detector-load",
+                                                     daemon=True)
+            self._detector_loader.start()
         if material_classifier is None and load_default_material_classifier:
             if load_in_background and self.config.material.checkpoint is None:
-                # importing torch is most of a cold start; this overlaps it with the marker,
-                # detector and GrabCut work (OpenCV releases the GIL). It did not pay on the loaded
-                # 2-core machine of docs/benchmarks.md, so it is opt-in. Only the shipped weights
-                # load this way: their failures are notes, never errors to raise later.
+                # the classifier's load (ONNX Runtime's session, or torch's import) overlaps the
+                # marker, detector and sizing work (OpenCV releases the GIL); `visgrasp run` uses
+                # it (docs/benchmarks.md, cold start). Only the shipped weights load this way:
+                # their failures are notes, never errors to raise later.
                 self._material_loader = threading.Thread(target=self._load_material, name="visgrasp-material-load")
                 self._material_loader.start()
             else:
@@ -108,6 +116,15 @@ class Pipeline:
 
     def _load_material(self) -> None:
         self._material_classifier, self._material_load_note = _load_material_classifier(self.config)
+
+    def _load_detector(self) -> None:
+        try:
+            base = build_detector(self.config.detector)
+            if hasattr(base, "warm_up"):
+                base.warm_up()
+            self._detector = wrap_for_config(base, self.config.detector)
+        except BaseException as exc:  # raised where the detector is first used, as without a thread
+            self._detector_error = exc
 
     @property
     def material_classifier(self) -> Any | None:
@@ -133,6 +150,13 @@ class Pipeline:
 
     @property
     def detector(self) -> Detector:
+        loader = self._detector_loader
+        if loader is not None:  # loading in the background: wait for it
+            loader.join()
+            self._detector_loader = None
+            if self._detector_error is not None:
+                err, self._detector_error = self._detector_error, None
+                raise err
         with self._lock:
             if self._detector is None:  # built on first use: loading the graph takes ~0.2 s
                 self._detector = wrap_for_config(build_detector(self.config.detector), self.config.detector)

@@ -89,6 +89,12 @@ class _DnnBase:
     _scale = 1.0
     _mean = (0.0, 0.0, 0.0)
 
+    def warm_up(self) -> None:
+        """One forward pass on a blank frame. cv2.dnn allocates and initialises its layers on the
+        first pass (several times a warm one), which a loader thread can do before the first frame."""
+        w, h = self.config.input_size
+        self._forward(np.zeros((h, w, 3), np.uint8))
+
     def _decode_ssd(self, out: np.ndarray, w: int, h: int) -> list[Detection]:
         dets = []
         floor = self.config.lowest_threshold()

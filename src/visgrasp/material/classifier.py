@@ -51,6 +51,8 @@ class MaterialClassifier:
     ``MaterialConfig.min_confidence`` (see :meth:`is_confident` and :meth:`warnings_for`).
     """
 
+    backend = "torch"  # where forward passes run (material/runtime.py has the others)
+
     def __init__(self, net, meta, config: MaterialConfig | None = None,
                  crf: CrfParams | None = None, source: str = ""):
         self.torch = require("torch", "material", "the material classifier")
@@ -83,11 +85,19 @@ class MaterialClassifier:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, config: MaterialConfig | None = None,
-                        crf: CrfParams | None = None) -> MaterialClassifier:
+                        crf: CrfParams | None = None, backend: str | None = None) -> MaterialClassifier:
         """Load a checkpoint written by ``visgrasp train material`` (or :func:`checkpoint.save`).
 
-        With ``config``, its ``classes`` must equal the checkpoint's, in order.
+        With ``config``, its ``classes`` must equal the checkpoint's, in order. ``backend``
+        (default ``config.backend``, "auto") picks torch or ONNX Runtime (material/runtime.py).
         """
+        backend = backend or (config.backend if config is not None else "auto")
+        if backend != "torch":
+            from .runtime import load
+
+            fast = load(path, config, crf, backend, config.threads if config is not None else None)
+            if fast is not None:
+                return fast
         from . import checkpoint as ckpt
 
         state, meta = ckpt.load(path, expected_classes=config.classes if config else None)

@@ -1,0 +1,309 @@
+"""ONNX Runtime backend of the material classifier: the checkpoint's network exported once to ONNX
+into a user cache folder (keyed by the checkpoint's sha256), then run without torch.
+
+Why: importing torch and building the network is most of a cold `visgrasp run` (1.5-2.5 s here),
+and ONNX Runtime runs EfficientNet-Lite0 several times faster than torch on 2 cores
+(docs/benchmarks.md, pipeline-latency). The export needs torch, once per checkpoint; every later
+process loads the cached file. Nothing is downloaded. The torch network is still built, lazily,
+for what only it does (CAM / Grad-CAM maps, training).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import tempfile
+import threading
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..config import MaterialConfig
+from ..errors import MaterialError, MissingDependencyError, WeightsFileError, require
+from .checkpoint import CheckpointMeta
+from .classifier import MaterialClassifier
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("auto", "torch", "onnxruntime")
+"""``auto``: ONNX Runtime when it is installed (extra ``onnx``) and the export works, else torch."""
+
+ENV_CACHE = "VISGRASP_CACHE_DIR"
+"""Environment variable naming the folder of cached exports (default: ~/.cache/visgrasp)."""
+
+EXPORT_VERSION = 1  # bump when the export (opset, names, validation) changes: old entries then miss
+OPSET = 17
+MAX_CACHED = 8  # exports kept; the least recently used beyond this are removed
+# An export is used only if ONNX Runtime reproduces torch's calibrated probabilities this closely
+# on a few inputs (measured: ~1e-6); otherwise the classifier stays on torch.
+MAX_PROB_DIFF = 1e-4
+# One intra-op thread: measured faster than two for this network on 2 shared cores, and it leaves
+# a core to the marker / detector work beside it (docs/benchmarks.md, pipeline-latency).
+DEFAULT_THREADS = 1
+
+_export_lock = threading.Lock()
+
+
+def cache_dir() -> Path:
+    """Where exports are kept: $VISGRASP_CACHE_DIR, else $XDG_CACHE_HOME/visgrasp, else ~/.cache/visgrasp."""
+    if os.environ.get(ENV_CACHE):
+        return Path(os.environ[ENV_CACHE])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "visgrasp"
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(1 << 20):
+            h.update(block)
+    return h.hexdigest()
+
+
+def cache_key(checkpoint: str | Path) -> str:
+    """Key of a checkpoint's export: its file content, the ImageNet bases an overlay checkpoint
+    is completed from (their registered sha256), and the export version."""
+    from .. import weights as W
+
+    h = hashlib.sha256(f"visgrasp-material-onnx/{EXPORT_VERSION}/opset{OPSET}".encode())
+    h.update(_file_sha256(Path(checkpoint)).encode())
+    for rec in (W.EFFICIENTNET_LITE0_IMAGENET, W.MOBILENETV2_IMAGENET):
+        h.update(rec.sha256.encode())
+    return h.hexdigest()[:32]
+
+
+def _ort():
+    ort = require("onnxruntime", "onnx", "the ONNX Runtime material backend")
+    ort.set_default_logger_severity(3)  # no graph-optimiser chatter on stderr
+    return ort
+
+
+def session(onnx_path: str | Path, threads: int | None = None):
+    """An ONNX Runtime CPU session with `threads` intra-op threads that sleep while they wait
+    (spinning threads steal the core a control loop or the detector needs)."""
+    ort = _ort()
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = int(threads or DEFAULT_THREADS)
+    so.inter_op_num_threads = 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    try:
+        return ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
+        raise WeightsFileError(f"ONNX Runtime cannot load {onnx_path}: {type(exc).__name__}: {exc}") from None
+
+
+def _probe_inputs(size: int) -> np.ndarray:
+    """Inputs the export is validated on: noise and a smooth image, normalised like real crops."""
+    rng = np.random.default_rng(0)
+    noise = rng.uniform(-1.0, 1.0, (1, 3, size, size))
+    ramp = np.linspace(-1.0, 1.0, size)
+    smooth = np.stack([np.add.outer(ramp, ramp) / 2, np.outer(ramp, ramp), -np.add.outer(ramp, ramp) / 2])
+    return np.concatenate([noise, smooth[None]]).astype(np.float32)
+
+
+def _softmax(z: np.ndarray) -> np.ndarray:
+    e = np.exp(z - z.max(axis=1, keepdims=True))
+    return e / e.sum(axis=1, keepdims=True)
+
+
+def export(clf: MaterialClassifier, out_dir: Path, key: str, threads: int | None = None) -> Path:
+    """Export a torch classifier's network to `out_dir/key.onnx` (+ `key.json` with its meta),
+    check that ONNX Runtime gives torch's probabilities, and return the ONNX path."""
+    torch = clf.torch
+    size = clf.input_size
+    out_dir.mkdir(parents=True, exist_ok=True)
+    onnx_path, meta_path = out_dir / f"{key}.onnx", out_dir / f"{key}.json"
+    fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".onnx", dir=out_dir)
+    os.close(fd)
+    try:
+        import warnings
+
+        with warnings.catch_warnings(), torch.inference_mode():
+            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notes
+            torch.onnx.export(clf.net.eval(), torch.zeros(1, 3, size, size), tmp, dynamo=False,
+                              opset_version=OPSET, input_names=["input"], output_names=["logits"],
+                              dynamic_axes={"input": {0: "batch"}, "logits": {0: "batch"}})
+        x = _probe_inputs(size)
+        with torch.inference_mode():
+            ref = clf.net(torch.from_numpy(x)).numpy().astype(np.float64)
+        got = session(tmp, threads).run(None, {"input": x})[0].astype(np.float64)
+        diff = float(np.abs(_softmax(ref / clf.temperature) - _softmax(got / clf.temperature)).max())
+        if not diff <= MAX_PROB_DIFF:
+            raise MaterialError(f"the ONNX export differs from torch by {diff:.2g} in probability")
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; the cache is an ordinary user folder
+        os.replace(tmp, onnx_path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    meta = {"meta": asdict(clf.meta), "source": clf.source, "onnx_sha256": _file_sha256(onnx_path),
+            "onnx_bytes": onnx_path.stat().st_size, "max_prob_diff": diff, "torch": torch.__version__}
+    tmp_meta = meta_path.with_name(f".{key}.{os.getpid()}.json")
+    tmp_meta.write_text(json.dumps(meta, indent=1), encoding="utf-8")
+    os.replace(tmp_meta, meta_path)  # the json last: its presence means the entry is complete
+    _evict(out_dir)
+    return onnx_path
+
+
+def _evict(folder: Path, keep: int = MAX_CACHED) -> None:
+    entries = sorted(folder.glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in entries[keep:]:
+        old.with_suffix(".onnx").unlink(missing_ok=True)
+        old.unlink(missing_ok=True)
+
+
+def _cached(folder: Path, key: str) -> tuple[Path, dict] | None:
+    """The complete, intact cache entry of `key`, or None."""
+    onnx_path, meta_path = folder / f"{key}.onnx", folder / f"{key}.json"
+    try:
+        info = json.loads(meta_path.read_text(encoding="utf-8"))
+        if onnx_path.stat().st_size != info["onnx_bytes"] or _file_sha256(onnx_path) != info["onnx_sha256"]:
+            log.warning("cached material export %s is damaged; exporting again", onnx_path)
+            return None
+        os.utime(meta_path)  # recently used: kept by _evict
+        return onnx_path, info
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+class OnnxMaterialClassifier(MaterialClassifier):
+    """A MaterialClassifier whose forward passes run in ONNX Runtime (same crops, same
+    probabilities within 1e-4 of torch). CAM / Grad-CAM maps build the torch network on first use."""
+
+    backend = "onnxruntime"
+
+    def __init__(self, sess, meta: CheckpointMeta, config: MaterialConfig | None = None, crf=None,
+                 source: str = "", checkpoint: str | Path | None = None, onnx_path: Path | None = None):
+        from .crf import CrfParams
+
+        # no super().__init__: it imports torch, which this backend exists to avoid
+        self.session = sess
+        self.meta = meta
+        self.config = config or MaterialConfig(classes=list(meta.classes))
+        self.crf = crf or CrfParams()
+        self.source = source
+        self.checkpoint = checkpoint
+        self.onnx_path = onnx_path
+        self.classes = list(meta.classes)
+        self.input_size = int(meta.input_size)
+        self.temperature = float(meta.temperature)
+        self._mean_np = np.asarray(meta.mean, np.float32)[:, None, None]
+        self._std_np = np.asarray(meta.std, np.float32)[:, None, None]
+        self._twin: MaterialClassifier | None = None
+        self._twin_lock = threading.Lock()
+
+    # --------------------------------------------------------------- torch, on demand
+    def _torch_twin(self) -> MaterialClassifier:
+        with self._twin_lock:
+            if self._twin is None:
+                if self.checkpoint is None:
+                    raise MaterialError("this ONNX material classifier has no checkpoint to build torch maps from")
+                self._twin = MaterialClassifier.from_checkpoint(self.checkpoint, self.config, self.crf,
+                                                                backend="torch")
+            return self._twin
+
+    @property
+    def torch(self):  # type: ignore[override]
+        return self._torch_twin().torch
+
+    @property
+    def net(self):  # type: ignore[override]
+        return self._torch_twin().net
+
+    @property
+    def _mean(self):
+        return self._torch_twin()._mean
+
+    @property
+    def _std(self):
+        return self._torch_twin()._std
+
+    # --------------------------------------------------------------- inference
+    def preprocess_np(self, crop_bgr: np.ndarray) -> np.ndarray:
+        """BGR uint8 crop -> normalised (1, 3, S, S) float32 array (the torch preprocess in numpy)."""
+        import cv2
+
+        s = self.input_size
+        interp = cv2.INTER_AREA if min(crop_bgr.shape[:2]) > s else cv2.INTER_LINEAR
+        rgb = cv2.cvtColor(cv2.resize(crop_bgr, (s, s), interpolation=interp), cv2.COLOR_BGR2RGB)
+        x = rgb.transpose(2, 0, 1).astype(np.float32) / np.float32(255.0)
+        return ((x - self._mean_np) / self._std_np)[None]
+
+    def _run(self, x: np.ndarray) -> np.ndarray:
+        try:
+            return self.session.run(None, {"input": x})[0].astype(np.float64)
+        except Exception as exc:  # an ONNX Runtime failure is a classifier failure, not a crash
+            raise MaterialError(f"ONNX Runtime material forward failed: {type(exc).__name__}: {exc}") from None
+
+    def logits(self, crop_bgr: np.ndarray) -> np.ndarray:
+        return self._run(self.preprocess_np(crop_bgr))[0]
+
+    def batch_probabilities(self, crops_bgr: list[np.ndarray]) -> np.ndarray:
+        """Temperature-calibrated probabilities (N, K) of several crops in ONE forward pass."""
+        from ..errors import InputError
+
+        if not crops_bgr:
+            raise InputError("batch_probabilities needs at least one crop")
+        z = self._run(np.concatenate([self.preprocess_np(c) for c in crops_bgr])) / self.temperature
+        return _softmax(z)
+
+
+def load(path: str | Path, config: MaterialConfig | None = None, crf=None, backend: str = "auto",
+         threads: int | None = None) -> MaterialClassifier | None:
+    """The ONNX Runtime classifier of checkpoint `path`, exporting it first if the cache misses.
+
+    ``backend="auto"`` returns None (the caller uses torch) when onnxruntime is not installed or
+    the export cannot be made or checked; ``"onnxruntime"`` raises instead.
+    """
+    if backend not in BACKENDS or backend == "torch":
+        raise MaterialError(f"material backend must be one of {', '.join(BACKENDS)}, got '{backend}'")
+    strict = backend == "onnxruntime"
+    path = Path(path)
+    if not path.is_file():
+        return None  # the torch loader names the missing file
+    try:
+        _ort()
+    except MissingDependencyError:
+        if strict:
+            raise
+        log.debug("onnxruntime not installed: the material classifier runs on torch")
+        return None
+    folder, key = cache_dir(), cache_key(path)
+    hit = _cached(folder, key)
+    if hit is None:
+        with _export_lock:  # two pipelines in one process export once
+            hit = _cached(folder, key)
+            if hit is None:
+                # the checkpoint's own errors (corrupt, wrong classes) are the user's: raised as they are
+                torch_clf = MaterialClassifier.from_checkpoint(path, config, crf, backend="torch")
+                log.info("exporting material classifier %s to ONNX (once per checkpoint) in %s", path, folder)
+                try:
+                    export(torch_clf, folder, key, threads)
+                    hit = _cached(folder, key)
+                    if hit is None:
+                        raise MaterialError(f"the ONNX export in {folder} cannot be read back")
+                except (OSError, MaterialError, WeightsFileError, RuntimeError) as exc:
+                    if strict:
+                        raise MaterialError(f"ONNX Runtime backend unavailable for {path}: {exc}") from None
+                    log.warning("material classifier stays on torch (%s: %s)", type(exc).__name__, exc)
+                    return torch_clf
+    onnx_path, info = hit
+    meta = CheckpointMeta(**info["meta"])
+    if config is not None and list(config.classes) != meta.classes:
+        raise MaterialError(
+            f"material checkpoint {path} was trained for classes {meta.classes}, but the configuration "
+            f"asks for {list(config.classes)}; retrain, or set material.classes to match"
+        )
+    try:
+        sess = session(onnx_path, threads)
+    except WeightsFileError as exc:
+        if strict:
+            raise
+        log.warning("material classifier stays on torch: %s", exc)
+        return None
+    clf = OnnxMaterialClassifier(sess, meta, config, crf, source=str(path), checkpoint=path, onnx_path=onnx_path)
+    clf.batch_probabilities([np.zeros((clf.input_size, clf.input_size, 3), np.uint8)])  # first-run setup
+    return clf
