@@ -158,14 +158,19 @@ def _cmd_schema(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+CORE_COMMANDS = ("run", "schema")  # defined here; the others come from COMMAND_MODULES
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with `command` one of CORE_COMMANDS, only the core ones (importing
+    the other folders' command modules is a fifth of a cold `visgrasp run`)."""
     parser = argparse.ArgumentParser(prog="visgrasp", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("--version", action="version", version=f"visgrasp {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_run(sub)
     _add_schema(sub)
-    for name in COMMAND_MODULES:
+    for name in () if command in CORE_COMMANDS else COMMAND_MODULES:
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -182,8 +187,13 @@ def _version() -> str:
     return __version__
 
 
+def _command_word(argv: list[str]) -> str | None:
+    """The subcommand named on the command line (the first word that is not an option)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(_command_word(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

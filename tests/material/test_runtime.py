@@ -44,8 +44,14 @@ def tiny_checkpoint(tmp_path_factory):
             if isinstance(m, torch.nn.BatchNorm2d):
                 m.running_mean.uniform_(-0.2, 0.2)
                 m.running_var.uniform_(0.5, 2.0)
-    meta = CheckpointMeta(backbone="tiny", classes=CLASSES, input_size=64, mean=[0.5] * 3, std=[0.5] * 3,
-                          temperature=1.7)
+    meta = CheckpointMeta(
+        backbone="tiny",
+        classes=CLASSES,
+        input_size=64,
+        mean=[0.5] * 3,
+        std=[0.5] * 3,
+        temperature=1.7,
+    )
     path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
     save(path, net.state_dict(), meta)
     return path
@@ -67,7 +73,9 @@ def test_onnx_backend_gives_torch_probabilities(tiny_checkpoint, cache):
         p, q = ref.probabilities(c), fast.probabilities(c)
         assert np.argmax(p) == np.argmax(q)
         np.testing.assert_allclose(q, p, atol=1e-3)
-    np.testing.assert_allclose(fast.batch_probabilities(crops), ref.batch_probabilities(crops), atol=1e-3)
+    np.testing.assert_allclose(
+        fast.batch_probabilities(crops), ref.batch_probabilities(crops), atol=1e-3
+    )
 
 
 def test_classify_and_object_fusion_agree_with_torch(tiny_checkpoint, cache):
@@ -92,7 +100,9 @@ def test_cam_maps_build_the_torch_network_on_demand(tiny_checkpoint, cache):
     assert fast._twin is not None
 
 
-def test_second_load_uses_the_cache_and_a_damaged_entry_is_exported_again(tiny_checkpoint, cache, monkeypatch):
+def test_second_load_uses_the_cache_and_a_damaged_entry_is_exported_again(
+    tiny_checkpoint, cache, monkeypatch
+):
     MaterialClassifier.from_checkpoint(tiny_checkpoint, backend="onnxruntime")
     (onnx_file,) = cache.glob("*.onnx")
     exports = []
@@ -125,8 +135,9 @@ def test_a_changed_checkpoint_gets_its_own_export(tiny_checkpoint, cache, tmp_pa
 def test_class_mismatch_is_refused_on_a_cache_hit_too(tiny_checkpoint, cache):
     MaterialClassifier.from_checkpoint(tiny_checkpoint, backend="onnxruntime")
     with pytest.raises(MaterialError, match="trained for classes"):
-        MaterialClassifier.from_checkpoint(tiny_checkpoint, MaterialConfig(classes=["wood", "metal"]),
-                                           backend="onnxruntime")
+        MaterialClassifier.from_checkpoint(
+            tiny_checkpoint, MaterialConfig(classes=["wood", "metal"]), backend="onnxruntime"
+        )
 
 
 def test_auto_falls_back_to_torch_when_the_export_fails(tiny_checkpoint, cache, monkeypatch):
@@ -160,12 +171,16 @@ def test_an_unwritable_cache_keeps_torch(tiny_checkpoint, tmp_path, monkeypatch)
 
 def test_a_cached_load_imports_no_torch(tiny_checkpoint, cache):
     MaterialClassifier.from_checkpoint(tiny_checkpoint, backend="onnxruntime")  # fills the cache
-    code = ("import sys; from visgrasp.material.classifier import MaterialClassifier; "
-            f"c = MaterialClassifier.from_checkpoint({str(tiny_checkpoint)!r}); "
-            "import numpy as np; p = c.probabilities(np.full((80, 80, 3), 90, np.uint8)); "
-            "print(c.backend, 'torch' in sys.modules, round(float(p.sum()), 6))")
+    code = (
+        "import sys; from visgrasp.material.classifier import MaterialClassifier; "
+        f"c = MaterialClassifier.from_checkpoint({str(tiny_checkpoint)!r}); "
+        "import numpy as np; p = c.probabilities(np.full((80, 80, 3), 90, np.uint8)); "
+        "print(c.backend, 'torch' in sys.modules, round(float(p.sum()), 6))"
+    )
     env = {**os.environ, R.ENV_CACHE: str(cache), "PYTHONPATH": str(SRC)}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
     assert out.stdout.split() == ["onnxruntime", "False", "1.0"]
 
 

@@ -48,7 +48,8 @@ _export_lock = threading.Lock()
 
 
 def cache_dir() -> Path:
-    """Where exports are kept: $VISGRASP_CACHE_DIR, else $XDG_CACHE_HOME/visgrasp, else ~/.cache/visgrasp."""
+    """Where exports are kept: $VISGRASP_CACHE_DIR, else $XDG_CACHE_HOME/visgrasp, else
+    ~/.cache/visgrasp."""
     if os.environ.get(ENV_CACHE):
         return Path(os.environ[ENV_CACHE])
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
@@ -93,7 +94,9 @@ def session(onnx_path: str | Path, threads: int | None = None):
     try:
         return ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
-        raise WeightsFileError(f"ONNX Runtime cannot load {onnx_path}: {type(exc).__name__}: {exc}") from None
+        raise WeightsFileError(
+            f"ONNX Runtime cannot load {onnx_path}: {type(exc).__name__}: {exc}"
+        ) from None
 
 
 def _probe_inputs(size: int) -> np.ndarray:
@@ -101,7 +104,9 @@ def _probe_inputs(size: int) -> np.ndarray:
     rng = np.random.default_rng(0)
     noise = rng.uniform(-1.0, 1.0, (1, 3, size, size))
     ramp = np.linspace(-1.0, 1.0, size)
-    smooth = np.stack([np.add.outer(ramp, ramp) / 2, np.outer(ramp, ramp), -np.add.outer(ramp, ramp) / 2])
+    smooth = np.stack(
+        [np.add.outer(ramp, ramp) / 2, np.outer(ramp, ramp), -np.add.outer(ramp, ramp) / 2]
+    )
     return np.concatenate([noise, smooth[None]]).astype(np.float32)
 
 
@@ -124,14 +129,23 @@ def export(clf: MaterialClassifier, out_dir: Path, key: str, threads: int | None
 
         with warnings.catch_warnings(), torch.inference_mode():
             warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notes
-            torch.onnx.export(clf.net.eval(), torch.zeros(1, 3, size, size), tmp, dynamo=False,
-                              opset_version=OPSET, input_names=["input"], output_names=["logits"],
-                              dynamic_axes={"input": {0: "batch"}, "logits": {0: "batch"}})
+            torch.onnx.export(
+                clf.net.eval(),
+                torch.zeros(1, 3, size, size),
+                tmp,
+                dynamo=False,
+                opset_version=OPSET,
+                input_names=["input"],
+                output_names=["logits"],
+                dynamic_axes={"input": {0: "batch"}, "logits": {0: "batch"}},
+            )
         x = _probe_inputs(size)
         with torch.inference_mode():
             ref = clf.net(torch.from_numpy(x)).numpy().astype(np.float64)
         got = session(tmp, threads).run(None, {"input": x})[0].astype(np.float64)
-        diff = float(np.abs(_softmax(ref / clf.temperature) - _softmax(got / clf.temperature)).max())
+        diff = float(
+            np.abs(_softmax(ref / clf.temperature) - _softmax(got / clf.temperature)).max()
+        )
         if not diff <= MAX_PROB_DIFF:
             raise MaterialError(f"the ONNX export differs from torch by {diff:.2g} in probability")
         os.chmod(tmp, 0o644)  # mkstemp makes it private; the cache is an ordinary user folder
@@ -139,8 +153,14 @@ def export(clf: MaterialClassifier, out_dir: Path, key: str, threads: int | None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    meta = {"meta": asdict(clf.meta), "source": clf.source, "onnx_sha256": _file_sha256(onnx_path),
-            "onnx_bytes": onnx_path.stat().st_size, "max_prob_diff": diff, "torch": torch.__version__}
+    meta = {
+        "meta": asdict(clf.meta),
+        "source": clf.source,
+        "onnx_sha256": _file_sha256(onnx_path),
+        "onnx_bytes": onnx_path.stat().st_size,
+        "max_prob_diff": diff,
+        "torch": torch.__version__,
+    }
     tmp_meta = meta_path.with_name(f".{key}.{os.getpid()}.json")
     tmp_meta.write_text(json.dumps(meta, indent=1), encoding="utf-8")
     os.replace(tmp_meta, meta_path)  # the json last: its presence means the entry is complete
@@ -160,7 +180,10 @@ def _cached(folder: Path, key: str) -> tuple[Path, dict] | None:
     onnx_path, meta_path = folder / f"{key}.onnx", folder / f"{key}.json"
     try:
         info = json.loads(meta_path.read_text(encoding="utf-8"))
-        if onnx_path.stat().st_size != info["onnx_bytes"] or _file_sha256(onnx_path) != info["onnx_sha256"]:
+        if (
+            onnx_path.stat().st_size != info["onnx_bytes"]
+            or _file_sha256(onnx_path) != info["onnx_sha256"]
+        ):
             log.warning("cached material export %s is damaged; exporting again", onnx_path)
             return None
         os.utime(meta_path)  # recently used: kept by _evict
@@ -171,12 +194,21 @@ def _cached(folder: Path, key: str) -> tuple[Path, dict] | None:
 
 class OnnxMaterialClassifier(MaterialClassifier):
     """A MaterialClassifier whose forward passes run in ONNX Runtime (same crops, same
-    probabilities within 1e-4 of torch). CAM / Grad-CAM maps build the torch network on first use."""
+    probabilities within 1e-4 of torch). CAM / Grad-CAM maps build the torch network on first
+    use."""
 
     backend = "onnxruntime"
 
-    def __init__(self, sess, meta: CheckpointMeta, config: MaterialConfig | None = None, crf=None,
-                 source: str = "", checkpoint: str | Path | None = None, onnx_path: Path | None = None):
+    def __init__(
+        self,
+        sess,
+        meta: CheckpointMeta,
+        config: MaterialConfig | None = None,
+        crf=None,
+        source: str = "",
+        checkpoint: str | Path | None = None,
+        onnx_path: Path | None = None,
+    ):
         from .crf import CrfParams
 
         # no super().__init__: it imports torch, which this backend exists to avoid
@@ -200,9 +232,12 @@ class OnnxMaterialClassifier(MaterialClassifier):
         with self._twin_lock:
             if self._twin is None:
                 if self.checkpoint is None:
-                    raise MaterialError("this ONNX material classifier has no checkpoint to build torch maps from")
-                self._twin = MaterialClassifier.from_checkpoint(self.checkpoint, self.config, self.crf,
-                                                                backend="torch")
+                    raise MaterialError(
+                        "this ONNX material classifier has no checkpoint to build torch maps from"
+                    )
+                self._twin = MaterialClassifier.from_checkpoint(
+                    self.checkpoint, self.config, self.crf, backend="torch"
+                )
             return self._twin
 
     @property
@@ -223,7 +258,7 @@ class OnnxMaterialClassifier(MaterialClassifier):
 
     # --------------------------------------------------------------- inference
     def preprocess_np(self, crop_bgr: np.ndarray) -> np.ndarray:
-        """BGR uint8 crop -> normalised (1, 3, S, S) float32 array (the torch preprocess in numpy)."""
+        """BGR uint8 crop -> normalised (1, 3, S, S) float32 array (torch's preprocess in numpy)."""
         import cv2
 
         s = self.input_size
@@ -236,7 +271,9 @@ class OnnxMaterialClassifier(MaterialClassifier):
         try:
             return self.session.run(None, {"input": x})[0].astype(np.float64)
         except Exception as exc:  # an ONNX Runtime failure is a classifier failure, not a crash
-            raise MaterialError(f"ONNX Runtime material forward failed: {type(exc).__name__}: {exc}") from None
+            raise MaterialError(
+                f"ONNX Runtime material forward failed: {type(exc).__name__}: {exc}"
+            ) from None
 
     def logits(self, crop_bgr: np.ndarray) -> np.ndarray:
         return self._run(self.preprocess_np(crop_bgr))[0]
@@ -251,15 +288,22 @@ class OnnxMaterialClassifier(MaterialClassifier):
         return _softmax(z)
 
 
-def load(path: str | Path, config: MaterialConfig | None = None, crf=None, backend: str = "auto",
-         threads: int | None = None) -> MaterialClassifier | None:
+def load(
+    path: str | Path,
+    config: MaterialConfig | None = None,
+    crf=None,
+    backend: str = "auto",
+    threads: int | None = None,
+) -> MaterialClassifier | None:
     """The ONNX Runtime classifier of checkpoint `path`, exporting it first if the cache misses.
 
     ``backend="auto"`` returns None (the caller uses torch) when onnxruntime is not installed or
     the export cannot be made or checked; ``"onnxruntime"`` raises instead.
     """
     if backend not in BACKENDS or backend == "torch":
-        raise MaterialError(f"material backend must be one of {', '.join(BACKENDS)}, got '{backend}'")
+        raise MaterialError(
+            f"material backend must be one of {', '.join(BACKENDS)}, got '{backend}'"
+        )
     strict = backend == "onnxruntime"
     path = Path(path)
     if not path.is_file():
@@ -277,9 +321,13 @@ def load(path: str | Path, config: MaterialConfig | None = None, crf=None, backe
         with _export_lock:  # two pipelines in one process export once
             hit = _cached(folder, key)
             if hit is None:
-                # the checkpoint's own errors (corrupt, wrong classes) are the user's: raised as they are
+                # the checkpoint's own errors (corrupt, wrong classes) are the user's: raised as is
                 torch_clf = MaterialClassifier.from_checkpoint(path, config, crf, backend="torch")
-                log.info("exporting material classifier %s to ONNX (once per checkpoint) in %s", path, folder)
+                log.info(
+                    "exporting material classifier %s to ONNX (once per checkpoint) in %s",
+                    path,
+                    folder,
+                )
                 try:
                     export(torch_clf, folder, key, threads)
                     hit = _cached(folder, key)
@@ -287,14 +335,19 @@ def load(path: str | Path, config: MaterialConfig | None = None, crf=None, backe
                         raise MaterialError(f"the ONNX export in {folder} cannot be read back")
                 except (OSError, MaterialError, WeightsFileError, RuntimeError) as exc:
                     if strict:
-                        raise MaterialError(f"ONNX Runtime backend unavailable for {path}: {exc}") from None
-                    log.warning("material classifier stays on torch (%s: %s)", type(exc).__name__, exc)
+                        raise MaterialError(
+                            f"ONNX Runtime backend unavailable for {path}: {exc}"
+                        ) from None
+                    log.warning(
+                        "material classifier stays on torch (%s: %s)", type(exc).__name__, exc
+                    )
                     return torch_clf
     onnx_path, info = hit
     meta = CheckpointMeta(**info["meta"])
     if config is not None and list(config.classes) != meta.classes:
         raise MaterialError(
-            f"material checkpoint {path} was trained for classes {meta.classes}, but the configuration "
+            f"material checkpoint {path} was trained for classes {meta.classes}, but the "
+            "configuration "
             f"asks for {list(config.classes)}; retrain, or set material.classes to match"
         )
     try:
@@ -304,6 +357,10 @@ def load(path: str | Path, config: MaterialConfig | None = None, crf=None, backe
             raise
         log.warning("material classifier stays on torch: %s", exc)
         return None
-    clf = OnnxMaterialClassifier(sess, meta, config, crf, source=str(path), checkpoint=path, onnx_path=onnx_path)
-    clf.batch_probabilities([np.zeros((clf.input_size, clf.input_size, 3), np.uint8)])  # first-run setup
+    clf = OnnxMaterialClassifier(
+        sess, meta, config, crf, source=str(path), checkpoint=path, onnx_path=onnx_path
+    )
+    clf.batch_probabilities(
+        [np.zeros((clf.input_size, clf.input_size, 3), np.uint8)]
+    )  # first-run setup
     return clf
