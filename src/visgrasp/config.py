@@ -380,7 +380,7 @@ class MaterialConfig(_Cfg):
     tiles: int = Field(4, ge=1, le=8)
     # Where the network runs: "auto" is ONNX Runtime on a cached export when onnxruntime is
     # installed, else torch (material/runtime.py; measured in docs/benchmarks.md, pipeline-latency).
-    backend: Literal["auto", "torch", "onnxruntime"] = "auto"
+    backend: Literal["auto", "torch", "onnxruntime", "opencv"] = "auto"
     threads: int | None = Field(None, ge=1, le=64)  # ONNX Runtime intra-op threads (None: 1)
 
 

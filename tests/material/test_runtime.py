@@ -1,5 +1,5 @@
-"""The ONNX Runtime backend of the material classifier: same answers as torch, a cache that is
-used, checked and repaired, and a cold load that imports no torch."""
+"""The ONNX backends of the material classifier (ONNX Runtime, cv2.dnn): same answers as torch, a
+cache that is used, checked and repaired, and a cold load that imports no torch."""
 
 from __future__ import annotations
 
@@ -64,10 +64,11 @@ def _crops(n=4, seed=0):
     return out
 
 
-def test_onnx_backend_gives_torch_probabilities(tiny_checkpoint, cache):
+@pytest.mark.parametrize("backend", ["onnxruntime", "opencv"])
+def test_onnx_backends_give_torch_probabilities(tiny_checkpoint, cache, backend):
     ref = MaterialClassifier.from_checkpoint(tiny_checkpoint, backend="torch")
-    fast = MaterialClassifier.from_checkpoint(tiny_checkpoint, backend="onnxruntime")
-    assert ref.backend == "torch" and fast.backend == "onnxruntime"
+    fast = MaterialClassifier.from_checkpoint(tiny_checkpoint, backend=backend)
+    assert ref.backend == "torch" and fast.backend == backend
     crops = _crops()
     for c in crops:
         p, q = ref.probabilities(c), fast.probabilities(c)
@@ -146,7 +147,7 @@ def test_auto_falls_back_to_torch_when_the_export_fails(tiny_checkpoint, cache, 
 
     monkeypatch.setattr(R, "export", broken)
     assert MaterialClassifier.from_checkpoint(tiny_checkpoint, backend="auto").backend == "torch"
-    with pytest.raises(MaterialError, match="ONNX Runtime backend unavailable"):
+    with pytest.raises(MaterialError, match="onnxruntime backend unavailable"):
         MaterialClassifier.from_checkpoint(tiny_checkpoint, backend="onnxruntime")
 
 
@@ -158,7 +159,7 @@ def test_a_runtime_failure_is_a_material_error(tiny_checkpoint, cache):
             raise RuntimeError("[ONNXRuntimeError] : 6 : RUNTIME_EXCEPTION")
 
     fast.session = Broken()
-    with pytest.raises(MaterialError, match="ONNX Runtime material forward failed"):
+    with pytest.raises(MaterialError, match="onnxruntime material forward failed"):
         fast.probabilities(_crops(1)[0])
 
 

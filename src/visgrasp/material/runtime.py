@@ -28,8 +28,9 @@ from .classifier import MaterialClassifier
 
 log = logging.getLogger(__name__)
 
-BACKENDS = ("auto", "torch", "onnxruntime")
-"""``auto``: ONNX Runtime when it is installed (extra ``onnx``) and the export works, else torch."""
+BACKENDS = ("auto", "torch", "onnxruntime", "opencv")
+"""``auto``: ONNX Runtime when it is installed (extra ``onnx``) and the export works, else torch;
+``opencv``: the same ONNX export through cv2.dnn (nothing to import beyond OpenCV)."""
 
 ENV_CACHE = "VISGRASP_CACHE_DIR"
 """Environment variable naming the folder of cached exports (default: ~/.cache/visgrasp)."""
@@ -43,6 +44,7 @@ MAX_PROB_DIFF = 1e-4
 # One intra-op thread: measured faster than two for this network on 2 shared cores, and it leaves
 # a core to the marker / detector work beside it (docs/benchmarks.md, pipeline-latency).
 DEFAULT_THREADS = 1
+AUTO_BACKEND = "onnxruntime"  # what "auto" runs (docs/benchmarks.md, pipeline-latency)
 
 _export_lock = threading.Lock()
 
@@ -99,6 +101,28 @@ def session(onnx_path: str | Path, threads: int | None = None):
         ) from None
 
 
+class OpenCvSession:
+    """cv2.dnn on an ONNX file, behind ONNX Runtime's `run(outputs, feeds)` call. Not re-entrant:
+    the pipeline calls its classifier under its lock."""
+
+    def __init__(self, onnx_path: str | Path):
+        import cv2
+
+        try:
+            self.net = cv2.dnn.readNetFromONNX(str(onnx_path))
+        except cv2.error as exc:
+            raise WeightsFileError(f"cv2.dnn cannot load {onnx_path}: {exc}") from None
+
+    def run(self, _outputs, feeds: dict) -> list[np.ndarray]:
+        self.net.setInput(feeds["input"])
+        return [self.net.forward()]
+
+
+def make_session(backend: str, onnx_path: str | Path, threads: int | None = None):
+    """The runner of `backend` ("onnxruntime" or "opencv") on an exported file."""
+    return OpenCvSession(onnx_path) if backend == "opencv" else session(onnx_path, threads)
+
+
 def _probe_inputs(size: int) -> np.ndarray:
     """Inputs the export is validated on: noise and a smooth image, normalised like real crops."""
     rng = np.random.default_rng(0)
@@ -115,7 +139,13 @@ def _softmax(z: np.ndarray) -> np.ndarray:
     return e / e.sum(axis=1, keepdims=True)
 
 
-def export(clf: MaterialClassifier, out_dir: Path, key: str, threads: int | None = None) -> Path:
+def export(
+    clf: MaterialClassifier,
+    out_dir: Path,
+    key: str,
+    threads: int | None = None,
+    backend: str = "onnxruntime",
+) -> Path:
     """Export a torch classifier's network to `out_dir/key.onnx` (+ `key.json` with its meta),
     check that ONNX Runtime gives torch's probabilities, and return the ONNX path."""
     torch = clf.torch
@@ -142,7 +172,7 @@ def export(clf: MaterialClassifier, out_dir: Path, key: str, threads: int | None
         x = _probe_inputs(size)
         with torch.inference_mode():
             ref = clf.net(torch.from_numpy(x)).numpy().astype(np.float64)
-        got = session(tmp, threads).run(None, {"input": x})[0].astype(np.float64)
+        got = make_session(backend, tmp, threads).run(None, {"input": x})[0].astype(np.float64)
         diff = float(
             np.abs(_softmax(ref / clf.temperature) - _softmax(got / clf.temperature)).max()
         )
@@ -193,11 +223,9 @@ def _cached(folder: Path, key: str) -> tuple[Path, dict] | None:
 
 
 class OnnxMaterialClassifier(MaterialClassifier):
-    """A MaterialClassifier whose forward passes run in ONNX Runtime (same crops, same
-    probabilities within 1e-4 of torch). CAM / Grad-CAM maps build the torch network on first
-    use."""
-
-    backend = "onnxruntime"
+    """A MaterialClassifier whose forward passes run on an ONNX export, in ONNX Runtime or cv2.dnn
+    (same crops, same probabilities within 1e-4 of torch). CAM / Grad-CAM maps build the torch
+    network on first use."""
 
     def __init__(
         self,
@@ -208,11 +236,13 @@ class OnnxMaterialClassifier(MaterialClassifier):
         source: str = "",
         checkpoint: str | Path | None = None,
         onnx_path: Path | None = None,
+        backend: str = "onnxruntime",
     ):
         from .crf import CrfParams
 
         # no super().__init__: it imports torch, which this backend exists to avoid
         self.session = sess
+        self.backend = backend
         self.meta = meta
         self.config = config or MaterialConfig(classes=list(meta.classes))
         self.crf = crf or CrfParams()
@@ -272,7 +302,7 @@ class OnnxMaterialClassifier(MaterialClassifier):
             return self.session.run(None, {"input": x})[0].astype(np.float64)
         except Exception as exc:  # an ONNX Runtime failure is a classifier failure, not a crash
             raise MaterialError(
-                f"ONNX Runtime material forward failed: {type(exc).__name__}: {exc}"
+                f"{self.backend} material forward failed: {type(exc).__name__}: {exc}"
             ) from None
 
     def logits(self, crop_bgr: np.ndarray) -> np.ndarray:
@@ -295,26 +325,29 @@ def load(
     backend: str = "auto",
     threads: int | None = None,
 ) -> MaterialClassifier | None:
-    """The ONNX Runtime classifier of checkpoint `path`, exporting it first if the cache misses.
+    """The classifier of checkpoint `path` on an ONNX export, exported first if the cache misses.
 
-    ``backend="auto"`` returns None (the caller uses torch) when onnxruntime is not installed or
-    the export cannot be made or checked; ``"onnxruntime"`` raises instead.
+    ``backend="auto"`` runs AUTO_BACKEND, or returns None (the caller uses torch) when it is not
+    installed, or returns the torch classifier when the export cannot be made or checked;
+    ``"onnxruntime"`` and ``"opencv"`` raise instead.
     """
     if backend not in BACKENDS or backend == "torch":
         raise MaterialError(
             f"material backend must be one of {', '.join(BACKENDS)}, got '{backend}'"
         )
-    strict = backend == "onnxruntime"
+    strict = backend != "auto"
+    run_on = AUTO_BACKEND if backend == "auto" else backend
     path = Path(path)
     if not path.is_file():
         return None  # the torch loader names the missing file
-    try:
-        _ort()
-    except MissingDependencyError:
-        if strict:
-            raise
-        log.debug("onnxruntime not installed: the material classifier runs on torch")
-        return None
+    if run_on == "onnxruntime":
+        try:
+            _ort()
+        except MissingDependencyError:
+            if strict:
+                raise
+            log.debug("onnxruntime not installed: the material classifier runs on torch")
+            return None
     folder, key = cache_dir(), cache_key(path)
     hit = _cached(folder, key)
     if hit is None:
@@ -323,20 +356,16 @@ def load(
             if hit is None:
                 # the checkpoint's own errors (corrupt, wrong classes) are the user's: raised as is
                 torch_clf = MaterialClassifier.from_checkpoint(path, config, crf, backend="torch")
-                log.info(
-                    "exporting material classifier %s to ONNX (once per checkpoint) in %s",
-                    path,
-                    folder,
-                )
+                log.info("exporting material classifier %s to ONNX (once) in %s", path, folder)
                 try:
-                    export(torch_clf, folder, key, threads)
+                    export(torch_clf, folder, key, threads, run_on)
                     hit = _cached(folder, key)
                     if hit is None:
                         raise MaterialError(f"the ONNX export in {folder} cannot be read back")
                 except (OSError, MaterialError, WeightsFileError, RuntimeError) as exc:
                     if strict:
                         raise MaterialError(
-                            f"ONNX Runtime backend unavailable for {path}: {exc}"
+                            f"{run_on} backend unavailable for {path}: {exc}"
                         ) from None
                     log.warning(
                         "material classifier stays on torch (%s: %s)", type(exc).__name__, exc
@@ -347,20 +376,26 @@ def load(
     if config is not None and list(config.classes) != meta.classes:
         raise MaterialError(
             f"material checkpoint {path} was trained for classes {meta.classes}, but the "
-            "configuration "
-            f"asks for {list(config.classes)}; retrain, or set material.classes to match"
+            f"configuration asks for {list(config.classes)}; retrain, or set material.classes to "
+            "match"
         )
     try:
-        sess = session(onnx_path, threads)
+        sess = make_session(run_on, onnx_path, threads)
     except WeightsFileError as exc:
         if strict:
             raise
         log.warning("material classifier stays on torch: %s", exc)
         return None
     clf = OnnxMaterialClassifier(
-        sess, meta, config, crf, source=str(path), checkpoint=path, onnx_path=onnx_path
+        sess,
+        meta,
+        config,
+        crf,
+        source=str(path),
+        checkpoint=path,
+        onnx_path=onnx_path,
+        backend=run_on,
     )
-    clf.batch_probabilities(
-        [np.zeros((clf.input_size, clf.input_size, 3), np.uint8)]
-    )  # first-run setup
+    blank = np.zeros((clf.input_size, clf.input_size, 3), np.uint8)
+    clf.batch_probabilities([blank])  # the runtime's first-run set-up, here rather than on a frame
     return clf
