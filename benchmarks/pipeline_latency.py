@@ -4,9 +4,11 @@ start of `visgrasp run`, and the same with every core busy; writes section "pipe
 docs/benchmarks.md.
 
 Run: .venv/bin/python benchmarks/pipeline_latency.py [--runs 20] [--frames 90] [--cold 3]
+(about 6 minutes on a quiet 2-core machine; --quick: about 2)
 
-The levers are measured interleaved (one run of each in turn, `--runs` rounds), so that a load
-that comes and goes on the machine falls on all of them alike.
+The levers and the backends are measured interleaved (one run of each in turn, `--runs` rounds),
+so that a load that comes and goes on the machine falls on all of them alike. The cold starts use
+a cache folder of their own (VISGRASP_CACHE_DIR), filled by the first of them.
 """
 
 from __future__ import annotations
@@ -53,20 +55,24 @@ def _set_threads(n: int | None) -> None:
     torch.set_num_threads(n if n is not None else cores)
 
 
-# (name, marker coarse-to-fine scale, threads); each row is measured against the one above it
+# (name, marker coarse-to-fine scale, OpenCV + torch threads, material backend); each row is
+# measured against the one above it
 LEVERS = [
-    ("full-frame marker search, default threads (before)", None, None),
-    ("+ marker found on the frame at 1/2, read at full resolution", 0.5, None),
-    ("+ one thread for OpenCV and torch", 0.5, 1),
+    ("full-frame marker search, material on torch, default threads (before)", None, None, "torch"),
+    ("+ marker found on the frame at 1/2, read at full resolution", 0.5, None, "torch"),
+    ("+ material classifier on ONNX Runtime (1 thread)", 0.5, None, "onnxruntime"),
+    ("+ one thread for OpenCV (and torch)", 0.5, 1, "onnxruntime"),
 ]
+KEPT = 2  # the row of the package's defaults
 
 
-def measure_levers(pipe: Pipeline, img, imu, rounds: int) -> dict[str, dict[str, list[float]]]:
-    out: dict[str, dict[str, list[float]]] = {name: {} for name, _, _ in LEVERS}
+def measure_levers(pipe: Pipeline, classifiers: dict, img, imu, rounds: int) -> dict[str, dict[str, list[float]]]:
+    out: dict[str, dict[str, list[float]]] = {name: {} for name, *_ in LEVERS}
     results = {}
     for _ in range(rounds):
-        for name, scale, threads in LEVERS:
+        for name, scale, threads, backend in LEVERS:
             pipe.marker_coarse_scale = scale
+            pipe.material_classifier = classifiers[backend]
             _set_threads(threads)
             r = pipe.run(img, imu)
             results.setdefault(name, r)
@@ -75,10 +81,29 @@ def measure_levers(pipe: Pipeline, img, imu, rounds: int) -> dict[str, dict[str,
     ref = results[LEVERS[0][0]].model_copy(update={"timings_ms": {}})
     for name, r in results.items():  # a lever that changes the answer is no lever
         same = r.model_copy(update={"timings_ms": {}})
-        if same.plan != ref.plan or same.size != ref.size or same.target != ref.target:
+        if (not _same_plan(same.plan, ref.plan) or same.size != ref.size or same.target != ref.target
+                or same.material.label != ref.material.label):
             print(f"warning: '{name}' changes the result", file=sys.stderr)
             out[name]["_changed"] = [1.0]
     return out
+
+
+def _same_plan(a, b, rel: float = 1e-4) -> bool:
+    """Plans equal up to the classifier backends' last digits (probabilities within ~1e-6)."""
+    if a is None or b is None:
+        return a is b
+    da, db = a.model_dump(), b.model_dump()
+
+    def close(x, y) -> bool:
+        if isinstance(x, dict) and isinstance(y, dict):
+            return x.keys() == y.keys() and all(close(x[k], y[k]) for k in x)
+        if isinstance(x, (list, tuple)) and isinstance(y, (list, tuple)):
+            return len(x) == len(y) and all(close(u, v) for u, v in zip(x, y))
+        if isinstance(x, float) and isinstance(y, (int, float)):
+            return abs(x - y) <= rel * max(1.0, abs(x), abs(y))
+        return x == y
+
+    return close(da, db)
 
 
 def stage_rows(samples: dict[str, list[float]]) -> list[str]:
@@ -201,37 +226,63 @@ print("COLD", time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF)
 COLD_API_CODE = """
 import resource, sys, time
 t0 = time.perf_counter()
+from visgrasp.config import PipelineConfig
 from visgrasp.pipeline import Pipeline
 from visgrasp.records import ImuReading
 imu = ImuReading.from_file(sys.argv[2])
-Pipeline(load_in_background=sys.argv[3] == "1").run(sys.argv[1], imu).to_json()
+cfg = PipelineConfig()
+cfg.material.backend = sys.argv[4]
+Pipeline(cfg, load_in_background=sys.argv[3] == "1").run(sys.argv[1], imu).to_json()
 print("COLD", time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)
 """
+# the same, with the cyclic garbage collector left on (visgrasp run pauses it)
+COLD_GC_CODE = "import gc\ngc.disable = lambda: None\n" + COLD_CODE
+RUN_ARGS = ["run", IMAGE, "--imu", IMU_FILE, "--json"]
+COLD_FIRST = ("`visgrasp run demo.jpg --imu demo_imu.json --json`, first use: empty cache (exports the "
+              "classifier to ONNX)", COLD_CODE, RUN_ARGS)
 COLD_VARIANTS = [
-    ("`Pipeline().run(demo, imu)`, classifier loaded first (before)", COLD_API_CODE, [IMAGE, IMU_FILE, "0"]),
-    ("`Pipeline(load_in_background=True).run(demo, imu)`", COLD_API_CODE, [IMAGE, IMU_FILE, "1"]),
-    ("`visgrasp run demo.jpg --imu demo_imu.json --json`", COLD_CODE,
-     ["run", IMAGE, "--imu", IMU_FILE, "--json"]),
-    ("`visgrasp run ... --material metal` (no classifier loaded)", COLD_CODE,
-     ["run", IMAGE, "--imu", IMU_FILE, "--json", "--material", "metal"]),
+    ("`Pipeline().run(demo, imu)`, torch classifier, models loaded one after the other (before)",
+     COLD_API_CODE, [IMAGE, IMU_FILE, "0", "torch"]),
+    ("`Pipeline(load_in_background=True).run(demo, imu)`, torch classifier", COLD_API_CODE,
+     [IMAGE, IMU_FILE, "1", "torch"]),
+    ("`Pipeline(load_in_background=True).run(demo, imu)`, ONNX Runtime classifier", COLD_API_CODE,
+     [IMAGE, IMU_FILE, "1", "onnxruntime"]),
+    ("`Pipeline(load_in_background=True).run(demo, imu)`, classifier through cv2.dnn", COLD_API_CODE,
+     [IMAGE, IMU_FILE, "1", "opencv"]),
+    ("`visgrasp run demo.jpg --imu demo_imu.json --json` (the default: ONNX Runtime, background loading)",
+     COLD_CODE, RUN_ARGS),
+    ("`visgrasp run ...`, the garbage collector left on during the run", COLD_GC_CODE, RUN_ARGS),
+    ("`visgrasp run ... --material metal` (no classifier loaded)", COLD_CODE, [*RUN_ARGS, "--material", "metal"]),
 ]
 
 
-def measure_cold(repeats: int) -> list[tuple[str, float, float, float]]:
-    """Wall seconds from process start (interpreter included) and peak RSS of each variant."""
-    samples: dict[str, list[tuple[float, float]]] = {name: [] for name, _, _ in COLD_VARIANTS}
+def _progress(what: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {what}", file=sys.stderr, flush=True)
+
+
+def _cold_once(code: str, argv: list[str], env: dict) -> tuple[float, float]:
+    t0 = time.perf_counter()
+    # through a shell that forks the interpreter (`; exit $?` keeps it from exec'ing it), so that the
+    # child's peak RSS does not start from this process's
+    p = subprocess.run(["/bin/sh", "-c", '"$@"; exit $?', "sh", sys.executable, "-c", code, *argv],
+                       capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise SystemExit(f"cold start {argv} failed: {p.stderr.strip().splitlines()[-1:]}")
+    line = [x for x in p.stderr.splitlines() if x.startswith("COLD")][-1]
+    return wall, int(line.split()[2]) / 1024.0
+
+
+def measure_cold(repeats: int, cache: Path, variants=None) -> list[tuple[str, float, float, float]]:
+    """Wall seconds from process start (interpreter included) and peak RSS of each variant, with
+    `cache` as the ONNX export cache (filled before the first variant)."""
+    env = {**os.environ, "VISGRASP_CACHE_DIR": str(cache)}
+    variants = variants or COLD_VARIANTS
+    samples: dict[str, list[tuple[float, float]]] = {name: [] for name, _, _ in variants}
     for _ in range(repeats):
-        for name, code, argv in COLD_VARIANTS:
-            t0 = time.perf_counter()
-            # through a shell that forks the interpreter (`; exit $?` keeps it from exec'ing it), so that
-            # the child's peak RSS does not start from this process's
-            p = subprocess.run(["/bin/sh", "-c", '"$@"; exit $?', "sh", sys.executable, "-c", code, *argv],
-                               capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-            if p.returncode != 0:
-                raise SystemExit(f"cold start '{name}' failed: {p.stderr.strip().splitlines()[-1:]}")
-            line = [x for x in p.stderr.splitlines() if x.startswith("COLD")][-1]
-            samples[name].append((wall, int(line.split()[2]) / 1024.0))
+        for name, code, argv in variants:
+            _progress(f"cold start: {name}")
+            samples[name].append(_cold_once(code, argv, env))
     return [(name, statistics.median(w for w, _ in s), min(w for w, _ in s), max(m for _, m in s))
             for name, s in samples.items()]
 
@@ -242,26 +293,167 @@ def import_time_s(repeats: int = 5) -> float:
                                                   check=True).stdout) for _ in range(repeats))
 
 
+def _crops(pipe: Pipeline, n: int = 30) -> list[np.ndarray]:
+    """The material classifier's centre crops of the committed FPV set's targets."""
+    from visgrasp.eval.dataset import load_dataset
+    from visgrasp.material import crop as C
+    from visgrasp.records import Detection
+
+    ds = load_dataset(Path(__file__).resolve().parent.parent / "tests" / "data" / "fpv")
+    clf = pipe.material_classifier
+    out = []
+    for ann in list(ds)[:n]:
+        img = ds.load_image(ann)
+        det = Detection(category=ann.target.category, bbox_xyxy=ann.target.bbox_xyxy)
+        out.append(C.crop(img, clf.target_box(img, det)))
+    return out
+
+
+def material_backends(torch_clf, ort_clf, crops: list[np.ndarray], rounds: int) -> list[str]:
+    """Per-crop latency (preprocess + forward) of the classifier's network on each backend, and how
+    far its probabilities move from torch's (2 threads) on the committed FPV set's target crops."""
+    import torch
+
+    from visgrasp.material import runtime as R
+
+    cores = os.cpu_count() or 1
+    variants: list[tuple[str, object, int | None]] = []  # (name, probabilities fn, torch threads)
+    variants.append((f"torch, {cores} threads (torch's default)", torch_clf.probabilities, cores))
+    variants.append(("torch, 1 thread", torch_clf.probabilities, 1))
+    cl_net = torch_clf.net
+
+    def channels_last(c):
+        x = torch_clf.preprocess(c).contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            z = cl_net(x)[0].numpy().astype(np.float64) / torch_clf.temperature
+        return np.exp(z - z.max()) / np.exp(z - z.max()).sum()
+
+    variants.append(("torch, 1 thread, channels_last", channels_last, 1))
+    onnx_path = ort_clf.onnx_path
+    for th in (1, 2):
+        sess = R.session(onnx_path, th)
+        clf = R.OnnxMaterialClassifier(sess, ort_clf.meta, ort_clf.config, source="bench")
+        variants.append((f"ONNX Runtime, {th} thread{'s' if th > 1 else ''}" + (" (default)" if th == 1 else ""),
+                         clf.probabilities, None))
+    for th in (1, 2):
+        net = cv2.dnn.readNetFromONNX(str(onnx_path))
+
+        def dnn(c, net=net, th=th):
+            cv2.setNumThreads(th)
+            net.setInput(ort_clf.preprocess_np(c))
+            z = net.forward()[0].astype(np.float64) / ort_clf.temperature
+            cv2.setNumThreads(cores)
+            return np.exp(z - z.max()) / np.exp(z - z.max()).sum()
+
+        variants.append((f"OpenCV DNN on the ONNX file, {th} thread{'s' if th > 1 else ''}", dnn, None))
+    try:  # int8: weights and activations quantised at run time (ConvInteger / MatMulInteger)
+        from onnxruntime.quantization import QuantType, quantize_dynamic
+
+        q_path = onnx_path.with_name(onnx_path.stem + ".int8.onnx")
+        if not q_path.exists():
+            import logging
+
+            logging.getLogger().setLevel(logging.ERROR)
+            quantize_dynamic(str(onnx_path), str(q_path), weight_type=QuantType.QUInt8)
+        q = R.OnnxMaterialClassifier(R.session(q_path, 1), ort_clf.meta, ort_clf.config, source="bench")
+        variants.append(("ONNX Runtime int8 (dynamic quantisation), 1 thread", q.probabilities, None))
+    except ImportError:
+        print("onnx is not installed: the int8 row is left out", file=sys.stderr)
+    ref = [torch_clf.probabilities(c) for c in crops]
+    times: dict[str, list[float]] = {name: [] for name, _, _ in variants}
+    probs: dict[str, list[np.ndarray]] = {name: [] for name, _, _ in variants}
+    for rnd in range(rounds):
+        for name, fn, threads in variants:
+            torch.set_num_threads(threads or cores)
+            for c in crops:
+                t = time.perf_counter()
+                p = fn(c)
+                times[name].append((time.perf_counter() - t) * 1000.0)
+                if rnd == 0:
+                    probs[name].append(p)
+    torch.set_num_threads(cores)
+    rows = []
+    for name, _, _ in variants:
+        d = max(float(np.abs(p - r).max()) for p, r in zip(probs[name], ref))
+        agree = sum(int(np.argmax(p) == np.argmax(r)) for p, r in zip(probs[name], ref))
+        rows.append(f"| {name} | {statistics.median(times[name]):.1f} | {agree}/{len(crops)} | {d:.1e} |")
+    return rows
+
+
+def detector_rows(img: np.ndarray, rounds: int) -> list[str]:
+    """The COCO SSD through cv2.dnn: graph load, first forward pass, and warm passes at 1 and 2
+    OpenCV threads (the same detections at both)."""
+    from visgrasp.config import DetectorConfig
+    from visgrasp.detect.detector import SsdMobileNetDetector
+
+    cores = os.cpu_count() or 1
+    t = time.perf_counter()
+    det = SsdMobileNetDetector(DetectorConfig())
+    load_ms = (time.perf_counter() - t) * 1000.0
+    t = time.perf_counter()
+    first = det.detect(img)
+    first_ms = (time.perf_counter() - t) * 1000.0
+    warm: dict[int, list[float]] = {1: [], cores: []}
+    same = True
+    for _ in range(rounds):
+        for th in warm:
+            cv2.setNumThreads(th)
+            t = time.perf_counter()
+            got = det.detect(img)
+            warm[th].append((time.perf_counter() - t) * 1000.0)
+            same = same and got == first
+    cv2.setNumThreads(cores)
+    rows = [f"| graph load (`readNetFromTensorflow`) | {load_ms:.0f} |",
+            f"| first forward pass (layer set-up; `warm_up()` does it in the loader thread) | {first_ms:.0f} |"]
+    rows += [f"| warm forward, {th} OpenCV thread{'s' if th > 1 else ''} | {statistics.median(v):.1f} |"
+             for th, v in warm.items()]
+    if not same:
+        rows.append("| (the thread counts gave different detections) | |")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=20, help="interleaved rounds of the levers")
     ap.add_argument("--frames", type=int, default=90, help="frames of the demo-like stream")
     ap.add_argument("--detect-every", type=int, default=15)
     ap.add_argument("--cold", type=int, default=3, help="cold starts per variant")
+    ap.add_argument("--quick", action="store_true", help="fewer rounds (a smoke run; figures are noisier)")
     args = ap.parse_args()
-    # cold starts first, while this process is small (a child's peak RSS counts from its fork)
-    cold = measure_cold(args.cold)
+    if args.quick:
+        args.runs, args.frames, args.cold = 4, 30, 1
+    import tempfile
+
+    t_start = time.perf_counter()
+    load0 = os.getloadavg()
+    cache = Path(tempfile.mkdtemp(prefix="visgrasp-bench-cache-"))
+    # cold starts first, while this process is small (a child's peak RSS counts from its fork); the
+    # first one fills the empty cache
+    cold_first = measure_cold(1, cache, [COLD_FIRST])
+    cold = measure_cold(args.cold, cache)
     imp = import_time_s()
+    os.environ["VISGRASP_CACHE_DIR"] = str(cache)
     imu = ImuReading.model_validate_json(Path(IMU_FILE).read_text())
     img = cv2.imread(IMAGE)
-    pipe = Pipeline.default()
-    material_note = "shipped classifier" if pipe.material_classifier is not None else "no classifier (conservative fallback)"
-    pipe.run(img, imu)  # warm-up: model loading and first-inference allocation
+    from visgrasp.config import PipelineConfig
+    from visgrasp.material.classifier import MaterialClassifier
 
-    levers = measure_levers(pipe, img, imu, args.runs)
+    cfg = PipelineConfig()
+    pipe = Pipeline(cfg)
+    ort_clf = pipe.material_classifier
+    if ort_clf is None or ort_clf.backend != "onnxruntime":
+        raise SystemExit(f"the default pipeline has no ONNX Runtime classifier here: {pipe._material_load_note}")
+    torch_clf = MaterialClassifier.default(cfg.material.model_copy(update={"backend": "torch"}))
+    classifiers = {"torch": torch_clf, "onnxruntime": ort_clf}
+    pipe.run(img, imu)  # warm-up: model loading and first-inference allocation
+    pipe.material_classifier = torch_clf
+    pipe.run(img, imu)
+
+    _progress("levers")
+    levers = measure_levers(pipe, classifiers, img, imu, args.runs)
     lever_rows = []
     prev = None
-    for name, _scale, _threads in LEVERS:
+    for name, *_ in LEVERS:
         s = levers[name]
         tot, mk = statistics.median(s["total"]), statistics.median(s["marker"])
         vs = "" if prev is None else f"{(tot - prev) / prev:+.0%}"
@@ -269,11 +461,17 @@ def main() -> None:
         lever_rows.append(f"| {name}{changed} | {mk:.1f} | {statistics.median(s['detect']):.1f} | "
                           f"{statistics.median(s['size']):.1f} | {statistics.median(s['material']):.1f} | {tot:.1f} | {vs} |")
         prev = tot
-    # the package's defaults from here on: coarse-to-fine marker search, default thread counts
+    # the package's defaults from here on: coarse-to-fine marker search, ONNX Runtime, default threads
     pipe.marker_coarse_scale = Pipeline.marker_coarse_scale
+    pipe.material_classifier = ort_clf
     _set_threads(None)
-    kept = levers[LEVERS[1][0]]
+    kept = levers[LEVERS[KEPT][0]]
 
+    _progress("material backends, detector")
+    crops = _crops(pipe)
+    backend_rows = material_backends(torch_clf, ort_clf, crops, max(2, args.runs // 5))
+    det_rows = detector_rows(img, max(5, args.runs // 2))
+    _progress("GrabCut sizes, stream")
     grabcut_rows = grabcut_sides()
     frames = demo_video(img, pipe.camera, args.frames)
     pipe.run(frames[0], imu)
@@ -284,6 +482,7 @@ def main() -> None:
     spinners = [mp.Process(target=_spin, args=(900.0,), daemon=True) for _ in range(mp.cpu_count())]
     for p in spinners:
         p.start()
+    _progress("every core busy")
     try:
         busy = {}
         for _ in range(max(5, args.runs // 2)):
@@ -292,23 +491,30 @@ def main() -> None:
                 busy.setdefault(k, []).append(v)
         st_busy = measure_stream(pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every)
         st_busy_bg = measure_stream(pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every, background=True)
+        cold_busy = measure_cold(args.cold, cache, [COLD_VARIANTS[0], COLD_VARIANTS[4]])
     finally:
         for p in spinners:
             p.terminate()
+    import shutil
+
+    shutil.rmtree(cache, ignore_errors=True)
 
     load = os.getloadavg()
+    minutes = (time.perf_counter() - t_start) / 60.0
+    cold_rows = [f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |" for name, med, best, mem in cold_first + cold]
     md = "\n".join(
         [
             "## Pipeline latency per 1280x720 frame (`benchmarks/pipeline_latency.py`)",
             "",
             stamp(),
-            f"Load average at the end: {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min) on "
-            f"{os.cpu_count()} cores: other work on the machine shows in every figure, alike for the "
-            "rows measured interleaved.",
+            f"Load average at the start: {load0[0]:.1f} / {load0[1]:.1f} / {load0[2]:.1f}, at the end: "
+            f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min) on {os.cpu_count()} cores: other "
+            "work on the machine shows in every figure, alike for the rows measured interleaved. "
+            f"The script took {minutes:.1f} min.",
             "",
             f"Frame: the shipped demo (`src/visgrasp/data/demo_fpv.jpg`); detector: COCO SSD-MobileNetV2 "
-            f"300x300 through cv2.dnn; material: {material_note}. The paper's figures (Table 6: E5-1260 CPU, "
-            "YOLOv4 + ResNet50V2) are for comparison.",
+            "300x300 through cv2.dnn; material: the shipped classifier. The paper's figures (Table 6: "
+            "E5-1260 CPU, YOLOv4 + ResNet50V2) are for comparison.",
             "",
             f"### Levers, measured interleaved ({args.runs} rounds), each against the row above",
             "",
@@ -316,18 +522,43 @@ def main() -> None:
             "|---|---|---|---|---|---|---|",
             *lever_rows,
             "",
-            "Each row's result (target, size, plan) is compared with the first row's; a row that changes it "
-            "is marked. The package keeps the coarse-to-fine marker search (`Pipeline.marker_coarse_scale = "
-            "0.5`, the same pose as the full-frame search: tests/detect/test_marker_roi.py). Thread counts are "
-            "process-wide settings left to the application (`cv2.setNumThreads`, `torch.set_num_threads`); "
-            "the tables below use the defaults.",
+            "Each row's result (target, size, material, plan) is compared with the first row's; a row that "
+            "changes it is marked. The package keeps the coarse-to-fine marker search "
+            "(`Pipeline.marker_coarse_scale = 0.5`, the same pose as the full-frame search: "
+            "tests/detect/test_marker_roi.py) and the ONNX Runtime classifier "
+            "(`material.backend = \"auto\"`, one intra-op thread; the same probabilities: "
+            "tests/material/test_runtime.py). Thread counts: OpenCV's is process-wide and left at its "
+            "default (one per core) for the application to set; the last row measures one thread.",
+            "",
+            f"### Material classifier backends (EfficientNet-Lite0 + head, 256 px input; {len(crops)} target "
+            "crops of the committed FPV set, interleaved)",
+            "",
+            "| backend | ms per crop (median) | same class as torch | max probability change |",
+            "|---|---|---|---|",
+            *backend_rows,
+            "",
+            "The ONNX file is exported once per checkpoint (torch.onnx, opset 17) into the user cache "
+            "folder and checked against torch before use. The default is ONNX Runtime with one thread "
+            "(`material.threads` sets more). int8 dynamic quantisation (ONNX Runtime's ConvInteger) is "
+            "measured for completeness; it is not offered as an option.",
+            "",
+            "### COCO SSD-MobileNetV2 through cv2.dnn",
+            "",
+            "| step | ms |",
+            "|---|---|",
+            *det_rows,
+            "",
+            "No offline conversion of the TensorFlow graph to ONNX exists here (tf2onnx needs TensorFlow), "
+            "so the SSD stays on cv2.dnn at its trained 300x300 input; `Pipeline(load_in_background=True)` "
+            "(what `visgrasp run` uses) loads the graph and runs the first pass in a thread beside the "
+            "marker search.",
             "",
             *grabcut_rows,
             "",
             "A smaller GrabCut crop is kept only if it loses no accuracy; the default stays at 200 px unless "
             "the table says otherwise.",
             "",
-            "### Warm single frame, per stage (the package's defaults: the second row above)",
+            f"### Warm single frame, per stage (the package's defaults: row {KEPT + 1} above)",
             "",
             "| stage | median ms | mean ms | max ms | paper ms |",
             "|---|---|---|---|---|",
@@ -352,11 +583,20 @@ def main() -> None:
             "",
             "| command | wall s (median) | wall s (best) | peak MB |",
             "|---|---|---|---|",
-            *[f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |" for name, med, best, mem in cold],
+            *cold_rows,
+            "",
+            f"With every core kept busy by {mp.cpu_count()} spinning processes:",
+            "",
+            "| command | wall s (median) | wall s (best) | peak MB |",
+            "|---|---|---|---|",
+            *[f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |" for name, med, best, mem in cold_busy],
+            "",
+            "The first use of a checkpoint exports it (torch is imported once); every later process loads "
+            "the cached ONNX file and never imports torch.",
             "",
             f"### Warm single frame with every core kept busy by {mp.cpu_count()} spinning processes "
             f"({max(5, args.runs // 2)} runs; torch runs with OMP_WAIT_POLICY=PASSIVE, set by visgrasp.material "
-            "unless the user set it)",
+            "unless the user set it; ONNX Runtime's threads do not spin)",
             "",
             "| stage | median ms | mean ms | max ms | paper ms |",
             "|---|---|---|---|---|",

@@ -85,10 +85,25 @@ def check_image_output(path: str, option: str = "--overlay") -> None:
 
 
 def _cmd_run(args) -> int:
-    from .pipeline import Pipeline
-
     if args.stream:
         return _cmd_stream(args)
+    import gc
+
+    # A one-shot run makes about a million objects while it imports and loads; the cyclic
+    # collector's passes over them cost about a tenth of the imports' CPU time here (measured in
+    # docs/benchmarks.md, cold start), and they free nothing.
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _run_image(args)
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _run_image(args) -> int:
+    from .pipeline import Pipeline
+
     if args.jsonl:
         raise VisgraspError("--jsonl is for --stream (one line per frame); use --json for one image")
     if args.overlay:
