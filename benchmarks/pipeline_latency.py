@@ -66,7 +66,8 @@ LEVERS = [
 KEPT = 2  # the row of the package's defaults
 
 
-def measure_levers(pipe: Pipeline, classifiers: dict, img, imu, rounds: int) -> dict[str, dict[str, list[float]]]:
+def measure_levers(pipe: Pipeline, classifiers: dict, img, imu,
+                   rounds: int) -> dict[str, dict[str, list[float]]]:
     out: dict[str, dict[str, list[float]]] = {name: {} for name, *_ in LEVERS}
     results = {}
     for _ in range(rounds):
@@ -81,8 +82,8 @@ def measure_levers(pipe: Pipeline, classifiers: dict, img, imu, rounds: int) -> 
     ref = results[LEVERS[0][0]].model_copy(update={"timings_ms": {}})
     for name, r in results.items():  # a lever that changes the answer is no lever
         same = r.model_copy(update={"timings_ms": {}})
-        if (not _same_plan(same.plan, ref.plan) or same.size != ref.size or same.target != ref.target
-                or same.material.label != ref.material.label):
+        if (not _same_plan(same.plan, ref.plan) or same.size != ref.size
+                or same.target != ref.target or same.material.label != ref.material.label):
             print(f"warning: '{name}' changes the result", file=sys.stderr)
             out[name]["_changed"] = [1.0]
     return out
@@ -238,8 +239,8 @@ print("COLD", time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF)
 # the same, with the cyclic garbage collector left on (visgrasp run pauses it)
 COLD_GC_CODE = "import gc\ngc.disable = lambda: None\n" + COLD_CODE
 RUN_ARGS = ["run", IMAGE, "--imu", IMU_FILE, "--json"]
-COLD_FIRST = ("`visgrasp run demo.jpg --imu demo_imu.json --json`, first use: empty cache (exports the "
-              "classifier to ONNX)", COLD_CODE, RUN_ARGS)
+COLD_FIRST = ("`visgrasp run demo.jpg --imu demo_imu.json --json`, first use: empty cache "
+              "(exports the classifier to ONNX)", COLD_CODE, RUN_ARGS)
 COLD_VARIANTS = [
     ("`Pipeline().run(demo, imu)`, torch classifier, models loaded one after the other (before)",
      COLD_API_CODE, [IMAGE, IMU_FILE, "0", "torch"]),
@@ -247,12 +248,13 @@ COLD_VARIANTS = [
      [IMAGE, IMU_FILE, "1", "torch"]),
     ("`Pipeline(load_in_background=True).run(demo, imu)`, ONNX Runtime classifier", COLD_API_CODE,
      [IMAGE, IMU_FILE, "1", "onnxruntime"]),
-    ("`Pipeline(load_in_background=True).run(demo, imu)`, classifier through cv2.dnn", COLD_API_CODE,
-     [IMAGE, IMU_FILE, "1", "opencv"]),
-    ("`visgrasp run demo.jpg --imu demo_imu.json --json` (the default: ONNX Runtime, background loading)",
-     COLD_CODE, RUN_ARGS),
+    ("`Pipeline(load_in_background=True).run(demo, imu)`, classifier through cv2.dnn",
+     COLD_API_CODE, [IMAGE, IMU_FILE, "1", "opencv"]),
+    ("`visgrasp run demo.jpg --imu demo_imu.json --json` (the default: ONNX Runtime, "
+     "background loading)", COLD_CODE, RUN_ARGS),
     ("`visgrasp run ...`, the garbage collector left on during the run", COLD_GC_CODE, RUN_ARGS),
-    ("`visgrasp run ... --material metal` (no classifier loaded)", COLD_CODE, [*RUN_ARGS, "--material", "metal"]),
+    ("`visgrasp run ... --material metal` (no classifier loaded)", COLD_CODE,
+     [*RUN_ARGS, "--material", "metal"]),
 ]
 
 
@@ -262,8 +264,8 @@ def _progress(what: str) -> None:
 
 def _cold_once(code: str, argv: list[str], env: dict) -> tuple[float, float]:
     t0 = time.perf_counter()
-    # through a shell that forks the interpreter (`; exit $?` keeps it from exec'ing it), so that the
-    # child's peak RSS does not start from this process's
+    # through a shell that forks the interpreter (`; exit $?` keeps it from exec'ing it), so
+    # that the child's peak RSS does not start from this process's
     p = subprocess.run(["/bin/sh", "-c", '"$@"; exit $?', "sh", sys.executable, "-c", code, *argv],
                        capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
@@ -333,8 +335,8 @@ def material_backends(torch_clf, ort_clf, crops: list[np.ndarray], rounds: int) 
     for th in (1, 2):
         sess = R.session(onnx_path, th)
         clf = R.OnnxMaterialClassifier(sess, ort_clf.meta, ort_clf.config, source="bench")
-        variants.append((f"ONNX Runtime, {th} thread{'s' if th > 1 else ''}" + (" (default)" if th == 1 else ""),
-                         clf.probabilities, None))
+        label = f"ONNX Runtime, {th} thread" + ("s" if th > 1 else " (default)")
+        variants.append((label, clf.probabilities, None))
     for th in (1, 2):
         net = cv2.dnn.readNetFromONNX(str(onnx_path))
 
@@ -345,7 +347,8 @@ def material_backends(torch_clf, ort_clf, crops: list[np.ndarray], rounds: int) 
             cv2.setNumThreads(cores)
             return np.exp(z - z.max()) / np.exp(z - z.max()).sum()
 
-        variants.append((f"OpenCV DNN on the ONNX file, {th} thread{'s' if th > 1 else ''}", dnn, None))
+        label = f"OpenCV DNN on the ONNX file, {th} thread{'s' if th > 1 else ''}"
+        variants.append((label, dnn, None))
     try:  # int8: weights and activations quantised at run time (ConvInteger / MatMulInteger)
         from onnxruntime.quantization import QuantType, quantize_dynamic
 
@@ -355,8 +358,10 @@ def material_backends(torch_clf, ort_clf, crops: list[np.ndarray], rounds: int) 
 
             logging.getLogger().setLevel(logging.ERROR)
             quantize_dynamic(str(onnx_path), str(q_path), weight_type=QuantType.QUInt8)
-        q = R.OnnxMaterialClassifier(R.session(q_path, 1), ort_clf.meta, ort_clf.config, source="bench")
-        variants.append(("ONNX Runtime int8 (dynamic quantisation), 1 thread", q.probabilities, None))
+        q = R.OnnxMaterialClassifier(R.session(q_path, 1), ort_clf.meta, ort_clf.config,
+                                     source="bench")
+        variants.append(("ONNX Runtime int8 (dynamic quantisation), 1 thread", q.probabilities,
+                         None))
     except ImportError:
         print("onnx is not installed: the int8 row is left out", file=sys.stderr)
     ref = [torch_clf.probabilities(c) for c in crops]
@@ -376,7 +381,8 @@ def material_backends(torch_clf, ort_clf, crops: list[np.ndarray], rounds: int) 
     for name, _, _ in variants:
         d = max(float(np.abs(p - r).max()) for p, r in zip(probs[name], ref))
         agree = sum(int(np.argmax(p) == np.argmax(r)) for p, r in zip(probs[name], ref))
-        rows.append(f"| {name} | {statistics.median(times[name]):.1f} | {agree}/{len(crops)} | {d:.1e} |")
+        med = statistics.median(times[name])
+        rows.append(f"| {name} | {med:.1f} | {agree}/{len(crops)} | {d:.1e} |")
     return rows
 
 
@@ -404,9 +410,10 @@ def detector_rows(img: np.ndarray, rounds: int) -> list[str]:
             same = same and got == first
     cv2.setNumThreads(cores)
     rows = [f"| graph load (`readNetFromTensorflow`) | {load_ms:.0f} |",
-            f"| first forward pass (layer set-up; `warm_up()` does it in the loader thread) | {first_ms:.0f} |"]
-    rows += [f"| warm forward, {th} OpenCV thread{'s' if th > 1 else ''} | {statistics.median(v):.1f} |"
-             for th, v in warm.items()]
+            "| first forward pass (layer set-up; `warm_up()` does it in the loader thread) | "
+            f"{first_ms:.0f} |"]
+    rows += [f"| warm forward, {th} OpenCV thread{'s' if th > 1 else ''} | "
+             f"{statistics.median(v):.1f} |" for th, v in warm.items()]
     if not same:
         rows.append("| (the thread counts gave different detections) | |")
     return rows
@@ -418,7 +425,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=90, help="frames of the demo-like stream")
     ap.add_argument("--detect-every", type=int, default=15)
     ap.add_argument("--cold", type=int, default=3, help="cold starts per variant")
-    ap.add_argument("--quick", action="store_true", help="fewer rounds (a smoke run; figures are noisier)")
+    ap.add_argument("--quick", action="store_true",
+                    help="fewer rounds (a smoke run; figures are noisier)")
     args = ap.parse_args()
     if args.quick:
         args.runs, args.frames, args.cold = 4, 30, 1
@@ -442,7 +450,8 @@ def main() -> None:
     pipe = Pipeline(cfg)
     ort_clf = pipe.material_classifier
     if ort_clf is None or ort_clf.backend != "onnxruntime":
-        raise SystemExit(f"the default pipeline has no ONNX Runtime classifier here: {pipe._material_load_note}")
+        raise SystemExit("the default pipeline has no ONNX Runtime classifier here: "
+                         f"{pipe._material_load_note}")
     torch_clf = MaterialClassifier.default(cfg.material.model_copy(update={"backend": "torch"}))
     classifiers = {"torch": torch_clf, "onnxruntime": ort_clf}
     pipe.run(img, imu)  # warm-up: model loading and first-inference allocation
@@ -461,7 +470,8 @@ def main() -> None:
         lever_rows.append(f"| {name}{changed} | {mk:.1f} | {statistics.median(s['detect']):.1f} | "
                           f"{statistics.median(s['size']):.1f} | {statistics.median(s['material']):.1f} | {tot:.1f} | {vs} |")
         prev = tot
-    # the package's defaults from here on: coarse-to-fine marker search, ONNX Runtime, default threads
+    # the package's defaults from here on: coarse-to-fine marker search, ONNX Runtime, default
+    # thread counts
     pipe.marker_coarse_scale = Pipeline.marker_coarse_scale
     pipe.material_classifier = ort_clf
     _set_threads(None)
@@ -501,19 +511,23 @@ def main() -> None:
 
     load = os.getloadavg()
     minutes = (time.perf_counter() - t_start) / 60.0
-    cold_rows = [f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |" for name, med, best, mem in cold_first + cold]
+    cold_rows = [f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |"
+                 for name, med, best, mem in cold_first + cold]
     md = "\n".join(
         [
             "## Pipeline latency per 1280x720 frame (`benchmarks/pipeline_latency.py`)",
             "",
             stamp(),
-            f"Load average at the start: {load0[0]:.1f} / {load0[1]:.1f} / {load0[2]:.1f}, at the end: "
-            f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min) on {os.cpu_count()} cores: other "
+            f"Load average at the start: {load0[0]:.1f} / {load0[1]:.1f} / {load0[2]:.1f}, at the "
+            "end: "
+            f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min) on {os.cpu_count()} "
+            "cores: other "
             "work on the machine shows in every figure, alike for the rows measured interleaved. "
             f"The script took {minutes:.1f} min.",
             "",
             f"Frame: the shipped demo (`src/visgrasp/data/demo_fpv.jpg`); detector: COCO SSD-MobileNetV2 "
-            "300x300 through cv2.dnn; material: the shipped classifier. The paper's figures (Table 6: "
+            "300x300 through cv2.dnn; material: the shipped classifier. The paper's figures (Table "
+            "6: "
             "E5-1260 CPU, YOLOv4 + ResNet50V2) are for comparison.",
             "",
             f"### Levers, measured interleaved ({args.runs} rounds), each against the row above",
@@ -522,24 +536,30 @@ def main() -> None:
             "|---|---|---|---|---|---|---|",
             *lever_rows,
             "",
-            "Each row's result (target, size, material, plan) is compared with the first row's; a row that "
+            "Each row's result (target, size, material, plan) is compared with the first row's; a "
+            "row that "
             "changes it is marked. The package keeps the coarse-to-fine marker search "
             "(`Pipeline.marker_coarse_scale = 0.5`, the same pose as the full-frame search: "
             "tests/detect/test_marker_roi.py) and the ONNX Runtime classifier "
             "(`material.backend = \"auto\"`, one intra-op thread; the same probabilities: "
-            "tests/material/test_runtime.py). Thread counts: OpenCV's is process-wide and left at its "
+            "tests/material/test_runtime.py). Thread counts: OpenCV's is process-wide and left at "
+            "its "
             "default (one per core) for the application to set; the last row measures one thread.",
             "",
-            f"### Material classifier backends (EfficientNet-Lite0 + head, 256 px input; {len(crops)} target "
+            "### Material classifier backends (EfficientNet-Lite0 + head, 256 px input; "
+            f"{len(crops)} target "
             "crops of the committed FPV set, interleaved)",
             "",
             "| backend | ms per crop (median) | same class as torch | max probability change |",
             "|---|---|---|---|",
             *backend_rows,
             "",
-            "The ONNX file is exported once per checkpoint (torch.onnx, opset 17) into the user cache "
-            "folder and checked against torch before use. The default is ONNX Runtime with one thread "
-            "(`material.threads` sets more). int8 dynamic quantisation (ONNX Runtime's ConvInteger) is "
+            "The ONNX file is exported once per checkpoint (torch.onnx, opset 17) into the user "
+            "cache "
+            "folder and checked against torch before use. The default is ONNX Runtime with one "
+            "thread "
+            "(`material.threads` sets more). int8 dynamic quantisation (ONNX Runtime's "
+            "ConvInteger) is "
             "measured for completeness; it is not offered as an option.",
             "",
             "### COCO SSD-MobileNetV2 through cv2.dnn",
@@ -548,9 +568,12 @@ def main() -> None:
             "|---|---|",
             *det_rows,
             "",
-            "No offline conversion of the TensorFlow graph to ONNX exists here (tf2onnx needs TensorFlow), "
-            "so the SSD stays on cv2.dnn at its trained 300x300 input; `Pipeline(load_in_background=True)` "
-            "(what `visgrasp run` uses) loads the graph and runs the first pass in a thread beside the "
+            "No offline conversion of the TensorFlow graph to ONNX exists here (tf2onnx needs "
+            "TensorFlow), "
+            "so the SSD stays on cv2.dnn at its trained 300x300 input; "
+            "`Pipeline(load_in_background=True)` "
+            "(what `visgrasp run` uses) loads the graph and runs the first pass in a thread beside "
+            "the "
             "marker search.",
             "",
             *grabcut_rows,
@@ -589,9 +612,11 @@ def main() -> None:
             "",
             "| command | wall s (median) | wall s (best) | peak MB |",
             "|---|---|---|---|",
-            *[f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |" for name, med, best, mem in cold_busy],
+            *[f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |"
+              for name, med, best, mem in cold_busy],
             "",
-            "The first use of a checkpoint exports it (torch is imported once); every later process loads "
+            "The first use of a checkpoint exports it (torch is imported once); every later "
+            "process loads "
             "the cached ONNX file and never imports torch.",
             "",
             f"### Warm single frame with every core kept busy by {mp.cpu_count()} spinning processes "

@@ -100,8 +100,8 @@ class Pipeline:
         if detector is None and load_in_background:
             # the cv2.dnn graph load and its first forward pass run in C++ without the GIL: they
             # overlap the imports and the marker search (docs/benchmarks.md, cold start)
-            self._detector_loader = threading.Thread(target=self._load_detector, name="visgrasp-detector-load",
-                                                     daemon=True)
+            self._detector_loader = threading.Thread(target=self._load_detector, daemon=True,
+                                                     name="visgrasp-detector-load")
             self._detector_loader.start()
         if material_classifier is None and load_default_material_classifier:
             if load_in_background and self.config.material.checkpoint is None:

@@ -91,7 +91,7 @@ class _DnnBase:
 
     def warm_up(self) -> None:
         """One forward pass on a blank frame. cv2.dnn allocates and initialises its layers on the
-        first pass (several times a warm one), which a loader thread can do before the first frame."""
+        first pass (several times a warm one), which a loader thread can do ahead of time."""
         w, h = self.config.input_size
         self._forward(np.zeros((h, w, 3), np.uint8))
 

@@ -85,7 +85,8 @@ class MaterialClassifier:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, config: MaterialConfig | None = None,
-                        crf: CrfParams | None = None, backend: str | None = None) -> MaterialClassifier:
+                        crf: CrfParams | None = None,
+                        backend: str | None = None) -> MaterialClassifier:
         """Load a checkpoint written by ``visgrasp train material`` (or :func:`checkpoint.save`).
 
         With ``config``, its ``classes`` must equal the checkpoint's, in order. ``backend``

@@ -157,7 +157,7 @@ def export(
     try:
         import warnings
 
-        with warnings.catch_warnings(), torch.inference_mode():
+        with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notes
             torch.onnx.export(
                 clf.net.eval(),
@@ -205,8 +205,10 @@ def _evict(folder: Path, keep: int = MAX_CACHED) -> None:
         old.unlink(missing_ok=True)
 
 
-def _cached(folder: Path, key: str) -> tuple[Path, dict] | None:
-    """The complete, intact cache entry of `key`, or None."""
+def _cached(folder: Path, key: str) -> tuple[Path, CheckpointMeta] | None:
+    """The complete, intact cache entry of `key` (its ONNX file and checkpoint meta), or None."""
+    import dataclasses
+
     onnx_path, meta_path = folder / f"{key}.onnx", folder / f"{key}.json"
     try:
         info = json.loads(meta_path.read_text(encoding="utf-8"))
@@ -216,9 +218,11 @@ def _cached(folder: Path, key: str) -> tuple[Path, dict] | None:
         ):
             log.warning("cached material export %s is damaged; exporting again", onnx_path)
             return None
+        names = {f.name for f in dataclasses.fields(CheckpointMeta)}
+        meta = CheckpointMeta(**{k: v for k, v in info["meta"].items() if k in names})
         os.utime(meta_path)  # recently used: kept by _evict
-        return onnx_path, info
-    except (OSError, ValueError, KeyError, TypeError):
+        return onnx_path, meta
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
 
 
@@ -362,7 +366,7 @@ def load(
                     hit = _cached(folder, key)
                     if hit is None:
                         raise MaterialError(f"the ONNX export in {folder} cannot be read back")
-                except (OSError, MaterialError, WeightsFileError, RuntimeError) as exc:
+                except Exception as exc:  # noqa: BLE001 - any failed export leaves torch working
                     if strict:
                         raise MaterialError(
                             f"{run_on} backend unavailable for {path}: {exc}"
@@ -371,8 +375,7 @@ def load(
                         "material classifier stays on torch (%s: %s)", type(exc).__name__, exc
                     )
                     return torch_clf
-    onnx_path, info = hit
-    meta = CheckpointMeta(**info["meta"])
+    onnx_path, meta = hit
     if config is not None and list(config.classes) != meta.classes:
         raise MaterialError(
             f"material checkpoint {path} was trained for classes {meta.classes}, but the "
