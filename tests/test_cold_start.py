@@ -124,3 +124,14 @@ def test_a_cold_run_with_a_cached_export_imports_no_torch(tmp_path):
     assert "TORCH False 0" in out.stderr
     result = json.loads(out.stdout)
     assert result["material"]["probabilities"] and result["plan"] is not None
+
+
+def test_run_gives_the_garbage_collector_back_even_when_it_fails(tmp_path, capsys):
+    import gc
+
+    from visgrasp.cli import main
+
+    assert gc.isenabled()
+    assert main(["run", str(tmp_path / "missing.jpg"), "--material", "metal"]) != 0
+    assert gc.isenabled()
+    assert "missing.jpg" in capsys.readouterr().err

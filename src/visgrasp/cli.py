@@ -142,7 +142,8 @@ def _cmd_stream(args) -> int:
     first = next(frames, end)  # the source is opened before the models load: a bad one fails fast
     if first is end:
         raise VisgraspError(f"{args.image}: the video has no frames")
-    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
+    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None,
+                    load_in_background=True)
     for rec in pipe.stream(itertools.chain([first], frames), itertools.repeat(imu), options=opts,
                            material=args.material):
         if args.jsonl:
