@@ -4,7 +4,8 @@ start of `visgrasp run`, and the same with every core busy; writes section "pipe
 docs/benchmarks.md.
 
 Run: .venv/bin/python benchmarks/pipeline_latency.py [--runs 20] [--frames 90] [--cold 3]
-(about 6 minutes on a quiet 2-core machine; --quick: about 2)
+The section records how long the run took (21 min at a load average of 12 on 2 cores);
+--quick does fewer rounds and only prints its tables (a smoke run, not written to the page).
 
 The levers and the backends are measured interleaved (one run of each in turn, `--runs` rounds),
 so that a load that comes and goes on the machine falls on all of them alike. The cold starts use
@@ -426,7 +427,7 @@ def main() -> None:
     ap.add_argument("--detect-every", type=int, default=15)
     ap.add_argument("--cold", type=int, default=3, help="cold starts per variant")
     ap.add_argument("--quick", action="store_true",
-                    help="fewer rounds (a smoke run; figures are noisier)")
+                    help="fewer rounds, tables printed but not written (a smoke run)")
     args = ap.parse_args()
     if args.quick:
         args.runs, args.frames, args.cold = 4, 30, 1
@@ -628,7 +629,8 @@ def main() -> None:
             *stage_rows(busy),
         ]
     )
-    write_section("pipeline-latency", md)
+    if not args.quick:
+        write_section("pipeline-latency", md)
     print(md)
 
 
