@@ -16,29 +16,37 @@ from .run import check_image_output, load_imu
 
 __all__ = ["COMMAND_MODULES", "build_parser", "check_image_output", "load_imu", "main"]
 
-# Each module adds its subcommands with `register(subparsers)`, in this order in `--help`. Importing
+# Each module adds its subcommand with `register(subparsers)`, in this order in `--help`. Importing
 # one stays light (argparse and the core dependencies only): optional extras (torch, pybullet,
 # pyserial, ...) load when a command runs, so every command is listed with only some installed.
-COMMAND_MODULES = (
-    "visgrasp.cli.run",
-    "visgrasp.cli.schema",
-    "visgrasp.cli.render",
-    "visgrasp.cli.trials",  # end-to-end grasp trials (issue 13)
-    "visgrasp.cli.eval",
-    "visgrasp.cli.train",
-    "visgrasp.cli.emulate",
-    "visgrasp.cli.grasp",
-)
+COMMANDS = {
+    "run": "visgrasp.cli.run",
+    "schema": "visgrasp.cli.schema",
+    "render": "visgrasp.cli.render",
+    "trials": "visgrasp.cli.trials",  # end-to-end grasp trials (issue 13)
+    "eval": "visgrasp.cli.eval",
+    "train": "visgrasp.cli.train",
+    "emulate-glove": "visgrasp.cli.emulate",
+    "grasp": "visgrasp.cli.grasp",
+}
+COMMAND_MODULES = tuple(COMMANDS.values())
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with `command` one of COMMANDS, only that command's module is
+    imported (importing all of them was a fifth of a cold `visgrasp run`)."""
     parser = argparse.ArgumentParser(prog="visgrasp", description="The `visgrasp` command line.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("--version", action="version", version=f"visgrasp {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    for name in (COMMANDS[command],) if command in COMMANDS else COMMAND_MODULES:
         importlib.import_module(name).register(sub)
     return parser
+
+
+def _command_word(argv: list[str]) -> str | None:
+    """The subcommand named on the command line (the first word that is not an option)."""
+    return next((a for a in argv if not a.startswith("-")), None)
 
 
 def _version() -> str:
@@ -48,7 +56,7 @@ def _version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(_command_word(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

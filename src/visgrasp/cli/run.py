@@ -109,18 +109,34 @@ def check_image_output(path: str, option: str = "--overlay") -> None:
 
 
 def _cmd_run(args) -> int:
-    from ..pipeline import Pipeline
-
     if args.stream:
         return _cmd_stream(args)
+    import gc
+
+    # A one-shot run makes about a million objects while it imports and loads; the cyclic
+    # collector's passes over them cost about a tenth of the imports' CPU time here (measured in
+    # docs/benchmarks.md, cold start), and they free nothing.
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _run_image(args)
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _run_image(args) -> int:
+    from ..pipeline import Pipeline
+
     if args.jsonl:
         raise VisgraspError("--jsonl is for --stream (one line per frame); use --json for one image")
     if args.overlay:
         check_image_output(args.overlay)
     imu = load_imu(args.imu, args.imu_calibration)  # every input checked before the models load
-    # no material classifier (torch: most of a cold start) when the material is given. Loading it
-    # in the background beside the first frame was slower here (docs/benchmarks.md, cold start).
-    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
+    # no material classifier when the material is given; the models load in threads beside the
+    # marker search and the sizing (docs/benchmarks.md, cold start)
+    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None,
+                    load_in_background=True)
     result = pipe.run(args.image, imu, material=args.material)
     if args.overlay:
         from ..viz import write_overlay
@@ -150,7 +166,8 @@ def _cmd_stream(args) -> int:
     first = next(frames, end)  # the source is opened before the models load: a bad one fails fast
     if first is end:
         raise VisgraspError(f"{args.image}: the video has no frames")
-    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None)
+    pipe = Pipeline(_load_config(args), load_default_material_classifier=args.material is None,
+                    load_in_background=True)
     for rec in pipe.stream(itertools.chain([first], frames), itertools.repeat(imu), options=opts,
                            material=args.material):
         if args.jsonl:
