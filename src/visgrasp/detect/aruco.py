@@ -619,14 +619,26 @@ class ArucoSizer:
         config's pitch without an IMU: refitted at +-no_imu_pitch_std_deg) and both IPPE poses
         when ambiguous.
         """
-        from .mask_sizing import FLAT_THICKNESS_CM, ROUNDED_BASE, WORLD_SHAPES, fit_lying, fit_round, fit_upright
+        from .mask_sizing import (
+            FLAT_THICKNESS_CM, ROUNDED_BASE, WORLD_SHAPES, fit_lying, fit_round, fit_upright, prepare_mask,
+        )
 
         cam = camera or self.camera
         sz = self.sizing
         shape = WORLD_SHAPES[category]
         notes: list[str] = []
+        mask = prepare_mask(mask, cam)  # checked once; its outline and signed distance are shared
+        fits: dict[tuple, object] = {}
 
         def fit(up, t):
+            # the same world up and marker give the same fit: the pose choice and the uncertainty
+            # ask for some twice
+            key = (tuple(np.asarray(up, float).tolist()), tuple(np.asarray(t, float).tolist()))
+            if key not in fits:
+                fits[key] = fit_once(up, t)
+            return fits[key]
+
+        def fit_once(up, t):
             if shape == "round":
                 return fit_round(mask, cam, up, t)
             if shape == "lying":

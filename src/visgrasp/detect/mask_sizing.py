@@ -14,6 +14,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import SizingError
 from ..records import MarkerPose, ObjectSize
+from .world_geometry import DiscBatch, PreparedMask
 
 MIN_MASK_PIXELS = 20
 
@@ -291,6 +292,22 @@ FLAT_THICKNESS_CM: dict[str, float] = {
 }
 
 
+def prepare_mask(mask, camera: Camera) -> PreparedMask:
+    """The mask checked and the camera scaled to its size, once for all world fits of it.
+
+    `fit_upright`, `fit_round` and `fit_lying` take either a mask or this; given this (made with
+    the same camera) they reuse its signed distance and outline instead of recomputing them.
+    """
+    if isinstance(mask, PreparedMask):
+        if mask.source_camera is camera:
+            return mask
+        mask = mask.mask
+    m = _check_mask(mask)
+    h, w = m.shape
+    cam = camera if (w, h) == (camera.width, camera.height) else camera.scaled_to(w, h)
+    return PreparedMask(m, cam, camera)
+
+
 class _SignedDistance:
     """Signed distance (px) to a mask's outline, positive inside, sampled bilinearly at sub-pixel points.
 
@@ -316,17 +333,24 @@ class _SignedDistance:
         self.sdf = cv2.GaussianBlur(sdf, (0, 0), 1.0)
 
     def __call__(self, uv: np.ndarray) -> np.ndarray:
-        u = np.asarray(uv[..., 0], float) - self.x0
-        v = np.asarray(uv[..., 1], float) - self.y0
+        return self.at(np.asarray(uv[..., 0], float), np.asarray(uv[..., 1], float))
+
+    def at(self, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
+        """The signed distance at image points (u, v), -1e3 outside the sampled crop."""
+        u = u_px - self.x0
+        v = v_px - self.y0
         h, w = self.sdf.shape
-        ok = (u >= 0) & (v >= 0) & (u <= w - 1.001) & (v <= h - 1.001) & np.isfinite(u) & np.isfinite(v)
-        uc, vc = np.where(ok, u, 0.0), np.where(ok, v, 0.0)
-        i0, j0 = np.floor(vc).astype(int), np.floor(uc).astype(int)
-        fu, fv = uc - j0, vc - i0
-        s = self.sdf
-        val = (s[i0, j0] * (1 - fu) * (1 - fv) + s[i0, j0 + 1] * fu * (1 - fv)
-               + s[i0 + 1, j0] * (1 - fu) * fv + s[i0 + 1, j0 + 1] * fu * fv)
-        return np.where(ok, val, -1e3)
+        ok = (u >= 0) & (v >= 0) & (u <= w - 1.001) & (v <= h - 1.001)  # false for nan and inf too
+        every = bool(ok.all())  # the usual case: no point needs replacing
+        uc, vc = (u, v) if every else (np.where(ok, u, 0.0), np.where(ok, v, 0.0))
+        fi, fj = np.floor(vc), np.floor(uc)
+        idx = fi.astype(np.intp) * w + fj.astype(np.intp)  # flat index of the top-left neighbour
+        fu, fv = uc - fj, vc - fi
+        gu, gv = 1 - fu, 1 - fv
+        s = self.sdf.ravel()
+        val = (s.take(idx) * gu * gv + s.take(idx + 1) * fu * gv
+               + s.take(idx + w) * gu * fv + s.take(idx + w + 1) * fu * fv)
+        return val if every else np.where(ok, val, -1e3)
 
 
 @dataclass(frozen=True)
@@ -472,46 +496,46 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     profile fitted to the visible wall (`_hidden_bottom`). Cups, bottles and glasses stand on flat
     bases (a chamfer at the base touches the outline less, but hides next to nothing).
     """
-    m = _check_mask(mask)
-    h, w = m.shape
-    if (w, h) != (camera.width, camera.height):
-        camera = camera.scaled_to(w, h)
+    pm = prepare_mask(mask, camera)
+    m, camera = pm.mask, pm.camera
     lv = _Level(np.asarray(up_cam, float), np.asarray(marker_cam, float))
-    rays = _outline_rays(m, camera)
+    rays = pm.memo("outline_rays", lambda: _outline_rays(m, camera))
     fwd = rays @ lv.e1
     if np.any(fwd <= 0):
         raise SizingError("the object reaches behind the camera's horizontal (looking straight down?)")
     az = np.arctan2(rays @ lv.e2, fwd)
     a_min, a_max = float(az.min()), float(az.max())
     half = 0.5 * (a_max - a_min)
-    sdf = _SignedDistance(m)
+    sdf = pm.memo("sdf", lambda: _SignedDistance(m))
 
     def discs_at(alpha: float) -> _Discs:
         return _Discs(sdf, camera, lv, alpha, lv.marker_range_cm / math.cos(alpha), tol_px)
 
-    def carve(alpha: float, n_z: int = 24):
-        dsc = discs_at(alpha)
-        y = _virtual_y(rays, lv, alpha)
-        zs = np.linspace(-float(y.max()) * dsc.D, -float(y.min()) * dsc.D, n_z)
-        r_hi = dsc.D * math.sin(max(alpha - a_min, a_max - alpha))
-        return dsc, zs, dsc.profile(zs, r_hi, n_bisect=10)
+    def body(alphas, n_z: int = 24) -> np.ndarray:
+        """The widest disc of the solid carved to the silhouette about each axis azimuth (one batch)."""
+        dist = np.array([lv.marker_range_cm / math.cos(a) for a in alphas])
+        zs = np.empty((len(alphas), n_z))
+        for i, (a, d) in enumerate(zip(alphas, dist)):
+            y = _virtual_y(rays, lv, a)
+            zs[i] = np.linspace(-float(y.max()) * d, -float(y.min()) * d, n_z)
+        r_hi = np.array([d * math.sin(max(a - a_min, a_max - a)) for a, d in zip(alphas, dist)])
+        dsc = DiscBatch(sdf, camera, lv.e_u, lv.e1, lv.e2, np.asarray(alphas, float), dist, tol_px)
+        return dsc.widest(zs, r_hi, n_bisect=10)
 
     # the axis: the middle of the azimuth extent, unless a handle or another one-sided part widens
     # the silhouette on one side; then it is where the widest disc fits
     mid = 0.5 * (a_min + a_max)
     alpha = mid
     r_sym = lv.marker_range_cm / math.cos(mid) * math.sin(half)
-    if carve(mid)[2].max() < 0.97 * r_sym:
-        def body(a: float) -> float:
-            return float(carve(a)[2].max())
-
+    if body([mid])[0] < 0.97 * r_sym:
         cands = mid + half * np.linspace(-0.6, 0.6, 13)
-        vals = [body(a) for a in cands]
+        vals = body(cands)
         k = int(np.argmax(vals))
         lo, hi = cands[max(0, k - 1)], cands[min(len(cands) - 1, k + 1)]
         for _ in range(8):  # golden-section search around the best candidate
             a1, a2 = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
-            if body(a1) >= body(a2):
+            b1, b2 = body([a1, a2])
+            if b1 >= b2:
                 hi = a2
             else:
                 lo = a1
@@ -533,17 +557,19 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     # The result is kept within the widest disc that fits across the silhouette.
     back = np.cos(dsc.theta) >= math.cos(math.radians(75.0))
     r_wide = D * math.sin(half) if alpha == mid else r_hi
-    r_top = min(dsc.largest(z_top, r_hi, back), r_wide)
-    r_base = min(dsc.largest(z_bot, r_hi, ~back & (np.cos(dsc.theta) <= -math.cos(math.radians(75.0)))), r_wide)
+    one = DiscBatch(sdf, camera, lv.e_u, lv.e1, lv.e2, np.array([alpha]), np.array([D]), tol_px)
+    top, bot = one.largest([z_top, z_bot], r_hi,
+                           [back, ~back & (np.cos(dsc.theta) <= -math.cos(math.radians(75.0)))])
+    r_top, r_base = min(top, r_wide), min(bot, r_wide)
     zt, zb = float(z_top(np.array([r_top]))[0]), float(z_bot(np.array([r_base]))[0])
     contact = _front_contact(dsc, zb, r_base)
     height = zt - zb
     width = D * (math.sin(alpha - a_min) + math.sin(a_max - alpha))
     # the solid between base and top, carved to the silhouette, and how much of the mask it explains
     zs = np.linspace(zb, zt, 32) if height > 0 else np.array([zb, zb])
-    prof = dsc.profile(zs, r_hi)
+    prof = one.profile(zs[None, :], np.array([r_hi]))[0]
     r_body = float(prof.max()) if len(prof) else 0.0
-    coverage = _coverage(m, camera, dsc, zs, np.maximum(prof, 0.0))
+    coverage = _coverage(m, camera, dsc, zs, np.maximum(prof, 0.0), pm.bbox, pm.n_pixels)
     hidden_std = 0.0
     z_foot = zb
     if rounded_base and (contact < BASE_CONTACT_MIN or height < 0.1 * r_hi):
@@ -555,7 +581,7 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
         height = zt - z_foot
     px_cm = D / float(np.sqrt(camera.fx * camera.fy))
     perim = max(1.0, len(rays) / 4.0)
-    gap_px = (1.0 - coverage) * float(m.sum()) / perim
+    gap_px = (1.0 - coverage) * float(pm.n_pixels) / perim
     s = px_cm * math.hypot(0.5, gap_px)
     return WorldFit(
         width_cm=float(width), height_cm=float(height), model="upright", depth_cm=float(D),
@@ -634,8 +660,12 @@ def _axis_extent(dsc: _Discs, y_min: float, y_max: float, n: int = 400) -> tuple
     return cross(i - 1, i), cross(j + 1, j)
 
 
-def _coverage(m: np.ndarray, camera: Camera, dsc: _Discs, zs: np.ndarray, rs: np.ndarray) -> float:
-    """Share of the mask's pixels inside the projection of the stacked discs (frustum slabs)."""
+def _coverage(m: np.ndarray, camera: Camera, dsc: _Discs, zs: np.ndarray, rs: np.ndarray,
+              bbox: tuple[int, int, int, int] | None = None, n_pixels: int | None = None) -> float:
+    """Share of the mask's pixels inside the projection of the stacked discs (frustum slabs).
+
+    Only the mask's bounding box ``bbox`` (x0, y0, x1, y1) is drawn: nothing outside it counts.
+    """
     import cv2
 
     if len(zs) < 2:
@@ -644,11 +674,19 @@ def _coverage(m: np.ndarray, camera: Camera, dsc: _Discs, zs: np.ndarray, rs: np
     if np.any(pts[..., 2] <= 1e-3):
         return 0.0
     uv = camera.project(pts.reshape(-1, 3)).reshape(pts.shape[0], pts.shape[1], 2)
-    canvas = np.zeros(m.shape, np.uint8)
+    x0, y0, x1, y1 = bbox if bbox is not None else (0, 0, m.shape[1], m.shape[0])
+    # a margin: cv2 clips a polygon at the canvas edge, which moves the edge pixels of its raster
+    x0, y0 = max(0, x0 - 4), max(0, y0 - 4)
+    x1, y1 = min(m.shape[1], x1 + 4), min(m.shape[0], y1 + 4)
+    sub = m[y0:y1, x0:x1]
+    # whole pixels of offset in 1/16 px, after rounding: the same raster, shifted
+    fixed = np.round(uv * 16).astype(np.int32) - np.array([16 * x0, 16 * y0], np.int32)
+    canvas = np.zeros(sub.shape, np.uint8)
     for k in range(len(zs) - 1):
-        hull = cv2.convexHull(np.round(np.concatenate([uv[k], uv[k + 1]]) * 16).astype(np.int32))
+        hull = cv2.convexHull(np.concatenate([fixed[k], fixed[k + 1]]))
         cv2.fillConvexPoly(canvas, hull, 1, lineType=cv2.LINE_8, shift=4)
-    return float((canvas.astype(bool) & m).sum()) / float(m.sum())
+    total = n_pixels if n_pixels is not None else int(m.sum())
+    return float((canvas.astype(bool) & sub).sum()) / float(total)
 
 
 def fit_round(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
@@ -659,14 +697,11 @@ def fit_round(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
     """
     from scipy.optimize import least_squares
 
-    m = _check_mask(mask)
-    h, w = m.shape
-    if (w, h) != (camera.width, camera.height):
-        camera = camera.scaled_to(w, h)
+    pm = prepare_mask(mask, camera)
+    m, camera = pm.mask, pm.camera
     lv = _Level(np.asarray(up_cam, float), np.asarray(marker_cam, float))
-    ys, xs = np.nonzero(m)
-    rays = _outline_rays(m, camera)
-    c0 = _unit(camera.rays(np.array([[xs.mean(), ys.mean()]]))[0])
+    rays = pm.memo("outline_rays", lambda: _outline_rays(m, camera))
+    c0 = _unit(camera.rays(pm.centroid_px[None, :])[0])
     g0 = float(np.median(np.arccos(np.clip(rays @ c0, -1, 1))))
 
     def resid(p):
@@ -700,13 +735,10 @@ def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam, plane: str =
     line of sight by thickness / tan(depression); that is taken off."""
     import cv2
 
-    m = _check_mask(mask)
-    h, w = m.shape
-    if (w, h) != (camera.width, camera.height):
-        camera = camera.scaled_to(w, h)
+    pm = prepare_mask(mask, camera)
+    m, camera = pm.mask, pm.camera
     lv = _Level(np.asarray(up_cam, float), np.asarray(marker_cam, float))
-    ys, xs = np.nonzero(m)
-    c = camera.rays(np.array([[xs.mean(), ys.mean()]]))[0]
+    c = camera.rays(pm.centroid_px[None, :])[0]
     if plane == "horizontal" and -(c @ lv.e_u) <= 1e-3:
         raise SizingError("an object lying on a support must be seen below the horizon")
     ch = c - (c @ lv.e_u) * lv.e_u

@@ -1,0 +1,177 @@
+"""Shared work of the world fit (detect/mask_sizing.py): a mask prepared once for all its fits, and
+horizontal discs about several candidate axes tested against the silhouette in one batch.
+
+Both give the numbers the one-at-a-time code gives (the same floating-point operations per point).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..camera import Camera
+
+
+class PreparedMask:
+    """A checked boolean mask, the camera at its resolution, and what fits of it share.
+
+    `measure_world` fits one mask up to a dozen times (depth bounds, both marker poses, a pitch
+    scan); its signed distance, outline rays and pixel count do not change between those fits, so
+    each is made once, on first use, through `memo`.
+    """
+
+    def __init__(self, mask: np.ndarray, camera: Camera, source_camera: Camera) -> None:
+        self.mask = mask
+        self.camera = camera  # scaled to the mask's size
+        self.source_camera = source_camera  # the camera the caller gave
+        ys, xs = np.nonzero(mask)
+        self.n_pixels = int(len(xs))
+        self.centroid_px = np.array([xs.mean(), ys.mean()])
+        # the mask's bounding box (x0, y0, x1, y1), end exclusive: work restricted to it counts the same
+        self.bbox = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
+        self._memo: dict[Any, Any] = {}
+
+    def memo(self, key: Any, make: Callable[[], Any]) -> Any:
+        if key not in self._memo:
+            self._memo[key] = make()
+        return self._memo[key]
+
+
+class DiscBatch:
+    """Horizontal discs about A vertical axes at once (one `_Discs` per azimuth, batched).
+
+    Axis a stands at azimuth alphas[a], horizontal distance dist_cm[a]; heights and radii are
+    (A, K) arrays. The arithmetic per point is `_Discs`'s, so profiles come out identical.
+    """
+
+    CHUNK = 96  # discs per block of work
+
+    def __init__(self, sdf, camera: Camera, e_u: np.ndarray, e1: np.ndarray, e2: np.ndarray,
+                 alphas: np.ndarray, dist_cm: np.ndarray, tol_px: float, n_theta: int = 48) -> None:
+        self.sdf, self.camera, self.tol, self.e_u = sdf, camera, tol_px, e_u
+        alphas = np.asarray(alphas, float)
+        # per axis, exactly as _Level.facing does it (scalar cos/sin times vectors)
+        e_a = np.empty((len(alphas), 3))
+        e_b = np.empty((len(alphas), 3))
+        for i, a in enumerate(alphas):
+            ca, sa = math.cos(float(a)), math.sin(float(a))
+            e_a[i], e_b[i] = ca * e1 + sa * e2, ca * e2 - sa * e1
+        self.e_a, self.D = e_a, np.asarray(dist_cm, float)
+        th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
+        self.ring = (np.cos(th)[None, :, None] * e_a[:, None, :]
+                     + np.sin(th)[None, :, None] * e_b[:, None, :])  # (A, n, 3)
+        self.ring_c = [np.ascontiguousarray(self.ring[:, :, i]) for i in range(3)]  # (A, n) each
+
+    def inside(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """(A, K) bool: whether each disc lies inside the silhouette (within tol_px)."""
+        a = np.broadcast_to(np.arange(len(self.D))[:, None], z.shape)
+        return self.inside_at(a.ravel(), z.ravel(), np.broadcast_to(r, z.shape).ravel()).reshape(z.shape)
+
+    def inside_at(self, axis: np.ndarray, z: np.ndarray, r: np.ndarray,
+                  arc: np.ndarray | None = None) -> np.ndarray:
+        """(M,) bool: whether disc m, about axis[m] at height z[m] with radius r[m], lies inside;
+        ``arc`` (M, n_theta) bool restricts each disc's test to part of its rim."""
+        if len(axis) > self.CHUNK:  # in blocks that stay in cache: the same numbers, faster
+            c = self.CHUNK
+            return np.concatenate([self.inside_at(axis[i : i + c], z[i : i + c], r[i : i + c],
+                                                  None if arc is None else arc[i : i + c])
+                                   for i in range(0, len(axis), c)])
+        base = self.D[axis, None] * self.e_a[axis]  # (M, 3)
+        xyz = []
+        for i in range(3):  # per coordinate: centre + r * ring, as _Discs.points does it
+            c = base[:, i] + z * self.e_u[i]  # (M,)
+            xyz.append(c[:, None] + r[:, None] * self.ring_c[i][axis])  # (M, n)
+        x, y, zc = xyz
+        front = zc > 1e-3
+        k = self.camera.K
+        every = bool(front.all())
+        if not every:  # as Camera.project of a point moved to (0, 0, 1); those count as outside
+            x, y, zc = np.where(front, x, 0.0), np.where(front, y, 0.0), np.where(front, zc, 1.0)
+        if np.any(self.camera.dist):
+            uv = self.camera.project(np.stack([x, y, zc], axis=-1))
+            u, v = uv[:, 0].reshape(x.shape), uv[:, 1].reshape(x.shape)
+        else:  # Camera.project's pinhole arithmetic, without stacking the points
+            xn, yn = x / zc, y / zc
+            u, v = k[0, 0] * xn + k[0, 1] * yn + k[0, 2], k[1, 1] * yn + k[1, 2]
+        s = self.sdf.at(u, v)
+        if not every:
+            s = np.where(front, s, -1e3)
+        if arc is not None:
+            s = np.where(arc, s, np.inf)
+        return s.min(axis=-1) >= -self.tol
+
+    def largest(self, z_of_r: list, r_hi: float, arcs: list, n_scan: int = 24,
+                n_bisect: int = 12) -> list[float]:
+        """`_Discs.largest` for several problems about axis 0 at once: for each i, the largest r
+        in [0, r_hi] whose disc at height z_of_r[i](r) lies inside over arcs[i]; 0 if none does."""
+        n_p, n_th = len(z_of_r), self.ring.shape[1]
+        arc_rows = [np.ones(n_th, bool) if a is None else np.asarray(a, bool) for a in arcs]
+        rs = np.linspace(0.0, r_hi, n_scan + 1)
+        ok = self.inside_at(np.zeros(n_p * len(rs), np.intp), np.concatenate([f(rs) for f in z_of_r]),
+                            np.tile(rs, n_p), np.repeat(np.stack(arc_rows), len(rs), axis=0))
+        ok = ok.reshape(n_p, len(rs))
+        out = [0.0] * n_p
+        lo, hi, active = {}, {}, []
+        for i in range(n_p):
+            if not ok[i].any():
+                continue
+            k = int(np.flatnonzero(ok[i]).max())
+            if k == n_scan:
+                out[i] = float(r_hi)
+                continue
+            lo[i], hi[i] = rs[k], rs[k + 1]
+            active.append(i)
+        arc_act = np.stack([arc_rows[i] for i in active]) if active else None
+        for _ in range(n_bisect if active else 0):
+            mids = [0.5 * (lo[i] + hi[i]) for i in active]
+            zs = np.array([z_of_r[i](np.array([m]))[0] for i, m in zip(active, mids)])
+            good = self.inside_at(np.zeros(len(active), np.intp), zs, np.array(mids), arc_act)
+            for i, m, g in zip(active, mids, good):
+                if g:
+                    lo[i] = m
+                else:
+                    hi[i] = m
+        for i in active:
+            out[i] = float(lo[i])
+        return out
+
+    def profile(self, z: np.ndarray, r_hi: np.ndarray, n_bisect: int = 14) -> np.ndarray:
+        """(A, K) largest inside radius at each height of each axis (-1 where none fits)."""
+        z = np.asarray(z, float)
+        lo = np.zeros_like(z)
+        hi = np.broadcast_to(np.asarray(r_hi, float)[:, None], z.shape).copy()
+        ok0 = self.inside(z, lo)
+        for _ in range(n_bisect):
+            mid = 0.5 * (lo + hi)
+            ok = self.inside(z, mid)
+            lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+        return np.where(ok0, lo, -1.0)
+
+    def widest(self, z: np.ndarray, r_hi: np.ndarray, n_bisect: int = 14) -> np.ndarray:
+        """(A,) the largest radius of `profile` over each axis's heights (-1 where none fits).
+
+        One bisection per axis over the heights where the last accepted radius fitted: discs of
+        one centre are nested, so a height that fails at a radius stays out of the running; the
+        answer is the profile's maximum, at a fraction of its discs.
+        """
+        z = np.asarray(z, float)
+        n_a = len(self.D)
+        lo = np.zeros(n_a)
+        hi = np.asarray(r_hi, float).copy()
+        ai, ki = np.nonzero(np.ones(z.shape, bool))
+        alive = self.inside_at(ai, z[ai, ki], np.zeros(len(ai)))
+        any0 = np.zeros(n_a, bool)
+        any0[ai[alive]] = True
+        ai, ki = ai[alive], ki[alive]
+        for _ in range(n_bisect):
+            mid = 0.5 * (lo + hi)
+            ok = self.inside_at(ai, z[ai, ki], mid[ai]) if len(ai) else np.zeros(0, bool)
+            hit = np.zeros(n_a, bool)
+            hit[ai[ok]] = True
+            lo, hi = np.where(hit, mid, lo), np.where(hit, hi, mid)
+            keep = ok | ~hit[ai]  # an axis whose step failed keeps its heights
+            ai, ki = ai[keep], ki[keep]
+        return np.where(any0, lo, -1.0)
