@@ -704,13 +704,26 @@ class ArucoSizer:
 
             axis = _Level(up, t).e2
             deltas = np.arange(-10.0, 10.01, 2.5)
-            misfit = []
-            for dlt in deltas:
-                u2 = cv2.Rodrigues(axis * math.radians(dlt))[0] @ up
+            centre = len(deltas) // 2
+            misfit = [math.inf] * len(deltas)  # inf: not fitted
+            misfit[centre] = 1.0 - res.coverage
+
+            def scan(i: int) -> float:
+                u2 = cv2.Rodrigues(axis * math.radians(float(deltas[i])))[0] @ up
                 try:
-                    misfit.append(1.0 - fit(u2, t).coverage if dlt != 0 else 1.0 - res.coverage)
+                    return 1.0 - fit(u2, t).coverage
                 except SizingError:
-                    misfit.append(1.0)
+                    return 1.0
+
+            if misfit[centre] > WORLD_POSE_MARGIN:  # else no pitch can beat it by the margin
+                # downhill from the centre on either side, stopping where the misfit rises: the
+                # scan's minimum whenever the misfit has one valley per side (each fit is costly)
+                for step in (-1, 1):
+                    i = centre + step
+                    misfit[i] = scan(i)
+                    while 0 < i < len(deltas) - 1 and misfit[i] < misfit[i - step]:
+                        i += step
+                        misfit[i] = scan(i)
             k = int(np.argmin(misfit))
             # a minimum on the edge of the scan is no minimum: the silhouette is not telling
             if 0 < k < len(deltas) - 1 and misfit[k] < misfit[len(deltas) // 2] - WORLD_POSE_MARGIN:

@@ -315,13 +315,15 @@ class _SignedDistance:
     moved half a pixel so that zero is on the outline of the pixel area, not on boundary centres.
     """
 
-    def __init__(self, mask: np.ndarray, pad: int = 4) -> None:
+    def __init__(self, mask: np.ndarray, pad: int = 4, bbox: tuple[int, int, int, int] | None = None) -> None:
         import cv2
 
-        ys, xs = np.nonzero(mask)
+        if bbox is None:
+            ys, xs = np.nonzero(mask)
+            bbox = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
         h, w = mask.shape
-        self.x0, self.y0 = max(0, int(xs.min()) - pad), max(0, int(ys.min()) - pad)
-        x1, y1 = min(w, int(xs.max()) + pad + 1), min(h, int(ys.max()) + pad + 1)
+        self.x0, self.y0 = max(0, bbox[0] - pad), max(0, bbox[1] - pad)
+        x1, y1 = min(w, bbox[2] + pad), min(h, bbox[3] + pad)
         m = np.zeros((y1 - self.y0 + 2, x1 - self.x0 + 2), np.uint8)  # a zero border: outside exists
         m[1:-1, 1:-1] = mask[self.y0 : y1, self.x0 : x1]
         self.x0, self.y0 = self.x0 - 1, self.y0 - 1
@@ -506,7 +508,7 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     az = np.arctan2(rays @ lv.e2, fwd)
     a_min, a_max = float(az.min()), float(az.max())
     half = 0.5 * (a_max - a_min)
-    sdf = pm.memo("sdf", lambda: _SignedDistance(m))
+    sdf = pm.memo("sdf", lambda: _SignedDistance(m, bbox=pm.bbox))
 
     def discs_at(alpha: float) -> _Discs:
         return _Discs(sdf, camera, lv, alpha, lv.marker_range_cm / math.cos(alpha), tol_px)
@@ -646,7 +648,8 @@ def _axis_extent(dsc: _Discs, y_min: float, y_max: float, n: int = 400) -> tuple
     """Topmost and lowest image y (level camera facing the axis) where the axis line is inside."""
     span = y_max - y_min
     ys = np.linspace(y_min - 0.05 * span, y_max + 0.05 * span, n)
-    s = dsc.sdf(dsc.camera.project(dsc.points(-ys * dsc.D, np.zeros_like(ys))[:, 0, :]))
+    on_axis = dsc.D * dsc.e_a + (-ys * dsc.D)[:, None] * dsc.lv.e_u  # the discs of radius 0
+    s = dsc.sdf(dsc.camera.project(on_axis))
     inside = np.flatnonzero(s >= 0)
     if not len(inside):
         return y_min, y_max

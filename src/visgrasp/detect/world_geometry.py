@@ -27,11 +27,12 @@ class PreparedMask:
         self.mask = mask
         self.camera = camera  # scaled to the mask's size
         self.source_camera = source_camera  # the camera the caller gave
-        ys, xs = np.nonzero(mask)
-        self.n_pixels = int(len(xs))
-        self.centroid_px = np.array([xs.mean(), ys.mean()])
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
         # the mask's bounding box (x0, y0, x1, y1), end exclusive: work restricted to it counts the same
-        self.bbox = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
+        self.bbox = (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
+        ys, xs = np.nonzero(mask[self.bbox[1] : self.bbox[3], self.bbox[0] : self.bbox[2]])
+        self.n_pixels = int(len(xs))
+        self.centroid_px = np.array([(xs + self.bbox[0]).mean(), (ys + self.bbox[1]).mean()])
         self._memo: dict[Any, Any] = {}
 
     def memo(self, key: Any, make: Callable[[], Any]) -> Any:
