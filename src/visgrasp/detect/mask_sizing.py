@@ -342,9 +342,15 @@ class _SignedDistance:
         u = u_px - self.x0
         v = v_px - self.y0
         h, w = self.sdf.shape
-        ok = (u >= 0) & (v >= 0) & (u <= w - 1.001) & (v <= h - 1.001)  # false for nan and inf too
-        every = bool(ok.all())  # the usual case: no point needs replacing
-        uc, vc = (u, v) if every else (np.where(ok, u, 0.0), np.where(ok, v, 0.0))
+        if not u.size:
+            return np.zeros(u.shape)
+        # the usual case: every point inside the crop, and none needs replacing (nan fails these)
+        every = bool(u.min() >= 0 and v.min() >= 0 and u.max() <= w - 1.001 and v.max() <= h - 1.001)
+        if every:
+            uc, vc = u, v
+        else:
+            ok = (u >= 0) & (v >= 0) & (u <= w - 1.001) & (v <= h - 1.001)  # false for nan and inf too
+            uc, vc = np.where(ok, u, 0.0), np.where(ok, v, 0.0)
         fi, fj = np.floor(vc), np.floor(uc)
         idx = fi.astype(np.intp) * w + fj.astype(np.intp)  # flat index of the top-left neighbour
         fu, fv = uc - fj, vc - fi

@@ -65,6 +65,7 @@ class DiscBatch:
         self.ring = (np.cos(th)[None, :, None] * e_a[:, None, :]
                      + np.sin(th)[None, :, None] * e_b[:, None, :])  # (A, n, 3)
         self.ring_c = [np.ascontiguousarray(self.ring[:, :, i]) for i in range(3)]  # (A, n) each
+        self.base = self.D[:, None] * e_a  # the axes' foot points at eye level (A, 3)
 
     def inside(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
         """(A, K) bool: whether each disc lies inside the silhouette (within tol_px)."""
@@ -80,11 +81,12 @@ class DiscBatch:
             return np.concatenate([self.inside_at(axis[i : i + c], z[i : i + c], r[i : i + c],
                                                   None if arc is None else arc[i : i + c])
                                    for i in range(0, len(axis), c)])
-        base = self.D[axis, None] * self.e_a[axis]  # (M, 3)
+        one = len(self.D) == 1  # a single axis: broadcast instead of gathering
+        base = self.base if one else self.base[axis]  # (M, 3)
         xyz = []
         for i in range(3):  # per coordinate: centre + r * ring, as _Discs.points does it
             c = base[:, i] + z * self.e_u[i]  # (M,)
-            xyz.append(c[:, None] + r[:, None] * self.ring_c[i][axis])  # (M, n)
+            xyz.append(c[:, None] + r[:, None] * (self.ring_c[i] if one else self.ring_c[i][axis]))  # (M, n)
         x, y, zc = xyz
         front = zc > 1e-3
         k = self.camera.K
