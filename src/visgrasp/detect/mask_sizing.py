@@ -580,6 +580,7 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     coverage = _coverage(m, camera, dsc, zs, np.maximum(prof, 0.0), pm.bbox, pm.n_pixels)
     hidden_std = 0.0
     z_foot = zb
+    hidden: dict = {}
     if rounded_base and (contact < BASE_CONTACT_MIN or height < 0.1 * r_hi):
         # the lowest outline point is where a rounded wall turns away from the view (or the rim's
         # own front), not a flat base: the bottom is hidden below it, inside the cone of rays
@@ -587,6 +588,9 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
         zb = min(zb, zt)
         z_foot, hidden_std = _hidden_bottom(zs, prof, zb, zt, r_base, max(r_body, r_top), D)
         height = zt - z_foot
+        # the range the view leaves the foot (the cone of rays through the tangent slice's front
+        # point, as in _hidden_bottom): a support plane can narrow it (measure_world)
+        hidden = {"z_low_cm": zb - r_base * abs(zb) / max(1e-6, D - r_base), "hidden_std_cm": hidden_std}
     px_cm = D / float(np.sqrt(camera.fx * camera.fy))
     perim = max(1.0, len(rays) / 4.0)
     gap_px = (1.0 - coverage) * float(pm.n_pixels) / perim
@@ -596,7 +600,7 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
         fit_std_cm=(s, math.hypot(s, hidden_std)), coverage=float(coverage),
         details={"axis_azimuth_deg": math.degrees(alpha), "r_top_cm": r_top, "r_base_cm": r_base,
                  "r_body_cm": r_body, "z_top_cm": zt, "z_base_cm": zb, "y_top": y_top, "y_bot": y_bot,
-                 "base_contact": contact, "z_foot_cm": z_foot},
+                 "base_contact": contact, "z_foot_cm": z_foot, **hidden},
         base_height_cm=float(z_foot),
     )
 

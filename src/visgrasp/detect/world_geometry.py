@@ -178,3 +178,41 @@ class DiscBatch:
             keep = ok | ~hit[ai]  # an axis whose step failed keeps its heights
             ai, ki = ai[keep], ki[keep]
         return np.where(any0, lo, -1.0)
+
+
+def depth_and_hidden_foot(bound_rel: float, z_low: float, z_vis: float, z_est: float, foot_std: float,
+                          support: tuple[float, float], elsewhere: tuple[float, float] | None = None,
+                          p_support: float = 0.5, n: int = 81) -> tuple[float, float, float, float] | None:
+    """The depth and the hidden foot of an object whose base the view cannot see (a bowl from above),
+    standing on a support plane whose height is probably, not surely, known.
+
+    Heights are along world up with the camera at 0, in the fit's units (object at the marker's
+    range); at k times that range every height is k times as large, and the foot at k * z rests on
+    the support. Priors: k uniform in 1 +- bound_rel (the depth bound); the foot at z_est +-
+    foot_std (the category profile) within [z_low, z_vis] (what the view hides); the support's
+    height uniform in ``support`` (lowest, highest, cm) with probability ``p_support``, else
+    uniform in ``elsewhere`` (None: the support is sure). A support interval the silhouette
+    hardly admits thus counts little. Returns the posterior mean and standard deviation of k and
+    of the foot height (fit units), or None if no support height is admitted.
+    """
+    ks = np.linspace(1.0 - bound_rel, 1.0 + bound_rel, n)
+    zf = np.linspace(z_low, z_vis, n)
+    prior = np.exp(-0.5 * ((zf - z_est) / max(foot_std, 1e-6)) ** 2)[None, :]
+    h = ks[:, None] * zf[None, :]
+
+    def density(lo_hi: tuple[float, float]) -> np.ndarray:
+        lo, hi = lo_hi
+        return ((h >= lo) & (h <= hi)) / max(hi - lo, 1e-6)
+
+    like = density(support)
+    if elsewhere is not None:
+        like = p_support * like + (1.0 - p_support) * density(elsewhere)
+    w = like * prior
+    total = float(w.sum())
+    if total <= 0.0:
+        return None
+    pk, pf = w.sum(axis=1) / total, w.sum(axis=0) / total
+    k_mean, f_mean = float(pk @ ks), float(pf @ zf)
+    k_sd = math.sqrt(max(0.0, float(pk @ (ks - k_mean) ** 2)))
+    f_sd = math.sqrt(max(0.0, float(pf @ (zf - f_mean) ** 2)))
+    return k_mean, k_sd, f_mean, f_sd
