@@ -212,7 +212,8 @@ def test_batched_discs_and_a_prepared_mask_give_the_one_at_a_time_numbers():
     batch = DiscBatch(sdf, CAM, lv.e_u, lv.e1, lv.e2, alphas, dist, 0.6)
     prof_b = batch.profile(zs, dist * 0.2, n_bisect=10)
     for i, a in enumerate(alphas):
-        one = _Discs(sdf, CAM, lv, float(a), float(dist[i]), 0.6).profile(zs[i], float(dist[i] * 0.2), n_bisect=10)
+        one = _Discs(sdf, CAM, lv, float(a), float(dist[i]), 0.6).profile(
+            zs[i], float(dist[i] * 0.2), n_bisect=10)
         np.testing.assert_array_equal(prof_b[i], one)
     np.testing.assert_array_equal(batch.widest(zs, dist * 0.2, n_bisect=10), prof_b.max(axis=1))
     assert prof_b.max() > 0  # the discs do fit somewhere: the comparison is not of empty profiles
@@ -225,7 +226,7 @@ def test_signed_distance_sampling_is_bilinear_and_outside_is_far():
 
     from visgrasp.detect.mask_sizing import _SignedDistance
 
-    up, marker, base = _scene(30.0, 8.0)
+    up, _, base = _scene(30.0, 8.0)
     mask = lathe_silhouette(SOLIDS["cylinder"][0], base, up, CAM)
     sdf = _SignedDistance(mask)
     rng = np.random.default_rng(0)
@@ -237,53 +238,3 @@ def test_signed_distance_sampling_is_bilinear_and_outside_is_far():
     far = sdf.at(np.array([0.0, np.nan, 1e9]), np.array([0.0, 5.0, 5.0]))
     assert np.all(far == -1e3)
 
-
-def _bowl_scene(pitch: float, below_marker_cm: float, range_cm: float = 40.0):
-    """A spherical-cap bowl (rim radius 8, depth 6 cm, flat foot) on a table below_marker_cm below the
-    marker, beside it at its range, with the marker record the sizer would have (IMU exact)."""
-    up, marker, _ = _scene(pitch, 10.0, range_cm=range_cm)
-    e1 = marker - (marker @ up) * up
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(up, e1)
-    base = float(np.linalg.norm(marker - (marker @ up) * up)) * e1 + e2 * 10.0 + up * (marker @ up - below_marker_cm)
-    rho, d = (64.0 + 36.0) / 12.0, 6.0
-    z0 = 0.6  # the cap cut flat a little above its pole: a foot of radius ~2.4 cm
-    zz = np.linspace(z0, z0 + d, 24)
-    prof = np.concatenate([[[0.0, 0.0]], np.column_stack([np.sqrt(2 * rho * zz - zz * zz), zz - z0]), [[0.0, d]]])
-    mask = lathe_silhouette(prof, base, up, CAM)
-    rvec = _upright_marker(pitch, marker)
-    return mask, rvec, marker, 2 * float(prof[:, 0].max()), d
-
-
-@pytest.mark.parametrize("pitch", [35.0, 50.0])
-def test_a_bowl_seen_from_above_is_sized_with_its_foot_on_the_support(pitch):
-    from visgrasp.config import SizingConfig
-
-    mask, rvec, marker, true_w, true_h = _bowl_scene(pitch, 3.0)
-    sizer = ArucoSizer(ArucoConfig(), CAM)
-    mk = sizer.pose_from_corners(np.asarray(_marker_record(rvec, marker).corners_px), 0,
-                                 imu=imu_for_marker(rvec, pitch))
-    mk = mk.model_copy(update={"world_up_cam": tuple(map(float, level_camera_up(pitch)))})
-    with_support = sizer.measure_world(mask, "bowl", mk)
-    free = ArucoSizer(ArucoConfig(), CAM, SizingConfig(support_below_marker_cm=None)).measure_world(mask, "bowl", mk)
-    for s in (with_support, free):
-        assert s.model == "upright"
-        # the uncertainty covers the error (2 sigma), whatever the support cue
-        assert abs(s.height_cm - true_h) < 2 * s.height_std_cm + 0.02 * true_h
-        assert abs(s.width_cm - true_w) < 2 * s.width_std_cm + 0.02 * true_w
-    # the support narrows the hidden foot and the depth together
-    assert with_support.height_std_cm < free.height_std_cm
-    assert abs(with_support.height_cm - true_h) < 0.12 * true_h
-
-
-def test_depth_and_hidden_foot_posterior():
-    from visgrasp.detect.world_geometry import depth_and_hidden_foot
-
-    # foot hidden between -24 and -20 cm (prior -22 +- 1), depth within +-10%; a support at
-    # -21..-20 cm pulls the foot up and the depth with it
-    k, k_sd, f, f_sd = depth_and_hidden_foot(0.1, -24.0, -20.0, -22.0, 1.0, (-21.0, -20.0))
-    assert -22.0 < f < -20.0 and f_sd < 1.0  # the foot pulled up, known better than its prior
-    assert k < 1.0 and k_sd < 0.2 / math.sqrt(12.0)  # the object nearer, its depth narrowed
-    assert -21.2 <= k * f <= -19.8
-    # a support no depth within the bound reaches: no answer
-    assert depth_and_hidden_foot(0.1, -24.0, -20.0, -22.0, 1.0, (-40.0, -35.0)) is None

@@ -193,7 +193,6 @@ def _fronto_to_marker(pts_px: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, ca
     return (pc - tvec) @ rmat
 
 
-HAND_ABOVE_SUPPORT_MAX_CM = 30.0  # the marker's height above the support, at most (a hand over a table)
 WORLD_POSE_MARGIN = 0.004  # unexplained share of the mask by which one IPPE pose must beat the other
 
 
@@ -621,7 +620,13 @@ class ArucoSizer:
         when ambiguous.
         """
         from .mask_sizing import (
-            FLAT_THICKNESS_CM, ROUNDED_BASE, WORLD_SHAPES, WorldFit, fit_lying, fit_round, fit_upright, prepare_mask,
+            FLAT_THICKNESS_CM,
+            ROUNDED_BASE,
+            WORLD_SHAPES,
+            fit_lying,
+            fit_round,
+            fit_upright,
+            prepare_mask,
         )
 
         cam = camera or self.camera
@@ -664,30 +669,6 @@ class ArucoSizer:
             d0, b = f0.depth_cm, sz.object_depth_bound_cm
             lo, hi = d0 - b, d0 + b
             note = None
-            hidden = f0.details.get("hidden_std_cm", 0.0) > 0 if f0.model == "upright" else False
-            if sz.support_below_marker_cm is not None and hidden and f0.base_height_cm < -1e-3:
-                # the foot is hidden (a bowl seen from above): the support fixes the depth and the
-                # foot together, each narrowing the other
-                from .world_geometry import depth_and_hidden_foot
-
-                zm = float(t_v @ up_v)
-                s_lo, s_hi = sz.support_below_marker_cm
-                dt = f0.details
-                # the support is an assumption (the glove resting on the table or just above it):
-                # half the time anywhere up to HAND_ABOVE_SUPPORT_MAX_CM below the marker instead
-                post = depth_and_hidden_foot(b / d0, dt["z_low_cm"], dt["z_base_cm"], dt["z_foot_cm"],
-                                             dt["hidden_std_cm"], (zm - s_hi, zm - s_lo),
-                                             (zm - HAND_ABOVE_SUPPORT_MAX_CM, zm))
-                if post is not None:
-                    k, k_sd, z_f, f_sd = post
-                    s_fit = f0.fit_std_cm[0]
-                    g = WorldFit(f0.width_cm, dt["z_top_cm"] - z_f, f0.model, d0,
-                                 (s_fit, math.hypot(s_fit, f_sd)), f0.coverage, {**dt, "z_foot_cm": z_f},
-                                 z_f)
-                    return g.scaled(k), k_sd * d0, None
-                note = (f"the support plane ({s_lo:g}-{s_hi:g} cm below the marker) admits no depth "
-                        f"within the {b:g} cm bound for the {category}'s hidden foot: the support is ignored")
-                return f0, 2 * b / math.sqrt(12.0), note
             if sz.support_below_marker_cm is not None and f0.base_height_cm < -1e-3:
                 zm = float(t_v @ up_v)
                 s_lo, s_hi = sz.support_below_marker_cm

@@ -315,7 +315,8 @@ class _SignedDistance:
     moved half a pixel so that zero is on the outline of the pixel area, not on boundary centres.
     """
 
-    def __init__(self, mask: np.ndarray, pad: int = 4, bbox: tuple[int, int, int, int] | None = None) -> None:
+    def __init__(self, mask: np.ndarray, pad: int = 4,
+                 bbox: tuple[int, int, int, int] | None = None) -> None:
         import cv2
 
         if bbox is None:
@@ -345,11 +346,13 @@ class _SignedDistance:
         if not u.size:
             return np.zeros(u.shape)
         # the usual case: every point inside the crop, and none needs replacing (nan fails these)
-        every = bool(u.min() >= 0 and v.min() >= 0 and u.max() <= w - 1.001 and v.max() <= h - 1.001)
+        every = bool(u.min() >= 0 and v.min() >= 0
+                     and u.max() <= w - 1.001 and v.max() <= h - 1.001)
         if every:
             uc, vc = u, v
         else:
-            ok = (u >= 0) & (v >= 0) & (u <= w - 1.001) & (v <= h - 1.001)  # false for nan and inf too
+            # false for nan and inf too
+            ok = (u >= 0) & (v >= 0) & (u <= w - 1.001) & (v <= h - 1.001)
             uc, vc = np.where(ok, u, 0.0), np.where(ok, v, 0.0)
         fi, fj = np.floor(vc), np.floor(uc)
         idx = fi.astype(np.intp) * w + fj.astype(np.intp)  # flat index of the top-left neighbour
@@ -520,7 +523,7 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
         return _Discs(sdf, camera, lv, alpha, lv.marker_range_cm / math.cos(alpha), tol_px)
 
     def body(alphas, n_z: int = 24) -> np.ndarray:
-        """The widest disc of the solid carved to the silhouette about each axis azimuth (one batch)."""
+        """The widest disc of the solid carved to the silhouette about each axis azimuth."""
         dist = np.array([lv.marker_range_cm / math.cos(a) for a in alphas])
         zs = np.empty((len(alphas), n_z))
         for i, (a, d) in enumerate(zip(alphas, dist)):
@@ -580,7 +583,6 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     coverage = _coverage(m, camera, dsc, zs, np.maximum(prof, 0.0), pm.bbox, pm.n_pixels)
     hidden_std = 0.0
     z_foot = zb
-    hidden: dict = {}
     if rounded_base and (contact < BASE_CONTACT_MIN or height < 0.1 * r_hi):
         # the lowest outline point is where a rounded wall turns away from the view (or the rim's
         # own front), not a flat base: the bottom is hidden below it, inside the cone of rays
@@ -588,9 +590,6 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
         zb = min(zb, zt)
         z_foot, hidden_std = _hidden_bottom(zs, prof, zb, zt, r_base, max(r_body, r_top), D)
         height = zt - z_foot
-        # the range the view leaves the foot (the cone of rays through the tangent slice's front
-        # point, as in _hidden_bottom): a support plane can narrow it (measure_world)
-        hidden = {"z_low_cm": zb - r_base * abs(zb) / max(1e-6, D - r_base), "hidden_std_cm": hidden_std}
     px_cm = D / float(np.sqrt(camera.fx * camera.fy))
     perim = max(1.0, len(rays) / 4.0)
     gap_px = (1.0 - coverage) * float(pm.n_pixels) / perim
@@ -600,7 +599,7 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
         fit_std_cm=(s, math.hypot(s, hidden_std)), coverage=float(coverage),
         details={"axis_azimuth_deg": math.degrees(alpha), "r_top_cm": r_top, "r_base_cm": r_base,
                  "r_body_cm": r_body, "z_top_cm": zt, "z_base_cm": zb, "y_top": y_top, "y_bot": y_bot,
-                 "base_contact": contact, "z_foot_cm": z_foot, **hidden},
+                 "base_contact": contact, "z_foot_cm": z_foot},
         base_height_cm=float(z_foot),
     )
 

@@ -28,10 +28,10 @@ class PreparedMask:
         self.camera = camera  # scaled to the mask's size
         self.source_camera = source_camera  # the camera the caller gave
         rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-        # the mask's bounding box (x0, y0, x1, y1), end exclusive: work restricted to it counts the same
+        # the mask's box (x0, y0, x1, y1), end exclusive: work restricted to it counts the same
         self.bbox = (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
         ys, xs = np.nonzero(mask[self.bbox[1] : self.bbox[3], self.bbox[0] : self.bbox[2]])
-        self.n_pixels = int(len(xs))
+        self.n_pixels = len(xs)
         self.centroid_px = np.array([(xs + self.bbox[0]).mean(), (ys + self.bbox[1]).mean()])
         self._memo: dict[Any, Any] = {}
 
@@ -70,7 +70,8 @@ class DiscBatch:
     def inside(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
         """(A, K) bool: whether each disc lies inside the silhouette (within tol_px)."""
         a = np.broadcast_to(np.arange(len(self.D))[:, None], z.shape)
-        return self.inside_at(a.ravel(), z.ravel(), np.broadcast_to(r, z.shape).ravel()).reshape(z.shape)
+        ok = self.inside_at(a.ravel(), z.ravel(), np.broadcast_to(r, z.shape).ravel())
+        return ok.reshape(z.shape)
 
     def inside_at(self, axis: np.ndarray, z: np.ndarray, r: np.ndarray,
                   arc: np.ndarray | None = None) -> np.ndarray:
@@ -86,7 +87,8 @@ class DiscBatch:
         xyz = []
         for i in range(3):  # per coordinate: centre + r * ring, as _Discs.points does it
             c = base[:, i] + z * self.e_u[i]  # (M,)
-            xyz.append(c[:, None] + r[:, None] * (self.ring_c[i] if one else self.ring_c[i][axis]))  # (M, n)
+            ring = self.ring_c[i] if one else self.ring_c[i][axis]
+            xyz.append(c[:, None] + r[:, None] * ring)  # (M, n)
         x, y, zc = xyz
         front = zc > 1e-3
         k = self.camera.K
@@ -113,8 +115,9 @@ class DiscBatch:
         n_p, n_th = len(z_of_r), self.ring.shape[1]
         arc_rows = [np.ones(n_th, bool) if a is None else np.asarray(a, bool) for a in arcs]
         rs = np.linspace(0.0, r_hi, n_scan + 1)
-        ok = self.inside_at(np.zeros(n_p * len(rs), np.intp), np.concatenate([f(rs) for f in z_of_r]),
-                            np.tile(rs, n_p), np.repeat(np.stack(arc_rows), len(rs), axis=0))
+        ok = self.inside_at(np.zeros(n_p * len(rs), np.intp),
+                            np.concatenate([f(rs) for f in z_of_r]), np.tile(rs, n_p),
+                            np.repeat(np.stack(arc_rows), len(rs), axis=0))
         ok = ok.reshape(n_p, len(rs))
         out = [0.0] * n_p
         lo, hi, active = {}, {}, []
@@ -179,40 +182,3 @@ class DiscBatch:
             ai, ki = ai[keep], ki[keep]
         return np.where(any0, lo, -1.0)
 
-
-def depth_and_hidden_foot(bound_rel: float, z_low: float, z_vis: float, z_est: float, foot_std: float,
-                          support: tuple[float, float], elsewhere: tuple[float, float] | None = None,
-                          p_support: float = 0.5, n: int = 81) -> tuple[float, float, float, float] | None:
-    """The depth and the hidden foot of an object whose base the view cannot see (a bowl from above),
-    standing on a support plane whose height is probably, not surely, known.
-
-    Heights are along world up with the camera at 0, in the fit's units (object at the marker's
-    range); at k times that range every height is k times as large, and the foot at k * z rests on
-    the support. Priors: k uniform in 1 +- bound_rel (the depth bound); the foot at z_est +-
-    foot_std (the category profile) within [z_low, z_vis] (what the view hides); the support's
-    height uniform in ``support`` (lowest, highest, cm) with probability ``p_support``, else
-    uniform in ``elsewhere`` (None: the support is sure). A support interval the silhouette
-    hardly admits thus counts little. Returns the posterior mean and standard deviation of k and
-    of the foot height (fit units), or None if no support height is admitted.
-    """
-    ks = np.linspace(1.0 - bound_rel, 1.0 + bound_rel, n)
-    zf = np.linspace(z_low, z_vis, n)
-    prior = np.exp(-0.5 * ((zf - z_est) / max(foot_std, 1e-6)) ** 2)[None, :]
-    h = ks[:, None] * zf[None, :]
-
-    def density(lo_hi: tuple[float, float]) -> np.ndarray:
-        lo, hi = lo_hi
-        return ((h >= lo) & (h <= hi)) / max(hi - lo, 1e-6)
-
-    like = density(support)
-    if elsewhere is not None:
-        like = p_support * like + (1.0 - p_support) * density(elsewhere)
-    w = like * prior
-    total = float(w.sum())
-    if total <= 0.0:
-        return None
-    pk, pf = w.sum(axis=1) / total, w.sum(axis=0) / total
-    k_mean, f_mean = float(pk @ ks), float(pf @ zf)
-    k_sd = math.sqrt(max(0.0, float(pk @ (ks - k_mean) ** 2)))
-    f_sd = math.sqrt(max(0.0, float(pf @ (zf - f_mean) ** 2)))
-    return k_mean, k_sd, f_mean, f_sd
