@@ -201,3 +201,46 @@ def test_imu_world_up_matches_the_truth_on_the_rendered_set(fpv_set):
     # within 1 deg on 28 of the 30 rendered scenes (measured: median 0.24, max 1.75 deg); the two
     # others are nearly face-on markers whose corners fix their tilt only to 1.6-2 deg
     assert np.median(errs) < 0.5 and np.mean(errs <= 1.0) >= 0.9 and errs.max() < 2.0
+
+
+# ----------------------------------------------------------------------------- shared work, batches
+def test_batched_discs_and_a_prepared_mask_give_the_one_at_a_time_numbers():
+    from visgrasp.detect.mask_sizing import _Discs, _Level, _SignedDistance, prepare_mask
+    from visgrasp.detect.world_geometry import DiscBatch
+
+    prof, _ = SOLIDS["frustum"]
+    up, marker, base = _scene(35.0, 8.0)
+    mask = lathe_silhouette(prof, base, up, CAM)
+    lv, sdf = _Level(up, marker), _SignedDistance(mask)
+    alphas = np.array([0.14, 0.15, 0.16])
+    dist = lv.marker_range_cm / np.cos(alphas)
+    zs = np.stack([np.linspace(-30.0, -15.0, 24)] * 3)
+    batch = DiscBatch(sdf, CAM, lv.e_u, lv.e1, lv.e2, alphas, dist, 0.6)
+    prof_b = batch.profile(zs, dist * 0.2, n_bisect=10)
+    for i, a in enumerate(alphas):
+        one = _Discs(sdf, CAM, lv, float(a), float(dist[i]), 0.6).profile(
+            zs[i], float(dist[i] * 0.2), n_bisect=10)
+        np.testing.assert_array_equal(prof_b[i], one)
+    np.testing.assert_array_equal(batch.widest(zs, dist * 0.2, n_bisect=10), prof_b.max(axis=1))
+    assert prof_b.max() > 0  # the discs do fit somewhere: the comparison is not of empty profiles
+    pm = prepare_mask(mask, CAM)
+    assert fit_upright(pm, CAM, up, marker) == fit_upright(mask, CAM, up, marker)
+
+
+def test_signed_distance_sampling_is_bilinear_and_outside_is_far():
+    from scipy.ndimage import map_coordinates
+
+    from visgrasp.detect.mask_sizing import _SignedDistance
+
+    up, _, base = _scene(30.0, 8.0)
+    mask = lathe_silhouette(SOLIDS["cylinder"][0], base, up, CAM)
+    sdf = _SignedDistance(mask)
+    rng = np.random.default_rng(0)
+    ys, xs = np.nonzero(mask)
+    u = rng.uniform(xs.min() - 2, xs.max() + 2, 500)
+    v = rng.uniform(ys.min() - 2, ys.max() + 2, 500)
+    ref = map_coordinates(sdf.sdf.astype(np.float64), [v - sdf.y0, u - sdf.x0], order=1)
+    np.testing.assert_allclose(sdf.at(u, v), ref, atol=1e-4)
+    far = sdf.at(np.array([0.0, np.nan, 1e9]), np.array([0.0, 5.0, 5.0]))
+    assert np.all(far == -1e3)
+

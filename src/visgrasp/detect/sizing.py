@@ -25,6 +25,7 @@ from .world_fit import (
     fit_round,
     fit_upright,
     measure_mask,
+    prepare_mask,
 )
 
 WORLD_POSE_MARGIN = 0.004  # unexplained share of the mask by which one IPPE pose must beat the other
@@ -250,8 +251,18 @@ class ArucoSizer(MarkerDetector):
         sz = self.sizing
         shape = WORLD_SHAPES[category]
         notes: list[str] = []
+        mask = prepare_mask(mask, cam)  # checked once; its outline and signed distance are shared
+        fits: dict[tuple, object] = {}
 
         def fit(up, t):
+            # the same world up and marker give the same fit: the pose choice and the uncertainty
+            # ask for some twice
+            key = (tuple(np.asarray(up, float).tolist()), tuple(np.asarray(t, float).tolist()))
+            if key not in fits:
+                fits[key] = fit_once(up, t)
+            return fits[key]
+
+        def fit_once(up, t):
             if shape == "round":
                 return fit_round(mask, cam, up, t)
             if shape == "lying":
@@ -315,13 +326,26 @@ class ArucoSizer(MarkerDetector):
             # upright solid's silhouette fixes it (the misfit grows ~0.5-1% of the mask per degree)
             axis = _Level(up, t).e2
             deltas = np.arange(-10.0, 10.01, 2.5)
-            misfit = []
-            for dlt in deltas:
-                u2 = cv2.Rodrigues(axis * math.radians(dlt))[0] @ up
+            centre = len(deltas) // 2
+            misfit = [math.inf] * len(deltas)  # inf: not fitted
+            misfit[centre] = 1.0 - res.coverage
+
+            def scan(i: int) -> float:
+                u2 = cv2.Rodrigues(axis * math.radians(float(deltas[i])))[0] @ up
                 try:
-                    misfit.append(1.0 - fit(u2, t).coverage if dlt != 0 else 1.0 - res.coverage)
+                    return 1.0 - fit(u2, t).coverage
                 except SizingError:
-                    misfit.append(1.0)
+                    return 1.0
+
+            if misfit[centre] > WORLD_POSE_MARGIN:  # else no pitch can beat it by the margin
+                # downhill from the centre on either side, stopping where the misfit rises: the
+                # scan's minimum whenever the misfit has one valley per side (each fit is costly)
+                for step in (-1, 1):
+                    i = centre + step
+                    misfit[i] = scan(i)
+                    while 0 < i < len(deltas) - 1 and misfit[i] < misfit[i - step]:
+                        i += step
+                        misfit[i] = scan(i)
             k = int(np.argmin(misfit))
             # a minimum on the edge of the scan is no minimum: the silhouette is not telling
             if 0 < k < len(deltas) - 1 and misfit[k] < misfit[len(deltas) // 2] - WORLD_POSE_MARGIN:
