@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import statistics
 import sys
 import time
@@ -123,7 +124,9 @@ def main() -> int:
         "orientation (a moving hand: no two frames share a load direction); a fresh "
         "UncertaintyPlanner per frame as the pipeline makes one, over a kept ForcePlanner; "
         '"first" is a fresh ForcePlanner (a new Pipeline\'s first frame: nothing cached; scipy '
-        "already imported). Monte Carlo: 2000 draws (`force.mc_samples`).",
+        "already imported). Monte Carlo: 2000 draws (`force.mc_samples`). Load average at the "
+        "end: {:.1f} / {:.1f} / {:.1f} (1 / 5 / 15 min) on 2 cores: other work on the machine "
+        "shows in every figure.".format(*os.getloadavg()),
         "",
     ]
     if before:

@@ -84,7 +84,7 @@ def load_imu(path: str | None, calibration: str | None = None):
     except UnicodeDecodeError:
         raise ImuError(f"IMU file {p} is not UTF-8 text") from None
     except json.JSONDecodeError as exc:
-        raise ImuError(f"IMU file {p}: not JSON ({exc.msg} at line {exc.lineno})") from None
+        raise ImuError(f"IMU file {p}: Invalid JSON ({exc.msg} at line {exc.lineno})") from None
     if not (isinstance(data, dict) and "samples" in data):
         if cal is not None:
             raise ImuError(f"IMU file {p} holds an orientation, not a raw window: "

@@ -421,7 +421,7 @@ class ForceConfig(_Cfg):
             value = data.pop(name)
             if not _is_old_default(name, value):
                 raise PydanticCustomError(
-                    "removed_field", "'{name}' was removed; set it in {where} (got {got})",
+                    "removed_field", "'force.{name}' was removed; set it in {where} (got {got})",
                     {"name": name, "where": where, "got": repr(value)[:60]})
             warnings.warn(f"force.{name} is deprecated and ignored (it equals the default); it now "
                           f"lives in {where}", DeprecationWarning, stacklevel=2)

@@ -107,7 +107,7 @@ def test_bad_files_are_one_line(capsys, tmp_path, window_and_truth):
     assert "mag_soft_iron" in err and str(cal) in err
     bad = tmp_path / "bad.json"
     bad.write_text('{"samples": [')
-    assert "not JSON" in _err(capsys, ["run", DEMO, "--imu", str(bad)])
+    assert "Invalid JSON" in _err(capsys, ["run", DEMO, "--imu", str(bad)])
     ori = tmp_path / "ori.json"
     ori.write_text('{"roll_deg": 0, "pitch_deg": 0, "yaw_deg": 0}')
     cal.write_text("{}")
