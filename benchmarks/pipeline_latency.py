@@ -234,6 +234,7 @@ from visgrasp.records import ImuReading
 imu = ImuReading.from_file(sys.argv[2])
 cfg = PipelineConfig()
 cfg.material.backend = sys.argv[4]
+Pipeline.material_after_detector = sys.argv[5:] != ["together"]
 Pipeline(cfg, load_in_background=sys.argv[3] == "1").run(sys.argv[1], imu).to_json()
 print("COLD", time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)
 """
@@ -249,6 +250,9 @@ COLD_VARIANTS = [
      [IMAGE, IMU_FILE, "1", "torch"]),
     ("`Pipeline(load_in_background=True).run(demo, imu)`, ONNX Runtime classifier", COLD_API_CODE,
      [IMAGE, IMU_FILE, "1", "onnxruntime"]),
+    ("`Pipeline(load_in_background=True).run(demo, imu)`, ONNX Runtime classifier loaded at the "
+     "same time as the detector (not after it)", COLD_API_CODE,
+     [IMAGE, IMU_FILE, "1", "onnxruntime", "together"]),
     ("`Pipeline(load_in_background=True).run(demo, imu)`, classifier through cv2.dnn",
      COLD_API_CODE, [IMAGE, IMU_FILE, "1", "opencv"]),
     ("`visgrasp run demo.jpg --imu demo_imu.json --json` (the default: ONNX Runtime, "
@@ -502,7 +506,7 @@ def main() -> None:
                 busy.setdefault(k, []).append(v)
         st_busy = measure_stream(pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every)
         st_busy_bg = measure_stream(pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every, background=True)
-        cold_busy = measure_cold(args.cold, cache, [COLD_VARIANTS[0], COLD_VARIANTS[4]])
+        cold_busy = measure_cold(args.cold, cache, [COLD_VARIANTS[0], COLD_VARIANTS[5]])
     finally:
         for p in spinners:
             p.terminate()

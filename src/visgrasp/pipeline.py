@@ -109,13 +109,25 @@ class Pipeline:
                 # marker, detector and sizing work (OpenCV releases the GIL); `visgrasp run` uses
                 # it (docs/benchmarks.md, cold start). Only the shipped weights load this way:
                 # their failures are notes, never errors to raise later.
-                self._material_loader = threading.Thread(target=self._load_material, name="visgrasp-material-load")
+                self._material_loader = threading.Thread(target=self._load_material_in_background,
+                                                         name="visgrasp-material-load")
                 self._material_loader.start()
             else:
                 self._load_material()
 
     def _load_material(self) -> None:
         self._material_classifier, self._material_load_note = _load_material_classifier(self.config)
+
+    # Loading in the background, the classifier waits for the detector: the detector is needed
+    # right after the marker, the classifier only after the sizing, and on 2 cores the two loads
+    # would otherwise share the one core the main thread leaves free.
+    material_after_detector: bool = True
+
+    def _load_material_in_background(self) -> None:
+        first = self._detector_loader
+        if first is not None and self.material_after_detector:
+            first.join()
+        self._load_material()
 
     def _load_detector(self) -> None:
         try:
