@@ -178,8 +178,9 @@ CORE_COMMANDS = ("run", "schema")  # defined here; the others come from COMMAND_
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The whole command line; with `command` one of CORE_COMMANDS, only the core ones (importing
-    the other folders' command modules is a fifth of a cold `visgrasp run`)."""
+    """The whole command line; with `command` one of CORE_COMMANDS, only the core ones (the other
+    folders' command modules import the simulator and the glove controller: work a cold
+    `visgrasp run` does not need)."""
     parser = argparse.ArgumentParser(prog="visgrasp", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("--version", action="version", version=f"visgrasp {_version()}")
