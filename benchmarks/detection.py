@@ -2,6 +2,8 @@
 marker ROI and rotation TTA, on FPV renders and on real photos, plus latency; writes "detection".
 
 Usage: python benchmarks/detection.py [--n 60] [--seed 2000] [--cache DIR] [--shared-data DIR]
+       python benchmarks/detection.py --learned   # the learned FPV head beside / instead of the
+                                                  # COCO SSD: writes section "detection-learned"
 Real photos come from ../shared/data (or VISGRASP_SHARED_DATA), labelled in tests/data/real_photo_labels.json;
 without that folder those rows are left out and the section says so.
 """
@@ -186,7 +188,7 @@ def coffee(base, fields: dict, threshold: float) -> str:
     return f"cup {max(d.score for d in cups):.2f}" if cups else "no cup"
 
 
-def pipeline_latency(fields: dict, runs: int = 20) -> dict:
+def pipeline_latency(fields: dict, runs: int = 20, backend: str | None = None) -> dict:
     """Warm per-frame total of the whole pipeline on the shipped demo frame (median, ms)."""
     from importlib.resources import files
 
@@ -198,7 +200,7 @@ def pipeline_latency(fields: dict, runs: int = 20) -> dict:
     img = cv2.imread(str(data / "demo_fpv.jpg"))
     imu = ImuReading.from_file(data / "demo_imu.json")
     cfg = PipelineConfig()
-    cfg.detector = DetectorConfig(**fields)
+    cfg.detector = DetectorConfig(**fields, **({"backend": backend} if backend else {}))
     pipe = Pipeline(cfg)
     pipe.run(img, imu)
     tot, det = [], []
@@ -221,7 +223,11 @@ def main() -> int:
     ap.add_argument("--shared-data", default=None)
     ap.add_argument("--roi-sides", type=float, default=DetectorConfig().roi_marker_sides)
     ap.add_argument("--sweep", action="store_true", help="also sweep the ROI size on the committed set")
+    ap.add_argument("--learned", action="store_true",
+                    help="compare the learned FPV head with the SSD (section detection-learned)")
     args = ap.parse_args()
+    if args.learned:
+        return learned_main(args)
 
     base = SsdMobileNetDetector(DetectorConfig(score_threshold=0.0))  # variants threshold themselves
     var = variants(args.roi_sides)
@@ -250,7 +256,8 @@ def main() -> int:
                  f"tta_rotations_deg = {default_cfg.tta_rotations_deg}.")
     lines.append("")
     for label, ds in ((f"committed set (tests/data/fpv, {len(committed)})", committed),
-                      (f"fresh render (seeds {args.seed}-{args.seed + args.n - 1}, {len(rendered)})", rendered)):
+                      (f"fresh render (seeds {args.seed}-{args.seed + args.n - 1}, {len(rendered)})",
+             rendered)):
         lines += [f"**FPV {label}**", "",
                   "| variant | R_s | object recall | object precision | target recall | detect ms |",
                   "|---|---|---|---|---|---|"]
@@ -325,6 +332,108 @@ def main() -> int:
               "the rows with each other; the `pipeline-latency` section has the figures of a quiet machine.", "",
               "| variant | detect ms | total ms | target |", "|---|---|---|---|", *rows]
     write_section("detection", "\n".join(lines))
+    print("\n".join(lines))
+    return 0
+
+
+def _fresh(args) -> object:
+    cache = Path(args.cache) / f"seed{args.seed}_n{args.n}"
+    if not (cache / "annotations.json").exists():
+        from visgrasp.sim.render import render_dataset
+
+        render_dataset(cache, args.n, args.seed, progress=False)
+    return load_dataset(cache)
+
+
+def learned_main(args) -> int:
+    """SSD alone (today's default passes), the learned FPV head alone, and both pooled by
+    class-aware NMS: committed and fresh renders, real photos, the demo frame's latency."""
+    from visgrasp.detect.learned import LearnedFpvDetector, UnionDetector
+    from visgrasp.weights import DETECTOR_DEFAULT, locate, sha256_of
+
+    raw_cfg = DetectorConfig(score_threshold=0.0)
+    ssd = SsdMobileNetDetector(raw_cfg)
+    learned = LearnedFpvDetector(raw_cfg)
+    bases = {
+        "COCO SSD (before)": (ssd, "ssd-mobilenet-v2"),
+        "learned FPV head": (learned, "learned-fpv"),
+        "SSD + learned head": (UnionDetector([ssd, learned], raw_cfg), "ssd+learned-fpv"),
+    }
+    default = DetectorConfig()
+    passes = {"roi": default.roi, "roi_marker_sides": default.roi_marker_sides,
+              "tta_rotations_deg": list(default.tta_rotations_deg), "tta_when": default.tta_when}
+    head = locate(DETECTOR_DEFAULT, check=False)
+    committed = load_dataset(ROOT / "tests" / "data" / "fpv")
+    rendered = _fresh(args)
+    lines = [
+        "## Detection: the learned FPV head (`benchmarks/detection.py --learned`)", "", stamp(), "",
+        f"Head: `{head.name}` (sha256 `{sha256_of(head)[:16]}...`, weights/README.md), a "
+        "CenterNet-style head on frozen EfficientNet-Lite0 features, trained on renders of other "
+        "seeds (never the sets below). Every detector runs the default passes "
+        f"(roi = {passes['roi']!r}, {passes['roi_marker_sides']:g} marker sides, TTA "
+        f"{passes['tta_rotations_deg']} when empty) at the paper's threshold {THRESHOLD}; the "
+        "head's scores are Platt-calibrated on validation renders. Columns as in the section "
+        "above; \"SSD + learned head\" pools both detectors' boxes in every pass by class-aware "
+        "NMS.",
+        "",
+    ]
+    sets = ((f"committed set (tests/data/fpv, {len(committed)})", committed),
+            (f"fresh render (seeds {args.seed}-{args.seed + args.n - 1}, "
+             f"{len(rendered)})",
+             rendered))
+    for label, ds in sets:
+        lines += [f"**FPV {label}**", "",
+                  "| detector | R_s | object recall | object precision | target recall "
+                  "| detect ms |",
+                  "|---|---|---|---|---|---|"]
+        for name, (base, _) in bases.items():
+            d = fpv_detection(ds, base, passes)
+            r = fpv_rs(ds, base, passes)
+            oc = r["outcomes"]
+            counts = f"{oc.get('tp', 0)}/{oc.get('fp', 0)}/{oc.get('miss', 0)}"
+            lines.append(f"| {name} | {100 * r['r_s']:.1f}% ({counts}) | {100 * d['recall']:.1f}% "
+                         f"| {100 * d['precision']:.1f}% (n={d['n_det']}) "
+                         f"| {100 * d['target_recall']:.1f}% | {d['detect_ms']:.0f} |")
+            print(label, name, r, d, file=sys.stderr, flush=True)
+        lines.append("")
+    data = shared_data(args.shared_data)
+    labels = json.loads(LABELS.read_text())
+    if data is None:
+        lines += ["Real photos: ../shared/data not found, rows left out.", ""]
+    else:
+        photo = {"tta_rotations_deg": [90, 270], "tta_when": "empty"}
+        lines += [
+            "**Real photos** (counted as in the section above; full frame + TTA 90/270 when "
+            "empty; the marker-beside-each-object run with ROI only)", "",
+            "| detector | TrashNet: true category found | TrashNet: another category "
+            "| real-scenes: found | unmatched | marker beside each object: found | unmatched "
+            "| coffee.png |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for name, (base, _) in bases.items():
+            p = photo_recall(data, labels, base, photo, THRESHOLD)
+            s = scene_recall(data, labels, base, photo, THRESHOLD)
+            m = scene_recall_marker(data, labels, base, {**photo, "roi": "only"}, THRESHOLD)
+            cats = ", ".join(f"{c} {f}/{t}" for c, (f, t) in sorted(s["by_cat"].items()))
+            mcats = ", ".join(f"{c} {f}/{t}" for c, (f, t) in sorted(m["by_cat"].items()))
+            lines.append(f"| {name} | {_pct(p['found'], p['n'])} | {_pct(p['wrong'], p['n'])} "
+                         f"| {_pct(s['found'], s['n'])} ({cats}) | {_pct(s['fp'], s['n_det'])} "
+                         f"| {_pct(m['found'], m['n'])} ({mcats}) | {_pct(m['fp'], m['n_det'])} "
+                         f"| {coffee(base, photo, THRESHOLD)} |")
+            print(name, p, s, m, file=sys.stderr, flush=True)
+        lines.append("")
+    load0 = os.getloadavg()[0]
+    rows = []
+    for name, (_, backend) in bases.items():
+        lat = pipeline_latency(passes, backend=backend)
+        rows.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")
+    lines += [
+        "**Latency**: warm pipeline on the shipped demo frame (median of 20 runs, ms; 1-minute "
+        f"load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after: compare rows with each "
+        "other).", "",
+        "| detector | detect ms | total ms | target |", "|---|---|---|---|", *rows,
+    ]
+    write_section("detection-learned", "\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -103,8 +103,12 @@ class DetectorConfig(_Cfg):
     """Object detector: backend, model files, score threshold (paper 0.75) and categories kept."""
 
     backend: Literal[
-        "ssd-mobilenet-v2", "opencv-dnn", "yolo-onnx", "darknet", "torchvision", "given"
+        "ssd-mobilenet-v2", "opencv-dnn", "yolo-onnx", "darknet", "torchvision", "given",
+        "learned-fpv", "ssd+learned-fpv",
     ] = "ssd-mobilenet-v2"
+    # the learned FPV head (detect/learned.py) for "learned-fpv" / "ssd+learned-fpv"; None: the
+    # shipped weights (visgrasp.weights.DETECTOR_DEFAULT)
+    learned_head_path: Path | None = None
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model

@@ -84,8 +84,20 @@ MATERIAL_DEFAULT = WeightsRecord(
     description="EfficientNet-Lite0 material classifier trained on real photos + synthetic (fp16 overlay)",
 )
 
+# The learned FPV detector's head (detect/learned.py; trained by scripts/train_detector.py on
+# renders, see weights/README.md) on the frozen EFFICIENTNET_LITE0_IMAGENET trunk.
+DETECTOR_DEFAULT = WeightsRecord(
+    name="detector-fpv-center-lite0",
+    filename="fpv_center_lite0.pt",
+    sha256="",
+    description="CenterNet-style head on frozen Lite0 features, trained on FPV renders (fp16)",
+    directory=Path(__file__).resolve().parent / "detect" / "weights",
+    how_to_get="train it with scripts/train_detector.py (weights/README.md)",
+)
+
 KNOWN: dict[str, WeightsRecord] = {
-    r.name: r for r in (EFFICIENTNET_LITE0_IMAGENET, MOBILENETV2_IMAGENET, MATERIAL_DEFAULT)
+    r.name: r
+    for r in (EFFICIENTNET_LITE0_IMAGENET, MOBILENETV2_IMAGENET, MATERIAL_DEFAULT, DETECTOR_DEFAULT)
 }
 
 
@@ -167,7 +179,7 @@ def locate(record: WeightsRecord | str, check: bool = True) -> Path:
     >>> locate("no-such-weights")
     Traceback (most recent call last):
     ...
-    visgrasp.errors.WeightsFileError: unknown weights 'no-such-weights'; known: efficientnet-lite0-imagenet, mobilenetv2-imagenet, material-lite0-real
+    visgrasp.errors.WeightsFileError: unknown weights 'no-such-weights'; known: efficientnet-lite0-imagenet, mobilenetv2-imagenet, material-lite0-real, detector-fpv-center-lite0
     """
     if isinstance(record, str):
         if record not in KNOWN:

@@ -223,6 +223,13 @@ def build_detector(cfg: DetectorConfig) -> Detector:
         from .yolo import DarknetDetector
 
         return DarknetDetector(cfg)
+    if cfg.backend in ("learned-fpv", "ssd+learned-fpv"):
+        from .learned import LearnedFpvDetector, UnionDetector
+
+        learned = LearnedFpvDetector(cfg, cfg.learned_head_path)
+        if cfg.backend == "learned-fpv":
+            return learned
+        return UnionDetector([SsdMobileNetDetector(cfg), learned], cfg)
     if cfg.backend == "torchvision":
         from .torchvision_models import TorchvisionDetector
 

@@ -66,6 +66,11 @@ class SceneConfig(BaseModel):
     shadows: bool = True
     noise_sigma: float = Field(2.0, ge=0)  # sensor noise, grey levels
     jpeg_quality: int = Field(90, ge=10, le=100)
+    # Real-photo textures (training renders): a folder of <material>/*.jpg (e.g. materials-real);
+    # objects (and the wall) wear a photo from the TRAIN split of the material classifier's rule
+    # with this probability. Off by default: the committed and benchmark sets never use it.
+    photo_texture_dir: str | None = None
+    photo_texture_fraction: float = Field(0.0, ge=0, le=1)
 
     def camera(self) -> Camera:
         return Camera(self.fx, self.fy, self.cx, self.cy, self.width, self.height, np.asarray(self.dist, float))
@@ -316,8 +321,48 @@ def _sample_target(cfg: SceneConfig, rng: np.random.Generator) -> Instance:
     return random_instance(cats[int(rng.integers(len(cats)))], rng)
 
 
-def _texture_for(instance: Instance, rng: np.random.Generator, split: str) -> np.ndarray:
+_PHOTO_CACHE: dict[tuple[str, str], list[Path]] = {}
+
+
+def _photo_files(root: str, material: str) -> list[Path]:
+    """Train-split photos of one material class (the material classifier's split, so a photo it
+    validates or tests on never textures a training render)."""
+    key = (root, material)
+    if key not in _PHOTO_CACHE:
+        from ..material.realdata import grouped_split
+
+        files = sorted(p for p in (Path(root) / material).glob("*")
+                       if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+        _PHOTO_CACHE[key] = grouped_split(files, 0.15, 0.2)["train"] if files else []
+    return _PHOTO_CACHE[key]
+
+
+def _photo_texture(root: str, material: str, rng: np.random.Generator,
+                   size: int = 256) -> np.ndarray | None:
+    """A random square crop of a random train-split photo of ``material``, RGB, ``size`` px."""
+    import cv2
+
+    files = _photo_files(root, material)
+    if not files:
+        return None
+    img = cv2.imread(str(files[int(rng.integers(len(files)))]))
+    if img is None:
+        return None
+    h, w = img.shape[:2]
+    side = int(min(h, w) * rng.uniform(0.5, 1.0))
+    y0, x0 = int(rng.integers(0, h - side + 1)), int(rng.integers(0, w - side + 1))
+    crop = cv2.resize(img[y0:y0 + side, x0:x0 + side], (size, size), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(crop[..., ::-1])
+
+
+def _texture_for(instance: Instance, rng: np.random.Generator, split: str,
+                 cfg: SceneConfig | None = None) -> np.ndarray:
     mat = instance.model.material
+    photo = cfg is not None and cfg.photo_texture_dir and mat in MATERIAL_CLASSES
+    if photo and rng.random() < cfg.photo_texture_fraction:
+        tex = _photo_texture(cfg.photo_texture_dir, mat, rng)
+        if tex is not None:
+            return tex
     if mat not in MATERIAL_CLASSES:  # apples: red/green skin with speckles
         base = np.array([rng.uniform(0.55, 0.85), rng.uniform(0.1, 0.6), rng.uniform(0.05, 0.2)])
         tex = np.ones((64, 64, 3)) * base
@@ -481,7 +526,8 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
             break
     pose["marker_facing"] = bool(facing)
     rvec = cv2.Rodrigues(R_cm)[0].ravel()
-    placed = [PlacedObject(inst, R_t, t_t, _texture_for(inst, rng, cfg.texture_split), is_target=True)]
+    tex = _texture_for(inst, rng, cfg.texture_split, cfg)
+    placed = [PlacedObject(inst, R_t, t_t, tex, is_target=True)]
     v_t = placed[0].vertices_cam()
     n_dis = int(rng.integers(cfg.n_distractors[0], cfg.n_distractors[1] + 1))
     target_px = pin.project(v_t)
@@ -520,7 +566,7 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
             # the target must stay the clear choice of Eq. 4 (the distractor is a distractor)
             if ix * iy > 0 or not inside or on_hand or _selection_score(db, mu, mv) < 1.5 * score_target + 40:
                 continue
-            pd.texture_rgb = _texture_for(dinst, rng, cfg.texture_split)
+            pd.texture_rgb = _texture_for(dinst, rng, cfg.texture_split, cfg)
             placed.append(pd)
             break
 
@@ -533,7 +579,12 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
     table_c = up * table_h + np.array([0, 0, depth]) - up * (up @ np.array([0, 0, depth]))
     b.add(_quad(150, 150, 4, 4), table_R, table_c, _table_texture(rng), specular=(0.1, 0.1, 0.1))
     wall_d = u(110, 250)
-    b.add(_quad(400, 300, 3, 3), np.diag([1.0, -1.0, -1.0]), np.array([0, 0, wall_d]), _wall_texture(rng),
+    wall = _wall_texture(rng)
+    if cfg.photo_texture_dir and rng.random() < cfg.photo_texture_fraction:
+        mats = list(MATERIAL_CLASSES)
+        photo = _photo_texture(cfg.photo_texture_dir, mats[int(rng.integers(len(mats)))], rng, 128)
+        wall = wall if photo is None else photo
+    b.add(_quad(400, 300, 3, 3), np.diag([1.0, -1.0, -1.0]), np.array([0, 0, wall_d]), wall,
           specular=(0, 0, 0))
     glove_rgb = rng.uniform(0.05, 0.35, 3)
     glove_tex = (np.ones((32, 32, 3)) * glove_rgb * (0.85 + 0.3 * rng.random((32, 32, 1))) * 255).clip(0, 255).astype(np.uint8)

@@ -1,0 +1,310 @@
+"""A light learned detector for first-person views: a CenterNet-style head (class centre heatmaps,
+box size, sub-cell offset) on frozen ImageNet EfficientNet-Lite0 features at strides 8 and 16.
+
+The backbone is never trained, so training caches its features once per image
+(``benchmarks/train_detector.py``); the head is a few small convolutions. Decoding is numpy and
+maps every box back to the frame exactly through the resize it was given (``InputTransform``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import DetectorConfig
+from ..errors import DetectionError, WeightsFileError, require
+from ..records import Detection
+
+CLASSES: tuple[str, ...] = (
+    "bottle",
+    "cup",
+    "wine glass",
+    "bowl",
+    "spoon",
+    "fork",
+    "sports ball",
+    "cell phone",
+    "apple",
+)
+"""What the shipped head detects: the renderer's target categories and its apple distractors."""
+
+STRIDE = 8  # output cells of the head, in input pixels
+ALIGN = 32  # input sides are multiples of the trunk's total stride, so 'same' padding is exact
+LAST_BLOCK = 10  # Lite0 MBConv blocks 0..10: stride 8 after block 4 (40 ch), 16 after 10 (112 ch)
+C8, C16 = 40, 112
+MEAN, STD = 0.5, 0.5  # Lite0 takes RGB scaled to [-1, 1]
+
+# Spinning OpenMP waits make torch many times slower on a shared CPU (see visgrasp.material);
+# must be set before torch is first imported, and a user's own setting wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+@dataclass(frozen=True)
+class InputTransform:
+    """How a W x H image becomes the network's input: resized (no padding) so that its long side is
+    ``long_px``, each side rounded to a multiple of ``ALIGN``. Boxes map back by the two scales."""
+
+    image_w: int
+    image_h: int
+    input_w: int
+    input_h: int
+
+    @classmethod
+    def fit(cls, image_w: int, image_h: int, long_px: int) -> InputTransform:
+        if image_w < 1 or image_h < 1:
+            raise DetectionError(f"image size must be positive, got {image_w}x{image_h}")
+        s = long_px / max(image_w, image_h)
+
+        def side(v: int) -> int:
+            return max(ALIGN, round(v * s / ALIGN) * ALIGN)
+
+        return cls(int(image_w), int(image_h), side(image_w), side(image_h))
+
+    @property
+    def scale_xy(self) -> tuple[float, float]:
+        """Image pixels per input pixel along x and y."""
+        return self.image_w / self.input_w, self.image_h / self.input_h
+
+    def to_image(self, boxes_in: np.ndarray) -> np.ndarray:
+        """Boxes (N, 4) in input pixels -> image pixels (continuous coordinates, pixel edges)."""
+        sx, sy = self.scale_xy
+        return np.asarray(boxes_in, dtype=np.float64).reshape(-1, 4) * np.array([sx, sy, sx, sy])
+
+
+def preprocess(image_bgr: np.ndarray, tf: InputTransform) -> np.ndarray:
+    """(1, 3, H_in, W_in) float32 RGB in [-1, 1]."""
+    import cv2
+
+    img = image_bgr
+    if (tf.input_w, tf.input_h) != (tf.image_w, tf.image_h):
+        interp = cv2.INTER_AREA if tf.input_w < tf.image_w else cv2.INTER_LINEAR
+        img = cv2.resize(img, (tf.input_w, tf.input_h), interpolation=interp)
+    x = img[..., ::-1].astype(np.float32) / 255.0
+    x = (x - MEAN) / STD
+    return np.ascontiguousarray(x.transpose(2, 0, 1)[None])
+
+
+def decode(
+    heat: np.ndarray,
+    size_log: np.ndarray,
+    offset: np.ndarray,
+    threshold: float,
+    max_det: int = 100,
+    stride: int = STRIDE,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Boxes (input pixels), scores and class indices from one image's head outputs.
+
+    ``heat`` (K, h, w) class probabilities; a cell is a peak when it is the maximum of its 3x3
+    neighbourhood in its class. A peak at cell (i, j) with offset (ox, oy) and size_log (lw, lh)
+    is the box centred at ((j + ox) * stride, (i + oy) * stride), exp(lw) * stride wide and
+    exp(lh) * stride high.
+    """
+    heat = np.asarray(heat, dtype=np.float32)
+    if (
+        heat.ndim != 3
+        or size_log.shape != (2, *heat.shape[1:])
+        or offset.shape != (2, *heat.shape[1:])
+    ):
+        raise DetectionError(
+            f"head outputs do not fit: heatmap {heat.shape}, size {size_log.shape}, "
+            f"offset {offset.shape}"
+        )
+    _, h, w = heat.shape
+    padded = np.pad(heat, ((0, 0), (1, 1), (1, 1)), constant_values=-np.inf)
+    local_max = np.max(
+        np.stack([padded[:, dy : dy + h, dx : dx + w] for dy in range(3) for dx in range(3)]),
+        axis=0,
+    )
+    peaks = (heat >= local_max) & (heat >= threshold)
+    cls, ii, jj = np.nonzero(peaks)
+    scores = heat[cls, ii, jj]
+    order = np.argsort(-scores, kind="stable")[:max_det]
+    cls, ii, jj, scores = cls[order], ii[order], jj[order], scores[order]
+    cx = (jj + offset[0, ii, jj]) * stride
+    cy = (ii + offset[1, ii, jj]) * stride
+    bw = np.exp(np.clip(size_log[0, ii, jj], -10, 10)) * stride
+    bh = np.exp(np.clip(size_log[1, ii, jj], -10, 10)) * stride
+    boxes = np.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], axis=1).astype(
+        np.float64
+    )
+    return boxes.reshape(-1, 4), scores.astype(np.float64), cls.astype(np.int64)
+
+
+def calibrate(raw: np.ndarray, a: float, b: float) -> np.ndarray:
+    """Platt scaling of peak heights: sigmoid(a * logit(raw) + b), fitted on validation renders
+    so that a score is the chance that the detection is right (the paper's 0.75 then means 75%)."""
+    p = np.clip(np.asarray(raw, dtype=np.float64), 1e-6, 1 - 1e-6)
+    return 1.0 / (1.0 + np.exp(-(a * np.log(p / (1 - p)) + b)))
+
+
+def _torch():
+    return require("torch", "material", "the learned FPV detector")
+
+
+def build_trunk(weights_path: str | Path | None = None):
+    """Frozen EfficientNet-Lite0 stem + MBConv blocks 0..10 with ImageNet weights, in eval mode.
+    ``trunk(x)`` returns the stride-8 (40 ch) and stride-16 (112 ch) maps."""
+    torch = _torch()
+    lite = require("efficientnet_lite_pytorch", "material", "the EfficientNet-Lite0 backbone")
+    from .. import weights as W
+
+    # 'same' padding is fixed at build time; for inputs that are multiples of 32 it is the same
+    # for every size, so one build serves every input shape.
+    net = lite.EfficientNet.from_name("efficientnet-lite0", image_size=256)
+    p = Path(weights_path) if weights_path else W.locate(W.EFFICIENTNET_LITE0_IMAGENET)
+    try:
+        state = torch.load(p, map_location="cpu", weights_only=True)
+        net.load_state_dict(state)
+    except Exception as exc:  # noqa: BLE001 - corrupt file, wrong tensors
+        raise WeightsFileError(
+            f"cannot load EfficientNet-Lite0 weights {p}: {type(exc).__name__}: {exc}"
+        ) from None
+
+    class Trunk(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.stem = torch.nn.Sequential(net._conv_stem, net._bn0, torch.nn.ReLU6())
+            self.blocks = torch.nn.ModuleList(net._blocks[: LAST_BLOCK + 1])
+
+        def forward(self, x):
+            x = self.stem(x)
+            f8 = None
+            for i, blk in enumerate(self.blocks):
+                x = blk(x, drop_connect_rate=None)
+                if i == 4:
+                    f8 = x
+            return f8, x
+
+    trunk = Trunk().eval()
+    for prm in trunk.parameters():
+        prm.requires_grad_(False)
+    return trunk
+
+
+def build_head(n_classes: int = len(CLASSES), width: int = 64):
+    """The trained part: lateral 1x1 convs, stride-16 upsampled onto stride 8, two 3x3 conv layers,
+    then three 3x3 conv outputs (heatmap logits, log size in cells, offset in cells)."""
+    torch = _torch()
+    nn = torch.nn
+
+    class CenterHead(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lat8 = nn.Conv2d(C8, width, 1)
+            self.lat16 = nn.Conv2d(C16, width, 1)
+            self.body = nn.Sequential(
+                nn.Conv2d(width, width, 3, padding=1),
+                nn.BatchNorm2d(width),
+                nn.ReLU(),
+                nn.Conv2d(width, width, 3, padding=2, dilation=2),
+                nn.BatchNorm2d(width),
+                nn.ReLU(),
+                nn.Conv2d(width, width, 3, padding=1),
+                nn.BatchNorm2d(width),
+                nn.ReLU(),
+            )
+            self.heat = nn.Conv2d(width, n_classes, 3, padding=1)
+            self.size = nn.Conv2d(width, 2, 3, padding=1)
+            self.offset = nn.Conv2d(width, 2, 3, padding=1)
+            nn.init.constant_(
+                self.heat.bias, -math.log((1 - 0.01) / 0.01)
+            )  # CenterNet's prior 0.01
+
+        def forward(self, f8, f16):
+            up = nn.functional.interpolate(self.lat16(f16), size=f8.shape[-2:], mode="nearest")
+            x = self.body(self.lat8(f8) + up)
+            return self.heat(x), self.size(x), torch.sigmoid(self.offset(x))
+
+    return CenterHead()
+
+
+class LearnedFpvDetector:
+    """The learned FPV detector as a visgrasp `Detector`: image -> trunk -> head -> peaks -> boxes
+    in the image's pixels, calibrated scores, per-class thresholds, class-aware NMS (config)"""
+
+    def __init__(
+        self,
+        cfg: DetectorConfig | None = None,
+        weights_path: str | Path | None = None,
+        backbone_path: str | Path | None = None,
+    ):
+        from .. import weights as W
+
+        torch = _torch()
+        self.config = cfg or DetectorConfig()
+        p = Path(weights_path) if weights_path else W.locate(W.DETECTOR_DEFAULT)
+        try:
+            ckpt = torch.load(p, map_location="cpu", weights_only=True)
+            meta = ckpt["meta"]
+            self.classes = tuple(meta["classes"])
+            self.long_px = int(meta["input_long_px"])
+            self.platt = (float(meta["platt_a"]), float(meta["platt_b"]))
+            self.head = build_head(len(self.classes), int(meta["width"]))
+            self.head.load_state_dict({k: v.float() for k, v in ckpt["head"].items()})
+        except WeightsFileError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - not our checkpoint, missing keys, shapes
+            raise WeightsFileError(
+                f"cannot load detector head {p}: {type(exc).__name__}: {exc}"
+            ) from None
+        self.head.eval()
+        self.trunk = build_trunk(backbone_path)
+        self.weights_path = p
+
+    def raw(
+        self, image_bgr: np.ndarray
+    ) -> tuple[InputTransform, np.ndarray, np.ndarray, np.ndarray]:
+        """The input transform and the head's outputs (heat probabilities, log size, offset)."""
+        torch = _torch()
+        if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim != 3 or image_bgr.shape[2] != 3:
+            raise DetectionError("detector input must be an HxWx3 image array")
+        h, w = image_bgr.shape[:2]
+        tf = InputTransform.fit(w, h, self.long_px)
+        with torch.inference_mode():
+            f8, f16 = self.trunk(torch.from_numpy(preprocess(image_bgr, tf)))
+            heat, size, off = self.head(f8, f16)
+        return tf, torch.sigmoid(heat)[0].numpy(), size[0].numpy(), off[0].numpy()
+
+    def detect(self, image_bgr: np.ndarray) -> list[Detection]:
+        from .categories import CategoryMapper
+
+        tf, heat, size, off = self.raw(image_bgr)
+        floor = self._raw_floor()
+        boxes, raw, cls = decode(heat, size, off, floor)
+        boxes = tf.to_image(boxes)
+        scores = calibrate(raw, *self.platt)
+        mapper = CategoryMapper(self.config, dict(enumerate(self.classes)))
+        return mapper.to_detections(
+            boxes, scores, cls, (tf.image_w, tf.image_h), type(self).__name__
+        )
+
+    def _raw_floor(self) -> float:
+        """The peak height whose calibrated score is the lowest threshold any category needs."""
+        a, b = self.platt
+        t = min(max(self.config.lowest_threshold(), 1e-6), 1 - 1e-6)
+        if a <= 0:
+            return 1e-3
+        z = (math.log(t / (1 - t)) - b) / a
+        return float(min(max(1.0 / (1.0 + math.exp(-z)), 1e-3), 1.0))
+
+
+class UnionDetector:
+    """Several detectors on the same image, their detections pooled by class-aware NMS
+    (the learned FPV head beside the COCO SSD: each finds what the other misses)."""
+
+    def __init__(self, detectors: Sequence, cfg: DetectorConfig | None = None):
+        if not detectors:
+            raise DetectionError("UnionDetector needs at least one detector")
+        self.detectors = list(detectors)
+        self.config = cfg or DetectorConfig()
+
+    def detect(self, image_bgr: np.ndarray) -> list[Detection]:
+        from .multipass import merge_detections
+
+        passes = [d.detect(image_bgr) for d in self.detectors]
+        return merge_detections(passes, self.config.nms_iou, self.config.max_detections)

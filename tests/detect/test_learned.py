@@ -1,0 +1,159 @@
+"""The learned FPV detector: exact decoding and box mapping on hand-made head outputs, score
+calibration, the union with another detector, and the shipped head on committed FPV frames."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from visgrasp.config import DetectorConfig
+from visgrasp.detect.detector import GivenBoxesDetector
+from visgrasp.detect.learned import (
+    STRIDE,
+    InputTransform,
+    UnionDetector,
+    calibrate,
+    decode,
+    preprocess,
+)
+from visgrasp.errors import DetectionError, WeightsFileError
+from visgrasp.records import Detection
+
+FPV = Path(__file__).resolve().parents[1] / "data" / "fpv"
+
+
+@pytest.mark.parametrize(
+    "wh, long_px, expect",
+    [
+        ((1280, 720), 384, (384, 224)),
+        ((1000, 720), 384, (384, 288)),
+        ((720, 720), 384, (384, 384)),
+        ((300, 900), 384, (128, 384)),
+        ((10, 10), 384, (384, 384)),
+        ((2000, 20), 384, (384, 32)),
+    ],
+)
+def test_input_transform_sizes_are_multiples_of_32(wh, long_px, expect):
+    tf = InputTransform.fit(*wh, long_px)
+    assert (tf.input_w, tf.input_h) == expect
+
+
+def test_input_transform_maps_boxes_back_exactly():
+    tf = InputTransform.fit(1000, 720, 384)  # 384 x 288: x scale 1000/384, y scale 2.5
+    out = tf.to_image(np.array([[0.0, 0.0, 384.0, 288.0], [38.4, 28.8, 76.8, 57.6]]))
+    np.testing.assert_allclose(out, [[0, 0, 1000, 720], [100, 72, 200, 144]], rtol=0, atol=1e-9)
+
+
+def test_input_transform_rejects_an_empty_image():
+    with pytest.raises(DetectionError, match="positive"):
+        InputTransform.fit(0, 10, 384)
+
+
+def _outputs(k=3, h=6, w=8):
+    return (
+        np.zeros((k, h, w), np.float32),
+        np.zeros((2, h, w), np.float32),
+        np.zeros((2, h, w), np.float32),
+    )
+
+
+def test_decode_a_hand_made_peak_exactly():
+    heat, size, off = _outputs()
+    heat[1, 2, 3] = 0.9
+    heat[1, 2, 4] = 0.8  # beside the peak in the same class: not a peak
+    heat[2, 2, 4] = 0.7  # same cell in another class: a peak of its own
+    off[:, 2, 3] = (0.25, 0.5)
+    size[:, 2, 3] = (math.log(2.0), math.log(3.0))
+    boxes, scores, cls = decode(heat, size, off, threshold=0.5)
+    assert cls.tolist() == [1, 2]
+    np.testing.assert_allclose(scores, [0.9, 0.7], rtol=1e-6)
+    # centre (3.25, 2.5) cells = (26, 20) px; 2 x 3 cells = 16 x 24 px
+    np.testing.assert_allclose(boxes[0], [18.0, 8.0, 34.0, 32.0], atol=1e-5)
+    # the second peak: offset 0, size 1 cell, centred on the corner of cell (2, 4)
+    np.testing.assert_allclose(
+        boxes[1], [4 * STRIDE - 4, 2 * STRIDE - 4, 4 * STRIDE + 4, 2 * STRIDE + 4], atol=1e-5
+    )
+
+
+def test_decode_threshold_topk_and_plateaus():
+    heat, size, off = _outputs()
+    heat[0, 0, 0] = 0.4
+    heat[0, 5, 7] = 0.95
+    heat[0, 3, 1] = heat[0, 3, 2] = 0.6  # a plateau: both cells are maxima of their neighbourhood
+    boxes, scores, _cls = decode(heat, size, off, threshold=0.5)
+    assert scores.tolist() == pytest.approx([0.95, 0.6, 0.6])
+    boxes, scores, _ = decode(heat, size, off, threshold=0.5, max_det=1)
+    assert len(boxes) == 1 and scores[0] == pytest.approx(0.95)
+    assert decode(heat, size, off, threshold=0.99)[0].shape == (0, 4)
+
+
+def test_decode_rejects_mismatched_outputs():
+    heat, size, off = _outputs()
+    with pytest.raises(DetectionError, match="do not fit"):
+        decode(heat, size[:, :3], off, 0.5)
+
+
+def test_decoded_boxes_map_to_the_frame_through_the_transform():
+    """A peak on the input grid of a 1280x720 frame lands on the frame pixels it stands for."""
+    tf = InputTransform.fit(1280, 720, 384)  # 384 x 224, cells 48 x 28
+    heat, size, off = _outputs(1, 28, 48)
+    heat[0, 10, 20] = 0.9
+    size[:, 10, 20] = (math.log(4.0), math.log(8.0))  # 32 x 64 input px
+    boxes, _, _ = decode(heat, size, off, 0.5)
+    frame = tf.to_image(boxes)[0]
+    sx, sy = 1280 / 384, 720 / 224
+    np.testing.assert_allclose(
+        frame, [(160 - 16) * sx, (80 - 32) * sy, (160 + 16) * sx, (80 + 32) * sy], atol=1e-6
+    )
+
+
+def test_preprocess_layout_and_range():
+    img = np.zeros((720, 1280, 3), np.uint8)
+    img[..., 2] = 255  # red in BGR
+    x = preprocess(img, InputTransform.fit(1280, 720, 384))
+    assert x.shape == (1, 3, 224, 384) and x.dtype == np.float32
+    assert x[0, 0].min() == pytest.approx(1.0) and x[0, 2].max() == pytest.approx(-1.0)  # RGB order
+
+
+def test_calibration_is_monotone_and_the_floor_inverts_it():
+    from visgrasp.detect.learned import LearnedFpvDetector
+
+    raw = np.linspace(0.01, 0.99, 50)
+    cal = calibrate(raw, 2.0, 1.0)
+    assert np.all(np.diff(cal) > 0)
+    det = LearnedFpvDetector.__new__(LearnedFpvDetector)
+    det.config, det.platt = DetectorConfig(score_threshold=0.75), (2.0, 1.0)
+    assert calibrate(np.array([det._raw_floor()]), 2.0, 1.0)[0] == pytest.approx(0.75)
+
+
+def test_union_merges_by_class_aware_nms():
+    a = GivenBoxesDetector([Detection(category="cup", bbox_xyxy=(0, 0, 10, 10), score=0.9)])
+    b = GivenBoxesDetector(
+        [
+            Detection(
+                category="cup", bbox_xyxy=(1, 0, 11, 10), score=0.8
+            ),  # the same cup: suppressed
+            Detection(category="bowl", bbox_xyxy=(1, 0, 11, 10), score=0.8),  # another class: kept
+            Detection(category="cup", bbox_xyxy=(50, 50, 60, 60), score=0.85),
+        ]
+    )
+    out = UnionDetector([a, b]).detect(np.zeros((100, 100, 3), np.uint8))
+    assert [(d.category, d.score) for d in out] == [("cup", 0.9), ("cup", 0.85), ("bowl", 0.8)]
+    with pytest.raises(DetectionError, match="at least one"):
+        UnionDetector([])
+
+
+def test_a_missing_or_foreign_head_file_is_one_line(tmp_path):
+    pytest.importorskip("torch")
+    from visgrasp.detect.learned import LearnedFpvDetector
+
+    with pytest.raises(WeightsFileError, match="cannot load detector head") as e:
+        LearnedFpvDetector(weights_path=tmp_path / "nope.pt")
+    assert "\n" not in str(e.value)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(WeightsFileError, match="bad.pt"):
+        LearnedFpvDetector(weights_path=bad)
