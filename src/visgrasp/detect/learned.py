@@ -304,7 +304,7 @@ class UnionDetector:
         self.config = cfg or DetectorConfig()
 
     def detect(self, image_bgr: np.ndarray) -> list[Detection]:
-        from .multipass import merge_detections
+        from .nms import merge_detections
 
         passes = [d.detect(image_bgr) for d in self.detectors]
         return merge_detections(passes, self.config.nms_iou, self.config.max_detections)

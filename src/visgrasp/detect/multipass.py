@@ -11,16 +11,10 @@ import numpy as np
 from ..config import DetectorConfig
 from ..errors import DetectionError
 from ..records import Detection
-from .detector import Detector, _nms
+from .detector import Detector
+from .nms import merge_detections
 from .roi import boxes_to_frame, marker_roi
 from .tta import detections_to_original, rotate_image
-
-
-def merge_detections(passes: Sequence[Sequence[Detection]], nms_iou: float, max_detections: int | None = None) -> list[Detection]:
-    """All passes' detections (already in frame pixels) after per-category NMS, best score first."""
-    pooled = [d for p in passes for d in p]
-    kept = _nms(pooled, nms_iou) if pooled else []
-    return kept[:max_detections] if max_detections else kept
 
 
 class MultiPassDetector:

@@ -1,4 +1,4 @@
-"""Shared work of the world fit (detect/mask_sizing.py): a mask prepared once for all its fits, and
+"""Shared work of the world fit (detect/world_fit.py): a mask prepared once for all its fits, and
 horizontal discs about several candidate axes tested against the silhouette in one batch.
 
 Both give the numbers the one-at-a-time code gives (the same floating-point operations per point).
