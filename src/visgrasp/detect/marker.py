@@ -195,19 +195,21 @@ class MarkerDetector:
         else:
             rx0, ry0 = max(0, int(roi_xyxy[0])), max(0, int(roi_xyxy[1]))
             corners, ids, _ = self._detector.detectMarkers(np.ascontiguousarray(gray[ry0:int(roi_xyxy[3]), rx0:int(roi_xyxy[2])]))
-            corners = tuple(c + np.float32([rx0, ry0]) for c in corners)
+            offset = np.array([rx0, ry0], dtype=np.float32)
+            corners = tuple(np.asarray(c) + offset for c in corners)
         if ids is None or len(ids) == 0:
             raise NoMarkerError(
                 f"no ArUco marker of {self.config.dictionary} found in the image "
                 "(is the glove's marker in view and well lit?)"
             )
-        ids = ids.ravel().tolist()
-        found = list(zip(ids, corners))
+        visible_ids = ids.ravel().tolist()
+        found = list(zip(visible_ids, corners))
         if self.config.marker_id is not None:
             found = [(i, c) for i, c in found if i == self.config.marker_id]
             if not found:
                 raise NoMarkerError(
-                    f"marker id {self.config.marker_id} not found; visible {self.config.dictionary} ids: {sorted(ids)}"
+                    f"marker id {self.config.marker_id} not found; visible "
+                    f"{self.config.dictionary} ids: {sorted(visible_ids)}"
                 )
         if len(found) > 1:
             which = sorted(i for i, _ in found)
@@ -297,7 +299,7 @@ class MarkerDetector:
             separated = alt.error_px > max(cfg.ambiguity_error_ratio * best.error_px, cfg.ambiguity_min_error_px)
             if not separated and not (cfg.use_orientation_prior and imu is not None):
                 ambiguous, choice = True, "ambiguous-lowest-reprojection"
-            elif not separated:
+            elif not separated and imu is not None:  # (the branch above took imu None)
                 # each pose, with the glove's full orientation, implies where the glasses look:
                 # the one with level, plausibly pitched glasses wins
                 s_best, s_alt = self._implausibility(ups[id(best)]), self._implausibility(ups[id(alt)])
@@ -322,7 +324,9 @@ class MarkerDetector:
             ups[id(best)] = camera_up_from_imu(cv2.Rodrigues(best.rvec)[0], imu, cfg.marker_mount_yaw_deg)
         up_best = ups.get(id(best)) if imu is not None else None
         up_alt = ups.get(id(alt)) if (imu is not None and alt is not None) else None
-        if up_best is not None and abs(camera_roll_pitch_deg(up_best)[0]) > cfg.max_camera_roll_deg:
+        if imu is not None and up_best is not None and (  # (up_best is None whenever imu is)
+            abs(camera_roll_pitch_deg(up_best)[0]) > cfg.max_camera_roll_deg
+        ):
             # the full orientation says the glasses are rolled far over: more likely the marker's
             # mounting differs from the config. Keep only what does not depend on it: the marker
             # normal is the glove's z axis, whose elevation the IMU knows.

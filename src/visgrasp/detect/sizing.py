@@ -44,6 +44,13 @@ def _box_mask(bbox_xyxy, camera: Camera) -> np.ndarray:
 MIN_MASK_BOX_SPAN = 0.7
 
 
+def _own_mask(target: Detection) -> np.ndarray:
+    """The target's own mask, decoded (callers check first that it has one)."""
+    if target.mask is None:
+        raise SizingError(f"target '{target.category}' has no mask to measure")
+    return target.mask.decode()
+
+
 def refine_mask_in_box(
     image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, margin: float = 0.15, max_side_px: int | None = 200,
     notes: list[str] | None = None,
@@ -167,13 +174,13 @@ class ArucoSizer(MarkerDetector):
             if target.category in WORLD_SHAPES:
                 m = None
                 if self.sizing.method == "mask" and (mask is not None or target.mask is not None):
-                    m = mask if mask is not None else target.mask.decode()
+                    m = mask if mask is not None else _own_mask(target)
                 elif self.sizing.world_fit_boxes:
                     m = _box_mask(target.bbox_xyxy, cam)
                 if m is not None:
                     return self.measure_world(m, target.category, marker, cam)
         if self.sizing.method == "mask" and (mask is not None or target.mask is not None):
-            m = mask if mask is not None else target.mask.decode()
+            m = mask if mask is not None else _own_mask(target)
             if plane == "fronto":  # the plane z = d_z facing the camera, as a pose: Eq. 6-7 exactly
                 marker = marker.model_copy(update={"rvec": (math.pi, 0.0, 0.0), "ambiguous": False})
             size = measure_mask(m, marker, cam, category=target.category)
