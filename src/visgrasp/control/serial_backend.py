@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import asdict, dataclass
+from typing import Protocol, TypeVar
 
 from ..errors import HardwareError, require
 from . import protocol as P
@@ -16,6 +17,19 @@ from .backend import HardwareBackend
 from .types import Capabilities, Command, GloveState, Lifecycle
 
 log = logging.getLogger(__name__)
+
+_Reply = TypeVar("_Reply", bound=P.Message)
+
+
+class _Port(Protocol):
+    """What this backend uses of a pyserial port (pyserial ships no type stubs)."""
+
+    @property
+    def in_waiting(self) -> int: ...
+    def read(self, size: int = 1) -> bytes: ...
+    def write(self, data: bytes) -> int | None: ...
+    def reset_input_buffer(self) -> None: ...
+    def close(self) -> None: ...
 
 
 @dataclass
@@ -78,7 +92,7 @@ class SerialBackend(HardwareBackend):
         # longest frame takes at this baud rate when that is longer (slow UARTs).
         longest_s = (P.HEADER_SIZE + P.MAX_PAYLOAD + P.CRC_SIZE) * 10 / baudrate if baudrate > 0 else 0.0
         self.decoder = P.FrameDecoder(frame_timeout_s=max(P.FRAME_TIMEOUT_S, 2 * longest_s))
-        self._port = None
+        self._port: _Port | None = None
         self._tx_seq = 0
         self._pending: tuple[int, bytes] | None = None  # (seq, frame) of the command awaiting its STATE
         self.device_link_timeout_ms: int | None = None
@@ -91,8 +105,13 @@ class SerialBackend(HardwareBackend):
         try:
             # A short fixed read timeout: reads return as soon as bytes arrive, and changing the
             # timeout per call would cost a tcsetattr each time.
-            self._port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=min(0.005, self.timeout_s),
-                                               write_timeout=max(0.1, self.timeout_s * 5))
+            port: _Port = serial.serial_for_url(
+                self.url,
+                baudrate=self.baudrate,
+                timeout=min(0.005, self.timeout_s),
+                write_timeout=max(0.1, self.timeout_s * 5),
+            )
+            self._port = port
         except (serial.SerialException, ValueError, OSError) as exc:
             raise HardwareError(f"cannot open serial port '{self.url}': {exc}") from None
         self.decoder.reset()
@@ -105,7 +124,7 @@ class SerialBackend(HardwareBackend):
             except OSError as exc:
                 log.warning("could not set TCP_NODELAY on %s: %s", self.url, exc)
         try:
-            self._port.reset_input_buffer()
+            port.reset_input_buffer()
         except Exception:  # noqa: BLE001 - not every URL handler supports it
             pass
 
@@ -131,6 +150,8 @@ class SerialBackend(HardwareBackend):
     def _receive(self, seq: int, deadline: float) -> P.Message | None:
         """The decoded reply carrying `seq`, or None at the deadline; other frames are counted and dropped."""
         port = self._port
+        if port is None:
+            raise HardwareError(f"serial port '{self.url}' is not open")
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -154,7 +175,9 @@ class SerialBackend(HardwareBackend):
                     continue
                 return msg
 
-    def _transact(self, frame: bytes, seq: int, expect: tuple[type, ...], timeout_s: float, what: str) -> P.Message:
+    def _transact(
+        self, frame: bytes, seq: int, expect: tuple[type[_Reply], ...], timeout_s: float, what: str
+    ) -> _Reply:
         """Send `frame` and wait for a reply of one of the `expect` types, re-sending on timeouts."""
         last = "no reply"
         for attempt in range(self.retries + 1):
@@ -261,6 +284,7 @@ class SerialBackend(HardwareBackend):
             return self._transact(P.encode(P.Heartbeat(), seq), seq, (P.HeartbeatAck,), self.timeout_s, "heartbeat")
         except Exception as exc:  # noqa: BLE001
             self._fail(f"heartbeat failed: {exc}")
+            raise  # not reached: _fail raises (this tells the type checker so)
 
     def reconnect(self) -> Capabilities:
         """From ERROR (or any state but FINALIZED): reopen and handshake, with bounded attempts and
