@@ -337,8 +337,12 @@ class EmulatorProcess:
     def _first_line(self, timeout_s: float) -> str:
         import selectors
 
+        out, err_pipe = self.proc.stdout, self.proc.stderr
+        if out is None or err_pipe is None:  # __init__ asks for both pipes
+            self.kill()
+            raise HardwareError("emulator was started without its stdout/stderr pipes")
         sel = selectors.DefaultSelector()
-        sel.register(self.proc.stdout, selectors.EVENT_READ)
+        sel.register(out, selectors.EVENT_READ)
         buf = b""
         deadline = time.monotonic() + timeout_s
         try:
@@ -347,9 +351,9 @@ class EmulatorProcess:
                 if left <= 0 or not sel.select(left):
                     self.kill()
                     raise HardwareError(f"emulator did not announce itself within {timeout_s:g} s")
-                chunk = os.read(self.proc.stdout.fileno(), 4096)
+                chunk = os.read(out.fileno(), 4096)
                 if not chunk:
-                    err = self.proc.stderr.read().decode(errors="replace").strip()
+                    err = err_pipe.read().decode(errors="replace").strip()
                     self.kill()
                     raise HardwareError(f"emulator exited before announcing itself: {err}")
                 buf += chunk

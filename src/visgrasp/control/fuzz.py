@@ -292,7 +292,9 @@ def _value(rng: random.Random, lo: float, hi: float, weird_p: float):
 
 def random_plan(rng: random.Random, weird_p: float = 0.05) -> Any:
     """A GraspPlan built without validation: mostly sound, sometimes anything."""
-    gt = rng.choice(list(GraspType)) if rng.random() > weird_p else rng.choice(("claw", 5, None))
+    # Any: the plan is built unvalidated, and a weird grasp type is the point
+    weird: tuple[Any, ...] = ("claw", 5, None)
+    gt: Any = rng.choice(list(GraspType)) if rng.random() > weird_p else rng.choice(weird)
     contact = CONTACT_FINGERS.get(gt, ("thumb", "index")) if isinstance(gt, GraspType) else ("thumb", "index")
     cap = _value(rng, 0.5, 25.0, weird_p)
     top = cap if isinstance(cap, float) and math.isfinite(cap) and cap > 0 else 10.0

@@ -67,7 +67,9 @@ class GraspLog(Record):
         if name not in self.actuator_names:
             raise InputError(f"no actuator '{name}' in this log; it has {self.actuator_names}")
         i = self.actuator_names.index(name)
-        rows = {"effort": self.effort, "command": self.command}.get(kind)
+        tables: dict[str, list[list[float]] | list[list[float | None]]]
+        tables = {"effort": self.effort, "command": self.command}
+        rows = tables.get(kind)
         if rows is None:
             raise InputError(f"column kind must be 'effort' or 'command', got {kind!r}")
         return [r[i] for r in rows]

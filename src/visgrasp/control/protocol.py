@@ -44,7 +44,7 @@ class MsgType(IntEnum):
 # The longest valid payload of each version-1 message type (32 actuators, 5 FSRs, 255-byte strings).
 # A header announcing more cannot start a valid frame, so the receiver resynchronises at once
 # instead of swallowing the following frames as its "payload". Unknown types: MAX_PAYLOAD.
-MAX_PAYLOAD_OF = {
+MAX_PAYLOAD_OF: dict[int, int] = {  # keyed by int: a frame's type byte may be any value
     MsgType.HELLO: 4,
     MsgType.COMMAND: 3 + 4 * 32,
     MsgType.HEARTBEAT: 0,
@@ -266,10 +266,13 @@ def decode_payload(mtype: int, payload: bytes) -> Message:
             eff = _tuple(r.take(f"<{n}f")) if n else ()
             joints = _tuple(r.take(f"<{n}f")) if n else ()
             nf = _count(r, "FSR", len(FINGERS))
-            fsr = _tuple(r.take(f"<{nf}f")) if nf else ()
+            fsr_n = _tuple(r.take(f"<{nf}f")) if nf else ()
             accel = r.take("<3f")
             gyro = r.take("<3f")
-            msg = StateMsg(GloveState(t_us / 1e6, eff, joints, fsr, tuple(accel), tuple(gyro), Fault(faults), ack))
+            state = GloveState(
+                t_us / 1e6, eff, joints, fsr_n, tuple(accel), tuple(gyro), Fault(faults), ack
+            )
+            msg = StateMsg(state)
         elif t in (MsgType.HEARTBEAT, MsgType.STATE_REQUEST):
             msg = Heartbeat() if t is MsgType.HEARTBEAT else StateRequest()
         elif t is MsgType.HEARTBEAT_ACK:
