@@ -4,7 +4,8 @@ score thresholds and class-aware NMS, shared by the YOLO, Darknet and torchvisio
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -89,7 +90,7 @@ class CategoryMapper:
                     f"detector.user_model.category_map['{key}'] = '{target}' is not one of "
                     f"detector.categories {sorted(cfg.categories)}"
                 )
-        for cat, thr in um.class_thresholds.items():
+        for cat in um.class_thresholds:
             if cat not in cfg.categories and cat != OTHER:
                 raise ConfigError(
                     f"detector.user_model.class_thresholds names '{cat}', which is not one of "
@@ -184,9 +185,11 @@ def nms_batched(boxes_xyxy: np.ndarray, scores: np.ndarray, class_ids: np.ndarra
         return np.zeros(0, dtype=np.int64)
     xywh = boxes.copy()
     xywh[:, 2:] -= xywh[:, :2]
-    kept = cv2.dnn.NMSBoxesBatched(
+    # cv2's stubs ask for Sequence arguments; the binding takes (and converts) numpy arrays too
+    nms = cast(Callable[..., Any], cv2.dnn.NMSBoxesBatched)
+    kept_raw = nms(
         xywh, np.asarray(scores, np.float32), np.asarray(class_ids, np.int32), -np.inf, float(iou)
     )
-    kept = np.asarray(kept, dtype=np.int64).reshape(-1)
+    kept = np.asarray(kept_raw, dtype=np.int64).reshape(-1)
     order = np.argsort(-np.asarray(scores, np.float64)[kept], kind="stable")
     return kept[order]

@@ -5,6 +5,7 @@ turned by quarter turns), each pass's boxes mapped back to the frame and merged 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Protocol, cast
 
 import numpy as np
 
@@ -73,10 +74,17 @@ class MultiPassDetector:
         return [d for d in dets if d.score >= self.config.threshold_for(d.category)]
 
 
+class _UsesMarker(Protocol):
+    """A detector that says ``uses_marker = True`` takes the marker's corners as well."""
+
+    def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]: ...
+
+
 def detect_with_marker(detector: Detector, image_bgr: np.ndarray, marker_corners_px) -> list[Detection]:
     """Run `detector` on the frame, handing it the marker's corners when it can use them."""
     if getattr(detector, "uses_marker", False):
-        return detector.detect(image_bgr, marker_corners_px=marker_corners_px)
+        aware = cast(_UsesMarker, detector)
+        return aware.detect(image_bgr, marker_corners_px=marker_corners_px)
     return detector.detect(image_bgr)
 
 

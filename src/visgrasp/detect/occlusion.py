@@ -106,8 +106,8 @@ def assess_occlusion(
             cover |= _region(detections[i], h, w)
         frac = float((region & cover).sum()) / area if area else 0.0
     else:
-        area = (tb[2] - tb[0]) * (tb[3] - tb[1])
-        frac = _union_area_in(tb, [detections[i].bbox_xyxy for i in occluders]) / area
+        box_area = (tb[2] - tb[0]) * (tb[3] - tb[1])
+        frac = _union_area_in(tb, [detections[i].bbox_xyxy for i in occluders]) / box_area
     frac = min(max(frac, 0.0), 1.0)
     m = cfg.border_margin_px
     cut = [

@@ -15,7 +15,7 @@ from ..records import Detection, MaskRLE
 CUT_MARGIN_PX = 2.0
 
 
-def marker_side_px(corners_px: Sequence[Sequence[float]]) -> float:
+def marker_side_px(corners_px: Sequence[Sequence[float]] | np.ndarray) -> float:
     """Mean length of the marker's four edges in pixels."""
     c = np.asarray(corners_px, dtype=float)
     if c.shape != (4, 2) or not np.all(np.isfinite(c)):

@@ -252,7 +252,7 @@ class YoloOnnxDetector(_YoloBase):
 
     def __init__(self, cfg: DetectorConfig):
         path = check_model_file(cfg, "the yolo-onnx backend")
-        input_wh = tuple(cfg.input_size) if "input_size" in cfg.model_fields_set else YOLO_DEFAULT_INPUT
+        input_wh = cfg.input_size if "input_size" in cfg.model_fields_set else YOLO_DEFAULT_INPUT
         super().__init__(cfg, input_wh)
         self.head = cfg.user_model.yolo_head
         self.runtime = cfg.user_model.runtime
@@ -368,7 +368,9 @@ class DarknetDetector(_YoloBase):
         cfg_path = Path(cfg.config_path)
         if not cfg_path.is_file():
             raise DetectionError(f"Darknet cfg file not found: {cfg_path}")
-        input_wh = tuple(cfg.input_size) if "input_size" in cfg.model_fields_set else darknet_input_size(cfg_path)
+        input_wh = (
+            cfg.input_size if "input_size" in cfg.model_fields_set else darknet_input_size(cfg_path)
+        )
         super().__init__(cfg, input_wh)
         need = darknet_weight_count(cfg_path)
         if need is not None:
