@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path, PurePosixPath, PureWindowsPath
-from typing import Annotated, Literal
+from typing import Annotated, Final, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -19,7 +19,7 @@ from ..images import truncation
 from ..records import ImuReading, MaskRLE, reject_booleans
 
 ANNOTATIONS = "annotations.json"
-FORMAT = "visgrasp-fpv"
+FORMAT: Final = "visgrasp-fpv"
 FORMAT_VERSION = "1"
 
 Pos = Annotated[float, Field(gt=0)]
@@ -370,7 +370,8 @@ def to_coco(ds: FpvDataset) -> dict:
     """COCO-style detection dict (images, annotations with bbox xywh and uncompressed RLE, categories)."""
     cats = sorted({o.category for im in ds for o in im.objects})
     cat_id = {c: i + 1 for i, c in enumerate(cats)}
-    images, anns = [], []
+    images: list[dict] = []
+    anns: list[dict] = []
     for i, im in enumerate(ds):
         images.append({"id": i + 1, "file_name": im.file, "width": im.width, "height": im.height})
         for o in im.objects:

@@ -140,7 +140,7 @@ def paper_instance(row: str, rng: np.random.Generator) -> Instance:
     if row not in rows:
         raise ConfigError(f"unknown Table 3 object '{row}'; choose from {sorted(rows)}")
     w, h = rows[row]
-    mat = row.split()[0] if row.split()[0] in DENSITY_RANGE else None
+    mat = row.split()[0]  # the rows that use it (cups, spoons, forks) start with their material
     fill = float(rng.uniform(0, 1))
     if row.startswith("plastic bottle"):
         m, o = mk.bottle(w, h, 0.045, fill, 1.38, "plastic", row), "upright"

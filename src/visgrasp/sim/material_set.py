@@ -53,7 +53,7 @@ def _background(rng: np.random.Generator, size: int) -> np.ndarray:
     return np.clip(img + rng.normal(0, 0.015, img.shape), 0, 1).astype(np.float32)
 
 
-def _silhouette(rng: np.random.Generator, size: int) -> np.ndarray:
+def _silhouette(rng: np.random.Generator, size: int) -> tuple[np.ndarray, float]:
     """A soft object mask covering the image centre: cup/bottle body, ball/bowl or a spoon/handle."""
     import cv2
 
@@ -84,7 +84,7 @@ def _texture_view(material: str, tseed: int, rng: np.random.Generator, size: int
     big = int(size * rng.uniform(1.0, 1.6))
     tex = render_texture(material, int(tseed), (big, big)).astype(np.float32) / 255.0
     x0, y0 = (int(rng.integers(0, big - size + 1)) for _ in range(2))
-    out = tex[y0:y0 + size, x0:x0 + size]
+    out: np.ndarray = tex[y0:y0 + size, x0:x0 + size]
     if rng.random() < 0.5:
         out = cv2.resize(tex, (size, size), interpolation=cv2.INTER_AREA)
     return out

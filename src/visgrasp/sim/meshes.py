@@ -149,7 +149,9 @@ def _ear_clip(poly: np.ndarray) -> list[tuple[int, int, int]]:
                 break
         if not found:
             raise ConfigError("outline is not a simple counter-clockwise polygon")
-    tris.append(tuple(idx))
+    if len(idx) != 3:  # fewer than 3 points, or the guard ran out before the last ear
+        raise ConfigError("outline is not a simple counter-clockwise polygon")
+    tris.append((idx[0], idx[1], idx[2]))
     return tris
 
 
