@@ -138,11 +138,12 @@ def _project(points_marker_cm, rvec, tvec_cm, cam: Camera) -> np.ndarray | None:
 def _parts(record, kind: type):
     """(the stage record of `kind`, the GraspResult or None) from either of them."""
     if isinstance(record, GraspResult):
-        return {
+        stages: dict[type, object] = {
             Detection: record.target, MarkerPose: record.marker, TargetSelection: record.selection,
             ObjectSize: record.size, MaterialEstimate: record.material, WeightEstimate: record.weight,
             GraspPlan: record.plan,
-        }[kind], record
+        }
+        return stages[kind], record
     if record is None or isinstance(record, kind):
         return record, None
     raise InputError(f"expected a GraspResult or a {kind.__name__}, got {type(record).__name__}")
@@ -684,8 +685,8 @@ def summary(result: GraspResult) -> str:
         lines.append(f"grasp       {p.grasp_type.value}: {forces} N; thumb torque {p.thumb_torque_nmm:.0f} N*mm (mu {p.friction_coefficient}, cap {p.force_cap_n:.1f} N{', CAPPED' if p.capped else ''})")
     if result.timings_ms:
         lines.append("timings ms  " + ", ".join(f"{k} {v:.0f}" for k, v in result.timings_ms.items()))
-    for w in result.warnings:
-        lines.append(f"warning     {w}")
+    for warning in result.warnings:
+        lines.append(f"warning     {warning}")
     return "\n".join(lines)
 
 
