@@ -8,7 +8,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from pydantic import ValidationError
@@ -94,11 +94,16 @@ class Pipeline:
         # (an ArucoSizer, or a replacement with its methods) serves those stages too
         self.sizer = sizer or ArucoSizer(self.config.aruco, self.camera, self.config.sizing)
         if marker_detector is None:
-            own = hasattr(sizer, "detect_marker")
-            marker_detector = sizer if own else MarkerDetector(self.config.aruco, self.camera)
+            if sizer is not None and hasattr(sizer, "detect_marker"):
+                marker_detector = sizer
+            else:
+                marker_detector = MarkerDetector(self.config.aruco, self.camera)
         if target_selector is None:
-            own = hasattr(sizer, "select_target")
-            target_selector = sizer if own else TargetSelector(self.config.aruco)
+            if sizer is not None and hasattr(sizer, "select_target"):
+                # duck-typed: a replacement sizer needs only the method, not the class
+                target_selector = cast(TargetSelector, sizer)
+            else:
+                target_selector = TargetSelector(self.config.aruco)
         self.marker_detector, self.target_selector = marker_detector, target_selector
         self.weight_model = weight_model or WeightModel(self.config.weight)
         self.planner = planner or ForcePlanner(self.config.force)
@@ -247,7 +252,8 @@ class Pipeline:
 
     def _marker_stage(self, run: _Run) -> MarkerPose:
         with self._lock:
-            marker = self._detect_marker(run.image, run.imu, run.camera)
+            img, cam = run.frame()
+            marker = self._detect_marker(img, run.imu, cam)
             run.state["marker"] = marker
             run.warnings.extend(self.marker_detector.marker_warnings(marker))
         return marker
@@ -255,7 +261,7 @@ class Pipeline:
     def _detect_stage(self, run: _Run) -> list[Detection]:
         marker = run.state["marker"]
         with self._lock:  # cv2.dnn nets are not re-entrant
-            dets = detect_with_marker(self.detector, run.image, marker.corners_px)
+            dets = detect_with_marker(self.detector, run.frame()[0], marker.corners_px)
         dets = drop_marker_only(dets, marker, self.config.aruco)
         run.state["detections"] = dets
         return dets
@@ -273,8 +279,9 @@ class Pipeline:
 
     def _size_stage(self, run: _Run) -> ObjectSize:
         target, marker = run.state["target"], run.state["marker"]
-        mask = segment_target(run.image, target, self.config.sizing, run.colourless, run.warnings)
-        size: ObjectSize = self.sizer.measure(target, marker, mask=mask, camera=run.camera)
+        img, cam = run.frame()
+        mask = segment_target(img, target, self.config.sizing, run.colourless, run.warnings)
+        size: ObjectSize = self.sizer.measure(target, marker, mask=mask, camera=cam)
         # occluded: the measured size is a lower bound
         size = widen_size(size, run.state["occlusion"], self.config.detector.occlusion)
         run.state["size"] = size
@@ -282,7 +289,7 @@ class Pipeline:
         return size
 
     def _material_stage(self, run: _Run) -> MaterialEstimate:
-        mat = self._material(run.image, run.state["target"], run.given_material, run.warnings,
+        mat = self._material(run.frame()[0], run.state["target"], run.given_material, run.warnings,
                              run.colourless)
         run.state["material"] = mat
         return mat
@@ -314,8 +321,9 @@ class Pipeline:
             plan = uplanner.plan(category, run.state["size"], mat, imu)
             run.warnings.extend(uplanner.warnings(plan))
         else:
-            plan = run.plan
-            if plan is None:
+            if run.plan is not None:  # planned with the weight (the conservative material)
+                plan = run.plan
+            else:
                 plan = self.planner.plan(category, run.state["weight"], mat.label, imu)
             run.warnings.extend(self.planner.plan_warnings(plan))
         if run.state["occlusion"].occluded:
@@ -417,6 +425,12 @@ class _Run:
         self.colourless = False
         self.camera: Camera | None = None
         self.plan: GraspPlan | None = None  # planned with the weight (the conservative material)
+
+    def frame(self) -> tuple[np.ndarray, Camera]:
+        """The loaded image and its camera (every stage runs after `Pipeline._load`)."""
+        if self.image is None or self.camera is None:
+            raise VisgraspError("a pipeline stage ran before the image was loaded")
+        return self.image, self.camera
 
 
 class _timed:
