@@ -35,6 +35,12 @@ def test_lathe_cylinder_volume_and_extrude_volume():
     assert plate.volume_cm3() == pytest.approx(mk.polygon_area(out) * 0.2, rel=1e-9)
 
 
+def test_extrude_refuses_an_outline_of_fewer_than_three_points():
+    # ear clipping has no triangle to give: a clear ConfigError, not numpy's shape error later
+    with pytest.raises(ConfigError, match="simple counter-clockwise polygon"):
+        mk.extrude(np.array([[0.0, 0.0], [1.0, 0.0]]), 0.2)
+
+
 def test_fork_outline_is_simple_and_sized():
     out = mk.fork_outline(18, 2.5, 1.0)
     assert np.ptp(out[:, 0]) == pytest.approx(18) and np.ptp(out[:, 1]) == pytest.approx(2.5)
