@@ -60,8 +60,23 @@ def shared_data(arg: str | None) -> Path | None:
     return None
 
 
-def _multipass(base, fields: dict, threshold: float = THRESHOLD) -> MultiPassDetector:
-    return MultiPassDetector(base, DetectorConfig(score_threshold=threshold, **fields))
+def _multipass(base, fields: dict, threshold: float = THRESHOLD):
+    cfg = DetectorConfig(score_threshold=threshold, **fields)
+    if hasattr(base, "with_config"):  # a detector that runs its own passes
+        return base.with_config(cfg)
+    return MultiPassDetector(base, cfg)
+
+
+class _Gated:
+    """The `ssd+learned-fpv` backend's detector, built for each benchmark config."""
+
+    def __init__(self, ssd, learned):
+        self.ssd, self.learned = ssd, learned
+
+    def with_config(self, cfg: DetectorConfig):
+        from visgrasp.detect.learned import MarkerGatedUnion
+
+        return MarkerGatedUnion(self.ssd, self.learned, cfg)
 
 
 def fpv_detection(ds, base, fields: dict) -> dict:
@@ -357,7 +372,9 @@ def learned_main(args) -> int:
     bases = {
         "COCO SSD (before)": (ssd, "ssd-mobilenet-v2"),
         "learned FPV head": (learned, "learned-fpv"),
-        "SSD + learned head": (UnionDetector([ssd, learned], raw_cfg), "ssd+learned-fpv"),
+        "SSD + learned head, pooled in every pass": (UnionDetector([ssd, learned], raw_cfg), None),
+        "SSD + learned head in the marker ROI (`ssd+learned-fpv`)": (_Gated(ssd, learned),
+                                                                     "ssd+learned-fpv"),
     }
     default = DetectorConfig()
     passes = {"roi": default.roi, "roi_marker_sides": default.roi_marker_sides,
@@ -373,8 +390,10 @@ def learned_main(args) -> int:
         f"(roi = {passes['roi']!r}, {passes['roi_marker_sides']:g} marker sides, TTA "
         f"{passes['tta_rotations_deg']} when empty) at the paper's threshold {THRESHOLD}; the "
         "head's scores are Platt-calibrated on validation renders. Columns as in the section "
-        "above; \"SSD + learned head\" pools both detectors' boxes in every pass by class-aware "
-        "NMS.",
+        "above. \"Pooled in every pass\": both detectors on every pass (full frame, ROI, "
+        "rotations), boxes pooled by class-aware NMS. \"In the marker ROI\": the SSD with its own "
+        "passes, plus the head on the marker ROI only (upright), pooled the same way; without a "
+        "marker it is the SSD alone.",
         "",
     ]
     sets = ((f"committed set (tests/data/fpv, {len(committed)})", committed),
@@ -425,6 +444,8 @@ def learned_main(args) -> int:
     load0 = os.getloadavg()[0]
     rows = []
     for name, (_, backend) in bases.items():
+        if backend is None:
+            continue  # no backend builds it; its cost is the sum of both detectors per pass
         lat = pipeline_latency(passes, backend=backend)
         rows.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")
     lines += [

@@ -105,7 +105,7 @@ class DetectorConfig(_Cfg):
     backend: Literal[
         "ssd-mobilenet-v2", "opencv-dnn", "yolo-onnx", "darknet", "torchvision", "given",
         "learned-fpv", "ssd+learned-fpv",
-    ] = "ssd-mobilenet-v2"
+    ] = "ssd+learned-fpv"  # COCO SSD + the learned FPV head on the marker ROI (docs/detectors.md)
     # the learned FPV head (detect/learned.py) for "learned-fpv" / "ssd+learned-fpv"; None: the
     # shipped weights (visgrasp.weights.DETECTOR_DEFAULT)
     learned_head_path: Path | None = None

@@ -32,7 +32,7 @@ needs_shared = pytest.mark.skipif(SHARED is None, reason="real photos not presen
 def default_detector():
     cfg = DetectorConfig()
     det = wrap_for_config(build_detector(cfg), cfg)
-    assert isinstance(det, MultiPassDetector)
+    assert isinstance(det, MultiPassDetector) or det.uses_marker  # SSD passes (+ the learned head)
     return det
 
 

@@ -157,3 +157,39 @@ def test_a_missing_or_foreign_head_file_is_one_line(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(WeightsFileError, match="bad.pt"):
         LearnedFpvDetector(weights_path=bad)
+
+
+class _Recorder:
+    """A fake detector that records the image shapes it saw and returns fixed boxes."""
+
+    def __init__(self, dets):
+        self.dets, self.shapes = list(dets), []
+
+    def detect(self, image_bgr):
+        self.shapes.append(image_bgr.shape[:2])
+        return list(self.dets)
+
+
+def test_marker_gated_union_is_the_ssd_alone_without_a_marker():
+    from visgrasp.detect.learned import MarkerGatedUnion
+
+    ssd = _Recorder([])
+    head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
+    det = MarkerGatedUnion(ssd, head, DetectorConfig())
+    assert det.detect(np.zeros((100, 200, 3), np.uint8)) == []
+    assert head.shapes == [] and ssd.shapes == [(100, 200), (200, 100), (200, 100)]  # SSD's TTA ran
+
+
+def test_marker_gated_union_pools_the_head_roi_pass_with_the_ssd():
+    from visgrasp.detect.learned import MarkerGatedUnion
+
+    ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
+    head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
+    det = MarkerGatedUnion(ssd, head, DetectorConfig(roi_marker_sides=10))
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI
+    out = det.detect(np.zeros((100, 300, 3), np.uint8), marker_corners_px=corners)
+    assert head.shapes == [(100, 100)]  # the ROI only, upright only
+    assert ssd.shapes == [(100, 100)]  # the SSD found a bowl upright: no rotated passes
+    # boxes shifted from the ROI (x0 = 45) to the frame, best score first
+    assert [(d.category, d.bbox_xyxy) for d in out] == [
+        ("cup", (55, 10, 75, 30)), ("bowl", (50, 5, 60, 15))]

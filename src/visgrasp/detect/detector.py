@@ -224,12 +224,12 @@ def build_detector(cfg: DetectorConfig) -> Detector:
 
         return DarknetDetector(cfg)
     if cfg.backend in ("learned-fpv", "ssd+learned-fpv"):
-        from .learned import LearnedFpvDetector, UnionDetector
+        from .learned import LearnedFpvDetector, MarkerGatedUnion
 
         learned = LearnedFpvDetector(cfg, cfg.learned_head_path)
         if cfg.backend == "learned-fpv":
             return learned
-        return UnionDetector([SsdMobileNetDetector(cfg), learned], cfg)
+        return MarkerGatedUnion(SsdMobileNetDetector(cfg), learned, cfg)  # runs its own passes
     if cfg.backend == "torchvision":
         from .torchvision_models import TorchvisionDetector
 

@@ -82,6 +82,6 @@ def detect_with_marker(detector: Detector, image_bgr: np.ndarray, marker_corners
 
 def wrap_for_config(base: Detector, cfg: DetectorConfig) -> Detector:
     """`base` wrapped in a MultiPassDetector when the config asks for an ROI or rotations."""
-    if cfg.roi == "off" and not cfg.tta_rotations_deg:
-        return base
+    if (cfg.roi == "off" and not cfg.tta_rotations_deg) or getattr(base, "uses_marker", False):
+        return base  # no passes asked for, or a detector that runs its own
     return MultiPassDetector(base, cfg)

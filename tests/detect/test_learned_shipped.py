@@ -1,0 +1,72 @@
+"""The shipped learned FPV head: it loads (sha256-checked), through the default passes it finds the
+target on committed FPV frames (never trained on); the SSD + head union keeps the SSD's boxes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from visgrasp.config import DetectorConfig
+from visgrasp.eval.dataset import load_dataset
+from visgrasp.eval.metrics import iou
+
+pytest.importorskip("torch")
+pytest.importorskip("efficientnet_lite_pytorch")
+
+FPV = Path(__file__).resolve().parents[1] / "data" / "fpv"
+
+
+@pytest.fixture(scope="module")
+def learned():
+    from visgrasp.detect.learned import LearnedFpvDetector
+
+    return LearnedFpvDetector(DetectorConfig(score_threshold=0.5))
+
+
+def _target_found(dets, tgt) -> bool:
+    return any(d.category == tgt.category and iou(d.bbox_xyxy, tgt.bbox_xyxy) >= 0.5 for d in dets)
+
+
+def test_shipped_head_is_registered_and_verified():
+    from visgrasp import weights as W
+
+    p = W.locate(W.DETECTOR_DEFAULT)
+    assert p.is_file() and W.sha256_of(p) == W.DETECTOR_DEFAULT.sha256
+
+
+def test_shipped_head_finds_targets_on_committed_frames(learned):
+    """Measured at training time: the target on 17 of the 30 committed frames (COCO's SSD through
+    the same passes: 4); the bar leaves room for float differences across machines."""
+    from visgrasp.detect.multipass import MultiPassDetector
+
+    ds = load_dataset(FPV)
+    det = MultiPassDetector(learned, DetectorConfig())  # default passes, the paper's 0.75
+    found = 0
+    for ann in ds:
+        dets = det.detect(ds.load_image(ann), marker_corners_px=ann.marker.corners_px)
+        assert all(d.score >= 0.75 for d in dets)
+        found += _target_found(dets, ann.target)
+    assert found >= 15, f"target found on {found} of {len(ds)} committed frames"
+
+
+def test_union_keeps_the_ssd_boxes(learned):
+    from visgrasp.detect.detector import SsdMobileNetDetector
+    from visgrasp.detect.learned import UnionDetector
+
+    ds = load_dataset(FPV)
+    cfg = DetectorConfig(score_threshold=0.5)
+    ssd_det = SsdMobileNetDetector(cfg)
+    union = UnionDetector([ssd_det, learned], cfg)
+    n_ssd = 0
+    for k in range(len(ds)):
+        img = ds.load_image(ds[k])
+        ssd = ssd_det.detect(img)
+        both = union.detect(img)
+        n_ssd += len(ssd)
+        for d in ssd:  # each SSD box survives, or a same-class box at least as confident covers it
+            assert any(e.category == d.category and e.score >= d.score
+                       and iou(e.bbox_xyxy, d.bbox_xyxy) > 0.5 for e in both)
+        if n_ssd >= 3:
+            break
+    assert n_ssd >= 3
