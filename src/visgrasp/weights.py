@@ -75,12 +75,12 @@ MOBILENETV2_IMAGENET = WeightsRecord(
 )
 
 # The shipped material classifier (trained by `visgrasp train material`, see weights/README.md) on
-# real photos + synthetic textures and FPV crops. It overlays its trained tensors (fp16: the last
-# MBConv block, the head convolution and the linear head) on EFFICIENTNET_LITE0_IMAGENET.
+# real photos + synthetic textures and FPV crops. It overlays its trained tensors (fp16: the last two
+# MBConv blocks, the head convolution and the linear head) on EFFICIENTNET_LITE0_IMAGENET.
 MATERIAL_DEFAULT = WeightsRecord(
     name="material-lite0-real",
     filename="material_real_lite0.pt",
-    sha256="2789d1db7cbb36c7ca35f3b3c2270f90e61eac4555ecb68946e44aa28b1591f2",
+    sha256="03d07324209e3c872c1353cdf22631e5ba44bbac5d12ccd2b95cdfb1cc3639dc",
     description="EfficientNet-Lite0 material classifier trained on real photos + synthetic (fp16 overlay)",
 )
 

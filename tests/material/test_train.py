@@ -51,6 +51,15 @@ def test_early_stopping_after_patience(tiny_folder, tmp_path):
     assert res["epochs_run"] == 2  # no change in val loss -> stop one epoch after the first
 
 
+def test_label_smoothing_mixup_and_short_epochs_still_learn(tiny_folder, tmp_path):
+    res = T.train(tiny_folder, tmp_path / "m.pt",
+                  tiny_cfg(epochs=8, label_smoothing=0.1, mixup=0.4, epoch_views=32))
+    hist = res["history"]
+    assert res["steps"] <= 8 * 2  # 32 views a batch of 16 -> two steps per epoch
+    assert min(h["val_loss"] for h in hist) < hist[0]["val_loss"]
+    assert res["test"]["accuracy"] > 0.7
+
+
 def test_flat_folder_is_split_stratified(tiny_folder):
     classes, splits = T.discover(tiny_folder / "train", tiny_cfg(val_fraction=0.25, test_fraction=0.25))
     assert classes == ["blobs", "stripes"]
@@ -99,6 +108,9 @@ def test_cli_train_material(tiny_folder, tmp_path, capsys):
     [
         (["--epochs", "0"], "--epochs must be >= 1"),
         (["--init", "nope.pt"], "--init must be"),
+        (["--label-smoothing", "1.0"], "--label-smoothing must be in [0, 1)"),
+        (["--mixup", "-1"], "--mixup must be >= 0"),
+        (["--epoch-views", "0"], "--epoch-views must be >= 1"),
     ],
 )
 def test_cli_user_errors_are_one_line(tiny_folder, tmp_path, capsys, extra, msg):

@@ -36,6 +36,11 @@ def register(subparsers) -> None:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lr-backbone", type=float, default=3e-4)
+    p.add_argument("--label-smoothing", type=float, default=0.0, help="training-target smoothing in [0, 1)")
+    p.add_argument("--mixup", type=float, default=0.0, metavar="ALPHA",
+                   help="mixup of cached features, Beta(ALPHA, ALPHA); 0 = off")
+    p.add_argument("--epoch-views", type=int, default=None,
+                   help="training views drawn per epoch (default: as many as are cached)")
     p.add_argument("--views", type=int, default=2, help="augmented views cached per training image")
     p.add_argument("--max-views", type=int, default=None,
                    help="scarce classes get up to this many views per image (default: --views)")
@@ -67,6 +72,12 @@ def _cmd_train_material(args) -> int:
             raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if not 0 <= args.val_fraction < 1 or not 0 <= args.test_fraction < 1:
         raise ConfigError("--val-fraction and --test-fraction must be in [0, 1)")
+    if not 0 <= args.label_smoothing < 1:
+        raise ConfigError(f"--label-smoothing must be in [0, 1), got {args.label_smoothing}")
+    if args.mixup < 0:
+        raise ConfigError(f"--mixup must be >= 0, got {args.mixup}")
+    if args.epoch_views is not None and args.epoch_views < 1:
+        raise ConfigError(f"--epoch-views must be >= 1, got {args.epoch_views}")
     if not 0 <= args.real_share <= 1:
         raise ConfigError(f"--real-share must be in [0, 1], got {args.real_share}")
     from .train import TrainConfig, train
@@ -76,7 +87,8 @@ def _cmd_train_material(args) -> int:
         init=args.init, imagenet_weights=args.imagenet_weights,
         classes=[c.strip() for c in args.classes.split(",")] if args.classes else None,
         epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-        lr_backbone=args.lr_backbone, views=args.views,
+        lr_backbone=args.lr_backbone, views=args.views, label_smoothing=args.label_smoothing,
+        mixup=args.mixup, epoch_views=args.epoch_views,
         max_views=args.max_views if args.max_views is not None else args.views,
         synthetic=list(args.synthetic), synthetic_views=args.synthetic_views, real_share=args.real_share,
         balanced=not args.no_balance, skip_test=args.skip_test, cache_stages=args.cache_stages,

@@ -34,6 +34,9 @@ class TrainConfig:
     lr: float = 1e-3  # linear head
     lr_backbone: float = 3e-4  # trained backbone stages
     weight_decay: float = 1e-4
+    label_smoothing: float = 0.0  # training targets (1 - e) one-hot + e / K; val NLL is unsmoothed
+    mixup: float = 0.0  # Beta(a, a) mixup of cached features and targets per batch; 0 = off
+    epoch_views: int | None = None  # views drawn per epoch (None: as many as cached)
     views: int = 2  # augmented views cached per training image
     max_views: int = 2  # scarce classes get up to this many views per image (balances the cache)
     synthetic: list[str] = field(default_factory=list)  # material_set folders (train/ val/ [test/])
@@ -574,6 +577,8 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         groups.append({"params": body_params, "lr": cfg.lr_backbone})
     opt = torch.optim.AdamW(groups, weight_decay=cfg.weight_decay)
     lossf = torch.nn.CrossEntropyLoss()
+    train_lossf = torch.nn.CrossEntropyLoss(label_smoothing=float(cfg.label_smoothing))
+    beta = torch.distributions.Beta(float(cfg.mixup), float(cfg.mixup)) if cfg.mixup > 0 else None
 
     def suffix_logits(f):
         f = f.float()
@@ -589,6 +594,7 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
 
     weights = torch.from_numpy(sample_weights(ytr.numpy(), is_real, k, cfg.real_share)) if cfg.balanced else None
     gen = torch.Generator().manual_seed(cfg.seed)
+    n_draw = min(len(xtr), int(cfg.epoch_views)) if cfg.epoch_views else len(xtr)
     best = (float("inf"), None, -1)
     history, steps, since = [], 0, 0
     for epoch in range(1, cfg.epochs + 1):
@@ -596,15 +602,21 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         for s in net.stages[:split]:
             s.eval()
         if weights is not None:
-            perm = torch.multinomial(weights, len(xtr), replacement=True, generator=gen)
+            perm = torch.multinomial(weights, n_draw, replacement=True, generator=gen)
         else:
-            perm = torch.randperm(len(xtr), generator=gen)
+            perm = torch.randperm(len(xtr), generator=gen)[:n_draw]
         tot, correct, n = 0.0, 0, 0
         nb = math.ceil(len(perm) / cfg.batch_size)
         for bi in _bar(range(nb), cfg, nb, f"epoch {epoch}"):
             idx = perm[bi * cfg.batch_size:(bi + 1) * cfg.batch_size]
-            z = suffix_logits(xtr[idx])
-            loss = lossf(z, ytr[idx])
+            if beta is None:
+                z = suffix_logits(xtr[idx])
+                loss = train_lossf(z, ytr[idx])
+            else:  # mixup on the cached features: the tail sees blends of two views
+                lam = float(beta.sample())
+                other = idx[torch.randperm(len(idx), generator=gen)]
+                z = suffix_logits(lam * xtr[idx].float() + (1 - lam) * xtr[other].float())
+                loss = lam * train_lossf(z, ytr[idx]) + (1 - lam) * train_lossf(z, ytr[other])
             opt.zero_grad()
             loss.backward()
             opt.step()
