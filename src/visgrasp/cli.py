@@ -89,9 +89,9 @@ def _cmd_run(args) -> int:
         return _cmd_stream(args)
     import gc
 
-    # A one-shot run makes about a million objects while it imports and loads; the cyclic
-    # collector's passes over them cost about a tenth of the imports' CPU time here (measured in
-    # docs/benchmarks.md, cold start), and they free nothing.
+    # A one-shot run makes about a million objects while it imports and loads, and the cyclic
+    # collector's passes over them free nothing (docs/benchmarks.md's cold start has a row with
+    # the collector left on).
     was_enabled = gc.isenabled()
     gc.disable()
     try:
