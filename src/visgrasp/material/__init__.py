@@ -8,3 +8,6 @@ import os as _os
 # passive waiting (benchmarks in docs/benchmarks.md). Must be set before torch is first imported;
 # a user's own setting wins.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+# The ONNX Runtime backend registers its loader with MaterialClassifier (numpy only at import).
+from . import runtime as _runtime  # noqa: E402,F401

@@ -4,6 +4,7 @@ torch loads when a classifier is built; the default weights ship as sha256-check
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +20,12 @@ log = logging.getLogger(__name__)
 
 PALETTE_BGR = [(60, 60, 220), (220, 160, 40), (170, 170, 170), (60, 200, 60), (40, 110, 170),
                (200, 60, 200), (40, 200, 220), (120, 40, 120), (0, 128, 255), (128, 255, 0)]
+
+
+# Loaders of the inference backends other than torch, (path, config, crf, backend, threads) ->
+# classifier or None (None: use torch). material/runtime.py registers its ONNX loader on import,
+# and the package's __init__ imports it: the runtime builds on this module, not the reverse.
+BACKEND_LOADERS: list[Callable[..., MaterialClassifier | None]] = []
 
 
 @dataclass
@@ -94,9 +101,10 @@ class MaterialClassifier:
         """
         backend = backend or (config.backend if config is not None else "auto")
         if backend != "torch":
-            from .runtime import load
-
-            fast = load(path, config, crf, backend, config.threads if config is not None else None)
+            if not BACKEND_LOADERS:  # registered by material/runtime.py, which the package imports
+                raise MaterialError(f"material backend '{backend}' has no loader registered")
+            threads = config.threads if config is not None else None
+            fast = BACKEND_LOADERS[0](path, config, crf, backend, threads)
             if fast is not None:
                 return fast
         from . import checkpoint as ckpt

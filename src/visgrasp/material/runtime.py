@@ -24,7 +24,7 @@ import numpy as np
 from ..config import MaterialConfig
 from ..errors import MaterialError, MissingDependencyError, WeightsFileError, require
 from .checkpoint import CheckpointMeta
-from .classifier import MaterialClassifier
+from .classifier import BACKEND_LOADERS, MaterialClassifier
 
 log = logging.getLogger(__name__)
 
@@ -402,3 +402,6 @@ def load(
     blank = np.zeros((clf.input_size, clf.input_size, 3), np.uint8)
     clf.batch_probabilities([blank])  # the runtime's first-run set-up, here rather than on a frame
     return clf
+
+
+BACKEND_LOADERS.append(load)  # MaterialClassifier.from_checkpoint's non-torch backends
