@@ -205,7 +205,7 @@ def test_imu_world_up_matches_the_truth_on_the_rendered_set(fpv_set):
 
 # ----------------------------------------------------------------------------- shared work, batches
 def test_batched_discs_and_a_prepared_mask_give_the_one_at_a_time_numbers():
-    from visgrasp.detect.mask_sizing import _Discs, _Level, _SignedDistance, prepare_mask
+    from visgrasp.detect.world_fit import _Discs, _Level, _SignedDistance, prepare_mask
     from visgrasp.detect.world_geometry import DiscBatch
 
     prof, _ = SOLIDS["frustum"]
@@ -230,7 +230,7 @@ def test_batched_discs_and_a_prepared_mask_give_the_one_at_a_time_numbers():
 def test_signed_distance_sampling_is_bilinear_and_outside_is_far():
     from scipy.ndimage import map_coordinates
 
-    from visgrasp.detect.mask_sizing import _SignedDistance
+    from visgrasp.detect.world_fit import _SignedDistance
 
     up, _, base = _scene(30.0, 8.0)
     mask = lathe_silhouette(SOLIDS["cylinder"][0], base, up, CAM)
