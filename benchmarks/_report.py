@@ -40,7 +40,13 @@ def write_section(name: str, markdown: str, doc: Path = DOC) -> None:
     """Replace (or append) section `name` of docs/benchmarks.md with `markdown`."""
     text = doc.read_text(encoding="utf-8") if doc.exists() else HEADER
     block = f"<!-- begin:{name} -->\n{markdown.rstrip()}\n<!-- end:{name} -->"
-    pattern = re.compile(rf"<!-- begin:{re.escape(name)} -->.*?<!-- end:{re.escape(name)} -->", re.S)
-    text = pattern.sub(lambda _m: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
+    pattern = re.compile(
+        rf"<!-- begin:{re.escape(name)} -->.*?<!-- end:{re.escape(name)} -->", re.S
+    )
+    text = (
+        pattern.sub(lambda _m: block, text)
+        if pattern.search(text)
+        else text.rstrip() + "\n\n" + block + "\n"
+    )
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text(text, encoding="utf-8")

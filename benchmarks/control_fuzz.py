@@ -57,14 +57,21 @@ def fuzz_sequences(n: int, seed: int) -> dict:
         out["unexpected"] += res.unexpected is not None
         out["injected"] += scn.inject != "none"
         out["bad_clock"] += scn.clock != "normal"
-        outcomes[res.outcome.split(":")[0] if res.outcome.startswith("refused") else res.outcome] += 1
+        outcomes[
+            res.outcome.split(":")[0] if res.outcome.startswith("refused") else res.outcome
+        ] += 1
         for p in res.phases:
             phases[p] += 1
         if not res.ok and len(findings) < 10:
-            findings.append(f"sequence {k}: {res.violations[:2]} force_left={res.force_left} "
-                            f"active_after_fault={res.active_after_fault} unexpected={res.unexpected}")
+            findings.append(
+                f"sequence {k}: {res.violations[:2]} force_left={res.force_left} "
+                f"active_after_fault={res.active_after_fault} unexpected={res.unexpected}"
+            )
         if (k + 1) % 10000 == 0:
-            print(f"  {k + 1} sequences, {time.perf_counter() - t0:.0f} s, findings {len(findings)}", flush=True)
+            print(
+                f"  {k + 1} sequences, {time.perf_counter() - t0:.0f} s, findings {len(findings)}",
+                flush=True,
+            )
     out["wall_s"] = time.perf_counter() - t0
     return {"counts": out, "outcomes": outcomes, "phases": phases, "findings": findings}
 
@@ -81,17 +88,29 @@ def garbage(rng: random.Random) -> tuple[str, bytes]:
     elif kind == "stray-header":
         data = header(rng.randrange(256), rng.randint(0, P.MAX_PAYLOAD), rng.choice((1, 1, 2, 9)))
     elif kind == "bad-crc":
-        frame = bytearray(P.encode(rng.choice((P.Hello(), P.Heartbeat(), P.Stop(1), P.StateRequest())),
-                                   rng.randrange(65536)))
+        frame = bytearray(
+            P.encode(
+                rng.choice((P.Hello(), P.Heartbeat(), P.Stop(1), P.StateRequest())),
+                rng.randrange(65536),
+            )
+        )
         frame[rng.randrange(2, len(frame))] ^= 1 << rng.randrange(8)
         data = bytes(frame) * rng.randint(1, 50)
     elif kind == "oversized":
-        data = header(rng.randrange(256), rng.randint(P.MAX_PAYLOAD + 1, 0xFFFF)) + rng.randbytes(rng.randint(0, 64))
+        data = header(rng.randrange(256), rng.randint(P.MAX_PAYLOAD + 1, 0xFFFF)) + rng.randbytes(
+            rng.randint(0, 64)
+        )
     elif kind == "nested":
-        data = b"".join(header(P.MsgType.HELLO_ACK, rng.randint(100, P.MAX_PAYLOAD)) for _ in range(rng.randint(2, 60)))
+        data = b"".join(
+            header(P.MsgType.HELLO_ACK, rng.randint(100, P.MAX_PAYLOAD))
+            for _ in range(rng.randint(2, 60))
+        )
     else:
-        parts = [rng.randbytes(rng.randint(0, 200)), header(rng.randrange(256), rng.randint(0, 0xFFFF)),
-                 P.encode(P.Heartbeat(), rng.randrange(65536))[: rng.randint(1, 9)]]
+        parts = [
+            rng.randbytes(rng.randint(0, 200)),
+            header(rng.randrange(256), rng.randint(0, 0xFFFF)),
+            P.encode(P.Heartbeat(), rng.randrange(65536))[: rng.randint(1, 9)],
+        ]
         rng.shuffle(parts)
         data = b"".join(parts)
     return kind, data
@@ -133,7 +152,9 @@ def flood(transport: str, seconds: float, seed: int) -> dict:
                     _, junk = garbage(rng)
                     s.sendall(junk)
                     sent += len(junk)
-                b = SerialBackend(emu.url, retries=0, handshake_timeout_s=HANDSHAKE_S, link_timeout_ms=500)
+                b = SerialBackend(
+                    emu.url, retries=0, handshake_timeout_s=HANDSHAKE_S, link_timeout_ms=500
+                )
                 t0 = time.monotonic()
                 try:
                     b.configure()
@@ -145,9 +166,17 @@ def flood(transport: str, seconds: float, seed: int) -> dict:
         alive = emu.alive()
         stats = b.link_stats()
         b.shutdown()
-    return {"transport": transport, "seconds": seconds, "streams": sum(kinds.values()), "bytes": sent,
-            "recoveries": recoveries, "failures": failures, "alive": alive, "kinds": kinds,
-            "retries": stats["retries"]}
+    return {
+        "transport": transport,
+        "seconds": seconds,
+        "streams": sum(kinds.values()),
+        "bytes": sent,
+        "recoveries": recoveries,
+        "failures": failures,
+        "alive": alive,
+        "kinds": kinds,
+        "retries": stats["retries"],
+    }
 
 
 def report(seq: dict, floods: list[dict], seed: int) -> str:
@@ -174,7 +203,9 @@ def report(seq: dict, floods: list[dict], seed: int) -> str:
         "",
         f"Of these, {c['injected']:,} had an injected exception and {c['bad_clock']:,} a broken clock. "
         f"Outcomes: " + ", ".join(f"{k} {v:,}" for k, v in seq["outcomes"].most_common()) + ". "
-        "Grasps reaching each phase: " + ", ".join(f"{k} {v:,}" for k, v in sorted(seq["phases"].items())) + ". "
+        "Grasps reaching each phase: "
+        + ", ".join(f"{k} {v:,}" for k, v in sorted(seq["phases"].items()))
+        + ". "
         f"Wall time {c['wall_s'] / 60:.1f} min ({c['wall_s'] / max(n, 1) * 1000:.1f} ms per sequence).",
         "",
     ]
@@ -195,13 +226,14 @@ def report(seq: dict, floods: list[dict], seed: int) -> str:
         lines.append(
             f"| {f['transport']} | {f['seconds']:g} s | {f['streams']:,} | {f['bytes']:,} | {len(r):,} | "
             f"{len(f['failures'])} | {statistics.median(r):.1f} ms | {pct(r, 99):.1f} ms | {max(r):.1f} ms | "
-            f"{'yes' if f['alive'] else 'NO'} |")
+            f"{'yes' if f['alive'] else 'NO'} |"
+        )
     for f in floods:
         for msg in f["failures"][:5]:
             lines.append(f"\n- {f['transport']} failure: {msg}")
     lines += [
         "",
-        f"A stray header is dropped at once when its length exceeds its type's maximum, otherwise after",
+        "A stray header is dropped at once when its length exceeds its type's maximum, otherwise after",
         f"the {P.FRAME_TIMEOUT_S * 1000:.0f} ms frame timeout; that bounds the recovery (docs/protocol.md).",
     ]
     return "\n".join(lines)
@@ -212,7 +244,11 @@ def main() -> int:
     ap.add_argument("--sequences", type=int, default=100_000)
     ap.add_argument("--flood-s", type=float, default=30.0, help="flood duration per transport")
     ap.add_argument("--seed", type=int, default=8)
-    ap.add_argument("--quick", action="store_true", help="2,000 sequences and 3 s floods (does not write the doc)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="2,000 sequences and 3 s floods (does not write the doc)",
+    )
     args = ap.parse_args()
     logging.disable(logging.CRITICAL)  # the fuzz faults on purpose; its log lines are noise here
     n, flood_s = (2000, 3.0) if args.quick else (args.sequences, args.flood_s)
@@ -224,8 +260,11 @@ def main() -> int:
         print(f"garbage flood on {transport} for {flood_s:g} s ...", flush=True)
         floods.append(flood(transport, flood_s, args.seed))
         f = floods[-1]
-        print(f"  {f['streams']} streams, {len(f['recoveries'])} handshakes, {len(f['failures'])} failed, "
-              f"max {max(f['recoveries']) * 1000:.1f} ms", flush=True)
+        print(
+            f"  {f['streams']} streams, {len(f['recoveries'])} handshakes, {len(f['failures'])} failed, "
+            f"max {max(f['recoveries']) * 1000:.1f} ms",
+            flush=True,
+        )
     md = report(seq, floods, args.seed)
     print(md)
     if not args.quick:

@@ -53,9 +53,16 @@ def round_trips(url: str, n: int) -> dict:
             b.read()
             rts.append((time.perf_counter() - t0) * 1000.0)
         stats = b.link_stats()
-    return {"n": n, "median": statistics.median(rts), "p95": pct(rts, 95), "p99": pct(rts, 99),
-            "max": max(rts), "mean": statistics.fmean(rts), "retries": stats["retries"],
-            "crc": stats["decoder_crc"]}
+    return {
+        "n": n,
+        "median": statistics.median(rts),
+        "p95": pct(rts, 95),
+        "p99": pct(rts, 99),
+        "max": max(rts),
+        "mean": statistics.fmean(rts),
+        "retries": stats["retries"],
+        "crc": stats["decoder_crc"],
+    }
 
 
 def unpaced_rate(url: str, seconds: float) -> float:
@@ -82,19 +89,30 @@ def controller_loop(emu: EmulatorProcess, hold_s: float) -> dict:
         stats = b.link_stats()
     dts = [(b_ - a) * 1000.0 for a, b_ in zip(glog.t_s, glog.t_s[1:])]
     return {
-        "outcome": glog.outcome, "error": glog.error, "ticks": len(glog), "wall_s": wall,
+        "outcome": glog.outcome,
+        "error": glog.error,
+        "ticks": len(glog),
+        "wall_s": wall,
         "rate_hz": (len(glog) - 1) / (glog.t_s[-1] - glog.t_s[0]) if len(glog) > 1 else 0.0,
-        "period_median_ms": statistics.median(dts), "period_p99_ms": pct(dts, 99), "period_max_ms": max(dts),
-        "late_ticks": sum(d > 2 * glog.period_s * 1000.0 for d in dts), "overruns": glog.overruns,
-        "host_cpu_pct": 100.0 * cpu / wall, "emulator_cpu_pct": 100.0 * emu_cpu / wall,
-        "retries": stats["retries"], "timeouts": stats["timeouts"], "period_s": glog.period_s,
+        "period_median_ms": statistics.median(dts),
+        "period_p99_ms": pct(dts, 99),
+        "period_max_ms": max(dts),
+        "late_ticks": sum(d > 2 * glog.period_s * 1000.0 for d in dts),
+        "overruns": glog.overruns,
+        "host_cpu_pct": 100.0 * cpu / wall,
+        "emulator_cpu_pct": 100.0 * emu_cpu / wall,
+        "retries": stats["retries"],
+        "timeouts": stats["timeouts"],
+        "period_s": glog.period_s,
     }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
-    ap.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
+    ap.add_argument(
+        "--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone"
+    )
     args = ap.parse_args()
     n_rt = 500 if args.quick else 5000
     hold = 1.0 if args.quick else 5.0
@@ -111,7 +129,8 @@ def main() -> int:
     md = [
         "## Control: glove link and control loop",
         "",
-        stamp() + f" Load average at the end: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1/5/15 min).",
+        stamp()
+        + f" Load average at the end: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1/5/15 min).",
         "",
         "Host: `SerialBackend` (pyserial); device: `visgrasp emulate-glove` as a separate process "
         "(the mock physics behind the firmware side of docs/protocol.md). "

@@ -67,9 +67,9 @@ def yolo_shaped_onnx(path: Path) -> None:
         def __init__(self):
             super().__init__()
             c = [3, 16, 32, 64, 64, 128, 128]
-            self.stem = nn.Sequential(*[
-                nn.Sequential(nn.Conv2d(c[i], c[i + 1], 3, 2, 1), nn.SiLU()) for i in range(3)
-            ])  # /8 -> 80x80
+            self.stem = nn.Sequential(
+                *[nn.Sequential(nn.Conv2d(c[i], c[i + 1], 3, 2, 1), nn.SiLU()) for i in range(3)]
+            )  # /8 -> 80x80
             self.down1 = nn.Sequential(nn.Conv2d(64, 128, 3, 2, 1), nn.SiLU())  # 40x40
             self.down2 = nn.Sequential(nn.Conv2d(128, 128, 3, 2, 1), nn.SiLU())  # 20x20
             self.heads = nn.ModuleList([nn.Conv2d(ch, 84, 1) for ch in (64, 128, 128)])
@@ -86,8 +86,15 @@ def yolo_shaped_onnx(path: Path) -> None:
     torch.manual_seed(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        torch.onnx.export(Net().eval(), torch.zeros(1, 3, 640, 640), str(path), dynamo=False, opset_version=13,
-                          input_names=["images"], output_names=["output0"])
+        torch.onnx.export(
+            Net().eval(),
+            torch.zeros(1, 3, 640, 640),
+            str(path),
+            dynamo=False,
+            opset_version=13,
+            input_names=["images"],
+            output_names=["output0"],
+        )
 
 
 def torchvision_checkpoint(arch: str, path: Path) -> None:
@@ -103,7 +110,9 @@ def torchvision_checkpoint(arch: str, path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=10)
-    ap.add_argument("--heavy-runs", type=int, default=3, help="runs of the ResNet-50 torchvision models")
+    ap.add_argument(
+        "--heavy-runs", type=int, default=3, help="runs of the ResNet-50 torchvision models"
+    )
     ap.add_argument("--skip-resnet", action="store_true")
     args = ap.parse_args()
     img = frame()
@@ -117,15 +126,23 @@ def main() -> None:
         rows.append((backend, model, weights, input_note, ms, runs))
         print(f"{backend:12s} {model:42s} median {statistics.median(ms):8.1f} ms", flush=True)
 
-    add("ssd-mobilenet-v2", "COCO SSD-MobileNetV2 (TF OD API)", "trained (COCO)", "300x300",
-        DetectorConfig(), args.runs)
+    add(
+        "ssd-mobilenet-v2",
+        "COCO SSD-MobileNetV2 (TF OD API)",
+        "trained (COCO)",
+        "300x300",
+        DetectorConfig(),
+        args.runs,
+    )
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         onnx_path = tmp / "yolo_shaped.onnx"
         yolo_shaped_onnx(onnx_path)
         # a threshold every random row passes: decode + NMS run on the full 8400-row head
-        base = dict(backend="yolo-onnx", model_path=onnx_path, score_threshold=0.0, max_detections=50)
+        base = dict(
+            backend="yolo-onnx", model_path=onnx_path, score_threshold=0.0, max_detections=50
+        )
         try:
             import onnxruntime  # noqa: F401
 
@@ -134,7 +151,10 @@ def main() -> None:
             print("onnxruntime not installed: skipped")
             runtimes = ["opencv"]
         # interleaved, so that both runtimes see the same load on a shared machine
-        dets = {rt: build_detector(DetectorConfig(**base, user_model={"runtime": rt})) for rt in runtimes}
+        dets = {
+            rt: build_detector(DetectorConfig(**base, user_model={"runtime": rt}))
+            for rt in runtimes
+        }
         samples: dict[str, list[float]] = {rt: [] for rt in runtimes}
         for d in dets.values():
             d.detect(img)
@@ -145,8 +165,16 @@ def main() -> None:
                 samples[rt].append((time.perf_counter() - t0) * 1000.0)
         for rt in runtimes:
             model = "YOLO-shaped 6-conv net, v8 head 84x8400" if rt == "opencv" else "same graph"
-            rows.append(("yolo-onnx", f"{model}, {'cv2.dnn' if rt == 'opencv' else 'onnxruntime'}",
-                         "random (self-built)", "640x640 letterbox", samples[rt], args.runs))
+            rows.append(
+                (
+                    "yolo-onnx",
+                    f"{model}, {'cv2.dnn' if rt == 'opencv' else 'onnxruntime'}",
+                    "random (self-built)",
+                    "640x640 letterbox",
+                    samples[rt],
+                    args.runs,
+                )
+            )
             print(f"yolo-onnx {rt:12s} median {statistics.median(samples[rt]):8.1f} ms", flush=True)
 
         # decode + NMS alone on a full-size v8 head, to separate it from the network
@@ -154,7 +182,10 @@ def main() -> None:
         from visgrasp.detect.yolo import LetterboxTransform, decode
 
         rng = np.random.default_rng(0)
-        head = rng.random((1, 84, 8400), dtype=np.float32) * np.array([640] * 4 + [1] * 80, np.float32)[None, :, None]
+        head = (
+            rng.random((1, 84, 8400), dtype=np.float32)
+            * np.array([640] * 4 + [1] * 80, np.float32)[None, :, None]
+        )
         mapper = CategoryMapper(DetectorConfig(score_threshold=0.5), dict(enumerate(COCO80)))
         t = LetterboxTransform.fit(1280, 720, (640, 640))
 
@@ -163,15 +194,28 @@ def main() -> None:
             mapper.to_detections(t.to_frame(b), s, c, (1280, 720), "bench")
 
         ms = time_ms(decode_only, max(args.runs, 20))
-        rows.append(("(decode)", "decode + map + NMS of an 84x8400 v8 head", "-", "-", ms, max(args.runs, 20)))
+        rows.append(
+            (
+                "(decode)",
+                "decode + map + NMS of an 84x8400 v8 head",
+                "-",
+                "-",
+                ms,
+                max(args.runs, 20),
+            )
+        )
 
-        archs = [("ssdlite320_mobilenet_v3_large", args.runs, "320x320"),
-                 ("fasterrcnn_mobilenet_v3_large_320_fpn", args.runs, "min side 320"),
-                 ("fasterrcnn_mobilenet_v3_large_fpn", args.runs, "min side 800")]
+        archs = [
+            ("ssdlite320_mobilenet_v3_large", args.runs, "320x320"),
+            ("fasterrcnn_mobilenet_v3_large_320_fpn", args.runs, "min side 320"),
+            ("fasterrcnn_mobilenet_v3_large_fpn", args.runs, "min side 800"),
+        ]
         if not args.skip_resnet:
-            archs += [("retinanet_resnet50_fpn", args.heavy_runs, "min side 800"),
-                      ("fcos_resnet50_fpn", args.heavy_runs, "min side 800"),
-                      ("fasterrcnn_resnet50_fpn", args.heavy_runs, "min side 800")]
+            archs += [
+                ("retinanet_resnet50_fpn", args.heavy_runs, "min side 800"),
+                ("fcos_resnet50_fpn", args.heavy_runs, "min side 800"),
+                ("fasterrcnn_resnet50_fpn", args.heavy_runs, "min side 800"),
+            ]
         for arch, runs, note in archs:
             ckpt = tmp / f"{arch}.pt"
             torchvision_checkpoint(arch, ckpt)

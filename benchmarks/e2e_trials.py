@@ -90,48 +90,71 @@ def main() -> int:
         write_report(Path(args.out), by_seed, args.protocol)
     n = len(by_seed[args.seed[0]])
     seeds = " ".join(map(str, args.seed))
-    cmd = ("nice -n 15 env PYTHONPATH=src .venv/bin/python benchmarks/e2e_trials.py "
-           f"--protocol {args.protocol} --seed {seeds}")
+    cmd = (
+        "nice -n 15 env PYTHONPATH=src .venv/bin/python benchmarks/e2e_trials.py "
+        f"--protocol {args.protocol} --seed {seeds}"
+    )
     cmd += f" --limit {args.limit}" if args.limit else ""
     cmd += " --no-oracle" if args.no_oracle else ""
     cli = f"visgrasp trials --protocol {args.protocol} --seed {seeds}"
     cli += "" if args.no_oracle else " --oracle-perception"
     agg = over_seeds(list(summaries.values()))
-    tot = {a: (sum(summaries[s]["arms"][a]["successes"] for s in args.seed),
-               sum(summaries[s]["arms"][a]["trials"] for s in args.seed)) for a in arms}
+    tot = {
+        a: (
+            sum(summaries[s]["arms"][a]["successes"] for s in args.seed),
+            sum(summaries[s]["arms"][a]["trials"] for s in args.seed),
+        )
+        for a in arms
+    }
     pf = {a: sum(summaries[s]["arms"][a]["perception_failures"] for s in args.seed) for a in arms}
     if args.protocol == "paper":
-        what = ("Per trial: one of the paper's 15 Table 3 objects (cycled, 64 trials), built to "
-                "its Table 3 size by `visgrasp.sim.catalog.paper_instance` with a random fill "
-                "level, ")
+        what = (
+            "Per trial: one of the paper's 15 Table 3 objects (cycled, 64 trials), built to "
+            "its Table 3 size by `visgrasp.sim.catalog.paper_instance` with a random fill "
+            "level, "
+        )
     else:
-        what = ("Per trial: a random catalogue instance of a target category or an apple "
-                "(`visgrasp.sim.catalog.random_instance`: random material, size, fill level), ")
+        what = (
+            "Per trial: a random catalogue instance of a target category or an apple "
+            "(`visgrasp.sim.catalog.random_instance`: random material, size, fill level), "
+        )
     seed_list = ", ".join(map(str, args.seed))
     if args.protocol == "paper":
         physics = "; ".join(f"{k} -> {v}" for k, v in PAPER_PHYSICS.items()) + "."
     else:
-        physics = ("none (random instances): the fingertip friction is the material's, "
-                   + ", ".join(f"{k} {v:.2f}" for k, v in MATERIAL_FRICTION.items())
-                   + " (+-15%).")
-    timing = (f"{stamp()} {n} trials per arm and seed, seeds {seed_list}, "
-              f"{len(arms)} arms on the same trials. Wall time per seed (one render per trial, one "
-              f"pipeline run per perception, {len(arms)} grasps): "
-              + ", ".join(f"seed {s} {wall[s]:.0f} s" for s in args.seed)
-              + f"; models loaded once ({load_s:.0f} s). Run at nice 15 on a 2-core machine shared "
-              f"with other jobs (1-minute load average {load_avg[0]:.1f} at the start, "
-              f"{load_avg[1]:.1f} at the end).")
-    totals = ("Totals over the seeds: "
-              + "; ".join(f"{a} {tot[a][0]}/{tot[a][1]}"
-                          + (f" ({pf[a]} perception failures)" if pf[a] else "") for a in arms)
-              + ". Success, mean (std) over seeds: "
-              + ", ".join(f"{a} {agg[a]['success_rate_mean']:.1%} "
-                          f"({agg[a]['success_rate_std']:.1%})" for a in arms)
-              + ". The paper: 87.5% (56/64) vision + slip against 71.9% (46/64) slip only, on a "
-              "real glove.")
+        physics = (
+            "none (random instances): the fingertip friction is the material's, "
+            + ", ".join(f"{k} {v:.2f}" for k, v in MATERIAL_FRICTION.items())
+            + " (+-15%)."
+        )
+    timing = (
+        f"{stamp()} {n} trials per arm and seed, seeds {seed_list}, "
+        f"{len(arms)} arms on the same trials. Wall time per seed (one render per trial, one "
+        f"pipeline run per perception, {len(arms)} grasps): "
+        + ", ".join(f"seed {s} {wall[s]:.0f} s" for s in args.seed)
+        + f"; models loaded once ({load_s:.0f} s). Run at nice 15 on a 2-core machine shared "
+        f"with other jobs (1-minute load average {load_avg[0]:.1f} at the start, "
+        f"{load_avg[1]:.1f} at the end)."
+    )
+    totals = (
+        "Totals over the seeds: "
+        + "; ".join(
+            f"{a} {tot[a][0]}/{tot[a][1]}" + (f" ({pf[a]} perception failures)" if pf[a] else "")
+            for a in arms
+        )
+        + ". Success, mean (std) over seeds: "
+        + ", ".join(
+            f"{a} {agg[a]['success_rate_mean']:.1%} ({agg[a]['success_rate_std']:.1%})"
+            for a in arms
+        )
+        + ". The paper: 87.5% (56/64) vision + slip against 71.9% (46/64) slip only, on a "
+        "real glove."
+    )
     lines = [
-        (f"## End-to-end grasp trials (`visgrasp trials --protocol {args.protocol}`): rendered "
-         "scenes, full pipeline, mock glove"),
+        (
+            f"## End-to-end grasp trials (`visgrasp trials --protocol {args.protocol}`): rendered "
+            "scenes, full pipeline, mock glove"
+        ),
         "",
         timing,
         "",
@@ -144,8 +167,10 @@ def main() -> int:
         markdown_report(summaries, args.protocol),
         totals,
         "",
-        ("The modelled-estimate section (\"Grasp trials ... controller test\") stays: it tests "
-         "the controller with a modelled perception error, this one runs perception."),
+        (
+            'The modelled-estimate section ("Grasp trials ... controller test") stays: it tests '
+            "the controller with a modelled perception error, this one runs perception."
+        ),
     ]
     text = "\n".join(lines)
     print(text)

@@ -22,8 +22,13 @@ from visgrasp.eval.dataset import load_dataset  # noqa: E402
 from visgrasp.eval.report import STAGE_ORDER  # noqa: E402
 from visgrasp.eval.runner import evaluate  # noqa: E402
 
-RUNS = (("oracle", "bbox", None), ("oracle", "mask", None), ("default", "bbox", None), ("default", "mask", None),
-        ("default", "bbox", 0.3))
+RUNS = (
+    ("oracle", "bbox", None),
+    ("oracle", "mask", None),
+    ("default", "bbox", None),
+    ("default", "mask", None),
+    ("default", "bbox", 0.3),
+)
 
 
 def _pct(v) -> str:
@@ -41,7 +46,11 @@ def _table(name: str, results: dict) -> str:
     ]
     for (det, siz, thr), r in results.items():
         oc = r["outcomes"]
-        mat = "given (GT)" if r["material_accuracy"] is None else f"{100 * r['material_accuracy']:.1f}%"
+        mat = (
+            "given (GT)"
+            if r["material_accuracy"] is None
+            else f"{100 * r['material_accuracy']:.1f}%"
+        )
         lines.append(
             f"| {det} boxes{'' if thr is None else f' (score >= {thr})'}, {siz} sizing | {100 * r['r_s']:.1f}% ({oc.get('tp', 0)}/{oc.get('fp', 0)}/{oc.get('miss', 0)}) "
             f"| {r['map50']:.3f}{' (oracle)' if det == 'oracle' else ''} | {_pct(r['size_mape_pct'])} (n={r['n_sized']}) "
@@ -54,21 +63,32 @@ def _table(name: str, results: dict) -> str:
 def _per_object(bbox: dict, mask: dict) -> str:
     rows_b = {r["object"]: r for r in bbox["size_table"]}
     rows_m = {r["object"]: r for r in mask["size_table"]}
-    lines = ["| object | n | actual w x h (cm) | bbox: predicted (diff % area) | mask: predicted (diff % area) |",
-             "|---|---|---|---|---|"]
+    lines = [
+        "| object | n | actual w x h (cm) | bbox: predicted (diff % area) | mask: predicted (diff % area) |",
+        "|---|---|---|---|---|",
+    ]
     for name in sorted(set(rows_b) | set(rows_m)):
         b, m = rows_b.get(name), rows_m.get(name)
         ref = b or m
-        fb = f"{b['pred_w_cm']:.1f} x {b['pred_h_cm']:.1f} ({b['area_ape_pct']:.1f})" if b else "n/a"
-        fm = f"{m['pred_w_cm']:.1f} x {m['pred_h_cm']:.1f} ({m['area_ape_pct']:.1f})" if m else "n/a"
-        lines.append(f"| {name} | {ref['n']} | {ref['true_w_cm']:.1f} x {ref['true_h_cm']:.1f} | {fb} | {fm} |")
+        fb = (
+            f"{b['pred_w_cm']:.1f} x {b['pred_h_cm']:.1f} ({b['area_ape_pct']:.1f})" if b else "n/a"
+        )
+        fm = (
+            f"{m['pred_w_cm']:.1f} x {m['pred_h_cm']:.1f} ({m['area_ape_pct']:.1f})" if m else "n/a"
+        )
+        lines.append(
+            f"| {name} | {ref['n']} | {ref['true_w_cm']:.1f} x {ref['true_h_cm']:.1f} | {fb} | {fm} |"
+        )
     return "\n".join(lines)
 
 
 def _latency(r: dict) -> str:
     keys = sorted(r["latency_ms"], key=lambda s: STAGE_ORDER.index(s) if s in STAGE_ORDER else 99)
-    lines = ["| stage | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|",
-             "| mean ms | " + " | ".join(f"{r['latency_ms'][k]:.1f}" for k in keys) + " |"]
+    lines = [
+        "| stage | " + " | ".join(keys) + " |",
+        "|---" * (len(keys) + 1) + "|",
+        "| mean ms | " + " | ".join(f"{r['latency_ms'][k]:.1f}" for k in keys) + " |",
+    ]
     return "\n".join(lines)
 
 
@@ -76,21 +96,26 @@ def _run_all(ds, label: str) -> dict:
     out = {}
     for det, siz, thr in RUNS:
         t = time.perf_counter()
-        out[(det, siz, thr)] = evaluate(ds, det, siz, material="auto", progress=True, score_threshold=thr)
+        out[(det, siz, thr)] = evaluate(
+            ds, det, siz, material="auto", progress=True, score_threshold=thr
+        )
         print(f"{label} {det}/{siz}: {time.perf_counter() - t:.0f} s", file=sys.stderr)
     return out
 
 
 def _weight_table(results: dict) -> str:
-    lines = ["| set, sizing | targets | weight MAPE, fill unknown (half full) | fill given (all / containers) "
-             "| paper's protocol, containers full (all / containers) | size MAPE |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| set, sizing | targets | weight MAPE, fill unknown (half full) | fill given (all / containers) "
+        "| paper's protocol, containers full (all / containers) | size MAPE |",
+        "|---|---|---|---|---|---|",
+    ]
     for (set_name, siz), r in results.items():
         lines.append(
             f"| {set_name}, oracle boxes, {siz} sizing | {r['n_weighed']} | {_pct(r['weight_mape_pct'])} "
             f"| {_pct(r['weight_mape_pct_fill_given'])} / {_pct(r['weight_mape_pct_fill_given_containers'])} "
             f"| {_pct(r['weight_mape_pct_full'])} / {_pct(r['weight_mape_pct_full_containers'])} "
-            f"| {_pct(r['size_mape_pct'])} |")
+            f"| {_pct(r['size_mape_pct'])} |"
+        )
     return "\n".join(lines)
 
 
@@ -105,16 +130,23 @@ def weight_only(args) -> int:
         render_dataset(cache, args.n, args.seed, progress=True)
     rendered = load_dataset(cache)
     res = {}
-    for name, ds in (("committed (30)", committed), (f"rendered ({args.n}, seeds {args.seed}-{args.seed + args.n - 1})", rendered)):
+    for name, ds in (
+        ("committed (30)", committed),
+        (f"rendered ({args.n}, seeds {args.seed}-{args.seed + args.n - 1})", rendered),
+    ):
         for siz in ("bbox", "mask"):
             res[(name, siz)] = evaluate(ds, "oracle", siz, material="given", progress=False)
     text = (
-        "## FPV: weight with the fill level given (`benchmarks/fpv_eval.py --weight-only`)\n\n" + stamp() + "\n\n"
+        "## FPV: weight with the fill level given (`benchmarks/fpv_eval.py --weight-only`)\n\n"
+        + stamp()
+        + "\n\n"
         "Oracle boxes (and masks), material given from the ground truth, so that only sizing and the weight "
         "model remain. The same WeightModel (visgrasp defaults: walls by category/material, lying bottles and "
         "glasses, hollow balls; docs/physics.md) three ways: containers half full (the fill cannot be seen), "
         "at the annotated `fill_fraction` (isolates the shape x density model from the unknowable fill), and "
-        "full (the paper's protocol). True masses are the rendered objects' own.\n\n" + _weight_table(res))
+        "full (the paper's protocol). True masses are the rendered objects' own.\n\n"
+        + _weight_table(res)
+    )
     print(text)
     write_section("fpv-weight", text)
     return 0
@@ -122,11 +154,23 @@ def weight_only(args) -> int:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--weight-only", action="store_true", help="only the weight section (oracle boxes, material given)")
+    ap.add_argument(
+        "--weight-only",
+        action="store_true",
+        help="only the weight section (oracle boxes, material given)",
+    )
     ap.add_argument("--n", type=int, default=150, help="images in the rendered set")
-    ap.add_argument("--seed", type=int, default=1000, help="first seed of the rendered set (the committed set uses 0-29)")
-    ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "visgrasp-fpv-bench"),
-                    help="where the rendered set goes (reused when present)")
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=1000,
+        help="first seed of the rendered set (the committed set uses 0-29)",
+    )
+    ap.add_argument(
+        "--cache",
+        default=str(Path(tempfile.gettempdir()) / "visgrasp-fpv-bench"),
+        help="where the rendered set goes (reused when present)",
+    )
     args = ap.parse_args()
     if args.weight_only:
         return weight_only(args)
@@ -158,8 +202,13 @@ def main() -> int:
     )
     write_section(
         "fpv-committed",
-        "## FPV: committed set (tests/data/fpv, 30 images)\n\n" + stamp() + "\n\n" + note + "\n\n"
-        + _table("committed set", res_c) + "\n\nPer object, oracle boxes (Table 3 layout):\n\n"
+        "## FPV: committed set (tests/data/fpv, 30 images)\n\n"
+        + stamp()
+        + "\n\n"
+        + note
+        + "\n\n"
+        + _table("committed set", res_c)
+        + "\n\nPer object, oracle boxes (Table 3 layout):\n\n"
         + _per_object(res_c[("oracle", "bbox", None)], res_c[("oracle", "mask", None)]),
     )
     r_note = f"Rendered with `visgrasp render` (seeds {args.seed}-{args.seed + args.n - 1})"
@@ -167,20 +216,36 @@ def main() -> int:
         r_note += f" at {render_s:.2f} s per 1280x720 image"
     write_section(
         "fpv-rendered",
-        f"## FPV: rendered set ({args.n} images)\n\n" + stamp() + "\n\n" + r_note + ". " + note + "\n\n"
-        + _table("rendered set", res_r) + "\n\nPer object, oracle boxes (Table 3 layout):\n\n"
+        f"## FPV: rendered set ({args.n} images)\n\n"
+        + stamp()
+        + "\n\n"
+        + r_note
+        + ". "
+        + note
+        + "\n\n"
+        + _table("rendered set", res_r)
+        + "\n\nPer object, oracle boxes (Table 3 layout):\n\n"
         + _per_object(res_r[("oracle", "bbox", None)], res_r[("oracle", "mask", None)]),
     )
     write_section(
         "fpv-latency",
         "## FPV: latency per stage (Table 6 layout)\n\n" + stamp() + "\n\n"
         f"Default detector, bbox sizing, mean over the {args.n} rendered images (model loading excluded "
-        "from total; `model_load` is once per process):\n\n" + _latency(res_r[("default", "bbox", None)])
-        + "\n\nDefault detector, mask sizing (GrabCut inside the box):\n\n" + _latency(res_r[("default", "mask", None)]),
+        "from total; `model_load` is once per process):\n\n"
+        + _latency(res_r[("default", "bbox", None)])
+        + "\n\nDefault detector, mask sizing (GrabCut inside the box):\n\n"
+        + _latency(res_r[("default", "mask", None)]),
     )
     for name, res in (("committed", res_c), ("rendered", res_r)):
         for k, r in res.items():
-            print(name, k, {x: r[x] for x in ("r_s", "map50", "size_mape_pct", "weight_mape_pct", "weight_mad_g")})
+            print(
+                name,
+                k,
+                {
+                    x: r[x]
+                    for x in ("r_s", "map50", "size_mape_pct", "weight_mape_pct", "weight_mad_g")
+                },
+            )
     return 0
 
 

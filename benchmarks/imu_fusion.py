@@ -26,6 +26,7 @@ from _report import stamp, write_section  # noqa: E402
 from visgrasp.physics.imu import gyro_bias, orientation_from_window, rpy_deg, synthetic_window  # noqa: E402
 from visgrasp.records import ImuCalibration, ImuWindow  # noqa: E402
 
+
 def _err(est, truth):
     return [abs(((a - b + 180.0) % 360.0) - 180.0) for a, b in zip(est, truth)]
 
@@ -49,7 +50,11 @@ def with_imufusion(win, bias):
     a.set_settings(imufusion.AhrsSettings(convention=imufusion.CONVENTION_NWU))
     a.set_sample_period(0.01)
     for s in win.samples:
-        a.update(np.degrees(np.asarray(s.gyro_rps) - bias), np.asarray(s.accel_mps2) / 9.81, np.asarray(s.mag_ut))
+        a.update(
+            np.degrees(np.asarray(s.gyro_rps) - bias),
+            np.asarray(s.accel_mps2) / 9.81,
+            np.asarray(s.mag_ut),
+        )
     return rpy_deg(np.asarray(a.get_quaternion()))
 
 
@@ -58,9 +63,11 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
-    methods = {"visgrasp OrientationEkf (method='visgrasp')": own,
-               "ahrs.filters.EKF (method='ahrs', the default when installed)": with_ahrs,
-               "imufusion.Ahrs (complementary filter, not used)": with_imufusion}
+    methods = {
+        "visgrasp OrientationEkf (method='visgrasp')": own,
+        "ahrs.filters.EKF (method='ahrs', the default when installed)": with_ahrs,
+        "imufusion.Ahrs (complementary filter, not used)": with_imufusion,
+    }
     versions = {}
     for mod in ("ahrs", "imufusion", "numpy"):
         try:
@@ -87,7 +94,8 @@ def main() -> int:
     lines = [
         "## IMU fusion (`benchmarks/imu_fusion.py`)",
         "",
-        stamp() + f" numpy {versions['numpy']}, ahrs {versions['ahrs']}, imufusion {versions['imufusion']}.",
+        stamp()
+        + f" numpy {versions['numpy']}, ahrs {versions['ahrs']}, imufusion {versions['imufusion']}.",
         "",
         f"{args.seeds} synthetic 3 s windows at 100 Hz (`visgrasp.physics.imu.synthetic_window`, seeds 0..{args.seeds - 1}): "
         "still 0.5 s, a smooth rotation of up to ~70 deg/s per axis, still again; accel noise 0.03 m/s^2, gyro "

@@ -43,9 +43,12 @@ def fpv_rows(dirs: list[str], rng) -> list[str]:
     """The same comparison on rendered FPV sets (pybullet), whose annotations hold the true pose."""
     import json
 
-    rows = ["On rendered FPV sets (`visgrasp render`; the IMU derived from the true marker pose):", "",
-            "| set | views | OpenCV corners, lowest error | edge-fit, lowest error | rule, exact IMU | rule, IMU 5 deg noise | flagged (no IMU) |",
-            "|---|---|---|---|---|---|---|"]
+    rows = [
+        "On rendered FPV sets (`visgrasp render`; the IMU derived from the true marker pose):",
+        "",
+        "| set | views | OpenCV corners, lowest error | edge-fit, lowest error | rule, exact IMU | rule, IMU 5 deg noise | flagged (no IMU) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     cam = Camera.paper_default()
     for root in dirs:
         path = Path(root)
@@ -59,12 +62,22 @@ def fpv_rows(dirs: list[str], rng) -> list[str]:
             r_true = cv2.Rodrigues(np.array(im["marker"]["rvec"], float))[0]
             pitch = im.get("scene", {}).get("camera_pitch_deg", PITCH)
             imu = imu_for_marker(im["marker"]["rvec"], pitch)
-            noisy = ImuReading(roll_deg=imu.roll_deg + rng.normal(0, 5), pitch_deg=imu.pitch_deg + rng.normal(0, 5), yaw_deg=imu.yaw_deg)
+            noisy = ImuReading(
+                roll_deg=imu.roll_deg + rng.normal(0, 5),
+                pitch_deg=imu.pitch_deg + rng.normal(0, 5),
+                yaw_deg=imu.yaw_deg,
+            )
             s = ArucoSizer(ArucoConfig(camera_pitch_down_deg=pitch), cam)
-            s_cv = ArucoSizer(ArucoConfig(camera_pitch_down_deg=pitch, corner_refinement="opencv"), cam)
+            s_cv = ArucoSizer(
+                ArucoConfig(camera_pitch_down_deg=pitch, corner_refinement="opencv"), cam
+            )
             try:
-                ms = {"cv": s_cv.detect_marker(img), "low": s.detect_marker(img), "imu": s.detect_marker(img, imu=imu),
-                      "noisy": s.detect_marker(img, imu=noisy)}
+                ms = {
+                    "cv": s_cv.detect_marker(img),
+                    "low": s.detect_marker(img),
+                    "imu": s.detect_marker(img, imu=imu),
+                    "noisy": s.detect_marker(img, imu=noisy),
+                }
             except MarkerError:
                 continue
             n += 1
@@ -72,8 +85,10 @@ def fpv_rows(dirs: list[str], rng) -> list[str]:
             for k, m in ms.items():
                 wrong[k] += normal_err_deg(m.rvec, r_true) > 5
         if n:
-            rows.append(f"| {path.name} | {n} | {wrong['cv'] / n:.1%} | {wrong['low'] / n:.1%} | {wrong['imu'] / n:.1%} | "
-                        f"{wrong['noisy'] / n:.1%} | {flagged / n:.1%} |")
+            rows.append(
+                f"| {path.name} | {n} | {wrong['cv'] / n:.1%} | {wrong['low'] / n:.1%} | {wrong['imu'] / n:.1%} | "
+                f"{wrong['noisy'] / n:.1%} | {flagged / n:.1%} |"
+            )
     return rows
 
 
@@ -81,8 +96,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--tilt", type=float, nargs=2, default=(10.0, 35.0), help="true tilt range to the line of sight, deg")
-    ap.add_argument("--fpv", nargs="*", default=["tests/data/fpv"], help="rendered FPV sets to check as well")
+    ap.add_argument(
+        "--tilt",
+        type=float,
+        nargs=2,
+        default=(10.0, 35.0),
+        help="true tilt range to the line of sight, deg",
+    )
+    ap.add_argument(
+        "--fpv", nargs="*", default=["tests/data/fpv"], help="rendered FPV sets to check as well"
+    )
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     cam = Camera.paper_default()
@@ -96,10 +119,20 @@ def main() -> None:
     n_ok = 0
     tilts = []
     while n_ok < args.n:
-        imu = ImuReading(roll_deg=rng.uniform(-45, 45), pitch_deg=rng.uniform(-45, 45), yaw_deg=rng.uniform(-180, 180))
+        imu = ImuReading(
+            roll_deg=rng.uniform(-45, 45),
+            pitch_deg=rng.uniform(-45, 45),
+            yaw_deg=rng.uniform(-180, 180),
+        )
         # the marker sits on the glove as configured (aruco.marker_mount_yaw_deg)
-        r_cm = r_cw @ imu.rotation_world_from_glove() @ marker_in_glove(ArucoConfig().marker_mount_yaw_deg)
-        if r_cm[:, 2] @ np.array([0, 0, 1.0]) > -0.2:  # marker facing away from the glasses: not visible
+        r_cm = (
+            r_cw
+            @ imu.rotation_world_from_glove()
+            @ marker_in_glove(ArucoConfig().marker_mount_yaw_deg)
+        )
+        if (
+            r_cm[:, 2] @ np.array([0, 0, 1.0]) > -0.2
+        ):  # marker facing away from the glasses: not visible
             continue
         depth = rng.uniform(35, 60)
         u, v = rng.uniform(300, 980), rng.uniform(180, 540)
@@ -108,11 +141,24 @@ def main() -> None:
         if not args.tilt[0] <= true_tilt <= args.tilt[1]:
             continue
         rvec = cv2.Rodrigues(r_cm)[0].ravel()
-        img = render_board(tex, board, rvec, t, cam, supersample=3, blur_sigma=rng.uniform(0.4, 1.2),
-                           noise_sigma=rng.uniform(1, 4), seed=int(rng.integers(1 << 30)))
+        img = render_board(
+            tex,
+            board,
+            rvec,
+            t,
+            cam,
+            supersample=3,
+            blur_sigma=rng.uniform(0.4, 1.2),
+            noise_sigma=rng.uniform(1, 4),
+            seed=int(rng.integers(1 << 30)),
+        )
         ok, enc = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(80, 96))])
         img = cv2.imdecode(enc, cv2.IMREAD_COLOR)
-        noisy = ImuReading(roll_deg=imu.roll_deg + rng.normal(0, 5), pitch_deg=imu.pitch_deg + rng.normal(0, 5), yaw_deg=imu.yaw_deg)
+        noisy = ImuReading(
+            roll_deg=imu.roll_deg + rng.normal(0, 5),
+            pitch_deg=imu.pitch_deg + rng.normal(0, 5),
+            yaw_deg=imu.yaw_deg,
+        )
         try:
             m_imu = sizer.detect_marker(img, imu=imu)
             m_noisy = sizer.detect_marker(img, imu=noisy)
@@ -132,27 +178,29 @@ def main() -> None:
         pos_err.append(np.linalg.norm(np.array(m_imu.tvec_cm) - t) * 10)
     n = n_ok
     pe = np.array(pos_err)
-    md = "\n".join([
-        "## Marker pose: the planar ambiguity (`benchmarks/marker_ambiguity.py`)",
-        "",
-        stamp(),
-        f"{n} synthetic views of a 2 cm marker, 35-60 cm away, tilted {args.tilt[0]:.0f}-{args.tilt[1]:.0f} deg to the "
-        "line of sight, glove roll/pitch within +-45 deg, glasses "
-        f"pitched {PITCH:.0f} deg down, blur 0.4-1.2 px, noise 1-4 grey levels, JPEG q80-95; median apparent "
-        f"tilt {np.median(tilts):.0f} deg. A pose is wrong when its normal is > 5 deg off the truth.",
-        "",
-        "| pose choice | wrong poses | flagged ambiguous |",
-        "|---|---|---|",
-        f"| OpenCV subpix corners, lowest reprojection error | {counts['cv_lowest'] / n:.1%} | - |",
-        f"| edge-fit corners, lowest reprojection error | {counts['lowest'] / n:.1%} | - |",
-        f"| visgrasp rule, exact IMU | {counts['rule_imu'] / n:.1%} | {ambiguous['rule_imu'] / n:.1%} |",
-        f"| visgrasp rule, IMU with 5 deg noise | {counts['rule_noisy_imu'] / n:.1%} | {ambiguous['rule_noisy_imu'] / n:.1%} |",
-        f"| visgrasp rule, no IMU (lowest error, flagged) | {counts['rule_no_imu'] / n:.1%} | {ambiguous['rule_no_imu'] / n:.1%} |",
-        "",
-        f"Marker position error with the exact-IMU rule: median {np.median(pe):.2f} mm, 95th percentile "
-        f"{np.percentile(pe, 95):.2f} mm; with OpenCV's subpix corners: median {np.median(cv_pos_err):.2f} mm, "
-        f"95th percentile {np.percentile(cv_pos_err, 95):.2f} mm.",
-    ])
+    md = "\n".join(
+        [
+            "## Marker pose: the planar ambiguity (`benchmarks/marker_ambiguity.py`)",
+            "",
+            stamp(),
+            f"{n} synthetic views of a 2 cm marker, 35-60 cm away, tilted {args.tilt[0]:.0f}-{args.tilt[1]:.0f} deg to the "
+            "line of sight, glove roll/pitch within +-45 deg, glasses "
+            f"pitched {PITCH:.0f} deg down, blur 0.4-1.2 px, noise 1-4 grey levels, JPEG q80-95; median apparent "
+            f"tilt {np.median(tilts):.0f} deg. A pose is wrong when its normal is > 5 deg off the truth.",
+            "",
+            "| pose choice | wrong poses | flagged ambiguous |",
+            "|---|---|---|",
+            f"| OpenCV subpix corners, lowest reprojection error | {counts['cv_lowest'] / n:.1%} | - |",
+            f"| edge-fit corners, lowest reprojection error | {counts['lowest'] / n:.1%} | - |",
+            f"| visgrasp rule, exact IMU | {counts['rule_imu'] / n:.1%} | {ambiguous['rule_imu'] / n:.1%} |",
+            f"| visgrasp rule, IMU with 5 deg noise | {counts['rule_noisy_imu'] / n:.1%} | {ambiguous['rule_noisy_imu'] / n:.1%} |",
+            f"| visgrasp rule, no IMU (lowest error, flagged) | {counts['rule_no_imu'] / n:.1%} | {ambiguous['rule_no_imu'] / n:.1%} |",
+            "",
+            f"Marker position error with the exact-IMU rule: median {np.median(pe):.2f} mm, 95th percentile "
+            f"{np.percentile(pe, 95):.2f} mm; with OpenCV's subpix corners: median {np.median(cv_pos_err):.2f} mm, "
+            f"95th percentile {np.percentile(cv_pos_err, 95):.2f} mm.",
+        ]
+    )
     md += "\n\n" + "\n".join(fpv_rows(args.fpv, rng))
     write_section("marker-ambiguity", md)
     print(md)

@@ -26,10 +26,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _report import stamp, write_section  # noqa: E402
-
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.pipeline import STAGES, Pipeline  # noqa: E402
 from visgrasp.records import ImuReading  # noqa: E402
@@ -67,8 +66,9 @@ LEVERS = [
 KEPT = 2  # the row of the package's defaults
 
 
-def measure_levers(pipe: Pipeline, classifiers: dict, img, imu,
-                   rounds: int) -> dict[str, dict[str, list[float]]]:
+def measure_levers(
+    pipe: Pipeline, classifiers: dict, img, imu, rounds: int
+) -> dict[str, dict[str, list[float]]]:
     out: dict[str, dict[str, list[float]]] = {name: {} for name, *_ in LEVERS}
     results = {}
     for _ in range(rounds):
@@ -83,8 +83,12 @@ def measure_levers(pipe: Pipeline, classifiers: dict, img, imu,
     ref = results[LEVERS[0][0]].model_copy(update={"timings_ms": {}})
     for name, r in results.items():  # a lever that changes the answer is no lever
         same = r.model_copy(update={"timings_ms": {}})
-        if (not _same_plan(same.plan, ref.plan) or same.size != ref.size
-                or same.target != ref.target or same.material.label != ref.material.label):
+        if (
+            not _same_plan(same.plan, ref.plan)
+            or same.size != ref.size
+            or same.target != ref.target
+            or same.material.label != ref.material.label
+        ):
             print(f"warning: '{name}' changes the result", file=sys.stderr)
             out[name]["_changed"] = [1.0]
     return out
@@ -114,9 +118,14 @@ def stage_rows(samples: dict[str, list[float]]) -> list[str]:
         if k not in samples:
             continue
         v = samples[k]
-        rows.append(f"| {k} | {statistics.median(v):.1f} | {statistics.mean(v):.1f} | {max(v):.1f} | {PAPER_MS.get(k, '')} |")
+        rows.append(
+            f"| {k} | {statistics.median(v):.1f} | {statistics.mean(v):.1f} | {max(v):.1f} | {PAPER_MS.get(k, '')} |"
+        )
     wp = [a + b for a, b in zip(samples["weight"], samples["plan"])]
-    rows.insert(-1, f"| weight+plan | {statistics.median(wp):.1f} | {statistics.mean(wp):.1f} | {max(wp):.1f} | {PAPER_MS['weight+plan']} |")
+    rows.insert(
+        -1,
+        f"| weight+plan | {statistics.median(wp):.1f} | {statistics.mean(wp):.1f} | {max(wp):.1f} | {PAPER_MS['weight+plan']} |",
+    )
     return rows
 
 
@@ -129,13 +138,20 @@ def demo_video(img: np.ndarray, cam, n: int, seed: int = 14) -> list[np.ndarray]
     for i in range(n):
         a = np.radians([0.8 * np.sin(i / 15.0), 1.5 * np.sin(i / 25.0), 0.0])
         h = k @ cv2.Rodrigues(a)[0] @ np.linalg.inv(k)
-        f = cv2.warpPerspective(img, h, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)
+        f = cv2.warpPerspective(
+            img,
+            h,
+            (img.shape[1], img.shape[0]),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
         frames.append(np.clip(f + rng.normal(0, 2.0, f.shape), 0, 255).astype(np.uint8))
     return frames
 
 
-def measure_stream(pipe: Pipeline, frames, imu, detect_every: int, background: bool = False) -> dict:
+def measure_stream(
+    pipe: Pipeline, frames, imu, detect_every: int, background: bool = False
+) -> dict:
     t0 = time.perf_counter()
     opts = StreamOptions(detect_every=detect_every, background_detection=background)
     recs = list(pipe.stream(frames, [imu] * len(frames), options=opts))
@@ -147,13 +163,18 @@ def measure_stream(pipe: Pipeline, frames, imu, detect_every: int, background: b
     track_tracker = [r.timings_ms["track"] for r in recs if r.mode == "track"]
     ids = {r.track_id for r in recs if r.status == "ok"}
     return {
-        "frames": len(recs), "fps": len(recs) / wall, "ok": sum(r.status == "ok" for r in recs),
-        "detect_n": len(detect), "track_n": len(track), "ids": len(ids),
+        "frames": len(recs),
+        "fps": len(recs) / wall,
+        "ok": sum(r.status == "ok" for r in recs),
+        "detect_n": len(detect),
+        "track_n": len(track),
+        "ids": len(ids),
         "track_ms": statistics.median(track) if track else float("nan"),
         "track_marker_ms": statistics.median(track_marker) if track_marker else float("nan"),
         "track_tracker_ms": statistics.median(track_tracker) if track_tracker else float("nan"),
         "detect_ms": statistics.median(detect) if detect else float("nan"),
-        "worst_ms": worst, "results": sum(r.result is not None for r in recs),
+        "worst_ms": worst,
+        "results": sum(r.result is not None for r in recs),
         "std_first": next(r.size.width_std_cm for r in recs if r.size is not None),
         "std_last": recs[-1].size.width_std_cm if recs[-1].size is not None else float("nan"),
         "views_last": recs[-1].size_views,
@@ -166,15 +187,23 @@ def _stream_rows(cols: list[dict]) -> list[str]:
 
     return [
         row("frames per second (wall, all frames)", lambda c: f"{c['fps']:.1f}"),
-        row("tracking frame, median ms (marker / tracker)",
-            lambda c: f"{c['track_ms']:.1f} ({c['track_marker_ms']:.1f} / {c['track_tracker_ms']:.1f})"),
+        row(
+            "tracking frame, median ms (marker / tracker)",
+            lambda c: (
+                f"{c['track_ms']:.1f} ({c['track_marker_ms']:.1f} / {c['track_tracker_ms']:.1f})"
+            ),
+        ),
         row("detection frame (the stream waits), median ms", lambda c: f"{c['detect_ms']:.1f}"),
         row("slowest frame after the first, ms", lambda c: f"{c['worst_ms']:.1f}"),
-        row("frames ok / detection / tracking / full results taken in",
-            lambda c: f"{c['ok']} / {c['detect_n']} / {c['track_n']} / {c['results']}"),
+        row(
+            "frames ok / detection / tracking / full results taken in",
+            lambda c: f"{c['ok']} / {c['detect_n']} / {c['track_n']} / {c['results']}",
+        ),
         row("target identities seen", lambda c: f"{c['ids']}"),
-        row("fused width 1-sigma, first -> last frame (views)",
-            lambda c: f"{c['std_first']:.2f} -> {c['std_last']:.2f} cm ({c['views_last']})"),
+        row(
+            "fused width 1-sigma, first -> last frame (views)",
+            lambda c: f"{c['std_first']:.2f} -> {c['std_last']:.2f} cm ({c['views_last']})",
+        ),
     ]
 
 
@@ -196,7 +225,9 @@ def grabcut_sides(sides=(200, 160, 128, 96)) -> list[str]:
         except MarkerError:
             continue
         t = ann.target
-        items.append((img, marker, Detection(category=t.category, bbox_xyxy=t.bbox_xyxy), t.size_cm))
+        items.append(
+            (img, marker, Detection(category=t.category, bbox_xyxy=t.bbox_xyxy), t.size_cm)
+        )
     rows = []
     for rnd in range(2):  # two interleaved passes; the timing is the median over both
         for side in sides:
@@ -205,16 +236,30 @@ def grabcut_sides(sides=(200, 160, 128, 96)) -> list[str]:
                 mask = refine_mask_in_box(img, det.bbox_xyxy, max_side_px=side)
                 ms = (time.perf_counter() - a) * 1000.0
                 size = sizer.measure(det, marker, mask=mask, camera=ds.camera)
-                rows.append((side, ms, abs(size.width_cm - truth[0]) / truth[0], abs(size.height_cm - truth[1]) / truth[1]))
+                rows.append(
+                    (
+                        side,
+                        ms,
+                        abs(size.width_cm - truth[0]) / truth[0],
+                        abs(size.height_cm - truth[1]) / truth[1],
+                    )
+                )
     out = []
     for side in sides:
         r = [x for x in rows if x[0] == side]
         mape = 100.0 * float(np.mean([x[2] for x in r] + [x[3] for x in r]))
-        out.append(f"| {side}{' (default)' if side == 200 else ''} | {statistics.median(x[1] for x in r):.1f} | "
-                   f"{mape:.2f} |")
-    return [f"GrabCut's working size on the {len(items)} committed FPV images (true boxes): the mask's cost "
-            "against the size error (mean of |width| and |height| relative errors)", "",
-            "| crop's longer side px | GrabCut median ms | size MAPE % |", "|---|---|---|", *out]
+        out.append(
+            f"| {side}{' (default)' if side == 200 else ''} | {statistics.median(x[1] for x in r):.1f} | "
+            f"{mape:.2f} |"
+        )
+    return [
+        f"GrabCut's working size on the {len(items)} committed FPV images (true boxes): the mask's cost "
+        "against the size error (mean of |width| and |height| relative errors)",
+        "",
+        "| crop's longer side px | GrabCut median ms | size MAPE % |",
+        "|---|---|---|",
+        *out,
+    ]
 
 
 COLD_CODE = """
@@ -240,25 +285,51 @@ print("COLD", time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF)
 # the same, with the cyclic garbage collector left on (visgrasp run pauses it)
 COLD_GC_CODE = "import gc\ngc.disable = lambda: None\n" + COLD_CODE
 RUN_ARGS = ["run", IMAGE, "--imu", IMU_FILE, "--json"]
-COLD_FIRST = ("`visgrasp run demo.jpg --imu demo_imu.json --json`, first use: empty cache "
-              "(exports the classifier to ONNX)", COLD_CODE, RUN_ARGS)
+COLD_FIRST = (
+    "`visgrasp run demo.jpg --imu demo_imu.json --json`, first use: empty cache "
+    "(exports the classifier to ONNX)",
+    COLD_CODE,
+    RUN_ARGS,
+)
 COLD_VARIANTS = [
-    ("`Pipeline().run(demo, imu)`, torch classifier, models loaded one after the other (before)",
-     COLD_API_CODE, [IMAGE, IMU_FILE, "0", "torch"]),
-    ("`Pipeline(load_in_background=True).run(demo, imu)`, torch classifier", COLD_API_CODE,
-     [IMAGE, IMU_FILE, "1", "torch"]),
-    ("`Pipeline(load_in_background=True).run(demo, imu)`, ONNX Runtime classifier", COLD_API_CODE,
-     [IMAGE, IMU_FILE, "1", "onnxruntime"]),
-    ("`Pipeline(load_in_background=True).run(demo, imu)`, ONNX Runtime classifier loaded at the "
-     "same time as the detector (not after it)", COLD_API_CODE,
-     [IMAGE, IMU_FILE, "1", "onnxruntime", "together"]),
-    ("`Pipeline(load_in_background=True).run(demo, imu)`, classifier through cv2.dnn",
-     COLD_API_CODE, [IMAGE, IMU_FILE, "1", "opencv"]),
-    ("`visgrasp run demo.jpg --imu demo_imu.json --json` (the default: ONNX Runtime, "
-     "background loading)", COLD_CODE, RUN_ARGS),
+    (
+        "`Pipeline().run(demo, imu)`, torch classifier, models loaded one after the other (before)",
+        COLD_API_CODE,
+        [IMAGE, IMU_FILE, "0", "torch"],
+    ),
+    (
+        "`Pipeline(load_in_background=True).run(demo, imu)`, torch classifier",
+        COLD_API_CODE,
+        [IMAGE, IMU_FILE, "1", "torch"],
+    ),
+    (
+        "`Pipeline(load_in_background=True).run(demo, imu)`, ONNX Runtime classifier",
+        COLD_API_CODE,
+        [IMAGE, IMU_FILE, "1", "onnxruntime"],
+    ),
+    (
+        "`Pipeline(load_in_background=True).run(demo, imu)`, ONNX Runtime classifier loaded at the "
+        "same time as the detector (not after it)",
+        COLD_API_CODE,
+        [IMAGE, IMU_FILE, "1", "onnxruntime", "together"],
+    ),
+    (
+        "`Pipeline(load_in_background=True).run(demo, imu)`, classifier through cv2.dnn",
+        COLD_API_CODE,
+        [IMAGE, IMU_FILE, "1", "opencv"],
+    ),
+    (
+        "`visgrasp run demo.jpg --imu demo_imu.json --json` (the default: ONNX Runtime, "
+        "background loading)",
+        COLD_CODE,
+        RUN_ARGS,
+    ),
     ("`visgrasp run ...`, the garbage collector left on during the run", COLD_GC_CODE, RUN_ARGS),
-    ("`visgrasp run ... --material metal` (no classifier loaded)", COLD_CODE,
-     [*RUN_ARGS, "--material", "metal"]),
+    (
+        "`visgrasp run ... --material metal` (no classifier loaded)",
+        COLD_CODE,
+        [*RUN_ARGS, "--material", "metal"],
+    ),
 ]
 
 
@@ -270,8 +341,12 @@ def _cold_once(code: str, argv: list[str], env: dict) -> tuple[float, float]:
     t0 = time.perf_counter()
     # through a shell that forks the interpreter (`; exit $?` keeps it from exec'ing it), so
     # that the child's peak RSS does not start from this process's
-    p = subprocess.run(["/bin/sh", "-c", '"$@"; exit $?', "sh", sys.executable, "-c", code, *argv],
-                       capture_output=True, text=True, env=env)
+    p = subprocess.run(
+        ["/bin/sh", "-c", '"$@"; exit $?', "sh", sys.executable, "-c", code, *argv],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     wall = time.perf_counter() - t0
     if p.returncode != 0:
         raise SystemExit(f"cold start {argv} failed: {p.stderr.strip().splitlines()[-1:]}")
@@ -289,14 +364,22 @@ def measure_cold(repeats: int, cache: Path, variants=None) -> list[tuple[str, fl
         for name, code, argv in variants:
             _progress(f"cold start: {name}")
             samples[name].append(_cold_once(code, argv, env))
-    return [(name, statistics.median(w for w, _ in s), min(w for w, _ in s), max(m for _, m in s))
-            for name, s in samples.items()]
+    return [
+        (name, statistics.median(w for w, _ in s), min(w for w, _ in s), max(m for _, m in s))
+        for name, s in samples.items()
+    ]
 
 
 def import_time_s(repeats: int = 5) -> float:
     code = "import time; t = time.perf_counter(); import visgrasp; print(time.perf_counter() - t)"
-    return statistics.median(float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                                  check=True).stdout) for _ in range(repeats))
+    return statistics.median(
+        float(
+            subprocess.run(
+                [sys.executable, "-c", code], capture_output=True, text=True, check=True
+            ).stdout
+        )
+        for _ in range(repeats)
+    )
 
 
 def _crops(pipe: Pipeline, n: int = 30) -> list[np.ndarray]:
@@ -362,10 +445,12 @@ def material_backends(torch_clf, ort_clf, crops: list[np.ndarray], rounds: int) 
 
             logging.getLogger().setLevel(logging.ERROR)
             quantize_dynamic(str(onnx_path), str(q_path), weight_type=QuantType.QUInt8)
-        q = R.OnnxMaterialClassifier(R.session(q_path, 1), ort_clf.meta, ort_clf.config,
-                                     source="bench")
-        variants.append(("ONNX Runtime int8 (dynamic quantisation), 1 thread", q.probabilities,
-                         None))
+        q = R.OnnxMaterialClassifier(
+            R.session(q_path, 1), ort_clf.meta, ort_clf.config, source="bench"
+        )
+        variants.append(
+            ("ONNX Runtime int8 (dynamic quantisation), 1 thread", q.probabilities, None)
+        )
     except ImportError:
         print("onnx is not installed: the int8 row is left out", file=sys.stderr)
     ref = [torch_clf.probabilities(c) for c in crops]
@@ -413,11 +498,15 @@ def detector_rows(img: np.ndarray, rounds: int) -> list[str]:
             warm[th].append((time.perf_counter() - t) * 1000.0)
             same = same and got == first
     cv2.setNumThreads(cores)
-    rows = [f"| graph load (`readNetFromTensorflow`) | {load_ms:.0f} |",
-            "| first forward pass (layer set-up; `warm_up()` does it in the loader thread) | "
-            f"{first_ms:.0f} |"]
-    rows += [f"| warm forward, {th} OpenCV thread{'s' if th > 1 else ''} | "
-             f"{statistics.median(v):.1f} |" for th, v in warm.items()]
+    rows = [
+        f"| graph load (`readNetFromTensorflow`) | {load_ms:.0f} |",
+        "| first forward pass (layer set-up; `warm_up()` does it in the loader thread) | "
+        f"{first_ms:.0f} |",
+    ]
+    rows += [
+        f"| warm forward, {th} OpenCV thread{'s' if th > 1 else ''} | {statistics.median(v):.1f} |"
+        for th, v in warm.items()
+    ]
     if not same:
         rows.append("| (the thread counts gave different detections) | |")
     return rows
@@ -429,8 +518,11 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=90, help="frames of the demo-like stream")
     ap.add_argument("--detect-every", type=int, default=15)
     ap.add_argument("--cold", type=int, default=3, help="cold starts per variant")
-    ap.add_argument("--quick", action="store_true",
-                    help="fewer rounds, tables printed but not written (a smoke run)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="fewer rounds, tables printed but not written (a smoke run)",
+    )
     args = ap.parse_args()
     if args.quick:
         args.runs, args.frames, args.cold = 4, 30, 1
@@ -454,8 +546,9 @@ def main() -> None:
     pipe = Pipeline(cfg)
     ort_clf = pipe.material_classifier
     if ort_clf is None or ort_clf.backend != "onnxruntime":
-        raise SystemExit("the default pipeline has no ONNX Runtime classifier here: "
-                         f"{pipe._material_load_note}")
+        raise SystemExit(
+            f"the default pipeline has no ONNX Runtime classifier here: {pipe._material_load_note}"
+        )
     torch_clf = MaterialClassifier.default(cfg.material.model_copy(update={"backend": "torch"}))
     classifiers = {"torch": torch_clf, "onnxruntime": ort_clf}
     pipe.run(img, imu)  # warm-up: model loading and first-inference allocation
@@ -471,8 +564,10 @@ def main() -> None:
         tot, mk = statistics.median(s["total"]), statistics.median(s["marker"])
         vs = "" if prev is None else f"{(tot - prev) / prev:+.0%}"
         changed = " (changes the result)" if "_changed" in s else ""
-        lever_rows.append(f"| {name}{changed} | {mk:.1f} | {statistics.median(s['detect']):.1f} | "
-                          f"{statistics.median(s['size']):.1f} | {statistics.median(s['material']):.1f} | {tot:.1f} | {vs} |")
+        lever_rows.append(
+            f"| {name}{changed} | {mk:.1f} | {statistics.median(s['detect']):.1f} | "
+            f"{statistics.median(s['size']):.1f} | {statistics.median(s['material']):.1f} | {tot:.1f} | {vs} |"
+        )
         prev = tot
     # the package's defaults from here on: coarse-to-fine marker search, ONNX Runtime, default
     # thread counts
@@ -504,7 +599,9 @@ def main() -> None:
             for k, v in r.timings_ms.items():
                 busy.setdefault(k, []).append(v)
         st_busy = measure_stream(pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every)
-        st_busy_bg = measure_stream(pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every, background=True)
+        st_busy_bg = measure_stream(
+            pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every, background=True
+        )
         cold_busy = measure_cold(args.cold, cache, [COLD_VARIANTS[0], COLD_VARIANTS[5]])
     finally:
         for p in spinners:
@@ -515,8 +612,10 @@ def main() -> None:
 
     load = os.getloadavg()
     minutes = (time.perf_counter() - t_start) / 60.0
-    cold_rows = [f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |"
-                 for name, med, best, mem in cold_first + cold]
+    cold_rows = [
+        f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |"
+        for name, med, best, mem in cold_first + cold
+    ]
     md = "\n".join(
         [
             "## Pipeline latency per 1280x720 frame (`benchmarks/pipeline_latency.py`)",
@@ -529,7 +628,7 @@ def main() -> None:
             "work on the machine shows in every figure, alike for the rows measured interleaved. "
             f"The script took {minutes:.1f} min.",
             "",
-            f"Frame: the shipped demo (`src/visgrasp/data/demo_fpv.jpg`); detector: COCO SSD-MobileNetV2 "
+            "Frame: the shipped demo (`src/visgrasp/data/demo_fpv.jpg`); detector: COCO SSD-MobileNetV2 "
             "300x300 through cv2.dnn; material: the shipped classifier. The paper's figures (Table "
             "6: "
             "E5-1260 CPU, YOLOv4 + ResNet50V2) are for comparison.",
@@ -545,7 +644,7 @@ def main() -> None:
             "changes it is marked. The package keeps the coarse-to-fine marker search "
             "(`Pipeline.marker_coarse_scale = 0.5`, the same pose as the full-frame search: "
             "tests/detect/test_marker_roi.py) and the ONNX Runtime classifier "
-            "(`material.backend = \"auto\"`, one intra-op thread; the same probabilities: "
+            '(`material.backend = "auto"`, one intra-op thread; the same probabilities: '
             "tests/material/test_runtime.py). Thread counts: OpenCV's is process-wide and left at "
             "its "
             "default (one per core) for the application to set; the last row measures one thread.",
@@ -616,8 +715,10 @@ def main() -> None:
             "",
             "| command | wall s (median) | wall s (best) | peak MB |",
             "|---|---|---|---|",
-            *[f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |"
-              for name, med, best, mem in cold_busy],
+            *[
+                f"| {name} | {med:.2f} | {best:.2f} | {mem:.0f} |"
+                for name, med, best, mem in cold_busy
+            ],
             "",
             "The first use of a checkpoint exports it (torch is imported once); every later "
             "process loads "

@@ -133,7 +133,7 @@ def main() -> int:
         lines += [
             (
                 f"Beside it, the same script on {args.before_label} "
-                f"({before['stamp'].removeprefix('Measured ')}); \"plan diff\" is the largest "
+                f'({before["stamp"].removeprefix("Measured ")}); "plan diff" is the largest '
                 "difference over the case's frames in the planned largest contact force and in "
                 "P(hold)."
             ),

@@ -20,9 +20,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _report import stamp, write_section  # noqa: E402
-
 import numpy as np  # noqa: E402
+from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.cli import main as cli  # noqa: E402
 from visgrasp.config import PipelineConfig  # noqa: E402
@@ -32,7 +31,9 @@ from visgrasp.records import ImuReading  # noqa: E402
 
 
 def _corpus():
-    spec = importlib.util.spec_from_file_location("reliability_corpus_tables", ROOT / "tests" / "test_reliability.py")
+    spec = importlib.util.spec_from_file_location(
+        "reliability_corpus_tables", ROOT / "tests" / "test_reliability.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -78,7 +79,9 @@ def _random_json(rng: random.Random, depth: int = 0):
     if kind == 2:
         return rng.choice([0, 1, -1, 7, 10**6, -(10**12), 2**63 - 1, 10**400, -(10**400)])
     if kind == 3:
-        return rng.choice([0.0, -0.0, 1e-300, -1e-300, 1e300, float("nan"), float("inf"), float("-inf"), 0.5, 3.7])
+        return rng.choice(
+            [0.0, -0.0, 1e-300, -1e-300, 1e300, float("nan"), float("inf"), float("-inf"), 0.5, 3.7]
+        )
     if kind == 4:
         return rng.uniform(-1e4, 1e4)
     if kind == 5:
@@ -87,7 +90,10 @@ def _random_json(rng: random.Random, depth: int = 0):
         return rng.choice([[], [0, 0, 0], [1, 0, 0, 0], [0.0] * 5, [float("nan")] * 3])
     if kind == 7:
         return [_random_json(rng, depth + 1) for _ in range(rng.randrange(5))]
-    return {rng.choice(["a", "glass", "0", ""]): _random_json(rng, depth + 1) for _ in range(rng.randrange(3))}
+    return {
+        rng.choice(["a", "glass", "0", ""]): _random_json(rng, depth + 1)
+        for _ in range(rng.randrange(3))
+    }
 
 
 def _generated(n: int, seed: int) -> dict[str, Counter]:
@@ -96,19 +102,36 @@ def _generated(n: int, seed: int) -> dict[str, Counter]:
     from visgrasp.camera import Camera
 
     rng = random.Random(seed)
-    keys = ["roll_deg", "pitch_deg", "yaw_deg", "quaternion_wxyz", "accel_mps2", "gyro_dps", "timestamp_s", "x"]
+    keys = [
+        "roll_deg",
+        "pitch_deg",
+        "yaw_deg",
+        "quaternion_wxyz",
+        "accel_mps2",
+        "gyro_dps",
+        "timestamp_s",
+        "x",
+    ]
     imu: Counter = Counter()
     for _ in range(n):
         data = {rng.choice(keys): _random_json(rng) for _ in range(rng.randrange(4))}
         try:
             r = ImuReading.parse_input(data, "IMU reading")
             rot = r.rotation_world_from_glove()
-            imu["accepted, finite rotation" if np.all(np.isfinite(rot)) else "accepted, NON-FINITE rotation"] += 1
+            imu[
+                "accepted, finite rotation"
+                if np.all(np.isfinite(rot))
+                else "accepted, NON-FINITE rotation"
+            ] += 1
         except VisgraspError as exc:
             imu["one line" if "\n" not in str(exc) else "not one line"] += 1
         except BaseException:  # noqa: BLE001 - counted
             imu["traceback"] += 1
-    cfg_fields = [(s, f) for s in PipelineConfig.model_fields for f in type(getattr(PipelineConfig(), s)).model_fields]
+    cfg_fields = [
+        (s, f)
+        for s in PipelineConfig.model_fields
+        for f in type(getattr(PipelineConfig(), s)).model_fields
+    ]
     cfg: Counter = Counter()
     for _ in range(n):
         section, name = rng.choice(cfg_fields)
@@ -128,7 +151,17 @@ def _random_images(pipe: Pipeline, n: int, seed: int) -> Counter:
     """Arrays of random shape and dtype through Pipeline.run: a VisgraspError or a run."""
     rng = np.random.default_rng(seed)
     out: Counter = Counter()
-    dtypes = [np.uint8, np.uint16, np.int8, np.int32, np.float32, np.float64, bool, np.complex64, object]
+    dtypes = [
+        np.uint8,
+        np.uint16,
+        np.int8,
+        np.int32,
+        np.float32,
+        np.float64,
+        bool,
+        np.complex64,
+        object,
+    ]
     for _ in range(n):
         ndim = int(rng.integers(0, 5))
         shape = tuple(int(v) for v in rng.choice([0, 1, 3, 4, 63, 64, 100], size=ndim))
@@ -151,7 +184,9 @@ def _random_images(pipe: Pipeline, n: int, seed: int) -> Counter:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--generated", type=int, default=3000, help="random IMU mappings and config values, each")
+    ap.add_argument(
+        "--generated", type=int, default=3000, help="random IMU mappings and config values, each"
+    )
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -160,24 +195,46 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         files = mod.write_corpus_files(tmp / "bad")
-        results["visgrasp run"] = Counter(_cli_outcome(mod._argv(t, files), frag) for _, t, _, frag in mod.RUN_CASES)
+        results["visgrasp run"] = Counter(
+            _cli_outcome(mod._argv(t, files), frag) for _, t, _, frag in mod.RUN_CASES
+        )
         pipe = Pipeline.default()
         demo = mod.cv2.imread(mod.DEMO)
         arrays = mod._arrays(demo)
         results["Pipeline.run"] = Counter(
-            _api_outcome(lambda im=im, imu=imu, m=m: pipe.run(demo if im == "demo" else arrays[im], imu, material=m),
-                         cls, frag)
+            _api_outcome(
+                lambda im=im, imu=imu, m=m: pipe.run(
+                    demo if im == "demo" else arrays[im], imu, material=m
+                ),
+                cls,
+                frag,
+            )
             for _, im, imu, m, cls, frag in mod.PIPELINE_CASES
         )
         results["PipelineConfig"] = Counter(
-            _api_outcome(lambda d=d: PipelineConfig.from_dict(d), cls, frag) for _, d, cls, frag in mod.CONFIG_CASES
+            _api_outcome(lambda d=d: PipelineConfig.from_dict(d), cls, frag)
+            for _, d, cls, frag in mod.CONFIG_CASES
         )
         ev: Counter = Counter()
         for i, (_, corrupt, frag) in enumerate(mod.EVAL_CASES):
             root = mod._fpv_copy(tmp / f"set{i}")
             corrupt(root)
-            ev[_cli_outcome(["eval", str(root), "--detector", "oracle", "--material", "given", "--limit", "1",
-                             "--no-progress"], frag)] += 1
+            ev[
+                _cli_outcome(
+                    [
+                        "eval",
+                        str(root),
+                        "--detector",
+                        "oracle",
+                        "--material",
+                        "given",
+                        "--limit",
+                        "1",
+                        "--no-progress",
+                    ],
+                    frag,
+                )
+            ] += 1
         results["visgrasp eval"] = ev
         # grey frames must never plan less force than the colour frame
         imu = ImuReading.from_file(mod.DEMO_IMU)
@@ -187,7 +244,11 @@ def main() -> None:
             r = pipe.run(img, imu)
             less = any(r.plan.finger_forces_n[f] < 0.95 * v for f, v in colour.items())
             warned = any(w.startswith("GRAYSCALE IMAGE") for w in r.warnings)
-            grey["SILENT WRONG PLAN" if less else ("conservative plan, warned" if warned else "plan, no warning")] += 1
+            grey[
+                "SILENT WRONG PLAN"
+                if less
+                else ("conservative plan, warned" if warned else "plan, no warning")
+            ] += 1
         results["grey frames (4 kinds)"] = grey
         gen = _generated(args.generated, args.seed)
         results[f"generated IMU mappings ({args.generated})"] = gen["IMU mappings"]
@@ -195,15 +256,25 @@ def main() -> None:
         results["generated image arrays (300)"] = _random_images(pipe, 300, args.seed)
     wall = time.perf_counter() - t0
 
-    bad_words = ("traceback", "silent (exit 0)", "silent (accepted)", "SILENT WRONG PLAN", "not one line",
-                 "NON-FINITE", "line lacks the cause", "other VisgraspError")
+    bad_words = (
+        "traceback",
+        "silent (exit 0)",
+        "silent (accepted)",
+        "SILENT WRONG PLAN",
+        "not one line",
+        "NON-FINITE",
+        "line lacks the cause",
+        "other VisgraspError",
+    )
     lines = [
         "## Reliability: bad-input corpus (`benchmarks/reliability_corpus.py`)",
         "",
         stamp(),
         "",
         "The table-driven corpus of `tests/test_reliability.py` (issue 8's reproducers and our own),",
-        "run end to end, then generated inputs (seed " + str(args.seed) + "). A case passes with one line",
+        "run end to end, then generated inputs (seed "
+        + str(args.seed)
+        + "). A case passes with one line",
         "naming the cause (a `VisgraspError` subclass); accepted generated inputs must be usable.",
         "",
         "| surface | cases | outcomes | tracebacks / silent wrong |",
@@ -215,8 +286,11 @@ def main() -> None:
         total_bad += n_bad
         outcomes = ", ".join(f"{k}: {v}" for k, v in sorted(c.items()))
         lines.append(f"| {surface} | {sum(c.values())} | {outcomes} | {n_bad} |")
-    lines += ["", f"Total cases {sum(sum(c.values()) for c in results.values())}, failing {total_bad}; "
-              f"wall time {wall:.0f} s."]
+    lines += [
+        "",
+        f"Total cases {sum(sum(c.values()) for c in results.values())}, failing {total_bad}; "
+        f"wall time {wall:.0f} s.",
+    ]
     write_section("reliability-corpus", "\n".join(lines) + "\n")
     print("\n".join(lines))
 

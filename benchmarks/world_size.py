@@ -36,7 +36,12 @@ from visgrasp.camera import Camera  # noqa: E402
 from visgrasp.config import ArucoConfig, SizingConfig  # noqa: E402
 from visgrasp.detect.sizing import ArucoSizer  # noqa: E402
 from visgrasp.errors import VisgraspError  # noqa: E402
-from visgrasp.sim.geometry import imu_for_marker, lathe_silhouette, level_camera_up, sphere_silhouette  # noqa: E402
+from visgrasp.sim.geometry import (
+    imu_for_marker,
+    lathe_silhouette,
+    level_camera_up,
+    sphere_silhouette,
+)  # noqa: E402
 
 CAM = Camera.paper_default()
 
@@ -59,9 +64,18 @@ def _wine_glass(rng):
     rf, rb, h = rng.uniform(2.8, 3.6), rng.uniform(3.2, 4.5), rng.uniform(14.0, 22.0)
     stem = 0.42 * h
     t = np.linspace(0, 1, 16)
-    bowl = np.column_stack([0.4 + (rb - 0.4) * np.sin(np.minimum(t / 0.7, 1) * np.pi / 2) * (1 - 0.08 * np.maximum(t - 0.7, 0) / 0.3),
-                            stem + t * (h - stem)])
-    return "wine glass", np.concatenate([[[0, 0], [rf, 0], [rf, 0.3], [0.4, 0.6], [0.4, stem]], bowl[1:], [[0, h]]])
+    bowl = np.column_stack(
+        [
+            0.4
+            + (rb - 0.4)
+            * np.sin(np.minimum(t / 0.7, 1) * np.pi / 2)
+            * (1 - 0.08 * np.maximum(t - 0.7, 0) / 0.3),
+            stem + t * (h - stem),
+        ]
+    )
+    return "wine glass", np.concatenate(
+        [[[0, 0], [rf, 0], [rf, 0.3], [0.4, 0.6], [0.4, stem]], bowl[1:], [[0, h]]]
+    )
 
 
 def _bowl(rng):
@@ -107,11 +121,18 @@ def _exact_scene(rng, table_free: bool):
         half, true = r, (2 * r, 2 * r)
     else:
         cat, prof = SHAPES[int(rng.integers(len(SHAPES)))](rng)
-        half, true = float(prof[:, 0].max()), (2 * float(prof[:, 0].max()), float(np.ptp(prof[:, 1])))
+        half, true = (
+            float(prof[:, 0].max()),
+            (2 * float(prof[:, 0].max()), float(np.ptp(prof[:, 1]))),
+        )
     lateral = float(t_m @ e2) + 1.6 + rng.uniform(1.0, 3.0) + half
     along = float(t_m @ e1) + rng.uniform(-5.0, 5.0)
     base = along * e1 + lateral * e2 + table * up
-    mask = sphere_silhouette(base + up * half, half, CAM) if cat == "sports ball" else lathe_silhouette(prof, base, up, CAM)
+    mask = (
+        sphere_silhouette(base + up * half, half, CAM)
+        if cat == "sports ball"
+        else lathe_silhouette(prof, base, up, CAM)
+    )
     if mask.sum() < 200 or mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
         return None
     corners = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + t_m
@@ -145,10 +166,18 @@ def run_exact(n: int, seed: int, table_free: bool, sizing: SizingConfig | None =
         a = abs(size.width_cm * size.height_cm / (true[0] * true[1]) - 1) * 100
         ape.append(a)
         by_cat[cat].append(a)
-    return {"n": done, "mape": float(np.mean(ape)), "median": float(np.median(ape)), "fails": fails,
-            "per_cat": {k: (len(v), float(np.mean(v))) for k, v in sorted(by_cat.items())},
-            "up_err_median": float(np.median(up_err)), "up_err_p95": float(np.percentile(up_err, 95)),
-            "pose_bad": pose_bad, "ambiguous": amb, "ms": 1000 * float(np.mean(times))}
+    return {
+        "n": done,
+        "mape": float(np.mean(ape)),
+        "median": float(np.median(ape)),
+        "fails": fails,
+        "per_cat": {k: (len(v), float(np.mean(v))) for k, v in sorted(by_cat.items())},
+        "up_err_median": float(np.median(up_err)),
+        "up_err_p95": float(np.percentile(up_err, 95)),
+        "pose_bad": pose_bad,
+        "ambiguous": amb,
+        "ms": 1000 * float(np.mean(times)),
+    }
 
 
 def run_render(n: int, seed: int, cache: Path | None) -> dict:
@@ -163,8 +192,11 @@ def run_render(n: int, seed: int, cache: Path | None) -> dict:
         print(f"rendered {n} scenes in {time.perf_counter() - t0:.0f} s", flush=True)
     ds = load_dataset(out)
     res = {}
-    for label, sizing, world in (("mask, world fit", "mask", "on"), ("mask, marker plane + shape priors", "mask", "off"),
-                                 ("bbox (Eq. 6-9, fronto)", "bbox", "on")):
+    for label, sizing, world in (
+        ("mask, world fit", "mask", "on"),
+        ("mask, marker plane + shape priors", "mask", "off"),
+        ("bbox (Eq. 6-9, fronto)", "bbox", "on"),
+    ):
         res[label] = evaluate(ds, "oracle", sizing, material="given", world=world)
     return {"n": len(ds), "results": res, "path": out}
 
@@ -182,41 +214,62 @@ def main() -> int:
     args = ap.parse_args()
 
     ex = {}
-    for label, free, sizing in (("table 1.5-5 cm below the marker", False, None),
-                                ("table free (0-15 cm below), support cue on", True, None),
-                                ("table free, support cue off", True, SizingConfig(support_below_marker_cm=None))):
+    for label, free, sizing in (
+        ("table 1.5-5 cm below the marker", False, None),
+        ("table free (0-15 cm below), support cue on", True, None),
+        ("table free, support cue off", True, SizingConfig(support_below_marker_cm=None)),
+    ):
         ex[label] = run_exact(args.n_exact, args.seed, free, sizing)
         print(label, ex[label], flush=True)
     rd = run_render(args.n_render, args.seed, args.cache)
     for k, r in rd["results"].items():
         print(k, r["size_mape_pct"], r["size_mape_pct_per_category"], flush=True)
 
-    lines = ["## World sizing: the object's own size (issue 10)", "", stamp(), "",
-             "Size MAPE is on the w*h area against the object's own size (widest extent across its axis x "
-             "extent along it), with oracle masks. The world fit is `ArucoSizer.measure_world` "
-             "(docs/decisions.md, \"Size in the world\").", "",
-             f"**Exact synthetic projections** ({args.n_exact} scenes each, seed {args.seed}; made by "
-             "`benchmarks/world_size.py`, not by visgrasp's renderer: lathe profiles and spheres drawn "
-             "analytically with cv2, glasses pitched 15-50 deg, marker upright or facing the glasses with "
-             "+-20 deg yaw / +-10 deg pitch and 0.2 px corner noise, exact full IMU orientation, objects "
-             "on the table beside the glove with depth offsets +-5 cm):", "",
-             "| scenes | size MAPE | median | per category | world up error median / 95th pct | poses > 5 deg off | ambiguous | ms/fit |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "## World sizing: the object's own size (issue 10)",
+        "",
+        stamp(),
+        "",
+        "Size MAPE is on the w*h area against the object's own size (widest extent across its axis x "
+        "extent along it), with oracle masks. The world fit is `ArucoSizer.measure_world` "
+        '(docs/decisions.md, "Size in the world").',
+        "",
+        f"**Exact synthetic projections** ({args.n_exact} scenes each, seed {args.seed}; made by "
+        "`benchmarks/world_size.py`, not by visgrasp's renderer: lathe profiles and spheres drawn "
+        "analytically with cv2, glasses pitched 15-50 deg, marker upright or facing the glasses with "
+        "+-20 deg yaw / +-10 deg pitch and 0.2 px corner noise, exact full IMU orientation, objects "
+        "on the table beside the glove with depth offsets +-5 cm):",
+        "",
+        "| scenes | size MAPE | median | per category | world up error median / 95th pct | poses > 5 deg off | ambiguous | ms/fit |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for label, r in ex.items():
-        lines.append(f"| {label} | {r['mape']:.1f}% (n={r['n'] - r['fails']}) | {r['median']:.1f}% | {_fmt_cat(r['per_cat'])} "
-                     f"| {r['up_err_median']:.2f} / {r['up_err_p95']:.2f} deg | {r['pose_bad']} | {r['ambiguous']} | {r['ms']:.0f} |")
-    lines += ["", f"**Rendered FPV set** (`visgrasp render`, {rd['n']} scenes from seed {args.seed}, the "
-              "renderer's default geometry: targets standing on the table at +-5 cm depth offsets, pitch "
-              "15-50 deg, marker upright or facing; scored by `visgrasp eval --detector oracle`):", "",
-              "| method | size MAPE | per category | weight MAPE |", "|---|---|---|---|"]
+        lines.append(
+            f"| {label} | {r['mape']:.1f}% (n={r['n'] - r['fails']}) | {r['median']:.1f}% | {_fmt_cat(r['per_cat'])} "
+            f"| {r['up_err_median']:.2f} / {r['up_err_p95']:.2f} deg | {r['pose_bad']} | {r['ambiguous']} | {r['ms']:.0f} |"
+        )
+    lines += [
+        "",
+        f"**Rendered FPV set** (`visgrasp render`, {rd['n']} scenes from seed {args.seed}, the "
+        "renderer's default geometry: targets standing on the table at +-5 cm depth offsets, pitch "
+        "15-50 deg, marker upright or facing; scored by `visgrasp eval --detector oracle`):",
+        "",
+        "| method | size MAPE | per category | weight MAPE |",
+        "|---|---|---|---|",
+    ]
     for label, r in rd["results"].items():
         pc = ", ".join(f"{k} {v:.1f}%" for k, v in r["size_mape_pct_per_category"].items())
-        lines.append(f"| {label} | {r['size_mape_pct']:.1f}% (n={r['n_sized']}) | {pc} | {r['weight_mape_pct']:.1f}% |")
-    lines += ["", "The support-plane cue (the table 1.5-5 cm below the marker's centre, the glove resting on "
-              "or hovering just above it) narrows the object's depth; where the table is elsewhere the cue "
-              "is wrong or rejected (its bound does not overlap the +-5 cm depth bound) and the depth is "
-              "the marker's range with its +-5 cm uncertainty, which alone costs about 2 x 2.5/40 = 12% of "
-              "area on average at 40 cm."]
+        lines.append(
+            f"| {label} | {r['size_mape_pct']:.1f}% (n={r['n_sized']}) | {pc} | {r['weight_mape_pct']:.1f}% |"
+        )
+    lines += [
+        "",
+        "The support-plane cue (the table 1.5-5 cm below the marker's centre, the glove resting on "
+        "or hovering just above it) narrows the object's depth; where the table is elsewhere the cue "
+        "is wrong or rejected (its bound does not overlap the +-5 cm depth bound) and the depth is "
+        "the marker's range with its +-5 cm uncertainty, which alone costs about 2 x 2.5/40 = 12% of "
+        "area on average at 40 cm.",
+    ]
     write_section("world-size", "\n".join(lines))
     print("wrote the world-size section of docs/benchmarks.md")
     return 0

@@ -22,9 +22,16 @@ def execute(path: Path, out: Path | None = None, timeout_s: int = 300) -> Path:
     nb = nbformat.read(path, as_version=4)
     # the kernel imports this checkout's visgrasp, installed or not
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT / "src"), env.get("PYTHONPATH", "")) if p)
-    NotebookClient(nb, timeout=timeout_s, kernel_name="python3", record_timing=False,
-                   resources={"metadata": {"path": str(path.parent)}}).execute(env=env)
+    env["PYTHONPATH"] = os.pathsep.join(
+        p for p in (str(ROOT / "src"), env.get("PYTHONPATH", "")) if p
+    )
+    NotebookClient(
+        nb,
+        timeout=timeout_s,
+        kernel_name="python3",
+        record_timing=False,
+        resources={"metadata": {"path": str(path.parent)}},
+    ).execute(env=env)
     out = out or path
     nbformat.write(nb, out)
     return out

@@ -29,8 +29,10 @@ def main() -> None:
     shutil.copyfile(FPV / FRAME, OUT / "demo_fpv.jpg")
     (OUT / "demo_imu.json").write_text(imu.model_dump_json(indent=2, exclude_none=True) + "\n")
     target = next(o for o in image["objects"] if o["is_target"])
-    print(f"demo frame {FRAME}: {target['name']}, true {target['size_cm'][0]:.1f} x {target['size_cm'][1]:.1f} cm, "
-          f"{target['weight_g']:.0f} g; IMU {imu.roll_deg}, {imu.pitch_deg}, {imu.yaw_deg}")
+    print(
+        f"demo frame {FRAME}: {target['name']}, true {target['size_cm'][0]:.1f} x {target['size_cm'][1]:.1f} cm, "
+        f"{target['weight_g']:.0f} g; IMU {imu.roll_deg}, {imu.pitch_deg}, {imu.yaw_deg}"
+    )
 
 
 if __name__ == "__main__":

@@ -36,7 +36,9 @@ def _save_png(img_bgr: np.ndarray, path: Path, colours: int = 256) -> Path:
     from PIL import Image
 
     rgb = Image.fromarray(cv2.cvtColor(img_bgr, cv2.COLOR_BGR2RGB))
-    rgb.quantize(colors=colours, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE).save(path, optimize=True)
+    rgb.quantize(colors=colours, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE).save(
+        path, optimize=True
+    )
     return path
 
 
@@ -58,7 +60,10 @@ def make(out_dir: Path) -> list[Path]:
     corners = np.asarray(result.marker.corners_px)
     x0, y0, x1, y1 = result.target.bbox_xyxy
     h, w = frame.shape[:2]
-    cx0, cy0 = int(max(0, min(x0, corners[:, 0].min()) - 60)), int(max(0, min(y0, corners[:, 1].min()) - 110))
+    cx0, cy0 = (
+        int(max(0, min(x0, corners[:, 0].min()) - 60)),
+        int(max(0, min(y0, corners[:, 1].min()) - 110)),
+    )
     cx1, cy1 = w, h
     tiles = []
     for stage in GRID:
@@ -74,16 +79,23 @@ def make(out_dir: Path) -> list[Path]:
             pad = np.full((th, TILE_PX, 3), 32, np.uint8)
             tile = _fit(pic, min(TILE_PX, round(pic.shape[1] * th / pic.shape[0])))[:th]
             off = (TILE_PX - tile.shape[1]) // 2
-            pad[(th - tile.shape[0]) // 2:(th - tile.shape[0]) // 2 + tile.shape[0], off: off + tile.shape[1]] = tile
+            pad[
+                (th - tile.shape[0]) // 2 : (th - tile.shape[0]) // 2 + tile.shape[0],
+                off : off + tile.shape[1],
+            ] = tile
             tile = pad
         tiles.append(_caption(tile, stage))
-    grid = np.vstack([np.hstack(tiles[i: i + 2]) for i in range(0, len(tiles), 2)])
+    grid = np.vstack([np.hstack(tiles[i : i + 2]) for i in range(0, len(tiles), 2)])
     out_dir.mkdir(parents=True, exist_ok=True)
-    return [_save_png(_fit(viz.draw_overlay(frame, result), WIDTH_PX), out_dir / "overlay.png"),
-            _save_png(grid, out_dir / "stages.png")]
+    return [
+        _save_png(_fit(viz.draw_overlay(frame, result), WIDTH_PX), out_dir / "overlay.png"),
+        _save_png(grid, out_dir / "stages.png"),
+    ]
 
 
 if __name__ == "__main__":
     target = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "docs" / "img"
     for p in make(target):
-        print(f"wrote {p.relative_to(ROOT) if p.is_relative_to(ROOT) else p} ({p.stat().st_size // 1024} KB)")
+        print(
+            f"wrote {p.relative_to(ROOT) if p.is_relative_to(ROOT) else p} ({p.stat().st_size // 1024} KB)"
+        )

@@ -43,4 +43,6 @@ def fpv_set():
 def fpv_sample(fpv_set) -> FpvSample:
     """The first image of the committed set, loaded (BGR uint8) with its annotation."""
     ann = fpv_set[0]
-    return FpvSample(image_bgr=fpv_set.load_image(ann), annotation=ann, path=fpv_set.image_path(ann))
+    return FpvSample(
+        image_bgr=fpv_set.load_image(ann), annotation=ann, path=fpv_set.image_path(ann)
+    )

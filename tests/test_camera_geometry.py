@@ -14,8 +14,8 @@ from visgrasp.camera import (
     pixels_to_plane_frame,
     world_up_in_camera,
 )
-from visgrasp.sim.render import world_up
 from visgrasp.sim.geometry import level_camera_up
+from visgrasp.sim.render import world_up
 
 
 @pytest.mark.parametrize(

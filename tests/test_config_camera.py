@@ -83,7 +83,11 @@ def test_calibration_files(tmp_path):
 
 @pytest.mark.parametrize(
     "content, match",
-    [('{"camera_matrix": [[1, 0], [0, 1]]}', "3x3"), ('{"fx": 1}', "missing field"), ('{"fx": -1, "fy": 1, "cx": 0, "cy": 0, "width": 10, "height": 10}', "positive")],
+    [
+        ('{"camera_matrix": [[1, 0], [0, 1]]}', "3x3"),
+        ('{"fx": 1}', "missing field"),
+        ('{"fx": -1, "fy": 1, "cx": 0, "cy": 0, "width": 10, "height": 10}', "positive"),
+    ],
 )
 def test_bad_calibration(tmp_path, content, match):
     p = tmp_path / "c.json"

@@ -44,6 +44,7 @@ HEAVY = (
     "ahrs",
 )
 
+
 def room(module: str) -> str:
     """'visgrasp.detect.aruco' -> 'detect'; 'visgrasp.records' -> 'records'; the root -> ''."""
     parts = module.split(".")

@@ -24,18 +24,26 @@ def test_saved_notebook_has_outputs_and_is_small():
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert code and all(c.execution_count for c in code), "the notebook should be saved executed"
     assert all(c.outputs for c in code), "every code cell should be saved with its output"
-    assert not [o for c in code for o in c.outputs if o.output_type == "error"], "saved with an error output"
-    images = [o for c in code for o in c.outputs if any(k.startswith("image/") for k in o.get("data", {}))]
+    assert not [o for c in code for o in c.outputs if o.output_type == "error"], (
+        "saved with an error output"
+    )
+    images = [
+        o for c in code for o in c.outputs if any(k.startswith("image/") for k in o.get("data", {}))
+    ]
     assert len(images) >= 12, f"expected a picture per stage and the plots, found {len(images)}"
     text = "".join(o.get("text", "") for c in code for o in c.outputs)
-    assert str(ROOT) not in text and "/tmp" not in text, "outputs must not name this machine's folders"
+    assert str(ROOT) not in text and "/tmp" not in text, (
+        "outputs must not name this machine's folders"
+    )
 
 
 @pytest.mark.slow
 def test_notebook_executes(tmp_path):
     pytest.importorskip("nbclient")
     pytest.importorskip("ipykernel")
-    spec = importlib.util.spec_from_file_location("execute_notebook", ROOT / "scripts" / "execute_notebook.py")
+    spec = importlib.util.spec_from_file_location(
+        "execute_notebook", ROOT / "scripts" / "execute_notebook.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     saved = NOTEBOOK.read_bytes()

@@ -9,7 +9,14 @@ import pytest
 import visgrasp
 from visgrasp.config import PipelineConfig
 from visgrasp.detect.detector import GivenBoxesDetector
-from visgrasp.errors import ConfigError, ImageError, ImuError, NoMarkerError, NoTargetError, VisgraspError
+from visgrasp.errors import (
+    ConfigError,
+    ImageError,
+    ImuError,
+    NoMarkerError,
+    NoTargetError,
+    VisgraspError,
+)
 from visgrasp.pipeline import Pipeline
 from visgrasp.records import Detection, GraspResult, ImuReading
 from visgrasp.sim.geometry import board_texture, render_board
@@ -21,7 +28,9 @@ DATA = resources.files("visgrasp") / "data"
 
 @pytest.fixture(scope="module")
 def demo():
-    return str(DATA / "demo_fpv.jpg"), ImuReading.model_validate_json((DATA / "demo_imu.json").read_text())
+    return str(DATA / "demo_fpv.jpg"), ImuReading.model_validate_json(
+        (DATA / "demo_imu.json").read_text()
+    )
 
 
 @pytest.fixture(scope="module")
@@ -41,11 +50,26 @@ def test_demo_frame_end_to_end(pipe, demo):
     path, imu = demo
     r = pipe.run(path, imu, material="metal")
     # the frame is tests/data/fpv/000012.jpg: a glass bottle of 8.7 x 15.2 cm (its own size)
-    assert r.target.category == "bottle" and r.material.label == "metal" and r.material.source == "given"
-    assert r.size.width_cm == pytest.approx(8.66, rel=0.15) and r.size.height_cm == pytest.approx(15.16, rel=0.15)
+    assert (
+        r.target.category == "bottle"
+        and r.material.label == "metal"
+        and r.material.source == "given"
+    )
+    assert r.size.width_cm == pytest.approx(8.66, rel=0.15) and r.size.height_cm == pytest.approx(
+        15.16, rel=0.15
+    )
     assert r.weight.grams > 0 and r.plan.grasp_type.value == "cylinder"
     assert r.plan.finger_forces_n["index"] > 0 and r.plan.thumb_torque_nmm > 0
-    assert set(r.timings_ms) >= {"marker", "detect", "target", "size", "material", "weight", "plan", "total"}
+    assert set(r.timings_ms) >= {
+        "marker",
+        "detect",
+        "target",
+        "size",
+        "material",
+        "weight",
+        "plan",
+        "total",
+    }
     data = json.loads(r.to_json())
     for key in ("target", "size", "material", "weight", "plan", "timings_ms", "warnings"):
         assert key in data
@@ -57,11 +81,17 @@ def test_unknown_material_plans_conservatively_and_says_so(pipe, demo):
     r = pipe.run(path, imu)
     assert r.material.source == "conservative"
     assert any("conservative material" in w for w in r.warnings)
-    known = {m: pipe.run(path, imu, material=m).plan for m in ("plastic", "metal", "glass", "ceramic", "wood")}
+    known = {
+        m: pipe.run(path, imu, material=m).plan
+        for m in ("plastic", "metal", "glass", "ceramic", "wood")
+    }
     # never more force per contact than the most fragile plausible material allows
     assert max(r.plan.finger_forces_n.values()) <= min(p.force_cap_n for p in known.values()) + 1e-9
     # and it asks for at least what any known material asks for
-    assert r.plan.required_total_normal_n >= max(p.required_total_normal_n for p in known.values()) - 1e-9
+    assert (
+        r.plan.required_total_normal_n
+        >= max(p.required_total_normal_n for p in known.values()) - 1e-9
+    )
 
 
 def test_step_through_yields_every_stage(demo):
@@ -119,14 +149,18 @@ def test_resized_image_rescales_intrinsics():
     x0, y0, x1, y1 = det.bbox_xyxy
     d2 = Detection(category="bottle", bbox_xyxy=(x0 / 2, y0 / 2, x1 / 2, y1 / 2))
     p = Pipeline(detector=GivenBoxesDetector([d2]), load_default_material_classifier=False)
-    full = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(img, material="plastic")
+    full = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(
+        img, material="plastic"
+    )
     half = p.run(small, material="plastic")
     assert any("rescaled" in w for w in half.warnings)
     assert half.size.width_cm == pytest.approx(full.size.width_cm, rel=0.05)
     strict = PipelineConfig()
     strict.camera.scale_to_image = False
     with pytest.raises(ConfigError, match="calibrated for 1280x720"):
-        Pipeline(strict, detector=GivenBoxesDetector([d2]), load_default_material_classifier=False).run(small)
+        Pipeline(
+            strict, detector=GivenBoxesDetector([d2]), load_default_material_classifier=False
+        ).run(small)
 
 
 def test_all_errors_are_visgrasp_errors():
@@ -143,7 +177,9 @@ def test_mask_sizing_through_grabcut_on_synthetic_scene():
     p = Pipeline(cfg, detector=GivenBoxesDetector([det]), load_default_material_classifier=False)
     r = p.run(img, material="plastic")
     assert r.size.method == "mask"
-    assert r.size.width_cm == pytest.approx(6.0, rel=0.05) and r.size.height_cm == pytest.approx(10.0, rel=0.05)
+    assert r.size.width_cm == pytest.approx(6.0, rel=0.05) and r.size.height_cm == pytest.approx(
+        10.0, rel=0.05
+    )
 
 
 class _FailingClassifier:
@@ -157,10 +193,16 @@ class _UnsureClassifier:
     def classify(self, image, target, mask=None):
         from visgrasp.records import MaterialEstimate
 
-        return MaterialEstimate(label="glass", probabilities={"glass": 0.4, "plastic": 0.35, "metal": 0.25}, confidence=0.4)
+        return MaterialEstimate(
+            label="glass",
+            probabilities={"glass": 0.4, "plastic": 0.35, "metal": 0.25},
+            confidence=0.4,
+        )
 
 
-@pytest.mark.parametrize("clf, says", [(_FailingClassifier(), "could not run"), (_UnsureClassifier(), "unsure")])
+@pytest.mark.parametrize(
+    "clf, says", [(_FailingClassifier(), "could not run"), (_UnsureClassifier(), "unsure")]
+)
 def test_material_classifier_trouble_falls_back_to_conservative(clf, says):
     img, det = synthetic()
     p = Pipeline(detector=GivenBoxesDetector([det]), material_classifier=clf)
@@ -209,23 +251,26 @@ def test_marker_only_detections_are_dropped_unless_configured():
     assert e.value.partial.detections == []
     cfg = PipelineConfig()
     cfg.aruco.marker_only_max_sides = None
-    keep = Pipeline(cfg, detector=GivenBoxesDetector([phone]),
-                    load_default_material_classifier=False)
+    keep = Pipeline(
+        cfg, detector=GivenBoxesDetector([phone]), load_default_material_classifier=False
+    )
     stages = dict(s for _, s in zip(range(2), keep.step_through(img, material="plastic")))
     assert stages["detect"] == [phone]
 
 
 def test_size_stage_policy_lives_in_the_sizing_config():
     img, det = synthetic()
-    r = Pipeline(detector=GivenBoxesDetector([det]),
-                 load_default_material_classifier=False).run(img, material="plastic")
+    r = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(
+        img, material="plastic"
+    )
     assert r.size.method == "mask"  # GrabCut inside the box, then the world fit
     assert not any("size uncertainty is high" in w for w in r.warnings)
     cfg = PipelineConfig()
     cfg.sizing.segmentation = "off"
     cfg.sizing.high_uncertainty_rel = 1e-6
-    r2 = Pipeline(cfg, detector=GivenBoxesDetector([det]),
-                  load_default_material_classifier=False).run(img, material="plastic")
+    r2 = Pipeline(
+        cfg, detector=GivenBoxesDetector([det]), load_default_material_classifier=False
+    ).run(img, material="plastic")
     assert r2.size.method == "bbox"  # no segmentation: the box itself
     assert any("size uncertainty is high" in w for w in r2.warnings)
 
@@ -234,8 +279,9 @@ def test_an_imu_calibration_object_is_used_as_given():
     from visgrasp.records import ImuCalibration
 
     cal = ImuCalibration()
-    p = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False,
-                 imu_calibration=cal)
+    p = Pipeline(
+        detector=GivenBoxesDetector([]), load_default_material_classifier=False, imu_calibration=cal
+    )
     assert p.imu_calibration is cal
 
 
@@ -253,12 +299,15 @@ def test_one_object_per_stage_and_an_all_in_one_sizer_still_serves():
     assert type(p.marker_detector) is MarkerDetector and type(p.target_selector) is TargetSelector
     assert p.marker_detector is not p.sizer
     sizer = ArucoSizer(p.config.aruco, p.camera, p.config.sizing)
-    q = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False,
-                 sizer=sizer)
+    q = Pipeline(
+        detector=GivenBoxesDetector([]), load_default_material_classifier=False, sizer=sizer
+    )
     assert q.sizer is q.marker_detector is q.target_selector is sizer
     img, det = synthetic()
     r1 = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False).run(
-        img, material="plastic")
-    r2 = Pipeline(detector=GivenBoxesDetector([det]), load_default_material_classifier=False,
-                  sizer=sizer).run(img, material="plastic")
+        img, material="plastic"
+    )
+    r2 = Pipeline(
+        detector=GivenBoxesDetector([det]), load_default_material_classifier=False, sizer=sizer
+    ).run(img, material="plastic")
     assert r1.marker == r2.marker and r1.size == r2.size and r1.selection == r2.selection

@@ -37,7 +37,9 @@ def test_mask_rle_rejects_bad_counts():
         MaskRLE(height=2, width=2, counts=[1, 1])
 
 
-@pytest.mark.parametrize("bad", [{"roll_deg": math.nan}, {"pitch_deg": math.inf}, {"accel_mps2": [0, math.nan, 9.8]}])
+@pytest.mark.parametrize(
+    "bad", [{"roll_deg": math.nan}, {"pitch_deg": math.inf}, {"accel_mps2": [0, math.nan, 9.8]}]
+)
 def test_imu_rejects_non_finite(bad):
     with pytest.raises(ImuError, match="not finite"):
         ImuReading(**bad)
@@ -50,7 +52,9 @@ def test_imu_ranges_and_quaternion():
         ImuReading(quaternion_wxyz=(2, 0, 0, 0))
     # 90 deg about x as a quaternion equals roll 90
     q = ImuReading(quaternion_wxyz=(math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0))
-    assert np.allclose(q.rotation_world_from_glove(), ImuReading(roll_deg=90).rotation_world_from_glove())
+    assert np.allclose(
+        q.rotation_world_from_glove(), ImuReading(roll_deg=90).rotation_world_from_glove()
+    )
     r = ImuReading(roll_deg=10, pitch_deg=-20, yaw_deg=30).rotation_world_from_glove()
     assert np.allclose(r @ r.T, np.eye(3)) and np.isclose(np.linalg.det(r), 1.0)
 
@@ -68,9 +72,16 @@ def test_weight_bounds_order():
 
 def _plan(**kw):
     base = dict(
-        grasp_type=GraspType.TIP, finger_forces_n={"thumb": 1.0, "index": 1.0}, thumb_torque_nmm=42.0,
-        friction_coefficient=0.3, mass_g=10, material="metal", safety_factor=1.5,
-        required_total_normal_n=2.0, force_cap_n=3.0, contact_fingers=["thumb", "index"],
+        grasp_type=GraspType.TIP,
+        finger_forces_n={"thumb": 1.0, "index": 1.0},
+        thumb_torque_nmm=42.0,
+        friction_coefficient=0.3,
+        mass_g=10,
+        material="metal",
+        safety_factor=1.5,
+        required_total_normal_n=2.0,
+        force_cap_n=3.0,
+        contact_fingers=["thumb", "index"],
     )
     base.update(kw)
     return GraspPlan(**base)

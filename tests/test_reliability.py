@@ -123,7 +123,10 @@ def write_corpus_files(d: Path) -> dict[str, str]:
     put("garbage.pt", b"not a checkpoint")
     put("garbage.onnx", b"not a network")
     put("cfg_checkpoint.toml", f'[material]\ncheckpoint = "{d / "garbage.pt"}"\n')
-    put("cfg_detector.toml", f'[detector]\nbackend = "opencv-dnn"\nmodel_path = "{d / "garbage.onnx"}"\n')
+    put(
+        "cfg_detector.toml",
+        f'[detector]\nbackend = "opencv-dnn"\nmodel_path = "{d / "garbage.onnx"}"\n',
+    )
     put("cfg_calibration.toml", f'[camera]\ncalibration_file = "{d / "cal_garbage.yml"}"\n')
     # calibrations
     for name, text in {
@@ -159,7 +162,12 @@ RUN_CASES = [
     # IMU
     ("imu {}", ["run", DEMO, "--imu", "{imu_empty.json}"], ImuError, "no orientation"),
     ("imu boolean", ["run", DEMO, "--imu", "{imu_bool.json}"], ImuError, "boolean"),
-    ("imu angles and quaternion", ["run", DEMO, "--imu", "{imu_both.json}"], ImuError, "both Euler angles"),
+    (
+        "imu angles and quaternion",
+        ["run", DEMO, "--imu", "{imu_both.json}"],
+        ImuError,
+        "both Euler angles",
+    ),
     ("imu 400-digit angle", ["run", DEMO, "--imu", "{imu_big.json}"], ImuError, "roll_deg"),
     ("imu 400-digit accel", ["run", DEMO, "--imu", "{imu_big_accel.json}"], ImuError, "accel_mps2"),
     ("imu NaN", ["run", DEMO, "--imu", "{imu_nan.json}"], ImuError, "not finite"),
@@ -169,65 +177,247 @@ RUN_CASES = [
     ("imu null angle", ["run", DEMO, "--imu", "{imu_null.json}"], ImuError, "no orientation"),
     ("imu text angle", ["run", DEMO, "--imu", "{imu_str.json}"], ImuError, "roll_deg"),
     ("imu out of range", ["run", DEMO, "--imu", "{imu_range.json}"], ImuError, "outside"),
-    ("imu zero quaternion", ["run", DEMO, "--imu", "{imu_zero_q.json}"], ImuError, "unit quaternion"),
-    ("imu short quaternion", ["run", DEMO, "--imu", "{imu_short_q.json}"], ImuError, "quaternion_wxyz"),
+    (
+        "imu zero quaternion",
+        ["run", DEMO, "--imu", "{imu_zero_q.json}"],
+        ImuError,
+        "unit quaternion",
+    ),
+    (
+        "imu short quaternion",
+        ["run", DEMO, "--imu", "{imu_short_q.json}"],
+        ImuError,
+        "quaternion_wxyz",
+    ),
     ("imu unknown field", ["run", DEMO, "--imu", "{imu_bogus.json}"], ImuError, "bogus"),
     ("imu not UTF-8", ["run", DEMO, "--imu", "{imu_latin1.json}"], ImuError, "imu_latin1.json"),
     ("imu missing", ["run", DEMO, "--imu", "{d}/none.json"], ImuError, "not found"),
     # configuration
-    ("config width 2**63-1", ["run", DEMO, "--config", "{cfg_width.toml}"], ConfigError, "camera.width"),
-    ("config width true", ["run", DEMO, "--config", "{cfg_width_bool.toml}"], ConfigError, "boolean"),
+    (
+        "config width 2**63-1",
+        ["run", DEMO, "--config", "{cfg_width.toml}"],
+        ConfigError,
+        "camera.width",
+    ),
+    (
+        "config width true",
+        ["run", DEMO, "--config", "{cfg_width_bool.toml}"],
+        ConfigError,
+        "boolean",
+    ),
     ("config cx nan", ["run", DEMO, "--config", "{cfg_cx_nan.toml}"], ConfigError, "camera.cx"),
-    ("config cx outside", ["run", DEMO, "--config", "{cfg_cx_outside.toml}"], CalibrationError, "cx"),
+    (
+        "config cx outside",
+        ["run", DEMO, "--config", "{cfg_cx_outside.toml}"],
+        CalibrationError,
+        "cx",
+    ),
     ("config fx inf", ["run", DEMO, "--config", "{cfg_fx_inf.toml}"], ConfigError, "camera.fx"),
     ("config fx 1e-300", ["run", DEMO, "--config", "{cfg_fx_tiny.toml}"], CalibrationError, "fx"),
     ("config dist length", ["run", DEMO, "--config", "{cfg_dist.toml}"], ConfigError, "dist"),
-    ("config dist nan", ["run", DEMO, "--config", "{cfg_dist_nan.toml}"], ConfigError, "camera.dist[1]"),
-    ("config side_cm inf", ["run", DEMO, "--config", "{cfg_side_inf.toml}"], ConfigError, "aruco.side_cm"),
-    ("config side_cm 1e-300", ["run", DEMO, "--config", "{cfg_side_tiny.toml}"], ConfigError, "aruco.side_cm"),
-    ("config safety nan", ["run", DEMO, "--config", "{cfg_safety_nan.toml}"], ConfigError, "force.safety_factor"),
-    ("config safety 1e300", ["run", DEMO, "--config", "{cfg_safety_huge.toml}"], ConfigError, "force.safety_factor"),
-    ("config gravity inf", ["run", DEMO, "--config", "{cfg_gravity_inf.toml}"], ConfigError, "force.gravity_mps2"),
-    ("config lift nan", ["run", DEMO, "--config", "{cfg_lift_nan.toml}"], ConfigError,
-     "force.lift_acceleration_mps2"),
-    ("config friction nan", ["run", DEMO, "--config", "{cfg_friction_nan.toml}"], ConfigError, "force.friction.glass"),
-    ("config force cap inf", ["run", DEMO, "--config", "{cfg_cap_inf.toml}"], ConfigError, "hardware_max_force_n"),
-    ("config score true", ["run", DEMO, "--config", "{cfg_score_bool.toml}"], ConfigError,
-     "detector.score_threshold"),
-    ("config unknown key", ["run", DEMO, "--config", "{cfg_unknown.toml}"], ConfigError, "camera.focal"),
+    (
+        "config dist nan",
+        ["run", DEMO, "--config", "{cfg_dist_nan.toml}"],
+        ConfigError,
+        "camera.dist[1]",
+    ),
+    (
+        "config side_cm inf",
+        ["run", DEMO, "--config", "{cfg_side_inf.toml}"],
+        ConfigError,
+        "aruco.side_cm",
+    ),
+    (
+        "config side_cm 1e-300",
+        ["run", DEMO, "--config", "{cfg_side_tiny.toml}"],
+        ConfigError,
+        "aruco.side_cm",
+    ),
+    (
+        "config safety nan",
+        ["run", DEMO, "--config", "{cfg_safety_nan.toml}"],
+        ConfigError,
+        "force.safety_factor",
+    ),
+    (
+        "config safety 1e300",
+        ["run", DEMO, "--config", "{cfg_safety_huge.toml}"],
+        ConfigError,
+        "force.safety_factor",
+    ),
+    (
+        "config gravity inf",
+        ["run", DEMO, "--config", "{cfg_gravity_inf.toml}"],
+        ConfigError,
+        "force.gravity_mps2",
+    ),
+    (
+        "config lift nan",
+        ["run", DEMO, "--config", "{cfg_lift_nan.toml}"],
+        ConfigError,
+        "force.lift_acceleration_mps2",
+    ),
+    (
+        "config friction nan",
+        ["run", DEMO, "--config", "{cfg_friction_nan.toml}"],
+        ConfigError,
+        "force.friction.glass",
+    ),
+    (
+        "config force cap inf",
+        ["run", DEMO, "--config", "{cfg_cap_inf.toml}"],
+        ConfigError,
+        "hardware_max_force_n",
+    ),
+    (
+        "config score true",
+        ["run", DEMO, "--config", "{cfg_score_bool.toml}"],
+        ConfigError,
+        "detector.score_threshold",
+    ),
+    (
+        "config unknown key",
+        ["run", DEMO, "--config", "{cfg_unknown.toml}"],
+        ConfigError,
+        "camera.focal",
+    ),
     ("config not TOML", ["run", DEMO, "--config", "{cfg_bad.toml}"], ConfigError, "cannot parse"),
-    ("config JSON NaN", ["run", DEMO, "--config", "{cfg_nan.json}"], ConfigError, "force.safety_factor"),
-    ("config JSON list", ["run", DEMO, "--config", "{cfg_list.json}"], ConfigError, "cfg_list.json"),
+    (
+        "config JSON NaN",
+        ["run", DEMO, "--config", "{cfg_nan.json}"],
+        ConfigError,
+        "force.safety_factor",
+    ),
+    (
+        "config JSON list",
+        ["run", DEMO, "--config", "{cfg_list.json}"],
+        ConfigError,
+        "cfg_list.json",
+    ),
     ("config suffix", ["run", DEMO, "--config", "{cfg.yaml}"], ConfigError, ".toml or .json"),
-    ("config not UTF-8", ["run", DEMO, "--config", "{cfg_latin1.toml}"], ConfigError, "cannot parse"),
+    (
+        "config not UTF-8",
+        ["run", DEMO, "--config", "{cfg_latin1.toml}"],
+        ConfigError,
+        "cannot parse",
+    ),
     ("config missing", ["run", DEMO, "--config", "{d}/none.toml"], ConfigError, "not found"),
-    ("config range inverted", ["run", DEMO, "--config", "{cfg_range.toml}"], ConfigError, "category_range_g"),
-    ("config tilt inverted", ["run", DEMO, "--config", "{cfg_tilt.toml}"], ConfigError, "aruco.expected_tilt_deg"),
+    (
+        "config range inverted",
+        ["run", DEMO, "--config", "{cfg_range.toml}"],
+        ConfigError,
+        "category_range_g",
+    ),
+    (
+        "config tilt inverted",
+        ["run", DEMO, "--config", "{cfg_tilt.toml}"],
+        ConfigError,
+        "aruco.expected_tilt_deg",
+    ),
     ("config ball grams", ["run", DEMO, "--config", "{cfg_ball.toml}"], ConfigError, "ball_grams"),
-    ("config density 1e308", ["run", DEMO, "--config", "{cfg_density.toml}"], ConfigError, "density of 'metal'"),
-    ("config input size 400 digits", ["run", DEMO, "--config", "{cfg_input_size.toml}"], ConfigError,
-     "detector.input_size[0]"),
-    ("config garbage checkpoint", ["run", DEMO, "--config", "{cfg_checkpoint.toml}"], VisgraspError, "garbage.pt"),
-    ("config garbage detector model", ["run", DEMO, "--config", "{cfg_detector.toml}"], VisgraspError,
-     "garbage.onnx"),
-    ("config garbage calibration", ["run", DEMO, "--config", "{cfg_calibration.toml}"], CalibrationError,
-     "cal_garbage.yml"),
+    (
+        "config density 1e308",
+        ["run", DEMO, "--config", "{cfg_density.toml}"],
+        ConfigError,
+        "density of 'metal'",
+    ),
+    (
+        "config input size 400 digits",
+        ["run", DEMO, "--config", "{cfg_input_size.toml}"],
+        ConfigError,
+        "detector.input_size[0]",
+    ),
+    (
+        "config garbage checkpoint",
+        ["run", DEMO, "--config", "{cfg_checkpoint.toml}"],
+        VisgraspError,
+        "garbage.pt",
+    ),
+    (
+        "config garbage detector model",
+        ["run", DEMO, "--config", "{cfg_detector.toml}"],
+        VisgraspError,
+        "garbage.onnx",
+    ),
+    (
+        "config garbage calibration",
+        ["run", DEMO, "--config", "{cfg_calibration.toml}"],
+        CalibrationError,
+        "cal_garbage.yml",
+    ),
     # calibration
-    ("calibration garbage YAML", ["run", DEMO, "--calibration", "{cal_garbage.yml}"], CalibrationError,
-     "cal_garbage.yml"),
-    ("calibration garbage XML", ["run", DEMO, "--calibration", "{cal_garbage.xml}"], CalibrationError,
-     "cal_garbage.xml"),
-    ("calibration words", ["run", DEMO, "--calibration", "{cal_text.yaml}"], CalibrationError, "cal_text.yaml"),
-    ("calibration fx inf", ["run", DEMO, "--calibration", "{cal_fx_inf.json}"], CalibrationError, "fx"),
-    ("calibration cx NaN", ["run", DEMO, "--calibration", "{cal_cx_nan.json}"], CalibrationError, "cx"),
-    ("calibration fx text", ["run", DEMO, "--calibration", "{cal_fx_str.json}"], CalibrationError, "fx"),
-    ("calibration width 1e400", ["run", DEMO, "--calibration", "{cal_width_big.json}"], CalibrationError, "width"),
-    ("calibration dist length", ["run", DEMO, "--calibration", "{cal_dist.json}"], CalibrationError, "distortion"),
-    ("calibration not a pinhole matrix", ["run", DEMO, "--calibration", "{cal_skew.json}"], CalibrationError,
-     "camera_matrix"),
-    ("calibration a list", ["run", DEMO, "--calibration", "{cal_list.json}"], CalibrationError, "JSON object"),
-    ("calibration suffix", ["run", DEMO, "--calibration", "{cal.txt}"], CalibrationError, ".json, .yml"),
-    ("calibration missing", ["run", DEMO, "--calibration", "{d}/none.yml"], CalibrationError, "not found"),
+    (
+        "calibration garbage YAML",
+        ["run", DEMO, "--calibration", "{cal_garbage.yml}"],
+        CalibrationError,
+        "cal_garbage.yml",
+    ),
+    (
+        "calibration garbage XML",
+        ["run", DEMO, "--calibration", "{cal_garbage.xml}"],
+        CalibrationError,
+        "cal_garbage.xml",
+    ),
+    (
+        "calibration words",
+        ["run", DEMO, "--calibration", "{cal_text.yaml}"],
+        CalibrationError,
+        "cal_text.yaml",
+    ),
+    (
+        "calibration fx inf",
+        ["run", DEMO, "--calibration", "{cal_fx_inf.json}"],
+        CalibrationError,
+        "fx",
+    ),
+    (
+        "calibration cx NaN",
+        ["run", DEMO, "--calibration", "{cal_cx_nan.json}"],
+        CalibrationError,
+        "cx",
+    ),
+    (
+        "calibration fx text",
+        ["run", DEMO, "--calibration", "{cal_fx_str.json}"],
+        CalibrationError,
+        "fx",
+    ),
+    (
+        "calibration width 1e400",
+        ["run", DEMO, "--calibration", "{cal_width_big.json}"],
+        CalibrationError,
+        "width",
+    ),
+    (
+        "calibration dist length",
+        ["run", DEMO, "--calibration", "{cal_dist.json}"],
+        CalibrationError,
+        "distortion",
+    ),
+    (
+        "calibration not a pinhole matrix",
+        ["run", DEMO, "--calibration", "{cal_skew.json}"],
+        CalibrationError,
+        "camera_matrix",
+    ),
+    (
+        "calibration a list",
+        ["run", DEMO, "--calibration", "{cal_list.json}"],
+        CalibrationError,
+        "JSON object",
+    ),
+    (
+        "calibration suffix",
+        ["run", DEMO, "--calibration", "{cal.txt}"],
+        CalibrationError,
+        ".json, .yml",
+    ),
+    (
+        "calibration missing",
+        ["run", DEMO, "--calibration", "{d}/none.yml"],
+        CalibrationError,
+        "not found",
+    ),
     # other options
     ("overlay extension", ["run", DEMO, "--overlay", "{d}/out.xyz"], InputError, "'.xyz'"),
     ("overlay no extension", ["run", DEMO, "--overlay", "{d}/out"], InputError, "extension"),
@@ -240,8 +430,12 @@ RUN_CASES = [
 def _argv(template: list[str], files: dict[str, str]) -> list[str]:
     """Fill a case's argv: ``{name.ext}`` is a file of the corpus, ``{d}`` the corpus folder."""
     d = str(Path(files["text.jpg"]).parent)
-    return [files[a[1:-1]] if a.startswith("{") and a.endswith("}") and a[1:-1] in files else a.replace("{d}", d)
-            for a in template]
+    return [
+        files[a[1:-1]]
+        if a.startswith("{") and a.endswith("}") and a[1:-1] in files
+        else a.replace("{d}", d)
+        for a in template
+    ]
 
 
 def _one_line_error(capsys, argv) -> str:
@@ -317,9 +511,22 @@ PIPELINE_CASES = [
     ("imu {}", "demo", {}, None, ImuError, "no orientation"),
     ("imu True", "demo", {"roll_deg": True}, None, ImuError, "boolean"),
     ("imu 400 digits", "demo", {"roll_deg": int(BIG)}, None, ImuError, "roll_deg"),
-    ("imu angles + quaternion", "demo", {"yaw_deg": 30.0, "quaternion_wxyz": (1, 0, 0, 0)}, None, ImuError,
-     "both Euler angles"),
-    ("imu NaN gyro", "demo", {"roll_deg": 0.0, "gyro_dps": [0, float("nan"), 0]}, None, ImuError, "gyro_dps"),
+    (
+        "imu angles + quaternion",
+        "demo",
+        {"yaw_deg": 30.0, "quaternion_wxyz": (1, 0, 0, 0)},
+        None,
+        ImuError,
+        "both Euler angles",
+    ),
+    (
+        "imu NaN gyro",
+        "demo",
+        {"roll_deg": 0.0, "gyro_dps": [0, float("nan"), 0]},
+        None,
+        ImuError,
+        "gyro_dps",
+    ),
     ("imu a string", "demo", "level", None, ImuError, "ImuReading or a dict"),
     ("imu a list", "demo", [0, 0, 0], None, ImuError, "ImuReading or a dict"),
     ("imu text angle", "demo", {"roll_deg": "flat"}, None, ImuError, "roll_deg"),
@@ -328,9 +535,12 @@ PIPELINE_CASES = [
 ]
 
 
-@pytest.mark.parametrize("case, image, imu, material, cls, fragment", PIPELINE_CASES,
-                         ids=[c[0] for c in PIPELINE_CASES])
-def test_pipeline_bad_input_raises_named_error(pipe, demo_bgr, case, image, imu, material, cls, fragment):
+@pytest.mark.parametrize(
+    "case, image, imu, material, cls, fragment", PIPELINE_CASES, ids=[c[0] for c in PIPELINE_CASES]
+)
+def test_pipeline_bad_input_raises_named_error(
+    pipe, demo_bgr, case, image, imu, material, cls, fragment
+):
     img = demo_bgr if image == "demo" else _arrays(demo_bgr)[image]
     with pytest.raises(cls) as exc:
         pipe.run(img, imu, material=material)
@@ -344,14 +554,31 @@ CONFIG_CASES = [
     ("camera cx NaN", {"camera": {"cx": float("nan")}}, ConfigError, "camera.cx"),
     ("camera fy True", {"camera": {"fy": True}}, ConfigError, "camera.fy"),
     ("aruco side_cm 1e-300", {"aruco": {"side_cm": 1e-300}}, ConfigError, "aruco.side_cm"),
-    ("weight density inf", {"weight": {"densities": {"glass": float("inf")}}}, ConfigError, "weight.densities.glass"),
-    ("force gravity NaN", {"force": {"gravity_mps2": float("nan")}}, ConfigError, "force.gravity_mps2"),
-    ("force cap 400 digits", {"force": {"material_cap_n": {"glass": int(BIG)}}}, ConfigError, "material_cap_n"),
+    (
+        "weight density inf",
+        {"weight": {"densities": {"glass": float("inf")}}},
+        ConfigError,
+        "weight.densities.glass",
+    ),
+    (
+        "force gravity NaN",
+        {"force": {"gravity_mps2": float("nan")}},
+        ConfigError,
+        "force.gravity_mps2",
+    ),
+    (
+        "force cap 400 digits",
+        {"force": {"material_cap_n": {"glass": int(BIG)}}},
+        ConfigError,
+        "material_cap_n",
+    ),
     ("material crop True", {"material": {"crop_size": True}}, ConfigError, "material.crop_size"),
 ]
 
 
-@pytest.mark.parametrize("case, data, cls, fragment", CONFIG_CASES, ids=[c[0] for c in CONFIG_CASES])
+@pytest.mark.parametrize(
+    "case, data, cls, fragment", CONFIG_CASES, ids=[c[0] for c in CONFIG_CASES]
+)
 def test_config_rejects_absurd_values(case, data, cls, fragment):
     with pytest.raises(cls) as exc:
         PipelineConfig.from_dict(data)
@@ -387,7 +614,9 @@ def _grey_variants(bgr):
     }
 
 
-@pytest.mark.parametrize("variant", ["2-D", "HxWx1", "grey in 3 channels", "grey JPEG in 3 channels"])
+@pytest.mark.parametrize(
+    "variant", ["2-D", "HxWx1", "grey in 3 channels", "grey JPEG in 3 channels"]
+)
 def test_grey_frame_never_plans_less_than_the_colour_frame(pipe, demo_bgr, variant):
     imu = ImuReading.from_file(DEMO_IMU)
     colour = pipe.run(demo_bgr, imu)
@@ -398,7 +627,10 @@ def test_grey_frame_never_plans_less_than_the_colour_frame(pipe, demo_bgr, varia
     # bottle passed the span check as a sliver, fitted as lying: 2.9 x 21.1 cm)
     assert any("box itself was measured" in w for w in grey.warnings), grey.warnings
     # the issue's reproducer measured 1.0 x 0.2 cm and planned 1.2 N / 0.30 N against 15 N / 4.41 N
-    assert grey.size.width_cm > 0.8 * colour.size.width_cm and grey.size.height_cm > 0.8 * colour.size.height_cm
+    assert (
+        grey.size.width_cm > 0.8 * colour.size.width_cm
+        and grey.size.height_cm > 0.8 * colour.size.height_cm
+    )
     # grey plans at least the colour frame's force, unless the conservative plan already stands at
     # the fragility cap of the most fragile plausible material (then it says so in its warnings)
     at_cap = max(grey.plan.finger_forces_n.values()) >= 0.99 * grey.plan.force_cap_n
@@ -406,7 +638,11 @@ def test_grey_frame_never_plans_less_than_the_colour_frame(pipe, demo_bgr, varia
         assert any("conservative material" in w for w in grey.warnings), grey.warnings
     else:
         for finger, f in colour.plan.finger_forces_n.items():
-            assert grey.plan.finger_forces_n[finger] >= 0.95 * f, (finger, grey.plan.finger_forces_n, f)
+            assert grey.plan.finger_forces_n[finger] >= 0.95 * f, (
+                finger,
+                grey.plan.finger_forces_n,
+                f,
+            )
     assert max(grey.plan.finger_forces_n.values()) > 0.5 * max(colour.plan.finger_forces_n.values())
 
 
@@ -455,6 +691,7 @@ def _edit(fn):
         d = json.loads(p.read_text())
         fn(d)
         p.write_text(json.dumps(d))
+
     return apply
 
 
@@ -480,32 +717,68 @@ def _obj0(d):
 
 
 EVAL_CASES = [
-    ("weight_g Infinity", lambda r: _edit_text(r, '"weight_g": ', '"weight_g": Infinity, "x_": '),
-     "images[0].objects"),
+    (
+        "weight_g Infinity",
+        lambda r: _edit_text(r, '"weight_g": ', '"weight_g": Infinity, "x_": '),
+        "images[0].objects",
+    ),
     ("weight_g NaN", _edit(lambda d: _obj0(d).update(weight_g=float("nan"))), "weight_g"),
     ("weight_g true", _edit(lambda d: _obj0(d).update(weight_g=True)), "weight_g"),
-    ("NaN truth corner", _edit(lambda d: d["images"][0]["marker"]["corners_px"][0].__setitem__(0, float("nan"))),
-     "images[0].marker.corners_px[0][0]"),
-    ("inf truth tvec", _edit(lambda d: d["images"][1]["marker"]["tvec_cm"].__setitem__(2, float("inf"))),
-     "images[1].marker.tvec_cm[2]"),
+    (
+        "NaN truth corner",
+        _edit(lambda d: d["images"][0]["marker"]["corners_px"][0].__setitem__(0, float("nan"))),
+        "images[0].marker.corners_px[0][0]",
+    ),
+    (
+        "inf truth tvec",
+        _edit(lambda d: d["images"][1]["marker"]["tvec_cm"].__setitem__(2, float("inf"))),
+        "images[1].marker.tvec_cm[2]",
+    ),
     ("NaN box", _edit(lambda d: _obj0(d)["bbox_xyxy"].__setitem__(1, float("nan"))), "bbox_xyxy"),
-    ("image path ..", _edit(lambda d: d["images"][0].update(file="../000000.jpg")), "leaves the dataset folder"),
-    ("image path absolute", _edit(lambda d: d["images"][0].update(file="/etc/passwd")), "leaves the dataset folder"),
+    (
+        "image path ..",
+        _edit(lambda d: d["images"][0].update(file="../000000.jpg")),
+        "leaves the dataset folder",
+    ),
+    (
+        "image path absolute",
+        _edit(lambda d: d["images"][0].update(file="/etc/passwd")),
+        "leaves the dataset folder",
+    ),
     ("image symlink outside", _symlink_outside, "resolves outside"),
-    ("mask path ..", _edit(lambda d: _obj0(d).update(mask_png="../../m.png")), "leaves the dataset folder"),
+    (
+        "mask path ..",
+        _edit(lambda d: _obj0(d).update(mask_png="../../m.png")),
+        "leaves the dataset folder",
+    ),
     ("truncated JPEG", _truncate_first, "truncated"),
     ("camera dist length", _edit(lambda d: d["camera"].update(dist=[0.0, 0.0, 0.0])), "distortion"),
     ("camera cx NaN", _edit(lambda d: d["camera"].update(cx=float("nan"))), "camera.cx"),
     ("camera fx inf", _edit(lambda d: d["camera"].update(fx=float("inf"))), "camera.fx"),
     ("camera fx 1e-300", _edit(lambda d: d["camera"].update(fx=1e-300)), "fx"),
     ("camera width 2**63-1", _edit(lambda d: d["camera"].update(width=2**63 - 1)), "camera"),
-    ("marker side_cm 1e-300", _edit(lambda d: d["marker"].update(side_cm=1e-300)), "marker.side_cm"),
-    ("marker side_cm inf", _edit(lambda d: d["marker"].update(side_cm=float("inf"))), "marker.side_cm"),
-    ("imu 400 digits", lambda r: _edit_text(r, '"roll_deg": ', '"roll_deg": ' + BIG + ', "x_": '),
-     "images[0].imu' (000000.jpg)"),
+    (
+        "marker side_cm 1e-300",
+        _edit(lambda d: d["marker"].update(side_cm=1e-300)),
+        "marker.side_cm",
+    ),
+    (
+        "marker side_cm inf",
+        _edit(lambda d: d["marker"].update(side_cm=float("inf"))),
+        "marker.side_cm",
+    ),
+    (
+        "imu 400 digits",
+        lambda r: _edit_text(r, '"roll_deg": ', '"roll_deg": ' + BIG + ', "x_": '),
+        "images[0].imu' (000000.jpg)",
+    ),
     ("imu {}", _edit(lambda d: d["images"][1].update(imu={})), "images[1].imu' (000001.jpg)"),
     ("imu boolean", _edit(lambda d: d["images"][1]["imu"].update(pitch_deg=True)), "images[1].imu"),
-    ("imu both forms", _edit(lambda d: d["images"][0]["imu"].update(quaternion_wxyz=[1, 0, 0, 0])), "images[0].imu"),
+    (
+        "imu both forms",
+        _edit(lambda d: d["images"][0]["imu"].update(quaternion_wxyz=[1, 0, 0, 0])),
+        "images[0].imu",
+    ),
     ("image size differs", _resize_first, "annotations.json says 1280x720"),
 ]
 
@@ -514,7 +787,17 @@ EVAL_CASES = [
 def test_eval_bad_set_gets_one_line(capsys, tmp_path, case, corrupt, fragment):
     root = _fpv_copy(tmp_path / "set")
     corrupt(root)
-    argv = ["eval", str(root), "--detector", "oracle", "--material", "given", "--limit", "1", "--no-progress"]
+    argv = [
+        "eval",
+        str(root),
+        "--detector",
+        "oracle",
+        "--material",
+        "given",
+        "--limit",
+        "1",
+        "--no-progress",
+    ]
     err = _one_line_error(capsys, argv)
     assert fragment in err, err
     with pytest.raises(DatasetError):
@@ -535,8 +818,23 @@ def test_eval_json_is_strict_json(capsys, tmp_path):
     root = _fpv_copy(tmp_path / "set", n=1)
     # a set whose only image has no objects: mAP cannot be computed (NaN inside the report)
     _edit(lambda d: d["images"][0].update(objects=[]))(root)
-    assert main(["eval", str(root), "--detector", "oracle", "--material", "given", "--no-progress", "--json",
-                 "--out", str(tmp_path / "rep")]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                str(root),
+                "--detector",
+                "oracle",
+                "--material",
+                "given",
+                "--no-progress",
+                "--json",
+                "--out",
+                str(tmp_path / "rep"),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     data = json.loads(out, parse_constant=_reject_constant)
     assert data["map50"] is None  # NaN became null
@@ -546,8 +844,22 @@ def test_eval_json_is_strict_json(capsys, tmp_path):
 def test_eval_report_escapes_control_characters(capsys, tmp_path):
     root = _fpv_copy(tmp_path / "set", n=1)
     _edit(lambda d: _obj0(d).update(name="evil\x00\x1b[2J\x1b[31mname|x\nrow"))(root)
-    assert main(["eval", str(root), "--detector", "oracle", "--material", "given", "--no-progress",
-                 "--out", str(tmp_path / "rep")]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                str(root),
+                "--detector",
+                "oracle",
+                "--material",
+                "given",
+                "--no-progress",
+                "--out",
+                str(tmp_path / "rep"),
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     md = (tmp_path / "rep" / "report.md").read_text()
     for text in (printed, md):
@@ -572,24 +884,33 @@ def test_one_pipeline_shared_by_four_threads_plans_as_sequential(pipe, fpv_set):
     """The contract in the README: Pipeline.run is thread-safe (the stateful stages run under a lock)."""
     jobs = [(DEMO, ImuReading.from_file(DEMO_IMU))]
     expected = [_outcome(pipe, *jobs[0])]
-    for a in list(fpv_set)[:12]:  # the first frames that plan, and the first that does not, in set order
+    for a in list(fpv_set)[
+        :12
+    ]:  # the first frames that plan, and the first that does not, in set order
         job = (str(fpv_set.image_path(a)), a.imu)
         out = _outcome(pipe, *job)
-        n_plan, n_err = sum(e[0] == "plan" for e in expected), sum(e[0] == "error" for e in expected)
+        n_plan, n_err = (
+            sum(e[0] == "plan" for e in expected),
+            sum(e[0] == "error" for e in expected),
+        )
         if (out[0] == "plan" and n_plan < 2) or (out[0] == "error" and n_err < 1):
             jobs.append(job)
             expected.append(out)
         if len(jobs) == 4:
             break
     assert sum(e[0] == "plan" for e in expected) >= 2, expected  # the test must compare real plans
-    assert all(e[0] == "plan" or e[1].endswith(("TargetError", "MarkerError")) for e in expected), expected
+    assert all(e[0] == "plan" or e[1].endswith(("TargetError", "MarkerError")) for e in expected), (
+        expected
+    )
     results: dict[tuple[int, int], tuple] = {}
     start = threading.Barrier(4)
 
     def worker(t: int) -> None:
         start.wait()
         for rep in range(2):
-            for j, (path, imu) in enumerate(jobs[::-1] if (t + rep) % 2 else jobs):  # different orders
+            for j, (path, imu) in enumerate(
+                jobs[::-1] if (t + rep) % 2 else jobs
+            ):  # different orders
                 k = len(jobs) - 1 - j if (t + rep) % 2 else j
                 results[(t, rep * len(jobs) + k)] = _outcome(pipe, path, imu)
 
@@ -614,17 +935,28 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 _json_scalars = st.one_of(
-    st.none(), st.booleans(), st.integers(min_value=-(10**400), max_value=10**400),
-    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(10**400), max_value=10**400),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
 )
-_json_values = st.recursive(_json_scalars, lambda inner: st.lists(inner, max_size=5)
-                            | st.dictionaries(st.text(max_size=6), inner, max_size=4), max_leaves=12)
+_json_values = st.recursive(
+    _json_scalars,
+    lambda inner: (
+        st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=6), inner, max_size=4)
+    ),
+    max_leaves=12,
+)
 
 
 def _config_fields() -> list[tuple[str, str]]:
     cfg = PipelineConfig()
-    return [(section, name) for section in PipelineConfig.model_fields
-            for name in type(getattr(cfg, section)).model_fields]
+    return [
+        (section, name)
+        for section in PipelineConfig.model_fields
+        for name in type(getattr(cfg, section)).model_fields
+    ]
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -646,8 +978,18 @@ def test_any_value_in_any_config_field_is_accepted_or_named(field, value):
             pass
 
 
-_imu_keys = st.sampled_from(["roll_deg", "pitch_deg", "yaw_deg", "quaternion_wxyz", "accel_mps2", "gyro_dps",
-                             "timestamp_s", "other"])
+_imu_keys = st.sampled_from(
+    [
+        "roll_deg",
+        "pitch_deg",
+        "yaw_deg",
+        "quaternion_wxyz",
+        "accel_mps2",
+        "gyro_dps",
+        "timestamp_s",
+        "other",
+    ]
+)
 
 
 @settings(max_examples=400, deadline=None)
@@ -671,12 +1013,21 @@ def test_a_stage_building_an_invalid_record_is_a_planning_error():
 
     class OverflowingWeight:
         def estimate(self, category, size, material):
-            return WeightEstimate(grams=float("inf"), lower_g=1.0, upper_g=float("inf"), rule="overflow")
+            return WeightEstimate(
+                grams=float("inf"), lower_g=1.0, upper_g=float("inf"), rule="overflow"
+            )
 
     demo = ImuReading.from_file(DEMO_IMU)
-    boxes = Pipeline(load_default_material_classifier=False).run(DEMO, demo, material="glass").detections
-    p = Pipeline(detector=GivenBoxesDetector(boxes), weight_model=OverflowingWeight(),
-                 load_default_material_classifier=False)
+    boxes = (
+        Pipeline(load_default_material_classifier=False)
+        .run(DEMO, demo, material="glass")
+        .detections
+    )
+    p = Pipeline(
+        detector=GivenBoxesDetector(boxes),
+        weight_model=OverflowingWeight(),
+        load_default_material_classifier=False,
+    )
     with pytest.raises(PlanningError, match="stage 'weight'.*grams") as exc:
         p.run(DEMO, demo, material="glass")
     assert exc.value.partial.plan is None and exc.value.partial.size is not None

@@ -44,11 +44,17 @@ def video():
     from visgrasp.sim.catalog import Instance
     from visgrasp.sim.render import SceneConfig, render_scene
 
-    cfg = SceneConfig(**HALF, n_distractors=(2, 2), distractor_categories=("cell phone",), noise_sigma=0.0)
+    cfg = SceneConfig(
+        **HALF, n_distractors=(2, 2), distractor_categories=("cell phone",), noise_sigma=0.0
+    )
     # a known phone lying in the marker plane (the sizing is then unbiased: see tests/sim/test_render.py)
     phone = Instance(mk.phone(15.0, 7.5, 0.6, 190.0), "flat")
-    sc = render_scene(3, cfg, target=phone, target_pose={"roll_deg": 0.0, "tilt_deg": 0.0, "depth_offset_cm": 0.0})
-    assert [o["category"] for o in sc.objects].count("cell phone") == 3  # distractors of the same category
+    sc = render_scene(
+        3, cfg, target=phone, target_pose={"roll_deg": 0.0, "tilt_deg": 0.0, "depth_offset_cm": 0.0}
+    )
+    assert [o["category"] for o in sc.objects].count(
+        "cell phone"
+    ) == 3  # distractors of the same category
     k = np.array([[cfg.fx, 0, cfg.cx], [0, cfg.fy, cfg.cy], [0, 0, 1.0]])
     rng = np.random.default_rng(14)
     oracle, frames, truth_boxes = FrameOracle(), [], []
@@ -59,8 +65,11 @@ def video():
         img = np.clip(img + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
         dets = []
         for obj, mask in zip(sc.objects, sc.masks, strict=True):
-            ys, xs = np.nonzero(cv2.warpPerspective(mask.astype(np.uint8), h, (cfg.width, cfg.height),
-                                                    flags=cv2.INTER_NEAREST))
+            ys, xs = np.nonzero(
+                cv2.warpPerspective(
+                    mask.astype(np.uint8), h, (cfg.width, cfg.height), flags=cv2.INTER_NEAREST
+                )
+            )
             box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
             dets.append(Detection(category=obj["category"], bbox_xyxy=box, score=0.9))
             if obj["is_target"]:
@@ -77,7 +86,9 @@ def _pipe(oracle):
 
 def test_rendered_video_keeps_identity_and_size_uncertainty_falls_with_views(video):
     frames, truth_boxes, oracle, (true_w, true_h) = video
-    recs = list(_pipe(oracle).stream(frames, options=StreamOptions(detect_every=2), material="plastic"))
+    recs = list(
+        _pipe(oracle).stream(frames, options=StreamOptions(detect_every=2), material="plastic")
+    )
     assert [r.status for r in recs] == ["ok"] * N_FRAMES
     assert [r.mode for r in recs] == ["detect", "track"] * (N_FRAMES // 2)
     assert {r.track_id for r in recs} == {0}  # the same phone all the way, not another one
@@ -87,7 +98,9 @@ def test_rendered_video_keeps_identity_and_size_uncertainty_falls_with_views(vid
     assert [r.size_views for r in detects] == [1, 2, 3, 4]
     w_std = [r.size.width_std_cm for r in detects]
     h_std = [r.size.height_std_cm for r in detects]
-    assert all(a > b for a, b in zip(w_std, w_std[1:])) and all(a > b for a, b in zip(h_std, h_std[1:]))
+    assert all(a > b for a, b in zip(w_std, w_std[1:])) and all(
+        a > b for a, b in zip(h_std, h_std[1:])
+    )
     single = detects[0].result.size
     fused = recs[-1].size
     assert abs(fused.width_cm - true_w) <= single.width_std_cm
@@ -107,7 +120,9 @@ def test_detection_frames_equal_run(video):
     assert len(detects) == 2
     for r in detects:
         alone = pipe.run(frames[r.index])
-        assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(update={"timings_ms": {}})
+        assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(
+            update={"timings_ms": {}}
+        )
     first = detects[0]  # one view: the stream's plan is run's plan
     assert first.plan == first.result.plan and first.size == first.result.size
 
@@ -121,12 +136,22 @@ def test_demo_frame_stream_equals_run():
         alone = pipe.run(img, imu, material="metal")
     except Exception as exc:  # the default detector's model is an optional extra
         pytest.skip(f"default detector unavailable: {exc}")
-    recs = list(pipe.stream([img, img.copy(), img.copy()], [imu] * 3, options=StreamOptions(detect_every=2),
-                            material="metal"))
+    recs = list(
+        pipe.stream(
+            [img, img.copy(), img.copy()],
+            [imu] * 3,
+            options=StreamOptions(detect_every=2),
+            material="metal",
+        )
+    )
     assert [r.mode for r in recs] == ["detect", "track", "detect"]
     for r in (recs[0], recs[2]):
-        assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(update={"timings_ms": {}})
-    assert recs[1].track_score > 0.95 and recs[1].target.bbox_xyxy == pytest.approx(alone.target.bbox_xyxy, abs=2.5)
+        assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(
+            update={"timings_ms": {}}
+        )
+    assert recs[1].track_score > 0.95 and recs[1].target.bbox_xyxy == pytest.approx(
+        alone.target.bbox_xyxy, abs=2.5
+    )
 
 
 def test_bad_frames_are_reported_and_the_stream_goes_on(video, tmp_path):
@@ -134,10 +159,40 @@ def test_bad_frames_are_reported_and_the_stream_goes_on(video, tmp_path):
     cut = tmp_path / "cut.jpg"
     cut.write_bytes(cv2.imencode(".jpg", frames[2])[1].tobytes()[:5000])
     no_marker = np.full_like(frames[0], 128)
-    seq = [frames[0], None, frames[1], no_marker, frames[2], cut, np.zeros((5,), np.uint8), frames[3], frames[4]]
+    seq = [
+        frames[0],
+        None,
+        frames[1],
+        no_marker,
+        frames[2],
+        cut,
+        np.zeros((5,), np.uint8),
+        frames[3],
+        frames[4],
+    ]
     recs = list(_pipe(oracle).stream(seq, options=StreamOptions(detect_every=0)))
-    assert [r.status for r in recs] == ["ok", "dropped", "ok", "no-marker", "ok", "corrupt", "corrupt", "ok", "ok"]
-    assert [r.mode for r in recs] == ["detect", "none", "track", "none", "detect", "none", "none", "track", "track"]
+    assert [r.status for r in recs] == [
+        "ok",
+        "dropped",
+        "ok",
+        "no-marker",
+        "ok",
+        "corrupt",
+        "corrupt",
+        "ok",
+        "ok",
+    ]
+    assert [r.mode for r in recs] == [
+        "detect",
+        "none",
+        "track",
+        "none",
+        "detect",
+        "none",
+        "none",
+        "track",
+        "track",
+    ]
     for r in recs:
         assert (r.message is None) == (r.status == "ok")
         if r.message:
@@ -149,7 +204,9 @@ def test_bad_frames_are_reported_and_the_stream_goes_on(video, tmp_path):
     assert recs[1].plan is not None and recs[1].plan_age_frames == 1
     assert recs[3].plan is None and recs[3].track_id is None
     assert recs[6].plan is not None and recs[6].plan_age_frames == 2
-    assert recs[4].track_id == 1 and recs[-1].track_id == 1  # a new track after the marker came back
+    assert (
+        recs[4].track_id == 1 and recs[-1].track_id == 1
+    )  # a new track after the marker came back
     assert iou(recs[-1].target.bbox_xyxy, truth_boxes[4]) > 0.8
 
 
@@ -171,8 +228,15 @@ def test_size_fusion_is_inverse_variance():
     assert got.height_cm == pytest.approx(20.0) and got.height_std_cm == pytest.approx(2 / 2**0.5)
 
 
-@pytest.mark.parametrize("kw", [dict(detect_every=-1), dict(track_scale=0.0), dict(min_track_score=1.5),
-                                dict(same_track_iou=0.0)])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(detect_every=-1),
+        dict(track_scale=0.0),
+        dict(min_track_score=1.5),
+        dict(same_track_iou=0.0),
+    ],
+)
 def test_stream_options_are_checked(kw):
     with pytest.raises(ConfigError):
         StreamOptions(**kw)
@@ -183,7 +247,9 @@ def test_cli_stream_prints_one_json_line_per_frame(video, tmp_path, capsys):
 
     frames = video[0][:4]
     path = tmp_path / "clip.avi"
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (HALF["width"], HALF["height"]))
+    out = cv2.VideoWriter(
+        str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (HALF["width"], HALF["height"])
+    )
     if not out.isOpened():
         pytest.skip("OpenCV here cannot write MJPG video")
     for f in frames:
@@ -191,8 +257,22 @@ def test_cli_stream_prints_one_json_line_per_frame(video, tmp_path, capsys):
     out.release()
     cfg = tmp_path / "given.toml"
     cfg.write_text('[detector]\nbackend = "given"\n')
-    assert main(["run", str(path), "--stream", "--jsonl", "--config", str(cfg), "--material", "plastic",
-                 "--background-detect"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(path),
+                "--stream",
+                "--jsonl",
+                "--config",
+                str(cfg),
+                "--material",
+                "plastic",
+                "--background-detect",
+            ]
+        )
+        == 0
+    )
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == len(frames)
     recs = [StreamFrame.model_validate(json.loads(line)) for line in lines]
@@ -201,10 +281,13 @@ def test_cli_stream_prints_one_json_line_per_frame(video, tmp_path, capsys):
     assert recs[0].marker is not None
 
 
-@pytest.mark.parametrize("argv, text", [
-    (["run", "missing.mp4", "--stream"], "video file not found"),
-    (["run", "x.jpg", "--jsonl"], "--jsonl is for --stream"),
-])
+@pytest.mark.parametrize(
+    "argv, text",
+    [
+        (["run", "missing.mp4", "--stream"], "video file not found"),
+        (["run", "x.jpg", "--jsonl"], "--jsonl is for --stream"),
+    ],
+)
 def test_cli_stream_errors_are_one_line(argv, text, capsys):
     from visgrasp.cli import main
 
@@ -218,9 +301,11 @@ def test_import_and_command_line_stay_light():
     import subprocess
     import sys
 
-    code = ("import sys, visgrasp; from visgrasp.cli import build_parser; build_parser(); "
-            "heavy = [m for m in ('torch', 'cv2', 'pybullet', 'torchvision', 'scipy', 'matplotlib') if m in sys.modules]; "
-            "assert not heavy, heavy")
+    code = (
+        "import sys, visgrasp; from visgrasp.cli import build_parser; build_parser(); "
+        "heavy = [m for m in ('torch', 'cv2', 'pybullet', 'torchvision', 'scipy', 'matplotlib') if m in sys.modules]; "
+        "assert not heavy, heavy"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -245,7 +330,9 @@ def test_a_view_that_disagrees_restarts_the_size_fusion():
     for _ in range(3):
         f.add(ObjectSize(width_cm=7.0, height_cm=20.0, width_std_cm=0.3, height_std_cm=0.8), notes)
     assert len(f.views) == 3 and not notes
-    got = f.add(ObjectSize(width_cm=12.0, height_cm=20.0, width_std_cm=0.3, height_std_cm=0.8), notes)
+    got = f.add(
+        ObjectSize(width_cm=12.0, height_cm=20.0, width_std_cm=0.3, height_std_cm=0.8), notes
+    )
     assert len(f.views) == 1 and got.width_cm == 12.0 and "restarted" in notes[0]
 
 
@@ -253,9 +340,14 @@ def test_a_scene_change_under_the_target_calls_a_full_detection(video):
     frames, truth_boxes, oracle, _ = video
     changed = frames[2].copy()
     x0, y0, x1, y1 = (int(v) for v in truth_boxes[2])
-    changed[y0:y1, x0:x1] = np.random.default_rng(1).integers(0, 255, (y1 - y0, x1 - x0, 3), dtype=np.uint8)
-    recs = list(_pipe(oracle).stream([frames[0], frames[1], changed, frames[3]],
-                                     options=StreamOptions(detect_every=0)))
+    changed[y0:y1, x0:x1] = np.random.default_rng(1).integers(
+        0, 255, (y1 - y0, x1 - x0, 3), dtype=np.uint8
+    )
+    recs = list(
+        _pipe(oracle).stream(
+            [frames[0], frames[1], changed, frames[3]], options=StreamOptions(detect_every=0)
+        )
+    )
     assert [r.mode for r in recs] == ["detect", "track", "none", "detect"]
     assert recs[2].status == "no-target" and recs[2].refresh_reason is None
     assert recs[2].plan is not None  # the last plan stays available meanwhile
@@ -268,20 +360,26 @@ def test_background_detection_keeps_tracking_and_takes_results_in_later(video):
 
     frames, truth_boxes, oracle, _ = video
     pipe = _pipe(oracle)
-    st = Streamer(pipe, StreamOptions(detect_every=2, background_detection=True), material="plastic")
+    st = Streamer(
+        pipe, StreamOptions(detect_every=2, background_detection=True), material="plastic"
+    )
     recs = []
     for i, f in enumerate(frames):
         recs.append(st.step(i, f))
         st.wait()  # the test waits for each detection, so that it is taken in at the next frame
     st.close()
     assert [r.status for r in recs] == ["ok"] * N_FRAMES
-    assert [r.mode for r in recs] == ["detect"] + ["track"] * (N_FRAMES - 1)  # never stopped to detect
+    assert [r.mode for r in recs] == ["detect"] + ["track"] * (
+        N_FRAMES - 1
+    )  # never stopped to detect
     assert {r.track_id for r in recs} == {0}
     merged = [r for r in recs if r.result is not None and r.mode == "track"]
     assert [r.result_index for r in merged] == [2, 4, 6] and [r.index for r in merged] == [3, 5, 7]
     for r in merged:  # each one is run's result on the frame it is of
         alone = pipe.run(frames[r.result_index], material="plastic")
-        assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(update={"timings_ms": {}})
+        assert r.result.model_copy(update={"timings_ms": {}}) == alone.model_copy(
+            update={"timings_ms": {}}
+        )
         assert r.plan_age_frames == 1
     assert recs[-1].size_views == 4
     for r, truth in zip(recs, truth_boxes, strict=True):
@@ -293,7 +391,9 @@ def test_a_periodic_detection_that_misses_keeps_the_tracked_target(video):
     blind = FrameOracle()
     blind.boxes = dict(oracle.boxes)
     blind.boxes[frames[2].tobytes()] = []  # the detector misses the target in frame 2 only
-    recs = list(_pipe(blind).stream(frames[:6], options=StreamOptions(detect_every=2), material="plastic"))
+    recs = list(
+        _pipe(blind).stream(frames[:6], options=StreamOptions(detect_every=2), material="plastic")
+    )
     assert [r.status for r in recs] == ["ok"] * 6
     assert [r.mode for r in recs] == ["detect", "track", "track", "track", "detect", "track"]
     assert any("found no target" in w and "tracked target is kept" in w for w in recs[2].warnings)
@@ -316,11 +416,15 @@ def test_a_planning_failure_on_a_tracked_frame_is_reported_not_raised(video):
             return super().estimate(*a, **k)
 
     frames, _, oracle, _ = video
-    pipe = Pipeline(detector=oracle, weight_model=FailsAfterFirst(), load_default_material_classifier=False)
+    pipe = Pipeline(
+        detector=oracle, weight_model=FailsAfterFirst(), load_default_material_classifier=False
+    )
     recs = list(pipe.stream(frames[:3], options=StreamOptions(detect_every=0), material="plastic"))
     assert [r.status for r in recs] == ["ok", "error", "error"]
     assert "weight out of range" in recs[1].message
-    assert recs[1].plan is not None and recs[1].plan == recs[0].plan  # the last good plan, with its age
+    assert (
+        recs[1].plan is not None and recs[1].plan == recs[0].plan
+    )  # the last good plan, with its age
 
 
 def test_schema_command_knows_the_stream_record(capsys):
@@ -328,4 +432,6 @@ def test_schema_command_knows_the_stream_record(capsys):
 
     assert main(["schema", "StreamFrame"]) == 0
     schema = json.loads(capsys.readouterr().out)
-    assert {"index", "status", "mode", "plan", "plan_age_frames", "size_views"} <= set(schema["properties"])
+    assert {"index", "status", "mode", "plan", "plan_age_frames", "size_views"} <= set(
+        schema["properties"]
+    )

@@ -61,7 +61,7 @@ def rects(shape, *boxes) -> np.ndarray:
     """Mask of the union of (x0, y0, x1, y1) rectangles, clipped to the image."""
     m = np.zeros(shape[:2], bool)
     for x0, y0, x1, y1 in boxes:
-        m[max(0, int(y0)): max(0, int(y1)), max(0, int(x0)): max(0, int(x1))] = True
+        m[max(0, int(y0)) : max(0, int(y1)), max(0, int(x0)) : max(0, int(x1))] = True
     return m
 
 
@@ -76,12 +76,16 @@ def check_draws(img, out, allowed: np.ndarray, must: np.ndarray, min_fraction: f
     """Same size and type; the input untouched; drawn over most of `must`, nothing outside `allowed`."""
     assert out.shape == img.shape and out.dtype == np.uint8
     diff = changed(img, out)
-    assert diff[must].mean() >= min_fraction, f"only {diff[must].mean():.0%} of where it should draw changed"
+    assert diff[must].mean() >= min_fraction, (
+        f"only {diff[must].mean():.0%} of where it should draw changed"
+    )
     stray = diff & ~allowed
     if stray.any():
         ys, xs = np.nonzero(stray)
-        raise AssertionError(f"{int(stray.sum())} pixels changed outside the drawing's region, within "
-                             f"x {xs.min()}..{xs.max()}, y {ys.min()}..{ys.max()}")
+        raise AssertionError(
+            f"{int(stray.sum())} pixels changed outside the drawing's region, within "
+            f"x {xs.min()}..{xs.max()}, y {ys.min()}..{ys.max()}"
+        )
 
 
 LABEL_ABOVE = (-40, -150, 560, 0)  # label bands: from the element's top-left, up to 150 px above
@@ -89,7 +93,9 @@ LABEL_ABOVE = (-40, -150, 560, 0)  # label bands: from the element's top-left, u
 
 def label_band(box):
     x0, y0 = box[0], box[1]
-    if y0 < -LABEL_ABOVE[1]:  # maybe no room above for a tall block: viz then puts it just below the top
+    if (
+        y0 < -LABEL_ABOVE[1]
+    ):  # maybe no room above for a tall block: viz then puts it just below the top
         return (x0 + LABEL_ABOVE[0], y0 + LABEL_ABOVE[1], x0 + LABEL_ABOVE[2], y0 - LABEL_ABOVE[1])
     return (x0 + LABEL_ABOVE[0], y0 + LABEL_ABOVE[1], x0 + LABEL_ABOVE[2], y0 + LABEL_ABOVE[3] + 12)
 
@@ -118,10 +124,15 @@ def test_detections_draw_boxes_and_target(demo, run):
     # the target's label above its box, the others' below theirs (baseline 16 s px under the box,
     # its band reaching a few px lower)
     below = 26 * text_scale(img)
-    allowed = rects(img.shape, *[grow(d.bbox_xyxy, 6) for d in result.detections],
-                    label_band(result.target.bbox_xyxy),
-                    *[(d.bbox_xyxy[0] - 40, d.bbox_xyxy[3], d.bbox_xyxy[0] + 560, d.bbox_xyxy[3] + below)
-                      for d in result.detections])
+    allowed = rects(
+        img.shape,
+        *[grow(d.bbox_xyxy, 6) for d in result.detections],
+        label_band(result.target.bbox_xyxy),
+        *[
+            (d.bbox_xyxy[0] - 40, d.bbox_xyxy[3], d.bbox_xyxy[0] + 560, d.bbox_xyxy[3] + below)
+            for d in result.detections
+        ],
+    )
     check_draws(img, out, allowed, border(img.shape, result.target.bbox_xyxy, 1), 0.9)
 
 
@@ -146,7 +157,9 @@ def test_marker_draws_both_ippe_poses_when_ambiguous(demo, run):
     one = viz.draw_marker(img, ambiguous, both_poses=False)
     both = viz.draw_marker(img, ambiguous)  # default: both when ambiguous
     assert changed(one, both).sum() > 30, "the second IPPE pose was not drawn"
-    assert np.array_equal(viz.draw_marker(img, result.marker), viz.draw_marker(img, result.marker, both_poses=False))
+    assert np.array_equal(
+        viz.draw_marker(img, result.marker), viz.draw_marker(img, result.marker, both_poses=False)
+    )
 
 
 def test_selection_draws_eq4_distances_from_the_marker(demo, run):
@@ -156,9 +169,12 @@ def test_selection_draws_eq4_distances_from_the_marker(demo, run):
     pts = [m] + [np.asarray(d.center) for d in result.detections]
     lo, hi = np.min(pts, 0), np.max(pts, 0)
     mids = [(m + p) / 2 for p in pts[1:]]
-    allowed = rects(img.shape, (lo[0] - 40, lo[1] - 40, hi[0] + 40, hi[1] + 40),
-                    (m[0] - 20, m[1] - 20, m[0] + 700, m[1] + 70),
-                    *[(p[0] - 10, p[1] - 50, p[0] + 320, p[1] + 10) for p in mids])
+    allowed = rects(
+        img.shape,
+        (lo[0] - 40, lo[1] - 40, hi[0] + 40, hi[1] + 40),
+        (m[0] - 20, m[1] - 20, m[0] + 700, m[1] + 70),
+        *[(p[0] - 10, p[1] - 50, p[0] + 320, p[1] + 10) for p in mids],
+    )
     out = viz.draw_selection(img, result)
     t = np.asarray(result.target.center)
     line = np.zeros(img.shape[:2], np.uint8)
@@ -176,8 +192,10 @@ def test_size_draws_dimension_lines_along_the_measured_axes(demo, run):
     # the drawing hugs the target: the measured outline and its dimension labels
     reach = DIM_REACH * text_scale(img)
     allowed = rects(img.shape, (x0 - 250, y0 - reach, x1 + 400, y1 + reach))
-    check_draws(img, out, allowed, border(img.shape, (xs.min(), ys.min(), xs.max(), ys.max()), 0), 0.02)
-    assert diff[int(y0):int(y1), int(x0):int(x1)].any()
+    check_draws(
+        img, out, allowed, border(img.shape, (xs.min(), ys.min(), xs.max(), ys.max()), 0), 0.02
+    )
+    assert diff[int(y0) : int(y1), int(x0) : int(x1)].any()
     assert not diff[:, : int(x0) - 250].any()
 
 
@@ -188,8 +206,13 @@ def test_size_draws_the_box_for_the_bbox_method(demo, run):
     out = viz.draw_size(img, result.model_copy(update={"size": size}))
     b = result.target.bbox_xyxy
     reach = DIM_REACH * text_scale(img)
-    check_draws(img, out, rects(img.shape, (b[0] - 250, b[1] - reach, b[2] + 400, b[3] + reach)),
-                border(img.shape, b, 1), 0.8)
+    check_draws(
+        img,
+        out,
+        rects(img.shape, (b[0] - 250, b[1] - reach, b[2] + 400, b[3] + reach)),
+        border(img.shape, b, 1),
+        0.8,
+    )
 
 
 def test_size_draws_a_world_fit_along_the_target_box(demo, run):
@@ -201,17 +224,24 @@ def test_size_draws_a_world_fit_along_the_target_box(demo, run):
     out = viz.draw_size(img, result)
     b = result.target.bbox_xyxy
     reach = DIM_REACH * text_scale(img)
-    check_draws(img, out, rects(img.shape, (b[0] - 250, b[1] - reach, b[2] + 400, b[3] + reach)),
-                border(img.shape, b, 1), 0.8)
+    check_draws(
+        img,
+        out,
+        rects(img.shape, (b[0] - 250, b[1] - reach, b[2] + 400, b[3] + reach)),
+        border(img.shape, b, 1),
+        0.8,
+    )
     # lying, h is the longer extent: on a wide box h goes under it, upright the box's width is w
-    wide = result.target.model_copy(update={"bbox_xyxy": (b[0] - 150, b[1] + 150, b[2] + 150, b[3] - 50)})
+    wide = result.target.model_copy(
+        update={"bbox_xyxy": (b[0] - 150, b[1] + 150, b[2] + 150, b[3] - 50)}
+    )
     s = text_scale(img)
     for model, first in (("upright", "w"), ("lying", "h")):
         size = result.size.model_copy(update={"model": model})
         out2 = viz.draw_size(img, size, result.marker, wide)
         x0, _, x1, y1 = wide.bbox_xyxy
         # the label's dark band, centred under the box: the run of changed columns through its middle
-        cols = changed(img, out2)[int(y1 + 26 * s): int(y1 + reach)].any(axis=0)
+        cols = changed(img, out2)[int(y1 + 26 * s) : int(y1 + reach)].any(axis=0)
         mid = int((x0 + x1) / 2)
         lo, hi = mid, mid
         while cols[lo - 1]:
@@ -219,8 +249,11 @@ def test_size_draws_a_world_fit_along_the_target_box(demo, run):
         while cols[hi + 1]:
             hi += 1
         xs = np.array([lo, hi])
-        label = (f"w {size.width_cm:.1f} +- {size.width_std_cm:.1f} cm ({model})" if first == "w"
-                 else f"h {size.height_cm:.1f} +- {size.height_std_cm:.1f} cm")
+        label = (
+            f"w {size.width_cm:.1f} +- {size.width_std_cm:.1f} cm ({model})"
+            if first == "w"
+            else f"h {size.height_cm:.1f} +- {size.height_std_cm:.1f} cm"
+        )
         tw = cv2.getTextSize(label, viz.FONT, 0.42 * s, max(1, round(s)))[0][0]
         assert abs((xs.max() - xs.min() + 1) - (tw + 4)) <= 4, (model, xs.max() - xs.min() + 1, tw)
     # without a target to place it on, the numbers alone
@@ -240,7 +273,11 @@ def test_material_map_and_probabilities(demo, mapped):
     assert region.sum() == (xs.max() - xs.min() + 1) * (ys.max() - ys.min() + 1)
     assert np.array_equal(mat.region_masks[mat.label].decode(), mat.mask.decode())
     x0, y0, x1, y1 = mapped.target.bbox_xyxy
-    bars = (x1, y0 - 4, x1 + 520, y0 + 220) if x1 + 420 < img.shape[1] else (x0 - 520, y0 - 4, x0, y0 + 220)
+    bars = (
+        (x1, y0 - 4, x1 + 520, y0 + 220)
+        if x1 + 420 < img.shape[1]
+        else (x0 - 520, y0 - 4, x0, y0 + 220)
+    )
     out = viz.draw_material(img, mapped)
     check_draws(img, out, region | rects(img.shape, bars), region, 0.7)
     # the map alone, without probabilities or a target to place bars against, still draws
@@ -265,15 +302,23 @@ def test_plan_inset_is_the_hand_diagram(demo, run):
     hd = viz.hand_diagram(result.plan, height_px=int(h * 0.4))
     inset = (w - hd.shape[1] - 4, 4, w - 4, 4 + hd.shape[0])
     check_draws(img, out, rects(img.shape, inset), rects(img.shape, inset), 0.9)
-    assert np.array_equal(out[4: 4 + hd.shape[0], w - hd.shape[1] - 4: w - 4], hd)
+    assert np.array_equal(out[4 : 4 + hd.shape[0], w - hd.shape[1] - 4 : w - 4], hd)
 
 
 def test_hand_diagram_shows_force_in_contact_fingers_only(run):
     result, _ = run
     plan = result.plan
-    tip = plan.model_copy(update={"grasp_type": GraspType.TIP, "contact_fingers": ["thumb", "index"],
-                                  "finger_forces_n": {**{f: 0.0 for f in plan.finger_forces_n},
-                                                      "thumb": 2.0, "index": 2.0}})
+    tip = plan.model_copy(
+        update={
+            "grasp_type": GraspType.TIP,
+            "contact_fingers": ["thumb", "index"],
+            "finger_forces_n": {
+                **{f: 0.0 for f in plan.finger_forces_n},
+                "thumb": 2.0,
+                "index": 2.0,
+            },
+        }
+    )
     a, b = viz.hand_diagram(plan), viz.hand_diagram(tip)
     assert a.shape == b.shape == (320, 560, 3)
     # the middle..little discs go from filled to hollow: the area right of the index differs
@@ -301,8 +346,16 @@ def test_overlay_composes_the_stages(demo, run, tmp_path):
 def test_json_round_trip_draws_identically(demo, mapped):
     img, _ = demo
     loaded = GraspResult.from_json(mapped.to_json())
-    for f in (viz.draw_detections, viz.draw_marker, viz.draw_selection, viz.draw_size,
-              viz.draw_material, viz.draw_weight, viz.draw_plan, viz.draw_overlay):
+    for f in (
+        viz.draw_detections,
+        viz.draw_marker,
+        viz.draw_selection,
+        viz.draw_size,
+        viz.draw_material,
+        viz.draw_weight,
+        viz.draw_plan,
+        viz.draw_overlay,
+    ):
         assert np.array_equal(f(img, mapped), f(img, loaded)), f.__name__
 
 
@@ -318,8 +371,12 @@ def test_every_step_through_record_draws(demo, run):
         names.append(stage)
     assert names == ["marker", "detect", "target", "size", "material", "weight", "plan", "result"]
     # a stage record drawn with its context is the same picture as the whole result's
-    assert np.array_equal(viz.draw_stage(img, "size", seen["size"], seen), viz.draw_size(img, result))
-    assert np.array_equal(viz.draw_stage(img, "target", seen["target"], seen), viz.draw_selection(img, result))
+    assert np.array_equal(
+        viz.draw_stage(img, "size", seen["size"], seen), viz.draw_size(img, result)
+    )
+    assert np.array_equal(
+        viz.draw_stage(img, "target", seen["target"], seen), viz.draw_selection(img, result)
+    )
     with pytest.raises(InputError, match="unknown stage"):
         viz.draw_stage(img, "bogus", None)
 
@@ -329,8 +386,16 @@ def test_result_without_imu_or_mask_still_draws(pipe, demo):
     img, _ = demo
     result = pipe.run(img, None)  # no IMU: the pose falls back, the plan assumes the worst case
     assert result.imu is None and result.target.mask is None and result.material.mask is None
-    for f in (viz.draw_detections, viz.draw_marker, viz.draw_selection, viz.draw_size,
-              viz.draw_material, viz.draw_weight, viz.draw_plan, viz.draw_overlay):
+    for f in (
+        viz.draw_detections,
+        viz.draw_marker,
+        viz.draw_selection,
+        viz.draw_size,
+        viz.draw_material,
+        viz.draw_weight,
+        viz.draw_plan,
+        viz.draw_overlay,
+    ):
         assert changed(img, f(img, result)).sum() > 100, f.__name__
 
 
@@ -348,8 +413,14 @@ def test_records_without_context_still_draw(demo, run):
     given = MaterialEstimate(label="glass", probabilities={"glass": 1.0}, source="given")
     assert changed(img, viz.draw_material(img, given)).any()
     # a marker without the second IPPE pose, asked for both: one pose drawn, no error
-    single = result.marker.model_copy(update={"alternative_rvec": None, "alternative_tvec_cm": None,
-                                              "alternative_reprojection_error_px": None, "ambiguous": True})
+    single = result.marker.model_copy(
+        update={
+            "alternative_rvec": None,
+            "alternative_tvec_cm": None,
+            "alternative_reprojection_error_px": None,
+            "ambiguous": True,
+        }
+    )
     assert changed(img, viz.draw_marker(img, single)).any()
     # a weight without density or planning mass, and a detection list without a target
     w = result.weight.model_copy(update={"planning_g": None, "density_g_cm3": None})
@@ -384,13 +455,15 @@ def test_bad_inputs_are_named(demo, run):
 # ---------------------------------------------------------------------------- grasp trace
 def test_force_trace_plots_the_grasp_log(run):
     pytest.importorskip("matplotlib")
+    from visgrasp.cli.grasp import make_backend, simulated_object
     from visgrasp.control.controller import ControllerConfig, SlipController
     from visgrasp.control.log import GraspLog
-    from visgrasp.cli.grasp import make_backend, simulated_object
 
     result, _ = run
     with make_backend("mock", simulated_object(None, result.plan)) as backend:
-        log = SlipController(backend, ControllerConfig()).run(result.plan, grasp_type=result.plan.grasp_type)
+        log = SlipController(backend, ControllerConfig()).run(
+            result.plan, grasp_type=result.plan.grasp_type
+        )
     fig = viz.force_trace(log)
     ax_f, ax_t = fig.axes[:2]
     measured = {ln.get_label(): ln for ln in ax_f.get_lines()}
@@ -403,8 +476,17 @@ def test_force_trace_plots_the_grasp_log(run):
     assert np.allclose(ax_t.get_lines()[1].get_ydata(), log.column("thumb_rotation", "command"))
     pic = viz.figure_to_image(fig)
     assert pic.ndim == 3 and pic.shape[2] == 3 and pic.std() > 5
-    empty = GraspLog.model_validate({**log.model_dump(), "t_s": [], "phase": [], "slip": [], "command": [],
-                                     "effort": [], "fsr": []})
+    empty = GraspLog.model_validate(
+        {
+            **log.model_dump(),
+            "t_s": [],
+            "phase": [],
+            "slip": [],
+            "command": [],
+            "effort": [],
+            "fsr": [],
+        }
+    )
     with pytest.raises(InputError, match="no samples"):
         viz.force_trace(empty)
     with pytest.raises(InputError, match="needs a GraspLog"):
@@ -421,7 +503,9 @@ def test_readme_pictures_come_from_the_script(tmp_path):
     pytest.importorskip("PIL")
     root = Path(__file__).resolve().parent.parent
     readme = (root / "README.md").read_text(encoding="utf-8")
-    spec = importlib.util.spec_from_file_location("make_readme_figures", root / "scripts" / "make_readme_figures.py")
+    spec = importlib.util.spec_from_file_location(
+        "make_readme_figures", root / "scripts" / "make_readme_figures.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     written = mod.make(tmp_path)
@@ -432,4 +516,6 @@ def test_readme_pictures_come_from_the_script(tmp_path):
         new, old = cv2.imread(str(p)), cv2.imread(str(committed))
         assert new.shape == old.shape
         # a few pixels may move with another torch or OpenCV build; a changed drawing moves many
-        assert np.mean(np.abs(new.astype(int) - old.astype(int))) < 2.0, f"re-run the script: {p.name} is stale"
+        assert np.mean(np.abs(new.astype(int) - old.astype(int))) < 2.0, (
+            f"re-run the script: {p.name} is stale"
+        )

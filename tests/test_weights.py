@@ -90,8 +90,14 @@ def registry(monkeypatch):
 
 def _record(tmp_path, data: bytes = b"weights" * 100, **kw) -> W.WeightsRecord:
     (tmp_path / "m.onnx").write_bytes(data)
-    fields = dict(name="my-model", filename="m.onnx", sha256=hashlib.sha256(b"weights" * 100).hexdigest(),
-                  size_bytes=700, how_to_get="export it with `yolo export format=onnx`", directory=tmp_path)
+    fields = dict(
+        name="my-model",
+        filename="m.onnx",
+        sha256=hashlib.sha256(b"weights" * 100).hexdigest(),
+        size_bytes=700,
+        how_to_get="export it with `yolo export format=onnx`",
+        directory=tmp_path,
+    )
     fields.update(kw)
     return W.WeightsRecord(**fields)
 
@@ -105,13 +111,32 @@ def test_registered_file_resolves_and_is_verified(tmp_path, registry):
 @pytest.mark.parametrize(
     "data, kw, pattern",
     [
-        (None, {}, r"'my-model' \(m.onnx\) not found \(expected sha256 [0-9a-f]{64}\); looked in: .*m.onnx\. "
-                   r"Nothing is downloaded: export it with `yolo export format=onnx`"),
-        (b"weights" * 50, {}, r"m.onnx is truncated: 350 bytes, expected 700 bytes \(sha256 [0-9a-f]{64}\).*how to get it: export it"),
-        (b"", {"size_bytes": None}, r"is truncated: 0 bytes, expected a non-empty file.*how to get it"),
-        (b"version https://git-lfs.github.com/spec/v1\noid sha256:abc\nsize 700\n", {},
-         r"is a Git LFS pointer \(\d+ bytes\), not the weights: run `git lfs pull`.*expected sha256"),
-        (b"x" * 700, {}, r"has sha256 [0-9a-f]{64}, expected [0-9a-f]{64}: the file is corrupt.*how to get it: export"),
+        (
+            None,
+            {},
+            r"'my-model' \(m.onnx\) not found \(expected sha256 [0-9a-f]{64}\); looked in: .*m.onnx\. "
+            r"Nothing is downloaded: export it with `yolo export format=onnx`",
+        ),
+        (
+            b"weights" * 50,
+            {},
+            r"m.onnx is truncated: 350 bytes, expected 700 bytes \(sha256 [0-9a-f]{64}\).*how to get it: export it",
+        ),
+        (
+            b"",
+            {"size_bytes": None},
+            r"is truncated: 0 bytes, expected a non-empty file.*how to get it",
+        ),
+        (
+            b"version https://git-lfs.github.com/spec/v1\noid sha256:abc\nsize 700\n",
+            {},
+            r"is a Git LFS pointer \(\d+ bytes\), not the weights: run `git lfs pull`.*expected sha256",
+        ),
+        (
+            b"x" * 700,
+            {},
+            r"has sha256 [0-9a-f]{64}, expected [0-9a-f]{64}: the file is corrupt.*how to get it: export",
+        ),
         (b"weights" * 101, {}, r"has sha256 [0-9a-f]{64}, 707 bytes instead of 700, expected"),
     ],
     ids=["missing", "truncated", "empty", "lfs-pointer", "mismatch", "longer"],
@@ -129,7 +154,9 @@ def test_each_bad_file_gives_one_message(tmp_path, registry, data, kw, pattern):
 
 
 def test_unknown_name_and_bad_registrations(tmp_path, registry):
-    with pytest.raises(WeightsFileError, match="unknown weights 'nope'; known: .*material-lite0-real"):
+    with pytest.raises(
+        WeightsFileError, match="unknown weights 'nope'; known: .*material-lite0-real"
+    ):
         W.locate("nope")
     W.register(_record(tmp_path))
     with pytest.raises(WeightsFileError, match="already registered"):
@@ -169,8 +196,16 @@ def test_manifest_registers_files_beside_it(tmp_path, registry):
         ("[[weights]\n", ".toml", "cannot parse weights manifest"),
         ('{"weights": 3}', ".json", "must hold a list 'weights'"),
         ('[[weights]]\nname = "a"\nfilename = "b"\n', ".toml", r"entry 0: missing \['sha256'\]"),
-        ('[[weights]]\nname = "a"\nfilename = "b"\nsha256 = ""\nurl = "x"\n', ".toml", r"unknown keys \['url'\]"),
-        ('[[weights]]\nname = "a"\nfilename = "b"\nsha256 = ""\nsize_bytes = -1\n', ".toml", "size_bytes must be a positive"),
+        (
+            '[[weights]]\nname = "a"\nfilename = "b"\nsha256 = ""\nurl = "x"\n',
+            ".toml",
+            r"unknown keys \['url'\]",
+        ),
+        (
+            '[[weights]]\nname = "a"\nfilename = "b"\nsha256 = ""\nsize_bytes = -1\n',
+            ".toml",
+            "size_bytes must be a positive",
+        ),
     ],
 )
 def test_bad_manifests_are_named(tmp_path, registry, text, suffix, pattern):
@@ -195,9 +230,14 @@ def test_a_detector_found_by_registry_name(tmp_path, registry):
     model = tmp_path / "one.onnx"
     export_constant_onnx(model, rows, size=(64, 64))
     man = tmp_path / "w.toml"
-    man.write_text(f'[[weights]]\nname = "one"\nfilename = "one.onnx"\nsha256 = "{W.sha256_of(model)}"\n')
+    man.write_text(
+        f'[[weights]]\nname = "one"\nfilename = "one.onnx"\nsha256 = "{W.sha256_of(model)}"\n'
+    )
     cfg = DetectorConfig(
-        backend="yolo-onnx", labels=["cup"], score_threshold=0.5, input_size=(64, 64),
+        backend="yolo-onnx",
+        labels=["cup"],
+        score_threshold=0.5,
+        input_size=(64, 64),
         user_model={"weights": "one", "weights_manifest": man},
     )
     (d,) = build_detector(cfg).detect(np.zeros((64, 64, 3), np.uint8))

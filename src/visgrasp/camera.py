@@ -40,11 +40,19 @@ class Camera:
             object.__setattr__(self, name, float(v))
         for name in ("width", "height"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 < v <= MAX_IMAGE_SIDE_PX:
-                raise CalibrationError(f"camera image {name} must be an integer in 1..{MAX_IMAGE_SIDE_PX} px, got {v!r}")
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, np.integer))
+                or not 0 < v <= MAX_IMAGE_SIDE_PX
+            ):
+                raise CalibrationError(
+                    f"camera image {name} must be an integer in 1..{MAX_IMAGE_SIDE_PX} px, got {v!r}"
+                )
             object.__setattr__(self, name, int(v))
         if not (self.fx > 0 and self.fy > 0):
-            raise CalibrationError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+            raise CalibrationError(
+                f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}"
+            )
         # A pinhole lens sees between ~1 and ~170 degrees: beyond that fx is a typo (or a unit error)
         for name, f, side in (("fx", self.fx, self.width), ("fy", self.fy, self.height)):
             if not 0.04 * side <= f <= 100.0 * side:
@@ -54,13 +62,19 @@ class Camera:
                 )
         for name, c, side in (("cx", self.cx, self.width), ("cy", self.cy, self.height)):
             if not 0.0 <= c <= side:
-                raise CalibrationError(f"camera principal point {name} = {c:g} px lies outside the image (0..{side} px)")
+                raise CalibrationError(
+                    f"camera principal point {name} = {c:g} px lies outside the image (0..{side} px)"
+                )
         try:
             d = np.asarray(self.dist, dtype=np.float64).ravel()
         except (TypeError, ValueError):
-            raise CalibrationError(f"distortion coefficients must be numbers, got {self.dist!r}") from None
+            raise CalibrationError(
+                f"distortion coefficients must be numbers, got {self.dist!r}"
+            ) from None
         if d.size not in (4, 5, 8, 12, 14):
-            raise CalibrationError(f"distortion coefficients: expected 4, 5, 8, 12 or 14 values, got {d.size}")
+            raise CalibrationError(
+                f"distortion coefficients: expected 4, 5, 8, 12 or 14 values, got {d.size}"
+            )
         if not np.all(np.isfinite(d)):
             raise CalibrationError("distortion coefficients must be finite")
         if np.any(np.abs(d) > 1e4):
@@ -76,7 +90,9 @@ class Camera:
     def from_config(cls, cfg: CameraConfig) -> Camera:
         if cfg.calibration_file is not None:
             return cls.load(cfg.calibration_file)
-        return cls(cfg.fx, cfg.fy, cfg.cx, cfg.cy, cfg.width, cfg.height, np.asarray(cfg.dist, float))
+        return cls(
+            cfg.fx, cfg.fy, cfg.cx, cfg.cy, cfg.width, cfg.height, np.asarray(cfg.dist, float)
+        )
 
     @classmethod
     def load(cls, path: str | Path) -> Camera:
@@ -100,7 +116,9 @@ class Camera:
             return cls._from_filestorage(p)
         except CalibrationError as exc:
             msg = str(exc)
-            raise CalibrationError(msg if str(p) in msg else f"calibration file {p}: {msg}") from None
+            raise CalibrationError(
+                msg if str(p) in msg else f"calibration file {p}: {msg}"
+            ) from None
         except (ValueError, KeyError, TypeError, OverflowError, UnicodeDecodeError) as exc:
             raise CalibrationError(f"malformed calibration file {p}: {exc}") from None
 
@@ -116,15 +134,28 @@ class Camera:
             if w is None or h is None:
                 raise CalibrationError(f"{origin}: image_width and image_height are required")
             if k[0, 1] != 0 or np.any(k[2] != (0, 0, 1)) or k[1, 0] != 0:
-                raise CalibrationError(f"{origin}: camera_matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
-            return cls(k[0, 0], k[1, 1], k[0, 2], k[1, 2], _whole(w, "image_width"), _whole(h, "image_height"),
-                       np.asarray(dist, float))
+                raise CalibrationError(
+                    f"{origin}: camera_matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]"
+                )
+            return cls(
+                k[0, 0],
+                k[1, 1],
+                k[0, 2],
+                k[1, 2],
+                _whole(w, "image_width"),
+                _whole(h, "image_height"),
+                np.asarray(dist, float),
+            )
         missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
         if missing:
             raise CalibrationError(f"{origin}: missing field(s) {missing}")
         return cls(
-            _number(data["fx"], "fx"), _number(data["fy"], "fy"), _number(data["cx"], "cx"), _number(data["cy"], "cy"),
-            _whole(data["width"], "width"), _whole(data["height"], "height"),
+            _number(data["fx"], "fx"),
+            _number(data["fy"], "fy"),
+            _number(data["cx"], "cx"),
+            _number(data["cy"], "cy"),
+            _whole(data["width"], "width"),
+            _whole(data["height"], "height"),
             np.asarray(data.get("dist", [0] * 5), float),
         )
 
@@ -137,7 +168,9 @@ class Camera:
         try:
             fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
         except (cv2.error, SystemError) as exc:
-            raise CalibrationError(f"calibration file {p} is not valid OpenCV YAML/XML ({_first_line(exc)})") from None
+            raise CalibrationError(
+                f"calibration file {p} is not valid OpenCV YAML/XML ({_first_line(exc)})"
+            ) from None
         if not fs.isOpened():
             raise CalibrationError(f"cannot open calibration file {p}")
         try:
@@ -146,7 +179,9 @@ class Camera:
             w = fs.getNode("image_width").real()
             h = fs.getNode("image_height").real()
         except (cv2.error, SystemError) as exc:
-            raise CalibrationError(f"calibration file {p}: unreadable node ({_first_line(exc)})") from None
+            raise CalibrationError(
+                f"calibration file {p}: unreadable node ({_first_line(exc)})"
+            ) from None
         finally:
             fs.release()
         if k is None or k.shape != (3, 3):
@@ -154,7 +189,15 @@ class Camera:
         if not (math.isfinite(w) and math.isfinite(h) and w > 0 and h > 0):
             raise CalibrationError(f"{p}: 'image_width'/'image_height' missing")
         d = np.zeros(5) if d is None else d.ravel()
-        return cls(k[0, 0], k[1, 1], k[0, 2], k[1, 2], _whole(w, "image_width"), _whole(h, "image_height"), d)
+        return cls(
+            k[0, 0],
+            k[1, 1],
+            k[0, 2],
+            k[1, 2],
+            _whole(w, "image_width"),
+            _whole(h, "image_height"),
+            d,
+        )
 
     def save_json(self, path: str | Path) -> None:
         Path(path).write_text(
@@ -180,7 +223,9 @@ class Camera:
         if (width, height) == (self.width, self.height):
             return self
         sx, sy = width / self.width, height / self.height
-        return Camera(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, width, height, self.dist)
+        return Camera(
+            self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, width, height, self.dist
+        )
 
     def undistort_points(self, pts_px: np.ndarray) -> np.ndarray:
         """Pixel points (N,2) -> undistorted pixel points (N,2) in the same camera matrix."""
@@ -204,9 +249,13 @@ class Camera:
         import cv2
 
         pts = np.ascontiguousarray(np.asarray(pts_cam, dtype=np.float64).reshape(-1, 3))
-        if not np.any(self.dist):  # pinhole: the same numbers without cv2's per-call overhead (hot in sizing)
+        if not np.any(
+            self.dist
+        ):  # pinhole: the same numbers without cv2's per-call overhead (hot in sizing)
             k = self.K
-            with np.errstate(divide="ignore", invalid="ignore"):  # as cv2: a point at z = 0 is not finite
+            with np.errstate(
+                divide="ignore", invalid="ignore"
+            ):  # as cv2: a point at z = 0 is not finite
                 x, y = pts[:, 0] / pts[:, 2], pts[:, 1] / pts[:, 2]
             return np.stack([k[0, 0] * x + k[0, 1] * y + k[0, 2], k[1, 1] * y + k[1, 2]], axis=1)
         out, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.K, self.dist)
@@ -250,7 +299,9 @@ def _whole(v, name: str) -> int:
     """An image side from a file: a whole number in range (4.5 px or 1e300 px is not a side)."""
     f = _number(v, name)
     if not (math.isfinite(f) and f == int(f) and 0 < f <= MAX_IMAGE_SIDE_PX):
-        raise CalibrationError(f"'{name}' must be a whole number of pixels in 1..{MAX_IMAGE_SIDE_PX}, got {v!r}")
+        raise CalibrationError(
+            f"'{name}' must be a whole number of pixels in 1..{MAX_IMAGE_SIDE_PX}, got {v!r}"
+        )
     return int(f)
 
 
@@ -258,7 +309,9 @@ def _first_line(exc: BaseException) -> str:
     inner = exc.__cause__ or exc.__context__  # the SystemError wraps OpenCV's own message
     text = str(inner if inner is not None else exc).strip().splitlines()
     line = text[-1] if text else type(exc).__name__
-    if "error: " in line:  # "OpenCV(4.x) /path/file.cpp:681: error: (-212:Parsing error) ... in function"
+    if (
+        "error: " in line
+    ):  # "OpenCV(4.x) /path/file.cpp:681: error: (-212:Parsing error) ... in function"
         line = line.split("error: ", 1)[1].split(" in function")[0]
     return line[:120]
 
@@ -309,5 +362,6 @@ def pixels_to_marker_plane(pts_px: np.ndarray, marker, camera: Camera) -> np.nda
     with ``rvec`` and ``tvec_cm``, e.g. a `records.MarkerPose`). Returns marker-frame points
     (N,3), cm; z is ~0 by construction.
     """
-    return pixels_to_plane_frame(np.asarray(pts_px, dtype=np.float64).reshape(-1, 2), marker.rvec,
-                                 marker.tvec_cm, camera)
+    return pixels_to_plane_frame(
+        np.asarray(pts_px, dtype=np.float64).reshape(-1, 2), marker.rvec, marker.tvec_cm, camera
+    )

@@ -68,7 +68,9 @@ class FragilityTable:
         entries = {}
         for key, val in data.items():
             if key.count("/") != 1 or not isinstance(val, dict):
-                raise ConfigError(f"{origin}: entry '{key}' must be a table named 'material/category'")
+                raise ConfigError(
+                    f"{origin}: entry '{key}' must be a table named 'material/category'"
+                )
             mat, cat = key.split("/")
             unknown = set(val) - {"median_n", "log_sigma", "mode", "source"}
             if unknown:
@@ -78,14 +80,18 @@ class FragilityTable:
             except KeyError:
                 raise ConfigError(f"{origin}: '{key}.median_n' is missing") from None
             except (TypeError, ValueError):
-                raise ConfigError(f"{origin}: '{key}': median_n and log_sigma must be numbers") from None
+                raise ConfigError(
+                    f"{origin}: '{key}': median_n and log_sigma must be numbers"
+                ) from None
             if not (med > 0 and math.isfinite(med)):
                 raise ConfigError(f"{origin}: '{key}.median_n' must be > 0, got {med}")
             if not (0 <= sig < 3):
                 raise ConfigError(f"{origin}: '{key}.log_sigma' must be in [0, 3), got {sig}")
             mode = str(val.get("mode", "crush"))
             if mode not in ("crush", "squeeze-out"):
-                raise ConfigError(f"{origin}: '{key}.mode' must be 'crush' or 'squeeze-out', got '{mode}'")
+                raise ConfigError(
+                    f"{origin}: '{key}.mode' must be 'crush' or 'squeeze-out', got '{mode}'"
+                )
             entries[(mat, cat)] = Fragility(med, sig, mode, str(val.get("source", "")))
         return cls(entries, origin)
 

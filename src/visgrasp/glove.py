@@ -31,7 +31,9 @@ class FingerSpec(_Strict):
 
     base_mm: tuple[float, float, float]
     base_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    links_mm: tuple[float, float, float] = Field(description="proximal, middle, distal link lengths")
+    links_mm: tuple[float, float, float] = Field(
+        description="proximal, middle, distal link lengths"
+    )
 
     @model_validator(mode="after")
     def _links(self) -> FingerSpec:
@@ -50,7 +52,9 @@ class GraspPosture(_Strict):
 
     @model_validator(mode="after")
     def _fingers(self) -> GraspPosture:
-        unknown = (set(self.contact_fingers) | set(self.joints_deg) | set(self.drive_deg)) - set(FINGERS)
+        unknown = (set(self.contact_fingers) | set(self.joints_deg) | set(self.drive_deg)) - set(
+            FINGERS
+        )
         if unknown:
             raise ValueError(f"unknown finger name(s) {sorted(unknown)}; expected {list(FINGERS)}")
         if "thumb" not in self.contact_fingers or len(self.contact_fingers) < 2:
@@ -153,7 +157,9 @@ class GloveModel(_Strict):
         r_local = np.column_stack([link, axis, normal])
         return np.asarray(spec.base_mm, dtype=float) + base @ pos, base @ r_local
 
-    def contact_frames(self, grasp_type: GraspType | str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    def contact_frames(
+        self, grasp_type: GraspType | str
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Fingertip frames of every contact finger in the posture of `grasp_type`."""
         gt = GraspType(grasp_type)
         post = self.grasps[gt]
@@ -170,7 +176,14 @@ class GloveModel(_Strict):
 def rotation_zyx(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
     """Rz(yaw) Ry(pitch) Rx(roll), the convention of ImuReading."""
     r, p, y = (math.radians(a) for a in (roll_deg, pitch_deg, yaw_deg))
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
     rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
     ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])

@@ -62,7 +62,9 @@ def read_image_file(path: str | Path, flags: int | None = None) -> np.ndarray:
     if cut is not None:
         raise ImageError(f"image file {p} is truncated ({cut})")
     try:
-        arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED if flags is None else flags)
+        arr = cv2.imdecode(
+            np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED if flags is None else flags
+        )
     except cv2.error:
         arr = None
     if arr is None:
@@ -85,7 +87,9 @@ def is_colourless(image_bgr: np.ndarray, tolerance: int = 3) -> bool:
     return float(np.percentile(spread, 99.5)) <= tolerance
 
 
-def ensure_bgr_uint8(arr, notes: list[str], channels_are: str = "bgr", origin: str = "image") -> np.ndarray:
+def ensure_bgr_uint8(
+    arr, notes: list[str], channels_are: str = "bgr", origin: str = "image"
+) -> np.ndarray:
     """Validate and convert an array to HxWx3 uint8 BGR; conversions are appended to `notes`."""
     import cv2
 
@@ -97,7 +101,9 @@ def ensure_bgr_uint8(arr, notes: list[str], channels_are: str = "bgr", origin: s
         raise ImageError(f"{origin}: expected shape HxW, HxWx1, HxWx3 or HxWx4, got {arr.shape}")
     h, w = arr.shape[:2]
     if min(h, w) < MIN_SIDE_PX:
-        raise ImageError(f"{origin}: image is {w}x{h} px; at least {MIN_SIDE_PX}x{MIN_SIDE_PX} px is needed")
+        raise ImageError(
+            f"{origin}: image is {w}x{h} px; at least {MIN_SIDE_PX}x{MIN_SIDE_PX} px is needed"
+        )
     if arr.dtype == np.uint8:
         out = arr
     elif arr.dtype == np.uint16:
@@ -115,7 +121,9 @@ def ensure_bgr_uint8(arr, notes: list[str], channels_are: str = "bgr", origin: s
         out = (arr * 255.0).round().astype(np.uint8)
         notes.append(f"{origin}: float image in [0, 1] converted to uint8")
     else:
-        raise ImageError(f"{origin}: unsupported pixel type {arr.dtype}; use uint8 (or float in [0, 1])")
+        raise ImageError(
+            f"{origin}: unsupported pixel type {arr.dtype}; use uint8 (or float in [0, 1])"
+        )
     if out.ndim == 2 or out.shape[2] == 1:
         out = cv2.cvtColor(out.reshape(h, w), cv2.COLOR_GRAY2BGR)
         notes.append(f"{origin}: grayscale image converted to 3-channel BGR")

@@ -120,8 +120,9 @@ class Pipeline:
         if detector is None and load_in_background:
             # the cv2.dnn graph load and its first forward pass run in C++ without the GIL: they
             # overlap the imports and the marker search (docs/benchmarks.md, cold start)
-            self._detector_loader = threading.Thread(target=self._load_detector, daemon=True,
-                                                     name="visgrasp-detector-load")
+            self._detector_loader = threading.Thread(
+                target=self._load_detector, daemon=True, name="visgrasp-detector-load"
+            )
             self._detector_loader.start()
         if material_classifier is None and load_default_material_classifier:
             if load_in_background and self.config.material.checkpoint is None:
@@ -129,8 +130,9 @@ class Pipeline:
                 # marker, detector and sizing work (OpenCV releases the GIL); `visgrasp run` uses
                 # it (docs/benchmarks.md, cold start). Only the shipped weights load this way:
                 # their failures are notes, never errors to raise later.
-                self._material_loader = threading.Thread(target=self._load_material_in_background,
-                                                         name="visgrasp-material-load")
+                self._material_loader = threading.Thread(
+                    target=self._load_material_in_background, name="visgrasp-material-load"
+                )
                 self._material_loader.start()
             else:
                 self._load_material()
@@ -198,12 +200,17 @@ class Pipeline:
                 raise err
         with self._lock:
             if self._detector is None:  # built on first use: loading the graph takes ~0.2 s
-                self._detector = wrap_for_config(build_detector(self.config.detector), self.config.detector)
+                self._detector = wrap_for_config(
+                    build_detector(self.config.detector), self.config.detector
+                )
             return self._detector
 
     # ------------------------------------------------------------------------------------ run
     def run(
-        self, image: np.ndarray | str | Path, imu: ImuReading | None = None, material: str | None = None
+        self,
+        image: np.ndarray | str | Path,
+        imu: ImuReading | None = None,
+        material: str | None = None,
     ) -> GraspResult:
         """Run every stage; raises the first stage error (with `.partial` holding the result so far)."""
         result = None
@@ -221,12 +228,17 @@ class Pipeline:
         return stream(self, frames, imu_stream, options, material)
 
     def step_through(
-        self, image: np.ndarray | str | Path, imu: ImuReading | None = None, material: str | None = None
+        self,
+        image: np.ndarray | str | Path,
+        imu: ImuReading | None = None,
+        material: str | None = None,
     ) -> Iterator[tuple[str, Any]]:
         """Yield (stage name, record) after each stage of `STAGES`, then ("result", GraspResult)."""
         imu = self._imu_reading(imu)
         if material is not None and not isinstance(material, str):
-            raise ConfigError(f"material must be a name such as 'glass', got {type(material).__name__}")
+            raise ConfigError(
+                f"material must be a name such as 'glass', got {type(material).__name__}"
+            )
         run = _Run(imu=imu, given_material=material)
         state = run.state
         t0 = time.perf_counter()
@@ -244,11 +256,16 @@ class Pipeline:
         except ValidationError as exc:
             # a stage built a record its own checks refuse (e.g. a weight that overflowed): no
             # plan rather than a wrong one, and one line naming the field
-            err = from_validation(exc, f"pipeline stage '{_last_stage(state)}' produced an invalid record",
-                                  PlanningError)
+            err = from_validation(
+                exc,
+                f"pipeline stage '{_last_stage(state)}' produced an invalid record",
+                PlanningError,
+            )
             err.partial = _result(state)  # type: ignore[attr-defined]
             raise err from None
-        state["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0 - state["timings_ms"].get("model_load", 0.0)
+        state["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0 - state[
+            "timings_ms"
+        ].get("model_load", 0.0)
         yield "result", _result(state)
 
     # ------------------------------------------------------------------------------ stages
@@ -264,8 +281,9 @@ class Pipeline:
             imu = orientation_from_window(imu, self.imu_calibration)
         if imu is not None and not isinstance(imu, ImuReading):
             if not isinstance(imu, dict):
-                raise ImuError("IMU reading must be an ImuReading or a dict, "
-                               f"got {type(imu).__name__}")
+                raise ImuError(
+                    f"IMU reading must be an ImuReading or a dict, got {type(imu).__name__}"
+                )
             imu = ImuReading.parse_input(imu, "IMU reading")
         return imu
 
@@ -306,8 +324,9 @@ class Pipeline:
         dets, marker = run.state["detections"], run.state["marker"]
         sel: TargetSelection = self.target_selector.select_target(dets, marker)
         run.state["selection"], run.state["target"] = sel, sel.target
-        occ = assess_occlusion(sel.index, dets, run.state["image_size"],
-                               self.config.detector.occlusion)
+        occ = assess_occlusion(
+            sel.index, dets, run.state["image_size"], self.config.detector.occlusion
+        )
         run.state["occlusion"] = occ
         if (note := occlusion_warning(occ, dets)) is not None:
             run.warnings.append(note)
@@ -325,8 +344,9 @@ class Pipeline:
         return size
 
     def _material_stage(self, run: _Run) -> MaterialEstimate:
-        mat = self._material(run.frame()[0], run.state["target"], run.given_material, run.warnings,
-                             run.colourless)
+        mat = self._material(
+            run.frame()[0], run.state["target"], run.given_material, run.warnings, run.colourless
+        )
         run.state["material"] = mat
         return mat
 
@@ -335,8 +355,14 @@ class Pipeline:
         adjust = plan_for_upper_bound if run.state["occlusion"].occluded else None
         if mat.source == "conservative":
             mat, weight, run.plan = plan_conservative(
-                category, size, mat, run.imu, self.weight_model, self.planner,
-                materials=self._known_materials(), adjust_weight=adjust,
+                category,
+                size,
+                mat,
+                run.imu,
+                self.weight_model,
+                self.planner,
+                materials=self._known_materials(),
+                adjust_weight=adjust,
             )
             run.state["material"] = mat
             run.warnings.append(conservative_note(mat, run.plan))
@@ -367,7 +393,8 @@ class Pipeline:
         run.state["plan"] = plan
         if imu is None:
             run.warnings.append(
-                "no IMU reading: glove orientation unknown, planned for the worst orientation")
+                "no IMU reading: glove orientation unknown, planned for the worst orientation"
+            )
         return plan
 
     # ------------------------------------------------------------------------------ helpers
@@ -376,8 +403,14 @@ class Pipeline:
     # its cost: docs/benchmarks.md); None searches the full frame only.
     marker_coarse_scale: float | None = 0.5
 
-    def _detect_marker(self, img: np.ndarray, imu: ImuReading | None, camera: Camera,
-                       roi: tuple[int, int, int, int] | None = None, sizer: Any | None = None) -> MarkerPose:
+    def _detect_marker(
+        self,
+        img: np.ndarray,
+        imu: ImuReading | None,
+        camera: Camera,
+        roi: tuple[int, int, int, int] | None = None,
+        sizer: Any | None = None,
+    ) -> MarkerPose:
         finder = sizer or self.marker_detector
         return locate_marker(finder, img, imu, camera, self.marker_coarse_scale, roi)
 
@@ -408,11 +441,18 @@ class Pipeline:
             raise ConfigError(f"unknown material '{label}'; known materials: {sorted(known)}")
 
     def _material(
-        self, img, target: Detection, given: str | None, warnings: list[str], colourless: bool = False
+        self,
+        img,
+        target: Detection,
+        given: str | None,
+        warnings: list[str],
+        colourless: bool = False,
     ) -> MaterialEstimate:
         if given is not None:
             self._check_material_label(given)
-            return MaterialEstimate(label=given, probabilities={given: 1.0}, source="given", confidence=1.0)
+            return MaterialEstimate(
+                label=given, probabilities={given: 1.0}, source="given", confidence=1.0
+            )
         if colourless:
             # the classifier was trained on colour crops: on a grey one it answers with confidence
             # and no basis (the demo bottle came out 'glass'), so its answer is not used
@@ -427,11 +467,16 @@ class Pipeline:
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
         try:
             # estimate() applies the configured object-level fusion; plain classifiers only classify()
-            run = getattr(self.material_classifier, "estimate", None) or self.material_classifier.classify
+            run = (
+                getattr(self.material_classifier, "estimate", None)
+                or self.material_classifier.classify
+            )
             with self._lock:
                 est = run(img, target)
         except (InputError, MaterialError) as exc:  # e.g. a target too small to classify
-            warnings.append(f"material classifier could not run ({exc}): planning for the conservative material")
+            warnings.append(
+                f"material classifier could not run ({exc}): planning for the conservative material"
+            )
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
         mcfg = self.config.material
         if not mcfg.is_confident(est) or est.label not in self.config.force.friction:
@@ -440,14 +485,25 @@ class Pipeline:
         return est
 
     def plan_conservative(
-        self, category: str, size: ObjectSize, est: MaterialEstimate, imu: ImuReading | None,
+        self,
+        category: str,
+        size: ObjectSize,
+        est: MaterialEstimate,
+        imu: ImuReading | None,
         occluded: bool = False,
     ) -> tuple[MaterialEstimate, WeightEstimate, GraspPlan]:
         """The plan for an unknown material (`physics.conservative.plan_conservative`) with this
         pipeline's models and materials; an occluded target is planned for its upper weight."""
-        return plan_conservative(category, size, est, imu, self.weight_model, self.planner,
-                                 materials=self._known_materials(),
-                                 adjust_weight=plan_for_upper_bound if occluded else None)
+        return plan_conservative(
+            category,
+            size,
+            est,
+            imu,
+            self.weight_model,
+            self.planner,
+            materials=self._known_materials(),
+            adjust_weight=plan_for_upper_bound if occluded else None,
+        )
 
 
 class _Run:
@@ -513,7 +569,9 @@ def _load_material_classifier(config: PipelineConfig):
         return None, f"material classifier not available: {exc}"
     try:
         if config.material.checkpoint is not None:
-            return MaterialClassifier.from_checkpoint(config.material.checkpoint, config.material), None
+            return MaterialClassifier.from_checkpoint(
+                config.material.checkpoint, config.material
+            ), None
         return MaterialClassifier.default(config.material), None
     except (MissingDependencyError, WeightsFileError, MaterialError) as exc:
         if config.material.checkpoint is not None:

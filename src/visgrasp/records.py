@@ -29,7 +29,6 @@ from .vocabulary import MATERIALS as MATERIALS  # re-exported: records speak the
 SCHEMA_VERSION = "1"
 
 
-
 def _finite(v: float) -> float:
     if not math.isfinite(v):
         raise ValueError(f"value must be finite, got {v!r}")
@@ -63,7 +62,7 @@ def _holds_bool(value) -> bool:
     return False
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _numbers_only(model: type[BaseModel], name: str) -> bool:
     """True when field ``name`` of ``model`` admits no bool (and is no nested model)."""
     field = model.model_fields.get(name)
@@ -89,7 +88,9 @@ def reject_booleans(model: type[BaseModel], name: str, value):
 class Record(BaseModel):
     """Base of all records: frozen, strict about unknown fields, finite numbers, JSON round-trip."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=False, allow_inf_nan=False)
+    model_config = ConfigDict(
+        frozen=True, extra="forbid", arbitrary_types_allowed=False, allow_inf_nan=False
+    )
 
     @field_validator("*", mode="before")
     @classmethod
@@ -193,7 +194,11 @@ class ImuReading(Record):
                 if isinstance(v, bool):
                     raise ImuError(f"IMU field '{key}' must be a number, got a boolean: {val!r}")
                 if isinstance(v, int) and abs(v) > (10**12 if key == "timestamp_s" else 10**6):
-                    shown = f"an integer of about {int(v.bit_length() * 0.30103) + 1} digits" if abs(v) > 10**30 else v
+                    shown = (
+                        f"an integer of about {int(v.bit_length() * 0.30103) + 1} digits"
+                        if abs(v) > 10**30
+                        else v
+                    )
                     raise ImuError(f"IMU field '{key}' is out of range: {shown}")
                 if isinstance(v, float) and not math.isfinite(v):
                     raise ImuError(f"IMU field '{key}' is not finite: {val!r}")
@@ -222,7 +227,9 @@ class ImuReading(Record):
             if given:
                 # both forms: they must describe the same orientation (a saved reading carries
                 # both); otherwise which one the glove is in cannot be told
-                euler = ImuReading(roll_deg=self.roll_deg, pitch_deg=self.pitch_deg, yaw_deg=self.yaw_deg)
+                euler = ImuReading(
+                    roll_deg=self.roll_deg, pitch_deg=self.pitch_deg, yaw_deg=self.yaw_deg
+                )
                 cos = (np.trace(euler.rotation_world_from_glove().T @ r_q) - 1.0) / 2.0
                 diff_deg = math.degrees(math.acos(max(-1.0, min(1.0, cos))))
                 if diff_deg > 1.0:
@@ -278,7 +285,14 @@ class ImuReading(Record):
                 ]
             )
         r, p, y = (math.radians(a) for a in (self.roll_deg, self.pitch_deg, self.yaw_deg))
-        cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+        cr, sr, cp, sp, cy, sy = (
+            math.cos(r),
+            math.sin(r),
+            math.cos(p),
+            math.sin(p),
+            math.cos(y),
+            math.sin(y),
+        )
         rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
         ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
         rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
@@ -319,14 +333,18 @@ class ImuWindow(Record):
                     vals = val if isinstance(val, (list, tuple)) else [val]
                     for v in vals:
                         if isinstance(v, (int, float)) and not math.isfinite(float(v)):
-                            raise ImuError(f"IMU window field 'samples[{i}].{key}' is not finite: {val!r}")
+                            raise ImuError(
+                                f"IMU window field 'samples[{i}].{key}' is not finite: {val!r}"
+                            )
         return data
 
     @model_validator(mode="after")
     def _increasing(self) -> ImuWindow:
         for i in range(1, len(self.samples)):
             if not self.samples[i].timestamp_s > self.samples[i - 1].timestamp_s:
-                raise ValueError(f"samples[{i}].timestamp_s must be later than the sample before it")
+                raise ValueError(
+                    f"samples[{i}].timestamp_s must be later than the sample before it"
+                )
         return self
 
     @classmethod
@@ -335,7 +353,11 @@ class ImuWindow(Record):
         from pydantic import ValidationError
 
         try:
-            return cls.model_validate_json(data) if isinstance(data, (str, bytes)) else cls.model_validate(data)
+            return (
+                cls.model_validate_json(data)
+                if isinstance(data, (str, bytes))
+                else cls.model_validate(data)
+            )
         except ValidationError as exc:
             raise from_validation(exc, "IMU window", ImuError) from None
 
@@ -489,7 +511,9 @@ class WeightEstimate(Record):
     lower_g: Annotated[float, Field(gt=0)]
     upper_g: Annotated[float, Field(gt=0)]
     rule: str
-    planning_g: Annotated[float, Field(gt=0)] | None = None  # mass the force plan uses (None: grams)
+    planning_g: Annotated[float, Field(gt=0)] | None = (
+        None  # mass the force plan uses (None: grams)
+    )
     density_g_cm3: Annotated[float, Field(gt=0)] | None = None
     shell_volume_cm3: NonNeg | None = None
     fluid_volume_cm3: NonNeg | None = None
@@ -503,7 +527,9 @@ class WeightEstimate(Record):
                 f"{self.lower_g} <= {self.grams} <= {self.upper_g}"
             )
         if self.planning_g is not None and not (self.lower_g <= self.planning_g <= self.upper_g):
-            raise ValueError(f"planning_g {self.planning_g} is outside the bounds [{self.lower_g}, {self.upper_g}]")
+            raise ValueError(
+                f"planning_g {self.planning_g} is outside the bounds [{self.lower_g}, {self.upper_g}]"
+            )
         return self
 
     @property
@@ -574,7 +600,9 @@ class GraspPlan(Record):
     def _within_cap(self) -> GraspPlan:
         worst = max(self.finger_forces_n.values())
         if worst > self.force_cap_n + 1e-9:
-            raise ValueError(f"finger force {worst:.3f} N exceeds the plan's cap {self.force_cap_n} N")
+            raise ValueError(
+                f"finger force {worst:.3f} N exceeds the plan's cap {self.force_cap_n} N"
+            )
         return self
 
 

@@ -90,10 +90,18 @@ class StreamOptions:
 
     detect_every: int = 15  # frames between full detections (0: only when the scene changes)
     track_scale: float = 0.5  # the tracker matches at most at this scale (less for large boxes)
-    min_track_score: float = 0.6  # normalised correlation below this: the target is lost, detect again
-    search_margin: float = 0.5  # search window = the box grown by this fraction of its size per side
-    max_marker_shift_sides: float = 3.0  # the hand moved this many marker sides since the last detection
-    same_track_iou: float = 0.3  # a new detection overlapping the tracked box this much keeps its identity
+    min_track_score: float = (
+        0.6  # normalised correlation below this: the target is lost, detect again
+    )
+    search_margin: float = (
+        0.5  # search window = the box grown by this fraction of its size per side
+    )
+    max_marker_shift_sides: float = (
+        3.0  # the hand moved this many marker sides since the last detection
+    )
+    same_track_iou: float = (
+        0.3  # a new detection overlapping the tracked box this much keeps its identity
+    )
     # periodic and hand-moved refreshes run in a worker thread while the stream goes on tracking;
     # their result arrives a few frames later (``result_index`` says which frame it is of). A lost
     # target is always detected again at once.
@@ -106,8 +114,14 @@ class StreamOptions:
             raise ConfigError(f"track_scale must be in [0.05, 1], got {self.track_scale}")
         if not 0.0 < self.min_track_score < 1.0:
             raise ConfigError(f"min_track_score must be in (0, 1), got {self.min_track_score}")
-        if self.search_margin <= 0 or self.max_marker_shift_sides <= 0 or not 0 < self.same_track_iou <= 1:
-            raise ConfigError("search_margin and max_marker_shift_sides must be > 0, same_track_iou in (0, 1]")
+        if (
+            self.search_margin <= 0
+            or self.max_marker_shift_sides <= 0
+            or not 0 < self.same_track_iou <= 1
+        ):
+            raise ConfigError(
+                "search_margin and max_marker_shift_sides must be > 0, same_track_iou in (0, 1]"
+            )
 
 
 def iou(a, b) -> float:
@@ -141,8 +155,10 @@ class SizeFusion:
                 sa, sb = getattr(size, f"{dim}_std_cm"), getattr(cur, f"{dim}_std_cm")
                 if abs(a - b) > 3.0 * math.hypot(max(sa, 0.005 * a), max(sb, 0.005 * b)):
                     if notes is not None:
-                        notes.append(f"target {dim} {a:.1f} cm disagrees with the {len(self.views)} earlier "
-                                     f"view(s) ({b:.1f} +- {sb:.1f} cm): size fusion restarted")
+                        notes.append(
+                            f"target {dim} {a:.1f} cm disagrees with the {len(self.views)} earlier "
+                            f"view(s) ({b:.1f} +- {sb:.1f} cm): size fusion restarted"
+                        )
                     self.views = []
                     break
         self.views.append(size)
@@ -157,24 +173,40 @@ class SizeFusion:
         out = {}
         for dim in ("width", "height"):
             vals = np.array([getattr(s, f"{dim}_cm") for s in self.views])
-            std = np.array([max(getattr(s, f"{dim}_std_cm"), 0.005 * getattr(s, f"{dim}_cm")) for s in self.views])
+            std = np.array(
+                [
+                    max(getattr(s, f"{dim}_std_cm"), 0.005 * getattr(s, f"{dim}_cm"))
+                    for s in self.views
+                ]
+            )
             w = 1.0 / std**2
             out[f"{dim}_cm"] = float((w * vals).sum() / w.sum())
             out[f"{dim}_std_cm"] = float(1.0 / math.sqrt(w.sum()))
         depths = [s.depth_cm for s in self.views if s.depth_cm is not None]
-        return last.model_copy(update={**out, "depth_cm": float(np.mean(depths)) if depths else None})
+        return last.model_copy(
+            update={**out, "depth_cm": float(np.mean(depths)) if depths else None}
+        )
 
 
 class _Track:
     """The target being followed: identity, box, keyframe template, fused size, material."""
 
-    def __init__(self, track_id: int, result: GraspResult, grey: np.ndarray, opt: StreamOptions, index: int):
+    def __init__(
+        self, track_id: int, result: GraspResult, grey: np.ndarray, opt: StreamOptions, index: int
+    ):
         self.id = track_id
         self.fusion = SizeFusion()
         self.update(result, grey, opt, index)
 
-    def update(self, result: GraspResult, grey: np.ndarray, opt: StreamOptions, index: int,
-               notes: list[str] | None = None, key_time: float | None = None) -> None:
+    def update(
+        self,
+        result: GraspResult,
+        grey: np.ndarray,
+        opt: StreamOptions,
+        index: int,
+        notes: list[str] | None = None,
+        key_time: float | None = None,
+    ) -> None:
         assert result.target is not None and result.size is not None and result.marker is not None
         self.category = result.target.category
         self.box = np.array(result.target.bbox_xyxy, float)
@@ -256,7 +288,9 @@ def _as_imu(imu: Any, index: int) -> ImuReading | None:
         return ImuReading.parse_input(imu, f"IMU reading of frame {index}")
     from .errors import ImuError
 
-    raise ImuError(f"IMU reading of frame {index} must be an ImuReading or a dict, got {type(imu).__name__}")
+    raise ImuError(
+        f"IMU reading of frame {index} must be an ImuReading or a dict, got {type(imu).__name__}"
+    )
 
 
 def _one_line(exc: BaseException) -> str:
@@ -266,7 +300,9 @@ def _one_line(exc: BaseException) -> str:
 class Streamer:
     """Runs a Pipeline over a sequence of frames; `Pipeline.stream` is the usual way in."""
 
-    def __init__(self, pipeline: Pipeline, options: StreamOptions | None = None, material: str | None = None):
+    def __init__(
+        self, pipeline: Pipeline, options: StreamOptions | None = None, material: str | None = None
+    ):
         self.pipe = pipeline
         self.opt = options or StreamOptions()
         self.material = material
@@ -278,7 +314,9 @@ class Streamer:
         self._last_marker: MarkerPose | None = None
         self._pending: tuple | None = None  # (future, frame index, grey frame, box then, time then)
         self._executor = None
-        self._sizer = None  # the tracking frames' own marker finder, so they never wait for the worker
+        self._sizer = (
+            None  # the tracking frames' own marker finder, so they never wait for the worker
+        )
         if self.opt.background_detection:
             from concurrent.futures import ThreadPoolExecutor
 
@@ -291,7 +329,9 @@ class Streamer:
                 self._sizer = MarkerDetector(md.config, md.camera)
 
     # ------------------------------------------------------------------------------------ api
-    def frames(self, frames: Iterable[Any], imu_stream: Iterable[Any] | None = None) -> Iterator[StreamFrame]:
+    def frames(
+        self, frames: Iterable[Any], imu_stream: Iterable[Any] | None = None
+    ) -> Iterator[StreamFrame]:
         imus = iter(imu_stream) if imu_stream is not None else None
         try:
             for index, frame in enumerate(frames):
@@ -330,13 +370,18 @@ class Streamer:
         return self._follow(base, img, imu, t0)
 
     # ------------------------------------------------------------------------------ helpers
-    def _detect(self, base: dict, img: np.ndarray, imu: ImuReading | None, reason: str, t0: float) -> StreamFrame:
+    def _detect(
+        self, base: dict, img: np.ndarray, imu: ImuReading | None, reason: str, t0: float
+    ) -> StreamFrame:
         try:
             result = self.pipe.run(img, imu, material=self.material)
         except VisgraspError as exc:
             partial = getattr(exc, "partial", None)
-            status: Status = "no-marker" if isinstance(exc, MarkerError) else (
-                "no-target" if isinstance(exc, NoTargetError) else "error")
+            status: Status = (
+                "no-marker"
+                if isinstance(exc, MarkerError)
+                else ("no-target" if isinstance(exc, NoTargetError) else "error")
+            )
             self._need_detect = reason if status != "no-marker" else "after the marker was lost"
             if status == "no-marker":
                 self.track = None  # the marker defines the plane the size is measured in
@@ -344,8 +389,11 @@ class Streamer:
             return self._bad({**base, **extra}, status, _one_line(exc), t0)
         grey = _grey(img)
         box = result.target.bbox_xyxy
-        if self.track is not None and result.target.category == self.track.category and \
-                iou(box, self.track.box) >= self.opt.same_track_iou:
+        if (
+            self.track is not None
+            and result.target.category == self.track.category
+            and iou(box, self.track.box) >= self.opt.same_track_iou
+        ):
             self.track.update(result, grey, self.opt, base["index"], base["warnings"])
         else:
             self.track = _Track(self._next_id, result, grey, self.opt, base["index"])
@@ -353,9 +401,13 @@ class Streamer:
         self._need_detect = ""
         self._last_marker = result.marker
         base["warnings"].extend(result.warnings)
-        return self._finish(base, "detect", reason, result.marker, imu, t0, result=result, score=1.0)
+        return self._finish(
+            base, "detect", reason, result.marker, imu, t0, result=result, score=1.0
+        )
 
-    def _follow(self, base: dict, img: np.ndarray, imu: ImuReading | None, t0: float) -> StreamFrame:
+    def _follow(
+        self, base: dict, img: np.ndarray, imu: ImuReading | None, t0: float
+    ) -> StreamFrame:
         pipe, track = self.pipe, self.track
         assert track is not None
         h, w = img.shape[:2]
@@ -364,13 +416,19 @@ class Streamer:
         try:
             camera = pipe._camera_for(w, h, base["warnings"])
             if self._sizer is not None:
-                marker = pipe._detect_marker(grey, imu, camera, roi=self._marker_roi(w, h), sizer=self._sizer)
+                marker = pipe._detect_marker(
+                    grey, imu, camera, roi=self._marker_roi(w, h), sizer=self._sizer
+                )
             else:
                 with pipe._lock:  # searched next to where it was (then the whole frame)
                     marker = pipe._detect_marker(grey, imu, camera, roi=self._marker_roi(w, h))
             base["warnings"].extend(pipe.marker_detector.marker_warnings(marker))
         except MarkerError as exc:
-            self.track, self._need_detect, self._last_marker = None, "after the marker was lost", None
+            self.track, self._need_detect, self._last_marker = (
+                None,
+                "after the marker was lost",
+                None,
+            )
             return self._bad(base, "no-marker", _one_line(exc), t0)
         except VisgraspError as exc:
             return self._bad(base, "error", _one_line(exc), t0)
@@ -388,9 +446,13 @@ class Streamer:
         # after a refresh that found nothing while the tracker held on, wait a period (5 frames
         # when there is none) before the next one rather than detecting again every frame
         since = base["index"] - max(track.key_index, track.failed_refresh_index)
-        backoff = track.failed_refresh_index > track.key_index and since < (self.opt.detect_every or 5)
+        backoff = track.failed_refresh_index > track.key_index and since < (
+            self.opt.detect_every or 5
+        )
         if score < self.opt.min_track_score:
-            reason = f"target lost by the tracker (match {score:.2f} < {self.opt.min_track_score:.2f})"
+            reason = (
+                f"target lost by the tracker (match {score:.2f} < {self.opt.min_track_score:.2f})"
+            )
         elif shift > self.opt.max_marker_shift_sides * side and not backoff:
             reason = "the hand moved since the last detection"
         elif self.opt.detect_every and since >= self.opt.detect_every:
@@ -402,8 +464,13 @@ class Streamer:
             track.box = box  # where the new detection is matched against
         if reason and self._executor is not None and score >= self.opt.min_track_score:
             if self._pending is None:  # a refresh in the background; this frame is tracked
-                self._pending = (self._executor.submit(self.pipe.run, img, imu, self.material), base["index"],
-                                 grey, box.copy(), t0)
+                self._pending = (
+                    self._executor.submit(self.pipe.run, img, imu, self.material),
+                    base["index"],
+                    grey,
+                    box.copy(),
+                    t0,
+                )
             reason = ""
         if reason and score >= self.opt.min_track_score:
             rec = self._detect(base, img, imu, reason, t0)
@@ -412,13 +479,24 @@ class Streamer:
             # the detector missed what the tracker still holds: keep the tracked target
             self._need_detect = ""
             track.failed_refresh_index = base["index"]
-            base["warnings"].append(f"{reason}: the detection found no target ({rec.message}); "
-                                    "the tracked target is kept")
+            base["warnings"].append(
+                f"{reason}: the detection found no target ({rec.message}); "
+                "the tracked target is kept"
+            )
             reason = ""
         if reason:
             return self._detect(base, img, imu, reason, t0)
-        return self._finish(base, "track", None, marker, imu, t0, score=score,
-                            result=merged[0] if merged else None, result_index=merged[1] if merged else None)
+        return self._finish(
+            base,
+            "track",
+            None,
+            marker,
+            imu,
+            t0,
+            score=score,
+            result=merged[0] if merged else None,
+            result_index=merged[1] if merged else None,
+        )
 
     def _take_background(self, base: dict) -> tuple[GraspResult, int] | None:
         """Take in a finished background detection: the track's template, size and material
@@ -437,7 +515,10 @@ class Streamer:
         track = self.track
         if track is None or k < track.key_index:  # a detection since then is newer
             return None
-        if result.target.category == track.category and iou(result.target.bbox_xyxy, box_k) >= self.opt.same_track_iou:
+        if (
+            result.target.category == track.category
+            and iou(result.target.bbox_xyxy, box_k) >= self.opt.same_track_iou
+        ):
             track.update(result, grey_k, self.opt, k, base["warnings"], key_time=t_k)
         else:
             self.track = _Track(self._next_id, result, grey_k, self.opt, k)
@@ -457,9 +538,18 @@ class Streamer:
         x1, y1 = pts.max(axis=0) + grow
         return int(max(0, x0)), int(max(0, y0)), int(min(w, x1 + 1)), int(min(h, y1 + 1))
 
-    def _finish(self, base: dict, mode: str, reason: str | None, marker: MarkerPose, imu: ImuReading | None,
-                t0: float, result: GraspResult | None = None, score: float | None = None,
-                result_index: int | None = None) -> StreamFrame:
+    def _finish(
+        self,
+        base: dict,
+        mode: str,
+        reason: str | None,
+        marker: MarkerPose,
+        imu: ImuReading | None,
+        t0: float,
+        result: GraspResult | None = None,
+        score: float | None = None,
+        result_index: int | None = None,
+    ) -> StreamFrame:
         track = self.track
         assert track is not None
         t = time.perf_counter()
@@ -470,8 +560,12 @@ class Streamer:
         else:
             try:
                 material, weight, plan = self._plan(track, imu)
-            except ValidationError as exc:  # a record its own checks refuse: no plan rather than a wrong one
-                err = from_validation(exc, "stream planning produced an invalid record", PlanningError)
+            except (
+                ValidationError
+            ) as exc:  # a record its own checks refuse: no plan rather than a wrong one
+                err = from_validation(
+                    exc, "stream planning produced an invalid record", PlanningError
+                )
                 return self._bad(base, "error", _one_line(err), t0)
             except VisgraspError as exc:
                 return self._bad(base, "error", _one_line(exc), t0)
@@ -479,14 +573,30 @@ class Streamer:
         base["timings_ms"]["plan"] = (time.perf_counter() - t) * 1000.0
         base["timings_ms"]["total"] = (time.perf_counter() - t0) * 1000.0
         fresh = result is not None and mode == "detect"
-        target = Detection(category=track.category, bbox_xyxy=tuple(float(v) for v in track.box),
-                           score=result.target.score if fresh else 1.0, source="detector" if fresh else "tracker")
+        target = Detection(
+            category=track.category,
+            bbox_xyxy=tuple(float(v) for v in track.box),
+            score=result.target.score if fresh else 1.0,
+            source="detector" if fresh else "tracker",
+        )
         return StreamFrame(
-            **base, status="ok", mode=mode, refresh_reason=reason, marker=marker, track_id=track.id,
-            target=target, track_score=score, size=track.size, size_views=len(track.fusion.views),
-            weight=weight, material=material, plan=plan,
-            plan_age_frames=base["index"] - track.key_index, plan_age_s=time.perf_counter() - track.key_time,
-            result=result, result_index=result_index,
+            **base,
+            status="ok",
+            mode=mode,
+            refresh_reason=reason,
+            marker=marker,
+            track_id=track.id,
+            target=target,
+            track_score=score,
+            size=track.size,
+            size_views=len(track.fusion.views),
+            weight=weight,
+            material=material,
+            plan=plan,
+            plan_age_frames=base["index"] - track.key_index,
+            plan_age_s=time.perf_counter() - track.key_time,
+            result=result,
+            result_index=result_index,
         )
 
     def _plan(self, track: _Track, imu: ImuReading | None):
@@ -506,15 +616,26 @@ class Streamer:
         track = self.track
         extra: dict[str, Any] = {}
         if track is not None:  # the last plan stays available, with its age
-            extra = dict(track_id=track.id, size=track.size, size_views=len(track.fusion.views),
-                         weight=self.weight, material=track.material, plan=self.plan,
-                         plan_age_frames=base["index"] - track.key_index,
-                         plan_age_s=time.perf_counter() - track.key_time)
+            extra = dict(
+                track_id=track.id,
+                size=track.size,
+                size_views=len(track.fusion.views),
+                weight=self.weight,
+                material=track.material,
+                plan=self.plan,
+                plan_age_frames=base["index"] - track.key_index,
+                plan_age_s=time.perf_counter() - track.key_time,
+            )
         return StreamFrame(**base, **extra, status=status, mode="none", message=message)
 
 
-def stream(pipeline: Pipeline, frames: Iterable[Any], imu_stream: Iterable[Any] | None = None,
-           options: StreamOptions | None = None, material: str | None = None) -> Iterator[StreamFrame]:
+def stream(
+    pipeline: Pipeline,
+    frames: Iterable[Any],
+    imu_stream: Iterable[Any] | None = None,
+    options: StreamOptions | None = None,
+    material: str | None = None,
+) -> Iterator[StreamFrame]:
     """Yield one StreamFrame per frame (see `Pipeline.stream`)."""
     return Streamer(pipeline, options, material).frames(frames, imu_stream)
 

@@ -40,8 +40,13 @@ MARKER = (0, 255, 255)
 SIZE = (255, 160, 0)
 TEXT = (60, 230, 60)
 AXES = ((0, 0, 255), (0, 200, 0), (255, 0, 0))
-MATERIAL_BGR = {"ceramic": (60, 60, 220), "glass": (220, 160, 40), "metal": (170, 170, 170),
-                "plastic": (60, 200, 60), "wood": (40, 110, 170)}
+MATERIAL_BGR = {
+    "ceramic": (60, 60, 220),
+    "glass": (220, 160, 40),
+    "metal": (170, 170, 170),
+    "plastic": (60, 200, 60),
+    "wood": (40, 110, 170),
+}
 _EXTRA_BGR = [(200, 60, 200), (40, 200, 220), (120, 40, 120), (0, 128, 255), (128, 255, 0)]
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
@@ -79,7 +84,7 @@ def _text(img, text: str, org, colour=TEXT, scale: float = 1.0, band: bool = Tru
     x = int(min(max(0, org[0]), max(0, img.shape[1] - tw - 4)))
     y = int(min(max(tht + 3, org[1]), img.shape[0] - base - 2))
     if band:
-        sub = img[max(0, y - tht - 3): y + base + 2, max(0, x - 2): x + tw + 2]
+        sub = img[max(0, y - tht - 3) : y + base + 2, max(0, x - 2) : x + tw + 2]
         sub[:] = (sub * 0.35).astype(img.dtype)
     cv2.putText(img, text, (x, y), FONT, fs, colour, th, cv2.LINE_AA)
 
@@ -95,7 +100,7 @@ def _label_block(img: np.ndarray, lines: list[str], x: float, y_top: float, scal
         top = int(y_top) + 2
     top = min(top, max(0, img.shape[0] - height))
     x = int(min(max(0, x), max(0, img.shape[1] - width)))
-    sub = img[top: top + height, x: x + width]
+    sub = img[top : top + height, x : x + width]
     sub[:] = (sub * 0.35).astype(img.dtype)
     for i, text in enumerate(lines):
         cv2.putText(img, text, (x + 4, top + lh * (i + 1) - 2), FONT, fs, TEXT, th, cv2.LINE_AA)
@@ -129,7 +134,9 @@ def _camera(img: np.ndarray, camera: Camera | None) -> Camera:
 def _project(points_marker_cm, rvec, tvec_cm, cam: Camera) -> np.ndarray | None:
     """Marker-frame points (N,3) to pixels (N,2); None when any is behind the camera."""
     rmat = cv2.Rodrigues(np.asarray(rvec, np.float64))[0]
-    pc = np.asarray(points_marker_cm, np.float64).reshape(-1, 3) @ rmat.T + np.asarray(tvec_cm, np.float64)
+    pc = np.asarray(points_marker_cm, np.float64).reshape(-1, 3) @ rmat.T + np.asarray(
+        tvec_cm, np.float64
+    )
     if np.any(pc[:, 2] <= 1e-6):
         return None
     return cam.project(pc)
@@ -139,8 +146,12 @@ def _parts(record, kind: type):
     """(the stage record of `kind`, the GraspResult or None) from either of them."""
     if isinstance(record, GraspResult):
         stages: dict[type, object] = {
-            Detection: record.target, MarkerPose: record.marker, TargetSelection: record.selection,
-            ObjectSize: record.size, MaterialEstimate: record.material, WeightEstimate: record.weight,
+            Detection: record.target,
+            MarkerPose: record.marker,
+            TargetSelection: record.selection,
+            ObjectSize: record.size,
+            MaterialEstimate: record.material,
+            WeightEstimate: record.weight,
             GraspPlan: record.plan,
         }
         return stages[kind], record
@@ -150,7 +161,9 @@ def _parts(record, kind: type):
 
 
 # --------------------------------------------------------------------------------- detections
-def draw_detections(image, record: GraspResult | Sequence[Detection], target: Detection | None = None) -> np.ndarray:
+def draw_detections(
+    image, record: GraspResult | Sequence[Detection], target: Detection | None = None
+) -> np.ndarray:
     """Every detection with its category and score (grey), the chosen target (green, thick)."""
     if isinstance(record, GraspResult):
         img, dets = _canvas(image, record), list(record.detections)
@@ -158,7 +171,9 @@ def draw_detections(image, record: GraspResult | Sequence[Detection], target: De
     elif isinstance(record, Sequence) and all(isinstance(d, Detection) for d in record):
         img, dets = _canvas(image), list(record)
     else:
-        raise InputError(f"expected a GraspResult or a list of Detection, got {type(record).__name__}")
+        raise InputError(
+            f"expected a GraspResult or a list of Detection, got {type(record).__name__}"
+        )
     s = _scale(img)
     th = max(1, round(s))
     for d in dets:
@@ -166,17 +181,32 @@ def draw_detections(image, record: GraspResult | Sequence[Detection], target: De
             continue
         _box(img, d.bbox_xyxy, GREY, th)
         # under the box: the target's label takes the space above, and boxes often overlap
-        _text(img, f"{d.category} {d.score:.2f}", (d.bbox_xyxy[0] + 2, d.bbox_xyxy[3] + 16 * s), GREY, s)
+        _text(
+            img,
+            f"{d.category} {d.score:.2f}",
+            (d.bbox_xyxy[0] + 2, d.bbox_xyxy[3] + 16 * s),
+            GREY,
+            s,
+        )
     if target is not None:
         _box(img, target.bbox_xyxy, TARGET, 2 * th)
-        _text(img, f"target: {target.category} {target.score:.2f}", (target.bbox_xyxy[0] + 2, target.bbox_xyxy[1] - 4),
-              TARGET, s)
+        _text(
+            img,
+            f"target: {target.category} {target.score:.2f}",
+            (target.bbox_xyxy[0] + 2, target.bbox_xyxy[1] - 4),
+            TARGET,
+            s,
+        )
     return img
 
 
 # ------------------------------------------------------------------------------------- marker
-def draw_marker(image, record: GraspResult | MarkerPose, camera: Camera | None = None,
-                both_poses: bool | None = None) -> np.ndarray:
+def draw_marker(
+    image,
+    record: GraspResult | MarkerPose,
+    camera: Camera | None = None,
+    both_poses: bool | None = None,
+) -> np.ndarray:
     """The marker outline, id and axes of the chosen pose; with ``both_poses`` (default: when the
     pose is ambiguous) the other IPPE solution's axes too, dashed, with both reprojection errors."""
     marker, result = _parts(record, MarkerPose)
@@ -200,9 +230,13 @@ def draw_marker(image, record: GraspResult | MarkerPose, camera: Camera | None =
     main = _project(axes_m, marker.rvec, marker.tvec_cm, cam)
     if main is not None:
         for k in range(3):
-            cv2.arrowedLine(img, _pt(main[0]), _pt(main[k + 1]), AXES[k], 2 * th, cv2.LINE_AA, tipLength=0.15)
-    lines = [f"marker {marker.marker_id}: {marker.tvec_cm[2]:.1f} cm away, tilt {marker.tilt_deg:.0f} deg",
-             f"pose {marker.pose_choice}, error {marker.reprojection_error_px:.2f} px"]
+            cv2.arrowedLine(
+                img, _pt(main[0]), _pt(main[k + 1]), AXES[k], 2 * th, cv2.LINE_AA, tipLength=0.15
+            )
+    lines = [
+        f"marker {marker.marker_id}: {marker.tvec_cm[2]:.1f} cm away, tilt {marker.tilt_deg:.0f} deg",
+        f"pose {marker.pose_choice}, error {marker.reprojection_error_px:.2f} px",
+    ]
     if marker.alternative_reprojection_error_px is not None:
         lines[-1] += f" (other {marker.alternative_reprojection_error_px:.2f} px)"
     if marker.ambiguous:
@@ -213,8 +247,12 @@ def draw_marker(image, record: GraspResult | MarkerPose, camera: Camera | None =
 
 
 # ------------------------------------------------------------------------------ Eq. 4 selection
-def draw_selection(image, record: GraspResult | TargetSelection, marker: MarkerPose | None = None,
-                   detections: Sequence[Detection] | None = None) -> np.ndarray:
+def draw_selection(
+    image,
+    record: GraspResult | TargetSelection,
+    marker: MarkerPose | None = None,
+    detections: Sequence[Detection] | None = None,
+) -> np.ndarray:
     """Eq. 4: a line from the marker to each candidate labelled with its distance d_n; the chosen
     one (smallest d_n) green. Without the marker the distances sit at the boxes' centres; without
     the detection list only the target's is drawn."""
@@ -245,14 +283,20 @@ def draw_selection(image, record: GraspResult | TargetSelection, marker: MarkerP
         _text(img, f"d{i} = {sel.distances[i]:.0f} px", (at[0] + 6 * s, at[1] - 4 * s), colour, s)
     if m is not None:
         cv2.drawMarker(img, _pt(m), MARKER, cv2.MARKER_CROSS, int(14 * s), th)
-        _text(img, f"Eq. 4: w0 {sel.w0:g}, w1 {sel.w1:g}, {sel.handedness} hand",
-              (m[0] + 10 * s, m[1] + 22 * s), MARKER, s)
+        _text(
+            img,
+            f"Eq. 4: w0 {sel.w0:g}, w1 {sel.w1:g}, {sel.handedness} hand",
+            (m[0] + 10 * s, m[1] + 22 * s),
+            MARKER,
+            s,
+        )
     return img
 
 
 # ------------------------------------------------------------------------------------- size
-def _size_quad(size: ObjectSize, marker: MarkerPose | None, target: Detection | None,
-               cam: Camera) -> np.ndarray | None:
+def _size_quad(
+    size: ObjectSize, marker: MarkerPose | None, target: Detection | None, cam: Camera
+) -> np.ndarray | None:
     """The measured quadrilateral in pixels, corners in the order of ``corners_marker_cm``.
 
     A world fit (``size.model`` set) measures the object itself, not an outline in a plane: it
@@ -264,9 +308,14 @@ def _size_quad(size: ObjectSize, marker: MarkerPose | None, target: Detection | 
         return None
     # The corners are in the plane the size was measured in: the marker's own, or (the paper's
     # Eq. 6-9) the plane at the marker's depth facing the camera. Take whichever lands on the target.
-    quads = [q for q in (_project(size.corners_marker_cm, marker.rvec, marker.tvec_cm, cam),
-                         _project(size.corners_marker_cm, (math.pi, 0.0, 0.0), marker.tvec_cm, cam))
-             if q is not None and np.all(np.isfinite(q))]
+    quads = [
+        q
+        for q in (
+            _project(size.corners_marker_cm, marker.rvec, marker.tvec_cm, cam),
+            _project(size.corners_marker_cm, (math.pi, 0.0, 0.0), marker.tvec_cm, cam),
+        )
+        if q is not None and np.all(np.isfinite(q))
+    ]
     if not quads:
         return None
     if target is None:
@@ -302,12 +351,21 @@ def _dimension(img, a, b, outward, label: str, rel_std: float, s: float) -> None
     upper, lower = (pa, pb) if pa[1] <= pb[1] else (pb, pa)
     mid = (upper + 0.2 * (lower - upper) if steep else (pa + pb) / 2.0) + outward * 14 * s
     tw = cv2.getTextSize(label, FONT, 0.42 * s, max(1, round(s)))[0][0]
-    x = mid[0] - tw / 2 if abs(outward[1]) >= abs(outward[0]) else (mid[0] if outward[0] > 0 else mid[0] - tw)
+    x = (
+        mid[0] - tw / 2
+        if abs(outward[1]) >= abs(outward[0])
+        else (mid[0] if outward[0] > 0 else mid[0] - tw)
+    )
     _text(img, label, (x, mid[1] + 5 * s), SIZE, s)
 
 
-def draw_size(image, record: GraspResult | ObjectSize, marker: MarkerPose | None = None,
-              target: Detection | None = None, camera: Camera | None = None) -> np.ndarray:
+def draw_size(
+    image,
+    record: GraspResult | ObjectSize,
+    marker: MarkerPose | None = None,
+    target: Detection | None = None,
+    camera: Camera | None = None,
+) -> np.ndarray:
     """The measured width and height (cm, +-1 sigma) as dimension lines along the measured axes:
     the box edges (bbox method) or the mask's principal axes (mask method), projected from the
     marker plane with the marker pose. A world fit's own dimensions (no plane corners) are drawn
@@ -337,12 +395,17 @@ def draw_size(image, record: GraspResult | ObjectSize, marker: MarkerPose | None
     elif size.method != "bbox" and len(size.corners_marker_cm) == 4:
         cm = np.asarray(size.corners_marker_cm, float)[:, :2]
         e01, e12 = cm[1] - cm[0], cm[2] - cm[1]
-        if abs(e12[0]) / max(1e-9, np.linalg.norm(e12)) > abs(e01[0]) / max(1e-9, np.linalg.norm(e01)):
+        if abs(e12[0]) / max(1e-9, np.linalg.norm(e12)) > abs(e01[0]) / max(
+            1e-9, np.linalg.norm(e01)
+        ):
             width_edge = 1
     centre = quad.mean(axis=0)
-    for k, (label, val, std) in enumerate(((label_w, size.width_cm, size.width_std_cm),
-                                           (label_h, size.height_cm, size.height_std_cm))):
-        i = (width_edge + k) % 2  # edge i-(i+1) and the edge opposite it: take the nearer the image bottom/right
+    for k, (label, val, std) in enumerate(
+        ((label_w, size.width_cm, size.width_std_cm), (label_h, size.height_cm, size.height_std_cm))
+    ):
+        i = (
+            width_edge + k
+        ) % 2  # edge i-(i+1) and the edge opposite it: take the nearer the image bottom/right
         edges = [(i, i + 1), (i + 2, (i + 3) % 4)]
         a, b = max(edges, key=lambda e: float((quad[e[0]] + quad[e[1]]).sum()))
         mid = (quad[a] + quad[b]) / 2.0
@@ -355,12 +418,16 @@ def draw_size(image, record: GraspResult | ObjectSize, marker: MarkerPose | None
 # ---------------------------------------------------------------------------------- material
 def _region_paint(img: np.ndarray, mask: np.ndarray, colour, alpha: float = 0.45) -> None:
     if mask.shape != img.shape[:2]:
-        raise InputError(f"material mask is {mask.shape[1]}x{mask.shape[0]} px, the image "
-                         f"{img.shape[1]}x{img.shape[0]}")
+        raise InputError(
+            f"material mask is {mask.shape[1]}x{mask.shape[0]} px, the image "
+            f"{img.shape[1]}x{img.shape[0]}"
+        )
     img[mask] = (alpha * np.asarray(colour, float) + (1 - alpha) * img[mask]).astype(np.uint8)
 
 
-def _bars(img, probs: Mapping[str, float], label: str, x: float, y: float, s: float, title: str) -> None:
+def _bars(
+    img, probs: Mapping[str, float], label: str, x: float, y: float, s: float, title: str
+) -> None:
     """Horizontal probability bars, the estimate's label marked, top-left at (x, y)."""
     names = list(probs)
     lh, bar_w = int(15 * s), int(90 * s)
@@ -368,7 +435,7 @@ def _bars(img, probs: Mapping[str, float], label: str, x: float, y: float, s: fl
     width, height = name_w + bar_w + int(60 * s), lh * (len(names) + 1) + 6
     x = int(min(max(0, x), max(0, img.shape[1] - width)))
     y = int(min(max(0, y), max(0, img.shape[0] - height)))
-    sub = img[y: y + height, x: x + width]
+    sub = img[y : y + height, x : x + width]
     sub[:] = (sub * 0.3).astype(img.dtype)
     th = max(1, round(s))
     cv2.putText(img, title, (x + 4, y + lh - 2), FONT, 0.4 * s, TEXT, th, cv2.LINE_AA)
@@ -376,14 +443,27 @@ def _bars(img, probs: Mapping[str, float], label: str, x: float, y: float, s: fl
         yy = y + lh * (k + 2) - 2
         p = float(probs[n])
         colour = material_colour(n, names)
-        cv2.putText(img, n, (x + 4, yy), FONT, 0.4 * s, (255, 255, 255) if n == label else GREY, th, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            n,
+            (x + 4, yy),
+            FONT,
+            0.4 * s,
+            (255, 255, 255) if n == label else GREY,
+            th,
+            cv2.LINE_AA,
+        )
         bx = x + name_w + 10
         cv2.rectangle(img, (bx, yy - lh + 5), (bx + max(1, int(bar_w * p)), yy), colour, -1)
         cv2.putText(img, f"{p:.0%}", (bx + bar_w + 4, yy), FONT, 0.4 * s, TEXT, th, cv2.LINE_AA)
 
 
-def draw_material(image, record: GraspResult | MaterialEstimate, target: Detection | None = None,
-                  alpha: float = 0.45) -> np.ndarray:
+def draw_material(
+    image,
+    record: GraspResult | MaterialEstimate,
+    target: Detection | None = None,
+    alpha: float = 0.45,
+) -> np.ndarray:
     """The CAM/CRF material map blended in (``region_masks``; else the label's ``mask``), and the
     class probabilities as bars beside the target."""
     mat, result = _parts(record, MaterialEstimate)
@@ -399,7 +479,9 @@ def draw_material(image, record: GraspResult | MaterialEstimate, target: Detecti
             _region_paint(img, rle.decode(), material_colour(name, classes), alpha)
     elif mat.mask is not None:
         _region_paint(img, mat.mask.decode(), material_colour(mat.label, classes), alpha)
-    if mat.source == "conservative":  # the label is the worst case planned for, not the classifier's
+    if (
+        mat.source == "conservative"
+    ):  # the label is the worst case planned for, not the classifier's
         title = f"unsure: planned as {mat.label}"
     else:
         title = f"{mat.label} ({mat.source}, {mat.confidence:.0%})"
@@ -415,7 +497,9 @@ def draw_material(image, record: GraspResult | MaterialEstimate, target: Detecti
 
 
 # ------------------------------------------------------------------------------------ weight
-def draw_weight(image, record: GraspResult | WeightEstimate, target: Detection | None = None) -> np.ndarray:
+def draw_weight(
+    image, record: GraspResult | WeightEstimate, target: Detection | None = None
+) -> np.ndarray:
     """The estimated mass with its bounds, the mass the plan uses and the rule, above the target."""
     weight, result = _parts(record, WeightEstimate)
     img = _canvas(image, result)
@@ -470,7 +554,9 @@ def hand_diagram(record: GraspResult | GraspPlan, height_px: int = 320) -> np.nd
     def px(p):
         return int(ox + p[0] * U), int(oy + p[1] * U)
 
-    palm = np.array([px((0.32, 0.50)), px((0.78, 0.54)), px((0.74, 0.97)), px((0.38, 0.97))], np.int32)
+    palm = np.array(
+        [px((0.32, 0.50)), px((0.78, 0.54)), px((0.74, 0.97)), px((0.38, 0.97))], np.int32
+    )
     cv2.fillPoly(img, [palm], (70, 70, 70))
     cv2.polylines(img, [palm], True, (140, 140, 140), th, cv2.LINE_AA)
     cap = plan.force_cap_n
@@ -483,9 +569,19 @@ def hand_diagram(record: GraspResult | GraspPlan, height_px: int = 320) -> np.nd
         contact = f in plan.contact_fingers and force > 0
         if contact:
             frac = min(1.0, force / cap)
-            colour = (0, int(220 * (1 - frac)), int(80 + 175 * frac))  # green (light) to red (at the cap)
+            colour = (
+                0,
+                int(220 * (1 - frac)),
+                int(80 + 175 * frac),
+            )  # green (light) to red (at the cap)
             cv2.circle(img, tip, int((6 + 14 * math.sqrt(frac)) * s), colour, -1, cv2.LINE_AA)
-            _text(img, f"{force:.1f}", (tip[0] - int(12 * s), tip[1] - int(24 * s)), (255, 255, 255), 0.9 * s)
+            _text(
+                img,
+                f"{force:.1f}",
+                (tip[0] - int(12 * s), tip[1] - int(24 * s)),
+                (255, 255, 255),
+                0.9 * s,
+            )
         else:
             colour = (110, 110, 110)
             cv2.circle(img, tip, int(6 * s), colour, max(1, round(s)), cv2.LINE_AA)
@@ -495,12 +591,29 @@ def hand_diagram(record: GraspResult | GraspPlan, height_px: int = 320) -> np.nd
     r = int(28 * s)
     cv2.ellipse(img, c, (r, r), 0, 100, 260, (255, 200, 0), th, cv2.LINE_AA)
     end = (int(c[0] + r * math.cos(math.radians(260))), int(c[1] + r * math.sin(math.radians(260))))
-    cv2.arrowedLine(img, (end[0] - int(9 * s), end[1] + int(2 * s)), end, (255, 200, 0), th, cv2.LINE_AA, tipLength=1.0)
+    cv2.arrowedLine(
+        img,
+        (end[0] - int(9 * s), end[1] + int(2 * s)),
+        end,
+        (255, 200, 0),
+        th,
+        cv2.LINE_AA,
+        tipLength=1.0,
+    )
     # the table
     x, lh = int(0.86 * H), int(24 * s)
     fs, tth = 0.5 * s, max(1, round(s))
     y = int(30 * s)
-    cv2.putText(img, f"{plan.grasp_type.value} grasp", (x, y), FONT, 0.6 * s, (255, 255, 255), tth, cv2.LINE_AA)
+    cv2.putText(
+        img,
+        f"{plan.grasp_type.value} grasp",
+        (x, y),
+        FONT,
+        0.6 * s,
+        (255, 255, 255),
+        tth,
+        cv2.LINE_AA,
+    )
     y += int(8 * s)
     for f, v, colour in rows:
         y += lh
@@ -508,34 +621,58 @@ def hand_diagram(record: GraspResult | GraspPlan, height_px: int = 320) -> np.nd
         cv2.putText(img, f, (x + int(18 * s), y), FONT, fs, GREY, tth, cv2.LINE_AA)
         cv2.putText(img, v, (x + int(90 * s), y), FONT, fs, (255, 255, 255), tth, cv2.LINE_AA)
     y += lh
-    cv2.putText(img, "thumb torque", (x + int(18 * s), y), FONT, fs, (255, 200, 0), tth, cv2.LINE_AA)
-    cv2.putText(img, f"{plan.thumb_torque_nmm:.0f} N*mm", (x + int(150 * s), y), FONT, fs, (255, 200, 0), tth, cv2.LINE_AA)
-    for line, colour in ((f"{plan.material}, {plan.mass_g:.0f} g, mu {plan.friction_coefficient:g}", GREY),
-                         (f"cap {cap:.1f} N{' - CAPPED' if plan.capped else ''}", (60, 60, 255) if plan.capped else GREY)):
+    cv2.putText(
+        img, "thumb torque", (x + int(18 * s), y), FONT, fs, (255, 200, 0), tth, cv2.LINE_AA
+    )
+    cv2.putText(
+        img,
+        f"{plan.thumb_torque_nmm:.0f} N*mm",
+        (x + int(150 * s), y),
+        FONT,
+        fs,
+        (255, 200, 0),
+        tth,
+        cv2.LINE_AA,
+    )
+    for line, colour in (
+        (f"{plan.material}, {plan.mass_g:.0f} g, mu {plan.friction_coefficient:g}", GREY),
+        (
+            f"cap {cap:.1f} N{' - CAPPED' if plan.capped else ''}",
+            (60, 60, 255) if plan.capped else GREY,
+        ),
+    ):
         y += int(lh * 1.1)
         cv2.putText(img, line, (x, y), FONT, fs * 0.9, colour, tth, cv2.LINE_AA)
     return img
 
 
-def draw_plan(image, record: GraspResult | GraspPlan, corner: str = "top-right", fraction: float = 0.42) -> np.ndarray:
+def draw_plan(
+    image, record: GraspResult | GraspPlan, corner: str = "top-right", fraction: float = 0.42
+) -> np.ndarray:
     """The hand diagram as an inset in a corner of the image (``fraction`` of its height)."""
     plan, result = _parts(record, GraspPlan)
     img = _canvas(image, result)
     if plan is None:
         return img
     if corner not in ("top-right", "top-left", "bottom-right", "bottom-left"):
-        raise InputError(f"corner must be top-right, top-left, bottom-right or bottom-left, got '{corner}'")
+        raise InputError(
+            f"corner must be top-right, top-left, bottom-right or bottom-left, got '{corner}'"
+        )
     if not 0.1 <= fraction <= 1.0:
         raise InputError(f"fraction must be in [0.1, 1], got {fraction}")
     h, w = img.shape[:2]
     hd = hand_diagram(plan, height_px=max(120, int(h * fraction)))
     if hd.shape[1] > w - 8 or hd.shape[0] > h - 8:
         k = min((w - 8) / hd.shape[1], (h - 8) / hd.shape[0])
-        hd = cv2.resize(hd, (max(1, int(hd.shape[1] * k)), max(1, int(hd.shape[0] * k))), interpolation=cv2.INTER_AREA)
+        hd = cv2.resize(
+            hd,
+            (max(1, int(hd.shape[1] * k)), max(1, int(hd.shape[0] * k))),
+            interpolation=cv2.INTER_AREA,
+        )
     ih, iw = hd.shape[:2]
     y = 4 if corner.startswith("top") else h - ih - 4
     x = w - iw - 4 if corner.endswith("right") else 4
-    img[y: y + ih, x: x + iw] = hd
+    img[y : y + ih, x : x + iw] = hd
     return img
 
 
@@ -552,7 +689,11 @@ def draw_overlay(image, result: GraspResult, camera: Camera | None = None) -> np
         label = []
         if result.material is not None:
             m = result.material
-            label.append(f"{m.label} {m.confidence:.0%}" if m.source == "classifier" else f"{m.label} ({m.source})")
+            label.append(
+                f"{m.label} {m.confidence:.0%}"
+                if m.source == "classifier"
+                else f"{m.label} ({m.source})"
+            )
         if result.weight is not None:
             label.append(f"{result.weight.grams:.0f} g")
         x0, y0, _, _ = result.target.bbox_xyxy
@@ -563,8 +704,13 @@ def draw_overlay(image, result: GraspResult, camera: Camera | None = None) -> np
     return img
 
 
-def draw_stage(image, stage: str, record: Any, earlier: Mapping[str, Any] | None = None,
-               camera: Camera | None = None) -> np.ndarray:
+def draw_stage(
+    image,
+    stage: str,
+    record: Any,
+    earlier: Mapping[str, Any] | None = None,
+    camera: Camera | None = None,
+) -> np.ndarray:
     """The picture of one ``step_through`` stage; ``earlier`` maps the stages already seen to
     their records (it supplies the marker and detections a later stage is drawn against)."""
     e = dict(earlier or {})
@@ -586,7 +732,9 @@ def draw_stage(image, stage: str, record: Any, earlier: Mapping[str, Any] | None
         return draw_plan(image, record)
     if stage == "result":
         return draw_overlay(image, record, camera)
-    raise InputError(f"unknown stage '{stage}'; expected marker, detect, target, size, material, weight, plan or result")
+    raise InputError(
+        f"unknown stage '{stage}'; expected marker, detect, target, size, material, weight, plan or result"
+    )
 
 
 # ------------------------------------------------------------------------------- grasp trace
@@ -605,7 +753,9 @@ def force_trace(log, fingers: Sequence[str] | None = None, figsize=(7.5, 4.2)):
     eff = np.array([[np.nan if v is None else v for v in row] for row in log.effort], float)
     fig = mfig.Figure(figsize=figsize, dpi=100, layout="constrained")
     ax_f, ax_t = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
-    wanted = list(fingers) if fingers is not None else [f for f in log.contact_fingers if f in names]
+    wanted = (
+        list(fingers) if fingers is not None else [f for f in log.contact_fingers if f in names]
+    )
     for k, f in enumerate(wanted):
         if f not in names:
             raise InputError(f"no actuator '{f}' in this log; it has {names}")
@@ -617,7 +767,9 @@ def force_trace(log, fingers: Sequence[str] | None = None, figsize=(7.5, 4.2)):
     if log.plan is not None:
         ax_f.axhline(log.plan.force_cap_n, color="red", lw=0.8, ls=":", label="plan cap")
     ax_f.set_ylabel("fingertip force (N)")
-    torque = [i for i, u in enumerate(log.actuator_units) if u.replace(" ", "").lower() in ("n*mm", "nmm")]
+    torque = [
+        i for i, u in enumerate(log.actuator_units) if u.replace(" ", "").lower() in ("n*mm", "nmm")
+    ]
     if torque:  # the first torque actuator is the thumb rotation, whose torque the plan sets
         i = torque[0]
         ax_t.plot(t, eff[:, i], color="C7", lw=1.2, label=names[i])
@@ -632,20 +784,40 @@ def force_trace(log, fingers: Sequence[str] | None = None, figsize=(7.5, 4.2)):
             end = t[min(k, len(t) - 1)]
             for ax in (ax_f, ax_t):
                 ax.axvspan(t[start], end, color=("0.88", "0.95")[band % 2], lw=0, zorder=0)
-            ax_f.text((t[start] + end) / 2, 1.01, phases[start].lower(), transform=ax_f.get_xaxis_transform(),
-                      ha="center", va="bottom", fontsize=7, color="0.3")
+            ax_f.text(
+                (t[start] + end) / 2,
+                1.01,
+                phases[start].lower(),
+                transform=ax_f.get_xaxis_transform(),
+                ha="center",
+                va="bottom",
+                fontsize=7,
+                color="0.3",
+            )
             start, band = k, band + 1
-    slips = [e.t_s for e in log.events if e.kind == "slip"] or [t[k] for k in range(1, len(t)) if log.slip[k] and not log.slip[k - 1]]
+    slips = [e.t_s for e in log.events if e.kind == "slip"] or [
+        t[k] for k in range(1, len(t)) if log.slip[k] and not log.slip[k - 1]
+    ]
     for ts in slips:
         for ax in (ax_f, ax_t):
             ax.axvline(ts, color="red", lw=0.8, alpha=0.6)
     steps = [e.t_s for e in log.events if e.kind == "force-step"]
     if steps:
-        ax_f.plot(steps, [ax_f.get_ylim()[1] * 0.97] * len(steps), "v", color="red", ms=4, label="force step")
+        ax_f.plot(
+            steps,
+            [ax_f.get_ylim()[1] * 0.97] * len(steps),
+            "v",
+            color="red",
+            ms=4,
+            label="force step",
+        )
     ax_f.legend(fontsize=6, ncol=2, loc="upper right")
     ax_t.legend(fontsize=6, loc="upper right")
-    fig.suptitle(f"{log.mode} grasp ({log.grasp_type}): {log.outcome}, {log.slip_events} slip(s), "
-                 f"{log.force_steps} force step(s)", fontsize=9)
+    fig.suptitle(
+        f"{log.mode} grasp ({log.grasp_type}): {log.outcome}, {log.slip_events} slip(s), "
+        f"{log.force_steps} force step(s)",
+        fontsize=9,
+    )
     return fig
 
 
@@ -666,25 +838,37 @@ def summary(result: GraspResult) -> str:
     """The result as a few lines of text (what `visgrasp run` prints without --json)."""
     lines = []
     if result.target is not None:
-        lines.append(f"target      {result.target.category} (score {result.target.score:.2f}) at {tuple(round(v) for v in result.target.bbox_xyxy)}")
+        lines.append(
+            f"target      {result.target.category} (score {result.target.score:.2f}) at {tuple(round(v) for v in result.target.bbox_xyxy)}"
+        )
     if result.marker is not None:
         t = result.marker.tvec_cm
-        lines.append(f"marker      id {result.marker.marker_id} at {t[2]:.1f} cm, tilt {result.marker.tilt_deg:.0f} deg ({result.marker.pose_choice})")
+        lines.append(
+            f"marker      id {result.marker.marker_id} at {t[2]:.1f} cm, tilt {result.marker.tilt_deg:.0f} deg ({result.marker.pose_choice})"
+        )
     if result.size is not None:
         s = result.size
-        lines.append(f"size        {s.width_cm:.1f} x {s.height_cm:.1f} cm (+-{s.width_std_cm:.1f} / {s.height_std_cm:.1f}, {s.method})")
+        lines.append(
+            f"size        {s.width_cm:.1f} x {s.height_cm:.1f} cm (+-{s.width_std_cm:.1f} / {s.height_std_cm:.1f}, {s.method})"
+        )
     if result.material is not None:
         m = result.material
         lines.append(f"material    {m.label} ({m.source}, confidence {m.confidence:.2f})")
     if result.weight is not None:
         w = result.weight
-        lines.append(f"weight      {w.grams:.0f} g (bounds {w.lower_g:.0f}-{w.upper_g:.0f} g, rule {w.rule})")
+        lines.append(
+            f"weight      {w.grams:.0f} g (bounds {w.lower_g:.0f}-{w.upper_g:.0f} g, rule {w.rule})"
+        )
     if result.plan is not None:
         p = result.plan
         forces = ", ".join(f"{k} {v:.2f}" for k, v in p.finger_forces_n.items() if v > 0)
-        lines.append(f"grasp       {p.grasp_type.value}: {forces} N; thumb torque {p.thumb_torque_nmm:.0f} N*mm (mu {p.friction_coefficient}, cap {p.force_cap_n:.1f} N{', CAPPED' if p.capped else ''})")
+        lines.append(
+            f"grasp       {p.grasp_type.value}: {forces} N; thumb torque {p.thumb_torque_nmm:.0f} N*mm (mu {p.friction_coefficient}, cap {p.force_cap_n:.1f} N{', CAPPED' if p.capped else ''})"
+        )
     if result.timings_ms:
-        lines.append("timings ms  " + ", ".join(f"{k} {v:.0f}" for k, v in result.timings_ms.items()))
+        lines.append(
+            "timings ms  " + ", ".join(f"{k} {v:.0f}" for k, v in result.timings_ms.items())
+        )
     for warning in result.warnings:
         lines.append(f"warning     {warning}")
     return "\n".join(lines)
@@ -703,6 +887,8 @@ def write_image(img: np.ndarray, out: str | Path) -> Path:
     return out
 
 
-def write_overlay(image, result: GraspResult, out: str | Path, camera: Camera | None = None) -> Path:
+def write_overlay(
+    image, result: GraspResult, out: str | Path, camera: Camera | None = None
+) -> Path:
     """:func:`draw_overlay` written to ``out``."""
     return write_image(draw_overlay(image, result, camera), out)

@@ -17,7 +17,12 @@ IMU = str(DATA / "demo_imu.json")
 
 def test_run_json_contract(capsys, tmp_path):
     overlay = tmp_path / "o.png"
-    assert main(["run", DEMO, "--imu", IMU, "--material", "glass", "--json", "--overlay", str(overlay)]) == 0
+    assert (
+        main(
+            ["run", DEMO, "--imu", IMU, "--material", "glass", "--json", "--overlay", str(overlay)]
+        )
+        == 0
+    )
     data = json.loads(capsys.readouterr().out)
     assert data["target"]["category"] == "bottle"
     assert len(data["target"]["bbox_xyxy"]) == 4
@@ -84,5 +89,7 @@ def test_schema(capsys):
 
 
 def test_console_script_entry_point():
-    out = subprocess.run([sys.executable, "-m", "visgrasp.cli", "--version"], capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "visgrasp.cli", "--version"], capture_output=True, text=True
+    )
     assert out.returncode == 0 and "visgrasp" in out.stdout

@@ -20,7 +20,9 @@ FMAX, TMAX = DEFAULT_ACTUATORS[2].max_effort, DEFAULT_ACTUATORS[0].max_effort
 @pytest.fixture
 def plan_file(tmp_path):
     p = tmp_path / "plan.json"
-    p.write_text(equilibrium_plan(188, 0.35, "cylinder", force_cap_n=5.0, material="glass").to_json())
+    p.write_text(
+        equilibrium_plan(188, 0.35, "cylinder", force_cap_n=5.0, material="glass").to_json()
+    )
     return p
 
 
@@ -35,8 +37,20 @@ def test_replay_a_plan_on_the_mock(plan_file, capsys):
 def test_json_summary_and_log_files(plan_file, tmp_path, capsys):
     log = tmp_path / "g.csv"
     # the water bottle: from 2 N / 200 N*mm the slip-grasp must raise its force (Table 5)
-    rc = main(["grasp", "--plan", str(plan_file), "--object", "water bottle", "--mode", "baseline",
-               "--json", "--log", str(log)])
+    rc = main(
+        [
+            "grasp",
+            "--plan",
+            str(plan_file),
+            "--object",
+            "water bottle",
+            "--mode",
+            "baseline",
+            "--json",
+            "--log",
+            str(log),
+        ]
+    )
     s = json.loads(capsys.readouterr().out)
     assert rc == 0 and s["outcome"] == "held" and s["mode"] == "baseline"
     assert s["initial"] == {"index_force_n": 2.0, "thumb_torque_nmm": 200.0}
@@ -74,8 +88,20 @@ def test_over_limit_plan_is_clamped_and_reported(tmp_path, capsys):
 def test_grasp_over_the_serial_emulator(plan_file, capsys):
     with EmulatorProcess("--tcp", "0", "--object", "wine glass") as emu:
         # generous watchdogs: the test machine may be loaded; this test is about the command
-        rc = main(["grasp", "--plan", str(plan_file), "--backend", f"serial:{emu.url}", "--json",
-                   "--watchdog-ms", "500", "--link-timeout-ms", "1000"])
+        rc = main(
+            [
+                "grasp",
+                "--plan",
+                str(plan_file),
+                "--backend",
+                f"serial:{emu.url}",
+                "--json",
+                "--watchdog-ms",
+                "500",
+                "--link-timeout-ms",
+                "1000",
+            ]
+        )
     s = json.loads(capsys.readouterr().out)
     assert s["outcome"] == "held", s["error"]
     assert rc == 0 and s["link"]["exchanges"] > 100 and s["link"]["decoder_crc"] == 0
@@ -93,7 +119,10 @@ def test_grasp_over_the_serial_emulator(plan_file, capsys):
         (["grasp", "--plan", "{plan}", "--log", "x.txt"], "--log must end in .json or .csv"),
         (["grasp", "--plan", "{bad}"], "plan file .* is not JSON"),
         (["grasp", "--plan", "{invalid}"], "'finger_forces_n.index'"),
-        (["grasp", "--plan", "{plan}", "--backend", "serial:/dev/does-not-exist"], "cannot open serial port"),
+        (
+            ["grasp", "--plan", "{plan}", "--backend", "serial:/dev/does-not-exist"],
+            "cannot open serial port",
+        ),
         (["grasp", "--plan", "{plan}", "--watchdog-ms", "0"], "--watchdog-ms must be > 0"),
     ],
 )
@@ -115,7 +144,9 @@ def test_user_errors_are_one_line_and_nonzero(argv, message, plan_file, tmp_path
 
 
 def test_image_path_through_the_pipeline(capsys):
-    pytest.importorskip("visgrasp.pipeline", reason="visgrasp.pipeline is not written/importable yet")
+    pytest.importorskip(
+        "visgrasp.pipeline", reason="visgrasp.pipeline is not written/importable yet"
+    )
     from importlib.resources import files
 
     from visgrasp.errors import MissingDependencyError, WeightsFileError
@@ -124,7 +155,17 @@ def test_image_path_through_the_pipeline(capsys):
     imu = files("visgrasp") / "data" / "demo_imu.json"
     if not img.is_file():
         pytest.skip("no demo image shipped in visgrasp/data")
-    argv = ["grasp", str(img), "--imu", str(imu), "--material", "metal", "--backend", "mock", "--json"]
+    argv = [
+        "grasp",
+        str(img),
+        "--imu",
+        str(imu),
+        "--material",
+        "metal",
+        "--backend",
+        "mock",
+        "--json",
+    ]
     try:
         from visgrasp.cli import build_parser
 

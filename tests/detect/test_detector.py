@@ -48,7 +48,9 @@ def test_threshold_and_categories_are_applied(ssd, coffee):
 
 def test_user_model_files_through_opencv_dnn(coffee):
     graph, pbtxt = SsdMobileNetDetector.model_files(DetectorConfig())
-    det = OpenCvDnnDetector(DetectorConfig(backend="opencv-dnn", model_path=graph, config_path=pbtxt))
+    det = OpenCvDnnDetector(
+        DetectorConfig(backend="opencv-dnn", model_path=graph, config_path=pbtxt)
+    )
     assert any(d.category == "cup" for d in det.detect(coffee))
 
 

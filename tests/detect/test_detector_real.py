@@ -25,7 +25,9 @@ def _shared_data() -> Path | None:
 
 
 SHARED = _shared_data()
-needs_shared = pytest.mark.skipif(SHARED is None, reason="real photos not present (../shared/data or VISGRASP_SHARED_DATA)")
+needs_shared = pytest.mark.skipif(
+    SHARED is None, reason="real photos not present (../shared/data or VISGRASP_SHARED_DATA)"
+)
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +40,12 @@ def default_detector():
 
 def _finds(dets, category, point) -> bool:
     x, y = point
-    return any(d.category == category and d.bbox_xyxy[0] <= x <= d.bbox_xyxy[2] and d.bbox_xyxy[1] <= y <= d.bbox_xyxy[3]
-               for d in dets)
+    return any(
+        d.category == category
+        and d.bbox_xyxy[0] <= x <= d.bbox_xyxy[2]
+        and d.bbox_xyxy[1] <= y <= d.bbox_xyxy[3]
+        for d in dets
+    )
 
 
 def _marker_beside(point, side_px=17.0, offset_px=50.0):
@@ -54,9 +60,13 @@ def test_coffee_png_cup_found_by_the_default_detector(default_detector):
     cups = [d for d in default_detector.detect(img) if d.category == "cup"]
     assert cups and cups[0].score >= 0.75
     x0, y0, x1, y1 = cups[0].bbox_xyxy
-    assert 100 < (x0 + x1) / 2 < 400 and (y0 + y1) / 2 < 250  # the cup in the upper middle of the photo
+    assert (
+        100 < (x0 + x1) / 2 < 400 and (y0 + y1) / 2 < 250
+    )  # the cup in the upper middle of the photo
     # with the glove's marker beside the cup the ROI pass still finds it
-    near = default_detector.detect(img, marker_corners_px=_marker_beside(((x0 + x1) / 2, (y0 + y1) / 2), 40, 150))
+    near = default_detector.detect(
+        img, marker_corners_px=_marker_beside(((x0 + x1) / 2, (y0 + y1) / 2), 40, 150)
+    )
     assert any(d.category == "cup" for d in near)
 
 

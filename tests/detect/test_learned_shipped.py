@@ -65,8 +65,12 @@ def test_union_keeps_the_ssd_boxes(learned):
         both = union.detect(img)
         n_ssd += len(ssd)
         for d in ssd:  # each SSD box survives, or a same-class box at least as confident covers it
-            assert any(e.category == d.category and e.score >= d.score
-                       and iou(e.bbox_xyxy, d.bbox_xyxy) > 0.5 for e in both)
+            assert any(
+                e.category == d.category
+                and e.score >= d.score
+                and iou(e.bbox_xyxy, d.bbox_xyxy) > 0.5
+                for e in both
+            )
         if n_ssd >= 3:
             break
     assert n_ssd >= 3

@@ -6,9 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from visgrasp.camera import Camera
+from visgrasp.camera import Camera, pixels_to_marker_plane
 from visgrasp.config import ArucoConfig, SizingConfig
-from visgrasp.camera import pixels_to_marker_plane
 from visgrasp.detect.sizing import ArucoSizer
 from visgrasp.errors import MarkerError, MultipleMarkersError, NoMarkerError, NoTargetError
 from visgrasp.records import Detection, ImuReading, MarkerPose
@@ -24,7 +23,9 @@ RECT_CM = (6.0, 10.0)
 def _scene(tilt_x, tilt_y, distance, offset, blur_sigma, noise_sigma):
     tex, board = board_texture(rect_cm=RECT_CM)
     rvec, tvec = pose_looking_at(tilt_x, tilt_y, distance, offset)
-    img = render_board(tex, board, rvec, tvec, CAM, supersample=3, blur_sigma=blur_sigma, noise_sigma=noise_sigma)
+    img = render_board(
+        tex, board, rvec, tvec, CAM, supersample=3, blur_sigma=blur_sigma, noise_sigma=noise_sigma
+    )
     img.setflags(write=False)
     return img, rvec, tvec
 
@@ -34,7 +35,19 @@ def scene(tilt_x, tilt_y, distance=45.0, offset=(2.0, 3.0), blur_sigma=0.0, nois
 
 
 # Tilts about the board's own x (pitch) and y (yaw) axes, up to 40 degrees.
-TILTS = [(0, 0), (10, 0), (25, 0), (40, 0), (-20, 0), (-40, 0), (0, 15), (0, 30), (0, 40), (0, -40), (15, 15)]
+TILTS = [
+    (0, 0),
+    (10, 0),
+    (25, 0),
+    (40, 0),
+    (-20, 0),
+    (-40, 0),
+    (0, 15),
+    (0, 30),
+    (0, 40),
+    (0, -40),
+    (15, 15),
+]
 
 
 @pytest.mark.parametrize("tilt", TILTS)
@@ -83,7 +96,13 @@ def test_ambiguous_pose_widens_uncertainty_and_is_reported():
     assert any("ambiguous" in w for w in sizer.marker_warnings(marker))
     det = Detection(category="bottle", bbox_xyxy=rect_bbox(img))
     size = sizer.measure(det, marker)
-    alt = marker.model_copy(update={"rvec": marker.alternative_rvec, "tvec_cm": marker.alternative_tvec_cm, "ambiguous": False})
+    alt = marker.model_copy(
+        update={
+            "rvec": marker.alternative_rvec,
+            "tvec_cm": marker.alternative_tvec_cm,
+            "ambiguous": False,
+        }
+    )
     alt_size = sizer.measure(det, alt, n_samples=0)
     assert size.width_std_cm >= abs(alt_size.width_cm - size.width_cm) / 2 - 1e-9
     assert size.height_std_cm >= abs(alt_size.height_cm - size.height_cm) / 2 - 1e-9
@@ -139,14 +158,22 @@ def test_marker_too_small():
 # ----------------------------------------------------------------------- target selection
 def _marker_at(x, y) -> MarkerPose:
     return MarkerPose(
-        marker_id=0, dictionary="DICT_4X4_50", side_cm=2.0,
+        marker_id=0,
+        dictionary="DICT_4X4_50",
+        side_cm=2.0,
         corners_px=((x - 25, y - 25), (x + 25, y - 25), (x + 25, y + 25), (x - 25, y + 25)),
-        center_px=(x, y), rvec=(3.14, 0, 0), tvec_cm=(0, 0, 40), reprojection_error_px=0.1, tilt_deg=0,
+        center_px=(x, y),
+        rvec=(3.14, 0, 0),
+        tvec_cm=(0, 0, 40),
+        reprojection_error_px=0.1,
+        tilt_deg=0,
     )
 
 
 def _box(cx, cy, cat="cup", score=0.9, half=40):
-    return Detection(category=cat, bbox_xyxy=(cx - half, cy - half, cx + half, cy + half), score=score)
+    return Detection(
+        category=cat, bbox_xyxy=(cx - half, cy - half, cx + half, cy + half), score=score
+    )
 
 
 M = _marker_at(640, 400)
@@ -160,7 +187,11 @@ M = _marker_at(640, 400)
         ([_box(640, 300), _box(640, 500)], "right", 1),  # above penalised (image y down)
         ([_box(640, 300), _box(640, 500)], "left", 1),
         ([_box(700, 400), _box(400, 400)], "right", 0),  # much nearer wins despite being right
-        ([_box(540, 400, score=0.8), _box(540, 400, score=0.95)], "right", 1),  # tie -> higher score
+        (
+            [_box(540, 400, score=0.8), _box(540, 400, score=0.95)],
+            "right",
+            1,
+        ),  # tie -> higher score
         ([_box(540, 400, score=0.9), _box(540, 400, score=0.9)], "right", 0),  # full tie -> first
         ([_box(900, 100)], "right", 0),  # a single object is the target
     ],

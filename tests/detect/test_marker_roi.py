@@ -23,11 +23,23 @@ def _marker(pipe, img, cam, scale):
 def _same(a, b) -> bool:
     if isinstance(a, tuple) or isinstance(b, tuple):
         return a == b
-    num = ("corners_px", "center_px", "rvec", "tvec_cm", "reprojection_error_px", "tilt_deg",
-           "alternative_rvec", "alternative_tvec_cm", "alternative_reprojection_error_px")
+    num = (
+        "corners_px",
+        "center_px",
+        "rvec",
+        "tvec_cm",
+        "reprojection_error_px",
+        "tilt_deg",
+        "alternative_rvec",
+        "alternative_tvec_cm",
+        "alternative_reprojection_error_px",
+    )
     for name in num:
         x, y = getattr(a, name), getattr(b, name)
-        if (x is None) != (y is None) or (x is not None and not np.allclose(x, y, rtol=0, atol=5e-3 if name == "corners_px" else 1e-3)):
+        if (x is None) != (y is None) or (
+            x is not None
+            and not np.allclose(x, y, rtol=0, atol=5e-3 if name == "corners_px" else 1e-3)
+        ):
             return False
     return all(getattr(a, n) == getattr(b, n) for n in type(a).model_fields if n not in num)
 

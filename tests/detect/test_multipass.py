@@ -6,7 +6,12 @@ import pytest
 
 from visgrasp.config import DetectorConfig, PipelineConfig
 from visgrasp.detect.detector import GivenBoxesDetector
-from visgrasp.detect.multipass import MultiPassDetector, detect_with_marker, merge_detections, wrap_for_config
+from visgrasp.detect.multipass import (
+    MultiPassDetector,
+    detect_with_marker,
+    merge_detections,
+    wrap_for_config,
+)
 from visgrasp.detect.roi import boxes_to_frame, marker_roi, marker_side_px
 from visgrasp.detect.tta import box_to_original, detections_to_original, rotate_image
 from visgrasp.errors import ConfigError, DetectionError
@@ -61,9 +66,11 @@ def test_quarter_turn_is_counter_clockwise_and_box_mapping_is_its_inverse():
     assert tuple(rotate_image(marked, 90)[0, 0]) == (1, 2, 3)
     # a fractional box: turning the original image's box with the forward map and back is the identity
     box = (3.5, 7.25, 40.0, 90.0)
-    forward = {90: lambda b: (b[1], 160 - b[2], b[3], 160 - b[0]),
-               180: lambda b: (160 - b[2], 100 - b[3], 160 - b[0], 100 - b[1]),
-               270: lambda b: (100 - b[3], b[0], 100 - b[1], b[2])}
+    forward = {
+        90: lambda b: (b[1], 160 - b[2], b[3], 160 - b[0]),
+        180: lambda b: (160 - b[2], 100 - b[3], 160 - b[0], 100 - b[1]),
+        270: lambda b: (100 - b[3], b[0], 100 - b[1], b[2]),
+    }
     for angle, fwd in forward.items():
         assert box_to_original(fwd(box), angle, (160, 100)) == pytest.approx(box)
     with pytest.raises(DetectionError, match="rotation must be one of"):
@@ -85,18 +92,27 @@ def test_marker_roi_size_position_and_clipping():
 def test_roi_boxes_shift_exactly_and_cut_boxes_are_dropped():
     roi = (100, 50, 300, 250)
     inside = Detection(category="cup", bbox_xyxy=(10.0, 20.5, 60.0, 80.0), score=0.8)
-    cut = Detection(category="bowl", bbox_xyxy=(150.0, 20.0, 200.0, 80.0), score=0.9)  # right crop edge
+    cut = Detection(
+        category="bowl", bbox_xyxy=(150.0, 20.0, 200.0, 80.0), score=0.9
+    )  # right crop edge
     out = boxes_to_frame([inside, cut], roi, (1280, 720))
     assert [d.bbox_xyxy for d in out] == [(110.0, 70.5, 160.0, 130.0)]
     assert len(boxes_to_frame([inside, cut], roi, (1280, 720), drop_cut=False)) == 2
     # a crop edge that is also the frame edge does not cut anything
     at_frame_edge = Detection(category="cup", bbox_xyxy=(0.0, 20.0, 50.0, 80.0))
-    assert boxes_to_frame([at_frame_edge], (0, 50, 200, 250), (1280, 720))[0].bbox_xyxy == (0.0, 70.0, 50.0, 130.0)
+    assert boxes_to_frame([at_frame_edge], (0, 50, 200, 250), (1280, 720))[0].bbox_xyxy == (
+        0.0,
+        70.0,
+        50.0,
+        130.0,
+    )
 
 
 def test_merge_is_class_aware_nms():
     a = Detection(category="cup", bbox_xyxy=(0, 0, 100, 100), score=0.9)
-    a2 = Detection(category="cup", bbox_xyxy=(2, 2, 100, 100), score=0.8)  # same object, lower score
+    a2 = Detection(
+        category="cup", bbox_xyxy=(2, 2, 100, 100), score=0.8
+    )  # same object, lower score
     b = Detection(category="bowl", bbox_xyxy=(1, 1, 100, 100), score=0.7)  # same place, other class
     c = Detection(category="cup", bbox_xyxy=(200, 0, 300, 100), score=0.95)
     merged = merge_detections([[a, b], [a2, c]], nms_iou=0.5)
@@ -112,7 +128,10 @@ def test_multipass_finds_the_exact_box_in_every_mode(mode, angles):
     img[300:420, 500:590] = 255  # the object, left of the marker
     marker = _square(650, 360, 40)
     base = BrightBoxDetector()
-    det = MultiPassDetector(base, DetectorConfig(roi=mode, roi_marker_sides=8, tta_rotations_deg=angles, tta_when="always"))
+    det = MultiPassDetector(
+        base,
+        DetectorConfig(roi=mode, roi_marker_sides=8, tta_rotations_deg=angles, tta_when="always"),
+    )
     [d] = det.detect(img, marker_corners_px=marker)
     assert d.bbox_xyxy == (500.0, 300.0, 590.0, 420.0)
     assert np.array_equal(d.mask.decode(), img[..., 0] > 128)
@@ -134,19 +153,28 @@ def test_rotations_run_only_when_the_upright_pass_finds_nothing():
             dets = super().detect(image_bgr)
             return dets if image_bgr.shape[0] > image_bgr.shape[1] else []
 
-    cfg = DetectorConfig(roi="add", roi_marker_sides=8, tta_rotations_deg=[90, 270], tta_when="empty")
+    cfg = DetectorConfig(
+        roi="add", roi_marker_sides=8, tta_rotations_deg=[90, 270], tta_when="empty"
+    )
     det = MultiPassDetector(UprightBlind(), cfg)
     [d] = det.detect(img, marker_corners_px=marker)
     assert d.bbox_xyxy == (500.0, 300.0, 590.0, 420.0)
-    assert det.last_passes == ["full@0", "roi@0", "full@90", "roi@90"]  # 270 not needed: 90 found it
+    assert det.last_passes == [
+        "full@0",
+        "roi@0",
+        "full@90",
+        "roi@90",
+    ]  # 270 not needed: 90 found it
     seeing = MultiPassDetector(BrightBoxDetector(), cfg)
     assert len(seeing.detect(img, marker_corners_px=marker)) == 1
     assert seeing.last_passes == ["full@0", "roi@0"]
 
 
 def test_wrapper_applies_its_own_per_class_thresholds():
-    dets = [Detection(category="cup", bbox_xyxy=(0, 0, 10, 10), score=0.6),
-            Detection(category="bowl", bbox_xyxy=(20, 0, 30, 10), score=0.6)]
+    dets = [
+        Detection(category="cup", bbox_xyxy=(0, 0, 10, 10), score=0.6),
+        Detection(category="bowl", bbox_xyxy=(20, 0, 30, 10), score=0.6),
+    ]
     cfg = DetectorConfig(roi="off", tta_rotations_deg=[], class_thresholds={"bowl": 0.5})
     out = MultiPassDetector(GivenBoxesDetector(dets), cfg).detect(np.zeros((50, 50, 3), np.uint8))
     assert [d.category for d in out] == ["bowl"]
@@ -163,7 +191,9 @@ def test_roi_only_falls_back_to_the_full_frame_without_a_marker():
 def test_wrapping_and_dispatch():
     base = GivenBoxesDetector([Detection(category="cup", bbox_xyxy=(1, 2, 30, 40))])
     assert wrap_for_config(base, DetectorConfig(roi="off", tta_rotations_deg=[])) is base
-    assert isinstance(wrap_for_config(base, DetectorConfig()), MultiPassDetector)  # the default uses ROI + TTA
+    assert isinstance(
+        wrap_for_config(base, DetectorConfig()), MultiPassDetector
+    )  # the default uses ROI + TTA
     wrapped = wrap_for_config(base, DetectorConfig(roi="add"))
     assert isinstance(wrapped, MultiPassDetector)
     img = np.zeros((100, 100, 3), np.uint8)
@@ -176,7 +206,7 @@ def test_per_class_thresholds_are_validated_and_applied(tmp_path):
     assert cfg.threshold_for("bowl") == 0.5 and cfg.threshold_for("cup") == 0.75
     assert cfg.lowest_threshold() == 0.5
     bad = tmp_path / "bad.toml"
-    bad.write_text('[detector.class_thresholds]\ncup = 1.5\n')
+    bad.write_text("[detector.class_thresholds]\ncup = 1.5\n")
     with pytest.raises(ConfigError, match="class_thresholds"):
         PipelineConfig.load(bad)
     bad.write_text('[detector]\nroi = "sideways"\n')
@@ -199,6 +229,8 @@ def test_pipeline_hands_the_found_marker_to_a_marker_aware_detector(fpv_sample):
 
     spy = Spy()
     pipe = Pipeline(detector=spy, load_default_material_classifier=False)
-    stages = dict(s for _, s in zip(range(2), pipe.step_through(fpv_sample.image_bgr)))  # marker, detect
+    stages = dict(
+        s for _, s in zip(range(2), pipe.step_through(fpv_sample.image_bgr))
+    )  # marker, detect
     assert np.allclose(spy.corners, stages["marker"].corners_px)
     assert np.allclose(spy.corners, fpv_sample.annotation.marker.corners_px, atol=1.5)

@@ -38,8 +38,16 @@ def box(cat, x0, y0, x1, y1, mask=None):
         ([box("bottle", 190, 100, 260, 200)], 0.1, False),  # 10% of the box: under the 15% limit
         ([box("bottle", 150, 100, 260, 200)], 0.5, True),
         # two occluders overlapping each other: their union counts once (25% + 25% - 6.25%)
-        ([box("cup", 150, 100, 260, 150), box("cup", 175, 100, 260, 200)], 0.5 * 0.5 + 0.25 * 1.0 - 0.25 * 0.5, True),
-        ([box("vase", 101, 101, 199, 201)], 0.0, False),  # IoU 0.97: a second label on the same object
+        (
+            [box("cup", 150, 100, 260, 150), box("cup", 175, 100, 260, 200)],
+            0.5 * 0.5 + 0.25 * 1.0 - 0.25 * 0.5,
+            True,
+        ),
+        (
+            [box("vase", 101, 101, 199, 201)],
+            0.0,
+            False,
+        ),  # IoU 0.97: a second label on the same object
     ],
 )
 def test_box_overlap(others, frac, occluded):
@@ -61,8 +69,12 @@ def test_target_index_and_threshold_are_respected():
 
 @pytest.mark.parametrize(
     "b, sides",
-    [((0, 100, 50, 200), ["left"]), ((1.5, 0.5, 50, 60), ["left", "top"]), ((600, 400, 640, 480), ["right", "bottom"]),
-     ((3, 3, 637, 477), [])],
+    [
+        ((0, 100, 50, 200), ["left"]),
+        ((1.5, 0.5, 50, 60), ["left", "top"]),
+        ((600, 400, 640, 480), ["right", "bottom"]),
+        ((3, 3, 637, 477), []),
+    ],
 )
 def test_border_cut(b, sides):
     occ = assess_occlusion(0, [box("cup", *b)], WH)
@@ -80,20 +92,28 @@ def test_mask_overlap_is_counted_in_pixels():
     other = box("bottle", 150, 100, 260, 200)
     occ = assess_occlusion(0, [target, other], WH)
     assert occ.method == "mask"
-    assert occ.overlap_fraction == pytest.approx(float((disc & (xx >= 150)).sum()) / disc.sum(), abs=1e-9)
+    assert occ.overlap_fraction == pytest.approx(
+        float((disc & (xx >= 150)).sum()) / disc.sum(), abs=1e-9
+    )
     # an occluder whose mask lies beside the disc, inside the target's box corner, hides nothing
     corner = np.zeros((h, w), bool)
     corner[110:120, 180:190] = True
-    occ2 = assess_occlusion(0, [target, box("spoon", 175, 100, 200, 125, mask=MaskRLE.encode(corner))], WH)
+    occ2 = assess_occlusion(
+        0, [target, box("spoon", 175, 100, 200, 125, mask=MaskRLE.encode(corner))], WH
+    )
     assert occ2.overlap_fraction == 0.0 and not occ2.occluded
 
 
 def test_widen_size_per_axis_and_plan_bound():
-    size = ObjectSize(width_cm=6.0, height_cm=10.0, width_std_cm=0.3, height_std_cm=0.4, method="bbox")
+    size = ObjectSize(
+        width_cm=6.0, height_cm=10.0, width_std_cm=0.3, height_std_cm=0.4, method="bbox"
+    )
     cut = assess_occlusion(0, [box("cup", 0, 100, 50, 200)], WH)  # cut on the left: width only
     s = widen_size(size, cut, OcclusionConfig(size_rel_std=0.25))
     assert s.width_std_cm == pytest.approx(np.hypot(0.3, 1.5)) and s.height_std_cm == 0.4
-    over = assess_occlusion(0, [box("cup", 100, 100, 200, 200), box("bottle", 150, 100, 260, 200)], WH)
+    over = assess_occlusion(
+        0, [box("cup", 100, 100, 200, 200), box("bottle", 150, 100, 260, 200)], WH
+    )
     s2 = widen_size(size, over)
     assert s2.width_std_cm > 0.3 and s2.height_std_cm == pytest.approx(np.hypot(0.4, 2.5))
     clear = assess_occlusion(0, [box("cup", 100, 100, 200, 200)], WH)
@@ -119,7 +139,9 @@ def scene():
 
 def run(img, dets, planning="quantile"):
     cfg = PipelineConfig.from_dict({"sizing": {"method": "bbox"}, "force": {"planning": planning}})
-    return Pipeline(cfg, detector=GivenBoxesDetector(dets), load_default_material_classifier=False).run(img, material="plastic")
+    return Pipeline(
+        cfg, detector=GivenBoxesDetector(dets), load_default_material_classifier=False
+    ).run(img, material="plastic")
 
 
 def test_occluded_target_reaches_warnings_size_and_plan(scene):
@@ -134,15 +156,27 @@ def test_occluded_target_reaches_warnings_size_and_plan(scene):
     hidden = run(img, [target, cup])
     assert hidden.target == target
     occ = hidden.occlusion
-    assert occ.occluded and occ.occluders == [1] and occ.overlap_fraction == pytest.approx(0.5, abs=0.01)
+    assert (
+        occ.occluded
+        and occ.occluders == [1]
+        and occ.overlap_fraction == pytest.approx(0.5, abs=0.01)
+    )
     assert any("target may be occluded" in w and "cup" in w for w in hidden.warnings)
     assert hidden.size.width_cm == clear.size.width_cm  # the measurement itself is unchanged
-    assert hidden.size.width_std_cm > clear.size.width_std_cm and hidden.size.height_std_cm > clear.size.height_std_cm
+    assert (
+        hidden.size.width_std_cm > clear.size.width_std_cm
+        and hidden.size.height_std_cm > clear.size.height_std_cm
+    )
     assert hidden.plan.target_occluded
     assert hidden.weight.planning_g == hidden.weight.upper_g > clear.weight.plan_g
     # the default (quantile) planner sees the widened size: the required force spreads upwards
-    q_hidden, q_clear = hidden.plan.required_force_quantiles_n, clear.plan.required_force_quantiles_n
-    assert q_hidden["q95"] > q_clear["q95"] and q_hidden["q50"] == pytest.approx(q_clear["q50"], rel=0.25)
+    q_hidden, q_clear = (
+        hidden.plan.required_force_quantiles_n,
+        clear.plan.required_force_quantiles_n,
+    )
+    assert q_hidden["q95"] > q_clear["q95"] and q_hidden["q50"] == pytest.approx(
+        q_clear["q50"], rel=0.25
+    )
     assert max(hidden.plan.finger_forces_n.values()) <= hidden.plan.force_cap_n
     assert visgrasp.GraspResult.from_json(hidden.to_json()).occlusion == occ
 

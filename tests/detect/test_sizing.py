@@ -23,17 +23,30 @@ def _marker(rvec=(0.35, -0.2, 0.05), tvec=(4.0, 3.0, 40.0)) -> MarkerPose:
     R, _ = cv2.Rodrigues(np.asarray(rvec, float))
     c = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + np.asarray(tvec)
     px = CAM.project(c)
-    return MarkerPose(marker_id=0, dictionary="DICT_4X4_50", side_cm=2.0, corners_px=[tuple(p) for p in px],
-                      center_px=tuple(px.mean(0)), rvec=rvec, tvec_cm=tvec, reprojection_error_px=0.0, tilt_deg=20.0)
+    return MarkerPose(
+        marker_id=0,
+        dictionary="DICT_4X4_50",
+        side_cm=2.0,
+        corners_px=[tuple(p) for p in px],
+        center_px=tuple(px.mean(0)),
+        rvec=rvec,
+        tvec_cm=tvec,
+        reprojection_error_px=0.0,
+        tilt_deg=20.0,
+    )
 
 
 def _draw(outline_xy_cm: np.ndarray, marker: MarkerPose) -> np.ndarray:
     """Fill an outline given in the marker plane (cm) as it appears in the image (8x supersampled)."""
     R = marker.rotation()
-    pts = np.column_stack([outline_xy_cm, np.zeros(len(outline_xy_cm))]) @ R.T + np.asarray(marker.tvec_cm)
+    pts = np.column_stack([outline_xy_cm, np.zeros(len(outline_xy_cm))]) @ R.T + np.asarray(
+        marker.tvec_cm
+    )
     px = CAM.project(pts)
     big = np.zeros((CAM.height * 4, CAM.width * 4), np.uint8)
-    cv2.fillPoly(big, [np.round((px + 0.5) * 4 * 8).astype(np.int32)], 255, lineType=cv2.LINE_8, shift=3)
+    cv2.fillPoly(
+        big, [np.round((px + 0.5) * 4 * 8).astype(np.int32)], 255, lineType=cv2.LINE_8, shift=3
+    )
     return cv2.resize(big, (CAM.width, CAM.height), interpolation=cv2.INTER_AREA) > 127
 
 
@@ -46,7 +59,9 @@ def _rotated(outline: np.ndarray, deg: float, centre=(-12.0, 0.0)) -> np.ndarray
 def _bbox_size(mask: np.ndarray, marker: MarkerPose) -> tuple[float, float]:
     """The paper's bounding-box method (Eq. 6-9): box corners into the marker plane, w = |e-f|, h = |f-g|."""
     ys, xs = np.nonzero(mask)
-    e, f, g = np.array([[xs.min(), ys.max() + 1], [xs.max() + 1, ys.max() + 1], [xs.max() + 1, ys.min()]], float)
+    e, f, g = np.array(
+        [[xs.min(), ys.max() + 1], [xs.max() + 1, ys.max() + 1], [xs.max() + 1, ys.min()]], float
+    )
     R = marker.rotation()
     t = np.asarray(marker.tvec_cm)
     pm = (CAM.backproject_to_plane(np.array([e, f, g]), t, R[:, 2]) - t) @ R
@@ -71,14 +86,18 @@ def test_angled_spoon_mask_beats_bbox(angle):
     bw, bh = _bbox_size(mask, mk)
     bbox_err = abs(bw * bh - true_area) / true_area
     # w is the extent along the axis nearer the marker's x axis: the length up to 45 degrees
-    length, width = (size.width_cm, size.height_cm) if abs(angle) < 45 else (size.height_cm, size.width_cm)
+    length, width = (
+        (size.width_cm, size.height_cm) if abs(angle) < 45 else (size.height_cm, size.width_cm)
+    )
     assert length == pytest.approx(16.0, rel=0.02)
     assert width == pytest.approx(3.6, rel=0.05)
     assert mask_err < 0.06
     assert bbox_err > 3 * mask_err
 
 
-@pytest.mark.parametrize(("angle", "w", "h"), [(0.0, 15.0, 7.5), (30.0, 15.0, 7.5), (80.0, 7.5, 15.0)])
+@pytest.mark.parametrize(
+    ("angle", "w", "h"), [(0.0, 15.0, 7.5), (30.0, 15.0, 7.5), (80.0, 7.5, 15.0)]
+)
 def test_rotated_phone_within_1p5_percent(angle, w, h):
     mk = _marker(rvec=(0.1, 0.3, 0.0), tvec=(-3.0, 2.0, 45.0))
     rect = np.array([[-7.5, -3.75], [7.5, -3.75], [7.5, 3.75], [-7.5, 3.75]])
@@ -90,7 +109,11 @@ def test_rotated_phone_within_1p5_percent(angle, w, h):
 
 @pytest.mark.parametrize(
     "mask",
-    [np.zeros((720, 1280), bool), np.ones((10, 10, 2), bool), np.pad(np.ones((3, 3), bool), ((0, 717), (0, 1277)))],
+    [
+        np.zeros((720, 1280), bool),
+        np.ones((10, 10, 2), bool),
+        np.pad(np.ones((3, 3), bool), ((0, 717), (0, 1277))),
+    ],
 )
 def test_bad_masks_raise(mask):
     with pytest.raises(SizingError):
@@ -137,15 +160,27 @@ def test_grabcut_losing_the_object_falls_back_to_the_box():
     from pathlib import Path
 
     fpv = Path(__file__).resolve().parent.parent / "data" / "fpv"
-    ann = next(im for im in json.loads((fpv / "annotations.json").read_text())["images"] if im["file"] == "000002.jpg")
+    ann = next(
+        im
+        for im in json.loads((fpv / "annotations.json").read_text())["images"]
+        if im["file"] == "000002.jpg"
+    )
     box = next(o["bbox_xyxy"] for o in ann["objects"] if o["is_target"])  # the bottle's box
     x0, y0, x1, y1 = (int(v) for v in box)
     bgr = cv2.imread(str(fpv / "000002.jpg"))
     grey = cv2.cvtColor(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
     notes: list[str] = []
     m = refine_mask_in_box(grey, box, notes=notes)
-    assert m.sum() == (x1 - x0) * (y1 - y0) and m[y0:y1, x0:x1].all() and "box itself was measured" in notes[0]
+    assert (
+        m.sum() == (x1 - x0) * (y1 - y0)
+        and m[y0:y1, x0:x1].all()
+        and "box itself was measured" in notes[0]
+    )
     notes.clear()
     m = refine_mask_in_box(bgr, box, notes=notes)
     ys, xs = np.nonzero(m)
-    assert not notes and (ys.max() - ys.min()) > 0.9 * (y1 - y0) and m.sum() < 0.8 * (x1 - x0) * (y1 - y0)
+    assert (
+        not notes
+        and (ys.max() - ys.min()) > 0.9 * (y1 - y0)
+        and m.sum() < 0.8 * (x1 - x0) * (y1 - y0)
+    )

@@ -39,20 +39,46 @@ def boost_class(model, family: str, class_id: int, num_classes: int) -> None:
 
 def images() -> list[np.ndarray]:
     rng = np.random.default_rng(3)
-    return [rng.integers(0, 255, (90, 160, 3), dtype=np.uint8), rng.integers(0, 255, (120, 100, 3), dtype=np.uint8)]
+    return [
+        rng.integers(0, 255, (90, 160, 3), dtype=np.uint8),
+        rng.integers(0, 255, (120, 100, 3), dtype=np.uint8),
+    ]
 
 
 def direct(model, imgs: list[np.ndarray]):
     """The model's own outputs on the same inputs (RGB, [0, 1], CHW)."""
     with torch.inference_mode():
-        return model([torch.from_numpy(np.ascontiguousarray(im[:, :, ::-1]).transpose(2, 0, 1)).float() / 255 for im in imgs])
+        return model(
+            [
+                torch.from_numpy(np.ascontiguousarray(im[:, :, ::-1]).transpose(2, 0, 1)).float()
+                / 255
+                for im in imgs
+            ]
+        )
 
 
 ARCHS = [
-    pytest.param("fasterrcnn_mobilenet_v3_large_320_fpn", "rcnn", {"min_size": 96, "max_size": 160}, id="faster-rcnn"),
+    pytest.param(
+        "fasterrcnn_mobilenet_v3_large_320_fpn",
+        "rcnn",
+        {"min_size": 96, "max_size": 160},
+        id="faster-rcnn",
+    ),
     pytest.param("ssdlite320_mobilenet_v3_large", "ssd", {}, id="ssdlite"),
-    pytest.param("retinanet_resnet50_fpn", "retinanet", {"min_size": 96, "max_size": 160}, id="retinanet", marks=pytest.mark.slow),
-    pytest.param("fcos_resnet50_fpn", "fcos", {"min_size": 96, "max_size": 160}, id="fcos", marks=pytest.mark.slow),
+    pytest.param(
+        "retinanet_resnet50_fpn",
+        "retinanet",
+        {"min_size": 96, "max_size": 160},
+        id="retinanet",
+        marks=pytest.mark.slow,
+    ),
+    pytest.param(
+        "fcos_resnet50_fpn",
+        "fcos",
+        {"min_size": 96, "max_size": 160},
+        id="fcos",
+        marks=pytest.mark.slow,
+    ),
 ]
 
 
@@ -61,7 +87,12 @@ def test_saved_random_detector_reloads_and_gives_its_own_outputs(tmp_path, arch,
     torch.manual_seed(0)
     threshold = 0.3
     model = build_model(
-        arch, len(LABELS), sizes.get("min_size"), sizes.get("max_size"), score_thresh=threshold, detections_per_img=100
+        arch,
+        len(LABELS),
+        sizes.get("min_size"),
+        sizes.get("max_size"),
+        score_thresh=threshold,
+        detections_per_img=100,
     )
     boost_class(model, family, 1, len(LABELS))
     model.eval()
@@ -69,8 +100,13 @@ def test_saved_random_detector_reloads_and_gives_its_own_outputs(tmp_path, arch,
     torch.save({"state_dict": model.state_dict(), "architecture": arch, "categories": LABELS}, ckpt)
 
     cfg = DetectorConfig(
-        backend="torchvision", model_path=ckpt, score_threshold=threshold, nms_iou=1.0, max_detections=100,
-        categories=["bottle", "cup"], user_model={"batch_size": 2, **sizes},
+        backend="torchvision",
+        model_path=ckpt,
+        score_threshold=threshold,
+        nms_iou=1.0,
+        max_detections=100,
+        categories=["bottle", "cup"],
+        user_model={"batch_size": 2, **sizes},
     )
     det = build_detector(cfg)
     assert isinstance(det, TorchvisionDetector) and det.architecture == arch
@@ -82,7 +118,11 @@ def test_saved_random_detector_reloads_and_gives_its_own_outputs(tmp_path, arch,
         names = [LABELS[i] for i in w["labels"].tolist()]
         size = (w["boxes"][:, 2:] - w["boxes"][:, :2]).min(dim=1).values.tolist()
         # graspable names over the threshold, at least a pixel wide and high (visgrasp drops the rest)
-        keep = [k for k, n in enumerate(names) if n in ("cup", "bottle") and float(w["scores"][k]) >= threshold and size[k] >= 1.0]
+        keep = [
+            k
+            for k, n in enumerate(names)
+            if n in ("cup", "bottle") and float(w["scores"][k]) >= threshold and size[k] >= 1.0
+        ]
         keep.sort(key=lambda k: -float(w["scores"][k]))
         assert [d.category for d in g] == [names[k] for k in keep]
         for d, k in zip(g, keep):
@@ -109,8 +149,17 @@ def test_bare_state_dict_with_labels_from_the_config_and_a_category_map(tmp_path
     ckpt = tmp_path / "bare.pth"
     torch.save(model.state_dict(), ckpt)
     cfg = DetectorConfig(
-        backend="torchvision", model_path=ckpt, labels=labels, score_threshold=0.2, nms_iou=1.0,
-        user_model={"architecture": arch, "min_size": 96, "max_size": 160, "category_map": {"mug": "cup"}},
+        backend="torchvision",
+        model_path=ckpt,
+        labels=labels,
+        score_threshold=0.2,
+        nms_iou=1.0,
+        user_model={
+            "architecture": arch,
+            "min_size": 96,
+            "max_size": 160,
+            "category_map": {"mug": "cup"},
+        },
     )
     dets = build_detector(cfg).detect(images()[0])
     assert dets and {d.category for d in dets} <= {"cup", "spoon"}
@@ -126,20 +175,38 @@ def test_checkpoint_errors_are_named(tmp_path):
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     with pytest.raises(DetectionError, match="cannot read the torchvision checkpoint"):
-        TorchvisionDetector(DetectorConfig(backend="torchvision", model_path=junk, user_model={"architecture": arch}))
+        TorchvisionDetector(
+            DetectorConfig(
+                backend="torchvision", model_path=junk, user_model={"architecture": arch}
+            )
+        )
     listed = tmp_path / "list.pt"
     torch.save([1, 2, 3], listed)
     with pytest.raises(DetectionError, match="expected a state dict"):
-        TorchvisionDetector(DetectorConfig(backend="torchvision", model_path=listed, user_model={"architecture": arch}))
+        TorchvisionDetector(
+            DetectorConfig(
+                backend="torchvision", model_path=listed, user_model={"architecture": arch}
+            )
+        )
     small = tmp_path / "small.pt"
     torch.save({"state_dict": {"w": torch.zeros(2)}}, small)
     with pytest.raises(DetectionError, match="needs detector.user_model.architecture"):
         TorchvisionDetector(DetectorConfig(backend="torchvision", model_path=small))
     with pytest.raises(DetectionError, match="does not fit ssdlite320_mobilenet_v3_large"):
-        TorchvisionDetector(DetectorConfig(backend="torchvision", model_path=small, user_model={"architecture": arch}))
+        TorchvisionDetector(
+            DetectorConfig(
+                backend="torchvision", model_path=small, user_model={"architecture": arch}
+            )
+        )
     with pytest.raises(ConfigError, match="unknown torchvision detector 'yolo'"):
-        TorchvisionDetector(DetectorConfig(backend="torchvision", model_path=small, user_model={"architecture": "yolo"}))
+        TorchvisionDetector(
+            DetectorConfig(
+                backend="torchvision", model_path=small, user_model={"architecture": "yolo"}
+            )
+        )
     with pytest.raises(ConfigError, match="fixed input size"):
         build_model(arch, 3, min_size=100)
     with pytest.raises(WeightsFileError, match="has sha256"):
-        TorchvisionDetector(DetectorConfig(backend="torchvision", model_path=small, user_model={"sha256": "f" * 64}))
+        TorchvisionDetector(
+            DetectorConfig(backend="torchvision", model_path=small, user_model={"sha256": "f" * 64})
+        )

@@ -31,7 +31,10 @@ CAM = Camera.paper_default()
 SOLIDS = {
     "cylinder": (np.array([[0, 0], [4.0, 0], [4.0, 10.0], [0, 10.0]]), False),
     "frustum": (np.array([[0, 0], [3.0, 0], [4.5, 9.0], [0, 9.0]]), False),  # a tapered cup
-    "narrow top": (np.array([[0, 0], [3.5, 0], [3.5, 12.0], [1.2, 16.0], [1.2, 20.0], [0, 20.0]]), False),  # a bottle
+    "narrow top": (
+        np.array([[0, 0], [3.5, 0], [3.5, 12.0], [1.2, 16.0], [1.2, 20.0], [0, 20.0]]),
+        False,
+    ),  # a bottle
 }
 
 
@@ -80,7 +83,9 @@ def test_exact_sphere_recovers_its_diameter(pitch):
     centre = base + up * 3.5
     mask = sphere_silhouette(centre, 3.5, CAM)
     fit = fit_round(mask, CAM, up, marker)
-    assert fit.width_cm == pytest.approx(7.0, rel=0.02) and fit.height_cm == pytest.approx(7.0, rel=0.02)
+    assert fit.width_cm == pytest.approx(7.0, rel=0.02) and fit.height_cm == pytest.approx(
+        7.0, rel=0.02
+    )
     assert fit.base_height_cm == pytest.approx(float(base @ up), abs=0.2)
 
 
@@ -89,14 +94,18 @@ def test_rolled_glasses_and_a_handle_side_do_not_break_the_fit():
     prof, _ = SOLIDS["cylinder"]
     up, marker, base = _scene(30.0, 9.0, roll_deg=8.0)
     fit = fit_upright(lathe_silhouette(prof, base, up, CAM), CAM, up, marker)
-    assert fit.width_cm == pytest.approx(8.0, rel=0.02) and fit.height_cm == pytest.approx(10.0, rel=0.02)
+    assert fit.width_cm == pytest.approx(8.0, rel=0.02) and fit.height_cm == pytest.approx(
+        10.0, rel=0.02
+    )
 
 
 def test_the_depth_scales_the_size_and_the_uncertainty_covers_the_bound():
     prof, _ = SOLIDS["frustum"]
     up, marker, base = _scene(35.0, 8.0)
     mask = lathe_silhouette(prof, base, up, CAM)
-    near = fit_upright(mask, CAM, up, marker * 0.9)  # the same silhouette with the marker 10% nearer
+    near = fit_upright(
+        mask, CAM, up, marker * 0.9
+    )  # the same silhouette with the marker 10% nearer
     far = fit_upright(mask, CAM, up, marker)
     assert near.width_cm / far.width_cm == pytest.approx(0.9, rel=0.005)
     assert near.height_cm / far.height_cm == pytest.approx(0.9, rel=0.005)
@@ -106,9 +115,18 @@ def _marker_record(rvec, tvec, **kw) -> MarkerPose:
     R = cv2.Rodrigues(np.asarray(rvec, float))[0]
     c = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + np.asarray(tvec)
     px = CAM.project(c)
-    return MarkerPose(marker_id=0, dictionary="DICT_4X4_50", side_cm=2.0, corners_px=[tuple(p) for p in px],
-                      center_px=tuple(px.mean(0)), rvec=tuple(map(float, rvec)), tvec_cm=tuple(map(float, tvec)),
-                      reprojection_error_px=0.0, tilt_deg=20.0, **kw)
+    return MarkerPose(
+        marker_id=0,
+        dictionary="DICT_4X4_50",
+        side_cm=2.0,
+        corners_px=[tuple(p) for p in px],
+        center_px=tuple(px.mean(0)),
+        rvec=tuple(map(float, rvec)),
+        tvec_cm=tuple(map(float, tvec)),
+        reprojection_error_px=0.0,
+        tilt_deg=20.0,
+        **kw,
+    )
 
 
 def _upright_marker(pitch: float, marker_cam: np.ndarray) -> np.ndarray:
@@ -139,16 +157,21 @@ def test_without_imu_the_config_pitch_is_used_with_a_warning_and_wider_uncertain
     rvec = _upright_marker(pitch, marker)
     mask = lathe_silhouette(prof, base, up, CAM)
     sizer = ArucoSizer(ArucoConfig(), CAM)
-    with_imu = sizer.pose_from_corners(np.asarray(_marker_record(rvec, marker).corners_px), 0,
-                                       imu=imu_for_marker(rvec, pitch))
-    no_imu = sizer.pose_from_corners(np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=None)
+    with_imu = sizer.pose_from_corners(
+        np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=imu_for_marker(rvec, pitch)
+    )
+    no_imu = sizer.pose_from_corners(
+        np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=None
+    )
     assert with_imu.world_up_source == "imu" and no_imu.world_up_source == "config"
     assert any("no IMU reading" in w for w in sizer.marker_warnings(no_imu))
     assert not any("no IMU reading" in w for w in sizer.marker_warnings(with_imu))
     a = sizer.measure_world(mask, "cup", with_imu)
     b = sizer.measure_world(mask, "cup", no_imu)
     assert b.height_std_cm > 1.2 * a.height_std_cm and any("no IMU" in n for n in b.notes)
-    assert a.width_cm == pytest.approx(9.0, rel=0.08) and a.height_cm == pytest.approx(9.0, rel=0.08)
+    assert a.width_cm == pytest.approx(9.0, rel=0.08) and a.height_cm == pytest.approx(
+        9.0, rel=0.08
+    )
 
 
 def test_a_lying_bottle_is_not_taken_for_an_upright_one():
@@ -162,7 +185,9 @@ def test_a_lying_bottle_is_not_taken_for_an_upright_one():
     mask = lathe_silhouette(prof, start, axis, CAM)
     rvec = _upright_marker(pitch, marker)
     sizer = ArucoSizer(ArucoConfig(), CAM)
-    mk = sizer.pose_from_corners(np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=imu_for_marker(rvec, pitch))
+    mk = sizer.pose_from_corners(
+        np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=imu_for_marker(rvec, pitch)
+    )
     size = sizer.measure_world(mask, "bottle", mk)
     assert size.model == "lying" and any("fits no upright solid" in n for n in size.notes)
     assert size.height_cm == pytest.approx(20.0, rel=0.12)  # along its axis
@@ -176,7 +201,9 @@ def test_world_sizing_uncertainty_reaches_the_weight():
     up, marker, base = _scene(35.0, 8.0)
     rvec = _upright_marker(35.0, marker)
     sizer = ArucoSizer(ArucoConfig(), CAM)
-    mk = sizer.pose_from_corners(np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=imu_for_marker(rvec, 35.0))
+    mk = sizer.pose_from_corners(
+        np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=imu_for_marker(rvec, 35.0)
+    )
     size = sizer.measure_world(lathe_silhouette(prof, base, up, CAM), "cup", mk)
     assert size.width_std_cm > 0.02 * size.width_cm  # at least the depth bound's share
     tight = size.model_copy(update={"width_std_cm": 0.0, "height_std_cm": 0.0})
@@ -193,7 +220,9 @@ def test_imu_world_up_matches_the_truth_on_the_rendered_set(fpv_set):
     for k, im in enumerate(fpv_set):
         mk = sizer.detect_marker(fpv_set.load_image(k), imu=im.imu)
         t = im.target
-        size = sizer.measure(Detection(category=t.category, bbox_xyxy=t.bbox_xyxy, mask=t.mask_rle), mk)
+        size = sizer.measure(
+            Detection(category=t.category, bbox_xyxy=t.bbox_xyxy, mask=t.mask_rle), mk
+        )
         assert mk.world_up_source == "imu" and size.world_up_cam is not None
         truth = level_camera_up(float(im.scene["camera_pitch_deg"]))
         errs.append(math.degrees(math.acos(min(1.0, float(np.dot(size.world_up_cam, truth))))))
@@ -219,7 +248,8 @@ def test_batched_discs_and_a_prepared_mask_give_the_one_at_a_time_numbers():
     prof_b = batch.profile(zs, dist * 0.2, n_bisect=10)
     for i, a in enumerate(alphas):
         one = _Discs(sdf, CAM, lv, float(a), float(dist[i]), 0.6).profile(
-            zs[i], float(dist[i] * 0.2), n_bisect=10)
+            zs[i], float(dist[i] * 0.2), n_bisect=10
+        )
         np.testing.assert_array_equal(prof_b[i], one)
     np.testing.assert_array_equal(batch.widest(zs, dist * 0.2, n_bisect=10), prof_b.max(axis=1))
     assert prof_b.max() > 0  # the discs do fit somewhere: the comparison is not of empty profiles
@@ -243,4 +273,3 @@ def test_signed_distance_sampling_is_bilinear_and_outside_is_far():
     np.testing.assert_allclose(sdf.at(u, v), ref, atol=1e-4)
     far = sdf.at(np.array([0.0, np.nan, 1e9]), np.array([0.0, 5.0, 5.0]))
     assert np.all(far == -1e3)
-

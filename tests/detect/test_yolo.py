@@ -68,7 +68,11 @@ def check_expected(dets: list[Detection], expected=EXPECTED) -> None:
 
 def yolo_cfg(path, **user_model) -> DetectorConfig:
     return DetectorConfig(
-        backend="yolo-onnx", model_path=path, labels=LABELS, score_threshold=0.5, user_model=user_model
+        backend="yolo-onnx",
+        model_path=path,
+        labels=LABELS,
+        score_threshold=0.5,
+        user_model=user_model,
     )
 
 
@@ -129,7 +133,9 @@ def test_default_labels_are_coco80_and_unknowns_follow_the_config(tmp_path):
     keep = DetectorConfig(backend="yolo-onnx", model_path=p, user_model={"unknown": "other"})
     assert [d.category for d in build_detector(keep).detect(FRAME)] == ["cup", "other"]
     remap = DetectorConfig(
-        backend="yolo-onnx", model_path=p, score_threshold=0.5,
+        backend="yolo-onnx",
+        model_path=p,
+        score_threshold=0.5,
         user_model={"category_map": {"cup": "bowl"}, "class_thresholds": {"bowl": 0.95}},
     )
     assert build_detector(remap).detect(FRAME) == []  # mapped to bowl, then bowl's own threshold
@@ -150,7 +156,11 @@ def test_model_file_errors_are_one_line(tmp_path, v8_onnx):
         pass
     else:
         with pytest.raises(DetectionError, match="onnxruntime cannot read"):
-            YoloOnnxDetector(DetectorConfig(backend="yolo-onnx", model_path=bad, user_model={"runtime": "onnxruntime"}))
+            YoloOnnxDetector(
+                DetectorConfig(
+                    backend="yolo-onnx", model_path=bad, user_model={"runtime": "onnxruntime"}
+                )
+            )
     with pytest.raises(WeightsFileError, match="has sha256"):
         YoloOnnxDetector(yolo_cfg(v8_onnx, sha256="0" * 64))
     with pytest.raises(DetectionError, match="HxWx3"):
@@ -160,8 +170,13 @@ def test_model_file_errors_are_one_line(tmp_path, v8_onnx):
 # ---------------------------------------------------------------------------------- decoding
 @pytest.mark.parametrize(
     "shape, n_cls, head",
-    [((1, 25200, 85), None, "v5"), ((1, 84, 8400), None, "v8"), ((1, 7, 5), 3, "v8"),
-     ((1, 5, 8), 3, "v5"), ((25200, 85), None, "v5")],
+    [
+        ((1, 25200, 85), None, "v5"),
+        ((1, 84, 8400), None, "v8"),
+        ((1, 7, 5), 3, "v8"),
+        ((1, 5, 8), 3, "v5"),
+        ((25200, 85), None, "v5"),
+    ],
 )
 def test_head_from_shape(shape, n_cls, head):
     assert detect_head(shape, n_cls) == head
@@ -175,7 +190,9 @@ def test_head_from_a_bad_shape_is_named():
 
 
 def test_decode_normalised_rows_scales_by_the_input():
-    rows = np.array([[[0.5, 0.25, 0.1, 0.2, 0.9, 0.1]]], np.float32)  # v8 layout after .T: (1, 6, 1)
+    rows = np.array(
+        [[[0.5, 0.25, 0.1, 0.2, 0.9, 0.1]]], np.float32
+    )  # v8 layout after .T: (1, 6, 1)
     boxes, scores, cls = decode(np.ascontiguousarray(rows.transpose(0, 2, 1)), "v8", (640, 320), 2)
     assert boxes[0] == pytest.approx([288, 48, 352, 112]) and cls.tolist() == [0]
     assert scores[0] == pytest.approx(0.9)
@@ -183,16 +200,23 @@ def test_decode_normalised_rows_scales_by_the_input():
 
 def test_decode_is_vectorised_on_a_full_size_head():
     rng = np.random.default_rng(0)
-    out = rng.random((1, 84, 8400), dtype=np.float32) * np.array([640] * 4 + [1] * 80, np.float32)[None, :, None]
+    out = (
+        rng.random((1, 84, 8400), dtype=np.float32)
+        * np.array([640] * 4 + [1] * 80, np.float32)[None, :, None]
+    )
     boxes, scores, cls = decode(out, "auto", (640, 640))
     k = 1234
     row = out[0, :, k]
     assert cls[k] == int(np.argmax(row[4:])) and scores[k] == pytest.approx(row[4:].max())
-    assert boxes[k] == pytest.approx([row[0] - row[2] / 2, row[1] - row[3] / 2, row[0] + row[2] / 2, row[1] + row[3] / 2])
+    assert boxes[k] == pytest.approx(
+        [row[0] - row[2] / 2, row[1] - row[3] / 2, row[0] + row[2] / 2, row[1] + row[3] / 2]
+    )
 
 
 # --------------------------------------------------------------------------------- letterbox
-@pytest.mark.parametrize("wh, inp", [((1280, 720), (640, 640)), ((600, 400), (416, 416)), ((333, 777), (320, 640))])
+@pytest.mark.parametrize(
+    "wh, inp", [((1280, 720), (640, 640)), ((600, 400), (416, 416)), ((333, 777), (320, 640))]
+)
 @pytest.mark.parametrize("lb", [True, False])
 def test_letterbox_inverse_is_exact(wh, inp, lb):
     t = LetterboxTransform.fit(*wh, inp, letterbox=lb)
@@ -200,12 +224,17 @@ def test_letterbox_inverse_is_exact(wh, inp, lb):
     assert np.allclose(t.to_frame(t.to_input(boxes)), boxes, atol=1e-9)
     if lb:  # the resized frame fits and is centred
         assert t.new_w <= inp[0] and t.new_h <= inp[1] and (t.new_w == inp[0] or t.new_h == inp[1])
-        assert abs(t.left - (inp[0] - t.new_w - t.left)) <= 1 and abs(t.top - (inp[1] - t.new_h - t.top)) <= 1
+        assert (
+            abs(t.left - (inp[0] - t.new_w - t.left)) <= 1
+            and abs(t.top - (inp[1] - t.new_h - t.top)) <= 1
+        )
 
 
 def test_letterboxed_image_puts_a_drawn_box_where_the_transform_says():
     img = np.zeros((720, 1280, 3), np.uint8)
-    cv2.rectangle(img, (200, 100), (599, 399), (255, 255, 255), thickness=-1)  # pixels 200..599 x 100..399
+    cv2.rectangle(
+        img, (200, 100), (599, 399), (255, 255, 255), thickness=-1
+    )  # pixels 200..599 x 100..399
     t = LetterboxTransform.fit(1280, 720, (640, 640))
     lb = t.apply(img, pad_value=114)
     assert lb.shape == (640, 640, 3)
@@ -226,7 +255,10 @@ def iou_pair(iou: float) -> np.ndarray:
 def test_nms_suppresses_above_the_iou_only(iou, kept):
     assert nms_batched(iou_pair(iou), np.array([0.9, 0.8]), np.array([0, 0]), 0.5).tolist() == kept
     # another class is never suppressed
-    assert nms_batched(iou_pair(iou), np.array([0.9, 0.8]), np.array([0, 1]), 0.5).tolist() == [0, 1]
+    assert nms_batched(iou_pair(iou), np.array([0.9, 0.8]), np.array([0, 1]), 0.5).tolist() == [
+        0,
+        1,
+    ]
 
 
 def test_nms_orders_by_score_and_handles_empty():
@@ -240,7 +272,11 @@ def test_old_per_category_nms():
         return Detection(category=cat, bbox_xyxy=(x, 0, x + 10, 10), score=s)
 
     dets = [det("cup", 0, 0.9), det("cup", 1, 0.8), det("bowl", 0, 0.7), det("cup", 30, 0.6)]
-    assert [(d.category, d.score) for d in _nms(dets, 0.5)] == [("cup", 0.9), ("bowl", 0.7), ("cup", 0.6)]
+    assert [(d.category, d.score) for d in _nms(dets, 0.5)] == [
+        ("cup", 0.9),
+        ("bowl", 0.7),
+        ("cup", 0.6),
+    ]
     assert _nms([], 0.5) == []
 
 
@@ -249,7 +285,9 @@ def test_category_mapper_merges_mapped_classes_for_nms():
     m = CategoryMapper(cfg, {0: "cup", 1: "mug"})
     b = np.array([[0, 0, 10, 10], [0.5, 0, 10.5, 10]])
     dets = m.to_detections(b, np.array([0.6, 0.7]), np.array([0, 1]), (100, 100), "t")
-    assert [(d.category, d.score) for d in dets] == [("cup", 0.7)]  # one object, two names: one detection
+    assert [(d.category, d.score) for d in dets] == [
+        ("cup", 0.7)
+    ]  # one object, two names: one detection
     with pytest.raises(ConfigError, match="not one of detector.categories"):
         CategoryMapper(DetectorConfig(user_model={"category_map": {"mug": "teapot"}}), {})
 
@@ -263,7 +301,13 @@ def test_boxes_are_clipped_and_degenerate_ones_dropped():
 
 # ----------------------------------------------------------------------------- old backend
 def test_opencv_dnn_detector_decodes_yolo_onnx_with_plain_resize(v8_onnx):
-    cfg = DetectorConfig(backend="opencv-dnn", model_path=v8_onnx, labels=LABELS, score_threshold=0.5, input_size=(640, 640))
+    cfg = DetectorConfig(
+        backend="opencv-dnn",
+        model_path=v8_onnx,
+        labels=LABELS,
+        score_threshold=0.5,
+        input_size=(640, 640),
+    )
     dets = OpenCvDnnDetector(cfg).detect(FRAME)
     sy = 640 / 720
     assert [d.category for d in dets] == ["bottle", "cup", "bowl"]
@@ -312,8 +356,12 @@ def write_darknet(tmp_path):
 def test_one_layer_darknet_decodes_to_the_yolo_formula(tmp_path):
     cfg_path, weights = write_darknet(tmp_path)
     cfg = DetectorConfig(
-        backend="darknet", model_path=weights, config_path=cfg_path, labels=["cup", "bowl"],
-        score_threshold=0.5, nms_iou=0.5,
+        backend="darknet",
+        model_path=weights,
+        config_path=cfg_path,
+        labels=["cup", "bowl"],
+        score_threshold=0.5,
+        nms_iou=0.5,
     )
     det = build_detector(cfg)
     assert isinstance(det, DarknetDetector) and det.input_wh == (64, 64) and not det.letterbox
@@ -341,7 +389,9 @@ def test_darknet_errors_name_the_file(tmp_path):
     with pytest.raises(DetectionError, match="needs detector.config_path"):
         DarknetDetector(DetectorConfig(backend="darknet", model_path=weights))
     with pytest.raises(DetectionError, match="cfg file not found"):
-        DarknetDetector(DetectorConfig(backend="darknet", model_path=weights, config_path=tmp_path / "x.cfg"))
+        DarknetDetector(
+            DetectorConfig(backend="darknet", model_path=weights, config_path=tmp_path / "x.cfg")
+        )
     nonet = tmp_path / "noname.cfg"
     nonet.write_text("[net]\nchannels=3\n")
     with pytest.raises(DetectionError, match="no 'width'"):
@@ -441,15 +491,23 @@ def test_darknet_weight_count_matches_what_cv2_loads(tmp_path):
         if layer.type == "Convolution":
             loaded += layer.blobs[0].size + layer.blobs[0].shape[0]  # kernels + biases
         elif layer.type == "BatchNorm":
-            loaded += 3 * layer.blobs[0].size  # scale, mean, variance (the bias went to the conv count)
+            loaded += (
+                3 * layer.blobs[0].size
+            )  # scale, mean, variance (the bias went to the conv count)
     assert n == loaded
-    det = DarknetDetector(DetectorConfig(backend="darknet", model_path=weights, config_path=cfg_path, labels=["cup", "bowl"]))
+    det = DarknetDetector(
+        DetectorConfig(
+            backend="darknet", model_path=weights, config_path=cfg_path, labels=["cup", "bowl"]
+        )
+    )
     assert isinstance(det.detect(np.zeros((64, 64, 3), np.uint8)), list)
 
 
 def test_opencv_dnn_detector_reads_the_same_darknet_model(tmp_path):
     cfg_path, weights = write_darknet(tmp_path)
-    common = dict(model_path=weights, config_path=cfg_path, labels=["cup", "bowl"], score_threshold=0.5)
+    common = dict(
+        model_path=weights, config_path=cfg_path, labels=["cup", "bowl"], score_threshold=0.5
+    )
     old = OpenCvDnnDetector(DetectorConfig(backend="opencv-dnn", input_size=(64, 64), **common))
     new = DarknetDetector(DetectorConfig(backend="darknet", **common))
     img = np.zeros((128, 256, 3), np.uint8)

@@ -33,11 +33,20 @@ def _write(root, n=2):
         m = np.zeros((H, W), bool)
         m[10:20, 5:25] = True
         objs = [
-            ObjectAnn(category="cup", material="glass", bbox_xyxy=(5, 10, 25, 20), mask_rle=MaskRLE.encode(m),
-                      size_cm=(8.0, 10.0), weight_g=250.0, is_target=True),
+            ObjectAnn(
+                category="cup",
+                material="glass",
+                bbox_xyxy=(5, 10, 25, 20),
+                mask_rle=MaskRLE.encode(m),
+                size_cm=(8.0, 10.0),
+                weight_g=250.0,
+                is_target=True,
+            ),
             ObjectAnn(category="spoon", material="metal", bbox_xyxy=(40, 5, 60, 12)),
         ]
-        marker = MarkerTruth(rvec=(0, 0, 0), tvec_cm=(1, 2, 40), corners_px=((30, 20), (34, 20), (34, 24), (30, 24)))
+        marker = MarkerTruth(
+            rvec=(0, 0, 0), tvec_cm=(1, 2, 40), corners_px=((30, 20), (34, 20), (34, 24), (30, 24))
+        )
         wr.add(img, objs, marker, scene={"seed": i})
     wr.close()
     return root
@@ -74,17 +83,38 @@ def _edit(root, fn):
     ("edit", "needle"),
     [
         (lambda d: d["images"][1]["objects"][0].pop("bbox_xyxy"), "images[1].objects[0].bbox_xyxy"),
-        (lambda d: d["images"][0]["objects"][1].update(bbox_xyxy=[5, 5, 1, 9]), "images[0].objects[1].bbox_xyxy"),
-        (lambda d: d["images"][0]["objects"][0].update(weight_g=-3), "images[0].objects[0].weight_g"),
+        (
+            lambda d: d["images"][0]["objects"][1].update(bbox_xyxy=[5, 5, 1, 9]),
+            "images[0].objects[1].bbox_xyxy",
+        ),
+        (
+            lambda d: d["images"][0]["objects"][0].update(weight_g=-3),
+            "images[0].objects[0].weight_g",
+        ),
         (lambda d: d["images"][0]["objects"][0].pop("size_cm"), "has no size_cm"),
         (lambda d: d["images"][0]["objects"][1].update(is_target=True), "at most one object"),
         (lambda d: d["images"][1].update(file="missing.jpg"), "images[1].file"),
-        (lambda d: d["images"][0].update(width=100), "images[0]': Value error, objects[0].mask_rle is 48x64"),
-        (lambda d: [o.pop("mask_rle", None) for o in d["images"][0]["objects"]] and d["images"][0].update(width=100), "images[0].width"),
+        (
+            lambda d: d["images"][0].update(width=100),
+            "images[0]': Value error, objects[0].mask_rle is 48x64",
+        ),
+        (
+            lambda d: (
+                [o.pop("mask_rle", None) for o in d["images"][0]["objects"]]
+                and d["images"][0].update(width=100)
+            ),
+            "images[0].width",
+        ),
         (lambda d: d.pop("camera"), "'camera'"),
         (lambda d: d["camera"].update(fx="wide"), "camera.fx"),
-        (lambda d: d["images"][0]["objects"][0].update(colour="red"), "images[0].objects[0].colour"),
-        (lambda d: d["images"][0]["objects"][0]["mask_rle"].update(height=10), "images[0].objects[0].mask_rle"),
+        (
+            lambda d: d["images"][0]["objects"][0].update(colour="red"),
+            "images[0].objects[0].colour",
+        ),
+        (
+            lambda d: d["images"][0]["objects"][0]["mask_rle"].update(height=10),
+            "images[0].objects[0].mask_rle",
+        ),
     ],
 )
 def test_corrupt_fields_named(tmp_path, edit, needle):

@@ -33,7 +33,14 @@ def test_table3_mape_is_26_86():
 
 @pytest.mark.parametrize(
     ("row", "printed"),
-    [(r, p) for r, p in zip(PAPER_TABLE3, [45.4, 20, 5.8, 12.5, 28.3, 5.6, 49.9, 60, 12.7, 30, 15.9, 28.7, 30.8, 44.5, 12.5], strict=True)],
+    [
+        (r, p)
+        for r, p in zip(
+            PAPER_TABLE3,
+            [45.4, 20, 5.8, 12.5, 28.3, 5.6, 49.9, 60, 12.7, 30, 15.9, 28.7, 30.8, 44.5, 12.5],
+            strict=True,
+        )
+    ],
 )
 def test_table3_rows(row, printed):
     _, tw, th, pw, ph = row
@@ -62,7 +69,11 @@ def test_detection_rate_rejects_unknown_outcome_and_empty():
 
 @pytest.mark.parametrize(
     ("a", "b", "expected"),
-    [((0, 0, 2, 2), (0, 0, 2, 2), 1.0), ((0, 0, 2, 2), (2, 0, 4, 2), 0.0), ((0, 0, 2, 2), (1, 1, 3, 3), 1 / 7)],
+    [
+        ((0, 0, 2, 2), (0, 0, 2, 2), 1.0),
+        ((0, 0, 2, 2), (2, 0, 4, 2), 0.0),
+        ((0, 0, 2, 2), (1, 1, 3, 3), 1 / 7),
+    ],
 )
 def test_iou(a, b, expected):
     assert iou(a, b) == pytest.approx(expected)
@@ -70,13 +81,21 @@ def test_iou(a, b, expected):
 
 def test_strict_one_to_one_matching():
     gt = [Box(0, "cup", (0, 0, 10, 10))]
-    det = [Box(0, "cup", (0, 0, 10, 10), 0.9), Box(0, "cup", (0, 0, 10, 9.5), 0.8), Box(0, "bowl", (0, 0, 10, 10), 0.95)]
+    det = [
+        Box(0, "cup", (0, 0, 10, 10), 0.9),
+        Box(0, "cup", (0, 0, 10, 9.5), 0.8),
+        Box(0, "bowl", (0, 0, 10, 10), 0.95),
+    ]
     # the duplicate is a false positive, the wrong class never matches
     assert match_one_to_one(gt, det) == [0, None, None]
 
 
 def test_map_perfect_and_with_errors():
-    gt = [Box(0, "cup", (0, 0, 10, 10)), Box(1, "cup", (0, 0, 10, 10)), Box(1, "spoon", (20, 20, 30, 40))]
+    gt = [
+        Box(0, "cup", (0, 0, 10, 10)),
+        Box(1, "cup", (0, 0, 10, 10)),
+        Box(1, "spoon", (20, 20, 30, 40)),
+    ]
     perfect = [Box(b.image, b.category, b.bbox, 0.9) for b in gt]
     m, per = mean_average_precision(gt, perfect)
     assert m == 1.0 and per == {"cup": 1.0, "spoon": 1.0}
@@ -101,7 +120,9 @@ def test_mape_and_mad():
 
 
 def test_confusion_matrix():
-    cm = confusion_matrix(["glass", "glass", "metal"], ["glass", "metal", "metal"], ["glass", "metal"])
+    cm = confusion_matrix(
+        ["glass", "glass", "metal"], ["glass", "metal", "metal"], ["glass", "metal"]
+    )
     assert cm.tolist() == [[1, 1], [0, 1]]
     with pytest.raises(VisgraspError):
         confusion_matrix(["stone"], ["glass"], ["glass"])

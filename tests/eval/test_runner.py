@@ -71,7 +71,9 @@ def test_wrong_target_is_a_false_positive(small_set, tmp_path):
     objs[other] = objs[other].model_copy(update={"is_target": True, "size_cm": (5.0, 5.0)})
     images = [im0.model_copy(update={"objects": objs})]
     shutil.copy(small_set.image_path(im0), tmp_path / im0.file)
-    (tmp_path / "annotations.json").write_text(ann.model_copy(update={"images": images}).model_dump_json())
+    (tmp_path / "annotations.json").write_text(
+        ann.model_copy(update={"images": images}).model_dump_json()
+    )
     r = evaluate(load_dataset(tmp_path), "oracle", "bbox", material="given")
     assert r["outcomes"] == {"fp": 1} and r["r_s"] == -1.0
     assert r["images"][0]["reason"] == "wrong object"
@@ -82,12 +84,34 @@ def test_wrong_target_is_a_false_positive(small_set, tmp_path):
 
 def test_cli_eval_json_and_report(small_set, tmp_path, capsys):
     out = tmp_path / "report"
-    code = main(["eval", str(small_set.root), "--detector", "oracle", "--sizing", "mask", "--material", "given",
-                 "--json", "--out", str(out), "--no-progress"])
+    code = main(
+        [
+            "eval",
+            str(small_set.root),
+            "--detector",
+            "oracle",
+            "--sizing",
+            "mask",
+            "--material",
+            "given",
+            "--json",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     data = json.loads(capsys.readouterr().out)
-    for key in ("n_images", "r_s", "map50", "size_mape_pct", "weight_mape_pct", "weight_mad_g",
-                "material_accuracy", "latency_ms"):
+    for key in (
+        "n_images",
+        "r_s",
+        "map50",
+        "size_mape_pct",
+        "weight_mape_pct",
+        "weight_mad_g",
+        "material_accuracy",
+        "latency_ms",
+    ):
         assert key in data
     assert "total" in data["latency_ms"] and data["n_images"] == 6
     assert (out / "report.md").read_text().startswith("# FPV evaluation")
@@ -99,8 +123,24 @@ def test_cli_eval_sizes_as_the_pipeline_does_by_default(small_set, tmp_path, cap
     from visgrasp.config import SizingConfig
 
     out = tmp_path / "report"
-    assert main(["eval", str(small_set.root), "--detector", "oracle", "--material", "given",
-                 "--limit", "1", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                str(small_set.root),
+                "--detector",
+                "oracle",
+                "--material",
+                "given",
+                "--limit",
+                "1",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     report = json.loads((out / "report.json").read_text())
     assert report["sizing"] == SizingConfig().method == "mask"
 
@@ -120,7 +160,7 @@ def test_cli_eval_corrupt_set_names_file_and_field(small_set, tmp_path, capsys):
     d["images"][2]["objects"][0]["category"] = "cup"
     (tmp_path / "annotations.json").write_text(json.dumps(d))
     assert main(["eval", str(tmp_path), "--no-progress"]) != 0
-    assert f"images[4].file" in capsys.readouterr().err
+    assert "images[4].file" in capsys.readouterr().err
 
 
 def test_eval_rejects_unknown_options(small_set):

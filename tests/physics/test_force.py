@@ -15,7 +15,17 @@ from visgrasp.physics.force import ForcePlanner, solve_contact_forces
 from visgrasp.records import GraspType, ImuReading, WeightEstimate
 
 MATS = ["plastic", "metal", "glass", "ceramic", "wood"]
-CATS = ["bottle", "cup", "wine glass", "spoon", "fork", "bowl", "apple", "cell phone", "sports ball"]
+CATS = [
+    "bottle",
+    "cup",
+    "wine glass",
+    "spoon",
+    "fork",
+    "bowl",
+    "apple",
+    "cell phone",
+    "sports ball",
+]
 G = 9.81
 
 
@@ -29,17 +39,30 @@ def upright_for(gtype):
     return ImuReading(roll_deg=-90)
 
 
-@pytest.mark.parametrize("cat,mat,grams", [("bottle", "plastic", 300), ("wine glass", "glass", 188),
-                                            ("spoon", "metal", 48), ("spoon", "plastic", 3)])
+@pytest.mark.parametrize(
+    "cat,mat,grams",
+    [
+        ("bottle", "plastic", 300),
+        ("wine glass", "glass", 188),
+        ("spoon", "metal", 48),
+        ("spoon", "plastic", 3),
+    ],
+)
 def test_closed_form_sum_mu_f_equals_sf_m_g(cat, mat, grams):
-    cfg = ForceConfig(safety_factor=1.5, lift_acceleration_mps2=2.0, min_contact_force_n=0.0,
-                      planning="safety-factor")
+    cfg = ForceConfig(
+        safety_factor=1.5,
+        lift_acceleration_mps2=2.0,
+        min_contact_force_n=0.0,
+        planning="safety-factor",
+    )
     planner = ForcePlanner(cfg)
     plan = planner.plan(cat, W(grams), mat, upright_for(planner.grasp_type(cat)))
     load = 1.5 * grams / 1000 * (G + 2.0)
     if plan.capped:
         pytest.skip("capped")
-    assert plan.friction_coefficient * sum(plan.finger_forces_n.values()) == pytest.approx(load, rel=1e-6)
+    assert plan.friction_coefficient * sum(plan.finger_forces_n.values()) == pytest.approx(
+        load, rel=1e-6
+    )
     f = plan.finger_forces_n
     assert f["thumb"] == pytest.approx(sum(v for k, v in f.items() if k != "thumb"), rel=1e-6)
 
@@ -58,7 +81,9 @@ def test_no_imu_is_the_worst_orientation():
     for cat in ("cup", "spoon", "bowl", "apple"):
         worst = planner.plan(cat, W(200), "ceramic", None).required_total_normal_n
         for roll in (0, 20, 45, 70, 90, -90, 180):
-            tilted = planner.plan(cat, W(200), "ceramic", ImuReading(roll_deg=roll, pitch_deg=roll / 3))
+            tilted = planner.plan(
+                cat, W(200), "ceramic", ImuReading(roll_deg=roll, pitch_deg=roll / 3)
+            )
             assert tilted.required_total_normal_n <= worst + 1e-6
 
 
@@ -66,7 +91,12 @@ def test_tilt_changes_forces_as_physics_says():
     """Palm down around a lying bottle the curled fingers' pads (normal tilted up by 30 deg) carry
     part of the weight: less total normal force than upright, and the fingers press more than the
     thumb by exactly the weight's share along their normals."""
-    cfg = ForceConfig(min_contact_force_n=0.0, safety_factor=1.0, lift_acceleration_mps2=0.0, planning="safety-factor")
+    cfg = ForceConfig(
+        min_contact_force_n=0.0,
+        safety_factor=1.0,
+        lift_acceleration_mps2=0.0,
+        planning="safety-factor",
+    )
     planner = ForcePlanner(cfg)
     m = 0.3
     upright = planner.plan("bottle", W(300), "glass", ImuReading(roll_deg=-90))
@@ -78,8 +108,10 @@ def test_tilt_changes_forces_as_physics_says():
     fingers = sum(v for k, v in f.items() if k != "thumb")
     assert fingers > f["thumb"]
     # monotone in the tilt: rolling from palm-down to hand-on-side moves load from cage to friction
-    totals = [planner.plan("bottle", W(300), "glass", ImuReading(roll_deg=-r)).required_total_normal_n
-              for r in (0, 30, 60, 90)]
+    totals = [
+        planner.plan("bottle", W(300), "glass", ImuReading(roll_deg=-r)).required_total_normal_n
+        for r in (0, 30, 60, 90)
+    ]
     assert all(a <= b + 1e-9 for a, b in zip(totals, totals[1:]))
 
 
@@ -105,7 +137,10 @@ def test_friction_cones_hold_and_wrench_balances():
 
 def test_infeasible_orientation_is_reported():
     # two pads both facing +z cannot hold a load that pulls along +z
-    assert solve_contact_forces(np.array([[0, 0, 1.0], [0, 0, 1.0]]), np.array([0, 0, -1.0]), 0.5) is None
+    assert (
+        solve_contact_forces(np.array([[0, 0, 1.0], [0, 0, 1.0]]), np.array([0, 0, -1.0]), 0.5)
+        is None
+    )
     # ... and a cap below what the grasp needs is reported with the reason
     planner = ForcePlanner()
     plan = planner.plan("bottle", W(3000), "metal")
@@ -121,7 +156,9 @@ def test_caps_from_fragility_and_hardware():
     assert planner.force_cap("spoon", "plastic") == pytest.approx(fr.quantile(0.05))
     assert planner.force_cap("cup", "metal") <= planner.config.hardware_max_force_n
     assert planner.plan("cup", W(100), "metal", cap_n=1.0).force_cap_n == 1.0
-    assert planner.plan("cup", W(100), "metal", cap_n=500.0).force_cap_n == planner.force_cap("cup", "metal")
+    assert planner.plan("cup", W(100), "metal", cap_n=500.0).force_cap_n == planner.force_cap(
+        "cup", "metal"
+    )
     with pytest.raises(PlanningError, match="finite"):
         planner.plan("cup", W(100), "metal", cap_n=float("nan"))
 
@@ -140,36 +177,58 @@ BARE = ForcePlanner(ForceConfig(min_contact_force_n=0.0))
 
 
 @settings(max_examples=40, deadline=None)
-@given(cat=st.sampled_from(CATS), mat=st.sampled_from(MATS), g=st.floats(1.0, 5000.0),
-       roll=st.floats(-180, 180), pitch=st.floats(-89, 89))
+@given(
+    cat=st.sampled_from(CATS),
+    mat=st.sampled_from(MATS),
+    g=st.floats(1.0, 5000.0),
+    roll=st.floats(-180, 180),
+    pitch=st.floats(-89, 89),
+)
 def test_never_exceeds_cap_and_torque_matches_lever(cat, mat, g, roll, pitch):
     plan = PLANNER.plan(cat, W(g), mat, ImuReading(roll_deg=roll, pitch_deg=pitch))
     assert max(plan.finger_forces_n.values()) <= plan.force_cap_n + 1e-9
     assert all(math.isfinite(v) and v >= 0 for v in plan.finger_forces_n.values())
-    expected = min(plan.finger_forces_n["thumb"] * 42.0, PLANNER.config.hardware_max_thumb_torque_nmm)
+    expected = min(
+        plan.finger_forces_n["thumb"] * 42.0, PLANNER.config.hardware_max_thumb_torque_nmm
+    )
     assert plan.thumb_torque_nmm == pytest.approx(expected)
     touching = {f for f, v in plan.finger_forces_n.items() if v > 0}
     assert touching == set(CONTACT_FINGERS[plan.grasp_type])
 
 
 @settings(max_examples=30, deadline=None)
-@given(cat=st.sampled_from(CATS), mat=st.sampled_from(MATS), g=st.floats(1.0, 2000.0), k=st.floats(1.01, 3.0),
-       roll=st.floats(-180, 180))
+@given(
+    cat=st.sampled_from(CATS),
+    mat=st.sampled_from(MATS),
+    g=st.floats(1.0, 2000.0),
+    k=st.floats(1.01, 3.0),
+    roll=st.floats(-180, 180),
+)
 def test_force_grows_with_mass(cat, mat, g, k, roll):
     imu = ImuReading(roll_deg=roll)
     a = BARE.plan(cat, W(g), mat, imu)
     b = BARE.plan(cat, W(g * k), mat, imu)
     assert b.required_total_normal_n >= a.required_total_normal_n - 1e-9
-    assert b.finger_forces_n["index"] >= a.finger_forces_n["index"] - 1e-9  # homogeneous: scales with M
+    assert (
+        b.finger_forces_n["index"] >= a.finger_forces_n["index"] - 1e-9
+    )  # homogeneous: scales with M
 
 
 @settings(max_examples=30, deadline=None)
-@given(g=st.floats(1.0, 2000.0), mu=st.floats(0.1, 0.9), k=st.floats(1.01, 2.0), roll=st.floats(-180, 180))
+@given(
+    g=st.floats(1.0, 2000.0),
+    mu=st.floats(0.1, 0.9),
+    k=st.floats(1.01, 2.0),
+    roll=st.floats(-180, 180),
+)
 def test_force_falls_with_friction(g, mu, k, roll):
     imu = ImuReading(roll_deg=roll)
-    lo = ForcePlanner(ForceConfig(friction={"plastic": mu}, min_contact_force_n=0)).plan("cup", W(g), "plastic", imu)
-    hi = ForcePlanner(ForceConfig(friction={"plastic": min(mu * k, 2.0)}, min_contact_force_n=0)).plan(
-        "cup", W(g), "plastic", imu)
+    lo = ForcePlanner(ForceConfig(friction={"plastic": mu}, min_contact_force_n=0)).plan(
+        "cup", W(g), "plastic", imu
+    )
+    hi = ForcePlanner(
+        ForceConfig(friction={"plastic": min(mu * k, 2.0)}, min_contact_force_n=0)
+    ).plan("cup", W(g), "plastic", imu)
     # the LP's objective (the total normal force) can only fall when the cones widen; how it is
     # shared between thumb and fingers may shift
     assert hi.required_total_normal_n <= lo.required_total_normal_n * (1 + 1e-9) + 1e-9
@@ -189,14 +248,20 @@ def test_a_glove_that_cannot_oppose_is_reported_infeasible():
     plan = planner.plan("spoon", W(40), "metal")
     assert not plan.feasible and "cannot hold" in plan.infeasible_reason
     assert max(plan.finger_forces_n.values()) <= plan.force_cap_n + 1e-9
-    up = UncertaintyPlanner(planner).plan("spoon", ObjectSize(width_cm=15, height_cm=3), MaterialEstimate(label="metal"))
+    up = UncertaintyPlanner(planner).plan(
+        "spoon", ObjectSize(width_cm=15, height_cm=3), MaterialEstimate(label="metal")
+    )
     assert not up.feasible and up.p_hold == 0.0
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.sampled_from([GraspType.CYLINDER, GraspType.TIP, GraspType.TRIPOD]),
-       st.lists(st.floats(-30, 30), min_size=3, max_size=3), st.floats(0.1, 1.5),
-       st.sampled_from([0.0, 0.3, 1.0]), st.sampled_from([None, 2.0, 8.0]))
+@given(
+    st.sampled_from([GraspType.CYLINDER, GraspType.TIP, GraspType.TRIPOD]),
+    st.lists(st.floats(-30, 30), min_size=3, max_size=3),
+    st.floats(0.1, 1.5),
+    st.sampled_from([0.0, 0.3, 1.0]),
+    st.sampled_from([None, 2.0, 8.0]),
+)
 def test_opposed_closed_form_is_the_lp_optimum(gtype, load, mu, fmin, fmax):
     """Opposed pads pressing equally: the closed form gives the LP's own normal forces (and the
     same infeasibility), with a balanced wrench inside every cone."""

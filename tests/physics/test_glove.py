@@ -16,7 +16,9 @@ def test_one_vocabulary():
     assert sim.THUMB_LEVER_MM == THUMB_LEVER_MM == g.thumb_lever_mm == 42.0
     assert controller.ControllerConfig().lever_mm == THUMB_LEVER_MM
     for gt in GraspType:
-        assert tuple(g.contact_frames(gt)) == CONTACT_FINGERS[gt] == ("thumb", *g.opposed_fingers(gt))
+        assert (
+            tuple(g.contact_frames(gt)) == CONTACT_FINGERS[gt] == ("thumb", *g.opposed_fingers(gt))
+        )
 
 
 def test_forward_kinematics_of_a_straight_and_a_curled_finger():
@@ -48,7 +50,9 @@ def test_coupled_motion_option():
             s = c.grasps[gt].drive_deg[f]
             assert q == pytest.approx(tuple(k * s for k in c.coupling_ratios))
     # the default drive angles give the same total flexion, hence the same pad normals
-    assert c.contact_normal("cylinder", "index") == pytest.approx(g.contact_normal("cylinder", "index"))
+    assert c.contact_normal("cylinder", "index") == pytest.approx(
+        g.contact_normal("cylinder", "index")
+    )
 
 
 def test_another_glove_from_a_file(tmp_path):
@@ -63,9 +67,11 @@ def test_another_glove_from_a_file(tmp_path):
 
     p = planner.plan("spoon", WeightEstimate(grams=30, lower_g=30, upper_g=30, rule="t"), "metal")
     assert p.thumb_torque_nmm == pytest.approx(30.0 * p.finger_forces_n["thumb"])
-    f.write_text(text.replace('links_mm = [45.0, 25.0, 20.0]', 'links_mm = [45.0, -25.0, 20.0]'))
+    f.write_text(text.replace("links_mm = [45.0, 25.0, 20.0]", "links_mm = [45.0, -25.0, 20.0]"))
     with pytest.raises(ConfigError, match="fingers.index"):
         GloveModel.load(f)
-    f.write_text(text.replace('contact_fingers = ["thumb", "index"]', 'contact_fingers = ["thumb", "pinky"]'))
+    f.write_text(
+        text.replace('contact_fingers = ["thumb", "index"]', 'contact_fingers = ["thumb", "pinky"]')
+    )
     with pytest.raises(ConfigError, match="grasps.tip"):
         GloveModel.load(f)

@@ -26,7 +26,9 @@ CASES = [
 
 @pytest.mark.parametrize("cat,w,h,m,mat,expected", CASES)
 def test_features_agree_with_the_category_table(cat, w, h, m, mat, expected):
-    f = GraspFeatures.from_estimates(cat, w, h, m, mat, depth_cm=0.8 if cat == "cell phone" else None)
+    f = GraspFeatures.from_estimates(
+        cat, w, h, m, mat, depth_cm=0.8 if cat == "cell phone" else None
+    )
     gt, reason = GraspSelector().select(f)
     assert gt is expected and reason
     assert DEFAULT_GRASP_TYPES[cat] is expected
@@ -34,9 +36,15 @@ def test_features_agree_with_the_category_table(cat, w, h, m, mat, expected):
 
 def test_features_decide_what_the_category_cannot():
     s = GraspSelector()
-    assert s.select(GraspFeatures(3, 3, 3, 10, "sphere", "rigid", "glass"))[0] is GraspType.TRIPOD  # a marble
-    assert s.select(GraspFeatures(25, 2, 0.5, 600, "thin", "rigid", "metal"))[0] is GraspType.CYLINDER  # a pan handle
-    assert s.select(GraspFeatures(12, 8, 5, 100, "box", "soft", "plastic"))[0] is GraspType.CYLINDER  # soft box
+    assert (
+        s.select(GraspFeatures(3, 3, 3, 10, "sphere", "rigid", "glass"))[0] is GraspType.TRIPOD
+    )  # a marble
+    assert (
+        s.select(GraspFeatures(25, 2, 0.5, 600, "thin", "rigid", "metal"))[0] is GraspType.CYLINDER
+    )  # a pan handle
+    assert (
+        s.select(GraspFeatures(12, 8, 5, 100, "box", "soft", "plastic"))[0] is GraspType.CYLINDER
+    )  # soft box
     with pytest.raises(PlanningError, match="positive"):
         GraspFeatures(0, 1, 1, 1, "box", "rigid", "wood")
 
@@ -46,7 +54,10 @@ def test_features_drive_the_planner_when_configured():
     size = ObjectSize(width_cm=12, height_cm=11, width_std_cm=0.3, height_std_cm=0.3)
     p = u.plan("cup", size, MaterialEstimate(label="ceramic", probabilities={"ceramic": 1.0}))
     assert p.grasp_type is GraspType.TRIPOD  # an 11 cm wide pot of a "cup" is pinched at the rim
-    assert UncertaintyPlanner().plan("cup", size, MaterialEstimate(label="ceramic")).grasp_type is GraspType.CYLINDER
+    assert (
+        UncertaintyPlanner().plan("cup", size, MaterialEstimate(label="ceramic")).grasp_type
+        is GraspType.CYLINDER
+    )
 
 
 def test_taught_override_persists_and_wins(tmp_path):

@@ -42,7 +42,9 @@ def test_gyro_bias_is_recovered_at_rest():
 
 def test_rls_recovers_hard_and_soft_iron():
     rng = np.random.default_rng(0)
-    soft = np.array([[1.2, 0.1, -0.05], [0.1, 0.9, 0.08], [-0.05, 0.08, 1.05]])  # symmetric distortion
+    soft = np.array(
+        [[1.2, 0.1, -0.05], [0.1, 0.9, 0.08], [-0.05, 0.08, 1.05]]
+    )  # symmetric distortion
     hard = np.array([12.0, -7.0, 20.0])
     dirs = rng.standard_normal((600, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -64,14 +66,24 @@ def test_ekf_with_calibrated_magnetometer(method):
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     h, s, _ = calibrate_magnetometer((soft @ (48 * dirs).T).T + hard)
     bias = gyro_bias(ImuWindow(samples=win.samples[:40]))
-    cal = ImuCalibration(gyro_bias_rps=tuple(bias), mag_hard_iron_ut=tuple(h), mag_soft_iron=tuple(map(tuple, s)))
+    cal = ImuCalibration(
+        gyro_bias_rps=tuple(bias), mag_hard_iron_ut=tuple(h), mag_soft_iron=tuple(map(tuple, s))
+    )
     r = orientation_from_window(win, cal, method=method)
-    assert _err(r.roll_deg, roll) < 1.0 and _err(r.pitch_deg, pitch) < 1.0 and _err(r.yaw_deg, yaw) < 3.0
+    assert (
+        _err(r.roll_deg, roll) < 1.0
+        and _err(r.pitch_deg, pitch) < 1.0
+        and _err(r.yaw_deg, yaw) < 3.0
+    )
 
 
 def test_bad_raw_window_names_the_field():
-    good = {"samples": [{"timestamp_s": 0.0, "accel_mps2": [0, 0, 9.8], "gyro_rps": [0, 0, 0]},
-                        {"timestamp_s": 0.01, "accel_mps2": [0, 0, 9.8], "gyro_rps": [0, 0, 0]}]}
+    good = {
+        "samples": [
+            {"timestamp_s": 0.0, "accel_mps2": [0, 0, 9.8], "gyro_rps": [0, 0, 0]},
+            {"timestamp_s": 0.01, "accel_mps2": [0, 0, 9.8], "gyro_rps": [0, 0, 0]},
+        ]
+    }
     ImuWindow.parse(good)
     bad = json.loads(json.dumps(good))
     bad["samples"][1]["gyro_rps"] = [0, 0]
@@ -110,18 +122,23 @@ def test_bad_calibration_file_names_the_field(tmp_path):
 
 
 def test_pipeline_accepts_a_raw_window(monkeypatch):
-    from visgrasp.pipeline import Pipeline
     from visgrasp.detect.detector import GivenBoxesDetector
     from visgrasp.errors import NoMarkerError
+    from visgrasp.pipeline import Pipeline
 
     win, (roll, pitch, _) = synthetic_window(seed=2, gyro_bias_rps=(0.0, 0.0, 0.0))
     pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
-    with pytest.raises(NoMarkerError) as info:  # a blank frame: fails at the marker, after fusing the IMU
+    with pytest.raises(
+        NoMarkerError
+    ) as info:  # a blank frame: fails at the marker, after fusing the IMU
         pipe.run(np.zeros((720, 1280, 3), np.uint8), win.model_dump())
     imu = info.value.partial.imu
     assert _err(imu.roll_deg, roll) < 1.0 and _err(imu.pitch_deg, pitch) < 1.0
     with pytest.raises(ImuError, match=r"samples\[0\]"):
-        pipe.run(np.zeros((720, 1280, 3), np.uint8), {"samples": [{"timestamp_s": 0}, {"timestamp_s": 1}]})
+        pipe.run(
+            np.zeros((720, 1280, 3), np.uint8),
+            {"samples": [{"timestamp_s": 0}, {"timestamp_s": 1}]},
+        )
 
 
 def test_pipeline_reads_an_imu_calibration_file(tmp_path):
@@ -131,8 +148,14 @@ def test_pipeline_reads_an_imu_calibration_file(tmp_path):
     f = tmp_path / "imu_cal.json"
     cal = ImuCalibration(gyro_bias_rps=(0.01, -0.02, 0.015))
     f.write_text(cal.to_json())
-    pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False, imu_calibration=f)
+    pipe = Pipeline(
+        detector=GivenBoxesDetector([]), load_default_material_classifier=False, imu_calibration=f
+    )
     assert pipe.imu_calibration == cal
     f.write_text('{"mag_hard_iron_ut": "north"}')
     with pytest.raises(ImuError, match="mag_hard_iron_ut"):
-        Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False, imu_calibration=f)
+        Pipeline(
+            detector=GivenBoxesDetector([]),
+            load_default_material_classifier=False,
+            imu_calibration=f,
+        )

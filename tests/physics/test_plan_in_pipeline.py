@@ -13,7 +13,9 @@ from visgrasp.records import Detection
 def frame(fpv_set):
     ann = fpv_set[0]
     tgt = ann.target
-    dets = [Detection(category=o.category, bbox_xyxy=o.bbox_xyxy, source="given") for o in ann.objects]
+    dets = [
+        Detection(category=o.category, bbox_xyxy=o.bbox_xyxy, source="given") for o in ann.objects
+    ]
     return fpv_set.load_image(ann), ann, tgt, dets
 
 

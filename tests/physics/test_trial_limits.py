@@ -7,8 +7,7 @@ import pytest
 
 from visgrasp.control.controller import ControllerConfig
 from visgrasp.control.sim import OBJECTS, LiftProfile, perturbed, required_squeeze_n
-from visgrasp.sim.trials import run_trial
-from visgrasp.sim.trials import equilibrium_plan, world_limits
+from visgrasp.sim.trials import equilibrium_plan, run_trial, world_limits
 
 # no force steps: the grasp stays at its initial forces, so only the squeeze decides
 FROZEN = ControllerConfig(force_step_n=1e-6, step_growth=1.0)

@@ -31,15 +31,23 @@ def test_quantile_plan_exceeds_median_plan_and_stays_under_the_crush_quantile():
     for p in (hi, med):
         assert max(p.finger_forces_n.values()) <= p.crush_quantile_n + 1e-9
         assert p.planning == "quantile" and 0 < p.p_hold <= 1
-    assert hi.required_force_quantiles_n["q05"] < hi.required_force_quantiles_n["q50"] < hi.required_force_quantiles_n["q95"]
+    assert (
+        hi.required_force_quantiles_n["q05"]
+        < hi.required_force_quantiles_n["q50"]
+        < hi.required_force_quantiles_n["q95"]
+    )
     # the planned force is the required force's quantile when nothing overlaps
-    assert max(hi.finger_forces_n.values()) == pytest.approx(hi.required_force_quantiles_n["q95"], rel=1e-6)
+    assert max(hi.finger_forces_n.values()) == pytest.approx(
+        hi.required_force_quantiles_n["q95"], rel=1e-6
+    )
     assert hi.p_hold == pytest.approx(0.95, abs=0.02)
 
 
 def test_overlap_maximises_p_hold_and_warns():
     u = up()
-    plan = u.plan("cup", CUP, mat("plastic"))  # a thin plastic cup of water: needs about what crushes it
+    plan = u.plan(
+        "cup", CUP, mat("plastic")
+    )  # a thin plastic cup of water: needs about what crushes it
     fq = plan.required_force_quantiles_n["q95"]
     assert fq > plan.crush_quantile_n
     assert max(plan.finger_forces_n.values()) <= plan.crush_quantile_n + 1e-9

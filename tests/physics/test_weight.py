@@ -12,9 +12,14 @@ from visgrasp.records import ObjectSize
 PI = math.pi
 
 # The paper's Sec. 6 as printed: one 0.2 cm wall, the ball buckets, no lying containers.
-PAPER = WeightConfig(wall_cm_by_kind={}, ball_rule="paper", lying_containers=False,
-                     cone_factor_by_kind={}, cutlery_thickness_cm_by_kind={},
-                     wine_glass_rule="paper")
+PAPER = WeightConfig(
+    wall_cm_by_kind={},
+    ball_rule="paper",
+    lying_containers=False,
+    cone_factor_by_kind={},
+    cutlery_thickness_cm_by_kind={},
+    wine_glass_rule="paper",
+)
 
 
 def S(w, h, sw=0.0, sh=0.0):
@@ -28,7 +33,8 @@ def test_paper_golden_metal_fork_12x6():
 
 
 @pytest.mark.parametrize(
-    "d, grams", [(4.0, 20), (4.99, 20), (5.0, 100), (7.0, 100), (10.0, 100), (10.01, 250), (22.0, 250)]
+    "d, grams",
+    [(4.0, 20), (4.99, 20), (5.0, 100), (7.0, 100), (10.0, 100), (10.01, 250), (22.0, 250)],
 )
 def test_ball_bins(d, grams):
     assert WeightModel(PAPER).estimate("sports ball", S(d, d), "plastic").grams == grams
@@ -125,8 +131,12 @@ def test_force_plan_uses_the_full_container():
 
 def test_weight_grows_with_size_and_density():
     m = WeightModel(PAPER)
-    assert m.estimate("cup", S(8, 10), "plastic").grams < m.estimate("cup", S(9, 11), "plastic").grams
-    assert m.estimate("spoon", S(15, 4), "wood").grams < m.estimate("spoon", S(15, 4), "metal").grams
+    assert (
+        m.estimate("cup", S(8, 10), "plastic").grams < m.estimate("cup", S(9, 11), "plastic").grams
+    )
+    assert (
+        m.estimate("spoon", S(15, 4), "wood").grams < m.estimate("spoon", S(15, 4), "metal").grams
+    )
 
 
 def test_unknown_category_and_material():
@@ -138,7 +148,11 @@ def test_unknown_category_and_material():
 
 def test_real_walls_lying_containers_and_hollow_balls():
     m = WeightModel()
-    assert m.wall("bottle", "plastic") == 0.05 and m.wall("cup", "ceramic") == 0.45 and m.wall("vase", "glass") == 0.2
+    assert (
+        m.wall("bottle", "plastic") == 0.05
+        and m.wall("cup", "ceramic") == 0.45
+        and m.wall("vase", "glass") == 0.2
+    )
     # a PET bottle's shell weighs grams, not tens of grams
     assert m.estimate("bottle", S(7, 20), "plastic", fill_fraction=0.0).grams < 25
     # a wine glass lying on its side (wider than tall) weighs what it weighs standing
@@ -159,7 +173,8 @@ def test_known_fill_fraction():
 
 
 @pytest.mark.parametrize(
-    "category", ["bottle", "cup", "wine glass", "bowl", "spoon", "fork", "sports ball"])
+    "category", ["bottle", "cup", "wine glass", "bowl", "spoon", "fork", "sports ball"]
+)
 def test_vectorised_rules_are_the_estimate(category):
     """The Monte Carlo's array path (WeightModel.grams_array) is estimate()'s grams, draw by
     draw."""
@@ -174,8 +189,10 @@ def test_vectorised_rules_are_the_estimate(category):
     for mat in ("plastic", "glass", "wood"):
         rho = np.full(40, m.density(mat))
         got = m.grams_array(category, w, h, rho, fill, mat)
-        want = [m.estimate(category, ObjectSize(width_cm=a, height_cm=b), mat,
-                           fill_fraction=f).grams for a, b, f in zip(w, h, fill)]
+        want = [
+            m.estimate(category, ObjectSize(width_cm=a, height_cm=b), mat, fill_fraction=f).grams
+            for a, b, f in zip(w, h, fill)
+        ]
         assert np.allclose(got, want, rtol=1e-12)
 
 

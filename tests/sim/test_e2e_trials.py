@@ -28,11 +28,17 @@ LIFT = LiftProfile(peak_accel_mps2=2.0, duration_s=0.6)
 
 def _truth(rseed, inst, cfg, pipeline, obj):
     """Perception that reports the object's true category, material and mass."""
-    return truth_plan(obj), {"perceived_category": obj.category, "perceived_material": obj.material,
-                             "perceived_mass_g": obj.total_g, "target_ok": True}
+    return truth_plan(obj), {
+        "perceived_category": obj.category,
+        "perceived_material": obj.material,
+        "perceived_mass_g": obj.total_g,
+        "target_ok": True,
+    }
 
 
-@pytest.mark.parametrize("name", ["water bottle", "wine glass", "plastic spoon", "ceramic cup", "cell phone"])
+@pytest.mark.parametrize(
+    "name", ["water bottle", "wine glass", "plastic spoon", "ceramic cup", "cell phone"]
+)
 def test_true_properties_succeed(name):
     obj = OBJECTS[name]
     plan = truth_plan(obj)
@@ -80,21 +86,31 @@ def test_runner_is_deterministic_and_arms_share_the_trials():
     assert [t.to_dict() for t in a] == [t.to_dict() for t in b]
     c = run_trials(replace(st, seed=5), perceive=_truth)
     assert [t.true_mass_g for t in a] != [t.true_mass_g for t in c]
-    assert [t.object for t in a] == ["plastic bottle A", "plastic bottle B", "plastic spoon", "plastic fork",
-                                     "plastic cup", "plastic ball"]
+    assert [t.object for t in a] == [
+        "plastic bottle A",
+        "plastic bottle B",
+        "plastic spoon",
+        "plastic fork",
+        "plastic cup",
+        "plastic ball",
+    ]
     assert all(set(t.arms) == set(ARMS) for t in a)
 
 
 def _estimate_off(rseed, inst, cfg, pipeline, obj):
     """A perception that fails on every third trial and underestimates the mass tenfold otherwise."""
-    from visgrasp.physics.force import ForcePlanner
     from visgrasp.config import ForceConfig
+    from visgrasp.physics.force import ForcePlanner
 
     if rseed % 3 == 0:
-        return None, {"perception_error": "detection: nothing found", "perception_cause": "detection"}
+        return None, {
+            "perception_error": "detection: nothing found",
+            "perception_cause": "detection",
+        }
     m = obj.total_g / 10
-    plan = ForcePlanner(ForceConfig()).plan(obj.category, WeightEstimate(grams=m, lower_g=m, upper_g=m, rule="t"),
-                                            obj.material)
+    plan = ForcePlanner(ForceConfig()).plan(
+        obj.category, WeightEstimate(grams=m, lower_g=m, upper_g=m, rule="t"), obj.material
+    )
     return plan, {"perceived_material": obj.material, "target_ok": True}
 
 
@@ -125,7 +141,10 @@ def test_report_numbers_equal_the_per_trial_counts(tmp_path):
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["per_seed"]["2"]["arms"]["vision_slip"]["successes"] == vs["successes"]
     logged = json.loads((tmp_path / "trials.json").read_text())["2"]
-    assert sum(t["arms"]["slip_only"]["success"] for t in logged) == s["arms"]["slip_only"]["successes"]
+    assert (
+        sum(t["arms"]["slip_only"]["success"] for t in logged)
+        == s["arms"]["slip_only"]["successes"]
+    )
     for png in ("success_per_arm", "success_per_grasp_type", "success_per_object", "forces"):
         assert (tmp_path / f"{png}.png").stat().st_size > 1000
 
@@ -136,8 +155,23 @@ def test_cli_paper_protocol_end_to_end(tmp_path, capsys):
     from visgrasp.cli import main
 
     out = tmp_path / "rep"
-    rc = main(["trials", "--protocol", "paper", "--seed", "0", "--limit", "2", "--scale", "0.5", "--json",
-               "--out", str(out), "--oracle-perception"])
+    rc = main(
+        [
+            "trials",
+            "--protocol",
+            "paper",
+            "--seed",
+            "0",
+            "--limit",
+            "2",
+            "--scale",
+            "0.5",
+            "--json",
+            "--out",
+            str(out),
+            "--oracle-perception",
+        ]
+    )
     assert rc == 0
     obj = json.loads(capsys.readouterr().out)
     logged = json.loads((out / "trials.json").read_text())["0"]
@@ -170,9 +204,11 @@ def _fails_detection(rseed, inst, cfg, pipeline, obj):
 
 
 def _oracle_truth(rseed, inst, cfg, pipeline, obj):
-    return _truth(rseed, inst, cfg, pipeline, obj)[0], {"perceived_category": obj.category,
-                                                        "perceived_material": obj.material,
-                                                        "target_ok": True}
+    return _truth(rseed, inst, cfg, pipeline, obj)[0], {
+        "perceived_category": obj.category,
+        "perceived_material": obj.material,
+        "target_ok": True,
+    }
 
 
 def test_oracle_arm_separates_the_detector_from_the_rest():
@@ -185,8 +221,9 @@ def test_oracle_arm_separates_the_detector_from_the_rest():
     assert s["arms"][ORACLE_ARM]["trials"] == 4 and s["arms"][ORACLE_ARM]["successes"] >= 3
     assert all(t.oracle is not None and t.arms[ORACLE_ARM].outcome != "not-run" for t in trials)
     # the oracle's "no target near the marker" is the target choice's failure, not the detector's
-    none = run_trials(replace(st, limit=1), perceive=_fails_detection,
-                      perceive_oracle=_fails_detection)
+    none = run_trials(
+        replace(st, limit=1), perceive=_fails_detection, perceive_oracle=_fails_detection
+    )
     assert none[0].arms[ORACLE_ARM].cause == "target"
     md = markdown_report({1: s}, "paper")
     assert f"| {ORACLE_ARM} |" in md
@@ -208,8 +245,10 @@ def test_perception_failures_are_named_by_the_stage_that_stopped():
     # a failure in sizing is not a material failure (it once was: the first missing record
     # looked for after the target was the material)
     assert _perception_cause(failed(PlanningError("x"), marker=marker, target=target)) == "size"
-    assert _perception_cause(failed(PlanningError("x"), marker=marker, target=target,
-                                    size=object())) == "material"
+    assert (
+        _perception_cause(failed(PlanningError("x"), marker=marker, target=target, size=object()))
+        == "material"
+    )
 
 
 def test_trials_beyond_the_glove_are_counted_apart():

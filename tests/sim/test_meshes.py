@@ -53,7 +53,9 @@ def test_fill_level_adds_water():
     full = mk.cup(8, 10, 0.3, 1.0, 2.4, "ceramic", handle=False)
     half = mk.cup(8, 10, 0.3, 0.5, 2.4, "ceramic", handle=False)
     assert empty.fluid_volume_cm3 == 0.0
-    assert 0.35 < half.fluid_volume_cm3 / full.fluid_volume_cm3 < 0.5  # tapered: narrower at the bottom
+    assert (
+        0.35 < half.fluid_volume_cm3 / full.fluid_volume_cm3 < 0.5
+    )  # tapered: narrower at the bottom
     assert full.mass_g - empty.mass_g == pytest.approx(full.fluid_volume_cm3)
     # the cavity fits inside the outer shape
     assert full.fluid_volume_cm3 + full.shell_volume_cm3 < math.pi * 16 * 10

@@ -99,10 +99,14 @@ def test_render_dataset_roundtrip(tmp_path):
     p = np.radians(pitch)
     cam_from_world = np.stack([[0, -1, 0], [-np.sin(p), 0, -np.cos(p)], [np.cos(p), 0, -np.sin(p)]])
     n_cam = cv2.Rodrigues(np.asarray(im.marker.rvec, float))[0][:, 2]
-    assert np.allclose(im.imu.rotation_world_from_glove()[:, 2], cam_from_world.T @ n_cam, atol=2e-3)
+    assert np.allclose(
+        im.imu.rotation_world_from_glove()[:, 2], cam_from_world.T @ n_cam, atol=2e-3
+    )
     # and it is the glove's full orientation: the marker's x is the glove's -x (aruco.marker_mount_yaw_deg)
     x_cam = cv2.Rodrigues(np.asarray(im.marker.rvec, float))[0][:, 0]
-    assert np.allclose(im.imu.rotation_world_from_glove()[:, 0], -(cam_from_world.T @ x_cam), atol=2e-3)
+    assert np.allclose(
+        im.imu.rotation_world_from_glove()[:, 0], -(cam_from_world.T @ x_cam), atol=2e-3
+    )
 
 
 def test_distortion_is_applied():
@@ -123,7 +127,9 @@ def test_world_fit_recovers_a_rendered_upright_bottle(pitch):
     i = [o["is_target"] for o in sc.objects].index(True)
     fit = fit_upright(sc.masks[i], cfg.camera(), world_up(pitch), sc.marker_tvec_cm)
     # at half resolution one pixel is ~0.07 cm: within 3% of the bottle's own 7 x 20 cm
-    assert fit.width_cm == pytest.approx(7.0, rel=0.03) and fit.height_cm == pytest.approx(20.0, rel=0.03)
+    assert fit.width_cm == pytest.approx(7.0, rel=0.03) and fit.height_cm == pytest.approx(
+        20.0, rel=0.03
+    )
 
 
 def test_rendered_targets_stand_on_the_table_beside_the_glove():
@@ -139,7 +145,9 @@ def test_rendered_targets_stand_on_the_table_beside_the_glove():
         assert "size_marker_plane_cm" in t and len(t["size_cm"]) == 2
         n_cam = cv2.Rodrigues(sc.marker_rvec)[0][:, 2]
         if sc.scene["marker_facing"]:  # normal turned to the glasses (within the yaw/pitch ranges)
-            assert n_cam @ (-sc.marker_tvec_cm / np.linalg.norm(sc.marker_tvec_cm)) > np.cos(np.radians(23))
+            assert n_cam @ (-sc.marker_tvec_cm / np.linalg.norm(sc.marker_tvec_cm)) > np.cos(
+                np.radians(23)
+            )
         else:  # upright: normal horizontal within the pitch range
             assert abs(n_cam @ up) < np.sin(np.radians(10.5))
 
@@ -153,4 +161,18 @@ def test_cli_render_then_eval(tmp_path, capsys):
     assert main(["render", str(out), "--n", "1"]) != 0  # never overwrites a set
     assert "already holds an FPV set" in capsys.readouterr().err
     assert main(["render", str(tmp_path / "bad"), "--n", "0", "--no-progress"]) != 0
-    assert main(["eval", str(out), "--detector", "oracle", "--material", "given", "--json", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                str(out),
+                "--detector",
+                "oracle",
+                "--material",
+                "given",
+                "--json",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )

@@ -74,15 +74,24 @@ def _features(img: np.ndarray) -> np.ndarray:
     gy, gx = np.gradient(f.mean(axis=2))
     mag = np.hypot(gx, gy)
     return np.array(
-        [*f.mean(axis=(0, 1)), *f.std(axis=(0, 1)), hsv_s.mean(), mag.mean() * 10, np.abs(gx).mean() / (np.abs(gy).mean() + 1e-6) / 5,
-         (f.mean(axis=2) > 0.9).mean()]
+        [
+            *f.mean(axis=(0, 1)),
+            *f.std(axis=(0, 1)),
+            hsv_s.mean(),
+            mag.mean() * 10,
+            np.abs(gx).mean() / (np.abs(gy).mean() + 1e-6) / 5,
+            (f.mean(axis=2) > 0.9).mean(),
+        ]
     )
 
 
 def test_classes_separable_on_unseen_seeds():
     # Nearest class centroid on simple features: a weak check that the classes differ in a way
     # that generalises from train seeds to test seeds (chance is 20%).
-    train = {m: np.stack([_features(render_texture(m, s, (64, 64))) for s in split_seeds("train", 30)]) for m in MATERIAL_CLASSES}
+    train = {
+        m: np.stack([_features(render_texture(m, s, (64, 64))) for s in split_seeds("train", 30)])
+        for m in MATERIAL_CLASSES
+    }
     mu = {m: v.mean(0) for m, v in train.items()}
     sd = np.concatenate(list(train.values())).std(0) + 1e-6
     correct = total = 0

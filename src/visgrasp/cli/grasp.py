@@ -23,21 +23,42 @@ def register(subparsers) -> None:
         "chosen backend and print what happened. Exit code 0 when the object was held, 1 when not.",
     )
     p.add_argument("image", nargs="?", help="first-person image (JPEG/PNG); omit with --plan")
-    p.add_argument("--plan", help="GraspPlan JSON (or a GraspResult JSON with a plan) to replay instead of an image")
-    p.add_argument("--backend", default="mock", help="'mock' (simulated glove) or 'serial:URL' (device path, "
-                   "socket://127.0.0.1:PORT, loop://)")
+    p.add_argument(
+        "--plan",
+        help="GraspPlan JSON (or a GraspResult JSON with a plan) to replay instead of an image",
+    )
+    p.add_argument(
+        "--backend",
+        default="mock",
+        help="'mock' (simulated glove) or 'serial:URL' (device path, "
+        "socket://127.0.0.1:PORT, loop://)",
+    )
     p.add_argument("--imu", help="JSON file with an ImuReading")
     p.add_argument("--material", help="surface material of the target, skipping the classifier")
     p.add_argument("--config", help="pipeline configuration (.toml or .json)")
-    p.add_argument("--mode", choices=("vision", "baseline"), default="vision",
-                   help="start from the plan's forces (vision) or from 2 N / 200 N*mm (baseline slip-grasp)")
-    p.add_argument("--object", help="mock only: simulated object to hold (default: one with the plan's mass "
-                   "and friction)")
+    p.add_argument(
+        "--mode",
+        choices=("vision", "baseline"),
+        default="vision",
+        help="start from the plan's forces (vision) or from 2 N / 200 N*mm (baseline slip-grasp)",
+    )
+    p.add_argument(
+        "--object",
+        help="mock only: simulated object to hold (default: one with the plan's mass and friction)",
+    )
     p.add_argument("--seed", type=int, default=0, help="mock only: sensor-noise seed")
-    p.add_argument("--watchdog-ms", type=float, default=50.0,
-                   help="controller watchdog: a loop stall this long releases the glove (real backends)")
-    p.add_argument("--link-timeout-ms", type=int, default=100,
-                   help="serial only: the device releases the glove after this long without a frame")
+    p.add_argument(
+        "--watchdog-ms",
+        type=float,
+        default=50.0,
+        help="controller watchdog: a loop stall this long releases the glove (real backends)",
+    )
+    p.add_argument(
+        "--link-timeout-ms",
+        type=int,
+        default=100,
+        help="serial only: the device releases the glove after this long without a frame",
+    )
     p.add_argument("--log", help="write the grasp time series here (.json or .csv)")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of text")
     p.set_defaults(func=_cmd_grasp)
@@ -75,9 +96,11 @@ def make_backend(spec: str, obj=None, seed: int = 0, link_timeout_ms: int = 100)
 
         return MockBackend(obj, seed=seed)
     if spec.startswith("serial:"):
-        url = spec[len("serial:"):]
+        url = spec[len("serial:") :]
         if not url:
-            raise InputError("--backend serial: needs a URL, e.g. serial:/dev/ttyACM0 or serial:socket://127.0.0.1:7000")
+            raise InputError(
+                "--backend serial: needs a URL, e.g. serial:/dev/ttyACM0 or serial:socket://127.0.0.1:7000"
+            )
         from ..control.serial_backend import SerialBackend
 
         return SerialBackend(url, link_timeout_ms=link_timeout_ms)
@@ -94,8 +117,13 @@ def simulated_object(name: str | None, plan):
         return OBJECTS[name]
     if plan is None:
         raise InputError("the mock needs an object: give --object NAME or a plan")
-    return SimObject(f"{plan.material} object of the plan", float(plan.mass_g), float(plan.friction_coefficient),
-                     plan.grasp_type, material=plan.material)
+    return SimObject(
+        f"{plan.material} object of the plan",
+        float(plan.mass_g),
+        float(plan.friction_coefficient),
+        plan.grasp_type,
+        material=plan.material,
+    )
 
 
 def _plan_from_image(args):
@@ -144,7 +172,9 @@ def _cmd_grasp(args) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(_text(summary, args))
-    return EXIT_HELD if glog.outcome == "held" and (truth is None or truth.success) else EXIT_NOT_HELD
+    return (
+        EXIT_HELD if glog.outcome == "held" and (truth is None or truth.success) else EXIT_NOT_HELD
+    )
 
 
 def _summary(plan, glog, truth, link, result) -> dict:
@@ -155,26 +185,41 @@ def _summary(plan, glog, truth, link, result) -> dict:
 
     out = {
         "target": getattr(getattr(result, "target", None), "category", None),
-        "plan": {"grasp_type": plan.grasp_type.value, "index_force_n": plan.finger_forces_n.get("index", 0.0),
-                 "thumb_torque_nmm": plan.thumb_torque_nmm, "force_cap_n": plan.force_cap_n,
-                 "mass_g": plan.mass_g, "material": plan.material},
+        "plan": {
+            "grasp_type": plan.grasp_type.value,
+            "index_force_n": plan.finger_forces_n.get("index", 0.0),
+            "thumb_torque_nmm": plan.thumb_torque_nmm,
+            "force_cap_n": plan.force_cap_n,
+            "mass_g": plan.mass_g,
+            "material": plan.material,
+        },
         "mode": glog.mode,
         "outcome": glog.outcome,
         "error": glog.error,
         "slip_events": glog.slip_events,
         "force_steps": glog.force_steps,
         "cap_reached": glog.cap_reached,
-        "initial": {"index_force_n": at(glog.initial_targets, "index"),
-                    "thumb_torque_nmm": at(glog.initial_targets, "thumb_rotation")},
-        "final": {"index_force_n": at(glog.final_targets, "index"),
-                  "thumb_torque_nmm": at(glog.final_targets, "thumb_rotation")},
+        "initial": {
+            "index_force_n": at(glog.initial_targets, "index"),
+            "thumb_torque_nmm": at(glog.initial_targets, "thumb_rotation"),
+        },
+        "final": {
+            "index_force_n": at(glog.final_targets, "index"),
+            "thumb_torque_nmm": at(glog.final_targets, "thumb_rotation"),
+        },
         "samples": len(glog),
         "duration_s": (glog.t_s[-1] - glog.t_s[0]) if len(glog) > 1 else 0.0,
-        "clamps": sum(e.kind in ("plan-clamped", "command-clamped", "non-finite") for e in glog.events),
+        "clamps": sum(
+            e.kind in ("plan-clamped", "command-clamped", "non-finite") for e in glog.events
+        ),
     }
     if truth is not None:
-        out["simulation"] = {"outcome": truth.outcome, "success": truth.success,
-                             "max_normal_n": truth.max_normal_n, "max_slip_mm": truth.max_slip_mm}
+        out["simulation"] = {
+            "outcome": truth.outcome,
+            "success": truth.success,
+            "max_normal_n": truth.max_normal_n,
+            "max_slip_mm": truth.max_slip_mm,
+        }
     if link is not None:
         out["link"] = link
     return out
@@ -185,18 +230,26 @@ def _text(s: dict, args) -> str:
     lines = []
     if s["target"]:
         lines.append(f"target: {s['target']} ({p['material']}, {p['mass_g']:.0f} g)")
-    lines.append(f"plan: {p['grasp_type']} grasp, index {p['index_force_n']:.2f} N, thumb {p['thumb_torque_nmm']:.1f} N*mm,"
-                 f" cap {p['force_cap_n']:.2f} N")
-    lines.append(f"controller ({s['mode']}, backend {args.backend}): {s['outcome']}"
-                 + (f" - {s['error']}" if s["error"] else ""))
-    lines.append(f"  start index {s['initial']['index_force_n']:.2f} N / thumb {s['initial']['thumb_torque_nmm']:.1f} N*mm;"
-                 f" end {s['final']['index_force_n']:.2f} N / {s['final']['thumb_torque_nmm']:.1f} N*mm;"
-                 f" {s['slip_events']} slip(s), {s['force_steps']} force step(s)"
-                 + (", cap reached" if s["cap_reached"] else ""))
+    lines.append(
+        f"plan: {p['grasp_type']} grasp, index {p['index_force_n']:.2f} N, thumb {p['thumb_torque_nmm']:.1f} N*mm,"
+        f" cap {p['force_cap_n']:.2f} N"
+    )
+    lines.append(
+        f"controller ({s['mode']}, backend {args.backend}): {s['outcome']}"
+        + (f" - {s['error']}" if s["error"] else "")
+    )
+    lines.append(
+        f"  start index {s['initial']['index_force_n']:.2f} N / thumb {s['initial']['thumb_torque_nmm']:.1f} N*mm;"
+        f" end {s['final']['index_force_n']:.2f} N / {s['final']['thumb_torque_nmm']:.1f} N*mm;"
+        f" {s['slip_events']} slip(s), {s['force_steps']} force step(s)"
+        + (", cap reached" if s["cap_reached"] else "")
+    )
     if "simulation" in s:
         sim = s["simulation"]
-        lines.append(f"  simulated object: {sim['outcome']} (peak normal {sim['max_normal_n']:.2f} N, "
-                     f"slid {sim['max_slip_mm']:.1f} mm)")
+        lines.append(
+            f"  simulated object: {sim['outcome']} (peak normal {sim['max_normal_n']:.2f} N, "
+            f"slid {sim['max_slip_mm']:.1f} mm)"
+        )
     if s["clamps"]:
         lines.append(f"  safety: {s['clamps']} value(s) clamped or replaced")
     if args.log:

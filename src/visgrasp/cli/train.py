@@ -10,52 +10,111 @@ from ..errors import ConfigError
 
 def register(subparsers) -> None:
     """Add ``train`` (with its ``material`` subcommand) to the visgrasp command line."""
-    train = subparsers.add_parser("train", help="train a model (material)",
-                                  description="Train one of visgrasp's models.")
+    train = subparsers.add_parser(
+        "train", help="train a model (material)", description="Train one of visgrasp's models."
+    )
     sub = train.add_subparsers(dest="train_what", required=True, metavar="MODEL")
     p = sub.add_parser(
-        "material", help="transfer-learn the material classifier on an ImageFolder tree",
-        description=("Transfer-learn the material classifier. DATA_DIR holds train/ val/ test/ "
-                     "folders of CLASS/ image folders, or CLASS/ folders of photos directly (split "
-                     "deterministically by file-name source and object group; see docs/material.md). "
-                     "--synthetic adds the train split of a generated material set."))
+        "material",
+        help="transfer-learn the material classifier on an ImageFolder tree",
+        description=(
+            "Transfer-learn the material classifier. DATA_DIR holds train/ val/ test/ "
+            "folders of CLASS/ image folders, or CLASS/ folders of photos directly (split "
+            "deterministically by file-name source and object group; see docs/material.md). "
+            "--synthetic adds the train split of a generated material set."
+        ),
+    )
     p.add_argument("data_dir", metavar="DATA_DIR")
     p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write (.pt)")
-    p.add_argument("--backbone", default="efficientnet_lite0",
-                   choices=["efficientnet_lite0", "mobilenet_v2", "resnet50", "tiny"])
+    p.add_argument(
+        "--backbone",
+        default="efficientnet_lite0",
+        choices=["efficientnet_lite0", "mobilenet_v2", "resnet50", "tiny"],
+    )
     p.add_argument("--input-size", type=int, default=None, help="network input side, px")
-    p.add_argument("--train-stages", type=int, default=1,
-                   help="trailing backbone stages to train (0: head only, -1: all)")
-    p.add_argument("--init", default="imagenet",
-                   help="'imagenet', 'none', or a previous material checkpoint to transfer from")
-    p.add_argument("--imagenet-weights", default=None,
-                   help="torchvision resnet50 state dict (ResNet-50 ships no ImageNet weights offline)")
-    p.add_argument("--classes", default=None, help="comma-separated class order (default: folder names)")
+    p.add_argument(
+        "--train-stages",
+        type=int,
+        default=1,
+        help="trailing backbone stages to train (0: head only, -1: all)",
+    )
+    p.add_argument(
+        "--init",
+        default="imagenet",
+        help="'imagenet', 'none', or a previous material checkpoint to transfer from",
+    )
+    p.add_argument(
+        "--imagenet-weights",
+        default=None,
+        help="torchvision resnet50 state dict (ResNet-50 ships no ImageNet weights offline)",
+    )
+    p.add_argument(
+        "--classes", default=None, help="comma-separated class order (default: folder names)"
+    )
     p.add_argument("--epochs", type=int, default=60)
-    p.add_argument("--patience", type=int, default=10, help="early stop after N epochs without val-loss gain")
+    p.add_argument(
+        "--patience", type=int, default=10, help="early stop after N epochs without val-loss gain"
+    )
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lr-backbone", type=float, default=3e-4)
-    p.add_argument("--label-smoothing", type=float, default=0.0, help="training-target smoothing in [0, 1)")
-    p.add_argument("--mixup", type=float, default=0.0, metavar="ALPHA",
-                   help="mixup of cached features, Beta(ALPHA, ALPHA); 0 = off")
-    p.add_argument("--epoch-views", type=int, default=None,
-                   help="training views drawn per epoch (default: as many as are cached)")
+    p.add_argument(
+        "--label-smoothing", type=float, default=0.0, help="training-target smoothing in [0, 1)"
+    )
+    p.add_argument(
+        "--mixup",
+        type=float,
+        default=0.0,
+        metavar="ALPHA",
+        help="mixup of cached features, Beta(ALPHA, ALPHA); 0 = off",
+    )
+    p.add_argument(
+        "--epoch-views",
+        type=int,
+        default=None,
+        help="training views drawn per epoch (default: as many as are cached)",
+    )
     p.add_argument("--views", type=int, default=2, help="augmented views cached per training image")
-    p.add_argument("--max-views", type=int, default=None,
-                   help="scarce classes get up to this many views per image (default: --views)")
-    p.add_argument("--synthetic", action="append", default=[], metavar="SET_DIR",
-                   help="a `python -m visgrasp.sim.material_set` folder: its train split joins training, "
-                        "its val split is reported (repeatable)")
-    p.add_argument("--synthetic-views", type=int, default=1, help="augmented views per synthetic image")
-    p.add_argument("--real-share", type=float, default=0.5,
-                   help="within a class, sampling share of DATA_DIR images against synthetic ones")
-    p.add_argument("--no-balance", action="store_true", help="sample views uniformly, not class-balanced")
-    p.add_argument("--cache-stages", type=int, default=0,
-                   help="trailing stages run per epoch even if frozen, so runs that train fewer share a cache")
-    p.add_argument("--cache-dir", default=None, help="keep frozen-trunk features here and reuse them")
-    p.add_argument("--skip-test", action="store_true",
-                   help="do not evaluate the test split (saves time; benchmarks/material.py measures it)")
+    p.add_argument(
+        "--max-views",
+        type=int,
+        default=None,
+        help="scarce classes get up to this many views per image (default: --views)",
+    )
+    p.add_argument(
+        "--synthetic",
+        action="append",
+        default=[],
+        metavar="SET_DIR",
+        help="a `python -m visgrasp.sim.material_set` folder: its train split joins training, "
+        "its val split is reported (repeatable)",
+    )
+    p.add_argument(
+        "--synthetic-views", type=int, default=1, help="augmented views per synthetic image"
+    )
+    p.add_argument(
+        "--real-share",
+        type=float,
+        default=0.5,
+        help="within a class, sampling share of DATA_DIR images against synthetic ones",
+    )
+    p.add_argument(
+        "--no-balance", action="store_true", help="sample views uniformly, not class-balanced"
+    )
+    p.add_argument(
+        "--cache-stages",
+        type=int,
+        default=0,
+        help="trailing stages run per epoch even if frozen, so runs that train fewer share a cache",
+    )
+    p.add_argument(
+        "--cache-dir", default=None, help="keep frozen-trunk features here and reuse them"
+    )
+    p.add_argument(
+        "--skip-test",
+        action="store_true",
+        help="do not evaluate the test split (saves time; benchmarks/material.py measures it)",
+    )
     p.add_argument("--val-fraction", type=float, default=0.15)
     p.add_argument("--test-fraction", type=float, default=0.2)
     p.add_argument("--seed", type=int, default=0)
@@ -83,25 +142,46 @@ def _cmd_train_material(args) -> int:
     from ..material.train import TrainConfig, train
 
     cfg = TrainConfig(
-        backbone=args.backbone, input_size=args.input_size, train_stages=args.train_stages,
-        init=args.init, imagenet_weights=args.imagenet_weights,
+        backbone=args.backbone,
+        input_size=args.input_size,
+        train_stages=args.train_stages,
+        init=args.init,
+        imagenet_weights=args.imagenet_weights,
         classes=[c.strip() for c in args.classes.split(",")] if args.classes else None,
-        epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-        lr_backbone=args.lr_backbone, views=args.views, label_smoothing=args.label_smoothing,
-        mixup=args.mixup, epoch_views=args.epoch_views,
+        epochs=args.epochs,
+        patience=args.patience,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        lr_backbone=args.lr_backbone,
+        views=args.views,
+        label_smoothing=args.label_smoothing,
+        mixup=args.mixup,
+        epoch_views=args.epoch_views,
         max_views=args.max_views if args.max_views is not None else args.views,
-        synthetic=list(args.synthetic), synthetic_views=args.synthetic_views, real_share=args.real_share,
-        balanced=not args.no_balance, skip_test=args.skip_test, cache_stages=args.cache_stages,
+        synthetic=list(args.synthetic),
+        synthetic_views=args.synthetic_views,
+        real_share=args.real_share,
+        balanced=not args.no_balance,
+        skip_test=args.skip_test,
+        cache_stages=args.cache_stages,
         cache_dir=args.cache_dir,
         val_fraction=args.val_fraction,
-        test_fraction=args.test_fraction, seed=args.seed, threads=args.threads,
-        half=not args.full_precision, data_description=args.data_description,
-        progress=not args.quiet)
+        test_fraction=args.test_fraction,
+        seed=args.seed,
+        threads=args.threads,
+        half=not args.full_precision,
+        data_description=args.data_description,
+        progress=not args.quiet,
+    )
     if cfg.init not in ("imagenet", "none") and not Path(cfg.init).is_file():
-        raise ConfigError(f"--init must be 'imagenet', 'none' or an existing checkpoint, got '{cfg.init}'")
+        raise ConfigError(
+            f"--init must be 'imagenet', 'none' or an existing checkpoint, got '{cfg.init}'"
+        )
     res = train(args.data_dir, args.out, cfg)
     split = "test" if "test" in res else "val"
-    print(f"{split} accuracy {res[split]['accuracy']:.3f} (mean per class "
-          f"{res[split]['mean_class_accuracy']:.3f}) on {res[split]['n']} images; temperature "
-          f"{res['temperature']:.3f}; checkpoint {res['checkpoint']} sha256 {res['sha256']}")
+    print(
+        f"{split} accuracy {res[split]['accuracy']:.3f} (mean per class "
+        f"{res[split]['mean_class_accuracy']:.3f}) on {res[split]['n']} images; temperature "
+        f"{res['temperature']:.3f}; checkpoint {res['checkpoint']} sha256 {res['sha256']}"
+    )
     return 0

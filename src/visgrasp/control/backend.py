@@ -160,7 +160,9 @@ class HardwareBackend(ABC):
             self._fail(f"command refused: {problem}")
         with self._tx_lock:
             if self._lifecycle is not Lifecycle.ACTIVE:  # an emergency stop got in first
-                raise HardwareError(f"{type(self).__name__} is in {self._lifecycle.value}: {self._error}")
+                raise HardwareError(
+                    f"{type(self).__name__} is in {self._lifecycle.value}: {self._error}"
+                )
             self._seq = (self._seq + 1) & 0xFFFF
             sent = Command(command.mode, command.targets, command.phase, self._seq)
             try:
@@ -194,7 +196,12 @@ class HardwareBackend(ABC):
                 self._send_safe(reason)
             return True
         except Exception as exc:  # noqa: BLE001 - the link may be gone; the device watchdog remains
-            log.warning("%s: could not send the safe command (%s): %s", type(self).__name__, reason, _describe(exc))
+            log.warning(
+                "%s: could not send the safe command (%s): %s",
+                type(self).__name__,
+                reason,
+                _describe(exc),
+            )
             return False
 
     def _fail(self, reason: str, raise_error: bool = True):
@@ -208,7 +215,9 @@ class HardwareBackend(ABC):
                 self._safe_best_effort(reason)
             log.error("%s entered the safe state: %s", type(self).__name__, reason)
         if raise_error:
-            raise HardwareError(f"{type(self).__name__}: {reason}; actuators released, backend in ERROR")
+            raise HardwareError(
+                f"{type(self).__name__}: {reason}; actuators released, backend in ERROR"
+            )
 
     # -- hooks ----------------------------------------------------------------------------
     @abstractmethod

@@ -131,8 +131,11 @@ class GloveDevice:
         c = self.counters
         if frame.version not in P.SUPPORTED_VERSIONS:
             c.version_errors += 1
-            return self._nack(frame.seq, P.NackCode.UNSUPPORTED_VERSION,
-                              f"frame version {frame.version}; supported {P.SUPPORTED_VERSIONS}")
+            return self._nack(
+                frame.seq,
+                P.NackCode.UNSUPPORTED_VERSION,
+                f"frame version {frame.version}; supported {P.SUPPORTED_VERSIONS}",
+            )
         try:
             msg = P.decode_payload(frame.type, frame.payload)
         except P.ProtocolError as exc:
@@ -146,8 +149,11 @@ class GloveDevice:
         if isinstance(msg, P.Hello):
             common = [v for v in P.SUPPORTED_VERSIONS if msg.min_version <= v <= msg.max_version]
             if not common:
-                return self._nack(frame.seq, P.NackCode.UNSUPPORTED_VERSION,
-                                  f"host speaks {msg.min_version}..{msg.max_version}; device {P.SUPPORTED_VERSIONS}")
+                return self._nack(
+                    frame.seq,
+                    P.NackCode.UNSUPPORTED_VERSION,
+                    f"host speaks {msg.min_version}..{msg.max_version}; device {P.SUPPORTED_VERSIONS}",
+                )
             lo, hi = LINK_TIMEOUT_RANGE_MS
             timeout_ms = min(hi, max(lo, msg.link_timeout_ms))
             self.version, self.link_timeout_s = max(common), timeout_ms / 1000.0
@@ -156,7 +162,11 @@ class GloveDevice:
             return P.encode(P.HelloAck(self.version, timeout_ms, self.caps), frame.seq)
         if isinstance(msg, (P.HelloAck, P.StateMsg, P.HeartbeatAck, P.Nack)):
             c.unknown_type += 1
-            return self._nack(frame.seq, P.NackCode.UNKNOWN_TYPE, f"{type(msg).__name__} is a device-to-host message")
+            return self._nack(
+                frame.seq,
+                P.NackCode.UNKNOWN_TYPE,
+                f"{type(msg).__name__} is a device-to-host message",
+            )
         if isinstance(msg, P.Heartbeat):
             return P.encode(P.HeartbeatAck(int(self.world.t * 1e6), self.latched), frame.seq)
         if isinstance(msg, P.StateRequest):
@@ -170,15 +180,21 @@ class GloveDevice:
         if not self.session:
             return self._nack(frame.seq, P.NackCode.NOT_READY, "no HELLO yet")
         if self.latched:
-            return self._nack(frame.seq, P.NackCode.LATCHED_STOP,
-                              f"safe state latched ({self.latched!r}); send HELLO to clear")
+            return self._nack(
+                frame.seq,
+                P.NackCode.LATCHED_STOP,
+                f"safe state latched ({self.latched!r}); send HELLO to clear",
+            )
         if self.last_seq is not None and frame.seq == self.last_seq:
             c.duplicates += 1
             return self._state(frame.seq)  # a retry: answer again, do not re-apply
         if self.last_seq is not None and not P.seq_newer(frame.seq, self.last_seq):
             c.out_of_order += 1
-            return self._nack(frame.seq, P.NackCode.OUT_OF_ORDER,
-                              f"command seq {frame.seq} is not newer than {self.last_seq}")
+            return self._nack(
+                frame.seq,
+                P.NackCode.OUT_OF_ORDER,
+                f"command seq {frame.seq} is not newer than {self.last_seq}",
+            )
         cmd = msg.command
         problem = check_command(cmd, self.caps)  # the host backends' own rule
         if problem:
@@ -248,7 +264,9 @@ def _pump(device: GloveDevice, fd: int, send_some, stop_after_s: float | None) -
             stuck_since = None
 
 
-def serve_pty(device: GloveDevice, link: str | None = None, announce=print, stop_after_s: float | None = None) -> None:
+def serve_pty(
+    device: GloveDevice, link: str | None = None, announce=print, stop_after_s: float | None = None
+) -> None:
     """Open a pty pair, announce the slave path (and make `link` a symlink to it), serve forever."""
     master, slave = os.openpty()
     tty.setraw(slave)  # binary frames: no echo, no newline translation
@@ -269,7 +287,9 @@ def serve_pty(device: GloveDevice, link: str | None = None, announce=print, stop
     _pump(device, master, send_some, stop_after_s)
 
 
-def serve_connection(device: GloveDevice, conn: socket.socket, stop_after_s: float | None = None) -> str:
+def serve_connection(
+    device: GloveDevice, conn: socket.socket, stop_after_s: float | None = None
+) -> str:
     """Serve one stream-socket connection until it ends; then the device forgets the session."""
     conn.setblocking(False)
     try:
@@ -278,7 +298,9 @@ def serve_connection(device: GloveDevice, conn: socket.socket, stop_after_s: flo
         device.disconnect()
 
 
-def serve_tcp(device: GloveDevice, port: int = 0, announce=print, stop_after_s: float | None = None) -> None:
+def serve_tcp(
+    device: GloveDevice, port: int = 0, announce=print, stop_after_s: float | None = None
+) -> None:
     """Listen on 127.0.0.1 only; serve one client at a time, forever (socket:// URLs)."""
     srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -295,7 +317,9 @@ def serve_tcp(device: GloveDevice, port: int = 0, announce=print, stop_after_s: 
             continue
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         try:
-            serve_connection(device, conn, None if t_end is None else max(0.0, t_end - time.monotonic()))
+            serve_connection(
+                device, conn, None if t_end is None else max(0.0, t_end - time.monotonic())
+            )
         finally:
             conn.close()
 
@@ -311,15 +335,21 @@ class EmulatorProcess:
     as the host can tell).
     """
 
-    def __init__(self, *args: str, startup_timeout_s: float = 15.0, module: str = "visgrasp.control.emulator") -> None:
+    def __init__(
+        self, *args: str, startup_timeout_s: float = 15.0, module: str = "visgrasp.control.emulator"
+    ) -> None:
         import subprocess
 
         src = str(Path(__file__).resolve().parents[2])
         env = dict(os.environ)
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
         self.args = args
-        self.proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, env=env)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=env,
+        )
         self.line = self._first_line(startup_timeout_s)
         parts = self.line.split()
         self.path: str | None = None
@@ -398,12 +428,27 @@ class EmulatorProcess:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--tcp", type=int, metavar="PORT", help="listen on 127.0.0.1:PORT (0: any free port) instead of a pty")
-    p.add_argument("--link", help="also make this path a symlink to the pty (stable across restarts)")
-    p.add_argument("--object", default="wine glass", help=f"simulated object held: {', '.join(OBJECTS)}, or 'none'")
+    p.add_argument(
+        "--tcp",
+        type=int,
+        metavar="PORT",
+        help="listen on 127.0.0.1:PORT (0: any free port) instead of a pty",
+    )
+    p.add_argument(
+        "--link", help="also make this path a symlink to the pty (stable across restarts)"
+    )
+    p.add_argument(
+        "--object",
+        default="wine glass",
+        help=f"simulated object held: {', '.join(OBJECTS)}, or 'none'",
+    )
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
-    p.add_argument("--period-ms", type=float, default=2.0, help="control period announced in the handshake")
-    p.add_argument("--drop-every", type=int, default=0, help="drop every Nth reply (tests host retries)")
+    p.add_argument(
+        "--period-ms", type=float, default=2.0, help="control period announced in the handshake"
+    )
+    p.add_argument(
+        "--drop-every", type=int, default=0, help="drop every Nth reply (tests host retries)"
+    )
     p.add_argument("--delay-ms", type=float, default=0.0, help="answer every frame this late")
     p.add_argument("--exit-after", type=float, default=None, help="stop after this many seconds")
 
@@ -414,13 +459,17 @@ def device_from_args(args) -> GloveDevice:
     elif args.object in OBJECTS:
         obj = OBJECTS[args.object]
     else:
-        raise InputError(f"unknown object '{args.object}'; choose from {', '.join(OBJECTS)} or 'none'")
+        raise InputError(
+            f"unknown object '{args.object}'; choose from {', '.join(OBJECTS)} or 'none'"
+        )
     if not (0.1 <= args.period_ms <= 1000):
         raise InputError(f"--period-ms must be in [0.1, 1000], got {args.period_ms}")
     if args.drop_every < 0 or args.delay_ms < 0:
         raise InputError("--drop-every and --delay-ms must be >= 0")
     caps = default_capabilities(args.period_ms / 1000.0, device="visgrasp-emulator")
-    return GloveDevice(GloveWorld(obj, caps, args.seed), caps, args.drop_every, args.delay_ms / 1000.0)
+    return GloveDevice(
+        GloveWorld(obj, caps, args.seed), caps, args.drop_every, args.delay_ms / 1000.0
+    )
 
 
 def run(args) -> int:
@@ -437,7 +486,9 @@ def run(args) -> int:
         else:
             serve_pty(device, args.link, announce, args.exit_after)
     except OSError as exc:
-        raise HardwareError(f"emulator could not open its {'socket' if args.tcp is not None else 'pty'}: {exc}") from None
+        raise HardwareError(
+            f"emulator could not open its {'socket' if args.tcp is not None else 'pty'}: {exc}"
+        ) from None
     return 0
 
 

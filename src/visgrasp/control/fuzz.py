@@ -19,16 +19,44 @@ from .backend import HardwareBackend, check_command
 from .controller import ControllerConfig, SlipController
 from .safety import MAX_RATE_PERIODS
 from .sim import DEFAULT_ACTUATORS
-from .types import ActuatorSpec, Capabilities, Command, CommandMode, Fault, GloveState, Lifecycle, Phase
+from .types import (
+    ActuatorSpec,
+    Capabilities,
+    Command,
+    CommandMode,
+    Fault,
+    GloveState,
+    Lifecycle,
+    Phase,
+)
 
 #: What the backend's clock does from `clock_tick` on.
-CLOCKS = ("normal", "constant", "nan", "inf", "backwards", "freeze", "jump", "raise", "none", "string")
+CLOCKS = (
+    "normal",
+    "constant",
+    "nan",
+    "inf",
+    "backwards",
+    "freeze",
+    "jump",
+    "raise",
+    "none",
+    "string",
+)
 #: Where an exception is injected at `inject_tick`: in read(), write(), now(), or a state whose
 #: every attribute raises (an exception from inside the controller's own step).
 INJECT_AT = ("none", "read", "write", "now", "state")
 EXCEPTIONS: tuple[type[BaseException], ...] = (
-    OSError, ValueError, ZeroDivisionError, OverflowError, RuntimeError, TypeError, KeyError,
-    MemoryError, HardwareError, KeyboardInterrupt,
+    OSError,
+    ValueError,
+    ZeroDivisionError,
+    OverflowError,
+    RuntimeError,
+    TypeError,
+    KeyError,
+    MemoryError,
+    HardwareError,
+    KeyboardInterrupt,
 )
 #: Values a fuzzed plan field may take besides ordinary ones.
 WEIRD = ("5", True, False, None, math.nan, math.inf, -math.inf, -1.0, 1e9, 1e308, [1.0], 10**400)
@@ -51,7 +79,9 @@ class Scenario:
     inject_tick: int = 0
     exception: type[BaseException] = RuntimeError
     plant_seed: int = 0
-    slip_p: float = 0.02  # per tick once lifted: a slip episode starts (the SEAs read low for a while)
+    slip_p: float = (
+        0.02  # per tick once lifted: a slip episode starts (the SEAs read low for a while)
+    )
     spike_p: float = 0.0  # per tick: a reading is NaN, inf or huge
     stale_p: float = 0.0  # per tick: the device timestamp repeats
     device_fault_tick: int | None = None
@@ -90,8 +120,11 @@ class FuzzBackend(HardwareBackend):
         self._frozen: float | None = None
         self._lifted = False  # slips happen only once the arm lifts (a command cued LIFT or later)
         self.injected = False
-        self._force_idx = [i for i, a in enumerate(scenario.caps.actuators)
-                           if a.unit == "N" and a.finger is not None]
+        self._force_idx = [
+            i
+            for i, a in enumerate(scenario.caps.actuators)
+            if a.unit == "N" and a.finger is not None
+        ]
 
     def _inject(self, where: str) -> None:
         if self.s.inject == where and self.tick == self.s.inject_tick and not self.injected:
@@ -185,7 +218,9 @@ class Result:
 
     @property
     def ok(self) -> bool:
-        return not (self.violations or self.force_left or self.active_after_fault or self.unexpected)
+        return not (
+            self.violations or self.force_left or self.active_after_fault or self.unexpected
+        )
 
 
 def _plan_caps(scn: Scenario, cfg: ControllerConfig, ctl: SlipController) -> float:
@@ -196,8 +231,9 @@ def _plan_caps(scn: Scenario, cfg: ControllerConfig, ctl: SlipController) -> flo
     return cap
 
 
-def check_commands(scn: Scenario, backend: FuzzBackend, ctl: SlipController | None,
-                   cfg: ControllerConfig | None) -> list[str]:
+def check_commands(
+    scn: Scenario, backend: FuzzBackend, ctl: SlipController | None, cfg: ControllerConfig | None
+) -> list[str]:
     """Every written command against the capabilities, the controller's caps, the configured and
     planned force caps, and the rise limit (max_rate over the true time, at most
     MAX_RATE_PERIODS periods' worth per command when the clock misbehaves)."""
@@ -224,18 +260,24 @@ def check_commands(scn: Scenario, backend: FuzzBackend, ctl: SlipController | No
                 break
             spec = specs[i]
             if v > ctl_caps[i] + 1e-9:
-                out.append(f"tick {tick}: {spec.name} {v:g} above the controller's cap {ctl_caps[i]:g}")
+                out.append(
+                    f"tick {tick}: {spec.name} {v:g} above the controller's cap {ctl_caps[i]:g}"
+                )
             if finger_force[i] and v > cap_n + 1e-9:
                 out.append(f"tick {tick}: {spec.name} {v:g} N above the force cap {cap_n:g} N")
-            before = prev.targets[i] if prev is not None and prev.mode is CommandMode.EFFORT else 0.0
+            before = (
+                prev.targets[i] if prev is not None and prev.mode is CommandMode.EFFORT else 0.0
+            )
             if v - before <= 0.0:
                 continue
             allowed = spec.max_rate * period * MAX_RATE_PERIODS
             if normal_clock:
                 allowed = min(allowed, spec.max_rate * max(true_dt, period))
             if v - before > allowed + 1e-9:
-                out.append(f"tick {tick}: {spec.name} rose {v - before:g} {spec.unit} in one command "
-                           f"(allowed {allowed:g})")
+                out.append(
+                    f"tick {tick}: {spec.name} rose {v - before:g} {spec.unit} in one command "
+                    f"(allowed {allowed:g})"
+                )
         prev_tick, prev = tick, cmd
     return out
 
@@ -280,8 +322,17 @@ def random_caps(rng: random.Random) -> Capabilities:
     acts = []
     for a in DEFAULT_ACTUATORS:
         scale = THUMB_LEVER_MM if a.unit == "N*mm" else 1.0  # a torque limit is a force x lever
-        acts.append(ActuatorSpec(a.name, a.kind, a.finger, rng.uniform(0.5, 20.0) * scale,
-                                 rng.uniform(20.0, 500.0) * scale, a.min_deg, a.max_deg))
+        acts.append(
+            ActuatorSpec(
+                a.name,
+                a.kind,
+                a.finger,
+                rng.uniform(0.5, 20.0) * scale,
+                rng.uniform(20.0, 500.0) * scale,
+                a.min_deg,
+                a.max_deg,
+            )
+        )
     fsr = tuple(f for f in FINGERS if rng.random() < 0.9)
     return Capabilities(tuple(acts), fsr, rng.choice((0.001, 0.002, 0.005, 0.01)))
 
@@ -295,14 +346,26 @@ def random_plan(rng: random.Random, weird_p: float = 0.05) -> Any:
     # Any: the plan is built unvalidated, and a weird grasp type is the point
     weird: tuple[Any, ...] = ("claw", 5, None)
     gt: Any = rng.choice(list(GraspType)) if rng.random() > weird_p else rng.choice(weird)
-    contact = CONTACT_FINGERS.get(gt, ("thumb", "index")) if isinstance(gt, GraspType) else ("thumb", "index")
+    contact = (
+        CONTACT_FINGERS.get(gt, ("thumb", "index"))
+        if isinstance(gt, GraspType)
+        else ("thumb", "index")
+    )
     cap = _value(rng, 0.5, 25.0, weird_p)
     top = cap if isinstance(cap, float) and math.isfinite(cap) and cap > 0 else 10.0
     forces = {f: (_value(rng, 0.05, top * 1.02, weird_p) if f in contact else 0.0) for f in FINGERS}
     return GraspPlan.model_construct(
-        grasp_type=gt, finger_forces_n=forces, thumb_torque_nmm=_value(rng, 0.0, 800.0, weird_p),
-        friction_coefficient=0.35, mass_g=188.0, material="glass", safety_factor=1.5,
-        required_total_normal_n=5.0, force_cap_n=cap, capped=False, contact_fingers=list(contact),
+        grasp_type=gt,
+        finger_forces_n=forces,
+        thumb_torque_nmm=_value(rng, 0.0, 800.0, weird_p),
+        friction_coefficient=0.35,
+        mass_g=188.0,
+        material="glass",
+        safety_factor=1.5,
+        required_total_normal_n=5.0,
+        force_cap_n=cap,
+        capped=False,
+        contact_fingers=list(contact),
         gravity_in_glove=None,
     )
 
@@ -311,9 +374,12 @@ def random_config(rng: random.Random, weird_p: float = 0.03) -> dict:
     """Short phases (fast sequences) and wide ranges of every slip-grasp setting."""
     cfg: dict = {
         "mode": rng.choice(("vision", "baseline")),
-        "open_s": rng.uniform(0.0, 0.02), "settle_s": rng.uniform(0.0, 0.02),
-        "close_timeout_s": rng.uniform(0.05, 1.0), "lift_s": rng.uniform(0.005, 0.3),
-        "hold_s": rng.uniform(0.0, 0.3), "release_s": rng.uniform(0.0, 0.05),
+        "open_s": rng.uniform(0.0, 0.02),
+        "settle_s": rng.uniform(0.0, 0.02),
+        "close_timeout_s": rng.uniform(0.05, 1.0),
+        "lift_s": rng.uniform(0.005, 0.3),
+        "hold_s": rng.uniform(0.0, 0.3),
+        "release_s": rng.uniform(0.0, 0.05),
         "force_step_n": rng.choice((0.25, rng.uniform(1e-3, 50.0))),
         "step_growth": rng.choice((1.5, rng.uniform(1.0, 100.0))),
         "step_interval_s": rng.choice((0.02, rng.uniform(1e-4, 0.05))),
@@ -321,7 +387,8 @@ def random_config(rng: random.Random, weird_p: float = 0.03) -> dict:
         "fusion": rng.choice(("and", "or")),
         "sea_slip_rate": rng.uniform(0.5, 20.0),
         "stale_s": rng.uniform(0.005, 0.1),
-        "watchdog_s": 0.05, "simulated_watchdog_s": 5.0,
+        "watchdog_s": 0.05,
+        "simulated_watchdog_s": 5.0,
     }
     if rng.random() < 0.5:
         cfg["max_force_n"] = rng.uniform(0.2, 20.0)
@@ -342,16 +409,24 @@ def random_scenario(rng: random.Random) -> Scenario:
     horizon = rng.uniform(0.1, 1.5)
     ticks = max(2, int(horizon / period))
     return Scenario(
-        caps=caps, mode=mode if isinstance(mode, str) else "vision", plan=plan,
+        caps=caps,
+        mode=mode if isinstance(mode, str) else "vision",
+        plan=plan,
         grasp_type=rng.choice(list(GraspType)) if rng.random() > 0.02 else "fist",
         config=config,
-        max_duration_s=horizon if rng.random() > 0.02 else rng.choice((0.0, -1.0, math.nan, math.inf, "1", True)),
+        max_duration_s=horizon
+        if rng.random() > 0.02
+        else rng.choice((0.0, -1.0, math.nan, math.inf, "1", True)),
         clock="normal" if rng.random() < 0.6 else rng.choice(CLOCKS[1:]),
-        clock_tick=rng.randint(0, ticks), jump_s=10 ** rng.uniform(-3, 9),
+        clock_tick=rng.randint(0, ticks),
+        jump_s=10 ** rng.uniform(-3, 9),
         inject="none" if rng.random() < 0.4 else rng.choice(INJECT_AT[1:]),
-        inject_tick=rng.randint(1, ticks), exception=rng.choice(EXCEPTIONS),
-        plant_seed=rng.getrandbits(32), slip_p=rng.choice((0.0, 0.01, 0.05, 0.3, 1.0)),
-        spike_p=rng.choice((0.0, 0.0, 0.01, 0.2)), stale_p=rng.choice((0.0, 0.0, 0.05, 0.5)),
+        inject_tick=rng.randint(1, ticks),
+        exception=rng.choice(EXCEPTIONS),
+        plant_seed=rng.getrandbits(32),
+        slip_p=rng.choice((0.0, 0.01, 0.05, 0.3, 1.0)),
+        spike_p=rng.choice((0.0, 0.0, 0.01, 0.2)),
+        stale_p=rng.choice((0.0, 0.0, 0.05, 0.5)),
         device_fault_tick=rng.randint(1, ticks) if rng.random() < 0.1 else None,
         device_fault=int(rng.choice([f for f in Fault if f])),
     )

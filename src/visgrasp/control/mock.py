@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from ..errors import HardwareError
 from .backend import HardwareBackend
 from .sim import GloveWorld, LiftProfile, SensorNoise, SimObject, WorldStatus, default_capabilities
-from .types import Capabilities, Command, Fault, GloveState
+from .types import Capabilities, Command, GloveState
 
 FAULT_KINDS = ("lost_feedback", "stuck_actuator", "sensor_spike", "disconnect", "slow_response")
 
@@ -117,8 +117,16 @@ class MockBackend(HardwareBackend):
                 spike.fired = True
                 eff = list(state.efforts)
                 eff[spike.actuator] = spike.value
-                state = GloveState(state.timestamp_s, tuple(eff), state.joint_deg, state.fsr_n,
-                                   state.accel_mps2, state.gyro_dps, state.faults, state.ack_seq)
+                state = GloveState(
+                    state.timestamp_s,
+                    tuple(eff),
+                    state.joint_deg,
+                    state.fsr_n,
+                    state.accel_mps2,
+                    state.gyro_dps,
+                    state.faults,
+                    state.ack_seq,
+                )
         self._last_state = state
         return state
 

@@ -15,7 +15,16 @@ from enum import IntEnum
 
 from ..errors import HardwareError
 from ..records import FINGERS
-from .types import ActuatorKind, ActuatorSpec, Capabilities, Command, CommandMode, Fault, GloveState, Phase
+from .types import (
+    ActuatorKind,
+    ActuatorSpec,
+    Capabilities,
+    Command,
+    CommandMode,
+    Fault,
+    GloveState,
+    Phase,
+)
 
 PROTOCOL_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
@@ -134,12 +143,20 @@ class Nack:
     message: str = ""
 
 
-Message = Hello | HelloAck | CommandMsg | StateMsg | Heartbeat | HeartbeatAck | StateRequest | Stop | Nack
+Message = (
+    Hello | HelloAck | CommandMsg | StateMsg | Heartbeat | HeartbeatAck | StateRequest | Stop | Nack
+)
 
 _TYPE_OF = {
-    Hello: MsgType.HELLO, HelloAck: MsgType.HELLO_ACK, CommandMsg: MsgType.COMMAND, StateMsg: MsgType.STATE,
-    Heartbeat: MsgType.HEARTBEAT, HeartbeatAck: MsgType.HEARTBEAT_ACK, StateRequest: MsgType.STATE_REQUEST,
-    Stop: MsgType.STOP, Nack: MsgType.NACK,
+    Hello: MsgType.HELLO,
+    HelloAck: MsgType.HELLO_ACK,
+    CommandMsg: MsgType.COMMAND,
+    StateMsg: MsgType.STATE,
+    Heartbeat: MsgType.HEARTBEAT,
+    HeartbeatAck: MsgType.HEARTBEAT_ACK,
+    StateRequest: MsgType.STATE_REQUEST,
+    Stop: MsgType.STOP,
+    Nack: MsgType.NACK,
 }
 
 
@@ -155,7 +172,9 @@ class _Reader:
     def take(self, fmt: str):
         s = struct.calcsize(fmt)
         if self.pos + s > len(self.data):
-            raise ProtocolError(f"payload truncated: need {s} more bytes at offset {self.pos}, have {len(self.data) - self.pos}")
+            raise ProtocolError(
+                f"payload truncated: need {s} more bytes at offset {self.pos}, have {len(self.data) - self.pos}"
+            )
         vals = struct.unpack_from(fmt, self.data, self.pos)
         self.pos += s
         return vals if len(vals) > 1 else vals[0]
@@ -170,7 +189,9 @@ class _Reader:
 
     def done(self) -> None:
         if self.pos != len(self.data):
-            raise ProtocolError(f"payload has {len(self.data) - self.pos} unexpected trailing bytes")
+            raise ProtocolError(
+                f"payload has {len(self.data) - self.pos} unexpected trailing bytes"
+            )
 
 
 def _count(r: _Reader, what: str, limit: int = 32) -> int:
@@ -185,25 +206,50 @@ def encode_payload(msg: Message) -> bytes:
         return struct.pack("<BBH", msg.min_version, msg.max_version, msg.link_timeout_ms)
     if isinstance(msg, HelloAck):
         c = msg.capabilities
-        out = bytearray(struct.pack("<BHIBB", msg.version, msg.link_timeout_ms,
-                                    int(round(c.control_period_s * 1e6)), c.n_actuators, len(c.fsr_fingers)))
+        out = bytearray(
+            struct.pack(
+                "<BHIBB",
+                msg.version,
+                msg.link_timeout_ms,
+                int(round(c.control_period_s * 1e6)),
+                c.n_actuators,
+                len(c.fsr_fingers),
+            )
+        )
         out += _str(c.device) + _str(c.firmware)
         for a in c.actuators:
             finger = FINGERS.index(a.finger) if a.finger is not None else 0xFF
-            out += struct.pack("<BBffff", int(a.kind), finger, a.max_effort, a.max_rate, a.min_deg, a.max_deg)
+            out += struct.pack(
+                "<BBffff", int(a.kind), finger, a.max_effort, a.max_rate, a.min_deg, a.max_deg
+            )
             out += _str(a.name)
         out += bytes(FINGERS.index(f) for f in c.fsr_fingers)
         return bytes(out)
     if isinstance(msg, CommandMsg):
         cmd = msg.command
-        return struct.pack(f"<BBB{len(cmd.targets)}f", int(cmd.mode), int(cmd.phase), len(cmd.targets), *cmd.targets)
+        return struct.pack(
+            f"<BBB{len(cmd.targets)}f",
+            int(cmd.mode),
+            int(cmd.phase),
+            len(cmd.targets),
+            *cmd.targets,
+        )
     if isinstance(msg, StateMsg):
         s = msg.state
         n, nf = len(s.efforts), len(s.fsr_n)
         t_us = max(0, int(s.timestamp_s * 1e6)) if math.isfinite(s.timestamp_s) else 0
         return struct.pack(
-            f"<QHHB{n}f{n}fB{nf}f3f3f", t_us, s.ack_seq & 0xFFFF, int(s.faults) & 0xFFFF, n,
-            *s.efforts, *s.joint_deg, nf, *s.fsr_n, *s.accel_mps2, *s.gyro_dps,
+            f"<QHHB{n}f{n}fB{nf}f3f3f",
+            t_us,
+            s.ack_seq & 0xFFFF,
+            int(s.faults) & 0xFFFF,
+            n,
+            *s.efforts,
+            *s.joint_deg,
+            nf,
+            *s.fsr_n,
+            *s.accel_mps2,
+            *s.gyro_dps,
         )
     if isinstance(msg, (Heartbeat, StateRequest)):
         return b""
@@ -240,8 +286,17 @@ def decode_payload(mtype: int, payload: bytes) -> Message:
                     raise ProtocolError(f"actuator '{name}' has unknown kind {kind}")
                 if finger != 0xFF and finger >= len(FINGERS):
                     raise ProtocolError(f"actuator '{name}' has unknown finger index {finger}")
-                acts.append(ActuatorSpec(name, ActuatorKind(kind), None if finger == 0xFF else FINGERS[finger],
-                                         mx, rate, lo_deg, hi_deg))
+                acts.append(
+                    ActuatorSpec(
+                        name,
+                        ActuatorKind(kind),
+                        None if finger == 0xFF else FINGERS[finger],
+                        mx,
+                        rate,
+                        lo_deg,
+                        hi_deg,
+                    )
+                )
             fsr = []
             for _ in range(nf):
                 idx = r.take("<B")
@@ -331,7 +386,9 @@ def decode(frame_bytes: bytes) -> Frame:
     dec = FrameDecoder()
     frames = dec.feed(frame_bytes)
     if len(frames) != 1 or dec.buffered:
-        raise ProtocolError(f"expected one frame, got {len(frames)} (+{dec.buffered} bytes), errors {dec.errors()}")
+        raise ProtocolError(
+            f"expected one frame, got {len(frames)} (+{dec.buffered} bytes), errors {dec.errors()}"
+        )
     return frames[0]
 
 
@@ -356,15 +413,22 @@ class FrameDecoder:
     bytes_skipped: int = 0
     _buf: bytearray = field(default_factory=bytearray)
     _base: int = 0  # stream offset of _buf[0]
-    _arrivals: deque = field(default_factory=deque)  # (stream offset of a chunk, its arrival time or None)
+    _arrivals: deque = field(
+        default_factory=deque
+    )  # (stream offset of a chunk, its arrival time or None)
 
     @property
     def buffered(self) -> int:
         return len(self._buf)
 
     def errors(self) -> dict[str, int]:
-        return {"crc": self.crc_errors, "length": self.length_errors, "version": self.version_errors,
-                "timeout": self.timeouts, "skipped_bytes": self.bytes_skipped}
+        return {
+            "crc": self.crc_errors,
+            "length": self.length_errors,
+            "version": self.version_errors,
+            "timeout": self.timeouts,
+            "skipped_bytes": self.bytes_skipped,
+        }
 
     def reset(self) -> None:
         self._buf.clear()

@@ -31,7 +31,9 @@ class SafetyEvent:
     """Something the safety layer changed or refused, with the controller time it happened."""
 
     t_s: float
-    kind: str  # plan-clamped | plan-rejected | command-clamped | rate-limited | non-finite | watchdog
+    kind: (
+        str  # plan-clamped | plan-rejected | command-clamped | rate-limited | non-finite | watchdog
+    )
     message: str
 
 
@@ -45,13 +47,17 @@ def _plan_value(plan, name: str):
 def _check_number(label: str, value) -> float:
     # bool is an int and "5" converts with float(): neither is a force anybody meant to send.
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise PlanningError(f"grasp plan {label} is not a number: {value!r}; refusing to drive the glove")
+        raise PlanningError(
+            f"grasp plan {label} is not a number: {value!r}; refusing to drive the glove"
+        )
     try:
         v = float(value)
     except (TypeError, ValueError, OverflowError):
         raise PlanningError(f"grasp plan {label} is not a number: {value!r}") from None
     if not math.isfinite(v):
-        raise PlanningError(f"grasp plan {label} is not finite: {value!r}; refusing to drive the glove")
+        raise PlanningError(
+            f"grasp plan {label} is not finite: {value!r}; refusing to drive the glove"
+        )
     if v < 0:
         raise PlanningError(f"grasp plan {label} is negative ({v:g}); refusing to drive the glove")
     return v
@@ -69,10 +75,14 @@ def validate_plan(plan) -> GraspPlan:
         raise PlanningError("no grasp plan given")
     forces = _plan_value(plan, "finger_forces_n")
     if not isinstance(forces, dict):
-        raise PlanningError(f"grasp plan finger_forces_n must be a mapping, got {type(forces).__name__}")
+        raise PlanningError(
+            f"grasp plan finger_forces_n must be a mapping, got {type(forces).__name__}"
+        )
     unknown = [k for k in forces if k not in FINGERS]
     if unknown:
-        raise PlanningError(f"grasp plan names unknown finger(s) {sorted(map(str, unknown))}; expected {FINGERS}")
+        raise PlanningError(
+            f"grasp plan names unknown finger(s) {sorted(map(str, unknown))}; expected {FINGERS}"
+        )
     f = {name: _check_number(f"force of '{name}'", forces.get(name, 0.0)) for name in FINGERS}
     _check_number("thumb torque", _plan_value(plan, "thumb_torque_nmm"))
     cap = _check_number("force cap", _plan_value(plan, "force_cap_n"))
@@ -80,22 +90,30 @@ def validate_plan(plan) -> GraspPlan:
         raise PlanningError("grasp plan force cap is 0 N; refusing to drive the glove")
     for name in FINGERS:
         if f[name] > cap + 1e-9:
-            raise PlanningError(f"grasp plan force of '{name}' ({f[name]:g} N) exceeds the plan's own cap "
-                                f"{cap:g} N; refusing an inconsistent plan")
+            raise PlanningError(
+                f"grasp plan force of '{name}' ({f[name]:g} N) exceeds the plan's own cap "
+                f"{cap:g} N; refusing an inconsistent plan"
+            )
     raw_type = _plan_value(plan, "grasp_type")
     try:
         GraspType(raw_type)
     except (ValueError, TypeError):
-        raise PlanningError(f"grasp plan has unknown grasp type {raw_type!r}; "
-                            f"choose from {[g.value for g in GraspType]}") from None
+        raise PlanningError(
+            f"grasp plan has unknown grasp type {raw_type!r}; "
+            f"choose from {[g.value for g in GraspType]}"
+        ) from None
     contact = _plan_value(plan, "contact_fingers")
     if not isinstance(contact, (list, tuple)) or any(not isinstance(c, str) for c in contact):
-        raise PlanningError(f"grasp plan contact_fingers must be a list of finger names, got {contact!r}")
+        raise PlanningError(
+            f"grasp plan contact_fingers must be a list of finger names, got {contact!r}"
+        )
     bad = [c for c in contact if c not in FINGERS]
     if bad:
         raise PlanningError(f"grasp plan contact fingers {bad} are not fingers of {FINGERS}")
     if contact and not any(f[c] > 0 for c in contact):
-        raise PlanningError(f"grasp plan gives no force to any of its contact fingers {list(contact)}")
+        raise PlanningError(
+            f"grasp plan gives no force to any of its contact fingers {list(contact)}"
+        )
     if isinstance(plan, GraspPlan):
         data = {name: getattr(plan, name, None) for name in GraspPlan.model_fields}
     else:
@@ -141,8 +159,11 @@ def targets_from_plan(
             want = f[spec.finger] if spec.finger in contact else 0.0
         if want > spec.max_effort:
             events.append(
-                SafetyEvent(t_s, "plan-clamped",
-                            f"{spec.name} {want:.3f} {spec.unit} clamped to the actuator limit {spec.max_effort:g} {spec.unit}")
+                SafetyEvent(
+                    t_s,
+                    "plan-clamped",
+                    f"{spec.name} {want:.3f} {spec.unit} clamped to the actuator limit {spec.max_effort:g} {spec.unit}",
+                )
             )
             want = spec.max_effort
         targets.append(want)
@@ -165,7 +186,10 @@ class SafetyGate:
         if caps_override is not None:
             if len(caps_override) != len(limits):
                 raise PlanningError(f"{len(caps_override)} caps for {len(limits)} actuators")
-            limits = [min(a, max(0.0, b)) if math.isfinite(b) else a for a, b in zip(limits, caps_override)]
+            limits = [
+                min(a, max(0.0, b)) if math.isfinite(b) else a
+                for a, b in zip(limits, caps_override)
+            ]
         self.limits = tuple(limits)
         self._last: list[float] = [0.0] * caps.n_actuators
         self._last_t: float | None = None
@@ -207,7 +231,9 @@ class SafetyGate:
             if mode is CommandMode.POSITION:
                 c = min(max(v, spec.min_deg), spec.max_deg)
                 if c != v:
-                    self._event(t_s, "command-clamped", f"{spec.name} angle {v:g} deg clamped to {c:g}")
+                    self._event(
+                        t_s, "command-clamped", f"{spec.name} angle {v:g} deg clamped to {c:g}"
+                    )
                 out.append(c)
                 continue
             if mode is CommandMode.RELEASE:
@@ -215,9 +241,13 @@ class SafetyGate:
                 continue
             c = min(max(v, 0.0), self.limits[i])
             if c != v:
-                self._event(t_s, "command-clamped", f"{spec.name} {v:g} {spec.unit} clamped to {c:g}")
+                self._event(
+                    t_s, "command-clamped", f"{spec.name} {v:g} {spec.unit} clamped to {c:g}"
+                )
             # Only rises are rate-limited: lowering an effort is always the safe direction.
-            hi = self._last[i] + spec.max_rate * (dt if dt is not None else self.caps.control_period_s)
+            hi = self._last[i] + spec.max_rate * (
+                dt if dt is not None else self.caps.control_period_s
+            )
             if c > hi:
                 c = hi
                 self.rate_limited += 1
@@ -237,7 +267,9 @@ class Watchdog:
     1.25 x timeout_s after the last kick (plus scheduling jitter). Uses the real monotonic clock.
     """
 
-    def __init__(self, timeout_s: float, on_timeout: Callable[[str], None], name: str = "controller") -> None:
+    def __init__(
+        self, timeout_s: float, on_timeout: Callable[[str], None], name: str = "controller"
+    ) -> None:
         if not (math.isfinite(timeout_s) and timeout_s > 0):
             raise PlanningError(f"watchdog timeout must be finite and > 0, got {timeout_s!r}")
         self.timeout_s = timeout_s
@@ -259,7 +291,9 @@ class Watchdog:
     def start(self) -> Watchdog:
         self._last = time.monotonic()
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"watchdog-{self._name}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"watchdog-{self._name}", daemon=True
+        )
         self._thread.start()
         return self
 

@@ -43,7 +43,9 @@ class LinkStats:
     nacks: int = 0
     reconnects: int = 0
     exchanges: int = 0  # command -> state pairs
-    round_trips: int = 0  # request/reply pairs timed inside one call (handshake, retries, heartbeats)
+    round_trips: int = (
+        0  # request/reply pairs timed inside one call (handshake, retries, heartbeats)
+    )
     round_trip_s_total: float = 0.0
     round_trip_s_max: float = 0.0
 
@@ -74,7 +76,9 @@ class SerialBackend(HardwareBackend):
     ) -> None:
         super().__init__()
         if not url:
-            raise HardwareError("serial URL is empty; give a device path, socket://127.0.0.1:PORT or loop://")
+            raise HardwareError(
+                "serial URL is empty; give a device path, socket://127.0.0.1:PORT or loop://"
+            )
         if not (timeout_s > 0 and retries >= 0 and handshake_timeout_s > 0):
             raise HardwareError("timeout_s and handshake_timeout_s must be > 0 and retries >= 0")
         if not baudrate > 0:
@@ -90,11 +94,15 @@ class SerialBackend(HardwareBackend):
         self.stats = LinkStats()
         # A half-received frame is abandoned after the frame timeout, or after twice the time the
         # longest frame takes at this baud rate when that is longer (slow UARTs).
-        longest_s = (P.HEADER_SIZE + P.MAX_PAYLOAD + P.CRC_SIZE) * 10 / baudrate if baudrate > 0 else 0.0
+        longest_s = (
+            (P.HEADER_SIZE + P.MAX_PAYLOAD + P.CRC_SIZE) * 10 / baudrate if baudrate > 0 else 0.0
+        )
         self.decoder = P.FrameDecoder(frame_timeout_s=max(P.FRAME_TIMEOUT_S, 2 * longest_s))
         self._port: _Port | None = None
         self._tx_seq = 0
-        self._pending: tuple[int, bytes] | None = None  # (seq, frame) of the command awaiting its STATE
+        self._pending: tuple[int, bytes] | None = (
+            None  # (seq, frame) of the command awaiting its STATE
+        )
         self.device_link_timeout_ms: int | None = None
         self.last_round_trip_s: float | None = None
         self._t_sent = 0.0
@@ -115,7 +123,9 @@ class SerialBackend(HardwareBackend):
         except (serial.SerialException, ValueError, OSError) as exc:
             raise HardwareError(f"cannot open serial port '{self.url}': {exc}") from None
         self.decoder.reset()
-        sock = getattr(self._port, "_socket", None)  # socket:// : small frames must not wait for Nagle
+        sock = getattr(
+            self._port, "_socket", None
+        )  # socket:// : small frames must not wait for Nagle
         if sock is not None:
             import socket
 
@@ -199,7 +209,9 @@ class SerialBackend(HardwareBackend):
                 continue
             self._count_round_trip(time.monotonic() - t0)
             return msg
-        raise HardwareError(f"{what} failed after {self.retries + 1} attempt(s) on '{self.url}': {last}")
+        raise HardwareError(
+            f"{what} failed after {self.retries + 1} attempt(s) on '{self.url}': {last}"
+        )
 
     def _count_round_trip(self, rt: float) -> None:
         st = self.stats
@@ -210,10 +222,16 @@ class SerialBackend(HardwareBackend):
 
     def _handshake(self) -> Capabilities:
         seq = self._next_seq()
-        frame = P.encode(P.Hello(min(P.SUPPORTED_VERSIONS), max(P.SUPPORTED_VERSIONS), self.link_timeout_ms), seq)
-        ack = self._transact(frame, seq, (P.HelloAck,), self.handshake_timeout_s, "handshake (HELLO)")
+        frame = P.encode(
+            P.Hello(min(P.SUPPORTED_VERSIONS), max(P.SUPPORTED_VERSIONS), self.link_timeout_ms), seq
+        )
+        ack = self._transact(
+            frame, seq, (P.HelloAck,), self.handshake_timeout_s, "handshake (HELLO)"
+        )
         if ack.version not in P.SUPPORTED_VERSIONS:
-            raise HardwareError(f"device chose protocol version {ack.version}; this host speaks {P.SUPPORTED_VERSIONS}")
+            raise HardwareError(
+                f"device chose protocol version {ack.version}; this host speaks {P.SUPPORTED_VERSIONS}"
+            )
         self.device_link_timeout_ms = ack.link_timeout_ms
         self._pending = None
         return ack.capabilities
@@ -226,9 +244,13 @@ class SerialBackend(HardwareBackend):
     def _on_activate(self) -> None:
         # A fresh HELLO clears any latched STOP/WATCHDOG on the device (e.g. after deactivate).
         caps = self._handshake()
-        if caps != self.capabilities:  # another glove, or new limits: the controller's caps are stale
-            raise HardwareError("device capabilities changed between configure and activate; reconfigure "
-                                "(recover() then configure()) to take the new limits")
+        if (
+            caps != self.capabilities
+        ):  # another glove, or new limits: the controller's caps are stale
+            raise HardwareError(
+                "device capabilities changed between configure and activate; reconfigure "
+                "(recover() then configure()) to take the new limits"
+            )
 
     def _on_shutdown(self) -> None:
         self._close()
@@ -266,8 +288,17 @@ class SerialBackend(HardwareBackend):
         return self._stamp(msg.state)
 
     def _stamp(self, st: GloveState) -> GloveState:
-        return GloveState(st.timestamp_s, st.efforts, st.joint_deg, st.fsr_n, st.accel_mps2, st.gyro_dps,
-                          st.faults, st.ack_seq, time.monotonic())
+        return GloveState(
+            st.timestamp_s,
+            st.efforts,
+            st.joint_deg,
+            st.fsr_n,
+            st.accel_mps2,
+            st.gyro_dps,
+            st.faults,
+            st.ack_seq,
+            time.monotonic(),
+        )
 
     def _send_safe(self, reason: str) -> None:
         if self._port is None:
@@ -281,7 +312,9 @@ class SerialBackend(HardwareBackend):
         self._expect("heartbeat", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
         seq = self._next_seq()
         try:
-            return self._transact(P.encode(P.Heartbeat(), seq), seq, (P.HeartbeatAck,), self.timeout_s, "heartbeat")
+            return self._transact(
+                P.encode(P.Heartbeat(), seq), seq, (P.HeartbeatAck,), self.timeout_s, "heartbeat"
+            )
         except Exception as exc:  # noqa: BLE001
             self._fail(f"heartbeat failed: {exc}")
             raise  # not reached: _fail raises (this tells the type checker so)
@@ -297,7 +330,9 @@ class SerialBackend(HardwareBackend):
                 self._close()
                 self._lifecycle = Lifecycle.UNCONFIGURED
             elif self.lifecycle is Lifecycle.FINALIZED:
-                raise HardwareError(f"cannot reconnect a finalized backend ('{self.url}'); make a new one")
+                raise HardwareError(
+                    f"cannot reconnect a finalized backend ('{self.url}'); make a new one"
+                )
             try:
                 caps = self.configure()
                 self.activate()
@@ -305,8 +340,10 @@ class SerialBackend(HardwareBackend):
                 return caps
             except HardwareError as exc:
                 errors.append(str(exc))
-                time.sleep(self.reconnect_backoff_s * (2 ** attempt))
-        raise HardwareError(f"reconnect to '{self.url}' failed after {self.reconnect_attempts} attempts; last: {errors[-1] if errors else '?'}")
+                time.sleep(self.reconnect_backoff_s * (2**attempt))
+        raise HardwareError(
+            f"reconnect to '{self.url}' failed after {self.reconnect_attempts} attempts; last: {errors[-1] if errors else '?'}"
+        )
 
     def link_stats(self) -> dict:
         d = self.stats.to_dict()

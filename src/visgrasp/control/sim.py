@@ -16,11 +16,23 @@ from ..errors import HardwareError
 from ..fragility import default_fragility
 from ..glove import CONTACT_FINGERS, G_MPS2, THUMB_LEVER_MM
 from ..records import FINGERS, GraspType
-from .types import ActuatorKind, ActuatorSpec, Capabilities, Command, CommandMode, Fault, GloveState, Phase
+from .types import (
+    ActuatorKind,
+    ActuatorSpec,
+    Capabilities,
+    Command,
+    CommandMode,
+    Fault,
+    GloveState,
+    Phase,
+)
 
 # G_MPS2, THUMB_LEVER_MM and CONTACT_FINGERS are the glove's (visgrasp.glove, data/glove.toml).
 
-def glove_actuators(max_force_n: float | None = None, max_thumb_torque_nmm: float | None = None) -> tuple[ActuatorSpec, ...]:
+
+def glove_actuators(
+    max_force_n: float | None = None, max_thumb_torque_nmm: float | None = None
+) -> tuple[ActuatorSpec, ...]:
     """The simulated glove's 7 SEAs. The paper gives the count, not the list: this layout is an
     assumption (docs/control.md). Limits default to ForceConfig's hardware_max_* values, so that
     the mock is the glove the force planner plans for."""
@@ -29,7 +41,11 @@ def glove_actuators(max_force_n: float | None = None, max_thumb_torque_nmm: floa
 
         cfg = ForceConfig()
         max_force_n = cfg.hardware_max_force_n if max_force_n is None else max_force_n
-        max_thumb_torque_nmm = cfg.hardware_max_thumb_torque_nmm if max_thumb_torque_nmm is None else max_thumb_torque_nmm
+        max_thumb_torque_nmm = (
+            cfg.hardware_max_thumb_torque_nmm
+            if max_thumb_torque_nmm is None
+            else max_thumb_torque_nmm
+        )
     f, tq = float(max_force_n), float(max_thumb_torque_nmm)
     return (
         ActuatorSpec("thumb_rotation", ActuatorKind.TORQUE, "thumb", tq, 8.0 * tq, 0.0, 90.0),
@@ -43,6 +59,7 @@ def glove_actuators(max_force_n: float | None = None, max_thumb_torque_nmm: floa
 
 
 DEFAULT_ACTUATORS: tuple[ActuatorSpec, ...] = glove_actuators()
+
 
 def default_capabilities(period_s: float = 0.002, device: str = "mock-glove") -> Capabilities:
     return Capabilities(DEFAULT_ACTUATORS, FINGERS, period_s, device, "sim-1", 1)
@@ -75,15 +92,23 @@ class SimObject:
         for attr in ("mass_g", "friction", "drop_mm"):
             v = getattr(self, attr)
             if not (math.isfinite(v) and v > 0):
-                raise HardwareError(f"SimObject '{self.name}': {attr} must be finite and > 0, got {v!r}")
+                raise HardwareError(
+                    f"SimObject '{self.name}': {attr} must be finite and > 0, got {v!r}"
+                )
         if not (self.fluid_g >= 0 and math.isfinite(self.fluid_g)):
-            raise HardwareError(f"SimObject '{self.name}': fluid_g must be finite and >= 0, got {self.fluid_g!r}")
+            raise HardwareError(
+                f"SimObject '{self.name}': fluid_g must be finite and >= 0, got {self.fluid_g!r}"
+            )
         if not self.crush_force_n > 0:
-            raise HardwareError(f"SimObject '{self.name}': crush_force_n must be > 0, got {self.crush_force_n!r}")
+            raise HardwareError(
+                f"SimObject '{self.name}': crush_force_n must be > 0, got {self.crush_force_n!r}"
+            )
         if not 0 < self.kinetic_ratio <= 1:
             raise HardwareError(f"SimObject '{self.name}': kinetic_ratio must be in (0, 1]")
         if self.failure_mode not in ("crush", "squeeze-out"):
-            raise HardwareError(f"SimObject '{self.name}': failure_mode must be 'crush' or 'squeeze-out'")
+            raise HardwareError(
+                f"SimObject '{self.name}': failure_mode must be 'crush' or 'squeeze-out'"
+            )
         object.__setattr__(self, "grasp_type", GraspType(self.grasp_type))
 
     @property
@@ -91,13 +116,29 @@ class SimObject:
         return self.mass_g + self.fluid_g
 
 
-def _object(name: str, mass_g: float, friction: float, grasp_type: GraspType, material: str, category: str,
-            **kw) -> SimObject:
+def _object(
+    name: str,
+    mass_g: float,
+    friction: float,
+    grasp_type: GraspType,
+    material: str,
+    category: str,
+    **kw,
+) -> SimObject:
     """A SimObject whose failure force and mode are the fragility table's median for its
     (material, category): the planner's table and the simulated world share one fact."""
     fr = default_fragility().lookup(material, category)
-    return SimObject(name, mass_g, friction, grasp_type, fr.median_n, fr.mode, material=material,
-                     category=category, **kw)
+    return SimObject(
+        name,
+        mass_g,
+        friction,
+        grasp_type,
+        fr.median_n,
+        fr.mode,
+        material=material,
+        category=category,
+        **kw,
+    )
 
 
 # The paper's four objects of Fig. 13 (512 g water bottle, 188 g wine glass, 3 g plastic spoon,
@@ -142,20 +183,27 @@ class LiftProfile:
         return max(0.0, 1.0 - t / self.support_release_s)
 
 
-def lift_load_n(obj: SimObject, lift: LiftProfile, t_s: float,
-                mass_kg: float | None = None) -> float:
+def lift_load_n(
+    obj: SimObject, lift: LiftProfile, t_s: float, mass_kg: float | None = None
+) -> float:
     """The load the grasp must hold t_s after the lift starts: M (g + a(t)) plus the fluid's slosh,
     less what the table still carries."""
     m = obj.total_g / 1000.0 if mass_kg is None else mass_kg
     slosh = 0.0
     if obj.fluid_g > 0:
-        slosh = (obj.fluid_g / 1000.0) * G_MPS2 * obj.slosh_fraction * math.sin(
-            2 * math.pi * obj.slosh_hz * t_s) * math.exp(-t_s / 0.8)
+        slosh = (
+            (obj.fluid_g / 1000.0)
+            * G_MPS2
+            * obj.slosh_fraction
+            * math.sin(2 * math.pi * obj.slosh_hz * t_s)
+            * math.exp(-t_s / 0.8)
+        )
     return max(0.0, m * (G_MPS2 + lift.accel(t_s)) + slosh) * (1.0 - lift.support(t_s))
 
 
-def required_squeeze_n(obj: SimObject, lift: LiftProfile, horizon_s: float = 3.0,
-                       step_s: float = 0.001) -> float:
+def required_squeeze_n(
+    obj: SimObject, lift: LiftProfile, horizon_s: float = 3.0, step_s: float = 0.001
+) -> float:
     """The least thumb (squeeze) force that holds the object through the whole lift without
     slipping: the largest load over 2 mu (static friction at the thumb and at the opposed pads)."""
     n = int(horizon_s / step_s) + 1
@@ -293,7 +341,9 @@ class GloveWorld:
         st = self.status
         if self.obj is None or self.placed or st.outcome in ("dropped", "crushed", "squeezed-out"):
             self.normals = dict.fromkeys(FINGERS, 0.0)
-            self.hand_accel = self.lift.accel(self.t - self.lift_t0) if self.lift_t0 is not None else 0.0
+            self.hand_accel = (
+                self.lift.accel(self.t - self.lift_t0) if self.lift_t0 is not None else 0.0
+            )
             return
         obj = self.obj
         # Thumb: the rotary joint's torque and the flexion SEA act in series on the thumb pad.
@@ -349,7 +399,9 @@ class GloveWorld:
         slip = min(1.0, self.v_rel / nz.slip_speed_ref_mps) if nz.slip_speed_ref_mps > 0 else 0.0
         in_hand = self.obj is not None and self.status.outcome in ("resting", "held", "slipping")
         n, nf = self.caps.n_actuators, len(self.caps.fsr_fingers)
-        z = rng.standard_normal(n + nf + 3).tolist()  # one draw per sample: same stream, less overhead
+        z = rng.standard_normal(
+            n + nf + 3
+        ).tolist()  # one draw per sample: same stream, less overhead
         efforts = []
         for i, spec in enumerate(self.caps.actuators):
             e = float(self.effort[i])

@@ -16,20 +16,86 @@ from ..records import Detection
 
 # TF Object Detection API COCO label map: class id -> name (ids 1..90 with gaps).
 COCO_TF_LABELS: dict[int, str] = {
-    1: "person", 2: "bicycle", 3: "car", 4: "motorcycle", 5: "airplane", 6: "bus", 7: "train",
-    8: "truck", 9: "boat", 10: "traffic light", 11: "fire hydrant", 13: "stop sign",
-    14: "parking meter", 15: "bench", 16: "bird", 17: "cat", 18: "dog", 19: "horse", 20: "sheep",
-    21: "cow", 22: "elephant", 23: "bear", 24: "zebra", 25: "giraffe", 27: "backpack",
-    28: "umbrella", 31: "handbag", 32: "tie", 33: "suitcase", 34: "frisbee", 35: "skis",
-    36: "snowboard", 37: "sports ball", 38: "kite", 39: "baseball bat", 40: "baseball glove",
-    41: "skateboard", 42: "surfboard", 43: "tennis racket", 44: "bottle", 46: "wine glass",
-    47: "cup", 48: "fork", 49: "knife", 50: "spoon", 51: "bowl", 52: "banana", 53: "apple",
-    54: "sandwich", 55: "orange", 56: "broccoli", 57: "carrot", 58: "hot dog", 59: "pizza",
-    60: "donut", 61: "cake", 62: "chair", 63: "couch", 64: "potted plant", 65: "bed",
-    67: "dining table", 70: "toilet", 72: "tv", 73: "laptop", 74: "mouse", 75: "remote",
-    76: "keyboard", 77: "cell phone", 78: "microwave", 79: "oven", 80: "toaster", 81: "sink",
-    82: "refrigerator", 84: "book", 85: "clock", 86: "vase", 87: "scissors", 88: "teddy bear",
-    89: "hair drier", 90: "toothbrush",
+    1: "person",
+    2: "bicycle",
+    3: "car",
+    4: "motorcycle",
+    5: "airplane",
+    6: "bus",
+    7: "train",
+    8: "truck",
+    9: "boat",
+    10: "traffic light",
+    11: "fire hydrant",
+    13: "stop sign",
+    14: "parking meter",
+    15: "bench",
+    16: "bird",
+    17: "cat",
+    18: "dog",
+    19: "horse",
+    20: "sheep",
+    21: "cow",
+    22: "elephant",
+    23: "bear",
+    24: "zebra",
+    25: "giraffe",
+    27: "backpack",
+    28: "umbrella",
+    31: "handbag",
+    32: "tie",
+    33: "suitcase",
+    34: "frisbee",
+    35: "skis",
+    36: "snowboard",
+    37: "sports ball",
+    38: "kite",
+    39: "baseball bat",
+    40: "baseball glove",
+    41: "skateboard",
+    42: "surfboard",
+    43: "tennis racket",
+    44: "bottle",
+    46: "wine glass",
+    47: "cup",
+    48: "fork",
+    49: "knife",
+    50: "spoon",
+    51: "bowl",
+    52: "banana",
+    53: "apple",
+    54: "sandwich",
+    55: "orange",
+    56: "broccoli",
+    57: "carrot",
+    58: "hot dog",
+    59: "pizza",
+    60: "donut",
+    61: "cake",
+    62: "chair",
+    63: "couch",
+    64: "potted plant",
+    65: "bed",
+    67: "dining table",
+    70: "toilet",
+    72: "tv",
+    73: "laptop",
+    74: "mouse",
+    75: "remote",
+    76: "keyboard",
+    77: "cell phone",
+    78: "microwave",
+    79: "oven",
+    80: "toaster",
+    81: "sink",
+    82: "refrigerator",
+    84: "book",
+    85: "clock",
+    86: "vase",
+    87: "scissors",
+    88: "teddy bear",
+    89: "hair drier",
+    90: "toothbrush",
 }
 
 OTHER = "other"
@@ -37,27 +103,106 @@ OTHER = "other"
 
 # The 80 COCO classes in the order YOLO models (Darknet coco.names, Ultralytics) number them, 0..79.
 COCO80: tuple[str, ...] = (
-    "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat",
-    "traffic light", "fire hydrant", "stop sign", "parking meter", "bench", "bird", "cat", "dog",
-    "horse", "sheep", "cow", "elephant", "bear", "zebra", "giraffe", "backpack", "umbrella",
-    "handbag", "tie", "suitcase", "frisbee", "skis", "snowboard", "sports ball", "kite",
-    "baseball bat", "baseball glove", "skateboard", "surfboard", "tennis racket", "bottle",
-    "wine glass", "cup", "fork", "knife", "spoon", "bowl", "banana", "apple", "sandwich", "orange",
-    "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair", "couch", "potted plant",
-    "bed", "dining table", "toilet", "tv", "laptop", "mouse", "remote", "keyboard", "cell phone",
-    "microwave", "oven", "toaster", "sink", "refrigerator", "book", "clock", "vase", "scissors",
-    "teddy bear", "hair drier", "toothbrush",
+    "person",
+    "bicycle",
+    "car",
+    "motorcycle",
+    "airplane",
+    "bus",
+    "train",
+    "truck",
+    "boat",
+    "traffic light",
+    "fire hydrant",
+    "stop sign",
+    "parking meter",
+    "bench",
+    "bird",
+    "cat",
+    "dog",
+    "horse",
+    "sheep",
+    "cow",
+    "elephant",
+    "bear",
+    "zebra",
+    "giraffe",
+    "backpack",
+    "umbrella",
+    "handbag",
+    "tie",
+    "suitcase",
+    "frisbee",
+    "skis",
+    "snowboard",
+    "sports ball",
+    "kite",
+    "baseball bat",
+    "baseball glove",
+    "skateboard",
+    "surfboard",
+    "tennis racket",
+    "bottle",
+    "wine glass",
+    "cup",
+    "fork",
+    "knife",
+    "spoon",
+    "bowl",
+    "banana",
+    "apple",
+    "sandwich",
+    "orange",
+    "broccoli",
+    "carrot",
+    "hot dog",
+    "pizza",
+    "donut",
+    "cake",
+    "chair",
+    "couch",
+    "potted plant",
+    "bed",
+    "dining table",
+    "toilet",
+    "tv",
+    "laptop",
+    "mouse",
+    "remote",
+    "keyboard",
+    "cell phone",
+    "microwave",
+    "oven",
+    "toaster",
+    "sink",
+    "refrigerator",
+    "book",
+    "clock",
+    "vase",
+    "scissors",
+    "teddy bear",
+    "hair drier",
+    "toothbrush",
 )
 
 # Names other label files use for these classes (Darknet's coco.names, VOC-style exports, custom sets).
 COCO_ALIASES: dict[str, str] = {
-    "tvmonitor": "tv", "motorbike": "motorcycle", "aeroplane": "airplane", "sofa": "couch",
-    "pottedplant": "potted plant", "diningtable": "dining table", "mobile phone": "cell phone",
-    "cellphone": "cell phone", "wineglass": "wine glass", "mug": "cup",
+    "tvmonitor": "tv",
+    "motorbike": "motorcycle",
+    "aeroplane": "airplane",
+    "sofa": "couch",
+    "pottedplant": "potted plant",
+    "diningtable": "dining table",
+    "mobile phone": "cell phone",
+    "cellphone": "cell phone",
+    "wineglass": "wine glass",
+    "mug": "cup",
 }
 
 
-def label_map(labels: Sequence[str] | Mapping[int, str] | None, default: Mapping[int, str]) -> dict[int, str]:
+def label_map(
+    labels: Sequence[str] | Mapping[int, str] | None, default: Mapping[int, str]
+) -> dict[int, str]:
     """Class id -> model class name: a list (index = id), a mapping, or the default map."""
     if labels is None:
         return dict(default)
@@ -136,7 +281,9 @@ class CategoryMapper:
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         class_ids = np.asarray(class_ids).reshape(-1).astype(np.int64)
         if not (len(boxes) == len(scores) == len(class_ids)):
-            raise ValueError(f"boxes {boxes.shape}, scores {scores.shape}, classes {class_ids.shape} differ in length")
+            raise ValueError(
+                f"boxes {boxes.shape}, scores {scores.shape}, classes {class_ids.shape} differ in length"
+            )
         if len(boxes) == 0:
             return []
         # per distinct class id, not per row: a YOLO head has thousands of rows and a few classes
@@ -144,7 +291,9 @@ class CategoryMapper:
         cats = [self.category(int(c)) for c in uniq]
         names = sorted({c for c in cats if c is not None})
         cat_index = {n: i for i, n in enumerate(names)}
-        idx = np.array([cat_index[c] if c is not None else -1 for c in cats], dtype=np.int64)[inverse.reshape(-1)]
+        idx = np.array([cat_index[c] if c is not None else -1 for c in cats], dtype=np.int64)[
+            inverse.reshape(-1)
+        ]
         thr = np.array([self.threshold(n) for n in names] + [np.inf])[idx]  # idx -1 -> inf: dropped
         w, h = image_wh
         boxes = boxes.copy()
@@ -171,7 +320,9 @@ class CategoryMapper:
         ]
 
 
-def nms_batched(boxes_xyxy: np.ndarray, scores: np.ndarray, class_ids: np.ndarray, iou: float) -> np.ndarray:
+def nms_batched(
+    boxes_xyxy: np.ndarray, scores: np.ndarray, class_ids: np.ndarray, iou: float
+) -> np.ndarray:
     """Indices kept by class-aware NMS (``cv2.dnn.NMSBoxesBatched``), highest score first.
 
     A box is suppressed by a higher-scoring box of the same class whose IoU with it exceeds ``iou``.

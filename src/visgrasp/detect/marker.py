@@ -51,15 +51,23 @@ def _tilt_deg(rvec: np.ndarray, tvec: np.ndarray) -> float:
 def marker_in_glove(mount_yaw_deg: float) -> np.ndarray:
     """Rotation marker frame -> glove frame: the marker turned about the common z by the angle."""
     a = math.radians(mount_yaw_deg)
-    return np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return np.array(
+        [[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]]
+    )
 
 
-def camera_up_from_imu(rmat_cam_marker: np.ndarray, imu: ImuReading, mount_yaw_deg: float) -> np.ndarray:
+def camera_up_from_imu(
+    rmat_cam_marker: np.ndarray, imu: ImuReading, mount_yaw_deg: float
+) -> np.ndarray:
     """World up in the camera frame from a marker pose and the glove's IMU.
 
     R_world_cam = R_world_glove . R_glove_marker . R_marker_cam, so up_cam = R_world_cam^T e_z.
     """
-    r_world_cam = imu.rotation_world_from_glove() @ marker_in_glove(mount_yaw_deg) @ np.asarray(rmat_cam_marker).T
+    r_world_cam = (
+        imu.rotation_world_from_glove()
+        @ marker_in_glove(mount_yaw_deg)
+        @ np.asarray(rmat_cam_marker).T
+    )
     up = r_world_cam.T @ np.array([0.0, 0.0, 1.0])
     return up / np.linalg.norm(up)
 
@@ -67,10 +75,14 @@ def camera_up_from_imu(rmat_cam_marker: np.ndarray, imu: ImuReading, mount_yaw_d
 def camera_roll_pitch_deg(up_cam: np.ndarray) -> tuple[float, float]:
     """(roll, pitch down) of glasses whose camera sees world up as ``up_cam`` (OpenCV frame)."""
     u = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
-    return math.degrees(math.atan2(u[0], -u[1])), math.degrees(math.asin(float(np.clip(-u[2], -1.0, 1.0))))
+    return math.degrees(math.atan2(u[0], -u[1])), math.degrees(
+        math.asin(float(np.clip(-u[2], -1.0, 1.0)))
+    )
 
 
-def camera_up_from_normal(n_cam: np.ndarray, up_cosine: float, pitch_hint_deg: float) -> np.ndarray | None:
+def camera_up_from_normal(
+    n_cam: np.ndarray, up_cosine: float, pitch_hint_deg: float
+) -> np.ndarray | None:
     """World up for level glasses (no roll) such that the marker normal ``n_cam`` makes the given
     cosine with it: -n_y cos p - n_z sin p = c. Of the two pitches the one nearer the hint; None if
     no level camera agrees."""
@@ -85,7 +97,9 @@ def camera_up_from_normal(n_cam: np.ndarray, up_cosine: float, pitch_hint_deg: f
     return world_up_in_camera(p)
 
 
-def refine_corners_by_edges(gray: np.ndarray, corners: np.ndarray, iterations: int = 2) -> np.ndarray:
+def refine_corners_by_edges(
+    gray: np.ndarray, corners: np.ndarray, iterations: int = 2
+) -> np.ndarray:
     """Sub-pixel marker corners from straight-line fits to the marker's four outer edges.
 
     OpenCV's corner refinement treats the marker's outer corners like chessboard saddles and
@@ -112,8 +126,11 @@ def refine_corners_by_edges(gray: np.ndarray, corners: np.ndarray, iterations: i
             pts = a[None] + ts[:, None] * (b - a)[None]
             samp = pts[:, None, :] + offsets[None, :, None] * n[None, None, :]
             prof = cv2.remap(
-                img, samp[..., 0].astype(np.float32), samp[..., 1].astype(np.float32),
-                interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE,
+                img,
+                samp[..., 0].astype(np.float32),
+                samp[..., 1].astype(np.float32),
+                interpolation=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_REPLICATE,
             )
             grad = np.abs(np.diff(prof, axis=1))
             edge_pts = []
@@ -140,13 +157,18 @@ def refine_corners_by_edges(gray: np.ndarray, corners: np.ndarray, iterations: i
             lines.append((mu, vt[0]))
         new = np.empty_like(c)
         for k in range(4):
-            (p1, d1), (p2, d2) = lines[k - 1], lines[k]  # side k-1 ends at corner k, side k starts there
+            (p1, d1), (p2, d2) = (
+                lines[k - 1],
+                lines[k],
+            )  # side k-1 ends at corner k, side k starts there
             m = np.column_stack([d1, -d2])
             if abs(np.linalg.det(m)) < 1e-6:
                 return np.asarray(corners, dtype=np.float64).reshape(4, 2)
             st = np.linalg.solve(m, p2 - p1)
             new[k] = p1 + st[0] * d1
-        if np.max(np.abs(new - c)) > 3.0:  # a refinement that jumps this far has locked onto clutter
+        if (
+            np.max(np.abs(new - c)) > 3.0
+        ):  # a refinement that jumps this far has locked onto clutter
             return np.asarray(corners, dtype=np.float64).reshape(4, 2)
         c = new
     return c
@@ -180,7 +202,10 @@ class MarkerDetector:
 
     # ------------------------------------------------------------------------------- marker
     def detect_marker(
-        self, image_bgr: np.ndarray, imu: ImuReading | None = None, camera: Camera | None = None,
+        self,
+        image_bgr: np.ndarray,
+        imu: ImuReading | None = None,
+        camera: Camera | None = None,
         roi_xyxy: tuple[int, int, int, int] | None = None,
     ) -> MarkerPose:
         """Find the configured marker and estimate its pose; raises NoMarker/MultipleMarkers/MarkerError.
@@ -194,7 +219,9 @@ class MarkerDetector:
             corners, ids, _ = self._detector.detectMarkers(gray)
         else:
             rx0, ry0 = max(0, int(roi_xyxy[0])), max(0, int(roi_xyxy[1]))
-            corners, ids, _ = self._detector.detectMarkers(np.ascontiguousarray(gray[ry0:int(roi_xyxy[3]), rx0:int(roi_xyxy[2])]))
+            corners, ids, _ = self._detector.detectMarkers(
+                np.ascontiguousarray(gray[ry0 : int(roi_xyxy[3]), rx0 : int(roi_xyxy[2])])
+            )
             offset = np.array([rx0, ry0], dtype=np.float32)
             corners = tuple(np.asarray(c) + offset for c in corners)
         if ids is None or len(ids) == 0:
@@ -228,7 +255,9 @@ class MarkerDetector:
             )
         return self.pose_from_corners(img_pts, int(marker_id), imu=imu, camera=cam)
 
-    def find_marker_roi(self, gray: np.ndarray, scale: float = 0.5, margin_px: int = 48) -> tuple[int, int, int, int] | None:
+    def find_marker_roi(
+        self, gray: np.ndarray, scale: float = 0.5, margin_px: int = 48
+    ) -> tuple[int, int, int, int] | None:
         """Where the one marker is, from a search on the frame downscaled by ``scale``: a full-resolution
         region around it, or None when that search does not find exactly one marker (then search it all)."""
         small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
@@ -240,30 +269,46 @@ class MarkerDetector:
         m = max(margin_px, side)
         x0, y0 = pts.min(axis=0) - m
         x1, y1 = pts.max(axis=0) + m
-        return int(max(0, x0)), int(max(0, y0)), int(min(gray.shape[1], x1 + 1)), int(min(gray.shape[0], y1 + 1))
+        return (
+            int(max(0, x0)),
+            int(max(0, y0)),
+            int(min(gray.shape[1], x1 + 1)),
+            int(min(gray.shape[0], y1 + 1)),
+        )
 
     def _solve(self, img_pts: np.ndarray, cam: Camera) -> list[_PoseCandidate]:
         ok, rvecs, tvecs, errs = cv2.solvePnPGeneric(
-            self._object_points, img_pts.reshape(-1, 1, 2), cam.K, cam.dist,
+            self._object_points,
+            img_pts.reshape(-1, 1, 2),
+            cam.K,
+            cam.dist,
             flags=cv2.SOLVEPNP_IPPE_SQUARE,
         )
         if not ok or len(rvecs) == 0:
             raise MarkerError("marker pose could not be solved (degenerate corners)")
         cands = [
-            _PoseCandidate(np.asarray(r, float).ravel(), np.asarray(t, float).ravel(), float(np.ravel(e)[0]))
+            _PoseCandidate(
+                np.asarray(r, float).ravel(), np.asarray(t, float).ravel(), float(np.ravel(e)[0])
+            )
             for r, t, e in zip(rvecs, tvecs, errs)
         ]
         if min(p.error_px for p in cands) > 1.0:
             # IPPE degenerates for an exactly fronto-parallel, centred square; SQPnP does not.
             ok2, r2, t2 = cv2.solvePnP(
-                self._object_points, img_pts.reshape(-1, 1, 2), cam.K, cam.dist, flags=cv2.SOLVEPNP_SQPNP
+                self._object_points,
+                img_pts.reshape(-1, 1, 2),
+                cam.K,
+                cam.dist,
+                flags=cv2.SOLVEPNP_SQPNP,
             )
             if ok2:
                 proj, _ = cv2.projectPoints(self._object_points, r2, t2, cam.K, cam.dist)
                 err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img_pts) ** 2, axis=1))))
                 cands.append(_PoseCandidate(r2.ravel(), t2.ravel(), err))
         # Poses that put the marker behind the camera or facing away from it are not physical.
-        cands = [p for p in cands if p.tvec[2] > 0 and cv2.Rodrigues(p.rvec)[0][:, 2] @ p.tvec < 0] or cands
+        cands = [
+            p for p in cands if p.tvec[2] > 0 and cv2.Rodrigues(p.rvec)[0][:, 2] @ p.tvec < 0
+        ] or cands
         return sorted(cands, key=lambda p: p.error_px)
 
     @staticmethod
@@ -273,7 +318,11 @@ class MarkerDetector:
         return float(n_world[2])
 
     def pose_from_corners(
-        self, img_pts: np.ndarray, marker_id: int, imu: ImuReading | None = None, camera: Camera | None = None
+        self,
+        img_pts: np.ndarray,
+        marker_id: int,
+        imu: ImuReading | None = None,
+        camera: Camera | None = None,
     ) -> MarkerPose:
         """Pose from four detected corners, resolving the IPPE ambiguity with an orientation prior.
 
@@ -294,21 +343,34 @@ class MarkerDetector:
         if imu is not None:
             source = "imu"
             for p in cands[:2]:
-                ups[id(p)] = camera_up_from_imu(cv2.Rodrigues(p.rvec)[0], imu, cfg.marker_mount_yaw_deg)
+                ups[id(p)] = camera_up_from_imu(
+                    cv2.Rodrigues(p.rvec)[0], imu, cfg.marker_mount_yaw_deg
+                )
         if alt is not None:
-            separated = alt.error_px > max(cfg.ambiguity_error_ratio * best.error_px, cfg.ambiguity_min_error_px)
+            separated = alt.error_px > max(
+                cfg.ambiguity_error_ratio * best.error_px, cfg.ambiguity_min_error_px
+            )
             if not separated and not (cfg.use_orientation_prior and imu is not None):
                 ambiguous, choice = True, "ambiguous-lowest-reprojection"
             elif not separated and imu is not None:  # (the branch above took imu None)
                 # each pose, with the glove's full orientation, implies where the glasses look:
                 # the one with level, plausibly pitched glasses wins
-                s_best, s_alt = self._implausibility(ups[id(best)]), self._implausibility(ups[id(alt)])
+                s_best, s_alt = (
+                    self._implausibility(ups[id(best)]),
+                    self._implausibility(ups[id(alt)]),
+                )
                 if min(s_best, s_alt) > cfg.max_camera_roll_deg:
                     # neither makes sense (the mounting is not the configured one): fall back on
                     # what does not depend on it, the marker normal's elevation, seen by level
                     # glasses pitched as configured
-                    up_cfg, want = world_up_in_camera(cfg.camera_pitch_down_deg), self.expected_up_cosine(imu)
-                    s_best, s_alt = (abs(float(cv2.Rodrigues(p.rvec)[0][:, 2] @ up_cfg) - want) for p in (best, alt))
+                    up_cfg, want = (
+                        world_up_in_camera(cfg.camera_pitch_down_deg),
+                        self.expected_up_cosine(imu),
+                    )
+                    s_best, s_alt = (
+                        abs(float(cv2.Rodrigues(p.rvec)[0][:, 2] @ up_cfg) - want)
+                        for p in (best, alt)
+                    )
                     margin = cfg.ambiguity_prior_margin
                 else:
                     margin = cfg.ambiguity_prior_margin_deg
@@ -319,20 +381,34 @@ class MarkerDetector:
                 else:
                     ambiguous = True
                     choice = "ambiguous-lowest-reprojection"
-        if imu is not None and cfg.refine_below_tilt_deg > 0 and _tilt_deg(best.rvec, best.tvec) < cfg.refine_below_tilt_deg:
+        if (
+            imu is not None
+            and cfg.refine_below_tilt_deg > 0
+            and _tilt_deg(best.rvec, best.tvec) < cfg.refine_below_tilt_deg
+        ):
             best = self._refine_level(best, img_pts, cam, imu)
-            ups[id(best)] = camera_up_from_imu(cv2.Rodrigues(best.rvec)[0], imu, cfg.marker_mount_yaw_deg)
+            ups[id(best)] = camera_up_from_imu(
+                cv2.Rodrigues(best.rvec)[0], imu, cfg.marker_mount_yaw_deg
+            )
         up_best = ups.get(id(best)) if imu is not None else None
         up_alt = ups.get(id(alt)) if (imu is not None and alt is not None) else None
-        if imu is not None and up_best is not None and (  # (up_best is None whenever imu is)
-            abs(camera_roll_pitch_deg(up_best)[0]) > cfg.max_camera_roll_deg
+        if (
+            imu is not None
+            and up_best is not None
+            and (  # (up_best is None whenever imu is)
+                abs(camera_roll_pitch_deg(up_best)[0]) > cfg.max_camera_roll_deg
+            )
         ):
             # the full orientation says the glasses are rolled far over: more likely the marker's
             # mounting differs from the config. Keep only what does not depend on it: the marker
             # normal is the glove's z axis, whose elevation the IMU knows.
             c = self.expected_up_cosine(imu)
-            fb = [camera_up_from_normal(cv2.Rodrigues(p.rvec)[0][:, 2], c, cfg.camera_pitch_down_deg)
-                  if p is not None else None for p in (best, alt)]
+            fb = [
+                camera_up_from_normal(cv2.Rodrigues(p.rvec)[0][:, 2], c, cfg.camera_pitch_down_deg)
+                if p is not None
+                else None
+                for p in (best, alt)
+            ]
             up_best, up_alt = fb
             source = "imu-normal" if up_best is not None else "config"
         if up_best is None:
@@ -365,7 +441,9 @@ class MarkerDetector:
             world_up_source=source,
         )
 
-    def _refine_level(self, cand: _PoseCandidate, img_pts: np.ndarray, cam: Camera, imu: ImuReading) -> _PoseCandidate:
+    def _refine_level(
+        self, cand: _PoseCandidate, img_pts: np.ndarray, cam: Camera, imu: ImuReading
+    ) -> _PoseCandidate:
         """The pose that fits the corners (to corner_noise_px) with the least camera roll implied
         by it and the IMU (to camera_roll_std_deg): a nearly face-on marker's tilt is poorly fixed
         by its corners, and level glasses are the likelier explanation within that freedom."""
@@ -381,7 +459,9 @@ class MarkerDetector:
             return np.append(r_px, camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg)
 
         x0 = np.concatenate([cand.rvec, cand.tvec])
-        sol = least_squares(resid, x0, method="lm", x_scale=np.array([0.01, 0.01, 0.01, 0.1, 0.1, 1.0]))
+        sol = least_squares(
+            resid, x0, method="lm", x_scale=np.array([0.01, 0.01, 0.01, 0.1, 0.1, 1.0])
+        )
         if not sol.success:
             return cand
         proj, _ = cv2.projectPoints(self._object_points, sol.x[:3], sol.x[3:], cam.K, cam.dist)
@@ -421,9 +501,14 @@ class MarkerDetector:
         return out
 
 
-def locate_marker(finder, img: np.ndarray, imu: ImuReading | None, camera: Camera,
-                  coarse_scale: float | None = 0.5,
-                  roi: tuple[int, int, int, int] | None = None) -> MarkerPose:
+def locate_marker(
+    finder,
+    img: np.ndarray,
+    imu: ImuReading | None,
+    camera: Camera,
+    coarse_scale: float | None = 0.5,
+    roi: tuple[int, int, int, int] | None = None,
+) -> MarkerPose:
     """The marker stage's search: first on the frame downscaled by ``coarse_scale`` (the same
     corners as a full-frame search at a fraction of its cost: docs/benchmarks.md), then read at
     full resolution in the region found; or in ``roi`` when given. Whatever the region misses,

@@ -17,13 +17,23 @@ def class_nms(dets: list[Detection], iou: float) -> list[Detection]:
     kept: list[Detection] = []
     for cat in sorted({d.category for d in dets}):
         group = [d for d in dets if d.category == cat]
-        boxes = [[d.bbox_xyxy[0], d.bbox_xyxy[1], d.bbox_xyxy[2] - d.bbox_xyxy[0], d.bbox_xyxy[3] - d.bbox_xyxy[1]] for d in group]
+        boxes = [
+            [
+                d.bbox_xyxy[0],
+                d.bbox_xyxy[1],
+                d.bbox_xyxy[2] - d.bbox_xyxy[0],
+                d.bbox_xyxy[3] - d.bbox_xyxy[1],
+            ]
+            for d in group
+        ]
         idx = cv2.dnn.NMSBoxes(boxes, [d.score for d in group], 0.0, iou)
         kept.extend(group[i] for i in np.asarray(idx).ravel().tolist())
     return sorted(kept, key=lambda d: -d.score)
 
 
-def merge_detections(passes: Sequence[Sequence[Detection]], nms_iou: float, max_detections: int | None = None) -> list[Detection]:
+def merge_detections(
+    passes: Sequence[Sequence[Detection]], nms_iou: float, max_detections: int | None = None
+) -> list[Detection]:
     """All passes' detections (already in frame pixels) after per-category NMS, best score first."""
     pooled = [d for p in passes for d in p]
     kept = class_nms(pooled, nms_iou) if pooled else []

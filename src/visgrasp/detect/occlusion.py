@@ -58,7 +58,9 @@ def _region(det: Detection, h: int, w: int) -> np.ndarray:
     if det.mask is not None:
         m = det.mask.decode()
         if m.shape != (h, w):
-            raise InputError(f"detection mask is {m.shape[1]}x{m.shape[0]} but the image is {w}x{h}")
+            raise InputError(
+                f"detection mask is {m.shape[1]}x{m.shape[0]} but the image is {w}x{h}"
+            )
         return m
     x0, y0, x1, y1 = det.bbox_xyxy
     cols = (np.arange(w) + 0.5 > x0) & (np.arange(w) + 0.5 < x1)
@@ -92,7 +94,8 @@ def assess_occlusion(
     target = detections[target_index]
     tb = target.bbox_xyxy
     occluders = [
-        i for i, d in enumerate(detections)
+        i
+        for i, d in enumerate(detections)
         if i != target_index and 0.0 < box_iou(tb, d.bbox_xyxy) < cfg.duplicate_iou
     ]
     use_mask = target.mask is not None or any(detections[i].mask is not None for i in occluders)
@@ -111,9 +114,14 @@ def assess_occlusion(
     frac = min(max(frac, 0.0), 1.0)
     m = cfg.border_margin_px
     cut = [
-        side for side, touches in (
-            ("left", tb[0] <= m), ("top", tb[1] <= m), ("right", tb[2] >= w - m), ("bottom", tb[3] >= h - m)
-        ) if touches
+        side
+        for side, touches in (
+            ("left", tb[0] <= m),
+            ("top", tb[1] <= m),
+            ("right", tb[2] >= w - m),
+            ("bottom", tb[3] >= h - m),
+        )
+        if touches
     ]
     overlapped = frac > cfg.max_overlap
     return Occlusion(
@@ -165,4 +173,6 @@ def plan_for_upper_bound(weight: WeightEstimate) -> WeightEstimate:
     """The weight with the force plan moved to its upper bound (an occluded target may be larger
     and heavier than it looks; the plan's force caps still bound the result)."""
     note = f"target occluded: force planned for the upper weight bound {weight.upper_g:.0f} g"
-    return weight.model_copy(update={"planning_g": weight.upper_g, "assumptions": [*weight.assumptions, note]})
+    return weight.model_copy(
+        update={"planning_g": weight.upper_g, "assumptions": [*weight.assumptions, note]}
+    )

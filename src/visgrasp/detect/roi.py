@@ -23,7 +23,9 @@ def marker_side_px(corners_px: Sequence[Sequence[float]] | np.ndarray) -> float:
     return float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
 
 
-def marker_roi(corners_px: Sequence[Sequence[float]], image_wh: tuple[int, int], sides: float) -> tuple[int, int, int, int]:
+def marker_roi(
+    corners_px: Sequence[Sequence[float]], image_wh: tuple[int, int], sides: float
+) -> tuple[int, int, int, int]:
     """Integer crop (x0, y0, x1, y1) of `sides` marker sides square around the marker centre.
 
     The square is moved, not shrunk, to stay inside the frame where it fits (a square keeps the
@@ -51,8 +53,12 @@ def marker_roi(corners_px: Sequence[Sequence[float]], image_wh: tuple[int, int],
     return x0, y0, x1, y1
 
 
-def boxes_to_frame(dets: Sequence[Detection], roi_xyxy: tuple[int, int, int, int], image_wh: tuple[int, int],
-                   drop_cut: bool = True) -> list[Detection]:
+def boxes_to_frame(
+    dets: Sequence[Detection],
+    roi_xyxy: tuple[int, int, int, int],
+    image_wh: tuple[int, int],
+    drop_cut: bool = True,
+) -> list[Detection]:
     """Detections made on the crop `roi_xyxy`, in frame pixels (an exact shift by the crop's origin).
 
     With `drop_cut`, a box touching a crop edge that is not also a frame edge is dropped: the crop
@@ -65,15 +71,19 @@ def boxes_to_frame(dets: Sequence[Detection], roi_xyxy: tuple[int, int, int, int
     for d in dets:
         bx0, by0, bx1, by1 = d.bbox_xyxy
         if drop_cut and (
-            (x0 > 0 and bx0 <= CUT_MARGIN_PX) or (y0 > 0 and by0 <= CUT_MARGIN_PX)
-            or (x1 < w and bx1 >= cw - CUT_MARGIN_PX) or (y1 < h and by1 >= ch - CUT_MARGIN_PX)
+            (x0 > 0 and bx0 <= CUT_MARGIN_PX)
+            or (y0 > 0 and by0 <= CUT_MARGIN_PX)
+            or (x1 < w and bx1 >= cw - CUT_MARGIN_PX)
+            or (y1 < h and by1 >= ch - CUT_MARGIN_PX)
         ):
             continue
         update: dict = {"bbox_xyxy": (bx0 + x0, by0 + y0, bx1 + x0, by1 + y0)}
         if d.mask is not None:
             m = d.mask.decode()
             if m.shape != (ch, cw):
-                raise DetectionError(f"detector mask is {m.shape[1]}x{m.shape[0]}, expected the crop's {cw}x{ch}")
+                raise DetectionError(
+                    f"detector mask is {m.shape[1]}x{m.shape[0]}, expected the crop's {cw}x{ch}"
+                )
             full = np.zeros((h, w), dtype=bool)
             full[y0:y1, x0:x1] = m
             update["mask"] = MaskRLE.encode(full)

@@ -28,7 +28,9 @@ from .world_fit import (
     prepare_mask,
 )
 
-WORLD_POSE_MARGIN = 0.004  # unexplained share of the mask by which one IPPE pose must beat the other
+WORLD_POSE_MARGIN = (
+    0.004  # unexplained share of the mask by which one IPPE pose must beat the other
+)
 
 
 def _box_mask(bbox_xyxy, camera: Camera) -> np.ndarray:
@@ -53,7 +55,11 @@ def _own_mask(target: Detection) -> np.ndarray:
 
 
 def refine_mask_in_box(
-    image_bgr: np.ndarray, bbox_xyxy, iterations: int = 3, margin: float = 0.15, max_side_px: int | None = 200,
+    image_bgr: np.ndarray,
+    bbox_xyxy,
+    iterations: int = 3,
+    margin: float = 0.15,
+    max_side_px: int | None = 200,
     notes: list[str] | None = None,
 ) -> np.ndarray:
     """The object's mask inside a detector box by GrabCut, as an (H, W) bool array.
@@ -82,10 +88,16 @@ def refine_mask_in_box(
     scale = 1.0
     if max_side_px is not None and max(crop.shape[:2]) > max_side_px:
         scale = max_side_px / max(crop.shape[:2])
-    small = crop if scale == 1.0 else cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    small = (
+        crop
+        if scale == 1.0
+        else cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    )
     rect = (
-        int((x0 - cx0) * scale), int((y0 - cy0) * scale),
-        max(1, int(np.ceil((x1 - x0) * scale))), max(1, int(np.ceil((y1 - y0) * scale))),
+        int((x0 - cx0) * scale),
+        int((y0 - cy0) * scale),
+        max(1, int(np.ceil((x1 - x0) * scale))),
+        max(1, int(np.ceil((y1 - y0) * scale))),
     )
     gc = np.zeros(small.shape[:2], np.uint8)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
@@ -93,7 +105,9 @@ def refine_mask_in_box(
     cv2.grabCut(small, gc, rect, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
     fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
     if scale != 1.0:
-        up = cv2.resize(fg.astype(np.float32), (crop.shape[1], crop.shape[0]), interpolation=cv2.INTER_LINEAR)
+        up = cv2.resize(
+            fg.astype(np.float32), (crop.shape[1], crop.shape[0]), interpolation=cv2.INTER_LINEAR
+        )
         fg = up >= 0.5
     out = np.zeros((H, W), bool)
     if fg.sum() >= MIN_MASK_PIXELS:
@@ -109,7 +123,9 @@ def refine_mask_in_box(
         why = "found nothing"
     out[int(y0) : int(np.ceil(y1)), int(x0) : int(np.ceil(x1))] = True
     if notes is not None:
-        notes.append(f"segmentation inside the target box failed (GrabCut {why}): the box itself was measured")
+        notes.append(
+            f"segmentation inside the target box failed (GrabCut {why}): the box itself was measured"
+        )
     return out
 
 
@@ -143,6 +159,7 @@ class ArucoSizer(MarkerDetector):
     def select_target(self, detections: list[Detection], marker: MarkerPose) -> TargetSelection:
         """Eq. 5: `detect.target.select_target` with this sizer's marker config."""
         return _target.select_target(detections, marker, self.config)
+
     # ------------------------------------------------------------------------------- size
     def measure(
         self,
@@ -188,11 +205,16 @@ class ArucoSizer(MarkerDetector):
             # the marker's scale is known to about corner noise / side length (4 corners averaged)
             c = np.asarray(marker.corners_px, float)
             side_px = float(np.mean(np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)))
-            rel = math.hypot(self.config.corner_noise_px / (side_px * math.sqrt(2.0)), self.sizing.mask_model_rel_std)
+            rel = math.hypot(
+                self.config.corner_noise_px / (side_px * math.sqrt(2.0)),
+                self.sizing.mask_model_rel_std,
+            )
             w_std = math.hypot(size.width_std_cm, rel * size.width_cm)
             h_std = math.hypot(size.height_std_cm, rel * size.height_cm)
             if marker.ambiguous and marker.alternative_rvec is not None:
-                alt = marker.model_copy(update={"rvec": marker.alternative_rvec, "tvec_cm": marker.alternative_tvec_cm})
+                alt = marker.model_copy(
+                    update={"rvec": marker.alternative_rvec, "tvec_cm": marker.alternative_tvec_cm}
+                )
                 try:
                     other = measure_mask(m, alt, cam, category=target.category)
                     w_std = math.hypot(w_std, (other.width_cm - size.width_cm) / 2.0)
@@ -231,19 +253,29 @@ class ArucoSizer(MarkerDetector):
         if marker.ambiguous and marker.alternative_rvec is not None:
             try:
                 aw, ah, _ = self._box_size(
-                    box, np.asarray(marker.alternative_rvec, float),
-                    np.asarray(marker.alternative_tvec_cm, float), cam, plane,
+                    box,
+                    np.asarray(marker.alternative_rvec, float),
+                    np.asarray(marker.alternative_tvec_cm, float),
+                    cam,
+                    plane,
                 )
                 w_std = math.hypot(w_std, (aw - w) / 2.0)
                 h_std = math.hypot(h_std, (ah - h) / 2.0)
             except SizingError:
                 pass
         return ObjectSize(
-            width_cm=w, height_cm=h, width_std_cm=w_std, height_std_cm=h_std, method="bbox",
-            depth_cm=float(tvec[2]), corners_marker_cm=[tuple(map(float, p)) for p in corners_m],
+            width_cm=w,
+            height_cm=h,
+            width_std_cm=w_std,
+            height_std_cm=h_std,
+            method="bbox",
+            depth_cm=float(tvec[2]),
+            corners_marker_cm=[tuple(map(float, p)) for p in corners_m],
         )
 
-    def measure_world(self, mask: np.ndarray, category: str, marker: MarkerPose, camera: Camera | None = None) -> ObjectSize:
+    def measure_world(
+        self, mask: np.ndarray, category: str, marker: MarkerPose, camera: Camera | None = None
+    ) -> ObjectSize:
         """The object's own w x h (cm) from its mask, the world's up and the marker (docs/decisions.md).
 
         Upright categories are fitted as solids of revolution about world up (a silhouette no
@@ -273,7 +305,14 @@ class ArucoSizer(MarkerDetector):
             if shape == "round":
                 return fit_round(mask, cam, up, t)
             if shape == "lying":
-                return fit_lying(mask, cam, up, t, plane="horizontal", thickness_cm=FLAT_THICKNESS_CM.get(category, 0.0))
+                return fit_lying(
+                    mask,
+                    cam,
+                    up,
+                    t,
+                    plane="horizontal",
+                    thickness_cm=FLAT_THICKNESS_CM.get(category, 0.0),
+                )
             f = fit_upright(mask, cam, up, t, rounded_base=category in ROUNDED_BASE)
             if f.coverage >= sz.upright_min_coverage and f.height_cm > 0:
                 return f
@@ -283,8 +322,12 @@ class ArucoSizer(MarkerDetector):
                 return f
             return fit_lying(mask, cam, up, t, plane="vertical")
 
-        up = np.asarray(marker.world_up_cam if marker.world_up_cam is not None
-                        else world_up_in_camera(self.config.camera_pitch_down_deg), float)
+        up = np.asarray(
+            marker.world_up_cam
+            if marker.world_up_cam is not None
+            else world_up_in_camera(self.config.camera_pitch_down_deg),
+            float,
+        )
         up = up / np.linalg.norm(up)
         t = np.asarray(marker.tvec_cm, float)
 
@@ -298,20 +341,31 @@ class ArucoSizer(MarkerDetector):
                 zm = float(t_v @ up_v)
                 s_lo, s_hi = sz.support_below_marker_cm
                 # the lowest point at depth d is at base * d / d0; it must lie on the support
-                p_lo, p_hi = sorted(((zm - s_lo) * d0 / f0.base_height_cm, (zm - s_hi) * d0 / f0.base_height_cm))
+                p_lo, p_hi = sorted(
+                    ((zm - s_lo) * d0 / f0.base_height_cm, (zm - s_hi) * d0 / f0.base_height_cm)
+                )
                 if p_lo <= hi and p_hi >= lo:
                     lo, hi = max(lo, p_lo), min(hi, p_hi)
                 else:
-                    note = (f"the support plane ({s_lo:g}-{s_hi:g} cm below the marker) puts the object "
-                            f"{0.5 * (p_lo + p_hi) - d0:+.0f} cm off the marker's range, beyond the "
-                            f"{b:g} cm bound: the support is ignored")
+                    note = (
+                        f"the support plane ({s_lo:g}-{s_hi:g} cm below the marker) puts the object "
+                        f"{0.5 * (p_lo + p_hi) - d0:+.0f} cm off the marker's range, beyond the "
+                        f"{b:g} cm bound: the support is ignored"
+                    )
             d = 0.5 * (lo + hi)
             return f0.scaled(d / d0), (hi - lo) / math.sqrt(12.0), note
 
         res, depth_sd, note = placed(up, t)
         ambiguous = marker.ambiguous and marker.alternative_tvec_cm is not None
-        up_alt = np.asarray(marker.alternative_world_up_cam if marker.alternative_world_up_cam is not None else up, float)
-        t_alt = np.asarray(marker.alternative_tvec_cm, float) if marker.alternative_tvec_cm is not None else t
+        up_alt = np.asarray(
+            marker.alternative_world_up_cam if marker.alternative_world_up_cam is not None else up,
+            float,
+        )
+        t_alt = (
+            np.asarray(marker.alternative_tvec_cm, float)
+            if marker.alternative_tvec_cm is not None
+            else t
+        )
         if ambiguous and res.model == "upright":
             # the scene's consistency: under the wrong pose world up is off, and no solid standing
             # upright explains the silhouette as well (measured: 0.995-1.0 of the mask explained
@@ -322,13 +376,21 @@ class ArucoSizer(MarkerDetector):
                 other = None
             if other is not None and other.model == "upright":
                 miss, o_miss = 1.0 - res.coverage, 1.0 - other.coverage
-                if max(miss, o_miss) - min(miss, o_miss) > WORLD_POSE_MARGIN and max(miss, o_miss) > 2 * min(miss, o_miss):
+                if max(miss, o_miss) - min(miss, o_miss) > WORLD_POSE_MARGIN and max(
+                    miss, o_miss
+                ) > 2 * min(miss, o_miss):
                     if o_miss < miss:
                         res, depth_sd, note, up, t = other, o_sd, o_note, up_alt, t_alt
-                        notes.append("the other IPPE pose explains the silhouette as an upright solid better: sized with it")
+                        notes.append(
+                            "the other IPPE pose explains the silhouette as an upright solid better: sized with it"
+                        )
                     ambiguous = False
-        if (res.model == "upright" and marker.world_up_source == "imu" and self.config.refine_below_tilt_deg > 0
-                and marker.tilt_deg < self.config.refine_below_tilt_deg):
+        if (
+            res.model == "upright"
+            and marker.world_up_source == "imu"
+            and self.config.refine_below_tilt_deg > 0
+            and marker.tilt_deg < self.config.refine_below_tilt_deg
+        ):
             # a marker seen nearly face-on leaves the glasses' pitch uncertain by degrees; the
             # upright solid's silhouette fixes it (the misfit grows ~0.5-1% of the mask per degree)
             axis = _Level(up, t).e2
@@ -366,27 +428,39 @@ class ArucoSizer(MarkerDetector):
                 r2 = placed(u2, t)
                 if r2[0].model == "upright":
                     up, (res, depth_sd, note) = u2, r2
-                    notes.append(f"world up turned {dlt:+.1f} deg in pitch to fit the upright silhouette (marker seen nearly face-on)")
+                    notes.append(
+                        f"world up turned {dlt:+.1f} deg in pitch to fit the upright silhouette (marker seen nearly face-on)"
+                    )
         if note:
             notes.append(note)
         if res.model == "upright" and res.coverage < sz.upright_min_coverage:
-            notes.append(f"the upright fit explains only {res.coverage:.0%} of the {category}'s mask (a rough mask?)")
+            notes.append(
+                f"the upright fit explains only {res.coverage:.0%} of the {category}'s mask (a rough mask?)"
+            )
         if shape == "upright" and res.model == "lying":
-            notes.append(f"the {category}'s silhouette fits no upright solid (lying?): measured in a vertical plane at the marker's range")
+            notes.append(
+                f"the {category}'s silhouette fits no upright solid (lying?): measured in a vertical plane at the marker's range"
+            )
         w, h = res.width_cm, res.height_cm
         var_w, var_h = res.fit_std_cm[0] ** 2, res.fit_std_cm[1] ** 2
         # scale: the depth bounds, the marker's own scale, the model error
         c = np.asarray(marker.corners_px, float)
         side_px = float(np.mean(np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)))
-        rel = math.sqrt((depth_sd / max(res.depth_cm, 1e-6)) ** 2
-                        + (self.config.corner_noise_px / (side_px * math.sqrt(2.0))) ** 2
-                        + sz.world_model_rel_std**2)
+        rel = math.sqrt(
+            (depth_sd / max(res.depth_cm, 1e-6)) ** 2
+            + (self.config.corner_noise_px / (side_px * math.sqrt(2.0))) ** 2
+            + sz.world_model_rel_std**2
+        )
         var_w += (rel * w) ** 2
         var_h += (rel * h) ** 2
         if marker.world_up_source == "config" and sz.no_imu_pitch_std_deg > 0:
-            notes.append("world up from the configured glasses pitch (no IMU): size uncertainty widened")
+            notes.append(
+                "world up from the configured glasses pitch (no IMU): size uncertainty widened"
+            )
             for sgn in (-1.0, 1.0):
-                rx = cv2.Rodrigues(np.array([sgn * math.radians(sz.no_imu_pitch_std_deg), 0.0, 0.0]))[0]
+                rx = cv2.Rodrigues(
+                    np.array([sgn * math.radians(sz.no_imu_pitch_std_deg), 0.0, 0.0])
+                )[0]
                 try:
                     o = placed(rx @ up, t)[0]
                 except SizingError:
@@ -401,20 +475,30 @@ class ArucoSizer(MarkerDetector):
             except SizingError:
                 pass
         return ObjectSize(
-            width_cm=float(w), height_cm=float(h), width_std_cm=math.sqrt(var_w), height_std_cm=math.sqrt(var_h),
-            method="mask", depth_cm=float(res.depth_cm), model=res.model, notes=notes,
+            width_cm=float(w),
+            height_cm=float(h),
+            width_std_cm=math.sqrt(var_w),
+            height_std_cm=math.sqrt(var_h),
+            method="mask",
+            depth_cm=float(res.depth_cm),
+            model=res.model,
+            notes=notes,
             world_up_cam=tuple(map(float, up)),
         )
 
     def _box_size(self, box: np.ndarray, rvec, tvec, cam: Camera, plane: str):
         try:
-            pts = (pixels_to_plane_frame if plane == "marker" else pixels_at_depth_in_frame)(box, rvec, tvec, cam)
+            pts = (pixels_to_plane_frame if plane == "marker" else pixels_at_depth_in_frame)(
+                box, rvec, tvec, cam
+            )
         except Exception as exc:  # ray parallel to the plane, or a point behind the camera
             raise SizingError(f"cannot map the target box into the marker plane: {exc}") from None
         if plane == "marker":
             depth = (pts @ cv2.Rodrigues(rvec)[0].T + tvec)[:, 2]
             if np.any(depth <= 0):
-                raise SizingError("target box maps behind the camera in the marker plane (marker pose wrong?)")
+                raise SizingError(
+                    "target box maps behind the camera in the marker plane (marker pose wrong?)"
+                )
         e, f, g, hh = pts
         if plane == "fronto":  # paper: width |e - f|, height |f - g|
             w, h = float(np.linalg.norm(e - f)), float(np.linalg.norm(f - g))
@@ -426,8 +510,13 @@ class ArucoSizer(MarkerDetector):
         return w, h, pts
 
 
-def segment_target(image_bgr: np.ndarray, target: Detection, sizing: SizingConfig, colourless: bool,
-                   notes: list[str]) -> np.ndarray | None:
+def segment_target(
+    image_bgr: np.ndarray,
+    target: Detection,
+    sizing: SizingConfig,
+    colourless: bool,
+    notes: list[str],
+) -> np.ndarray | None:
     """The mask the size stage measures when the target has none of its own: GrabCut inside the
     box for the mask method (``sizing.segmentation``); None: the target's own mask or box."""
     if sizing.method != "mask" or target.mask is not None or sizing.segmentation == "off":
@@ -436,8 +525,9 @@ def segment_target(image_bgr: np.ndarray, target: Detection, sizing: SizingConfi
         # GrabCut separates by colour: on a grey frame its models degenerate and a sliver can
         # still span the box one way (the demo bottle: 2.9 x 21.1 cm, fitted as lying). Measure
         # the box itself, as the sizing config says.
-        notes.append("colourless frame: no segmentation inside the target box, "
-                     "the box itself was measured")
+        notes.append(
+            "colourless frame: no segmentation inside the target box, the box itself was measured"
+        )
         return None
     return refine_mask_in_box(image_bgr, target.bbox_xyxy, notes=notes)
 

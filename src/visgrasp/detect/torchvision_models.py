@@ -57,7 +57,9 @@ def build_model(
     kwargs: dict = {}
     if min_size is not None or max_size is not None:
         if family == "ssd":
-            raise ConfigError(f"{architecture} has a fixed input size: leave user_model.min_size/max_size unset")
+            raise ConfigError(
+                f"{architecture} has a fixed input size: leave user_model.min_size/max_size unset"
+            )
         if min_size is not None:
             kwargs["min_size"] = int(min_size)
         if max_size is not None:
@@ -77,17 +79,25 @@ def read_checkpoint(path: str | Path) -> tuple[dict, dict]:
     torch = require("torch", "torch", "torchvision detectors")
     try:
         obj = torch.load(Path(path), map_location="cpu", weights_only=True)
-    except Exception as exc:  # unpickling errors come in many types; name the file and the first line
+    except (
+        Exception
+    ) as exc:  # unpickling errors come in many types; name the file and the first line
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise DetectionError(f"cannot read the torchvision checkpoint {path} (weights_only=True): {msg}") from None
+        raise DetectionError(
+            f"cannot read the torchvision checkpoint {path} (weights_only=True): {msg}"
+        ) from None
     if not isinstance(obj, dict):
-        raise DetectionError(f"torchvision checkpoint {path} holds a {type(obj).__name__}, expected a state dict")
+        raise DetectionError(
+            f"torchvision checkpoint {path} holds a {type(obj).__name__}, expected a state dict"
+        )
     for key in ("state_dict", "model"):
         if isinstance(obj.get(key), dict):
             meta = {k: v for k, v in obj.items() if k != key}
             return obj[key], meta
     if not all(hasattr(v, "shape") for v in obj.values()):
-        raise DetectionError(f"torchvision checkpoint {path} is neither a state dict nor holds 'state_dict'")
+        raise DetectionError(
+            f"torchvision checkpoint {path} is neither a state dict nor holds 'state_dict'"
+        )
     return obj, {}
 
 
@@ -114,7 +124,9 @@ class TorchvisionDetector:
             )
         ckpt_labels = meta.get("categories", meta.get("labels"))
         if ckpt_labels is not None and not isinstance(ckpt_labels, (list, tuple, dict)):
-            raise DetectionError(f"torchvision checkpoint {path}: 'categories' must be a list of names")
+            raise DetectionError(
+                f"torchvision checkpoint {path}: 'categories' must be a list of names"
+            )
         labels_src = cfg.labels if cfg.labels is not None else ckpt_labels
         if isinstance(labels_src, dict):
             n_labels = max(int(k) for k in labels_src) + 1 if labels_src else None
@@ -125,8 +137,12 @@ class TorchvisionDetector:
         self.mapper = CategoryMapper(cfg, self.labels)
         lowest = cfg.lowest_threshold()
         self.model = build_model(
-            str(arch), int(num_classes), um.min_size, um.max_size,
-            score_thresh=lowest, detections_per_img=max(cfg.max_detections, 100),
+            str(arch),
+            int(num_classes),
+            um.min_size,
+            um.max_size,
+            score_thresh=lowest,
+            detections_per_img=max(cfg.max_detections, 100),
         )
         result = self.model.load_state_dict(state, strict=False)
         if result.missing_keys or result.unexpected_keys:
@@ -146,7 +162,9 @@ class TorchvisionDetector:
             )
         rgb = image_bgr[:, :, ::-1] if self.config.swap_rb else image_bgr
         # torchvision detectors normalise inside (GeneralizedRCNNTransform): they take [0, 1] RGB
-        return self.torch.from_numpy(np.ascontiguousarray(rgb).transpose(2, 0, 1)).float().div_(255.0)
+        return (
+            self.torch.from_numpy(np.ascontiguousarray(rgb).transpose(2, 0, 1)).float().div_(255.0)
+        )
 
     def detect_batch(self, images_bgr: Sequence[np.ndarray]) -> list[list[Detection]]:
         """Detections of each image, run ``user_model.batch_size`` images at a time."""
@@ -160,12 +178,18 @@ class TorchvisionDetector:
                 try:
                     preds = self.model(tensors)
                 except RuntimeError as exc:
-                    raise DetectionError(f"torchvision detector forward pass failed: {str(exc).splitlines()[0]}") from None
+                    raise DetectionError(
+                        f"torchvision detector forward pass failed: {str(exc).splitlines()[0]}"
+                    ) from None
                 for im, p in zip(chunk, preds):
                     h, w = im.shape[:2]
                     out.append(
                         self.mapper.to_detections(
-                            p["boxes"].numpy(), p["scores"].numpy(), p["labels"].numpy(), (w, h), name
+                            p["boxes"].numpy(),
+                            p["scores"].numpy(),
+                            p["labels"].numpy(),
+                            (w, h),
+                            name,
                         )
                     )
         return out

@@ -25,7 +25,9 @@ def rotate_image(image: np.ndarray, angle_deg: int) -> np.ndarray:
     return np.ascontiguousarray(np.rot90(image, _turns(angle_deg)))
 
 
-def box_to_original(box_xyxy: Sequence[float], angle_deg: int, image_wh: tuple[int, int]) -> tuple[float, float, float, float]:
+def box_to_original(
+    box_xyxy: Sequence[float], angle_deg: int, image_wh: tuple[int, int]
+) -> tuple[float, float, float, float]:
     """A box found on `rotate_image(img, angle_deg)`, in the pixel frame of `img` (size `image_wh`).
 
     Coordinates are continuous (pixel edges): a counter-clockwise quarter turn sends a point
@@ -43,7 +45,9 @@ def box_to_original(box_xyxy: Sequence[float], angle_deg: int, image_wh: tuple[i
     return (y0, h - x1, y1, h - x0)
 
 
-def detections_to_original(dets: Sequence[Detection], angle_deg: int, image_wh: tuple[int, int]) -> list[Detection]:
+def detections_to_original(
+    dets: Sequence[Detection], angle_deg: int, image_wh: tuple[int, int]
+) -> list[Detection]:
     """`box_to_original` for each detection (and its mask, turned back)."""
     k = _turns(angle_deg)
     out = []

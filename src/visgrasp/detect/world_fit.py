@@ -52,7 +52,9 @@ def _check_mask(mask: np.ndarray) -> np.ndarray:
         raise SizingError(f"mask must be 2-D (H, W), got shape {m.shape}")
     m = m.astype(bool)
     if int(m.sum()) < MIN_MASK_PIXELS:
-        raise SizingError(f"mask has {int(m.sum())} pixels; at least {MIN_MASK_PIXELS} are needed to measure it")
+        raise SizingError(
+            f"mask has {int(m.sum())} pixels; at least {MIN_MASK_PIXELS} are needed to measure it"
+        )
     return m
 
 
@@ -84,13 +86,17 @@ def _polygon_axes(polys: list[np.ndarray]) -> np.ndarray:
         pts = np.concatenate(polys)
         return principal_axes(pts)
     cx, cy = m10 / m00, m01 / m00
-    cov = np.array([[m20 / m00 - cx * cx, m11 / m00 - cx * cy], [m11 / m00 - cx * cy, m02 / m00 - cy * cy]])
+    cov = np.array(
+        [[m20 / m00 - cx * cx, m11 / m00 - cx * cy], [m11 / m00 - cx * cy, m02 / m00 - cy * cy]]
+    )
     _, vecs = np.linalg.eigh(cov)
     major = vecs[:, 1]
     return np.stack([major, np.array([-major[1], major[0]])])
 
 
-def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera, category: str | None = None) -> ObjectSize:
+def measure_mask(
+    mask: np.ndarray, marker: MarkerPose, camera: Camera, category: str | None = None
+) -> ObjectSize:
     """Width x height (cm) of a mask in the marker plane, along the mask's principal axes.
 
     The boundary pixels' centres are intersected with the marker plane (plus half a pixel per side),
@@ -112,7 +118,10 @@ def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera, category:
     contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         raise SizingError("mask has no contour")
-    polys = [_to_marker_plane(c.reshape(-1, 2).astype(np.float64), marker, camera)[:, :2] for c in contours]
+    polys = [
+        _to_marker_plane(c.reshape(-1, 2).astype(np.float64), marker, camera)[:, :2]
+        for c in contours
+    ]
     axes = _polygon_axes(polys)
     proj = np.concatenate(polys) @ axes.T
     lo, hi = proj.min(0), proj.max(0)
@@ -121,7 +130,9 @@ def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera, category:
     # plane along each principal axis (its image direction sets how much of a pixel it is).
     ys, xs = np.nonzero(m)
     cpx = np.array([xs.mean(), ys.mean()])
-    p3 = _to_marker_plane(np.array([cpx, cpx + [1.0, 0.0], cpx + [0.0, 1.0]]), marker, camera)[:, :2]
+    p3 = _to_marker_plane(np.array([cpx, cpx + [1.0, 0.0], cpx + [0.0, 1.0]]), marker, camera)[
+        :, :2
+    ]
     jac_plane = np.column_stack([p3[1] - p3[0], p3[2] - p3[0]])  # cm per pixel step in u and v
     if abs(np.linalg.det(jac_plane)) < 1e-12:
         raise SizingError("the marker plane is seen edge-on at the mask")
@@ -159,8 +170,15 @@ def measure_mask(mask: np.ndarray, marker: MarkerPose, camera: Camera, category:
     )
 
 
-def _depth_corrected(ext: np.ndarray, axes: np.ndarray, centre_px: np.ndarray, marker: MarkerPose,
-                     camera: Camera, shape: str, k: float) -> np.ndarray:
+def _depth_corrected(
+    ext: np.ndarray,
+    axes: np.ndarray,
+    centre_px: np.ndarray,
+    marker: MarkerPose,
+    camera: Camera,
+    shape: str,
+    k: float,
+) -> np.ndarray:
     import cv2
 
     rmat, _ = cv2.Rodrigues(np.asarray(marker.rvec, np.float64))
@@ -197,10 +215,21 @@ def _depth_corrected(ext: np.ndarray, axes: np.ndarray, centre_px: np.ndarray, m
 # "upright": a solid of revolution about world-up standing on its support (cup, bottle, glass, bowl);
 # "round": a ball (the silhouette is a circular cone of rays); "lying": flat on its support plane.
 WORLD_SHAPES: dict[str, str] = {
-    "bottle": "upright", "vase": "upright", "cup": "upright", "wine glass": "upright", "bowl": "upright",
-    "sports ball": "round", "apple": "round", "orange": "round",
-    "spoon": "lying", "fork": "lying", "knife": "lying", "toothbrush": "lying", "cell phone": "lying",
-    "remote": "lying", "book": "lying",
+    "bottle": "upright",
+    "vase": "upright",
+    "cup": "upright",
+    "wine glass": "upright",
+    "bowl": "upright",
+    "sports ball": "round",
+    "apple": "round",
+    "orange": "round",
+    "spoon": "lying",
+    "fork": "lying",
+    "knife": "lying",
+    "toothbrush": "lying",
+    "cell phone": "lying",
+    "remote": "lying",
+    "book": "lying",
 }
 
 
@@ -209,9 +238,7 @@ ROUNDED_BASE = frozenset({"bowl"})
 
 
 # thickness of flat objects (cm), for the side wall a view from above adds to their outline
-FLAT_THICKNESS_CM: dict[str, float] = {
-    k: v[1] for k, v in SHAPE_PRIORS.items() if v[0] == "flat"
-}
+FLAT_THICKNESS_CM: dict[str, float] = {k: v[1] for k, v in SHAPE_PRIORS.items() if v[0] == "flat"}
 
 
 def prepare_mask(mask, camera: Camera) -> PreparedMask:
@@ -237,8 +264,9 @@ class _SignedDistance:
     moved half a pixel so that zero is on the outline of the pixel area, not on boundary centres.
     """
 
-    def __init__(self, mask: np.ndarray, pad: int = 4,
-                 bbox: tuple[int, int, int, int] | None = None) -> None:
+    def __init__(
+        self, mask: np.ndarray, pad: int = 4, bbox: tuple[int, int, int, int] | None = None
+    ) -> None:
         import cv2
 
         if bbox is None:
@@ -247,7 +275,9 @@ class _SignedDistance:
         h, w = mask.shape
         self.x0, self.y0 = max(0, bbox[0] - pad), max(0, bbox[1] - pad)
         x1, y1 = min(w, bbox[2] + pad), min(h, bbox[3] + pad)
-        m = np.zeros((y1 - self.y0 + 2, x1 - self.x0 + 2), np.uint8)  # a zero border: outside exists
+        m = np.zeros(
+            (y1 - self.y0 + 2, x1 - self.x0 + 2), np.uint8
+        )  # a zero border: outside exists
         m[1:-1, 1:-1] = mask[self.y0 : y1, self.x0 : x1]
         self.x0, self.y0 = self.x0 - 1, self.y0 - 1
         d_in = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
@@ -268,8 +298,9 @@ class _SignedDistance:
         if not u.size:
             return np.zeros(u.shape)
         # the usual case: every point inside the crop, and none needs replacing (nan fails these)
-        every = bool(u.min() >= 0 and v.min() >= 0
-                     and u.max() <= w - 1.001 and v.max() <= h - 1.001)
+        every = bool(
+            u.min() >= 0 and v.min() >= 0 and u.max() <= w - 1.001 and v.max() <= h - 1.001
+        )
         if every:
             uc, vc = u, v
         else:
@@ -281,8 +312,12 @@ class _SignedDistance:
         fu, fv = uc - fj, vc - fi
         gu, gv = 1 - fu, 1 - fv
         s = self.sdf.ravel()
-        val = (s.take(idx) * gu * gv + s.take(idx + 1) * fu * gv
-               + s.take(idx + w) * gu * fv + s.take(idx + w + 1) * fu * fv)
+        val = (
+            s.take(idx) * gu * gv
+            + s.take(idx + 1) * fu * gv
+            + s.take(idx + w) * gu * fv
+            + s.take(idx + w + 1) * fu * fv
+        )
         return val if every else np.where(ok, val, -1e3)
 
 
@@ -293,7 +328,9 @@ class WorldFit:
     width_cm: float
     height_cm: float
     model: str  # "upright", "round", "lying"
-    depth_cm: float  # horizontal distance camera -> object axis (upright/round) or support-plane point
+    depth_cm: (
+        float  # horizontal distance camera -> object axis (upright/round) or support-plane point
+    )
     fit_std_cm: tuple[float, float]  # from the fit's residual and the parts the view hides
     coverage: float  # share of the mask the fitted solid explains (1: all of it)
     details: dict
@@ -301,9 +338,16 @@ class WorldFit:
 
     def scaled(self, k: float) -> WorldFit:
         """The same fit with the object k times as far (a silhouette fixes shape, not scale)."""
-        return WorldFit(self.width_cm * k, self.height_cm * k, self.model, self.depth_cm * k,
-                        (self.fit_std_cm[0] * k, self.fit_std_cm[1] * k), self.coverage, self.details,
-                        self.base_height_cm * k)
+        return WorldFit(
+            self.width_cm * k,
+            self.height_cm * k,
+            self.model,
+            self.depth_cm * k,
+            (self.fit_std_cm[0] * k, self.fit_std_cm[1] * k),
+            self.coverage,
+            self.details,
+            self.base_height_cm * k,
+        )
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -318,7 +362,9 @@ class _Level:
         self.e_u = _unit(up_cam)
         h = np.asarray(marker_cam, float) - (np.asarray(marker_cam, float) @ self.e_u) * self.e_u
         if np.linalg.norm(h) < 1e-6:
-            raise SizingError("the marker is straight below or above the camera: no horizontal direction to it")
+            raise SizingError(
+                "the marker is straight below or above the camera: no horizontal direction to it"
+            )
         self.e1 = _unit(h)
         self.e2 = np.cross(self.e_u, self.e1)
         self.marker_range_cm = float(np.linalg.norm(h))
@@ -346,8 +392,16 @@ def _outline_rays(m: np.ndarray, camera: Camera) -> np.ndarray:
 class _Discs:
     """Horizontal discs centred on a vertical axis, tested for lying inside the silhouette."""
 
-    def __init__(self, sdf: _SignedDistance, camera: Camera, lv: _Level, alpha: float, dist_cm: float,
-                 tol_px: float, n_theta: int = 48) -> None:
+    def __init__(
+        self,
+        sdf: _SignedDistance,
+        camera: Camera,
+        lv: _Level,
+        alpha: float,
+        dist_cm: float,
+        tol_px: float,
+        n_theta: int = 48,
+    ) -> None:
         self.sdf, self.camera, self.lv, self.tol = sdf, camera, lv, tol_px
         self.e_a, self.e_b = lv.facing(alpha)
         self.D = dist_cm
@@ -373,8 +427,14 @@ class _Discs:
         s = np.where(front, self.sdf(uv), -1e3).reshape(shp)
         return s.min(axis=-1) >= -self.tol
 
-    def largest(self, z_of_r, r_hi: float, arc: np.ndarray | None = None, n_scan: int = 24,
-                n_bisect: int = 12) -> float:
+    def largest(
+        self,
+        z_of_r,
+        r_hi: float,
+        arc: np.ndarray | None = None,
+        n_scan: int = 24,
+        n_bisect: int = 12,
+    ) -> float:
         """Largest r in [0, r_hi] whose disc (at height z_of_r(r)) lies inside; 0 if none does."""
         rs = np.linspace(0.0, r_hi, n_scan + 1)
         ok = self.inside(z_of_r(rs), rs, arc)
@@ -410,8 +470,14 @@ def _virtual_y(rays: np.ndarray, lv: _Level, alpha: float) -> np.ndarray:
     return -(rays @ lv.e_u) / (rays @ e_a)
 
 
-def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: float = 0.6,
-                rounded_base: bool = False) -> WorldFit:
+def fit_upright(
+    mask: np.ndarray,
+    camera: Camera,
+    up_cam,
+    marker_cam,
+    tol_px: float = 0.6,
+    rounded_base: bool = False,
+) -> WorldFit:
     """Diameter and height of a solid of revolution about world-up whose projection is the mask.
 
     Geometry (docs/decisions.md): in a level camera facing the object's vertical axis at horizontal
@@ -435,7 +501,9 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     rays = pm.memo("outline_rays", lambda: _outline_rays(m, camera))
     fwd = rays @ lv.e1
     if np.any(fwd <= 0):
-        raise SizingError("the object reaches behind the camera's horizontal (looking straight down?)")
+        raise SizingError(
+            "the object reaches behind the camera's horizontal (looking straight down?)"
+        )
     az = np.arctan2(rays @ lv.e2, fwd)
     a_min, a_max = float(az.min()), float(az.max())
     half = 0.5 * (a_max - a_min)
@@ -491,8 +559,9 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     back = np.cos(dsc.theta) >= math.cos(math.radians(75.0))
     r_wide = D * math.sin(half) if alpha == mid else r_hi
     one = DiscBatch(sdf, camera, lv.e_u, lv.e1, lv.e2, np.array([alpha]), np.array([D]), tol_px)
-    top, bot = one.largest([z_top, z_bot], r_hi,
-                           [back, ~back & (np.cos(dsc.theta) <= -math.cos(math.radians(75.0)))])
+    top, bot = one.largest(
+        [z_top, z_bot], r_hi, [back, ~back & (np.cos(dsc.theta) <= -math.cos(math.radians(75.0)))]
+    )
     r_top, r_base = min(top, r_wide), min(bot, r_wide)
     zt, zb = float(z_top(np.array([r_top]))[0]), float(z_bot(np.array([r_base]))[0])
     contact = _front_contact(dsc, zb, r_base)
@@ -517,17 +586,34 @@ def fit_upright(mask: np.ndarray, camera: Camera, up_cam, marker_cam, tol_px: fl
     gap_px = (1.0 - coverage) * float(pm.n_pixels) / perim
     s = px_cm * math.hypot(0.5, gap_px)
     return WorldFit(
-        width_cm=float(width), height_cm=float(height), model="upright", depth_cm=float(D),
-        fit_std_cm=(s, math.hypot(s, hidden_std)), coverage=float(coverage),
-        details={"axis_azimuth_deg": math.degrees(alpha), "r_top_cm": r_top, "r_base_cm": r_base,
-                 "r_body_cm": r_body, "z_top_cm": zt, "z_base_cm": zb, "y_top": y_top, "y_bot": y_bot,
-                 "base_contact": contact, "z_foot_cm": z_foot},
+        width_cm=float(width),
+        height_cm=float(height),
+        model="upright",
+        depth_cm=float(D),
+        fit_std_cm=(s, math.hypot(s, hidden_std)),
+        coverage=float(coverage),
+        details={
+            "axis_azimuth_deg": math.degrees(alpha),
+            "r_top_cm": r_top,
+            "r_base_cm": r_base,
+            "r_body_cm": r_body,
+            "z_top_cm": zt,
+            "z_base_cm": zb,
+            "y_top": y_top,
+            "y_bot": y_bot,
+            "base_contact": contact,
+            "z_foot_cm": z_foot,
+        },
         base_height_cm=float(z_foot),
     )
 
 
-BOWL_DEPTH_FRACTION = 0.4  # depth over rim diameter of a bowl whose wall the view cannot see (0.3-0.45)
-BASE_CONTACT_MIN = 0.8  # flat bases measured 0.92-1.0 on exact silhouettes, rounded bowl walls 0.3-0.64
+BOWL_DEPTH_FRACTION = (
+    0.4  # depth over rim diameter of a bowl whose wall the view cannot see (0.3-0.45)
+)
+BASE_CONTACT_MIN = (
+    0.8  # flat bases measured 0.92-1.0 on exact silhouettes, rounded bowl walls 0.3-0.64
+)
 
 
 def _hidden_bottom(zs, prof, zb: float, zt: float, r_base: float, r_body: float, D: float):
@@ -594,8 +680,15 @@ def _axis_extent(dsc: _Discs, y_min: float, y_max: float, n: int = 400) -> tuple
     return cross(i - 1, i), cross(j + 1, j)
 
 
-def _coverage(m: np.ndarray, camera: Camera, dsc: _Discs, zs: np.ndarray, rs: np.ndarray,
-              bbox: tuple[int, int, int, int] | None = None, n_pixels: int | None = None) -> float:
+def _coverage(
+    m: np.ndarray,
+    camera: Camera,
+    dsc: _Discs,
+    zs: np.ndarray,
+    rs: np.ndarray,
+    bbox: tuple[int, int, int, int] | None = None,
+    n_pixels: int | None = None,
+) -> float:
     """Share of the mask's pixels inside the projection of the stacked discs (frustum slabs).
 
     Only the mask's bounding box ``bbox`` (x0, y0, x1, y1) is drawn: nothing outside it counts.
@@ -642,7 +735,9 @@ def fit_round(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
         c = _unit(np.array([p[0], p[1], 1.0]))
         return np.arccos(np.clip(rays @ c, -1, 1)) - p[2]
 
-    sol = least_squares(resid, np.array([c0[0] / c0[2], c0[1] / c0[2], g0]), loss="soft_l1", f_scale=1e-3)
+    sol = least_squares(
+        resid, np.array([c0[0] / c0[2], c0[1] / c0[2], g0]), loss="soft_l1", f_scale=1e-3
+    )
     c = _unit(np.array([sol.x[0], sol.x[1], 1.0]))
     gamma = float(sol.x[2])
     ch = c - (c @ lv.e_u) * lv.e_u
@@ -652,14 +747,26 @@ def fit_round(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
     res_rad = float(np.sqrt(np.mean(sol.fun**2)))
     px_cm = dist / float(np.sqrt(camera.fx * camera.fy))
     s = 2.0 * math.hypot(0.5 * px_cm, res_rad * dist)
-    return WorldFit(width_cm=2 * radius, height_cm=2 * radius, model="round", depth_cm=float(dist * np.linalg.norm(ch)),
-                    fit_std_cm=(s, s), coverage=1.0, details={"cone_half_angle_deg": math.degrees(gamma),
-                                                             "residual_px": res_rad / px_cm * dist},
-                    base_height_cm=float(dist * (c @ lv.e_u) - radius))
+    return WorldFit(
+        width_cm=2 * radius,
+        height_cm=2 * radius,
+        model="round",
+        depth_cm=float(dist * np.linalg.norm(ch)),
+        fit_std_cm=(s, s),
+        coverage=1.0,
+        details={"cone_half_angle_deg": math.degrees(gamma), "residual_px": res_rad / px_cm * dist},
+        base_height_cm=float(dist * (c @ lv.e_u) - radius),
+    )
 
 
-def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam, plane: str = "horizontal",
-              thickness_cm: float = 0.0) -> WorldFit:
+def fit_lying(
+    mask: np.ndarray,
+    camera: Camera,
+    up_cam,
+    marker_cam,
+    plane: str = "horizontal",
+    thickness_cm: float = 0.0,
+) -> WorldFit:
     """w x h of an object lying on a horizontal support: the mask mapped onto a plane through its
     centre at the marker's horizontal range and measured along its principal axes; w is the extent
     across its long axis, h along it. ``plane`` "horizontal" is the support itself (flat objects:
@@ -685,9 +792,17 @@ def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam, plane: str =
         f = _unit(ch)  # facing the object's own line of sight: x across it, y up, z to the camera
         R = np.column_stack([-np.cross(lv.e_u, f), lv.e_u, -f])
     rvec = cv2.Rodrigues(R)[0].ravel()
-    fake = MarkerPose(marker_id=0, dictionary="plane", side_cm=1.0, corners_px=((0, 0),) * 4, center_px=(0, 0),
-                      rvec=tuple(map(float, rvec)), tvec_cm=tuple(map(float, plane_pt)),
-                      reprojection_error_px=0.0, tilt_deg=0.0)
+    fake = MarkerPose(
+        marker_id=0,
+        dictionary="plane",
+        side_cm=1.0,
+        corners_px=((0, 0),) * 4,
+        center_px=(0, 0),
+        rvec=tuple(map(float, rvec)),
+        tvec_cm=tuple(map(float, plane_pt)),
+        reprojection_error_px=0.0,
+        tilt_deg=0.0,
+    )
     size = measure_mask(m, fake, camera)
     ext = np.array([size.width_cm, size.height_cm])
     if plane == "horizontal" and thickness_cm > 0 and len(size.corners_marker_cm) == 4:
@@ -695,14 +810,23 @@ def fit_lying(mask: np.ndarray, camera: Camera, up_cam, marker_cam, plane: str =
         ax = np.stack([q[1] - q[0], q[3] - q[0]])
         ext = np.linalg.norm(ax, axis=1)
         ax = ax / ext[:, None]
-        los = np.array([ch @ lv.e1, ch @ lv.e2]) / float(np.linalg.norm(ch))  # line of sight, plane x/y
+        los = np.array([ch @ lv.e1, ch @ lv.e2]) / float(
+            np.linalg.norm(ch)
+        )  # line of sight, plane x/y
         cot = float(np.linalg.norm(ch)) / max(1e-6, -(c @ lv.e_u))
         ext = np.maximum(ext - thickness_cm * cot * np.abs(ax @ los), 0.5 * ext)
     a, b = sorted(map(float, ext))
     base = float(plane_pt @ lv.e_u) - (0.0 if plane == "horizontal" else a / 2.0)
-    fit = WorldFit(width_cm=a, height_cm=b, model="lying", depth_cm=float(np.linalg.norm(ch) * s_ray),
-                   fit_std_cm=(size.width_std_cm, size.height_std_cm), coverage=1.0, details={"plane": plane},
-                   base_height_cm=base)
+    fit = WorldFit(
+        width_cm=a,
+        height_cm=b,
+        model="lying",
+        depth_cm=float(np.linalg.norm(ch) * s_ray),
+        fit_std_cm=(size.width_std_cm, size.height_std_cm),
+        coverage=1.0,
+        details={"plane": plane},
+        base_height_cm=base,
+    )
     # the plane went through the mask's centroid, which perspective pulls towards the camera: put
     # the outline's own centre (that of its extents) at the marker's range instead
     if len(size.corners_marker_cm) == 4:

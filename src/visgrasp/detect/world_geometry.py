@@ -50,8 +50,18 @@ class DiscBatch:
 
     CHUNK = 96  # discs per block of work
 
-    def __init__(self, sdf, camera: Camera, e_u: np.ndarray, e1: np.ndarray, e2: np.ndarray,
-                 alphas: np.ndarray, dist_cm: np.ndarray, tol_px: float, n_theta: int = 48) -> None:
+    def __init__(
+        self,
+        sdf,
+        camera: Camera,
+        e_u: np.ndarray,
+        e1: np.ndarray,
+        e2: np.ndarray,
+        alphas: np.ndarray,
+        dist_cm: np.ndarray,
+        tol_px: float,
+        n_theta: int = 48,
+    ) -> None:
         self.sdf, self.camera, self.tol, self.e_u = sdf, camera, tol_px, e_u
         alphas = np.asarray(alphas, float)
         # per axis, exactly as _Level.facing does it (scalar cos/sin times vectors)
@@ -62,8 +72,10 @@ class DiscBatch:
             e_a[i], e_b[i] = ca * e1 + sa * e2, ca * e2 - sa * e1
         self.e_a, self.D = e_a, np.asarray(dist_cm, float)
         th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
-        self.ring = (np.cos(th)[None, :, None] * e_a[:, None, :]
-                     + np.sin(th)[None, :, None] * e_b[:, None, :])  # (A, n, 3)
+        self.ring = (
+            np.cos(th)[None, :, None] * e_a[:, None, :]
+            + np.sin(th)[None, :, None] * e_b[:, None, :]
+        )  # (A, n, 3)
         self.ring_c = [np.ascontiguousarray(self.ring[:, :, i]) for i in range(3)]  # (A, n) each
         self.base = self.D[:, None] * e_a  # the axes' foot points at eye level (A, 3)
 
@@ -73,15 +85,24 @@ class DiscBatch:
         ok = self.inside_at(a.ravel(), z.ravel(), np.broadcast_to(r, z.shape).ravel())
         return ok.reshape(z.shape)
 
-    def inside_at(self, axis: np.ndarray, z: np.ndarray, r: np.ndarray,
-                  arc: np.ndarray | None = None) -> np.ndarray:
+    def inside_at(
+        self, axis: np.ndarray, z: np.ndarray, r: np.ndarray, arc: np.ndarray | None = None
+    ) -> np.ndarray:
         """(M,) bool: whether disc m, about axis[m] at height z[m] with radius r[m], lies inside;
         ``arc`` (M, n_theta) bool restricts each disc's test to part of its rim."""
         if len(axis) > self.CHUNK:  # in blocks that stay in cache: the same numbers, faster
             c = self.CHUNK
-            return np.concatenate([self.inside_at(axis[i : i + c], z[i : i + c], r[i : i + c],
-                                                  None if arc is None else arc[i : i + c])
-                                   for i in range(0, len(axis), c)])
+            return np.concatenate(
+                [
+                    self.inside_at(
+                        axis[i : i + c],
+                        z[i : i + c],
+                        r[i : i + c],
+                        None if arc is None else arc[i : i + c],
+                    )
+                    for i in range(0, len(axis), c)
+                ]
+            )
         one = len(self.D) == 1  # a single axis: broadcast instead of gathering
         base = self.base if one else self.base[axis]  # (M, 3)
         xyz = []
@@ -108,16 +129,20 @@ class DiscBatch:
             s = np.where(arc, s, np.inf)
         return s.min(axis=-1) >= -self.tol
 
-    def largest(self, z_of_r: list, r_hi: float, arcs: list, n_scan: int = 24,
-                n_bisect: int = 12) -> list[float]:
+    def largest(
+        self, z_of_r: list, r_hi: float, arcs: list, n_scan: int = 24, n_bisect: int = 12
+    ) -> list[float]:
         """`_Discs.largest` for several problems about axis 0 at once: for each i, the largest r
         in [0, r_hi] whose disc at height z_of_r[i](r) lies inside over arcs[i]; 0 if none does."""
         n_p, n_th = len(z_of_r), self.ring.shape[1]
         arc_rows = [np.ones(n_th, bool) if a is None else np.asarray(a, bool) for a in arcs]
         rs = np.linspace(0.0, r_hi, n_scan + 1)
-        ok = self.inside_at(np.zeros(n_p * len(rs), np.intp),
-                            np.concatenate([f(rs) for f in z_of_r]), np.tile(rs, n_p),
-                            np.repeat(np.stack(arc_rows), len(rs), axis=0))
+        ok = self.inside_at(
+            np.zeros(n_p * len(rs), np.intp),
+            np.concatenate([f(rs) for f in z_of_r]),
+            np.tile(rs, n_p),
+            np.repeat(np.stack(arc_rows), len(rs), axis=0),
+        )
         ok = ok.reshape(n_p, len(rs))
         out = [0.0] * n_p
         lo, hi, active = {}, {}, []
@@ -181,4 +206,3 @@ class DiscBatch:
             keep = ok | ~hit[ai]  # an axis whose step failed keeps its heights
             ai, ki = ai[keep], ki[keep]
         return np.where(any0, lo, -1.0)
-

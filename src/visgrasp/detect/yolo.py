@@ -47,7 +47,9 @@ class LetterboxTransform:
     input_h: int
 
     @classmethod
-    def fit(cls, w: int, h: int, input_wh: tuple[int, int], letterbox: bool = True) -> LetterboxTransform:
+    def fit(
+        cls, w: int, h: int, input_wh: tuple[int, int], letterbox: bool = True
+    ) -> LetterboxTransform:
         iw, ih = int(input_wh[0]), int(input_wh[1])
         if w <= 0 or h <= 0 or iw <= 0 or ih <= 0:
             raise DetectionError(f"cannot fit a {w}x{h} frame into a {iw}x{ih} network input")
@@ -95,7 +97,9 @@ def detect_head(shape: tuple[int, ...], num_classes: int | None = None) -> str:
     if len(shape) == 2:
         shape = (1, *shape)
     if len(shape) != 3 or shape[0] != 1:
-        raise DetectionError(f"a YOLO output must be (1, N, 5+C) or (1, 4+C, N), got shape {tuple(shape)}")
+        raise DetectionError(
+            f"a YOLO output must be (1, N, 5+C) or (1, 4+C, N), got shape {tuple(shape)}"
+        )
     a, b = int(shape[1]), int(shape[2])
     if num_classes is None and (a == 4 + len(COCO80)) != (b == 5 + len(COCO80)):
         return "v8" if a == 4 + len(COCO80) else "v5"  # the default labels: COCO's 80 classes
@@ -132,7 +136,9 @@ def decode(
         if arr.ndim == 2:
             arr = arr[None]
         if arr.ndim != 3 or arr.shape[0] != 1:
-            raise DetectionError(f"a YOLO {head} output must be 3-D with batch 1, got shape {arr.shape}")
+            raise DetectionError(
+                f"a YOLO {head} output must be 3-D with batch 1, got shape {arr.shape}"
+            )
         rows = arr[0].T if head == "v8" else arr[0]
         first_cls, normalised = (4 if head == "v8" else 5), None
     else:
@@ -143,7 +149,9 @@ def decode(
             f"{num_classes} labels are configured"
         )
     if rows.shape[1] <= first_cls:
-        raise DetectionError(f"YOLO {head} output rows have {rows.shape[1]} values: no class scores")
+        raise DetectionError(
+            f"YOLO {head} output rows have {rows.shape[1]} values: no class scores"
+        )
     cls_scores = rows[:, first_cls:]
     class_ids = np.argmax(cls_scores, axis=1)
     scores = cls_scores[np.arange(len(rows)), class_ids].astype(np.float64)
@@ -153,7 +161,9 @@ def decode(
     if normalised is None:
         normalised = bool(len(rows)) and float(np.nanmax(np.abs(cxcywh))) <= 2.0
     if normalised:
-        cxcywh = cxcywh * np.array([input_wh[0], input_wh[1], input_wh[0], input_wh[1]], dtype=np.float64)
+        cxcywh = cxcywh * np.array(
+            [input_wh[0], input_wh[1], input_wh[0], input_wh[1]], dtype=np.float64
+        )
     half = cxcywh[:, 2:] / 2.0
     boxes = np.concatenate([cxcywh[:, :2] - half, cxcywh[:, :2] + half], axis=1)
     return boxes, scores, class_ids
@@ -174,13 +184,19 @@ def check_model_file(cfg: DetectorConfig, what: str) -> Path:
     """The model file a config names (a path, or a registry name), sha256-checked when given."""
     um = cfg.user_model
     if um.weights is not None:
-        from ..weights import KNOWN, load_manifest, locate  # checks the sha256, names how to get the file
+        from ..weights import (
+            KNOWN,
+            load_manifest,
+            locate,
+        )  # checks the sha256, names how to get the file
 
         if um.weights_manifest is not None and um.weights not in KNOWN:
             load_manifest(um.weights_manifest)
         return locate(um.weights)
     if cfg.model_path is None:
-        raise DetectionError(f"{what} needs detector.model_path (or detector.user_model.weights, a registry name)")
+        raise DetectionError(
+            f"{what} needs detector.model_path (or detector.user_model.weights, a registry name)"
+        )
     path = Path(cfg.model_path)
     if not path.is_file():
         raise DetectionError(f"detector model file not found: {path}")
@@ -229,7 +245,9 @@ class _YoloBase:
         outs = self.forward(blob)
         boxes, scores, class_ids = decode_outputs(outs, self.head, self.input_wh, self.num_classes)
         h, w = image_bgr.shape[:2]
-        return self.mapper.to_detections(t.to_frame(boxes), scores, class_ids, (w, h), type(self).__name__)
+        return self.mapper.to_detections(
+            t.to_frame(boxes), scores, class_ids, (w, h), type(self).__name__
+        )
 
 
 def _cv2_forward(net, blob: np.ndarray) -> list[np.ndarray]:
@@ -264,20 +282,26 @@ class YoloOnnxDetector(_YoloBase):
             try:
                 self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
             except Exception as exc:  # onnxruntime raises its own untyped errors on a bad file
-                raise DetectionError(f"onnxruntime cannot read {path}: {str(exc).splitlines()[0]}") from None
+                raise DetectionError(
+                    f"onnxruntime cannot read {path}: {str(exc).splitlines()[0]}"
+                ) from None
             self.input_name = self.session.get_inputs()[0].name
         else:
             try:
                 self.net = cv2.dnn.readNetFromONNX(str(path))
             except cv2.error as exc:
-                raise DetectionError(f"cv2.dnn cannot read the ONNX model {path}: {getattr(exc, 'msg', exc)}") from None
+                raise DetectionError(
+                    f"cv2.dnn cannot read the ONNX model {path}: {getattr(exc, 'msg', exc)}"
+                ) from None
 
     def forward(self, blob: np.ndarray) -> list[np.ndarray]:
         if self.runtime == "onnxruntime":
             try:
                 return [np.asarray(self.session.run(None, {self.input_name: blob})[0])]
             except Exception as exc:
-                raise DetectionError(f"detector forward pass failed: {str(exc).splitlines()[0]}") from None
+                raise DetectionError(
+                    f"detector forward pass failed: {str(exc).splitlines()[0]}"
+                ) from None
         return _cv2_forward(self.net, blob)[:1]
 
 
@@ -317,7 +341,16 @@ def _darknet_sections(text: str) -> list[tuple[str, dict[str, str]]]:
 
 
 _DARKNET_NO_WEIGHTS = (
-    "maxpool", "upsample", "shortcut", "yolo", "region", "dropout", "avgpool", "softmax", "scale_channels", "sam",
+    "maxpool",
+    "upsample",
+    "shortcut",
+    "yolo",
+    "region",
+    "dropout",
+    "avgpool",
+    "softmax",
+    "scale_channels",
+    "sam",
 )  # layers that keep the channel count and read nothing from the .weights file
 
 
@@ -364,7 +397,9 @@ class DarknetDetector(_YoloBase):
     def __init__(self, cfg: DetectorConfig):
         weights = check_model_file(cfg, "the darknet backend")
         if cfg.config_path is None:
-            raise DetectionError("the darknet backend needs detector.config_path (the model's .cfg file)")
+            raise DetectionError(
+                "the darknet backend needs detector.config_path (the model's .cfg file)"
+            )
         cfg_path = Path(cfg.config_path)
         if not cfg_path.is_file():
             raise DetectionError(f"Darknet cfg file not found: {cfg_path}")
@@ -376,7 +411,11 @@ class DarknetDetector(_YoloBase):
         if need is not None:
             raw = weights.stat().st_size
             header = np.fromfile(weights, dtype=np.int32, count=3)
-            hdr = 20 if len(header) == 3 and header[0] * 10 + header[1] >= 2 and header[0] < 1000 else 16
+            hdr = (
+                20
+                if len(header) == 3 and header[0] * 10 + header[1] >= 2 and header[0] < 1000
+                else 16
+            )
             have = (raw - hdr) // 4
             if have < need:
                 raise DetectionError(
@@ -394,4 +433,3 @@ class DarknetDetector(_YoloBase):
 
     def forward(self, blob: np.ndarray) -> list[np.ndarray]:
         return _cv2_forward(self.net, blob)
-

@@ -38,8 +38,16 @@ class _M(BaseModel):
 def _inside(rel: str) -> str:
     """A path from annotations.json must stay inside the dataset folder: relative, no '..'."""
     posix, win = PurePosixPath(rel), PureWindowsPath(rel)
-    if posix.is_absolute() or win.is_absolute() or win.drive or ".." in posix.parts or ".." in win.parts:
-        raise ValueError(f"'{rel}' leaves the dataset folder (give a path relative to it, without '..')")
+    if (
+        posix.is_absolute()
+        or win.is_absolute()
+        or win.drive
+        or ".." in posix.parts
+        or ".." in win.parts
+    ):
+        raise ValueError(
+            f"'{rel}' leaves the dataset folder (give a path relative to it, without '..')"
+        )
     if "\x00" in rel:
         raise ValueError("path holds a NUL character")
     return rel
@@ -65,12 +73,27 @@ class CameraInfo(_M):
         return self
 
     def camera(self) -> Camera:
-        return Camera(self.fx, self.fy, self.cx, self.cy, self.width, self.height, np.asarray(self.dist, float))
+        return Camera(
+            self.fx,
+            self.fy,
+            self.cx,
+            self.cy,
+            self.width,
+            self.height,
+            np.asarray(self.dist, float),
+        )
 
     @classmethod
     def from_camera(cls, cam: Camera) -> CameraInfo:
-        return cls(width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
-                   dist=[float(d) for d in cam.dist])
+        return cls(
+            width=cam.width,
+            height=cam.height,
+            fx=cam.fx,
+            fy=cam.fy,
+            cx=cam.cx,
+            cy=cam.cy,
+            dist=[float(d) for d in cam.dist],
+        )
 
 
 class MarkerInfo(_M):
@@ -99,7 +122,9 @@ class ObjectAnn(_M):
     mask_png: str | None = None  # path relative to the dataset folder (never outside it)
     # the object's own w x h: its widest extent across its axis x its extent along it (Table 3)
     size_cm: tuple[Pos, Pos] | None = None
-    size_marker_plane_cm: tuple[Pos, Pos] | None = None  # optional: its projection onto the marker plane
+    size_marker_plane_cm: tuple[Pos, Pos] | None = (
+        None  # optional: its projection onto the marker plane
+    )
     weight_g: Pos | None = None
     is_target: bool = False
     name: str | None = None  # e.g. "plastic bottle A"
@@ -156,7 +181,10 @@ class ImageAnn(_M):
         for i, o in enumerate(self.objects):
             if o.is_target and o.size_cm is None:
                 raise ValueError(f"objects[{i}] is the target but has no size_cm")
-            if o.mask_rle is not None and (o.mask_rle.height, o.mask_rle.width) != (self.height, self.width):
+            if o.mask_rle is not None and (o.mask_rle.height, o.mask_rle.width) != (
+                self.height,
+                self.width,
+            ):
                 raise ValueError(
                     f"objects[{i}].mask_rle is {o.mask_rle.height}x{o.mask_rle.width}, image is "
                     f"{self.height}x{self.width}"
@@ -253,13 +281,19 @@ class FpvDataset:
 
             p = self.root / obj.mask_png
             if not _within(self.root, p):
-                raise DatasetError(f"{p}: mask_png of {ann.file} resolves outside the dataset folder {self.root}")
+                raise DatasetError(
+                    f"{p}: mask_png of {ann.file} resolves outside the dataset folder {self.root}"
+                )
             try:
                 m = read_image_file(p, cv2.IMREAD_GRAYSCALE)
             except ImageError as exc:
-                raise DatasetError(f"{p}: mask_png of {ann.file} is missing or unreadable ({exc})") from None
+                raise DatasetError(
+                    f"{p}: mask_png of {ann.file} is missing or unreadable ({exc})"
+                ) from None
             if m.shape != (ann.height, ann.width):
-                raise DatasetError(f"{p}: mask is {m.shape[1]}x{m.shape[0]}, image {ann.file} is {ann.width}x{ann.height}")
+                raise DatasetError(
+                    f"{p}: mask is {m.shape[1]}x{m.shape[0]}, image {ann.file} is {ann.width}x{ann.height}"
+                )
             return m > 127
         return None
 
@@ -282,7 +316,9 @@ def load_dataset(root: str | Path, check_images: bool = True) -> FpvDataset:
     if not root.is_dir():
         raise DatasetError(f"{root}: dataset folder not found")
     if not path.is_file():
-        raise DatasetError(f"{path}: file not found (an FPV set needs {ANNOTATIONS} beside its images)")
+        raise DatasetError(
+            f"{path}: file not found (an FPV set needs {ANNOTATIONS} beside its images)"
+        )
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -292,7 +328,9 @@ def load_dataset(root: str | Path, check_images: bool = True) -> FpvDataset:
     images = data.get("images") if isinstance(data, dict) else None
     for i, im in enumerate(images if isinstance(images, list) else []):
         if isinstance(im, dict) and im.get("imu") is not None:
-            where = f"{path}: field 'images[{i}].imu'" + (f" ({im['file']})" if isinstance(im.get("file"), str) else "")
+            where = f"{path}: field 'images[{i}].imu'" + (
+                f" ({im['file']})" if isinstance(im.get("file"), str) else ""
+            )
             try:
                 ImuReading.parse_input(im["imu"], where)
             except ImuError as exc:
@@ -309,12 +347,18 @@ def load_dataset(root: str | Path, check_images: bool = True) -> FpvDataset:
             )
         if check_images:
             if not _within(root, root / im.file):
-                raise DatasetError(f"{path}: field 'images[{i}].file': '{im.file}' resolves outside {root}")
+                raise DatasetError(
+                    f"{path}: field 'images[{i}].file': '{im.file}' resolves outside {root}"
+                )
             if not (root / im.file).is_file():
-                raise DatasetError(f"{path}: field 'images[{i}].file': image '{im.file}' not found in {root}")
+                raise DatasetError(
+                    f"{path}: field 'images[{i}].file': image '{im.file}' not found in {root}"
+                )
             cut = truncation((root / im.file).read_bytes())
             if cut is not None:
-                raise DatasetError(f"{path}: field 'images[{i}].file': image '{im.file}' is truncated ({cut})")
+                raise DatasetError(
+                    f"{path}: field 'images[{i}].file': image '{im.file}' is truncated ({cut})"
+                )
             for j, o in enumerate(im.objects):
                 if o.mask_png is not None and not _within(root, root / o.mask_png):
                     raise DatasetError(
@@ -330,8 +374,14 @@ def load_dataset(root: str | Path, check_images: bool = True) -> FpvDataset:
 class DatasetWriter:
     """Writes an FPV set: ``add(image_bgr, ImageAnn-fields)`` per image, then ``close()``."""
 
-    def __init__(self, root: str | Path, camera: Camera, marker: MarkerInfo | None = None,
-                 description: str = "", jpeg_quality: int = 90) -> None:
+    def __init__(
+        self,
+        root: str | Path,
+        camera: Camera,
+        marker: MarkerInfo | None = None,
+        description: str = "",
+        jpeg_quality: int = 90,
+    ) -> None:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.camera = CameraInfo.from_camera(camera)
@@ -340,29 +390,48 @@ class DatasetWriter:
         self.jpeg_quality = int(jpeg_quality)
         self.images: list[ImageAnn] = []
 
-    def add(self, image_bgr: np.ndarray, objects: list[ObjectAnn], marker: MarkerTruth | None,
-            scene: dict | None = None, file: str | None = None, imu: ImuReading | None = None) -> ImageAnn:
+    def add(
+        self,
+        image_bgr: np.ndarray,
+        objects: list[ObjectAnn],
+        marker: MarkerTruth | None,
+        scene: dict | None = None,
+        file: str | None = None,
+        imu: ImuReading | None = None,
+    ) -> ImageAnn:
         import cv2
 
         img = np.asarray(image_bgr)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-            raise DatasetError(f"image must be HxWx3 uint8 BGR, got shape {img.shape} dtype {img.dtype}")
+            raise DatasetError(
+                f"image must be HxWx3 uint8 BGR, got shape {img.shape} dtype {img.dtype}"
+            )
         file = file or f"{len(self.images):06d}.jpg"
         ok = cv2.imwrite(str(self.root / file), img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if not ok:
             raise DatasetError(f"{self.root / file}: cannot write image")
-        ann = ImageAnn(file=file, width=img.shape[1], height=img.shape[0], marker=marker, imu=imu,
-                       objects=objects, scene=scene or {})
+        ann = ImageAnn(
+            file=file,
+            width=img.shape[1],
+            height=img.shape[0],
+            marker=marker,
+            imu=imu,
+            objects=objects,
+            scene=scene or {},
+        )
         self.images.append(ann)
         return ann
 
     def annotations(self) -> FpvAnnotations:
-        return FpvAnnotations(camera=self.camera, marker=self.marker, images=self.images,
-                              description=self.description)
+        return FpvAnnotations(
+            camera=self.camera, marker=self.marker, images=self.images, description=self.description
+        )
 
     def close(self) -> Path:
         path = self.root / ANNOTATIONS
-        path.write_text(self.annotations().model_dump_json(indent=1, exclude_none=True), encoding="utf-8")
+        path.write_text(
+            self.annotations().model_dump_json(indent=1, exclude_none=True), encoding="utf-8"
+        )
         return path
 
 
@@ -383,8 +452,12 @@ def to_coco(ds: FpvDataset) -> dict:
                 "bbox": [x0, y0, x1 - x0, y1 - y0],
                 "area": (x1 - x0) * (y1 - y0),
                 "iscrowd": 0,
-                "attributes": {"material": o.material, "is_target": o.is_target,
-                               "size_cm": list(o.size_cm) if o.size_cm else None, "weight_g": o.weight_g},
+                "attributes": {
+                    "material": o.material,
+                    "is_target": o.is_target,
+                    "size_cm": list(o.size_cm) if o.size_cm else None,
+                    "weight_g": o.weight_g,
+                },
             }
             m = ds.object_mask(im, o)
             if m is not None:

@@ -100,7 +100,9 @@ class Box:
     score: float = 1.0
 
 
-def match_one_to_one(gt: Sequence[Box], det: Sequence[Box], iou_thr: float = 0.5) -> list[int | None]:
+def match_one_to_one(
+    gt: Sequence[Box], det: Sequence[Box], iou_thr: float = 0.5
+) -> list[int | None]:
     """Strict matching in one image: detections by descending score each take the unmatched
     ground-truth box of the same category with the highest IoU >= ``iou_thr``.
 
@@ -133,7 +135,9 @@ def average_precision(recall: np.ndarray, precision: np.ndarray) -> float:
     return float(np.sum((r[idx + 1] - r[idx]) * p[idx + 1]))
 
 
-def mean_average_precision(gt: Sequence[Box], det: Sequence[Box], iou_thr: float = 0.5) -> tuple[float, dict[str, float]]:
+def mean_average_precision(
+    gt: Sequence[Box], det: Sequence[Box], iou_thr: float = 0.5
+) -> tuple[float, dict[str, float]]:
     """mAP over the categories that have ground truth; returns (mAP, AP per category).
 
     >>> g = [Box(0, "cup", (0, 0, 10, 10))]
@@ -161,7 +165,9 @@ def mean_average_precision(gt: Sequence[Box], det: Sequence[Box], iou_thr: float
     return m, per_cat
 
 
-def confusion_matrix(true: Sequence[str], pred: Sequence[str], classes: Sequence[str]) -> np.ndarray:
+def confusion_matrix(
+    true: Sequence[str], pred: Sequence[str], classes: Sequence[str]
+) -> np.ndarray:
     """Counts [i, j] of true class i predicted as j; labels outside ``classes`` are an error."""
     idx = {c: i for i, c in enumerate(classes)}
     cm = np.zeros((len(classes), len(classes)), dtype=int)

@@ -89,10 +89,18 @@ def to_markdown(report: dict[str, Any], title: str = "FPV evaluation") -> str:
         f"| latency per image (total) | {_f(r['latency_ms'].get('total'), 0, ' ms')} |",
     ]
     if r["failure_reasons"]:
-        lines += ["", "Non-TP images by reason: " + ", ".join(f"{md_text(k or 'other')}: {v}" for k, v in r["failure_reasons"].items())]
-    lines += ["", "## Size per object (Table 3 layout)", "",
-              "| object | n | actual w x h (cm) | predicted w x h (cm) | diff % of area | true g | predicted g |",
-              "|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "Non-TP images by reason: "
+            + ", ".join(f"{md_text(k or 'other')}: {v}" for k, v in r["failure_reasons"].items()),
+        ]
+    lines += [
+        "",
+        "## Size per object (Table 3 layout)",
+        "",
+        "| object | n | actual w x h (cm) | predicted w x h (cm) | diff % of area | true g | predicted g |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for row in r["size_table"]:
         lines.append(
             f"| {md_text(row['object'])} | {row['n']} | {row['true_w_cm']:.1f} x {row['true_h_cm']:.1f} | "
@@ -100,19 +108,41 @@ def to_markdown(report: dict[str, Any], title: str = "FPV evaluation") -> str:
             f"{_f(row['weight_true_g'])} | {_f(row['weight_pred_g'])} |"
         )
     if r["size_mape_pct_per_category"]:
-        lines += ["", "Size MAPE per category: " + ", ".join(
-            f"{md_text(k)} {v:.1f}%" for k, v in r["size_mape_pct_per_category"].items())]
-    lines += ["", "## Latency per stage (Table 6 layout)", "", "| stage | mean ms | images |", "|---|---|---|"]
-    for k in sorted(r["latency_ms"], key=lambda s: STAGE_ORDER.index(s) if s in STAGE_ORDER else 99):
+        lines += [
+            "",
+            "Size MAPE per category: "
+            + ", ".join(
+                f"{md_text(k)} {v:.1f}%" for k, v in r["size_mape_pct_per_category"].items()
+            ),
+        ]
+    lines += [
+        "",
+        "## Latency per stage (Table 6 layout)",
+        "",
+        "| stage | mean ms | images |",
+        "|---|---|---|",
+    ]
+    for k in sorted(
+        r["latency_ms"], key=lambda s: STAGE_ORDER.index(s) if s in STAGE_ORDER else 99
+    ):
         lines.append(f"| {md_text(k)} | {r['latency_ms'][k]:.1f} | {r['latency_n'][k]} |")
     if r.get("material_confusion"):
         cls = r["material_classes"]
-        lines += ["", "## Material confusion (rows: true, columns: predicted)", "",
-                  "| | " + " | ".join(cls) + " |", "|---" * (len(cls) + 1) + "|"]
+        lines += [
+            "",
+            "## Material confusion (rows: true, columns: predicted)",
+            "",
+            "| | " + " | ".join(cls) + " |",
+            "|---" * (len(cls) + 1) + "|",
+        ]
         for c, row in zip(cls, r["material_confusion"], strict=True):
             lines.append(f"| {c} | " + " | ".join(str(v) for v in row) + " |")
     if r["ap50_per_category"]:
-        lines += ["", "AP@0.5 per category: " + ", ".join(f"{md_text(k)} {_f(v, 2)}" for k, v in r["ap50_per_category"].items())]
+        lines += [
+            "",
+            "AP@0.5 per category: "
+            + ", ".join(f"{md_text(k)} {_f(v, 2)}" for k, v in r["ap50_per_category"].items()),
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -129,14 +159,24 @@ def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
     rows = report["size_table"]
     if rows:
         fig, ax = plt.subplots(figsize=(8, 0.35 * len(rows) + 1.5))
-        ax.barh([md_text(x["object"]) for x in rows], [x["area_ape_pct"] for x in rows], color="tab:blue")
+        ax.barh(
+            [md_text(x["object"]) for x in rows],
+            [x["area_ape_pct"] for x in rows],
+            color="tab:blue",
+        )
         ax.set_xlabel("size error, % of w*h area")
-        ax.set_title(f"size MAPE {report['size_mape_pct']:.1f}% ({report['sizing']}, {report['detector']})")
+        ax.set_title(
+            f"size MAPE {report['size_mape_pct']:.1f}% ({report['sizing']}, {report['detector']})"
+        )
         fig.tight_layout()
         out.append(out_dir / "size_error.png")
         fig.savefig(out[-1], dpi=90)
         plt.close(fig)
-    pts = [(i["weight_true_g"], i["weight_pred_g"]) for i in report["images"] if i["weight_pred_g"] is not None]
+    pts = [
+        (i["weight_true_g"], i["weight_pred_g"])
+        for i in report["images"]
+        if i["weight_pred_g"] is not None
+    ]
     if pts:
         fig, ax = plt.subplots(figsize=(5, 5))
         t, p = zip(*pts, strict=True)

@@ -16,7 +16,15 @@ from ..errors import ConfigError, MarkerError, NoTargetError, VisgraspError
 from ..records import MATERIALS, Detection
 from ..vocabulary import CONTAINERS
 from .dataset import FpvDataset, ImageAnn
-from .metrics import Box, confusion_matrix, iou, mad, mape_pct, mean_average_precision, size_area_ape_pct
+from .metrics import (
+    Box,
+    confusion_matrix,
+    iou,
+    mad,
+    mape_pct,
+    mean_average_precision,
+    size_area_ape_pct,
+)
 
 DETECTORS = ("oracle", "default")
 SIZINGS = ("bbox", "mask")
@@ -44,7 +52,9 @@ class ImageResult:
     weight_true_g: float | None = None
     weight_pred_g: float | None = None
     weight_ape_pct: float | None = None
-    weight_fill_given_g: float | None = None  # the same shape x density model at the true fill level
+    weight_fill_given_g: float | None = (
+        None  # the same shape x density model at the true fill level
+    )
     weight_full_g: float | None = None  # the paper's protocol: every container full
     timings_ms: dict[str, float] = field(default_factory=dict)
     error: str | None = None
@@ -67,24 +77,50 @@ class _OracleDetector:
                     from ..records import MaskRLE
 
                     mask = o.mask_rle or MaskRLE.encode(m)
-            dets.append(Detection(category=o.category, bbox_xyxy=o.bbox_xyxy, score=1.0, mask=mask, source="oracle"))
+            dets.append(
+                Detection(
+                    category=o.category,
+                    bbox_xyxy=o.bbox_xyxy,
+                    score=1.0,
+                    mask=mask,
+                    source="oracle",
+                )
+            )
         self.current = dets
 
     def detect(self, image_bgr: np.ndarray) -> list[Detection]:
         return list(self.current)
 
 
-def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_threshold: float | None = None,
-              world: str = "on", detector_config=None):
+def _pipeline(
+    ds: FpvDataset,
+    detector: str,
+    sizing: str,
+    material: str,
+    score_threshold: float | None = None,
+    world: str = "on",
+    detector_config=None,
+):
     from ..config import ArucoConfig, CameraConfig, PipelineConfig, SizingConfig
     from ..detect.sizing import ArucoSizer
     from ..pipeline import Pipeline
 
     cam = ds.annotations.camera
     cfg = PipelineConfig(
-        camera=CameraConfig(width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
-                            dist=list(cam.dist)),
-        aruco=ArucoConfig(dictionary=ds.marker.dictionary, marker_id=ds.marker.marker_id, side_cm=ds.marker.side_cm),
+        camera=CameraConfig(
+            width=cam.width,
+            height=cam.height,
+            fx=cam.fx,
+            fy=cam.fy,
+            cx=cam.cx,
+            cy=cam.cy,
+            dist=list(cam.dist),
+        ),
+        aruco=ArucoConfig(
+            dictionary=ds.marker.dictionary,
+            marker_id=ds.marker.marker_id,
+            side_cm=ds.marker.side_cm,
+        ),
         sizing=SizingConfig(method=sizing, world=world),
     )
     if detector_config is not None:
@@ -96,10 +132,14 @@ def _pipeline(ds: FpvDataset, detector: str, sizing: str, material: str, score_t
     oracle = _OracleDetector(with_masks=sizing == "mask") if detector == "oracle" else None
     # the pipeline itself runs GrabCut inside the box when the mask method has no detector mask
     sizer = ArucoSizer(cfg.aruco, ds.camera, cfg.sizing)
-    pipe = Pipeline(cfg, detector=oracle, sizer=sizer, load_default_material_classifier=material != "given")
+    pipe = Pipeline(
+        cfg, detector=oracle, sizer=sizer, load_default_material_classifier=material != "given"
+    )
     if material == "classifier" and pipe.material_classifier is None:
-        raise ConfigError("--material classifier: no material classifier is available "
-                          f"({pipe.material_load_note})")
+        raise ConfigError(
+            "--material classifier: no material classifier is available "
+            f"({pipe.material_load_note})"
+        )
     return pipe, oracle, sizer
 
 
@@ -111,10 +151,18 @@ def _material_label(est) -> str | None:
     return est.label
 
 
-def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str | None = None,
-             material: str = "auto",
-             progress: bool = False, limit: int | None = None, score_threshold: float | None = None,
-             world: str = "on", detector_config=None, default_detector=None) -> dict[str, Any]:
+def evaluate(
+    ds: FpvDataset,
+    detector: str = "oracle",
+    sizing: str | None = None,
+    material: str = "auto",
+    progress: bool = False,
+    limit: int | None = None,
+    score_threshold: float | None = None,
+    world: str = "on",
+    detector_config=None,
+    default_detector=None,
+) -> dict[str, Any]:
     """Evaluate the pipeline on ``ds``; returns the report as a JSON-ready dict.
 
     ``score_threshold`` overrides the default detector's (the paper's 0.75); ``detector_config``
@@ -134,7 +182,9 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str | None = None
         raise ConfigError(f"unknown sizing '{sizing}'; choose from {SIZINGS}")
     if material not in MATERIAL_MODES:
         raise ConfigError(f"unknown material mode '{material}'; choose from {MATERIAL_MODES}")
-    pipe, oracle, sizer = _pipeline(ds, detector, sizing, material, score_threshold, world, detector_config)
+    pipe, oracle, sizer = _pipeline(
+        ds, detector, sizing, material, score_threshold, world, detector_config
+    )
     if detector == "default" and default_detector is not None:
         pipe._detector = default_detector
     use_given = material == "given" or (material == "auto" and pipe.material_classifier is None)
@@ -158,11 +208,19 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str | None = None
         if oracle is not None:
             oracle.set_image(ds, ann)
         tgt = ann.target
-        given = tgt.material if (use_given and tgt is not None and tgt.material in known_materials) else None
+        given = (
+            tgt.material
+            if (use_given and tgt is not None and tgt.material in known_materials)
+            else None
+        )
         res = ImageResult(file=ann.file, outcome="miss")
         if tgt is not None:
             res.target_name, res.category = tgt.name or tgt.category, tgt.category
-            res.material_true, res.size_true_cm, res.weight_true_g = tgt.material, tgt.size_cm, tgt.weight_g
+            res.material_true, res.size_true_cm, res.weight_true_g = (
+                tgt.material,
+                tgt.size_cm,
+                tgt.weight_g,
+            )
         out = None
         try:
             out = pipe.run(img, ann.imu, material=given)
@@ -195,12 +253,18 @@ def evaluate(ds: FpvDataset, detector: str = "oracle", sizing: str | None = None
                     mat = out.material.label
                     try:
                         res.weight_fill_given_g = pipe.weight_model.estimate(
-                            label, out.size, mat, fill_fraction=tgt.fill_fraction).grams
-                        res.weight_full_g = pipe.weight_model.estimate(label, out.size, mat, fill_fraction=1.0).grams
+                            label, out.size, mat, fill_fraction=tgt.fill_fraction
+                        ).grams
+                        res.weight_full_g = pipe.weight_model.estimate(
+                            label, out.size, mat, fill_fraction=1.0
+                        ).grams
                     except VisgraspError:
                         pass
             if out.material is not None:
-                res.material_pred, res.material_source = _material_label(out.material), out.material.source
+                res.material_pred, res.material_source = (
+                    _material_label(out.material),
+                    out.material.source,
+                )
         results.append(res)
     wall_s = time.perf_counter() - t_start
     rep = _summarise(results, gt_boxes, det_boxes, ds, detector, sizing, use_given, wall_s)
@@ -220,7 +284,9 @@ def _score(res: ImageResult, out, ann: ImageAnn, ds: FpvDataset) -> None:
         return
     true_c = np.mean(np.asarray(ann.marker.corners_px), axis=0)
     side = float(np.linalg.norm(np.subtract(ann.marker.corners_px[0], ann.marker.corners_px[1])))
-    if mk.marker_id != ds.marker.marker_id or math.dist(mk.center_px, true_c) > max(5.0, 0.5 * side):
+    if mk.marker_id != ds.marker.marker_id or math.dist(mk.center_px, true_c) > max(
+        5.0, 0.5 * side
+    ):
         res.outcome, res.reason = "fp", "wrong marker"
         return
     if out.target is None:
@@ -254,17 +320,32 @@ def _weight_protocols(weighed: list[ImageResult], cont: list[ImageResult]) -> di
         for suffix, rows in (("", weighed), ("_containers", cont)):
             rs = [r for r in rows if getattr(r, attr) is not None]
             out[f"weight_mape_pct_{key}{suffix}"] = (
-                mape_pct([r.weight_true_g for r in rs], [getattr(r, attr) for r in rs]) if rs else None)
+                mape_pct([r.weight_true_g for r in rs], [getattr(r, attr) for r in rs])
+                if rs
+                else None
+            )
     return out
 
 
-def _summarise(results: list[ImageResult], gt_boxes, det_boxes, ds: FpvDataset, detector: str, sizing: str,
-               use_given: bool, wall_s: float) -> dict[str, Any]:
+def _summarise(
+    results: list[ImageResult],
+    gt_boxes,
+    det_boxes,
+    ds: FpvDataset,
+    detector: str,
+    sizing: str,
+    use_given: bool,
+    wall_s: float,
+) -> dict[str, Any]:
     from .metrics import detection_rate
 
     n = len(results)
     outcomes = [r.outcome for r in results]
-    m50, ap = mean_average_precision(gt_boxes, det_boxes, IOU_THRESHOLD) if gt_boxes else (float("nan"), {})
+    m50, ap = (
+        mean_average_precision(gt_boxes, det_boxes, IOU_THRESHOLD)
+        if gt_boxes
+        else (float("nan"), {})
+    )
     tp = [r for r in results if r.outcome == "tp"]
     sized = [r for r in tp if r.size_ape_pct is not None]
     weighed = [r for r in tp if r.weight_ape_pct is not None]
@@ -278,24 +359,37 @@ def _summarise(results: list[ImageResult], gt_boxes, det_boxes, ds: FpvDataset, 
         rs = by_obj[name]
         tw, th = np.mean([r.size_true_cm for r in rs], axis=0)
         pw, ph = np.mean([r.size_pred_cm for r in rs], axis=0)
-        table.append({
-            "object": name, "n": len(rs), "true_w_cm": float(tw), "true_h_cm": float(th),
-            "pred_w_cm": float(pw), "pred_h_cm": float(ph),
-            "area_ape_pct": float(np.mean([r.size_ape_pct for r in rs])),
-            "weight_true_g": _mean([r.weight_true_g for r in rs]), "weight_pred_g": _mean([r.weight_pred_g for r in rs]),
-        })
+        table.append(
+            {
+                "object": name,
+                "n": len(rs),
+                "true_w_cm": float(tw),
+                "true_h_cm": float(th),
+                "pred_w_cm": float(pw),
+                "pred_h_cm": float(ph),
+                "area_ape_pct": float(np.mean([r.size_ape_pct for r in rs])),
+                "weight_true_g": _mean([r.weight_true_g for r in rs]),
+                "weight_pred_g": _mean([r.weight_pred_g for r in rs]),
+            }
+        )
     by_cat = defaultdict(list)
     for r in sized:
         by_cat[r.category].append(r.size_ape_pct)
 
-    mat_rows = [r for r in tp if r.material_pred is not None and r.material_source in ("classifier", "conservative")]
+    mat_rows = [
+        r
+        for r in tp
+        if r.material_pred is not None and r.material_source in ("classifier", "conservative")
+    ]
     classes = list(MATERIALS)
     mat_rows = [r for r in mat_rows if r.material_true in classes and r.material_pred in classes]
     if use_given or not mat_rows:
         mat_acc, cm = None, None
     else:
         mat_acc = float(np.mean([r.material_true == r.material_pred for r in mat_rows]))
-        cm = confusion_matrix([r.material_true for r in mat_rows], [r.material_pred for r in mat_rows], classes).tolist()
+        cm = confusion_matrix(
+            [r.material_true for r in mat_rows], [r.material_pred for r in mat_rows], classes
+        ).tolist()
 
     stages: dict[str, list[float]] = defaultdict(list)
     for r in results:
@@ -320,9 +414,19 @@ def _summarise(results: list[ImageResult], gt_boxes, det_boxes, ds: FpvDataset, 
         "size_mape_pct_per_category": {k: float(np.mean(v)) for k, v in sorted(by_cat.items())},
         "size_table": table,
         "n_weighed": len(weighed),
-        "weight_mape_pct": mape_pct([r.weight_true_g for r in weighed], [r.weight_pred_g for r in weighed]) if weighed else None,
-        "weight_mad_g": mad([r.weight_true_g for r in weighed], [r.weight_pred_g for r in weighed]) if weighed else None,
-        "weight_mape_pct_containers": mape_pct([r.weight_true_g for r in cont], [r.weight_pred_g for r in cont]) if cont else None,
+        "weight_mape_pct": mape_pct(
+            [r.weight_true_g for r in weighed], [r.weight_pred_g for r in weighed]
+        )
+        if weighed
+        else None,
+        "weight_mad_g": mad([r.weight_true_g for r in weighed], [r.weight_pred_g for r in weighed])
+        if weighed
+        else None,
+        "weight_mape_pct_containers": mape_pct(
+            [r.weight_true_g for r in cont], [r.weight_pred_g for r in cont]
+        )
+        if cont
+        else None,
         **_weight_protocols(weighed, cont),
         "material_accuracy": mat_acc,
         "material_classes": classes,

@@ -25,7 +25,6 @@ from ..fragility import Fragility, FragilityTable, default_fragility
 from ..glove import GloveModel, default_glove
 from ..records import FINGERS, GraspPlan, GraspType, ImuReading, WeightEstimate
 
-
 _MAX_SOLVE_N = 1.0e4  # an LP bound only: "any force at all" for the geometry test
 
 
@@ -113,8 +112,13 @@ def solve_contact_forces(
             a_ub.append(row)
             b_ub.append(max_force_n)
     res = linprog(
-        np.ones(nv), A_ub=np.array(a_ub) if a_ub else None, b_ub=np.array(b_ub) if b_ub else None,
-        A_eq=np.array(a_eq), b_eq=np.array(b_eq), bounds=(0, None), method="highs",
+        np.ones(nv),
+        A_ub=np.array(a_ub) if a_ub else None,
+        b_ub=np.array(b_ub) if b_ub else None,
+        A_eq=np.array(a_eq),
+        b_eq=np.array(b_eq),
+        bounds=(0, None),
+        method="highs",
     )
     if res.status != 0:
         return None
@@ -128,8 +132,12 @@ _NOT_OPPOSED = object()
 
 
 def _opposed_closed_form(
-    n: np.ndarray, load: np.ndarray, mu: float, equal_groups: list[list[int]] | None,
-    min_force_n: float, max_force_n: float | None,
+    n: np.ndarray,
+    load: np.ndarray,
+    mu: float,
+    equal_groups: list[list[int]] | None,
+    min_force_n: float,
+    max_force_n: float | None,
 ):
     """The LP's optimum when pad 0 (the thumb) faces k pads of exactly opposite normal that press
     equally (k = 1, or one equal group of them all): the normal forces then only differ along n_0,
@@ -183,7 +191,9 @@ class ForcePlanner:
     ):
         self.config = config or ForceConfig()
         cfg = self.config
-        self.glove = glove or (GloveModel.load(cfg.glove_file) if cfg.glove_file else default_glove())
+        self.glove = glove or (
+            GloveModel.load(cfg.glove_file) if cfg.glove_file else default_glove()
+        )
         self.fragility_table = fragility or (
             FragilityTable.load(cfg.fragility_file) if cfg.fragility_file else default_fragility()
         )
@@ -227,13 +237,21 @@ class ForcePlanner:
 
     def hardware_cap(self) -> float:
         cfg = self.config
-        return float(min(cfg.hardware_max_force_n, cfg.hardware_max_thumb_torque_nmm / self.glove.thumb_lever_mm))
+        return float(
+            min(
+                cfg.hardware_max_force_n,
+                cfg.hardware_max_thumb_torque_nmm / self.glove.thumb_lever_mm,
+            )
+        )
 
     def force_cap(self, category: str, material: str) -> float:
         """Largest force any single contact may apply: the crush quantile of the fragility table,
         any extra configured cap, and the hardware (fingertip force, thumb torque / lever)."""
         cfg = self.config
-        caps = [self.hardware_cap(), self.fragility(category, material).quantile(cfg.crush_quantile)]
+        caps = [
+            self.hardware_cap(),
+            self.fragility(category, material).quantile(cfg.crush_quantile),
+        ]
         if material in cfg.material_cap_n:
             caps.append(cfg.material_cap_n[material])
         if category in cfg.category_cap_n:
@@ -243,13 +261,21 @@ class ForcePlanner:
     def normals(self, gtype: GraspType) -> np.ndarray:
         if gtype not in self._normals:
             frames = self.glove.contact_frames(gtype)
-            self._normals[gtype] = np.array([frames[f][1][:, 2] for f in self.glove.contact_fingers(gtype)])
+            self._normals[gtype] = np.array(
+                [frames[f][1][:, 2] for f in self.glove.contact_fingers(gtype)]
+            )
         return self._normals[gtype]
 
     # ------------------------------------------------------------------ Eq. 22
     def solve(
-        self, gtype: GraspType, mu: float, load_mag_n: float, direction: np.ndarray | None,
-        *, min_force_n: float | None = None, max_force_n: float | None = None,
+        self,
+        gtype: GraspType,
+        mu: float,
+        load_mag_n: float,
+        direction: np.ndarray | None,
+        *,
+        min_force_n: float | None = None,
+        max_force_n: float | None = None,
     ) -> ContactSolution | None:
         """Minimal contact forces holding `load_mag_n` along `direction` (glove frame; None: the
         worst direction over a set of candidates). None when no solution exists."""
@@ -270,8 +296,15 @@ class ForcePlanner:
         best: ContactSolution | None = None
         for d in dirs:
             load = load_mag_n * d
-            sol = solve_contact_forces(nrm, load, mu, edges=cfg.friction_cone_edges, equal_groups=groups,
-                                       min_force_n=fmin, max_force_n=max_force_n)
+            sol = solve_contact_forces(
+                nrm,
+                load,
+                mu,
+                edges=cfg.friction_cone_edges,
+                equal_groups=groups,
+                min_force_n=fmin,
+                max_force_n=max_force_n,
+            )
             if sol is None:  # some orientation it cannot hold: so not the worst case either
                 return None
             cs = ContactSolution(fingers, sol[0], sol[1], nrm, load)
@@ -279,7 +312,9 @@ class ForcePlanner:
                 best = cs
         return best
 
-    def _worst_direction(self, gtype: GraspType, mu: float, nrm: np.ndarray, groups) -> np.ndarray | None:
+    def _worst_direction(
+        self, gtype: GraspType, mu: float, nrm: np.ndarray, groups
+    ) -> np.ndarray | None:
         """The load direction needing the most total normal force, over the 26 directions of a
         cube and four tangential to the thumb's pad; None if some direction cannot be held. Found
         without the minimum contact force (the LP is then linear in the load, so the direction
@@ -291,7 +326,9 @@ class ForcePlanner:
             dirs += [t1, -t1, np.cross(v, t1), -np.cross(v, t1)]
         best, best_total = None, -1.0
         for d in dirs:
-            sol = solve_contact_forces(nrm, d, mu, edges=self.config.friction_cone_edges, equal_groups=groups)
+            sol = solve_contact_forces(
+                nrm, d, mu, edges=self.config.friction_cone_edges, equal_groups=groups
+            )
             if sol is None:  # some orientation it cannot hold: so not the worst case either
                 return None
             if sol[0].sum() > best_total + 1e-12:
@@ -299,7 +336,12 @@ class ForcePlanner:
         return best
 
     def load_magnitude_n(self, mass_g: float, safety_factor: float = 1.0) -> float:
-        return safety_factor * mass_g / 1000.0 * (self.glove.gravity_mps2 + self.config.lift_acceleration_mps2)
+        return (
+            safety_factor
+            * mass_g
+            / 1000.0
+            * (self.glove.gravity_mps2 + self.config.lift_acceleration_mps2)
+        )
 
     def plan(
         self,
@@ -325,13 +367,33 @@ class ForcePlanner:
             raise PlanningError(f"mass must be a positive finite number, got {mass_g}")
         load = self.load_magnitude_n(mass_g, cfg.safety_factor)
         direction = None if imu is None else support_direction_in_glove(imu)
-        return self.plan_from_load(gtype, category, material, mu, load, direction, cap, mass_g=mass_g,
-                                   safety_factor=cfg.safety_factor)
+        return self.plan_from_load(
+            gtype,
+            category,
+            material,
+            mu,
+            load,
+            direction,
+            cap,
+            mass_g=mass_g,
+            safety_factor=cfg.safety_factor,
+        )
 
     def plan_from_load(
-        self, gtype: GraspType, category: str, material: str, mu: float, load_n: float,
-        direction: np.ndarray | None, cap: float, *, mass_g: float, safety_factor: float = 1.0,
-        scale_to_n: float | None = None, required_max_n: float | None = None, **extra,
+        self,
+        gtype: GraspType,
+        category: str,
+        material: str,
+        mu: float,
+        load_n: float,
+        direction: np.ndarray | None,
+        cap: float,
+        *,
+        mass_g: float,
+        safety_factor: float = 1.0,
+        scale_to_n: float | None = None,
+        required_max_n: float | None = None,
+        **extra,
     ) -> GraspPlan:
         """A GraspPlan from the LP at `load_n`; forces scaled so the largest is `scale_to_n` if
         given; capped at `cap` per contact, infeasibility reported with the reason."""
@@ -343,8 +405,10 @@ class ForcePlanner:
             forces = np.full(len(fingers), cap)
             forces[1:] = cap / max(1, len(fingers) - 1)
             feasible = False
-            reason = (f"the {gtype.value} grasp cannot hold the object at this orientation "
-                      f"(mu = {mu:.2f}): no contact forces balance the load")
+            reason = (
+                f"the {gtype.value} grasp cannot hold the object at this orientation "
+                f"(mu = {mu:.2f}): no contact forces balance the load"
+            )
             required_total = float("inf")
             sol_fingers = fingers
         else:
@@ -361,26 +425,42 @@ class ForcePlanner:
             forces = forces * (cap / worst)
             if sol is not None and scale_to_n is None:
                 feasible = False
-                reason = (f"the grasp needs {worst:.2f} N at one contact, past the cap of {cap:.2f} N "
-                          f"(fragility / hardware)")
+                reason = (
+                    f"the grasp needs {worst:.2f} N at one contact, past the cap of {cap:.2f} N "
+                    f"(fragility / hardware)"
+                )
         out = {f: 0.0 for f in FINGERS}
         for f, v in zip(sol_fingers, forces):
             out[f] = float(v)
-        torque = min(out["thumb"] * self.glove.thumb_lever_mm, self.config.hardware_max_thumb_torque_nmm)
+        torque = min(
+            out["thumb"] * self.glove.thumb_lever_mm, self.config.hardware_max_thumb_torque_nmm
+        )
         g_glove = None if direction is None else tuple(float(-x) for x in direction)
         return GraspPlan(
-            grasp_type=gtype, finger_forces_n=out, thumb_torque_nmm=torque, friction_coefficient=mu,
-            mass_g=mass_g, material=material, safety_factor=max(1.0, safety_factor),
+            grasp_type=gtype,
+            finger_forces_n=out,
+            thumb_torque_nmm=torque,
+            friction_coefficient=mu,
+            mass_g=mass_g,
+            material=material,
+            safety_factor=max(1.0, safety_factor),
             required_total_normal_n=required_total if math.isfinite(required_total) else 0.0,
-            force_cap_n=cap, capped=capped, contact_fingers=list(sol_fingers), gravity_in_glove=g_glove,
-            feasible=feasible, infeasible_reason=reason, **extra,
+            force_cap_n=cap,
+            capped=capped,
+            contact_fingers=list(sol_fingers),
+            gravity_in_glove=g_glove,
+            feasible=feasible,
+            infeasible_reason=reason,
+            **extra,
         )
 
     def plan_warnings(self, plan: GraspPlan) -> list[str]:
         out = []
         if not plan.feasible and plan.infeasible_reason:
-            out.append(f"infeasible grasp: {plan.infeasible_reason}; the plan presses at the cap and the slip "
-                       "controller must close the rest")
+            out.append(
+                f"infeasible grasp: {plan.infeasible_reason}; the plan presses at the cap and the slip "
+                "controller must close the rest"
+            )
         elif plan.capped:
             planned = sum(plan.finger_forces_n.values())
             out.append(

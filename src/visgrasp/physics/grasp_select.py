@@ -19,13 +19,28 @@ Shape = Literal["cylinder", "sphere", "box", "thin", "dish"]
 Rigidity = Literal["rigid", "soft"]
 
 # MagicHand Table I: rigidity by material (plastic soft; wood, glass, ceramic, steel rigid).
-RIGIDITY: dict[str, Rigidity] = {"plastic": "soft", "wood": "rigid", "glass": "rigid", "ceramic": "rigid",
-                                 "metal": "rigid"}
+RIGIDITY: dict[str, Rigidity] = {
+    "plastic": "soft",
+    "wood": "rigid",
+    "glass": "rigid",
+    "ceramic": "rigid",
+    "metal": "rigid",
+}
 # The shape a category usually has (COCO categories of visgrasp).
 SHAPE: dict[str, Shape] = {
-    "bottle": "cylinder", "cup": "cylinder", "wine glass": "cylinder", "vase": "cylinder", "banana": "cylinder",
-    "bowl": "dish", "apple": "sphere", "orange": "sphere", "sports ball": "sphere", "cell phone": "box",
-    "spoon": "thin", "fork": "thin", "knife": "thin",
+    "bottle": "cylinder",
+    "cup": "cylinder",
+    "wine glass": "cylinder",
+    "vase": "cylinder",
+    "banana": "cylinder",
+    "bowl": "dish",
+    "apple": "sphere",
+    "orange": "sphere",
+    "sports ball": "sphere",
+    "cell phone": "box",
+    "spoon": "thin",
+    "fork": "thin",
+    "knife": "thin",
 }
 
 
@@ -44,20 +59,31 @@ class GraspFeatures:
     def __post_init__(self) -> None:
         dims = sorted((self.length_cm, self.height_cm, self.width_cm), reverse=True)
         if not all(d > 0 for d in dims) or not self.mass_g > 0:
-            raise PlanningError(f"grasp features need positive dimensions and mass, got {dims} cm, {self.mass_g} g")
+            raise PlanningError(
+                f"grasp features need positive dimensions and mass, got {dims} cm, {self.mass_g} g"
+            )
         object.__setattr__(self, "length_cm", dims[0])
         object.__setattr__(self, "height_cm", dims[1])
         object.__setattr__(self, "width_cm", dims[2])
 
     @classmethod
-    def from_estimates(cls, category: str, width_cm: float, height_cm: float, mass_g: float, material: str,
-                       depth_cm: float | None = None) -> GraspFeatures:
+    def from_estimates(
+        cls,
+        category: str,
+        width_cm: float,
+        height_cm: float,
+        mass_g: float,
+        material: str,
+        depth_cm: float | None = None,
+    ) -> GraspFeatures:
         """Features from the pipeline's records: the unseen depth is taken as the width for round
         shapes and a tenth of it for thin ones."""
         shape = SHAPE.get(category, "box")
         if depth_cm is None:
             depth_cm = {"thin": 0.1 * min(width_cm, height_cm)}.get(shape, min(width_cm, height_cm))
-        return cls(width_cm, height_cm, depth_cm, mass_g, shape, RIGIDITY.get(material, "rigid"), material)
+        return cls(
+            width_cm, height_cm, depth_cm, mass_g, shape, RIGIDITY.get(material, "rigid"), material
+        )
 
 
 class GraspSelector:
@@ -70,7 +96,9 @@ class GraspSelector:
     'tip'
     """
 
-    def __init__(self, max_aperture_cm: float = 10.0, precision_max_g: float = 150.0, small_cm: float = 4.5):
+    def __init__(
+        self, max_aperture_cm: float = 10.0, precision_max_g: float = 150.0, small_cm: float = 4.5
+    ):
         self.max_aperture_cm = max_aperture_cm  # widest object the glove's power wrap closes around
         self.precision_max_g = precision_max_g  # a fingertip grasp holds up to about this much
         self.small_cm = small_cm  # below this a ball or box is held in the fingertips
@@ -84,7 +112,10 @@ class GraspSelector:
             if f.length_cm <= self.small_cm and f.mass_g <= self.precision_max_g:
                 return GraspType.TRIPOD, "small ball: precision circular (thumb, index, middle)"
             if f.width_cm > self.max_aperture_cm:
-                return GraspType.TRIPOD, f"wider than the glove's {self.max_aperture_cm:g} cm wrap: pinch it"
+                return (
+                    GraspType.TRIPOD,
+                    f"wider than the glove's {self.max_aperture_cm:g} cm wrap: pinch it",
+                )
             return GraspType.SPHERICAL, "ball: power circular"
         if f.shape == "dish" or f.width_cm > self.max_aperture_cm:
             return GraspType.TRIPOD, "open dish or wider than the glove's wrap: pinch the rim"
@@ -122,7 +153,9 @@ class GraspOverrides:
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"grasp overrides file {p} is not JSON: {exc}") from None
         if not isinstance(data, dict):
-            raise ConfigError(f"grasp overrides file {p} must hold an object {{category: grasp type}}")
+            raise ConfigError(
+                f"grasp overrides file {p} must hold an object {{category: grasp type}}"
+            )
         table = {}
         for cat, g in data.items():
             try:
@@ -130,7 +163,8 @@ class GraspOverrides:
             except ValueError:
                 raise ConfigError(
                     f"grasp overrides file {p}: '{cat}': unknown grasp type {g!r}; "
-                    f"choose from {[t.value for t in GraspType]}") from None
+                    f"choose from {[t.value for t in GraspType]}"
+                ) from None
         return cls(p, table)
 
     def teach(self, category: str, grasp: GraspType | str) -> None:
@@ -138,7 +172,9 @@ class GraspOverrides:
         try:
             self.table[category] = GraspType(grasp)
         except ValueError:
-            raise ConfigError(f"unknown grasp type {grasp!r}; choose from {[t.value for t in GraspType]}") from None
+            raise ConfigError(
+                f"unknown grasp type {grasp!r}; choose from {[t.value for t in GraspType]}"
+            ) from None
         self._write()
 
     def forget(self, category: str) -> None:
@@ -149,5 +185,8 @@ class GraspOverrides:
     def _write(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_suffix(self.path.suffix + ".tmp")  # never leave a half-written file
-        tmp.write_text(json.dumps({k: v.value for k, v in sorted(self.table.items())}, indent=2), encoding="utf-8")
+        tmp.write_text(
+            json.dumps({k: v.value for k, v in sorted(self.table.items())}, indent=2),
+            encoding="utf-8",
+        )
         tmp.replace(self.path)

@@ -18,22 +18,26 @@ from ..records import ImuCalibration, ImuReading, ImuSample, ImuWindow
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     w, x, y, z = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def quat_from_matrix(r: np.ndarray) -> np.ndarray:
@@ -105,12 +109,16 @@ class EllipsoidRLS:
         try:
             centre = -np.linalg.solve(m, u)
         except np.linalg.LinAlgError:
-            raise ImuError("magnetometer samples do not span an ellipsoid (rotate the glove through all axes)") from None
+            raise ImuError(
+                "magnetometer samples do not span an ellipsoid (rotate the glove through all axes)"
+            ) from None
         k = 1.0 + u @ np.linalg.solve(m, u)
         mn = m / k
         w, v = np.linalg.eigh(mn)
         if not (w > 0).all():
-            raise ImuError("magnetometer samples do not fit an ellipsoid (rotate the glove through all axes)")
+            raise ImuError(
+                "magnetometer samples do not fit an ellipsoid (rotate the glove through all axes)"
+            )
         sqrt_m = v @ np.diag(np.sqrt(w)) @ v.T  # unit sphere: |sqrt_m (x - c)| = 1 (scaled units)
         hard = centre / 1e-2
         field = field_ut if field_ut is not None else 50.0
@@ -118,7 +126,9 @@ class EllipsoidRLS:
         return hard, soft, float(field)
 
 
-def calibrate_magnetometer(mag_ut: np.ndarray, field_ut: float | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+def calibrate_magnetometer(
+    mag_ut: np.ndarray, field_ut: float | None = None
+) -> tuple[np.ndarray, np.ndarray, float]:
     """RLS ellipsoid fit over samples (n, 3); `field_ut` None: keep the mean radius of the data."""
     rls = EllipsoidRLS()
     mags = np.asarray(mag_ut, dtype=float)
@@ -142,8 +152,14 @@ class OrientationEkf:
     True
     """
 
-    def __init__(self, calibration: ImuCalibration | None = None, gyro_noise: float = 0.01,
-                 bias_noise: float = 1e-4, accel_noise: float = 0.05, mag_noise: float = 0.05):
+    def __init__(
+        self,
+        calibration: ImuCalibration | None = None,
+        gyro_noise: float = 0.01,
+        bias_noise: float = 1e-4,
+        accel_noise: float = 0.05,
+        mag_noise: float = 0.05,
+    ):
         self.cal = calibration or ImuCalibration()
         self.qg, self.qb, self.ra, self.rm = gyro_noise, bias_noise, accel_noise, mag_noise
 
@@ -153,7 +169,9 @@ class OrientationEkf:
         gyr = np.asarray(s.gyro_rps) - np.asarray(c.gyro_bias_rps)
         mag = None
         if s.mag_ut is not None:
-            mag = np.asarray(c.mag_soft_iron) @ (np.asarray(s.mag_ut) - np.asarray(c.mag_hard_iron_ut))
+            mag = np.asarray(c.mag_soft_iron) @ (
+                np.asarray(s.mag_ut) - np.asarray(c.mag_hard_iron_ut)
+            )
         return acc, gyr, mag
 
     @staticmethod
@@ -166,7 +184,9 @@ class OrientationEkf:
         east = np.cross(up, ref)  # world y = z x north
         east /= np.linalg.norm(east)
         north = np.cross(east, up)
-        r_glove_from_world = np.column_stack([north, east, up])  # columns: world axes in glove frame
+        r_glove_from_world = np.column_stack(
+            [north, east, up]
+        )  # columns: world axes in glove frame
         return quat_from_matrix(r_glove_from_world.T)
 
     def _h(self, q: np.ndarray, m_ref: np.ndarray | None) -> np.ndarray:
@@ -180,7 +200,9 @@ class OrientationEkf:
         win = window if isinstance(window, ImuWindow) else ImuWindow.parse(window)
         acc0, _, mag0 = self._prep(win.samples[0])
         if not np.linalg.norm(acc0) > 1.0:
-            raise ImuError("IMU window field 'samples[0].accel_mps2' is near zero: cannot find gravity")
+            raise ImuError(
+                "IMU window field 'samples[0].accel_mps2' is near zero: cannot find gravity"
+            )
         q = self._initial(acc0, mag0)
         m_ref = None
         if mag0 is not None:
@@ -193,10 +215,12 @@ class OrientationEkf:
             acc, gyr, mag = self._prep(s)
             dt = s.timestamp_s - t_prev
             t_prev = s.timestamp_s
+
             # predict: q <- q * exp(0.5 (w - b) dt)
             def f(xx, gyr=gyr, dt=dt):
                 qn = quat_mul(xx[:4], _axis_angle((gyr - xx[4:]) * dt))
                 return np.concatenate([qn, xx[4:]])
+
             fx = f(x)
             jf = _jacobian(f, x)
             qd = np.diag([self.qg * dt] * 4 + [self.qb * dt] * 3) ** 2 + np.diag([1e-12] * 7)
@@ -226,9 +250,15 @@ class OrientationEkf:
         q = x[:4] * (1 if x[0] >= 0 else -1)
         roll, pitch, yaw = rpy_deg(q)
         last = win.samples[-1]
-        return ImuReading(roll_deg=roll, pitch_deg=pitch, yaw_deg=yaw, quaternion_wxyz=tuple(float(v) for v in q),
-                          accel_mps2=last.accel_mps2, gyro_dps=tuple(math.degrees(v) for v in last.gyro_rps),
-                          timestamp_s=last.timestamp_s)
+        return ImuReading(
+            roll_deg=roll,
+            pitch_deg=pitch,
+            yaw_deg=yaw,
+            quaternion_wxyz=tuple(float(v) for v in q),
+            accel_mps2=last.accel_mps2,
+            gyro_dps=tuple(math.degrees(v) for v in last.gyro_rps),
+            timestamp_s=last.timestamp_s,
+        )
 
 
 def _jacobian(fn, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
@@ -290,15 +320,28 @@ def _fuse_with_ahrs(win: ImuWindow, cal: ImuCalibration) -> ImuReading:
     q = q / np.linalg.norm(q) * (1 if q[0] >= 0 else -1)
     roll, pitch, yaw = rpy_deg(q)
     last = win.samples[-1]
-    return ImuReading(roll_deg=roll, pitch_deg=pitch, yaw_deg=yaw, quaternion_wxyz=tuple(float(v) for v in q),
-                      accel_mps2=last.accel_mps2, gyro_dps=tuple(math.degrees(v) for v in last.gyro_rps),
-                      timestamp_s=last.timestamp_s)
+    return ImuReading(
+        roll_deg=roll,
+        pitch_deg=pitch,
+        yaw_deg=yaw,
+        quaternion_wxyz=tuple(float(v) for v in q),
+        accel_mps2=last.accel_mps2,
+        gyro_dps=tuple(math.degrees(v) for v in last.gyro_rps),
+        timestamp_s=last.timestamp_s,
+    )
 
 
 # ---------------------------------------------------------------------------- synthetic data
 def synthetic_window(
-    seed: int = 0, duration_s: float = 3.0, rate_hz: float = 100.0, *, gyro_bias_rps=(0.01, -0.02, 0.015),
-    hard_iron_ut=(0.0, 0.0, 0.0), soft_iron=None, noise: bool = True, calibration: ImuCalibration | None = None,
+    seed: int = 0,
+    duration_s: float = 3.0,
+    rate_hz: float = 100.0,
+    *,
+    gyro_bias_rps=(0.01, -0.02, 0.015),
+    hard_iron_ut=(0.0, 0.0, 0.0),
+    soft_iron=None,
+    noise: bool = True,
+    calibration: ImuCalibration | None = None,
 ) -> tuple[ImuWindow, tuple[float, float, float]]:
     """A raw window from a known smooth rotation (still for the first 0.5 s), and the true final
     roll/pitch/yaw. Field 48 uT, dip 60 deg; the magnetometer sees soft @ m + hard."""
@@ -324,7 +367,9 @@ def synthetic_window(
             acc = acc + rng.normal(0, 0.03, 3)
             gyr = gyr + rng.normal(0, 0.002, 3)
             mag = mag + rng.normal(0, 0.3, 3)
-        samples.append(ImuSample(timestamp_s=t, accel_mps2=tuple(acc), gyro_rps=tuple(gyr), mag_ut=tuple(mag)))
+        samples.append(
+            ImuSample(timestamp_s=t, accel_mps2=tuple(acc), gyro_rps=tuple(gyr), mag_ut=tuple(mag))
+        )
         q = quat_mul(q, _axis_angle(w * dt))
         q /= np.linalg.norm(q)
     # the truth at the last sample's time is the orientation before the last integration step

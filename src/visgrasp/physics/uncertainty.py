@@ -60,7 +60,9 @@ class UncertaintyPlanner:
     ('quantile', 0.95, True)
     """
 
-    def __init__(self, planner: ForcePlanner | None = None, weight_model: WeightModel | None = None):
+    def __init__(
+        self, planner: ForcePlanner | None = None, weight_model: WeightModel | None = None
+    ):
         self.planner = planner or ForcePlanner()
         self.weight_model = weight_model or WeightModel()
         # kept on the ForcePlanner: the pipeline makes one UncertaintyPlanner per frame
@@ -68,7 +70,9 @@ class UncertaintyPlanner:
 
     # ------------------------------------------------------------------ force per unit load
     def unit_curve(
-        self, gtype: GraspType, direction: np.ndarray | None,
+        self,
+        gtype: GraspType,
+        direction: np.ndarray | None,
         mu_range: tuple[float, float] | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Largest contact force per newton of load on the mu grid, along `direction` (None: the
@@ -105,7 +109,9 @@ class UncertaintyPlanner:
                 sol = self.planner.solve(gtype, float(_MU_GRID[i]), 1.0, d, min_force_n=0.0)
                 vals[i] = np.inf if sol is None else float(sol.normal_n.max())
 
-    def force_per_newton(self, gtype: GraspType, direction: np.ndarray | None, mu: np.ndarray) -> np.ndarray:
+    def force_per_newton(
+        self, gtype: GraspType, direction: np.ndarray | None, mu: np.ndarray
+    ) -> np.ndarray:
         mu = np.clip(np.asarray(mu, dtype=float), _MU_GRID[0], _MU_GRID[-1])
         rng = (float(mu.min()), float(mu.max())) if mu.size else None
         vals, _ = self.unit_curve(gtype, direction, rng)
@@ -126,8 +132,14 @@ class UncertaintyPlanner:
         return names, p / p.sum()
 
     def sample_mass(
-        self, category: str, size: ObjectSize, materials: tuple[str, ...], probs: np.ndarray,
-        rng: np.random.Generator, n: int, fill_fraction: float | None = None,
+        self,
+        category: str,
+        size: ObjectSize,
+        materials: tuple[str, ...],
+        probs: np.ndarray,
+        rng: np.random.Generator,
+        n: int,
+        fill_fraction: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Mass draws (g) and material indices from the size, material, density and fill spread."""
         wm, cfg = self.weight_model, self.planner.config
@@ -141,12 +153,18 @@ class UncertaintyPlanner:
         rule = wm._rules.get(category)
         if rule is None:
             raise WeightError(f"no weight rule for category '{category}'; known: {wm.categories}")
-        w = np.clip(size.width_cm + size.width_std_cm * rng.standard_normal(n), 0.3 * size.width_cm, None)
-        h = np.clip(size.height_cm + size.height_std_cm * rng.standard_normal(n), 0.3 * size.height_cm, None)
+        w = np.clip(
+            size.width_cm + size.width_std_cm * rng.standard_normal(n), 0.3 * size.width_cm, None
+        )
+        h = np.clip(
+            size.height_cm + size.height_std_cm * rng.standard_normal(n), 0.3 * size.height_cm, None
+        )
         rho = np.array([wm.density(m) for m in materials])[idx]
         rho = rho * np.exp(cfg.density_log_sigma * rng.standard_normal(n))
         if category in wm.CONTAINERS:
-            fill = np.full(n, fill_fraction) if fill_fraction is not None else rng.uniform(0.0, 1.0, n)
+            fill = (
+                np.full(n, fill_fraction) if fill_fraction is not None else rng.uniform(0.0, 1.0, n)
+            )
         else:
             fill = np.full(n, wcfg.fill_fraction)
         grams = np.empty(n)
@@ -157,8 +175,13 @@ class UncertaintyPlanner:
         return np.clip(grams, 1e-3, None), idx
 
     def required(
-        self, gtype: GraspType, grams: np.ndarray, idx: np.ndarray, materials: tuple[str, ...],
-        direction: np.ndarray | None, rng: np.random.Generator,
+        self,
+        gtype: GraspType,
+        grams: np.ndarray,
+        idx: np.ndarray,
+        materials: tuple[str, ...],
+        direction: np.ndarray | None,
+        rng: np.random.Generator,
     ) -> ForceSamples:
         cfg, planner = self.planner.config, self.planner
         mu0 = np.array([planner.friction(m) for m in materials])[idx]
@@ -170,7 +193,9 @@ class UncertaintyPlanner:
         return ForceSamples(grams, idx, materials, mu, f)
 
     # ------------------------------------------------------------------ the plan
-    def crush_quantile(self, category: str, materials: tuple[str, ...], probs: np.ndarray, q: float) -> float:
+    def crush_quantile(
+        self, category: str, materials: tuple[str, ...], probs: np.ndarray, q: float
+    ) -> float:
         """Force at which a fraction q of the plausible objects (mixture over materials) fail."""
         frs = [self.planner.fragility(category, m) for m in materials]
         lo, hi = 1e-3, 1e4
@@ -181,46 +206,79 @@ class UncertaintyPlanner:
         return math.sqrt(lo * hi)
 
     def plan(
-        self, category: str, size: ObjectSize, material: MaterialEstimate, imu: ImuReading | None = None,
-        *, fill_fraction: float | None = None,
+        self,
+        category: str,
+        size: ObjectSize,
+        material: MaterialEstimate,
+        imu: ImuReading | None = None,
+        *,
+        fill_fraction: float | None = None,
     ) -> GraspPlan:
         """A plan at `force_quantile` from the perception records (Monte Carlo, fixed seed)."""
         cfg = self.planner.config
         rng = np.random.default_rng(cfg.mc_seed)
         materials, probs = self._materials(material)
-        grams, idx = self.sample_mass(category, size, materials, probs, rng, cfg.mc_samples, fill_fraction)
+        grams, idx = self.sample_mass(
+            category, size, materials, probs, rng, cfg.mc_samples, fill_fraction
+        )
         label = material.label if material.label in materials else materials[int(np.argmax(probs))]
         gtype = None
         if cfg.grasp_selection == "features":
             from .grasp_select import GraspFeatures
 
-            feats = GraspFeatures.from_estimates(category, size.width_cm, size.height_cm, float(np.median(grams)),
-                                                 label, size.depth_cm)
+            feats = GraspFeatures.from_estimates(
+                category,
+                size.width_cm,
+                size.height_cm,
+                float(np.median(grams)),
+                label,
+                size.depth_cm,
+            )
             gtype = self.planner.grasp_type(category, feats)
         if material.source != "conservative":
-            return self.plan_from_samples(category, grams, idx, materials, probs, imu, label, rng, grasp_type=gtype)
+            return self.plan_from_samples(
+                category, grams, idx, materials, probs, imu, label, rng, grasp_type=gtype
+            )
         # Material unknown: plan for the worst plausible material on both sides, as the
         # deterministic path does: the force the most demanding one needs, the most fragile one's cap.
         plausible = [m for m, p in zip(materials, probs) if p >= 0.05] or list(materials)
         known = known_materials(self.weight_model.config, cfg)
-        cap = min(self.crush_quantile(category, (m,), np.ones(1), cfg.crush_quantile) for m in known)
+        cap = min(
+            self.crush_quantile(category, (m,), np.ones(1), cfg.crush_quantile) for m in known
+        )
         plans = []
         for m in plausible:
             r = np.random.default_rng(cfg.mc_seed)
-            g, i = self.sample_mass(category, size, (m,), np.ones(1), r, cfg.mc_samples, fill_fraction)
-            plans.append(self.plan_from_samples(category, g, i, (m,), np.ones(1), imu, m, r, cap_n=cap, grasp_type=gtype))
+            g, i = self.sample_mass(
+                category, size, (m,), np.ones(1), r, cfg.mc_samples, fill_fraction
+            )
+            plans.append(
+                self.plan_from_samples(
+                    category, g, i, (m,), np.ones(1), imu, m, r, cap_n=cap, grasp_type=gtype
+                )
+            )
         return max(plans, key=lambda p: (p.required_total_normal_n, p.material))
 
     def plan_from_samples(
-        self, category: str, grams: np.ndarray, idx: np.ndarray, materials: tuple[str, ...], probs: np.ndarray,
-        imu: ImuReading | None, label: str, rng: np.random.Generator | None = None, cap_n: float | None = None,
+        self,
+        category: str,
+        grams: np.ndarray,
+        idx: np.ndarray,
+        materials: tuple[str, ...],
+        probs: np.ndarray,
+        imu: ImuReading | None,
+        label: str,
+        rng: np.random.Generator | None = None,
+        cap_n: float | None = None,
         grasp_type: GraspType | None = None,
     ) -> GraspPlan:
         planner, cfg = self.planner, self.planner.config
         rng = rng or np.random.default_rng(cfg.mc_seed)
         gtype = grasp_type or planner.grasp_type(category)
         direction = None if imu is None else support_direction_in_glove(imu)
-        s = self.required(gtype, np.asarray(grams, float), np.asarray(idx), materials, direction, rng)
+        s = self.required(
+            gtype, np.asarray(grams, float), np.asarray(idx), materials, direction, rng
+        )
         cap_hw = planner.hardware_cap()
         extra = [cfg.material_cap_n[m] for m in materials if m in cfg.material_cap_n]
         if category in cfg.category_cap_n:
@@ -230,12 +288,28 @@ class UncertaintyPlanner:
             extra.append(cap_n)
         cap = float(min([cap_hw, crush_q, *extra]))
         finite = s.required_n[np.isfinite(s.required_n)]
-        if finite.size == 0:  # the geometry cannot hold it: the planner's infeasible result says why
-            return planner.plan_from_load(gtype, category, label, planner.friction(label),
-                                          planner.load_magnitude_n(float(np.median(grams))), direction, cap,
-                                          mass_g=float(np.median(grams)), planning="quantile",
-                                          force_quantile=cfg.force_quantile, crush_quantile_n=crush_q, p_hold=0.0)
-        f_q = float(np.quantile(s.required_n, cfg.force_quantile)) if finite.size == s.required_n.size else math.inf
+        if (
+            finite.size == 0
+        ):  # the geometry cannot hold it: the planner's infeasible result says why
+            return planner.plan_from_load(
+                gtype,
+                category,
+                label,
+                planner.friction(label),
+                planner.load_magnitude_n(float(np.median(grams))),
+                direction,
+                cap,
+                mass_g=float(np.median(grams)),
+                planning="quantile",
+                force_quantile=cfg.force_quantile,
+                crush_quantile_n=crush_q,
+                p_hold=0.0,
+            )
+        f_q = (
+            float(np.quantile(s.required_n, cfg.force_quantile))
+            if finite.size == s.required_n.size
+            else math.inf
+        )
         frs = [planner.fragility(category, m) for m in materials]
         # P(hold at F) = sum over materials m of P(m and F_req <= F) x (1 - P_fail,m(F)): sorted
         # required forces per material make the first factor a search, for a whole grid at once.
@@ -260,22 +334,42 @@ class UncertaintyPlanner:
             force = float(grid[int(np.argmax(ph))])
         else:
             force = f_q
-        quantiles = {f"q{int(round(q * 100)):02d}": float(np.quantile(s.required_n, q)) for q in (0.05, 0.5, 0.95)}
-        quantiles[f"q{cfg.force_quantile * 100:g}"] = f_q if math.isfinite(f_q) else float(finite.max())
+        quantiles = {
+            f"q{int(round(q * 100)):02d}": float(np.quantile(s.required_n, q))
+            for q in (0.05, 0.5, 0.95)
+        }
+        quantiles[f"q{cfg.force_quantile * 100:g}"] = (
+            f_q if math.isfinite(f_q) else float(finite.max())
+        )
         mu_label = planner.friction(label)
         median_load = planner.load_magnitude_n(float(np.median(grams)))
         plan = planner.plan_from_load(
-            gtype, category, label, mu_label, median_load, direction, cap, mass_g=float(np.quantile(grams, cfg.force_quantile)),
-            scale_to_n=force, required_max_n=f_q if math.isfinite(f_q) else float(finite.max()), planning="quantile", force_quantile=cfg.force_quantile,
-            required_force_quantiles_n=quantiles, crush_quantile_n=crush_q, p_hold=min(1.0, max(0.0, p_hold(force))),
+            gtype,
+            category,
+            label,
+            mu_label,
+            median_load,
+            direction,
+            cap,
+            mass_g=float(np.quantile(grams, cfg.force_quantile)),
+            scale_to_n=force,
+            required_max_n=f_q if math.isfinite(f_q) else float(finite.max()),
+            planning="quantile",
+            force_quantile=cfg.force_quantile,
+            required_force_quantiles_n=quantiles,
+            crush_quantile_n=crush_q,
+            p_hold=min(1.0, max(0.0, p_hold(force))),
         )
         if overlap:
-            plan = plan.model_copy(update={
-                "planning_note": (
-                    f"required force ({cfg.force_quantile:.0%} quantile {f_q:.2f} N) and failure force "
-                    f"({cfg.crush_quantile:.0%} quantile {crush_q:.2f} N) overlap: planned {force:.2f} N, "
-                    f"the most likely to hold (P = {plan.p_hold:.0%}); slip control closes the rest"),
-            })
+            plan = plan.model_copy(
+                update={
+                    "planning_note": (
+                        f"required force ({cfg.force_quantile:.0%} quantile {f_q:.2f} N) and failure force "
+                        f"({cfg.crush_quantile:.0%} quantile {crush_q:.2f} N) overlap: planned {force:.2f} N, "
+                        f"the most likely to hold (P = {plan.p_hold:.0%}); slip control closes the rest"
+                    ),
+                }
+            )
         return plan
 
     def warnings(self, plan: GraspPlan) -> list[str]:

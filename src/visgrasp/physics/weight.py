@@ -90,8 +90,15 @@ class WeightModel:
             ) from None
 
     # ------------------------------------------------------------------ rules (w, h in cm)
-    def _ball(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
-              cone: float | None = None) -> _Mass:
+    def _ball(
+        self,
+        w: float,
+        h: float,
+        rho: float,
+        fill: float,
+        wall: float | None = None,
+        cone: float | None = None,
+    ) -> _Mass:
         d = (w + h) / 2.0
         if self.config.ball_rule == "shell":  # a hollow ball: outer sphere minus inner sphere
             t = np.minimum(wall or self.config.wall_cm, d / 2.0)
@@ -101,8 +108,15 @@ class WeightModel:
         g_small, g_mid, g_large = self.config.ball_grams
         return _Mass(np.where(d < small, g_small, np.where(d <= large, g_mid, g_large)) + 0.0 * rho)
 
-    def _cutlery(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
-              cone: float | None = None) -> _Mass:
+    def _cutlery(
+        self,
+        w: float,
+        h: float,
+        rho: float,
+        fill: float,
+        wall: float | None = None,
+        cone: float | None = None,
+    ) -> _Mass:
         v = (wall or self.config.cutlery_thickness_cm) * w * h  # Eq. 14: a plate (paper: 0.1 cm)
         return _Mass(v * rho, shell_cm3=v)  # Eq. 15
 
@@ -113,8 +127,15 @@ class WeightModel:
             cone = self.config.cone_factor
         return cone * inner * capacity * fill
 
-    def _bottle(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
-              cone: float | None = None) -> _Mass:
+    def _bottle(
+        self,
+        w: float,
+        h: float,
+        rho: float,
+        fill: float,
+        wall: float | None = None,
+        cone: float | None = None,
+    ) -> _Mass:
         w, h = self._upright(w, h)
         t = wall or self.config.wall_cm
         k = self.config.cone_factor if cone is None else cone
@@ -136,14 +157,28 @@ class WeightModel:
         k = self.config.cone_factor if cone is None else cone
         return _hollow_cylinder(w, h, t, h - t, k)  # Eq. 18-19: open top
 
-    def _cup(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
-              cone: float | None = None) -> _Mass:
+    def _cup(
+        self,
+        w: float,
+        h: float,
+        rho: float,
+        fill: float,
+        wall: float | None = None,
+        cone: float | None = None,
+    ) -> _Mass:
         shell, inner = self._cup_body(w, h, wall, cone)
         fluid = self._fluid(inner, fill, cone=cone)
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)  # Eq. 20
 
-    def _wine_glass(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
-              cone: float | None = None) -> _Mass:
+    def _wine_glass(
+        self,
+        w: float,
+        h: float,
+        rho: float,
+        fill: float,
+        wall: float | None = None,
+        cone: float | None = None,
+    ) -> _Mass:
         w, h = self._upright(w, h)
         t = wall or self.config.wall_cm
         k = self.config.cone_factor if cone is None else cone
@@ -164,8 +199,15 @@ class WeightModel:
         fluid = self._fluid(inner, fill, cone=k)
         return _Mass(shell * rho + fluid * cfg.fluid_density, shell, fluid)
 
-    def _bowl(self, w: float, h: float, rho: float, fill: float, wall: float | None = None,
-              cone: float | None = None) -> _Mass:
+    def _bowl(
+        self,
+        w: float,
+        h: float,
+        rho: float,
+        fill: float,
+        wall: float | None = None,
+        cone: float | None = None,
+    ) -> _Mass:
         """Not in the paper. A spherical-cap shell of rim radius w/2 and depth d; seen from the
         side d = h, seen from above (h close to w) d = bowl_depth_fraction * w."""
         a = w / 2.0
@@ -180,8 +222,15 @@ class WeightModel:
         return _Mass(shell * rho + fluid * self.config.fluid_density, shell, fluid)
 
     # ------------------------------------------------------------------ public
-    def grams_array(self, category: str, w: np.ndarray, h: np.ndarray, rho: np.ndarray,
-                    fill: np.ndarray, material: str) -> np.ndarray:
+    def grams_array(
+        self,
+        category: str,
+        w: np.ndarray,
+        h: np.ndarray,
+        rho: np.ndarray,
+        fill: np.ndarray,
+        material: str,
+    ) -> np.ndarray:
         """The shape rule of `category` on arrays of sizes (cm), densities and fill levels of one
         material (its wall and shape factor): the same formulas as `estimate`, every draw of a
         Monte Carlo at once."""
@@ -206,7 +255,10 @@ class WeightModel:
             g = cfg.category_average_g[category]
             lo, hi = cfg.category_range_g.get(category, (0.5 * g, 1.5 * g))
             return WeightEstimate(
-                grams=g, lower_g=min(lo, g), upper_g=max(hi, g), rule=f"category average ({category})",
+                grams=g,
+                lower_g=min(lo, g),
+                upper_g=max(hi, g),
+                rule=f"category average ({category})",
                 assumptions=[f"{category}: weight hardly depends on size; category average used"],
             )
         rule = self._rules.get(category)
@@ -219,7 +271,10 @@ class WeightModel:
         fill = cfg.fill_fraction if fill_fraction is None else float(fill_fraction)
         nominal = rule(w, h, rho, fill, t, shape)
         k = cfg.bounds_size_sigma
-        lo_w, lo_h = max(w - k * size.width_std_cm, 0.05 * w), max(h - k * size.height_std_cm, 0.05 * h)
+        lo_w, lo_h = (
+            max(w - k * size.width_std_cm, 0.05 * w),
+            max(h - k * size.height_std_cm, 0.05 * h),
+        )
         hi_w, hi_h = w + k * size.width_std_cm, h + k * size.height_std_cm
         container = category in self.CONTAINERS
         corners = [(a, b) for a in (lo_w, w, hi_w) for b in (lo_h, h, hi_h)]
@@ -231,7 +286,9 @@ class WeightModel:
         if container:
             planning = float(rule(w, h, rho, cfg.plan_fill_fraction, t, shape).grams)
         if not (grams > 0 and math.isfinite(grams)):
-            raise WeightError(f"weight rule for '{category}' gave {grams} g from size {w:.2f} x {h:.2f} cm")
+            raise WeightError(
+                f"weight rule for '{category}' gave {grams} g from size {w:.2f} x {h:.2f} cm"
+            )
         assumptions = []
         if container:
             known = "given" if fill_fraction is not None else "unknown"
@@ -240,9 +297,13 @@ class WeightModel:
                 f"{cfg.plan_fill_fraction:.0%} full (fluid density {cfg.fluid_density} g/cm^3; bounds empty..full)"
             )
         if category == "cup" and w >= h:
-            assumptions.append(f"cup wider than tall: handle taken as {cfg.cup_handle_fraction:.0%} of the width")
+            assumptions.append(
+                f"cup wider than tall: handle taken as {cfg.cup_handle_fraction:.0%} of the width"
+            )
         if category == "bowl":
-            assumptions.append("bowl: spherical-cap shell (no rule in the paper; docs/decisions.md)")
+            assumptions.append(
+                "bowl: spherical-cap shell (no rule in the paper; docs/decisions.md)"
+            )
         return WeightEstimate(
             grams=grams,
             lower_g=max(min(min(lows), grams, planning), 1e-3),

@@ -17,7 +17,16 @@ from .meshes import Mesh, ObjectModel
 #   the camera);  flat: a flat object with its length along x and its face towards the camera.
 ORIENTATIONS = ("upright", "lying", "facing", "flat")
 
-TARGET_CATEGORIES: tuple[str, ...] = ("bottle", "cup", "wine glass", "bowl", "spoon", "fork", "sports ball", "cell phone")
+TARGET_CATEGORIES: tuple[str, ...] = (
+    "bottle",
+    "cup",
+    "wine glass",
+    "bowl",
+    "spoon",
+    "fork",
+    "sports ball",
+    "cell phone",
+)
 
 # True densities, g/cm^3 (ranges of real materials: PP/PS/PET, steel, soda-lime glass, porcelain/stoneware, hardwoods).
 DENSITY_RANGE: dict[str, tuple[float, float]] = {
@@ -57,21 +66,33 @@ def _density(material: str, rng: np.random.Generator) -> float:
 
 def _wall(category: str, material: str, rng: np.random.Generator) -> float:
     table = {
-        ("bottle", "plastic"): (0.03, 0.06), ("bottle", "glass"): (0.25, 0.4), ("bottle", "metal"): (0.05, 0.08),
-        ("cup", "ceramic"): (0.35, 0.5), ("cup", "plastic"): (0.1, 0.2), ("cup", "metal"): (0.05, 0.1),
-        ("cup", "glass"): (0.2, 0.35), ("bowl", "ceramic"): (0.4, 0.6), ("bowl", "plastic"): (0.15, 0.25),
-        ("bowl", "wood"): (0.5, 0.8), ("bowl", "metal"): (0.08, 0.12), ("wine glass", "glass"): (0.1, 0.2),
+        ("bottle", "plastic"): (0.03, 0.06),
+        ("bottle", "glass"): (0.25, 0.4),
+        ("bottle", "metal"): (0.05, 0.08),
+        ("cup", "ceramic"): (0.35, 0.5),
+        ("cup", "plastic"): (0.1, 0.2),
+        ("cup", "metal"): (0.05, 0.1),
+        ("cup", "glass"): (0.2, 0.35),
+        ("bowl", "ceramic"): (0.4, 0.6),
+        ("bowl", "plastic"): (0.15, 0.25),
+        ("bowl", "wood"): (0.5, 0.8),
+        ("bowl", "metal"): (0.08, 0.12),
+        ("wine glass", "glass"): (0.1, 0.2),
     }
     lo, hi = table[(category, material)]
     return float(rng.uniform(lo, hi))
 
 
-def random_instance(category: str, rng: np.random.Generator, material: str | None = None) -> Instance:
+def random_instance(
+    category: str, rng: np.random.Generator, material: str | None = None
+) -> Instance:
     """A random object of ``category`` with a random material of that category (or ``material``)."""
     if category == "apple":
         return Instance(mk.apple(float(rng.uniform(6.5, 9.0)), rng), "upright")
     if category not in CATEGORY_MATERIALS:
-        raise ConfigError(f"no generator for category '{category}'; choose from {sorted(CATEGORY_MATERIALS)} or 'apple'")
+        raise ConfigError(
+            f"no generator for category '{category}'; choose from {sorted(CATEGORY_MATERIALS)} or 'apple'"
+        )
     mats = CATEGORY_MATERIALS[category]
     mat = material or mats[int(rng.integers(len(mats)))]
     if mat not in mats:
@@ -85,15 +106,28 @@ def random_instance(category: str, rng: np.random.Generator, material: str | Non
         return Instance(m, "upright")
     if category == "cup":
         handle = mat != "glass" and rng.random() < 0.75
-        m = mk.cup(u(7.0, 10.0), u(8.0, 12.0), _wall(category, mat, rng), fill, rho, mat, handle,
-                   taper=u(0.75, 1.0), name=name)
+        m = mk.cup(
+            u(7.0, 10.0),
+            u(8.0, 12.0),
+            _wall(category, mat, rng),
+            fill,
+            rho,
+            mat,
+            handle,
+            taper=u(0.75, 1.0),
+            name=name,
+        )
         return Instance(m, "upright")
     if category == "wine glass":
-        m = mk.wine_glass(u(6.0, 9.0), u(15.0, 22.0), _wall(category, mat, rng), fill, rho, mat, name)
+        m = mk.wine_glass(
+            u(6.0, 9.0), u(15.0, 22.0), _wall(category, mat, rng), fill, rho, mat, name
+        )
         return Instance(m, "upright")
     if category == "bowl":
         d = u(12.0, 20.0)
-        m = mk.bowl(d, d * u(0.3, 0.45), _wall(category, mat, rng), float(u(0.0, 0.6)), rho, mat, name)
+        m = mk.bowl(
+            d, d * u(0.3, 0.45), _wall(category, mat, rng), float(u(0.0, 0.6)), rho, mat, name
+        )
         return Instance(m, "upright" if rng.random() < 0.6 else "facing")
     if category == "spoon":
         t = {"metal": (0.15, 0.25), "plastic": (0.12, 0.2), "wood": (0.4, 0.7)}[mat]
@@ -159,7 +193,17 @@ def paper_instance(row: str, rng: np.random.Generator) -> Instance:
         m, o = mk.phone(w, h, 0.8, 190.0, "plastic", row), "flat"
     elif "spoon" in row:
         t = {"metal": 0.2, "plastic": 0.15, "wood": 0.5}[mat]
-        m, o = mk.flat_object("spoon", mk.spoon_outline(w, h, h * 0.32), t, _density(mat, rng), mat, row), "flat"
+        m, o = (
+            mk.flat_object(
+                "spoon", mk.spoon_outline(w, h, h * 0.32), t, _density(mat, rng), mat, row
+            ),
+            "flat",
+        )
     else:  # forks
-        m, o = mk.flat_object("fork", mk.fork_outline(w, h, h * 0.4), 0.2, _density(mat, rng), mat, row), "flat"
+        m, o = (
+            mk.flat_object(
+                "fork", mk.fork_outline(w, h, h * 0.4), 0.2, _density(mat, rng), mat, row
+            ),
+            "flat",
+        )
     return Instance(_fit(m, o, w, h), o, paper_row=row)

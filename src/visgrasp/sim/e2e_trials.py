@@ -54,7 +54,13 @@ PAPER_PHYSICS: dict[str, str] = {
 }
 # Extended protocol (random catalogue instances): fingertip friction per material, the values of
 # the mock's objects of that material (assumptions for a rubber pad, docs/control.md).
-MATERIAL_FRICTION: dict[str, float] = {"plastic": 0.40, "metal": 0.35, "glass": 0.32, "ceramic": 0.35, "wood": 0.45}
+MATERIAL_FRICTION: dict[str, float] = {
+    "plastic": 0.40,
+    "metal": 0.35,
+    "glass": 0.32,
+    "ceramic": 0.35,
+    "wood": 0.45,
+}
 TIP_DROP_MM = 8.0  # thin objects in a tip pinch are lost after a short slide (as the mock's spoons)
 
 # Vision only: the plan's forces, never raised. With "and" fusion the FSR test alone can veto every
@@ -68,7 +74,9 @@ class ArmOutcome:
 
     arm: str
     success: bool
-    cause: str | None  # None on success; marker | detection | material | perception | slip | crush | squeeze-out | other
+    cause: (
+        str | None
+    )  # None on success; marker | detection | material | perception | slip | crush | squeeze-out | other
     outcome: str  # the simulated world's: held | slipping | dropped | crushed | squeezed-out | resting | not-run
     time_to_stable_s: float | None
     peak_index_n: float
@@ -118,12 +126,16 @@ def grasp_type_for(category: str):
     return DEFAULT_GRASP_TYPES.get(category, GraspType.CYLINDER)
 
 
-def true_object(model, rng: np.random.Generator, paper_row: str | None = None) -> tuple[SimObject, LiftProfile]:
+def true_object(
+    model, rng: np.random.Generator, paper_row: str | None = None
+) -> tuple[SimObject, LiftProfile]:
     """The simulated object for a rendered instance: its true mass and fluid, its friction (the
     closest mock object's, or the material's) with a +-15% spread, and a failure force drawn from
     the fragility table's log-normal spread for its material and category; and the arm's lift."""
     cat, mat = model.category, model.material
-    if mat not in MATERIAL_FRICTION:  # apple skin: the five-class material set's closest, as the mock's apple
+    if (
+        mat not in MATERIAL_FRICTION
+    ):  # apple skin: the five-class material set's closest, as the mock's apple
         mat = "wood"
     fluid = float(model.fluid_volume_cm3) if model.fixed_mass_g is None else 0.0
     total = float(model.mass_g)
@@ -133,9 +145,18 @@ def true_object(model, rng: np.random.Generator, paper_row: str | None = None) -
     gt = grasp_type_for(cat)
     fr = default_fragility().lookup(mat, cat)
     crush = fr.median_n * math.exp(fr.log_sigma * rng.standard_normal())
-    obj = SimObject(name=paper_row or model.name, mass_g=shell, friction=mu0 * rng.uniform(0.85, 1.15),
-                    grasp_type=gt, crush_force_n=crush, failure_mode=fr.mode, fluid_g=fluid,
-                    drop_mm=TIP_DROP_MM if gt.value == "tip" else 20.0, material=mat, category=cat)
+    obj = SimObject(
+        name=paper_row or model.name,
+        mass_g=shell,
+        friction=mu0 * rng.uniform(0.85, 1.15),
+        grasp_type=gt,
+        crush_force_n=crush,
+        failure_mode=fr.mode,
+        fluid_g=fluid,
+        drop_mm=TIP_DROP_MM if gt.value == "tip" else 20.0,
+        material=mat,
+        category=cat,
+    )
     lift = LiftProfile(peak_accel_mps2=rng.uniform(1.0, 3.0), duration_s=rng.uniform(0.5, 0.8))
     return obj, lift
 
@@ -160,19 +181,31 @@ def holding_margin(obj: SimObject, lift: LiftProfile, caps=None) -> float:
             opposed += a.max_effort
     squeeze = min(min(thumb, default=0.0), opposed, obj.crush_force_n)
     t = np.arange(0.0, lift.duration_s + 1.0, 0.001)
-    accel = np.where(t <= lift.duration_s,
-                     lift.peak_accel_mps2 * np.sin(2 * np.pi * t / lift.duration_s), 0.0)
+    accel = np.where(
+        t <= lift.duration_s, lift.peak_accel_mps2 * np.sin(2 * np.pi * t / lift.duration_s), 0.0
+    )
     slosh = 0.0
     if obj.fluid_g > 0:
-        slosh = (obj.fluid_g / 1000.0) * G_MPS2 * obj.slosh_fraction * np.sin(
-            2 * np.pi * obj.slosh_hz * t) * np.exp(-t / 0.8)
+        slosh = (
+            (obj.fluid_g / 1000.0)
+            * G_MPS2
+            * obj.slosh_fraction
+            * np.sin(2 * np.pi * obj.slosh_hz * t)
+            * np.exp(-t / 0.8)
+        )
     support = np.clip(1.0 - t / lift.support_release_s, 0.0, 1.0)
     load = np.maximum(0.0, obj.total_g / 1000.0 * (G_MPS2 + accel) + slosh) * (1.0 - support)
     return float(obj.friction * 2.0 * squeeze / max(float(load.max()), 1e-9))
 
 
-def execute(obj: SimObject, plan: GraspPlan | None, arm: str, *, seed: int = 0,
-            lift: LiftProfile | None = None) -> ArmOutcome:
+def execute(
+    obj: SimObject,
+    plan: GraspPlan | None,
+    arm: str,
+    *,
+    seed: int = 0,
+    lift: LiftProfile | None = None,
+) -> ArmOutcome:
     """Grasp `obj` on a fresh MockBackend: `plan` for the vision arms, none for slip only."""
     if arm not in ALL_ARMS:
         raise ConfigError(f"unknown arm '{arm}'; choose from {list(ALL_ARMS)}")
@@ -193,12 +226,25 @@ def execute(obj: SimObject, plan: GraspPlan | None, arm: str, *, seed: int = 0,
 
     cause = None
     if not success:
-        cause = {"dropped": "slip", "slipping": "slip", "crushed": "crush",
-                 "squeezed-out": "squeeze-out"}.get(st.outcome, "other")
-    return ArmOutcome(arm, success, cause, st.outcome, _time_to_stable(glog) if success else None,
-                      col(glog.peak_command, "index"), col(glog.final_targets, "index"),
-                      col(glog.peak_command, "thumb_rotation"), col(glog.final_targets, "thumb_rotation"),
-                      glog.slip_events, glog.error)
+        cause = {
+            "dropped": "slip",
+            "slipping": "slip",
+            "crushed": "crush",
+            "squeezed-out": "squeeze-out",
+        }.get(st.outcome, "other")
+    return ArmOutcome(
+        arm,
+        success,
+        cause,
+        st.outcome,
+        _time_to_stable(glog) if success else None,
+        col(glog.peak_command, "index"),
+        col(glog.final_targets, "index"),
+        col(glog.peak_command, "thumb_rotation"),
+        col(glog.final_targets, "thumb_rotation"),
+        glog.slip_events,
+        glog.error,
+    )
 
 
 def _time_to_stable(glog) -> float | None:
@@ -255,8 +301,14 @@ def scene_config(scale: float = 1.0):
     if scale == 1.0:
         return c
     w, h = int(round(c.width * scale)), int(round(c.height * scale))
-    return SceneConfig(width=w, height=h, fx=c.fx * w / c.width, fy=c.fy * h / c.height, cx=c.cx * w / c.width,
-                       cy=c.cy * h / c.height)
+    return SceneConfig(
+        width=w,
+        height=h,
+        fx=c.fx * w / c.width,
+        fy=c.fy * h / c.height,
+        cx=c.cx * w / c.width,
+        cy=c.cy * h / c.height,
+    )
 
 
 def trial_targets(protocol: str, n: int, seed: int):
@@ -278,8 +330,13 @@ def trial_targets(protocol: str, n: int, seed: int):
         yield i, int(seed) * 100_000 + i, inst, rng
 
 
-def run_trials(settings: TrialSettings, pipeline=None, progress: bool = False, perceive=None,
-               perceive_oracle=None) -> list[Trial]:
+def run_trials(
+    settings: TrialSettings,
+    pipeline=None,
+    progress: bool = False,
+    perceive=None,
+    perceive_oracle=None,
+) -> list[Trial]:
     """Every trial of the protocol; the same world, lift and sensor noise for each arm.
 
     Each trial's scene is rendered once and shared by every arm that looks at it: the vision arms
@@ -324,23 +381,47 @@ def run_trials(settings: TrialSettings, pipeline=None, progress: bool = False, p
             scene = render_scene(rseed, cfg, target=inst)  # once per trial, for every arm
         plan, info = None, {}
         if needs_vision:
-            plan, info = (perceive(rseed, inst, cfg, pipeline, obj) if perceive is not None
-                          else _perceive_scene(scene, pipeline))
+            plan, info = (
+                perceive(rseed, inst, cfg, pipeline, obj)
+                if perceive is not None
+                else _perceive_scene(scene, pipeline)
+            )
         oplan, oinfo = None, None
         if needs_oracle:
             if perceive_oracle is not None:
                 oplan, oinfo = perceive_oracle(rseed, inst, cfg, pipeline, obj)
             else:
                 oplan, oinfo = _perceive_scene(scene, pipeline, oracle=cfg)
-        trial = Trial(i, rseed, obj.name, obj.category, obj.material, obj.grasp_type.value, obj.total_g,
-                      obj.friction, obj.crush_force_n, holding_margin=holding_margin(obj, lift),
-                      oracle=oinfo, **info)
+        trial = Trial(
+            i,
+            rseed,
+            obj.name,
+            obj.category,
+            obj.material,
+            obj.grasp_type.value,
+            obj.total_g,
+            obj.friction,
+            obj.crush_force_n,
+            holding_margin=holding_margin(obj, lift),
+            oracle=oinfo,
+            **info,
+        )
         for arm in settings.arms:
             p, inf = (oplan, oinfo) if arm == ORACLE_ARM else (plan, info)
             if arm != "slip_only" and p is None:
                 cause = _perception_cause_name(inf, oracle=arm == ORACLE_ARM)
-                trial.arms[arm] = ArmOutcome(arm, False, cause, "not-run", None, 0.0, 0.0, 0.0, 0.0,
-                                             error=inf.get("perception_error"))
+                trial.arms[arm] = ArmOutcome(
+                    arm,
+                    False,
+                    cause,
+                    "not-run",
+                    None,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    error=inf.get("perception_error"),
+                )
                 continue
             res = execute(obj, p, arm, seed=sensor_seed, lift=lift)
             if not res.success and arm != "slip_only":
@@ -381,8 +462,11 @@ def _perceive_scene(scene, pipeline, oracle=None) -> tuple[GraspPlan | None, dic
     and marker pose instead of the detector's and the marker search's."""
     from .geometry import imu_for_marker
 
-    imu = imu_for_marker(scene.marker_rvec, float(scene.scene["camera_pitch_deg"]),
-                         pipeline.config.aruco.marker_mount_yaw_deg)
+    imu = imu_for_marker(
+        scene.marker_rvec,
+        float(scene.scene["camera_pitch_deg"]),
+        pipeline.config.aruco.marker_mount_yaw_deg,
+    )
     truth = next((o for o in scene.objects if o["is_target"]), None)
     pipe = pipeline
     if oracle is not None:
@@ -393,11 +477,17 @@ def _perceive_scene(scene, pipeline, oracle=None) -> tuple[GraspPlan | None, dic
         res = pipe.run(scene.image_bgr, imu)
     except VisgraspError as exc:
         cause = _perception_cause(exc)
-        return None, {"perception_error": f"{cause}: {' '.join(str(exc).split())[:160]}",
-                      "perception_cause": cause}
+        return None, {
+            "perception_error": f"{cause}: {' '.join(str(exc).split())[:160]}",
+            "perception_cause": cause,
+        }
     ok = truth is not None and _iou(res.target.bbox_xyxy, truth["bbox_xyxy"]) >= 0.5
-    return res.plan, {"perceived_category": res.target.category, "perceived_material": res.material.label,
-                      "perceived_mass_g": float(res.weight.grams), "target_ok": bool(ok)}
+    return res.plan, {
+        "perceived_category": res.target.category,
+        "perceived_material": res.material.label,
+        "perceived_mass_g": float(res.weight.grams),
+        "target_ok": bool(ok),
+    }
 
 
 def truth_plan(obj: SimObject, config=None) -> GraspPlan:
@@ -419,11 +509,15 @@ def truth_plan(obj: SimObject, config=None) -> GraspPlan:
 
 def summarize(trials: list[Trial], arms: tuple[str, ...] = ALL_ARMS) -> dict:
     """The figures of the report, all counted from the per-trial outcomes."""
-    summary: dict = {"trials": len(trials), "arms": {},
-                     "beyond_glove": sum(1 for t in trials if _beyond(t)),
-                     "object_mass_g": {
-                         name: _mean([t.true_mass_g for t in trials if t.object == name])
-                         for name in sorted({t.object for t in trials})}}
+    summary: dict = {
+        "trials": len(trials),
+        "arms": {},
+        "beyond_glove": sum(1 for t in trials if _beyond(t)),
+        "object_mass_g": {
+            name: _mean([t.true_mass_g for t in trials if t.object == name])
+            for name in sorted({t.object for t in trials})
+        },
+    }
     for arm in arms:
         outs = [(t, t.arms[arm]) for t in trials if arm in t.arms]
         if not outs:
@@ -439,7 +533,10 @@ def summarize(trials: list[Trial], arms: tuple[str, ...] = ALL_ARMS) -> dict:
                 s = g.setdefault(key(t), [0, 0])
                 s[0] += int(o.success)
                 s[1] += 1
-            return {k: {"successes": v[0], "trials": v[1], "success_rate": v[0] / v[1]} for k, v in sorted(g.items())}
+            return {
+                k: {"successes": v[0], "trials": v[1], "success_rate": v[0] / v[1]}
+                for k, v in sorted(g.items())
+            }
 
         summary["arms"][arm] = {
             "trials": len(outs),
@@ -457,10 +554,24 @@ def summarize(trials: list[Trial], arms: tuple[str, ...] = ALL_ARMS) -> dict:
             "per_object": groups(lambda t: t.object),
             "per_grasp_type": groups(lambda t: t.grasp_type),
             "force_per_object": {
-                name: {"index_n": _mean([o.final_index_n for t, o in outs if t.object == name and o.outcome != "not-run"]),
-                       "thumb_nmm": _mean([o.final_thumb_torque_nmm for t, o in outs
-                                           if t.object == name and o.outcome != "not-run"])}
-                for name in sorted({t.object for t, _ in outs})},
+                name: {
+                    "index_n": _mean(
+                        [
+                            o.final_index_n
+                            for t, o in outs
+                            if t.object == name and o.outcome != "not-run"
+                        ]
+                    ),
+                    "thumb_nmm": _mean(
+                        [
+                            o.final_thumb_torque_nmm
+                            for t, o in outs
+                            if t.object == name and o.outcome != "not-run"
+                        ]
+                    ),
+                }
+                for name in sorted({t.object for t, _ in outs})
+            },
         }
     return summary
 
@@ -486,9 +597,13 @@ def over_seeds(summaries: list[dict]) -> dict:
     for arm in sorted(arms):
         rates = [s["arms"][arm]["success_rate"] for s in summaries if arm in s["arms"]]
         forces = [s["arms"][arm]["mean_index_force_n"] for s in summaries if arm in s["arms"]]
-        out[arm] = {"success_rate_mean": _mean(rates), "success_rate_std": _std(rates),
-                    "mean_index_force_n_mean": _mean(forces), "mean_index_force_n_std": _std(forces),
-                    "seeds": len(rates)}
+        out[arm] = {
+            "success_rate_mean": _mean(rates),
+            "success_rate_std": _std(rates),
+            "mean_index_force_n_mean": _mean(forces),
+            "mean_index_force_n_std": _std(forces),
+            "seeds": len(rates),
+        }
     return out
 
 
@@ -503,9 +618,15 @@ def markdown_report(summaries: dict[int, dict], protocol: str) -> str:
     first = summaries[seeds[0]]
     arms = list(first["arms"])
     agg = over_seeds([summaries[s] for s in seeds])
-    lines = [f"### End-to-end grasp trials (`--protocol {protocol}`, seeds {', '.join(map(str, seeds))})", ""]
-    lines += ["| arm | success, mean (std) over seeds | trials per seed | perception failures | failures by cause "
-              "| mean final index force over the grasps run (N) | mean time to stable grasp, successes (s) |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"### End-to-end grasp trials (`--protocol {protocol}`, seeds {', '.join(map(str, seeds))})",
+        "",
+    ]
+    lines += [
+        "| arm | success, mean (std) over seeds | trials per seed | perception failures | failures by cause "
+        "| mean final index force over the grasps run (N) | mean time to stable grasp, successes (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for a in arms:
         g = agg[a]
         fails = Counter()
@@ -513,39 +634,59 @@ def markdown_report(summaries: dict[int, dict], protocol: str) -> str:
             fails.update(summaries[s]["arms"][a]["failures"])
         pf = sum(summaries[s]["arms"][a]["perception_failures"] for s in seeds)
         tts = _mean([summaries[s]["arms"][a]["mean_time_to_stable_s"] for s in seeds])
-        lines.append(f"| {a} | {g['success_rate_mean']:.1%} ({_f(g['success_rate_std'], '{:.1%}')}) | "
-                     f"{first['arms'][a]['trials']} | {pf} | "
-                     f"{', '.join(f'{k} {v}' for k, v in sorted(fails.items())) or 'none'} | "
-                     f"{_f(g['mean_index_force_n_mean'])} | {_f(tts)} |")
+        lines.append(
+            f"| {a} | {g['success_rate_mean']:.1%} ({_f(g['success_rate_std'], '{:.1%}')}) | "
+            f"{first['arms'][a]['trials']} | {pf} | "
+            f"{', '.join(f'{k} {v}' for k, v in sorted(fails.items())) or 'none'} | "
+            f"{_f(g['mean_index_force_n_mean'])} | {_f(tts)} |"
+        )
     beyond = sum(summaries[sd].get("beyond_glove", 0) for sd in seeds)
     if beyond:
         per_arm = ", ".join(
             f"{a} {sum(summaries[sd]['arms'][a].get('failures_beyond_glove', 0) for sd in seeds)}"
-            for a in arms)
+            for a in arms
+        )
         n_all = sum(summaries[sd]["trials"] for sd in seeds)
         ask, them = ("asks", "it") if beyond == 1 else ("ask", "them")
-        lines += ["", (f"{beyond} of the {n_all} trials {ask} more than the glove can give: at the "
-                       "object's true friction, the largest squeeze its actuators allow without "
-                       "breaking it (thumb pad, opposed fingertips, failure force) holds less than "
-                       f"the lift's peak load, so no arm can hold {them}. Failures among them: "
-                       f"{per_arm}.")]
+        lines += [
+            "",
+            (
+                f"{beyond} of the {n_all} trials {ask} more than the glove can give: at the "
+                "object's true friction, the largest squeeze its actuators allow without "
+                "breaking it (thumb pad, opposed fingertips, failure force) holds less than "
+                f"the lift's peak load, so no arm can hold {them}. Failures among them: "
+                f"{per_arm}."
+            ),
+        ]
     lines += _light_objects(summaries, seeds, arms)
-    lines += ["", f"Per grasp type (seed {seeds[0]}; successes / trials):", "",
-              "| grasp type | " + " | ".join(arms) + " |", "|---" * (len(arms) + 1) + "|"]
+    lines += [
+        "",
+        f"Per grasp type (seed {seeds[0]}; successes / trials):",
+        "",
+        "| grasp type | " + " | ".join(arms) + " |",
+        "|---" * (len(arms) + 1) + "|",
+    ]
     gts = sorted({k for a in arms for k in first["arms"][a]["per_grasp_type"]})
     for gt in gts:
         cells = [_cell(first["arms"][a]["per_grasp_type"].get(gt)) for a in arms]
         lines.append(f"| {gt} | " + " | ".join(cells) + " |")
-    lines += ["", f"Per object, with forces in Table 5's layout (seed {seeds[0]}; mean final index force N / "
-              "thumb torque N*mm over the grasps run):", "",
-              "| object | " + " | ".join(f"{a} success | {a} index N / thumb N*mm" for a in arms) + " |",
-              "|---" * (2 * len(arms) + 1) + "|"]
+    lines += [
+        "",
+        f"Per object, with forces in Table 5's layout (seed {seeds[0]}; mean final index force N / "
+        "thumb torque N*mm over the grasps run):",
+        "",
+        "| object | " + " | ".join(f"{a} success | {a} index N / thumb N*mm" for a in arms) + " |",
+        "|---" * (2 * len(arms) + 1) + "|",
+    ]
     objs = sorted({k for a in arms for k in first["arms"][a]["per_object"]})
     for o in objs:
         cells = []
         for a in arms:
             fp = first["arms"][a]["force_per_object"].get(o, {})
-            cells += [_cell(first["arms"][a]["per_object"].get(o)), f"{_f(fp.get('index_n'))} / {_f(fp.get('thumb_nmm'), '{:.0f}')}"]
+            cells += [
+                _cell(first["arms"][a]["per_object"].get(o)),
+                f"{_f(fp.get('index_n'))} / {_f(fp.get('thumb_nmm'), '{:.0f}')}",
+            ]
         lines.append(f"| {o} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -556,17 +697,40 @@ LIGHT_OBJECT_G = 100.0  # "light": the cutlery of Table 3 (the paper's spoons: 3
 def _light_objects(summaries: dict[int, dict], seeds: list[int], arms: list[str]) -> list[str]:
     """Mean final index force per light object and arm, the mean over seeds of each seed's mean
     over the grasps run (the paper's Table 5: plastic spoon 0.75 N vision against 2 N slip only)."""
-    light = sorted({o for sd in seeds for o, m in summaries[sd].get("object_mass_g", {}).items()
-                    if m < LIGHT_OBJECT_G})
+    light = sorted(
+        {
+            o
+            for sd in seeds
+            for o, m in summaries[sd].get("object_mass_g", {}).items()
+            if m < LIGHT_OBJECT_G
+        }
+    )
     if not light:
         return []
-    out = ["", (f"Light objects (true mass < {LIGHT_OBJECT_G:.0f} g), mean final index force over "
-                "the grasps run, N (mean over seeds):"), "",
-           "| object | mean mass (g) | " + " | ".join(arms) + " |", "|---" * (len(arms) + 2) + "|"]
+    out = [
+        "",
+        (
+            f"Light objects (true mass < {LIGHT_OBJECT_G:.0f} g), mean final index force over "
+            "the grasps run, N (mean over seeds):"
+        ),
+        "",
+        "| object | mean mass (g) | " + " | ".join(arms) + " |",
+        "|---" * (len(arms) + 2) + "|",
+    ]
     for o in light:
         mass = _mean([summaries[sd]["object_mass_g"].get(o) for sd in seeds])
-        cells = [_f(_mean([summaries[sd]["arms"][a]["force_per_object"].get(o, {}).get("index_n")
-                           for sd in seeds if a in summaries[sd]["arms"]])) for a in arms]
+        cells = [
+            _f(
+                _mean(
+                    [
+                        summaries[sd]["arms"][a]["force_per_object"].get(o, {}).get("index_n")
+                        for sd in seeds
+                        if a in summaries[sd]["arms"]
+                    ]
+                )
+            )
+            for a in arms
+        ]
         out.append(f"| {o} | {_f(mass, '{:.0f}')} | " + " | ".join(cells) + " |")
     return out
 
@@ -582,10 +746,20 @@ def write_report(out_dir: Path, trials_by_seed: dict[int, list[Trial]], protocol
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summaries = {s: summarize(t) for s, t in trials_by_seed.items()}
-    (out_dir / "trials.json").write_text(json.dumps({str(s): [t.to_dict() for t in ts]
-                                                     for s, ts in trials_by_seed.items()}, indent=1))
-    (out_dir / "summary.json").write_text(json.dumps({"per_seed": {str(s): v for s, v in summaries.items()},
-                                                      "over_seeds": over_seeds(list(summaries.values()))}, indent=1))
+    (out_dir / "trials.json").write_text(
+        json.dumps(
+            {str(s): [t.to_dict() for t in ts] for s, ts in trials_by_seed.items()}, indent=1
+        )
+    )
+    (out_dir / "summary.json").write_text(
+        json.dumps(
+            {
+                "per_seed": {str(s): v for s, v in summaries.items()},
+                "over_seeds": over_seeds(list(summaries.values())),
+            },
+            indent=1,
+        )
+    )
     md = markdown_report(summaries, protocol)
     require("matplotlib", "eval")
     import matplotlib
@@ -597,24 +771,39 @@ def write_report(out_dir: Path, trials_by_seed: dict[int, list[Trial]], protocol
     arms = list(first["arms"])
     agg = over_seeds(list(summaries.values()))
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.bar(arms, [agg[a]["success_rate_mean"] * 100 for a in arms],
-           yerr=[(agg[a]["success_rate_std"] or 0) * 100 for a in arms],
-           color=["C0", "C1", "C2", "C3"][: len(arms)])
+    ax.bar(
+        arms,
+        [agg[a]["success_rate_mean"] * 100 for a in arms],
+        yerr=[(agg[a]["success_rate_std"] or 0) * 100 for a in arms],
+        color=["C0", "C1", "C2", "C3"][: len(arms)],
+    )
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 100)
     ax.set_title(f"grasp success per arm ({protocol})")
     fig.tight_layout()
     fig.savefig(out_dir / "success_per_arm.png", dpi=100)
     plt.close(fig)
-    for key, fname, title in (("per_grasp_type", "success_per_grasp_type.png", "per grasp type"),
-                              ("per_object", "success_per_object.png", "per object")):
+    for key, fname, title in (
+        ("per_grasp_type", "success_per_grasp_type.png", "per grasp type"),
+        ("per_object", "success_per_object.png", "per object"),
+    ):
         cats = sorted({k for a in arms for k in first["arms"][a][key]})
         fig, ax = plt.subplots(figsize=(max(5, 0.6 * len(cats) * len(arms) / 2), 3.6))
         x = np.arange(len(cats))
         w = 0.8 / len(arms)
         for j, a in enumerate(arms):
-            ax.bar(x + j * w, [first["arms"][a][key].get(c, {}).get("success_rate", 0) * 100 for c in cats], w, label=a)
-        ax.set_xticks(x + 0.4 - w / 2, cats, rotation=45 if key == "per_object" else 0, ha="right" if key == "per_object" else "center")
+            ax.bar(
+                x + j * w,
+                [first["arms"][a][key].get(c, {}).get("success_rate", 0) * 100 for c in cats],
+                w,
+                label=a,
+            )
+        ax.set_xticks(
+            x + 0.4 - w / 2,
+            cats,
+            rotation=45 if key == "per_object" else 0,
+            ha="right" if key == "per_object" else "center",
+        )
         ax.set_ylabel("success (%)")
         ax.set_ylim(0, 100)
         ax.set_title(f"grasp success {title}")
@@ -638,7 +827,9 @@ def write_report(out_dir: Path, trials_by_seed: dict[int, list[Trial]], protocol
     fig.tight_layout()
     fig.savefig(out_dir / "forces.png", dpi=100)
     plt.close(fig)
-    md += "\n![success per arm](success_per_arm.png) ![per grasp type](success_per_grasp_type.png)\n\n" \
-          "![per object](success_per_object.png)\n\n![forces](forces.png)\n"
+    md += (
+        "\n![success per arm](success_per_arm.png) ![per grasp type](success_per_grasp_type.png)\n\n"
+        "![per object](success_per_object.png)\n\n![forces](forces.png)\n"
+    )
     (out_dir / "report.md").write_text(md, encoding="utf-8")
     return out_dir / "report.md"

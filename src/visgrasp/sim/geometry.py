@@ -16,8 +16,14 @@ from ..records import ImuReading
 PX_PER_CM = 40  # board texture resolution
 
 
-def board_texture(marker_id: int = 0, side_cm: float = 2.0, rect_cm=(6.0, 10.0), rect_offset_cm=(-6.0, 0.0),
-                  board_cm=(24.0, 18.0), dictionary=cv2.aruco.DICT_4X4_50):
+def board_texture(
+    marker_id: int = 0,
+    side_cm: float = 2.0,
+    rect_cm=(6.0, 10.0),
+    rect_offset_cm=(-6.0, 0.0),
+    board_cm=(24.0, 18.0),
+    dictionary=cv2.aruco.DICT_4X4_50,
+):
     """Board (texture, origin) with the marker centred at the board origin and a dark rectangle
     centred at rect_offset_cm (board x right, y up, cm)."""
     bw, bh = board_cm
@@ -26,10 +32,12 @@ def board_texture(marker_id: int = 0, side_cm: float = 2.0, rect_cm=(6.0, 10.0),
     # marker image with a one-cell white quiet zone drawn by the board background
     side_px = int(side_cm * PX_PER_CM)
     mk = cv2.aruco.generateImageMarker(d, marker_id, side_px)
+
     def to_px(x, y):
         return int(round((x + bw / 2) * PX_PER_CM)), int(round((bh / 2 - y) * PX_PER_CM))
+
     u0, v0 = to_px(-side_cm / 2, side_cm / 2)
-    tex[v0:v0 + side_px, u0:u0 + side_px] = mk[..., None]
+    tex[v0 : v0 + side_px, u0 : u0 + side_px] = mk[..., None]
     rw, rh = rect_cm
     cx, cy = rect_offset_cm
     a = to_px(cx - rw / 2, cy + rh / 2)
@@ -38,8 +46,18 @@ def board_texture(marker_id: int = 0, side_cm: float = 2.0, rect_cm=(6.0, 10.0),
     return tex, board_cm
 
 
-def render_board(tex, board_cm, rvec, tvec_cm, camera: Camera, background=90, supersample=4,
-                 blur_sigma=0.0, noise_sigma=0.0, seed=0):
+def render_board(
+    tex,
+    board_cm,
+    rvec,
+    tvec_cm,
+    camera: Camera,
+    background=90,
+    supersample=4,
+    blur_sigma=0.0,
+    noise_sigma=0.0,
+    seed=0,
+):
     """Project the board texture (plane z=0 of the board frame) into the camera image, anti-aliased
     by rendering at `supersample` x the resolution and area-averaging down; optional blur and noise."""
     bw, bh = board_cm
@@ -47,7 +65,13 @@ def render_board(tex, board_cm, rvec, tvec_cm, camera: Camera, background=90, su
     t = np.asarray(tvec_cm, float).reshape(3)
     # texture pixel (u, v) -> board point (x, y, 0) -> image
     # texture pixel centres sit at (u + 0.5) / PX_PER_CM from the board edge
-    S = np.array([[1 / PX_PER_CM, 0, 0.5 / PX_PER_CM - bw / 2], [0, -1 / PX_PER_CM, bh / 2 - 0.5 / PX_PER_CM], [0, 0, 1]])
+    S = np.array(
+        [
+            [1 / PX_PER_CM, 0, 0.5 / PX_PER_CM - bw / 2],
+            [0, -1 / PX_PER_CM, bh / 2 - 0.5 / PX_PER_CM],
+            [0, 0, 1],
+        ]
+    )
     k = supersample
     # pixel-centre convention: big pixel centre (x) <-> small pixel centre k*x + (k-1)/2
     up = np.array([[k, 0, (k - 1) / 2], [0, k, (k - 1) / 2], [0, 0, 1]])
@@ -55,7 +79,9 @@ def render_board(tex, board_cm, rvec, tvec_cm, camera: Camera, background=90, su
     size = (camera.width * k, camera.height * k)
     big = np.full((size[1], size[0], 3), background, np.uint8)
     warped = cv2.warpPerspective(tex, H, size, flags=cv2.INTER_LINEAR)
-    mask = cv2.warpPerspective(np.full(tex.shape[:2], 255, np.uint8), H, size, flags=cv2.INTER_NEAREST)
+    mask = cv2.warpPerspective(
+        np.full(tex.shape[:2], 255, np.uint8), H, size, flags=cv2.INTER_NEAREST
+    )
     big[mask > 0] = warped[mask > 0]
     img = cv2.resize(big, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
     if blur_sigma > 0:
@@ -70,10 +96,14 @@ def camera_from_world(pitch_down_deg: float) -> np.ndarray:
     """Rows: the camera's x (right), y (down), z (forward) axes in world coordinates (z up), for
     glasses with no roll pitched down by the angle."""
     p = math.radians(pitch_down_deg)
-    return np.stack([[0.0, -1.0, 0.0], [-math.sin(p), 0.0, -math.cos(p)], [math.cos(p), 0.0, -math.sin(p)]])
+    return np.stack(
+        [[0.0, -1.0, 0.0], [-math.sin(p), 0.0, -math.cos(p)], [math.cos(p), 0.0, -math.sin(p)]]
+    )
 
 
-def imu_for_marker(rvec, pitch_down_deg: float, mount_yaw_deg: float = 180.0, roll_deg: float = 0.0) -> ImuReading:
+def imu_for_marker(
+    rvec, pitch_down_deg: float, mount_yaw_deg: float = 180.0, roll_deg: float = 0.0
+) -> ImuReading:
     """The glove IMU reading consistent with a marker pose seen by glasses pitched down by
     `pitch_down_deg` (and rolled by `roll_deg`): the glove's full orientation, with the marker
     mounted on it turned by `mount_yaw_deg` about the common z axis (`aruco.marker_mount_yaw_deg`).
@@ -87,7 +117,9 @@ def imu_for_marker(rvec, pitch_down_deg: float, mount_yaw_deg: float = 180.0, ro
     left = np.cross(up, fwd)
     r_cam_world = np.column_stack([fwd, left, up])  # world basis vectors in the camera frame
     a = math.radians(mount_yaw_deg)
-    r_glove_marker = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    r_glove_marker = np.array(
+        [[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]]
+    )
     r = r_cam_world.T @ r_cam_marker @ r_glove_marker.T  # world_from_glove
     if abs(r[2, 0]) > 0.999:  # gimbal lock of Z-Y-X angles: give the quaternion
         from scipy.spatial.transform import Rotation
@@ -106,8 +138,9 @@ def level_camera_up(pitch_down_deg: float, roll_deg: float = 0.0) -> np.ndarray:
     return world_up_in_camera(pitch_down_deg, roll_deg)
 
 
-def lathe_silhouette(profile_rz, base_cam, up_cam, camera: Camera, supersample: int = 4,
-                     n_theta: int = 180) -> np.ndarray:
+def lathe_silhouette(
+    profile_rz, base_cam, up_cam, camera: Camera, supersample: int = 4, n_theta: int = 180
+) -> np.ndarray:
     """Exact silhouette (H, W bool) of a solid of revolution about ``up_cam`` standing with its
     base centre at ``base_cam`` (camera frame, cm); ``profile_rz`` (N, 2) lists (radius, height)
     from the base up. Each slab between two profile rings is a convex frustum, whose projection is
@@ -125,12 +158,16 @@ def lathe_silhouette(profile_rz, base_cam, up_cam, camera: Camera, supersample: 
     big = np.zeros((camera.height * k, camera.width * k), np.uint8)
     rings = [camera.project(base + z * u + r * ring) for r, z in prof]
     for p0, p1 in zip(rings[:-1], rings[1:], strict=True):
-        hull = cv2.convexHull(np.round((np.concatenate([p0, p1]) * k + (k - 1) / 2) * 16).astype(np.int32))
+        hull = cv2.convexHull(
+            np.round((np.concatenate([p0, p1]) * k + (k - 1) / 2) * 16).astype(np.int32)
+        )
         cv2.fillConvexPoly(big, hull, 255, lineType=cv2.LINE_8, shift=4)
     return cv2.resize(big, (camera.width, camera.height), interpolation=cv2.INTER_AREA) > 127
 
 
-def sphere_silhouette(centre_cam, radius_cm: float, camera: Camera, supersample: int = 4) -> np.ndarray:
+def sphere_silhouette(
+    centre_cam, radius_cm: float, camera: Camera, supersample: int = 4
+) -> np.ndarray:
     """Exact silhouette of a sphere: the pixels whose ray passes within ``radius_cm`` of the centre."""
     k = supersample
     ys, xs = np.mgrid[0 : camera.height * k, 0 : camera.width * k].astype(np.float64)

@@ -29,7 +29,9 @@ class MaterialSetRecipe:
     patches_per_seed: int = 1  # full-frame close-ups of the texture
     objects_per_seed: int = 1  # the texture on a shaded object silhouette over a background
     seed: int = 0  # drives layout, background and photometric choices (not the textures)
-    fpv: list[str] = field(default_factory=list)  # "DIR:SPLIT": crops of an FPV set's objects go to SPLIT
+    fpv: list[str] = field(
+        default_factory=list
+    )  # "DIR:SPLIT": crops of an FPV set's objects go to SPLIT
     min_visible: float = 0.3  # FPV objects less visible than this (occluded, cut) are skipped
 
 
@@ -69,7 +71,9 @@ def _silhouette(rng: np.random.Generator, size: int) -> tuple[np.ndarray, float]
         w, h = rng.uniform(0.8, 1.4) * size, rng.uniform(0.25, 0.45) * size
         angle = rng.uniform(-60, 60)
     if kind == "round":
-        cv2.ellipse(m, (int(c[0]), int(c[1])), (int(w / 2), int(h / 2)), angle, 0, 360, 1.0, -1, cv2.LINE_AA)
+        cv2.ellipse(
+            m, (int(c[0]), int(c[1])), (int(w / 2), int(h / 2)), angle, 0, 360, 1.0, -1, cv2.LINE_AA
+        )
     else:
         box = cv2.boxPoints(((float(c[0]), float(c[1])), (float(w), float(h)), float(angle)))
         cv2.fillConvexPoly(m, box.astype(np.int32), 1.0, cv2.LINE_AA)
@@ -84,7 +88,7 @@ def _texture_view(material: str, tseed: int, rng: np.random.Generator, size: int
     big = int(size * rng.uniform(1.0, 1.6))
     tex = render_texture(material, int(tseed), (big, big)).astype(np.float32) / 255.0
     x0, y0 = (int(rng.integers(0, big - size + 1)) for _ in range(2))
-    out: np.ndarray = tex[y0:y0 + size, x0:x0 + size]
+    out: np.ndarray = tex[y0 : y0 + size, x0 : x0 + size]
     if rng.random() < 0.5:
         out = cv2.resize(tex, (size, size), interpolation=cv2.INTER_AREA)
     return out
@@ -125,7 +129,9 @@ def object_image(material: str, tseed: int, rng: np.random.Generator, size: int)
     return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def fpv_crops(fpv_dir: str | Path, size: int, min_visible: float = 0.0) -> list[tuple[str, np.ndarray]]:
+def fpv_crops(
+    fpv_dir: str | Path, size: int, min_visible: float = 0.0
+) -> list[tuple[str, np.ndarray]]:
     """(material, RGB crop) for every annotated object of an FPV dataset folder, cut as at run time."""
     import cv2
 
@@ -154,8 +160,11 @@ def fpv_crops(fpv_dir: str | Path, size: int, min_visible: float = 0.0) -> list[
     return out
 
 
-def generate(out_dir: str | Path, recipe: MaterialSetRecipe | None = None,
-             classes: tuple[str, ...] = MATERIAL_CLASSES) -> dict:
+def generate(
+    out_dir: str | Path,
+    recipe: MaterialSetRecipe | None = None,
+    classes: tuple[str, ...] = MATERIAL_CLASSES,
+) -> dict:
     """Write OUT/{train,val,test}/CLASS/*.png and OUT/recipe.json; returns counts per split/class."""
     import cv2
 
@@ -178,11 +187,17 @@ def generate(out_dir: str | Path, recipe: MaterialSetRecipe | None = None,
                 fams.add(texture_family(m, tseed))
                 for j in range(r.patches_per_seed):
                     img = patch_image(m, tseed, rng, r.size)
-                    cv2.imwrite(str(d / f"{m}_t{tseed:05d}_patch{j}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                    cv2.imwrite(
+                        str(d / f"{m}_t{tseed:05d}_patch{j}.png"),
+                        cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
+                    )
                     k += 1
                 for j in range(r.objects_per_seed):
                     img = object_image(m, tseed, rng, r.size)
-                    cv2.imwrite(str(d / f"{m}_t{tseed:05d}_object{j}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                    cv2.imwrite(
+                        str(d / f"{m}_t{tseed:05d}_object{j}.png"),
+                        cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
+                    )
                     k += 1
             counts[split][m] = k
             families[split][m] = sorted(fams)
@@ -195,21 +210,42 @@ def generate(out_dir: str | Path, recipe: MaterialSetRecipe | None = None,
             if m in classes:
                 d = out / split / m
                 d.mkdir(parents=True, exist_ok=True)
-                cv2.imwrite(str(d / f"{m}_fpv-{tag}-{i:05d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                cv2.imwrite(
+                    str(d / f"{m}_fpv-{tag}-{i:05d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+                )
                 counts[split][m] = counts[split].get(m, 0) + 1
-    (out / "recipe.json").write_text(json.dumps({"recipe": asdict(r), "classes": list(classes),
-                                                 "counts": counts, "families": families}, indent=2))
+    (out / "recipe.json").write_text(
+        json.dumps(
+            {"recipe": asdict(r), "classes": list(classes), "counts": counts, "families": families},
+            indent=2,
+        )
+    )
     return counts
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m visgrasp.sim.material_set", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m visgrasp.sim.material_set", description=__doc__.splitlines()[0]
+    )
     p.add_argument("out_dir")
     d = MaterialSetRecipe()
-    for f in ("train_seeds", "val_seeds", "test_seeds", "size", "patches_per_seed", "objects_per_seed", "seed"):
+    for f in (
+        "train_seeds",
+        "val_seeds",
+        "test_seeds",
+        "size",
+        "patches_per_seed",
+        "objects_per_seed",
+        "seed",
+    ):
         p.add_argument("--" + f.replace("_", "-"), type=int, default=getattr(d, f))
-    p.add_argument("--fpv", action="append", default=[], metavar="DIR:SPLIT",
-                   help="add crops of an FPV set's annotated objects to SPLIT (repeatable)")
+    p.add_argument(
+        "--fpv",
+        action="append",
+        default=[],
+        metavar="DIR:SPLIT",
+        help="add crops of an FPV set's annotated objects to SPLIT (repeatable)",
+    )
     p.add_argument("--min-visible", type=float, default=d.min_visible)
     a = p.parse_args(argv)
     recipe = MaterialSetRecipe(**{k: getattr(a, k) for k in asdict(d)})

@@ -74,8 +74,13 @@ def lathe(profile: np.ndarray, segments: int = 48) -> Mesh:
     vcoord = arc / max(arc[-1], 1e-9)
     ang = np.linspace(0.0, 2 * np.pi, segments + 1)
     r, z = prof[:, 0][:, None], prof[:, 1][:, None]
-    verts = np.stack([r * np.cos(ang)[None], r * np.sin(ang)[None], np.repeat(z, segments + 1, 1)], -1)
-    uvs = np.stack([np.repeat((ang / (2 * np.pi))[None], n, 0), np.repeat(vcoord[:, None], segments + 1, 1)], -1)
+    verts = np.stack(
+        [r * np.cos(ang)[None], r * np.sin(ang)[None], np.repeat(z, segments + 1, 1)], -1
+    )
+    uvs = np.stack(
+        [np.repeat((ang / (2 * np.pi))[None], n, 0), np.repeat(vcoord[:, None], segments + 1, 1)],
+        -1,
+    )
     idx = np.arange(n * (segments + 1)).reshape(n, segments + 1)
     a, b = idx[:-1, :-1], idx[:-1, 1:]
     c, d = idx[1:, :-1], idx[1:, 1:]
@@ -171,7 +176,9 @@ def extrude(outline: np.ndarray, thickness: float) -> Mesh:
     bot = np.column_stack([poly, np.full(n, -h)])
     verts = np.concatenate([top, bot, top, bot])  # caps, then sides with their own uvs
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))]) / span
-    uvs = np.concatenate([uv, uv, np.column_stack([arc, np.ones(n)]), np.column_stack([arc, np.zeros(n)])])
+    uvs = np.concatenate(
+        [uv, uv, np.column_stack([arc, np.ones(n)]), np.column_stack([arc, np.zeros(n)])]
+    )
     faces = [tris, tris[:, ::-1] + n]
     i = np.arange(n)
     j = (i + 1) % n
@@ -245,35 +252,65 @@ def _arc(r0: float, r1: float, z0: float, z1: float, n: int, power: float = 1.0)
     return np.column_stack([r0 + (r1 - r0) * np.sin(t * np.pi / 2) ** power, z0 + (z1 - z0) * t])
 
 
-def bottle(diameter: float, height: float, wall: float, fill: float, density: float,
-           material: str, name: str = "bottle") -> ObjectModel:
+def bottle(
+    diameter: float,
+    height: float,
+    wall: float,
+    fill: float,
+    density: float,
+    material: str,
+    name: str = "bottle",
+) -> ObjectModel:
     R, H = diameter / 2, height
     neck = max(0.9, 0.3 * R)
     body = 0.62 * H
     shoulder = 0.22 * H
     t = np.linspace(0, 1, 10)
     sh_r = R - (R - neck) * (1 - np.cos(t * np.pi)) / 2
-    outer = np.concatenate([
-        [[0, 0], [R * 0.92, 0], [R, 0.04 * H]],
-        [[R, body]],
-        np.column_stack([sh_r, body + t * shoulder])[1:],
-        [[neck, H - 0.02], [neck * 0.95, H], [0, H]],
-    ])
-    inner = np.concatenate([
-        [[0, H - wall * 2]],
-        [[neck - wall, H - wall * 2]],
-        np.column_stack([sh_r - wall, body + t * shoulder])[::-1],
-        [[R - wall, wall * 2], [0, wall * 2]],
-    ])
+    outer = np.concatenate(
+        [
+            [[0, 0], [R * 0.92, 0], [R, 0.04 * H]],
+            [[R, body]],
+            np.column_stack([sh_r, body + t * shoulder])[1:],
+            [[neck, H - 0.02], [neck * 0.95, H], [0, H]],
+        ]
+    )
+    inner = np.concatenate(
+        [
+            [[0, H - wall * 2]],
+            [[neck - wall, H - wall * 2]],
+            np.column_stack([sh_r - wall, body + t * shoulder])[::-1],
+            [[R - wall, wall * 2], [0, wall * 2]],
+        ]
+    )
     mesh = lathe(np.concatenate([outer, inner]))
     shell = mesh.volume_cm3()
     fluid = _fill(inner, fill)
-    return ObjectModel(name, "bottle", material, mesh, "lathe", density, shell, fluid, fill,
-                       params={"diameter": diameter, "height": height, "wall": wall})
+    return ObjectModel(
+        name,
+        "bottle",
+        material,
+        mesh,
+        "lathe",
+        density,
+        shell,
+        fluid,
+        fill,
+        params={"diameter": diameter, "height": height, "wall": wall},
+    )
 
 
-def cup(diameter: float, height: float, wall: float, fill: float, density: float, material: str,
-        handle: bool = True, taper: float = 0.85, name: str = "cup") -> ObjectModel:
+def cup(
+    diameter: float,
+    height: float,
+    wall: float,
+    fill: float,
+    density: float,
+    material: str,
+    handle: bool = True,
+    taper: float = 0.85,
+    name: str = "cup",
+) -> ObjectModel:
     Rt, H = diameter / 2, height
     Rb = Rt * taper
     outer = np.array([[0, 0], [Rb, 0], [Rt, H]])
@@ -296,12 +333,29 @@ def cup(diameter: float, height: float, wall: float, fill: float, density: float
         handle_vol = hm.volume_cm3() - 2 * math.pi * hr * hr * 0.2 * 0.5
     mesh = Mesh.concat(parts)
     shell = body.volume_cm3() + handle_vol
-    return ObjectModel(name, "cup", material, mesh, "lathe", density, shell, _fill(inner, fill), fill,
-                       params={"diameter": diameter, "height": height, "wall": wall, "handle": handle})
+    return ObjectModel(
+        name,
+        "cup",
+        material,
+        mesh,
+        "lathe",
+        density,
+        shell,
+        _fill(inner, fill),
+        fill,
+        params={"diameter": diameter, "height": height, "wall": wall, "handle": handle},
+    )
 
 
-def wine_glass(bowl_diameter: float, height: float, wall: float, fill: float, density: float,
-               material: str = "glass", name: str = "wine glass") -> ObjectModel:
+def wine_glass(
+    bowl_diameter: float,
+    height: float,
+    wall: float,
+    fill: float,
+    density: float,
+    material: str = "glass",
+    name: str = "wine glass",
+) -> ObjectModel:
     R, H = bowl_diameter / 2, height
     foot_r, foot_t = 0.75 * R, 0.3
     stem_r = 0.35
@@ -309,36 +363,79 @@ def wine_glass(bowl_diameter: float, height: float, wall: float, fill: float, de
     bowl_h = H - stem_top
     t = np.linspace(0, 1, 14)
     # bowl: round bottom widening to R at 55% of its height, slightly closing to the rim
-    br = R * np.sin(np.clip(t / 0.55, 0, 1) * np.pi / 2) * np.where(t > 0.55, 1 - 0.12 * (t - 0.55) / 0.45, 1)
+    br = (
+        R
+        * np.sin(np.clip(t / 0.55, 0, 1) * np.pi / 2)
+        * np.where(t > 0.55, 1 - 0.12 * (t - 0.55) / 0.45, 1)
+    )
     bz = stem_top + t * bowl_h
-    outer = np.concatenate([
-        [[0, 0], [foot_r, 0], [foot_r, foot_t * 0.6], [stem_r * 2, foot_t], [stem_r, foot_t + 0.4]],
-        [[stem_r, stem_top - 0.3]],
-        np.column_stack([np.maximum(br, stem_r), bz])[1:],
-    ])
+    outer = np.concatenate(
+        [
+            [
+                [0, 0],
+                [foot_r, 0],
+                [foot_r, foot_t * 0.6],
+                [stem_r * 2, foot_t],
+                [stem_r, foot_t + 0.4],
+            ],
+            [[stem_r, stem_top - 0.3]],
+            np.column_stack([np.maximum(br, stem_r), bz])[1:],
+        ]
+    )
     ib = np.column_stack([np.maximum(br - wall, 0.0), bz])[::-1]
     ib = ib[ib[:, 1] > stem_top + wall * 1.5]
     inner = np.concatenate([ib, [[0, stem_top + wall * 1.5]]])
     mesh = lathe(np.concatenate([outer, inner]))
-    return ObjectModel(name, "wine glass", material, mesh, "lathe", density, mesh.volume_cm3(),
-                       _fill(inner, fill), fill, params={"bowl_diameter": bowl_diameter, "height": height})
+    return ObjectModel(
+        name,
+        "wine glass",
+        material,
+        mesh,
+        "lathe",
+        density,
+        mesh.volume_cm3(),
+        _fill(inner, fill),
+        fill,
+        params={"bowl_diameter": bowl_diameter, "height": height},
+    )
 
 
-def bowl(diameter: float, depth: float, wall: float, fill: float, density: float, material: str,
-         name: str = "bowl") -> ObjectModel:
+def bowl(
+    diameter: float,
+    depth: float,
+    wall: float,
+    fill: float,
+    density: float,
+    material: str,
+    name: str = "bowl",
+) -> ObjectModel:
     R, D = diameter / 2, depth
     foot = 0.4 * R
     t = np.linspace(0, 1, 14)
     orr = foot + (R - foot) * np.sin(t * np.pi / 2)
     oz = D * (1 - np.cos(t * np.pi / 2)) ** 0.9
     outer = np.concatenate([[[0, 0]], np.column_stack([orr, oz])])
-    inner = np.concatenate([np.column_stack([np.maximum(orr - wall, 0), np.maximum(oz, wall)])[::-1], [[0, wall]]])
+    inner = np.concatenate(
+        [np.column_stack([np.maximum(orr - wall, 0), np.maximum(oz, wall)])[::-1], [[0, wall]]]
+    )
     mesh = lathe(np.concatenate([outer, inner]))
-    return ObjectModel(name, "bowl", material, mesh, "lathe", density, mesh.volume_cm3(),
-                       _fill(inner, fill), fill, params={"diameter": diameter, "depth": depth})
+    return ObjectModel(
+        name,
+        "bowl",
+        material,
+        mesh,
+        "lathe",
+        density,
+        mesh.volume_cm3(),
+        _fill(inner, fill),
+        fill,
+        params={"diameter": diameter, "depth": depth},
+    )
 
 
-def ball(diameter: float, wall: float | None, density: float, material: str, name: str = "ball") -> ObjectModel:
+def ball(
+    diameter: float, wall: float | None, density: float, material: str, name: str = "ball"
+) -> ObjectModel:
     R = diameter / 2
     th = np.linspace(-np.pi / 2, np.pi / 2, 24)
     outer = np.column_stack([R * np.cos(th), R + R * np.sin(th)])
@@ -350,8 +447,16 @@ def ball(diameter: float, wall: float | None, density: float, material: str, nam
         inner[[0, -1], 0] = 0.0
         prof = np.concatenate([outer, inner])
     mesh = lathe(prof, segments=40)
-    return ObjectModel(name, "sports ball", material, mesh, "lathe", density, mesh.volume_cm3(),
-                       params={"diameter": diameter})
+    return ObjectModel(
+        name,
+        "sports ball",
+        material,
+        mesh,
+        "lathe",
+        density,
+        mesh.volume_cm3(),
+        params={"diameter": diameter},
+    )
 
 
 def apple(diameter: float, rng: np.random.Generator, name: str = "apple") -> ObjectModel:
@@ -359,13 +464,17 @@ def apple(diameter: float, rng: np.random.Generator, name: str = "apple") -> Obj
     th = np.linspace(-np.pi / 2, np.pi / 2, 28)
     r = R * np.cos(th) * (1 + 0.08 * np.sin(th))
     z = R * 0.9 * (1 + np.sin(th))
-    dimple = 0.12 * R * np.exp(-((th - np.pi / 2) ** 2) / 0.08) + 0.06 * R * np.exp(-((th + np.pi / 2) ** 2) / 0.08)
+    dimple = 0.12 * R * np.exp(-((th - np.pi / 2) ** 2) / 0.08) + 0.06 * R * np.exp(
+        -((th + np.pi / 2) ** 2) / 0.08
+    )
     prof = np.column_stack([r, z - dimple * np.sign(th)])
     prof[[0, -1], 0] = 0.0
     mesh = lathe(prof, segments=40)
     vol = mesh.volume_cm3()
     density = float(rng.uniform(0.78, 0.88))
-    return ObjectModel(name, "apple", "organic", mesh, "lathe", density, vol, params={"diameter": diameter})
+    return ObjectModel(
+        name, "apple", "organic", mesh, "lathe", density, vol, params={"diameter": diameter}
+    )
 
 
 def _rounded_rect(length: float, width: float, radius: float, n: int = 6) -> np.ndarray:
@@ -373,11 +482,15 @@ def _rounded_rect(length: float, width: float, radius: float, n: int = 6) -> np.
     hx, hy = length / 2 - radius, width / 2 - radius
     for cx, cy, a0 in ((hx, hy, 0), (-hx, hy, 90), (-hx, -hy, 180), (hx, -hy, 270)):
         for a in np.linspace(a0, a0 + 90, n):
-            pts.append((cx + radius * math.cos(math.radians(a)), cy + radius * math.sin(math.radians(a))))
+            pts.append(
+                (cx + radius * math.cos(math.radians(a)), cy + radius * math.sin(math.radians(a)))
+            )
     return np.asarray(pts)
 
 
-def spoon_outline(length: float, bowl_width: float, handle_width: float, bowl_frac: float = 0.32) -> np.ndarray:
+def spoon_outline(
+    length: float, bowl_width: float, handle_width: float, bowl_frac: float = 0.32
+) -> np.ndarray:
     """Counter-clockwise outline of a spoon lying along x, centred on its bounding box."""
     L, bw, hw = length, bowl_width, handle_width
     bl = bowl_frac * L
@@ -398,7 +511,9 @@ def spoon_outline(length: float, bowl_width: float, handle_width: float, bowl_fr
     return pts
 
 
-def fork_outline(length: float, head_width: float, handle_width: float, tines: int = 4) -> np.ndarray:
+def fork_outline(
+    length: float, head_width: float, handle_width: float, tines: int = 4
+) -> np.ndarray:
     """Counter-clockwise outline of a fork along x (tines at the left end), centred on its box."""
     L, hw, w = length, head_width, handle_width
     head_l = 0.3 * L
@@ -416,17 +531,43 @@ def fork_outline(length: float, head_width: float, handle_width: float, tines: i
     return p - (p.min(0) + p.max(0)) / 2
 
 
-def flat_object(category: str, outline: np.ndarray, thickness: float, density: float, material: str,
-                name: str, fixed_mass_g: float | None = None) -> ObjectModel:
+def flat_object(
+    category: str,
+    outline: np.ndarray,
+    thickness: float,
+    density: float,
+    material: str,
+    name: str,
+    fixed_mass_g: float | None = None,
+) -> ObjectModel:
     mesh = extrude(outline, thickness)
-    return ObjectModel(name, category, material, mesh, "flat", density, mesh.volume_cm3(),
-                       fixed_mass_g=fixed_mass_g,
-                       params={"length": float(np.ptp(outline[:, 0])), "width": float(np.ptp(outline[:, 1])),
-                               "thickness": thickness})
+    return ObjectModel(
+        name,
+        category,
+        material,
+        mesh,
+        "flat",
+        density,
+        mesh.volume_cm3(),
+        fixed_mass_g=fixed_mass_g,
+        params={
+            "length": float(np.ptp(outline[:, 0])),
+            "width": float(np.ptp(outline[:, 1])),
+            "thickness": thickness,
+        },
+    )
 
 
-def phone(length: float, width: float, thickness: float, mass_g: float, material: str = "plastic",
-          name: str = "cell phone") -> ObjectModel:
+def phone(
+    length: float,
+    width: float,
+    thickness: float,
+    mass_g: float,
+    material: str = "plastic",
+    name: str = "cell phone",
+) -> ObjectModel:
     out = _rounded_rect(length, width, min(1.0, width * 0.12))
     vol = extrude(out, thickness).volume_cm3()
-    return flat_object("cell phone", out, thickness, mass_g / vol, material, name, fixed_mass_g=mass_g)
+    return flat_object(
+        "cell phone", out, thickness, mass_g / vol, material, name, fixed_mass_g=mass_g
+    )

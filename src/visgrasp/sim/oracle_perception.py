@@ -49,20 +49,33 @@ def true_marker_pose(scene, dictionary: str, side_cm: float, marker_id: int) -> 
     up = world_up(float(scene.scene["camera_pitch_deg"]))
     centre = corners.mean(axis=0)
     return MarkerPose(
-        marker_id=int(marker_id), dictionary=dictionary, side_cm=float(side_cm),
+        marker_id=int(marker_id),
+        dictionary=dictionary,
+        side_cm=float(side_cm),
         corners_px=tuple(tuple(map(float, c)) for c in corners),
         center_px=(float(centre[0]), float(centre[1])),
-        rvec=tuple(map(float, rvec)), tvec_cm=tuple(map(float, tvec)),
-        reprojection_error_px=0.0, tilt_deg=tilt, pose_choice="ground-truth",
-        world_up_cam=tuple(map(float, up)), world_up_source="imu",
+        rvec=tuple(map(float, rvec)),
+        tvec_cm=tuple(map(float, tvec)),
+        reprojection_error_px=0.0,
+        tilt_deg=tilt,
+        pose_choice="ground-truth",
+        world_up_cam=tuple(map(float, up)),
+        world_up_source="imu",
     )
 
 
 def true_detections(scene) -> list[Detection]:
     """Every visible object of the scene (target and distractors) as a detection with its true
     category and box, score 1 and no mask: the pipeline's own target choice and segmentation run."""
-    return [Detection(category=o["category"], bbox_xyxy=tuple(map(float, o["bbox_xyxy"])),
-                      score=1.0, source="oracle") for o in scene.objects]
+    return [
+        Detection(
+            category=o["category"],
+            bbox_xyxy=tuple(map(float, o["bbox_xyxy"])),
+            score=1.0,
+            source="oracle",
+        )
+        for o in scene.objects
+    ]
 
 
 def oracle_pipeline(pipeline, scene, scene_config):
@@ -71,9 +84,15 @@ def oracle_pipeline(pipeline, scene, scene_config):
     from ..detect.detector import GivenBoxesDetector
     from ..pipeline import Pipeline
 
-    pose = true_marker_pose(scene, pipeline.config.aruco.dictionary, scene_config.marker_side_cm,
-                            scene_config.marker_id)
-    return Pipeline(pipeline.config, detector=GivenBoxesDetector(true_detections(scene)),
-                    material_classifier=pipeline.material_classifier,
-                    sizer=TrueMarkerSizer(pipeline.sizer, pose), weight_model=pipeline.weight_model,
-                    planner=pipeline.planner, load_default_material_classifier=False)
+    pose = true_marker_pose(
+        scene, pipeline.config.aruco.dictionary, scene_config.marker_side_cm, scene_config.marker_id
+    )
+    return Pipeline(
+        pipeline.config,
+        detector=GivenBoxesDetector(true_detections(scene)),
+        material_classifier=pipeline.material_classifier,
+        sizer=TrueMarkerSizer(pipeline.sizer, pose),
+        weight_model=pipeline.weight_model,
+        planner=pipeline.planner,
+        load_default_material_classifier=False,
+    )

@@ -100,7 +100,9 @@ def _value_noise(rng: np.random.Generator, h: int, w: int, cells: float) -> np.n
     return cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC).clip(0, 1)
 
 
-def _fbm(rng: np.random.Generator, h: int, w: int, cells: float = 4, octaves: int = 4) -> np.ndarray:
+def _fbm(
+    rng: np.random.Generator, h: int, w: int, cells: float = 4, octaves: int = 4
+) -> np.ndarray:
     acc = np.zeros((h, w), np.float32)
     amp, tot = 1.0, 0.0
     for o in range(octaves):
@@ -129,10 +131,14 @@ def _hsv(rng: np.random.Generator, h_range, s_range, v_range) -> np.ndarray:
     import colorsys
 
     hue = rng.uniform(*h_range) % 1.0
-    return np.asarray(colorsys.hsv_to_rgb(hue, rng.uniform(*s_range), rng.uniform(*v_range)), np.float32)
+    return np.asarray(
+        colorsys.hsv_to_rgb(hue, rng.uniform(*s_range), rng.uniform(*v_range)), np.float32
+    )
 
 
-def _highlights(rng: np.random.Generator, h: int, w: int, n: int, sharp: float, elong: float = 1.0) -> np.ndarray:
+def _highlights(
+    rng: np.random.Generator, h: int, w: int, n: int, sharp: float, elong: float = 1.0
+) -> np.ndarray:
     """Soft specular blobs (elongated along a random axis), in [0, 1]."""
     x, y = _grid(h, w)
     out = np.zeros((h, w), np.float32)
@@ -153,7 +159,7 @@ def _lighting(rng: np.random.Generator, h: int, w: int, strength: float) -> np.n
     x, y = _grid(h, w)
     ang = rng.uniform(0, 2 * np.pi)
     grad = (x - 0.5) * np.cos(ang) + (y - 0.5 * h / max(h, w)) * np.sin(ang)
-    vign = ((x - 0.5) ** 2 + (y - 0.5 * h / max(h, w)) ** 2)
+    vign = (x - 0.5) ** 2 + (y - 0.5 * h / max(h, w)) ** 2
     return (1.0 + strength * grad - 0.6 * strength * vign).astype(np.float32)
 
 
@@ -252,7 +258,9 @@ def _metal(rng: np.random.Generator, family: str, h: int, w: int) -> np.ndarray:
         base = 0.3 + 0.5 * env + 0.18 * facet
     else:  # polished: mirror, strong contrast, crisp highlights
         base = 0.12 + 0.85 * env**1.6
-    spec = _highlights(rng, h, w, int(rng.integers(1, 4)), sharp=3.0 if family == "polished" else 1.2, elong=4.0)
+    spec = _highlights(
+        rng, h, w, int(rng.integers(1, 4)), sharp=3.0 if family == "polished" else 1.2, elong=4.0
+    )
     img = np.clip(base, 0, 1)[..., None] * _color(tint) + 0.8 * spec[..., None]
     return img * _lighting(rng, h, w, 0.15)[..., None]
 
@@ -340,7 +348,10 @@ def _plastic(rng: np.random.Generator, family: str, h: int, w: int) -> np.ndarra
         img *= (0.97 + 0.06 * _value_noise(rng, h, w, cells=90))[..., None]
         spec = _highlights(rng, h, w, 1, sharp=0.6) * 0.25
     else:
-        spec = _highlights(rng, h, w, int(rng.integers(1, 3)), sharp=1.5, elong=rng.uniform(1, 4)) * 0.7
+        spec = (
+            _highlights(rng, h, w, int(rng.integers(1, 3)), sharp=1.5, elong=rng.uniform(1, 4))
+            * 0.7
+        )
     img = img + spec[..., None]
     img = cv2.GaussianBlur(img, (0, 0), 0.6)
     return img * _lighting(rng, h, w, 0.2)[..., None]
@@ -425,7 +436,9 @@ def render_texture(material: str, seed: int, size: tuple[int, int] = (256, 256))
         or len(size) != 2
         or not all(isinstance(s, (int, np.integer)) and 8 <= s <= 4096 for s in size)
     ):
-        raise ConfigError(f"texture size must be (height, width) with 8 <= each <= 4096, got {size!r}")
+        raise ConfigError(
+            f"texture size must be (height, width) with 8 <= each <= 4096, got {size!r}"
+        )
     h, w = int(size[0]), int(size[1])
     family = texture_family(material, seed)
     rng = _rng(material, seed, "pixels")

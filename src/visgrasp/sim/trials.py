@@ -59,13 +59,27 @@ def equilibrium_plan(
     glove = default_glove()
     if lever_mm is not None:
         glove = glove.model_copy(update={"thumb_lever_mm": float(lever_mm)})
-    cfg = ForceConfig(friction={material: friction} if 0 < friction <= 2 else {}, safety_factor=max(1.0, safety_factor),
-                      lift_acceleration_mps2=accel_mps2, min_contact_force_n=min_force_n, planning="safety-factor")
+    cfg = ForceConfig(
+        friction={material: friction} if 0 < friction <= 2 else {},
+        safety_factor=max(1.0, safety_factor),
+        lift_acceleration_mps2=accel_mps2,
+        min_contact_force_n=min_force_n,
+        planning="safety-factor",
+    )
     planner = ForcePlanner(cfg, glove=glove)
     gt = GraspType(grasp_type)
     load = planner.load_magnitude_n(mass_g, safety_factor)
-    return planner.plan_from_load(gt, "", material, friction, load, None, force_cap_n, mass_g=mass_g,
-                                  safety_factor=safety_factor)
+    return planner.plan_from_load(
+        gt,
+        "",
+        material,
+        friction,
+        load,
+        None,
+        force_cap_n,
+        mass_g=mass_g,
+        safety_factor=safety_factor,
+    )
 
 
 @dataclass(frozen=True)
@@ -77,13 +91,20 @@ class ModelledEstimate:
     probabilities: dict[str, float]
 
 
-def trial_world(rng: np.random.Generator, name: str, crush_spread: bool = True) -> tuple[SimObject, LiftProfile]:
+def trial_world(
+    rng: np.random.Generator, name: str, crush_spread: bool = True
+) -> tuple[SimObject, LiftProfile]:
     """The object as it really is in this trial (mass, fluid level, friction, and, with
     `crush_spread`, its failure force drawn from the fragility table's spread) and the arm's lift."""
     base = OBJECTS[name]
-    fluid = base.fluid_g * rng.uniform(0.3, 1.0) if base.fluid_g > 0 else 0.0  # containers are rarely full
-    changes = dict(mass_g=base.mass_g * rng.uniform(0.9, 1.1), fluid_g=fluid,
-                   friction=base.friction * rng.uniform(0.85, 1.15))
+    fluid = (
+        base.fluid_g * rng.uniform(0.3, 1.0) if base.fluid_g > 0 else 0.0
+    )  # containers are rarely full
+    changes = dict(
+        mass_g=base.mass_g * rng.uniform(0.9, 1.1),
+        fluid_g=fluid,
+        friction=base.friction * rng.uniform(0.85, 1.15),
+    )
     z = rng.standard_normal()
     if crush_spread:
         fr = default_fragility().lookup(base.material, base.category)
@@ -123,10 +144,14 @@ class TrialPlanner:
         if self.imu:
             where = f"IMU orientation of the lift +-{IMU_ERROR_DEG:g} deg"
         if c.planning == "quantile":
-            return (f"visgrasp.physics.uncertainty.UncertaintyPlanner (required-force quantile {c.force_quantile:g}, "
-                    f"crush quantile {c.crush_quantile:g}, Eq. 22 LP, {where})")
-        return (f"visgrasp.physics.force.ForcePlanner (safety factor {c.safety_factor:g}, "
-                f"Eq. 22 LP, {where})")
+            return (
+                f"visgrasp.physics.uncertainty.UncertaintyPlanner (required-force quantile {c.force_quantile:g}, "
+                f"crush quantile {c.crush_quantile:g}, Eq. 22 LP, {where})"
+            )
+        return (
+            f"visgrasp.physics.force.ForcePlanner (safety factor {c.safety_factor:g}, "
+            f"Eq. 22 LP, {where})"
+        )
 
     def reading(self, seed: int):
         """The IMU's report of the mock's lift orientation (None without an IMU): its own
@@ -152,13 +177,18 @@ class TrialPlanner:
         p = p / p.sum()
         idx = rng.choice(len(names), size=self.samples, p=p)
         grams = est.mass_g * np.exp(MASS_LOG_SIGMA * rng.standard_normal(self.samples))
-        return self.uncertain.plan_from_samples(category, grams, idx, names, p, self.reading(seed),
-                                                est.material, rng)
+        return self.uncertain.plan_from_samples(
+            category, grams, idx, names, p, self.reading(seed), est.material, rng
+        )
 
 
 def compare(
-    names: list[str] | None = None, seeds: int = 5, trials: int = 6, planner: TrialPlanner | None = None,
-    crush_spread: bool = True, variants: dict[str, TrialPlanner] | None = None,
+    names: list[str] | None = None,
+    seeds: int = 5,
+    trials: int = 6,
+    planner: TrialPlanner | None = None,
+    crush_spread: bool = True,
+    variants: dict[str, TrialPlanner] | None = None,
 ) -> list[tuple[int, TrialResult]]:
     """Every object, seed and trial: the same world and lift for vision + slip and for slip only
     (and for each named planner variant, whose results carry its name as `mode`)."""
@@ -177,7 +207,13 @@ def compare(
                 plan = planner.plan(obj.category, est, seed=plan_seed)
                 sensor_seed = int(rng.integers(1 << 30))
                 for mode in ("vision", "baseline"):
-                    res, _ = run_trial(obj, plan if mode == "vision" else None, mode=mode, seed=sensor_seed, lift=lift)
+                    res, _ = run_trial(
+                        obj,
+                        plan if mode == "vision" else None,
+                        mode=mode,
+                        seed=sensor_seed,
+                        lift=lift,
+                    )
                     results.append((seed, res))
                 for label, other in (variants or {}).items():
                     p2 = other.plan(obj.category, est, seed=plan_seed)
@@ -231,14 +267,25 @@ def run_trial(
         assert world is not None  # entering the context configured it
         st = world.status
         names = list(glove.capabilities.names)
+
     def peak(name: str) -> float:
         return glog.peak_command[names.index(name)] if name in names else 0.0
+
     success = st.success and glog.outcome == "held"
     res = TrialResult(
-        object=obj.name, mode=mode, seed=seed, success=success, outcome=st.outcome,
-        controller_outcome=glog.outcome, slip_events=glog.slip_events, force_steps=glog.force_steps,
-        max_normal_n=st.max_normal_n, max_slip_mm=st.max_slip_mm, peak_index_n=peak("index"),
-        peak_thumb_torque_nmm=peak("thumb_rotation"), error=glog.error,
+        object=obj.name,
+        mode=mode,
+        seed=seed,
+        success=success,
+        outcome=st.outcome,
+        controller_outcome=glog.outcome,
+        slip_events=glog.slip_events,
+        force_steps=glog.force_steps,
+        max_normal_n=st.max_normal_n,
+        max_slip_mm=st.max_slip_mm,
+        peak_index_n=peak("index"),
+        peak_thumb_torque_nmm=peak("thumb_rotation"),
+        error=glog.error,
     )
     return res, (glog if keep_log else None)
 
@@ -273,9 +320,13 @@ def mean_std_over(rates: Iterable[float]) -> tuple[float, float]:
         return math.nan, math.nan
     return statistics.fmean(xs), (statistics.stdev(xs) if len(xs) > 1 else 0.0)
 
+
 def world_limits(
-    names: list[str] | None = None, seeds: int = 5, trials: int = 6,
-    planner: TrialPlanner | None = None, crush_spread: bool = True,
+    names: list[str] | None = None,
+    seeds: int = 5,
+    trials: int = 6,
+    planner: TrialPlanner | None = None,
+    crush_spread: bool = True,
 ) -> dict[str, dict[str, float]]:
     """For the very worlds `compare` runs: per object, the share of trials whose required squeeze
     (the least thumb force holding the lift, `required_squeeze_n`) exceeds the object's own failure
