@@ -75,8 +75,8 @@ MOBILENETV2_IMAGENET = WeightsRecord(
 )
 
 # The shipped material classifier (trained by `visgrasp train material`, see weights/README.md) on
-# real photos + synthetic textures and FPV crops. It overlays its trained tensors (fp16: the last two
-# MBConv blocks, the head convolution and the linear head) on EFFICIENTNET_LITE0_IMAGENET.
+# real photos + synthetic textures and FPV crops. It overlays its trained tensors (fp16: the last
+# two MBConv blocks, the head convolution and the linear head) on EFFICIENTNET_LITE0_IMAGENET.
 MATERIAL_DEFAULT = WeightsRecord(
     name="material-lite0-real",
     filename="material_real_lite0.pt",

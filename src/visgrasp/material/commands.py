@@ -36,7 +36,8 @@ def register(subparsers) -> None:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lr-backbone", type=float, default=3e-4)
-    p.add_argument("--label-smoothing", type=float, default=0.0, help="training-target smoothing in [0, 1)")
+    p.add_argument("--label-smoothing", type=float, default=0.0,
+                   help="training-target smoothing in [0, 1)")
     p.add_argument("--mixup", type=float, default=0.0, metavar="ALPHA",
                    help="mixup of cached features, Beta(ALPHA, ALPHA); 0 = off")
     p.add_argument("--epoch-views", type=int, default=None,
