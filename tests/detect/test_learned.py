@@ -189,6 +189,7 @@ def test_marker_gated_union_pools_the_head_roi_pass_with_the_ssd():
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI
     out = det.detect(np.zeros((100, 300, 3), np.uint8), marker_corners_px=corners)
     assert head.shapes == [(100, 100)]  # the ROI only, upright only
+    assert det.last_passes == ["roi@0", "head:roi@0"]
     assert ssd.shapes == [(100, 100)]  # the SSD found a bowl upright: no rotated passes
     # boxes shifted from the ROI (x0 = 45) to the frame, best score first
     assert [(d.category, d.bbox_xyxy) for d in out] == [

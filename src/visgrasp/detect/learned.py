@@ -329,12 +329,15 @@ class MarkerGatedUnion:
         self.ssd = MultiPassDetector(ssd, self.config)
         head_cfg = self.config.model_copy(update={"roi": "only", "tta_rotations_deg": []})
         self.learned = MultiPassDetector(learned, head_cfg)
+        self.last_passes: list[str] = []  # the SSD's passes, then the head's ("head:roi@0")
 
     def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
         from .multipass import merge_detections
 
         dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
+        self.last_passes = list(self.ssd.last_passes)
         if marker_corners_px is None:
             return dets
         head = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
+        self.last_passes += [f"head:{p}" for p in self.learned.last_passes]
         return merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
