@@ -271,8 +271,7 @@ def main() -> int:
                  f"tta_rotations_deg = {default_cfg.tta_rotations_deg}.")
     lines.append("")
     for label, ds in ((f"committed set (tests/data/fpv, {len(committed)})", committed),
-                      (f"fresh render (seeds {args.seed}-{args.seed + args.n - 1}, {len(rendered)})",
-             rendered)):
+                      (f"fresh render (seeds {args.seed}-{args.seed + args.n - 1}, {len(rendered)})", rendered)):
         lines += [f"**FPV {label}**", "",
                   "| variant | R_s | object recall | object precision | target recall | detect ms |",
                   "|---|---|---|---|---|---|"]
