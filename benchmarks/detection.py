@@ -74,7 +74,7 @@ class _Gated:
         self.ssd, self.learned = ssd, learned
 
     def with_config(self, cfg: DetectorConfig):
-        from visgrasp.detect.learned import MarkerGatedUnion
+        from visgrasp.detect.multipass import MarkerGatedUnion
 
         return MarkerGatedUnion(self.ssd, self.learned, cfg)
 

@@ -171,7 +171,7 @@ class _Recorder:
 
 
 def test_marker_gated_union_is_the_ssd_alone_without_a_marker():
-    from visgrasp.detect.learned import MarkerGatedUnion
+    from visgrasp.detect.multipass import MarkerGatedUnion
 
     ssd = _Recorder([])
     head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
@@ -181,7 +181,7 @@ def test_marker_gated_union_is_the_ssd_alone_without_a_marker():
 
 
 def test_marker_gated_union_pools_the_head_roi_pass_with_the_ssd():
-    from visgrasp.detect.learned import MarkerGatedUnion
+    from visgrasp.detect.multipass import MarkerGatedUnion
 
     ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
     head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])

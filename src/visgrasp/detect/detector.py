@@ -203,7 +203,8 @@ def build_detector(cfg: DetectorConfig) -> Detector:
 
         return DarknetDetector(cfg)
     if cfg.backend in ("learned-fpv", "ssd+learned-fpv"):
-        from .learned import LearnedFpvDetector, MarkerGatedUnion
+        from .learned import LearnedFpvDetector
+        from .multipass import MarkerGatedUnion
 
         learned = LearnedFpvDetector(cfg, cfg.learned_head_path)
         if cfg.backend == "learned-fpv":

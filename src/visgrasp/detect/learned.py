@@ -308,36 +308,3 @@ class UnionDetector:
 
         passes = [d.detect(image_bgr) for d in self.detectors]
         return merge_detections(passes, self.config.nms_iou, self.config.max_detections)
-
-
-class MarkerGatedUnion:
-    """The SSD with its own passes, plus the learned head on the marker's region of interest only.
-
-    The head was trained on first-person renders beside the glove's marker; on photos without a
-    marker (and on the whole frame) it added wrong boxes and, pooled in every pass, stopped the
-    SSD's rotation passes from running (benchmarks/detection.py --learned). So without a marker
-    this is exactly the SSD's multi-pass detector; with one, the head's ROI pass (upright, no
-    rotations) is pooled with the SSD's passes by class-aware NMS.
-    """
-
-    uses_marker = True
-
-    def __init__(self, ssd, learned, cfg: DetectorConfig | None = None):
-        from .multipass import MultiPassDetector
-
-        self.config = cfg or DetectorConfig()
-        self.ssd = MultiPassDetector(ssd, self.config)
-        head_cfg = self.config.model_copy(update={"roi": "only", "tta_rotations_deg": []})
-        self.learned = MultiPassDetector(learned, head_cfg)
-        self.last_passes: list[str] = []  # the SSD's passes, then the head's ("head:roi@0")
-
-    def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
-        from .multipass import merge_detections
-
-        dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
-        self.last_passes = list(self.ssd.last_passes)
-        if marker_corners_px is None:
-            return dets
-        head = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
-        self.last_passes += [f"head:{p}" for p in self.learned.last_passes]
-        return merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)

@@ -5,17 +5,19 @@ turned by quarter turns), each pass's boxes mapped back to the frame and merged 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol, cast
+from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
 
 from ..config import DetectorConfig
 from ..errors import DetectionError
 from ..records import Detection
-from .detector import Detector
 from .nms import merge_detections
 from .roi import boxes_to_frame, marker_roi
 from .tta import detections_to_original, rotate_image
+
+if TYPE_CHECKING:  # annotations only: detector.py builds these wrappers in its factory
+    from .detector import Detector
 
 
 class MultiPassDetector:
@@ -87,3 +89,32 @@ def wrap_for_config(base: Detector, cfg: DetectorConfig) -> Detector:
     if (cfg.roi == "off" and not cfg.tta_rotations_deg) or getattr(base, "uses_marker", False):
         return base  # no passes asked for, or a detector that runs its own
     return MultiPassDetector(base, cfg)
+
+
+class MarkerGatedUnion:
+    """The SSD with its own passes, plus the learned head on the marker's region of interest only.
+
+    The head was trained on first-person renders beside the glove's marker; on photos without a
+    marker (and on the whole frame) it added wrong boxes and, pooled in every pass, stopped the
+    SSD's rotation passes from running (benchmarks/detection.py --learned). So without a marker
+    this is exactly the SSD's multi-pass detector; with one, the head's ROI pass (upright, no
+    rotations) is pooled with the SSD's passes by class-aware NMS.
+    """
+
+    uses_marker = True
+
+    def __init__(self, ssd, learned, cfg: DetectorConfig | None = None):
+        self.config = cfg or DetectorConfig()
+        self.ssd = MultiPassDetector(ssd, self.config)
+        head_cfg = self.config.model_copy(update={"roi": "only", "tta_rotations_deg": []})
+        self.learned = MultiPassDetector(learned, head_cfg)
+        self.last_passes: list[str] = []  # the SSD's passes, then the head's ("head:roi@0")
+
+    def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
+        dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
+        self.last_passes = list(self.ssd.last_passes)
+        if marker_corners_px is None:
+            return dets
+        head = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
+        self.last_passes += [f"head:{p}" for p in self.learned.last_passes]
+        return merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
