@@ -42,14 +42,36 @@ def variants(sides: float) -> dict[str, dict]:
     tta = {"tta_rotations_deg": [90, 270]}
     return {
         "full frame (before)": {"roi": "off", "tta_rotations_deg": []},
-        f"full + ROI {sides:g} sides": {"roi": "add", "roi_marker_sides": sides, "tta_rotations_deg": []},
-        f"ROI {sides:g} sides only": {"roi": "only", "roi_marker_sides": sides, "tta_rotations_deg": []},
+        f"full + ROI {sides:g} sides": {
+            "roi": "add",
+            "roi_marker_sides": sides,
+            "tta_rotations_deg": [],
+        },
+        f"ROI {sides:g} sides only": {
+            "roi": "only",
+            "roi_marker_sides": sides,
+            "tta_rotations_deg": [],
+        },
         "full + TTA 90/270 always": {"roi": "off", **tta, "tta_when": "always"},
-        f"full + ROI {sides:g} + TTA 90/270 always": {"roi": "add", "roi_marker_sides": sides, **tta, "tta_when": "always"},
-        f"ROI {sides:g} only + TTA 90/270 when empty": {"roi": "only", "roi_marker_sides": sides, **tta, "tta_when": "empty"},
+        f"full + ROI {sides:g} + TTA 90/270 always": {
+            "roi": "add",
+            "roi_marker_sides": sides,
+            **tta,
+            "tta_when": "always",
+        },
+        f"ROI {sides:g} only + TTA 90/270 when empty": {
+            "roi": "only",
+            "roi_marker_sides": sides,
+            **tta,
+            "tta_when": "empty",
+        },
         f"ROI {sides:g} only + TTA when empty, bowl/cup >= 0.5": {
-            "roi": "only", "roi_marker_sides": sides, **tta, "tta_when": "empty",
-            "class_thresholds": {"bowl": 0.5, "cup": 0.5}},
+            "roi": "only",
+            "roi_marker_sides": sides,
+            **tta,
+            "tta_when": "empty",
+            "class_thresholds": {"bowl": 0.5, "cup": 0.5},
+        },
     }
 
 
@@ -95,7 +117,11 @@ def fpv_detection(ds, base, fields: dict) -> dict:
         for o in ann.objects:
             hit = None
             for j, d in enumerate(dets):
-                if j not in used and d.category == o.category and iou(d.bbox_xyxy, o.bbox_xyxy) >= 0.5:
+                if (
+                    j not in used
+                    and d.category == o.category
+                    and iou(d.bbox_xyxy, o.bbox_xyxy) >= 0.5
+                ):
                     hit = j
                     break
             n_obj += 1
@@ -107,14 +133,25 @@ def fpv_detection(ds, base, fields: dict) -> dict:
                 n_tgt_found += hit is not None
         n_det += len(dets)
         n_tp += len(used)
-    return {"recall": n_found / max(n_obj, 1), "precision": n_tp / n_det if n_det else float("nan"),
-            "n_obj": n_obj, "n_det": n_det, "target_recall": n_tgt_found / max(n_tgt, 1),
-            "detect_ms": float(np.median(ms))}
+    return {
+        "recall": n_found / max(n_obj, 1),
+        "precision": n_tp / n_det if n_det else float("nan"),
+        "n_obj": n_obj,
+        "n_det": n_det,
+        "target_recall": n_tgt_found / max(n_tgt, 1),
+        "detect_ms": float(np.median(ms)),
+    }
 
 
 def fpv_rs(ds, base, fields: dict) -> dict:
-    r = evaluate(ds, "default", "bbox", material="given", detector_config=DetectorConfig(score_threshold=THRESHOLD, **fields),
-                 default_detector=_multipass(base, fields))
+    r = evaluate(
+        ds,
+        "default",
+        "bbox",
+        material="given",
+        detector_config=DetectorConfig(score_threshold=THRESHOLD, **fields),
+        default_detector=_multipass(base, fields),
+    )
     return {"r_s": r["r_s"], "outcomes": r["outcomes"]}
 
 
@@ -142,7 +179,11 @@ def photo_recall(data: Path, labels: dict, base, fields: dict, threshold: float)
 def _hits(d, o) -> bool:
     """A detection of the object's category whose box holds the object's labelled point."""
     x, y = o["point_xy"]
-    return d.category == o["category"] and d.bbox_xyxy[0] <= x <= d.bbox_xyxy[2] and d.bbox_xyxy[1] <= y <= d.bbox_xyxy[3]
+    return (
+        d.category == o["category"]
+        and d.bbox_xyxy[0] <= x <= d.bbox_xyxy[2]
+        and d.bbox_xyxy[1] <= y <= d.bbox_xyxy[3]
+    )
 
 
 def _count_object(o, dets, by_cat: dict[str, list[int]]) -> bool:
@@ -175,8 +216,15 @@ def scene_recall(data: Path, labels: dict, base, fields: dict, threshold: float)
     return {**tally, "by_cat": by_cat}
 
 
-def scene_recall_marker(data: Path, labels: dict, base, fields: dict, threshold: float, side_px: float = 17.0,
-                        offset_px: float = 50.0) -> dict:
+def scene_recall_marker(
+    data: Path,
+    labels: dict,
+    base,
+    fields: dict,
+    threshold: float,
+    side_px: float = 17.0,
+    offset_px: float = 50.0,
+) -> dict:
     """real-scenes as the pipeline would see them with the glove beside each labelled object: the
     marker's corners (no marker is drawn) a square of `side_px` (a 2 cm marker at these scenes' scale)
     `offset_px` (about 6 cm) right of the object's point. Same counting as `scene_recall`, per object."""
@@ -188,7 +236,15 @@ def scene_recall_marker(data: Path, labels: dict, base, fields: dict, threshold:
         for o in objs:
             x, y = o["point_xy"]
             mx, s = x + offset_px, side_px / 2.0
-            dets = det.detect(img, marker_corners_px=[(mx - s, y - s), (mx + s, y - s), (mx + s, y + s), (mx - s, y + s)])
+            dets = det.detect(
+                img,
+                marker_corners_px=[
+                    (mx - s, y - s),
+                    (mx + s, y - s),
+                    (mx + s, y + s),
+                    (mx - s, y + s),
+                ],
+            )
             tally["found"] += _count_object(o, dets, by_cat)
             tally["n"] += 1
             _count_false_positives(dets, objs, tally)
@@ -223,7 +279,11 @@ def pipeline_latency(fields: dict, runs: int = 20, backend: str | None = None) -
         r = pipe.run(img, imu)
         tot.append(r.timings_ms["total"])
         det.append(r.timings_ms["detect"])
-    return {"total": float(np.median(tot)), "detect": float(np.median(det)), "target": r.target.category if r.target else None}
+    return {
+        "total": float(np.median(tot)),
+        "detect": float(np.median(det)),
+        "target": r.target.category if r.target else None,
+    }
 
 
 def _pct(a, b) -> str:
@@ -233,18 +293,27 @@ def _pct(a, b) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=60, help="images in the fresh rendered set")
-    ap.add_argument("--seed", type=int, default=2000, help="its first seed (the committed set uses 0-29)")
+    ap.add_argument(
+        "--seed", type=int, default=2000, help="its first seed (the committed set uses 0-29)"
+    )
     ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "visgrasp-detect-bench"))
     ap.add_argument("--shared-data", default=None)
     ap.add_argument("--roi-sides", type=float, default=DetectorConfig().roi_marker_sides)
-    ap.add_argument("--sweep", action="store_true", help="also sweep the ROI size on the committed set")
-    ap.add_argument("--learned", action="store_true",
-                    help="compare the learned FPV head with the SSD (section detection-learned)")
+    ap.add_argument(
+        "--sweep", action="store_true", help="also sweep the ROI size on the committed set"
+    )
+    ap.add_argument(
+        "--learned",
+        action="store_true",
+        help="compare the learned FPV head with the SSD (section detection-learned)",
+    )
     args = ap.parse_args()
     if args.learned:
         return learned_main(args)
 
-    base = SsdMobileNetDetector(DetectorConfig(score_threshold=0.0))  # variants threshold themselves
+    base = SsdMobileNetDetector(
+        DetectorConfig(score_threshold=0.0)
+    )  # variants threshold themselves
     var = variants(args.roi_sides)
 
     committed = load_dataset(ROOT / "tests" / "data" / "fpv")
@@ -259,7 +328,10 @@ def main() -> int:
     rendered = load_dataset(cache)
 
     lines = [
-        "## Detection: marker ROI and rotation TTA (`benchmarks/detection.py`)", "", stamp(), "",
+        "## Detection: marker ROI and rotation TTA (`benchmarks/detection.py`)",
+        "",
+        stamp(),
+        "",
         f"Detector: COCO SSD-MobileNetV2 (cv2.dnn, 300x300 input) at the paper's threshold {THRESHOLD}. "
         "R_s is Eq. 23 through the whole pipeline (marker, target selection; material given); TP/FP/miss in brackets. "
         "Object recall / precision count every annotated object (IoU >= 0.5 and the same category); the ROI is "
@@ -267,42 +339,66 @@ def main() -> int:
         "",
     ]
     default_cfg = DetectorConfig()
-    lines.append(f"Default now: roi = {default_cfg.roi!r}, roi_marker_sides = {default_cfg.roi_marker_sides:g}, "
-                 f"tta_rotations_deg = {default_cfg.tta_rotations_deg}.")
+    lines.append(
+        f"Default now: roi = {default_cfg.roi!r}, roi_marker_sides = {default_cfg.roi_marker_sides:g}, "
+        f"tta_rotations_deg = {default_cfg.tta_rotations_deg}."
+    )
     lines.append("")
-    for label, ds in ((f"committed set (tests/data/fpv, {len(committed)})", committed),
-                      (f"fresh render (seeds {args.seed}-{args.seed + args.n - 1}, {len(rendered)})", rendered)):
-        lines += [f"**FPV {label}**", "",
-                  "| variant | R_s | object recall | object precision | target recall | detect ms |",
-                  "|---|---|---|---|---|---|"]
+    for label, ds in (
+        (f"committed set (tests/data/fpv, {len(committed)})", committed),
+        (f"fresh render (seeds {args.seed}-{args.seed + args.n - 1}, {len(rendered)})", rendered),
+    ):
+        lines += [
+            f"**FPV {label}**",
+            "",
+            "| variant | R_s | object recall | object precision | target recall | detect ms |",
+            "|---|---|---|---|---|---|",
+        ]
         for name, fields in var.items():
             d = fpv_detection(ds, base, fields)
             r = fpv_rs(ds, base, fields)
             oc = r["outcomes"]
-            lines.append(f"| {name} | {100 * r['r_s']:.1f}% ({oc.get('tp', 0)}/{oc.get('fp', 0)}/{oc.get('miss', 0)}) "
-                         f"| {100 * d['recall']:.1f}% | {100 * d['precision']:.1f}% (n={d['n_det']}) "
-                         f"| {100 * d['target_recall']:.1f}% | {d['detect_ms']:.0f} |")
+            lines.append(
+                f"| {name} | {100 * r['r_s']:.1f}% ({oc.get('tp', 0)}/{oc.get('fp', 0)}/{oc.get('miss', 0)}) "
+                f"| {100 * d['recall']:.1f}% | {100 * d['precision']:.1f}% (n={d['n_det']}) "
+                f"| {100 * d['target_recall']:.1f}% | {d['detect_ms']:.0f} |"
+            )
             print(label, name, r, d, file=sys.stderr)
         lines.append("")
     if render_s is not None:
         lines += [f"The fresh render took {render_s:.2f} s per image.", ""]
 
     if args.sweep:
-        lines += ["**ROI size sweep** (committed set, ROI only, no TTA)", "", "| marker sides | R_s | object recall | object precision |", "|---|---|---|---|"]
+        lines += [
+            "**ROI size sweep** (committed set, ROI only, no TTA)",
+            "",
+            "| marker sides | R_s | object recall | object precision |",
+            "|---|---|---|---|",
+        ]
         for s in (12, 15, 18, 22):
             f = {"roi": "only", "roi_marker_sides": float(s), "tta_rotations_deg": []}
             d, r = fpv_detection(committed, base, f), fpv_rs(committed, base, f)
-            lines.append(f"| {s} | {100 * r['r_s']:.1f}% | {100 * d['recall']:.1f}% | {100 * d['precision']:.1f}% |")
+            lines.append(
+                f"| {s} | {100 * r['r_s']:.1f}% | {100 * d['recall']:.1f}% | {100 * d['precision']:.1f}% |"
+            )
         lines.append("")
 
     data = shared_data(args.shared_data)
     labels = json.loads(LABELS.read_text())
-    photo_vars = {"full frame (before)": {"tta_rotations_deg": []},
-                  "full + TTA 90/270 always": {"tta_rotations_deg": [90, 270], "tta_when": "always"},
-                  "full + TTA 90/270 when empty": {"tta_rotations_deg": [90, 270], "tta_when": "empty"},
-                  "full + TTA 90/180/270 when empty": {"tta_rotations_deg": [90, 180, 270], "tta_when": "empty"},
-                  "full + TTA 90/270 when empty, bowl/cup >= 0.5": {
-                      "tta_rotations_deg": [90, 270], "tta_when": "empty", "class_thresholds": {"bowl": 0.5, "cup": 0.5}}}
+    photo_vars = {
+        "full frame (before)": {"tta_rotations_deg": []},
+        "full + TTA 90/270 always": {"tta_rotations_deg": [90, 270], "tta_when": "always"},
+        "full + TTA 90/270 when empty": {"tta_rotations_deg": [90, 270], "tta_when": "empty"},
+        "full + TTA 90/180/270 when empty": {
+            "tta_rotations_deg": [90, 180, 270],
+            "tta_when": "empty",
+        },
+        "full + TTA 90/270 when empty, bowl/cup >= 0.5": {
+            "tta_rotations_deg": [90, 270],
+            "tta_when": "empty",
+            "class_thresholds": {"bowl": 0.5, "cup": 0.5},
+        },
+    }
     if data is None:
         lines += ["Real photos: ../shared/data not found, rows left out.", ""]
     else:
@@ -311,10 +407,11 @@ def main() -> int:
             "glasses (hand-labelled in `tests/data/real_photo_labels.json`): photos whose true category is among the "
             "detections, and photos with a detection of another category. real-scenes: labelled mugs, cups, bowls "
             "and bottles found (a detection of the category containing the object's labelled point), and detections "
-            "that contain no labelled object of their category. \"Marker beside each object\": the same scenes as the "
+            'that contain no labelled object of their category. "Marker beside each object": the same scenes as the '
             "pipeline would run them with the glove next to each labelled object in turn: ROI only (18 sides) around "
             "a 17 px marker square (2 cm at these scenes' scale) 50 px right of the object (the corners are given; no "
-            "marker is drawn); counted per object.", "",
+            "marker is drawn); counted per object.",
+            "",
             "| variant | threshold | TrashNet: true category found | TrashNet: another category | real-scenes: found | real-scenes: unmatched detections | real-scenes, marker beside each object (ROI only + the row's TTA): found | unmatched | coffee.png |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
@@ -328,23 +425,39 @@ def main() -> int:
                 m = scene_recall_marker(data, labels, base, {**fields, "roi": "only"}, thr)
                 cats = ", ".join(f"{c} {f}/{t}" for c, (f, t) in sorted(s["by_cat"].items()))
                 mcats = ", ".join(f"{c} {f}/{t}" for c, (f, t) in sorted(m["by_cat"].items()))
-                lines.append(f"| {name} | {thr:g} | {_pct(p['found'], p['n'])} | {_pct(p['wrong'], p['n'])} "
-                             f"| {_pct(s['found'], s['n'])} ({cats}) | {_pct(s['fp'], s['n_det'])} "
-                             f"| {_pct(m['found'], m['n'])} ({mcats}) | {_pct(m['fp'], m['n_det'])} | {coffee(base, fields, thr)} |")
-                can_notes.append(f"{name} @ {thr:g}: " + ", ".join(f"{k} {v}" for k, v in sorted(p["cans"].items())))
+                lines.append(
+                    f"| {name} | {thr:g} | {_pct(p['found'], p['n'])} | {_pct(p['wrong'], p['n'])} "
+                    f"| {_pct(s['found'], s['n'])} ({cats}) | {_pct(s['fp'], s['n_det'])} "
+                    f"| {_pct(m['found'], m['n'])} ({mcats}) | {_pct(m['fp'], m['n_det'])} | {coffee(base, fields, thr)} |"
+                )
+                can_notes.append(
+                    f"{name} @ {thr:g}: "
+                    + ", ".join(f"{k} {v}" for k, v in sorted(p["cans"].items()))
+                )
                 print(name, thr, p, s, file=sys.stderr)
-        lines += ["", "What it calls the 4 whole cans (no COCO category; not in the recall): " + "; ".join(can_notes) + ".", ""]
+        lines += [
+            "",
+            "What it calls the 4 whole cans (no COCO category; not in the recall): "
+            + "; ".join(can_notes)
+            + ".",
+            "",
+        ]
 
     load0 = os.getloadavg()[0]
     rows = []
     for name, fields in var.items():
         lat = pipeline_latency(fields)
         rows.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")
-    lines += ["**Latency**: warm pipeline total on the shipped demo frame (median of 20 runs, shipped material "
-              "classifier, ms). Before this work: full frame only. The machine's 1-minute load average was "
-              f"{load0:.1f} before and {os.getloadavg()[0]:.1f} after these runs (other jobs share its cores), so compare "
-              "the rows with each other; the `pipeline-latency` section has the figures of a quiet machine.", "",
-              "| variant | detect ms | total ms | target |", "|---|---|---|---|", *rows]
+    lines += [
+        "**Latency**: warm pipeline total on the shipped demo frame (median of 20 runs, shipped material "
+        "classifier, ms). Before this work: full frame only. The machine's 1-minute load average was "
+        f"{load0:.1f} before and {os.getloadavg()[0]:.1f} after these runs (other jobs share its cores), so compare "
+        "the rows with each other; the `pipeline-latency` section has the figures of a quiet machine.",
+        "",
+        "| variant | detect ms | total ms | target |",
+        "|---|---|---|---|",
+        *rows,
+    ]
     write_section("detection", "\n".join(lines))
     print("\n".join(lines))
     return 0
@@ -372,46 +485,59 @@ def learned_main(args) -> int:
         "COCO SSD (before)": (ssd, "ssd-mobilenet-v2"),
         "learned FPV head": (learned, "learned-fpv"),
         "SSD + learned head, pooled in every pass": (UnionDetector([ssd, learned], raw_cfg), None),
-        "SSD + learned head in the marker ROI (`ssd+learned-fpv`)": (_Gated(ssd, learned),
-                                                                     "ssd+learned-fpv"),
+        "SSD + learned head in the marker ROI (`ssd+learned-fpv`)": (
+            _Gated(ssd, learned),
+            "ssd+learned-fpv",
+        ),
     }
     default = DetectorConfig()
-    passes = {"roi": default.roi, "roi_marker_sides": default.roi_marker_sides,
-              "tta_rotations_deg": list(default.tta_rotations_deg), "tta_when": default.tta_when}
+    passes = {
+        "roi": default.roi,
+        "roi_marker_sides": default.roi_marker_sides,
+        "tta_rotations_deg": list(default.tta_rotations_deg),
+        "tta_when": default.tta_when,
+    }
     head = locate(DETECTOR_DEFAULT, check=False)
     committed = load_dataset(ROOT / "tests" / "data" / "fpv")
     rendered = _fresh(args)
     lines = [
-        "## Detection: the learned FPV head (`benchmarks/detection.py --learned`)", "", stamp(), "",
+        "## Detection: the learned FPV head (`benchmarks/detection.py --learned`)",
+        "",
+        stamp(),
+        "",
         f"Head: `{head.name}` (sha256 `{sha256_of(head)[:16]}...`, weights/README.md), a "
         "CenterNet-style head on frozen EfficientNet-Lite0 features, trained on renders of other "
         "seeds (never the sets below). Every detector runs the default passes "
         f"(roi = {passes['roi']!r}, {passes['roi_marker_sides']:g} marker sides, TTA "
         f"{passes['tta_rotations_deg']} when empty) at the paper's threshold {THRESHOLD}; the "
         "head's scores are Platt-calibrated on validation renders. Columns as in the section "
-        "above. \"Pooled in every pass\": both detectors on every pass (full frame, ROI, "
-        "rotations), boxes pooled by class-aware NMS. \"In the marker ROI\": the SSD with its own "
+        'above. "Pooled in every pass": both detectors on every pass (full frame, ROI, '
+        'rotations), boxes pooled by class-aware NMS. "In the marker ROI": the SSD with its own '
         "passes, plus the head on the marker ROI only (upright), pooled the same way; without a "
         "marker it is the SSD alone.",
         "",
     ]
-    sets = ((f"committed set (tests/data/fpv, {len(committed)})", committed),
-            (f"fresh render (seeds {args.seed}-{args.seed + args.n - 1}, "
-             f"{len(rendered)})",
-             rendered))
+    sets = (
+        (f"committed set (tests/data/fpv, {len(committed)})", committed),
+        (f"fresh render (seeds {args.seed}-{args.seed + args.n - 1}, {len(rendered)})", rendered),
+    )
     for label, ds in sets:
-        lines += [f"**FPV {label}**", "",
-                  "| detector | R_s | object recall | object precision | target recall "
-                  "| detect ms |",
-                  "|---|---|---|---|---|---|"]
+        lines += [
+            f"**FPV {label}**",
+            "",
+            "| detector | R_s | object recall | object precision | target recall | detect ms |",
+            "|---|---|---|---|---|---|",
+        ]
         for name, (base, _) in bases.items():
             d = fpv_detection(ds, base, passes)
             r = fpv_rs(ds, base, passes)
             oc = r["outcomes"]
             counts = f"{oc.get('tp', 0)}/{oc.get('fp', 0)}/{oc.get('miss', 0)}"
-            lines.append(f"| {name} | {100 * r['r_s']:.1f}% ({counts}) | {100 * d['recall']:.1f}% "
-                         f"| {100 * d['precision']:.1f}% (n={d['n_det']}) "
-                         f"| {100 * d['target_recall']:.1f}% | {d['detect_ms']:.0f} |")
+            lines.append(
+                f"| {name} | {100 * r['r_s']:.1f}% ({counts}) | {100 * d['recall']:.1f}% "
+                f"| {100 * d['precision']:.1f}% (n={d['n_det']}) "
+                f"| {100 * d['target_recall']:.1f}% | {d['detect_ms']:.0f} |"
+            )
             print(label, name, r, d, file=sys.stderr, flush=True)
         lines.append("")
     data = shared_data(args.shared_data)
@@ -422,7 +548,8 @@ def learned_main(args) -> int:
         photo = {"tta_rotations_deg": [90, 270], "tta_when": "empty"}
         lines += [
             "**Real photos** (counted as in the section above; full frame + TTA 90/270 when "
-            "empty; the marker-beside-each-object run with ROI only)", "",
+            "empty; the marker-beside-each-object run with ROI only)",
+            "",
             "| detector | TrashNet: true category found | TrashNet: another category "
             "| real-scenes: found | unmatched | marker beside each object: found | unmatched "
             "| coffee.png |",
@@ -434,10 +561,12 @@ def learned_main(args) -> int:
             m = scene_recall_marker(data, labels, base, {**photo, "roi": "only"}, THRESHOLD)
             cats = ", ".join(f"{c} {f}/{t}" for c, (f, t) in sorted(s["by_cat"].items()))
             mcats = ", ".join(f"{c} {f}/{t}" for c, (f, t) in sorted(m["by_cat"].items()))
-            lines.append(f"| {name} | {_pct(p['found'], p['n'])} | {_pct(p['wrong'], p['n'])} "
-                         f"| {_pct(s['found'], s['n'])} ({cats}) | {_pct(s['fp'], s['n_det'])} "
-                         f"| {_pct(m['found'], m['n'])} ({mcats}) | {_pct(m['fp'], m['n_det'])} "
-                         f"| {coffee(base, photo, THRESHOLD)} |")
+            lines.append(
+                f"| {name} | {_pct(p['found'], p['n'])} | {_pct(p['wrong'], p['n'])} "
+                f"| {_pct(s['found'], s['n'])} ({cats}) | {_pct(s['fp'], s['n_det'])} "
+                f"| {_pct(m['found'], m['n'])} ({mcats}) | {_pct(m['fp'], m['n_det'])} "
+                f"| {coffee(base, photo, THRESHOLD)} |"
+            )
             print(name, p, s, m, file=sys.stderr, flush=True)
         lines.append("")
     load0 = os.getloadavg()[0]
@@ -450,8 +579,11 @@ def learned_main(args) -> int:
     lines += [
         "**Latency**: warm pipeline on the shipped demo frame (median of 20 runs, ms; 1-minute "
         f"load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after: compare rows with each "
-        "other).", "",
-        "| detector | detect ms | total ms | target |", "|---|---|---|---|", *rows,
+        "other).",
+        "",
+        "| detector | detect ms | total ms | target |",
+        "|---|---|---|---|",
+        *rows,
     ]
     write_section("detection-learned", "\n".join(lines))
     print("\n".join(lines))

@@ -54,15 +54,21 @@ def held_out(clf, data: Path) -> tuple[str, dict]:
         sel = np.array([kind in f.name for f in files])
         if sel.any():
             kinds[kind] = float((probs[sel].argmax(1) == y[sel]).mean())
-    rows = [[c, f"{v['precision']:.3f}", f"{v['recall']:.3f}", str(v["n"])] for c, v in m["per_class"].items()]
+    rows = [
+        [c, f"{v['precision']:.3f}", f"{v['recall']:.3f}", str(v["n"])]
+        for c, v in m["per_class"].items()
+    ]
     cm = m["confusion"]
     cm_rows = [[clf.classes[i], *[str(x) for x in cm[i]]] for i in range(len(cm))]
-    md = (f"**Held-out test split** ({len(files)} images of `{data}`: texture seeds that never appear in "
-          f"training): accuracy **{m['accuracy']:.3f}** (full-frame patches "
-          f"{kinds.get('patch', float('nan')):.3f}, object crops {kinds.get('object', float('nan')):.3f}); "
-          f"NLL {m['nll']:.3f}, ECE {m['ece']:.3f} after temperature scaling (T = {clf.temperature:.3f}).\n\n"
-          + _table(rows, ["class", "precision", "recall", "n"]) + "\n\nConfusion (rows true, columns predicted):\n\n"
-          + _table(cm_rows, ["true \\ pred", *clf.classes]))
+    md = (
+        f"**Held-out test split** ({len(files)} images of `{data}`: texture seeds that never appear in "
+        f"training): accuracy **{m['accuracy']:.3f}** (full-frame patches "
+        f"{kinds.get('patch', float('nan')):.3f}, object crops {kinds.get('object', float('nan')):.3f}); "
+        f"NLL {m['nll']:.3f}, ECE {m['ece']:.3f} after temperature scaling (T = {clf.temperature:.3f}).\n\n"
+        + _table(rows, ["class", "precision", "recall", "n"])
+        + "\n\nConfusion (rows true, columns predicted):\n\n"
+        + _table(cm_rows, ["true \\ pred", *clf.classes])
+    )
     return md, m
 
 
@@ -83,7 +89,7 @@ def latency(clf, crf_repeats: int = 5) -> str:
         clf.classify(tex, target)
         ts.append((time.perf_counter() - t0) * 1000)
     box = clf.target_box(tex, target)
-    crop = tex[box[1]:box[3], box[0]:box[2]]
+    crop = tex[box[1] : box[3], box[0] : box[2]]
     unary = clf.pixel_probabilities(clf.cam(crop), crop.shape[0])
     rgb = np.ascontiguousarray(crop[:, :, ::-1])
     cs = []
@@ -99,12 +105,14 @@ def latency(clf, crf_repeats: int = 5) -> str:
     import os
 
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    return (f"**Latency** (1280x720 image, 362x362 crop resized to {clf.input_size} px, torch threads "
-            f"{_threads()}, load average {load} while measuring): classify median **{statistics.median(ts):.1f} ms** per crop "
-            f"(p90 {np.percentile(ts, 90):.1f} ms, 40 runs; paper 228 ms on an E5-1260); dense CRF "
-            f"({clf.crf.iterations} iterations, {len(clf.classes)} labels) on the {crop.shape[0]}x{crop.shape[1]} "
-            f"crop median **{statistics.median(cs):.0f} ms**; full segment() (CAM + bicubic + CRF + overlay) "
-            f"median {statistics.median(ss):.0f} ms.")
+    return (
+        f"**Latency** (1280x720 image, 362x362 crop resized to {clf.input_size} px, torch threads "
+        f"{_threads()}, load average {load} while measuring): classify median **{statistics.median(ts):.1f} ms** per crop "
+        f"(p90 {np.percentile(ts, 90):.1f} ms, 40 runs; paper 228 ms on an E5-1260); dense CRF "
+        f"({clf.crf.iterations} iterations, {len(clf.classes)} labels) on the {crop.shape[0]}x{crop.shape[1]} "
+        f"crop median **{statistics.median(cs):.0f} ms**; full segment() (CAM + bicubic + CRF + overlay) "
+        f"median {statistics.median(ss):.0f} ms."
+    )
 
 
 def _threads() -> int:
@@ -126,11 +134,21 @@ def coffee(clf) -> str:
         top = sorted(est.probabilities.items(), key=lambda kv: -kv[1])[:2]
         ok = est.label == truth
         right += ok
-        rows.append([name, truth, est.label, f"{est.confidence:.2f}", ", ".join(f"{k} {v:.2f}" for k, v in top),
-                     "yes" if ok else "no"])
-    return (f"**Real photo** (scikit-image `coffee.png`, hand-drawn boxes, never trained on): "
-            f"{right}/{len(rows)} correct.\n\n"
-            + _table(rows, ["region", "truth", "predicted", "confidence", "top-2", "correct"]))
+        rows.append(
+            [
+                name,
+                truth,
+                est.label,
+                f"{est.confidence:.2f}",
+                ", ".join(f"{k} {v:.2f}" for k, v in top),
+                "yes" if ok else "no",
+            ]
+        )
+    return (
+        f"**Real photo** (scikit-image `coffee.png`, hand-drawn boxes, never trained on): "
+        f"{right}/{len(rows)} correct.\n\n"
+        + _table(rows, ["region", "truth", "predicted", "confidence", "top-2", "correct"])
+    )
 
 
 def fpv(clf, folder: Path) -> str:
@@ -138,7 +156,10 @@ def fpv(clf, folder: Path) -> str:
     from visgrasp.records import Detection
 
     ds = load_dataset(folder)
-    counts = {"centre": [0, 0, 0, 0, 0], "tiles": [0, 0, 0, 0, 0]}  # tgt ok, tgt n, all ok, all n, low
+    counts = {
+        "centre": [0, 0, 0, 0, 0],
+        "tiles": [0, 0, 0, 0, 0],
+    }  # tgt ok, tgt n, all ok, all n, low
     for im in ds:
         img = ds.load_image(im)
         for obj in im.objects:
@@ -146,8 +167,10 @@ def fpv(clf, folder: Path) -> str:
                 continue
             mask = ds.object_mask(im, obj)
             det = Detection(category=obj.category, bbox_xyxy=obj.bbox_xyxy)
-            for mode, est in (("centre", clf.classify(img, det, mask=mask)),
-                              ("tiles", clf.classify_object(img, det, mask=mask))):
+            for mode, est in (
+                ("centre", clf.classify(img, det, mask=mask)),
+                ("tiles", clf.classify_object(img, det, mask=mask)),
+            ):
                 c = counts[mode]
                 ok = est.label == obj.material
                 c[2] += ok
@@ -159,13 +182,29 @@ def fpv(clf, folder: Path) -> str:
     if not counts["centre"][3]:
         return f"**FPV set** `{folder}`: no annotated objects with a material."
     shown = folder.resolve().relative_to(ROOT) if folder.resolve().is_relative_to(ROOT) else folder
-    rows = [[mode, f"{c[0]}/{c[1]} = {c[0] / max(c[1], 1):.3f}", f"{c[2]}/{c[3]} = {c[2] / c[3]:.3f}", str(c[4])]
-            for mode, c in counts.items()]
-    return (f"**FPV set** (`{shown}`, rendered scenes whose objects wear test-split textures; paper 96%). "
-            "Crops use the run-time policy with the annotated object masks (an off-object box centre moves "
-            "onto the object; tiles must lie 60% on the mask).\n\n"
-            + _table(rows, ["decision", "targets", "all annotated objects",
-                            f"targets below min_confidence {clf.config.min_confidence}"]))
+    rows = [
+        [
+            mode,
+            f"{c[0]}/{c[1]} = {c[0] / max(c[1], 1):.3f}",
+            f"{c[2]}/{c[3]} = {c[2] / c[3]:.3f}",
+            str(c[4]),
+        ]
+        for mode, c in counts.items()
+    ]
+    return (
+        f"**FPV set** (`{shown}`, rendered scenes whose objects wear test-split textures; paper 96%). "
+        "Crops use the run-time policy with the annotated object masks (an off-object box centre moves "
+        "onto the object; tiles must lie 60% on the mask).\n\n"
+        + _table(
+            rows,
+            [
+                "decision",
+                "targets",
+                "all annotated objects",
+                f"targets below min_confidence {clf.config.min_confidence}",
+            ],
+        )
+    )
 
 
 def _fg_box(img) -> tuple[int, int, int, int]:
@@ -175,8 +214,14 @@ def _fg_box(img) -> tuple[int, int, int, int]:
 
     h, w = img.shape[:2]
     lab = cv2.cvtColor(cv2.GaussianBlur(img, (5, 5), 0), cv2.COLOR_BGR2LAB).astype(np.float32)
-    border = np.concatenate([lab[:4].reshape(-1, 3), lab[-4:].reshape(-1, 3), lab[:, :4].reshape(-1, 3),
-                             lab[:, -4:].reshape(-1, 3)])
+    border = np.concatenate(
+        [
+            lab[:4].reshape(-1, 3),
+            lab[-4:].reshape(-1, 3),
+            lab[:, :4].reshape(-1, 3),
+            lab[:, -4:].reshape(-1, 3),
+        ]
+    )
     d = np.linalg.norm(lab - np.median(border, axis=0), axis=2)
     fg = cv2.morphologyEx((d > 18).astype(np.uint8), cv2.MORPH_OPEN, np.ones((7, 7), np.uint8))
     ys, xs = np.nonzero(fg)
@@ -216,11 +261,21 @@ def real_heldout(clf, root: Path, label: str = "", dump: str | None = None) -> t
     if dump:
         import json
 
-        Path(dump).write_text(json.dumps({f"{f.parent.name}/{f.name}": [float(v) for v in p]
-                                          for (f, _), p in zip(items, probs)}, indent=0))
+        Path(dump).write_text(
+            json.dumps(
+                {
+                    f"{f.parent.name}/{f.name}": [float(v) for v in p]
+                    for (f, _), p in zip(items, probs)
+                },
+                indent=0,
+            )
+        )
     m = metrics(probs, y, clf.classes)
     pred = probs.argmax(1)
-    rows = [[c, f"{v['recall']:.3f}", f"{v['precision']:.3f}", str(v["n"])] for c, v in m["per_class"].items()]
+    rows = [
+        [c, f"{v['recall']:.3f}", f"{v['precision']:.3f}", str(v["n"])]
+        for c, v in m["per_class"].items()
+    ]
     src_rows = []
     for src in sorted(set(srcs)):
         for ci, c in enumerate(clf.classes):
@@ -229,14 +284,18 @@ def real_heldout(clf, root: Path, label: str = "", dump: str | None = None) -> t
                 src_rows.append([src, c, f"{(pred[sel] == ci).mean():.3f}", str(int(sel.sum()))])
     cm = m["confusion"]
     cm_rows = [[clf.classes[i], *[str(x) for x in cm[i]]] for i in range(len(cm))]
-    md = (f"**Held-out real photos{label}** ({len(items)} photos of `materials-real`, the test split of the "
-          "training command's deterministic split by class, source and object group; never used for any "
-          f"choice): mean per-class accuracy **{m['mean_class_accuracy']:.3f}**, accuracy {m['accuracy']:.3f}, "
-          f"ECE **{m['ece']:.3f}** (15 bins, T = {clf.temperature:.3f}), NLL {m['nll']:.3f}. Each photo is "
-          "classified as the pipeline would, with the box = the whole photo (the run-time centre crop).\n\n"
-          + _table(rows, ["class", "recall (accuracy)", "precision", "n"]) + "\n\nPer source:\n\n"
-          + _table(src_rows, ["source", "class", "accuracy", "n"]) + "\n\nConfusion (rows true, columns "
-          "predicted):\n\n" + _table(cm_rows, ["true \\ pred", *clf.classes]))
+    md = (
+        f"**Held-out real photos{label}** ({len(items)} photos of `materials-real`, the test split of the "
+        "training command's deterministic split by class, source and object group; never used for any "
+        f"choice): mean per-class accuracy **{m['mean_class_accuracy']:.3f}**, accuracy {m['accuracy']:.3f}, "
+        f"ECE **{m['ece']:.3f}** (15 bins, T = {clf.temperature:.3f}), NLL {m['nll']:.3f}. Each photo is "
+        "classified as the pipeline would, with the box = the whole photo (the run-time centre crop).\n\n"
+        + _table(rows, ["class", "recall (accuracy)", "precision", "n"])
+        + "\n\nPer source:\n\n"
+        + _table(src_rows, ["source", "class", "accuracy", "n"])
+        + "\n\nConfusion (rows true, columns "
+        "predicted):\n\n" + _table(cm_rows, ["true \\ pred", *clf.classes])
+    )
     return md, m
 
 
@@ -250,9 +309,14 @@ def fusion(clf, root: Path, per_class: int = 40) -> str:
     from visgrasp.material.train import metrics
     from visgrasp.records import Detection
 
-    items = [(f, y) for f, y in real_split(clf, root) if source_of(f) == "trashnet"
-             or "_object_" in f.name]
-    items = [it for c in range(len(clf.classes)) for it in [x for x in items if x[1] == c][:per_class]]
+    items = [
+        (f, y)
+        for f, y in real_split(clf, root)
+        if source_of(f) == "trashnet" or "_object_" in f.name
+    ]
+    items = [
+        it for c in range(len(clf.classes)) for it in [x for x in items if x[1] == c][:per_class]
+    ]
     res = {"centre": [], "tiles, mean": [], "tiles, log-mean": []}
     ys = []
     for f, y in items:
@@ -261,7 +325,7 @@ def fusion(clf, root: Path, per_class: int = 40) -> str:
         box = _fg_box(img) if source_of(f) == "trashnet" else (0, 0, w, h)
         det = Detection(category="object", bbox_xyxy=box)
         boxes = clf.object_boxes(img, det)
-        crops = [img[b[1]:b[3], b[0]:b[2]] for b in boxes]
+        crops = [img[b[1] : b[3], b[0] : b[2]] for b in boxes]
         p = clf.batch_probabilities(crops)
         res["centre"].append(p[0])
         res["tiles, mean"].append(fuse(p, "mean"))
@@ -272,8 +336,15 @@ def fusion(clf, root: Path, per_class: int = 40) -> str:
     for name, ps in res.items():
         m = metrics(np.array(ps), y, clf.classes)
         low = float((np.array(ps).max(1) < clf.config.min_confidence).mean())
-        rows.append([name, f"{m['mean_class_accuracy']:.3f}", f"{m['accuracy']:.3f}", f"{m['ece']:.3f}",
-                     f"{low:.1%}"])
+        rows.append(
+            [
+                name,
+                f"{m['mean_class_accuracy']:.3f}",
+                f"{m['accuracy']:.3f}",
+                f"{m['ece']:.3f}",
+                f"{low:.1%}",
+            ]
+        )
     # latency of one centre crop vs one batch of centre + tiles
     img = cv2.imread(str(items[0][0]))
     det = Detection(category="object", bbox_xyxy=_fg_box(img))
@@ -289,33 +360,51 @@ def fusion(clf, root: Path, per_class: int = 40) -> str:
         t5.append((time.perf_counter() - t0) * 1000)
     n_crops = len(clf.object_boxes(img, det))
     classes = sorted({clf.classes[v] for v in y})
-    return (f"**Object-level decision** ({len(items)} held-out photos of whole objects: TrashNet with a "
-            "box around the object on its board, FMD 'object' photos with the whole photo as the box; "
-            f"classes {', '.join(classes)}): the centre crop alone against the centre plus up to "
-            f"{clf.config.tiles} tiles inside the box, fused. 'Fallback' is the share under min_confidence "
-            f"{clf.config.min_confidence}, where the pipeline plans for the conservative material.\n\n"
-            + _table(rows, ["decision", "mean per-class accuracy", "accuracy", "ECE", "fallback"])
-            + f"\n\nLatency on one such photo: centre crop median {statistics.median(t1):.1f} ms, centre + "
-            f"tiles ({n_crops} crops in one batch) median {statistics.median(t5):.1f} ms.")
+    return (
+        f"**Object-level decision** ({len(items)} held-out photos of whole objects: TrashNet with a "
+        "box around the object on its board, FMD 'object' photos with the whole photo as the box; "
+        f"classes {', '.join(classes)}): the centre crop alone against the centre plus up to "
+        f"{clf.config.tiles} tiles inside the box, fused. 'Fallback' is the share under min_confidence "
+        f"{clf.config.min_confidence}, where the pipeline plans for the conservative material.\n\n"
+        + _table(rows, ["decision", "mean per-class accuracy", "accuracy", "ECE", "fallback"])
+        + f"\n\nLatency on one such photo: centre crop median {statistics.median(t1):.1f} ms, centre + "
+        f"tiles ({n_crops} crops in one batch) median {statistics.median(t5):.1f} ms."
+    )
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", help="material set folder with test/ (default: generate the test split)")
+    p.add_argument(
+        "--data", help="material set folder with test/ (default: generate the test split)"
+    )
     p.add_argument("--checkpoint", help="checkpoint to measure (default: the shipped weights)")
     p.add_argument("--fpv", default=str(ROOT / "tests" / "data" / "fpv"))
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--real", default=None, help="materials-real folder (default: ../shared/data/materials-real)")
+    p.add_argument(
+        "--real",
+        default=None,
+        help="materials-real folder (default: ../shared/data/materials-real)",
+    )
     p.add_argument("--no-write", action="store_true", help="print only")
-    p.add_argument("--only-real", action="store_true", help="only the held-out real photos (implies --no-write)")
-    p.add_argument("--dump", default=None, help="write per-photo probabilities of the real held-out split here")
+    p.add_argument(
+        "--only-real",
+        action="store_true",
+        help="only the held-out real photos (implies --no-write)",
+    )
+    p.add_argument(
+        "--dump", default=None, help="write per-photo probabilities of the real held-out split here"
+    )
     a = p.parse_args(argv)
     import torch
 
     torch.set_num_threads(a.threads)
     from visgrasp.material.classifier import MaterialClassifier
 
-    clf = MaterialClassifier.from_checkpoint(a.checkpoint) if a.checkpoint else MaterialClassifier.default()
+    clf = (
+        MaterialClassifier.from_checkpoint(a.checkpoint)
+        if a.checkpoint
+        else MaterialClassifier.default()
+    )
     if a.only_real:
         from visgrasp.material.realdata import shared_data_dir
 
@@ -329,8 +418,11 @@ def main(argv=None) -> int:
 
         data = Path(tempfile.mkdtemp(prefix="material_set_")) / "set"
         generate(data, MaterialSetRecipe(train_seeds=0, val_seeds=0, test_seeds=60))
-    parts = [stamp(), f"Checkpoint: `{a.checkpoint or 'shipped default (weights/README.md)'}`, backbone "
-             f"{clf.meta.backbone}, trained on: {clf.meta.data}"]
+    parts = [
+        stamp(),
+        f"Checkpoint: `{a.checkpoint or 'shipped default (weights/README.md)'}`, backbone "
+        f"{clf.meta.backbone}, trained on: {clf.meta.data}",
+    ]
     md, _ = held_out(clf, data)
     parts.append(md)
     parts.append(latency(clf))
@@ -345,10 +437,15 @@ def main(argv=None) -> int:
 
     real = Path(a.real) if a.real else shared_data_dir() / "materials-real"
     if real.is_dir():
-        rparts = [stamp(), f"Checkpoint: `{a.checkpoint or 'shipped default (weights/README.md)'}`."]
+        rparts = [
+            stamp(),
+            f"Checkpoint: `{a.checkpoint or 'shipped default (weights/README.md)'}`.",
+        ]
         rparts.append(real_heldout(clf, real, dump=a.dump)[0])
         rparts.append(fusion(clf, real))
-        rtext = "## Real photos: material (`benchmarks/material.py`)\n\n" + "\n\n".join(rparts) + "\n"
+        rtext = (
+            "## Real photos: material (`benchmarks/material.py`)\n\n" + "\n\n".join(rparts) + "\n"
+        )
         print(rtext)
     else:
         rtext = None

@@ -112,7 +112,7 @@ def cmd_features(args) -> int:
             if n_img % 50 == 0:
                 print(
                     f"features: {n_img} frames, {len(items)} views, "
-                f"{time.perf_counter() - t0:.0f} s",
+                    f"{time.perf_counter() - t0:.0f} s",
                     flush=True,
                 )
     torch.save({"items": items, "long_px": LONG_PX, "classes": list(CLASSES)}, args.out)

@@ -12,15 +12,20 @@ from visgrasp.detect.multipass import wrap_for_config
 from visgrasp.eval.metrics import iou
 
 # where each bottle is in the upright photo, drawn by eye (x0, y0, x1, y1 px)
-BOTTLES = {"trashnet_glass113.jpg": (35, 105, 335, 188), "trashnet_glass229.jpg": (60, 95, 340, 228),
-           "trashnet_plastic471.jpg": (62, 10, 290, 262)}
+BOTTLES = {
+    "trashnet_glass113.jpg": (35, 105, 335, 188),
+    "trashnet_glass229.jpg": (60, 95, 340, 228),
+    "trashnet_plastic471.jpg": (62, 10, 290, 262),
+}
 PHOTOS = sorted((Path(__file__).resolve().parents[1] / "data" / "trashnet_bottles").glob("*.jpg"))
 
 
 @pytest.fixture(scope="module")
 def detectors():
     cfg, upright_cfg = DetectorConfig(), DetectorConfig(tta_rotations_deg=[])
-    return wrap_for_config(build_detector(cfg), cfg), wrap_for_config(build_detector(upright_cfg), upright_cfg)
+    return wrap_for_config(build_detector(cfg), cfg), wrap_for_config(
+        build_detector(upright_cfg), upright_cfg
+    )
 
 
 @pytest.mark.parametrize("path", PHOTOS, ids=lambda p: p.name)

@@ -31,8 +31,9 @@ def red_blue_net():
 def red_blue_meta():
     from visgrasp.material.checkpoint import CheckpointMeta
 
-    return CheckpointMeta(backbone="tiny", classes=["red", "blue"], input_size=64, mean=[0.5] * 3,
-                          std=[0.5] * 3)
+    return CheckpointMeta(
+        backbone="tiny", classes=["red", "blue"], input_size=64, mean=[0.5] * 3, std=[0.5] * 3
+    )
 
 
 @pytest.fixture
@@ -40,8 +41,9 @@ def red_blue():
     from visgrasp.config import MaterialConfig
     from visgrasp.material.classifier import MaterialClassifier
 
-    return MaterialClassifier(red_blue_net(), red_blue_meta(),
-                              MaterialConfig(classes=["red", "blue"], min_confidence=0.6))
+    return MaterialClassifier(
+        red_blue_net(), red_blue_meta(), MaterialConfig(classes=["red", "blue"], min_confidence=0.6)
+    )
 
 
 def half_image(h: int = 200, w: int = 200, seed: int = 0) -> np.ndarray:

@@ -18,8 +18,16 @@ CLASSES = ["ceramic", "glass", "metal", "plastic", "wood"]
 
 
 def meta(classes=CLASSES, **kw):
-    return ckpt.CheckpointMeta(backbone="tiny", classes=list(classes), input_size=64, mean=[0.5] * 3,
-                               std=[0.5] * 3, temperature=1.7, data="unit test", **kw)
+    return ckpt.CheckpointMeta(
+        backbone="tiny",
+        classes=list(classes),
+        input_size=64,
+        mean=[0.5] * 3,
+        std=[0.5] * 3,
+        temperature=1.7,
+        data="unit test",
+        **kw,
+    )
 
 
 @pytest.fixture
@@ -90,8 +98,11 @@ def test_tampered_tensor_is_refused(tmp_path, saved):
 def test_corrupt_file_is_refused(saved, damage):
     _, path, _ = saved
     data = path.read_bytes()
-    path.write_bytes({"truncate": data[: len(data) // 2], "garbage": b"not a checkpoint" * 10,
-                      "empty": b""}[damage])
+    path.write_bytes(
+        {"truncate": data[: len(data) // 2], "garbage": b"not a checkpoint" * 10, "empty": b""}[
+            damage
+        ]
+    )
     with pytest.raises(WeightsFileError, match="corrupt"):
         ckpt.load(path)
 
@@ -135,6 +146,11 @@ def test_resnet50_builds_offline_and_loads_a_torchvision_state_dict(tmp_path):
     load_backbone_state(net, imagenet_state("resnet50", path=path), str(path))
     torch.testing.assert_close(net.stages[4][2].conv3.weight, src.layer4[2].conv3.weight)
     with torch.no_grad():
-        assert net.feature_maps(torch.zeros(1, 3, 362, 362)).shape == (1, 2048, 12, 12)  # the paper's grid
+        assert net.feature_maps(torch.zeros(1, 3, 362, 362)).shape == (
+            1,
+            2048,
+            12,
+            12,
+        )  # the paper's grid
     with pytest.raises(WeightsFileError, match="no ImageNet ResNet-50"):
         imagenet_state("resnet50")

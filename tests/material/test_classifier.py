@@ -35,7 +35,9 @@ def test_logits_are_the_spatial_mean_of_the_cam():
     x = torch.rand(2, 3, 64, 64)
     with torch.no_grad():
         maps = net.feature_maps(x)
-        np.testing.assert_allclose(net(x).numpy(), net.cam(maps).mean(dim=(2, 3)).numpy(), atol=1e-5)
+        np.testing.assert_allclose(
+            net(x).numpy(), net.cam(maps).mean(dim=(2, 3)).numpy(), atol=1e-5
+        )
 
 
 def test_gradcam_equals_relu_of_bias_free_cam_for_a_gap_network(red_blue):
@@ -103,7 +105,9 @@ def test_blank_crop_is_uniform_and_not_confident(red_blue):
 
 def test_tiny_image_raises_and_huge_image_is_capped(red_blue):
     with pytest.raises(ImageError, match="too small"):
-        red_blue.classify(np.zeros((10, 10, 3), np.uint8), Detection(category="cup", bbox_xyxy=(0, 0, 9, 9)))
+        red_blue.classify(
+            np.zeros((10, 10, 3), np.uint8), Detection(category="cup", bbox_xyxy=(0, 0, 9, 9))
+        )
     huge = np.zeros((3000, 4000, 3), np.uint8)
     huge[:, :, 2] = 230  # all red
     target = Detection(category="cup", bbox_xyxy=(0, 0, 4000, 3000))
@@ -124,7 +128,9 @@ def test_mask_moves_the_crop_onto_the_object(red_blue):
     img[:, 300:] = (20, 20, 230)  # ... but the object (red) is at the right
     mask = np.zeros(img.shape[:2], bool)
     mask[:, 300:] = True
-    target = Detection(category="fork", bbox_xyxy=(100, 0, 400, 200))  # centre x 250 is off the object
+    target = Detection(
+        category="fork", bbox_xyxy=(100, 0, 400, 200)
+    )  # centre x 250 is off the object
     assert red_blue.classify(img, target).label == "blue"
     assert red_blue.classify(img, target, mask=mask).label == "red"
 

@@ -80,8 +80,18 @@ def test_pixels_outside_the_mask_do_not_vote():
         (np.ones((4, 4, 2)), np.zeros((4, 5, 3), np.uint8), None, "CRF image"),
         (np.ones((4, 4, 2)), np.zeros((4, 4, 3), np.float32), None, "uint8"),
         (np.full((4, 4, 2), np.nan), np.zeros((4, 4, 3), np.uint8), None, "finite"),
-        (np.ones((4, 4, 2)), np.zeros((4, 4, 3), np.uint8), np.ones((3, 3), bool), "mask must have"),
-        (np.ones((4, 4, 2)), np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), bool), "mask is empty"),
+        (
+            np.ones((4, 4, 2)),
+            np.zeros((4, 4, 3), np.uint8),
+            np.ones((3, 3), bool),
+            "mask must have",
+        ),
+        (
+            np.ones((4, 4, 2)),
+            np.zeros((4, 4, 3), np.uint8),
+            np.zeros((4, 4), bool),
+            "mask is empty",
+        ),
     ],
 )
 def test_bad_inputs_raise(probs, img, mask, msg):

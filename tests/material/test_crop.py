@@ -16,7 +16,11 @@ from visgrasp.material.crop import check_image, crop, crop_box, is_blank
         ((720, 1280), (600, 300, 700, 420), (590, 300, 710, 420)),  # box side used
         ((720, 1280), (630, 350, 650, 370), (592, 312, 688, 408)),  # tiny box widened to 96
         ((720, 1280), (0, 0, 1280, 720), (459, 179, 821, 541)),  # huge box capped at 362
-        ((720, 1280), (1200, 650, 1280, 720), (1184, 624, 1280, 720)),  # shifted, not cut, at the border
+        (
+            (720, 1280),
+            (1200, 650, 1280, 720),
+            (1184, 624, 1280, 720),
+        ),  # shifted, not cut, at the border
         ((50, 80), (0, 0, 80, 50), (15, 0, 65, 50)),  # image smaller than the crop: largest square
     ],
 )

@@ -18,9 +18,11 @@ pytest.importorskip("torch")
 
 
 def _clf(fusion="tiles", min_confidence=0.6):
-    return MaterialClassifier(red_blue_net(), red_blue_meta(),
-                              MaterialConfig(classes=["red", "blue"], min_confidence=min_confidence,
-                                             fusion=fusion))
+    return MaterialClassifier(
+        red_blue_net(),
+        red_blue_meta(),
+        MaterialConfig(classes=["red", "blue"], min_confidence=min_confidence, fusion=fusion),
+    )
 
 
 def _image(h=400, w=400):
@@ -77,8 +79,9 @@ def test_tiles_off_the_mask_are_dropped():
     mask[100:300, 100:200] = True  # the left half of the box only
     tiles = C.tile_boxes((400, 400), (100, 100, 300, 300), mask)
     assert tiles and all(b[2] <= 225 for b in tiles)
-    assert C.tile_boxes((400, 400), (100, 100, 300, 300), np.zeros((400, 400), bool)) == \
-        C.tile_boxes((400, 400), (100, 100, 300, 300))  # an empty mask is no information
+    assert C.tile_boxes(
+        (400, 400), (100, 100, 300, 300), np.zeros((400, 400), bool)
+    ) == C.tile_boxes((400, 400), (100, 100, 300, 300))  # an empty mask is no information
 
 
 def test_tiles_outvote_a_misleading_centre():

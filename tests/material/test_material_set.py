@@ -46,4 +46,7 @@ def test_fpv_crops_are_added_to_the_named_split(tmp_path):
     assert sum(counts["val"].values()) > 10 and not any(counts["train"].values())
     assert all("_fpv-fpv-" in f.name for f in (tmp_path / "val").rglob("*.png"))
     with pytest.raises(Exception, match="DIR:train"):
-        generate(tmp_path, MaterialSetRecipe(train_seeds=0, val_seeds=0, test_seeds=0, fpv=[f"{fpv}:dev"]))
+        generate(
+            tmp_path,
+            MaterialSetRecipe(train_seeds=0, val_seeds=0, test_seeds=0, fpv=[f"{fpv}:dev"]),
+        )

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from visgrasp.cli import main
-from visgrasp.errors import DatasetError
 from visgrasp.material import train as T
 from visgrasp.material.realdata import group_of, grouped_split, source_of
 
@@ -50,7 +49,9 @@ def test_grouped_split_is_deterministic_disjoint_and_keeps_groups():
     b = grouped_split(list(reversed(files)), 0.15, 0.2)
     assert a == b  # depends on the names only, not their order
     sets = [set(a[s]) for s in ("train", "val", "test")]
-    assert sum(len(x) for x in sets) == len(files) and not (sets[0] & sets[1] | sets[0] & sets[2] | sets[1] & sets[2])
+    assert sum(len(x) for x in sets) == len(files) and not (
+        sets[0] & sets[1] | sets[0] & sets[2] | sets[1] & sets[2]
+    )
     for s in ("train", "val", "test"):
         srcs = {source_of(f) for f in a[s]}
         assert srcs == {"trashnet", "fmd"}  # every source in every split
@@ -92,16 +93,40 @@ def real_and_synthetic(tmp_path):
     from visgrasp.sim.material_set import MaterialSetRecipe, generate
 
     real = _write_real(tmp_path / "real")
-    generate(tmp_path / "synth", MaterialSetRecipe(train_seeds=2, val_seeds=1, test_seeds=0, size=32))
+    generate(
+        tmp_path / "synth", MaterialSetRecipe(train_seeds=2, val_seeds=1, test_seeds=0, size=32)
+    )
     return real, tmp_path / "synth"
 
 
 def test_train_command_end_to_end_on_real_plus_synthetic(real_and_synthetic, tmp_path, capsys):
     real, synth = real_and_synthetic
     out = tmp_path / "m.pt"
-    rc = main(["train", "material", str(real), "--synthetic", str(synth), "--out", str(out), "--backbone", "tiny",
-               "--init", "none", "--train-stages", "-1", "--epochs", "1", "--views", "1", "--max-views", "3",
-               "--cache-dir", str(tmp_path / "cache")])
+    rc = main(
+        [
+            "train",
+            "material",
+            str(real),
+            "--synthetic",
+            str(synth),
+            "--out",
+            str(out),
+            "--backbone",
+            "tiny",
+            "--init",
+            "none",
+            "--train-stages",
+            "-1",
+            "--epochs",
+            "1",
+            "--views",
+            "1",
+            "--max-views",
+            "3",
+            "--cache-dir",
+            str(tmp_path / "cache"),
+        ]
+    )
     assert rc == 0 and out.is_file()
     captured = capsys.readouterr()
     assert "epoch   1" in captured.err  # progress lines
@@ -116,8 +141,17 @@ def test_train_command_end_to_end_on_real_plus_synthetic(real_and_synthetic, tmp
 
 def test_training_reuses_the_cache_with_frozen_stages_in_between(real_and_synthetic, tmp_path):
     real, synth = real_and_synthetic
-    cfg = dict(backbone="tiny", init="none", epochs=2, views=1, synthetic=[str(synth)], progress=False,
-               half=False, cache_stages=2, cache_dir=str(tmp_path / "c"))
+    cfg = dict(
+        backbone="tiny",
+        init="none",
+        epochs=2,
+        views=1,
+        synthetic=[str(synth)],
+        progress=False,
+        half=False,
+        cache_stages=2,
+        cache_dir=str(tmp_path / "c"),
+    )
     a = T.train(real, tmp_path / "a.pt", T.TrainConfig(train_stages=0, **cfg))
     b = T.train(real, tmp_path / "b.pt", T.TrainConfig(train_stages=1, **cfg))
     assert len(list((tmp_path / "c").glob("*.pt"))) == 1  # both runs used one cache
@@ -149,24 +183,73 @@ def test_views_per_class_favour_the_scarce_class():
 )
 def test_cli_bad_data_folder_is_one_line(tmp_path, capsys, make, msg):
     path = make(tmp_path)
-    rc = main(["train", "material", str(path), "--out", str(tmp_path / "x.pt"), "--backbone", "tiny",
-               "--init", "none", "--quiet"])
+    rc = main(
+        [
+            "train",
+            "material",
+            str(path),
+            "--out",
+            str(tmp_path / "x.pt"),
+            "--backbone",
+            "tiny",
+            "--init",
+            "none",
+            "--quiet",
+        ]
+    )
     err = capsys.readouterr().err.strip()
     assert rc == 2 and msg in err and str(path) in err and len(err.splitlines()) == 1
 
 
 def test_cli_corrupt_photo_is_one_line_naming_it(tmp_path, capsys):
     real = _write_real(tmp_path / "real", n=6, corrupt=True)
-    rc = main(["train", "material", str(real), "--out", str(tmp_path / "x.pt"), "--backbone", "tiny",
-               "--init", "none", "--train-stages", "-1", "--epochs", "1", "--views", "1", "--quiet"])
+    rc = main(
+        [
+            "train",
+            "material",
+            str(real),
+            "--out",
+            str(tmp_path / "x.pt"),
+            "--backbone",
+            "tiny",
+            "--init",
+            "none",
+            "--train-stages",
+            "-1",
+            "--epochs",
+            "1",
+            "--views",
+            "1",
+            "--quiet",
+        ]
+    )
     err = capsys.readouterr().err.strip()
-    assert rc == 2 and "cannot read image" in err and "fmd_glass_999.jpg" in err and len(err.splitlines()) == 1
+    assert (
+        rc == 2
+        and "cannot read image" in err
+        and "fmd_glass_999.jpg" in err
+        and len(err.splitlines()) == 1
+    )
 
 
 def test_cli_bad_synthetic_folder_is_one_line(tmp_path, capsys):
     real = _write_real(tmp_path / "real", n=6)
     (tmp_path / "s").mkdir()
-    rc = main(["train", "material", str(real), "--synthetic", str(tmp_path / "s"), "--out", str(tmp_path / "x.pt"),
-               "--backbone", "tiny", "--init", "none", "--quiet"])
+    rc = main(
+        [
+            "train",
+            "material",
+            str(real),
+            "--synthetic",
+            str(tmp_path / "s"),
+            "--out",
+            str(tmp_path / "x.pt"),
+            "--backbone",
+            "tiny",
+            "--init",
+            "none",
+            "--quiet",
+        ]
+    )
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "has no train/ folder" in err and len(err.splitlines()) == 1

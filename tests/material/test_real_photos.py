@@ -44,7 +44,9 @@ def clf():
     return MaterialClassifier.default()
 
 
-@pytest.mark.skipif(not REAL.is_dir(), reason=f"real photos not available at {REAL} (a fresh clone)")
+@pytest.mark.skipif(
+    not REAL.is_dir(), reason=f"real photos not available at {REAL} (a fresh clone)"
+)
 @pytest.mark.parametrize("folder, name, old", CASES, ids=[c[1] for c in CASES])
 def test_photo_that_failed_before_is_now_right(clf, folder, name, old):
     import cv2

@@ -17,8 +17,18 @@ pytest.importorskip("torch")
 
 
 def tiny_cfg(**kw):
-    base = dict(backbone="tiny", init="none", train_stages=-1, epochs=6, views=2, batch_size=16,
-                lr=3e-3, lr_backbone=3e-3, progress=False, half=False)
+    base = dict(
+        backbone="tiny",
+        init="none",
+        train_stages=-1,
+        epochs=6,
+        views=2,
+        batch_size=16,
+        lr=3e-3,
+        lr_backbone=3e-3,
+        progress=False,
+        half=False,
+    )
     base.update(kw)
     return T.TrainConfig(**base)
 
@@ -36,24 +46,33 @@ def test_a_few_epochs_lower_the_loss_and_write_outputs(tiny_folder, tmp_path):
     saved = json.loads(out.with_suffix(".metrics.json").read_text())
     assert saved["sha256"] == res["sha256"]
     clf = MaterialClassifier.from_checkpoint(out)
-    assert clf.classes == ["blobs", "stripes"] and clf.temperature == pytest.approx(res["temperature"])
+    assert clf.classes == ["blobs", "stripes"] and clf.temperature == pytest.approx(
+        res["temperature"]
+    )
 
 
 def test_transfer_from_a_previous_checkpoint(tiny_folder, tmp_path):
     first = tmp_path / "a.pt"
     T.train(tiny_folder, first, tiny_cfg(epochs=2))
-    res = T.train(tiny_folder, tmp_path / "b.pt", tiny_cfg(epochs=1, init=str(first), train_stages=0))
+    res = T.train(
+        tiny_folder, tmp_path / "b.pt", tiny_cfg(epochs=1, init=str(first), train_stages=0)
+    )
     assert res["history"][0]["val_loss"] < 0.69  # starts from trained weights, not from chance
 
 
 def test_early_stopping_after_patience(tiny_folder, tmp_path):
-    res = T.train(tiny_folder, tmp_path / "c.pt", tiny_cfg(epochs=50, patience=1, lr=0.0, lr_backbone=0.0))
+    res = T.train(
+        tiny_folder, tmp_path / "c.pt", tiny_cfg(epochs=50, patience=1, lr=0.0, lr_backbone=0.0)
+    )
     assert res["epochs_run"] == 2  # no change in val loss -> stop one epoch after the first
 
 
 def test_label_smoothing_mixup_and_short_epochs_still_learn(tiny_folder, tmp_path):
-    res = T.train(tiny_folder, tmp_path / "m.pt",
-                  tiny_cfg(epochs=8, label_smoothing=0.1, mixup=0.4, epoch_views=32))
+    res = T.train(
+        tiny_folder,
+        tmp_path / "m.pt",
+        tiny_cfg(epochs=8, label_smoothing=0.1, mixup=0.4, epoch_views=32),
+    )
     hist = res["history"]
     assert res["steps"] <= 8 * 2  # 32 views a batch of 16 -> two steps per epoch
     assert min(h["val_loss"] for h in hist) < hist[0]["val_loss"]
@@ -61,7 +80,9 @@ def test_label_smoothing_mixup_and_short_epochs_still_learn(tiny_folder, tmp_pat
 
 
 def test_flat_folder_is_split_stratified(tiny_folder):
-    classes, splits = T.discover(tiny_folder / "train", tiny_cfg(val_fraction=0.25, test_fraction=0.25))
+    classes, splits = T.discover(
+        tiny_folder / "train", tiny_cfg(val_fraction=0.25, test_fraction=0.25)
+    )
     assert classes == ["blobs", "stripes"]
     assert [len(splits[s]) for s in ("train", "val", "test")] == [24, 12, 12]
     paths = [set(p for p, _ in splits[s]) for s in ("train", "val", "test")]
@@ -92,13 +113,33 @@ def test_metrics_per_class():
     probs = np.array([[0.9, 0.1], [0.2, 0.8], [0.6, 0.4], [0.3, 0.7]])
     m = T.metrics(probs, np.array([0, 1, 1, 1]), ["a", "b"])
     assert m["accuracy"] == 0.75 and m["confusion"] == [[1, 0], [1, 2]]
-    assert m["per_class"]["a"]["precision"] == 0.5 and m["per_class"]["b"]["recall"] == pytest.approx(2 / 3)
+    assert m["per_class"]["a"]["precision"] == 0.5 and m["per_class"]["b"][
+        "recall"
+    ] == pytest.approx(2 / 3)
 
 
 def test_cli_train_material(tiny_folder, tmp_path, capsys):
     out = tmp_path / "cli.pt"
-    rc = main(["train", "material", str(tiny_folder), "--out", str(out), "--backbone", "tiny", "--init", "none",
-               "--train-stages", "-1", "--epochs", "2", "--views", "1", "--quiet"])
+    rc = main(
+        [
+            "train",
+            "material",
+            str(tiny_folder),
+            "--out",
+            str(out),
+            "--backbone",
+            "tiny",
+            "--init",
+            "none",
+            "--train-stages",
+            "-1",
+            "--epochs",
+            "2",
+            "--views",
+            "1",
+            "--quiet",
+        ]
+    )
     assert rc == 0 and out.is_file()
     assert "sha256" in capsys.readouterr().out
 
@@ -119,6 +160,18 @@ def test_cli_user_errors_are_one_line(tiny_folder, tmp_path, capsys, extra, msg)
 
 
 def test_cli_missing_data_dir(tmp_path, capsys):
-    rc = main(["train", "material", str(tmp_path / "none"), "--out", str(tmp_path / "x.pt"), "--backbone",
-               "tiny", "--init", "none", "--quiet"])
+    rc = main(
+        [
+            "train",
+            "material",
+            str(tmp_path / "none"),
+            "--out",
+            str(tmp_path / "x.pt"),
+            "--backbone",
+            "tiny",
+            "--init",
+            "none",
+            "--quiet",
+        ]
+    )
     assert rc == 2 and "training data folder not found" in capsys.readouterr().err

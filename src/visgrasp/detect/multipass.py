@@ -34,9 +34,13 @@ class MultiPassDetector:
         self.base = base
         self.config = cfg or DetectorConfig()
         self.drop_cut = drop_cut
-        self.last_passes: list[str] = []  # names of the passes the last call ran, for benchmarks and tests
+        self.last_passes: list[
+            str
+        ] = []  # names of the passes the last call ran, for benchmarks and tests
 
-    def detect(self, image_bgr: np.ndarray, marker_corners_px: Sequence[Sequence[float]] | None = None) -> list[Detection]:
+    def detect(
+        self, image_bgr: np.ndarray, marker_corners_px: Sequence[Sequence[float]] | None = None
+    ) -> list[Detection]:
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim != 3:
             raise DetectionError("detector input must be an HxWx3 image array")
         h, w = image_bgr.shape[:2]
@@ -59,7 +63,9 @@ class MultiPassDetector:
             if roi is not None:
                 x0, y0, x1, y1 = roi
                 crop = image_bgr[y0:y1, x0:x1]
-                dets = self.base.detect(rotate_image(crop, angle) if angle else np.ascontiguousarray(crop))
+                dets = self.base.detect(
+                    rotate_image(crop, angle) if angle else np.ascontiguousarray(crop)
+                )
                 dets = detections_to_original(dets, angle, (x1 - x0, y1 - y0))
                 passes.append(boxes_to_frame(dets, roi, (w, h), drop_cut=self.drop_cut))
                 self.last_passes.append(f"roi@{angle}")
@@ -76,7 +82,9 @@ class _UsesMarker(Protocol):
     def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]: ...
 
 
-def detect_with_marker(detector: Detector, image_bgr: np.ndarray, marker_corners_px) -> list[Detection]:
+def detect_with_marker(
+    detector: Detector, image_bgr: np.ndarray, marker_corners_px
+) -> list[Detection]:
     """Run `detector` on the frame, handing it the marker's corners when it can use them."""
     if getattr(detector, "uses_marker", False):
         aware = cast(_UsesMarker, detector)

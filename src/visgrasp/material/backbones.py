@@ -50,7 +50,9 @@ class MaterialNet(nn.Module):
 
     def cam(self, maps):
         """Eq. 10: class activation maps (B, K, h, w) = sum_n W[k, n] * M_n + b_k."""
-        return torch.einsum("kc,bchw->bkhw", self.fc.weight, maps) + self.fc.bias[None, :, None, None]
+        return (
+            torch.einsum("kc,bchw->bkhw", self.fc.weight, maps) + self.fc.bias[None, :, None, None]
+        )
 
 
 class _Block(nn.Module):
@@ -76,8 +78,12 @@ def _lite0_stages(input_size: int) -> tuple[list, int]:
 
 def _lite0_key_map(n_blocks: int) -> dict[str, str]:
     """Package state-dict prefixes -> ours."""
-    m = {"_conv_stem.": "stages.0.0.", "_bn0.": "stages.0.1.", "_conv_head.": f"stages.{n_blocks + 1}.0.",
-         "_bn1.": f"stages.{n_blocks + 1}.1."}
+    m = {
+        "_conv_stem.": "stages.0.0.",
+        "_bn0.": "stages.0.1.",
+        "_conv_head.": f"stages.{n_blocks + 1}.0.",
+        "_bn1.": f"stages.{n_blocks + 1}.1.",
+    }
     for i in range(n_blocks):
         m[f"_blocks.{i}."] = f"stages.{i + 1}.block."
     return m
@@ -119,8 +125,11 @@ def _resnet50_stages() -> tuple[list, int]:
 
 def _tiny_stages() -> tuple[list, int]:
     def conv(cin, cout):
-        return nn.Sequential(nn.Conv2d(cin, cout, 3, stride=2, padding=1, bias=False),
-                             nn.BatchNorm2d(cout), nn.ReLU())
+        return nn.Sequential(
+            nn.Conv2d(cin, cout, 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(),
+        )
 
     return [conv(3, 16), conv(16, 32), conv(32, 64)], 64
 
@@ -147,7 +156,9 @@ def _torch_load(path: Path) -> dict:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # corrupt zip, pickle with objects, truncated file
-        raise WeightsFileError(f"cannot read weight file {path}: {type(exc).__name__}: {exc}") from None
+        raise WeightsFileError(
+            f"cannot read weight file {path}: {type(exc).__name__}: {exc}"
+        ) from None
     if isinstance(obj, dict) and "state_dict" in obj and isinstance(obj["state_dict"], dict):
         obj = obj["state_dict"]
     if not isinstance(obj, dict):
@@ -173,7 +184,7 @@ def imagenet_state(backbone: str, n_blocks: int = 16, path: str | Path | None = 
                 continue  # the ImageNet classifier is replaced by the material head
             for old, new in _lite0_key_map(n_blocks).items():
                 if k.startswith(old):
-                    out[new + k[len(old):]] = v
+                    out[new + k[len(old) :]] = v
                     break
             else:
                 raise WeightsFileError(f"{p}: unexpected key '{k}' for EfficientNet-Lite0")
@@ -196,7 +207,7 @@ def imagenet_state(backbone: str, n_blocks: int = 16, path: str | Path | None = 
                 continue
             for old, new in names.items():
                 if k.startswith(old):
-                    out[new + k[len(old):]] = v
+                    out[new + k[len(old) :]] = v
                     break
             else:
                 raise WeightsFileError(f"{path}: unexpected key '{k}' for a torchvision resnet50")

@@ -13,8 +13,18 @@ from ..errors import MaterialError, WeightsFileError, require
 
 FORMAT = "visgrasp-material-checkpoint"
 VERSION = 1
-REQUIRED = ("format", "version", "backbone", "classes", "input_size", "mean", "std", "temperature",
-            "state_dict", "tensors_sha256")
+REQUIRED = (
+    "format",
+    "version",
+    "backbone",
+    "classes",
+    "input_size",
+    "mean",
+    "std",
+    "temperature",
+    "state_dict",
+    "tensors_sha256",
+)
 
 
 @dataclass
@@ -75,7 +85,8 @@ def save(path: str | Path, state: dict, meta: CheckpointMeta, half: bool = False
         "data": meta.data,
         "command": meta.command,
         "metrics_json": json.dumps(meta.metrics),
-        "created_utc": meta.created_utc or _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "created_utc": meta.created_utc
+        or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "state_dict": out_state,
         "tensors_sha256": tensors_sha256(out_state),
     }
@@ -85,7 +96,9 @@ def save(path: str | Path, state: dict, meta: CheckpointMeta, half: bool = False
     return sha256_of(p)
 
 
-def load(path: str | Path, expected_classes: list[str] | None = None) -> tuple[dict, CheckpointMeta]:
+def load(
+    path: str | Path, expected_classes: list[str] | None = None
+) -> tuple[dict, CheckpointMeta]:
     """Read and validate a checkpoint -> (state dict, meta). Raises WeightsFileError/MaterialError."""
     torch = require("torch", "material")
     p = Path(path)
@@ -105,7 +118,9 @@ def load(path: str | Path, expected_classes: list[str] | None = None) -> tuple[d
     if missing:
         raise WeightsFileError(f"material checkpoint {p} lacks the fields {missing}")
     if int(obj["version"]) > VERSION:
-        raise WeightsFileError(f"{p} has checkpoint version {obj['version']}; this visgrasp reads <= {VERSION}")
+        raise WeightsFileError(
+            f"{p} has checkpoint version {obj['version']}; this visgrasp reads <= {VERSION}"
+        )
     state = obj["state_dict"]
     if not isinstance(state, dict) or not all(hasattr(v, "shape") for v in state.values()):
         raise WeightsFileError(f"material checkpoint {p}: 'state_dict' is not a dict of tensors")
@@ -131,11 +146,17 @@ def load(path: str | Path, expected_classes: list[str] | None = None) -> tuple[d
         created_utc=str(obj.get("created_utc", "")),
     )
     if len(meta.mean) != 3 or len(meta.std) != 3 or min(meta.std) <= 0:
-        raise WeightsFileError(f"material checkpoint {p}: bad normalisation mean={meta.mean} std={meta.std}")
+        raise WeightsFileError(
+            f"material checkpoint {p}: bad normalisation mean={meta.mean} std={meta.std}"
+        )
     if not meta.temperature > 0:
-        raise WeightsFileError(f"material checkpoint {p}: temperature must be > 0, got {meta.temperature}")
+        raise WeightsFileError(
+            f"material checkpoint {p}: temperature must be > 0, got {meta.temperature}"
+        )
     if len(set(meta.classes)) != len(meta.classes) or len(meta.classes) < 2:
-        raise WeightsFileError(f"material checkpoint {p}: classes must be >= 2 distinct names, got {meta.classes}")
+        raise WeightsFileError(
+            f"material checkpoint {p}: classes must be >= 2 distinct names, got {meta.classes}"
+        )
     if expected_classes is not None and list(expected_classes) != meta.classes:
         raise MaterialError(
             f"material checkpoint {p} was trained for classes {meta.classes}, but the configuration "

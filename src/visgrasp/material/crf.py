@@ -19,13 +19,19 @@ class CrfParams:
     appearance_sxy: float = 60.0  # s_p, pixels
     appearance_srgb: float = 10.0  # s_c, colour levels
     appearance_compat: float = 5.0
-    smoothness_sxy: float = 3.0  # the usual small Gaussian kernel; compat 0 disables it (paper-only)
+    smoothness_sxy: float = (
+        3.0  # the usual small Gaussian kernel; compat 0 disables it (paper-only)
+    )
     smoothness_compat: float = 3.0
     iterations: int = 5
 
 
-def refine(probs: np.ndarray, image_rgb: np.ndarray, mask: np.ndarray | None = None,
-           params: CrfParams = CrfParams()) -> np.ndarray:
+def refine(
+    probs: np.ndarray,
+    image_rgb: np.ndarray,
+    mask: np.ndarray | None = None,
+    params: CrfParams = CrfParams(),
+) -> np.ndarray:
     """Mean-field CRF inference -> (H, W, K) float32 probabilities summing to 1 per pixel.
 
     ``probs`` (H, W, K) are the unary probabilities (unary energy -log p, Eq. 12); ``image_rgb``
@@ -40,7 +46,9 @@ def refine(probs: np.ndarray, image_rgb: np.ndarray, mask: np.ndarray | None = N
     h, w, k = p.shape
     img = np.asarray(image_rgb)
     if img.shape != (h, w, 3) or img.dtype != np.uint8:
-        raise InputError(f"CRF image must be uint8 of shape {(h, w, 3)}, got {img.dtype} {img.shape}")
+        raise InputError(
+            f"CRF image must be uint8 of shape {(h, w, 3)}, got {img.dtype} {img.shape}"
+        )
     if not np.all(np.isfinite(p)) or p.min() < 0:
         raise InputError("CRF probabilities must be finite and non-negative")
     p = p / np.maximum(p.sum(axis=2, keepdims=True), EPS)
@@ -56,14 +64,20 @@ def refine(probs: np.ndarray, image_rgb: np.ndarray, mask: np.ndarray | None = N
         p = np.concatenate([p * (1 - outside_p), outside_p], axis=2)
         labels = k + 1
     p = np.clip(p, EPS, 1.0)
-    unary = np.ascontiguousarray((-np.log(p)).transpose(2, 0, 1).reshape(labels, -1), dtype=np.float32)
+    unary = np.ascontiguousarray(
+        (-np.log(p)).transpose(2, 0, 1).reshape(labels, -1), dtype=np.float32
+    )
     d = dcrf.DenseCRF2D(w, h, labels)
     d.setUnaryEnergy(unary)
     if params.smoothness_compat > 0:
         d.addPairwiseGaussian(sxy=params.smoothness_sxy, compat=params.smoothness_compat)
     if params.appearance_compat > 0:
-        d.addPairwiseBilateral(sxy=params.appearance_sxy, srgb=params.appearance_srgb,
-                               rgbim=np.ascontiguousarray(img), compat=params.appearance_compat)
+        d.addPairwiseBilateral(
+            sxy=params.appearance_sxy,
+            srgb=params.appearance_srgb,
+            rgbim=np.ascontiguousarray(img),
+            compat=params.appearance_compat,
+        )
     q = np.asarray(d.inference(int(params.iterations)), dtype=np.float32).reshape(labels, h, w)
     q = q.transpose(1, 2, 0)
     if inside is not None:

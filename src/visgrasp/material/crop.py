@@ -31,8 +31,9 @@ def check_image(image: np.ndarray, name: str = "image") -> np.ndarray:
     return image
 
 
-def crop_box(image_hw: tuple[int, int], bbox_xyxy, crop_size: int = 362,
-             min_side: int = MIN_SIDE_PX) -> tuple[int, int, int, int]:
+def crop_box(
+    image_hw: tuple[int, int], bbox_xyxy, crop_size: int = 362, min_side: int = MIN_SIDE_PX
+) -> tuple[int, int, int, int]:
     """Integer square (x0, y0, x1, y1) centred on the box centre, inside the image.
 
     Side = the box's longer side clamped to [min_side, crop_size] px (362 by default, the paper's
@@ -55,8 +56,9 @@ def crop_box(image_hw: tuple[int, int], bbox_xyxy, crop_size: int = 362,
     return left, top, left + side, top + side
 
 
-def object_crop_box(image_hw: tuple[int, int], bbox_xyxy, mask: np.ndarray | None = None,
-                    crop_size: int = 362) -> tuple[int, int, int, int]:
+def object_crop_box(
+    image_hw: tuple[int, int], bbox_xyxy, mask: np.ndarray | None = None, crop_size: int = 362
+) -> tuple[int, int, int, int]:
     """crop_box, except that when ``mask`` is given and the box centre misses the object (a fork,
     a wine glass) the square is centred on the object's most interior pixel and sized to twice its
     inner radius (at least ``MIN_SIDE_PX``), so that it shows the object's surface."""
@@ -68,7 +70,9 @@ def object_crop_box(image_hw: tuple[int, int], bbox_xyxy, mask: np.ndarray | Non
         if not mask[iy, ix]:
             import cv2
 
-            dist = cv2.distanceTransform(np.pad(mask, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
+            dist = cv2.distanceTransform(np.pad(mask, 1).astype(np.uint8), cv2.DIST_L2, 5)[
+                1:-1, 1:-1
+            ]
             py, px = np.unravel_index(int(np.argmax(dist)), dist.shape)
             r = float(dist[py, px])
             box = (px - r, py - r, px + r, py + r)
@@ -92,8 +96,14 @@ def is_blank(crop_bgr: np.ndarray, min_std: float = 2.0) -> bool:
     return float(grey.std()) < min_std
 
 
-def tile_boxes(image_hw: tuple[int, int], bbox_xyxy, mask: np.ndarray | None = None, n: int = 4,
-               min_inside: float = 0.6, min_side: int = 48) -> list[tuple[int, int, int, int]]:
+def tile_boxes(
+    image_hw: tuple[int, int],
+    bbox_xyxy,
+    mask: np.ndarray | None = None,
+    n: int = 4,
+    min_inside: float = 0.6,
+    min_side: int = 48,
+) -> list[tuple[int, int, int, int]]:
     """Up to ``n`` square tiles inside the object, for the object-level decision.
 
     The tiles sit on the object's long axis (a bottle, a spoon) or on a 2x2 grid (a round or
@@ -116,7 +126,9 @@ def tile_boxes(image_hw: tuple[int, int], bbox_xyxy, mask: np.ndarray | None = N
     side = max(1, min(side, h, w))
     if max(bw, bh) >= 1.8 * min(bw, bh):  # elongated: tiles along the long axis
         ts = [(i + 1) / (n + 1) for i in range(n)]
-        centres = [(x0 + bw / 2, y0 + t * bh) if bh >= bw else (x0 + t * bw, y0 + bh / 2) for t in ts]
+        centres = [
+            (x0 + bw / 2, y0 + t * bh) if bh >= bw else (x0 + t * bw, y0 + bh / 2) for t in ts
+        ]
     else:
         grid = [(0.375, 0.375), (0.625, 0.375), (0.375, 0.625), (0.625, 0.625)]
         centres = [(x0 + fx * bw, y0 + fy * bh) for fx, fy in grid[:n]]
@@ -126,7 +138,7 @@ def tile_boxes(image_hw: tuple[int, int], bbox_xyxy, mask: np.ndarray | None = N
         top = min(max(int(round(cy - side / 2.0)), 0), h - side)
         box = (left, top, left + side, top + side)
         if mask is not None and mask.any():
-            inside = float(mask[box[1]:box[3], box[0]:box[2]].mean())
+            inside = float(mask[box[1] : box[3], box[0] : box[2]].mean())
             if inside < min_inside:
                 continue
         if box not in out:

@@ -47,7 +47,7 @@ def group_of(path: str | Path) -> str:
         if m:
             return f"trashnet_{m.group(1)}/{int(m.group(2)) // 10}"
     if src == "woodentify":
-        body = stem[len("woodentify_"):].split("__", 1)[0]
+        body = stem[len("woodentify_") :].split("__", 1)[0]
         tokens = [t for t in body.split("_") if t and t not in _WOOD_NOISE]
         if tokens:
             return f"woodentify/{tokens[0]}"
@@ -58,7 +58,9 @@ def _rank(key: str) -> str:
     return hashlib.sha256(key.encode("utf-8")).hexdigest()
 
 
-def grouped_split(files: list[Path], val_fraction: float, test_fraction: float) -> dict[str, list[Path]]:
+def grouped_split(
+    files: list[Path], val_fraction: float, test_fraction: float
+) -> dict[str, list[Path]]:
     """Split one class's files into train/val/test, stratified by source and grouped by object.
 
     Within each source, groups are ordered by the sha256 of their key and dealt to test until it
@@ -75,7 +77,9 @@ def grouped_split(files: list[Path], val_fraction: float, test_fraction: float) 
         n = sum(len(v) for v in groups.values())
         order = sorted(groups, key=_rank)
         want_test = int(round(n * test_fraction))
-        want_val = max(1, int(round(n * val_fraction))) if len(order) > 1 and val_fraction > 0 else 0
+        want_val = (
+            max(1, int(round(n * val_fraction))) if len(order) > 1 and val_fraction > 0 else 0
+        )
         got_test = got_val = 0
         for g in order:
             members = sorted(groups[g])

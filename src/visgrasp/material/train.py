@@ -41,10 +41,16 @@ class TrainConfig:
     max_views: int = 2  # scarce classes get up to this many views per image (balances the cache)
     synthetic: list[str] = field(default_factory=list)  # material_set folders (train/ val/ [test/])
     synthetic_views: int = 1  # augmented views per synthetic training image
-    real_share: float = 0.5  # within a class, sampling share of DATA_DIR images when both kinds exist
+    real_share: float = (
+        0.5  # within a class, sampling share of DATA_DIR images when both kinds exist
+    )
     balanced: bool = True  # sample training views so that every class weighs the same
-    cache_stages: int = 0  # trailing stages run per epoch (frozen ones too): runs then share a cache
-    cache_dir: str | None = None  # reuse frozen-trunk features across runs (keyed by data + options)
+    cache_stages: int = (
+        0  # trailing stages run per epoch (frozen ones too): runs then share a cache
+    )
+    cache_dir: str | None = (
+        None  # reuse frozen-trunk features across runs (keyed by data + options)
+    )
     skip_test: bool = False  # do not encode the test split (benchmarks/material.py measures it)
     val_fraction: float = 0.15  # used only when DATA_DIR has no val/ folder
     test_fraction: float = 0.2  # used only when DATA_DIR has no split folders at all
@@ -58,7 +64,9 @@ class TrainConfig:
 
 
 # ---------------------------------------------------------------------------------- data
-def discover(data_dir: str | Path, cfg: TrainConfig) -> tuple[list[str], dict[str, list[tuple[Path, int]]]]:
+def discover(
+    data_dir: str | Path, cfg: TrainConfig
+) -> tuple[list[str], dict[str, list[tuple[Path, int]]]]:
     """Classes and (path, class index) lists per split from an ImageFolder tree.
 
     Layouts: ``DIR/{train,val,test}/CLASS/*.png`` (given splits; missing val/ is cut from train),
@@ -88,7 +96,9 @@ def discover(data_dir: str | Path, cfg: TrainConfig) -> tuple[list[str], dict[st
     first = trees.get("train", trees.get("all"))
     absent = [c for c in classes if c not in first]
     if absent:
-        raise DatasetError(f"{root}: no training images for classes {absent} (folders found: {names})")
+        raise DatasetError(
+            f"{root}: no training images for classes {absent} (folders found: {names})"
+        )
     rng = np.random.default_rng(cfg.seed)
     splits: dict[str, list[tuple[Path, int]]] = {s: [] for s in SPLITS}
     for ci, c in enumerate(classes):
@@ -100,8 +110,11 @@ def discover(data_dir: str | Path, cfg: TrainConfig) -> tuple[list[str], dict[st
                 n_val = max(1, int(round(len(files) * cfg.val_fraction)))
                 pick = set(rng.permutation(len(files))[:n_val].tolist())
                 splits["val"] += [(files[i], ci) for i in sorted(pick)]
-                splits["train"] = [(f, y) for f, y in splits["train"] if not (y == ci and f in
-                                   {files[i] for i in pick})]
+                splits["train"] = [
+                    (f, y)
+                    for f, y in splits["train"]
+                    if not (y == ci and f in {files[i] for i in pick})
+                ]
         else:
             parts = grouped_split(trees["all"][c], cfg.val_fraction, cfg.test_fraction)
             for s in SPLITS:
@@ -155,7 +168,7 @@ def _rotate_inside(img: np.ndarray, angle_deg: float) -> np.ndarray:
     rot = cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     wr, hr = int(max(8, min(w, wr))), int(max(8, min(h, hr)))
     x0, y0 = (w - wr) // 2, (h - hr) // 2
-    return rot[y0:y0 + hr, x0:x0 + wr]
+    return rot[y0 : y0 + hr, x0 : x0 + wr]
 
 
 def _glare(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -192,7 +205,7 @@ def augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         cw, ch = int(round(math.sqrt(area * ar))), int(round(math.sqrt(area / ar)))
         if 8 <= cw <= w and 8 <= ch <= h:
             x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
-            img = img[y0:y0 + ch, x0:x0 + cw]
+            img = img[y0 : y0 + ch, x0 : x0 + cw]
             break
     if rng.random() < 0.5:
         img = img[:, ::-1]
@@ -204,7 +217,9 @@ def augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     if rng.random() < 0.25 and min(img.shape[:2]) >= 32:  # seen from further away
         f = rng.uniform(0.3, 0.7)
         hh, ww = img.shape[:2]
-        small = cv2.resize(img, (max(8, int(ww * f)), max(8, int(hh * f))), interpolation=cv2.INTER_AREA)
+        small = cv2.resize(
+            img, (max(8, int(ww * f)), max(8, int(hh * f))), interpolation=cv2.INTER_AREA
+        )
         img = cv2.resize(small, (ww, hh), interpolation=cv2.INTER_LINEAR)
     x = img.astype(np.float32)
     x = x * rng.uniform(0.85, 1.15, 3)[None, None, :]  # white balance
@@ -226,8 +241,11 @@ def augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         k = int(rng.choice([5, 7, 9]))
         kern = np.zeros((k, k), np.float32)
         kern[k // 2, :] = 1.0 / k
-        kern = cv2.warpAffine(kern, cv2.getRotationMatrix2D((k / 2 - 0.5, k / 2 - 0.5),
-                                                           float(rng.uniform(0, 180)), 1.0), (k, k))
+        kern = cv2.warpAffine(
+            kern,
+            cv2.getRotationMatrix2D((k / 2 - 0.5, k / 2 - 0.5), float(rng.uniform(0, 180)), 1.0),
+            (k, k),
+        )
         x = cv2.filter2D(x, -1, kern / max(kern.sum(), 1e-6))
     if rng.random() < 0.4:
         ok, enc = cv2.imencode(".jpg", x, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 95))])
@@ -249,9 +267,15 @@ def metrics(probs: np.ndarray, y: np.ndarray, classes: list[str]) -> dict:
     k = len(classes)
     pred = probs.argmax(1)
     cm = confusion(y, pred, k)
-    out = {"n": int(len(y)), "accuracy": float((pred == y).mean()) if len(y) else float("nan"),
-           "nll": float(-np.log(np.clip(probs[np.arange(len(y)), y], 1e-12, 1)).mean()) if len(y) else float("nan"),
-           "per_class": {}, "confusion": cm.tolist()}
+    out = {
+        "n": int(len(y)),
+        "accuracy": float((pred == y).mean()) if len(y) else float("nan"),
+        "nll": float(-np.log(np.clip(probs[np.arange(len(y)), y], 1e-12, 1)).mean())
+        if len(y)
+        else float("nan"),
+        "per_class": {},
+        "confusion": cm.tolist(),
+    }
     for i, c in enumerate(classes):
         tp = cm[i, i]
         out["per_class"][c] = {
@@ -308,14 +332,46 @@ def confusion_png(cm: np.ndarray, classes: list[str], path: Path, title: str = "
             cv2.rectangle(img, (x0, y0), (x0 + cell, y0 + cell), colour, -1)
             cv2.rectangle(img, (x0, y0), (x0 + cell, y0 + cell), (120, 120, 120), 1)
             txt = str(int(cm[i, j]))
-            cv2.putText(img, txt, (x0 + 8, y0 + cell // 2 + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                        (0, 0, 0) if v < 0.6 else (255, 255, 255), 1, cv2.LINE_AA)
-        cv2.putText(img, classes[i][:12], (4, top + i * cell + cell // 2 + 5), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.45, (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(img, classes[i][:8], (left + i * cell + 2, top - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, (title or "confusion (rows: true, cols: predicted)")[:60], (4, 20),
-                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+            cv2.putText(
+                img,
+                txt,
+                (x0 + 8, y0 + cell // 2 + 5),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                (0, 0, 0) if v < 0.6 else (255, 255, 255),
+                1,
+                cv2.LINE_AA,
+            )
+        cv2.putText(
+            img,
+            classes[i][:12],
+            (4, top + i * cell + cell // 2 + 5),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            (0, 0, 0),
+            1,
+            cv2.LINE_AA,
+        )
+        cv2.putText(
+            img,
+            classes[i][:8],
+            (left + i * cell + 2, top - 8),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            (0, 0, 0),
+            1,
+            cv2.LINE_AA,
+        )
+    cv2.putText(
+        img,
+        (title or "confusion (rows: true, cols: predicted)")[:60],
+        (4, 20),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45,
+        (0, 0, 0),
+        1,
+        cv2.LINE_AA,
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), img):
         raise MaterialError(f"cannot write confusion matrix image {path}")
@@ -352,7 +408,10 @@ def _initial_net(cfg: TrainConfig, classes: list[str], size: int):
     if cfg.init == "imagenet":
         state = B.imagenet_state(cfg.backbone, n_blocks, cfg.imagenet_weights)
         B.load_backbone_state(net, state, f"ImageNet weights of {cfg.backbone}")
-        bases = {"efficientnet_lite0": W.EFFICIENTNET_LITE0_IMAGENET, "mobilenet_v2": W.MOBILENETV2_IMAGENET}
+        bases = {
+            "efficientnet_lite0": W.EFFICIENTNET_LITE0_IMAGENET,
+            "mobilenet_v2": W.MOBILENETV2_IMAGENET,
+        }
         if cfg.backbone in bases and not cfg.imagenet_weights:
             rec = bases[cfg.backbone]
             return net, rec.name, rec.sha256, 0
@@ -360,7 +419,9 @@ def _initial_net(cfg: TrainConfig, classes: list[str], size: int):
     # a previous material checkpoint: the paper's ImageNet -> MINC -> close-view chain
     state, meta = ckpt.load(cfg.init)
     if meta.backbone != cfg.backbone:
-        raise MaterialError(f"--init checkpoint {cfg.init} is a '{meta.backbone}' network, not '{cfg.backbone}'")
+        raise MaterialError(
+            f"--init checkpoint {cfg.init} is a '{meta.backbone}' network, not '{cfg.backbone}'"
+        )
     if meta.input_size != size:
         meta.input_size = size  # weights are size-agnostic; only Lite0's static padding is rebuilt
     prev = build_net(state, meta, cfg.init)
@@ -371,15 +432,19 @@ def _initial_net(cfg: TrainConfig, classes: list[str], size: int):
     return net, meta.base, meta.base_sha256, meta.trained_stages if meta.base else -1
 
 
-def _synthetic_splits(folder: str | Path, classes: list[str], cfg: TrainConfig) -> dict[str, list[tuple[Path, int]]]:
+def _synthetic_splits(
+    folder: str | Path, classes: list[str], cfg: TrainConfig
+) -> dict[str, list[tuple[Path, int]]]:
     """train/val lists of a synthetic material set (``sim.material_set`` layout); its test split
     is left to the benchmarks. Classes the set lacks are allowed; folders of other classes not."""
     from .realdata import check_folder
 
     root = check_folder(folder)
     if not (root / "train").is_dir():
-        raise DatasetError(f"synthetic set {root} has no train/ folder (make one with "
-                           "python -m visgrasp.sim.material_set)")
+        raise DatasetError(
+            f"synthetic set {root} has no train/ folder (make one with "
+            "python -m visgrasp.sim.material_set)"
+        )
     out: dict[str, list[tuple[Path, int]]] = {"train": [], "val": []}
     for s in out:
         d = root / s
@@ -387,15 +452,21 @@ def _synthetic_splits(folder: str | Path, classes: list[str], cfg: TrainConfig) 
             continue
         for cdir in sorted(p for p in d.iterdir() if p.is_dir()):
             if cdir.name not in classes:
-                raise DatasetError(f"synthetic set {root}: class folder '{cdir.name}' is not one of {classes}")
+                raise DatasetError(
+                    f"synthetic set {root}: class folder '{cdir.name}' is not one of {classes}"
+                )
             ci = classes.index(cdir.name)
-            out[s] += [(f, ci) for f in sorted(cdir.rglob("*")) if f.suffix.lower() in IMAGE_SUFFIXES]
+            out[s] += [
+                (f, ci) for f in sorted(cdir.rglob("*")) if f.suffix.lower() in IMAGE_SUFFIXES
+            ]
     if not out["train"]:
         raise DatasetError(f"synthetic set {root}: no images under train/")
     return out
 
 
-def _views_per_class(items: list[tuple[Path, int]], k: int, views: int, max_views: int) -> list[int]:
+def _views_per_class(
+    items: list[tuple[Path, int]], k: int, views: int, max_views: int
+) -> list[int]:
     """Augmented views per image of each class: scarce classes get more, up to ``max_views``, so
     that each class has about as many cached views as the median class."""
     counts = np.bincount([y for _, y in items], minlength=k)
@@ -473,15 +544,19 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
     split = n_stages - trained
     boundary = max(0, n_stages - max(trained, int(cfg.cache_stages)))
     k = len(classes)
-    _say(cfg, f"classes {classes}; images train {len(splits['train'])}, val {len(splits['val'])}, "
-              f"test {len(splits['test'])}; synthetic train {len(synth['train'])}, val {len(synth['val'])}; "
-              f"backbone {cfg.backbone} @ {size}px, training the last {trained} of {n_stages} stages + head")
+    _say(
+        cfg,
+        f"classes {classes}; images train {len(splits['train'])}, val {len(splits['val'])}, "
+        f"test {len(splits['test'])}; synthetic train {len(synth['train'])}, val {len(synth['val'])}; "
+        f"backbone {cfg.backbone} @ {size}px, training the last {trained} of {n_stages} stages + head",
+    )
     for i, stage in enumerate(net.stages):
         for p in stage.parameters():
             p.requires_grad_(i >= split)
 
-    meta = ckpt.CheckpointMeta(backbone=cfg.backbone, classes=classes, input_size=size, mean=list(mean),
-                               std=list(std))
+    meta = ckpt.CheckpointMeta(
+        backbone=cfg.backbone, classes=classes, input_size=size, mean=list(mean), std=list(std)
+    )
     clf = MaterialClassifier(net, meta)  # reuse the inference preprocessing exactly
 
     def _prefix(x):
@@ -496,7 +571,9 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         feats, ys = [], []
         net.eval()
         per = [views if isinstance(views, int) else views[y] for _, y in items]
-        work = [(f, y) for v in range(max(per, default=0)) for (f, y), n in zip(items, per) if v < n]
+        work = [
+            (f, y) for v in range(max(per, default=0)) for (f, y), n in zip(items, per) if v < n
+        ]
         batch, by = [], []
         with torch.inference_mode():
             for f, y in _bar(work, cfg, len(work), desc):
@@ -518,11 +595,26 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
     real_views = _views_per_class(splits["train"], k, max(1, cfg.views), cfg.max_views)
     cache_file = None
     if cfg.cache_dir:
-        key = _cache_key({"v": AUGMENT_VERSION, "backbone": cfg.backbone, "size": size, "boundary": boundary,
-                          "init": cfg.init, "seed": cfg.seed, "skip_test": cfg.skip_test, "views": real_views,
-                          "sv": cfg.synthetic_views, "classes": classes,
-                          "files": {s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in splits.items()},
-                          "synth": {s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in synth.items()}})
+        key = _cache_key(
+            {
+                "v": AUGMENT_VERSION,
+                "backbone": cfg.backbone,
+                "size": size,
+                "boundary": boundary,
+                "init": cfg.init,
+                "seed": cfg.seed,
+                "skip_test": cfg.skip_test,
+                "views": real_views,
+                "sv": cfg.synthetic_views,
+                "classes": classes,
+                "files": {
+                    s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in splits.items()
+                },
+                "synth": {
+                    s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in synth.items()
+                },
+            }
+        )
         cache_file = Path(cfg.cache_dir) / f"features-{key}.pt"
     t0 = time.perf_counter()
     if cache_file is not None and cache_file.is_file():
@@ -531,10 +623,14 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
     else:
         cached = {}
         cached["xr"], cached["yr"] = encode(splits["train"], real_views, "train", True)
-        cached["xs"], cached["ys"] = encode(synth["train"], max(1, cfg.synthetic_views), "synthetic", True)
+        cached["xs"], cached["ys"] = encode(
+            synth["train"], max(1, cfg.synthetic_views), "synthetic", True
+        )
         cached["xva"], cached["yva"] = encode(splits["val"], 1, "val", False)
         cached["xsv"], cached["ysv"] = encode(synth["val"], 1, "synthetic val", False)
-        cached["xte"], cached["yte"] = (None, None) if cfg.skip_test else encode(splits["test"], 1, "test", False)
+        cached["xte"], cached["yte"] = (
+            (None, None) if cfg.skip_test else encode(splits["test"], 1, "test", False)
+        )
         cached = {kk: v for kk, v in cached.items() if v is not None}
         if cache_file is not None:
             cache_file.parent.mkdir(parents=True, exist_ok=True)
@@ -542,8 +638,10 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
     parts_x = [cached[n] for n in ("xr", "xs") if n in cached]
     parts_y = [cached[n] for n in ("yr", "ys") if n in cached]
     xtr, ytr = torch.cat(parts_x), torch.cat(parts_y)
-    is_real = np.concatenate([np.full(len(cached["yr"]), True)] +
-                             ([np.full(len(cached["ys"]), False)] if "ys" in cached else []))
+    is_real = np.concatenate(
+        [np.full(len(cached["yr"]), True)]
+        + ([np.full(len(cached["ys"]), False)] if "ys" in cached else [])
+    )
     xva, yva = cached["xva"], cached["yva"]
     xte, yte = cached.get("xte"), cached.get("yte")
     xsv, ysv = cached.get("xsv"), cached.get("ysv")
@@ -557,7 +655,7 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
             net.eval()
             with torch.inference_mode():
                 for i in range(0, len(x), 64):
-                    f = x[i:i + 64].float()
+                    f = x[i : i + 64].float()
                     for stage in net.stages[boundary:split]:
                         f = stage(f)
                     if split == n_stages:
@@ -567,8 +665,11 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
 
         xtr, xva, xte, xsv = advance(xtr), advance(xva), advance(xte), advance(xsv)
         start = split
-    _say(cfg, f"frozen features {tuple(xtr.shape)} ({int(is_real.sum())} real views, per-class views "
-              f"{real_views}) in {time.perf_counter() - t0:.0f} s")
+    _say(
+        cfg,
+        f"frozen features {tuple(xtr.shape)} ({int(is_real.sum())} real views, per-class views "
+        f"{real_views}) in {time.perf_counter() - t0:.0f} s",
+    )
 
     head_params = list(net.fc.parameters())
     body_params = [p for s in net.stages[split:] for p in s.parameters()]
@@ -589,10 +690,14 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
     def evaluate(x, y):
         net.eval()
         with torch.inference_mode():
-            z = torch.cat([suffix_logits(x[i:i + 128]) for i in range(0, len(x), 128)])
+            z = torch.cat([suffix_logits(x[i : i + 128]) for i in range(0, len(x), 128)])
             return float(lossf(z, y)), z.numpy().astype(np.float64)
 
-    weights = torch.from_numpy(sample_weights(ytr.numpy(), is_real, k, cfg.real_share)) if cfg.balanced else None
+    weights = (
+        torch.from_numpy(sample_weights(ytr.numpy(), is_real, k, cfg.real_share))
+        if cfg.balanced
+        else None
+    )
     gen = torch.Generator().manual_seed(cfg.seed)
     n_draw = min(len(xtr), int(cfg.epoch_views)) if cfg.epoch_views else len(xtr)
     best = (float("inf"), None, -1)
@@ -608,7 +713,7 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         tot, correct, n = 0.0, 0, 0
         nb = math.ceil(len(perm) / cfg.batch_size)
         for bi in _bar(range(nb), cfg, nb, f"epoch {epoch}"):
-            idx = perm[bi * cfg.batch_size:(bi + 1) * cfg.batch_size]
+            idx = perm[bi * cfg.batch_size : (bi + 1) * cfg.batch_size]
             if beta is None:
                 z = suffix_logits(xtr[idx])
                 loss = train_lossf(z, ytr[idx])
@@ -629,8 +734,14 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         _, vz = evaluate(xva, yva)
         vloss = balanced_nll(vz, yva.numpy())
         vm = metrics(softmax(vz), yva.numpy(), classes)
-        rec = {"epoch": epoch, "train_loss": tot / max(n, 1), "train_acc": correct / max(n, 1),
-               "val_loss": vloss, "val_acc": vm["accuracy"], "val_mean_class_acc": vm["mean_class_accuracy"]}
+        rec = {
+            "epoch": epoch,
+            "train_loss": tot / max(n, 1),
+            "train_acc": correct / max(n, 1),
+            "val_loss": vloss,
+            "val_acc": vm["accuracy"],
+            "val_mean_class_acc": vm["mean_class_accuracy"],
+        }
         if xsv is not None:
             _, sz = evaluate(xsv, ysv)
             rec["synthetic_val_acc"] = float((sz.argmax(1) == ysv.numpy()).mean())
@@ -641,22 +752,39 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
             since = 0
         else:
             since += 1
-        _say(cfg, f"epoch {epoch:3d}  train loss {rec['train_loss']:.4f} acc {rec['train_acc']:.3f}  "
-                  f"val loss {vloss:.4f} acc {vm['accuracy']:.3f} mean-class {vm['mean_class_accuracy']:.3f}"
-                  + (f"  synthetic val acc {rec['synthetic_val_acc']:.3f}" if "synthetic_val_acc" in rec else "")
-                  + ("  *" if improved else ""))
+        _say(
+            cfg,
+            f"epoch {epoch:3d}  train loss {rec['train_loss']:.4f} acc {rec['train_acc']:.3f}  "
+            f"val loss {vloss:.4f} acc {vm['accuracy']:.3f} mean-class {vm['mean_class_accuracy']:.3f}"
+            + (
+                f"  synthetic val acc {rec['synthetic_val_acc']:.3f}"
+                if "synthetic_val_acc" in rec
+                else ""
+            )
+            + ("  *" if improved else ""),
+        )
         if since >= cfg.patience:
-            _say(cfg, f"early stop: no val-loss improvement for {cfg.patience} epochs (best epoch {best[2]})")
+            _say(
+                cfg,
+                f"early stop: no val-loss improvement for {cfg.patience} epochs (best epoch {best[2]})",
+            )
             break
         if cfg.max_steps and steps >= cfg.max_steps:
             break
     net.load_state_dict(best[1])
     _, vz = evaluate(xva, yva)
     temperature = fit_temperature(vz, yva.numpy())
-    result = {"classes": classes, "best_epoch": best[2], "epochs_run": len(history), "temperature": temperature,
-              "history": history, "val": metrics(softmax(vz / temperature), yva.numpy(), classes),
-              "train_seconds": round(time.perf_counter() - t_start, 1), "steps": steps,
-              "views_per_class": dict(zip(classes, real_views))}
+    result = {
+        "classes": classes,
+        "best_epoch": best[2],
+        "epochs_run": len(history),
+        "temperature": temperature,
+        "history": history,
+        "val": metrics(softmax(vz / temperature), yva.numpy(), classes),
+        "train_seconds": round(time.perf_counter() - t_start, 1),
+        "steps": steps,
+        "views_per_class": dict(zip(classes, real_views)),
+    }
     if xsv is not None:
         _, sz = evaluate(xsv, ysv)
         result["synthetic_val"] = metrics(softmax(sz / temperature), ysv.numpy(), classes)
@@ -667,13 +795,23 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         result["test_uncalibrated_ece"] = metrics(softmax(tz), yte.numpy(), classes)["ece"]
         srcs = np.array([source_of(f) for f, _ in splits["test"]])
         result["test_per_source"] = {
-            src: {"n": int((srcs == src).sum()),
-                  "accuracy": float((tp[srcs == src].argmax(1) == yte.numpy()[srcs == src]).mean())}
-            for src in sorted(set(srcs))}
-    _say(cfg, f"temperature {temperature:.3f}; val acc {result['val']['accuracy']:.3f} mean-class "
-              f"{result['val']['mean_class_accuracy']:.3f}"
-              + (f"; test acc {result['test']['accuracy']:.3f} mean-class "
-                 f"{result['test']['mean_class_accuracy']:.3f}" if "test" in result else ""))
+            src: {
+                "n": int((srcs == src).sum()),
+                "accuracy": float((tp[srcs == src].argmax(1) == yte.numpy()[srcs == src]).mean()),
+            }
+            for src in sorted(set(srcs))
+        }
+    _say(
+        cfg,
+        f"temperature {temperature:.3f}; val acc {result['val']['accuracy']:.3f} mean-class "
+        f"{result['val']['mean_class_accuracy']:.3f}"
+        + (
+            f"; test acc {result['test']['accuracy']:.3f} mean-class "
+            f"{result['test']['mean_class_accuracy']:.3f}"
+            if "test" in result
+            else ""
+        ),
+    )
 
     # Overlay on the base weights when the frozen prefix is exactly the base's (small file).
     state = net.state_dict()
@@ -682,30 +820,53 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         keep = tuple(f"stages.{i}." for i in range(split, n_stages)) + ("fc.",)
         state = {kk: v for kk, v in state.items() if kk.startswith(keep)}
     out = Path(out)
-    summary = {kk: result[kk] for kk in ("best_epoch", "epochs_run", "temperature", "train_seconds")}
+    summary = {
+        kk: result[kk] for kk in ("best_epoch", "epochs_run", "temperature", "train_seconds")
+    }
     summary["val_accuracy"] = result["val"]["accuracy"]
     summary["val_mean_class_accuracy"] = result["val"]["mean_class_accuracy"]
     if "test" in result:
         summary["test_accuracy"] = result["test"]["accuracy"]
         summary["test_mean_class_accuracy"] = result["test"]["mean_class_accuracy"]
-    desc = cfg.data_description or (f"ImageFolder {Path(data_dir).name}: " + ", ".join(
-        f"{s} {len(v)}" for s, v in splits.items()) + "".join(
-        f"; synthetic {Path(f).name}" for f in cfg.synthetic))
+    desc = cfg.data_description or (
+        f"ImageFolder {Path(data_dir).name}: "
+        + ", ".join(f"{s} {len(v)}" for s, v in splits.items())
+        + "".join(f"; synthetic {Path(f).name}" for f in cfg.synthetic)
+    )
     meta = ckpt.CheckpointMeta(
-        backbone=cfg.backbone, classes=classes, input_size=size, mean=list(mean), std=list(std),
-        temperature=temperature, base=base if overlay else "", base_sha256=base_sha if overlay else "",
-        trained_stages=trained if trained < n_stages else -1, data=desc,
+        backbone=cfg.backbone,
+        classes=classes,
+        input_size=size,
+        mean=list(mean),
+        std=list(std),
+        temperature=temperature,
+        base=base if overlay else "",
+        base_sha256=base_sha if overlay else "",
+        trained_stages=trained if trained < n_stages else -1,
+        data=desc,
         command=" ".join(sys.argv) if sys.argv and "visgrasp" in sys.argv[0] else "",
-        metrics=summary)
+        metrics=summary,
+    )
     sha = ckpt.save(out, state, meta, half=cfg.half)
     result["sha256"] = sha
     result["checkpoint"] = str(out)
     result["overlay_on"] = base if overlay else ""
-    result["split"] = {s: [f"{Path(f).parent.name}/{Path(f).name}" for f, _ in v] for s, v in splits.items()}
+    result["split"] = {
+        s: [f"{Path(f).parent.name}/{Path(f).name}" for f, _ in v] for s, v in splits.items()
+    }
     cm = np.array(result.get("test", result["val"])["confusion"])
-    confusion_png(cm, classes, out.with_suffix(".confusion.png"),
-                  f"{'test' if 'test' in result else 'val'} acc {result.get('test', result['val'])['accuracy']:.3f}")
-    out.with_suffix(".metrics.json").write_text(json.dumps({**result, "config": {
-        kk: v for kk, v in asdict(cfg).items() if kk != "log"}}, indent=2, default=str))
+    confusion_png(
+        cm,
+        classes,
+        out.with_suffix(".confusion.png"),
+        f"{'test' if 'test' in result else 'val'} acc {result.get('test', result['val'])['accuracy']:.3f}",
+    )
+    out.with_suffix(".metrics.json").write_text(
+        json.dumps(
+            {**result, "config": {kk: v for kk, v in asdict(cfg).items() if kk != "log"}},
+            indent=2,
+            default=str,
+        )
+    )
     _say(cfg, f"wrote {out} (sha256 {sha}), {out.with_suffix('.confusion.png')}")
     return result

@@ -48,7 +48,10 @@ class SceneConfig(CameraIntrinsics):
     # the vertical plane through the marker that faces the glasses (along the line of sight)
     target_depth_offset_cm: tuple[float, float] = (-5.0, 5.0)
     target_tilt_deg: tuple[float, float] = (0.0, 0.0)  # an upright target's axis off world up
-    cutlery_roll_deg: tuple[float, float] = (-50.0, 50.0)  # angle of spoons, forks, phones on the table
+    cutlery_roll_deg: tuple[float, float] = (
+        -50.0,
+        50.0,
+    )  # angle of spoons, forks, phones on the table
     target_gap_cm: tuple[float, float] = (1.0, 3.0)  # marker edge to target edge
     n_distractors: tuple[int, int] = (1, 3)
     # categories the distractors are drawn from; None: any target category or an apple
@@ -66,7 +69,15 @@ class SceneConfig(CameraIntrinsics):
     photo_texture_fraction: float = Field(0.0, ge=0, le=1)
 
     def camera(self) -> Camera:
-        return Camera(self.fx, self.fy, self.cx, self.cy, self.width, self.height, np.asarray(self.dist, float))
+        return Camera(
+            self.fx,
+            self.fy,
+            self.cx,
+            self.cy,
+            self.width,
+            self.height,
+            np.asarray(self.dist, float),
+        )
 
 
 @dataclass
@@ -180,7 +191,9 @@ def marker_texture(dictionary: str, marker_id: int, cells_px: int = 32) -> np.nd
 
 
 def _quad(half_w: float, half_h: float, u_rep: float = 1.0, v_rep: float = 1.0) -> Mesh:
-    v = np.array([[-half_w, -half_h, 0], [half_w, -half_h, 0], [half_w, half_h, 0], [-half_w, half_h, 0]])
+    v = np.array(
+        [[-half_w, -half_h, 0], [half_w, -half_h, 0], [half_w, half_h, 0], [-half_w, half_h, 0]]
+    )
     uv = np.array([[0, 0], [u_rep, 0], [u_rep, v_rep], [0, v_rep]])
     return Mesh(v, uv, np.array([[0, 1, 2], [0, 2, 3]]))
 
@@ -210,36 +223,66 @@ class _Bullet:
         self._n += 1
         return self.dir / f"{stem}-{self._n}{suffix}"
 
-    def add(self, mesh: Mesh, R: np.ndarray, t_cm: np.ndarray, texture_rgb: np.ndarray | None,
-            rgba=(1, 1, 1, 1), specular=(0.3, 0.3, 0.3)) -> int:
+    def add(
+        self,
+        mesh: Mesh,
+        R: np.ndarray,
+        t_cm: np.ndarray,
+        texture_rgb: np.ndarray | None,
+        rgba=(1, 1, 1, 1),
+        specular=(0.3, 0.3, 0.3),
+    ) -> int:
         import cv2
         from scipy.spatial.transform import Rotation
 
         p = self.p
         obj = mesh.write_obj(self._file("mesh", ".obj"))
-        vis = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), rgbaColor=list(rgba),
-                                  specularColor=list(specular), physicsClientId=self.cid)
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            fileName=str(obj),
+            rgbaColor=list(rgba),
+            specularColor=list(specular),
+            physicsClientId=self.cid,
+        )
         if vis < 0:
             raise ConfigError(f"pybullet could not load mesh {obj}")
         q = Rotation.from_matrix(R).as_quat()  # x, y, z, w as pybullet expects
-        body = p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, basePosition=list(np.asarray(t_cm) / 100.0),
-                                 baseOrientation=list(q), physicsClientId=self.cid)
+        body = p.createMultiBody(
+            baseMass=0,
+            baseVisualShapeIndex=vis,
+            basePosition=list(np.asarray(t_cm) / 100.0),
+            baseOrientation=list(q),
+            physicsClientId=self.cid,
+        )
         if texture_rgb is not None:
             png = self._file("tex", ".png")
-            cv2.imwrite(str(png), np.ascontiguousarray(texture_rgb[:, :, ::-1]))  # pybullet: image row 0 at v = 0
+            cv2.imwrite(
+                str(png), np.ascontiguousarray(texture_rgb[:, :, ::-1])
+            )  # pybullet: image row 0 at v = 0
             tex = p.loadTexture(str(png), physicsClientId=self.cid)
             p.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=self.cid)
         return body
 
-    def render(self, cam: Camera, light_dir, light_color, ambient, diffuse, specular, shadows: bool):
+    def render(
+        self, cam: Camera, light_dir, light_color, ambient, diffuse, specular, shadows: bool
+    ):
         p = self.p
         view = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera frame -> OpenGL eye frame
         proj = projection_matrix(cam)
         w, h, rgba, depth, seg = p.getCameraImage(
-            cam.width, cam.height, viewMatrix=view.T.ravel().tolist(), projectionMatrix=proj.T.ravel().tolist(),
-            lightDirection=list(light_dir), lightColor=list(light_color), lightDistance=3.0,
-            shadow=int(shadows), lightAmbientCoeff=ambient, lightDiffuseCoeff=diffuse,
-            lightSpecularCoeff=specular, renderer=p.ER_TINY_RENDERER, physicsClientId=self.cid,
+            cam.width,
+            cam.height,
+            viewMatrix=view.T.ravel().tolist(),
+            projectionMatrix=proj.T.ravel().tolist(),
+            lightDirection=list(light_dir),
+            lightColor=list(light_color),
+            lightDistance=3.0,
+            shadow=int(shadows),
+            lightAmbientCoeff=ambient,
+            lightDiffuseCoeff=diffuse,
+            lightSpecularCoeff=specular,
+            renderer=p.ER_TINY_RENDERER,
+            physicsClientId=self.cid,
         )
         rgba = np.asarray(rgba, np.uint8).reshape(h, w, 4)
         seg = np.asarray(seg, np.int64).reshape(h, w)
@@ -273,15 +316,19 @@ def projection_matrix(cam: Camera, near_m: float = NEAR_M, far_m: float = FAR_M)
     W, H = cam.width, cam.height
     cx, cy = cam.cx + PIXEL_SHIFT[0], cam.cy + PIXEL_SHIFT[1]
     n, f = near_m, far_m
-    return np.array([
-        [2 * cam.fx / W, 0.0, (W - 2 * cx) / W, 0.0],
-        [0.0, 2 * cam.fy / H, (2 * cy - H) / H, 0.0],
-        [0.0, 0.0, -(f + n) / (f - n), -2 * f * n / (f - n)],
-        [0.0, 0.0, -1.0, 0.0],
-    ])
+    return np.array(
+        [
+            [2 * cam.fx / W, 0.0, (W - 2 * cx) / W, 0.0],
+            [0.0, 2 * cam.fy / H, (2 * cy - H) / H, 0.0],
+            [0.0, 0.0, -(f + n) / (f - n), -2 * f * n / (f - n)],
+            [0.0, 0.0, -1.0, 0.0],
+        ]
+    )
 
 
-def render_points_probe(points_cm: np.ndarray, cam: Camera, radius_cm: float = 0.3) -> list[tuple[float, float]]:
+def render_points_probe(
+    points_cm: np.ndarray, cam: Camera, radius_cm: float = 0.3
+) -> list[tuple[float, float]]:
     """Render small spheres at camera-frame points; return each one's mask centroid (u, v) in pixels.
 
     Used to test that the renderer agrees with the pinhole model of `Camera.project`.
@@ -325,14 +372,18 @@ def _photo_files(root: str, material: str) -> list[Path]:
     if key not in _PHOTO_CACHE:
         from ..material.realdata import grouped_split
 
-        files = sorted(p for p in (Path(root) / material).glob("*")
-                       if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+        files = sorted(
+            p
+            for p in (Path(root) / material).glob("*")
+            if p.suffix.lower() in (".jpg", ".jpeg", ".png")
+        )
         _PHOTO_CACHE[key] = grouped_split(files, 0.15, 0.2)["train"] if files else []
     return _PHOTO_CACHE[key]
 
 
-def _photo_texture(root: str, material: str, rng: np.random.Generator,
-                   size: int = 256) -> np.ndarray | None:
+def _photo_texture(
+    root: str, material: str, rng: np.random.Generator, size: int = 256
+) -> np.ndarray | None:
     """A random square crop of a random train-split photo of ``material``, RGB, ``size`` px."""
     import cv2
 
@@ -345,12 +396,15 @@ def _photo_texture(root: str, material: str, rng: np.random.Generator,
     h, w = img.shape[:2]
     side = int(min(h, w) * rng.uniform(0.5, 1.0))
     y0, x0 = int(rng.integers(0, h - side + 1)), int(rng.integers(0, w - side + 1))
-    crop = cv2.resize(img[y0:y0 + side, x0:x0 + side], (size, size), interpolation=cv2.INTER_AREA)
+    crop = cv2.resize(
+        img[y0 : y0 + side, x0 : x0 + side], (size, size), interpolation=cv2.INTER_AREA
+    )
     return np.ascontiguousarray(crop[..., ::-1])
 
 
-def _texture_for(instance: Instance, rng: np.random.Generator, split: str,
-                 cfg: SceneConfig | None = None) -> np.ndarray:
+def _texture_for(
+    instance: Instance, rng: np.random.Generator, split: str, cfg: SceneConfig | None = None
+) -> np.ndarray:
     mat = instance.model.material
     photo = cfg is not None and cfg.photo_texture_dir and mat in MATERIAL_CLASSES
     if photo and rng.random() < cfg.photo_texture_fraction:
@@ -366,8 +420,16 @@ def _texture_for(instance: Instance, rng: np.random.Generator, split: str,
     return render_texture(mat, seed, (256, 256))
 
 
-def _pose_target(inst: Instance, up: np.ndarray, e1: np.ndarray, t_m: np.ndarray, x_m: np.ndarray,
-                 table_h: float, cfg: SceneConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict]:
+def _pose_target(
+    inst: Instance,
+    up: np.ndarray,
+    e1: np.ndarray,
+    t_m: np.ndarray,
+    x_m: np.ndarray,
+    table_h: float,
+    cfg: SceneConfig,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """Rotation object->camera and origin (cm) of the target standing (or lying) on the table at
     height ``table_h`` (along ``up``), on the glove's left, near the marker's range along ``e1``."""
     u = rng.uniform
@@ -406,14 +468,29 @@ def _glove_parts() -> list[tuple[Mesh, np.ndarray]]:
     parts: list[tuple[Mesh, np.ndarray]] = []
     plate = _box(3.4, 3.4, 0.5)
     parts.append((plate, np.array([0.0, 0.0, -0.27])))
-    parts.append((mk.tube(np.array([[1.5, 0.2, -1.0], [-0.4, 0.3, -1.3], [-1.6, 0.1, -1.8]]), 0.85), np.zeros(3)))
+    parts.append(
+        (
+            mk.tube(np.array([[1.5, 0.2, -1.0], [-0.4, 0.3, -1.3], [-1.6, 0.1, -1.8]]), 0.85),
+            np.zeros(3),
+        )
+    )
     for k, dy in enumerate((-2.0, -3.8, -5.4)):
         pts = np.array([[4.0, dy, -1.5], [1.5, dy - 0.2, -2.0], [0.0, dy - 0.5, -3.0]])
         parts.append((mk.tube(pts, 0.8 - 0.06 * k), np.zeros(3)))
     palm = _box(6.0, 7.5, 2.8)
     parts.append((palm, np.array([6.5, -3.0, -2.2])))
-    parts.append((mk.tube(np.array([[5.0, -6.5, -1.0], [2.5, -7.8, 0.0], [0.5, -7.5, 0.2]]), 0.9), np.zeros(3)))
-    parts.append((mk.tube(np.array([[9.0, -4.0, -2.0], [16.0, -12.0, 4.0], [24.0, -20.0, 10.0]]), 3.2), np.zeros(3)))
+    parts.append(
+        (
+            mk.tube(np.array([[5.0, -6.5, -1.0], [2.5, -7.8, 0.0], [0.5, -7.5, 0.2]]), 0.9),
+            np.zeros(3),
+        )
+    )
+    parts.append(
+        (
+            mk.tube(np.array([[9.0, -4.0, -2.0], [16.0, -12.0, 4.0], [24.0, -20.0, 10.0]]), 3.2),
+            np.zeros(3),
+        )
+    )
     return parts
 
 
@@ -432,7 +509,9 @@ def _table_texture(rng: np.random.Generator) -> np.ndarray:
 
 def _wall_texture(rng: np.random.Generator) -> np.ndarray:
     mats = list(MATERIAL_CLASSES)
-    t = render_texture(mats[int(rng.integers(len(mats)))], int(rng.integers(0, 10**6)), (128, 128)).astype(float)
+    t = render_texture(
+        mats[int(rng.integers(len(mats)))], int(rng.integers(0, 10**6)), (128, 128)
+    ).astype(float)
     grey = np.full_like(t, 255 * rng.uniform(0.4, 0.9))
     return (0.35 * t + 0.65 * grey).astype(np.uint8)
 
@@ -455,7 +534,9 @@ def _bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
     return (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
 
 
-def _apply_distortion(img: np.ndarray, seg: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+def _apply_distortion(
+    img: np.ndarray, seg: np.ndarray, cam: Camera
+) -> tuple[np.ndarray, np.ndarray]:
     """Warp an ideal pinhole rendering to the lens model of ``cam`` (image and segmentation)."""
     import cv2
 
@@ -466,12 +547,18 @@ def _apply_distortion(img: np.ndarray, seg: np.ndarray, cam: Camera) -> tuple[np
     und = cv2.undistortPoints(pts, cam.K, cam.dist, P=cam.K).reshape(cam.height, cam.width, 2)
     mx, my = und[..., 0].astype(np.float32), und[..., 1].astype(np.float32)
     img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    seg = cv2.remap(seg.astype(np.float32), mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+    seg = cv2.remap(
+        seg.astype(np.float32), mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE
+    )
     return img, seg.astype(np.int64)
 
 
-def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | None = None,
-                 target_pose: dict | None = None) -> RenderedScene:
+def render_scene(
+    seed: int,
+    cfg: SceneConfig | None = None,
+    target: Instance | None = None,
+    target_pose: dict | None = None,
+) -> RenderedScene:
     """Render one FPV grasp scene; the same (seed, cfg) always gives the same image and truth.
 
     ``target`` replaces the sampled grasp target; ``target_pose`` may fix any of roll_deg,
@@ -490,13 +577,25 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
     if target_pose:
         if "roll_deg" in target_pose and inst.orientation != "flat":
             raise ConfigError("target_pose roll_deg is only for flat objects")
-        sub = SceneConfig(**{**cfg.model_dump(), **{
-            k2: (target_pose[k1], target_pose[k1])
-            for k1, k2 in (("roll_deg", "cutlery_roll_deg"), ("tilt_deg", "target_tilt_deg"),
-                           ("depth_offset_cm", "target_depth_offset_cm"), ("gap_cm", "target_gap_cm"))
-            if k1 in target_pose}})
+        sub = SceneConfig(
+            **{
+                **cfg.model_dump(),
+                **{
+                    k2: (target_pose[k1], target_pose[k1])
+                    for k1, k2 in (
+                        ("roll_deg", "cutlery_roll_deg"),
+                        ("tilt_deg", "target_tilt_deg"),
+                        ("depth_offset_cm", "target_depth_offset_cm"),
+                        ("gap_cm", "target_gap_cm"),
+                    )
+                    if k1 in target_pose
+                },
+            }
+        )
     pose_rng = np.random.default_rng([20261, int(seed)])
-    for _attempt in range(40):  # camera, marker and target pose; retried until the target is in view
+    for _attempt in range(
+        40
+    ):  # camera, marker and target pose; retried until the target is in view
         pitch = u(*cfg.camera_pitch_deg)
         up = world_up(pitch)
         mu, mv = u(0.55, 0.72) * cfg.width, u(0.5, 0.68) * cfg.height
@@ -512,11 +611,17 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
         x_m /= np.linalg.norm(x_m)
         R_cm = rot(x_m, u(*cfg.marker_pitch_deg)) @ np.column_stack([x_m, np.cross(z_m, x_m), z_m])
         # the table just under the glove's plate (the hand hovers over it), the target on it
-        plate = np.array([[-1.7, -1.7, -0.52], [1.7, -1.7, -0.52], [-1.7, 1.7, -0.52], [1.7, 1.7, -0.52]])
+        plate = np.array(
+            [[-1.7, -1.7, -0.52], [1.7, -1.7, -0.52], [-1.7, 1.7, -0.52], [1.7, 1.7, -0.52]]
+        )
         table_h = float(((plate @ R_cm.T + t_m) @ up).min() - u(*sub.hand_clearance_cm))
         R_t, t_t, pose = _pose_target(inst, up, e1, t_m, R_cm[:, 0], table_h, sub, pose_rng)
         v_px = pin.project(inst.model.mesh.vertices @ R_t.T + t_t)
-        if v_px.min() >= 8 and v_px[:, 0].max() <= cfg.width - 8 and v_px[:, 1].max() <= cfg.height - 8:
+        if (
+            v_px.min() >= 8
+            and v_px[:, 0].max() <= cfg.width - 8
+            and v_px[:, 1].max() <= cfg.height - 8
+        ):
             break
     pose["marker_facing"] = bool(facing)
     rvec = cv2.Rodrigues(R_cm)[0].ravel()
@@ -558,7 +663,12 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
             inside = db[0] >= 0 and db[1] >= 0 and db[2] <= cfg.width and db[3] <= cfg.height
             on_hand = db[0] < mu + 300 and db[2] > mu - 60 and db[3] > mv - 60
             # the target must stay the clear choice of Eq. 4 (the distractor is a distractor)
-            if ix * iy > 0 or not inside or on_hand or _selection_score(db, mu, mv) < 1.5 * score_target + 40:
+            if (
+                ix * iy > 0
+                or not inside
+                or on_hand
+                or _selection_score(db, mu, mv) < 1.5 * score_target + 40
+            ):
                 continue
             pd.texture_rgb = _texture_for(dinst, rng, cfg.texture_split, cfg)
             placed.append(pd)
@@ -578,18 +688,31 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
         mats = list(MATERIAL_CLASSES)
         photo = _photo_texture(cfg.photo_texture_dir, mats[int(rng.integers(len(mats)))], rng, 128)
         wall = wall if photo is None else photo
-    b.add(_quad(400, 300, 3, 3), np.diag([1.0, -1.0, -1.0]), np.array([0, 0, wall_d]), wall,
-          specular=(0, 0, 0))
+    b.add(
+        _quad(400, 300, 3, 3),
+        np.diag([1.0, -1.0, -1.0]),
+        np.array([0, 0, wall_d]),
+        wall,
+        specular=(0, 0, 0),
+    )
     glove_rgb = rng.uniform(0.05, 0.35, 3)
-    glove_tex = (np.ones((32, 32, 3)) * glove_rgb * (0.85 + 0.3 * rng.random((32, 32, 1))) * 255).clip(0, 255).astype(np.uint8)
+    glove_tex = (
+        (np.ones((32, 32, 3)) * glove_rgb * (0.85 + 0.3 * rng.random((32, 32, 1))) * 255)
+        .clip(0, 255)
+        .astype(np.uint8)
+    )
     for mesh, off in _glove_parts():
         b.add(mesh, R_cm, t_m + R_cm @ off, glove_tex, specular=(0.05, 0.05, 0.05))
     mtex, ratio = marker_texture(cfg.dictionary, cfg.marker_id)
     half = cfg.marker_side_cm * ratio / 2
     b.add(_quad(half, half), R_cm, t_m, mtex, specular=(0.05, 0.05, 0.05))
     for pobj in placed:
-        spec = {"metal": 0.9, "glass": 0.8, "ceramic": 0.6, "plastic": 0.4}.get(pobj.instance.model.material, 0.1)
-        pobj.body = b.add(pobj.instance.model.mesh, pobj.R, pobj.t_cm, pobj.texture_rgb, specular=(spec,) * 3)
+        spec = {"metal": 0.9, "glass": 0.8, "ceramic": 0.6, "plastic": 0.4}.get(
+            pobj.instance.model.material, 0.1
+        )
+        pobj.body = b.add(
+            pobj.instance.model.mesh, pobj.R, pobj.t_cm, pobj.texture_rgb, specular=(spec,) * 3
+        )
     light = -up * u(0.6, 1.0) + np.array([u(-0.7, 0.7), 0, u(-0.8, 0.2)])
     light = light / np.linalg.norm(light)
     light_gl = light * np.array([1, -1, -1])  # to the GL frame pybullet lights in
@@ -613,8 +736,13 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
             continue
         m = pobj.instance.model
         rec = {
-            "category": m.category, "material": m.material, "bbox_xyxy": box, "weight_g": m.mass_g,
-            "is_target": pobj.is_target, "name": m.name, "fill_fraction": m.fill_fraction,
+            "category": m.category,
+            "material": m.material,
+            "bbox_xyxy": box,
+            "weight_g": m.mass_g,
+            "is_target": pobj.is_target,
+            "name": m.name,
+            "fill_fraction": m.fill_fraction,
         }
         if pobj.is_target:
             axis_c = pobj.R @ main_axis_local(pobj.instance)
@@ -623,8 +751,13 @@ def render_scene(seed: int, cfg: SceneConfig | None = None, target: Instance | N
             rec["size_marker_plane_cm"] = size_in_marker_plane(v_m, R_cm.T @ axis_c)
         objects.append(rec)
         masks.append(mask)
-    scene = {"seed": int(seed), "camera_pitch_deg": pitch, "marker_depth_cm": depth,
-             "target_paper_row": inst.paper_row or "", **pose}
+    scene = {
+        "seed": int(seed),
+        "camera_pitch_deg": pitch,
+        "marker_depth_cm": depth,
+        "target_paper_row": inst.paper_row or "",
+        **pose,
+    }
     return RenderedScene(img, rvec, t_m.copy(), corners_px, objects, masks, scene)
 
 
@@ -638,18 +771,28 @@ def to_annotation_objects(scene: RenderedScene) -> list:
     return out
 
 
-def render_dataset(out_dir, n: int, seed: int = 0, cfg: SceneConfig | None = None, progress: bool = False,
-                   description: str = "") -> Path:
+def render_dataset(
+    out_dir,
+    n: int,
+    seed: int = 0,
+    cfg: SceneConfig | None = None,
+    progress: bool = False,
+    description: str = "",
+) -> Path:
     """Render ``n`` scenes (seeds ``seed .. seed+n-1``) into an FPV set folder; returns annotations.json."""
     from ..eval.dataset import DatasetWriter, MarkerInfo, MarkerTruth
 
     if n < 1:
         raise ConfigError(f"--n must be >= 1, got {n}")
     cfg = cfg or SceneConfig()
-    writer = DatasetWriter(out_dir, cfg.camera(), MarkerInfo(dictionary=cfg.dictionary, marker_id=cfg.marker_id,
-                           side_cm=cfg.marker_side_cm), description=description or
-                           f"visgrasp synthetic FPV set: {n} scenes from seed {seed} (pybullet TinyRenderer)",
-                           jpeg_quality=cfg.jpeg_quality)
+    writer = DatasetWriter(
+        out_dir,
+        cfg.camera(),
+        MarkerInfo(dictionary=cfg.dictionary, marker_id=cfg.marker_id, side_cm=cfg.marker_side_cm),
+        description=description
+        or f"visgrasp synthetic FPV set: {n} scenes from seed {seed} (pybullet TinyRenderer)",
+        jpeg_quality=cfg.jpeg_quality,
+    )
     seeds = range(int(seed), int(seed) + int(n))
     it = seeds
     if progress:
@@ -661,10 +804,20 @@ def render_dataset(out_dir, n: int, seed: int = 0, cfg: SceneConfig | None = Non
             pass
     for s in it:
         sc = render_scene(s, cfg)
-        marker = MarkerTruth(rvec=tuple(map(float, sc.marker_rvec)), tvec_cm=tuple(map(float, sc.marker_tvec_cm)),
-                             corners_px=tuple(tuple(map(float, c)) for c in sc.marker_corners_px))
+        marker = MarkerTruth(
+            rvec=tuple(map(float, sc.marker_rvec)),
+            tvec_cm=tuple(map(float, sc.marker_tvec_cm)),
+            corners_px=tuple(tuple(map(float, c)) for c in sc.marker_corners_px),
+        )
         scene = {k: v for k, v in sc.scene.items() if v is not None}
         # the glove IMU consistent with the rendered marker (its normal is the glove's dorsal axis)
         imu = imu_for_marker(sc.marker_rvec, float(scene["camera_pitch_deg"]))
-        writer.add(sc.image_bgr, to_annotation_objects(sc), marker, scene=scene, file=f"{s:06d}.jpg", imu=imu)
+        writer.add(
+            sc.image_bgr,
+            to_annotation_objects(sc),
+            marker,
+            scene=scene,
+            file=f"{s:06d}.jpg",
+            imu=imu,
+        )
     return writer.close()
