@@ -229,7 +229,7 @@ def grabcut_sides(sides=(200, 160, 128, 96)) -> list[str]:
             (img, marker, Detection(category=t.category, bbox_xyxy=t.bbox_xyxy), t.size_cm)
         )
     rows = []
-    for rnd in range(2):  # two interleaved passes; the timing is the median over both
+    for _round in range(2):  # two interleaved passes; the timing is the median over both
         for side in sides:
             for img, marker, det, truth in items:
                 a = time.perf_counter()

@@ -240,7 +240,7 @@ def main() -> None:
         imu = ImuReading.from_file(mod.DEMO_IMU)
         colour = pipe.run(demo, imu).plan.finger_forces_n
         grey: Counter = Counter()
-        for name, img in mod._grey_variants(demo).items():
+        for img in mod._grey_variants(demo).values():
             r = pipe.run(img, imu)
             less = any(r.plan.finger_forces_n[f] < 0.95 * v for f, v in colour.items())
             warned = any(w.startswith("GRAYSCALE IMAGE") for w in r.warnings)

@@ -66,6 +66,6 @@ def __getattr__(name: str):
 
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .camera import Camera
-    from .config import PipelineConfig
-    from .pipeline import Pipeline
+    from .camera import Camera as Camera
+    from .config import PipelineConfig as PipelineConfig
+    from .pipeline import Pipeline as Pipeline

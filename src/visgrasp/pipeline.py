@@ -67,10 +67,10 @@ class Pipeline:
 
     >>> from visgrasp.detect.detector import GivenBoxesDetector
     >>> pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
-    >>> pipe.run(np.zeros((720, 1280, 3), np.uint8))
+    >>> pipe.run(np.zeros((720, 1280, 3), np.uint8))  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    visgrasp.errors.NoMarkerError: no ArUco marker of DICT_4X4_50 found in the image (is the glove's marker in view and well lit?)
+    visgrasp.errors.NoMarkerError: no ArUco marker of DICT_4X4_50 found in the image (is the ...)
     """
 
     def __init__(

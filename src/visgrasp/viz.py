@@ -839,17 +839,20 @@ def summary(result: GraspResult) -> str:
     lines = []
     if result.target is not None:
         lines.append(
-            f"target      {result.target.category} (score {result.target.score:.2f}) at {tuple(round(v) for v in result.target.bbox_xyxy)}"
+            f"target      {result.target.category} (score {result.target.score:.2f}) "
+            f"at {tuple(round(v) for v in result.target.bbox_xyxy)}"
         )
     if result.marker is not None:
         t = result.marker.tvec_cm
         lines.append(
-            f"marker      id {result.marker.marker_id} at {t[2]:.1f} cm, tilt {result.marker.tilt_deg:.0f} deg ({result.marker.pose_choice})"
+            f"marker      id {result.marker.marker_id} at {t[2]:.1f} cm, "
+            f"tilt {result.marker.tilt_deg:.0f} deg ({result.marker.pose_choice})"
         )
     if result.size is not None:
         s = result.size
         lines.append(
-            f"size        {s.width_cm:.1f} x {s.height_cm:.1f} cm (+-{s.width_std_cm:.1f} / {s.height_std_cm:.1f}, {s.method})"
+            f"size        {s.width_cm:.1f} x {s.height_cm:.1f} cm "
+            f"(+-{s.width_std_cm:.1f} / {s.height_std_cm:.1f}, {s.method})"
         )
     if result.material is not None:
         m = result.material
@@ -863,7 +866,9 @@ def summary(result: GraspResult) -> str:
         p = result.plan
         forces = ", ".join(f"{k} {v:.2f}" for k, v in p.finger_forces_n.items() if v > 0)
         lines.append(
-            f"grasp       {p.grasp_type.value}: {forces} N; thumb torque {p.thumb_torque_nmm:.0f} N*mm (mu {p.friction_coefficient}, cap {p.force_cap_n:.1f} N{', CAPPED' if p.capped else ''})"
+            f"grasp       {p.grasp_type.value}: {forces} N; thumb torque "
+            f"{p.thumb_torque_nmm:.0f} N*mm (mu {p.friction_coefficient}, "
+            f"cap {p.force_cap_n:.1f} N{', CAPPED' if p.capped else ''})"
         )
     if result.timings_ms:
         lines.append(

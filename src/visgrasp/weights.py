@@ -187,10 +187,10 @@ def _package_dir(record: WeightsRecord) -> Path:
 def locate(record: WeightsRecord | str, check: bool = True) -> Path:
     """Path of a known weight file, sha256-verified when ``check``; never downloads.
 
-    >>> locate("no-such-weights")
+    >>> locate("no-such-weights")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    visgrasp.errors.WeightsFileError: unknown weights 'no-such-weights'; known: efficientnet-lite0-imagenet, mobilenetv2-imagenet, material-lite0-real, detector-fpv-center-lite0
+    visgrasp.errors.WeightsFileError: unknown weights 'no-such-weights'; known: efficientnet-...
     """
     if isinstance(record, str):
         if record not in KNOWN:

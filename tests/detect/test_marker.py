@@ -119,7 +119,7 @@ def test_orientation_prior_picks_the_pose_matching_the_imu():
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     R = np.column_stack([x, y, z])
-    rvec, tvec = cv2.Rodrigues(R)[0].ravel(), np.array([3.0, 2.0, 40.0])
+    tvec = np.array([3.0, 2.0, 40.0])
     obj = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float)
     corners = CAM.project(obj @ R.T + tvec)
     m = sizer.pose_from_corners(corners, 0, imu=ImuReading(roll_deg=0.0))

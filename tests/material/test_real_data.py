@@ -74,7 +74,7 @@ def _write_real(root, n=12, size=40, corrupt=False):
 
     from visgrasp.sim.textures import render_texture
 
-    for ci, c in enumerate(CLASSES):
+    for c in CLASSES:
         d = root / c
         d.mkdir(parents=True)
         for i in range(n):

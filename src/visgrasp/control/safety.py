@@ -134,8 +134,8 @@ def targets_from_plan(
     The plan is re-checked by `validate_plan` even though GraspPlan validates itself, because a
     plan may arrive built with `model_construct`, from an old file or from a bug: NaN, inf,
     negative, non-numeric or above-cap forces raise PlanningError (nothing is sent); values beyond
-    an actuator's limit are clamped, each clamp logged as an event. A missing thumb torque is derived from the thumb force
-    and the lever (torque = lever x thumb force).
+    an actuator's limit are clamped, each clamp logged as an event. A missing thumb torque is
+    derived from the thumb force and the lever (torque = lever x thumb force).
     """
     events: list[SafetyEvent] = []
     plan = validate_plan(plan)
@@ -309,7 +309,10 @@ class Watchdog:
             idle = time.monotonic() - self._last
             if idle > self.timeout_s:
                 self.fired_at = time.monotonic()
-                self.reason = f"{self._name} stalled: no tick for {idle * 1000:.1f} ms (limit {self.timeout_s * 1000:.1f} ms)"
+                self.reason = (
+                    f"{self._name} stalled: no tick for {idle * 1000:.1f} ms "
+                    f"(limit {self.timeout_s * 1000:.1f} ms)"
+                )
                 log.error("watchdog: %s", self.reason)
                 try:
                     self._on_timeout(self.reason)

@@ -342,7 +342,8 @@ class SerialBackend(HardwareBackend):
                 errors.append(str(exc))
                 time.sleep(self.reconnect_backoff_s * (2**attempt))
         raise HardwareError(
-            f"reconnect to '{self.url}' failed after {self.reconnect_attempts} attempts; last: {errors[-1] if errors else '?'}"
+            f"reconnect to '{self.url}' failed after {self.reconnect_attempts} attempts; "
+            f"last: {errors[-1] if errors else '?'}"
         )
 
     def link_stats(self) -> dict:

@@ -175,12 +175,13 @@ class ArucoSizer(MarkerDetector):
 
         With the mask method (and ``sizing.world_fit_boxes`` for boxes), a category of
         `world_fit.WORLD_SHAPES` and no plane asked for, this is `measure_world`: the object's own
-        dimensions. Otherwise the target is measured in a plane: ``plane`` (default: the sizing config's) is ``"fronto"`` for the paper's Eq. 6-9 as
-        printed (corners at the marker depth, in a plane facing the camera) or ``"marker"`` to
-        intersect the box corners' rays with the marker's own plane. With the bbox method the
-        box is a quadrilateral in the plane, and each dimension is the shorter of its two opposite
-        edges: for an object lying in a tilted plane the bbox touches the object only on its near
-        edge, the far edge of the quadrilateral is too long. The uncertainty propagates marker
+        dimensions. Otherwise the target is measured in a plane: ``plane`` (default: the sizing
+        config's) is ``"fronto"`` for the paper's Eq. 6-9 as printed (corners at the marker
+        depth, in a plane facing the camera) or ``"marker"`` to intersect the box corners' rays
+        with the marker's own plane. With the bbox method the box is a quadrilateral in the plane,
+        and each dimension is the shorter of its two opposite edges: for an object lying in a
+        tilted plane the bbox touches the object only on its near edge, the far edge of the
+        quadrilateral is too long. The uncertainty propagates marker
         corner noise and box-edge noise by Monte Carlo, and adds both IPPE poses when ambiguous.
         """
         cam = camera or self.camera
@@ -429,7 +430,8 @@ class ArucoSizer(MarkerDetector):
                 if r2[0].model == "upright":
                     up, (res, depth_sd, note) = u2, r2
                     notes.append(
-                        f"world up turned {dlt:+.1f} deg in pitch to fit the upright silhouette (marker seen nearly face-on)"
+                        f"world up turned {dlt:+.1f} deg in pitch to fit the upright silhouette "
+                        "(marker seen nearly face-on)"
                     )
         if note:
             notes.append(note)
@@ -439,7 +441,8 @@ class ArucoSizer(MarkerDetector):
             )
         if shape == "upright" and res.model == "lying":
             notes.append(
-                f"the {category}'s silhouette fits no upright solid (lying?): measured in a vertical plane at the marker's range"
+                f"the {category}'s silhouette fits no upright solid (lying?): measured in a "
+                "vertical plane at the marker's range"
             )
         w, h = res.width_cm, res.height_cm
         var_w, var_h = res.fit_std_cm[0] ** 2, res.fit_std_cm[1] ** 2

@@ -149,7 +149,8 @@ class TorchvisionDetector:
             missing, unexpected = list(result.missing_keys), list(result.unexpected_keys)
             raise DetectionError(
                 f"torchvision checkpoint {path} does not fit {arch} with {num_classes} classes: "
-                f"{len(missing)} missing keys (e.g. {missing[:2]}), {len(unexpected)} unexpected (e.g. {unexpected[:2]})"
+                f"{len(missing)} missing keys (e.g. {missing[:2]}), "
+                f"{len(unexpected)} unexpected (e.g. {unexpected[:2]})"
             )
         self.model.eval()
         self.architecture = str(arch)

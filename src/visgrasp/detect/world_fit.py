@@ -100,8 +100,9 @@ def measure_mask(
     """Width x height (cm) of a mask in the marker plane, along the mask's principal axes.
 
     The boundary pixels' centres are intersected with the marker plane (plus half a pixel per side),
-    the principal axes come from PCA (second moments) of the mask's outline mapped into the plane, and the extents along them
-    are the size; the extent along the axis nearer the marker's x axis is the width (Table 3's w).
+    the principal axes come from PCA (second moments) of the mask's outline mapped into the plane,
+    and the extents along them are the size; the extent along the axis nearer the marker's x axis
+    is the width (Table 3's w).
 
     With ``category`` (a COCO name in SHAPE_PRIORS) the object's depth is corrected for: a solid
     seen obliquely throws a silhouette onto the marker plane that is longer than its orthographic

@@ -76,15 +76,20 @@ def to_markdown(report: dict[str, Any], title: str = "FPV evaluation") -> str:
         "|---|---|",
         f"| R_s = (TP - FP)/n | {_f(r['r_s'] * 100 if r['r_s'] is not None else None, 1, '%')} "
         f"(TP {oc.get('tp', 0)}, FP {oc.get('fp', 0)}, miss {oc.get('miss', 0)}) |",
-        f"| mAP@0.5 (strict one-to-one) | {_f(r['map50'], 3)}{' (oracle boxes: 1 by construction)' if r['detector'] == 'oracle' else ''} |",
+        f"| mAP@0.5 (strict one-to-one) | {_f(r['map50'], 3)}"
+        f"{' (oracle boxes: 1 by construction)' if r['detector'] == 'oracle' else ''} |",
         f"| size MAPE (w*h area), {r['n_sized']} targets | {_f(r['size_mape_pct'], 1, '%')} |",
-        f"| weight MAPE / mean abs. difference, {r['n_weighed']} targets | {_f(r['weight_mape_pct'], 1, '%')} / {_f(r['weight_mad_g'], 1, ' g')} |",
+        f"| weight MAPE / mean abs. difference, {r['n_weighed']} targets | "
+        f"{_f(r['weight_mape_pct'], 1, '%')} / {_f(r['weight_mad_g'], 1, ' g')} |",
         f"| weight MAPE, containers only | {_f(r['weight_mape_pct_containers'], 1, '%')} |",
         f"| weight MAPE with the true fill level given (all / containers) | "
-        f"{_f(r.get('weight_mape_pct_fill_given'), 1, '%')} / {_f(r.get('weight_mape_pct_fill_given_containers'), 1, '%')} |",
+        f"{_f(r.get('weight_mape_pct_fill_given'), 1, '%')} / "
+        f"{_f(r.get('weight_mape_pct_fill_given_containers'), 1, '%')} |",
         f"| weight MAPE, paper's protocol: containers full (all / containers) | "
-        f"{_f(r.get('weight_mape_pct_full'), 1, '%')} / {_f(r.get('weight_mape_pct_full_containers'), 1, '%')} |",
-        f"| material accuracy | {_f(r['material_accuracy'] * 100 if r['material_accuracy'] is not None else None, 1, '%')}"
+        f"{_f(r.get('weight_mape_pct_full'), 1, '%')} / "
+        f"{_f(r.get('weight_mape_pct_full_containers'), 1, '%')} |",
+        "| material accuracy | "
+        f"{_f(r['material_accuracy'] * 100 if r['material_accuracy'] is not None else None, 1, '%')}"
         f"{' (material given from ground truth: not measured)' if r['material_accuracy'] is None else ''} |",
         f"| latency per image (total) | {_f(r['latency_ms'].get('total'), 0, ' ms')} |",
     ]

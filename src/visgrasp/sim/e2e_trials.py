@@ -527,7 +527,7 @@ def summarize(trials: list[Trial], arms: tuple[str, ...] = ALL_ARMS) -> dict:
         fails = Counter(o.cause for _, o in outs if not o.success)
         tts = [o.time_to_stable_s for o in ok if o.time_to_stable_s is not None]
 
-        def groups(key):
+        def groups(key, outs=outs):
             g: dict = {}
             for t, o in outs:
                 s = g.setdefault(key(t), [0, 0])
