@@ -291,7 +291,7 @@ class ArucoSizer(MarkerDetector):
         sz = self.sizing
         shape = WORLD_SHAPES[category]
         notes: list[str] = []
-        mask = prepare_mask(mask, cam)  # checked once; its outline and signed distance are shared
+        prepared = prepare_mask(mask, cam)  # checked once; outline and signed distance are shared
         fits: dict[tuple, object] = {}
 
         def fit(up, t):
@@ -304,24 +304,24 @@ class ArucoSizer(MarkerDetector):
 
         def fit_once(up, t):
             if shape == "round":
-                return fit_round(mask, cam, up, t)
+                return fit_round(prepared, cam, up, t)
             if shape == "lying":
                 return fit_lying(
-                    mask,
+                    prepared,
                     cam,
                     up,
                     t,
                     plane="horizontal",
                     thickness_cm=FLAT_THICKNESS_CM.get(category, 0.0),
                 )
-            f = fit_upright(mask, cam, up, t, rounded_base=category in ROUNDED_BASE)
+            f = fit_upright(prepared, cam, up, t, rounded_base=category in ROUNDED_BASE)
             if f.coverage >= sz.upright_min_coverage and f.height_cm > 0:
                 return f
             # a rough mask (GrabCut, a handle, a shadow) also leaves some of itself unexplained;
             # a lying solid leaves the widest upright disc far narrower than the silhouette is wide
             if f.height_cm > 0 and f.details["r_body_cm"] >= 0.7 * f.width_cm / 2:
                 return f
-            return fit_lying(mask, cam, up, t, plane="vertical")
+            return fit_lying(prepared, cam, up, t, plane="vertical")
 
         up = np.asarray(
             marker.world_up_cam
@@ -447,8 +447,8 @@ class ArucoSizer(MarkerDetector):
         w, h = res.width_cm, res.height_cm
         var_w, var_h = res.fit_std_cm[0] ** 2, res.fit_std_cm[1] ** 2
         # scale: the depth bounds, the marker's own scale, the model error
-        c = np.asarray(marker.corners_px, float)
-        side_px = float(np.mean(np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)))
+        corners = np.asarray(marker.corners_px, float)
+        side_px = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
         rel = math.sqrt(
             (depth_sd / max(res.depth_cm, 1e-6)) ** 2
             + (self.config.corner_noise_px / (side_px * math.sqrt(2.0))) ** 2

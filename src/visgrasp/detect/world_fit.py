@@ -472,7 +472,7 @@ def _virtual_y(rays: np.ndarray, lv: _Level, alpha: float) -> np.ndarray:
 
 
 def fit_upright(
-    mask: np.ndarray,
+    mask: np.ndarray | PreparedMask,
     camera: Camera,
     up_cam,
     marker_cam,
@@ -717,7 +717,7 @@ def _coverage(
     return float((canvas.astype(bool) & sub).sum()) / float(total)
 
 
-def fit_round(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
+def fit_round(mask: np.ndarray | PreparedMask, camera: Camera, up_cam, marker_cam) -> WorldFit:
     """Diameter of a ball: its outline's rays form a circular cone of half-angle asin(R / distance).
 
     The cone's axis and half-angle come from a least-squares fit to the outline rays; the centre
@@ -761,7 +761,7 @@ def fit_round(mask: np.ndarray, camera: Camera, up_cam, marker_cam) -> WorldFit:
 
 
 def fit_lying(
-    mask: np.ndarray,
+    mask: np.ndarray | PreparedMask,
     camera: Camera,
     up_cam,
     marker_cam,
