@@ -433,7 +433,7 @@ class Pipeline:
         return cam.scaled_to(w, h)
 
     def _known_materials(self) -> list[str]:
-        return sorted(set(self.config.weight.densities) & set(self.config.force.friction))
+        return sorted(self.config.known_materials())  # sorted: the order the planner ties by
 
     def _check_material_label(self, label: str) -> None:
         known = set(self._known_materials())

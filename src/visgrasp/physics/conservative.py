@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 
+from ..config import known_materials as config_known_materials
 from ..records import GraspPlan, ImuReading, MaterialEstimate, ObjectSize, WeightEstimate
 from .force import ForcePlanner
 from .weight import WeightModel
@@ -15,8 +16,9 @@ PLAUSIBLE_PROBABILITY = 0.05
 
 
 def known_materials(weight_model: WeightModel, planner: ForcePlanner) -> list[str]:
-    """The materials both the weight model (a density) and the planner (a friction) know."""
-    return sorted(set(weight_model.config.densities) & set(planner.config.friction))
+    """The materials both the weight model (a density) and the planner (a friction) know, sorted
+    (`config.known_materials` is the one definition)."""
+    return sorted(config_known_materials(weight_model.config, planner.config))
 
 
 def plan_conservative(
