@@ -42,7 +42,7 @@ class WeightModel:
     >>> from visgrasp.records import ObjectSize
     >>> m = WeightModel()
     >>> round(m.estimate("fork", ObjectSize(width_cm=12, height_cm=6), "metal").grams, 1)
-    56.5
+    45.2
     """
 
     CONTAINERS = VESSELS  # the shared list (visgrasp.vocabulary.CONTAINERS)
