@@ -59,6 +59,20 @@ class ControllerConfig(BaseModel):
     force_step_n: float = Field(0.25, gt=0, le=_MAX_N)  # added per opposed fingertip at the first step of a slip
     step_growth: float = Field(1.5, ge=1, le=100)  # each further step of the same slip is this much larger
     step_interval_s: float = Field(0.02, gt=0, le=_MAX_S)  # at most one step per interval (SEA settling)
+    # Vision mode sizes the steps to the plan instead (force_step_n then only bounds them): the
+    # first step of a slip adds this fraction of the plan's largest contact force (the thumb's in
+    # an opposed grasp, shared out over the opposed fingertips) ...
+    plan_step_fraction: float = Field(0.1, gt=0, le=1)
+    # ... and at most this fraction of the headroom between the start and the ceiling.
+    headroom_step_fraction: float = Field(0.25, gt=0, le=1)
+    # A quantile plan whose predicted P(hold) is below this is an overlap plan (required and
+    # failure forces overlap: the plan alone cannot hold it): the grasp then starts at the plan's
+    # `overlap_start` required-force quantile (never above the plan) and slip control may go up to
+    # `over_cap_ratio` x the plan's cap (never above max_force_n or the actuator limits). 0: off.
+    overlap_p_hold: float = Field(0.95, ge=0, le=1)
+    overlap_at_cap: float = Field(0.95, gt=0, le=1)  # ... and whose largest force is this near its cap
+    overlap_start: Literal["plan", "q05", "q50", "q95"] = "q50"
+    over_cap_ratio: float = Field(1.3, ge=1, le=2)
     max_force_n: float | None = Field(None, gt=0, le=_MAX_N)  # cap; None: plan cap (vision) / backend limit
     max_thumb_torque_nmm: float | None = Field(None, gt=0, le=_MAX_NMM)
     open_s: float = Field(0.05, ge=0, le=_MAX_S)
@@ -182,6 +196,7 @@ class SlipController:
             for e in evs:
                 self._event(e.kind, e.message, e.t_s)
             plan_cap = float(plan.force_cap_n)
+            overlap = _overlap(plan, cfg)
         else:
             gt = grasp_type if grasp_type is not None else (plan.grasp_type if plan is not None else None)
             if gt is None:
@@ -207,8 +222,16 @@ class SlipController:
                 else:
                     targets.append(cfg.baseline_force_n)
             plan_cap = math.inf
+            overlap = None
         self.contact = tuple(contact)
-        # Caps: the smallest of the backend's limit, the configured cap, and (vision) the plan's cap.
+        self.overlap = overlap is not None
+        if overlap is not None:
+            # Slip persisting at the plan's cap is a drop unless the force rises: past the cap a
+            # crush is possible, at the cap a drop is certain. Still within every configured limit.
+            plan_cap *= cfg.over_cap_ratio
+            targets = self._overlap_start(targets, contact, caps, overlap[0], t0)
+        # Caps: the smallest of the backend's limit, the configured cap, and (vision) the plan's cap
+        # (x over_cap_ratio for an overlap plan).
         force_cap = min(plan_cap, cfg.max_force_n or math.inf)
         n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
         # The thumb opposes all the other contacts. In vision mode the plan's cap is per contact,
@@ -240,10 +263,11 @@ class SlipController:
         if not self._contact_idx:
             raise PlanningError(f"no actuator of this backend ({', '.join(caps.names)}) would press: "
                                 f"contact fingers {list(self.contact)}, targets {list(self.initial_targets)}")
-        # No force step ever needs to exceed the largest cap; bounding it keeps the growth finite.
-        self._step_ceiling = max(cfg.force_step_n, max(self.effort_caps))
-        self._step_n = cfg.force_step_n
         self._force_idx = [i for i in self._contact_idx if caps.actuators[i].kind is ActuatorKind.FORCE]
+        self._first_step_n = self._plan_step_n() if cfg.mode == "vision" else cfg.force_step_n
+        # No force step ever needs to exceed the largest cap; bounding it keeps the growth finite.
+        self._step_ceiling = max(self._first_step_n, max(self.effort_caps))
+        self._step_n = self._first_step_n
         self._fsr_idx = [j for j, f in enumerate(caps.fsr_fingers) if f in self.contact]
         period = caps.control_period_s
         self._win = max(2, min(1000, round(min(cfg.slip_window_s / period, 1e6)) + 1))  # bounded: tiny periods
@@ -276,6 +300,46 @@ class SlipController:
         self._t_start: float | None = None
         self.phase = Phase.OPEN
         self._slip_now = False
+
+    def _overlap_start(self, targets, contact, caps: Capabilities, start_n: float | None,
+                       t0: float) -> list[float]:
+        """An overlap plan's start: every contact target scaled by one factor (the balance of the
+        plan kept) so that its largest contact force is the chosen required-force quantile."""
+        targets = list(targets)
+        forces = [v for spec, v in zip(caps.actuators, targets)
+                  if spec.kind is ActuatorKind.FORCE and spec.finger in contact]
+        largest = max(forces, default=0.0)
+        if start_n is None or not largest > start_n:
+            self._event("overlap", "plan's P(hold) below overlap_p_hold: slip control may pass its "
+                        f"cap (x{self.config.over_cap_ratio:g})", t0)
+            return targets
+        scale = start_n / largest
+        self._event("overlap", f"plan's P(hold) below overlap_p_hold: start at its required-force "
+                    f"{self.config.overlap_start} {start_n:.2f} N instead of {largest:.2f} N, slip "
+                    f"control may pass its cap (x{self.config.over_cap_ratio:g})", t0)
+        return [v * scale if spec.finger in contact else v for spec, v in zip(caps.actuators, targets)]
+
+    def _plan_step_n(self) -> float:
+        """The first step of a slip in vision mode, per opposed fingertip: a fraction of the
+        largest starting contact force, at most a fraction of its headroom to the ceiling, and
+        never more than force_step_n."""
+        cfg = self.config
+        n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
+        idx = self._force_idx
+        if idx:
+            start = max(self.initial_targets[i] for i in idx)
+            ceiling = max(self.effort_caps[i] for i in idx)
+        else:  # a torque-only glove: thumb-pad forces from the torques
+            start = max(self.initial_targets[i] for i in self._contact_idx) / cfg.lever_mm
+            ceiling = max(self.effort_caps[i] for i in self._contact_idx) / cfg.lever_mm
+        step = cfg.plan_step_fraction * start
+        headroom = ceiling - start
+        if headroom > 0:
+            step = min(step, cfg.headroom_step_fraction * headroom)
+        # The thumb (largest) gets n_opp x the per-fingertip step: back to per fingertip.
+        largest_is_thumb = "thumb" in self.contact and n_opp > 1
+        per_tip = step / n_opp if largest_is_thumb else step
+        return max(1e-6, min(cfg.force_step_n, per_tip))
 
     # -- events ---------------------------------------------------------------------------
     def _event(self, kind: str, message: str, t_s: float) -> None:
@@ -477,7 +541,7 @@ class SlipController:
                     self._resume_elapsed = dt_phase
                     self._enter(Phase.RECOVER, t, "slip detected (SEA force falling, FSR)")
                     self._steps_this_slip = 0
-                    self._step_n = cfg.force_step_n
+                    self._step_n = self._first_step_n
                 if t - self._last_step_t >= cfg.step_interval_s:
                     self._add_force(t)
             elif self.phase is Phase.RECOVER and t - self._last_slip_t >= cfg.recover_settle_s:
@@ -734,6 +798,37 @@ class SlipController:
             peak_command=peak,
             overruns=self.overruns,
         )
+
+
+def _positive(value) -> float | None:
+    """A finite positive number, or None (plans may arrive built with `model_construct`)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    v = float(value)
+    return v if math.isfinite(v) and v > 0 else None
+
+
+def _overlap(plan: GraspPlan, cfg: ControllerConfig):
+    """None for a plan that is not an overlap plan; else (start force,), None: the plan's own.
+
+    An overlap plan is a quantile plan reporting P(hold) below `overlap_p_hold` and a crush
+    quantile: its force is the P(hold) optimum without slip control, at or near the cap.
+    """
+    if getattr(plan, "planning", None) != "quantile" or _positive(getattr(plan, "crush_quantile_n", None)) is None:
+        return None
+    p_hold = getattr(plan, "p_hold", None)
+    if isinstance(p_hold, bool) or not isinstance(p_hold, numbers.Real) or not 0 <= p_hold <= 1:
+        return None
+    if not p_hold < cfg.overlap_p_hold:
+        return None
+    cap = _positive(getattr(plan, "force_cap_n", None))
+    largest = max((v for v in (plan.finger_forces_n or {}).values() if _positive(v)), default=0.0)
+    if cap is None or largest < cfg.overlap_at_cap * cap:
+        return None  # below its cap the plan's optimum is not limited by the failure side
+    if cfg.overlap_start == "plan":
+        return (None,)
+    quantiles = getattr(plan, "required_force_quantiles_n", None) or {}
+    return (_positive(quantiles.get(cfg.overlap_start)) if isinstance(quantiles, dict) else None,)
 
 
 def _implausible(value, limit: float) -> bool:

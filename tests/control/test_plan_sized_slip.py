@@ -1,0 +1,131 @@
+"""Slip steps sized to the plan, and overlap plans: a start at the required-force median and a
+ceiling past the plan's cap that still never passes a configured or actuator limit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from visgrasp.control.controller import ControllerConfig, SlipController
+from visgrasp.control.mock import MockBackend
+from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS, LiftProfile, perturbed
+from visgrasp.errors import PlanningError
+from visgrasp.records import GraspPlan
+from visgrasp.sim.trials import equilibrium_plan, run_trial
+
+CUP = OBJECTS["plastic cup"]
+LIFT = LiftProfile(peak_accel_mps2=2.5, duration_s=0.6)
+CAP_N = 2.17  # the cup's failure force, 5% quantile (docs/physics.md)
+
+
+def cup_plan(p_hold: float | None = 0.3, q50: float = 3.2, mass_factor: float = 2.0, **changes) -> GraspPlan:
+    """A quantile plan pressed against the cup's cap, as the planner makes for a full cup."""
+    plan = equilibrium_plan(CUP.total_g * mass_factor, CUP.friction, "cylinder", force_cap_n=CAP_N)
+    fields = dict(planning="quantile", force_quantile=0.95, crush_quantile_n=CAP_N, p_hold=p_hold,
+                  required_force_quantiles_n={"q05": 1.5, "q50": q50, "q95": 7.0})
+    fields.update(changes)
+    return plan.model_copy(update=fields)
+
+
+def prepared(plan: GraspPlan | None, **cfg) -> SlipController:
+    with MockBackend(CUP, seed=0) as glove:
+        ctl = SlipController(glove, ControllerConfig(**cfg))
+        ctl.prepare(plan, grasp_type="cylinder")
+        return ctl
+
+
+def force_of(ctl: SlipController, name: str, which: str = "targets") -> float:
+    return getattr(ctl, which)[list(ctl.caps.names).index(name)]
+
+
+def test_vision_steps_are_a_fraction_of_the_plan_and_baseline_keeps_its_fixed_step():
+    plan = equilibrium_plan(150, 0.4, "cylinder", force_cap_n=10.0)
+    ctl = prepared(plan)
+    thumb0, index0 = force_of(ctl, "thumb"), force_of(ctl, "index")
+    ctl._add_force(0.0)
+    d_thumb, d_index = force_of(ctl, "thumb") - thumb0, force_of(ctl, "index") - index0
+    # A tenth of the plan's largest (thumb) force, shared out over the four opposed fingertips.
+    assert d_thumb == pytest.approx(0.1 * thumb0, rel=1e-6)
+    assert d_index == pytest.approx(d_thumb / 4, rel=1e-6)
+    assert d_index < ControllerConfig().force_step_n
+    base = prepared(None, mode="baseline")
+    assert base._first_step_n == ControllerConfig().force_step_n  # the paper's fixed steps
+
+
+def test_vision_step_is_bounded_by_the_headroom_and_by_force_step_n():
+    plan = equilibrium_plan(150, 0.4, "cylinder", force_cap_n=10.0)
+    thumb = plan.finger_forces_n["thumb"]
+    tight = prepared(plan, max_force_n=thumb * 1.1)  # headroom 10% of the thumb's force
+    assert tight._first_step_n * 4 == pytest.approx(0.25 * 0.1 * thumb, rel=1e-6)
+    small = prepared(plan, force_step_n=0.01)
+    assert small._first_step_n == 0.01
+
+
+def test_an_overlap_plan_starts_at_its_required_median_and_may_pass_its_cap():
+    plan = cup_plan(q50=1.6)
+    ctl = prepared(plan)
+    assert ctl.overlap
+    assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(1.6)
+    # The plan's balance is kept: every contact target shrinks by the same factor.
+    scale = 1.6 / plan.finger_forces_n["thumb"]
+    assert force_of(ctl, "index", "initial_targets") == pytest.approx(plan.finger_forces_n["index"] * scale)
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * 1.3)
+    assert any(e.kind == "overlap" for e in ctl.events)
+
+
+@pytest.mark.parametrize("changes, overlap, start_is_plan", [
+    (dict(q50=5.0), True, True),  # the median above the plan: the plan's own start
+    (dict(p_hold=0.99), False, True),  # the plan holds by itself
+    (dict(p_hold=None), False, True),
+    (dict(planning="safety-factor"), False, True),
+    (dict(crush_quantile_n=None), False, True),
+    (dict(mass_factor=0.3), False, True),  # well below its cap: not limited by the failure side
+])
+def test_which_plans_are_overlap_plans(changes, overlap, start_is_plan):
+    plan = cup_plan(**changes)
+    ctl = prepared(plan)
+    assert ctl.overlap is overlap
+    if start_is_plan:
+        assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(plan.finger_forces_n["thumb"])
+    cap = CAP_N * (1.3 if overlap else 1.0)
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(cap)
+
+
+@pytest.mark.parametrize("field, value", [
+    ("p_hold", math.nan), ("p_hold", 1.5), ("p_hold", "high"), ("p_hold", -1.0),
+    ("required_force_quantiles_n", {"q50": math.inf}), ("required_force_quantiles_n", {"q50": -1.0}),
+    ("required_force_quantiles_n", "q50"), ("crush_quantile_n", math.nan),
+])
+def test_malformed_overlap_fields_are_refused_naming_the_field(field, value):
+    # validate_plan re-checks a plan built with model_construct: nothing is sent for these.
+    plan = GraspPlan.model_construct(**{**cup_plan().__dict__, field: value})
+    with pytest.raises(PlanningError, match=field):
+        prepared(plan)
+
+
+def test_the_ceiling_past_the_cap_never_passes_max_force_n_or_the_actuator_limit():
+    ctl = prepared(cup_plan(), max_force_n=2.4)
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(2.4)
+    big = cup_plan(force_cap_n=19.0, crush_quantile_n=19.0)
+    big = big.model_copy(update={"finger_forces_n": {**big.finger_forces_n, "thumb": 19.0}})
+    ctl = prepared(big, over_cap_ratio=2.0)
+    for spec, cap in zip(ctl.caps.actuators, ctl.effort_caps):
+        assert cap <= spec.max_effort
+
+
+def test_slip_at_the_cap_of_an_overlap_plan_is_held_past_it_and_dropped_without():
+    # A fuller cup than the plan's cap can hold through this lift (it needs ~2.4 N of squeeze),
+    # with a failure force above that: past the cap it is held, at the cap it drops.
+    obj = perturbed(CUP, fluid_g=170.0, crush_force_n=5.0)
+    plan = cup_plan()
+    held, glog = run_trial(obj, plan, seed=1, lift=LIFT, keep_log=True)
+    dropped, _ = run_trial(obj, plan, seed=1, lift=LIFT, config=ControllerConfig(over_cap_ratio=1.0))
+    assert held.success and held.outcome == "held"
+    assert not dropped.success and dropped.outcome == "dropped"
+    names = glog.actuator_names
+    peak = glog.peak_command[names.index("thumb")]
+    assert CAP_N < peak <= CAP_N * 1.3 + 1e-9
+    for spec, p in zip(DEFAULT_ACTUATORS, glog.peak_command):
+        assert p <= spec.max_effort
