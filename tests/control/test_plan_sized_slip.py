@@ -129,3 +129,20 @@ def test_slip_at_the_cap_of_an_overlap_plan_is_held_past_it_and_dropped_without(
     assert CAP_N < peak <= CAP_N * 1.3 + 1e-9
     for spec, p in zip(DEFAULT_ACTUATORS, glog.peak_command):
         assert p <= spec.max_effort
+
+
+@pytest.mark.parametrize("ratio, max_force_n", [(1.0, None), (1.3, None), (2.0, None), (2.0, 3.0), (1.3, 2.3)])
+def test_a_slip_that_never_stops_ends_at_the_ceiling_and_never_beyond(ratio, max_force_n):
+    # 600 g of water in the cup and no failure force: it slides whatever the controller does,
+    # so slip control climbs to its ceiling and stops there.
+    obj = perturbed(CUP, fluid_g=600.0, crush_force_n=math.inf)
+    cfg = ControllerConfig(over_cap_ratio=ratio, max_force_n=max_force_n)
+    res, glog = run_trial(obj, cup_plan(), seed=2, lift=LIFT, config=cfg, keep_log=True)
+    assert not res.success
+    ceiling = min(CAP_N * ratio, max_force_n or math.inf)
+    forces = [p for p, u in zip(glog.peak_command, glog.actuator_units) if u == "N"]
+    assert max(forces) <= ceiling + 1e-9
+    for row in glog.command:
+        for v, u in zip(row, glog.actuator_units):
+            assert v <= (ceiling if u == "N" else ceiling * ControllerConfig().lever_mm) + 1e-9
+    assert glog.force_steps > 0 and max(forces) == pytest.approx(ceiling)  # reached, not avoided
