@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.config import ForceConfig  # noqa: E402
+from visgrasp.control.controller import ControllerConfig  # noqa: E402
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS  # noqa: E402
 from visgrasp.sim.trials import (  # noqa: E402
     ESTIMATE_LABEL,
@@ -96,7 +97,10 @@ def main() -> int:
         "upright): the IMU reports that orientation (world up along glove y) with 1 deg sd of "
         "error per axis; the no-IMU variant plans for the worst orientation instead. Vision + "
         "slip and slip only run on the same worlds and lifts. Baseline: 2 N per fingertip, "
-        "200 N*mm thumb torque, slip steps up to the actuator limits. Success = lifted and still held when "
+        "200 N*mm thumb torque, slip steps up to the actuator limits; vision + slip: steps "
+        "sized to the plan, overlap plans started at their required-force median "
+        "(docs/control.md). "
+        "Success = lifted and still held when "
         "set down (ground truth of the simulation). Rates: mean (std) over seeds.",
         "",
         "| object | mass (g) | grasp | vision + slip | "
@@ -141,7 +145,8 @@ def main() -> int:
         "(largest load / 2 mu, `visgrasp.control.sim.required_squeeze_n`) against the object's own "
         "failure force (past it no controller can hold it) and against the vision plan's cap, the "
         "failure force's "
-        f"{planner.config.crush_quantile:g} quantile (slip control may not go past it).",
+        f"{planner.config.crush_quantile:g} quantile (slip control passes it only for an "
+        f"overlap plan, up to {ControllerConfig().over_cap_ratio:g} x, docs/control.md).",
         "",
         "| object | required force >= its failure force | required force > the vision plan's cap |",
         "|---|---|---|",

@@ -20,7 +20,8 @@ LIFT = LiftProfile(peak_accel_mps2=2.5, duration_s=0.6)
 CAP_N = 2.17  # the cup's failure force, 5% quantile (docs/physics.md)
 
 
-def cup_plan(p_hold: float | None = 0.3, q50: float = 3.2, mass_factor: float = 2.0, **changes) -> GraspPlan:
+def cup_plan(p_hold: float | None = 0.3, q50: float = 3.2, mass_factor: float = 2.0,
+             **changes) -> GraspPlan:
     """A quantile plan pressed against the cup's cap, as the planner makes for a full cup."""
     plan = equilibrium_plan(CUP.total_g * mass_factor, CUP.friction, "cylinder", force_cap_n=CAP_N)
     fields = dict(planning="quantile", force_quantile=0.95, crush_quantile_n=CAP_N, p_hold=p_hold,
@@ -70,7 +71,8 @@ def test_an_overlap_plan_starts_at_its_required_median_and_may_pass_its_cap():
     assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(1.6)
     # The plan's balance is kept: every contact target shrinks by the same factor.
     scale = 1.6 / plan.finger_forces_n["thumb"]
-    assert force_of(ctl, "index", "initial_targets") == pytest.approx(plan.finger_forces_n["index"] * scale)
+    index0 = plan.finger_forces_n["index"]
+    assert force_of(ctl, "index", "initial_targets") == pytest.approx(index0 * scale)
     assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * 1.3)
     assert any(e.kind == "overlap" for e in ctl.events)
 
@@ -88,14 +90,16 @@ def test_which_plans_are_overlap_plans(changes, overlap, start_is_plan):
     ctl = prepared(plan)
     assert ctl.overlap is overlap
     if start_is_plan:
-        assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(plan.finger_forces_n["thumb"])
+        thumb0 = plan.finger_forces_n["thumb"]
+        assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(thumb0)
     cap = CAP_N * (1.3 if overlap else 1.0)
     assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(cap)
 
 
 @pytest.mark.parametrize("field, value", [
     ("p_hold", math.nan), ("p_hold", 1.5), ("p_hold", "high"), ("p_hold", -1.0),
-    ("required_force_quantiles_n", {"q50": math.inf}), ("required_force_quantiles_n", {"q50": -1.0}),
+    ("required_force_quantiles_n", {"q50": math.inf}),
+    ("required_force_quantiles_n", {"q50": -1.0}),
     ("required_force_quantiles_n", "q50"), ("crush_quantile_n", math.nan),
 ])
 def test_malformed_overlap_fields_are_refused_naming_the_field(field, value):
@@ -121,7 +125,8 @@ def test_slip_at_the_cap_of_an_overlap_plan_is_held_past_it_and_dropped_without(
     obj = perturbed(CUP, fluid_g=170.0, crush_force_n=5.0)
     plan = cup_plan()
     held, glog = run_trial(obj, plan, seed=1, lift=LIFT, keep_log=True)
-    dropped, _ = run_trial(obj, plan, seed=1, lift=LIFT, config=ControllerConfig(over_cap_ratio=1.0))
+    at_cap = ControllerConfig(over_cap_ratio=1.0)
+    dropped, _ = run_trial(obj, plan, seed=1, lift=LIFT, config=at_cap)
     assert held.success and held.outcome == "held"
     assert not dropped.success and dropped.outcome == "dropped"
     names = glog.actuator_names
@@ -131,7 +136,8 @@ def test_slip_at_the_cap_of_an_overlap_plan_is_held_past_it_and_dropped_without(
         assert p <= spec.max_effort
 
 
-@pytest.mark.parametrize("ratio, max_force_n", [(1.0, None), (1.3, None), (2.0, None), (2.0, 3.0), (1.3, 2.3)])
+@pytest.mark.parametrize("ratio, max_force_n",
+                         [(1.0, None), (1.3, None), (2.0, None), (2.0, 3.0), (1.3, 2.3)])
 def test_a_slip_that_never_stops_ends_at_the_ceiling_and_never_beyond(ratio, max_force_n):
     # 600 g of water in the cup and no failure force: it slides whatever the controller does,
     # so slip control climbs to its ceiling and stops there.

@@ -70,7 +70,7 @@ class ControllerConfig(BaseModel):
     # `overlap_start` required-force quantile (never above the plan) and slip control may go up to
     # `over_cap_ratio` x the plan's cap (never above max_force_n or the actuator limits). 0: off.
     overlap_p_hold: float = Field(0.95, ge=0, le=1)
-    overlap_at_cap: float = Field(0.95, gt=0, le=1)  # ... and whose largest force is this near its cap
+    overlap_at_cap: float = Field(0.95, gt=0, le=1)  # ... whose largest force is this near its cap
     overlap_start: Literal["plan", "q05", "q50", "q95"] = "q50"
     over_cap_ratio: float = Field(1.3, ge=1, le=2)
     max_force_n: float | None = Field(None, gt=0, le=_MAX_N)  # cap; None: plan cap (vision) / backend limit
@@ -317,7 +317,8 @@ class SlipController:
         self._event("overlap", f"plan's P(hold) below overlap_p_hold: start at its required-force "
                     f"{self.config.overlap_start} {start_n:.2f} N instead of {largest:.2f} N, slip "
                     f"control may pass its cap (x{self.config.over_cap_ratio:g})", t0)
-        return [v * scale if spec.finger in contact else v for spec, v in zip(caps.actuators, targets)]
+        return [v * scale if spec.finger in contact else v
+                for spec, v in zip(caps.actuators, targets)]
 
     def _plan_step_n(self) -> float:
         """The first step of a slip in vision mode, per opposed fingertip: a fraction of the
@@ -814,7 +815,8 @@ def _overlap(plan: GraspPlan, cfg: ControllerConfig):
     An overlap plan is a quantile plan reporting P(hold) below `overlap_p_hold` and a crush
     quantile: its force is the P(hold) optimum without slip control, at or near the cap.
     """
-    if getattr(plan, "planning", None) != "quantile" or _positive(getattr(plan, "crush_quantile_n", None)) is None:
+    if (getattr(plan, "planning", None) != "quantile"
+            or _positive(getattr(plan, "crush_quantile_n", None)) is None):
         return None
     p_hold = getattr(plan, "p_hold", None)
     if isinstance(p_hold, bool) or not isinstance(p_hold, numbers.Real) or not 0 <= p_hold <= 1:
