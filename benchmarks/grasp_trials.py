@@ -48,25 +48,46 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="2 seeds x 2 trials")
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--planning", choices=["quantile", "safety-factor"], default="quantile")
-    ap.add_argument("--fixed-crush", action="store_true", help="every object fails at its table median")
-    ap.add_argument("--also-quantile", type=float, default=0.8,
-                    help="also run the vision plan at this required-force quantile (0: no)")
-    ap.add_argument("--no-imu-variant", action="store_true",
-                    help="skip the variant planned without an IMU")
+    ap.add_argument(
+        "--fixed-crush", action="store_true", help="every object fails at its table median"
+    )
+    ap.add_argument(
+        "--also-quantile",
+        type=float,
+        default=0.8,
+        help="also run the vision plan at this required-force quantile (0: no)",
+    )
+    ap.add_argument(
+        "--no-imu-variant", action="store_true", help="skip the variant planned without an IMU"
+    )
     args = ap.parse_args()
-    logging.getLogger("visgrasp").setLevel(logging.CRITICAL)  # clamps and faults are counted, not printed
+    logging.getLogger("visgrasp").setLevel(
+        logging.CRITICAL
+    )  # clamps and faults are counted, not printed
     seeds, trials = (2, 2) if args.quick else (args.seeds, args.trials)
     planner = TrialPlanner(ForceConfig(planning=args.planning))
     alt = f"vision q{args.also_quantile:g}"
-    variants = {alt: TrialPlanner(ForceConfig(force_quantile=args.also_quantile))} if args.also_quantile else {}
+    variants = (
+        {alt: TrialPlanner(ForceConfig(force_quantile=args.also_quantile))}
+        if args.also_quantile
+        else {}
+    )
     if not args.no_imu_variant:
         variants["vision no IMU"] = TrialPlanner(ForceConfig(planning=args.planning), imu=False)
-    titles = {alt: f"vision + slip, required-force quantile {args.also_quantile:g}",
-              "vision no IMU": "vision + slip, no IMU (worst orientation)"}
+    titles = {
+        alt: f"vision + slip, required-force quantile {args.also_quantile:g}",
+        "vision no IMU": "vision + slip, no IMU (worst orientation)",
+    }
     names = list(OBJECTS)
     t0 = time.perf_counter()
-    results = compare(names, seeds=seeds, trials=trials, planner=planner, crush_spread=not args.fixed_crush,
-                      variants=variants)
+    results = compare(
+        names,
+        seeds=seeds,
+        trials=trials,
+        planner=planner,
+        crush_spread=not args.fixed_crush,
+        variants=variants,
+    )
     modes = ("vision", *variants, "baseline")
     elapsed = time.perf_counter() - t0
 
@@ -83,13 +104,17 @@ def main() -> int:
     lines = [
         f"## Grasp trials (simulated, {ESTIMATE_LABEL}): vision initial force + slip vs slip only",
         "",
-        stamp() + f" {seeds} seeds x {trials} trials per object and mode, {len(results)} grasps in {elapsed:.0f} s.",
+        stamp()
+        + f" {seeds} seeds x {trials} trials per object and mode, {len(results)} grasps in {elapsed:.0f} s.",
         "",
         f"Mock glove (7 SEAs, {FMAX:g} N / {TMAX:g} N*mm limits from ForceConfig), SlipController defaults. "
         "Per trial the object's mass "
         "(+-10%), fluid level (30-100% of capacity), friction (+-15%), the arm's lift (1-3 m/s^2) and "
-        + ("its failure force (fixed at the fragility table's median) " if args.fixed_crush else
-           "its failure force (a draw from the fragility table's log-normal, visgrasp/data/fragility.toml) ")
+        + (
+            "its failure force (fixed at the fragility table's median) "
+            if args.fixed_crush
+            else "its failure force (a draw from the fragility table's log-normal, visgrasp/data/fragility.toml) "
+        )
         + f"vary; the vision plan comes from {planner.name} fed a modelled perception estimate (not the "
         f"vision pipeline): mass x lognormal(median 1.2, sigma {MASS_LOG_SIGMA}), told to the planner as "
         f"its uncertainty, material wrong with p = {MATERIAL_ERROR} (probability {1 - MATERIAL_ERROR:g} on the "
@@ -114,7 +139,10 @@ def main() -> int:
         peaks = {}
         for mode in ("vision", "baseline"):
             rs = [r for _, r in results if r.object == name and r.mode == mode]
-            peaks[mode] = (np.mean([r.peak_index_n for r in rs]), np.mean([r.peak_thumb_torque_nmm for r in rs]))
+            peaks[mode] = (
+                np.mean([r.peak_index_n for r in rs]),
+                np.mean([r.peak_thumb_torque_nmm for r in rs]),
+            )
         fails = {}
         for _, r in results:
             if r.object == name and r.mode == "baseline" and not r.success:
@@ -137,8 +165,9 @@ def main() -> int:
         f"{totals['baseline'].successes}/{totals['baseline'].trials}. The paper reports 87.5% (56/64) vs 71.9% "
         "(46/64) on a real glove; these simulated figures test the controller and the comparison, not that result.",
     ]
-    limits = world_limits(names, seeds=seeds, trials=trials, planner=planner,
-                          crush_spread=not args.fixed_crush)
+    limits = world_limits(
+        names, seeds=seeds, trials=trials, planner=planner, crush_spread=not args.fixed_crush
+    )
     lines += [
         "",
         "Why an object fails, on the same worlds: the least thumb force that holds its lift "
@@ -161,8 +190,11 @@ def main() -> int:
             if r.mode == mode and not r.success:
                 vfails[r.outcome] = vfails.get(r.outcome, 0) + 1
         what = "Vision + slip" if mode == "vision" else titles[mode][0].upper() + titles[mode][1:]
-        lines.append(f"{what} failures by kind: " + (", ".join(f"{k} {v}" for k, v in sorted(vfails.items())) or "none")
-                     + f" ({totals[mode].successes}/{totals[mode].trials} held).")
+        lines.append(
+            f"{what} failures by kind: "
+            + (", ".join(f"{k} {v}" for k, v in sorted(vfails.items())) or "none")
+            + f" ({totals[mode].successes}/{totals[mode].trials} held)."
+        )
     text = "\n".join(lines)
     print(text)
     if not args.no_write:

@@ -20,7 +20,6 @@ from visgrasp.control.types import (
 )
 from visgrasp.errors import HardwareError
 
-
 TORQUE_MAX = DEFAULT_ACTUATORS[0].max_effort
 FORCE_MAX = DEFAULT_ACTUATORS[2].max_effort
 
@@ -33,7 +32,7 @@ def test_lifecycle_transitions():
     g = MockBackend()
     assert g.lifecycle is Lifecycle.UNCONFIGURED
     with pytest.raises(HardwareError, match="before configure"):
-        g.capabilities
+        _ = g.capabilities  # the property raises before configure()
     with pytest.raises(HardwareError, match="cannot activate .* unconfigured"):
         g.activate()
     caps = g.configure()
@@ -76,7 +75,10 @@ def test_configure_failure_enters_error_and_recover():
 @pytest.mark.parametrize(
     "targets, problem",
     [
-        ((TORQUE_MAX + 0.5,) + (0.0,) * 6, f"thumb_rotation' effort {TORQUE_MAX + 0.5:g} N.mm outside"),
+        (
+            (TORQUE_MAX + 0.5,) + (0.0,) * 6,
+            f"thumb_rotation' effort {TORQUE_MAX + 0.5:g} N.mm outside",
+        ),
         ((0.0, 0.0, FORCE_MAX + 0.5, 0.0, 0.0, 0.0, 0.0), "index.*outside"),
         ((0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0), "index.*outside"),
         ((0.0, 0.0, math.nan, 0.0, 0.0, 0.0, 0.0), "nan"),

@@ -7,8 +7,12 @@ import importlib
 
 import pytest
 
-MODULES = ["visgrasp.control.mock", "visgrasp.control.controller", "visgrasp.control.protocol",
-           "visgrasp.sim.trials"]
+MODULES = [
+    "visgrasp.control.mock",
+    "visgrasp.control.controller",
+    "visgrasp.control.protocol",
+    "visgrasp.sim.trials",
+]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -22,7 +22,14 @@ def test_unknown_name_is_an_attribute_error():
         control.Robot  # noqa: B018
 
 
-FORBIDDEN = ("visgrasp.detect", "visgrasp.material", "visgrasp.pipeline", "visgrasp.physics", "cv2", "torch")
+FORBIDDEN = (
+    "visgrasp.detect",
+    "visgrasp.material",
+    "visgrasp.pipeline",
+    "visgrasp.physics",
+    "cv2",
+    "torch",
+)
 CONTROL = Path(control.__file__).parent
 
 

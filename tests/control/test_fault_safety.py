@@ -41,9 +41,17 @@ def _quiet_controller_logs(caplog):
 
 def sound_plan(cap_n: float = 12.0, force_n: float = 3.0, **changes):
     fields = dict(
-        grasp_type="cylinder", finger_forces_n={f: force_n for f in FINGERS}, thumb_torque_nmm=42.0 * force_n * 4,
-        friction_coefficient=0.35, mass_g=188.0, material="glass", safety_factor=1.5,
-        required_total_normal_n=10.0, force_cap_n=cap_n, capped=False, contact_fingers=list(FINGERS),
+        grasp_type="cylinder",
+        finger_forces_n={f: force_n for f in FINGERS},
+        thumb_torque_nmm=42.0 * force_n * 4,
+        friction_coefficient=0.35,
+        mass_g=188.0,
+        material="glass",
+        safety_factor=1.5,
+        required_total_normal_n=10.0,
+        force_cap_n=cap_n,
+        capped=False,
+        contact_fingers=list(FINGERS),
         gravity_in_glove=None,
     )
     fields.update(changes)
@@ -78,25 +86,36 @@ def scenarios(draw):
     plan = random_plan(rng, weird_p=draw(st.sampled_from([0.0, 0.0, 0.05, 0.3])))
     ticks = int(0.6 / caps.control_period_s)
     return Scenario(
-        caps=caps, mode=mode if isinstance(mode, str) else "vision",
+        caps=caps,
+        mode=mode if isinstance(mode, str) else "vision",
         plan=plan if mode != "baseline" or draw(st.booleans()) else None,
         grasp_type=draw(st.sampled_from(["cylinder", "tip", "tripod", "spherical", "fist"])),
         config=config,
-        max_duration_s=draw(st.one_of(st.just(0.6), st.floats(0.01, 0.6),
-                                      st.sampled_from([0.0, math.nan, math.inf, "1"]))),
-        clock=draw(st.sampled_from(CLOCKS)), clock_tick=draw(st.integers(0, ticks)),
+        max_duration_s=draw(
+            st.one_of(
+                st.just(0.6), st.floats(0.01, 0.6), st.sampled_from([0.0, math.nan, math.inf, "1"])
+            )
+        ),
+        clock=draw(st.sampled_from(CLOCKS)),
+        clock_tick=draw(st.integers(0, ticks)),
         jump_s=draw(st.sampled_from([0.003, 0.5, 1e6])),
-        inject=draw(st.sampled_from(INJECT_AT)), inject_tick=draw(st.integers(1, ticks)),
+        inject=draw(st.sampled_from(INJECT_AT)),
+        inject_tick=draw(st.integers(1, ticks)),
         exception=draw(st.sampled_from(EXCEPTIONS)),
         plant_seed=rng.getrandbits(32),
         slip_p=draw(st.sampled_from([0.0, 0.02, 0.3, 1.0])),
-        spike_p=draw(st.sampled_from([0.0, 0.05])), stale_p=draw(st.sampled_from([0.0, 0.1])),
+        spike_p=draw(st.sampled_from([0.0, 0.05])),
+        stale_p=draw(st.sampled_from([0.0, 0.1])),
         device_fault_tick=draw(st.one_of(st.none(), st.integers(1, ticks))),
     )
 
 
-@settings(max_examples=150, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(scenarios())
 def test_no_controller_exception_leaves_a_backend_active_with_force(scenario):
     assert_released(run_scenario(scenario))
@@ -105,8 +124,15 @@ def test_no_controller_exception_leaves_a_backend_active_with_force(scenario):
 def test_the_property_detects_force_left_applied(monkeypatch):
     # The check is not vacuous: with the safe state disabled, an injected fault leaves force on.
     monkeypatch.setattr(FuzzBackend, "_send_safe", lambda self, reason: None)
-    scn = Scenario(caps=CAPS, plan=sound_plan(), config=dict(SHORT, hold_s=0.5), inject="read", inject_tick=60,
-                   exception=OSError, slip_p=0.0)
+    scn = Scenario(
+        caps=CAPS,
+        plan=sound_plan(),
+        config=dict(SHORT, hold_s=0.5),
+        inject="read",
+        inject_tick=60,
+        exception=OSError,
+        slip_p=0.0,
+    )
     res = run_scenario(scn)
     assert res.commands > 0 and res.force_left
 
@@ -121,17 +147,26 @@ class SlippingAtTheCap(FuzzBackend):
     def _read(self):
         state = super()._read()
         if self._lifted and self.tick % 2:
-            state = GloveState(state.timestamp_s, tuple(0.3 * v for v in state.efforts), state.joint_deg,
-                               tuple(0.3 * v for v in state.fsr_n))
+            state = GloveState(
+                state.timestamp_s,
+                tuple(0.3 * v for v in state.efforts),
+                state.joint_deg,
+                tuple(0.3 * v for v in state.fsr_n),
+            )
         return state
 
 
-@pytest.mark.parametrize("changes, duration_s, overflow_after", [
-    (dict(step_growth=10.0), 40.0, 309),  # 10 ** 309 overflows
-    (dict(step_interval_s=0.002), 40.0, 1751),  # 1.5 ** 1751 overflows
-    (dict(), 60.0, 1751),  # the defaults, with a long grasp
-])
-def test_force_steps_never_overflow_when_slip_continues_at_the_cap(changes, duration_s, overflow_after):
+@pytest.mark.parametrize(
+    "changes, duration_s, overflow_after",
+    [
+        (dict(step_growth=10.0), 40.0, 309),  # 10 ** 309 overflows
+        (dict(step_interval_s=0.002), 40.0, 1751),  # 1.5 ** 1751 overflows
+        (dict(), 60.0, 1751),  # the defaults, with a long grasp
+    ],
+)
+def test_force_steps_never_overflow_when_slip_continues_at_the_cap(
+    changes, duration_s, overflow_after
+):
     # 10 ms periods keep the test fast; the slip lasts long enough for the old step arithmetic
     # (force_step_n * step_growth ** steps) to overflow.
     cfg = ControllerConfig(**SHORT, close_timeout_s=0.5, **changes)
@@ -157,12 +192,18 @@ def test_force_step_stays_at_the_cap_for_thousands_of_steps():
         assert all(math.isfinite(v) for v in ctl.targets)
 
 
-@pytest.mark.parametrize("forces, match", [
-    ({"thumb": "5", "index": 1.0}, "force of 'thumb' is not a number: '5'"),
-    ({"thumb": True, "index": 1.0}, "force of 'thumb' is not a number: True"),
-    ({"thumb": 1.0, "index": math.nan}, "force of 'index' is not finite"),
-    ({"thumb": 13.0, "index": 1.0}, r"force of 'thumb' \(13 N\) exceeds the plan's own cap 12 N"),
-])
+@pytest.mark.parametrize(
+    "forces, match",
+    [
+        ({"thumb": "5", "index": 1.0}, "force of 'thumb' is not a number: '5'"),
+        ({"thumb": True, "index": 1.0}, "force of 'thumb' is not a number: True"),
+        ({"thumb": 1.0, "index": math.nan}, "force of 'index' is not finite"),
+        (
+            {"thumb": 13.0, "index": 1.0},
+            r"force of 'thumb' \(13 N\) exceeds the plan's own cap 12 N",
+        ),
+    ],
+)
 def test_unvalidated_plans_are_refused_before_anything_is_sent(forces, match):
     plan = sound_plan(finger_forces_n=forces)
     with MockBackend(OBJECTS["wine glass"]) as g:
@@ -171,12 +212,18 @@ def test_unvalidated_plans_are_refused_before_anything_is_sent(forces, match):
         assert g.commands == [] and g.world.target_effort == [0.0] * 7
 
 
-@pytest.mark.parametrize("changes, match", [
-    (dict(mass_g="heavy"), "field 'mass_g' is invalid"),
-    (dict(safety_factor=math.nan), "field 'safety_factor' is invalid"),
-    (dict(contact_fingers="thumb"), "contact_fingers must be a list"),
-    (dict(finger_forces_n={"thumb": 0.0, "index": 0.0}), "no force to any of its contact fingers"),
-])
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        (dict(mass_g="heavy"), "field 'mass_g' is invalid"),
+        (dict(safety_factor=math.nan), "field 'safety_factor' is invalid"),
+        (dict(contact_fingers="thumb"), "contact_fingers must be a list"),
+        (
+            dict(finger_forces_n={"thumb": 0.0, "index": 0.0}),
+            "no force to any of its contact fingers",
+        ),
+    ],
+)
 def test_every_field_of_a_plan_is_validated_at_entry(changes, match):
     with MockBackend(OBJECTS["wine glass"]) as g:
         with pytest.raises(PlanningError, match=match):
@@ -196,11 +243,20 @@ def test_a_plan_built_without_validation_completes_and_logs():
     assert type(glog).from_json(glog.to_json()).plan == glog.plan
 
 
-@pytest.mark.parametrize("clock", ["constant", "nan", "inf", "backwards", "freeze", "none", "string", "raise"])
+@pytest.mark.parametrize(
+    "clock", ["constant", "nan", "inf", "backwards", "freeze", "none", "string", "raise"]
+)
 @pytest.mark.parametrize("at_tick", [0, 40])
 def test_a_broken_backend_clock_ends_the_grasp_in_the_safe_state(clock, at_tick):
-    scn = Scenario(caps=CAPS, plan=sound_plan(), config=dict(SHORT, hold_s=5.0), max_duration_s=10.0,
-                   clock=clock, clock_tick=at_tick, slip_p=0.0)
+    scn = Scenario(
+        caps=CAPS,
+        plan=sound_plan(),
+        config=dict(SHORT, hold_s=5.0),
+        max_duration_s=10.0,
+        clock=clock,
+        clock_tick=at_tick,
+        slip_p=0.0,
+    )
     res = run_scenario(scn)
     assert_released(res)
     assert res.outcome == "fault"
@@ -214,8 +270,13 @@ def test_the_loop_is_bounded_by_ticks_when_the_clock_creeps():
         def now(self):
             return self.tick * 1e-9
 
-    scn = Scenario(caps=CAPS, plan=sound_plan(), config=dict(SHORT, hold_s=100.0, stale_s=1.0), max_duration_s=0.5,
-                   slip_p=0.0)
+    scn = Scenario(
+        caps=CAPS,
+        plan=sound_plan(),
+        config=dict(SHORT, hold_s=100.0, stale_s=1.0),
+        max_duration_s=0.5,
+        slip_p=0.0,
+    )
     b = Creeping(scn)
     b.configure()
     b.activate()
@@ -228,16 +289,30 @@ def test_the_loop_is_bounded_by_ticks_when_the_clock_creeps():
 @pytest.mark.parametrize("where", ["read", "write", "now", "state"])
 @pytest.mark.parametrize("exc", [OSError, ZeroDivisionError, OverflowError, TypeError, MemoryError])
 def test_any_exception_inside_the_loop_lands_in_the_safe_state(where, exc):
-    scn = Scenario(caps=CAPS, plan=sound_plan(), config=dict(SHORT, hold_s=1.0), inject=where, inject_tick=80,
-                   exception=exc, slip_p=0.0)
+    scn = Scenario(
+        caps=CAPS,
+        plan=sound_plan(),
+        config=dict(SHORT, hold_s=1.0),
+        inject=where,
+        inject_tick=80,
+        exception=exc,
+        slip_p=0.0,
+    )
     res = run_scenario(scn)
     assert_released(res)
     assert res.outcome == "fault" and exc.__name__ in res.error
 
 
 def test_keyboard_interrupt_releases_the_glove_then_propagates():
-    scn = Scenario(caps=CAPS, plan=sound_plan(), config=dict(SHORT, hold_s=1.0), inject="read", inject_tick=80,
-                   exception=KeyboardInterrupt, slip_p=0.0)
+    scn = Scenario(
+        caps=CAPS,
+        plan=sound_plan(),
+        config=dict(SHORT, hold_s=1.0),
+        inject="read",
+        inject_tick=80,
+        exception=KeyboardInterrupt,
+        slip_p=0.0,
+    )
     b = FuzzBackend(scn)
     b.configure()
     b.activate()
@@ -251,15 +326,18 @@ def test_keyboard_interrupt_releases_the_glove_then_propagates():
 # -- configuration ----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("field, value, match", [
-    ("step_growth", math.inf, "'step_growth'"),
-    ("step_growth", 1e6, "'step_growth'"),
-    ("force_step_n", math.nan, "'force_step_n'"),
-    ("hold_s", 1e300, "'hold_s'"),
-    ("watchdog_s", -1.0, "'watchdog_s'"),
-    ("lift_s", "soon", "'lift_s'"),
-    ("nonsense", 1, "'nonsense'"),
-])
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("step_growth", math.inf, "'step_growth'"),
+        ("step_growth", 1e6, "'step_growth'"),
+        ("force_step_n", math.nan, "'force_step_n'"),
+        ("hold_s", 1e300, "'hold_s'"),
+        ("watchdog_s", -1.0, "'watchdog_s'"),
+        ("lift_s", "soon", "'lift_s'"),
+        ("nonsense", 1, "'nonsense'"),
+    ],
+)
 def test_bad_controller_configs_are_one_line_config_errors(field, value, match):
     with pytest.raises(ConfigError, match=match) as info:
         ControllerConfig(**{field: value})

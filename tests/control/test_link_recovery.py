@@ -33,7 +33,9 @@ def device() -> GloveDevice:
 
 
 def hello_acks(dev: GloveDevice, data: bytes, now: float) -> list[P.Frame]:
-    return [f for f in P.FrameDecoder().feed(dev.receive(data, now)) if f.type == P.MsgType.HELLO_ACK]
+    return [
+        f for f in P.FrameDecoder().feed(dev.receive(data, now)) if f.type == P.MsgType.HELLO_ACK
+    ]
 
 
 # -- the decoder ------------------------------------------------------------------------------
@@ -50,8 +52,17 @@ def test_the_issue_stray_header_resyncs_at_once():
     assert len(hello_acks(dev, stray + HELLO, 0.0)) == 1  # answered in the same call
 
 
-@pytest.mark.parametrize("mtype, longest", [(P.MsgType.HELLO, 4), (P.MsgType.COMMAND, 131), (P.MsgType.STOP, 1),
-                                            (P.MsgType.HEARTBEAT, 0), (P.MsgType.STATE, 314), (P.MsgType.NACK, 257)])
+@pytest.mark.parametrize(
+    "mtype, longest",
+    [
+        (P.MsgType.HELLO, 4),
+        (P.MsgType.COMMAND, 131),
+        (P.MsgType.STOP, 1),
+        (P.MsgType.HEARTBEAT, 0),
+        (P.MsgType.STATE, 314),
+        (P.MsgType.NACK, 257),
+    ],
+)
 def test_a_length_beyond_the_types_maximum_is_a_framing_error(mtype, longest):
     dec = P.FrameDecoder()
     assert dec.limit(1, mtype) == longest
@@ -65,7 +76,10 @@ def test_the_type_maxima_fit_the_largest_real_messages():
     assert len(P.encode_payload(P.CommandMsg(big))) == P.MAX_PAYLOAD_OF[P.MsgType.COMMAND]
     st_ = GloveState(1.0, (0.0,) * 32, (0.0,) * 32, (0.0,) * 5)
     assert len(P.encode_payload(P.StateMsg(st_))) == P.MAX_PAYLOAD_OF[P.MsgType.STATE]
-    assert len(P.encode_payload(P.Nack(P.NackCode.BAD_PAYLOAD, "x" * 300))) == P.MAX_PAYLOAD_OF[P.MsgType.NACK]
+    assert (
+        len(P.encode_payload(P.Nack(P.NackCode.BAD_PAYLOAD, "x" * 300)))
+        == P.MAX_PAYLOAD_OF[P.MsgType.NACK]
+    )
     assert len(P.encode_payload(P.HelloAck(1, 100, caps))) <= P.MAX_PAYLOAD_OF[P.MsgType.HELLO_ACK]
 
 
@@ -99,13 +113,29 @@ def test_a_split_frame_within_the_timeout_is_assembled_and_without_a_time_nothin
     assert untimed.feed(HELLO) == [] and untimed.timeouts == 0
 
 
-@settings(max_examples=200, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(st.one_of(
-    st.binary(max_size=80),
-    st.builds(header, st.integers(0, 255), st.integers(0, 0xFFFF), st.sampled_from([1, 1, 2, 0xFF])),
-    st.builds(lambda m: P.encode(m, 5)[: -1], st.sampled_from([P.Hello(), P.Stop(1), P.Heartbeat()])),
-    st.builds(lambda b: P.encode(P.Heartbeat(), 3)[:-1] + bytes([b]), st.integers(0, 255)),
-), max_size=10), st.floats(0.0, 0.2))
+@settings(
+    max_examples=200, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
+@given(
+    st.lists(
+        st.one_of(
+            st.binary(max_size=80),
+            st.builds(
+                header,
+                st.integers(0, 255),
+                st.integers(0, 0xFFFF),
+                st.sampled_from([1, 1, 2, 0xFF]),
+            ),
+            st.builds(
+                lambda m: P.encode(m, 5)[:-1],
+                st.sampled_from([P.Hello(), P.Stop(1), P.Heartbeat()]),
+            ),
+            st.builds(lambda b: P.encode(P.Heartbeat(), 3)[:-1] + bytes([b]), st.integers(0, 255)),
+        ),
+        max_size=10,
+    ),
+    st.floats(0.0, 0.2),
+)
 def test_after_any_byte_stream_a_hello_is_answered_within_one_frame_timeout(chunks, gap_s):
     dev = device()
     t = 0.0
@@ -149,7 +179,9 @@ def test_tcp_clients_do_not_inherit_each_others_garbage():
     dev = device()
     host, dev_side = socket.socketpair()
     th = serve_in_thread(dev, dev_side, 5.0)
-    host.sendall(P.encode(P.Hello(1, 1, 500), 1) + header(P.MsgType.HELLO_ACK, 1024) + b"\x00" * 100)
+    host.sendall(
+        P.encode(P.Hello(1, 1, 500), 1) + header(P.MsgType.HELLO_ACK, 1024) + b"\x00" * 100
+    )
     assert any(f.type == P.MsgType.HELLO_ACK for f in read_frames(host, 0.5))
     host.close()
     th.join(2.0)
@@ -167,8 +199,14 @@ def test_a_host_that_stops_reading_cannot_block_the_device_and_its_watchdog_fire
     th = serve_in_thread(dev, dev_side, 5.0)
     host.sendall(P.encode(P.Hello(1, 1, 100), 1))
     assert any(f.type == P.MsgType.HELLO_ACK for f in read_frames(host, 1.0))
-    host.sendall(P.encode(P.CommandMsg(Command(CommandMode.EFFORT, (0.0, 3.0, 3.0, 3.0, 3.0, 3.0, 0.0),
-                                               Phase.HOLD)), 2))
+    host.sendall(
+        P.encode(
+            P.CommandMsg(
+                Command(CommandMode.EFFORT, (0.0, 3.0, 3.0, 3.0, 3.0, 3.0, 0.0), Phase.HOLD)
+            ),
+            2,
+        )
+    )
     # From now on the host never reads, but keeps the link busy (so only the stall can trip it).
     host.settimeout(0.5)
     t_end = time.monotonic() + 0.8
@@ -210,7 +248,10 @@ def streams() -> list[tuple[str, bytes | None]]:
         ("unsupported version announcing 1024 bytes", header(0x01, 1024, version=9)),
         ("oversized length", header(0x01, 60000)),
         ("bad CRCs", bytes(bad_crc) * 20),
-        ("nested stray headers", b"".join(header(P.MsgType.HELLO_ACK, 1000 - 8 * k) for k in range(30))),
+        (
+            "nested stray headers",
+            b"".join(header(P.MsgType.HELLO_ACK, 1000 - 8 * k) for k in range(30)),
+        ),
         ("a lone trailing A5", b"\x00\x01\xa5"),
         ("half a HELLO", HELLO[:6]),
         ("slow-drip header", None),

@@ -20,12 +20,18 @@ LIFT = LiftProfile(peak_accel_mps2=2.5, duration_s=0.6)
 CAP_N = 2.17  # the cup's failure force, 5% quantile (docs/physics.md)
 
 
-def cup_plan(p_hold: float | None = 0.3, q50: float = 3.2, mass_factor: float = 2.0,
-             **changes) -> GraspPlan:
+def cup_plan(
+    p_hold: float | None = 0.3, q50: float = 3.2, mass_factor: float = 2.0, **changes
+) -> GraspPlan:
     """A quantile plan pressed against the cup's cap, as the planner makes for a full cup."""
     plan = equilibrium_plan(CUP.total_g * mass_factor, CUP.friction, "cylinder", force_cap_n=CAP_N)
-    fields = dict(planning="quantile", force_quantile=0.95, crush_quantile_n=CAP_N, p_hold=p_hold,
-                  required_force_quantiles_n={"q05": 1.5, "q50": q50, "q95": 7.0})
+    fields = dict(
+        planning="quantile",
+        force_quantile=0.95,
+        crush_quantile_n=CAP_N,
+        p_hold=p_hold,
+        required_force_quantiles_n={"q05": 1.5, "q50": q50, "q95": 7.0},
+    )
     fields.update(changes)
     return plan.model_copy(update=fields)
 
@@ -77,14 +83,17 @@ def test_an_overlap_plan_starts_at_its_required_median_and_may_pass_its_cap():
     assert any(e.kind == "overlap" for e in ctl.events)
 
 
-@pytest.mark.parametrize("changes, overlap, start_is_plan", [
-    (dict(q50=5.0), True, True),  # the median above the plan: the plan's own start
-    (dict(p_hold=0.99), False, True),  # the plan holds by itself
-    (dict(p_hold=None), False, True),
-    (dict(planning="safety-factor"), False, True),
-    (dict(crush_quantile_n=None), False, True),
-    (dict(mass_factor=0.3), False, True),  # well below its cap: not limited by the failure side
-])
+@pytest.mark.parametrize(
+    "changes, overlap, start_is_plan",
+    [
+        (dict(q50=5.0), True, True),  # the median above the plan: the plan's own start
+        (dict(p_hold=0.99), False, True),  # the plan holds by itself
+        (dict(p_hold=None), False, True),
+        (dict(planning="safety-factor"), False, True),
+        (dict(crush_quantile_n=None), False, True),
+        (dict(mass_factor=0.3), False, True),  # well below its cap: not limited by the failure side
+    ],
+)
 def test_which_plans_are_overlap_plans(changes, overlap, start_is_plan):
     plan = cup_plan(**changes)
     ctl = prepared(plan)
@@ -96,12 +105,19 @@ def test_which_plans_are_overlap_plans(changes, overlap, start_is_plan):
     assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(cap)
 
 
-@pytest.mark.parametrize("field, value", [
-    ("p_hold", math.nan), ("p_hold", 1.5), ("p_hold", "high"), ("p_hold", -1.0),
-    ("required_force_quantiles_n", {"q50": math.inf}),
-    ("required_force_quantiles_n", {"q50": -1.0}),
-    ("required_force_quantiles_n", "q50"), ("crush_quantile_n", math.nan),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("p_hold", math.nan),
+        ("p_hold", 1.5),
+        ("p_hold", "high"),
+        ("p_hold", -1.0),
+        ("required_force_quantiles_n", {"q50": math.inf}),
+        ("required_force_quantiles_n", {"q50": -1.0}),
+        ("required_force_quantiles_n", "q50"),
+        ("crush_quantile_n", math.nan),
+    ],
+)
 def test_malformed_overlap_fields_are_refused_naming_the_field(field, value):
     # validate_plan re-checks a plan built with model_construct: nothing is sent for these.
     plan = GraspPlan.model_construct(**{**cup_plan().__dict__, field: value})
@@ -136,8 +152,9 @@ def test_slip_at_the_cap_of_an_overlap_plan_is_held_past_it_and_dropped_without(
         assert p <= spec.max_effort
 
 
-@pytest.mark.parametrize("ratio, max_force_n",
-                         [(1.0, None), (1.3, None), (2.0, None), (2.0, 3.0), (1.3, 2.3)])
+@pytest.mark.parametrize(
+    "ratio, max_force_n", [(1.0, None), (1.3, None), (2.0, None), (2.0, 3.0), (1.3, 2.3)]
+)
 def test_a_slip_that_never_stops_ends_at_the_ceiling_and_never_beyond(ratio, max_force_n):
     # 600 g of water in the cup and no failure force: it slides whatever the controller does,
     # so slip control climbs to its ceiling and stops there.

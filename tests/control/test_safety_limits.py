@@ -16,7 +16,6 @@ from visgrasp.control.controller import ControllerConfig, SlipController
 from visgrasp.control.mock import MockBackend
 from visgrasp.control.safety import SafetyGate, Watchdog, targets_from_plan
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS
-from visgrasp.sim.trials import equilibrium_plan
 from visgrasp.control.types import (
     ActuatorSpec,
     Capabilities,
@@ -29,6 +28,7 @@ from visgrasp.control.types import (
 )
 from visgrasp.errors import PlanningError
 from visgrasp.records import FINGERS, GraspPlan
+from visgrasp.sim.trials import equilibrium_plan
 
 CAPS = Capabilities(DEFAULT_ACTUATORS)
 
@@ -38,7 +38,9 @@ CAPS = Capabilities(DEFAULT_ACTUATORS)
 
 def test_gate_replaces_non_finite_targets_by_zero_and_logs():
     g = SafetyGate(CAPS)
-    cmd = g.apply(CommandMode.EFFORT, [math.nan, math.inf, 1.0, -math.inf, 0.0, 0.0, 0.0], Phase.HOLD, 0.0)
+    cmd = g.apply(
+        CommandMode.EFFORT, [math.nan, math.inf, 1.0, -math.inf, 0.0, 0.0, 0.0], Phase.HOLD, 0.0
+    )
     assert (cmd.targets[0], cmd.targets[1], cmd.targets[3]) == (0.0, 0.0, 0.0)
     assert cmd.targets[2] == pytest.approx(80.0 * 0.002)  # first command: one period of max_rate
     kinds = [e.kind for e in g.events]
@@ -67,7 +69,9 @@ def test_gate_rate_limits_rises_but_not_releases():
 
 def test_gate_clamps_joint_angles():
     g = SafetyGate(CAPS)
-    cmd = g.apply(CommandMode.POSITION, [120.0, -5.0, 45.0, 45.0, 45.0, 45.0, -40.0], Phase.OPEN, 0.0)
+    cmd = g.apply(
+        CommandMode.POSITION, [120.0, -5.0, 45.0, 45.0, 45.0, 45.0, -40.0], Phase.OPEN, 0.0
+    )
     assert cmd.targets == (90.0, 0.0, 45.0, 45.0, 45.0, 45.0, -30.0)
 
 
@@ -81,8 +85,12 @@ def test_targets_from_plan_uses_the_backend_layout():
     assert targets[names.index("middle")] == 0.0 and targets[names.index("thumb_abduction")] == 0.0
     assert events == []
     # A smaller glove (limits from its capabilities, not from constants) clamps the same plan.
-    small = Capabilities(tuple(ActuatorSpec(a.name, a.kind, a.finger, a.max_effort / 10, a.max_rate)
-                               for a in DEFAULT_ACTUATORS))
+    small = Capabilities(
+        tuple(
+            ActuatorSpec(a.name, a.kind, a.finger, a.max_effort / 10, a.max_rate)
+            for a in DEFAULT_ACTUATORS
+        )
+    )
     t2, _, ev2 = targets_from_plan(equilibrium_plan(512, 0.3, "tip"), small, 42.0)
     assert all(v <= a.max_effort for v, a in zip(t2, small.actuators))
     assert ev2 and all(e.kind == "plan-clamped" for e in ev2)
@@ -150,7 +158,9 @@ class RecordingBackend:
         self.stops.append(reason)
 
 
-def assert_within_limits(commands: list[tuple[float, Command]], caps: Capabilities, cap_n: float | None) -> None:
+def assert_within_limits(
+    commands: list[tuple[float, Command]], caps: Capabilities, cap_n: float | None
+) -> None:
     prev_t, prev = None, None
     for t, cmd in commands:
         assert check_command(cmd, caps) is None, check_command(cmd, caps)
@@ -162,7 +172,11 @@ def assert_within_limits(commands: list[tuple[float, Command]], caps: Capabiliti
                     assert v <= cap_n + 1e-9, (spec.name, v, cap_n)
                 if prev is not None and prev.mode is CommandMode.EFFORT:
                     rise = v - prev.targets[i]
-                    assert rise <= spec.max_rate * (t - prev_t) + 1e-9, (spec.name, rise, t - prev_t)
+                    assert rise <= spec.max_rate * (t - prev_t) + 1e-9, (
+                        spec.name,
+                        rise,
+                        t - prev_t,
+                    )
             elif cmd.mode is CommandMode.RELEASE:
                 assert v == 0.0
         prev_t, prev = t, cmd
@@ -183,28 +197,47 @@ factor = st.one_of(st.just(1.0), st.floats(0.95, 1.05), st.floats(0.5, 0.9), st.
 def scenarios(draw):
     max_n = draw(st.lists(limits, min_size=len(DEFAULT_ACTUATORS), max_size=len(DEFAULT_ACTUATORS)))
     acts = tuple(
-        ActuatorSpec(a.name, a.kind, a.finger, m * (42.0 if a.unit == "N*mm" else 1.0), draw(st.floats(1.0, 500.0)))
+        ActuatorSpec(
+            a.name,
+            a.kind,
+            a.finger,
+            m * (42.0 if a.unit == "N*mm" else 1.0),
+            draw(st.floats(1.0, 500.0)),
+        )
         for a, m in zip(DEFAULT_ACTUATORS, max_n)
     )
     caps = Capabilities(acts, control_period_s=draw(st.sampled_from([0.001, 0.002, 0.01])))
-    plan_fields = equilibrium_plan(188, 0.35, draw(st.sampled_from(["cylinder", "tip", "tripod", "spherical"]))).model_dump()
+    plan_fields = equilibrium_plan(
+        188, 0.35, draw(st.sampled_from(["cylinder", "tip", "tripod", "spherical"]))
+    ).model_dump()
     plan_fields["finger_forces_n"] = {f: draw(weird) for f in FINGERS}
     plan_fields["thumb_torque_nmm"] = draw(weird)
     plan_fields["force_cap_n"] = draw(st.one_of(st.floats(0.1, 30.0), weird))
     plan = GraspPlan.model_construct(**plan_fields)
     mode = draw(st.sampled_from(["vision", "baseline"]))
     cfg_cap = draw(st.one_of(st.none(), st.floats(0.2, 15.0)))
-    readings = draw(st.lists(
-        st.tuples(factor, factor, st.integers(0, 40), weird, st.sampled_from([0.0, 0.0, 0.0, 0.001, 0.02]),
-                  st.booleans() if draw(st.booleans()) else st.just(False)),
-        min_size=60, max_size=500,
-    ))
+    readings = draw(
+        st.lists(
+            st.tuples(
+                factor,
+                factor,
+                st.integers(0, 40),
+                weird,
+                st.sampled_from([0.0, 0.0, 0.0, 0.001, 0.02]),
+                st.booleans() if draw(st.booleans()) else st.just(False),
+            ),
+            min_size=60,
+            max_size=500,
+        )
+    )
     return caps, plan, mode, cfg_cap, readings
 
 
 def drive(caps, plan, mode, cfg_cap, readings, gate_bug: bool = False, target_bug=None):
     b = RecordingBackend(caps)
-    cfg = ControllerConfig(mode=mode, max_force_n=cfg_cap, open_s=0.004, settle_s=0.004, lift_s=0.2, hold_s=0.2)
+    cfg = ControllerConfig(
+        mode=mode, max_force_n=cfg_cap, open_s=0.004, settle_s=0.004, lift_s=0.2, hold_s=0.2
+    )
     ctl = SlipController(b, cfg)
     try:
         # A baseline grasp takes no forces from the plan, so it gets none (an invalid plan would
@@ -222,7 +255,9 @@ def drive(caps, plan, mode, cfg_cap, readings, gate_bug: bool = False, target_bu
         if spike_at < n:
             eff[spike_at] = spike
         fsr = [fsr_factor * (sum(ctl.targets[1:6]) / 5.0)] * 5
-        state = GloveState(t if not stale else max(0.0, t - 0.5), tuple(eff), (0.0,) * n, tuple(fsr))
+        state = GloveState(
+            t if not stale else max(0.0, t - 0.5), tuple(eff), (0.0,) * n, tuple(fsr)
+        )
         if target_bug is not None and k == len(readings) // 2:
             ctl.targets[2] = target_bug  # a bug in the state machine
         cmd = ctl.step(state, t)
@@ -234,7 +269,12 @@ def drive(caps, plan, mode, cfg_cap, readings, gate_bug: bool = False, target_bu
     return ctl, commands, (cap if math.isfinite(cap) else None)
 
 
-@settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=80,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(scenarios())
 def test_no_sequence_of_plans_and_readings_exceeds_the_limits(scenario):
     caps, plan, mode, cfg_cap, readings = scenario
@@ -242,7 +282,12 @@ def test_no_sequence_of_plans_and_readings_exceeds_the_limits(scenario):
     assert_within_limits(commands, caps, cap)
 
 
-@settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(scenarios(), st.sampled_from([1e9, math.nan, math.inf, -5.0]))
 def test_a_state_machine_bug_is_still_clamped(scenario, bug):
     caps, plan, mode, cfg_cap, readings = scenario
@@ -253,7 +298,9 @@ def test_a_state_machine_bug_is_still_clamped(scenario, bug):
 def test_the_property_check_can_fail_without_the_gate(monkeypatch):
     # The same check on the same scenario, with the gate disabled: the bug now reaches the output.
     def no_gate(self, mode, targets, phase, t_s):
-        return Command(mode, tuple(float(v) if math.isfinite(float(v)) else 0.0 for v in targets), phase)
+        return Command(
+            mode, tuple(float(v) if math.isfinite(float(v)) else 0.0 for v in targets), phase
+        )
 
     plan = equilibrium_plan(188, 0.35, "cylinder")
     readings = [(1.0, 1.0, 99, 0.0, 0.002, False)] * 300

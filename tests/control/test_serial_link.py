@@ -36,7 +36,11 @@ def test_pty_handshake_and_grasp_with_the_controller(emulator):
     # Generous watchdogs: this test is about the link, and the test machine may be loaded.
     with SerialBackend(emu.url, link_timeout_ms=500) as b:
         caps = b.capabilities
-        assert caps.n_actuators == 7 and caps.device == "visgrasp-emulator" and caps.protocol_version == 1
+        assert (
+            caps.n_actuators == 7
+            and caps.device == "visgrasp-emulator"
+            and caps.protocol_version == 1
+        )
         assert b.device_link_timeout_ms == 500
         cfg = ControllerConfig.baseline(hold_s=0.3, watchdog_s=0.5, stale_s=0.5)
         glog = SlipController(b, cfg).run(grasp_type="cylinder")
@@ -66,7 +70,9 @@ def test_backend_survives_the_emulator_being_killed_and_restarted(emulator, tmp_
     else:
         args = ("--tcp", "0")
     emu = emulator(*args)
-    b = SerialBackend(emu.url, timeout_s=0.05, retries=1, reconnect_attempts=8, reconnect_backoff_s=0.05)
+    b = SerialBackend(
+        emu.url, timeout_s=0.05, retries=1, reconnect_attempts=8, reconnect_backoff_s=0.05
+    )
     b.configure()
     b.activate()
     exchange(b, 1.0, n=5)
@@ -171,7 +177,9 @@ def test_loop_url_frames_echo_and_handshake_fails_with_a_named_error():
     port.close()
     b = SerialBackend("loop://", handshake_timeout_s=0.05, retries=1)
     t0 = time.monotonic()
-    with pytest.raises(HardwareError, match="handshake .* failed after 2 attempt.*unexpected Hello"):
+    with pytest.raises(
+        HardwareError, match="handshake .* failed after 2 attempt.*unexpected Hello"
+    ):
         b.configure()
     assert time.monotonic() - t0 < 1.0
     assert b.lifecycle is Lifecycle.ERROR and b.stats.unexpected == 2
@@ -193,15 +201,22 @@ def test_cli_emulate_glove_is_registered(emulator):
 def test_controller_watchdog_stops_a_stalled_loop_over_the_link(emulator):
     emu = emulator("--object", "wine glass", "--delay-ms", "60")
     with SerialBackend(emu.url, timeout_s=0.2, handshake_timeout_s=1.0, link_timeout_ms=1000) as b:
-        glog = SlipController(b, ControllerConfig.baseline(watchdog_s=0.02)).run(grasp_type="cylinder")
+        glog = SlipController(b, ControllerConfig.baseline(watchdog_s=0.02)).run(
+            grasp_type="cylinder"
+        )
         assert glog.outcome == "fault" and "control loop stalled" in glog.error
         assert b.lifecycle is Lifecycle.ERROR and "emergency stop" in b.error
 
 
 def test_reconnect_gives_up_after_bounded_attempts(tmp_path):
-    b = SerialBackend(str(tmp_path / "no-such-glove"), reconnect_attempts=3, reconnect_backoff_s=0.01)
+    b = SerialBackend(
+        str(tmp_path / "no-such-glove"), reconnect_attempts=3, reconnect_backoff_s=0.01
+    )
     t0 = time.monotonic()
-    with pytest.raises(HardwareError, match="reconnect to .* failed after 3 attempts; last: .*cannot open serial port"):
+    with pytest.raises(
+        HardwareError,
+        match="reconnect to .* failed after 3 attempts; last: .*cannot open serial port",
+    ):
         b.reconnect()
     assert time.monotonic() - t0 < 1.0
     assert b.lifecycle is Lifecycle.ERROR
@@ -219,6 +234,10 @@ def test_emulator_user_errors(args, message):
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, "-m", "visgrasp.control.emulator", *args], capture_output=True, text=True,
-                       timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "visgrasp.control.emulator", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and message in r.stderr and r.stderr.count("\n") == 1

@@ -14,16 +14,23 @@ from visgrasp.control.mock import MockBackend
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS, SimObject
 from visgrasp.control.types import Lifecycle
 from visgrasp.errors import HardwareError, PlanningError
-from visgrasp.records import GraspPlan, GraspType
+from visgrasp.records import GraspPlan
 from visgrasp.sim.trials import equilibrium_plan, run_trial
 
 
 def true_plan(obj: SimObject, **kw) -> GraspPlan:
-    return equilibrium_plan(obj.total_g, obj.friction, obj.grasp_type,
-                            force_cap_n=min(10.0, 0.9 * obj.crush_force_n), **kw)
+    return equilibrium_plan(
+        obj.total_g,
+        obj.friction,
+        obj.grasp_type,
+        force_cap_n=min(10.0, 0.9 * obj.crush_force_n),
+        **kw,
+    )
 
 
-@pytest.mark.parametrize("name", ["water bottle", "wine glass", "plastic spoon", "metal spoon", "apple", "cell phone"])
+@pytest.mark.parametrize(
+    "name", ["water bottle", "wine glass", "plastic spoon", "metal spoon", "apple", "cell phone"]
+)
 def test_holds_objects_of_known_mass_and_friction(name):
     obj = OBJECTS[name]
     plan = true_plan(obj)
@@ -42,8 +49,9 @@ def test_drops_objects_when_the_cap_is_too_low(name):
     plan = true_plan(obj, safety_factor=1.0)
     # A cap at 40% of what equilibrium needs: slip recovery cannot reach a holding force.
     low = 0.4 * plan.finger_forces_n["index"]
-    res, glog = run_trial(obj, None, mode="baseline", seed=1, keep_log=True,
-                          config=ControllerConfig(max_force_n=low))
+    res, glog = run_trial(
+        obj, None, mode="baseline", seed=1, keep_log=True, config=ControllerConfig(max_force_n=low)
+    )
     assert not res.success
     assert res.outcome == "dropped"
     assert glog.cap_reached or glog.force_steps > 0
@@ -130,8 +138,11 @@ def test_nan_or_bad_plans_never_reach_an_actuator(changes, match):
 def test_plan_beyond_the_actuator_limit_is_clamped_and_logged():
     fmax, tmax = DEFAULT_ACTUATORS[2].max_effort, DEFAULT_ACTUATORS[0].max_effort
     big = fmax + 5.0
-    plan = bad_plan(finger_forces_n={"thumb": big, "index": big, "middle": big, "ring": big, "little": big},
-                    thumb_torque_nmm=5 * tmax, force_cap_n=big + 5)
+    plan = bad_plan(
+        finger_forces_n={"thumb": big, "index": big, "middle": big, "ring": big, "little": big},
+        thumb_torque_nmm=5 * tmax,
+        force_cap_n=big + 5,
+    )
     with MockBackend(OBJECTS["water bottle"]) as g:
         glog = SlipController(g).run(plan)
         caps = g.capabilities
@@ -140,7 +151,10 @@ def test_plan_beyond_the_actuator_limit_is_clamped_and_logged():
                 assert v <= spec.max_effort
     msgs = [e.message for e in glog.events if e.kind == "plan-clamped"]
     assert any(f"index {big:.3f} N clamped to the actuator limit {fmax:g} N" in m for m in msgs)
-    assert any(f"thumb_rotation {5 * tmax:.3f} N*mm clamped to the actuator limit {tmax:g} N*mm" in m for m in msgs)
+    assert any(
+        f"thumb_rotation {5 * tmax:.3f} N*mm clamped to the actuator limit {tmax:g} N*mm" in m
+        for m in msgs
+    )
 
 
 def test_vision_mode_needs_a_plan_and_baseline_a_grasp_type():
@@ -205,7 +219,9 @@ def test_persistent_sensor_spike_faults():
     g.configure()
     g.activate()
     for k in range(20):
-        g.inject_fault("sensor_spike", at_s=0.3 + 0.002 * k, duration_s=0.002, actuator=3, value=1e6)
+        g.inject_fault(
+            "sensor_spike", at_s=0.3 + 0.002 * k, duration_s=0.002, actuator=3, value=1e6
+        )
     glog = SlipController(g).run(true_plan(o))
     assert_safe(g, glog, "middle")
 

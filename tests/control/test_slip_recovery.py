@@ -9,8 +9,8 @@ import pytest
 from visgrasp.control.controller import ControllerConfig, SlipController
 from visgrasp.control.mock import MockBackend
 from visgrasp.control.sim import DEFAULT_ACTUATORS, OBJECTS, LiftProfile, perturbed
-from visgrasp.sim.trials import run_trial
 from visgrasp.glove import THUMB_LEVER_MM
+from visgrasp.sim.trials import run_trial
 
 LIFT = LiftProfile(peak_accel_mps2=2.0, duration_s=0.6)
 
@@ -33,8 +33,9 @@ def _run_watching(obj, config: ControllerConfig, plan=None, seed: int = 1, lift=
                 break
             glove.write(cmd)
             w = glove.world
-            rows.append((ctl.phase.name, ctl._slip_now, w.v_rel, w.normals["thumb"],
-                         w.status.outcome))
+            rows.append(
+                (ctl.phase.name, ctl._slip_now, w.v_rel, w.normals["thumb"], w.status.outcome)
+            )
         return ctl, glove.world.status, rows
 
 
@@ -67,7 +68,7 @@ def test_no_false_slip_once_the_object_has_stopped():
     _, status, rows = _run_watching(_cup(450.0), ControllerConfig.baseline())
     assert status.success
     last_slide = max(k for k, r in enumerate(rows) if r[2] > 0)
-    settled = [r for r in rows[last_slide + 40:] if r[0] in ("LIFT", "HOLD", "RECOVER")]
+    settled = [r for r in rows[last_slide + 40 :] if r[0] in ("LIFT", "HOLD", "RECOVER")]
     assert settled and not any(r[1] for r in settled)
 
 
@@ -94,8 +95,9 @@ def test_force_steps_never_run_ahead_of_what_the_actuators_deliver():
 def test_slip_only_catches_what_the_papers_slip_grasp_caught(seed):
     # Table 5: from 2 N / 200 N*mm the paper's slip-grasp held the 512 g water bottle (3 of 6,
     # ending at 3.67 N / 367 N*mm), the 188 g wine glass (6/6) and the 48 g metal spoon (3/4).
-    bottle, glog = run_trial(OBJECTS["water bottle"], None, mode="baseline", seed=seed,
-                             keep_log=True)
+    bottle, glog = run_trial(
+        OBJECTS["water bottle"], None, mode="baseline", seed=seed, keep_log=True
+    )
     assert bottle.success and bottle.slip_events >= 1 and glog.force_steps >= 1
     assert 2.0 < glog.final_targets[glog.actuator_names.index("index")] < 5.0
     for name in ("wine glass", "metal spoon"):

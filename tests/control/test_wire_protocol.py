@@ -18,9 +18,14 @@ from visgrasp.control.types import Command, CommandMode, Fault, GloveState, Phas
 
 CAPS = default_capabilities()
 STATE = GloveState(
-    timestamp_s=1.25, efforts=tuple(float(i) for i in range(7)), joint_deg=(10.0,) * 7,
-    fsr_n=(0.5, 0.25, 0.0, 1.0, 2.0), accel_mps2=(0.0, 0.5, 9.75), gyro_dps=(1.0, -1.0, 0.0),
-    faults=Fault.WATCHDOG | Fault.ESTOP, ack_seq=65535,
+    timestamp_s=1.25,
+    efforts=tuple(float(i) for i in range(7)),
+    joint_deg=(10.0,) * 7,
+    fsr_n=(0.5, 0.25, 0.0, 1.0, 2.0),
+    accel_mps2=(0.0, 0.5, 9.75),
+    gyro_dps=(1.0, -1.0, 0.0),
+    faults=Fault.WATCHDOG | Fault.ESTOP,
+    ack_seq=65535,
 )
 MESSAGES = [
     P.Hello(1, 1, 150),
@@ -113,7 +118,9 @@ def test_decoder_reassembles_byte_by_byte():
 
 # -- fuzzing ----------------------------------------------------------------------------------
 
-FUZZ = settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 
 
 @FUZZ
@@ -140,7 +147,9 @@ def test_valid_frames_survive_interleaved_garbage(msgs, junk):
         stream += junk[k].replace(b"\xa5", b"") + P.encode(m, seq)
     dec = P.FrameDecoder()
     frames = dec.feed(stream)
-    assert [(f.seq, P.decode_payload(f.type, f.payload)) for f in frames] == [(s, m) for m, s in msgs]
+    assert [(f.seq, P.decode_payload(f.type, f.payload)) for f in frames] == [
+        (s, m) for m, s in msgs
+    ]
 
 
 @FUZZ
@@ -154,7 +163,9 @@ def test_any_single_bit_flip_is_rejected(msg, data):
     # CRC-16 detects every single-bit error, so nothing valid can come out of a flipped frame,
     # except a flip inside the SOF/length that merely makes the frame incomplete.
     assert not frames
-    assert dec.crc_errors + dec.length_errors + int(dec.buffered > 0) + int(dec.bytes_skipped > 0) >= 1
+    assert (
+        dec.crc_errors + dec.length_errors + int(dec.buffered > 0) + int(dec.bytes_skipped > 0) >= 1
+    )
 
 
 @FUZZ
@@ -184,7 +195,7 @@ def replies(dev: GloveDevice, data: bytes, now: float = 0.0) -> list:
 
 
 def hello(dev, seq=1, now=0.0):
-    (s, ack), = replies(dev, P.encode(P.Hello(1, 1, 100), seq), now)
+    ((s, ack),) = replies(dev, P.encode(P.Hello(1, 1, 100), seq), now)
     assert isinstance(ack, P.HelloAck) and s == seq
     return ack
 
@@ -195,11 +206,11 @@ def cmd(value, n=7, mode=CommandMode.EFFORT):
 
 def test_device_handshake_command_and_state():
     dev = device()
-    (_, nack), = replies(dev, P.encode(cmd(1.0), 1))
+    ((_, nack),) = replies(dev, P.encode(cmd(1.0), 1))
     assert isinstance(nack, P.Nack) and nack.code is P.NackCode.NOT_READY
     ack = hello(dev, 2)
     assert ack.capabilities == CAPS
-    (s, st_), = replies(dev, P.encode(cmd(1.0), 3), 0.002)
+    ((s, st_),) = replies(dev, P.encode(cmd(1.0), 3), 0.002)
     assert s == 3 and isinstance(st_, P.StateMsg) and st_.state.ack_seq == 3
     assert dev.world.target_effort == [1.0] * 7
 
@@ -208,9 +219,9 @@ def test_device_rejects_and_counts_out_of_order_and_answers_duplicates():
     dev = device()
     hello(dev)
     replies(dev, P.encode(cmd(1.0), 10), 0.001)
-    (_, dup), = replies(dev, P.encode(cmd(1.0), 10), 0.002)
+    ((_, dup),) = replies(dev, P.encode(cmd(1.0), 10), 0.002)
     assert isinstance(dup, P.StateMsg) and dev.counters.duplicates == 1
-    (_, old), = replies(dev, P.encode(cmd(2.0), 9), 0.003)
+    ((_, old),) = replies(dev, P.encode(cmd(2.0), 9), 0.003)
     assert isinstance(old, P.Nack) and old.code is P.NackCode.OUT_OF_ORDER
     assert dev.counters.out_of_order == 1
     assert dev.world.target_effort == [1.0] * 7  # the stale command was not applied
@@ -221,14 +232,16 @@ def test_device_refuses_out_of_range_commands_and_goes_safe(value):
     dev = device()
     hello(dev)
     replies(dev, P.encode(cmd(1.0), 2), 0.001)
-    bad = P.CommandMsg(Command(CommandMode.EFFORT, (0.0, 0.0, value, 0.0, 0.0, 0.0, 0.0), Phase.HOLD))
-    (_, nack), = replies(dev, P.encode(bad, 3), 0.002)
+    bad = P.CommandMsg(
+        Command(CommandMode.EFFORT, (0.0, 0.0, value, 0.0, 0.0, 0.0, 0.0), Phase.HOLD)
+    )
+    ((_, nack),) = replies(dev, P.encode(bad, 3), 0.002)
     assert isinstance(nack, P.Nack) and nack.code is P.NackCode.OUT_OF_RANGE
     assert dev.world.target_effort == [0.0] * 7  # released, and the bad value never applied
-    (_, again), = replies(dev, P.encode(cmd(1.0), 4), 0.003)
+    ((_, again),) = replies(dev, P.encode(cmd(1.0), 4), 0.003)
     assert again.code is P.NackCode.LATCHED_STOP  # latched until the next HELLO
     hello(dev, 5, 0.004)
-    (_, ok), = replies(dev, P.encode(cmd(1.0), 6), 0.005)
+    ((_, ok),) = replies(dev, P.encode(cmd(1.0), 6), 0.005)
     assert isinstance(ok, P.StateMsg)
 
 
@@ -240,29 +253,49 @@ def test_device_link_watchdog_releases_and_latches():
     assert dev.world.target_effort == [2.0] * 7
     dev.tick(0.2)  # 199 ms without a frame, link timeout 100 ms
     assert dev.world.target_effort == [0.0] * 7
-    (_, hb), = replies(dev, P.encode(P.Heartbeat(), 3), 0.21)
+    ((_, hb),) = replies(dev, P.encode(P.Heartbeat(), 3), 0.21)
     assert hb.faults & Fault.WATCHDOG and dev.counters.watchdog_trips == 1
 
 
 def test_device_nacks_wrong_version_unknown_type_and_host_messages():
     dev = device()
-    (_, a), = replies(dev, P.encode_frame(P.MsgType.HEARTBEAT, 1, b"", version=9))
-    (_, b), = replies(dev, P.encode_frame(0x42, 2, b""))
-    (_, c), = replies(dev, P.encode(P.StateMsg(STATE), 3))
-    (_, d), = replies(dev, P.encode_frame(P.MsgType.COMMAND, 4, b"\x00"))
-    assert [a.code, b.code, c.code, d.code] == [P.NackCode.UNSUPPORTED_VERSION, P.NackCode.UNKNOWN_TYPE,
-                                                P.NackCode.UNKNOWN_TYPE, P.NackCode.BAD_PAYLOAD]
-    assert dev.counters.version_errors == 1 and dev.counters.unknown_type == 2 and dev.counters.bad_payload == 1
-    (_, v), = replies(dev, P.encode(P.Hello(5, 7, 100), 5))
+    ((_, a),) = replies(dev, P.encode_frame(P.MsgType.HEARTBEAT, 1, b"", version=9))
+    ((_, b),) = replies(dev, P.encode_frame(0x42, 2, b""))
+    ((_, c),) = replies(dev, P.encode(P.StateMsg(STATE), 3))
+    ((_, d),) = replies(dev, P.encode_frame(P.MsgType.COMMAND, 4, b"\x00"))
+    assert [a.code, b.code, c.code, d.code] == [
+        P.NackCode.UNSUPPORTED_VERSION,
+        P.NackCode.UNKNOWN_TYPE,
+        P.NackCode.UNKNOWN_TYPE,
+        P.NackCode.BAD_PAYLOAD,
+    ]
+    assert (
+        dev.counters.version_errors == 1
+        and dev.counters.unknown_type == 2
+        and dev.counters.bad_payload == 1
+    )
+    ((_, v),) = replies(dev, P.encode(P.Hello(5, 7, 100), 5))
     assert v.code is P.NackCode.UNSUPPORTED_VERSION
 
 
 @FUZZ
-@given(st.lists(st.one_of(
-    st.binary(max_size=64),
-    st.builds(lambda t, s, p: P.encode_frame(t, s, p), st.integers(0, 255), st.integers(0, 0xFFFF), st.binary(max_size=64)),
-    st.builds(lambda m, s: P.encode(m, s), st.sampled_from(MESSAGES), st.integers(0, 0xFFFF)),
-), max_size=12))
+@given(
+    st.lists(
+        st.one_of(
+            st.binary(max_size=64),
+            st.builds(
+                lambda t, s, p: P.encode_frame(t, s, p),
+                st.integers(0, 255),
+                st.integers(0, 0xFFFF),
+                st.binary(max_size=64),
+            ),
+            st.builds(
+                lambda m, s: P.encode(m, s), st.sampled_from(MESSAGES), st.integers(0, 0xFFFF)
+            ),
+        ),
+        max_size=12,
+    )
+)
 def test_device_survives_any_byte_stream_and_never_applies_bad_values(chunks):
     dev = device()
     t = 0.0
@@ -281,9 +314,15 @@ def test_documented_example_frames():
         "a5 5a 01 01 01 00 04 00 01 01 64 00 47 a2": P.encode(P.Hello(1, 1, 100), 1),
         "a5 5a 01 05 03 00 01 00 01 6d c3": P.encode(P.Stop(1), 3),
         "a5 5a 01 03 04 00 00 00 93 6f": P.encode(P.Heartbeat(), 4),
-        ("a5 5a 01 02 02 00 1f 00 00 02 07 00 00 48 43 00 00 00 40 00 00 00 40 00 00 00 40 00 00 00 40 "
-         "00 00 00 40 00 00 00 00 24 b7"): P.encode(
-            P.CommandMsg(Command(CommandMode.EFFORT, (200.0, 2.0, 2.0, 2.0, 2.0, 2.0, 0.0), Phase.CLOSE)), 2),
+        (
+            "a5 5a 01 02 02 00 1f 00 00 02 07 00 00 48 43 00 00 00 40 00 00 00 40 00 00 00 40 00 00 00 40 "
+            "00 00 00 40 00 00 00 00 24 b7"
+        ): P.encode(
+            P.CommandMsg(
+                Command(CommandMode.EFFORT, (200.0, 2.0, 2.0, 2.0, 2.0, 2.0, 0.0), Phase.CLOSE)
+            ),
+            2,
+        ),
     }
     for text, frame in examples.items():
         assert text in doc

@@ -22,7 +22,16 @@ from ..records import FINGERS, GraspPlan, GraspType
 from .backend import HardwareBackend
 from .log import GraspLog, LogEvent, finite_or_none
 from .safety import SafetyGate, Watchdog, targets_from_plan, validate_plan
-from .types import ActuatorKind, Capabilities, Command, CommandMode, Fault, GloveState, Lifecycle, Phase
+from .types import (
+    ActuatorKind,
+    Capabilities,
+    Command,
+    CommandMode,
+    Fault,
+    GloveState,
+    Lifecycle,
+    Phase,
+)
 
 log = logging.getLogger(__name__)
 
@@ -50,15 +59,29 @@ class ControllerConfig(BaseModel):
     no "0.5" strings, no booleans); a bad one raises ConfigError naming it.
     """
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False, strict=True)
+    model_config = ConfigDict(
+        extra="forbid", validate_assignment=True, allow_inf_nan=False, strict=True
+    )
 
     mode: Literal["vision", "baseline"] = "vision"
-    baseline_force_n: float = Field(2.0, gt=0, le=_MAX_N)  # paper: slip-grasp starts at 2 N per fingertip
-    baseline_thumb_torque_nmm: float = Field(200.0, gt=0, le=_MAX_NMM)  # ... and 200 N*mm thumb torque
-    lever_mm: float = Field(THUMB_LEVER_MM, gt=0, le=1000)  # thumb torque / thumb force (the glove's, Table 5)
-    force_step_n: float = Field(0.25, gt=0, le=_MAX_N)  # added per opposed fingertip at the first step of a slip
-    step_growth: float = Field(1.5, ge=1, le=100)  # each further step of the same slip is this much larger
-    step_interval_s: float = Field(0.02, gt=0, le=_MAX_S)  # at most one step per interval (SEA settling)
+    baseline_force_n: float = Field(
+        2.0, gt=0, le=_MAX_N
+    )  # paper: slip-grasp starts at 2 N per fingertip
+    baseline_thumb_torque_nmm: float = Field(
+        200.0, gt=0, le=_MAX_NMM
+    )  # ... and 200 N*mm thumb torque
+    lever_mm: float = Field(
+        THUMB_LEVER_MM, gt=0, le=1000
+    )  # thumb torque / thumb force (the glove's, Table 5)
+    force_step_n: float = Field(
+        0.25, gt=0, le=_MAX_N
+    )  # added per opposed fingertip at the first step of a slip
+    step_growth: float = Field(
+        1.5, ge=1, le=100
+    )  # each further step of the same slip is this much larger
+    step_interval_s: float = Field(
+        0.02, gt=0, le=_MAX_S
+    )  # at most one step per interval (SEA settling)
     # Vision mode sizes the steps to the plan instead (force_step_n then only bounds them): the
     # first step of a slip adds this fraction of the plan's largest contact force (the thumb's in
     # an opposed grasp, shared out over the opposed fingertips) ...
@@ -73,7 +96,9 @@ class ControllerConfig(BaseModel):
     overlap_at_cap: float = Field(0.95, gt=0, le=1)  # ... whose largest force is this near its cap
     overlap_start: Literal["plan", "q05", "q50", "q95"] = "q50"
     over_cap_ratio: float = Field(1.3, ge=1, le=2)
-    max_force_n: float | None = Field(None, gt=0, le=_MAX_N)  # cap; None: plan cap (vision) / backend limit
+    max_force_n: float | None = Field(
+        None, gt=0, le=_MAX_N
+    )  # cap; None: plan cap (vision) / backend limit
     max_thumb_torque_nmm: float | None = Field(None, gt=0, le=_MAX_NMM)
     open_s: float = Field(0.05, ge=0, le=_MAX_S)
     close_timeout_s: float = Field(1.0, gt=0, le=_MAX_S)
@@ -85,20 +110,30 @@ class ControllerConfig(BaseModel):
     recover_settle_s: float = Field(0.08, gt=0, le=_MAX_S)  # no slip for this long ends RECOVER
     # Slip detection: SEA force falling faster than this (filtered), and FSR drop/vibration.
     slip_window_s: float = Field(0.01, gt=0, le=1.0)
-    sea_slip_rate: float = Field(6.0, gt=0, le=1e6)  # fraction of target per second (e.g. 6/s: 2 N -> 12 N/s)
-    sea_deficit: float = Field(0.12, gt=0, lt=1)  # ... or settled SEA force this fraction below target
-    sea_settle_s: float = Field(0.05, gt=0, le=_MAX_S)  # the deficit test waits this long after a force step
+    sea_slip_rate: float = Field(
+        6.0, gt=0, le=1e6
+    )  # fraction of target per second (e.g. 6/s: 2 N -> 12 N/s)
+    sea_deficit: float = Field(
+        0.12, gt=0, lt=1
+    )  # ... or settled SEA force this fraction below target
+    sea_settle_s: float = Field(
+        0.05, gt=0, le=_MAX_S
+    )  # the deficit test waits this long after a force step
     fsr_slip_n: float = Field(0.12, gt=0, le=_MAX_N)  # FSR drop or vibration amplitude
     fusion: Literal["and", "or"] = "and"
     lost_contact_n: float = Field(0.12, gt=0, le=_MAX_N)
     lost_contact_s: float = Field(0.02, gt=0, le=_MAX_S)
     # Plausibility and watchdogs.
-    stale_s: float = Field(0.05, gt=0, le=_MAX_S)  # device timestamp (or backend clock) stuck this long -> fault
+    stale_s: float = Field(
+        0.05, gt=0, le=_MAX_S
+    )  # device timestamp (or backend clock) stuck this long -> fault
     spike_margin: float = Field(1.5, gt=1, le=1e6)  # |reading| beyond margin x limit is implausible
     spike_limit: int = Field(5, ge=1, le=10**6)  # consecutive implausible samples -> fault
     tracking_fraction: float = Field(0.6, gt=0, lt=1)
     tracking_timeout_s: float = Field(0.3, gt=0, le=_MAX_S)
-    watchdog_s: float = Field(0.05, gt=0, le=_MAX_S)  # controller loop stall -> safe state (real backends)
+    watchdog_s: float = Field(
+        0.05, gt=0, le=_MAX_S
+    )  # controller loop stall -> safe state (real backends)
     # Simulated backends run faster than real time, so a stall there is only CPU contention on the
     # host; their watchdog (still real time) is looser. Tests of the watchdog set it short.
     simulated_watchdog_s: float = Field(2.0, gt=0, le=_MAX_S)
@@ -128,7 +163,9 @@ class ControllerConfig(BaseModel):
             return cls(**dict(config.__dict__))
         if isinstance(config, dict):
             return cls(**config)
-        raise ConfigError(f"controller config must be a ControllerConfig or a dict, got {type(config).__name__}")
+        raise ConfigError(
+            f"controller config must be a ControllerConfig or a dict, got {type(config).__name__}"
+        )
 
 
 def _ticks(seconds: float, period_s: float) -> int:
@@ -171,8 +208,12 @@ class SlipController:
         self.overruns = 0
         self._t_last = 0.0  # the latest controller time (for events logged outside step())
 
-    def prepare(self, plan: GraspPlan | None = None, grasp_type: GraspType | str | None = None,
-                caps: Capabilities | None = None) -> None:
+    def prepare(
+        self,
+        plan: GraspPlan | None = None,
+        grasp_type: GraspType | str | None = None,
+        caps: Capabilities | None = None,
+    ) -> None:
         """Turn the plan (vision mode) or the baseline (slip-only mode) into initial targets and caps.
 
         Raises PlanningError (nothing sent) for a plan that `validate_plan` refuses (NaN/inf/
@@ -186,7 +227,9 @@ class SlipController:
         self.plan = None
         t0 = 0.0
         if cfg.mode == "vision" and plan is None:
-            raise PlanningError("vision mode needs a GraspPlan; use mode='baseline' for slip-only grasps")
+            raise PlanningError(
+                "vision mode needs a GraspPlan; use mode='baseline' for slip-only grasps"
+            )
         if plan is not None:
             plan = validate_plan(plan)  # what is logged is then a valid GraspPlan as well
         self.plan = plan
@@ -198,13 +241,19 @@ class SlipController:
             plan_cap = float(plan.force_cap_n)
             overlap = _overlap(plan, cfg)
         else:
-            gt = grasp_type if grasp_type is not None else (plan.grasp_type if plan is not None else None)
+            gt = (
+                grasp_type
+                if grasp_type is not None
+                else (plan.grasp_type if plan is not None else None)
+            )
             if gt is None:
                 raise PlanningError("baseline mode needs a grasp type (or a plan to take it from)")
             try:
                 self.grasp_type = GraspType(gt)
             except (ValueError, TypeError):
-                raise PlanningError(f"unknown grasp type {gt!r}; choose from {[g.value for g in GraspType]}") from None
+                raise PlanningError(
+                    f"unknown grasp type {gt!r}; choose from {[g.value for g in GraspType]}"
+                ) from None
             contact = CONTACT_FINGERS[self.grasp_type]
             targets = []
             for spec in caps.actuators:
@@ -237,7 +286,9 @@ class SlipController:
         # The thumb opposes all the other contacts. In vision mode the plan's cap is per contact,
         # the thumb included; in baseline mode a per-fingertip cap allows the thumb their sum.
         thumb_cap = force_cap if cfg.mode == "vision" else force_cap * n_opp
-        torque_cap = cfg.max_thumb_torque_nmm or (cfg.lever_mm * thumb_cap)  # torque = lever x thumb force
+        torque_cap = cfg.max_thumb_torque_nmm or (
+            cfg.lever_mm * thumb_cap
+        )  # torque = lever x thumb force
         caps_list = []
         for spec in caps.actuators:
             if spec.kind is ActuatorKind.TORQUE:
@@ -253,24 +304,37 @@ class SlipController:
         clamped = []
         for spec, v, c in zip(caps.actuators, targets, self.effort_caps):
             if v > c:
-                self._event("plan-clamped", f"{spec.name} {v:.3f} {spec.unit} clamped to the cap {c:g} {spec.unit}", t0)
+                self._event(
+                    "plan-clamped",
+                    f"{spec.name} {v:.3f} {spec.unit} clamped to the cap {c:g} {spec.unit}",
+                    t0,
+                )
                 v = c
             clamped.append(v)
         self.initial_targets = tuple(clamped)
         self.targets = list(clamped)
-        self._contact_idx = [i for i, s in enumerate(caps.actuators)
-                             if s.finger in self.contact and self.initial_targets[i] > 0]
+        self._contact_idx = [
+            i
+            for i, s in enumerate(caps.actuators)
+            if s.finger in self.contact and self.initial_targets[i] > 0
+        ]
         if not self._contact_idx:
-            raise PlanningError(f"no actuator of this backend ({', '.join(caps.names)}) would press: "
-                                f"contact fingers {list(self.contact)}, targets {list(self.initial_targets)}")
-        self._force_idx = [i for i in self._contact_idx if caps.actuators[i].kind is ActuatorKind.FORCE]
+            raise PlanningError(
+                f"no actuator of this backend ({', '.join(caps.names)}) would press: "
+                f"contact fingers {list(self.contact)}, targets {list(self.initial_targets)}"
+            )
+        self._force_idx = [
+            i for i in self._contact_idx if caps.actuators[i].kind is ActuatorKind.FORCE
+        ]
         self._first_step_n = self._plan_step_n() if cfg.mode == "vision" else cfg.force_step_n
         # No force step ever needs to exceed the largest cap; bounding it keeps the growth finite.
         self._step_ceiling = max(self._first_step_n, max(self.effort_caps))
         self._step_n = self._first_step_n
         self._fsr_idx = [j for j, f in enumerate(caps.fsr_fingers) if f in self.contact]
         period = caps.control_period_s
-        self._win = max(2, min(1000, round(min(cfg.slip_window_s / period, 1e6)) + 1))  # bounded: tiny periods
+        self._win = max(
+            2, min(1000, round(min(cfg.slip_window_s / period, 1e6)) + 1)
+        )  # bounded: tiny periods
         self._hist: deque = deque(maxlen=self._win)
         self._filt: list[float] | None = None
         self._fsr_filt: list[float] | None = None
@@ -301,24 +365,37 @@ class SlipController:
         self.phase = Phase.OPEN
         self._slip_now = False
 
-    def _overlap_start(self, targets, contact, caps: Capabilities, start_n: float | None,
-                       t0: float) -> list[float]:
+    def _overlap_start(
+        self, targets, contact, caps: Capabilities, start_n: float | None, t0: float
+    ) -> list[float]:
         """An overlap plan's start: every contact target scaled by one factor (the balance of the
         plan kept) so that its largest contact force is the chosen required-force quantile."""
         targets = list(targets)
-        forces = [v for spec, v in zip(caps.actuators, targets)
-                  if spec.kind is ActuatorKind.FORCE and spec.finger in contact]
+        forces = [
+            v
+            for spec, v in zip(caps.actuators, targets)
+            if spec.kind is ActuatorKind.FORCE and spec.finger in contact
+        ]
         largest = max(forces, default=0.0)
         if start_n is None or not largest > start_n:
-            self._event("overlap", "plan's P(hold) below overlap_p_hold: slip control may pass its "
-                        f"cap (x{self.config.over_cap_ratio:g})", t0)
+            self._event(
+                "overlap",
+                "plan's P(hold) below overlap_p_hold: slip control may pass its "
+                f"cap (x{self.config.over_cap_ratio:g})",
+                t0,
+            )
             return targets
         scale = start_n / largest
-        self._event("overlap", f"plan's P(hold) below overlap_p_hold: start at its required-force "
-                    f"{self.config.overlap_start} {start_n:.2f} N instead of {largest:.2f} N, slip "
-                    f"control may pass its cap (x{self.config.over_cap_ratio:g})", t0)
-        return [v * scale if spec.finger in contact else v
-                for spec, v in zip(caps.actuators, targets)]
+        self._event(
+            "overlap",
+            f"plan's P(hold) below overlap_p_hold: start at its required-force "
+            f"{self.config.overlap_start} {start_n:.2f} N instead of {largest:.2f} N, slip "
+            f"control may pass its cap (x{self.config.over_cap_ratio:g})",
+            t0,
+        )
+        return [
+            v * scale if spec.finger in contact else v for spec, v in zip(caps.actuators, targets)
+        ]
 
     def _plan_step_n(self) -> float:
         """The first step of a slip in vision mode, per opposed fingertip: a fraction of the
@@ -346,7 +423,11 @@ class SlipController:
     def _event(self, kind: str, message: str, t_s: float) -> None:
         if len(self.events) < 2000:
             self.events.append(LogEvent(t_s=t_s, kind=kind, message=message))
-        lvl = logging.WARNING if kind in ("fault", "plan-clamped", "cap-reached", "sensor") else logging.INFO
+        lvl = (
+            logging.WARNING
+            if kind in ("fault", "plan-clamped", "cap-reached", "sensor")
+            else logging.INFO
+        )
         log.log(lvl, "[%.3f s] %s: %s", t_s, kind, message)
 
     def _enter(self, phase: Phase, t: float, why: str = "") -> None:
@@ -378,8 +459,12 @@ class SlipController:
         if len(fsr) != len(caps.fsr_fingers):
             self._fault(f"state has {len(fsr)} FSR readings, expected {len(caps.fsr_fingers)}", t)
             return False
-        fsr_lim = self.config.spike_margin * max(s.max_effort for s in caps.actuators if s.kind is ActuatorKind.FORCE) \
-            if any(s.kind is ActuatorKind.FORCE for s in caps.actuators) else math.inf
+        fsr_lim = (
+            self.config.spike_margin
+            * max(s.max_effort for s in caps.actuators if s.kind is ActuatorKind.FORCE)
+            if any(s.kind is ActuatorKind.FORCE for s in caps.actuators)
+            else math.inf
+        )
         for j, f in enumerate(caps.fsr_fingers):
             v = fsr[j]
             if _implausible(v, fsr_lim):
@@ -389,7 +474,9 @@ class SlipController:
             self._bad_count += 1
             self._event("sensor", f"implausible reading(s) ignored: {', '.join(bad)}", t)
             if self._bad_count >= self.config.spike_limit:
-                self._fault(f"sensor(s) {', '.join(bad)} implausible for {self._bad_count} samples", t)
+                self._fault(
+                    f"sensor(s) {', '.join(bad)} implausible for {self._bad_count} samples", t
+                )
                 return False
         else:
             self._bad_count = 0
@@ -489,15 +576,20 @@ class SlipController:
             if self._stale_since is None:
                 self._stale_since = t
             elif t - self._stale_since > cfg.stale_s:
-                self._fault(f"feedback stale: device timestamp stuck at {self._last_stamp:.4f} s for "
-                            f"{(t - self._stale_since) * 1000:.0f} ms", t)
+                self._fault(
+                    f"feedback stale: device timestamp stuck at {self._last_stamp:.4f} s for "
+                    f"{(t - self._stale_since) * 1000:.0f} ms",
+                    t,
+                )
                 return None
         else:
             self._stale_since = None
             self._last_stamp = stamp
         if not self._plausible(state, t):
             return None
-        slip = self._detect_slip(t) if self.phase in (Phase.LIFT, Phase.HOLD, Phase.RECOVER) else False
+        slip = (
+            self._detect_slip(t) if self.phase in (Phase.LIFT, Phase.HOLD, Phase.RECOVER) else False
+        )
         self._slip_now = slip
         n = self.caps.n_actuators
         mode, targets = CommandMode.EFFORT, self.targets
@@ -509,12 +601,21 @@ class SlipController:
                 self._enter(Phase.CLOSE, t, "closing to the initial force")
                 self.gate.reset(tuple(0.0 for _ in range(n)), t)
         elif self.phase is Phase.CLOSE:
-            fractions = [self._good_effort[i] / self.targets[i] for i in self._contact_idx if self.targets[i] > 0]
+            fractions = [
+                self._good_effort[i] / self.targets[i]
+                for i in self._contact_idx
+                if self.targets[i] > 0
+            ]
             self._close_peak = max(self._close_peak, min(fractions, default=0.0))
-            if self._close_peak >= 0.5 and self._check_contact(t, "while closing (crushed, ejected or missing?)") is False:
+            if (
+                self._close_peak >= 0.5
+                and self._check_contact(t, "while closing (crushed, ejected or missing?)") is False
+            ):
                 return self._gated(CommandMode.RELEASE, [0.0] * n, t)
-            reached = all(self._good_effort[i] >= (1 - cfg.close_tolerance) * self.targets[i]
-                          for i in self._contact_idx)
+            reached = all(
+                self._good_effort[i] >= (1 - cfg.close_tolerance) * self.targets[i]
+                for i in self._contact_idx
+            )
             if reached:
                 self._reached_since = self._reached_since if self._reached_since is not None else t
                 if t - self._reached_since >= cfg.settle_s:
@@ -523,11 +624,16 @@ class SlipController:
             else:
                 self._reached_since = None
                 if dt_phase > cfg.close_timeout_s:
-                    worst = min(self._contact_idx, key=lambda i: self._good_effort[i] / max(self.targets[i], 1e-9))
+                    worst = min(
+                        self._contact_idx,
+                        key=lambda i: self._good_effort[i] / max(self.targets[i], 1e-9),
+                    )
                     spec = self.caps.actuators[worst]
                     self._fault(
                         f"close timeout: {spec.name} reached {self._good_effort[worst]:.2f} of "
-                        f"{self.targets[worst]:.2f} {spec.unit} in {cfg.close_timeout_s:g} s", t)
+                        f"{self.targets[worst]:.2f} {spec.unit} in {cfg.close_timeout_s:g} s",
+                        t,
+                    )
                     return None
         elif self.phase in (Phase.LIFT, Phase.HOLD, Phase.RECOVER):
             if self._check_contact(t) is False:
@@ -567,7 +673,7 @@ class SlipController:
         cmd = self.gate.apply(mode, targets, self.phase, t)
         if self.phase in (Phase.LIFT, Phase.HOLD, Phase.RECOVER):
             self._note_command(cmd, t)
-        for ev in self.gate.events[self._gate_n:]:
+        for ev in self.gate.events[self._gate_n :]:
             self._event(ev.kind, ev.message, ev.t_s)
         self._gate_n = len(self.gate.events)
         return cmd
@@ -577,13 +683,17 @@ class SlipController:
         eff = self._good_effort
         fsr = self._good_fsr
         none = all(eff[i] < cfg.lost_contact_n for i in self._force_idx) and all(
-            fsr[j] < cfg.lost_contact_n for j in self._fsr_idx)
+            fsr[j] < cfg.lost_contact_n for j in self._fsr_idx
+        )
         if none:
             self._lost_since = self._lost_since if self._lost_since is not None else t
             if t - self._lost_since >= cfg.lost_contact_s:
                 self.outcome = "lost"
-                self._enter(Phase.RELEASE, t, "object lost: no contact force on any fingertip"
-                            + (f" {when}" if when else ""))
+                self._enter(
+                    Phase.RELEASE,
+                    t,
+                    "object lost: no contact force on any fingertip" + (f" {when}" if when else ""),
+                )
                 return False
         else:
             self._lost_since = None
@@ -594,7 +704,9 @@ class SlipController:
         worst = None
         for i in self._contact_idx:
             target = self.targets[i]
-            if target <= 0.3 * (1 if self.caps.actuators[i].kind is ActuatorKind.FORCE else cfg.lever_mm):
+            if target <= 0.3 * (
+                1 if self.caps.actuators[i].kind is ActuatorKind.FORCE else cfg.lever_mm
+            ):
                 continue
             if abs(self._good_effort[i] - target) > cfg.tracking_fraction * target:
                 worst = i
@@ -605,8 +717,11 @@ class SlipController:
         self._track_since = self._track_since if self._track_since is not None else t
         if t - self._track_since > cfg.tracking_timeout_s:
             spec = self.caps.actuators[worst]
-            self._fault(f"actuator {spec.name} does not follow: {self._good_effort[worst]:.2f} vs target "
-                        f"{self.targets[worst]:.2f} {spec.unit} for {(t - self._track_since) * 1000:.0f} ms", t)
+            self._fault(
+                f"actuator {spec.name} does not follow: {self._good_effort[worst]:.2f} vs target "
+                f"{self.targets[worst]:.2f} {spec.unit} for {(t - self._track_since) * 1000:.0f} ms",
+                t,
+            )
             return False
         return True
 
@@ -634,23 +749,37 @@ class SlipController:
         # still owed when the slip stops is overshoot (the geometric growth once took a 450 g
         # cup's fingertips to the 20 N limit). All increments shrink together, so the thumb still
         # balances the opposed fingertips.
-        scale = min([1.0] + [self.caps.actuators[i].max_rate * cfg.step_interval_s / v
-                             for i, v in incs.items() if v > 0])
+        scale = min(
+            [1.0]
+            + [
+                self.caps.actuators[i].max_rate * cfg.step_interval_s / v
+                for i, v in incs.items()
+                if v > 0
+            ]
+        )
         for i, v in incs.items():
             self.targets[i] = min(self.effort_caps[i], self.targets[i] + v * scale)
         self._last_step_t = t
         if self.targets == before:
             if not self.cap_reached:
                 self.cap_reached = True
-                self._event("cap-reached", "slip continues but every contact actuator is at its cap", t)
+                self._event(
+                    "cap-reached", "slip continues but every contact actuator is at its cap", t
+                )
             return
         self.force_steps += 1
-        desc = ", ".join(f"{self.caps.actuators[i].name} {self.targets[i]:.2f}" for i in self._contact_idx)
+        desc = ", ".join(
+            f"{self.caps.actuators[i].name} {self.targets[i]:.2f}" for i in self._contact_idx
+        )
         self._event("force-step", f"step {self.force_steps}: {desc}", t)
 
     # -- the loop -------------------------------------------------------------------------
-    def run(self, plan: GraspPlan | None = None, grasp_type: GraspType | str | None = None,
-            max_duration_s: float = 10.0) -> GraspLog:
+    def run(
+        self,
+        plan: GraspPlan | None = None,
+        grasp_type: GraspType | str | None = None,
+        max_duration_s: float = 10.0,
+    ) -> GraspLog:
         """Run one grasp on the (active) backend and return its log.
 
         A bad plan, config or duration raises (PlanningError / ConfigError) before anything is
@@ -660,11 +789,18 @@ class SlipController:
         """
         b = self.backend
         if b.lifecycle is not Lifecycle.ACTIVE:
-            raise HardwareError(f"backend must be ACTIVE to grasp, it is {b.lifecycle.value}"
-                                f"{' (' + b.error + ')' if b.error else ''}")
-        if (isinstance(max_duration_s, bool) or not isinstance(max_duration_s, numbers.Real)
-                or not 0 < max_duration_s <= _MAX_S):
-            raise ConfigError(f"max_duration_s must be a number in (0, {_MAX_S:g}] s, got {_short(max_duration_s)}")
+            raise HardwareError(
+                f"backend must be ACTIVE to grasp, it is {b.lifecycle.value}"
+                f"{' (' + b.error + ')' if b.error else ''}"
+            )
+        if (
+            isinstance(max_duration_s, bool)
+            or not isinstance(max_duration_s, numbers.Real)
+            or not 0 < max_duration_s <= _MAX_S
+        ):
+            raise ConfigError(
+                f"max_duration_s must be a number in (0, {_MAX_S:g}] s, got {_short(max_duration_s)}"
+            )
         self.prepare(plan, grasp_type)
         timeout = self.config.simulated_watchdog_s if b.simulated else self.config.watchdog_s
         dog = Watchdog(timeout, b.emergency_stop, "control loop")
@@ -696,7 +832,11 @@ class SlipController:
             try:
                 state = b.read()
                 raw = b.now()
-                if isinstance(raw, bool) or not isinstance(raw, numbers.Real) or not math.isfinite(raw):
+                if (
+                    isinstance(raw, bool)
+                    or not isinstance(raw, numbers.Real)
+                    or not math.isfinite(raw)
+                ):
                     self._fault(f"backend clock returned {_short(raw)}", self._t_last)
                     return
                 t = float(raw)
@@ -706,8 +846,11 @@ class SlipController:
                 elif t <= self._t_last:
                     stalled += 1
                     if stalled >= stall_ticks:
-                        self._fault(f"backend clock not advancing: {stalled} periods at "
-                                    f"{self._t_last:.6f} s", self._t_last)
+                        self._fault(
+                            f"backend clock not advancing: {stalled} periods at "
+                            f"{self._t_last:.6f} s",
+                            self._t_last,
+                        )
                         return
                     t = self._t_last  # controller time never runs backwards
                 else:
@@ -717,8 +860,11 @@ class SlipController:
                     self._fault(f"grasp exceeded {max_duration_s:g} s", t)
                     return
                 if ticks > max_ticks:
-                    self._fault(f"grasp exceeded {max_ticks} control periods ({max_duration_s:g} s); "
-                                f"the backend clock advanced only {t - t_begin:.6f} s", t)
+                    self._fault(
+                        f"grasp exceeded {max_ticks} control periods ({max_duration_s:g} s); "
+                        f"the backend clock advanced only {t - t_begin:.6f} s",
+                        t,
+                    )
                     return
                 cmd = self.step(state, t)
                 if cmd is None:
@@ -815,8 +961,10 @@ def _overlap(plan: GraspPlan, cfg: ControllerConfig):
     An overlap plan is a quantile plan reporting P(hold) below `overlap_p_hold` and a crush
     quantile: its force is the P(hold) optimum without slip control, at or near the cap.
     """
-    if (getattr(plan, "planning", None) != "quantile"
-            or _positive(getattr(plan, "crush_quantile_n", None)) is None):
+    if (
+        getattr(plan, "planning", None) != "quantile"
+        or _positive(getattr(plan, "crush_quantile_n", None)) is None
+    ):
         return None
     p_hold = getattr(plan, "p_hold", None)
     if isinstance(p_hold, bool) or not isinstance(p_hold, numbers.Real) or not 0 <= p_hold <= 1:
@@ -835,7 +983,9 @@ def _overlap(plan: GraspPlan, cfg: ControllerConfig):
 
 def _implausible(value, limit: float) -> bool:
     # Fast path for the usual float (this runs for every sensor, every period).
-    if type(value) is not float and (isinstance(value, bool) or not isinstance(value, numbers.Real)):
+    if type(value) is not float and (
+        isinstance(value, bool) or not isinstance(value, numbers.Real)
+    ):
         return True
     return not (math.isfinite(value) and -limit <= value <= limit)
 

@@ -73,7 +73,9 @@ class Fault(IntFlag):
 
 
 # Faults after which the device is known to be in its safe state and must not be driven further.
-LATCHING_FAULTS = Fault.WATCHDOG | Fault.ESTOP | Fault.DISCONNECTED | Fault.INTERNAL | Fault.OVER_LIMIT
+LATCHING_FAULTS = (
+    Fault.WATCHDOG | Fault.ESTOP | Fault.DISCONNECTED | Fault.INTERNAL | Fault.OVER_LIMIT
+)
 
 
 def _finite_tuple(name: str, values, length: int | None = None) -> tuple[float, ...]:
@@ -106,12 +108,20 @@ class ActuatorSpec:
         if not self.name or len(self.name.encode("ascii", "replace")) > 32:
             raise HardwareError(f"actuator name must be 1..32 ASCII characters, got {self.name!r}")
         if self.finger is not None and self.finger not in FINGERS:
-            raise HardwareError(f"actuator '{self.name}': unknown finger {self.finger!r}; expected {FINGERS}")
+            raise HardwareError(
+                f"actuator '{self.name}': unknown finger {self.finger!r}; expected {FINGERS}"
+            )
         for attr in ("max_effort", "max_rate"):
             v = getattr(self, attr)
             if not (math.isfinite(v) and v > 0):
-                raise HardwareError(f"actuator '{self.name}': {attr} must be finite and > 0, got {v!r}")
-        if not (math.isfinite(self.min_deg) and math.isfinite(self.max_deg) and self.min_deg < self.max_deg):
+                raise HardwareError(
+                    f"actuator '{self.name}': {attr} must be finite and > 0, got {v!r}"
+                )
+        if not (
+            math.isfinite(self.min_deg)
+            and math.isfinite(self.max_deg)
+            and self.min_deg < self.max_deg
+        ):
             raise HardwareError(
                 f"actuator '{self.name}': joint range must be finite with min < max, "
                 f"got [{self.min_deg}, {self.max_deg}]"
@@ -147,7 +157,9 @@ class Capabilities:
         if unknown:
             raise HardwareError(f"unknown FSR finger(s) {unknown}; expected {FINGERS}")
         if not (math.isfinite(self.control_period_s) and 0 < self.control_period_s <= 1.0):
-            raise HardwareError(f"control period must be in (0, 1] s, got {self.control_period_s!r}")
+            raise HardwareError(
+                f"control period must be in (0, 1] s, got {self.control_period_s!r}"
+            )
 
     @property
     def n_actuators(self) -> int:
@@ -190,7 +202,12 @@ class Command:
         return cls(CommandMode.RELEASE, (0.0,) * n_actuators, phase)
 
     def to_dict(self) -> dict:
-        return {"mode": self.mode.name, "targets": list(self.targets), "phase": self.phase.name, "seq": self.seq}
+        return {
+            "mode": self.mode.name,
+            "targets": list(self.targets),
+            "phase": self.phase.name,
+            "seq": self.seq,
+        }
 
 
 @dataclass(frozen=True, slots=True)
