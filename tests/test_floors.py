@@ -25,6 +25,7 @@ GROUND = {
     "fragility",
     "weights",
     "images",
+    "onnx_cache",
 }
 STAGES = {"detect", "material", "physics", "control"}
 COMPOSITION = {"pipeline", "stream"}

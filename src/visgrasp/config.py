@@ -120,6 +120,9 @@ class DetectorConfig(_Cfg):
     # the learned FPV head (detect/learned.py) for "learned-fpv" / "ssd+learned-fpv"; None: the
     # shipped weights (visgrasp.weights.DETECTOR_DEFAULT)
     learned_head_path: Path | None = None
+    # where the head runs: "auto" = ONNX Runtime on a cached export (made once, checked against
+    # torch) when onnxruntime is installed, else torch (detect/learned_runtime.py)
+    learned_backend: Literal["auto", "torch", "onnxruntime"] = "auto"
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model

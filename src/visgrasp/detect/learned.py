@@ -8,6 +8,7 @@ maps every box back to the frame exactly through the resize it was given (``Inpu
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Sequence
@@ -19,6 +20,8 @@ import numpy as np
 from ..config import DetectorConfig
 from ..errors import DetectionError, WeightsFileError, require
 from ..records import Detection
+
+log = logging.getLogger(__name__)
 
 CLASSES: tuple[str, ...] = (
     "bottle",
@@ -234,10 +237,26 @@ class LearnedFpvDetector:
         backbone_path: str | Path | None = None,
     ):
         from .. import weights as W
+        from . import learned_runtime as R
 
-        torch = _torch()
         self.config = cfg or DetectorConfig()
+        self.session = None  # an ONNX Runtime session of trunk + head, when that backend runs
+        self.backend = "torch"
         p = Path(weights_path) if weights_path else W.locate(W.DETECTOR_DEFAULT)
+        self.weights_path = p
+        want = self.config.learned_backend
+        key = None
+        if R.available(want) and p.is_file():
+            trunk_sha = (
+                R.C.file_sha256(backbone_path)
+                if backbone_path
+                else W.EFFICIENTNET_LITE0_IMAGENET.sha256
+            )
+            key = R.cache_key(p, trunk_sha)
+            hit = R.cached(key)
+            if hit is not None and self._use_onnx(*hit, strict=want != "auto"):
+                return  # no torch in this process
+        torch = _torch()
         try:
             ckpt = torch.load(p, map_location="cpu", weights_only=True)
             meta = ckpt["meta"]
@@ -254,17 +273,59 @@ class LearnedFpvDetector:
             ) from None
         self.head.eval()
         self.trunk = build_trunk(backbone_path)
-        self.weights_path = p
+        if key is None:
+            return
+        try:
+            onnx_path = R.export_locked(self.trunk, self.head, dict(meta), key)
+            hit = R.cached(key)
+            if hit is None:
+                raise DetectionError(f"the ONNX export {onnx_path} cannot be read back")
+        except Exception as exc:  # noqa: BLE001 - a failed export leaves torch working
+            if want != "auto":
+                raise DetectionError(
+                    f"onnxruntime backend unavailable for detector head {p}: {exc}"
+                ) from None
+            log.warning("learned detector stays on torch (%s: %s)", type(exc).__name__, exc)
+            return
+        self._use_onnx(*hit, strict=want != "auto")
+
+    def _use_onnx(self, onnx_path: Path, meta: dict, strict: bool) -> bool:
+        """Switch to an ONNX Runtime session on a cached export; False (torch stays) when the
+        session cannot be made and the backend is "auto"."""
+        from .. import onnx_cache as C
+        from .learned_runtime import PURPOSE
+
+        try:
+            sess = C.session(onnx_path, purpose=PURPOSE)
+        except WeightsFileError as exc:
+            if strict:
+                raise
+            log.warning("learned detector stays on torch: %s", exc)
+            return False
+        self.session, self.backend = sess, "onnxruntime"
+        self.classes = tuple(meta["classes"])
+        self.long_px = int(meta["input_long_px"])
+        self.platt = (float(meta["platt_a"]), float(meta["platt_b"]))
+        self.onnx_path = onnx_path
+        return True
 
     def raw(
         self, image_bgr: np.ndarray
     ) -> tuple[InputTransform, np.ndarray, np.ndarray, np.ndarray]:
         """The input transform and the head's outputs (heat probabilities, log size, offset)."""
-        torch = _torch()
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim != 3 or image_bgr.shape[2] != 3:
             raise DetectionError("detector input must be an HxWx3 image array")
         h, w = image_bgr.shape[:2]
         tf = InputTransform.fit(w, h, self.long_px)
+        if self.session is not None:
+            try:
+                heat, size, off = self.session.run(None, {"image": preprocess(image_bgr, tf)})
+            except Exception as exc:  # an ONNX Runtime failure is a detector failure, not a crash
+                raise DetectionError(
+                    f"ONNX Runtime detector forward failed: {type(exc).__name__}: {exc}"
+                ) from None
+            return tf, heat[0], size[0], off[0]
+        torch = _torch()
         with torch.inference_mode():
             f8, f16 = self.trunk(torch.from_numpy(preprocess(image_bgr, tf)))
             heat, size, off = self.head(f8, f16)

@@ -11,7 +11,6 @@ for what only it does (CAM / Grad-CAM maps, training).
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import os
 import tempfile
@@ -21,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import onnx_cache as C
 from ..config import MaterialConfig
-from ..errors import MaterialError, MissingDependencyError, WeightsFileError, require
+from ..errors import MaterialError, MissingDependencyError, WeightsFileError
 from .checkpoint import CheckpointMeta
 from .classifier import BACKEND_LOADERS, MaterialClassifier
 
@@ -32,38 +32,22 @@ BACKENDS = ("auto", "torch", "onnxruntime", "opencv")
 """``auto``: ONNX Runtime when it is installed (extra ``onnx``) and the export works, else torch;
 ``opencv``: the same ONNX export through cv2.dnn (nothing to import beyond OpenCV)."""
 
-ENV_CACHE = "VISGRASP_CACHE_DIR"
-"""Environment variable naming the folder of cached exports (default: ~/.cache/visgrasp)."""
+ENV_CACHE = C.ENV_CACHE
 
 EXPORT_VERSION = 1  # bump when the export (opset, names, validation) changes: old entries then miss
 OPSET = 17
-MAX_CACHED = 8  # exports kept; the least recently used beyond this are removed
+MAX_CACHED = C.MAX_CACHED
 # An export is used only if ONNX Runtime reproduces torch's calibrated probabilities this closely
 # on a few inputs (measured: ~1e-6); otherwise the classifier stays on torch.
 MAX_PROB_DIFF = 1e-4
-# One intra-op thread: measured faster than two for this network on 2 shared cores, and it leaves
-# a core to the marker / detector work beside it (docs/benchmarks.md, pipeline-latency).
-DEFAULT_THREADS = 1
+DEFAULT_THREADS = C.DEFAULT_THREADS
 AUTO_BACKEND = "onnxruntime"  # what "auto" runs (docs/benchmarks.md, pipeline-latency)
 
 _export_lock = threading.Lock()
 
 
-def cache_dir() -> Path:
-    """Where exports are kept: $VISGRASP_CACHE_DIR, else $XDG_CACHE_HOME/visgrasp, else
-    ~/.cache/visgrasp."""
-    if os.environ.get(ENV_CACHE):
-        return Path(os.environ[ENV_CACHE])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "visgrasp"
-
-
-def _file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(1 << 20):
-            h.update(block)
-    return h.hexdigest()
+cache_dir = C.cache_dir
+_file_sha256 = C.file_sha256
 
 
 def cache_key(checkpoint: str | Path) -> str:
@@ -79,26 +63,12 @@ def cache_key(checkpoint: str | Path) -> str:
 
 
 def _ort():
-    ort = require("onnxruntime", "onnx", "the ONNX Runtime material backend")
-    ort.set_default_logger_severity(3)  # no graph-optimiser chatter on stderr
-    return ort
+    return C.ort("the ONNX Runtime material backend")
 
 
 def session(onnx_path: str | Path, threads: int | None = None):
-    """An ONNX Runtime CPU session with `threads` intra-op threads that sleep while they wait
-    (spinning threads steal the core a control loop or the detector needs)."""
-    ort = _ort()
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = int(threads or DEFAULT_THREADS)
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    so.add_session_config_entry("session.inter_op.allow_spinning", "0")
-    try:
-        return ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
-    except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
-        raise WeightsFileError(
-            f"ONNX Runtime cannot load {onnx_path}: {type(exc).__name__}: {exc}"
-        ) from None
+    """An ONNX Runtime CPU session (1 thread by default, no spinning: onnx_cache.session)."""
+    return C.session(onnx_path, threads, "the ONNX Runtime material backend")
 
 
 class OpenCvSession:
@@ -191,39 +161,27 @@ def export(
         "max_prob_diff": diff,
         "torch": torch.__version__,
     }
-    tmp_meta = meta_path.with_name(f".{key}.{os.getpid()}.json")
-    tmp_meta.write_text(json.dumps(meta, indent=1), encoding="utf-8")
-    os.replace(tmp_meta, meta_path)  # the json last: its presence means the entry is complete
-    _evict(out_dir)
+    C.write_json_atomic(meta_path, meta)  # the json last: its presence means the entry is complete
+    C.evict(out_dir)
     return onnx_path
-
-
-def _evict(folder: Path, keep: int = MAX_CACHED) -> None:
-    entries = sorted(folder.glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True)
-    for old in entries[keep:]:
-        old.with_suffix(".onnx").unlink(missing_ok=True)
-        old.unlink(missing_ok=True)
 
 
 def _cached(folder: Path, key: str) -> tuple[Path, CheckpointMeta] | None:
     """The complete, intact cache entry of `key` (its ONNX file and checkpoint meta), or None."""
     import dataclasses
 
-    onnx_path, meta_path = folder / f"{key}.onnx", folder / f"{key}.json"
+    entry = C.read_entry(folder, key)
+    if entry is None:
+        if (folder / f"{key}.json").is_file():
+            log.warning("cached material export %s is damaged; exporting again", folder / key)
+        return None
+    onnx_path, info = entry
     try:
-        info = json.loads(meta_path.read_text(encoding="utf-8"))
-        if (
-            onnx_path.stat().st_size != info["onnx_bytes"]
-            or _file_sha256(onnx_path) != info["onnx_sha256"]
-        ):
-            log.warning("cached material export %s is damaged; exporting again", onnx_path)
-            return None
         names = {f.name for f in dataclasses.fields(CheckpointMeta)}
         meta = CheckpointMeta(**{k: v for k, v in info["meta"].items() if k in names})
-        os.utime(meta_path)  # recently used: kept by _evict
-        return onnx_path, meta
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    except (KeyError, TypeError, AttributeError):
         return None
+    return onnx_path, meta
 
 
 class OnnxMaterialClassifier(MaterialClassifier):
