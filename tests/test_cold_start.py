@@ -104,13 +104,17 @@ def test_a_cold_run_with_a_cached_export_imports_no_torch(tmp_path):
             sys.executable,
             "-c",
             "from visgrasp.material.classifier import MaterialClassifier as M; "
-            "print(M.default().backend)",
+            "from visgrasp.detect.detector import build_detector; "
+            "from visgrasp.config import DetectorConfig; "
+            "d = build_detector(DetectorConfig()); "  # the default detector's head exported too
+            "h = getattr(getattr(d, 'learned', None), 'base', None); "
+            "print(M.default().backend, getattr(h, 'backend', 'none'))",
         ],
         capture_output=True,
         text=True,
         env={**os.environ, "PYTHONPATH": str(SRC), "VISGRASP_CACHE_DIR": str(cache)},
     )
-    if prep.returncode != 0 or prep.stdout.strip() != "onnxruntime":
+    if prep.returncode != 0 or prep.stdout.split()[:1] != ["onnxruntime"]:
         pytest.skip(f"no shipped classifier on ONNX Runtime here: {prep.stderr.strip()[-200:]}")
     code = (
         "import sys; from visgrasp.cli import main; "
