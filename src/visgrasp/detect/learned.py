@@ -242,20 +242,22 @@ class LearnedFpvDetector:
         self.config = cfg or DetectorConfig()
         self.session = None  # an ONNX Runtime session of trunk + head, when that backend runs
         self.backend = "torch"
+        self.head = self.trunk = None  # the torch modules; never built on an ONNX cache hit
         p = Path(weights_path) if weights_path else W.locate(W.DETECTOR_DEFAULT)
         self.weights_path = p
         want = self.config.learned_backend
         key = None
-        if R.available(want) and p.is_file():
+        own_trunk = Path(backbone_path) if backbone_path else None
+        if R.available(want) and p.is_file() and (own_trunk is None or own_trunk.is_file()):
             trunk_sha = (
-                R.C.file_sha256(backbone_path)
-                if backbone_path
-                else W.EFFICIENTNET_LITE0_IMAGENET.sha256
+                R.C.file_sha256(own_trunk) if own_trunk else W.EFFICIENTNET_LITE0_IMAGENET.sha256
             )
             key = R.cache_key(p, trunk_sha)
             hit = R.cached(key)
-            if hit is not None and self._use_onnx(*hit, strict=want != "auto"):
-                return  # no torch in this process
+            if hit is not None:
+                if self._use_onnx(*hit, strict=want != "auto"):
+                    return  # no torch in this process
+                key = None  # the cached export cannot run here: torch, without exporting again
         torch = _torch()
         try:
             ckpt = torch.load(p, map_location="cpu", weights_only=True)
