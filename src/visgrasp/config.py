@@ -79,8 +79,12 @@ class UserModelConfig(_Cfg):
     """A user's own detector (YOLO ONNX, Darknet, torchvision): file check, head layout, runtime,
     and how its classes map to visgrasp categories (docs/detectors.md)."""
 
-    weights: str | None = None  # a name in the weights registry (visgrasp.weights), instead of model_path
-    weights_manifest: Path | None = None  # a TOML/JSON manifest registering such names (docs/detectors.md)
+    weights: str | None = (
+        None  # a name in the weights registry (visgrasp.weights), instead of model_path
+    )
+    weights_manifest: Path | None = (
+        None  # a TOML/JSON manifest registering such names (docs/detectors.md)
+    )
     sha256: str | None = None  # when set, model_path must have this sha256
     yolo_head: Literal["auto", "v5", "v8"] = "auto"  # auto: from the output shape
     runtime: Literal["opencv", "onnxruntime"] = "opencv"  # ONNX YOLO only
@@ -94,16 +98,22 @@ class UserModelConfig(_Cfg):
     # model class name (or id as a string) -> visgrasp category, e.g. {"mug": "cup", "41": "cup"}
     category_map: dict[str, str] = Field(default_factory=dict)
     unknown: Literal["drop", "other"] = "drop"  # classes mapping to no category
-    class_thresholds: dict[str, Annotated[float, Field(ge=0.0, le=1.0)]] = Field(default_factory=dict)
+    class_thresholds: dict[str, Annotated[float, Field(ge=0.0, le=1.0)]] = Field(
+        default_factory=dict
+    )
 
 
 class OcclusionConfig(_Cfg):
     """When the target counts as occluded (overlapped by another detection, or cut by the image
     border) and how much that widens its size uncertainty (docs/detectors.md)."""
 
-    max_overlap: float = Field(0.15, ge=0.0, le=1.0)  # covered fraction of the target above this: occluded
+    max_overlap: float = Field(
+        0.15, ge=0.0, le=1.0
+    )  # covered fraction of the target above this: occluded
     border_margin_px: float = Field(2.0, ge=0.0)  # a box edge this close to the frame edge is cut
-    duplicate_iou: float = Field(0.8, gt=0.0, le=1.0)  # another label on the same object, not an occluder
+    duplicate_iou: float = Field(
+        0.8, gt=0.0, le=1.0
+    )  # another label on the same object, not an occluder
     size_rel_std: float = Field(0.25, ge=0.0)  # 1-sigma added, relative, to each affected dimension
 
 
@@ -114,8 +124,14 @@ class DetectorConfig(_Cfg):
     """Object detector: backend, model files, score threshold (paper 0.75) and categories kept."""
 
     backend: Literal[
-        "ssd-mobilenet-v2", "opencv-dnn", "yolo-onnx", "darknet", "torchvision", "given",
-        "learned-fpv", "ssd+learned-fpv",
+        "ssd-mobilenet-v2",
+        "opencv-dnn",
+        "yolo-onnx",
+        "darknet",
+        "torchvision",
+        "given",
+        "learned-fpv",
+        "ssd+learned-fpv",
     ] = "ssd+learned-fpv"  # COCO SSD + the learned FPV head on the marker ROI (docs/detectors.md)
     # the learned FPV head (detect/learned.py) for "learned-fpv" / "ssd+learned-fpv"; None: the
     # shipped weights (visgrasp.weights.DETECTOR_DEFAULT)
@@ -128,7 +144,9 @@ class DetectorConfig(_Cfg):
     labels: list[str] | None = None  # class-id -> name for a user's own model
     user_model: UserModelConfig = Field(default_factory=UserModelConfig)
     occlusion: OcclusionConfig = Field(default_factory=OcclusionConfig)
-    input_size: tuple[Annotated[int, Field(gt=0, le=4096)], Annotated[int, Field(gt=0, le=4096)]] = (300, 300)
+    input_size: tuple[
+        Annotated[int, Field(gt=0, le=4096)], Annotated[int, Field(gt=0, le=4096)]
+    ] = (300, 300)
     swap_rb: bool = True
     score_threshold: float = Field(0.75, ge=0.0, le=1.0)
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
@@ -166,8 +184,13 @@ class DetectorConfig(_Cfg):
 
     def lowest_threshold(self) -> float:
         """The lowest score any category needs (decoders pre-filter with it)."""
-        return min([self.score_threshold, *self.class_thresholds.values(),
-                    *self.user_model.class_thresholds.values()])
+        return min(
+            [
+                self.score_threshold,
+                *self.class_thresholds.values(),
+                *self.user_model.class_thresholds.values(),
+            ]
+        )
 
 
 class ArucoConfig(_Cfg):
@@ -178,7 +201,9 @@ class ArucoConfig(_Cfg):
     """
 
     dictionary: str = "DICT_4X4_50"
-    marker_id: int | None = Field(None, ge=0, le=100000)  # None: accept exactly one marker of the dictionary
+    marker_id: int | None = Field(
+        None, ge=0, le=100000
+    )  # None: accept exactly one marker of the dictionary
     side_cm: float = Field(2.0, ge=0.1, le=100.0)  # a printed marker, not a speck or a wall
     w0: float = Field(0.5, ge=0.0)
     w1: float = Field(0.5, ge=0.0)
@@ -193,8 +218,11 @@ class ArucoConfig(_Cfg):
         if not 0.0 <= v[0] <= v[1] <= 90.0:
             raise ValueError(f"must satisfy 0 <= low <= high <= 90 degrees, got {v}")
         return v
+
     corner_noise_px: float = Field(0.5, ge=0.0)  # 1-sigma, for the size uncertainty
-    corner_refinement: Literal["edges", "opencv"] = "edges"  # edge-line fit, or OpenCV's subpix only
+    corner_refinement: Literal["edges", "opencv"] = (
+        "edges"  # edge-line fit, or OpenCV's subpix only
+    )
     max_target_distance_px: float | None = None  # None: any distance; else farther -> NoTarget
     # a detection centred on the marker and under this many marker sides across is the printed
     # marker itself (COCO models call it a 'cell phone'): dropped. None keeps every detection.
@@ -296,7 +324,12 @@ class WeightConfig(_Cfg):
     wine_glass_stem_radius_cm: float = Field(0.4, gt=0.0, le=5.0)
     wine_glass_foot_cm: float = Field(0.3, ge=0.0, le=5.0)
     category_average_g: dict[str, float] = Field(
-        default_factory=lambda: {"apple": 182.0, "orange": 140.0, "cell phone": 190.0, "banana": 120.0}
+        default_factory=lambda: {
+            "apple": 182.0,
+            "orange": 140.0,
+            "cell phone": 190.0,
+            "banana": 120.0,
+        }
     )
     category_range_g: dict[str, tuple[float, float]] = Field(
         default_factory=lambda: {
@@ -309,27 +342,53 @@ class WeightConfig(_Cfg):
     # Sports ball by diameter: < 5 cm 20 g, 5-10 cm 100 g, > 10 cm 250 g (Sec. 6).
     ball_diameter_limits_cm: tuple[float, float] = (5.0, 10.0)
     ball_grams: tuple[float, float, float] = (20.0, 100.0, 250.0)
-    bowl_depth_fraction: float = Field(0.45, gt=0, le=1.0)  # bowl depth / rim diameter, when seen side-on
+    bowl_depth_fraction: float = Field(
+        0.45, gt=0, le=1.0
+    )  # bowl depth / rim diameter, when seen side-on
     bowl_fill_fraction: float = Field(0.5, ge=0, le=1.0)
     bounds_size_sigma: float = Field(2.0, ge=0)  # bounds span +-k sigma of the size uncertainty
     # Wall thickness by "category/material" (cm), typical of real objects (docs/physics.md); the
     # paper's single 0.2 cm (`wall_cm`) for anything not listed.
-    wall_cm_by_kind: dict[str, float] = Field(default_factory=lambda: {
-        "bottle/plastic": 0.05, "bottle/glass": 0.3, "bottle/metal": 0.06,
-        "cup/ceramic": 0.45, "cup/plastic": 0.15, "cup/metal": 0.08, "cup/glass": 0.3,
-        "bowl/ceramic": 0.5, "bowl/plastic": 0.2, "bowl/wood": 0.6, "bowl/metal": 0.1,
-        "wine glass/glass": 0.15, "sports ball/plastic": 0.2, "sports ball/wood": 0.5,
-    })
+    wall_cm_by_kind: dict[str, float] = Field(
+        default_factory=lambda: {
+            "bottle/plastic": 0.05,
+            "bottle/glass": 0.3,
+            "bottle/metal": 0.06,
+            "cup/ceramic": 0.45,
+            "cup/plastic": 0.15,
+            "cup/metal": 0.08,
+            "cup/glass": 0.3,
+            "bowl/ceramic": 0.5,
+            "bowl/plastic": 0.2,
+            "bowl/wood": 0.6,
+            "bowl/metal": 0.1,
+            "wine glass/glass": 0.15,
+            "sports ball/plastic": 0.2,
+            "sports ball/wood": 0.5,
+        }
+    )
     # Container volume / bounding cylinder by "category/material" (the paper's 2/3, `cone_factor`,
     # for anything not listed) and the flat plate's effective thickness of cutlery (cm; the paper's
     # 0.1 cm, `cutlery_thickness_cm`, where not listed). Values and reasoning: docs/physics.md.
-    cone_factor_by_kind: dict[str, float] = Field(default_factory=lambda: {
-        "cup/plastic": 0.67, "cup/ceramic": 0.95, "cup/metal": 0.95, "cup/glass": 0.82,
-        "bottle/plastic": 0.75, "bottle/glass": 0.6, "bottle/metal": 0.8,
-    })
-    cutlery_thickness_cm_by_kind: dict[str, float] = Field(default_factory=lambda: {
-        "spoon/metal": 0.08, "fork/metal": 0.08, "knife/metal": 0.08, "spoon/plastic": 0.063,
-    })
+    cone_factor_by_kind: dict[str, float] = Field(
+        default_factory=lambda: {
+            "cup/plastic": 0.67,
+            "cup/ceramic": 0.95,
+            "cup/metal": 0.95,
+            "cup/glass": 0.82,
+            "bottle/plastic": 0.75,
+            "bottle/glass": 0.6,
+            "bottle/metal": 0.8,
+        }
+    )
+    cutlery_thickness_cm_by_kind: dict[str, float] = Field(
+        default_factory=lambda: {
+            "spoon/metal": 0.08,
+            "fork/metal": 0.08,
+            "knife/metal": 0.08,
+            "spoon/plastic": 0.063,
+        }
+    )
     # A bottle or wine glass wider than tall lies on its side: its diameter is the height.
     lying_containers: bool = True
     # "paper": the Sec. 6 buckets (20 / 100 / 250 g); "shell": a hollow sphere of the material
@@ -345,10 +404,14 @@ class WeightConfig(_Cfg):
                 raise ValueError(f"category_average_g of '{k}' must be > 0, got {v}")
         for k, (lo, hi) in self.category_range_g.items():
             if not 0 < lo <= hi:
-                raise ValueError(f"category_range_g of '{k}' must satisfy 0 < low <= high, got ({lo}, {hi})")
+                raise ValueError(
+                    f"category_range_g of '{k}' must satisfy 0 < low <= high, got ({lo}, {hi})"
+                )
         lo, hi = self.ball_diameter_limits_cm
         if not 0 < lo <= hi:
-            raise ValueError(f"ball_diameter_limits_cm must satisfy 0 < low <= high, got ({lo}, {hi})")
+            raise ValueError(
+                f"ball_diameter_limits_cm must satisfy 0 < low <= high, got ({lo}, {hi})"
+            )
         if not all(g > 0 for g in self.ball_grams):
             raise ValueError(f"ball_grams must all be > 0, got {self.ball_grams}")
         for k, v in self.cone_factor_by_kind.items():
@@ -367,24 +430,37 @@ _GLOVE_FILE = "the glove file's {} (force.glove_file; default visgrasp/data/glov
 _REMOVED_FORCE_FIELDS: dict[str, tuple[object, str]] = {
     "gravity_mps2": (9.81, _GLOVE_FILE.format("gravity_mps2")),
     "thumb_lever_mm": (42.0, _GLOVE_FILE.format("thumb_lever_mm")),
-    "grasp_axes": (None, "the glove's kinematics: pad normals per grasp type in the glove file "
-                   + "(force.glove_file)"),
+    "grasp_axes": (
+        None,
+        "the glove's kinematics: pad normals per grasp type in the glove file "
+        + "(force.glove_file)",
+    ),
 }
-_OLD_GRASP_AXES = {"cylinder": ("wrap", (0.0, 1.0, 0.0)), "tip": ("pinch", (0.0, 1.0, 0.0)),
-                   "tripod": ("pinch", (0.0, 1.0, 0.0)), "spherical": ("full", (0.0, 0.0, 1.0))}
+_OLD_GRASP_AXES = {
+    "cylinder": ("wrap", (0.0, 1.0, 0.0)),
+    "tip": ("pinch", (0.0, 1.0, 0.0)),
+    "tripod": ("pinch", (0.0, 1.0, 0.0)),
+    "spherical": ("full", (0.0, 0.0, 1.0)),
+}
 
 
 def _is_old_default(name: str, value) -> bool:
     if name == "grasp_axes":
         try:
-            got = {str(getattr(k, "value", k)): (str(v[0]), tuple(float(x) for x in v[1]))
-                   for k, v in dict(value).items()}
+            got = {
+                str(getattr(k, "value", k)): (str(v[0]), tuple(float(x) for x in v[1]))
+                for k, v in dict(value).items()
+            }
         except (TypeError, ValueError, IndexError, KeyError):
             return False
         return got == _OLD_GRASP_AXES
     default = _REMOVED_FORCE_FIELDS[name][0]
-    return (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and abs(float(value) - float(default)) < 1e-9)
+    return (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and isinstance(default, (int, float))
+        and abs(float(value) - float(default)) < 1e-9
+    )
 
 
 class ForceConfig(_Cfg):
@@ -432,7 +508,9 @@ class ForceConfig(_Cfg):
     friction_log_sigma: float = Field(0.2, ge=0.0, le=1.0)  # spread of mu around the table value
     density_log_sigma: float = Field(0.1, ge=0.0, le=1.0)  # spread of density within a material
     grasp_types: dict[str, GraspType] = Field(default_factory=lambda: dict(DEFAULT_GRASP_TYPES))
-    grasp_overrides_file: Path | None = None  # user-taught category -> grasp type (physics/grasp_select.py)
+    grasp_overrides_file: Path | None = (
+        None  # user-taught category -> grasp type (physics/grasp_select.py)
+    )
     # "category": the table above (the paper); "features": rules over MagicHand's features
     # [length, height, width, mass, shape, rigidity, material]. A taught override wins over both.
     grasp_selection: Literal["category", "features"] = "category"
@@ -451,10 +529,16 @@ class ForceConfig(_Cfg):
             value = data.pop(name)
             if not _is_old_default(name, value):
                 raise PydanticCustomError(
-                    "removed_field", "'force.{name}' was removed; set it in {where} (got {got})",
-                    {"name": name, "where": where, "got": repr(value)[:60]})
-            warnings.warn(f"force.{name} is deprecated and ignored (it equals the default); it now "
-                          f"lives in {where}", DeprecationWarning, stacklevel=2)
+                    "removed_field",
+                    "'force.{name}' was removed; set it in {where} (got {got})",
+                    {"name": name, "where": where, "got": repr(value)[:60]},
+                )
+            warnings.warn(
+                f"force.{name} is deprecated and ignored (it equals the default); it now "
+                f"lives in {where}",
+                DeprecationWarning,
+                stacklevel=2,
+            )
         return data
 
     @model_validator(mode="after")
@@ -500,9 +584,11 @@ class MaterialConfig(_Cfg):
 
     def unsure_note(self, estimate: MaterialEstimate) -> str:
         """The one wording of an estimate below ``min_confidence``, for results and logs."""
-        return (f"material classifier unsure ({estimate.label} at {estimate.confidence:.0%} < "
-                f"min_confidence {self.min_confidence:.0%}): "
-                "planning for the conservative material")
+        return (
+            f"material classifier unsure ({estimate.label} at {estimate.confidence:.0%} < "
+            f"min_confidence {self.min_confidence:.0%}): "
+            "planning for the conservative material"
+        )
 
 
 class PipelineConfig(_Cfg):

@@ -193,4 +193,6 @@ def test_marker_gated_union_pools_the_head_roi_pass_with_the_ssd():
     assert ssd.shapes == [(100, 100)]  # the SSD found a bowl upright: no rotated passes
     # boxes shifted from the ROI (x0 = 45) to the frame, best score first
     assert [(d.category, d.bbox_xyxy) for d in out] == [
-        ("cup", (55, 10, 75, 30)), ("bowl", (50, 5, 60, 15))]
+        ("cup", (55, 10, 75, 30)),
+        ("bowl", (50, 5, 60, 15)),
+    ]

@@ -14,6 +14,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -168,7 +169,9 @@ def build_trunk(weights_path: str | Path | None = None):
             f"cannot load EfficientNet-Lite0 weights {p}: {type(exc).__name__}: {exc}"
         ) from None
 
-    class Trunk(torch.nn.Module):
+    module_base: Any = torch.nn.Module  # torch is imported at run time (no stubs to check)
+
+    class Trunk(module_base):
         def __init__(self):
             super().__init__()
             self.stem = torch.nn.Sequential(net._conv_stem, net._bn0, torch.nn.ReLU6())
@@ -194,8 +197,9 @@ def build_head(n_classes: int = len(CLASSES), width: int = 64):
     then three 3x3 conv outputs (heatmap logits, log size in cells, offset in cells)."""
     torch = _torch()
     nn = torch.nn
+    module_base: Any = nn.Module  # torch is imported at run time (no stubs to check)
 
-    class CenterHead(nn.Module):
+    class CenterHead(module_base):
         def __init__(self):
             super().__init__()
             self.lat8 = nn.Conv2d(C8, width, 1)
@@ -328,6 +332,8 @@ class LearnedFpvDetector:
                 ) from None
             return tf, heat[0], size[0], off[0]
         torch = _torch()
+        if self.trunk is None or self.head is None:  # only an ONNX cache hit leaves them unbuilt
+            raise DetectionError("the learned detector has neither an ONNX session nor its network")
         with torch.inference_mode():
             f8, f16 = self.trunk(torch.from_numpy(preprocess(image_bgr, tf)))
             heat, size, off = self.head(f8, f16)

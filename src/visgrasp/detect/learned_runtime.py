@@ -14,6 +14,7 @@ import os
 import tempfile
 import threading
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -80,7 +81,9 @@ def export(trunk, head, meta: dict, key: str) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     onnx_path, meta_path = folder / f"{key}.onnx", folder / f"{key}.json"
 
-    class Whole(torch.nn.Module):
+    module_base: Any = torch.nn.Module  # torch is imported at run time (no stubs to check)
+
+    class Whole(module_base):
         def __init__(self):
             super().__init__()
             self.trunk, self.head = trunk, head

@@ -85,8 +85,7 @@ def save(path: str | Path, state: dict, meta: CheckpointMeta, half: bool = False
         "data": meta.data,
         "command": meta.command,
         "metrics_json": json.dumps(meta.metrics),
-        "created_utc": meta.created_utc
-        or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "created_utc": meta.created_utc or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "state_dict": out_state,
         "tensors_sha256": tensors_sha256(out_state),
     }

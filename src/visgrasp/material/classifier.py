@@ -18,8 +18,18 @@ from .crf import CrfParams, refine
 
 log = logging.getLogger(__name__)
 
-PALETTE_BGR = [(60, 60, 220), (220, 160, 40), (170, 170, 170), (60, 200, 60), (40, 110, 170),
-               (200, 60, 200), (40, 200, 220), (120, 40, 120), (0, 128, 255), (128, 255, 0)]
+PALETTE_BGR = [
+    (60, 60, 220),
+    (220, 160, 40),
+    (170, 170, 170),
+    (60, 200, 60),
+    (40, 110, 170),
+    (200, 60, 200),
+    (40, 200, 220),
+    (120, 40, 120),
+    (0, 128, 255),
+    (128, 255, 0),
+]
 
 
 # Loaders of the inference backends other than torch, (path, config, crf, backend, threads) ->
@@ -60,8 +70,14 @@ class MaterialClassifier:
 
     backend = "torch"  # where forward passes run (material/runtime.py has the others)
 
-    def __init__(self, net, meta, config: MaterialConfig | None = None,
-                 crf: CrfParams | None = None, source: str = ""):
+    def __init__(
+        self,
+        net,
+        meta,
+        config: MaterialConfig | None = None,
+        crf: CrfParams | None = None,
+        source: str = "",
+    ):
         self.torch = require("torch", "material", "the material classifier")
         self.net = net.eval()
         self.meta = meta
@@ -91,9 +107,13 @@ class MaterialClassifier:
         return cls.from_checkpoint(path, config)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, config: MaterialConfig | None = None,
-                        crf: CrfParams | None = None,
-                        backend: str | None = None) -> MaterialClassifier:
+    def from_checkpoint(
+        cls,
+        path: str | Path,
+        config: MaterialConfig | None = None,
+        crf: CrfParams | None = None,
+        backend: str | None = None,
+    ) -> MaterialClassifier:
         """Load a checkpoint written by ``visgrasp train material`` (or :func:`checkpoint.save`).
 
         With ``config``, its ``classes`` must equal the checkpoint's, in order. ``backend``
@@ -134,8 +154,9 @@ class MaterialClassifier:
         e = np.exp(z - z.max())
         return e / e.sum()
 
-    def target_box(self, image_bgr: np.ndarray, target: Detection,
-                   mask: np.ndarray | None = None) -> tuple[int, int, int, int]:
+    def target_box(
+        self, image_bgr: np.ndarray, target: Detection, mask: np.ndarray | None = None
+    ) -> tuple[int, int, int, int]:
         """The crop square of ``target`` (see crop.object_crop_box and :meth:`classify`)."""
         return C.object_crop_box(image_bgr.shape[:2], target.bbox_xyxy, mask, self.config.crop_size)
 
@@ -149,12 +170,15 @@ class MaterialClassifier:
         if mask is not None:
             mask = np.asarray(mask).astype(bool)
             if mask.shape != (h, w):
-                raise InputError(f"object mask must have the image's shape {(h, w)}, got {mask.shape}")
+                raise InputError(
+                    f"object mask must have the image's shape {(h, w)}, got {mask.shape}"
+                )
         box = self.target_box(image_bgr, target, mask)
         return image_bgr, mask, box, C.crop(image_bgr, box)
 
-    def classify(self, image_bgr: np.ndarray, target: Detection,
-                 mask: np.ndarray | None = None) -> MaterialEstimate:
+    def classify(
+        self, image_bgr: np.ndarray, target: Detection, mask: np.ndarray | None = None
+    ) -> MaterialEstimate:
         """Material of ``target``: label, calibrated probabilities of every class, confidence.
 
         Crop: a square at the target's centre, side = the box's longer side clamped to
@@ -177,15 +201,17 @@ class MaterialClassifier:
         e = np.exp(z - z.max(axis=1, keepdims=True))
         return e / e.sum(axis=1, keepdims=True)
 
-    def object_boxes(self, image_bgr: np.ndarray, target: Detection,
-                     mask: np.ndarray | None = None) -> list[tuple[int, int, int, int]]:
+    def object_boxes(
+        self, image_bgr: np.ndarray, target: Detection, mask: np.ndarray | None = None
+    ) -> list[tuple[int, int, int, int]]:
         """The centre crop square followed by the tiles inside the object (crop.tile_boxes)."""
         centre = self.target_box(image_bgr, target, mask)
         tiles = C.tile_boxes(image_bgr.shape[:2], target.bbox_xyxy, mask, n=self.config.tiles)
         return [centre] + [b for b in tiles if b != centre]
 
-    def classify_object(self, image_bgr: np.ndarray, target: Detection,
-                        mask: np.ndarray | None = None) -> MaterialEstimate:
+    def classify_object(
+        self, image_bgr: np.ndarray, target: Detection, mask: np.ndarray | None = None
+    ) -> MaterialEstimate:
         """Object-level material: the centre crop plus tiles inside the box (or mask), fused.
 
         All crops go through the network as one batch. Fusion is the mean of the calibrated
@@ -196,17 +222,25 @@ class MaterialClassifier:
         """
         image_bgr, mask, _, _ = self._inputs(image_bgr, target, mask)
         boxes = self.object_boxes(image_bgr, target, mask)
-        crops = [C.crop(image_bgr, boxes[0])] + [image_bgr[b[1]:b[3], b[0]:b[2]] for b in boxes[1:]]
-        crops = [crops[0]] + [c for c in crops[1:] if min(c.shape[:2]) >= C.MIN_CROP_PX and not C.is_blank(c)]
+        crops = [C.crop(image_bgr, boxes[0])] + [
+            image_bgr[b[1] : b[3], b[0] : b[2]] for b in boxes[1:]
+        ]
+        crops = [crops[0]] + [
+            c for c in crops[1:] if min(c.shape[:2]) >= C.MIN_CROP_PX and not C.is_blank(c)
+        ]
         if len(crops) == 1:
             return self._estimate(crops[0])
         p = fuse(self.batch_probabilities(crops))
-        return MaterialEstimate(label=self.classes[int(np.argmax(p))],
-                                probabilities={c: float(np.clip(v, 0.0, 1.0)) for c, v in zip(self.classes, p)},
-                                source="classifier", confidence=float(np.clip(p.max(), 0.0, 1.0)))
+        return MaterialEstimate(
+            label=self.classes[int(np.argmax(p))],
+            probabilities={c: float(np.clip(v, 0.0, 1.0)) for c, v in zip(self.classes, p)},
+            source="classifier",
+            confidence=float(np.clip(p.max(), 0.0, 1.0)),
+        )
 
-    def estimate(self, image_bgr: np.ndarray, target: Detection,
-                 mask: np.ndarray | None = None) -> MaterialEstimate:
+    def estimate(
+        self, image_bgr: np.ndarray, target: Detection, mask: np.ndarray | None = None
+    ) -> MaterialEstimate:
         """What the pipeline calls: :meth:`classify_object` when ``config.fusion == "tiles"``,
         else :meth:`classify` (the centre crop)."""
         if self.config.fusion == "tiles":
@@ -220,8 +254,13 @@ class MaterialClassifier:
             p = np.full(len(self.classes), 1.0 / len(self.classes))
             log.info("material crop is blank; returning uniform probabilities")
         probs = {c: float(np.clip(v, 0.0, 1.0)) for c, v in zip(self.classes, p)}
-        return MaterialEstimate(label=label, probabilities=probs, source="classifier",
-                                confidence=float(np.clip(p.max(), 0.0, 1.0)), mask=mask_rle)
+        return MaterialEstimate(
+            label=label,
+            probabilities=probs,
+            source="classifier",
+            confidence=float(np.clip(p.max(), 0.0, 1.0)),
+            mask=mask_rle,
+        )
 
     def is_confident(self, estimate: MaterialEstimate) -> bool:
         """True when the top probability reaches ``config.min_confidence``."""
@@ -253,8 +292,13 @@ class MaterialClassifier:
                 out.append(t.relu((alpha * maps).sum(dim=1))[0])
             return t.stack(out).detach().numpy().astype(np.float32)
 
-    def pixel_probabilities(self, maps: np.ndarray, size: int, method: str = "cam",
-                            class_probs: np.ndarray | None = None) -> np.ndarray:
+    def pixel_probabilities(
+        self,
+        maps: np.ndarray,
+        size: int,
+        method: str = "cam",
+        class_probs: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Bicubic upsampling of (K, h, w) maps to (size, size, K) probabilities.
 
         CAM maps are logits: softmax(CAM / T). Grad-CAM maps are non-negative evidence: each map
@@ -262,7 +306,9 @@ class MaterialClassifier:
         """
         t = self.torch
         m = t.from_numpy(np.ascontiguousarray(maps, dtype=np.float32))[None]
-        up = t.nn.functional.interpolate(m, size=(size, size), mode="bicubic", align_corners=False)[0]
+        up = t.nn.functional.interpolate(m, size=(size, size), mode="bicubic", align_corners=False)[
+            0
+        ]
         if method == "cam":
             p = t.softmax(up / self.temperature, dim=0)
         else:
@@ -273,8 +319,14 @@ class MaterialClassifier:
             p = p / p.sum(dim=0, keepdim=True)
         return p.permute(1, 2, 0).numpy().astype(np.float32)
 
-    def segment(self, image_bgr: np.ndarray, target: Detection, mask: np.ndarray | None = None,
-                method: str = "cam", crf: CrfParams | None = None) -> MaterialSegmentation:
+    def segment(
+        self,
+        image_bgr: np.ndarray,
+        target: Detection,
+        mask: np.ndarray | None = None,
+        method: str = "cam",
+        crf: CrfParams | None = None,
+    ) -> MaterialSegmentation:
         """CAM (or Grad-CAM) -> bicubic upsampling to the crop -> dense CRF -> per-pixel materials.
 
         The estimate's label is the classifier's (as in :meth:`classify`); ``centre_label`` is the
@@ -305,10 +357,21 @@ class MaterialClassifier:
         full = np.zeros(image_bgr.shape[:2], bool)
         full[y0:y1, x0:x1] = labels == self.classes.index(est.label)
         est = est.model_copy(update={"mask": MaskRLE.encode(full)})
-        est = est.model_copy(update={"region_masks": _region_masks(labels, box, image_bgr.shape[:2], self.classes)})
-        return MaterialSegmentation(box=box, classes=list(self.classes), cam=maps, unary=unary,
-                                    probs=probs, labels=labels, overlay_bgr=self.overlay(crop, labels),
-                                    centre_label=centre_label, estimate=est, method=method)
+        est = est.model_copy(
+            update={"region_masks": _region_masks(labels, box, image_bgr.shape[:2], self.classes)}
+        )
+        return MaterialSegmentation(
+            box=box,
+            classes=list(self.classes),
+            cam=maps,
+            unary=unary,
+            probs=probs,
+            labels=labels,
+            overlay_bgr=self.overlay(crop, labels),
+            centre_label=centre_label,
+            estimate=est,
+            method=method,
+        )
 
     def overlay(self, crop_bgr: np.ndarray, labels: np.ndarray, alpha: float = 0.5) -> np.ndarray:
         """The crop with one colour per class blended in (outside the mask: greyed) and a legend."""
@@ -324,7 +387,9 @@ class MaterialClassifier:
         for k, name in enumerate(self.classes):
             y = 14 + 14 * k
             cv2.rectangle(out, (4, y - 10), (14, y), PALETTE_BGR[k % len(PALETTE_BGR)], -1)
-            cv2.putText(out, name, (18, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.putText(
+                out, name, (18, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA
+            )
         return out
 
 
@@ -380,11 +445,14 @@ def build_net(state: dict, meta, source: str):
 
         rec = W.KNOWN.get(meta.base)
         if rec is None:
-            raise WeightsFileError(f"checkpoint {source} overlays unknown base weights '{meta.base}'")
+            raise WeightsFileError(
+                f"checkpoint {source} overlays unknown base weights '{meta.base}'"
+            )
         if meta.base_sha256 and rec.sha256 and meta.base_sha256 != rec.sha256:
             raise WeightsFileError(
                 f"checkpoint {source} was trained on base '{meta.base}' with sha256 "
-                f"{meta.base_sha256[:16]}..., this install knows {rec.sha256[:16]}...")
+                f"{meta.base_sha256[:16]}..., this install knows {rec.sha256[:16]}..."
+            )
         full.update(B.imagenet_state(meta.backbone, n_blocks=len(net.stages) - 2))
     full.update(state)
     missing = sorted(set(own) - set(full))
@@ -393,11 +461,13 @@ def build_net(state: dict, meta, source: str):
         raise MaterialError(
             f"checkpoint {source} does not fit backbone '{meta.backbone}': missing {missing[:3]}"
             f"{'...' if len(missing) > 3 else ''}, unexpected {unexpected[:3]}"
-            f"{'...' if len(unexpected) > 3 else ''}")
+            f"{'...' if len(unexpected) > 3 else ''}"
+        )
     for k, v in full.items():
         if tuple(v.shape) != tuple(own[k].shape):
             raise MaterialError(
                 f"checkpoint {source}: tensor '{k}' has shape {tuple(v.shape)}, backbone "
-                f"'{meta.backbone}' expects {tuple(own[k].shape)}")
+                f"'{meta.backbone}' expects {tuple(own[k].shape)}"
+            )
     net.load_state_dict({k: v.to(own[k].dtype) for k, v in full.items()})
     return net.eval()

@@ -233,11 +233,11 @@ class OnnxMaterialClassifier(MaterialClassifier):
             return self._twin
 
     @property
-    def torch(self):  # type: ignore[override]
+    def torch(self):
         return self._torch_twin().torch
 
     @property
-    def net(self):  # type: ignore[override]
+    def net(self):
         return self._torch_twin().net
 
     @property
