@@ -547,7 +547,7 @@ def main() -> None:
     ort_clf = pipe.material_classifier
     if ort_clf is None or ort_clf.backend != "onnxruntime":
         raise SystemExit(
-            f"the default pipeline has no ONNX Runtime classifier here: {pipe._material_load_note}"
+            f"the default pipeline has no ONNX Runtime classifier here: {pipe.material_load_note}"
         )
     torch_clf = MaterialClassifier.default(cfg.material.model_copy(update={"backend": "torch"}))
     classifiers = {"torch": torch_clf, "onnxruntime": ort_clf}
@@ -628,8 +628,9 @@ def main() -> None:
             "work on the machine shows in every figure, alike for the rows measured interleaved. "
             f"The script took {minutes:.1f} min.",
             "",
-            "Frame: the shipped demo (`src/visgrasp/data/demo_fpv.jpg`); detector: COCO SSD-MobileNetV2 "
-            "300x300 through cv2.dnn; material: the shipped classifier. The paper's figures (Table "
+            "Frame: the shipped demo (`src/visgrasp/data/demo_fpv.jpg`); detector: the default "
+            "(COCO SSD-MobileNetV2 300x300 through cv2.dnn on the marker's ROI, plus the learned FPV "
+            "head on ONNX Runtime); material: the shipped classifier. The paper's figures (Table "
             "6: "
             "E5-1260 CPU, YOLOv4 + ResNet50V2) are for comparison.",
             "",
