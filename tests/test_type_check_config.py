@@ -31,13 +31,19 @@ def module_exists(name: str) -> bool:
 
 def test_helpers_see_a_stale_entry():
     overrides = [
-        {"module": ["visgrasp.pipeline", "visgrasp.detect.aruco"], "ignore_errors": True},
+        {"module": ["visgrasp.pipeline", "visgrasp.detect.retired_module"], "ignore_errors": True},
         {"module": "visgrasp.viz", "ignore_errors": True},
         {"module": "visgrasp.records", "disallow_untyped_defs": True},
     ]
     cfg = {"tool": {"mypy": {"overrides": overrides}}}
-    assert silenced_modules(cfg) == ["visgrasp.pipeline", "visgrasp.detect.aruco", "visgrasp.viz"]
-    assert [m for m in silenced_modules(cfg) if not module_exists(m)] == ["visgrasp.detect.aruco"]
+    assert silenced_modules(cfg) == [
+        "visgrasp.pipeline",
+        "visgrasp.detect.retired_module",
+        "visgrasp.viz",
+    ]
+    assert [m for m in silenced_modules(cfg) if not module_exists(m)] == [
+        "visgrasp.detect.retired_module"
+    ]
 
 
 def test_every_silenced_module_exists():
