@@ -273,3 +273,47 @@ def test_signed_distance_sampling_is_bilinear_and_outside_is_far():
     np.testing.assert_allclose(sdf.at(u, v), ref, atol=1e-4)
     far = sdf.at(np.array([0.0, np.nan, 1e9]), np.array([0.0, 5.0, 5.0]))
     assert np.all(far == -1e3)
+
+
+def _exact_bowl(rng) -> np.ndarray:
+    """A bowl's profile (r, z): a parabolic wall from a flat foot, or a spherical cap cut flat;
+    depth 0.3-0.45 of the rim diameter."""
+    R = rng.uniform(6.0, 10.0)
+    d = R * rng.uniform(0.6, 0.9)
+    z = np.linspace(0, d, 16)
+    if rng.random() < 0.5:
+        f = R * rng.uniform(0.3, 0.5)
+        r = f + (R - f) * np.sqrt(z / d)
+    else:
+        rho = (R * R + d * d) / (2 * d)
+        z0 = d * rng.uniform(0.05, 0.15)
+        zz = z0 + z * (d - z0) / d
+        r = np.sqrt(np.maximum(2 * rho * zz - zz * zz, 0.0))
+        z = zz - z0
+    return np.concatenate([[[0, 0]], np.column_stack([r, z]), [[0, z[-1]]]])
+
+
+def test_a_bowls_hidden_foot_is_not_put_too_deep():
+    # Seen from above a bowl's wall hides its foot; the foot is placed a fifth of the way down the
+    # cone of rays that hides it. The quarter-ellipse wall fitted before put it too deep: heights
+    # +5% on average on these bowls (7-8% mean error).
+    rng = np.random.default_rng(3)
+    ratios = []
+    while len(ratios) < 24:
+        pitch = rng.uniform(15.0, 50.0)
+        up = level_camera_up(pitch)
+        prof = _exact_bowl(rng)
+        fwd = np.array([0.0, 0.0, 1.0]) - up * up[2]
+        fwd /= np.linalg.norm(fwd)
+        drop = rng.uniform(20.0, 35.0) * math.tan(math.radians(pitch))
+        base = fwd * rng.uniform(35.0, 50.0) + np.cross(up, fwd) * rng.uniform(-4, 4) - up * drop
+        mask = lathe_silhouette(prof, base, up, CAM)
+        if mask.sum() < 200 or not _in_view(mask):
+            continue
+        fit = fit_upright(mask, CAM, up, base + 3.0 * up, rounded_base=True)
+        assert fit.model == "upright"
+        assert fit.width_cm == pytest.approx(2 * prof[:, 0].max(), rel=0.02)
+        ratios.append(fit.height_cm / np.ptp(prof[:, 1]))
+    err = np.asarray(ratios) - 1.0
+    assert abs(float(np.mean(err))) < 0.03  # no bias either way
+    assert float(np.mean(np.abs(err))) < 0.065

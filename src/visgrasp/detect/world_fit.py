@@ -617,34 +617,35 @@ BASE_CONTACT_MIN = (
 )
 
 
+# where a hidden foot lies between the tangent slice (0) and the apex of the cone that hides it (1)
+HIDDEN_FOOT_FRACTION = 0.25
+
+
 def _hidden_bottom(zs, prof, zb: float, zt: float, r_base: float, r_body: float, D: float):
     """Height of a bottom hidden below a tangent slice (zb, r_base), and its 1-sigma uncertainty.
 
-    Category profile of a bowl-like wall: a quarter ellipse from a flat foot (radius f, horizontal
-    tangent, height z_foot) to the widest radius at the rim (vertical tangent, height zt),
-    r(z) = f + (R - f) sqrt(1 - ((zt - z) / (zt - z_foot))^2), a hemisphere when f = 0. The visible
-    carved profile fixes its depth and foot; the depth is bounded by the tangent slice and by the
-    cone of rays through the slice's front point, which hides everything below it.
+    The lowest outline point is where the ray grazes the wall: below it the wall curves in to the
+    foot inside the cone of rays through the slice's front point, which reaches the axis at z_low
+    (a foot of radius f can sink at most (r_base - f) / r_base of the way there). The foot is put
+    HIDDEN_FOOT_FRACTION of the way from zb to z_low. Bowls differ: on exact parabolic and
+    spherical-cap bowls (depth 0.3-0.45 of the diameter, feet 0.3-0.5 of the rim radius, views
+    15-50 deg down) the true foot lies a median 0.16 of the way (5-95%: -0.36 to 0.38; the slice
+    itself is a little off), heights are unbiased at about 0.19; on the renderer's bowls at about
+    0.27. A quarter-ellipse wall fitted to the visible profile, used before, put the foot too deep
+    on both (heights +5% on the exact bowls, +0.4 cm on rendered ones): the visible wall does not
+    fix the hidden curve's shape, so the fraction is a category prior between the two.
+    When the rim hides the whole wall the depth is the category's, within the cone.
     """
     z_low = zb - r_base * abs(zb) / max(1e-6, D - r_base)  # that cone reaches the axis here
     k_max = int(np.argmax(prof))
-    sel = prof[: k_max + 1] >= 0
-    r_v, z_v = prof[: k_max + 1][sel], zs[: k_max + 1][sel]
-    if len(r_v) < 3 or zt - zb < 0.1 * r_body:
+    n_visible = int(np.sum(prof[: k_max + 1] >= 0))
+    if n_visible < 3 or zt - zb < 0.1 * r_body:
         # seen from so high that the rim hides the whole wall: the category's depth, within the cone
         z_est = float(np.clip(zt - BOWL_DEPTH_FRACTION * 2.0 * r_body, z_low, zb))
         return z_est, (zb - z_low) / math.sqrt(12.0)
-    best = (math.inf, zb)
-    for depth in np.linspace(zt - zb, zt - z_low, 80):
-        s = np.sqrt(np.clip(1.0 - ((zt - z_v) / depth) ** 2, 0.0, 1.0))
-        g = 1.0 - s
-        f = float(np.clip(np.sum((r_v - r_body * s) * g) / max(1e-12, np.sum(g * g)), 0.0, r_base))
-        res = float(np.sum((r_v - r_body * s - f * g) ** 2))
-        if res < best[0]:
-            best = (res, zt - depth)
-    z_est = best[1]
+    z_est = zb + HIDDEN_FOOT_FRACTION * (z_low - zb)
     # uncertainty: a quarter of the range the view leaves open (the model is a category prior)
-    return z_est, 0.25 * (zb - z_low)
+    return float(z_est), 0.25 * (zb - z_low)
 
 
 def _front_contact(dsc: _Discs, z: float, r: float, tol_px: float = 1.0) -> float:
