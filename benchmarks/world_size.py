@@ -9,15 +9,20 @@ sight), glasses pitched 15-50 deg, the marker upright or turned to the glasses (
 +-10 deg pitch), drawn analytically with cv2 (`visgrasp.sim.geometry.lathe_silhouette`), the marker's
 corners projected with 0.2 px noise and the glove IMU exact (`visgrasp.sim.geometry.imu_for_marker`).
 Variant "table free": the table anywhere 0-15 cm below the marker, which breaks the default
-support-plane assumption (`sizing.support_below_marker_cm` = 1.5-5 cm).
+support-plane assumption (`sizing.support_below_marker_cm` = 1.5-5 cm). Each exact row also gives
+the MAPE with every size rescaled to the object's true depth (shape error alone), and the cost of
+`measure_world` per mask. A second rendered set holds bowls only (the category whose foot the
+view hides).
 
-Usage: python benchmarks/world_size.py [--n-exact 80] [--n-render 40] [--seed 5000] [--cache DIR]
+Usage: python benchmarks/world_size.py [--n-exact 80] [--n-render 40] [--n-bowls 20] [--seed 5000]
+       [--cache DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import tempfile
 import time
@@ -98,7 +103,8 @@ SHAPES = (_cup, _bottle, _wine_glass, _bowl)
 
 
 def _exact_scene(rng, table_free: bool):
-    """(category, mask, true (w, h), marker corners, rvec, tvec, imu) of one exact scene, or None."""
+    """(category, mask, true (w, h), marker corners, rvec, tvec, imu, world up, true horizontal
+    distance camera -> object axis) of one exact scene, or None."""
     pitch = rng.uniform(15.0, 50.0)
     up = level_camera_up(pitch)
     mu, mv = rng.uniform(0.55, 0.72) * CAM.width, rng.uniform(0.5, 0.68) * CAM.height
@@ -137,23 +143,25 @@ def _exact_scene(rng, table_free: bool):
         return None
     corners = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + t_m
     px = CAM.project(corners) + rng.normal(0.0, 0.2, (4, 2))
-    return cat, mask, true, px, rvec, t_m, imu_for_marker(rvec, pitch), up
+    axis_cm = float(np.hypot(along, lateral))  # the axis (a ball's centre) from the camera, level
+    return cat, mask, true, px, rvec, t_m, imu_for_marker(rvec, pitch), up, axis_cm
 
 
 def run_exact(n: int, seed: int, table_free: bool, sizing: SizingConfig | None = None) -> dict:
     rng = np.random.default_rng([seed, int(table_free)])
     sizer = ArucoSizer(ArucoConfig(), CAM, sizing or SizingConfig())
     ape, by_cat, up_err, pose_bad, amb, fails, times = [], defaultdict(list), [], 0, 0, 0, []
+    ape_true_depth = []
     done = 0
     while done < n:
         sc = _exact_scene(rng, table_free)
         if sc is None:
             continue
-        cat, mask, true, px, rvec, t_m, imu, up = sc
+        cat, mask, true, px, rvec, t_m, imu, up, axis_cm = sc
         done += 1
-        t0 = time.perf_counter()
         try:
             mk = sizer.pose_from_corners(px, 0, imu=imu)
+            t0 = time.perf_counter()
             size = sizer.measure_world(mask, cat, mk)
         except VisgraspError:
             fails += 1
@@ -166,10 +174,15 @@ def run_exact(n: int, seed: int, table_free: bool, sizing: SizingConfig | None =
         a = abs(size.width_cm * size.height_cm / (true[0] * true[1]) - 1) * 100
         ape.append(a)
         by_cat[cat].append(a)
+        k = axis_cm / size.depth_cm  # the same silhouette at the true depth: sizes scale with it
+        ape_true_depth.append(
+            abs(k * k * size.width_cm * size.height_cm / (true[0] * true[1]) - 1) * 100
+        )
     return {
         "n": done,
         "mape": float(np.mean(ape)),
         "median": float(np.median(ape)),
+        "mape_true_depth": float(np.mean(ape_true_depth)),
         "fails": fails,
         "per_cat": {k: (len(v), float(np.mean(v))) for k, v in sorted(by_cat.items())},
         "up_err_median": float(np.median(up_err)),
@@ -177,26 +190,35 @@ def run_exact(n: int, seed: int, table_free: bool, sizing: SizingConfig | None =
         "pose_bad": pose_bad,
         "ambiguous": amb,
         "ms": 1000 * float(np.mean(times)),
+        "ms_p95": 1000 * float(np.percentile(times, 95)),
     }
 
 
-def run_render(n: int, seed: int, cache: Path | None) -> dict:
+def run_render(
+    n: int, seed: int, cache: Path | None, categories: list[str] | None = None, all_methods=True
+) -> dict:
     from visgrasp.eval.dataset import load_dataset
     from visgrasp.eval.runner import evaluate
-    from visgrasp.sim.render import render_dataset
+    from visgrasp.sim.render import SceneConfig, render_dataset
 
+    tag = "-".join(categories) if categories else "all"
     out = (cache or Path(tempfile.mkdtemp(prefix="visgrasp-world-"))) / f"render-{seed}-{n}"
+    if categories:
+        out = out.with_name(out.name + "-" + tag.replace(" ", "_"))
     if not (out / "annotations.json").exists():
         t0 = time.perf_counter()
-        render_dataset(out, n, seed)
-        print(f"rendered {n} scenes in {time.perf_counter() - t0:.0f} s", flush=True)
+        # only the categories asked for: no Table 3 objects either
+        cfg = SceneConfig(categories=categories, paper_object_fraction=0.0) if categories else None
+        render_dataset(out, n, seed, cfg=cfg)
+        print(f"rendered {n} scenes ({tag}) in {time.perf_counter() - t0:.0f} s", flush=True)
     ds = load_dataset(out)
     res = {}
-    for label, sizing, world in (
+    methods = (
         ("mask, world fit", "mask", "on"),
         ("mask, marker plane + shape priors", "mask", "off"),
         ("bbox (Eq. 6-9, fronto)", "bbox", "on"),
-    ):
+    )
+    for label, sizing, world in methods if all_methods else methods[:1]:
         res[label] = evaluate(ds, "oracle", sizing, material="given", world=world)
     return {"n": len(ds), "results": res, "path": out}
 
@@ -209,9 +231,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n-exact", type=int, default=80)
     ap.add_argument("--n-render", type=int, default=40)
+    ap.add_argument("--n-bowls", type=int, default=20, help="rendered bowl-only scenes (0: none)")
     ap.add_argument("--seed", type=int, default=5000)
     ap.add_argument("--cache", type=Path, default=None, help="keep the rendered set here")
     args = ap.parse_args()
+    load = [os.getloadavg()]
+    niceness = os.nice(0)
 
     ex = {}
     for label, free, sizing in (
@@ -224,11 +249,20 @@ def main() -> int:
     rd = run_render(args.n_render, args.seed, args.cache)
     for k, r in rd["results"].items():
         print(k, r["size_mape_pct"], r["size_mape_pct_per_category"], flush=True)
+    bw = None
+    if args.n_bowls > 0:
+        bw = run_render(args.n_bowls, args.seed + 3000, args.cache, ["bowl"], all_methods=False)
+        r = bw["results"]["mask, world fit"]
+        print("bowls", r["size_mape_pct"], flush=True)
+    load.append(os.getloadavg())
 
     lines = [
         "## World sizing: the object's own size (issue 10)",
         "",
         stamp(),
+        f"Run at niceness {niceness}; load average (1/5/15 min) {load[0][0]:.1f}/{load[0][1]:.1f}/"
+        f"{load[0][2]:.1f} at the start, {load[-1][0]:.1f}/{load[-1][1]:.1f}/{load[-1][2]:.1f} at "
+        "the end (2 cores shared): the ms figures are under that load.",
         "",
         "Size MAPE is on the w*h area against the object's own size (widest extent across its axis x "
         "extent along it), with oracle masks. The world fit is `ArucoSizer.measure_world` "
@@ -240,13 +274,15 @@ def main() -> int:
         "+-20 deg yaw / +-10 deg pitch and 0.2 px corner noise, exact full IMU orientation, objects "
         "on the table beside the glove with depth offsets +-5 cm):",
         "",
-        "| scenes | size MAPE | median | per category | world up error median / 95th pct | poses > 5 deg off | ambiguous | ms/fit |",
-        "|---|---|---|---|---|---|---|---|",
+        "| scenes | size MAPE | median | at the true depth | per category | world up error median / 95th pct | poses > 5 deg off | ambiguous | ms per mask (mean / 95th pct) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for label, r in ex.items():
         lines.append(
-            f"| {label} | {r['mape']:.1f}% (n={r['n'] - r['fails']}) | {r['median']:.1f}% | {_fmt_cat(r['per_cat'])} "
-            f"| {r['up_err_median']:.2f} / {r['up_err_p95']:.2f} deg | {r['pose_bad']} | {r['ambiguous']} | {r['ms']:.0f} |"
+            f"| {label} | {r['mape']:.1f}% (n={r['n'] - r['fails']}) | {r['median']:.1f}% "
+            f"| {r['mape_true_depth']:.1f}% | {_fmt_cat(r['per_cat'])} "
+            f"| {r['up_err_median']:.2f} / {r['up_err_p95']:.2f} deg | {r['pose_bad']} | {r['ambiguous']} "
+            f"| {r['ms']:.0f} / {r['ms_p95']:.0f} |"
         )
     lines += [
         "",
@@ -262,13 +298,27 @@ def main() -> int:
         lines.append(
             f"| {label} | {r['size_mape_pct']:.1f}% (n={r['n_sized']}) | {pc} | {r['weight_mape_pct']:.1f}% |"
         )
+    if bw is not None:
+        r = bw["results"]["mask, world fit"]
+        pc = ", ".join(f"{k} {v:.1f}%" for k, v in r["size_mape_pct_per_category"].items())
+        lines += [
+            "",
+            f"**Rendered bowls only** ({bw['n']} scenes from seed {args.seed + 3000}, otherwise the "
+            f"same geometry): mask, world fit {r['size_mape_pct']:.1f}% (n={r['n_sized']}; {pc}), "
+            f"weight MAPE {r['weight_mape_pct']:.1f}%.",
+        ]
     lines += [
         "",
         "The support-plane cue (the table 1.5-5 cm below the marker's centre, the glove resting on "
         "or hovering just above it) narrows the object's depth; where the table is elsewhere the cue "
         "is wrong or rejected (its bound does not overlap the +-5 cm depth bound) and the depth is "
         "the marker's range with its +-5 cm uncertainty, which alone costs about 2 x 2.5/40 = 12% of "
-        "area on average at 40 cm.",
+        'area on average at 40 cm. "At the true depth" rescales each size to the object\'s true '
+        "distance: what is left is the fit's own error (shape, world up, a bowl's hidden foot). A "
+        "silhouette with a known world up fixes the object only up to a scale about the camera (every "
+        "image cue, the rim ellipse's eccentricity included, is the same for the object twice as big "
+        "twice as far), so the gap between the two columns is the depth, and without the support cue "
+        "(the table elsewhere) only the marker's range bounds it.",
     ]
     write_section("world-size", "\n".join(lines))
     print("wrote the world-size section of docs/benchmarks.md")
