@@ -492,8 +492,8 @@ def fit_upright(
     facing the camera); its unknown offset is the caller's uncertainty.
 
     With ``rounded_base`` (bowls: `ROUNDED_BASE`) and a lowest outline point that is not a flat
-    base's front arc (the rounded wall hides the foot), the hidden bottom comes from a bowl's
-    profile fitted to the visible wall (`_hidden_bottom`). Cups, bottles and glasses stand on flat
+    base's front arc (the rounded wall hides the foot), the hidden bottom is placed inside the cone
+    of rays that hides it (`_hidden_bottom`). Cups, bottles and glasses stand on flat
     bases (a chamfer at the base touches the outline less, but hides next to nothing).
     """
     pm = prepare_mask(mask, camera)
