@@ -293,7 +293,7 @@ class Pipeline:
         run.image, run.colourless = img, is_colourless(img)
         h, w = img.shape[:2]
         run.state["image_size"] = (w, h)
-        run.camera = self._camera_for(w, h, run.warnings)
+        run.camera = self.camera_for(w, h, run.warnings)
 
     def _set_up(self, stage: str, state: dict) -> None:
         """What a stage needs built on first use, timed apart from the frame (`model_load`)."""
@@ -307,7 +307,7 @@ class Pipeline:
     def _marker_stage(self, run: _Run) -> MarkerPose:
         with self._lock:
             img, cam = run.frame()
-            marker = self._detect_marker(img, run.imu, cam)
+            marker = self.find_marker(img, run.imu, cam)
             run.state["marker"] = marker
             run.warnings.extend(self.marker_detector.marker_warnings(marker))
         return marker
@@ -403,6 +403,25 @@ class Pipeline:
     # its cost: docs/benchmarks.md); None searches the full frame only.
     marker_coarse_scale: float | None = 0.5
 
+    def find_marker(
+        self,
+        img: np.ndarray,
+        imu: ImuReading | None,
+        camera: Camera,
+        roi: tuple[int, int, int, int] | None = None,
+        finder: Any | None = None,
+    ) -> MarkerPose:
+        """The glove's marker in `img` (colour or grey) seen by `camera`, searched coarse-to-fine
+        (`marker_coarse_scale`), in `roi` (x0, y0, x1, y1) first when given. ``finder`` replaces
+        this pipeline's marker detector (a caller's own, e.g. a second thread's); without one the
+        search holds this pipeline's lock, as the marker stage does."""
+        if finder is not None:
+            return locate_marker(finder, img, imu, camera, self.marker_coarse_scale, roi)
+        with self._lock:
+            return locate_marker(
+                self.marker_detector, img, imu, camera, self.marker_coarse_scale, roi
+            )
+
     def _detect_marker(
         self,
         img: np.ndarray,
@@ -411,8 +430,14 @@ class Pipeline:
         roi: tuple[int, int, int, int] | None = None,
         sizer: Any | None = None,
     ) -> MarkerPose:
-        finder = sizer or self.marker_detector
-        return locate_marker(finder, img, imu, camera, self.marker_coarse_scale, roi)
+        # the old private name (tests and a user's old code): `find_marker`
+        return self.find_marker(img, imu, camera, roi, finder=sizer)
+
+    def camera_for(self, width: int, height: int, warnings: list[str] | None = None) -> Camera:
+        """The camera for a `width` x `height` image: the configured one, or its intrinsics
+        rescaled when `camera.scale_to_image` allows it (a note appended to ``warnings``);
+        ConfigError otherwise."""
+        return self._camera_for(width, height, [] if warnings is None else warnings)
 
     def _camera_for(self, w: int, h: int, warnings: list[str]) -> Camera:
         cam = self.camera

@@ -414,14 +414,12 @@ class Streamer:
         t = time.perf_counter()
         grey = _grey(img)  # once, for the marker search and the tracker
         try:
-            camera = pipe._camera_for(w, h, base["warnings"])
-            if self._sizer is not None:
-                marker = pipe._detect_marker(
-                    grey, imu, camera, roi=self._marker_roi(w, h), sizer=self._sizer
-                )
-            else:
-                with pipe._lock:  # searched next to where it was (then the whole frame)
-                    marker = pipe._detect_marker(grey, imu, camera, roi=self._marker_roi(w, h))
+            camera = pipe.camera_for(w, h, base["warnings"])
+            # searched next to where it was (then the whole frame); with the stream's own finder
+            # (background detection) it never waits for the pipeline's lock
+            marker = pipe.find_marker(
+                grey, imu, camera, roi=self._marker_roi(w, h), finder=self._sizer
+            )
             base["warnings"].extend(pipe.marker_detector.marker_warnings(marker))
         except MarkerError as exc:
             self.track, self._need_detect, self._last_marker = (

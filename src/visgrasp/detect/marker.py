@@ -174,6 +174,53 @@ def refine_corners_by_edges(
     return c
 
 
+def levenberg_marquardt(
+    fun, x0: np.ndarray, scale: np.ndarray, max_iter: int = 100, tol: float = 1e-10
+) -> np.ndarray | None:
+    """The x near ``x0`` minimising ``|fun(x)|^2`` (a small dense problem: the marker pose's six
+    parameters), by Levenberg-Marquardt in the variables scaled by ``scale``, with central
+    difference Jacobians; None when it does not converge. Written here rather than taken from
+    scipy.optimize, whose import costs more than a cold `visgrasp run`'s whole marker stage."""
+    x = np.asarray(x0, dtype=float).copy()
+    scale = np.asarray(scale, dtype=float)
+    r = np.asarray(fun(x), dtype=float)
+    cost = float(r @ r)
+    if not math.isfinite(cost):
+        return None
+    damping = 1e-3
+    for _ in range(max_iter):
+        jac = np.empty((r.size, x.size))
+        for j in range(x.size):  # central differences, in the scaled variables
+            step = np.zeros_like(x)
+            step[j] = 1e-6 * scale[j]
+            diff = np.asarray(fun(x + step), dtype=float) - np.asarray(fun(x - step), dtype=float)
+            jac[:, j] = diff / 2e-6
+        grad = jac.T @ r
+        if float(np.max(np.abs(grad))) <= tol * max(1.0, cost):
+            return x
+        normal = jac.T @ jac
+        diag = np.maximum(np.diag(normal), 1e-12)
+        while True:
+            try:
+                dz = np.linalg.solve(normal + damping * np.diag(diag), -grad)
+            except np.linalg.LinAlgError:
+                return None
+            x_new = x + scale * dz
+            r_new = np.asarray(fun(x_new), dtype=float)
+            cost_new = float(r_new @ r_new)
+            if math.isfinite(cost_new) and cost_new <= cost:
+                break
+            damping *= 10.0
+            if damping > 1e12:  # no downhill step left: x is the minimum to this precision
+                return x
+        done = cost - cost_new <= tol * cost or float(np.max(np.abs(dz))) <= tol
+        x, r, cost = x_new, r_new, cost_new
+        damping = max(damping / 10.0, 1e-12)
+        if done:
+            return x
+    return None
+
+
 @dataclass(frozen=True)
 class _PoseCandidate:
     rvec: np.ndarray
@@ -447,8 +494,6 @@ class MarkerDetector:
         """The pose that fits the corners (to corner_noise_px) with the least camera roll implied
         by it and the IMU (to camera_roll_std_deg): a nearly face-on marker's tilt is poorly fixed
         by its corners, and level glasses are the likelier explanation within that freedom."""
-        from scipy.optimize import least_squares
-
         cfg = self.config
         sig_px = max(cfg.corner_noise_px, 1e-3)
 
@@ -459,14 +504,12 @@ class MarkerDetector:
             return np.append(r_px, camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg)
 
         x0 = np.concatenate([cand.rvec, cand.tvec])
-        sol = least_squares(
-            resid, x0, method="lm", x_scale=np.array([0.01, 0.01, 0.01, 0.1, 0.1, 1.0])
-        )
-        if not sol.success:
+        x = levenberg_marquardt(resid, x0, np.array([0.01, 0.01, 0.01, 0.1, 0.1, 1.0]))
+        if x is None:
             return cand
-        proj, _ = cv2.projectPoints(self._object_points, sol.x[:3], sol.x[3:], cam.K, cam.dist)
+        proj, _ = cv2.projectPoints(self._object_points, x[:3], x[3:], cam.K, cam.dist)
         err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img_pts) ** 2, axis=1))))
-        return _PoseCandidate(sol.x[:3].copy(), sol.x[3:].copy(), err)
+        return _PoseCandidate(x[:3].copy(), x[3:].copy(), err)
 
     def _implausibility(self, up_cam: np.ndarray) -> float:
         """Degrees by which glasses seeing world up as ``up_cam`` are rolled or pitched out of range."""

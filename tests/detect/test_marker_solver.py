@@ -1,0 +1,98 @@
+"""The marker pose's own Levenberg-Marquardt solver: the minimum scipy's MINPACK `lm` finds (on a
+test function and on the demo frame's level-prior refinement), and no scipy.optimize import in
+the marker stage.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from visgrasp.detect import marker as M
+from visgrasp.records import ImuReading
+
+DATA = resources.files("visgrasp") / "data"
+SRC = Path(__file__).resolve().parents[2] / "src"
+
+
+def test_levenberg_marquardt_finds_the_least_squares_minimum():
+    least_squares = pytest.importorskip("scipy.optimize").least_squares
+    t = np.linspace(0.0, 3.0, 25)
+    y = 2.5 * np.exp(-1.3 * t) + 0.4 + 0.01 * np.sin(7 * t)  # not an exact fit: a residual remains
+
+    def resid(p):
+        return p[0] * np.exp(-p[1] * t) + p[2] - y
+
+    x0 = np.array([1.0, 0.5, 0.0])
+    got = M.levenberg_marquardt(resid, x0, np.array([1.0, 1.0, 1.0]))
+    ref = least_squares(resid, x0, method="lm", xtol=1e-14, ftol=1e-14, gtol=1e-14).x
+    assert got is not None
+    assert got == pytest.approx(ref, abs=1e-7)
+    assert float(resid(got) @ resid(got)) > 1e-5  # the minimum, not a zero
+
+
+def test_levenberg_marquardt_says_when_it_cannot_start():
+    assert M.levenberg_marquardt(lambda x: np.array([np.nan]), np.zeros(2), np.ones(2)) is None
+
+
+def test_the_demo_marker_pose_is_scipys_to_a_micrometre():
+    least_squares = pytest.importorskip("scipy.optimize").least_squares
+    img = cv2.imread(str(DATA / "demo_fpv.jpg"))
+    imu = ImuReading.model_validate_json((DATA / "demo_imu.json").read_text())
+    det = M.MarkerDetector()
+    seen = []
+    own = M.MarkerDetector._refine_level
+
+    def with_scipy(self, cand, img_pts, cam, imu):
+        # the refinement before the solver was written here: the same residual through MINPACK
+        cfg = self.config
+
+        def resid(x):
+            proj, _ = cv2.projectPoints(self._object_points, x[:3], x[3:], cam.K, cam.dist)
+            r_px = (proj.reshape(-1, 2) - img_pts).ravel() / max(cfg.corner_noise_px, 1e-3)
+            up = M.camera_up_from_imu(cv2.Rodrigues(x[:3])[0], imu, cfg.marker_mount_yaw_deg)
+            return np.append(r_px, M.camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg)
+
+        x0 = np.concatenate([cand.rvec, cand.tvec])
+        x = least_squares(resid, x0, method="lm", x_scale=[0.01, 0.01, 0.01, 0.1, 0.1, 1.0]).x
+        seen.append(own(self, cand, img_pts, cam, imu))
+        return M._PoseCandidate(x[:3], x[3:], seen[-1].error_px)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(M.MarkerDetector, "_refine_level", with_scipy)
+    try:
+        ref = det.detect_marker(img, imu=imu)
+    finally:
+        mp.undo()
+    got = det.detect_marker(img, imu=imu)
+    assert seen  # the refinement ran on this frame
+    assert np.allclose(got.rvec, ref.rvec, atol=1e-5)
+    assert np.allclose(got.tvec_cm, ref.tvec_cm, atol=1e-4)  # cm: a micrometre
+    assert got.pose_choice == ref.pose_choice and got.world_up_source == ref.world_up_source
+
+
+def test_the_marker_stage_does_not_import_scipy_optimize():
+    code = (
+        "import sys, cv2; from visgrasp.detect.marker import MarkerDetector; "
+        "from visgrasp.records import ImuReading; from importlib import resources; "
+        "d = resources.files('visgrasp') / 'data'; "
+        "imu = ImuReading.model_validate_json((d / 'demo_imu.json').read_text()); "
+        "m = MarkerDetector().detect_marker(cv2.imread(str(d / 'demo_fpv.jpg')), imu=imu); "
+        "print(m.world_up_source, 'scipy.optimize' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "PYTHONPATH": str(SRC)},
+    )
+    source, imported = out.stdout.split()
+    assert source == "imu" and imported == "False"
