@@ -33,7 +33,7 @@ from .errors import (
     from_validation,
 )
 from .images import is_colourless, load_image
-from .physics.conservative import conservative_note, plan_conservative
+from .physics.conservative import conservative_choice, conservative_note, plan_conservative
 from .physics.force import ForcePlanner
 from .physics.weight import WeightModel
 from .records import (
@@ -124,6 +124,13 @@ class Pipeline:
                 target=self._load_detector, daemon=True, name="visgrasp-detector-load"
             )
             self._detector_loader.start()
+        if load_in_background and self.prefetch_imports:
+            threading.Thread(
+                target=_prefetch,
+                args=(self.prefetch_imports,),
+                daemon=True,
+                name="visgrasp-prefetch",
+            ).start()
         if material_classifier is None and load_default_material_classifier:
             if load_in_background and self.config.material.checkpoint is None:
                 # the classifier's load (ONNX Runtime's session, or torch's import) overlaps the
@@ -136,6 +143,11 @@ class Pipeline:
                 self._material_loader.start()
             else:
                 self._load_material()
+
+    # Modules a run imports late that a background load imports ahead (docs/benchmarks.md, cold
+    # start): scipy.special (the quantile planner's normal CDF) is a tenth of a cold run, and the
+    # main thread's OpenCV work before the plan stage releases the GIL for it.
+    prefetch_imports: tuple[str, ...] = ("scipy.special",)
 
     def _load_material(self) -> None:
         self._material_classifier, self._material_load_note = _load_material_classifier(self.config)
@@ -353,7 +365,22 @@ class Pipeline:
     def _weight_stage(self, run: _Run) -> WeightEstimate:
         category, size, mat = run.state["target"].category, run.state["size"], run.state["material"]
         adjust = plan_for_upper_bound if run.state["occlusion"].occluded else None
-        if mat.source == "conservative":
+        if mat.source == "conservative" and self.config.force.planning == "quantile":
+            # the plan stage's quantile planner makes its own plan for the worst material: only
+            # the material, its weight and the cap are needed here, not a plan per material
+            mat, weight, cap_n = conservative_choice(
+                category,
+                size,
+                mat,
+                run.imu,
+                self.weight_model,
+                self.planner,
+                materials=self._known_materials(),
+                adjust_weight=adjust,
+            )
+            run.state["material"] = mat
+            run.warnings.append(conservative_note(mat, None, cap_n))
+        elif mat.source == "conservative":
             mat, weight, run.plan = plan_conservative(
                 category,
                 size,
@@ -584,6 +611,16 @@ def _result(state: dict) -> GraspResult:
         timings_ms=state.get("timings_ms", {}),
         warnings=state.get("warnings", []),
     )
+
+
+def _prefetch(modules: tuple[str, ...]) -> None:
+    import importlib
+
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError:  # the stage that needs it raises its own error when it runs
+            pass
 
 
 def _load_material_classifier(config: PipelineConfig):
