@@ -55,15 +55,38 @@ def _set_threads(n: int | None) -> None:
     torch.set_num_threads(n if n is not None else cores)
 
 
-# (name, marker coarse-to-fine scale, OpenCV + torch threads, material backend); each row is
-# measured against the one above it
+def _planned_all(*args, **kw):
+    """The weight stage's conservative choice as it was made before: a plan per material, of
+    which only the material, its weight and the cap were kept (the quantile planner replans)."""
+    from visgrasp.physics.conservative import plan_conservative
+
+    mat, weight, plan = plan_conservative(*args, **kw)
+    return mat, weight, plan.force_cap_n
+
+
+# (name, marker coarse-to-fine scale, OpenCV + torch threads, material backend, the weight
+# stage plans every material first); each row is measured against the one above it
 LEVERS = [
-    ("full-frame marker search, material on torch, default threads (before)", None, None, "torch"),
-    ("+ marker found on the frame at 1/2, read at full resolution", 0.5, None, "torch"),
-    ("+ material classifier on ONNX Runtime (1 thread)", 0.5, None, "onnxruntime"),
-    ("+ one thread for OpenCV (and torch)", 0.5, 1, "onnxruntime"),
+    (
+        "full-frame marker search, material on torch, default threads (before)",
+        None,
+        None,
+        "torch",
+        True,
+    ),
+    ("+ marker found on the frame at 1/2, read at full resolution", 0.5, None, "torch", True),
+    ("+ material classifier on ONNX Runtime (1 thread)", 0.5, None, "onnxruntime", True),
+    (
+        "+ weight stage: the conservative material without a plan per material",
+        0.5,
+        None,
+        "onnxruntime",
+        False,
+    ),
+    ("+ marker found on the frame at 1/4 (not 1/2)", 0.25, None, "onnxruntime", False),
+    ("+ one thread for OpenCV (and torch)", 0.5, 1, "onnxruntime", False),
 ]
-KEPT = 2  # the row of the package's defaults
+KEPT = 3  # the row of the package's defaults
 
 
 def measure_levers(
@@ -71,10 +94,14 @@ def measure_levers(
 ) -> dict[str, dict[str, list[float]]]:
     out: dict[str, dict[str, list[float]]] = {name: {} for name, *_ in LEVERS}
     results = {}
+    import visgrasp.pipeline as P
+
+    choice = P.conservative_choice
     for _ in range(rounds):
-        for name, scale, threads, backend in LEVERS:
+        for name, scale, threads, backend, plan_all in LEVERS:
             pipe.marker_coarse_scale = scale
             pipe.material_classifier = classifiers[backend]
+            P.conservative_choice = _planned_all if plan_all else choice  # type: ignore[assignment]
             _set_threads(threads)
             r = pipe.run(img, imu)
             results.setdefault(name, r)
@@ -91,6 +118,7 @@ def measure_levers(
         ):
             print(f"warning: '{name}' changes the result", file=sys.stderr)
             out[name]["_changed"] = [1.0]
+    P.conservative_choice = choice  # type: ignore[assignment]
     return out
 
 
@@ -207,9 +235,14 @@ def _stream_rows(cols: list[dict]) -> list[str]:
     ]
 
 
-def grabcut_sides(sides=(200, 160, 128, 96)) -> list[str]:
-    """GrabCut's working size (the crop's longer side) against time and size error on the committed
-    FPV set (tests/data/fpv: the true target boxes, the marker as detected)."""
+# (crop's longer side px, GrabCut iterations); the first is the package's default
+GRABCUT_VARIANTS = [(200, 3), (200, 2), (200, 1), (160, 3), (128, 3), (96, 3)]
+
+
+def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
+    """GrabCut's working size (the crop's longer side) and iteration count against time, size
+    error, and the change from the default's mask and size, on the committed FPV set
+    (tests/data/fpv: the true target boxes, the marker as detected)."""
     from visgrasp.detect.sizing import ArucoSizer, refine_mask_in_box
     from visgrasp.errors import MarkerError
     from visgrasp.eval.dataset import load_dataset
@@ -228,36 +261,40 @@ def grabcut_sides(sides=(200, 160, 128, 96)) -> list[str]:
         items.append(
             (img, marker, Detection(category=t.category, bbox_xyxy=t.bbox_xyxy), t.size_cm)
         )
-    rows = []
+    times: dict[tuple, list[float]] = {v: [] for v in variants}
+    got: dict[tuple, list] = {v: [] for v in variants}  # (mask, width, height) per image
     for _round in range(2):  # two interleaved passes; the timing is the median over both
-        for side in sides:
-            for img, marker, det, truth in items:
+        for v in variants:
+            side, iters = v
+            for img, marker, det, _truth in items:
                 a = time.perf_counter()
-                mask = refine_mask_in_box(img, det.bbox_xyxy, max_side_px=side)
-                ms = (time.perf_counter() - a) * 1000.0
-                size = sizer.measure(det, marker, mask=mask, camera=ds.camera)
-                rows.append(
-                    (
-                        side,
-                        ms,
-                        abs(size.width_cm - truth[0]) / truth[0],
-                        abs(size.height_cm - truth[1]) / truth[1],
-                    )
-                )
+                mask = refine_mask_in_box(img, det.bbox_xyxy, iterations=iters, max_side_px=side)
+                times[v].append((time.perf_counter() - a) * 1000.0)
+                if _round == 0:
+                    size = sizer.measure(det, marker, mask=mask, camera=ds.camera)
+                    got[v].append((mask, size.width_cm, size.height_cm))
+    ref = got[variants[0]]
     out = []
-    for side in sides:
-        r = [x for x in rows if x[0] == side]
-        mape = 100.0 * float(np.mean([x[2] for x in r] + [x[3] for x in r]))
+    for v in variants:
+        errs, change, ious = [], [], []
+        for (mask, w, h), (rmask, rw, rh), (*_, truth) in zip(got[v], ref, items):
+            errs += [abs(w - truth[0]) / truth[0], abs(h - truth[1]) / truth[1]]
+            change.append(max(abs(w - rw) / rw, abs(h - rh) / rh))
+            ious.append((mask & rmask).sum() / max(1, (mask | rmask).sum()))
+        default = " (default)" if v == variants[0] else ""
         out.append(
-            f"| {side}{' (default)' if side == 200 else ''} | {statistics.median(x[1] for x in r):.1f} | "
-            f"{mape:.2f} |"
+            f"| {v[0]} | {v[1]}{default} | {statistics.median(times[v]):.1f} | "
+            f"{100.0 * float(np.mean(errs)):.2f} | {100.0 * max(change):.1f} | "
+            f"{sum(c > 0.02 for c in change)} | {min(ious):.3f} |"
         )
     return [
-        f"GrabCut's working size on the {len(items)} committed FPV images (true boxes): the mask's cost "
-        "against the size error (mean of |width| and |height| relative errors)",
+        f"GrabCut's working size and iterations on the {len(items)} committed FPV images (true "
+        "boxes): the mask's cost against the size error (mean of |width| and |height| relative "
+        "errors) and against the default's own mask and size",
         "",
-        "| crop's longer side px | GrabCut median ms | size MAPE % |",
-        "|---|---|---|",
+        "| crop's longer side px | iterations | GrabCut median ms | size MAPE % | largest size "
+        "change vs default % | images whose size moves > 2% | smallest mask IoU with default |",
+        "|---|---|---|---|---|---|---|",
         *out,
     ]
 
@@ -284,6 +321,22 @@ print("COLD", time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF)
 """
 # the same, with the cyclic garbage collector left on (visgrasp run pauses it)
 COLD_GC_CODE = "import gc\ngc.disable = lambda: None\n" + COLD_CODE
+# the same without importing scipy.special ahead in a thread
+COLD_NO_PREFETCH_CODE = COLD_CODE.replace(
+    "from visgrasp.cli import main",
+    "from visgrasp.pipeline import Pipeline\nPipeline.prefetch_imports = ()\nfrom visgrasp.cli import main",
+)
+# ... and with the marker's level-prior refinement through scipy.optimize's MINPACK, as before
+COLD_SCIPY_MARKER_CODE = COLD_NO_PREFETCH_CODE.replace(
+    "from visgrasp.cli import main",
+    """import visgrasp.detect.marker as _m
+def _lm(fun, x0, scale, **kw):
+    from scipy.optimize import least_squares
+    sol = least_squares(fun, x0, method="lm", x_scale=scale)
+    return sol.x if sol.success else None
+_m.levenberg_marquardt = _lm
+from visgrasp.cli import main""",
+)
 RUN_ARGS = ["run", IMAGE, "--imu", IMU_FILE, "--json"]
 COLD_FIRST = (
     "`visgrasp run demo.jpg --imu demo_imu.json --json`, first use: empty cache "
@@ -329,6 +382,18 @@ COLD_VARIANTS = [
         "`visgrasp run ... --material metal` (no classifier loaded)",
         COLD_CODE,
         [*RUN_ARGS, "--material", "metal"],
+    ),
+    (
+        "`visgrasp run ...`, the marker refined through scipy.optimize, scipy.special imported "
+        "when the plan needs it (before)",
+        COLD_SCIPY_MARKER_CODE,
+        RUN_ARGS,
+    ),
+    (
+        "`visgrasp run ...`, the marker refined by its own solver, scipy.special imported when "
+        "the plan needs it",
+        COLD_NO_PREFETCH_CODE,
+        RUN_ARGS,
     ),
 ]
 
@@ -490,6 +555,15 @@ def detector_rows(img: np.ndarray, rounds: int) -> list[str]:
     first_ms = (time.perf_counter() - t) * 1000.0
     warm: dict[int, list[float]] = {1: [], cores: []}
     same = True
+    # the same graph with OpenCV's Winograd convolutions off (its 3x3 fast path; MobileNet's
+    # 3x3 layers are depthwise, which it does not take)
+    nowino = SsdMobileNetDetector(DetectorConfig())
+    has_wino = hasattr(nowino.net, "enableWinograd")
+    if has_wino:
+        nowino.net.enableWinograd(False)
+        nowino.detect(img)
+    wino: list[float] = []
+    blob: list[float] = []
     for _ in range(rounds):
         for th in warm:
             cv2.setNumThreads(th)
@@ -497,6 +571,14 @@ def detector_rows(img: np.ndarray, rounds: int) -> list[str]:
             got = det.detect(img)
             warm[th].append((time.perf_counter() - t) * 1000.0)
             same = same and got == first
+        if has_wino:
+            t = time.perf_counter()
+            got = nowino.detect(img)
+            wino.append((time.perf_counter() - t) * 1000.0)
+            same = same and got == first
+        t = time.perf_counter()
+        cv2.dnn.blobFromImage(img, 1.0, tuple(det.config.input_size), (0, 0, 0), True, False)
+        blob.append((time.perf_counter() - t) * 1000.0)
     cv2.setNumThreads(cores)
     rows = [
         f"| graph load (`readNetFromTensorflow`) | {load_ms:.0f} |",
@@ -507,8 +589,16 @@ def detector_rows(img: np.ndarray, rounds: int) -> list[str]:
         f"| warm forward, {th} OpenCV thread{'s' if th > 1 else ''} | {statistics.median(v):.1f} |"
         for th, v in warm.items()
     ]
+    if wino:
+        rows.append(
+            f"| warm forward, {cores} OpenCV threads, Winograd off | {statistics.median(wino):.1f} |"
+        )
+    rows.append(
+        "| of which the input blob (resize of the 1280x720 frame, BGR to RGB) | "
+        f"{statistics.median(blob):.2f} |"
+    )
     if not same:
-        rows.append("| (the thread counts gave different detections) | |")
+        rows.append("| (the settings gave different detections) | |")
     return rows
 
 
@@ -564,9 +654,11 @@ def main() -> None:
         tot, mk = statistics.median(s["total"]), statistics.median(s["marker"])
         vs = "" if prev is None else f"{(tot - prev) / prev:+.0%}"
         changed = " (changes the result)" if "_changed" in s else ""
+        wp = statistics.median(a + b for a, b in zip(s["weight"], s["plan"]))
         lever_rows.append(
             f"| {name}{changed} | {mk:.1f} | {statistics.median(s['detect']):.1f} | "
-            f"{statistics.median(s['size']):.1f} | {statistics.median(s['material']):.1f} | {tot:.1f} | {vs} |"
+            f"{statistics.median(s['size']):.1f} | {statistics.median(s['material']):.1f} | "
+            f"{statistics.median(s['weight']):.1f} | {wp:.1f} | {tot:.1f} | {vs} |"
         )
         prev = tot
     # the package's defaults from here on: coarse-to-fine marker search, ONNX Runtime, default
@@ -602,7 +694,9 @@ def main() -> None:
         st_busy_bg = measure_stream(
             pipe, frames[: max(30, args.frames // 2)], imu, args.detect_every, background=True
         )
-        cold_busy = measure_cold(args.cold, cache, [COLD_VARIANTS[0], COLD_VARIANTS[5]])
+        cold_busy = measure_cold(
+            args.cold, cache, [COLD_VARIANTS[0], COLD_VARIANTS[-2], COLD_VARIANTS[5]]
+        )
     finally:
         for p in spinners:
             p.terminate()
@@ -626,7 +720,7 @@ def main() -> None:
             f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min) on {os.cpu_count()} "
             "cores: other "
             "work on the machine shows in every figure, alike for the rows measured interleaved. "
-            f"The script took {minutes:.1f} min.",
+            f"The script took {minutes:.1f} min at niceness {os.nice(0)}.",
             "",
             "Frame: the shipped demo (`src/visgrasp/data/demo_fpv.jpg`); detector: the default "
             "(COCO SSD-MobileNetV2 300x300 through cv2.dnn on the marker's ROI, plus the learned FPV "
@@ -636,19 +730,25 @@ def main() -> None:
             "",
             f"### Levers, measured interleaved ({args.runs} rounds), each against the row above",
             "",
-            "| configuration | marker ms | detect ms | size ms | material ms | total ms (median) | vs row above |",
-            "|---|---|---|---|---|---|---|",
+            "| configuration | marker ms | detect ms | size ms | material ms | weight ms | "
+            "weight+plan ms | total ms (median) | vs row above |",
+            "|---|---|---|---|---|---|---|---|---|",
             *lever_rows,
             "",
             "Each row's result (target, size, material, plan) is compared with the first row's; a "
             "row that "
             "changes it is marked. The package keeps the coarse-to-fine marker search "
             "(`Pipeline.marker_coarse_scale = 0.5`, the same pose as the full-frame search: "
-            "tests/detect/test_marker_roi.py) and the ONNX Runtime classifier "
+            "tests/detect/test_marker_roi.py), the ONNX Runtime classifier "
             '(`material.backend = "auto"`, one intra-op thread; the same probabilities: '
-            "tests/material/test_runtime.py). Thread counts: OpenCV's is process-wide and left at "
-            "its "
-            "default (one per core) for the application to set; the last row measures one thread.",
+            "tests/material/test_runtime.py) and, under quantile planning, the weight stage's "
+            "conservative material chosen from the contact solve per material rather than a plan "
+            "per material that the quantile planner replaced (the same result on the demo frame, "
+            "the FPV set and 400 material rankings: tests/test_weight_stage.py). The search at 1/4 "
+            "found the same corners on the demo frame and the 30 FPV images but is not the default: "
+            "a smaller or farther marker than these falls back to the full-frame search. Thread "
+            "counts: OpenCV's is process-wide and left at its default (one per core) for the "
+            "application to set; the last row measures one thread.",
             "",
             "### Material classifier backends (EfficientNet-Lite0 + head, 256 px input; "
             f"{len(crops)} target "
@@ -678,12 +778,15 @@ def main() -> None:
             "`Pipeline(load_in_background=True)` "
             "(what `visgrasp run` uses) loads the graph and runs the first pass in a thread beside "
             "the "
-            "marker search.",
+            "marker search. The input blob is a small part of a pass, and OpenCV's Winograd path "
+            "(off in the last measured row) does not apply to MobileNet's depthwise layers: no "
+            "setting of the backend pays here beyond the thread count.",
             "",
             *grabcut_rows,
             "",
-            "A smaller GrabCut crop is kept only if it loses no accuracy; the default stays at 200 px unless "
-            "the table says otherwise.",
+            "A smaller crop or fewer iterations is kept only if the mask and the size stay the "
+            "default's (within 2% on every image); the default stays at 200 px and 3 iterations "
+            "unless the table shows one that does.",
             "",
             f"### Warm single frame, per stage (the package's defaults: row {KEPT + 1} above)",
             "",
@@ -723,7 +826,12 @@ def main() -> None:
             "",
             "The first use of a checkpoint exports it (torch is imported once); every later "
             "process loads "
-            "the cached ONNX file and never imports torch.",
+            "the cached ONNX file and never imports torch. The marker's level-prior refinement "
+            "runs on its own Levenberg-Marquardt solver (scipy's MINPACK pose to 1e-6: "
+            "tests/detect/test_marker_solver.py), so a run no longer imports scipy.optimize; "
+            "scipy.special (the quantile planner's normal CDF) is imported in a thread started "
+            "with the background loads (`Pipeline.prefetch_imports`). The last two rows of the "
+            "first table are the run without those.",
             "",
             f"### Warm single frame with every core kept busy by {mp.cpu_count()} spinning processes "
             f"({max(5, args.runs // 2)} runs; torch runs with OMP_WAIT_POLICY=PASSIVE, set by visgrasp.material "

@@ -145,8 +145,8 @@ class Pipeline:
                 self._load_material()
 
     # Modules a run imports late that a background load imports ahead (docs/benchmarks.md, cold
-    # start): scipy.special (the quantile planner's normal CDF) is a tenth of a cold run, and the
-    # main thread's OpenCV work before the plan stage releases the GIL for it.
+    # start): scipy.special (the quantile planner's normal CDF) is one of a cold run's largest
+    # imports, and the main thread's OpenCV work before the plan stage releases the GIL for it.
     prefetch_imports: tuple[str, ...] = ("scipy.special",)
 
     def _load_material(self) -> None:
