@@ -65,7 +65,8 @@ def _planned_all(*args, **kw):
 
 
 # (name, marker coarse-to-fine scale, OpenCV + torch threads, material backend, the weight
-# stage plans every material first); each row is measured against the one above it
+# stage plans every material first, the material classified beside the size stage); each row is
+# measured against the one above it
 LEVERS = [
     (
         "full-frame marker search, material on torch, default threads (before)",
@@ -73,20 +74,37 @@ LEVERS = [
         None,
         "torch",
         True,
+        False,
     ),
-    ("+ marker found on the frame at 1/2, read at full resolution", 0.5, None, "torch", True),
-    ("+ material classifier on ONNX Runtime (1 thread)", 0.5, None, "onnxruntime", True),
+    (
+        "+ marker found on the frame at 1/2, read at full resolution",
+        0.5,
+        None,
+        "torch",
+        True,
+        False,
+    ),
+    ("+ material classifier on ONNX Runtime (1 thread)", 0.5, None, "onnxruntime", True, False),
     (
         "+ weight stage: the conservative material without a plan per material",
         0.5,
         None,
         "onnxruntime",
         False,
+        False,
     ),
-    ("+ marker found on the frame at 1/4 (not 1/2)", 0.25, None, "onnxruntime", False),
-    ("+ one thread for OpenCV (and torch)", 0.5, 1, "onnxruntime", False),
+    (
+        "+ material classified in a worker thread beside the size stage",
+        0.5,
+        None,
+        "onnxruntime",
+        False,
+        True,
+    ),
+    ("+ marker found on the frame at 1/4 (not 1/2)", 0.25, None, "onnxruntime", False, True),
+    ("+ one thread for OpenCV (and torch)", 0.5, 1, "onnxruntime", False, True),
 ]
-KEPT = 3  # the row of the package's defaults
+KEPT = 4  # the row of the package's defaults
 
 
 def measure_levers(
@@ -98,8 +116,9 @@ def measure_levers(
 
     choice = P.conservative_choice
     for _ in range(rounds):
-        for name, scale, threads, backend, plan_all in LEVERS:
+        for name, scale, threads, backend, plan_all, beside in LEVERS:
             pipe.marker_coarse_scale = scale
+            pipe.material_beside_size = beside
             pipe.material_classifier = classifiers[backend]
             P.conservative_choice = _planned_all if plan_all else choice  # type: ignore[assignment]
             _set_threads(threads)
@@ -664,6 +683,7 @@ def main() -> None:
     # the package's defaults from here on: coarse-to-fine marker search, ONNX Runtime, default
     # thread counts
     pipe.marker_coarse_scale = Pipeline.marker_coarse_scale
+    pipe.material_beside_size = Pipeline.material_beside_size
     pipe.material_classifier = ort_clf
     _set_threads(None)
     kept = levers[LEVERS[KEPT][0]]
@@ -744,7 +764,10 @@ def main() -> None:
             "tests/material/test_runtime.py) and, under quantile planning, the weight stage's "
             "conservative material chosen from the contact solve per material rather than a plan "
             "per material that the quantile planner replaced (the same result on the demo frame, "
-            "the FPV set and 400 material rankings: tests/test_weight_stage.py). The search at 1/4 "
+            "the FPV set and 400 material rankings: tests/test_weight_stage.py), and the material "
+            "classified in a worker thread while the size stage runs (the same result and "
+            "warnings: tests/test_material_beside_size.py; from that row on, the material column "
+            "is the wait for the worker after the size stage). The search at 1/4 "
             "found the same corners on the demo frame and the 30 FPV images but is not the default: "
             "a smaller or farther marker than these falls back to the full-frame search. Thread "
             "counts: OpenCV's is process-wide and left at its default (one per core) for the "

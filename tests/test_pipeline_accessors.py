@@ -15,7 +15,7 @@ import pytest
 from visgrasp.config import PipelineConfig
 from visgrasp.detect.detector import GivenBoxesDetector
 from visgrasp.detect.marker import MarkerDetector
-from visgrasp.errors import ConfigError
+from visgrasp.errors import ConfigError, DetectionError, MissingDependencyError
 from visgrasp.pipeline import Pipeline
 from visgrasp.stream import StreamOptions
 
@@ -105,7 +105,10 @@ def test_the_stream_tracks_through_the_public_accessors(demo):
                 [demo, demo.copy()], options=StreamOptions(detect_every=5), material="metal"
             )
         )
-    except Exception as exc:  # the default detector's model is an optional extra
+    except (
+        MissingDependencyError,
+        DetectionError,
+    ) as exc:  # the default detector's model is an optional extra
         pytest.skip(f"default detector unavailable: {exc}")
     assert [r.mode for r in recs] == ["detect", "track"]
     assert [r.status for r in recs] == ["ok", "ok"]

@@ -17,6 +17,7 @@ import visgrasp.pipeline as P
 from visgrasp.config import ArucoConfig, CameraConfig, PipelineConfig
 from visgrasp.detect.detector import GivenBoxesDetector
 from visgrasp.detect.sizing import ArucoSizer
+from visgrasp.errors import DetectionError, MissingDependencyError
 from visgrasp.physics.conservative import conservative_choice, plan_conservative
 from visgrasp.physics.force import ForcePlanner
 from visgrasp.physics.weight import WeightModel
@@ -91,7 +92,10 @@ def test_the_demo_frame_result_is_unchanged(monkeypatch):
     pipe = P.Pipeline(material_classifier=_Unsure())
     try:
         new, old = _both(pipe, img, imu, monkeypatch)
-    except Exception as exc:  # the default detector's model is an optional extra
+    except (
+        MissingDependencyError,
+        DetectionError,
+    ) as exc:  # the default detector's model is an optional extra
         pytest.skip(f"default detector unavailable: {exc}")
     assert new.material.source == "conservative" and new.plan is not None
     assert any(w.startswith("conservative material for planning") for w in new.warnings)

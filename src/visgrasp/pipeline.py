@@ -114,6 +114,7 @@ class Pipeline:
         self._material_classifier = material_classifier
         self._lock = threading.RLock()  # guards the stateful stages (see the class docstring)
         self._material_load_note: str | None = None
+        self._material_pool: Any = None  # the worker beside the size stage, made on first use
         self._material_loader: threading.Thread | None = None
         self._detector_loader: threading.Thread | None = None
         self._detector_error: BaseException | None = None
@@ -347,6 +348,7 @@ class Pipeline:
     def _size_stage(self, run: _Run) -> ObjectSize:
         target, marker = run.state["target"], run.state["marker"]
         img, cam = run.frame()
+        run.material_job = self._start_material(run)
         mask = segment_target(img, target, self.config.sizing, run.colourless, run.warnings)
         size: ObjectSize = self.sizer.measure(target, marker, mask=mask, camera=cam)
         # occluded: the measured size is a lower bound
@@ -356,11 +358,45 @@ class Pipeline:
         return size
 
     def _material_stage(self, run: _Run) -> MaterialEstimate:
-        mat = self._material(
-            run.frame()[0], run.state["target"], run.given_material, run.warnings, run.colourless
-        )
+        job, run.material_job = run.material_job, None
+        if job is not None:  # classified beside the size stage: its result and notes, in order
+            mat, notes = job.result()
+            run.warnings.extend(notes)
+        else:
+            mat = self._material(
+                run.frame()[0],
+                run.state["target"],
+                run.given_material,
+                run.warnings,
+                run.colourless,
+            )
         run.state["material"] = mat
         return mat
+
+    # The material classifier needs the frame and the target only, so it runs in a worker thread
+    # beside the size stage (GrabCut and ONNX Runtime release the GIL; on 2 cores each has one);
+    # the material stage then waits for it (docs/benchmarks.md, levers). False: one after the other.
+    material_beside_size: bool = True
+
+    def _start_material(self, run: _Run) -> Any:
+        if not self.material_beside_size or run.given_material is not None or run.colourless:
+            return None  # nothing to classify, or asked not to
+        if self._material_classifier is None and self._material_loader is None:
+            return None  # no classifier: the material stage's note, without a thread
+        with self._lock:
+            if self._material_pool is None:
+                from concurrent.futures import ThreadPoolExecutor
+
+                self._material_pool = ThreadPoolExecutor(
+                    max_workers=1, thread_name_prefix="visgrasp-material"
+                )
+        img, target = run.frame()[0], run.state["target"]
+
+        def classify() -> tuple[MaterialEstimate, list[str]]:
+            notes: list[str] = []
+            return self._material(img, target, None, notes, False), notes
+
+        return self._material_pool.submit(classify)
 
     def _weight_stage(self, run: _Run) -> WeightEstimate:
         category, size, mat = run.state["target"].category, run.state["size"], run.state["material"]
@@ -569,6 +605,7 @@ class _Run:
         self.colourless = False
         self.camera: Camera | None = None
         self.plan: GraspPlan | None = None  # planned with the weight (the conservative material)
+        self.material_job: Any = None  # the material classified beside the size stage (a Future)
 
     def frame(self) -> tuple[np.ndarray, Camera]:
         """The loaded image and its camera (every stage runs after `Pipeline._load`)."""
