@@ -62,8 +62,9 @@ class Pipeline:
     The stages that hold mutable state (the cv2.dnn detector net, the ArUco detector, the
     material classifier, a lazily built detector) run under one lock per Pipeline; the rest of a
     run (GrabCut, sizing, weight, planning) works on per-call data. Replacement stages are called
-    under the same lock, so they need not be thread-safe themselves. For parallel throughput use
-    one Pipeline per thread.
+    under the same lock, so they need not be thread-safe themselves. The material classifier runs
+    in a worker thread of the Pipeline beside the size stage (`material_beside_size`), under that
+    lock too. For parallel throughput use one Pipeline per thread.
 
     >>> from visgrasp.detect.detector import GivenBoxesDetector
     >>> pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
