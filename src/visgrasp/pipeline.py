@@ -33,7 +33,7 @@ from .errors import (
     from_validation,
 )
 from .images import is_colourless, load_image
-from .physics.conservative import conservative_note, plan_conservative
+from .physics.conservative import conservative_choice, conservative_note, plan_conservative
 from .physics.force import ForcePlanner
 from .physics.weight import WeightModel
 from .records import (
@@ -62,8 +62,9 @@ class Pipeline:
     The stages that hold mutable state (the cv2.dnn detector net, the ArUco detector, the
     material classifier, a lazily built detector) run under one lock per Pipeline; the rest of a
     run (GrabCut, sizing, weight, planning) works on per-call data. Replacement stages are called
-    under the same lock, so they need not be thread-safe themselves. For parallel throughput use
-    one Pipeline per thread.
+    under the same lock, so they need not be thread-safe themselves. The material classifier runs
+    in a worker thread of the Pipeline beside the size stage (`material_beside_size`), under that
+    lock too. For parallel throughput use one Pipeline per thread.
 
     >>> from visgrasp.detect.detector import GivenBoxesDetector
     >>> pipe = Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False)
@@ -114,6 +115,7 @@ class Pipeline:
         self._material_classifier = material_classifier
         self._lock = threading.RLock()  # guards the stateful stages (see the class docstring)
         self._material_load_note: str | None = None
+        self._material_pool: Any = None  # the worker beside the size stage, made on first use
         self._material_loader: threading.Thread | None = None
         self._detector_loader: threading.Thread | None = None
         self._detector_error: BaseException | None = None
@@ -124,6 +126,13 @@ class Pipeline:
                 target=self._load_detector, daemon=True, name="visgrasp-detector-load"
             )
             self._detector_loader.start()
+        if load_in_background and self.prefetch_imports:
+            threading.Thread(
+                target=_prefetch,
+                args=(self.prefetch_imports,),
+                daemon=True,
+                name="visgrasp-prefetch",
+            ).start()
         if material_classifier is None and load_default_material_classifier:
             if load_in_background and self.config.material.checkpoint is None:
                 # the classifier's load (ONNX Runtime's session, or torch's import) overlaps the
@@ -136,6 +145,11 @@ class Pipeline:
                 self._material_loader.start()
             else:
                 self._load_material()
+
+    # Modules a run imports late that a background load imports ahead (docs/benchmarks.md, cold
+    # start): scipy.special (the quantile planner's normal CDF) is one of a cold run's largest
+    # imports, and the main thread's OpenCV work before the plan stage releases the GIL for it.
+    prefetch_imports: tuple[str, ...] = ("scipy.special",)
 
     def _load_material(self) -> None:
         self._material_classifier, self._material_load_note = _load_material_classifier(self.config)
@@ -293,7 +307,7 @@ class Pipeline:
         run.image, run.colourless = img, is_colourless(img)
         h, w = img.shape[:2]
         run.state["image_size"] = (w, h)
-        run.camera = self._camera_for(w, h, run.warnings)
+        run.camera = self.camera_for(w, h, run.warnings)
 
     def _set_up(self, stage: str, state: dict) -> None:
         """What a stage needs built on first use, timed apart from the frame (`model_load`)."""
@@ -307,7 +321,7 @@ class Pipeline:
     def _marker_stage(self, run: _Run) -> MarkerPose:
         with self._lock:
             img, cam = run.frame()
-            marker = self._detect_marker(img, run.imu, cam)
+            marker = self.find_marker(img, run.imu, cam)
             run.state["marker"] = marker
             run.warnings.extend(self.marker_detector.marker_warnings(marker))
         return marker
@@ -335,6 +349,7 @@ class Pipeline:
     def _size_stage(self, run: _Run) -> ObjectSize:
         target, marker = run.state["target"], run.state["marker"]
         img, cam = run.frame()
+        run.material_job = self._start_material(run)
         mask = segment_target(img, target, self.config.sizing, run.colourless, run.warnings)
         size: ObjectSize = self.sizer.measure(target, marker, mask=mask, camera=cam)
         # occluded: the measured size is a lower bound
@@ -344,16 +359,65 @@ class Pipeline:
         return size
 
     def _material_stage(self, run: _Run) -> MaterialEstimate:
-        mat = self._material(
-            run.frame()[0], run.state["target"], run.given_material, run.warnings, run.colourless
-        )
+        job, run.material_job = run.material_job, None
+        if job is not None:  # classified beside the size stage: its result and notes, in order
+            mat, notes = job.result()
+            run.warnings.extend(notes)
+        else:
+            mat = self._material(
+                run.frame()[0],
+                run.state["target"],
+                run.given_material,
+                run.warnings,
+                run.colourless,
+            )
         run.state["material"] = mat
         return mat
+
+    # The material classifier needs the frame and the target only, so it runs in a worker thread
+    # beside the size stage (GrabCut and ONNX Runtime release the GIL; on 2 cores each has one);
+    # the material stage then waits for it (docs/benchmarks.md, levers). False: one after the other.
+    material_beside_size: bool = True
+
+    def _start_material(self, run: _Run) -> Any:
+        if not self.material_beside_size or run.given_material is not None or run.colourless:
+            return None  # nothing to classify, or asked not to
+        if self._material_classifier is None and self._material_loader is None:
+            return None  # no classifier: the material stage's note, without a thread
+        with self._lock:
+            if self._material_pool is None:
+                from concurrent.futures import ThreadPoolExecutor
+
+                self._material_pool = ThreadPoolExecutor(
+                    max_workers=1, thread_name_prefix="visgrasp-material"
+                )
+        img, target = run.frame()[0], run.state["target"]
+
+        def classify() -> tuple[MaterialEstimate, list[str]]:
+            notes: list[str] = []
+            return self._material(img, target, None, notes, False), notes
+
+        return self._material_pool.submit(classify)
 
     def _weight_stage(self, run: _Run) -> WeightEstimate:
         category, size, mat = run.state["target"].category, run.state["size"], run.state["material"]
         adjust = plan_for_upper_bound if run.state["occlusion"].occluded else None
-        if mat.source == "conservative":
+        if mat.source == "conservative" and self.config.force.planning == "quantile":
+            # the plan stage's quantile planner makes its own plan for the worst material: only
+            # the material, its weight and the cap are needed here, not a plan per material
+            mat, weight, cap_n = conservative_choice(
+                category,
+                size,
+                mat,
+                run.imu,
+                self.weight_model,
+                self.planner,
+                materials=self._known_materials(),
+                adjust_weight=adjust,
+            )
+            run.state["material"] = mat
+            run.warnings.append(conservative_note(mat, None, cap_n))
+        elif mat.source == "conservative":
             mat, weight, run.plan = plan_conservative(
                 category,
                 size,
@@ -403,6 +467,25 @@ class Pipeline:
     # its cost: docs/benchmarks.md); None searches the full frame only.
     marker_coarse_scale: float | None = 0.5
 
+    def find_marker(
+        self,
+        img: np.ndarray,
+        imu: ImuReading | None,
+        camera: Camera,
+        roi: tuple[int, int, int, int] | None = None,
+        finder: Any | None = None,
+    ) -> MarkerPose:
+        """The glove's marker in `img` (colour or grey) seen by `camera`, searched coarse-to-fine
+        (`marker_coarse_scale`), in `roi` (x0, y0, x1, y1) first when given. ``finder`` replaces
+        this pipeline's marker detector (a caller's own, e.g. a second thread's); without one the
+        search holds this pipeline's lock, as the marker stage does."""
+        if finder is not None:
+            return locate_marker(finder, img, imu, camera, self.marker_coarse_scale, roi)
+        with self._lock:
+            return locate_marker(
+                self.marker_detector, img, imu, camera, self.marker_coarse_scale, roi
+            )
+
     def _detect_marker(
         self,
         img: np.ndarray,
@@ -411,8 +494,14 @@ class Pipeline:
         roi: tuple[int, int, int, int] | None = None,
         sizer: Any | None = None,
     ) -> MarkerPose:
-        finder = sizer or self.marker_detector
-        return locate_marker(finder, img, imu, camera, self.marker_coarse_scale, roi)
+        # the old private name (tests and a user's old code): `find_marker`
+        return self.find_marker(img, imu, camera, roi, finder=sizer)
+
+    def camera_for(self, width: int, height: int, warnings: list[str] | None = None) -> Camera:
+        """The camera for a `width` x `height` image: the configured one, or its intrinsics
+        rescaled when `camera.scale_to_image` allows it (a note appended to ``warnings``);
+        ConfigError otherwise."""
+        return self._camera_for(width, height, [] if warnings is None else warnings)
 
     def _camera_for(self, w: int, h: int, warnings: list[str]) -> Camera:
         cam = self.camera
@@ -517,6 +606,7 @@ class _Run:
         self.colourless = False
         self.camera: Camera | None = None
         self.plan: GraspPlan | None = None  # planned with the weight (the conservative material)
+        self.material_job: Any = None  # the material classified beside the size stage (a Future)
 
     def frame(self) -> tuple[np.ndarray, Camera]:
         """The loaded image and its camera (every stage runs after `Pipeline._load`)."""
@@ -559,6 +649,16 @@ def _result(state: dict) -> GraspResult:
         timings_ms=state.get("timings_ms", {}),
         warnings=state.get("warnings", []),
     )
+
+
+def _prefetch(modules: tuple[str, ...]) -> None:
+    import importlib
+
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError:  # the stage that needs it raises its own error when it runs
+            pass
 
 
 def _load_material_classifier(config: PipelineConfig):
