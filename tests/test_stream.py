@@ -127,6 +127,21 @@ def test_detection_frames_equal_run(video):
     assert first.plan == first.result.plan and first.size == first.result.size
 
 
+def test_tracked_frames_are_planned_by_the_pipelines_own_planner(video):
+    """A tracked frame's plan comes from the same weight and plan policy as `run` (the quantile
+    planner by default), on the fused size: not from a second, less cautious rule."""
+    frames, _, oracle, _ = video
+    pipe = _pipe(oracle)
+    assert pipe.config.force.planning == "quantile"
+    recs = list(pipe.stream(frames[:4], options=StreamOptions(detect_every=2), material="glass"))
+    tracked = [r for r in recs if r.mode == "track"]
+    assert tracked and all(r.plan is not None for r in tracked)
+    for r in tracked:
+        assert r.plan.planning == "quantile" and r.plan.p_hold is not None
+        _, weight, plan, _ = pipe.plan_for(r.target.category, r.size, r.material, None)
+        assert plan == r.plan and weight == r.weight
+
+
 def test_demo_frame_stream_equals_run():
     data = resources.files("visgrasp") / "data"
     imu = ImuReading.model_validate_json((data / "demo_imu.json").read_text())

@@ -400,8 +400,60 @@ class Pipeline:
         return self._material_pool.submit(classify)
 
     def _weight_stage(self, run: _Run) -> WeightEstimate:
-        category, size, mat = run.state["target"].category, run.state["size"], run.state["material"]
-        adjust = plan_for_upper_bound if run.state["occlusion"].occluded else None
+        mat, weight, run.plan = self._weigh(
+            run.state["target"].category,
+            run.state["size"],
+            run.state["material"],
+            run.imu,
+            run.state["occlusion"].occluded,
+            run.warnings,
+        )
+        run.state["material"] = mat
+        run.state["weight"] = weight
+        return weight
+
+    def _plan_stage(self, run: _Run) -> GraspPlan:
+        plan = self._plan_weighed(
+            run.state["target"].category,
+            run.state["size"],
+            run.state["material"],
+            run.state["weight"],
+            run.imu,
+            run.state["occlusion"].occluded,
+            run.plan,
+            run.warnings,
+        )
+        run.state["plan"] = plan
+        return plan
+
+    def plan_for(
+        self,
+        category: str,
+        size: ObjectSize,
+        material: MaterialEstimate,
+        imu: ImuReading | None,
+        occluded: bool = False,
+    ) -> tuple[MaterialEstimate, WeightEstimate, GraspPlan, list[str]]:
+        """The weight and plan stages on a given size and material (the stream's fused estimates),
+        with the same policy as `run`: (material, weight, plan, warnings)."""
+        warnings: list[str] = []
+        mat, weight, plan = self._weigh(category, size, material, imu, occluded, warnings)
+        plan = self._plan_weighed(category, size, mat, weight, imu, occluded, plan, warnings)
+        return mat, weight, plan, warnings
+
+    def _weigh(
+        self,
+        category: str,
+        size: ObjectSize,
+        mat: MaterialEstimate,
+        imu: ImuReading | None,
+        occluded: bool,
+        warnings: list[str],
+    ) -> tuple[MaterialEstimate, WeightEstimate, GraspPlan | None]:
+        """The weight stage's policy: (material, weight, the plan when the conservative
+        safety-factor path has already made one)."""
+        adjust = plan_for_upper_bound if occluded else None
+        plan: GraspPlan | None = None
         if mat.source == "conservative" and self.config.force.planning == "quantile":
             # the plan stage's quantile planner makes its own plan for the worst material: only
             # the material, its weight and the cap are needed here, not a plan per material
@@ -409,54 +461,60 @@ class Pipeline:
                 category,
                 size,
                 mat,
-                run.imu,
+                imu,
                 self.weight_model,
                 self.planner,
                 materials=self._known_materials(),
                 adjust_weight=adjust,
             )
-            run.state["material"] = mat
-            run.warnings.append(conservative_note(mat, None, cap_n))
+            warnings.append(conservative_note(mat, None, cap_n))
         elif mat.source == "conservative":
-            mat, weight, run.plan = plan_conservative(
+            mat, weight, plan = plan_conservative(
                 category,
                 size,
                 mat,
-                run.imu,
+                imu,
                 self.weight_model,
                 self.planner,
                 materials=self._known_materials(),
                 adjust_weight=adjust,
             )
-            run.state["material"] = mat
-            run.warnings.append(conservative_note(mat, run.plan))
+            warnings.append(conservative_note(mat, plan))
         else:
             weight = self.weight_model.estimate(category, size, mat.label)
             if adjust is not None:
                 weight = adjust(weight)
-        run.state["weight"] = weight
-        run.warnings.extend(weight.assumptions)
-        return weight
+        warnings.extend(weight.assumptions)
+        return mat, weight, plan
 
-    def _plan_stage(self, run: _Run) -> GraspPlan:
-        category, mat, imu = run.state["target"].category, run.state["material"], run.imu
+    def _plan_weighed(
+        self,
+        category: str,
+        size: ObjectSize,
+        mat: MaterialEstimate,
+        weight: WeightEstimate,
+        imu: ImuReading | None,
+        occluded: bool,
+        made: GraspPlan | None,
+        warnings: list[str],
+    ) -> GraspPlan:
+        """The plan stage's policy, given the weight stage's output."""
         if self.config.force.planning == "quantile":  # Monte Carlo over size, material, fill, mu
             from .physics.uncertainty import UncertaintyPlanner
 
             uplanner = UncertaintyPlanner(self.planner, self.weight_model)
-            plan = uplanner.plan(category, run.state["size"], mat, imu)
-            run.warnings.extend(uplanner.warnings(plan))
+            plan = uplanner.plan(category, size, mat, imu)
+            warnings.extend(uplanner.warnings(plan))
         else:
-            if run.plan is not None:  # planned with the weight (the conservative material)
-                plan = run.plan
+            if made is not None:  # planned with the weight (the conservative material)
+                plan = made
             else:
-                plan = self.planner.plan(category, run.state["weight"], mat.label, imu)
-            run.warnings.extend(self.planner.plan_warnings(plan))
-        if run.state["occlusion"].occluded:
+                plan = self.planner.plan(category, weight, mat.label, imu)
+            warnings.extend(self.planner.plan_warnings(plan))
+        if occluded:
             plan = plan.model_copy(update={"target_occluded": True})
-        run.state["plan"] = plan
         if imu is None:
-            run.warnings.append(
+            warnings.append(
                 "no IMU reading: glove orientation unknown, planned for the worst orientation"
             )
         return plan

@@ -217,6 +217,7 @@ class _Track:
         self.template = _scaled_crop(grey, self.box, self.scale)[0]
         self.size = self.fusion.add(result.size, notes)
         self.material = result.material
+        self.occluded = bool(result.occlusion is not None and result.occlusion.occluded)
         self.key_index = index
         self.key_time = key_time if key_time is not None else time.perf_counter()
         self.key_marker_center = np.array(result.marker.center_px, float)
@@ -598,15 +599,13 @@ class Streamer:
         )
 
     def _plan(self, track: _Track, imu: ImuReading | None):
-        """Weight and plan from the fused size, the track's material and this frame's IMU reading."""
-        pipe = self.pipe
+        """Weight and plan from the fused size, the track's material and this frame's IMU reading,
+        by the pipeline's own weight and plan policy (the quantile planner by default)."""
         mat = track.material
         assert mat is not None
-        if mat.source == "conservative":
-            mat, weight, plan = pipe.plan_conservative(track.category, track.size, mat, imu)
-        else:
-            weight = pipe.weight_model.estimate(track.category, track.size, mat.label)
-            plan = pipe.planner.plan(track.category, weight, mat.label, imu)
+        mat, weight, plan, _ = self.pipe.plan_for(
+            track.category, track.size, mat, imu, occluded=track.occluded
+        )
         return mat, weight, plan
 
     def _bad(self, base: dict, status: Status, message: str, t0: float) -> StreamFrame:
