@@ -3,7 +3,11 @@ whole default Pipeline, grasps on the mock glove's physics; writes section "e2e-
 "e2e-trials-extended") of docs/benchmarks.md with the figures, the wall time and the command.
 
 Run: nice -n 15 env PYTHONPATH=src .venv/bin/python benchmarks/e2e_trials.py
-     [--protocol paper|extended] [--seed 0 1 2] [--limit N] [--no-oracle] [--out DIR]
+     [--protocol paper|extended] [--seed 0 1 2] [--limit N] [--no-oracle] [--any-fill] [--out DIR]
+
+`--protocol paper` redraws a container's fill level while no arm could hold the true object (the
+paper's 64 trials were real lifts of objects its glove held); `--any-fill` keeps the draw as it
+falls (the draw before this change) and writes section "e2e-trials-any-fill" instead.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from _report import stamp, write_section  # noqa: E402
 from visgrasp.sim.e2e_trials import (  # noqa: E402
     ARMS,
     MATERIAL_FRICTION,
+    MAX_FILL_REDRAWS,
     ORACLE_ARM,
     PAPER_PHYSICS,
     TrialSettings,
@@ -67,6 +72,11 @@ def main() -> int:
     ap.add_argument("--seed", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--limit", type=int)
     ap.add_argument("--no-oracle", action="store_true", help=f"leave out the {ORACLE_ARM} arm")
+    ap.add_argument(
+        "--any-fill",
+        action="store_true",
+        help="paper protocol: keep the fill level as drawn even where no arm can hold the object",
+    )
     ap.add_argument("--out", default="", help="also write the full report (markdown + PNG) here")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
@@ -81,7 +91,13 @@ def main() -> int:
     by_seed, wall = {}, {}
     for s in args.seed:
         ts = time.perf_counter()
-        st = TrialSettings(protocol=args.protocol, seed=s, arms=arms, limit=args.limit)
+        st = TrialSettings(
+            protocol=args.protocol,
+            seed=s,
+            arms=arms,
+            limit=args.limit,
+            holdable_only=not args.any_fill,
+        )
         by_seed[s] = run_trials(st, pipeline=pipe, progress=True)
         wall[s] = time.perf_counter() - ts
     load_avg.append(os.getloadavg()[0])
@@ -96,8 +112,11 @@ def main() -> int:
     )
     cmd += f" --limit {args.limit}" if args.limit else ""
     cmd += " --no-oracle" if args.no_oracle else ""
+    any_fill = args.any_fill and args.protocol == "paper"
+    cmd += " --any-fill" if any_fill else ""
     cli = f"visgrasp trials --protocol {args.protocol} --seed {seeds}"
     cli += "" if args.no_oracle else " --oracle-perception"
+    cli += " --any-fill" if any_fill else ""
     agg = over_seeds(list(summaries.values()))
     tot = {
         a: (
@@ -112,6 +131,17 @@ def main() -> int:
             "Per trial: one of the paper's 15 Table 3 objects (cycled, 64 trials), built to "
             "its Table 3 size by `visgrasp.sim.catalog.paper_instance` with a random fill "
             "level, "
+        )
+        what += (
+            "kept as drawn even where no arm can hold the object (`--any-fill`: the draw before "
+            "the holdable draw; section e2e-trials has the holdable one), "
+            if any_fill
+            else "redrawn (`visgrasp.sim.e2e_trials.holdable_fill`, at most "
+            f"{MAX_FILL_REDRAWS} times) while at the true friction, failure force and lift no "
+            "arm could hold the object: the paper's 64 trials were real lifts of objects its "
+            "glove held, and a 19 x 11.5 cm ceramic cup full of water (~1.7 kg) is not one of "
+            "them. The redraw looks only at the true object, never at perception, and is the "
+            "same for every arm (`--any-fill` keeps the old draw: section e2e-trials-any-fill), "
         )
     else:
         what = (
@@ -175,7 +205,8 @@ def main() -> int:
     text = "\n".join(lines)
     print(text)
     if not args.no_write:
-        write_section("e2e-trials" if args.protocol == "paper" else "e2e-trials-extended", text)
+        name = "e2e-trials" if args.protocol == "paper" else "e2e-trials-extended"
+        write_section(name + ("-any-fill" if any_fill else ""), text)
     return 0
 
 

@@ -252,10 +252,59 @@ def test_perception_failures_are_named_by_the_stage_that_stopped():
 
 
 def test_trials_beyond_the_glove_are_counted_apart():
-    trials = run_trials(TrialSettings(protocol="paper", seed=0, limit=15, arms=("slip_only",)))
+    # the draw as it falls (--any-fill): some objects are too heavy for the glove
+    st = TrialSettings(protocol="paper", seed=0, limit=15, arms=("slip_only",), holdable_only=False)
+    trials = run_trials(st)
     s = summarize(trials)
     beyond = [t for t in trials if t.holding_margin < 1.0]
     assert beyond and s["beyond_glove"] == len(beyond)  # the 1.5 kg glass cup of trial 10
     # no arm holds what the glove cannot
     assert all(not t.arms["slip_only"].success for t in beyond)
     assert s["arms"]["slip_only"]["failures_beyond_glove"] == len(beyond)
+
+
+def test_paper_protocol_redraws_the_fill_of_objects_no_arm_can_hold():
+    kw = dict(protocol="paper", seed=0, limit=15, arms=("slip_only",))
+    old = run_trials(TrialSettings(**kw, holdable_only=False))
+    new = run_trials(TrialSettings(**kw))
+    s = summarize(new)
+    assert s["beyond_glove"] == 0  # every trial is a lift some arm could make
+    redrawn = [t for t in new if t.fill_redraws > 0]
+    assert redrawn and s["fill_redrawn_trials"] == len(redrawn)
+    assert s["fill_redraws"] == sum(t.fill_redraws for t in new)
+    assert "had their fill level redrawn" in markdown_report({0: s}, "paper")
+    for a, b in zip(old, new, strict=True):
+        # the same object: only the fluid changed, and only where the old draw was beyond
+        assert (a.object, a.friction, a.crush_force_n) == (b.object, b.friction, b.crush_force_n)
+        if b.fill_redraws:
+            assert a.holding_margin < 1.0 <= b.holding_margin
+            assert b.true_mass_g < a.true_mass_g
+        else:
+            assert a.true_mass_g == b.true_mass_g and a.holding_margin >= 1.0
+
+
+def test_the_redraw_looks_at_the_true_object_only():
+    kw = dict(protocol="paper", seed=1, limit=15)
+    alone = run_trials(TrialSettings(**kw, arms=("slip_only",)))
+    with_vision = run_trials(
+        TrialSettings(**kw, arms=("slip_only", "vision_slip")), perceive=_truth
+    )
+    assert [(t.true_mass_g, t.fill_redraws) for t in alone] == [
+        (t.true_mass_g, t.fill_redraws) for t in with_vision
+    ]
+
+
+def test_paper_instance_with_a_given_fill_keeps_its_shape_and_material():
+    import numpy as np
+
+    from visgrasp.sim.catalog import paper_instance
+
+    a = paper_instance("ceramic cup", np.random.default_rng(3))
+    b = paper_instance("ceramic cup", np.random.default_rng(3), fill=0.0)
+    assert np.allclose(a.model.mesh.vertices, b.model.mesh.vertices)
+    assert b.model.fluid_volume_cm3 < a.model.fluid_volume_cm3
+    assert a.model.mass_g - a.model.fluid_volume_cm3 == pytest.approx(
+        b.model.mass_g - b.model.fluid_volume_cm3
+    )
+    with pytest.raises(Exception, match="fill level"):
+        paper_instance("ceramic cup", np.random.default_rng(3), fill=1.5)

@@ -44,6 +44,12 @@ def register(sub) -> None:
     )
     p.add_argument("--limit", type=int, help="run only the first N trials of the protocol")
     p.add_argument(
+        "--any-fill",
+        action="store_true",
+        help="paper protocol: keep each container's fill level as drawn, even where no arm "
+        "could hold the object (default: redraw it until the glove can)",
+    )
+    p.add_argument(
         "--scale", type=float, default=1.0, help="render resolution as a fraction of 1280x720"
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -74,6 +80,7 @@ def cmd_trials(args) -> int:
             arms=tuple(args.arms),
             limit=args.limit,
             scale=args.scale,
+            holdable_only=not args.any_fill,
         )
         by_seed[s] = run_trials(st, pipeline=pipeline, progress=True)
     summaries = {s: summarize(t, tuple(args.arms)) for s, t in by_seed.items()}

@@ -166,16 +166,30 @@ def _fit(model: ObjectModel, orientation: str, w: float, h: float) -> ObjectMode
     return _scaled(model, w / ext[0], h / ext[1], 1.0)  # flat
 
 
-def paper_instance(row: str, rng: np.random.Generator) -> Instance:
-    """One of the paper's 15 objects, built to its Table 3 true w x h (fill level random)."""
+# The fill level each Table 3 container is drawn with: U(0, 1), the bowl U(0, 0.6).
+PAPER_FILL_MAX: dict[str, float] = {"ceramic bowl": 0.6}
+
+
+def paper_fill_range(row: str) -> tuple[float, float]:
+    """The (low, high) of the uniform fill level `paper_instance` draws for a Table 3 row."""
+    return 0.0, PAPER_FILL_MAX.get(row, 1.0)
+
+
+def paper_instance(row: str, rng: np.random.Generator, fill: float | None = None) -> Instance:
+    """One of the paper's 15 objects, built to its Table 3 true w x h (fill level random, or
+    `fill`: the same random draws are made either way, so only the fluid changes)."""
     from ..eval.metrics import PAPER_TABLE3
 
     rows = {r[0]: (r[1], r[2]) for r in PAPER_TABLE3}
     if row not in rows:
         raise ConfigError(f"unknown Table 3 object '{row}'; choose from {sorted(rows)}")
+    if fill is not None and not 0.0 <= fill <= 1.0:
+        raise ConfigError(f"fill level must be in [0, 1], got {fill}")
     w, h = rows[row]
     mat = row.split()[0]  # the rows that use it (cups, spoons, forks) start with their material
-    fill = float(rng.uniform(0, 1))
+    given = fill
+    drawn = float(rng.uniform(0, 1))  # drawn even when given: the later draws stay the same
+    fill = drawn if given is None else float(given)
     if row.startswith("plastic bottle"):
         m, o = mk.bottle(w, h, 0.045, fill, 1.38, "plastic", row), "upright"
     elif row in ("plastic cup", "metal cup", "ceramic cup"):
@@ -186,7 +200,9 @@ def paper_instance(row: str, rng: np.random.Generator) -> Instance:
     elif row == "wine glass":
         m, o = mk.wine_glass(h, w, 0.15, fill, 2.5, "glass", row), "lying"
     elif row == "ceramic bowl":
-        m, o = mk.bowl(w, 0.4 * w, 0.5, float(rng.uniform(0, 0.6)), 2.4, "ceramic", row), "facing"
+        bowl_fill = float(rng.uniform(*paper_fill_range(row)))
+        bowl_fill = bowl_fill if given is None else float(given)
+        m, o = mk.bowl(w, 0.4 * w, 0.5, bowl_fill, 2.4, "ceramic", row), "facing"
     elif row == "plastic ball":
         m, o = mk.ball(w, 0.2, 1.2, "plastic", row), "upright"
     elif row == "cell phone":

@@ -31,6 +31,10 @@ ALL_ARMS = (*ARMS, ORACLE_ARM)
 VISION_ARMS = ("vision_slip", "vision_only")
 PROTOCOLS = ("paper", "extended")
 PAPER_TRIALS_PER_ARM = 64  # the paper's 64 real trials per arm over its 15 objects
+# The paper's trials were real lifts of objects its glove held: a `paper` trial whose drawn fill
+# level makes the true object too heavy for any arm (holding_margin < 1) gets its fill redrawn, at
+# most this many times (`holdable_only=False`, `--any-fill`: the draw as it falls).
+MAX_FILL_REDRAWS = 20
 
 # The physics of each Table 3 object comes from the mock glove's closest object (control/sim.py):
 # its fingertip friction and grasp; mass (shell and fluid) comes from the rendered instance itself,
@@ -109,6 +113,7 @@ class Trial:
     # > 1: the glove can hold the object through its lift at its true friction without breaking
     # it; < 1: no arm can (docs/benchmarks.md counts these apart)
     holding_margin: float | None = None
+    fill_redraws: int = 0  # times the fill level was redrawn to make the object holdable (paper)
     oracle: dict | None = None  # the oracle perception's fields (as above), when that arm ran
     arms: dict[str, ArmOutcome] = field(default_factory=dict)
 
@@ -292,6 +297,9 @@ class TrialSettings:
     limit: int | None = None
     scale: float = 1.0  # render at this fraction of the 1280x720 FPV resolution (tests: 0.5)
     n_trials: int | None = None  # default: 64 (paper) or 128 (extended)
+    # paper protocol: redraw a container's fill level while the glove cannot hold the true object
+    # (the paper's trials lifted objects its glove could hold); False: the draw as it falls
+    holdable_only: bool = True
 
 
 def scene_config(scale: float = 1.0):
@@ -321,13 +329,43 @@ def trial_targets(protocol: str, n: int, seed: int):
         raise ConfigError(f"unknown protocol '{protocol}'; choose from {list(PROTOCOLS)}")
     rows = [r[0] for r in PAPER_TABLE3]
     for i in range(n):
-        rng = np.random.default_rng([int(seed), 13, i])
+        rng = _trial_rng(seed, i)
         if protocol == "paper":
             inst = paper_instance(rows[i % len(rows)], rng)
         else:
             cats = (*TARGET_CATEGORIES, "apple")
             inst = random_instance(cats[int(rng.integers(len(cats)))], rng)
         yield i, int(seed) * 100_000 + i, inst, rng
+
+
+def _trial_rng(seed: int, index: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), 13, int(index)])
+
+
+def holdable_fill(inst, obj: SimObject, lift: LiftProfile, seed: int, index: int, caps=None):
+    """(instance, true object, redraws): the paper trial `index` of `seed` with its fill level
+    redrawn (the same shape, material, friction, failure force and lift; only the fluid changes)
+    while no arm could hold it (`holding_margin` < 1), at most MAX_FILL_REDRAWS times. A property
+    of the object alone, the same for every arm; an object still beyond the glove after the last
+    redraw (or one without fluid) is kept and counted apart by the report."""
+    from dataclasses import replace
+
+    from .catalog import paper_fill_range, paper_instance
+
+    row = inst.paper_row
+    if row is None or obj.fluid_g <= 0 or holding_margin(obj, lift, caps) >= 1.0:
+        return inst, obj, 0
+    redraw = np.random.default_rng([int(seed), 13, int(index), 1])
+    lo, hi = paper_fill_range(row)
+    k = 0
+    for k in range(1, MAX_FILL_REDRAWS + 1):
+        new = paper_instance(row, _trial_rng(seed, index), fill=float(redraw.uniform(lo, hi)))
+        fluid = float(new.model.fluid_volume_cm3)
+        cand = replace(obj, mass_g=max(float(new.model.mass_g) - fluid, 0.5), fluid_g=fluid)
+        inst, obj = new, cand
+        if holding_margin(obj, lift, caps) >= 1.0:
+            break
+    return inst, obj, k
 
 
 def run_trials(
@@ -373,6 +411,9 @@ def run_trials(
     out = []
     for i, rseed, inst, rng in it:
         obj, lift = true_object(inst.model, rng, inst.paper_row)
+        redraws = 0
+        if settings.protocol == "paper" and settings.holdable_only:
+            inst, obj, redraws = holdable_fill(inst, obj, lift, settings.seed, i)
         sensor_seed = int(rng.integers(1 << 30))
         scene = None
         if renders:
@@ -403,6 +444,7 @@ def run_trials(
             obj.friction,
             obj.crush_force_n,
             holding_margin=holding_margin(obj, lift),
+            fill_redraws=redraws,
             oracle=oinfo,
             **info,
         )
@@ -513,6 +555,8 @@ def summarize(trials: list[Trial], arms: tuple[str, ...] = ALL_ARMS) -> dict:
         "trials": len(trials),
         "arms": {},
         "beyond_glove": sum(1 for t in trials if _beyond(t)),
+        "fill_redrawn_trials": sum(1 for t in trials if t.fill_redraws > 0),
+        "fill_redraws": sum(t.fill_redraws for t in trials),
         "object_mass_g": {
             name: _mean([t.true_mass_g for t in trials if t.object == name])
             for name in sorted({t.object for t in trials})
@@ -641,6 +685,19 @@ def markdown_report(summaries: dict[int, dict], protocol: str) -> str:
             f"{_f(g['mean_index_force_n_mean'])} | {_f(tts)} |"
         )
     beyond = sum(summaries[sd].get("beyond_glove", 0) for sd in seeds)
+    redrawn = sum(summaries[sd].get("fill_redrawn_trials", 0) for sd in seeds)
+    if redrawn:
+        n_all = sum(summaries[sd]["trials"] for sd in seeds)
+        lines += [
+            "",
+            (
+                f"Holdable draw: {redrawn} of the {n_all} trials had their fill level redrawn "
+                f"({sum(summaries[sd].get('fill_redraws', 0) for sd in seeds)} redraws in all, at "
+                f"most {MAX_FILL_REDRAWS} per trial) because at the first draw no arm could hold "
+                "the true object (the same object for every arm; the paper lifted objects its "
+                "glove could hold)."
+            ),
+        ]
     if beyond:
         per_arm = ", ".join(
             f"{a} {sum(summaries[sd]['arms'][a].get('failures_beyond_glove', 0) for sd in seeds)}"
