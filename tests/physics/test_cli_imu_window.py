@@ -116,3 +116,38 @@ def test_bad_files_are_one_line(capsys, tmp_path, window_and_truth):
     )
     with pytest.raises(ImuError, match="give --imu"):
         load_imu(None, str(cal))
+
+
+def test_grasp_takes_a_raw_window_and_its_calibration(capsys, tmp_path, window_and_truth):
+    win, (roll, pitch, _) = window_and_truth
+    wfile = tmp_path / "window.json"
+    wfile.write_text(win.to_json())
+    cal = tmp_path / "cal.json"
+    cal.write_text(
+        ImuCalibration(
+            gyro_bias_rps=(0.01, -0.02, 0.015), mag_hard_iron_ut=(12.0, -8.0, 5.0)
+        ).to_json()
+    )
+    argv = ["grasp", DEMO, "--imu", str(wfile), "--imu-calibration", str(cal)]
+    from visgrasp.cli.grasp import EXIT_HELD, EXIT_NOT_HELD
+
+    # the grasp runs (whether the mock's object is held at this tilt is not the point here)
+    assert main([*argv, "--material", "glass", "--json"]) in (EXIT_HELD, EXIT_NOT_HELD)
+    data = json.loads(capsys.readouterr().out)
+    assert data["plan"]["gravity_in_glove"] is not None  # planned with the fused orientation
+    # a malformed window is one line naming the field, before any model loads
+    bad = json.loads(win.to_json())
+    bad["samples"][2]["timestamp_s"] = -1.0
+    wfile.write_text(json.dumps(bad))
+    err = _err(capsys, argv)
+    assert "samples[2].timestamp_s" in err and str(wfile) in err
+
+
+def test_grasp_refuses_an_imu_with_a_plan(capsys, tmp_path):
+    plan = tmp_path / "plan.json"
+    plan.write_text("{}")
+    cal = tmp_path / "cal.json"
+    cal.write_text("{}")
+    assert "apply to an IMAGE" in _err(
+        capsys, ["grasp", "--plan", str(plan), "--imu-calibration", str(cal)]
+    )

@@ -33,7 +33,14 @@ def register(subparsers) -> None:
         help="'mock' (simulated glove) or 'serial:URL' (device path, "
         "socket://127.0.0.1:PORT, loop://)",
     )
-    p.add_argument("--imu", help="JSON file with an ImuReading")
+    p.add_argument(
+        "--imu",
+        help="JSON file with an ImuReading or a raw window (fused by the EKF), as `visgrasp run`",
+    )
+    p.add_argument(
+        "--imu-calibration",
+        help="with a raw --imu window: the IMU calibration JSON (ImuCalibration)",
+    )
     p.add_argument("--material", help="surface material of the target, skipping the classifier")
     p.add_argument("--config", help="pipeline configuration (.toml or .json)")
     p.add_argument(
@@ -132,10 +139,10 @@ def _plan_from_image(args):
     except ModuleNotFoundError as exc:  # pragma: no cover - depends on what is installed/written
         raise InputError(f"the vision pipeline is not available ({exc}); use --plan FILE") from None
     from ..config import PipelineConfig
-    from ..records import ImuReading
+    from .run import load_imu
 
+    imu = load_imu(args.imu, args.imu_calibration)  # checked (and fused) before the models load
     cfg = PipelineConfig.load(args.config) if args.config else None
-    imu = None if args.imu is None else ImuReading.from_file(args.imu)
     result = Pipeline(cfg).run(args.image, imu, material=args.material)
     if result.plan is None:
         raise InputError(f"the pipeline produced no grasp plan for {args.image}")
@@ -150,6 +157,8 @@ def _cmd_grasp(args) -> int:
     if args.log and Path(args.log).suffix.lower() not in (".json", ".csv"):
         raise InputError(f"--log must end in .json or .csv, got '{args.log}'")
     result = None
+    if args.plan and (args.imu or args.imu_calibration):
+        raise InputError("--imu and --imu-calibration apply to an IMAGE, not to a --plan")
     if args.plan:
         plan = load_plan(args.plan)
     else:
@@ -192,6 +201,8 @@ def _summary(plan, glog, truth, link, result) -> dict:
             "force_cap_n": plan.force_cap_n,
             "mass_g": plan.mass_g,
             "material": plan.material,
+            # world gravity in the glove frame the plan used (None: planned without an IMU)
+            "gravity_in_glove": plan.gravity_in_glove,
         },
         "mode": glog.mode,
         "outcome": glog.outcome,
