@@ -503,6 +503,12 @@ class ForceConfig(_Cfg):
     planning: Literal["quantile", "safety-factor"] = "quantile"
     force_quantile: float = Field(0.95, gt=0.5, lt=1.0)
     crush_quantile: float = Field(0.05, gt=0.0, lt=0.5)
+    # Where required and failure forces overlap, P(hold) (over the material mixture) is maximised
+    # over forces up to the mixture's crush quantile ("mixture"), or, with more than one material
+    # drawn, up to the most probable material's own crush quantile ("label") or the hardware cap
+    # ("hardware"): a minority material's failure force then no longer caps the plan.
+    # docs/physics.md has the measured trade-off.
+    overlap_search: Literal["mixture", "label", "hardware"] = "label"
     mc_samples: int = Field(2000, ge=100, le=200000)
     mc_seed: int = 0
     friction_log_sigma: float = Field(0.2, ge=0.0, le=1.0)  # spread of mu around the table value

@@ -91,3 +91,41 @@ def test_fragility_quantiles_are_ordered():
     assert fr.quantile(0.05) < fr.median_n < fr.quantile(0.95)
     assert fr.p_fail(fr.quantile(0.05)) == pytest.approx(0.05, abs=1e-9)
     assert np.isclose(fr.p_fail(fr.median_n), 0.5)
+
+
+BIG_CUP = ObjectSize(width_cm=14.0, height_cm=11.5, width_std_cm=0.4, height_std_cm=0.4)
+MOSTLY_CERAMIC = MaterialEstimate(label="ceramic", probabilities={"ceramic": 0.93, "plastic": 0.07})
+
+
+def test_a_minority_material_does_not_cap_the_plan_at_its_crush_quantile():
+    # a large cup read 93% ceramic, 7% thin plastic (3 N failure force): the mixture's 5% crush
+    # quantile is a few newtons, far below what a ceramic cup of water needs
+    imu = ImuReading(roll_deg=-90)
+    label = up().plan("cup", BIG_CUP, MOSTLY_CERAMIC, imu)
+    mixture = up(overlap_search="mixture").plan("cup", BIG_CUP, MOSTLY_CERAMIC, imu)
+    ceramic_cap = (
+        up().crush_quantile("cup", ("ceramic",), np.ones(1), ForceConfig().crush_quantile)
+    )
+    assert max(mixture.finger_forces_n.values()) <= mixture.crush_quantile_n + 1e-9
+    worst = max(label.finger_forces_n.values())
+    assert mixture.crush_quantile_n < worst <= ceramic_cap + 1e-9  # never past the label's own
+    assert label.p_hold > mixture.p_hold  # the mixture's P(hold), higher at the wider search
+    assert label.force_cap_n <= ceramic_cap + 1e-9
+
+
+def test_a_single_material_plan_keeps_the_crush_quantile_under_every_search():
+    for search in ("mixture", "label", "hardware"):
+        plan = up(overlap_search=search).plan("cup", CUP, mat("plastic"))
+        assert max(plan.finger_forces_n.values()) <= plan.crush_quantile_n + 1e-9
+
+
+def test_when_no_force_under_the_cap_holds_anything_the_plan_presses_at_the_cap():
+    heavy = ObjectSize(width_cm=14.0, height_cm=11.5, width_std_cm=0.1, height_std_cm=0.1)
+    plan = up(overlap_search="mixture").plan(
+        "cup",
+        heavy,
+        MaterialEstimate(label="plastic", probabilities={"plastic": 1.0}),
+        fill_fraction=1.0,  # a full 14 cm cup of water under a thin plastic cup's few newtons
+    )
+    assert plan.p_hold == pytest.approx(0.0, abs=1e-6)
+    assert max(plan.finger_forces_n.values()) == pytest.approx(plan.force_cap_n, rel=1e-6)

@@ -328,10 +328,22 @@ class UncertaintyPlanner:
             return float(p_hold_grid(np.array([force]))[0])
 
         overlap = not f_q <= cap
+        if overlap and cfg.overlap_search != "mixture" and len(materials) > 1:
+            # P(hold) already prices in every material's failure side: search up to the most
+            # probable material's own crush quantile ("label") or the hardware ("hardware"), so
+            # that a minority material's failure force (a cup read 7% thin plastic) does not cap
+            # a plan that the likelier materials need far more than
+            wider = cap_hw
+            if cfg.overlap_search == "label":
+                top = (materials[int(np.argmax(probs))],)
+                wider = self.crush_quantile(category, top, np.ones(1), cfg.crush_quantile)
+            cap = max(cap, float(min([cap_hw, wider, *extra])))
         if overlap:
             grid = np.linspace(min(float(finite.min()), cap) * 0.5, cap, 240)
             ph = p_hold_grid(grid)
-            force = float(grid[int(np.argmax(ph))])
+            # no force up to the cap holds any draw (a heavy container under a fragile material's
+            # cap): press at the cap, the best effort, rather than at the grid's first point
+            force = float(grid[int(np.argmax(ph))]) if ph.max() > 0 else cap
         else:
             force = f_q
         quantiles = {
