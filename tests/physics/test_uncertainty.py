@@ -103,9 +103,7 @@ def test_a_minority_material_does_not_cap_the_plan_at_its_crush_quantile():
     imu = ImuReading(roll_deg=-90)
     label = up().plan("cup", BIG_CUP, MOSTLY_CERAMIC, imu)
     mixture = up(overlap_search="mixture").plan("cup", BIG_CUP, MOSTLY_CERAMIC, imu)
-    ceramic_cap = (
-        up().crush_quantile("cup", ("ceramic",), np.ones(1), ForceConfig().crush_quantile)
-    )
+    ceramic_cap = up().crush_quantile("cup", ("ceramic",), np.ones(1), ForceConfig().crush_quantile)
     assert max(mixture.finger_forces_n.values()) <= mixture.crush_quantile_n + 1e-9
     worst = max(label.finger_forces_n.values())
     assert mixture.crush_quantile_n < worst <= ceramic_cap + 1e-9  # never past the label's own

@@ -357,15 +357,16 @@ def holdable_fill(inst, obj: SimObject, lift: LiftProfile, seed: int, index: int
         return inst, obj, 0
     redraw = np.random.default_rng([int(seed), 13, int(index), 1])
     lo, hi = paper_fill_range(row)
-    k = 0
-    for k in range(1, MAX_FILL_REDRAWS + 1):
+    redraws = 0
+    while redraws < MAX_FILL_REDRAWS:
+        redraws += 1
         new = paper_instance(row, _trial_rng(seed, index), fill=float(redraw.uniform(lo, hi)))
         fluid = float(new.model.fluid_volume_cm3)
         cand = replace(obj, mass_g=max(float(new.model.mass_g) - fluid, 0.5), fluid_g=fluid)
         inst, obj = new, cand
         if holding_margin(obj, lift, caps) >= 1.0:
             break
-    return inst, obj, k
+    return inst, obj, redraws
 
 
 def run_trials(
