@@ -182,8 +182,9 @@ def main() -> int:
     )
     lines = [
         (
-            f"## End-to-end grasp trials (`visgrasp trials --protocol {args.protocol}`): rendered "
-            "scenes, full pipeline, mock glove"
+            f"## End-to-end grasp trials (`visgrasp trials --protocol {args.protocol}"
+            + (" --any-fill`, the draw as it falls" if any_fill else "`")
+            + "): rendered scenes, full pipeline, mock glove"
         ),
         "",
         timing,
