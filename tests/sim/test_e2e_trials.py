@@ -308,3 +308,15 @@ def test_paper_instance_with_a_given_fill_keeps_its_shape_and_material():
     )
     with pytest.raises(Exception, match="fill level"):
         paper_instance("ceramic cup", np.random.default_rng(3), fill=1.5)
+
+
+def test_cli_any_fill_keeps_the_old_draw(capsys):
+    from visgrasp.cli import main
+
+    base = ["trials", "--arms", "slip_only", "--limit", "15", "--json"]
+    assert main(base) == 0
+    holdable = json.loads(capsys.readouterr().out)
+    assert main([*base, "--any-fill"]) == 0
+    old = json.loads(capsys.readouterr().out)
+    assert holdable["beyond_glove"] == 0 and holdable["fill_redrawn_trials"] > 0
+    assert old["beyond_glove"] > 0 and old["fill_redrawn_trials"] == 0
