@@ -109,6 +109,46 @@ def test_fit_temperature_recovers_a_known_scale():
     assert T.fit_temperature(true_logits * 3.0, y) == pytest.approx(3.0, rel=0.1)
 
 
+def test_vector_scaling_recovers_per_class_scales_and_biases():
+    rng = np.random.default_rng(1)
+    true_logits = rng.normal(0, 2, (3000, 4))
+    y = np.array([rng.choice(4, p=p) for p in T.softmax(true_logits)])
+    seen = true_logits * np.array([3.0, 1.0, 2.0, 1.0]) + np.array([2.0, 0.0, -1.0, 0.0])
+    w, b = T.fit_vector_scaling(seen, y)
+    fixed = seen * w + b
+    # the fitted map undoes the distortion up to a common shift of the logits
+    assert np.allclose(w, [1 / 3, 1.0, 0.5, 1.0], rtol=0.15)
+    assert np.allclose(T.softmax(fixed), T.softmax(true_logits), atol=0.05)
+    assert T._nll(fixed, y) < T._nll(seen / T.fit_temperature(seen, y), y) - 0.05
+    choice = T.choose_calibration(seen, y)
+    assert choice["choice"] == "vector"
+    assert choice["vector"]["cv_nll"] < choice["temperature"]["cv_nll"]
+
+
+def test_cross_validation_keeps_temperature_when_one_scale_is_the_truth():
+    rng = np.random.default_rng(2)
+    true_logits = rng.normal(0, 2, (120, 5))
+    y = np.array([rng.choice(5, p=p) for p in T.softmax(true_logits)])
+    out = T.choose_calibration(true_logits * 2.0, y)
+    # few rows: the ten-parameter map cannot beat one temperature on held-out rows
+    assert out["choice"] == "temperature"
+    assert set(out["temperature"]) == {"cv_nll", "cv_ece", "cv_mean_class_accuracy"}
+
+
+def test_vector_calibration_is_folded_into_the_head(tiny_folder, tmp_path):
+    res_t = T.train(tiny_folder, tmp_path / "t.pt", tiny_cfg(epochs=2))
+    res_v = T.train(tiny_folder, tmp_path / "v.pt", tiny_cfg(epochs=2, calibration="vector"))
+    assert res_t["calibration"]["used"] == "temperature" and res_t["temperature"] != 1.0
+    assert res_v["calibration"]["used"] == "vector" and res_v["temperature"] == 1.0
+    assert len(res_v["calibration"]["scale"]) == len(res_v["calibration"]["bias"]) == 2
+    # same training (same seed), so the two differ only in the calibration of the val logits
+    assert res_v["val"]["nll"] <= res_t["val"]["nll"] + 1e-3
+    clf = MaterialClassifier.from_checkpoint(tmp_path / "v.pt")
+    assert clf.temperature == 1.0
+    with pytest.raises(Exception, match="calibration must be"):
+        T.train(tiny_folder, tmp_path / "x.pt", tiny_cfg(epochs=1, calibration="platt"))
+
+
 def test_metrics_per_class():
     probs = np.array([[0.9, 0.1], [0.2, 0.8], [0.6, 0.4], [0.3, 0.7]])
     m = T.metrics(probs, np.array([0, 1, 1, 1]), ["a", "b"])

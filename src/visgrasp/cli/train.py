@@ -115,6 +115,13 @@ def register(subparsers) -> None:
         action="store_true",
         help="do not evaluate the test split (saves time; benchmarks/material.py measures it)",
     )
+    p.add_argument(
+        "--calibration",
+        default="temperature",
+        choices=["temperature", "vector", "auto"],
+        help="fitted on the val split: one temperature, per-class vector scaling folded into "
+        "the head, or whichever has the lower cross-validated val NLL",
+    )
     p.add_argument("--val-fraction", type=float, default=0.15)
     p.add_argument("--test-fraction", type=float, default=0.2)
     p.add_argument("--seed", type=int, default=0)
@@ -171,6 +178,7 @@ def _cmd_train_material(args) -> int:
         threads=args.threads,
         half=not args.full_precision,
         data_description=args.data_description,
+        calibration=args.calibration,
         progress=not args.quiet,
     )
     if cfg.init not in ("imagenet", "none") and not Path(cfg.init).is_file():

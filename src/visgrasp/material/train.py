@@ -58,6 +58,7 @@ class TrainConfig:
     half: bool = True  # store floating tensors as float16
     threads: int | None = None
     data_description: str = ""
+    calibration: str = "temperature"  # or "vector", or "auto": lower cross-validated val NLL
     progress: bool = True
     max_steps: int | None = None  # stop after this many optimiser steps (tests, smoke runs)
     log: list = field(default_factory=list)
@@ -316,6 +317,77 @@ def softmax(z: np.ndarray) -> np.ndarray:
     return e / e.sum(1, keepdims=True)
 
 
+def _nll(z: np.ndarray, y: np.ndarray) -> float:
+    return float(-np.log(np.clip(softmax(z)[np.arange(len(y)), y], 1e-12, 1)).mean())
+
+
+def fit_vector_scaling(
+    logits: np.ndarray, y: np.ndarray, steps: int = 2000, l2: float = 1e-3
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-class scale ``w`` and bias ``b`` minimising the NLL of softmax(logits * w + b) on the
+    validation split (Guo et al.'s vector scaling), started from the fitted temperature.
+
+    A small L2 pull towards (1/T, 0) keeps a class with few validation images from running away.
+    Full-batch gradient descent with Adam steps: K scales and K biases, a few hundred rows.
+    """
+    z = np.asarray(logits, np.float64)
+    y = np.asarray(y)
+    n, k = z.shape
+    t = fit_temperature(z, y)
+    w0 = np.full(k, 1.0 / t)
+    w, b = w0.copy(), np.zeros(k)
+    onehot = np.eye(k)[y]
+    m = np.zeros(2 * k)
+    v = np.zeros(2 * k)
+    lr, b1, b2 = 0.01, 0.9, 0.999
+    for i in range(1, steps + 1):
+        p = softmax(z * w + b)
+        g = (p - onehot) / n  # d NLL / d logits'
+        grad = np.concatenate([(g * z).sum(0) + 2 * l2 * (w - w0), g.sum(0) + 2 * l2 * b])
+        m = b1 * m + (1 - b1) * grad
+        v = b2 * v + (1 - b2) * grad * grad
+        step = lr * (m / (1 - b1**i)) / (np.sqrt(v / (1 - b2**i)) + 1e-12)
+        w, b = w - step[:k], b - step[k:]
+    return w, b
+
+
+def choose_calibration(logits: np.ndarray, y: np.ndarray, folds: int = 2) -> dict:
+    """Held-out NLL and ECE of temperature and vector scaling by ``folds``-fold cross-validation
+    on the validation split (each fold fitted on the others, rows dealt per class in order), so
+    that the choice between them is not made on the rows they were fitted on."""
+    z, y = np.asarray(logits, np.float64), np.asarray(y)
+    fold = np.zeros(len(y), np.int64)
+    for c in np.unique(y):
+        idx = np.flatnonzero(y == c)
+        fold[idx] = np.arange(len(idx)) % folds
+    out: dict = {}
+    for name in ("temperature", "vector"):
+        zc = np.zeros_like(z)
+        for f in range(folds):
+            fit, held = fold != f, fold == f
+            if name == "temperature":
+                zc[held] = z[held] / fit_temperature(z[fit], y[fit])
+            else:
+                w, b = fit_vector_scaling(z[fit], y[fit])
+                zc[held] = z[held] * w + b
+        p = softmax(zc)
+        pred = p.argmax(1)
+        recalls = [float((pred[y == c] == c).mean()) for c in np.unique(y)]
+        bins = np.linspace(0, 1, 16)
+        conf, ece = p.max(1), 0.0
+        for lo, hi in zip(bins[:-1], bins[1:]):
+            sel = (conf > lo) & (conf <= hi)
+            if sel.any():
+                ece += sel.mean() * abs((pred[sel] == y[sel]).mean() - conf[sel].mean())
+        out[name] = {
+            "cv_nll": _nll(zc, y),
+            "cv_ece": float(ece),
+            "cv_mean_class_accuracy": float(np.mean(recalls)),
+        }
+    out["choice"] = min(("temperature", "vector"), key=lambda n: out[n]["cv_nll"])
+    return out
+
+
 def confusion_png(cm: np.ndarray, classes: list[str], path: Path, title: str = "") -> None:
     """Draw a row-normalised confusion matrix (rows true, columns predicted) with counts, via OpenCV."""
     import cv2
@@ -527,6 +599,10 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         torch.set_num_threads(int(cfg.threads))
     if not 0.0 <= cfg.real_share <= 1.0:
         raise MaterialError(f"real_share must be in [0, 1], got {cfg.real_share}")
+    if cfg.calibration not in ("temperature", "vector", "auto"):
+        raise MaterialError(
+            f"calibration must be 'temperature', 'vector' or 'auto', got '{cfg.calibration}'"
+        )
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     t_start = time.perf_counter()
@@ -773,12 +849,34 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
             break
     net.load_state_dict(best[1])
     _, vz = evaluate(xva, yva)
-    temperature = fit_temperature(vz, yva.numpy())
+    calib = choose_calibration(vz, yva.numpy())
+    method = calib["choice"] if cfg.calibration == "auto" else cfg.calibration
+    calib["used"] = method
+    if method == "vector":
+        # Fold the per-class affine map into the linear head: logits and CAM stay one linear map
+        # of the features (Eq. 10 exact), and the run time needs no extra step (temperature 1).
+        vw, vb = fit_vector_scaling(vz, yva.numpy())
+        with torch.no_grad():
+            fw = torch.as_tensor(vw, dtype=net.fc.weight.dtype)
+            net.fc.bias.copy_(net.fc.bias * fw + torch.as_tensor(vb, dtype=net.fc.bias.dtype))
+            net.fc.weight.mul_(fw[:, None])
+        calib["scale"], calib["bias"] = vw.tolist(), vb.tolist()
+        _, vz = evaluate(xva, yva)
+        temperature = 1.0
+    else:
+        temperature = fit_temperature(vz, yva.numpy())
+    _say(
+        cfg,
+        "calibration on val (2-fold cross-validated NLL): temperature "
+        f"{calib['temperature']['cv_nll']:.4f}, vector scaling {calib['vector']['cv_nll']:.4f}; "
+        f"using {method}",
+    )
     result = {
         "classes": classes,
         "best_epoch": best[2],
         "epochs_run": len(history),
         "temperature": temperature,
+        "calibration": calib,
         "history": history,
         "val": metrics(softmax(vz / temperature), yva.numpy(), classes),
         "train_seconds": round(time.perf_counter() - t_start, 1),
