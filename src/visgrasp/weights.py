@@ -82,7 +82,7 @@ MOBILENETV2_IMAGENET = WeightsRecord(
 MATERIAL_DEFAULT = WeightsRecord(
     name="material-lite0-real",
     filename="material_real_lite0.pt",
-    sha256="03d07324209e3c872c1353cdf22631e5ba44bbac5d12ccd2b95cdfb1cc3639dc",
+    sha256="0705fd4302e776e453f73586f3e472b0239546f3f006f48fc4013bb266c33ba2",
     description="EfficientNet-Lite0 material classifier trained on real photos + synthetic (fp16 overlay)",
 )
 
