@@ -82,7 +82,7 @@ MOBILENETV2_IMAGENET = WeightsRecord(
 MATERIAL_DEFAULT = WeightsRecord(
     name="material-lite0-real",
     filename="material_real_lite0.pt",
-    sha256="0705fd4302e776e453f73586f3e472b0239546f3f006f48fc4013bb266c33ba2",
+    sha256="9c51d2a23d0041e54f943d542178d07c0553a34df328cb1258eea95976183bb0",
     description="EfficientNet-Lite0 material classifier trained on real photos + synthetic (fp16 overlay)",
 )
 
