@@ -11,7 +11,7 @@ from ..errors import ConfigError
 def register(subparsers) -> None:
     """Add ``train`` (with its ``material`` subcommand) to the visgrasp command line."""
     train = subparsers.add_parser(
-        "train", help="train a model (material)", description="Train one of visgrasp's models."
+        "train", help="train a model (material, detector)", description="Train one of visgrasp's models."
     )
     sub = train.add_subparsers(dest="train_what", required=True, metavar="MODEL")
     p = sub.add_parser(
@@ -123,6 +123,9 @@ def register(subparsers) -> None:
     p.add_argument("--data-description", default="", help="recorded in the checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar or per-epoch lines")
     p.set_defaults(func=_cmd_train_material)
+    from .train_detector import register_detector
+
+    register_detector(sub)
 
 
 def _cmd_train_material(args) -> int:
