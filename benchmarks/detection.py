@@ -92,12 +92,13 @@ def _multipass(base, fields: dict, threshold: float = THRESHOLD):
 class _Gated:
     """The `ssd+learned-fpv` backend's detector, built for each benchmark config."""
 
-    def __init__(self, ssd, learned):
-        self.ssd, self.learned = ssd, learned
+    def __init__(self, ssd, learned, policy: str = "union"):
+        self.ssd, self.learned, self.policy = ssd, learned, policy
 
     def with_config(self, cfg: DetectorConfig):
         from visgrasp.detect.multipass import MarkerGatedUnion
 
+        cfg = cfg.model_copy(update={"learned_policy": self.policy})
         return MarkerGatedUnion(self.ssd, self.learned, cfg)
 
 
@@ -489,6 +490,10 @@ def learned_main(args) -> int:
             _Gated(ssd, learned),
             "ssd+learned-fpv",
         ),
+        'the same, head first: the SSD only where the head keeps nothing (`"head-first"`)': (
+            _Gated(ssd, learned, "head-first"),
+            "ssd+learned-fpv:head-first",
+        ),
     }
     default = DetectorConfig()
     passes = {
@@ -514,7 +519,8 @@ def learned_main(args) -> int:
         'above. "Pooled in every pass": both detectors on every pass (full frame, ROI, '
         'rotations), boxes pooled by class-aware NMS. "In the marker ROI": the SSD with its own '
         "passes, plus the head on the marker ROI only (upright), pooled the same way; without a "
-        "marker it is the SSD alone.",
+        'marker it is the SSD alone. "Head first" (`detector.learned_policy`): the head\'s ROI '
+        "pass alone when it keeps a detection, else the SSD's passes pooled with it.",
         "",
     ]
     sets = (
@@ -574,7 +580,9 @@ def learned_main(args) -> int:
     for name, (_, backend) in bases.items():
         if backend is None:
             continue  # no backend builds it; its cost is the sum of both detectors per pass
-        lat = pipeline_latency(passes, backend=backend)
+        backend, _, policy = backend.partition(":")
+        extra = {"learned_policy": policy} if policy else {}
+        lat = pipeline_latency({**passes, **extra}, backend=backend)
         rows.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")
     lines += [
         "**Latency**: warm pipeline on the shipped demo frame (median of 20 runs, ms; 1-minute "

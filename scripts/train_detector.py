@@ -72,8 +72,15 @@ def cmd_rs(args) -> int:
     sets = [load_dataset(d) for d in args.sets]
     for head in args.head:
         for backend in args.backend:
-            for thr in args.thresholds:
-                cfg = DetectorConfig(backend=backend, learned_head_path=head, score_threshold=thr)
+            backend, _, policy = backend.partition(":")
+            for thr, sides in ((t, n) for t in args.thresholds for n in args.head_roi_sides):
+                cfg = DetectorConfig(
+                    learned_roi_marker_sides=sides,
+                    backend=backend,
+                    learned_head_path=head,
+                    score_threshold=thr,
+                    learned_policy=policy or "union",
+                )
                 tot: dict[str, int] = {}
                 for ds in sets:
                     r = evaluate(ds, "default", "bbox", material="given", detector_config=cfg)
@@ -81,7 +88,8 @@ def cmd_rs(args) -> int:
                         tot[k] = tot.get(k, 0) + v
                 n = sum(tot.values())
                 rs = (tot.get("tp", 0) - tot.get("fp", 0)) / max(n, 1)
-                row = {"head": head, "backend": backend, "threshold": thr, "r_s": rs, **tot}
+                row = {"head": head, "backend": backend, "policy": cfg.learned_policy}
+                row.update({"threshold": thr, "head_roi_sides": sides, "r_s": rs, **tot})
                 print(json.dumps(row), flush=True)
     return 0
 
@@ -116,8 +124,14 @@ def main() -> int:
     r = sub.add_parser("rs")
     r.add_argument("sets", nargs="+")
     r.add_argument("--head", nargs="+", required=True)
-    r.add_argument("--backend", nargs="+", default=["ssd+learned-fpv"])
+    r.add_argument(
+        "--backend",
+        nargs="+",
+        default=["ssd+learned-fpv"],
+        help='detector backends; "ssd+learned-fpv:head-first" sets detector.learned_policy',
+    )
     r.add_argument("--thresholds", nargs="+", type=float, default=[0.75])
+    r.add_argument("--head-roi-sides", nargs="+", type=float, default=[None])
     args = ap.parse_args()
     cmds = {"features": cmd_features, "train": cmd_train, "rs": cmd_rs}
     try:

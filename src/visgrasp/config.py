@@ -139,6 +139,11 @@ class DetectorConfig(_Cfg):
     # where the head runs: "auto" = ONNX Runtime on a cached export (made once, checked against
     # torch) when onnxruntime is installed, else torch (detect/learned_runtime.py)
     learned_backend: Literal["auto", "torch", "onnxruntime"] = "auto"
+    # "ssd+learned-fpv" with a marker: "union" runs the SSD's passes and the head's ROI pass and
+    # pools them; "head-first" runs the head first and the SSD only when the head keeps nothing
+    learned_policy: Literal["union", "head-first"] = "union"
+    # the head's marker ROI in "ssd+learned-fpv", in marker sides; None: roi_marker_sides
+    learned_roi_marker_sides: float | None = Field(None, gt=0)
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model

@@ -196,3 +196,38 @@ def test_marker_gated_union_pools_the_head_roi_pass_with_the_ssd():
         ("cup", (55, 10, 75, 30)),
         ("bowl", (50, 5, 60, 15)),
     ]
+
+
+def test_marker_gated_head_first_runs_the_ssd_only_when_the_head_keeps_nothing():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI at x 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    cfg = DetectorConfig(roi_marker_sides=10, learned_policy="head-first")
+    ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
+    head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
+    det = MarkerGatedUnion(ssd, head, cfg)
+    out = det.detect(img, marker_corners_px=corners)
+    assert ssd.shapes == [] and det.last_passes == ["head:roi@0"]
+    assert [(d.category, d.bbox_xyxy) for d in out] == [("cup", (55, 10, 75, 30))]
+    # a head detection under the threshold is not kept: the SSD runs and is pooled
+    weak = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.5)])
+    det = MarkerGatedUnion(ssd, weak, cfg)
+    out = det.detect(img, marker_corners_px=corners)
+    assert ssd.shapes == [(100, 100)] and det.last_passes == ["roi@0", "head:roi@0"]
+    assert [d.category for d in out] == ["bowl"]
+    # without a marker it is the SSD alone, as with "union"
+    ssd.shapes.clear()
+    assert [d.category for d in det.detect(img)] == ["bowl"] and weak.shapes == [(100, 100)]
+
+
+def test_marker_gated_union_can_give_the_head_its_own_roi_size():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
+    head = _Recorder([])
+    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=6)
+    det = MarkerGatedUnion(ssd, head, cfg)
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker
+    det.detect(np.zeros((100, 300, 3), np.uint8), marker_corners_px=corners)
+    assert ssd.shapes == [(100, 100)] and head.shapes == [(60, 60)]

@@ -106,7 +106,8 @@ class MarkerGatedUnion:
     marker (and on the whole frame) it added wrong boxes and, pooled in every pass, stopped the
     SSD's rotation passes from running (benchmarks/detection.py --learned). So without a marker
     this is exactly the SSD's multi-pass detector; with one, the head's ROI pass (upright, no
-    rotations) is pooled with the SSD's passes by class-aware NMS.
+    rotations) is pooled with the SSD's passes by class-aware NMS (``learned_policy`` "union"),
+    or stands alone when it keeps a detection ("head-first": the SSD runs only when it keeps none).
     """
 
     uses_marker = True
@@ -115,14 +116,25 @@ class MarkerGatedUnion:
         self.config = cfg or DetectorConfig()
         self.ssd = MultiPassDetector(ssd, self.config)
         head_cfg = self.config.model_copy(update={"roi": "only", "tta_rotations_deg": []})
+        if self.config.learned_roi_marker_sides is not None:
+            head_cfg = head_cfg.model_copy(
+                update={"roi_marker_sides": self.config.learned_roi_marker_sides}
+            )
         self.learned = MultiPassDetector(learned, head_cfg)
         self.last_passes: list[str] = []  # the SSD's passes, then the head's ("head:roi@0")
 
     def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
-        dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
-        self.last_passes = list(self.ssd.last_passes)
         if marker_corners_px is None:
+            dets = self.ssd.detect(image_bgr, marker_corners_px=None)
+            self.last_passes = list(self.ssd.last_passes)
             return dets
+        # with config.learned_policy "head-first" the head's ROI pass runs first, and the SSD's
+        # passes (the rotated ones cost most) only when the head keeps no detection there
         head = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
-        self.last_passes += [f"head:{p}" for p in self.learned.last_passes]
+        head_passes = [f"head:{p}" for p in self.learned.last_passes]
+        if self.config.learned_policy == "head-first" and head:
+            self.last_passes = head_passes
+            return head
+        dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
+        self.last_passes = list(self.ssd.last_passes) + head_passes
         return merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
