@@ -48,12 +48,22 @@ def cmd_train(args) -> int:
         progress=not args.quiet,
     )
     drop = set(args.drop_views)
-    items = [it for p in args.train for it in T.load_features(p) if it["view"] not in drop]
-    val = [it for p in args.val for it in T.load_features(p)]
+    ranges = [tuple(int(v) for v in r.split("-")) for r in args.exclude_seeds]
+
+    def kept(it) -> bool:  # frames rendered from an excluded seed (the file is named by it) go
+        stem = it["file"].rsplit("/", 1)[-1].split(".")[0]
+        seed = int(stem) if stem.isdigit() else None
+        return seed is None or not any(lo <= seed <= hi for lo, hi in ranges)
+
+    items = [
+        it for p in args.train for it in T.load_features(p) if it["view"] not in drop and kept(it)
+    ]
+    val = [it for p in args.val for it in T.load_features(p) if kept(it)]
     data = {
         "train_caches": list(args.train),
         "val_caches": list(args.val),
         "dropped_train_views": sorted(drop),
+        "excluded_seeds": list(args.exclude_seeds),
     }
     meta = T.train_head(items, val, args.out, cfg, data)
     print(meta)
@@ -118,6 +128,13 @@ def main() -> int:
     t.add_argument("--schedule", default=d.schedule, choices=("cosine", "onecycle"))
     t.add_argument("--init", default=None, help="start from this head checkpoint")
     t.add_argument("--drop-views", nargs="*", default=[], help="view kinds left out of training")
+    t.add_argument(
+        "--exclude-seeds",
+        nargs="*",
+        default=[],
+        metavar="LO-HI",
+        help="leave out frames rendered from these seeds (e.g. another benchmark's)",
+    )
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--quiet", action="store_true")
