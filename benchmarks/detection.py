@@ -520,7 +520,9 @@ def learned_main(args) -> int:
         'rotations), boxes pooled by class-aware NMS. "In the marker ROI": the SSD with its own '
         "passes, plus the head on the marker ROI only (upright), pooled the same way; without a "
         'marker it is the SSD alone. "Head first" (`detector.learned_policy`): the head\'s ROI '
-        "pass alone when it keeps a detection, else the SSD's passes pooled with it.",
+        "pass alone when it keeps a detection, else the SSD's passes pooled with it. In these "
+        "two the head's ROI is `detector.learned_roi_marker_sides` = "
+        f"{default.learned_roi_marker_sides:g} marker sides.",
         "",
     ]
     sets = (

@@ -142,8 +142,9 @@ class DetectorConfig(_Cfg):
     # "ssd+learned-fpv" with a marker: "union" runs the SSD's passes and the head's ROI pass and
     # pools them; "head-first" runs the head first and the SSD only when the head keeps nothing
     learned_policy: Literal["union", "head-first"] = "union"
-    # the head's marker ROI in "ssd+learned-fpv", in marker sides; None: roi_marker_sides
-    learned_roi_marker_sides: float | None = Field(None, gt=0)
+    # the head's marker ROI in "ssd+learned-fpv", in marker sides (None: roi_marker_sides); 22
+    # was the best of 18/22/26/30 for R_s on the head's validation renders (weights/README.md)
+    learned_roi_marker_sides: float | None = Field(22.0, gt=0)
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model

@@ -185,7 +185,9 @@ def test_marker_gated_union_pools_the_head_roi_pass_with_the_ssd():
 
     ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
     head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
-    det = MarkerGatedUnion(ssd, head, DetectorConfig(roi_marker_sides=10))
+    det = MarkerGatedUnion(
+        ssd, head, DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    )
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI
     out = det.detect(np.zeros((100, 300, 3), np.uint8), marker_corners_px=corners)
     assert head.shapes == [(100, 100)]  # the ROI only, upright only
@@ -203,7 +205,9 @@ def test_marker_gated_head_first_runs_the_ssd_only_when_the_head_keeps_nothing()
 
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI at x 45
     img = np.zeros((100, 300, 3), np.uint8)
-    cfg = DetectorConfig(roi_marker_sides=10, learned_policy="head-first")
+    cfg = DetectorConfig(
+        roi_marker_sides=10, learned_roi_marker_sides=None, learned_policy="head-first"
+    )
     ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
     head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
     det = MarkerGatedUnion(ssd, head, cfg)
