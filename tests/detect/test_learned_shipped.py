@@ -36,8 +36,9 @@ def test_shipped_head_is_registered_and_verified():
 
 
 def test_shipped_head_finds_targets_on_committed_frames(learned):
-    """Measured at training time: the target on 17 of the 30 committed frames (COCO's SSD through
-    the same passes: 4); the bar leaves room for float differences across machines."""
+    """Measured (benchmarks/detection.py --learned, target recall): the target on 18 of the 30
+    committed frames (the previous head 17, COCO's SSD through the same passes 4); the bar leaves
+    room for float differences across machines."""
     from visgrasp.detect.multipass import MultiPassDetector
 
     ds = load_dataset(FPV)
