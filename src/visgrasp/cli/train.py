@@ -11,7 +11,9 @@ from ..errors import ConfigError
 def register(subparsers) -> None:
     """Add ``train`` (with its ``material`` subcommand) to the visgrasp command line."""
     train = subparsers.add_parser(
-        "train", help="train a model (material, detector)", description="Train one of visgrasp's models."
+        "train",
+        help="train a model (material, detector)",
+        description="Train one of visgrasp's models.",
     )
     sub = train.add_subparsers(dest="train_what", required=True, metavar="MODEL")
     p = sub.add_parser(
