@@ -125,7 +125,7 @@ def register(subparsers) -> None:
     p.add_argument("--data-description", default="", help="recorded in the checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar or per-epoch lines")
     p.set_defaults(func=_cmd_train_material)
-    from .train_detector import register_detector
+    from ._train_detector import register_detector
 
     register_detector(sub)
 
