@@ -235,3 +235,24 @@ def test_marker_gated_union_can_give_the_head_its_own_roi_size():
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker
     det.detect(np.zeros((100, 300, 3), np.uint8), marker_corners_px=corners)
     assert ssd.shapes == [(100, 100)] and head.shapes == [(60, 60)]
+
+
+def test_marker_gated_union_keeps_the_ssd_box_where_both_see_the_object():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    # the SSD's bowl (ROI px 5-15) and the head's tighter, surer bowl on it; the head's cup alone
+    ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
+    head = _Recorder(
+        [
+            Detection(category="bowl", bbox_xyxy=(6, 6, 15, 15), score=0.99),
+            Detection(category="cup", bbox_xyxy=(30, 30, 50, 50), score=0.9),
+        ]
+    )
+    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    det = MarkerGatedUnion(ssd, head, cfg)
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # the ROI starts at x = 45
+    out = det.detect(np.zeros((100, 300, 3), np.uint8), marker_corners_px=corners)
+    assert [(d.category, d.bbox_xyxy, d.score) for d in out] == [
+        ("cup", (75, 30, 95, 50), 0.9),
+        ("bowl", (50, 5, 60, 15), 0.8),
+    ]

@@ -106,7 +106,8 @@ class MarkerGatedUnion:
     marker (and on the whole frame) it added wrong boxes and, pooled in every pass, stopped the
     SSD's rotation passes from running (benchmarks/detection.py --learned). So without a marker
     this is exactly the SSD's multi-pass detector; with one, the head's ROI pass (upright, no
-    rotations) is pooled with the SSD's passes by class-aware NMS (``learned_policy`` "union"),
+    rotations) is pooled with the SSD's passes by class-aware NMS (``learned_policy`` "union"; a
+    head box on an object the SSD also found gives way to the SSD's box),
     or stands alone when it keeps a detection ("head-first": the SSD runs only when it keeps none).
     """
 
@@ -137,4 +138,20 @@ class MarkerGatedUnion:
             return head
         dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
         self.last_passes = list(self.ssd.last_passes) + head_passes
+        # where both see the same object the SSD's box stays, whatever the scores: the head's
+        # boxes are a little tight on real objects, and GrabCut sizing needs the whole object
+        head = [h for h in head if not any(_same_object(h, d, self.config.nms_iou) for d in dets)]
         return merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
+
+
+def _same_object(a: Detection, b: Detection, min_iou: float) -> bool:
+    """Same category and boxes overlapping by at least ``min_iou`` (IoU)."""
+    if a.category != b.category:
+        return False
+    ax0, ay0, ax1, ay1 = a.bbox_xyxy
+    bx0, by0, bx1, by1 = b.bbox_xyxy
+    iw = max(0.0, min(ax1, bx1) - max(ax0, bx0))
+    ih = max(0.0, min(ay1, by1) - max(ay0, by0))
+    inter = iw * ih
+    union = (ax1 - ax0) * (ay1 - ay0) + (bx1 - bx0) * (by1 - by0) - inter
+    return union > 0 and inter / union >= min_iou
