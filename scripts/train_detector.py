@@ -84,8 +84,9 @@ def cmd_rs(args) -> int:
         for backend in args.backend:
             backend, _, policy = backend.partition(":")
             for thr, sides in ((t, n) for t in args.thresholds for n in args.head_roi_sides):
+                own = {} if sides is None else {"learned_roi_marker_sides": sides}
                 cfg = DetectorConfig(
-                    learned_roi_marker_sides=sides,
+                    **own,
                     backend=backend,
                     learned_head_path=head,
                     score_threshold=thr,
@@ -99,7 +100,8 @@ def cmd_rs(args) -> int:
                 n = sum(tot.values())
                 rs = (tot.get("tp", 0) - tot.get("fp", 0)) / max(n, 1)
                 row = {"head": head, "backend": backend, "policy": cfg.learned_policy}
-                row.update({"threshold": thr, "head_roi_sides": sides, "r_s": rs, **tot})
+                row.update({"threshold": thr, "head_roi_sides": cfg.learned_roi_marker_sides})
+                row.update({"r_s": rs, **tot})
                 print(json.dumps(row), flush=True)
     return 0
 
