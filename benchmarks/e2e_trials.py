@@ -162,7 +162,8 @@ def main() -> int:
         f"{len(arms)} arms on the same trials. Wall time per seed (one render per trial, one "
         f"pipeline run per perception, {len(arms)} grasps): "
         + ", ".join(f"seed {s} {wall[s]:.0f} s" for s in args.seed)
-        + f"; models loaded once ({load_s:.0f} s). Run at nice {os.nice(0)} on a 2-core "
+        + f"; one pipeline for every seed (built in {load_s:.1f} s; its models load lazily, inside "
+        f"the first seed's time). Run at nice {os.nice(0)} on a 2-core "
         f"machine (1-minute load average {load_avg[0]:.1f} at the start, "
         f"{load_avg[1]:.1f} at the end)."
     )
