@@ -473,6 +473,10 @@ def _fresh(args) -> object:
     return load_dataset(cache)
 
 
+def _fmt_thr(t: float | None) -> str:
+    return f"{THRESHOLD} (the SSD's)" if t is None else f"{t:g}"
+
+
 def learned_main(args) -> int:
     """SSD alone (today's default passes), the learned FPV head alone, and both pooled by
     class-aware NMS: committed and fresh renders, real photos, the demo frame's latency."""
@@ -514,10 +518,14 @@ def learned_main(args) -> int:
         "CenterNet-style head on frozen EfficientNet-Lite0 features, trained on renders of other "
         "seeds (never the sets below). Every detector runs the default passes "
         f"(roi = {passes['roi']!r}, {passes['roi_marker_sides']:g} marker sides, TTA "
-        f"{passes['tta_rotations_deg']} when empty) at the paper's threshold {THRESHOLD}; the "
-        "head's scores are Platt-calibrated on validation renders. Columns as in the section "
+        f"{passes['tta_rotations_deg']} when empty) at the paper's threshold {THRESHOLD}, except "
+        "the learned head wherever it runs alone or in the marker ROI: its own "
+        f"`detector.learned_threshold` = {_fmt_thr(default.learned_threshold)} (chosen by R_s on "
+        "the head's validation renders, weights/README.md); the head's scores are "
+        "Platt-calibrated on validation renders. Columns as in the section "
         'above. "Pooled in every pass": both detectors on every pass (full frame, ROI, '
-        'rotations), boxes pooled by class-aware NMS. "In the marker ROI": the SSD with its own '
+        f'rotations), boxes pooled by class-aware NMS, both at {THRESHOLD}. "In the marker ROI": '
+        "the SSD with its own "
         "passes, plus the head on the marker ROI only (upright), pooled the same way; without a "
         'marker it is the SSD alone. "Head first" (`detector.learned_policy`): the head\'s ROI '
         "pass alone when it keeps a detection, else the SSD's passes pooled with it. In these "

@@ -83,8 +83,16 @@ def cmd_rs(args) -> int:
     for head in args.head:
         for backend in args.backend:
             backend, _, policy = backend.partition(":")
-            for thr, sides in ((t, n) for t in args.thresholds for n in args.head_roi_sides):
-                own = {} if sides is None else {"learned_roi_marker_sides": sides}
+            grid = [
+                (t, lt, n)
+                for t in args.thresholds
+                for lt in args.learned_thresholds
+                for n in args.head_roi_sides
+            ]
+            for thr, lthr, sides in grid:
+                own: dict = {} if sides is None else {"learned_roi_marker_sides": sides}
+                if lthr is not None:  # else the config's default head threshold
+                    own["learned_threshold"] = None if lthr < 0 else lthr
                 cfg = DetectorConfig(
                     **own,
                     backend=backend,
@@ -100,7 +108,8 @@ def cmd_rs(args) -> int:
                 n = sum(tot.values())
                 rs = (tot.get("tp", 0) - tot.get("fp", 0)) / max(n, 1)
                 row = {"head": head, "backend": backend, "policy": cfg.learned_policy}
-                row.update({"threshold": thr, "head_roi_sides": cfg.learned_roi_marker_sides})
+                row.update({"threshold": thr, "learned_threshold": cfg.learned_threshold})
+                row.update({"head_roi_sides": cfg.learned_roi_marker_sides})
                 row.update({"r_s": rs, **tot})
                 print(json.dumps(row), flush=True)
     return 0
@@ -150,6 +159,13 @@ def main() -> int:
         help='detector backends; "ssd+learned-fpv:head-first" sets detector.learned_policy',
     )
     r.add_argument("--thresholds", nargs="+", type=float, default=[0.75])
+    r.add_argument(
+        "--learned-thresholds",
+        nargs="+",
+        type=float,
+        default=[None],
+        help="the head's own thresholds (detector.learned_threshold; -1: the SSD's)",
+    )
     r.add_argument("--head-roi-sides", nargs="+", type=float, default=[None])
     args = ap.parse_args()
     cmds = {"features": cmd_features, "train": cmd_train, "rs": cmd_rs}

@@ -155,6 +155,11 @@ class DetectorConfig(_Cfg):
     ] = (300, 300)
     swap_rb: bool = True
     score_threshold: float = Field(0.75, ge=0.0, le=1.0)
+    # the learned FPV head's own score threshold (its calibrated scores), wherever the head runs;
+    # None: score_threshold. The SSD keeps score_threshold, so photos without a marker are
+    # unchanged. 0.4: the best R_s through the pipeline on the head's validation renders of
+    # 0.15-0.75 (0.35 ties; 0.75: 53.8% -> 0.4: 73.8%, weights/README.md)
+    learned_threshold: float | None = Field(0.4, ge=0.0, le=1.0)
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
     categories: list[str] = Field(default_factory=lambda: sorted(DEFAULT_GRASP_TYPES))
     max_detections: int = Field(50, gt=0, le=10000)
@@ -187,6 +192,13 @@ class DetectorConfig(_Cfg):
         if category in um:
             return float(um[category])
         return self.class_thresholds.get(category, self.score_threshold)
+
+    def head_config(self) -> DetectorConfig:
+        """This config as the learned head applies it: `learned_threshold` (when set) in place
+        of `score_threshold`; `class_thresholds` still name per-category exceptions."""
+        if self.learned_threshold is None or self.learned_threshold == self.score_threshold:
+            return self
+        return self.model_copy(update={"score_threshold": self.learned_threshold})
 
     def lowest_threshold(self) -> float:
         """The lowest score any category needs (decoders pre-filter with it)."""

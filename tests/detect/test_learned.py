@@ -215,7 +215,7 @@ def test_marker_gated_head_first_runs_the_ssd_only_when_the_head_keeps_nothing()
     assert ssd.shapes == [] and det.last_passes == ["head:roi@0"]
     assert [(d.category, d.bbox_xyxy) for d in out] == [("cup", (55, 10, 75, 30))]
     # a head detection under the threshold is not kept: the SSD runs and is pooled
-    weak = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.5)])
+    weak = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.3)])
     det = MarkerGatedUnion(ssd, weak, cfg)
     out = det.detect(img, marker_corners_px=corners)
     assert ssd.shapes == [(100, 100)] and det.last_passes == ["roi@0", "head:roi@0"]
@@ -256,3 +256,60 @@ def test_marker_gated_union_keeps_the_ssd_box_where_both_see_the_object():
         ("cup", (75, 30, 95, 50), 0.9),
         ("bowl", (50, 5, 60, 15), 0.8),
     ]
+
+
+class _HeadRecorder(_Recorder):
+    learned_head = True  # as LearnedFpvDetector: wrappers apply detector.learned_threshold
+
+
+def test_the_head_keeps_its_own_threshold_and_the_ssd_the_papers():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI at x 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.7)])
+    head = _Recorder([Detection(category="cup", bbox_xyxy=(30, 30, 50, 50), score=0.65)])
+    own = dict(roi_marker_sides=10, learned_roi_marker_sides=None, score_threshold=0.75)
+    det = MarkerGatedUnion(ssd, head, DetectorConfig(**own, learned_threshold=0.6))
+    out = det.detect(img, marker_corners_px=corners)
+    assert [(d.category, d.score) for d in out] == [("cup", 0.65)]  # the SSD's 0.7 < 0.75
+    assert det.ssd.config.score_threshold == 0.75  # and without a marker the SSD alone, at 0.75
+    assert [d.category for d in det.detect(img)] == []
+    # None: the head uses score_threshold like every other detector
+    det = MarkerGatedUnion(ssd, head, DetectorConfig(**own, learned_threshold=None))
+    assert det.detect(img, marker_corners_px=corners) == []
+    # a class threshold still names an exception for the head
+    cfg = DetectorConfig(**own, learned_threshold=0.6, class_thresholds={"cup": 0.7})
+    assert MarkerGatedUnion(ssd, head, cfg).detect(img, marker_corners_px=corners) == []
+
+
+def test_any_wrapper_of_the_head_applies_the_heads_threshold():
+    from visgrasp.detect.multipass import wrap_for_config
+
+    dets = [Detection(category="cup", bbox_xyxy=(0, 0, 10, 10), score=0.5)]
+    cfg = DetectorConfig(roi="off", tta_rotations_deg=[90], learned_threshold=0.45)
+    img = np.zeros((50, 50, 3), np.uint8)
+    assert [d.score for d in wrap_for_config(_HeadRecorder(dets), cfg).detect(img)] == [0.5]
+    assert wrap_for_config(_Recorder(dets), cfg).detect(img) == []  # another detector: 0.75
+
+
+def test_the_head_threshold_is_validated_and_defaults_below_the_papers():
+    d = DetectorConfig()
+    assert d.learned_threshold is not None and d.learned_threshold < d.score_threshold == 0.75
+    assert DetectorConfig(learned_threshold=None).head_config().score_threshold == 0.75
+    assert DetectorConfig(learned_threshold=0.3).head_config().score_threshold == 0.3
+    for bad in (1.5, -0.1, float("nan"), True):
+        with pytest.raises(ValueError):
+            DetectorConfig(learned_threshold=bad)
+
+
+def test_a_bad_head_threshold_in_a_config_file_names_the_field(tmp_path):
+    from visgrasp.config import PipelineConfig
+    from visgrasp.errors import ConfigError
+
+    p = tmp_path / "bad.toml"
+    p.write_text("[detector]\nlearned_threshold = 2.0\n")
+    with pytest.raises(ConfigError, match="detector.learned_threshold"):
+        PipelineConfig.load(p)
+    p.write_text("[detector]\nlearned_threshold = 0.4\n")
+    assert PipelineConfig.load(p).detector.learned_threshold == 0.4

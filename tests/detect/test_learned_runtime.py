@@ -36,7 +36,7 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def pair(cache):
-    cfg = dict(score_threshold=0.3)  # low, so that the comparison covers more boxes
+    cfg = dict(learned_threshold=0.3)  # low, so that the comparison covers more boxes
     ort_det = LearnedFpvDetector(DetectorConfig(**cfg, learned_backend="onnxruntime"))
     torch_det = LearnedFpvDetector(DetectorConfig(**cfg, learned_backend="torch"))
     return torch_det, ort_det
@@ -103,7 +103,7 @@ def test_auto_stays_on_torch_when_the_export_fails_and_onnxruntime_raises(tmp_pa
         raise DetectionError("export refused")
 
     monkeypatch.setattr(R, "export", broken)
-    det = LearnedFpvDetector(DetectorConfig(score_threshold=0.5))
+    det = LearnedFpvDetector(DetectorConfig(learned_threshold=0.5))
     assert det.backend == "torch" and det.session is None
     assert isinstance(det.detect(np.zeros((120, 160, 3), np.uint8)), list)
     with pytest.raises(DetectionError, match="onnxruntime backend unavailable.*export refused"):

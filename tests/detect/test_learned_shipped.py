@@ -21,7 +21,7 @@ FPV = Path(__file__).resolve().parents[1] / "data" / "fpv"
 def learned():
     from visgrasp.detect.learned import LearnedFpvDetector
 
-    return LearnedFpvDetector(DetectorConfig(score_threshold=0.5))
+    return LearnedFpvDetector(DetectorConfig(learned_threshold=0.5))
 
 
 def _target_found(dets, tgt) -> bool:
@@ -42,7 +42,7 @@ def test_shipped_head_finds_targets_on_committed_frames(learned):
     from visgrasp.detect.multipass import MultiPassDetector
 
     ds = load_dataset(FPV)
-    det = MultiPassDetector(learned, DetectorConfig())  # default passes, the paper's 0.75
+    det = MultiPassDetector(learned, DetectorConfig(learned_threshold=0.75))  # the paper's 0.75
     found = 0
     for ann in ds:
         dets = det.detect(ds.load_image(ann), marker_corners_px=ann.marker.corners_px)

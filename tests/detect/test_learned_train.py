@@ -69,7 +69,7 @@ def test_train_detector_end_to_end_on_a_tiny_set(tmp_path, capsys, monkeypatch):
     from visgrasp.eval.dataset import load_dataset
 
     det = LearnedFpvDetector(
-        DetectorConfig(score_threshold=0.0, learned_backend="torch"), weights_path=out
+        DetectorConfig(learned_threshold=0.0, learned_backend="torch"), weights_path=out
     )
     dets = det.detect(load_dataset(va).load_image(0))
     assert all(0.0 <= d.score <= 1.0 for d in dets)

@@ -234,6 +234,8 @@ class LearnedFpvDetector:
     """The learned FPV detector as a visgrasp `Detector`: image -> trunk -> head -> peaks -> boxes
     in the image's pixels, calibrated scores, per-class thresholds, class-aware NMS (config)"""
 
+    learned_head = True  # thresholded at detector.learned_threshold, in any wrapper too
+
     def __init__(
         self,
         cfg: DetectorConfig | None = None,
@@ -243,7 +245,8 @@ class LearnedFpvDetector:
         from .. import weights as W
         from . import learned_runtime as R
 
-        self.config = cfg or DetectorConfig()
+        # the head thresholds its calibrated scores at detector.learned_threshold
+        self.config = (cfg or DetectorConfig()).head_config()
         self.session = None  # an ONNX Runtime session of trunk + head, when that backend runs
         self.backend = "torch"
         self.head = self.trunk = None  # the torch modules; never built on an ONNX cache hit

@@ -32,7 +32,9 @@ class MultiPassDetector:
 
     def __init__(self, base: Detector, cfg: DetectorConfig | None = None, drop_cut: bool = True):
         self.base = base
-        self.config = cfg or DetectorConfig()
+        cfg = cfg or DetectorConfig()
+        # the learned head's passes keep the head's own threshold (detector.learned_threshold)
+        self.config = cfg.head_config() if getattr(base, "learned_head", False) else cfg
         self.drop_cut = drop_cut
         self.last_passes: list[
             str
@@ -116,7 +118,10 @@ class MarkerGatedUnion:
     def __init__(self, ssd, learned, cfg: DetectorConfig | None = None):
         self.config = cfg or DetectorConfig()
         self.ssd = MultiPassDetector(ssd, self.config)
-        head_cfg = self.config.model_copy(update={"roi": "only", "tta_rotations_deg": []})
+        # the head's pass keeps the head's own threshold (detector.learned_threshold)
+        head_cfg = self.config.head_config().model_copy(
+            update={"roi": "only", "tta_rotations_deg": []}
+        )
         if self.config.learned_roi_marker_sides is not None:
             head_cfg = head_cfg.model_copy(
                 update={"roi_marker_sides": self.config.learned_roi_marker_sides}
