@@ -36,7 +36,8 @@ def register(subparsers) -> None:
         "--score-threshold",
         type=float,
         default=None,
-        help="detector score threshold (default: the config's, the paper's 0.75)",
+        help="detector score threshold (default: the config's, the paper's 0.75); the learned FPV "
+        "head keeps its own detector.learned_threshold (set it in a config file)",
     )
     p.add_argument("--limit", type=int, default=None, help="only the first N images")
     p.add_argument("--json", action="store_true", help="print the measures as one JSON object")

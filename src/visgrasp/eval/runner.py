@@ -165,7 +165,8 @@ def evaluate(
 ) -> dict[str, Any]:
     """Evaluate the pipeline on ``ds``; returns the report as a JSON-ready dict.
 
-    ``score_threshold`` overrides the default detector's (the paper's 0.75); ``detector_config``
+    ``score_threshold`` overrides the default detector's (the paper's 0.75; the learned FPV head
+    keeps its own ``detector.learned_threshold``, which ``detector_config`` sets); ``detector_config``
     replaces the whole DetectorConfig of the "default" detector, and ``default_detector`` an
     already built detector for it (benchmarks share one loaded model across variants). Sizes are
     scored against each target's ``size_cm``, the object's own w x h; ``sizing`` None is the
