@@ -454,31 +454,15 @@ class Pipeline:
         safety-factor path has already made one)."""
         adjust = plan_for_upper_bound if occluded else None
         plan: GraspPlan | None = None
+        models = (category, size, mat, imu, self.weight_model, self.planner)
+        kw: dict[str, Any] = dict(materials=self._known_materials(), adjust_weight=adjust)
         if mat.source == "conservative" and self.config.force.planning == "quantile":
             # the plan stage's quantile planner makes its own plan for the worst material: only
             # the material, its weight and the cap are needed here, not a plan per material
-            mat, weight, cap_n = conservative_choice(
-                category,
-                size,
-                mat,
-                imu,
-                self.weight_model,
-                self.planner,
-                materials=self._known_materials(),
-                adjust_weight=adjust,
-            )
+            mat, weight, cap_n = conservative_choice(*models, **kw)
             warnings.append(conservative_note(mat, None, cap_n))
         elif mat.source == "conservative":
-            mat, weight, plan = plan_conservative(
-                category,
-                size,
-                mat,
-                imu,
-                self.weight_model,
-                self.planner,
-                materials=self._known_materials(),
-                adjust_weight=adjust,
-            )
+            mat, weight, plan = plan_conservative(*models, **kw)
             warnings.append(conservative_note(mat, plan))
         else:
             weight = self.weight_model.estimate(category, size, mat.label)

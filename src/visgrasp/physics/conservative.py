@@ -23,6 +23,24 @@ def known_materials(weight_model: WeightModel, planner: ForcePlanner) -> list[st
     return sorted(config_known_materials(weight_model.config, planner.config))
 
 
+def _plausible(
+    category: str,
+    estimate: MaterialEstimate,
+    weight_model: WeightModel,
+    planner: ForcePlanner,
+    materials: Iterable[str] | None,
+) -> tuple[list[str], float]:
+    """The materials to plan over (those the classifier's ranking leaves plausible, all when it
+    gave none) and the most fragile one's force cap."""
+    known = sorted(materials) if materials is not None else known_materials(weight_model, planner)
+    if estimate.probabilities:  # the classifier ranked them: keep the plausible ones
+        plausible = [
+            m for m in known if estimate.probabilities.get(m, 0.0) >= PLAUSIBLE_PROBABILITY
+        ]
+        known = plausible or known
+    return known, min(planner.force_cap(category, m) for m in known)
+
+
 def plan_conservative(
     category: str,
     size: ObjectSize,
@@ -40,13 +58,7 @@ def plan_conservative(
     plan asking the most total normal force wins, ties to the later name. ``adjust_weight`` is
     applied to each weight before planning (e.g. an occluded target planned for its upper bound).
     """
-    known = sorted(materials) if materials is not None else known_materials(weight_model, planner)
-    if estimate.probabilities:  # the classifier ranked them: keep the plausible ones
-        plausible = [
-            m for m in known if estimate.probabilities.get(m, 0.0) >= PLAUSIBLE_PROBABILITY
-        ]
-        known = plausible or known
-    cap = min(planner.force_cap(category, m) for m in known)
+    known, cap = _plausible(category, estimate, weight_model, planner, materials)
     best = None
     for m in known:
         weight = weight_model.estimate(category, size, m)
@@ -75,13 +87,7 @@ def conservative_choice(
     a plan per material: for a planner that makes its own plan (physics.uncertainty, the default
     quantile planning). Each plausible material's need is the contact solve's total normal force
     at its planning load, which is what `plan_conservative` ranks the plans by."""
-    known = sorted(materials) if materials is not None else known_materials(weight_model, planner)
-    if estimate.probabilities:
-        plausible = [
-            m for m in known if estimate.probabilities.get(m, 0.0) >= PLAUSIBLE_PROBABILITY
-        ]
-        known = plausible or known
-    cap = min(planner.force_cap(category, m) for m in known)
+    known, cap = _plausible(category, estimate, weight_model, planner, materials)
     if not (cap > 0 and math.isfinite(cap)):
         raise PlanningError(f"force cap must be a positive finite number, got {cap}")
     gtype = planner.grasp_type(category)
