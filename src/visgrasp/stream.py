@@ -312,6 +312,10 @@ class Streamer:
         self._need_detect = "first frame"
         self.plan: GraspPlan | None = None
         self.weight: WeightEstimate | None = None
+        # the last tracked-frame planning: its inputs and (material, weight, plan); between
+        # detections the fused size and material stay put, so an unchanged IMU reading needs no
+        # second Monte Carlo plan
+        self._planned: tuple[tuple, tuple] | None = None
         self._last_marker: MarkerPose | None = None
         self._pending: tuple | None = None  # (future, frame index, grey frame, box then, time then)
         self._executor = None
@@ -603,9 +607,13 @@ class Streamer:
         by the pipeline's own weight and plan policy (the quantile planner by default)."""
         mat = track.material
         assert mat is not None
+        key = (track.category, track.size, mat, imu, track.occluded)
+        if self._planned is not None and self._planned[0] == key:
+            return self._planned[1]
         mat, weight, plan, _ = self.pipe.plan_for(
             track.category, track.size, mat, imu, occluded=track.occluded
         )
+        self._planned = (key, (mat, weight, plan))
         return mat, weight, plan
 
     def _bad(self, base: dict, status: Status, message: str, t0: float) -> StreamFrame:
