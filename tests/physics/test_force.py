@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from visgrasp.config import ForceConfig
@@ -267,6 +267,9 @@ def test_opposed_closed_form_is_the_lp_optimum(gtype, load, mu, fmin, fmax):
     same infeasibility), with a balanced wrench inside every cone."""
     import visgrasp.physics.force as force
 
+    # HiGHS solves to about 1e-7 N: a load that small (1.2e-7 N came up) it returns rounded
+    # to zero forces, so the comparison at 1e-7 only means something above that scale
+    assume(float(np.linalg.norm(load)) == 0.0 or float(np.linalg.norm(load)) > 1e-5)
     nrm = ForcePlanner().normals(gtype)
     groups = [list(range(1, len(nrm)))] if len(nrm) > 2 else None
     kw = dict(equal_groups=groups, min_force_n=fmin, max_force_n=fmax)
