@@ -51,9 +51,10 @@ def _check_mask(mask: np.ndarray) -> np.ndarray:
     if m.ndim != 2:
         raise SizingError(f"mask must be 2-D (H, W), got shape {m.shape}")
     m = m.astype(bool)
-    if int(m.sum()) < MIN_MASK_PIXELS:
+    n = int(np.count_nonzero(m))
+    if n < MIN_MASK_PIXELS:
         raise SizingError(
-            f"mask has {int(m.sum())} pixels; at least {MIN_MASK_PIXELS} are needed to measure it"
+            f"mask has {n} pixels; at least {MIN_MASK_PIXELS} are needed to measure it"
         )
     return m
 
@@ -287,6 +288,8 @@ class _SignedDistance:
         # a slanted or curved outline is a staircase of pixels, half a pixel either side of the true
         # edge; smoothing the (locally linear) distance over ~2 px follows the edge instead
         self.sdf = cv2.GaussianBlur(sdf, (0, 0), 1.0)
+        self.offset = np.array([[float(self.x0)], [float(self.y0)]])  # (2, 1): subtracts (u, v)
+        self._states: dict[float, np.ndarray] = {}
 
     def __call__(self, uv: np.ndarray) -> np.ndarray:
         return self.at(np.asarray(uv[..., 0], float), np.asarray(uv[..., 1], float))
@@ -320,6 +323,97 @@ class _SignedDistance:
             + s.take(idx + w + 1) * fu * fv
         )
         return val if every else np.where(ok, val, -1e3)
+
+    def at_uv(self, uv_px: np.ndarray) -> np.ndarray:
+        """`at` for points stacked as (M, 2, n) (u and v in axis 1): (M, n), the same numbers in
+        fewer array operations (the world fit's disc tests call it hundreds of times a mask)."""
+        d = uv_px - self.offset
+        h, w = self.sdf.shape
+        lo, hi = d.min(axis=(0, 2)), d.max(axis=(0, 2))  # nan propagates: `every` fails on it
+        every = bool(lo[0] >= 0 and lo[1] >= 0 and hi[0] <= w - 1.001 and hi[1] <= h - 1.001)
+        if not every:
+            ok = (d[:, 0] >= 0) & (d[:, 1] >= 0) & (d[:, 0] <= w - 1.001) & (d[:, 1] <= h - 1.001)
+            d = np.where(ok[:, None], d, 0.0)
+        f = np.floor(d)
+        ij = f.astype(np.intp)
+        idx = ij[:, 1] * w + ij[:, 0]
+        fr = d - f
+        g = 1 - fr
+        fu, fv, gu, gv = fr[:, 0], fr[:, 1], g[:, 0], g[:, 1]
+        s = self.sdf.ravel()
+        val = (
+            s.take(idx) * gu * gv
+            + s.take(idx + 1) * fu * gv
+            + s.take(idx + w) * gu * fv
+            + s.take(idx + w + 1) * fu * fv
+        )
+        return val if every else np.where(ok, val, -1e3)
+
+    # How far inside its four corners' range a bilinear sample is certain to fall: the weights sum
+    # to one within a few ulps, and the distances are at most thousands of pixels.
+    STATE_MARGIN_PX = 1e-6
+
+    def _state(self, thr: float) -> np.ndarray:
+        """Per pixel cell (flat index of its top-left corner): 1 if every bilinear sample in it is
+        >= thr, -1 if every one is < thr, 0 if that depends on where in the cell it falls."""
+        if thr not in self._states:
+            q = self.sdf
+            a, b, c, d = q[:-1, :-1], q[:-1, 1:], q[1:, :-1], q[1:, 1:]
+            lo = np.minimum(np.minimum(a, b), np.minimum(c, d)).astype(np.float64)
+            hi = np.maximum(np.maximum(a, b), np.maximum(c, d)).astype(np.float64)
+            st = np.zeros(q.shape, np.int8)
+            st[:-1, :-1] = np.where(
+                lo >= thr + self.STATE_MARGIN_PX,
+                1,
+                np.where(hi < thr - self.STATE_MARGIN_PX, -1, 0),
+            )
+            self._states[thr] = st.ravel()
+        return self._states[thr]
+
+    def all_at_least(
+        self,
+        uv_px: np.ndarray,
+        thr: float,
+        valid: np.ndarray | None = None,
+        arc: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """(M,) bool for points stacked (M, 2, n): whether every sample of row m is >= thr, where
+        a point outside the sampled crop or not ``valid`` counts as -1e3 and one outside ``arc`` is
+        left out. The decision `at_uv(uv).min(axis=-1) >= thr` makes, from a per-cell table of
+        where the bilinear sample can fall; only the samples in cells that straddle thr are
+        interpolated, with `at_uv`'s arithmetic."""
+        d = uv_px - self.offset
+        h, w = self.sdf.shape
+        lo, hi = d.min(axis=(0, 2)), d.max(axis=(0, 2))
+        every = bool(lo[0] >= 0 and lo[1] >= 0 and hi[0] <= w - 1.001 and hi[1] <= h - 1.001)
+        if not every:
+            ok = (d[:, 0] >= 0) & (d[:, 1] >= 0) & (d[:, 0] <= w - 1.001) & (d[:, 1] <= h - 1.001)
+            d = np.where(ok[:, None], d, 0.0)
+            valid = ok if valid is None else valid & ok
+        f = np.floor(d)
+        ij = f.astype(np.intp)
+        idx = ij[:, 1] * w + ij[:, 0]
+        st = self._state(thr).take(idx)
+        if valid is not None:
+            st = np.where(valid, st, -1)
+        if arc is not None:
+            st = np.where(arc, st, 1)
+        out = st.min(axis=-1) >= 0
+        rows, cols = np.nonzero((st == 0) & out[:, None])
+        if len(rows):
+            fr = d[rows, :, cols] - f[rows, :, cols]  # (K, 2)
+            g = 1 - fr
+            fu, fv, gu, gv = fr[:, 0], fr[:, 1], g[:, 0], g[:, 1]
+            k = idx[rows, cols]
+            s = self.sdf.ravel()
+            val = (
+                s.take(k) * gu * gv
+                + s.take(k + 1) * fu * gv
+                + s.take(k + w) * gu * fv
+                + s.take(k + w + 1) * fu * fv
+            )
+            out[rows[~(val >= thr)]] = False
+        return out
 
 
 @dataclass(frozen=True)
@@ -513,8 +607,9 @@ def fit_upright(
     def discs_at(alpha: float) -> _Discs:
         return _Discs(sdf, camera, lv, alpha, lv.marker_range_cm / math.cos(alpha), tol_px)
 
-    def body(alphas, n_z: int = 24) -> np.ndarray:
-        """The widest disc of the solid carved to the silhouette about each axis azimuth."""
+    def body(alphas, decided=None, n_z: int = 24):
+        """The widest disc of the solid carved to the silhouette about each axis azimuth, as
+        `DiscBatch.widest_bounds` brackets (the axis search only compares them: ``decided``)."""
         dist = np.array([lv.marker_range_cm / math.cos(a) for a in alphas])
         zs = np.empty((len(alphas), n_z))
         for i, (a, d) in enumerate(zip(alphas, dist)):
@@ -522,22 +617,20 @@ def fit_upright(
             zs[i] = np.linspace(-float(y.max()) * d, -float(y.min()) * d, n_z)
         r_hi = np.array([d * math.sin(max(a - a_min, a_max - a)) for a, d in zip(alphas, dist)])
         dsc = DiscBatch(sdf, camera, lv.e_u, lv.e1, lv.e2, np.asarray(alphas, float), dist, tol_px)
-        return dsc.widest(zs, r_hi, n_bisect=10)
+        return dsc.widest_bounds(zs, r_hi, 10, decided)
 
     # the axis: the middle of the azimuth extent, unless a handle or another one-sided part widens
     # the silhouette on one side; then it is where the widest disc fits
     mid = 0.5 * (a_min + a_max)
     alpha = mid
     r_sym = lv.marker_range_cm / math.cos(mid) * math.sin(half)
-    if body([mid])[0] < 0.97 * r_sym:
+    if _widest_below(lambda d: body([mid], d), 0.97 * r_sym):
         cands = mid + half * np.linspace(-0.6, 0.6, 13)
-        vals = body(cands)
-        k = int(np.argmax(vals))
+        k = _widest_argmax(lambda d: body(cands, d))
         lo, hi = cands[max(0, k - 1)], cands[min(len(cands) - 1, k + 1)]
         for _ in range(8):  # golden-section search around the best candidate
             a1, a2 = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
-            b1, b2 = body([a1, a2])
-            if b1 >= b2:
+            if _widest_first_at_least_second(lambda d, a1=a1, a2=a2: body([a1, a2], d)):
                 hi = a2
             else:
                 lo = a1
@@ -607,6 +700,85 @@ def fit_upright(
         },
         base_height_cm=float(z_foot),
     )
+
+
+# The axis search compares widest discs (`DiscBatch.widest`) without needing their values: each
+# comparison below stops the bisection as soon as its brackets settle it, and gives the answer
+# the finished bisection's values give (tests/detect/test_world_sizing.py; False: every
+# bisection runs to the end, the reference).
+AXIS_SEARCH_STOPS_EARLY = True
+
+
+def _ask(bounds, decided):
+    return bounds(decided if AXIS_SEARCH_STOPS_EARLY else None)
+
+
+def _widest_below(bounds, thr: float) -> bool:
+    """Whether the one axis's widest disc (-1 if none) is < thr; ``bounds(decided)`` runs
+    `DiscBatch.widest_bounds`."""
+    got: list[bool] = []
+
+    def decided(lo, hi, fits, active) -> bool:
+        if not fits[0]:
+            got.append(-1.0 < thr)
+        elif hi[0] <= thr:  # the value lies below hi
+            got.append(True)
+        elif lo[0] >= thr:
+            got.append(False)
+        return bool(got)
+
+    lo, _, fits = _ask(bounds, decided)
+    return got[0] if got else float(lo[0] if fits[0] else -1.0) < thr
+
+
+def _widest_first_at_least_second(bounds) -> bool:
+    """Whether the first of two axes' widest discs is >= the second's (-1 where none fits)."""
+    got: list[bool] = []
+
+    def decided(lo, hi, fits, active) -> bool:
+        if not fits[0] or not fits[1]:  # -1 against a value >= 0, or against -1
+            got.append(bool(fits[0]) or not fits[1])
+        elif lo[0] >= hi[1]:
+            got.append(True)
+        elif hi[0] <= lo[1]:
+            got.append(False)
+        return bool(got)
+
+    lo, _, fits = _ask(bounds, decided)
+    if got:
+        return got[0]
+    v = np.where(fits, lo, -1.0)
+    return bool(v[0] >= v[1])
+
+
+def _widest_argmax(bounds) -> int:
+    """np.argmax of the axes' widest discs (-1 where none fits; the first of equal ones)."""
+    got: list[int] = []
+
+    def decided(lo, hi, fits, active) -> bool:
+        if not fits.any():
+            got.append(0)
+            return True
+        active &= fits  # -1 loses to any disc that fits
+        best = float(lo[active].max())
+        active &= ~(hi <= best)  # below another's bracket: not the largest (its own hi > best)
+        if int(active.sum()) == 1:
+            got.append(int(np.flatnonzero(active)[0]))
+        return bool(got)
+
+    active_at_end: list[np.ndarray] = []
+
+    def decided_keep(lo, hi, fits, active) -> bool:
+        done = decided(lo, hi, fits, active)
+        active_at_end[:] = [active]
+        return done
+
+    lo, _, fits = _ask(bounds, decided_keep)
+    if got:
+        return got[0]
+    active = active_at_end[0] if active_at_end else np.ones(len(lo), bool)
+    v = np.where(fits & active, lo, -np.inf)
+    return int(np.argmax(v))
 
 
 BOWL_DEPTH_FRACTION = (

@@ -15,6 +15,16 @@ import numpy as np
 from ..camera import Camera
 
 
+def mask_box(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """The box (x0, y0, x1, y1), end exclusive, of a non-empty 2-D bool mask's pixels (one pass of
+    cv2 over the frame instead of numpy's row and column reductions)."""
+    import cv2
+
+    m = np.ascontiguousarray(mask)
+    x, y, w, h = cv2.boundingRect(m.view(np.uint8) if m.dtype == bool else m.astype(np.uint8))
+    return (int(x), int(y), int(x + w), int(y + h))
+
+
 class PreparedMask:
     """A checked boolean mask, the camera at its resolution, and what fits of it share.
 
@@ -27,9 +37,8 @@ class PreparedMask:
         self.mask = mask
         self.camera = camera  # scaled to the mask's size
         self.source_camera = source_camera  # the camera the caller gave
-        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
         # the mask's box (x0, y0, x1, y1), end exclusive: work restricted to it counts the same
-        self.bbox = (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
+        self.bbox = mask_box(mask)
         ys, xs = np.nonzero(mask[self.bbox[1] : self.bbox[3], self.bbox[0] : self.bbox[2]])
         self.n_pixels = len(xs)
         self.centroid_px = np.array([(xs + self.bbox[0]).mean(), (ys + self.bbox[1]).mean()])
@@ -49,6 +58,8 @@ class DiscBatch:
     """
 
     CHUNK = 96  # discs per block of work
+    # False: every disc test takes `_inside_at_reference` (the tests compare the two paths)
+    use_stacked = True
 
     def __init__(
         self,
@@ -77,7 +88,19 @@ class DiscBatch:
             + np.sin(th)[None, :, None] * e_b[:, None, :]
         )  # (A, n, 3)
         self.ring_c = [np.ascontiguousarray(self.ring[:, :, i]) for i in range(3)]  # (A, n) each
+        self.ring_t = np.ascontiguousarray(self.ring.transpose(0, 2, 1))  # (A, 3, n)
         self.base = self.D[:, None] * e_a  # the axes' foot points at eye level (A, 3)
+        k = camera.K
+        # the stacked path (`_inside_at_stacked`) needs a pinhole camera without skew; it gives
+        # `_inside_at_reference`'s numbers (tests/detect/test_world_sizing.py)
+        self.stacked = (
+            self.use_stacked
+            and not np.any(camera.dist)
+            and k[0, 1] == 0.0
+            and hasattr(sdf, "all_at_least")
+        )
+        self._k_scale = np.array([[k[0, 0]], [k[1, 1]]])
+        self._k_centre = np.array([[k[0, 2]], [k[1, 2]]])
 
     def inside(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
         """(A, K) bool: whether each disc lies inside the silhouette (within tol_px)."""
@@ -103,6 +126,34 @@ class DiscBatch:
                     for i in range(0, len(axis), c)
                 ]
             )
+        if self.stacked:
+            return self._inside_at_stacked(axis, z, r, arc)
+        return self._inside_at_reference(axis, z, r, arc)
+
+    def _inside_at_stacked(
+        self, axis: np.ndarray, z: np.ndarray, r: np.ndarray, arc: np.ndarray | None
+    ) -> np.ndarray:
+        """`_inside_at_reference` with the three coordinates (and u, v) stacked in one array:
+        the same operations per point, a third of the array calls."""
+        one = len(self.D) == 1
+        base = self.base if one else self.base[axis]  # (M, 3)
+        ring = self.ring_t if one else self.ring_t[axis]  # (1 | M, 3, n)
+        c = base + z[:, None] * self.e_u  # (M, 3)
+        p = c[:, :, None] + r[:, None, None] * ring  # (M, 3, n)
+        zc = p[:, 2]
+        front = zc > 1e-3
+        every = bool(front.all())
+        if every:
+            xy = p[:, :2]
+        else:  # as Camera.project of a point moved to (0, 0, 1); those count as outside
+            xy = np.where(front[:, None], p[:, :2], 0.0)
+            zc = np.where(front, zc, 1.0)
+        uv = (xy / zc[:, None]) * self._k_scale + self._k_centre  # no skew: k01 * y adds zero
+        return self.sdf.all_at_least(uv, -self.tol, None if every else front, arc)
+
+    def _inside_at_reference(
+        self, axis: np.ndarray, z: np.ndarray, r: np.ndarray, arc: np.ndarray | None
+    ) -> np.ndarray:
         one = len(self.D) == 1  # a single axis: broadcast instead of gathering
         base = self.base if one else self.base[axis]  # (M, 3)
         xyz = []
@@ -188,6 +239,25 @@ class DiscBatch:
         one centre are nested, so a height that fails at a radius stays out of the running; the
         answer is the profile's maximum, at a fraction of its discs.
         """
+        lo, _, fits = self.widest_bounds(z, r_hi, n_bisect)
+        return np.where(fits, lo, -1.0)
+
+    def widest_bounds(
+        self,
+        z: np.ndarray,
+        r_hi: np.ndarray,
+        n_bisect: int = 14,
+        decided: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], bool] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`widest`'s bisection as brackets: (lo, hi, fits), each (A,). Where ``fits``, `widest`
+        is lo once every step has run, and lies in [lo, hi) after any of them; elsewhere it is -1.
+
+        ``decided(lo, hi, fits, active)`` is asked after each step (the first: r = 0 only), and
+        the bisection stops when it says True: a caller that only compares the widest discs
+        stops as soon as the brackets settle the comparison. It may clear entries of ``active``
+        (A,) for axes whose value no longer matters; their heights are dropped (the other axes'
+        steps are the same: each axis's bisection is its own).
+        """
         z = np.asarray(z, float)
         n_a = len(self.D)
         lo = np.zeros(n_a)
@@ -197,7 +267,13 @@ class DiscBatch:
         any0 = np.zeros(n_a, bool)
         any0[ai[alive]] = True
         ai, ki = ai[alive], ki[alive]
+        active = np.ones(n_a, bool)
+        if decided is not None and decided(lo, hi, any0, active):
+            return lo, hi, any0
         for _ in range(n_bisect):
+            if not active.all():
+                keep = active[ai]
+                ai, ki = ai[keep], ki[keep]
             mid = 0.5 * (lo + hi)
             ok = self.inside_at(ai, z[ai, ki], mid[ai]) if len(ai) else np.zeros(0, bool)
             hit = np.zeros(n_a, bool)
@@ -205,4 +281,6 @@ class DiscBatch:
             lo, hi = np.where(hit, mid, lo), np.where(hit, hi, mid)
             keep = ok | ~hit[ai]  # an axis whose step failed keeps its heights
             ai, ki = ai[keep], ki[keep]
-        return np.where(any0, lo, -1.0)
+            if decided is not None and decided(lo, hi, any0, active):
+                break
+        return lo, hi, any0

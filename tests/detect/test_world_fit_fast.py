@@ -1,0 +1,218 @@
+"""The world fit's fast paths give the reference paths' numbers: the stacked disc test (one
+array per coordinate block, a per-cell table deciding most samples) against the one-coordinate-at-
+a-time test, the axis search's early-stopping comparisons against finished bisections, and whole
+fits with both on against both off, on hand-made silhouettes (a cup with a handle: the axis search
+runs) and on a GrabCut mask of a committed FPV photo."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import visgrasp.detect.world_fit as WF
+from visgrasp.camera import Camera
+from visgrasp.detect.world_fit import _Level, _SignedDistance, fit_upright, prepare_mask
+from visgrasp.detect.world_geometry import DiscBatch, mask_box
+from visgrasp.sim.geometry import lathe_silhouette, level_camera_up
+
+CAM = Camera.paper_default()
+CUP = np.array([[0, 0], [3.0, 0], [4.0, 9.0], [0, 9.0]])
+BOTTLE = np.array([[0, 0], [3.5, 0], [3.5, 12.0], [1.2, 16.0], [1.2, 20.0], [0, 20.0]])
+
+
+def _scene(pitch_deg: float, lateral_cm: float, range_cm: float = 40.0):
+    up = level_camera_up(pitch_deg, 0.0)
+    fwd = np.array([0.0, 0.0, 1.0]) - up * up[2]
+    fwd /= np.linalg.norm(fwd)
+    left = np.cross(up, fwd)
+    marker = fwd * range_cm - left * 3.0 - up * range_cm * math.tan(math.radians(pitch_deg + 4.0))
+    e1 = marker - (marker @ up) * up
+    d_m = np.linalg.norm(e1)
+    e1 /= d_m
+    e2 = np.cross(up, e1)
+    base = e1 * d_m + e2 * lateral_cm + up * (marker @ up - 4.0)
+    return up, marker, base
+
+
+def _with_handle(mask: np.ndarray) -> np.ndarray:
+    """A cup's silhouette with a handle on its right: a ring drawn beside the body."""
+    x0, y0, x1, y1 = mask_box(mask)
+    out = mask.astype(np.uint8).copy()
+    centre = (x1 + (x1 - x0) // 8, (y0 + y1) // 2)
+    axes = (max(4, (x1 - x0) // 4), max(6, (y1 - y0) // 4))
+    cv2.ellipse(out, centre, axes, 0, 0, 360, 1, thickness=max(3, (x1 - x0) // 14))
+    return out.astype(bool)
+
+
+def _cases():
+    up, marker, base = _scene(30.0, 9.0)
+    cup = lathe_silhouette(CUP, base, up, CAM)
+    up2, marker2, base2 = _scene(45.0, 6.0, 35.0)
+    bottle = lathe_silhouette(BOTTLE, base2, up2, CAM)
+    return {
+        "cup": (cup, up, marker),
+        "cup with a handle": (_with_handle(cup), up, marker),
+        "bottle": (bottle, up2, marker2),
+    }
+
+
+def test_mask_box_is_the_box_of_the_pixels():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        m = np.zeros((90, 120), bool)
+        pts = rng.integers(0, (90, 120), size=(int(rng.integers(1, 6)), 2))
+        m[pts[:, 0], pts[:, 1]] = True
+        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+        assert mask_box(m) == (cols[0], rows[0], cols[-1] + 1, rows[-1] + 1)
+
+
+def test_the_stacked_disc_test_decides_as_the_reference():
+    mask, up, marker = _cases()["cup with a handle"]
+    lv, sdf = _Level(up, marker), _SignedDistance(mask)
+    rng = np.random.default_rng(0)
+    alphas = np.array([0.1, 0.15, 0.2, 0.25])
+    batch = DiscBatch(
+        sdf, CAM, lv.e_u, lv.e1, lv.e2, alphas, lv.marker_range_cm / np.cos(alphas), 0.6
+    )
+    single = DiscBatch(sdf, CAM, lv.e_u, lv.e1, lv.e2, alphas[:1], batch.D[:1], 0.6)
+    assert batch.stacked and single.stacked
+    n = 600
+    z = rng.uniform(-40.0, 5.0, n)
+    # radii from inside the cup to far beyond the sampled crop, and a few past the camera
+    r = np.concatenate([rng.uniform(0.0, 6.0, n - 40), rng.uniform(30.0, 80.0, 40)])
+    axis = rng.integers(0, len(alphas), n)
+    arc = rng.random((n, 48)) < 0.7
+    for b, ax in ((batch, axis), (single, np.zeros(n, np.intp))):
+        for a in (None, arc):
+            fast = b._inside_at_stacked(ax, z, r, a)
+            ref = b._inside_at_reference(ax, z, r, a)
+            np.testing.assert_array_equal(fast, ref)
+            assert 0 < fast.sum() < n  # both answers occur: the comparison is not of one kind
+
+
+def test_the_cell_table_decides_as_the_bilinear_samples():
+    mask, _, _ = _cases()["bottle"]
+    sdf = _SignedDistance(mask)
+    rng = np.random.default_rng(1)
+    h, w = sdf.sdf.shape
+    uv = np.stack(
+        [
+            rng.uniform(sdf.x0 - 5, sdf.x0 + w + 5, (300, 48)),
+            rng.uniform(sdf.y0 - 5, sdf.y0 + h + 5, (300, 48)),
+        ],
+        axis=1,
+    )
+    # rows of points close together, so that whole rows lie inside or cross the outline
+    uv = uv[:, :, :1] + 0.05 * (uv - uv[:, :, :1])
+    uv[7, 0, 3] = np.nan
+    valid = rng.random((300, 48)) < 0.97
+    arc = rng.random((300, 48)) < 0.8
+    for thr in (-0.6, 0.0, 2.5):
+        for va, ar in ((None, None), (valid, None), (None, arc), (valid, arc)):
+            s = sdf.at_uv(uv)
+            if va is not None:
+                s = np.where(va, s, -1e3)
+            if ar is not None:
+                s = np.where(ar, s, np.inf)
+            ref = s.min(axis=-1) >= thr
+            got = sdf.all_at_least(uv, thr, va, ar)
+            np.testing.assert_array_equal(got, ref)
+            assert 0 < ref.sum() < len(ref)
+    # at_uv is `at` on the same points
+    np.testing.assert_array_equal(sdf.at_uv(uv), sdf.at(uv[:, 0], uv[:, 1]))
+
+
+def _widest_problem(mask, up, marker, alphas):
+    pm = prepare_mask(mask, CAM)
+    lv, sdf = _Level(up, marker), _SignedDistance(pm.mask, bbox=pm.bbox)
+    alphas = np.asarray(alphas, float)
+    dist = lv.marker_range_cm / np.cos(alphas)
+    zs = np.stack([np.linspace(-35.0, 0.0, 24)] * len(alphas))
+    batch = DiscBatch(sdf, CAM, lv.e_u, lv.e1, lv.e2, alphas, dist, 0.6)
+    r_hi = dist * 0.25
+    return batch.widest(zs, r_hi, 10), lambda d: batch.widest_bounds(zs, r_hi, 10, d)
+
+
+def test_the_axis_search_comparisons_give_the_finished_bisections_answers():
+    mask, up, marker = _cases()["cup with a handle"]
+    rng = np.random.default_rng(2)
+    lv = _Level(up, marker)
+    # the silhouette's azimuth range, roughly: candidates across it and beyond (where none fit)
+    centre = math.atan2(float(marker @ lv.e2), float(marker @ lv.e1)) + 0.2
+    seen = {"ge": set(), "below": set()}
+    for _ in range(12):
+        cands = centre + rng.uniform(-0.35, 0.35, 13)
+        vals, bounds = _widest_problem(mask, up, marker, cands)
+        assert WF._widest_argmax(bounds) == int(np.argmax(vals))
+        for i in range(0, 12, 3):
+            pair = cands[[i, i + 1]]
+            v, b = _widest_problem(mask, up, marker, pair)
+            got = WF._widest_first_at_least_second(b)
+            assert got == bool(v[0] >= v[1])
+            seen["ge"].add(got)
+            # the same axis twice: equal values, decided only by finishing the bisection
+            v2, b2 = _widest_problem(mask, up, marker, pair[[0, 0]])
+            assert WF._widest_first_at_least_second(b2) is True and v2[0] == v2[1]
+        v1, b1 = _widest_problem(mask, up, marker, cands[:1])
+        for thr in (v1[0] - 0.3, v1[0], v1[0] + 1e-9, v1[0] + 0.3, -0.5):
+            got = WF._widest_below(b1, float(thr))
+            assert got == bool(v1[0] < thr)
+            seen["below"].add(got)
+    assert seen == {"ge": {True, False}, "below": {True, False}}
+
+
+@pytest.mark.parametrize("case", ["cup", "cup with a handle", "bottle"])
+def test_fit_upright_fast_equals_the_reference_fit(case, monkeypatch):
+    mask, up, marker = _cases()[case]
+    calls = []
+    argmax = WF._widest_argmax
+    monkeypatch.setattr(WF, "_widest_argmax", lambda b: calls.append(1) or argmax(b))
+    fast = fit_upright(mask, CAM, up, marker)
+    searched = bool(calls)
+    monkeypatch.setattr(DiscBatch, "use_stacked", False)
+    monkeypatch.setattr(WF, "AXIS_SEARCH_STOPS_EARLY", False)
+    ref = fit_upright(mask, CAM, up, marker)
+    assert fast == ref
+    assert searched == (case == "cup with a handle")  # the handle makes the axis search run
+
+
+def test_a_photos_grabcut_mask_is_sized_alike_on_both_paths(monkeypatch):
+    import visgrasp.detect.sizing as S
+    from visgrasp.detect.sizing import ArucoSizer, refine_mask_in_box
+    from visgrasp.eval.dataset import load_dataset
+    from visgrasp.records import Detection
+
+    ds = load_dataset(Path(__file__).resolve().parents[1] / "data" / "fpv")
+    sizer = ArucoSizer(camera=ds.camera)
+    done, scanned = 0, []
+    for ann in list(ds)[:6]:
+        if (
+            ann.target.category not in WF.WORLD_SHAPES
+            or WF.WORLD_SHAPES[ann.target.category] != "upright"
+        ):
+            continue
+        img = ds.load_image(ann)
+        marker = sizer.detect_marker(img)
+        det = Detection(category=ann.target.category, bbox_xyxy=ann.target.bbox_xyxy)
+        mask = refine_mask_in_box(img, det.bbox_xyxy)
+        for source in ("config", "imu"):  # up from the config's pitch; from an IMU: a pitch scan
+            mk = marker.model_copy(update={"world_up_source": source})
+            with monkeypatch.context() as mp:
+                fits: list[int] = []
+                mp.setattr(
+                    S, "fit_upright", lambda *a, f=fits, **k: f.append(1) or fit_upright(*a, **k)
+                )
+                fast = sizer.measure(det, mk, mask=mask, camera=ds.camera)
+                scanned.append(source == "imu" and len(fits) >= 3)  # the centre and either side
+                mp.setattr(DiscBatch, "use_stacked", False)
+                mp.setattr(WF, "AXIS_SEARCH_STOPS_EARLY", False)
+                ref = sizer.measure(det, mk, mask=mask, camera=ds.camera)
+            assert fast == ref
+        done += 1
+        if done == 2:
+            break
+    assert done == 2 and any(scanned)  # a face-on marker's pitch scan ran at least once
