@@ -250,6 +250,7 @@ def test_size_fusion_is_inverse_variance():
         dict(track_scale=0.0),
         dict(min_track_score=1.5),
         dict(same_track_iou=0.0),
+        dict(relabel_iou=1.5),
     ],
 )
 def test_stream_options_are_checked(kw):
@@ -450,3 +451,45 @@ def test_schema_command_knows_the_stream_record(capsys):
     assert {"index", "status", "mode", "plan", "plan_age_frames", "size_views"} <= set(
         schema["properties"]
     )
+
+
+def test_a_relabelled_detection_keeps_the_identity_and_the_voted_category(video):
+    # the COCO SSD calls the demo's bottle a vase on a few frames: a background refresh landing on
+    # one of them started a new identity (3 on the demo-like stream); the same box relabelled is
+    # the same object, and the track keeps the category its detections scored highest
+    frames, truth_boxes, oracle, _ = video
+    relabel = FrameOracle()
+    relabel.boxes = dict(oracle.boxes)
+    key = frames[2].tobytes()
+    relabel.boxes[key] = [
+        d.model_copy(update={"category": "knife", "score": 0.6})
+        if tuple(d.bbox_xyxy) == tuple(truth_boxes[2])
+        else d
+        for d in oracle.boxes[key]
+    ]
+    recs = list(
+        _pipe(relabel).stream(frames[:6], options=StreamOptions(detect_every=2), material="plastic")
+    )
+    assert [r.status for r in recs] == ["ok"] * 6, [r.message for r in recs]
+    assert [r.mode for r in recs] == ["detect", "track"] * 3
+    assert recs[2].result.target.category == "knife"  # run's own result on that frame
+    assert {r.track_id for r in recs} == {0}
+    assert {r.target.category for r in recs} == {"cell phone"}  # 0.9 + 0.9 against 0.6
+    assert recs[-1].size_views == 3  # the relabelled view is fused with the others
+
+
+def test_only_a_close_overlap_lets_another_category_keep_the_identity():
+    from visgrasp.stream import _Track
+
+    opt = StreamOptions()
+    track = _Track.__new__(_Track)
+    track.category = "bottle"
+    box = (100.0, 100.0, 200.0, 300.0)
+    shifted = (130.0, 100.0, 230.0, 300.0)  # IoU 0.54 with box
+    assert 0.3 < iou(box, shifted) < 0.7
+    same = Detection(category="bottle", bbox_xyxy=shifted)
+    other = Detection(category="vase", bbox_xyxy=shifted)
+    close = Detection(category="vase", bbox_xyxy=(102.0, 98.0, 203.0, 301.0))
+    assert track.same_object(same, box, opt)
+    assert not track.same_object(other, box, opt)
+    assert track.same_object(close, box, opt)

@@ -102,6 +102,11 @@ class StreamOptions:
     same_track_iou: float = (
         0.3  # a new detection overlapping the tracked box this much keeps its identity
     )
+    # a detection of another category overlapping the tracked box this much is the same object
+    # relabelled (the COCO SSD calls the demo's bottle a vase on 5 of 90 frames of the demo-like
+    # stream): it keeps the identity, and the track's category is the one its detections scored
+    # highest in total
+    relabel_iou: float = 0.7
     # periodic and hand-moved refreshes run in a worker thread while the stream goes on tracking;
     # their result arrives a few frames later (``result_index`` says which frame it is of). A lost
     # target is always detected again at once.
@@ -118,9 +123,11 @@ class StreamOptions:
             self.search_margin <= 0
             or self.max_marker_shift_sides <= 0
             or not 0 < self.same_track_iou <= 1
+            or not 0 < self.relabel_iou <= 1
         ):
             raise ConfigError(
-                "search_margin and max_marker_shift_sides must be > 0, same_track_iou in (0, 1]"
+                "search_margin and max_marker_shift_sides must be > 0, same_track_iou and "
+                "relabel_iou in (0, 1]"
             )
 
 
@@ -196,7 +203,17 @@ class _Track:
     ):
         self.id = track_id
         self.fusion = SizeFusion()
+        self.votes: dict[str, float] = {}  # summed detection scores per category
         self.update(result, grey, opt, index)
+
+    def same_object(self, target: Detection, box_then, opt: StreamOptions) -> bool:
+        """Whether a detection is of this track's object: the same category overlapping the box
+        the track had on that frame (``box_then``) by ``same_track_iou``, or any category
+        overlapping it by ``relabel_iou`` (the detector relabelling the same object)."""
+        overlap = iou(target.bbox_xyxy, box_then)
+        if target.category == self.category:
+            return overlap >= opt.same_track_iou
+        return overlap >= opt.relabel_iou
 
     def update(
         self,
@@ -208,7 +225,10 @@ class _Track:
         key_time: float | None = None,
     ) -> None:
         assert result.target is not None and result.size is not None and result.marker is not None
-        self.category = result.target.category
+        cat = result.target.category
+        self.votes[cat] = self.votes.get(cat, 0.0) + float(result.target.score)
+        # the category its detections scored highest in total (the first seen of equal ones)
+        self.category = max(self.votes, key=lambda c: self.votes[c])
         self.box = np.array(result.target.bbox_xyxy, float)
         # the template is matched at a scale that makes it at most TEMPLATE_SIDE_PX long: the
         # search costs template x window pixels, and a large box needs no fine scale to be found
@@ -393,11 +413,8 @@ class Streamer:
             extra = {"marker": partial.marker, "result": partial} if partial is not None else {}
             return self._bad({**base, **extra}, status, _one_line(exc), t0)
         grey = _grey(img)
-        box = result.target.bbox_xyxy
-        if (
-            self.track is not None
-            and result.target.category == self.track.category
-            and iou(box, self.track.box) >= self.opt.same_track_iou
+        if self.track is not None and self.track.same_object(
+            result.target, self.track.box, self.opt
         ):
             self.track.update(result, grey, self.opt, base["index"], base["warnings"])
         else:
@@ -518,10 +535,7 @@ class Streamer:
         track = self.track
         if track is None or k < track.key_index:  # a detection since then is newer
             return None
-        if (
-            result.target.category == track.category
-            and iou(result.target.bbox_xyxy, box_k) >= self.opt.same_track_iou
-        ):
+        if track.same_object(result.target, box_k, self.opt):
             track.update(result, grey_k, self.opt, k, base["warnings"], key_time=t_k)
         else:
             self.track = _Track(self._next_id, result, grey_k, self.opt, k)
