@@ -126,6 +126,28 @@ def test_the_cell_table_decides_as_the_bilinear_samples():
     np.testing.assert_array_equal(sdf.at_uv(uv), sdf.at(uv[:, 0], uv[:, 1]))
 
 
+@pytest.mark.parametrize("lookahead", [2, 4, 5])
+def test_largest_tests_several_bisection_steps_at_once_with_the_same_answer(lookahead, monkeypatch):
+    mask, up, marker = _cases()["cup with a handle"]
+    lv, sdf = _Level(up, marker), _SignedDistance(mask)
+    one = DiscBatch(sdf, CAM, lv.e_u, lv.e1, lv.e2, np.array([0.16]), np.array([40.0]), 0.6)
+    back = np.cos(np.linspace(0, 2 * np.pi, 48, endpoint=False)) >= 0.25
+    problems = [
+        ([lambda r, y=y: -y * (40.0 + r) for y in (0.3, 0.4, 0.55)], [back, None, ~back]),
+        ([lambda r: -0.45 * (40.0 - r)], [None]),
+    ]
+    got, ref = [], []
+    for z_of_r, arcs in problems:
+        for r_hi in (2.0, 5.0, 9.0):
+            monkeypatch.setattr(DiscBatch, "LOOKAHEAD", lookahead)
+            got.append(one.largest(z_of_r, r_hi, arcs))
+            monkeypatch.setattr(DiscBatch, "LOOKAHEAD", 1)
+            ref.append(one.largest(z_of_r, r_hi, arcs))
+    assert got == ref
+    flat = [v for row in ref for v in row]
+    assert any(0 < v < 9.0 for v in flat) and len(set(flat)) > 3  # bisected, not all the edges
+
+
 def _widest_problem(mask, up, marker, alphas):
     pm = prepare_mask(mask, CAM)
     lv, sdf = _Level(up, marker), _SignedDistance(pm.mask, bbox=pm.bbox)
@@ -174,6 +196,7 @@ def test_fit_upright_fast_equals_the_reference_fit(case, monkeypatch):
     fast = fit_upright(mask, CAM, up, marker)
     searched = bool(calls)
     monkeypatch.setattr(DiscBatch, "use_stacked", False)
+    monkeypatch.setattr(DiscBatch, "LOOKAHEAD", 1)
     monkeypatch.setattr(WF, "AXIS_SEARCH_STOPS_EARLY", False)
     ref = fit_upright(mask, CAM, up, marker)
     assert fast == ref
@@ -209,6 +232,7 @@ def test_a_photos_grabcut_mask_is_sized_alike_on_both_paths(monkeypatch):
                 fast = sizer.measure(det, mk, mask=mask, camera=ds.camera)
                 scanned.append(source == "imu" and len(fits) >= 3)  # the centre and either side
                 mp.setattr(DiscBatch, "use_stacked", False)
+                mp.setattr(DiscBatch, "LOOKAHEAD", 1)
                 mp.setattr(WF, "AXIS_SEARCH_STOPS_EARLY", False)
                 ref = sizer.measure(det, mk, mask=mask, camera=ds.camera)
             assert fast == ref

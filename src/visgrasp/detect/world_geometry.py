@@ -50,6 +50,10 @@ class PreparedMask:
         return self._memo[key]
 
 
+# cos and sin of the ring's angles, per number of ring points (the same for every batch)
+_RING_TRIG: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
 class DiscBatch:
     """Horizontal discs about A vertical axes at once (one `_Discs` per azimuth, batched).
 
@@ -60,6 +64,7 @@ class DiscBatch:
     CHUNK = 96  # discs per block of work
     # False: every disc test takes `_inside_at_reference` (the tests compare the two paths)
     use_stacked = True
+    LOOKAHEAD = 4  # bisection steps of `largest` tested in one batch (1: one at a time)
 
     def __init__(
         self,
@@ -75,24 +80,22 @@ class DiscBatch:
     ) -> None:
         self.sdf, self.camera, self.tol, self.e_u = sdf, camera, tol_px, e_u
         alphas = np.asarray(alphas, float)
-        # per axis, exactly as _Level.facing does it (scalar cos/sin times vectors)
-        e_a = np.empty((len(alphas), 3))
-        e_b = np.empty((len(alphas), 3))
-        for i, a in enumerate(alphas):
-            ca, sa = math.cos(float(a)), math.sin(float(a))
-            e_a[i], e_b[i] = ca * e1 + sa * e2, ca * e2 - sa * e1
+        # per axis, exactly as _Level.facing does it (math's cos/sin times vectors)
+        ca = np.array([math.cos(a) for a in alphas.tolist()])[:, None]
+        sa = np.array([math.sin(a) for a in alphas.tolist()])[:, None]
+        e_a, e_b = ca * e1 + sa * e2, ca * e2 - sa * e1
         self.e_a, self.D = e_a, np.asarray(dist_cm, float)
-        th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
-        self.ring = (
-            np.cos(th)[None, :, None] * e_a[:, None, :]
-            + np.sin(th)[None, :, None] * e_b[:, None, :]
-        )  # (A, n, 3)
-        self.ring_c = [np.ascontiguousarray(self.ring[:, :, i]) for i in range(3)]  # (A, n) each
+        if n_theta not in _RING_TRIG:
+            th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
+            _RING_TRIG[n_theta] = (np.cos(th)[None, :, None], np.sin(th)[None, :, None])
+        cos_t, sin_t = _RING_TRIG[n_theta]
+        self.ring = cos_t * e_a[:, None, :] + sin_t * e_b[:, None, :]  # (A, n, 3)
+        self._ring_c: list[np.ndarray] | None = None  # (A, n) per coordinate, made on first use
         self.ring_t = np.ascontiguousarray(self.ring.transpose(0, 2, 1))  # (A, 3, n)
         self.base = self.D[:, None] * e_a  # the axes' foot points at eye level (A, 3)
         k = camera.K
         # the stacked path (`_inside_at_stacked`) needs a pinhole camera without skew; it gives
-        # `_inside_at_reference`'s numbers (tests/detect/test_world_sizing.py)
+        # `_inside_at_reference`'s numbers (tests/detect/test_world_fit_fast.py)
         self.stacked = (
             self.use_stacked
             and not np.any(camera.dist)
@@ -156,10 +159,13 @@ class DiscBatch:
     ) -> np.ndarray:
         one = len(self.D) == 1  # a single axis: broadcast instead of gathering
         base = self.base if one else self.base[axis]  # (M, 3)
+        if self._ring_c is None:
+            self._ring_c = [np.ascontiguousarray(self.ring[:, :, i]) for i in range(3)]
+        ring_c = self._ring_c
         xyz = []
         for i in range(3):  # per coordinate: centre + r * ring, as _Discs.points does it
             c = base[:, i] + z * self.e_u[i]  # (M,)
-            ring = self.ring_c[i] if one else self.ring_c[i][axis]
+            ring = ring_c[i] if one else ring_c[i][axis]
             xyz.append(c[:, None] + r[:, None] * ring)  # (M, n)
         x, y, zc = xyz
         front = zc > 1e-3
@@ -206,18 +212,43 @@ class DiscBatch:
                 continue
             lo[i], hi[i] = rs[k], rs[k + 1]
             active.append(i)
-        arc_act = np.stack([arc_rows[i] for i in active]) if active else None
-        for _ in range(n_bisect if active else 0):
-            mids = [0.5 * (lo[i] + hi[i]) for i in active]
-            zs = np.array([z_of_r[i](np.array([m]))[0] for i, m in zip(active, mids)])
-            good = self.inside_at(np.zeros(len(active), np.intp), zs, np.array(mids), arc_act)
-            for i, m, g in zip(active, mids, good):
-                if g:
-                    lo[i] = m
-                else:
-                    hi[i] = m
-        for i in active:
-            out[i] = float(lo[i])
+        if not active:
+            return out
+        arc_act = np.stack([arc_rows[i] for i in active])
+        lo_a = np.array([lo[i] for i in active])
+        hi_a = np.array([hi[i] for i in active])
+        n_a, rows = len(active), np.arange(len(active))
+        steps = n_bisect
+        while steps > 0:
+            # the next `depth` steps of every bisection at once: the midpoints of every branch
+            # they can take (a tree in level order: node q's children are 2q+1 on a miss, 2q+2 on
+            # a fit), tested in one batch, then the path the tests choose is followed. Each
+            # midpoint is the one the step-by-step bisection computes on that path.
+            depth = min(self.LOOKAHEAD, steps)
+            n_nodes = 2**depth - 1
+            n_lo, n_hi, n_mid = (np.empty((n_a, n_nodes)) for _ in range(3))
+            n_lo[:, 0], n_hi[:, 0] = lo_a, hi_a
+            for q in range(n_nodes):
+                m = 0.5 * (n_lo[:, q] + n_hi[:, q])
+                n_mid[:, q] = m
+                if 2 * q + 2 < n_nodes:
+                    n_lo[:, 2 * q + 1], n_hi[:, 2 * q + 1] = n_lo[:, q], m
+                    n_lo[:, 2 * q + 2], n_hi[:, 2 * q + 2] = m, n_hi[:, q]
+            zs = np.concatenate([z_of_r[i](n_mid[j]) for j, i in enumerate(active)])
+            good = self.inside_at(
+                np.zeros(n_a * n_nodes, np.intp),
+                zs,
+                n_mid.ravel(),
+                np.repeat(arc_act, n_nodes, axis=0),
+            ).reshape(n_a, n_nodes)
+            q_at = np.zeros(n_a, np.intp)
+            for _ in range(depth):
+                g, m = good[rows, q_at], n_mid[rows, q_at]
+                lo_a, hi_a = np.where(g, m, lo_a), np.where(g, hi_a, m)
+                q_at = 2 * q_at + 1 + g
+            steps -= depth
+        for j, i in enumerate(active):
+            out[i] = float(lo_a[j])
         return out
 
     def profile(self, z: np.ndarray, r_hi: np.ndarray, n_bisect: int = 14) -> np.ndarray:
