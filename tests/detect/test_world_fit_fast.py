@@ -240,3 +240,23 @@ def test_a_photos_grabcut_mask_is_sized_alike_on_both_paths(monkeypatch):
         if done == 2:
             break
     assert done == 2 and any(scanned)  # a face-on marker's pitch scan ran at least once
+
+
+def test_contours_on_the_masks_box_are_the_whole_frames():
+    rng = np.random.default_rng(5)
+    for k in range(12):
+        m = np.zeros((60, 80), np.uint8)
+        for _ in range(3):  # blobs, some touching the frame's edge, one with a hole
+            c = (int(rng.integers(0, 80)), int(rng.integers(0, 60)))
+            cv2.ellipse(
+                m, c, (int(rng.integers(3, 15)), int(rng.integers(3, 15))), 0, 0, 360, 1, -1
+            )
+        if k % 3 == 0:
+            m[25:28, 35:38] = 0
+        if not m.any():
+            continue
+        full, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        got = WF._contours(m.astype(bool))[0]
+        assert len(got) == len(full)
+        for a, b in zip(got, full, strict=True):
+            np.testing.assert_array_equal(a, b)

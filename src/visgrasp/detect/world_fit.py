@@ -16,7 +16,7 @@ from ..camera import Camera
 from ..camera import pixels_to_marker_plane as _to_marker_plane
 from ..errors import SizingError
 from ..records import MarkerPose, ObjectSize
-from .world_geometry import DiscBatch, PreparedMask
+from .world_geometry import DiscBatch, PreparedMask, mask_box
 
 MIN_MASK_PIXELS = 20
 
@@ -57,6 +57,22 @@ def _check_mask(mask: np.ndarray) -> np.ndarray:
             f"mask has {n} pixels; at least {MIN_MASK_PIXELS} are needed to measure it"
         )
     return m
+
+
+def _contours(m: np.ndarray) -> tuple[list, np.ndarray, tuple[int, int]]:
+    """The outer contours of a bool mask (frame coordinates), found on its box grown by a pixel of
+    background rather than on the whole frame (the same points in the same order), with that crop
+    and its origin."""
+    import cv2
+
+    x0, y0, x1, y1 = mask_box(m)
+    h, w = m.shape
+    ox, oy = max(0, x0 - 1), max(0, y0 - 1)
+    sub = m[oy : min(h, y1 + 1), ox : min(w, x1 + 1)]
+    contours, _ = cv2.findContours(
+        sub.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(ox, oy)
+    )
+    return list(contours), sub, (ox, oy)
 
 
 def principal_axes(xy: np.ndarray) -> np.ndarray:
@@ -111,13 +127,12 @@ def measure_mask(
     (t = r_xy / r_z of the ray in the marker frame). Round sections shrink by sqrt(1 + t^2),
     upright containers lose k * width * |t| along their axis, flat objects thickness * |t|.
     """
-    import cv2
 
     m = _check_mask(mask)
     h, w = m.shape
     if (w, h) != (camera.width, camera.height):
         camera = camera.scaled_to(w, h)
-    contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    contours, sub, (ox, oy) = _contours(m)
     if not contours:
         raise SizingError("mask has no contour")
     polys = [
@@ -130,8 +145,8 @@ def measure_mask(
     # Boundary pixel centres lie inside the object: along a grid axis the extreme centre is on
     # average half a pixel in from the true edge. Add that half pixel per side, measured in the
     # plane along each principal axis (its image direction sets how much of a pixel it is).
-    ys, xs = np.nonzero(m)
-    cpx = np.array([xs.mean(), ys.mean()])
+    ys, xs = np.nonzero(sub)  # the pixels in the frame's row-major order, as np.nonzero(m) has them
+    cpx = np.array([(xs + ox).mean(), (ys + oy).mean()])
     p3 = _to_marker_plane(np.array([cpx, cpx + [1.0, 0.0], cpx + [0.0, 1.0]]), marker, camera)[
         :, :2
     ]
@@ -472,9 +487,8 @@ class _Level:
 
 def _outline_rays(m: np.ndarray, camera: Camera) -> np.ndarray:
     """Unit viewing rays through the outer edge midpoints of the mask's boundary pixels."""
-    import cv2
 
-    contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    contours = _contours(m)[0]
     if not contours:
         raise SizingError("mask has no contour")
     px = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
