@@ -65,8 +65,8 @@ def _planned_all(*args, **kw):
 
 
 # (name, marker coarse-to-fine scale, OpenCV + torch threads, material backend, the weight
-# stage plans every material first, the material classified beside the size stage); each row is
-# measured against the one above it
+# stage plans every material first, the material classified beside the size stage, the world fit's
+# fast paths); each row is measured against the one above it
 LEVERS = [
     (
         "full-frame marker search, material on torch, default threads (before)",
@@ -74,6 +74,7 @@ LEVERS = [
         None,
         "torch",
         True,
+        False,
         False,
     ),
     (
@@ -83,13 +84,23 @@ LEVERS = [
         "torch",
         True,
         False,
+        False,
     ),
-    ("+ material classifier on ONNX Runtime (1 thread)", 0.5, None, "onnxruntime", True, False),
+    (
+        "+ material classifier on ONNX Runtime (1 thread)",
+        0.5,
+        None,
+        "onnxruntime",
+        True,
+        False,
+        False,
+    ),
     (
         "+ weight stage: the conservative material without a plan per material",
         0.5,
         None,
         "onnxruntime",
+        False,
         False,
         False,
     ),
@@ -100,11 +111,22 @@ LEVERS = [
         "onnxruntime",
         False,
         True,
+        False,
     ),
-    ("+ marker found on the frame at 1/4 (not 1/2)", 0.25, None, "onnxruntime", False, True),
-    ("+ one thread for OpenCV (and torch)", 0.5, 1, "onnxruntime", False, True),
+    (
+        "+ world fit: stacked disc tests, axis search stopped once its comparisons are settled, "
+        "4 bisection steps per batch",
+        0.5,
+        None,
+        "onnxruntime",
+        False,
+        True,
+        True,
+    ),
+    ("+ marker found on the frame at 1/4 (not 1/2)", 0.25, None, "onnxruntime", False, True, True),
+    ("+ one thread for OpenCV (and torch)", 0.5, 1, "onnxruntime", False, True, True),
 ]
-KEPT = 4  # the row of the package's defaults
+KEPT = 5  # the row of the package's defaults
 
 
 def measure_levers(
@@ -116,9 +138,10 @@ def measure_levers(
 
     choice = P.conservative_choice
     for _ in range(rounds):
-        for name, scale, threads, backend, plan_all, beside in LEVERS:
+        for name, scale, threads, backend, plan_all, beside, fast_fit in LEVERS:
             pipe.marker_coarse_scale = scale
             pipe.material_beside_size = beside
+            _fast_world_fit(fast_fit)
             pipe.material_classifier = classifiers[backend]
             P.conservative_choice = _planned_all if plan_all else choice  # type: ignore[assignment]
             _set_threads(threads)
@@ -138,7 +161,19 @@ def measure_levers(
             print(f"warning: '{name}' changes the result", file=sys.stderr)
             out[name]["_changed"] = [1.0]
     P.conservative_choice = choice  # type: ignore[assignment]
+    _fast_world_fit(True)
     return out
+
+
+def _fast_world_fit(on: bool) -> None:
+    """The world fit's fast paths on (the package's default) or off (the reference paths: the same
+    sizes, tests/detect/test_world_fit_fast.py)."""
+    import visgrasp.detect.world_fit as WF
+    from visgrasp.detect.world_geometry import DiscBatch
+
+    DiscBatch.use_stacked = on
+    DiscBatch.LOOKAHEAD = 4 if on else 1
+    WF.AXIS_SEARCH_STOPS_EARLY = on
 
 
 def _same_plan(a, b, rel: float = 1e-4) -> bool:
@@ -251,6 +286,42 @@ def _stream_rows(cols: list[dict]) -> list[str]:
             "fused width 1-sigma, first -> last frame (views)",
             lambda c: f"{c['std_first']:.2f} -> {c['std_last']:.2f} cm ({c['views_last']})",
         ),
+    ]
+
+
+def size_parts(pipe: Pipeline, img, imu, rounds: int) -> list[str]:
+    """The size stage's two parts on the demo frame, interleaved: GrabCut inside the target box
+    (`segment_target`) and the world fit of its mask (`ArucoSizer.measure`), the fit with its fast
+    paths and with the reference paths; the sizes of both compared."""
+    from visgrasp.detect.sizing import segment_target
+
+    r = pipe.run(img, imu)
+    target, marker, cam = r.target, r.marker, pipe.camera
+    cfg = pipe.config.sizing
+    times: dict[str, list[float]] = {"grabcut": [], "fast": [], "reference": []}
+    sizes = {}
+    for _ in range(rounds):
+        t = time.perf_counter()
+        mask = segment_target(img, target, cfg, False, [])
+        times["grabcut"].append((time.perf_counter() - t) * 1000.0)
+        for name, on in (("reference", False), ("fast", True)):
+            _fast_world_fit(on)
+            t = time.perf_counter()
+            sizes[name] = pipe.sizer.measure(target, marker, mask=mask, camera=cam)
+            times[name].append((time.perf_counter() - t) * 1000.0)
+    _fast_world_fit(True)
+    same = "the same size" if sizes["fast"] == sizes["reference"] else "A DIFFERENT SIZE"
+    med = {k: statistics.median(v) for k, v in times.items()}
+    return [
+        f"The size stage's parts on the demo frame ({rounds} rounds, interleaved; {same} on both "
+        f"paths: {sizes['fast'].width_cm:.2f} x {sizes['fast'].height_cm:.2f} cm, "
+        f"{sizes['fast'].model})",
+        "",
+        "| part | median ms |",
+        "|---|---|",
+        f"| GrabCut inside the target box (200 px crop, 3 iterations) | {med['grabcut']:.1f} |",
+        f"| world fit, reference paths (before) | {med['reference']:.1f} |",
+        f"| world fit, fast paths | {med['fast']:.1f} |",
     ]
 
 
@@ -692,8 +763,9 @@ def main() -> None:
     crops = _crops(pipe)
     backend_rows = material_backends(torch_clf, ort_clf, crops, max(2, args.runs // 5))
     det_rows = detector_rows(img, max(5, args.runs // 2))
-    _progress("GrabCut sizes, stream")
+    _progress("GrabCut sizes, size stage parts, stream")
     grabcut_rows = grabcut_sides()
+    parts_rows = size_parts(pipe, img, imu, max(6, args.runs // 2))
     frames = demo_video(img, pipe.camera, args.frames)
     pipe.run(frames[0], imu)
     st = measure_stream(pipe, frames, imu, args.detect_every)
@@ -767,7 +839,12 @@ def main() -> None:
             "the FPV set and 400 material rankings: tests/test_weight_stage.py), and the material "
             "classified in a worker thread while the size stage runs (the same result and "
             "warnings: tests/test_material_beside_size.py; from that row on, the material column "
-            "is the wait for the worker after the size stage). The search at 1/4 "
+            "is the wait for the worker after the size stage), and the world fit's fast paths "
+            "(the disc tests with the coordinates stacked and a per-cell table deciding most "
+            "samples, the axis search's comparisons stopping their bisections once settled, four "
+            "bisection steps of the largest-disc search per batch: the same sizes bit for bit, "
+            "tests/detect/test_world_fit_fast.py; GrabCut, the other half of the size stage, is "
+            "unchanged: see its table below). The search at 1/4 "
             "found the same corners on the demo frame and the 30 FPV images but is not the default: "
             "a smaller or farther marker than these falls back to the full-frame search. Thread "
             "counts: OpenCV's is process-wide and left at its default (one per core) for the "
@@ -804,6 +881,8 @@ def main() -> None:
             "marker search. The input blob is a small part of a pass, and OpenCV's Winograd path "
             "(off in the last measured row) does not apply to MobileNet's depthwise layers: no "
             "setting of the backend pays here beyond the thread count.",
+            "",
+            *parts_rows,
             "",
             *grabcut_rows,
             "",
