@@ -313,7 +313,7 @@ class CategoryMapper:
             Detection(
                 category=names[idx[k]],
                 bbox_xyxy=tuple(float(v) for v in boxes[k]),
-                score=float(min(max(scores[k], 0.0), 1.0)),
+                score=float(np.clip(scores[k], 0.0, 1.0)),
                 source=source,
             )
             for k in keep
