@@ -160,6 +160,18 @@ class DetectorConfig(_Cfg):
     # unchanged. 0.4: the best R_s through the pipeline on the head's validation renders of
     # 0.15-0.75 (0.35 ties; 0.75: 53.8% -> 0.4: 73.8%, weights/README.md)
     learned_threshold: float | None = Field(0.4, ge=0.0, le=1.0)
+    # the head's own per-category exceptions to learned_threshold (they win over class_thresholds
+    # for the head); wine glass 0.2: the one category whose own threshold raised R_s through the
+    # pipeline by 2 frames or more on the head's validation renders (docs/detectors.md)
+    learned_class_thresholds: dict[str, float] = Field(default_factory=lambda: {"wine glass": 0.2})
+    # head categories it tells apart poorly: overlapping peaks of a group (IoU >= nms_iou) become
+    # one detection, labelled by the highest, scored by their sum (capped at 1; the chance that
+    # one of the group is there). Spoon and fork: the same tip grasp, and the head splits its
+    # belief between them on thin cutlery (docs/detectors.md)
+    learned_merge_groups: list[list[str]] = Field(default_factory=lambda: [["spoon", "fork"]])
+    # where a head detection and an SSD detection of a category the head does not know (vase,
+    # knife, ...) are one object (IoU >= nms_iou), the SSD's box takes the head's category
+    learned_relabel_unknown: bool = True
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
     categories: list[str] = Field(default_factory=lambda: sorted(DEFAULT_GRASP_TYPES))
     max_detections: int = Field(50, gt=0, le=10000)
@@ -179,9 +191,13 @@ class DetectorConfig(_Cfg):
 
     @model_validator(mode="after")
     def _thresholds(self) -> DetectorConfig:
-        for cat, thr in self.class_thresholds.items():
-            if not 0.0 <= thr <= 1.0:
-                raise ValueError(f"class_thresholds['{cat}'] must be in [0, 1], got {thr}")
+        for name in ("class_thresholds", "learned_class_thresholds"):
+            for cat, thr in getattr(self, name).items():
+                if not 0.0 <= thr <= 1.0:
+                    raise ValueError(f"{name}['{cat}'] must be in [0, 1], got {thr}")
+        for group in self.learned_merge_groups:
+            if len(set(group)) < 2:
+                raise ValueError(f"learned_merge_groups: a group needs two categories, got {group}")
         return self
 
     def threshold_for(self, category: str) -> float:
@@ -195,10 +211,15 @@ class DetectorConfig(_Cfg):
 
     def head_config(self) -> DetectorConfig:
         """This config as the learned head applies it: `learned_threshold` (when set) in place
-        of `score_threshold`; `class_thresholds` still name per-category exceptions."""
-        if self.learned_threshold is None or self.learned_threshold == self.score_threshold:
-            return self
-        return self.model_copy(update={"score_threshold": self.learned_threshold})
+        of `score_threshold`; `learned_class_thresholds`, then `class_thresholds`, name
+        per-category exceptions."""
+        update: dict = {}
+        if self.learned_threshold is not None and self.learned_threshold != self.score_threshold:
+            update["score_threshold"] = self.learned_threshold
+        own = {**self.class_thresholds, **self.learned_class_thresholds}
+        if own != self.class_thresholds:
+            update["class_thresholds"] = own
+        return self.model_copy(update=update) if update else self
 
     def lowest_threshold(self) -> float:
         """The lowest score any category needs (decoders pre-filter with it)."""
