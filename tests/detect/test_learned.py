@@ -313,3 +313,121 @@ def test_a_bad_head_threshold_in_a_config_file_names_the_field(tmp_path):
         PipelineConfig.load(p)
     p.write_text("[detector]\nlearned_threshold = 0.4\n")
     assert PipelineConfig.load(p).detector.learned_threshold == 0.4
+
+
+def test_merge_groups_sums_overlapping_peaks_of_a_group_only():
+    from visgrasp.detect.learned import CLASSES, merge_groups
+
+    k = CLASSES.index
+    boxes = np.array(
+        [
+            [0, 0, 100, 20],  # spoon 0.25
+            [2, 0, 100, 20],  # fork 0.2 on it: absorbed
+            [0, 0, 100, 20],  # cup 0.9 on it: another category, not in the group
+            [1, 0, 100, 20],  # spoon 0.1 on it: the same category, left to NMS
+            [300, 0, 400, 20],  # fork 0.3 elsewhere
+            [500, 0, 600, 20],  # fork 0.7
+            [500, 0, 600, 21],  # spoon 0.6 on it: absorbed, the sum capped at 1
+        ],
+        float,
+    )
+    scores = np.array([0.25, 0.2, 0.9, 0.1, 0.3, 0.7, 0.6])
+    cls = np.array([k("spoon"), k("fork"), k("cup"), k("spoon"), k("fork"), k("fork"), k("spoon")])
+    b, s, c = merge_groups(boxes, scores, cls, CLASSES, [["spoon", "fork"]], 0.5)
+    got = sorted((CLASSES[i], round(float(v), 6), tuple(bb)) for i, v, bb in zip(c, s, b))
+    assert got == sorted(
+        [
+            ("spoon", 0.45, (0, 0, 100, 20)),
+            ("cup", 0.9, (0, 0, 100, 20)),
+            ("spoon", 0.1, (1, 0, 100, 20)),
+            ("fork", 0.3, (300, 0, 400, 20)),
+            ("fork", 1.0, (500, 0, 600, 20)),
+        ]
+    )
+    # no groups, or boxes that do not overlap enough: unchanged
+    b2, s2, _ = merge_groups(boxes, scores, cls, CLASSES, [], 0.5)
+    assert np.array_equal(b2, boxes) and np.array_equal(s2, scores)
+    assert len(merge_groups(boxes, scores, cls, CLASSES, [["spoon", "fork"]], 0.99)[1]) == 7
+
+
+class _HandMadeHead:
+    """LearnedFpvDetector.detect on hand-made head outputs (identity calibration)."""
+
+    @staticmethod
+    def make(cfg, heat):
+        from visgrasp.detect.learned import CLASSES, LearnedFpvDetector
+
+        det = LearnedFpvDetector.__new__(LearnedFpvDetector)
+        det.config, det.platt, det.classes, det.long_px = cfg.head_config(), (1.0, 0.0), CLASSES, 64
+        size = np.zeros((2, *heat.shape[1:]), np.float32)
+        off = np.zeros_like(size)
+        det.raw = lambda img: (InputTransform.fit(64, 64, 64), heat, size, off)
+        return det
+
+
+def test_the_head_scores_a_spoon_or_fork_by_both_peaks_before_its_threshold():
+    from visgrasp.detect.learned import CLASSES
+
+    heat = np.zeros((len(CLASSES), 8, 8), np.float32)
+    heat[CLASSES.index("spoon"), 3, 3] = 0.25  # under the head's 0.4 on its own
+    heat[CLASSES.index("fork"), 3, 3] = 0.2
+    heat[CLASSES.index("cup"), 6, 6] = 0.3  # not a group: under 0.4, dropped
+    img = np.zeros((64, 64, 3), np.uint8)
+    out = _HandMadeHead.make(DetectorConfig(), heat).detect(img)
+    assert [(d.category, round(d.score, 6)) for d in out] == [("spoon", 0.45)]
+    assert _HandMadeHead.make(DetectorConfig(learned_merge_groups=[]), heat).detect(img) == []
+
+
+def test_the_head_has_its_own_class_thresholds():
+    d = DetectorConfig()
+    assert d.head_config().threshold_for("wine glass") == 0.2  # the shipped default
+    assert d.threshold_for("wine glass") == 0.75  # the SSD keeps the paper's
+    cfg = DetectorConfig(
+        class_thresholds={"cup": 0.7, "bowl": 0.9}, learned_class_thresholds={"bowl": 0.3}
+    )
+    head = cfg.head_config()
+    assert (head.threshold_for("cup"), head.threshold_for("bowl")) == (0.7, 0.3)
+    assert head.threshold_for("bottle") == cfg.learned_threshold
+    assert head.head_config() == head  # applying it twice changes nothing
+    assert cfg.threshold_for("bowl") == 0.9
+    with pytest.raises(ValueError, match="learned_class_thresholds"):
+        DetectorConfig(learned_class_thresholds={"cup": 1.5})
+    with pytest.raises(ValueError, match="two categories"):
+        DetectorConfig(learned_merge_groups=[["spoon", "spoon"]])
+
+
+def test_marker_gated_union_gives_an_ssd_box_of_a_category_the_head_lacks_the_heads():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI at x 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    ssd = _Recorder(
+        [
+            Detection(category="vase", bbox_xyxy=(5, 5, 25, 45), score=0.9),
+            Detection(category="bowl", bbox_xyxy=(60, 60, 90, 80), score=0.8),
+            Detection(category="knife", bbox_xyxy=(40, 5, 50, 30), score=0.8),
+        ]
+    )
+    head = _Recorder(
+        [
+            Detection(category="bottle", bbox_xyxy=(6, 6, 24, 44), score=0.5),
+            Detection(category="cup", bbox_xyxy=(61, 60, 90, 80), score=0.95),
+        ]
+    )
+    head.classes = ("bottle", "cup", "bowl")
+    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    out = MarkerGatedUnion(ssd, head, cfg).detect(img, marker_corners_px=corners)
+    got = sorted((d.category, d.bbox_xyxy, d.score) for d in out)
+    # the vase is the head's bottle, in the SSD's box at the SSD's score; the head's cup does
+    # not overrule the SSD's bowl (a category the head knows): both stay; no head box on the knife
+    assert got == sorted(
+        [
+            ("bottle", (50, 5, 70, 45), 0.9),
+            ("bowl", (105, 60, 135, 80), 0.8),
+            ("cup", (106, 60, 135, 80), 0.95),
+            ("knife", (85, 5, 95, 30), 0.8),
+        ]
+    )
+    off = cfg.model_copy(update={"learned_relabel_unknown": False})
+    out = MarkerGatedUnion(ssd, head, off).detect(img, marker_corners_px=corners)
+    assert "vase" in {d.category for d in out}

@@ -146,6 +146,58 @@ def calibrate(raw: np.ndarray, a: float, b: float) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-(a * np.log(p / (1 - p)) + b)))
 
 
+def merge_groups(
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    cls: np.ndarray,
+    classes: Sequence[str],
+    groups: Sequence[Sequence[str]],
+    min_iou: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Peaks of categories the head tells apart poorly, made one detection per object.
+
+    Highest score first, a peak of a group absorbs every lower peak of another category of the
+    same group whose box overlaps its own by ``min_iou`` (IoU) or more: it keeps its category and
+    box and takes the sum of their scores, capped at 1. The scores are calibrated chances that
+    the box holds an object of that category, and an object is one of them at most, so the sum
+    estimates the chance that an object of the group is there. Peaks of other categories, and
+    of the same category (NMS's business), are left as they are.
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    scores = np.asarray(scores, dtype=np.float64).copy()
+    cls = np.asarray(cls, dtype=np.int64)
+    group_of = {classes.index(c): g for g, grp in enumerate(groups) for c in grp if c in classes}
+    if len(scores) < 2 or not group_of:
+        return boxes, scores, cls
+    order = np.argsort(-scores, kind="stable")
+    absorbed = np.zeros(len(scores), bool)
+    for pos, i in enumerate(order):
+        g = group_of.get(int(cls[i]))
+        if absorbed[i] or g is None:
+            continue
+        for j in order[pos + 1 :]:
+            if absorbed[j] or cls[j] == cls[i] or group_of.get(int(cls[j])) != g:
+                continue
+            if _box_iou(boxes[i], boxes[j]) >= min_iou:
+                absorbed[j] = True
+                scores[i] += scores[j]
+    keep = ~absorbed
+    return boxes[keep], np.minimum(scores[keep], 1.0), cls[keep]
+
+
+def _box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = iw * ih
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+# the calibrated score down to which peaks are decoded when categories are merged in groups: a
+# peak under every threshold can still add to a group member's score
+GROUP_FLOOR = 0.05
+
+
 def _torch():
     return require("torch", "material", "the learned FPV detector")
 
@@ -346,19 +398,26 @@ class LearnedFpvDetector:
         from .categories import CategoryMapper
 
         tf, heat, size, off = self.raw(image_bgr)
-        floor = self._raw_floor()
+        groups = self.config.learned_merge_groups
+        floor = self._raw_floor(GROUP_FLOOR if groups else None)
         boxes, raw, cls = decode(heat, size, off, floor)
         boxes = tf.to_image(boxes)
         scores = calibrate(raw, *self.platt)
+        if groups:
+            boxes, scores, cls = merge_groups(
+                boxes, scores, cls, self.classes, groups, self.config.nms_iou
+            )
         mapper = CategoryMapper(self.config, dict(enumerate(self.classes)))
         return mapper.to_detections(
             boxes, scores, cls, (tf.image_w, tf.image_h), type(self).__name__
         )
 
-    def _raw_floor(self) -> float:
-        """The peak height whose calibrated score is the lowest threshold any category needs."""
+    def _raw_floor(self, lowest: float | None = None) -> float:
+        """The peak height whose calibrated score is the lowest threshold any category needs
+        (or ``lowest``, when lower)."""
         a, b = self.platt
-        t = min(max(self.config.lowest_threshold(), 1e-6), 1 - 1e-6)
+        t = self.config.lowest_threshold()
+        t = min(max(t if lowest is None else min(t, lowest), 1e-6), 1 - 1e-6)
         if a <= 0:
             return 1e-3
         z = (math.log(t / (1 - t)) - b) / a

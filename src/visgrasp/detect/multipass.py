@@ -127,6 +127,9 @@ class MarkerGatedUnion:
                 update={"roi_marker_sides": self.config.learned_roi_marker_sides}
             )
         self.learned = MultiPassDetector(learned, head_cfg)
+        # the categories the head knows (None: unknown, so no SSD label is taken over)
+        classes = getattr(learned, "classes", None)
+        self.head_classes = frozenset(classes) if classes is not None else None
         self.last_passes: list[str] = []  # the SSD's passes, then the head's ("head:roi@0")
 
     def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
@@ -143,20 +146,45 @@ class MarkerGatedUnion:
             return head
         dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
         self.last_passes = list(self.ssd.last_passes) + head_passes
+        if self.config.learned_relabel_unknown and self.head_classes is not None:
+            dets = relabel_unknown(dets, head, self.head_classes, self.config.nms_iou)
         # where both see the same object the SSD's box stays, whatever the scores: the head's
         # boxes are a little tight on real objects, and GrabCut sizing needs the whole object
         head = [h for h in head if not any(_same_object(h, d, self.config.nms_iou) for d in dets)]
         return merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
 
 
+def relabel_unknown(
+    dets: list[Detection], head: list[Detection], head_classes: frozenset[str], min_iou: float
+) -> list[Detection]:
+    """The SSD's detections, each of a category the head does not know (COCO's vase, knife, ...)
+    that the head sees as one of its own (a head box overlapping by ``min_iou`` IoU or more; the
+    highest-scored one) given the head's category; box and score stay the SSD's.
+
+    On first-person views of the renderer's objects the SSD calls bottles and wine glasses
+    "vase" where the head, which has no vase class, sees them for what they are (the
+    validation renders, docs/detectors.md); a category the head knows is never overruled."""
+    out = []
+    for d in dets:
+        if d.category not in head_classes:
+            seen = [h for h in head if h.category in head_classes and _iou(h, d) >= min_iou]
+            if seen:
+                best = max(seen, key=lambda h: h.score)
+                d = d.model_copy(update={"category": best.category})
+        out.append(d)
+    return out
+
+
 def _same_object(a: Detection, b: Detection, min_iou: float) -> bool:
     """Same category and boxes overlapping by at least ``min_iou`` (IoU)."""
-    if a.category != b.category:
-        return False
+    return a.category == b.category and _iou(a, b) >= min_iou
+
+
+def _iou(a: Detection, b: Detection) -> float:
     ax0, ay0, ax1, ay1 = a.bbox_xyxy
     bx0, by0, bx1, by1 = b.bbox_xyxy
     iw = max(0.0, min(ax1, bx1) - max(ax0, bx0))
     ih = max(0.0, min(ay1, by1) - max(ay0, by0))
     inter = iw * ih
     union = (ax1 - ax0) * (ay1 - ay0) + (bx1 - bx0) * (by1 - by0) - inter
-    return union > 0 and inter / union >= min_iou
+    return inter / union if union > 0 else 0.0
