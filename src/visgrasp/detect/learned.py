@@ -169,28 +169,30 @@ def merge_groups(
     group_of = {classes.index(c): g for g, grp in enumerate(groups) for c in grp if c in classes}
     if len(scores) < 2 or not group_of:
         return boxes, scores, cls
+    grp = np.array([group_of.get(int(c), -1) for c in cls], dtype=np.int64)
     order = np.argsort(-scores, kind="stable")
+    order = order[grp[order] >= 0]  # only group members absorb or are absorbed
     absorbed = np.zeros(len(scores), bool)
     for pos, i in enumerate(order):
-        g = group_of.get(int(cls[i]))
-        if absorbed[i] or g is None:
+        if absorbed[i]:
             continue
-        for j in order[pos + 1 :]:
-            if absorbed[j] or cls[j] == cls[i] or group_of.get(int(cls[j])) != g:
-                continue
-            if _box_iou(boxes[i], boxes[j]) >= min_iou:
-                absorbed[j] = True
-                scores[i] += scores[j]
+        rest = order[pos + 1 :]
+        rest = rest[~absorbed[rest] & (grp[rest] == grp[i]) & (cls[rest] != cls[i])]
+        if len(rest):
+            hit = rest[_box_iou(boxes[i], boxes[rest]) >= min_iou]
+            absorbed[hit] = True
+            scores[i] += scores[hit].sum()
     keep = ~absorbed
     return boxes[keep], np.minimum(scores[keep], 1.0), cls[keep]
 
 
-def _box_iou(a: np.ndarray, b: np.ndarray) -> float:
-    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of box ``a`` (4,) with each of ``b`` (N, 4)."""
+    iw = np.clip(np.minimum(a[2], b[:, 2]) - np.maximum(a[0], b[:, 0]), 0.0, None)
+    ih = np.clip(np.minimum(a[3], b[:, 3]) - np.maximum(a[1], b[:, 1]), 0.0, None)
     inter = iw * ih
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
 # the calibrated score down to which peaks are decoded when categories are merged in groups: a
