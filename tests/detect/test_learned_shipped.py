@@ -42,7 +42,10 @@ def test_shipped_head_finds_targets_on_committed_frames(learned):
     from visgrasp.detect.multipass import MultiPassDetector
 
     ds = load_dataset(FPV)
-    det = MultiPassDetector(learned, DetectorConfig(learned_threshold=0.75))  # the paper's 0.75
+    # the paper's 0.75 for every class (no per-class exception of the head's)
+    det = MultiPassDetector(
+        learned, DetectorConfig(learned_threshold=0.75, learned_class_thresholds={})
+    )
     found = 0
     for ann in ds:
         dets = det.detect(ds.load_image(ann), marker_corners_px=ann.marker.corners_px)
