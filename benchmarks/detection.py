@@ -521,8 +521,11 @@ def learned_main(args) -> int:
         f"{passes['tta_rotations_deg']} when empty) at the paper's threshold {THRESHOLD}, except "
         "the learned head wherever it runs alone or in the marker ROI: its own "
         f"`detector.learned_threshold` = {_fmt_thr(default.learned_threshold)} (chosen by R_s on "
-        "the head's validation renders, weights/README.md); the head's scores are "
-        "Platt-calibrated on validation renders. Columns as in the section "
+        "the head's validation renders, weights/README.md), with its own per-class exceptions "
+        f"`detector.learned_class_thresholds` = {default.learned_class_thresholds}; the head's "
+        "scores are Platt-calibrated on validation renders, and its overlapping peaks of "
+        f"`detector.learned_merge_groups` = {default.learned_merge_groups} are one detection "
+        "scored by their sum (docs/detectors.md). Columns as in the section "
         'above. "Pooled in every pass": both detectors on every pass (full frame, ROI, '
         f'rotations), boxes pooled by class-aware NMS, both at {THRESHOLD}. "In the marker ROI": '
         "the SSD with its own "
@@ -530,7 +533,9 @@ def learned_main(args) -> int:
         'marker it is the SSD alone. "Head first" (`detector.learned_policy`): the head\'s ROI '
         "pass alone when it keeps a detection, else the SSD's passes pooled with it. In these "
         "two the head's ROI is `detector.learned_roi_marker_sides` = "
-        f"{default.learned_roi_marker_sides:g} marker sides.",
+        f"{default.learned_roi_marker_sides:g} marker sides, and an SSD box of a category the "
+        "head lacks (vase) that the head sees as one of its own takes the head's category "
+        f"(`detector.learned_relabel_unknown` = {default.learned_relabel_unknown}).",
         "",
     ]
     sets = (
