@@ -78,3 +78,14 @@ def test_union_keeps_the_ssd_boxes(learned):
         if n_ssd >= 3:
             break
     assert n_ssd >= 3
+
+
+def test_the_default_detector_knows_the_heads_classes_for_the_relabel():
+    from visgrasp.detect.detector import build_detector
+    from visgrasp.detect.learned import CLASSES
+
+    det = build_detector(DetectorConfig())
+    assert det.head_classes == frozenset(
+        CLASSES
+    )  # vase is not one of them: the SSD's gets relabelled
+    assert "vase" not in det.head_classes
