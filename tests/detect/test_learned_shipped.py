@@ -42,7 +42,10 @@ def test_shipped_head_finds_targets_on_committed_frames(learned):
     from visgrasp.detect.multipass import MultiPassDetector
 
     ds = load_dataset(FPV)
-    det = MultiPassDetector(learned, DetectorConfig(learned_threshold=0.75))  # the paper's 0.75
+    # the paper's 0.75 for every class (no per-class exception of the head's)
+    det = MultiPassDetector(
+        learned, DetectorConfig(learned_threshold=0.75, learned_class_thresholds={})
+    )
     found = 0
     for ann in ds:
         dets = det.detect(ds.load_image(ann), marker_corners_px=ann.marker.corners_px)
@@ -75,3 +78,14 @@ def test_union_keeps_the_ssd_boxes(learned):
         if n_ssd >= 3:
             break
     assert n_ssd >= 3
+
+
+def test_the_default_detector_knows_the_heads_classes_for_the_relabel():
+    from visgrasp.detect.detector import build_detector
+    from visgrasp.detect.learned import CLASSES
+
+    det = build_detector(DetectorConfig())
+    assert det.head_classes == frozenset(
+        CLASSES
+    )  # vase is not one of them: the SSD's gets relabelled
+    assert "vase" not in det.head_classes
