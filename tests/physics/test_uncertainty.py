@@ -127,3 +127,50 @@ def test_when_no_force_under_the_cap_holds_anything_the_plan_presses_at_the_cap(
     )
     assert plan.p_hold == pytest.approx(0.0, abs=1e-6)
     assert max(plan.finger_forces_n.values()) == pytest.approx(plan.force_cap_n, rel=1e-6)
+
+
+# -- material unknown (source "conservative"): the worst-case cap against P(hold) --------------
+
+MUG = ObjectSize(width_cm=9.0, height_cm=10.0, width_std_cm=0.3, height_std_cm=0.3)
+LEVEL = ImuReading(roll_deg=-90)
+
+
+def unsure(probs):
+    return MaterialEstimate(
+        label="ceramic", probabilities=probs, source="conservative", confidence=0.4
+    )
+
+
+def test_unknown_material_heavy_mug_is_not_capped_at_a_plastic_cups_failure_force():
+    """A full 9 x 10 cm mug read 30% plastic: the plastic cup's 5% failure quantile (~2.2 N) holds
+    almost none of the plausible mugs; the plan takes the force that holds the most of them."""
+    planner = up()
+    est = unsure({"ceramic": 0.5, "metal": 0.2, "plastic": 0.3})
+    plan = planner.plan("cup", MUG, est, LEVEL)
+    plastic_cap = planner.crush_quantile("cup", ("plastic",), np.ones(1), 0.05)
+    assert max(plan.finger_forces_n.values()) > 3 * plastic_cap
+    assert plan.p_hold > 0.5
+    assert "material unknown" in plan.planning_note
+    # the worst-case plan, priced on the same draws, holds far less
+    at_cap = float(plan.planning_note.split("holds P = ")[1].split("%")[0]) / 100
+    assert at_cap < plan.p_hold - 0.3
+    # never past the hardware
+    assert max(plan.finger_forces_n.values()) <= planner.planner.hardware_cap() + 1e-9
+
+
+def test_unknown_material_light_cup_keeps_a_low_force():
+    """A small cup the classifier thinks is plastic: the mixture's optimum stays near the
+    plastic cup's failure side, not at the mug's force."""
+    planner = up()
+    small = ObjectSize(width_cm=5.0, height_cm=6.0, width_std_cm=0.2, height_std_cm=0.2)
+    plan = planner.plan("cup", small, unsure({"plastic": 0.9, "ceramic": 0.1}), LEVEL)
+    plastic_cap = planner.crush_quantile("cup", ("plastic",), np.ones(1), 0.05)
+    assert max(plan.finger_forces_n.values()) <= 1.1 * plastic_cap
+
+
+def test_unknown_material_without_any_ranking_plans_over_every_known_material():
+    """No probabilities at all (no classifier): every known material is plausible, as in the
+    deterministic conservative path, not only the label it was given."""
+    planner = up()
+    plan = planner.plan("cup", MUG, unsure({}), LEVEL)
+    assert plan.p_hold > 0.3 and max(plan.finger_forces_n.values()) > 5.0

@@ -218,6 +218,11 @@ class UncertaintyPlanner:
         cfg = self.planner.config
         rng = np.random.default_rng(cfg.mc_seed)
         materials, probs = self._materials(material)
+        if material.source == "conservative" and not material.probabilities:
+            # no ranking at all (no classifier, a grey frame): every known material is plausible,
+            # as in the deterministic path (physics/conservative.py)
+            materials = tuple(sorted(known_materials(self.weight_model.config, cfg)))
+            probs = np.full(len(materials), 1.0 / len(materials))
         grams, idx = self.sample_mass(
             category, size, materials, probs, rng, cfg.mc_samples, fill_fraction
         )
@@ -257,7 +262,86 @@ class UncertaintyPlanner:
                     category, g, i, (m,), np.ones(1), imu, m, r, cap_n=cap, grasp_type=gtype
                 )
             )
-        return max(plans, key=lambda p: (p.required_total_normal_n, p.material))
+        worst = max(plans, key=lambda p: (p.required_total_normal_n, p.material))
+        # The worst-case plan presses at most the most fragile known material's cap (a cup: a
+        # thin plastic cup's 2.2 N). For a heavy object that cap can hold none of the plausible
+        # objects (a full ceramic mug needs ~15 N): a certain drop protects nothing. Both plans are
+        # priced by the same P(hold) over the classifier's materials (each with its mass, friction
+        # and failure force): the worst-case plan stands unless the mixture's optimum holds more.
+        return self._unless_mixture_holds_more(
+            worst, category, grams, idx, materials, probs, imu, label, gtype
+        )
+
+    def _unless_mixture_holds_more(
+        self,
+        worst: GraspPlan,
+        category: str,
+        grams: np.ndarray,
+        idx: np.ndarray,
+        materials: tuple[str, ...],
+        probs: np.ndarray,
+        imu: ImuReading | None,
+        label: str,
+        gtype: GraspType | None,
+    ) -> GraspPlan:
+        """`worst` (the conservative plan), or the plan maximising P(hold) over the material
+        mixture when that holds more: both evaluated on the same mixture draws."""
+        cfg = self.planner.config
+        if len(materials) < 2:
+            return worst
+        rng = np.random.default_rng(cfg.mc_seed + 1)
+        # the label is what the classifier was unsure of: the search is not bounded by its cap
+        mixture = self.plan_from_samples(
+            category,
+            grams,
+            idx,
+            materials,
+            probs,
+            imu,
+            label,
+            rng,
+            grasp_type=gtype,
+            overlap_search="hardware",
+        )
+        rng = np.random.default_rng(cfg.mc_seed + 1)
+        at_worst = self.mixture_p_hold(
+            category, grams, idx, materials, imu, rng, max(worst.finger_forces_n.values()), gtype
+        )
+        if mixture.p_hold is None or not mixture.p_hold > at_worst:
+            return worst
+        note = (
+            f"material unknown: the most fragile plausible material's cap ({worst.force_cap_n:.2f} N) "
+            f"holds P = {at_worst:.0%} over the classifier's materials; planned "
+            f"{max(mixture.finger_forces_n.values()):.2f} N, P(hold) = {mixture.p_hold:.0%}"
+        )
+        if mixture.planning_note:
+            note += f" ({mixture.planning_note})"
+        return mixture.model_copy(update={"planning_note": note})
+
+    def mixture_p_hold(
+        self,
+        category: str,
+        grams: np.ndarray,
+        idx: np.ndarray,
+        materials: tuple[str, ...],
+        imu: ImuReading | None,
+        rng: np.random.Generator,
+        force_n: float,
+        grasp_type: GraspType | None = None,
+    ) -> float:
+        """Predicted P(hold and no failure) at the largest contact force `force_n` over the draws."""
+        gtype = grasp_type or self.planner.grasp_type(category)
+        direction = None if imu is None else support_direction_in_glove(imu)
+        s = self.required(
+            gtype, np.asarray(grams, float), np.asarray(idx), materials, direction, rng
+        )
+        frs = [self.planner.fragility(category, m) for m in materials]
+        f = np.array([float(force_n)])
+        out = 0.0
+        for i, fr in enumerate(frs):
+            held = np.count_nonzero(s.required_n[s.material_idx == i] <= force_n)
+            out += held / s.required_n.size * float(1.0 - _p_fail(fr, f)[0])
+        return out
 
     def plan_from_samples(
         self,
@@ -271,8 +355,11 @@ class UncertaintyPlanner:
         rng: np.random.Generator | None = None,
         cap_n: float | None = None,
         grasp_type: GraspType | None = None,
+        overlap_search: str | None = None,
     ) -> GraspPlan:
+        """The plan for Monte Carlo draws (`overlap_search`: the config's unless given)."""
         planner, cfg = self.planner, self.planner.config
+        search = overlap_search or cfg.overlap_search
         rng = rng or np.random.default_rng(cfg.mc_seed)
         gtype = grasp_type or planner.grasp_type(category)
         direction = None if imu is None else support_direction_in_glove(imu)
@@ -328,13 +415,13 @@ class UncertaintyPlanner:
             return float(p_hold_grid(np.array([force]))[0])
 
         overlap = not f_q <= cap
-        if overlap and cfg.overlap_search != "mixture" and len(materials) > 1:
+        if overlap and search != "mixture" and len(materials) > 1:
             # P(hold) already prices in every material's failure side: search up to the most
             # probable material's own crush quantile ("label") or the hardware ("hardware"), so
             # that a minority material's failure force (a cup read 7% thin plastic) does not cap
             # a plan that the likelier materials need far more than
             wider = cap_hw
-            if cfg.overlap_search == "label":
+            if search == "label":
                 top = (materials[int(np.argmax(probs))],)
                 wider = self.crush_quantile(category, top, np.ones(1), cfg.crush_quantile)
             cap = max(cap, float(min([cap_hw, wider, *extra])))
