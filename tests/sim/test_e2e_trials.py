@@ -320,3 +320,24 @@ def test_cli_any_fill_keeps_the_old_draw(capsys):
     old = json.loads(capsys.readouterr().out)
     assert holdable["beyond_glove"] == 0 and holdable["fill_redrawn_trials"] > 0
     assert old["beyond_glove"] > 0 and old["fill_redrawn_trials"] == 0
+
+
+def test_trials_holdable_only_without_a_slide_are_counted_and_reported():
+    """A margin in [1, 1/kinetic ratio): holdable at rest, not once sliding; the summary counts
+    exactly those trials and their failures, and the report says so."""
+    from visgrasp.sim.e2e_trials import KINETIC_RATIO
+
+    st = TrialSettings(protocol="paper", seed=0, limit=15, arms=("slip_only",))
+    trials = run_trials(st)
+    s = summarize(trials)
+    window = [t for t in trials if 1.0 <= t.holding_margin < 1.0 / KINETIC_RATIO]
+    assert s["no_slip_window"] == len(window)
+    assert s["arms"]["slip_only"]["failures_no_slip_window"] == sum(
+        1 for t in window if not t.arms["slip_only"].success
+    )
+    # a trial with a margin just inside the window is counted; one outside is not
+    inside = replace(trials[0], holding_margin=1.1)
+    outside = replace(trials[0], holding_margin=1.0 / KINETIC_RATIO)
+    s2 = summarize([inside, outside])
+    assert s2["no_slip_window"] == 1
+    assert "never lets the object slide" in markdown_report({0: s2}, "paper")

@@ -65,6 +65,9 @@ MATERIAL_FRICTION: dict[str, float] = {
     "ceramic": 0.35,
     "wood": 0.45,
 }
+# the mock's kinetic / static friction ratio (SimObject.kinetic_ratio): a sliding object needs
+# 1 / KINETIC_RATIO x the squeeze that holds it at rest
+KINETIC_RATIO = SimObject.__dataclass_fields__["kinetic_ratio"].default
 TIP_DROP_MM = 8.0  # thin objects in a tip pinch are lost after a short slide (as the mock's spoons)
 
 # Vision only: the plan's forces, never raised. With "and" fusion the FSR test alone can veto every
@@ -556,6 +559,9 @@ def summarize(trials: list[Trial], arms: tuple[str, ...] = ALL_ARMS) -> dict:
         "trials": len(trials),
         "arms": {},
         "beyond_glove": sum(1 for t in trials if _beyond(t)),
+        # holdable, but not once it slides: kinetic friction (0.8 x static in the mock) must then
+        # stop it, and the largest squeeze allowed gives less than that
+        "no_slip_window": sum(1 for t in trials if _no_slip_window(t)),
         "fill_redrawn_trials": sum(1 for t in trials if t.fill_redraws > 0),
         "fill_redraws": sum(t.fill_redraws for t in trials),
         "object_mass_g": {
@@ -589,6 +595,9 @@ def summarize(trials: list[Trial], arms: tuple[str, ...] = ALL_ARMS) -> dict:
             "success_rate": len(ok) / len(outs),
             "perception_failures": sum(1 for _, o in outs if o.outcome == "not-run"),
             "failures_beyond_glove": sum(1 for t, o in outs if not o.success and _beyond(t)),
+            "failures_no_slip_window": sum(
+                1 for t, o in outs if not o.success and _no_slip_window(t)
+            ),
             "failures": dict(sorted(fails.items())),
             "mean_index_force_n": _mean([o.final_index_n for o in ran]),
             "std_index_force_n": _std([o.final_index_n for o in ran]),
@@ -623,6 +632,13 @@ def summarize(trials: list[Trial], arms: tuple[str, ...] = ALL_ARMS) -> dict:
 
 def _beyond(t: Trial) -> bool:
     return t.holding_margin is not None and t.holding_margin < 1.0
+
+
+def _no_slip_window(t: Trial) -> bool:
+    """Holdable (margin >= 1), but only by a grasp that never lets it slide: once it slides, the
+    largest allowed squeeze under kinetic friction no longer carries the lift's peak load."""
+    m = t.holding_margin
+    return m is not None and 1.0 <= m < 1.0 / KINETIC_RATIO
 
 
 def _mean(xs) -> float | None:
@@ -714,6 +730,23 @@ def markdown_report(summaries: dict[int, dict], protocol: str) -> str:
                 "breaking it (thumb pad, opposed fingertips, failure force) holds less than "
                 f"the lift's peak load, so no arm can hold {them}. Failures among them: "
                 f"{per_arm}."
+            ),
+        ]
+    window = sum(summaries[sd].get("no_slip_window", 0) for sd in seeds)
+    if window:
+        per_arm = ", ".join(
+            f"{a} {sum(summaries[sd]['arms'][a].get('failures_no_slip_window', 0) for sd in seeds)}"
+            for a in arms
+        )
+        lines += [
+            "",
+            (
+                f"{window} of the {sum(summaries[sd]['trials'] for sd in seeds)} trials are "
+                "holdable only by a grasp that never lets the object slide: their margin is "
+                f"between 1 and {1 / KINETIC_RATIO:.2f} (kinetic friction is {KINETIC_RATIO:g} x "
+                "static, so once the object slides the largest squeeze its failure force and the "
+                "actuators allow no longer carries the lift's peak load; slip control can only "
+                f"wait for the load to fall). Failures among them: {per_arm}."
             ),
         ]
     lines += _light_objects(summaries, seeds, arms)
