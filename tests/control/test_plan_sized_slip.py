@@ -70,9 +70,17 @@ def test_vision_step_is_bounded_by_the_headroom_and_by_force_step_n():
     assert small._first_step_n == 0.01
 
 
-def test_an_overlap_plan_starts_at_its_required_median_and_may_pass_its_cap():
+def test_an_overlap_plan_starts_at_the_plan_by_default_and_may_pass_its_cap():
     plan = cup_plan(q50=1.6)
     ctl = prepared(plan)
+    assert ctl.overlap and ControllerConfig().overlap_start == "plan"
+    assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(plan.finger_forces_n["thumb"])
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * 1.3)
+
+
+def test_an_overlap_plan_starts_at_its_required_median_when_asked_and_may_pass_its_cap():
+    plan = cup_plan(q50=1.6)
+    ctl = prepared(plan, overlap_start="q50")
     assert ctl.overlap
     assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(1.6)
     # The plan's balance is kept: every contact target shrinks by the same factor.
@@ -96,7 +104,7 @@ def test_an_overlap_plan_starts_at_its_required_median_and_may_pass_its_cap():
 )
 def test_which_plans_are_overlap_plans(changes, overlap, start_is_plan):
     plan = cup_plan(**changes)
-    ctl = prepared(plan)
+    ctl = prepared(plan, overlap_start="q50")
     assert ctl.overlap is overlap
     if start_is_plan:
         thumb0 = plan.finger_forces_n["thumb"]
@@ -169,3 +177,21 @@ def test_a_slip_that_never_stops_ends_at_the_ceiling_and_never_beyond(ratio, max
         for v, u in zip(row, glog.actuator_units):
             assert v <= (ceiling if u == "N" else ceiling * ControllerConfig().lever_mm) + 1e-9
     assert glog.force_steps > 0 and max(forces) == pytest.approx(ceiling)  # reached, not avoided
+
+
+def test_a_start_below_the_plan_needs_room_above_it_for_slip_control():
+    """An overlap plan at the glove's limit (a heavy mug planned at 20 N): slip control cannot go
+    over_cap_ratio x past it, so a slide from a lower start could not be stopped where the plan
+    alone would have held: it starts at the plan even with overlap_start = q50."""
+    limit = DEFAULT_ACTUATORS[2].max_effort
+    big = cup_plan(q50=9.0, force_cap_n=limit, crush_quantile_n=limit)
+    forces = {f: (limit if f == "thumb" else v) for f, v in big.finger_forces_n.items()}
+    big = big.model_copy(update={"finger_forces_n": forces, "thumb_torque_nmm": limit * 42.0 * 0.9})
+    ctl = prepared(big, overlap_start="q50")
+    assert ctl.overlap
+    assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(limit)
+    assert any("no room above the plan" in e.message for e in ctl.events)
+    # with room (the cup's cap far below the limits) the q50 start stands
+    ctl = prepared(cup_plan(q50=1.6), overlap_start="q50")
+    assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(1.6)
+    assert not any("no room above the plan" in e.message for e in ctl.events)

@@ -94,7 +94,7 @@ class ControllerConfig(BaseModel):
     # `over_cap_ratio` x the plan's cap (never above max_force_n or the actuator limits). 0: off.
     overlap_p_hold: float = Field(0.95, ge=0, le=1)
     overlap_at_cap: float = Field(0.95, gt=0, le=1)  # ... whose largest force is this near its cap
-    overlap_start: Literal["plan", "q05", "q50", "q95"] = "q50"
+    overlap_start: Literal["plan", "q05", "q50", "q95"] = "plan"
     over_cap_ratio: float = Field(1.3, ge=1, le=2)
     max_force_n: float | None = Field(
         None, gt=0, le=_MAX_N
@@ -278,7 +278,21 @@ class SlipController:
             # Slip persisting at the plan's cap is a drop unless the force rises: past the cap a
             # crush is possible, at the cap a drop is certain. Still within every configured limit.
             plan_cap *= cfg.over_cap_ratio
-            targets = self._overlap_start(targets, contact, caps, overlap[0], t0)
+            start = overlap[0]
+            if start is not None and not self._room_above_plan(plan, contact, caps, plan_cap):
+                # A slide needs more squeeze to stop than a grip at rest (kinetic friction). A
+                # start below the plan is only safe when slip control may rise over_cap_ratio x
+                # past the plan: at a ceiling clipped by max_force_n or the actuators (a heavy
+                # mug planned at the glove's limit) every object the plan alone would hold but
+                # whose slide the ceiling cannot stop is lost. Start at the plan there.
+                self._event(
+                    "overlap",
+                    "no room above the plan for slip control (ceiling clipped by the limits): "
+                    "start at the plan",
+                    t0,
+                )
+                start = None
+            targets = self._overlap_start(targets, contact, caps, start, t0)
         # Caps: the smallest of the backend's limit, the configured cap, and (vision) the plan's cap
         # (x over_cap_ratio for an overlap plan).
         force_cap = min(plan_cap, cfg.max_force_n or math.inf)
@@ -396,6 +410,32 @@ class SlipController:
         return [
             v * scale if spec.finger in contact else v for spec, v in zip(caps.actuators, targets)
         ]
+
+    def _room_above_plan(
+        self, plan: GraspPlan, contact, caps: Capabilities, plan_cap: float
+    ) -> bool:
+        """Whether slip control may raise every planned contact force over_cap_ratio x past the
+        plan within max_force_n and the actuator limits (the thumb pad: its SEA and its torque
+        over the lever)."""
+        cfg = self.config
+        limit = min(plan_cap, cfg.max_force_n or math.inf)
+        for spec in caps.actuators:
+            if spec.finger not in contact:
+                continue
+            if spec.kind is ActuatorKind.TORQUE:
+                if spec.finger != "thumb":
+                    continue
+                need = float(plan.thumb_torque_nmm) * cfg.over_cap_ratio
+                cap = min(
+                    spec.max_effort, cfg.max_thumb_torque_nmm or math.inf, cfg.lever_mm * limit
+                )
+                if need > cap * (1 + 1e-9):
+                    return False
+                continue
+            force = float((plan.finger_forces_n or {}).get(spec.finger, 0.0))
+            if force * cfg.over_cap_ratio > min(spec.max_effort, limit) * (1 + 1e-9):
+                return False
+        return True
 
     def _plan_step_n(self) -> float:
         """The first step of a slip in vision mode, per opposed fingertip: a fraction of the
