@@ -123,8 +123,13 @@ def main() -> int:
         "error per axis; the no-IMU variant plans for the worst orientation instead. Vision + "
         "slip and slip only run on the same worlds and lifts. Baseline: 2 N per fingertip, "
         "200 N*mm thumb torque, slip steps up to the actuator limits; vision + slip: steps "
-        "sized to the plan, overlap plans started at their required-force median "
-        "(docs/control.md). "
+        "sized to the plan, overlap plans started at "
+        + (
+            "the plan"
+            if ControllerConfig().overlap_start == "plan"
+            else f"their required-force {ControllerConfig().overlap_start}"
+        )
+        + " (docs/control.md). "
         "Success = lifted and still held when "
         "set down (ground truth of the simulation). Rates: mean (std) over seeds.",
         "",
