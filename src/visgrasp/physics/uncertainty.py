@@ -20,6 +20,10 @@ from .force import ForcePlanner, support_direction_in_glove
 from .weight import WeightModel
 
 _MU_GRID = np.geomspace(0.05, 2.0, 14)
+# Material unknown: the worst-case plan (capped at the most fragile material's failure quantile)
+# is the safety policy and stands while it is at least as likely to hold as not; below that it
+# protects nothing on balance, and the P(hold) optimum over the classifier's materials is planned.
+WORST_CASE_STANDS_P = 0.5
 _CURVE_CACHE_SIZE = 256
 
 
@@ -267,7 +271,8 @@ class UncertaintyPlanner:
         # thin plastic cup's 2.2 N). For a heavy object that cap can hold none of the plausible
         # objects (a full ceramic mug needs ~15 N): a certain drop protects nothing. Both plans are
         # priced by the same P(hold) over the classifier's materials (each with its mass, friction
-        # and failure force): the worst-case plan stands unless the mixture's optimum holds more.
+        # and failure force): the worst-case plan stands unless it holds with P < 0.5 and the
+        # mixture's optimum holds more.
         return self._unless_mixture_holds_more(
             worst, category, grams, idx, materials, probs, imu, label, gtype
         )
@@ -284,8 +289,9 @@ class UncertaintyPlanner:
         label: str,
         gtype: GraspType | None,
     ) -> GraspPlan:
-        """`worst` (the conservative plan), or the plan maximising P(hold) over the material
-        mixture when that holds more: both evaluated on the same mixture draws."""
+        """`worst` (the conservative plan), or, when that holds with P < WORST_CASE_STANDS_P,
+        the plan maximising P(hold) over the material mixture if it holds more: both evaluated
+        on the same mixture draws."""
         cfg = self.planner.config
         if len(materials) < 2:
             return worst
@@ -307,7 +313,11 @@ class UncertaintyPlanner:
         at_worst = self.mixture_p_hold(
             category, grams, idx, materials, imu, rng, max(worst.finger_forces_n.values()), gtype
         )
-        if mixture.p_hold is None or not mixture.p_hold > at_worst:
+        if (
+            at_worst >= WORST_CASE_STANDS_P
+            or mixture.p_hold is None
+            or not mixture.p_hold > at_worst
+        ):
             return worst
         note = (
             f"material unknown: the most fragile plausible material's cap ({worst.force_cap_n:.2f} N) "
