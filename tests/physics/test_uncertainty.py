@@ -158,14 +158,37 @@ def test_unknown_material_heavy_mug_is_not_capped_at_a_plastic_cups_failure_forc
     assert max(plan.finger_forces_n.values()) <= planner.planner.hardware_cap() + 1e-9
 
 
-def test_unknown_material_light_cup_keeps_a_low_force():
-    """A small cup the classifier thinks is plastic: the mixture's optimum stays near the
-    plastic cup's failure side, not at the mug's force."""
+def test_unknown_material_light_cup_keeps_the_worst_case_plan():
+    """A small cup the classifier thinks is plastic: the worst-case plan (at the plastic cup's
+    failure quantile) holds most of the plausible cups, so it stands (the guarantee), even where
+    the mixture's optimum would hold a few more."""
+    from visgrasp.physics.uncertainty import WORST_CASE_STANDS_P
+
     planner = up()
     small = ObjectSize(width_cm=5.0, height_cm=6.0, width_std_cm=0.2, height_std_cm=0.2)
     plan = planner.plan("cup", small, unsure({"plastic": 0.9, "ceramic": 0.1}), LEVEL)
     plastic_cap = planner.crush_quantile("cup", ("plastic",), np.ones(1), 0.05)
-    assert max(plan.finger_forces_n.values()) <= 1.1 * plastic_cap
+    assert max(plan.finger_forces_n.values()) <= plastic_cap + 1e-9
+    assert "material unknown" not in (plan.planning_note or "")
+    # priced over the mixture, that worst-case plan is at least as likely to hold as not
+    grams, idx = planner.sample_mass(
+        "cup",
+        small,
+        ("ceramic", "plastic"),
+        np.array([0.1, 0.9]),
+        np.random.default_rng(0),
+        2000,
+    )
+    p = planner.mixture_p_hold(
+        "cup",
+        grams,
+        idx,
+        ("ceramic", "plastic"),
+        LEVEL,
+        np.random.default_rng(1),
+        max(plan.finger_forces_n.values()),
+    )
+    assert p >= WORST_CASE_STANDS_P
 
 
 def test_unknown_material_without_any_ranking_plans_over_every_known_material():
