@@ -137,3 +137,32 @@ def test_the_fpv_set_results_are_unchanged(monkeypatch):
         _same(new, old)
         compared += 1
     assert compared >= 20
+
+
+def _unsure_cup_plan(probs, width_cm=9.0, height_cm=10.0):
+    """The weight and plan stages (as `run` applies them) on a cup (a 9 x 10 cm mug by default)
+    whose material the classifier is unsure of."""
+    pipe = P.Pipeline(config=PipelineConfig())
+    mug = ObjectSize(width_cm=width_cm, height_cm=height_cm, width_std_cm=0.3, height_std_cm=0.3)
+    est = MaterialEstimate(
+        label="ceramic", probabilities=probs, source="conservative", confidence=0.4
+    )
+    return pipe.plan_for("cup", mug, est, ImuReading(roll_deg=-90))
+
+
+def test_the_warning_does_not_name_a_cap_the_plan_set_aside():
+    """A mug read 30% plastic: the plan sets the thin plastic cup's cap aside (it would drop most
+    such mugs), and the weight stage's warning says so instead of naming that cap."""
+    _, _, plan, warnings = _unsure_cup_plan({"ceramic": 0.5, "metal": 0.2, "plastic": 0.3})
+    note = [w for w in warnings if w.startswith("conservative material for planning")]
+    assert len(note) == 1 and "capped at" not in note[0] and "set aside" in note[0]
+    assert plan.planning_note is not None and "material unknown" in plan.planning_note
+
+
+def test_the_warning_names_the_cap_the_plan_keeps():
+    """A small cup the classifier thinks is plastic: the worst-case cap holds most such cups, so
+    it stands and the warning names it."""
+    _, _, plan, warnings = _unsure_cup_plan({"plastic": 0.9, "ceramic": 0.1}, 5.0, 6.0)
+    note = [w for w in warnings if w.startswith("conservative material for planning")]
+    assert len(note) == 1 and "capped at" in note[0]
+    assert "material unknown" not in (plan.planning_note or "")

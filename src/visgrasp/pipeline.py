@@ -33,7 +33,13 @@ from .errors import (
     from_validation,
 )
 from .images import is_colourless, load_image
-from .physics.conservative import conservative_choice, conservative_note, plan_conservative
+from .physics.conservative import (
+    CONSERVATIVE_NOTE,
+    cap_set_aside_note,
+    conservative_choice,
+    conservative_note,
+    plan_conservative,
+)
 from .physics.force import ForcePlanner
 from .physics.weight import WeightModel
 from .records import (
@@ -484,10 +490,17 @@ class Pipeline:
     ) -> GraspPlan:
         """The plan stage's policy, given the weight stage's output."""
         if self.config.force.planning == "quantile":  # Monte Carlo over size, material, fill, mu
-            from .physics.uncertainty import UncertaintyPlanner
+            from .physics.uncertainty import CAP_SET_ASIDE_NOTE, UncertaintyPlanner
 
             uplanner = UncertaintyPlanner(self.planner, self.weight_model)
             plan = uplanner.plan(category, size, mat, imu)
+            if mat.source == "conservative" and (plan.planning_note or "").startswith(
+                CAP_SET_ASIDE_NOTE
+            ):  # the weight stage's note named a cap that the plan no longer keeps
+                warnings[:] = [
+                    cap_set_aside_note(mat) if w.startswith(CONSERVATIVE_NOTE) else w
+                    for w in warnings
+                ]
             warnings.extend(uplanner.warnings(plan))
         else:
             if made is not None:  # planned with the weight (the conservative material)

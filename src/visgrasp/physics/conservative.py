@@ -111,11 +111,24 @@ def conservative_choice(
     return estimate.model_copy(update={"label": m, "source": "conservative"}), weight, cap
 
 
+CONSERVATIVE_NOTE = "conservative material for planning:"
+
+
 def conservative_note(
     material: MaterialEstimate, plan: GraspPlan | None, cap_n: float | None = None
 ) -> str:
     """The warning that says which material the plan assumed and at what cap."""
     return (
-        f"conservative material for planning: {material.label} (the most force), capped at "
+        f"{CONSERVATIVE_NOTE} {material.label} (the most force), capped at "
         f"{plan.force_cap_n if plan is not None else cap_n:.1f} N (the most fragile plausible material)"
+    )
+
+
+def cap_set_aside_note(material: MaterialEstimate) -> str:
+    """The same warning when the quantile planner set that cap aside (it would more likely drop
+    the object than hold it); the plan's own note gives the cap and the forces."""
+    return (
+        f"{CONSERVATIVE_NOTE} {material.label} (the most force); the most fragile plausible "
+        "material's cap was set aside: it would more likely drop the object than hold it (see the "
+        "force plan)"
     )

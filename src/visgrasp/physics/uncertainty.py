@@ -24,6 +24,8 @@ _MU_GRID = np.geomspace(0.05, 2.0, 14)
 # is the safety policy and stands while it is at least as likely to hold as not; below that it
 # protects nothing on balance, and the P(hold) optimum over the classifier's materials is planned.
 WORST_CASE_STANDS_P = 0.5
+# how the planning note of a plan that set the worst-case cap aside begins
+CAP_SET_ASIDE_NOTE = "material unknown: the most fragile plausible material's cap"
 _CURVE_CACHE_SIZE = 256
 
 
@@ -320,7 +322,7 @@ class UncertaintyPlanner:
         ):
             return worst
         note = (
-            f"material unknown: the most fragile plausible material's cap ({worst.force_cap_n:.2f} N) "
+            f"{CAP_SET_ASIDE_NOTE} ({worst.force_cap_n:.2f} N) "
             f"holds P = {at_worst:.0%} over the classifier's materials; planned "
             f"{max(mixture.finger_forces_n.values()):.2f} N, P(hold) = {mixture.p_hold:.0%}"
         )
