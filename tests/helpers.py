@@ -6,6 +6,7 @@ The tests import this as `helpers` (pyproject's pytest `pythonpath` puts tests/ 
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import cv2
@@ -56,3 +57,23 @@ def export_constant_onnx(path, output: np.ndarray, size=(640, 640)) -> None:
             output_names=["output0"],
             opset_version=13,
         )
+
+
+def upright_scene(
+    pitch_deg: float, lateral_cm: float, roll_deg: float = 0.0, range_cm: float = 40.0
+):
+    """World up, the marker's centre (camera frame) and a base point 4 cm below it, beside it on its
+    left, at the marker's horizontal range."""
+    from visgrasp.sim.geometry import level_camera_up
+
+    up = level_camera_up(pitch_deg, roll_deg)
+    fwd = np.array([0.0, 0.0, 1.0]) - up * up[2]
+    fwd /= np.linalg.norm(fwd)
+    left = np.cross(up, fwd)
+    marker = fwd * range_cm - left * 3.0 - up * range_cm * math.tan(math.radians(pitch_deg + 4.0))
+    e1 = marker - (marker @ up) * up
+    d_m = np.linalg.norm(e1)
+    e1 /= d_m
+    e2 = np.cross(up, e1)
+    base = e1 * d_m + e2 * lateral_cm + up * (marker @ up - 4.0)
+    return up, marker, base

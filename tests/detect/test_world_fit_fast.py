@@ -17,25 +17,13 @@ import visgrasp.detect.world_fit as WF
 from visgrasp.camera import Camera
 from visgrasp.detect.world_fit import _Level, _SignedDistance, fit_upright, prepare_mask
 from visgrasp.detect.world_geometry import DiscBatch, mask_box
-from visgrasp.sim.geometry import lathe_silhouette, level_camera_up
+from visgrasp.sim.geometry import lathe_silhouette
+
+from helpers import upright_scene
 
 CAM = Camera.paper_default()
 CUP = np.array([[0, 0], [3.0, 0], [4.0, 9.0], [0, 9.0]])
 BOTTLE = np.array([[0, 0], [3.5, 0], [3.5, 12.0], [1.2, 16.0], [1.2, 20.0], [0, 20.0]])
-
-
-def _scene(pitch_deg: float, lateral_cm: float, range_cm: float = 40.0):
-    up = level_camera_up(pitch_deg, 0.0)
-    fwd = np.array([0.0, 0.0, 1.0]) - up * up[2]
-    fwd /= np.linalg.norm(fwd)
-    left = np.cross(up, fwd)
-    marker = fwd * range_cm - left * 3.0 - up * range_cm * math.tan(math.radians(pitch_deg + 4.0))
-    e1 = marker - (marker @ up) * up
-    d_m = np.linalg.norm(e1)
-    e1 /= d_m
-    e2 = np.cross(up, e1)
-    base = e1 * d_m + e2 * lateral_cm + up * (marker @ up - 4.0)
-    return up, marker, base
 
 
 def _with_handle(mask: np.ndarray) -> np.ndarray:
@@ -49,9 +37,9 @@ def _with_handle(mask: np.ndarray) -> np.ndarray:
 
 
 def _cases():
-    up, marker, base = _scene(30.0, 9.0)
+    up, marker, base = upright_scene(30.0, 9.0)
     cup = lathe_silhouette(CUP, base, up, CAM)
-    up2, marker2, base2 = _scene(45.0, 6.0, 35.0)
+    up2, marker2, base2 = upright_scene(45.0, 6.0, range_cm=35.0)
     bottle = lathe_silhouette(BOTTLE, base2, up2, CAM)
     return {
         "cup": (cup, up, marker),

@@ -26,6 +26,8 @@ from visgrasp.sim.geometry import (
     sphere_silhouette,
 )
 
+from helpers import upright_scene
+
 CAM = Camera.paper_default()
 
 SOLIDS = {
@@ -36,22 +38,6 @@ SOLIDS = {
         False,
     ),  # a bottle
 }
-
-
-def _scene(pitch_deg: float, lateral_cm: float, roll_deg: float = 0.0, range_cm: float = 40.0):
-    """World up, the marker's centre (camera frame) and a base point 4 cm below it, beside it on its
-    left, at the marker's horizontal range."""
-    up = level_camera_up(pitch_deg, roll_deg)
-    fwd = np.array([0.0, 0.0, 1.0]) - up * up[2]
-    fwd /= np.linalg.norm(fwd)
-    left = np.cross(up, fwd)
-    marker = fwd * range_cm - left * 3.0 - up * range_cm * math.tan(math.radians(pitch_deg + 4.0))
-    e1 = marker - (marker @ up) * up
-    d_m = np.linalg.norm(e1)
-    e1 /= d_m
-    e2 = np.cross(up, e1)
-    base = e1 * d_m + e2 * lateral_cm + up * (marker @ up - 4.0)
-    return up, marker, base
 
 
 def _in_view(mask: np.ndarray) -> bool:
@@ -65,7 +51,7 @@ def test_exact_solids_of_revolution_recover_diameter_and_height(name, pitch):
     true_w, true_h = 2 * prof[:, 0].max(), np.ptp(prof[:, 1])
     checked = 0
     for lateral, range_cm in ((7.0, 40.0), (12.0, 40.0), (7.0, 60.0)):  # tall ones farther off
-        up, marker, base = _scene(pitch, lateral, range_cm=range_cm)
+        up, marker, base = upright_scene(pitch, lateral, range_cm=range_cm)
         mask = lathe_silhouette(prof, base, up, CAM)
         if not _in_view(mask):
             continue
@@ -79,7 +65,7 @@ def test_exact_solids_of_revolution_recover_diameter_and_height(name, pitch):
 
 @pytest.mark.parametrize("pitch", [15.0, 30.0, 50.0])
 def test_exact_sphere_recovers_its_diameter(pitch):
-    up, marker, base = _scene(pitch, 8.0)
+    up, marker, base = upright_scene(pitch, 8.0)
     centre = base + up * 3.5
     mask = sphere_silhouette(centre, 3.5, CAM)
     fit = fit_round(mask, CAM, up, marker)
@@ -92,7 +78,7 @@ def test_exact_sphere_recovers_its_diameter(pitch):
 def test_rolled_glasses_and_a_handle_side_do_not_break_the_fit():
     # glasses rolled 8 deg: the level frame comes from world up, not from the image axes
     prof, _ = SOLIDS["cylinder"]
-    up, marker, base = _scene(30.0, 9.0, roll_deg=8.0)
+    up, marker, base = upright_scene(30.0, 9.0, roll_deg=8.0)
     fit = fit_upright(lathe_silhouette(prof, base, up, CAM), CAM, up, marker)
     assert fit.width_cm == pytest.approx(8.0, rel=0.02) and fit.height_cm == pytest.approx(
         10.0, rel=0.02
@@ -101,7 +87,7 @@ def test_rolled_glasses_and_a_handle_side_do_not_break_the_fit():
 
 def test_the_depth_scales_the_size_and_the_uncertainty_covers_the_bound():
     prof, _ = SOLIDS["frustum"]
-    up, marker, base = _scene(35.0, 8.0)
+    up, marker, base = upright_scene(35.0, 8.0)
     mask = lathe_silhouette(prof, base, up, CAM)
     near = fit_upright(
         mask, CAM, up, marker * 0.9
@@ -141,7 +127,7 @@ def _upright_marker(pitch: float, marker_cam: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("pitch", [15.0, 32.0, 50.0])
 def test_world_up_from_marker_pose_and_full_imu_orientation(pitch):
-    up, marker, _ = _scene(pitch, 8.0)
+    up, marker, _ = upright_scene(pitch, 8.0)
     rvec = _upright_marker(pitch, marker)
     imu = imu_for_marker(rvec, pitch)
     got = camera_up_from_imu(cv2.Rodrigues(rvec)[0], imu, ArucoConfig().marker_mount_yaw_deg)
@@ -153,7 +139,7 @@ def test_world_up_from_marker_pose_and_full_imu_orientation(pitch):
 def test_without_imu_the_config_pitch_is_used_with_a_warning_and_wider_uncertainty():
     pitch = 35.0  # the config's default
     prof, _ = SOLIDS["frustum"]
-    up, marker, base = _scene(pitch, 8.0)
+    up, marker, base = upright_scene(pitch, 8.0)
     rvec = _upright_marker(pitch, marker)
     mask = lathe_silhouette(prof, base, up, CAM)
     sizer = ArucoSizer(ArucoConfig(), CAM)
@@ -177,7 +163,7 @@ def test_without_imu_the_config_pitch_is_used_with_a_warning_and_wider_uncertain
 def test_a_lying_bottle_is_not_taken_for_an_upright_one():
     # a cylinder 7 cm across and 20 cm long lying on the table across the view
     pitch = 30.0
-    up, marker, base = _scene(pitch, 12.0)
+    up, marker, base = upright_scene(pitch, 12.0)
     axis = np.cross(up, base - (base @ up) * up)
     axis /= np.linalg.norm(axis)
     start = base - axis * 10.0 + up * 3.5
@@ -198,7 +184,7 @@ def test_world_sizing_uncertainty_reaches_the_weight():
     from visgrasp.physics.weight import WeightModel
 
     prof, _ = SOLIDS["frustum"]
-    up, marker, base = _scene(35.0, 8.0)
+    up, marker, base = upright_scene(35.0, 8.0)
     rvec = _upright_marker(35.0, marker)
     sizer = ArucoSizer(ArucoConfig(), CAM)
     mk = sizer.pose_from_corners(
@@ -238,7 +224,7 @@ def test_batched_discs_and_a_prepared_mask_give_the_one_at_a_time_numbers():
     from visgrasp.detect.world_geometry import DiscBatch
 
     prof, _ = SOLIDS["frustum"]
-    up, marker, base = _scene(35.0, 8.0)
+    up, marker, base = upright_scene(35.0, 8.0)
     mask = lathe_silhouette(prof, base, up, CAM)
     lv, sdf = _Level(up, marker), _SignedDistance(mask)
     alphas = np.array([0.14, 0.15, 0.16])
@@ -262,7 +248,7 @@ def test_signed_distance_sampling_is_bilinear_and_outside_is_far():
 
     from visgrasp.detect.world_fit import _SignedDistance
 
-    up, _, base = _scene(30.0, 8.0)
+    up, _, base = upright_scene(30.0, 8.0)
     mask = lathe_silhouette(SOLIDS["cylinder"][0], base, up, CAM)
     sdf = _SignedDistance(mask)
     rng = np.random.default_rng(0)

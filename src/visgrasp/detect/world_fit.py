@@ -328,16 +328,21 @@ class _SignedDistance:
             uc, vc = np.where(ok, u, 0.0), np.where(ok, v, 0.0)
         fi, fj = np.floor(vc), np.floor(uc)
         idx = fi.astype(np.intp) * w + fj.astype(np.intp)  # flat index of the top-left neighbour
-        fu, fv = uc - fj, vc - fi
+        val = self._bilinear(idx, uc - fj, vc - fi)
+        return val if every else np.where(ok, val, -1e3)
+
+    def _bilinear(self, idx: np.ndarray, fu: np.ndarray, fv: np.ndarray) -> np.ndarray:
+        """The distance interpolated between the four pixels whose top-left one has flat index
+        `idx`, at fractions (fu, fv) along u and v."""
+        w = self.sdf.shape[1]
         gu, gv = 1 - fu, 1 - fv
         s = self.sdf.ravel()
-        val = (
+        return (
             s.take(idx) * gu * gv
             + s.take(idx + 1) * fu * gv
             + s.take(idx + w) * gu * fv
             + s.take(idx + w + 1) * fu * fv
         )
-        return val if every else np.where(ok, val, -1e3)
 
     def at_uv(self, uv_px: np.ndarray) -> np.ndarray:
         """`at` for points stacked as (M, 2, n) (u and v in axis 1): (M, n), the same numbers in
@@ -353,15 +358,7 @@ class _SignedDistance:
         ij = f.astype(np.intp)
         idx = ij[:, 1] * w + ij[:, 0]
         fr = d - f
-        g = 1 - fr
-        fu, fv, gu, gv = fr[:, 0], fr[:, 1], g[:, 0], g[:, 1]
-        s = self.sdf.ravel()
-        val = (
-            s.take(idx) * gu * gv
-            + s.take(idx + 1) * fu * gv
-            + s.take(idx + w) * gu * fv
-            + s.take(idx + w + 1) * fu * fv
-        )
+        val = self._bilinear(idx, fr[:, 0], fr[:, 1])
         return val if every else np.where(ok, val, -1e3)
 
     # How far inside its four corners' range a bilinear sample is certain to fall: the weights sum
