@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from visgrasp.cli import main
-from visgrasp.errors import DatasetError
+from visgrasp.errors import DatasetError, MaterialError
 from visgrasp.material import train as T
 from visgrasp.material.classifier import MaterialClassifier
 
@@ -192,6 +192,9 @@ def test_cli_train_material(tiny_folder, tmp_path, capsys):
         (["--label-smoothing", "1.0"], "--label-smoothing must be in [0, 1)"),
         (["--mixup", "-1"], "--mixup must be >= 0"),
         (["--epoch-views", "0"], "--epoch-views must be >= 1"),
+        (["--glare", "1.5"], "--glare must be in [0, 1]"),
+        (["--class-views", "blobs"], "--class-views takes CLASS=N"),
+        (["--class-views", "blobs=0"], "--class-views takes CLASS=N"),
     ],
 )
 def test_cli_user_errors_are_one_line(tiny_folder, tmp_path, capsys, extra, msg):
@@ -215,3 +218,58 @@ def test_cli_missing_data_dir(tmp_path, capsys):
         ]
     )
     assert rc == 2 and "training data folder not found" in capsys.readouterr().err
+
+
+def test_class_views_override_the_views_of_a_named_class(tiny_folder, tmp_path):
+    res = T.train(
+        tiny_folder, tmp_path / "cv.pt", tiny_cfg(epochs=1, views=1, class_views={"blobs": 3})
+    )
+    assert res["views_per_class"] == {"blobs": 3, "stripes": 1}
+    with pytest.raises(MaterialError, match="'wood', not one of the classes"):
+        T.train(tiny_folder, tmp_path / "x.pt", tiny_cfg(epochs=1, class_views={"wood": 2}))
+
+
+def _bn_stats(path):
+    from visgrasp.material import checkpoint as ckpt
+
+    state, _ = ckpt.load(path)
+    return {k: v.float() for k, v in state.items() if k.endswith(("running_mean", "running_var"))}
+
+
+def test_freeze_bn_keeps_the_batch_norm_statistics(tiny_folder, tmp_path):
+    import torch
+
+    T.train(tiny_folder, tmp_path / "f.pt", tiny_cfg(epochs=2, freeze_bn=True))
+    T.train(tiny_folder, tmp_path / "m.pt", tiny_cfg(epochs=2))
+    frozen, moved = _bn_stats(tmp_path / "f.pt"), _bn_stats(tmp_path / "m.pt")
+    assert frozen and set(frozen) == set(moved)
+    for k, v in frozen.items():  # init="none": BN starts at mean 0, variance 1
+        assert torch.equal(v, torch.zeros_like(v) if "mean" in k else torch.ones_like(v)), k
+    assert any(not torch.equal(moved[k], frozen[k]) for k in frozen)
+
+
+def test_glare_probability_brightens_dark_views():
+    dark = np.full((96, 96, 3), 30, np.uint8)
+    means = {
+        g: sum(float(T.augment(dark, np.random.default_rng(s), glare=g).mean()) for s in range(20))
+        for g in (0.0, 1.0)
+    }
+    assert means[1.0] > means[0.0] + 20 * 1.0
+
+
+def test_cache_parts_are_reused_and_can_be_filled_separately(tiny_folder, tmp_path):
+    cache = tmp_path / "cache"
+    res = T.train(
+        tiny_folder, tmp_path / "e.pt", tiny_cfg(cache_dir=str(cache), encode_parts=("va",))
+    )
+    assert res["encoded"] == ["xva", "yva"] and len(list(cache.glob("features-va-*.pt"))) == 1
+    cfg = tiny_cfg(epochs=1, cache_dir=str(cache))
+    T.train(tiny_folder, tmp_path / "a.pt", cfg)
+    assert any("(va) from the cache" in m for m in cfg.log)
+    assert not any("(r) from the cache" in m for m in cfg.log)
+    again = tiny_cfg(epochs=1, cache_dir=str(cache))
+    T.train(tiny_folder, tmp_path / "b.pt", again)
+    assert all(any(f"({p}) from the cache" in m for m in again.log) for p in ("r", "va", "te"))
+    glare = tiny_cfg(epochs=1, cache_dir=str(cache), glare=0.9)
+    T.train(tiny_folder, tmp_path / "c.pt", glare)
+    assert not any("from the cache" in m for m in glare.log)  # another augmentation: new keys

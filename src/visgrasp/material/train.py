@@ -39,6 +39,9 @@ class TrainConfig:
     epoch_views: int | None = None  # views drawn per epoch (None: as many as cached)
     views: int = 2  # augmented views cached per training image
     max_views: int = 2  # scarce classes get up to this many views per image (balances the cache)
+    class_views: dict[str, int] = field(default_factory=dict)  # views per image of named classes
+    glare: float = 0.2  # probability of a specular highlight per augmented view
+    freeze_bn: bool = False  # keep the BN statistics of trained stages (only their affine learns)
     synthetic: list[str] = field(default_factory=list)  # material_set folders (train/ val/ [test/])
     synthetic_views: int = 1  # augmented views per synthetic training image
     real_share: float = (
@@ -60,6 +63,7 @@ class TrainConfig:
     data_description: str = ""
     calibration: str = "temperature"  # or "vector", or "auto": lower cross-validated val NLL
     progress: bool = True
+    encode_parts: tuple[str, ...] | None = None  # only fill the cache of these parts, then return
     max_steps: int | None = None  # stop after this many optimiser steps (tests, smoke runs)
     log: list = field(default_factory=list)
 
@@ -186,13 +190,14 @@ def _glare(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return x + (255.0 - x) * (m * rng.uniform(0.4, 0.95))[:, :, None]
 
 
-def augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def augment(img: np.ndarray, rng: np.random.Generator, glare: float = 0.2) -> np.ndarray:
     """Material-preserving augmentation of one BGR uint8 image, as real views of a surface vary.
 
     Geometry: random resized crop (20-100% of the area, aspect 3:4-4:3, i.e. distance and framing),
     any in-plane rotation (tilted head or hand), flips, a resolution drop (far objects). Photometry:
     white balance (per-channel gains), brightness/contrast/gamma/saturation, noise, Gaussian or
-    motion blur, glare, JPEG. No hue rotation: colour is evidence of the material.
+    motion blur, glare (probability ``glare``), JPEG. No hue rotation: colour is evidence of the
+    material.
     """
     import cv2
 
@@ -229,7 +234,7 @@ def augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     x = 255.0 * (x / 255.0) ** rng.uniform(0.75, 1.3)
     grey = x.mean(axis=2, keepdims=True)
     x = grey + (x - grey) * rng.uniform(0.6, 1.35)
-    if rng.random() < 0.2:
+    if rng.random() < glare:
         x = _glare(x, rng)
     if rng.random() < 0.3:
         x = x + rng.normal(0, rng.uniform(1, 8), x.shape)
@@ -604,7 +609,6 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
             f"calibration must be 'temperature', 'vector' or 'auto', got '{cfg.calibration}'"
         )
     torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
     t_start = time.perf_counter()
     classes, splits = discover(data_dir, cfg)
     synth = {"train": [], "val": []}
@@ -642,7 +646,7 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
             x = x.mean(dim=(2, 3), keepdim=True)  # head only: cache the pooled vector
         return x.half()
 
-    def encode(items, views: list[int] | int, desc: str, aug: bool):
+    def encode(items, views: list[int] | int, desc: str, aug: bool, rng: np.random.Generator):
         """Frozen-trunk features of every (image, view); ``views`` per item or per class."""
         feats, ys = [], []
         net.eval()
@@ -654,7 +658,7 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         with torch.inference_mode():
             for f, y in _bar(work, cfg, len(work), desc):
                 img = read_bgr(f)
-                img = augment(img, rng) if aug else whole_view(img)
+                img = augment(img, rng, cfg.glare) if aug else whole_view(img)
                 batch.append(clf.preprocess(img))
                 by.append(y)
                 if len(batch) == 16:
@@ -669,48 +673,65 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         return torch.cat(feats), torch.tensor(ys, dtype=torch.long)
 
     real_views = _views_per_class(splits["train"], k, max(1, cfg.views), cfg.max_views)
-    cache_file = None
-    if cfg.cache_dir:
-        key = _cache_key(
-            {
-                "v": AUGMENT_VERSION,
-                "backbone": cfg.backbone,
-                "size": size,
-                "boundary": boundary,
-                "init": cfg.init,
-                "seed": cfg.seed,
-                "skip_test": cfg.skip_test,
-                "views": real_views,
-                "sv": cfg.synthetic_views,
-                "classes": classes,
-                "files": {
-                    s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in splits.items()
-                },
-                "synth": {
-                    s: [(str(f), f.stat().st_size, y) for f, y in v] for s, v in synth.items()
-                },
-            }
-        )
-        cache_file = Path(cfg.cache_dir) / f"features-{key}.pt"
+    for name, n_views in cfg.class_views.items():
+        if name not in classes:
+            raise MaterialError(f"class_views names '{name}', not one of the classes {classes}")
+        if int(n_views) < 1:
+            raise MaterialError(f"class_views['{name}'] must be >= 1, got {n_views}")
+        real_views[classes.index(name)] = int(n_views)
+    # Each part has its own augmentation stream and cache file (keyed by its files and options),
+    # so that runs which change one part (e.g. the synthetic set) reuse the others.
+    common = {
+        "v": AUGMENT_VERSION,
+        "backbone": cfg.backbone,
+        "size": size,
+        "boundary": boundary,
+        "init": cfg.init,
+        "seed": cfg.seed,
+        "glare": cfg.glare,
+        "classes": classes,
+    }
+    parts = [  # name, items, views, augmented
+        ("r", splits["train"], real_views, True),
+        ("s", synth["train"], max(1, cfg.synthetic_views), True),
+        ("va", splits["val"], 1, False),
+        ("sv", synth["val"], 1, False),
+    ]
+    if not cfg.skip_test:
+        parts.append(("te", splits["test"], 1, False))
     t0 = time.perf_counter()
-    if cache_file is not None and cache_file.is_file():
-        cached = torch.load(cache_file, map_location="cpu", weights_only=True)
-        _say(cfg, f"frozen features from the cache {cache_file}")
-    else:
-        cached = {}
-        cached["xr"], cached["yr"] = encode(splits["train"], real_views, "train", True)
-        cached["xs"], cached["ys"] = encode(
-            synth["train"], max(1, cfg.synthetic_views), "synthetic", True
-        )
-        cached["xva"], cached["yva"] = encode(splits["val"], 1, "val", False)
-        cached["xsv"], cached["ysv"] = encode(synth["val"], 1, "synthetic val", False)
-        cached["xte"], cached["yte"] = (
-            (None, None) if cfg.skip_test else encode(splits["test"], 1, "test", False)
-        )
-        cached = {kk: v for kk, v in cached.items() if v is not None}
-        if cache_file is not None:
-            cache_file.parent.mkdir(parents=True, exist_ok=True)
-            torch.save(cached, cache_file)
+    cached: dict = {}
+    for index, (name, items, views, aug) in enumerate(parts):
+        if cfg.encode_parts is not None and name not in cfg.encode_parts:
+            continue  # another process fills it (cache building in parallel)
+        cache_file = None
+        if cfg.cache_dir:
+            key = _cache_key(
+                {
+                    **common,
+                    "part": name,
+                    "views": views,
+                    "files": [(str(f), f.stat().st_size, y) for f, y in items],
+                }
+            )
+            cache_file = Path(cfg.cache_dir) / f"features-{name}-{key}.pt"
+        if cache_file is not None and cache_file.is_file():
+            got = torch.load(cache_file, map_location="cpu", weights_only=True)
+            _say(cfg, f"frozen features ({name}) from the cache {cache_file}")
+        else:
+            desc = {"r": "train", "s": "synthetic", "va": "val", "sv": "synthetic val"}
+            rng = np.random.default_rng([cfg.seed, index])
+            x, y = encode(items, views, desc.get(name, "test"), aug, rng)
+            got = {} if x is None else {"x": x, "y": y}
+            if cache_file is not None:
+                cache_file.parent.mkdir(parents=True, exist_ok=True)
+                part_file = cache_file.with_suffix(".part")
+                torch.save(got, part_file)
+                part_file.replace(cache_file)  # whole files only, for readers in parallel
+        if got:
+            cached["x" + name], cached["y" + name] = got["x"], got["y"]
+    if cfg.encode_parts is not None:
+        return {"encoded": sorted(cached), "seconds": round(time.perf_counter() - t0, 1)}
     parts_x = [cached[n] for n in ("xr", "xs") if n in cached]
     parts_y = [cached[n] for n in ("yr", "ys") if n in cached]
     xtr, ytr = torch.cat(parts_x), torch.cat(parts_y)
@@ -782,6 +803,10 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         net.train()
         for s in net.stages[:split]:
             s.eval()
+        if cfg.freeze_bn:
+            for mod in net.modules():
+                if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
+                    mod.eval()
         if weights is not None:
             perm = torch.multinomial(weights, n_draw, replacement=True, generator=gen)
         else:
