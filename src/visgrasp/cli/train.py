@@ -84,6 +84,25 @@ def register(subparsers) -> None:
         help="scarce classes get up to this many views per image (default: --views)",
     )
     p.add_argument(
+        "--class-views",
+        action="append",
+        default=[],
+        metavar="CLASS=N",
+        help="augmented views per training image of CLASS, overriding --views/--max-views "
+        "(repeatable)",
+    )
+    p.add_argument(
+        "--glare",
+        type=float,
+        default=0.2,
+        help="probability of a specular highlight in each augmented view",
+    )
+    p.add_argument(
+        "--freeze-bn",
+        action="store_true",
+        help="keep the batch-norm statistics of the trained stages (their scale and shift learn)",
+    )
+    p.add_argument(
         "--synthetic",
         action="append",
         default=[],
@@ -151,6 +170,14 @@ def _cmd_train_material(args) -> int:
         raise ConfigError(f"--epoch-views must be >= 1, got {args.epoch_views}")
     if not 0 <= args.real_share <= 1:
         raise ConfigError(f"--real-share must be in [0, 1], got {args.real_share}")
+    if not 0 <= args.glare <= 1:
+        raise ConfigError(f"--glare must be in [0, 1], got {args.glare}")
+    class_views = {}
+    for item in args.class_views:
+        name, _, n = item.partition("=")
+        if not name.strip() or not n.strip().isdigit() or int(n) < 1:
+            raise ConfigError(f"--class-views takes CLASS=N with N >= 1, got '{item}'")
+        class_views[name.strip()] = int(n)
     from ..material.train import TrainConfig, train
 
     cfg = TrainConfig(
@@ -170,6 +197,9 @@ def _cmd_train_material(args) -> int:
         mixup=args.mixup,
         epoch_views=args.epoch_views,
         max_views=args.max_views if args.max_views is not None else args.views,
+        class_views=class_views,
+        glare=args.glare,
+        freeze_bn=args.freeze_bn,
         synthetic=list(args.synthetic),
         synthetic_views=args.synthetic_views,
         real_share=args.real_share,
