@@ -4,6 +4,7 @@ Writes sections "material" and "real-photos-material" of docs/benchmarks.md: pyt
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -102,7 +103,6 @@ def latency(clf, crf_repeats: int = 5) -> str:
         t0 = time.perf_counter()
         clf.segment(tex, target)
         ss.append((time.perf_counter() - t0) * 1000)
-    import os
 
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     return (
@@ -359,6 +359,7 @@ def fusion(clf, root: Path, per_class: int = 40) -> str:
         clf.classify_object(img, det)
         t5.append((time.perf_counter() - t0) * 1000)
     n_crops = len(clf.object_boxes(img, det))
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     classes = sorted({clf.classes[v] for v in y})
     return (
         f"**Object-level decision** ({len(items)} held-out photos of whole objects: TrashNet with a "
@@ -368,7 +369,8 @@ def fusion(clf, root: Path, per_class: int = 40) -> str:
         f"{clf.config.min_confidence}, where the pipeline plans for the conservative material.\n\n"
         + _table(rows, ["decision", "mean per-class accuracy", "accuracy", "ECE", "fallback"])
         + f"\n\nLatency on one such photo: centre crop median {statistics.median(t1):.1f} ms, centre + "
-        f"tiles ({n_crops} crops in one batch) median {statistics.median(t5):.1f} ms."
+        f"tiles ({n_crops} crops in one batch) median {statistics.median(t5):.1f} ms (torch threads "
+        f"{_threads()}, load average {load} while measuring)."
     )
 
 
