@@ -153,8 +153,13 @@ def test_training_reuses_the_cache_with_frozen_stages_in_between(real_and_synthe
         cache_dir=str(tmp_path / "c"),
     )
     a = T.train(real, tmp_path / "a.pt", T.TrainConfig(train_stages=0, **cfg))
-    b = T.train(real, tmp_path / "b.pt", T.TrainConfig(train_stages=1, **cfg))
-    assert len(list((tmp_path / "c").glob("*.pt"))) == 1  # both runs used one cache
+    first = sorted((tmp_path / "c").glob("*.pt"))
+    # one file per part: real train, synthetic train, real val, synthetic val, real test
+    assert sorted(f.name.split("-")[1] for f in first) == ["r", "s", "sv", "te", "va"]
+    b_cfg = T.TrainConfig(train_stages=1, **cfg)
+    b = T.train(real, tmp_path / "b.pt", b_cfg)
+    assert sorted((tmp_path / "c").glob("*.pt")) == first  # the second run used the same cache
+    assert sum("from the cache" in m for m in b_cfg.log) == 5
     assert a["history"] and b["history"]
     assert b["sha256"] != a["sha256"]
 
