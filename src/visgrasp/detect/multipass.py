@@ -13,6 +13,7 @@ from ..config import DetectorConfig
 from ..errors import DetectionError
 from ..records import Detection
 from .nms import merge_detections
+from .occlusion import box_iou
 from .roi import boxes_to_frame, marker_roi
 from .tta import detections_to_original, rotate_image
 
@@ -181,10 +182,4 @@ def _same_object(a: Detection, b: Detection, min_iou: float) -> bool:
 
 
 def _iou(a: Detection, b: Detection) -> float:
-    ax0, ay0, ax1, ay1 = a.bbox_xyxy
-    bx0, by0, bx1, by1 = b.bbox_xyxy
-    iw = max(0.0, min(ax1, bx1) - max(ax0, bx0))
-    ih = max(0.0, min(ay1, by1) - max(ay0, by0))
-    inter = iw * ih
-    union = (ax1 - ax0) * (ay1 - ay0) + (bx1 - bx0) * (by1 - by0) - inter
-    return inter / union if union > 0 else 0.0
+    return box_iou(a.bbox_xyxy, b.bbox_xyxy)

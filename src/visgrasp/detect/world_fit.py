@@ -414,16 +414,7 @@ class _SignedDistance:
         rows, cols = np.nonzero((st == 0) & out[:, None])
         if len(rows):
             fr = d[rows, :, cols] - f[rows, :, cols]  # (K, 2)
-            g = 1 - fr
-            fu, fv, gu, gv = fr[:, 0], fr[:, 1], g[:, 0], g[:, 1]
-            k = idx[rows, cols]
-            s = self.sdf.ravel()
-            val = (
-                s.take(k) * gu * gv
-                + s.take(k + 1) * fu * gv
-                + s.take(k + w) * gu * fv
-                + s.take(k + w + 1) * fu * fv
-            )
+            val = self._bilinear(idx[rows, cols], fr[:, 0], fr[:, 1])
             out[rows[~(val >= thr)]] = False
         return out
 
@@ -715,7 +706,7 @@ def fit_upright(
 
 # The axis search compares widest discs (`DiscBatch.widest`) without needing their values: each
 # comparison below stops the bisection as soon as its brackets settle it, and gives the answer
-# the finished bisection's values give (tests/detect/test_world_sizing.py; False: every
+# the finished bisection's values give (tests/detect/test_world_fit_fast.py; False: every
 # bisection runs to the end, the reference).
 AXIS_SEARCH_STOPS_EARLY = True
 

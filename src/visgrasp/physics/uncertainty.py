@@ -347,13 +347,25 @@ class UncertaintyPlanner:
         s = self.required(
             gtype, np.asarray(grams, float), np.asarray(idx), materials, direction, rng
         )
+        return float(self._p_hold_curve(category, materials, s)(np.array([float(force_n)]))[0])
+
+    def _p_hold_curve(self, category: str, materials: tuple[str, ...], s):
+        """P(hold at F) over the draws ``s`` (`required`), for a whole array of forces F at once:
+        the sum over materials m of P(m and F_req <= F) x (1 - P_fail,m(F)). Sorted required
+        forces per material make the first factor a search."""
         frs = [self.planner.fragility(category, m) for m in materials]
-        f = np.array([float(force_n)])
-        out = 0.0
-        for i, fr in enumerate(frs):
-            held = np.count_nonzero(s.required_n[s.material_idx == i] <= force_n)
-            out += held / s.required_n.size * float(1.0 - _p_fail(fr, f)[0])
-        return out
+        by_mat = [np.sort(s.required_n[s.material_idx == i]) for i in range(len(materials))]
+        n_draws = s.required_n.size
+
+        def p_hold_grid(forces: np.ndarray) -> np.ndarray:
+            out = np.zeros(forces.shape)
+            for fr, req in zip(frs, by_mat):
+                if req.size:
+                    held = np.searchsorted(req, forces, side="right") / n_draws
+                    out += held * (1.0 - _p_fail(fr, forces))
+            return out
+
+        return p_hold_grid
 
     def plan_from_samples(
         self,
@@ -409,19 +421,7 @@ class UncertaintyPlanner:
             if finite.size == s.required_n.size
             else math.inf
         )
-        frs = [planner.fragility(category, m) for m in materials]
-        # P(hold at F) = sum over materials m of P(m and F_req <= F) x (1 - P_fail,m(F)): sorted
-        # required forces per material make the first factor a search, for a whole grid at once.
-        by_mat = [np.sort(s.required_n[s.material_idx == i]) for i in range(len(materials))]
-        n_draws = s.required_n.size
-
-        def p_hold_grid(forces: np.ndarray) -> np.ndarray:
-            out = np.zeros(forces.shape)
-            for fr, req in zip(frs, by_mat):
-                if req.size:
-                    held = np.searchsorted(req, forces, side="right") / n_draws
-                    out += held * (1.0 - _p_fail(fr, forces))
-            return out
+        p_hold_grid = self._p_hold_curve(category, materials, s)
 
         def p_hold(force: float) -> float:
             return float(p_hold_grid(np.array([force]))[0])

@@ -67,7 +67,7 @@ MATERIAL_FRICTION: dict[str, float] = {
 }
 # the mock's kinetic / static friction ratio (SimObject.kinetic_ratio): a sliding object needs
 # 1 / KINETIC_RATIO x the squeeze that holds it at rest
-KINETIC_RATIO = SimObject.__dataclass_fields__["kinetic_ratio"].default
+KINETIC_RATIO = SimObject.kinetic_ratio  # the dataclass field's default
 TIP_DROP_MM = 8.0  # thin objects in a tip pinch are lost after a short slide (as the mock's spoons)
 
 # Vision only: the plan's forces, never raised. With "and" fusion the FSR test alone can veto every
