@@ -145,6 +145,10 @@ class DetectorConfig(_Cfg):
     # the head's marker ROI in "ssd+learned-fpv", in marker sides (None: roi_marker_sides); 22
     # was the best of 18/22/26/30 for R_s on the head's validation renders (weights/README.md)
     learned_roi_marker_sides: float | None = Field(22.0, gt=0)
+    # where the COCO SSD runs: "auto" = ONNX Runtime on a cached export of the TF graph (made
+    # once, checked against cv2.dnn) when onnxruntime is installed, else cv2.dnn
+    # (detect/ssd_runtime.py)
+    ssd_runtime: Literal["auto", "cv2", "onnxruntime"] = "auto"
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model
