@@ -519,12 +519,11 @@ def detection_output(
     boxes: np.ndarray, scores: np.ndarray, p: DetectionOutputParams, floor: float = 0.0
 ) -> np.ndarray:
     """cv2.dnn's DetectionOutput rows (1, 1, K, 7: image, label, score, x0, y0, x1, y1) of decoded
-    `boxes` (N, 4) and `scores` (N, C), keeping only candidates scored above max(`floor`,
-    the layer's confidence threshold): the same rows above `floor` as the layer's."""
-    thr = max(float(p.confidence_threshold), float(floor))
+    `boxes` (N, 4) and `scores` (N, C), from the candidates scored `floor` or more only: the same
+    rows from `floor` up as the layer's (a candidate is suppressed only by higher ones)."""
     bg = p.background_label_id
     rows: list[tuple[float, int, int]] = []
-    cand_p, cand_c = np.nonzero(scores > thr)
+    cand_p, cand_c = np.nonzero((scores > p.confidence_threshold) & (scores >= floor))
     for c in np.unique(cand_c):
         if c == bg:
             continue
