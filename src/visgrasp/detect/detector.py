@@ -15,6 +15,7 @@ import numpy as np
 from ..config import DetectorConfig
 from ..errors import DetectionError, MissingDependencyError
 from ..records import Detection
+from . import ssd_runtime
 from .categories import COCO_TF_LABELS
 from .nms import class_nms as _nms
 
@@ -111,10 +112,21 @@ class SsdMobileNetDetector(_DnnBase):
         cfg = cfg or DetectorConfig()
         super().__init__(cfg, COCO_TF_LABELS)
         graph, pbtxt = self.model_files(cfg)
+        # ONNX Runtime on a checked export of the same graph, or None: cv2.dnn (detector.ssd_runtime)
+        self.ort = ssd_runtime.load(graph, pbtxt, cfg.input_size, cfg.swap_rb, cfg.ssd_runtime)
+        self.runtime = "cv2" if self.ort is None else "onnxruntime"
+        if self.ort is not None:
+            return
         try:
             self.net = cv2.dnn.readNetFromTensorflow(str(graph), str(pbtxt))
         except cv2.error as exc:
             raise DetectionError(f"cannot load the SSD-MobileNetV2 graph {graph}: {exc}") from None
+
+    def _forward(self, image_bgr: np.ndarray) -> list[np.ndarray]:
+        if self.ort is None:
+            return super()._forward(image_bgr)
+        # DetectionOutput's rows above the lowest threshold: the same as cv2.dnn's there
+        return [self.ort.rows(image_bgr, self.config.lowest_threshold())]
 
     @staticmethod
     def model_files(cfg: DetectorConfig) -> tuple[Path, Path]:
