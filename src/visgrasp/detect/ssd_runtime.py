@@ -72,7 +72,7 @@ def parse_pbtxt(text: str, source: str = "the text graph") -> dict[str, list]:
             if not text[pos:].strip():
                 break
             line = text.count("\n", 0, pos) + 1
-            raise DetectionError(f"{source} is not a protobuf text graph (line {line})")
+            raise DetectionError(f"{source} is malformed near line {line}: not protobuf text")
         pos = m.end()
         if m.group(1) is not None:
             continue
