@@ -190,3 +190,18 @@ def test_bad_runtime_name():
     with pytest.raises(DetectionError, match="ssd_runtime must be one of"):
         R.load(graph, pbtxt, runtime="tensorflow")
     assert R.load(graph, pbtxt, runtime="cv2") is None
+
+
+def test_the_graph_hash_is_remembered_by_size_and_mtime(tmp_path, monkeypatch):
+    monkeypatch.setenv(C.ENV_CACHE, str(tmp_path / "cache"))
+    f = tmp_path / "model.pb"
+    f.write_bytes(b"a" * 1000)
+    calls = []
+    real = C.file_sha256
+    monkeypatch.setattr(C, "file_sha256", lambda p: calls.append(p) or real(p))
+    first = R._sha(f)
+    assert R._sha(f) == first and len(calls) == 1  # the second one from the index
+    f.write_bytes(b"b" * 1001)  # rewritten: another size and mtime
+    assert R._sha(f) == real(f) != first and len(calls) == 2
+    os.utime(f, ns=(1, 1))  # the same content, another mtime: hashed again, same sha
+    assert R._sha(f) == real(f) and len(calls) == 3

@@ -556,8 +556,33 @@ def match_rows(
 
 
 # ------------------------------------------------------------------------------ export and cache
+SHA_INDEX = "hashes/index.json"  # model file -> [size, mtime_ns, sha256], under the SUBDIR folder
+
+
 def _sha(path: Path) -> str:
-    return C.file_sha256(path)
+    """The sha256 of a model file, remembered in the cache folder by its path, size and mtime:
+    hashing the 70 MB frozen graph costs ~0.1 s of every cold start otherwise. A file rewritten
+    in place keeps neither its mtime nor (mostly) its size, and is hashed again."""
+    path = Path(path).resolve()
+    st = path.stat()
+    stamp = [st.st_size, st.st_mtime_ns]
+    index_path = C.cache_dir(SUBDIR) / SHA_INDEX
+    try:
+        index = json.loads(index_path.read_text(encoding="utf-8"))
+        rec = index.get(str(path))
+        if isinstance(rec, list) and rec[:2] == stamp and isinstance(rec[2], str):
+            return rec[2]
+    except (OSError, ValueError, AttributeError, IndexError):
+        index = {}
+    sha = C.file_sha256(path)
+    try:
+        index_path.parent.mkdir(parents=True, exist_ok=True)
+        index = {k: v for k, v in index.items() if Path(k).exists()} if len(index) > 16 else index
+        index[str(path)] = [*stamp, sha]
+        C.write_json_atomic(index_path, index)
+    except OSError:
+        pass  # a read-only cache: hashed again next time
+    return sha
 
 
 def cache_key(graph: Path, pbtxt: Path, in_wh: tuple[int, int]) -> str:
