@@ -66,7 +66,7 @@ def _planned_all(*args, **kw):
 
 # (name, marker coarse-to-fine scale, OpenCV + torch threads, material backend, the weight
 # stage plans every material first, the material classified beside the size stage, the world fit's
-# fast paths); each row is measured against the one above it
+# fast paths, where the COCO SSD runs); each row is measured against the one above it
 LEVERS = [
     (
         "full-frame marker search, material on torch, default threads (before)",
@@ -76,6 +76,7 @@ LEVERS = [
         True,
         False,
         False,
+        "cv2",
     ),
     (
         "+ marker found on the frame at 1/2, read at full resolution",
@@ -85,6 +86,7 @@ LEVERS = [
         True,
         False,
         False,
+        "cv2",
     ),
     (
         "+ material classifier on ONNX Runtime (1 thread)",
@@ -94,6 +96,7 @@ LEVERS = [
         True,
         False,
         False,
+        "cv2",
     ),
     (
         "+ weight stage: the conservative material without a plan per material",
@@ -103,6 +106,7 @@ LEVERS = [
         False,
         False,
         False,
+        "cv2",
     ),
     (
         "+ material classified in a worker thread beside the size stage",
@@ -112,6 +116,7 @@ LEVERS = [
         False,
         True,
         False,
+        "cv2",
     ),
     (
         "+ world fit: stacked disc tests, axis search stopped once its comparisons are settled, "
@@ -122,15 +127,44 @@ LEVERS = [
         False,
         True,
         True,
+        "cv2",
     ),
-    ("+ marker found on the frame at 1/4 (not 1/2)", 0.25, None, "onnxruntime", False, True, True),
-    ("+ one thread for OpenCV (and torch)", 0.5, 1, "onnxruntime", False, True, True),
+    (
+        "+ COCO SSD on ONNX Runtime (2 threads; its graph rebuilt from cv2.dnn's weights)",
+        0.5,
+        None,
+        "onnxruntime",
+        False,
+        True,
+        True,
+        "onnxruntime",
+    ),
+    (
+        "+ marker found on the frame at 1/4 (not 1/2)",
+        0.25,
+        None,
+        "onnxruntime",
+        False,
+        True,
+        True,
+        "onnxruntime",
+    ),
+    (
+        "+ one thread for OpenCV (and torch)",
+        0.5,
+        1,
+        "onnxruntime",
+        False,
+        True,
+        True,
+        "onnxruntime",
+    ),
 ]
-KEPT = 5  # the row of the package's defaults
+KEPT = 6  # the row of the package's defaults
 
 
 def measure_levers(
-    pipe: Pipeline, classifiers: dict, img, imu, rounds: int
+    pipe: Pipeline, classifiers: dict, ssds: dict, img, imu, rounds: int
 ) -> dict[str, dict[str, list[float]]]:
     out: dict[str, dict[str, list[float]]] = {name: {} for name, *_ in LEVERS}
     results = {}
@@ -138,7 +172,8 @@ def measure_levers(
 
     choice = P.conservative_choice
     for _ in range(rounds):
-        for name, scale, threads, backend, plan_all, beside, fast_fit in LEVERS:
+        for name, scale, threads, backend, plan_all, beside, fast_fit, ssd in LEVERS:
+            _ssd_pass(pipe).base = ssds[ssd]
             pipe.marker_coarse_scale = scale
             pipe.material_beside_size = beside
             _fast_world_fit(fast_fit)
@@ -155,7 +190,7 @@ def measure_levers(
         if (
             not _same_plan(same.plan, ref.plan)
             or same.size != ref.size
-            or same.target != ref.target
+            or not _same_target(same.target, ref.target)
             or same.material.label != ref.material.label
         ):
             print(f"warning: '{name}' changes the result", file=sys.stderr)
@@ -163,6 +198,26 @@ def measure_levers(
     P.conservative_choice = choice  # type: ignore[assignment]
     _fast_world_fit(True)
     return out
+
+
+def _same_target(a, b) -> bool:
+    """The same target up to the SSD runtimes' last digits (boxes within 0.01 px, scores 1e-4:
+    float32 sums in another order; the table of the SSD runtimes below)."""
+    if a is None or b is None:
+        return a is b
+    return (
+        a.category == b.category
+        and a.source == b.source
+        and max(abs(x - y) for x, y in zip(a.bbox_xyxy, b.bbox_xyxy)) <= 0.01
+        and abs(a.score - b.score) <= 1e-4
+        and a.model_dump(exclude={"bbox_xyxy", "score"})
+        == b.model_dump(exclude={"bbox_xyxy", "score"})
+    )
+
+
+def _ssd_pass(pipe: Pipeline):
+    """The default detector's SSD passes (a MultiPassDetector whose `base` is the SSD)."""
+    return pipe.detector.ssd  # type: ignore[attr-defined]
 
 
 def _fast_world_fit(on: bool) -> None:
@@ -427,10 +482,16 @@ def _lm(fun, x0, scale, **kw):
 _m.levenberg_marquardt = _lm
 from visgrasp.cli import main""",
 )
+# ... and with the COCO SSD on cv2.dnn (its graph read, no ONNX export loaded)
+COLD_CV2_SSD_CODE = COLD_CODE.replace(
+    "from visgrasp.cli import main",
+    "import visgrasp.detect.ssd_runtime as _s\n_s.load = lambda *a, **k: None\n"
+    "from visgrasp.cli import main",
+)
 RUN_ARGS = ["run", IMAGE, "--imu", IMU_FILE, "--json"]
 COLD_FIRST = (
     "`visgrasp run demo.jpg --imu demo_imu.json --json`, first use: empty cache "
-    "(exports the classifier to ONNX)",
+    "(exports the classifier and the COCO SSD to ONNX)",
     COLD_CODE,
     RUN_ARGS,
 )
@@ -467,6 +528,7 @@ COLD_VARIANTS = [
         COLD_CODE,
         RUN_ARGS,
     ),
+    ("`visgrasp run ...`, the COCO SSD on cv2.dnn (before)", COLD_CV2_SSD_CODE, RUN_ARGS),
     ("`visgrasp run ...`, the garbage collector left on during the run", COLD_GC_CODE, RUN_ARGS),
     (
         "`visgrasp run ... --material metal` (no classifier loaded)",
@@ -630,65 +692,144 @@ def material_backends(torch_clf, ort_clf, crops: list[np.ndarray], rounds: int) 
     return rows
 
 
-def detector_rows(img: np.ndarray, rounds: int) -> list[str]:
-    """The COCO SSD through cv2.dnn: graph load, first forward pass, and warm passes at 1 and 2
-    OpenCV threads (the same detections at both)."""
-    from visgrasp.config import DetectorConfig
+def detector_rows(img: np.ndarray, ssd_cv2, ssd_ort, rounds: int) -> list[str]:
+    """The COCO SSD on cv2.dnn and on ONNX Runtime: loading, first pass, warm passes at 1 and 2
+    threads, interleaved (the same detections on every setting)."""
+    from visgrasp.detect import ssd_runtime as R
     from visgrasp.detect.detector import SsdMobileNetDetector
 
     cores = os.cpu_count() or 1
+    cfg = ssd_cv2.config
     t = time.perf_counter()
-    det = SsdMobileNetDetector(DetectorConfig())
-    load_ms = (time.perf_counter() - t) * 1000.0
+    det = SsdMobileNetDetector(cfg)
+    cv_load_ms = (time.perf_counter() - t) * 1000.0
     t = time.perf_counter()
     first = det.detect(img)
-    first_ms = (time.perf_counter() - t) * 1000.0
-    warm: dict[int, list[float]] = {1: [], cores: []}
+    cv_first_ms = (time.perf_counter() - t) * 1000.0
+    graph, pbtxt = SsdMobileNetDetector.model_files(cfg)
+    t = time.perf_counter()
+    ort = {n: R.load(graph, pbtxt, cfg.input_size, cfg.swap_rb, "onnxruntime", n) for n in (1,)}
+    ort_load_ms = (time.perf_counter() - t) * 1000.0
+    t = time.perf_counter()
+    ort[1].rows(img, cfg.lowest_threshold())
+    ort_first_ms = (time.perf_counter() - t) * 1000.0
+    ort[cores] = ssd_ort.ort
+    ort_det = {}
+    for n, runner in ort.items():
+        d = SsdMobileNetDetector.__new__(SsdMobileNetDetector)
+        d.__dict__.update(ssd_ort.__dict__)
+        d.ort = runner
+        ort_det[n] = d
+    cv: dict[int, list[float]] = {1: [], cores: []}
+    on_ort: dict[int, list[float]] = {1: [], cores: []}
     same = True
-    # the same graph with OpenCV's Winograd convolutions off (its 3x3 fast path; MobileNet's
-    # 3x3 layers are depthwise, which it does not take)
-    nowino = SsdMobileNetDetector(DetectorConfig())
-    has_wino = hasattr(nowino.net, "enableWinograd")
-    if has_wino:
-        nowino.net.enableWinograd(False)
-        nowino.detect(img)
-    wino: list[float] = []
     blob: list[float] = []
     for _ in range(rounds):
-        for th in warm:
+        for th in cv:
             cv2.setNumThreads(th)
             t = time.perf_counter()
             got = det.detect(img)
-            warm[th].append((time.perf_counter() - t) * 1000.0)
+            cv[th].append((time.perf_counter() - t) * 1000.0)
             same = same and got == first
-        if has_wino:
+        cv2.setNumThreads(cores)
+        for th, d in ort_det.items():
             t = time.perf_counter()
-            got = nowino.detect(img)
-            wino.append((time.perf_counter() - t) * 1000.0)
-            same = same and got == first
+            got = d.detect(img)
+            on_ort[th].append((time.perf_counter() - t) * 1000.0)
+            same = same and [x.category for x in got] == [x.category for x in first]
         t = time.perf_counter()
-        cv2.dnn.blobFromImage(img, 1.0, tuple(det.config.input_size), (0, 0, 0), True, False)
+        cv2.dnn.blobFromImage(img, 1.0, tuple(cfg.input_size), (0, 0, 0), True, False)
         blob.append((time.perf_counter() - t) * 1000.0)
     cv2.setNumThreads(cores)
     rows = [
-        f"| graph load (`readNetFromTensorflow`) | {load_ms:.0f} |",
-        "| first forward pass (layer set-up; `warm_up()` does it in the loader thread) | "
-        f"{first_ms:.0f} |",
+        f"| cv2.dnn: graph load (`readNetFromTensorflow`) | {cv_load_ms:.0f} |",
+        f"| cv2.dnn: first forward pass (layer set-up) | {cv_first_ms:.0f} |",
+        "| ONNX Runtime: load of the cached export (sha256 of both model files, session) | "
+        f"{ort_load_ms:.0f} |",
+        f"| ONNX Runtime: first forward pass | {ort_first_ms:.0f} |",
     ]
     rows += [
-        f"| warm forward, {th} OpenCV thread{'s' if th > 1 else ''} | {statistics.median(v):.1f} |"
-        for th, v in warm.items()
+        f"| warm pass, cv2.dnn, {th} OpenCV thread{'s' if th > 1 else ''} | "
+        f"{statistics.median(v):.1f} |"
+        for th, v in cv.items()
     ]
-    if wino:
-        rows.append(
-            f"| warm forward, {cores} OpenCV threads, Winograd off | {statistics.median(wino):.1f} |"
-        )
+    rows += [
+        f"| warm pass, ONNX Runtime, {th} thread{'s' if th > 1 else ''}"
+        f"{' (default)' if th == R.DEFAULT_THREADS else ''} | {statistics.median(v):.1f} |"
+        for th, v in on_ort.items()
+    ]
     rows.append(
         "| of which the input blob (resize of the 1280x720 frame, BGR to RGB) | "
         f"{statistics.median(blob):.2f} |"
     )
     if not same:
         rows.append("| (the settings gave different detections) | |")
+    return rows
+
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def ssd_sets() -> list[tuple[str, list[Path]]]:
+    """Image sets the two SSD runtimes are compared on (the shared photos when they are there)."""
+    root = Path(__file__).resolve().parents[1]
+    sets = [
+        ("the demo frame", [Path(IMAGE)]),
+        ("committed FPV set", sorted((root / "tests" / "data" / "fpv").glob("*.jpg"))),
+        (
+            "committed TrashNet bottles",
+            sorted((root / "tests" / "data" / "trashnet_bottles").glob("*.jpg")),
+        ),
+    ]
+    scenes = sorted((SHARED / "real-scenes").glob("*.png"))
+    if scenes:
+        sets.append(("real scenes (../shared/data/real-scenes)", scenes))
+    trash = sorted((SHARED / "materials-real").glob("*/trashnet_*.jpg"))
+    if trash:
+        sets.append((f"TrashNet photos (every 8th of {len(trash)}, materials-real)", trash[::8]))
+    return sets
+
+
+def ssd_equivalence(ssd_cv2, ssd_ort, floor: float = 0.1) -> list[str]:
+    """Per image set: the DetectionOutput rows scored `floor` or more on both runtimes (matched by
+    label and box), and the detector's own detections at the default thresholds."""
+    from visgrasp.detect.ssd_runtime import MAX_DIFF
+
+    rows = []
+    for name, files in ssd_sets():
+        n_rows = unmatched = differ = n_dets = 0
+        box_px = score = 0.0
+        for f in files:
+            img = cv2.imread(str(f))
+            if img is None:
+                continue
+            h, w = img.shape[:2]
+            a = ssd_cv2._forward(img)[0].reshape(-1, 7)
+            b = ssd_ort.ort.rows(img, floor).reshape(-1, 7)
+            for x, y in ((a, b), (b, a)):
+                for r in x[x[:, 2] >= floor + MAX_DIFF]:
+                    cand = y[y[:, 1] == r[1]]
+                    if not len(cand):
+                        unmatched += 1
+                        continue
+                    d = np.abs(cand[:, 3:] - r[3:]) * [w, h, w, h]
+                    j = int(np.argmin(d.max(1)))
+                    box_px = max(box_px, float(d[j].max()))
+                    score = max(score, float(abs(cand[j, 2] - r[2])))
+                    if x is a:
+                        n_rows += 1
+            da, db = ssd_cv2.detect(img), ssd_ort.detect(img)
+            n_dets += len(da)
+            if [d.category for d in da] != [d.category for d in db] or any(
+                np.abs(np.subtract(p.bbox_xyxy, q.bbox_xyxy)).max() >= 1.0
+                or abs(p.score - q.score) >= 1e-3
+                for p, q in zip(da, db)
+            ):
+                differ += 1
+        rows.append(
+            f"| {name} | {len(files)} | {n_rows} | {unmatched} | {box_px:.3f} | {score:.1e} | "
+            f"{n_dets} | {differ} |"
+        )
     return rows
 
 
@@ -734,9 +875,17 @@ def main() -> None:
     pipe.run(img, imu)  # warm-up: model loading and first-inference allocation
     pipe.material_classifier = torch_clf
     pipe.run(img, imu)
+    from visgrasp.detect.detector import SsdMobileNetDetector
+
+    ssd_ort = _ssd_pass(pipe).base
+    if getattr(ssd_ort, "runtime", None) != "onnxruntime":
+        raise SystemExit("the default pipeline's SSD does not run on ONNX Runtime here")
+    ssd_cv2 = SsdMobileNetDetector(cfg.detector.model_copy(update={"ssd_runtime": "cv2"}))
+    ssd_cv2.warm_up()
+    ssds = {"cv2": ssd_cv2, "onnxruntime": ssd_ort}
 
     _progress("levers")
-    levers = measure_levers(pipe, classifiers, img, imu, args.runs)
+    levers = measure_levers(pipe, classifiers, ssds, img, imu, args.runs)
     lever_rows = []
     prev = None
     for name, *_ in LEVERS:
@@ -756,13 +905,16 @@ def main() -> None:
     pipe.marker_coarse_scale = Pipeline.marker_coarse_scale
     pipe.material_beside_size = Pipeline.material_beside_size
     pipe.material_classifier = ort_clf
+    _ssd_pass(pipe).base = ssd_ort
     _set_threads(None)
     kept = levers[LEVERS[KEPT][0]]
 
     _progress("material backends, detector")
     crops = _crops(pipe)
     backend_rows = material_backends(torch_clf, ort_clf, crops, max(2, args.runs // 5))
-    det_rows = detector_rows(img, max(5, args.runs // 2))
+    det_rows = detector_rows(img, ssd_cv2, ssd_ort, max(5, args.runs // 2))
+    _progress("SSD runtimes on the image sets")
+    eq_rows = ssd_equivalence(ssd_cv2, ssd_ort)
     _progress("GrabCut sizes, size stage parts, stream")
     grabcut_rows = grabcut_sides()
     parts_rows = size_parts(pipe, img, imu, max(6, args.runs // 2))
@@ -815,8 +967,8 @@ def main() -> None:
             f"The script took {minutes:.1f} min at niceness {os.nice(0)}.",
             "",
             "Frame: the shipped demo (`src/visgrasp/data/demo_fpv.jpg`); detector: the default "
-            "(COCO SSD-MobileNetV2 300x300 through cv2.dnn on the marker's ROI, plus the learned FPV "
-            "head on ONNX Runtime); material: the shipped classifier. The paper's figures (Table "
+            "(COCO SSD-MobileNetV2 300x300 on the marker's ROI, on ONNX Runtime from row 7 on, "
+            "plus the learned FPV head on ONNX Runtime); material: the shipped classifier. The paper's figures (Table "
             "6: "
             "E5-1260 CPU, YOLOv4 + ResNet50V2) are for comparison.",
             "",
@@ -844,7 +996,8 @@ def main() -> None:
             "samples, the axis search's comparisons stopping their bisections once settled, four "
             "bisection steps of the largest-disc search per batch: the same sizes bit for bit, "
             "tests/detect/test_world_fit_fast.py; GrabCut, the other half of the size stage, is "
-            "unchanged: see its table below). The search at 1/4 "
+            "unchanged: see its table below), and the COCO SSD on ONNX Runtime (the same "
+            "detections as cv2.dnn: tests/detect/test_ssd_runtime.py and the SSD tables below). The search at 1/4 "
             "found the same corners on the demo frame and the 30 FPV images but is not the default: "
             "a smaller or farther marker than these falls back to the full-frame search. Thread "
             "counts: OpenCV's is process-wide and left at its default (one per core) for the "
@@ -866,21 +1019,33 @@ def main() -> None:
             "ConvInteger) is "
             "measured for completeness; it is not offered as an option.",
             "",
-            "### COCO SSD-MobileNetV2 through cv2.dnn",
+            "### COCO SSD-MobileNetV2: cv2.dnn and ONNX Runtime (the demo frame's ROI pass "
+            "is one such pass; interleaved)",
             "",
             "| step | ms |",
             "|---|---|",
             *det_rows,
             "",
-            "No offline conversion of the TensorFlow graph to ONNX exists here (tf2onnx needs "
-            "TensorFlow), "
-            "so the SSD stays on cv2.dnn at its trained 300x300 input; "
-            "`Pipeline(load_in_background=True)` "
-            "(what `visgrasp run` uses) loads the graph and runs the first pass in a thread beside "
-            "the "
-            "marker search. The input blob is a small part of a pass, and OpenCV's Winograd path "
-            "(off in the last measured row) does not apply to MobileNet's depthwise layers: no "
-            "setting of the backend pays here beyond the thread count.",
+            'The SSD runs on ONNX Runtime without TensorFlow (`detector.ssd_runtime = "auto"`, '
+            "detect/ssd_runtime.py): the network is rebuilt in torch from the text graph "
+            "(topology, strides, SAME padding) and the weights cv2.dnn reads from the frozen graph, "
+            "batch norms folded, the box decoding on cv2's own prior boxes; exported once into "
+            "the user cache (torch.onnx, opset 17) and used only if it reproduces cv2.dnn on probe "
+            "frames (boxes and scores within 1e-3, the same detection rows), else the SSD stays "
+            "on cv2.dnn. The per-class NMS and top-k of the DetectionOutput layer run in numpy on "
+            "the candidates above the detector's lowest threshold. A first use exports it (torch "
+            "is imported once; tens of seconds on this machine); a cache hit imports no torch and "
+            "loads no cv2 graph.",
+            "",
+            "The two runtimes on image sets: DetectionOutput rows scored 0.1 or more (cv2's rows "
+            "matched to ONNX Runtime's by label and nearest box, and the other way), and the "
+            "detector's detections at the default thresholds",
+            "",
+            "| images | n | rows >= 0.1 | rows without a match | largest box change px | "
+            "largest score change | detections at the defaults | images whose detections "
+            "differ (label, > 1 px or > 1e-3) |",
+            "|---|---|---|---|---|---|---|---|",
+            *eq_rows,
             "",
             *parts_rows,
             "",
