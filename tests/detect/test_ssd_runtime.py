@@ -5,6 +5,7 @@ check, and clear errors for a malformed or unsupported text graph."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import logging
 import os
 import subprocess
@@ -128,8 +129,18 @@ def test_an_export_that_fails_its_check_leaves_the_ssd_on_cv2(tmp_path, monkeypa
     assert not list((tmp_path / R.SUBDIR).glob("*.onnx"))  # nothing half-checked is kept
     img = cv2.imread(str(FRAMES[0]))
     assert det.detect(img)  # the demo frame's objects, found on cv2.dnn
+    # the failure is remembered (for these cv2 and onnxruntime versions): no second export
+    monkeypatch.setattr(R, "export", lambda *a, **k: pytest.fail("exported again"))
+    assert SsdMobileNetDetector(DetectorConfig()).runtime == "cv2"
     with pytest.raises(DetectionError, match="differs from cv2.dnn"):
         SsdMobileNetDetector(DetectorConfig(ssd_runtime="onnxruntime"))
+    failed = list((tmp_path / R.SUBDIR).glob("*.failed"))
+    assert len(failed) == 1
+    rec = json.loads(failed[0].read_text())
+    rec["runtimes"]["onnxruntime"] = "0.0"  # another onnxruntime: it tries again
+    failed[0].write_text(json.dumps(rec))
+    with pytest.raises(pytest.fail.Exception, match="exported again"):
+        SsdMobileNetDetector(DetectorConfig())
 
 
 def _shipped_files() -> tuple[Path, Path]:

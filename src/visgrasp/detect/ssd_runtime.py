@@ -729,6 +729,33 @@ def cached(key: str) -> tuple[Path, DetectionOutputParams] | None:
         return None
 
 
+def _runtimes() -> dict[str, str]:
+    import cv2
+
+    return {"cv2": cv2.__version__, "onnxruntime": C.ort(PURPOSE).__version__}
+
+
+def _failed(key: str) -> str | None:
+    """Why the export of `key` failed with the installed cv2 and onnxruntime, or None."""
+    path = C.cache_dir(SUBDIR) / f"{key}.failed"
+    try:
+        rec = json.loads(path.read_text(encoding="utf-8"))
+        if rec.get("runtimes") == _runtimes():
+            return str(rec.get("reason", "unknown"))
+    except (OSError, ValueError, AttributeError):
+        pass
+    return None
+
+
+def _remember_failure(key: str, reason: str) -> None:
+    try:
+        folder = C.cache_dir(SUBDIR)
+        folder.mkdir(parents=True, exist_ok=True)
+        C.write_json_atomic(folder / f"{key}.failed", {"reason": reason, "runtimes": _runtimes()})
+    except OSError:
+        pass
+
+
 class OrtSsd:
     """The SSD's ONNX export on ONNX Runtime: `rows(image, floor)` gives cv2.dnn's DetectionOutput
     rows above `floor` for a BGR frame."""
@@ -795,6 +822,14 @@ def load(
     if hit is None:
         with _export_lock:  # two pipelines in one process export once
             hit = cached(key)
+            failed = _failed(key)
+            if hit is None and failed is not None:
+                # this graph's export failed its check with these runtimes before: not again
+                # (it costs tens of seconds); a new cv2 or onnxruntime version tries again
+                if strict:
+                    raise DetectionError(f"the SSD cannot run on ONNX Runtime: {failed}")
+                log.warning("the SSD stays on cv2.dnn (its ONNX export failed before: %s)", failed)
+                return None
             if hit is None:
                 log.info("exporting the SSD to ONNX (once) in %s", C.cache_dir(SUBDIR))
                 try:
@@ -803,6 +838,8 @@ def load(
                     if hit is None:
                         raise DetectionError("the SSD's ONNX export cannot be read back")
                 except Exception as exc:  # noqa: BLE001 - any failed export leaves cv2 working
+                    if isinstance(exc, DetectionError):  # the graph or the check: remembered
+                        _remember_failure(key, str(exc))
                     if strict:
                         if isinstance(exc, (DetectionError, MissingDependencyError)):
                             raise
