@@ -85,12 +85,25 @@ def test_detection_output_rows_match_cv2s_layer(pair):
     cv_det, ort_det = pair
     n = 0
     for img in _frames()[:3]:
-        ref = cv_det._forward(img)[0]
+        # the export scores the configured categories' classes only: cv2's rows of those
+        ref = R.only_classes(cv_det._forward(img)[0], ort_det.ort.class_ids)
         got = ort_det.ort.rows(img, floor=0.02)
         assert R.match_rows(ref, got, min_score=0.025) is None
         assert (got.reshape(-1, 7)[:, 2] >= 0.02).all()
         n += int((ref.reshape(-1, 7)[:, 2] >= 0.025).sum())
     assert n >= 10
+
+
+def test_the_export_scores_the_configured_categories_only(pair):
+    from visgrasp.detect.categories import COCO_TF_LABELS
+
+    _, ort_det = pair
+    ids = ort_det.ort.class_ids
+    assert sorted(COCO_TF_LABELS[i] for i in ids) == sorted(ort_det.config.categories)
+    boxes, scores = ort_det.ort.raw(cv2.imread(str(FRAMES[0])))
+    assert scores.shape == (boxes.shape[0], len(ids)) and boxes.shape[1] == 4
+    with pytest.raises(DetectionError, match="class ids must be in"):
+        R._class_ids([0, 91], 91)
 
 
 def test_the_floor_does_not_change_the_rows_above_it(pair):
@@ -191,6 +204,9 @@ def test_nms_keeps_cv2s_order_and_overlap_rule():
     p = R.DetectionOutputParams(3, 0, 0.01, 0.6, 100, 2)
     s2 = np.stack([np.zeros(4), scores, scores[::-1]], 1).astype(np.float32)
     rows = R.detection_output(boxes, s2, p).reshape(-1, 7)
+    # the columns of a class subset, labelled by their class ids: the same rows
+    sub = R.detection_output(boxes, s2[:, 1:], p, class_ids=[1, 2]).reshape(-1, 7)
+    np.testing.assert_array_equal(sub, rows)
     assert rows.shape == (2, 7) and (rows[:, 2] == np.sort(rows[:, 2])[::-1]).all()
     empty = R.detection_output(boxes, np.zeros_like(s2), p)
     assert empty.shape == (1, 1, 1, 7) and empty[0, 0, 0, 2] == 0.0

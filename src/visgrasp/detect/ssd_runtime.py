@@ -415,6 +415,29 @@ def build_program(spec: GraphSpec, net, in_wh: tuple[int, int]) -> list[_Step]:
     return steps
 
 
+def select_classes(steps: list[_Step], num_classes: int, class_ids: list[int]) -> None:
+    """Cut the class predictors to the scores of `class_ids` (in place): each predictor
+    convolution feeding the class-score concat holds anchors x num_classes output channels, and
+    only the selected ones are kept (the other classes' scores are never looked at)."""
+    by_name = {st.name: st for st in steps}
+    st = by_name[steps[-1].inputs[0]]  # "conf": sigmoid / concat
+    while st.op in ("sigmoid", "same"):
+        st = by_name[st.inputs[0]]
+    if st.op != "concat":
+        raise DetectionError("the class scores do not come from one concat: classes not selected")
+    for name in st.inputs:
+        flat = by_name[name]
+        conv = by_name.get(flat.inputs[0]) if flat.op == "flatten" else None
+        if conv is None or conv.op != "conv" or conv.param["groups"] != 1:
+            raise DetectionError(f"the class scores' input '{name}' is not a flattened convolution")
+        out = conv.param["weight"].shape[0]
+        if out % num_classes:
+            raise DetectionError(f"'{conv.name}' has {out} outputs, not anchors x {num_classes}")
+        keep = [a * num_classes + c for a in range(out // num_classes) for c in class_ids]
+        conv.param["weight"] = conv.param["weight"][keep]
+        conv.param["bias"] = conv.param["bias"][keep]
+
+
 def _torch_module(steps: list[_Step], priors: np.ndarray, num_classes: int):
     """A torch module running `steps` on the input blob, then decoding the boxes on `priors`
     ((2, N, 4): boxes, variances). Outputs boxes (1, N, 4) and scores (1, N, num_classes)."""
@@ -516,20 +539,27 @@ def _nms_fast(boxes: np.ndarray, scores: np.ndarray, thr: float, top_k: int) -> 
 
 
 def detection_output(
-    boxes: np.ndarray, scores: np.ndarray, p: DetectionOutputParams, floor: float = 0.0
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    p: DetectionOutputParams,
+    floor: float = 0.0,
+    class_ids: list[int] | None = None,
 ) -> np.ndarray:
     """cv2.dnn's DetectionOutput rows (1, 1, K, 7: image, label, score, x0, y0, x1, y1) of decoded
     `boxes` (N, 4) and `scores` (N, C), from the candidates scored `floor` or more only: the same
-    rows from `floor` up as the layer's (a candidate is suppressed only by higher ones)."""
+    rows from `floor` up as the layer's (a candidate is suppressed only by higher ones).
+    `class_ids` names the class of each score column (None: column c is class c); a row's label is
+    its class id."""
     bg = p.background_label_id
+    labels = list(range(scores.shape[1])) if class_ids is None else list(class_ids)
     rows: list[tuple[float, int, int]] = []
     cand_p, cand_c = np.nonzero((scores > p.confidence_threshold) & (scores >= floor))
     for c in np.unique(cand_c):
-        if c == bg:
+        if labels[c] == bg:
             continue
         idx = cand_p[cand_c == c]
         for k in _nms_fast(boxes[idx], scores[idx, c], p.nms_threshold, p.top_k):
-            rows.append((float(scores[idx[k], c]), int(c), int(idx[k])))
+            rows.append((float(scores[idx[k], c]), int(labels[c]), int(idx[k])))
     rows.sort(key=lambda r: -r[0])
     if p.keep_top_k > -1:
         rows = rows[: p.keep_top_k]
@@ -539,6 +569,22 @@ def detection_output(
     if not rows:
         out[0, 0, 0, 1] = -1  # cv2's empty output: one row, score 0
     return out
+
+
+def _class_ids(class_ids, num_classes: int) -> list[int]:
+    """The sorted, distinct class ids asked for (None: every class, the background included)."""
+    if class_ids is None:
+        return list(range(num_classes))
+    ids = sorted({int(c) for c in class_ids})
+    if not ids or ids[0] < 0 or ids[-1] >= num_classes:
+        raise DetectionError(f"SSD class ids must be in 0..{num_classes - 1}, got {class_ids}")
+    return ids
+
+
+def only_classes(rows: np.ndarray, class_ids: list[int]) -> np.ndarray:
+    """The DetectionOutput rows (1, 1, K, 7) whose label is one of `class_ids`."""
+    r = rows.reshape(-1, 7)
+    return r[np.isin(r[:, 1], class_ids)].reshape(1, 1, -1, 7)
 
 
 def match_rows(
@@ -585,9 +631,13 @@ def _sha(path: Path) -> str:
     return sha
 
 
-def cache_key(graph: Path, pbtxt: Path, in_wh: tuple[int, int]) -> str:
-    """Key of an export: both model files' content, the input size, the export version."""
+def cache_key(
+    graph: Path, pbtxt: Path, in_wh: tuple[int, int], class_ids: list[int] | None = None
+) -> str:
+    """Key of an export: both model files' content, the input size, the classes it scores, the
+    export version."""
     h = hashlib.sha256(f"visgrasp-ssd-onnx/{EXPORT_VERSION}/opset{OPSET}/{in_wh}".encode())
+    h.update(("all" if class_ids is None else ",".join(map(str, class_ids))).encode())
     h.update(_sha(graph).encode())
     h.update(_sha(pbtxt).encode())
     return h.hexdigest()[:32]
@@ -629,9 +679,17 @@ def _read_net(graph: Path, pbtxt: Path):
         raise DetectionError(f"cannot load the SSD graph {graph}: {exc}") from None
 
 
-def export(graph: Path, pbtxt: Path, in_wh: tuple[int, int], swap_rb: bool, key: str) -> Path:
-    """Rebuild the graph in torch, export it to the cache, check ONNX Runtime against cv2.dnn on
-    the probe frames, and write the entry (ONNX file, then the JSON marking it complete)."""
+def export(
+    graph: Path,
+    pbtxt: Path,
+    in_wh: tuple[int, int],
+    swap_rb: bool,
+    key: str,
+    class_ids: list[int] | None = None,
+) -> Path:
+    """Rebuild the graph in torch (the class scores of `class_ids` only; None: every class),
+    export it to the cache, check ONNX Runtime against cv2.dnn on the probe frames, and write the
+    entry (ONNX file, then the JSON marking it complete)."""
     torch = require("torch", "material", PURPOSE)
     spec = GraphSpec(pbtxt)
     net = _read_net(graph, pbtxt)
@@ -639,7 +697,11 @@ def export(graph: Path, pbtxt: Path, in_wh: tuple[int, int], swap_rb: bool, key:
     w, h = in_wh
     net.setInput(np.zeros((1, 3, h, w), np.float32))
     priors = np.asarray(net.forward(spec.prior_name), np.float64).reshape(2, -1, 4)
-    module = _torch_module(steps, priors, spec.params.num_classes)
+    n_cls = spec.params.num_classes
+    ids = _class_ids(class_ids, n_cls)
+    if len(ids) < n_cls:
+        select_classes(steps, n_cls, ids)
+    module = _torch_module(steps, priors, len(ids))
     out_name = net.getUnconnectedOutLayersNames()[0]
     folder = C.cache_dir(SUBDIR)
     folder.mkdir(parents=True, exist_ok=True)
@@ -669,7 +731,7 @@ def export(graph: Path, pbtxt: Path, in_wh: tuple[int, int], swap_rb: bool, key:
             with torch.no_grad():
                 ref_boxes, _ = module(torch.from_numpy(blob))
             boxes, scores = sess.run(None, {"blob": blob})
-            ref_conf = np.asarray(ref_conf).reshape(scores.shape)
+            ref_conf = np.asarray(ref_conf).reshape(-1, n_cls)[None][..., ids]
             # the rebuild's decoding, run on cv2's own box encodings: the decode check
             loc = np.asarray(ref_loc, np.float64).reshape(-1, 4)
             cv_boxes = _decode_np(loc, priors)
@@ -683,8 +745,10 @@ def export(graph: Path, pbtxt: Path, in_wh: tuple[int, int], swap_rb: bool, key:
                 raise DetectionError(
                     f"the ONNX export of the SSD differs from cv2.dnn by {diff:.2g}"
                 )
-            rows = detection_output(boxes[0], scores[0], spec.params, PROBE_MIN_SCORE - MAX_DIFF)
-            bad = match_rows(np.asarray(ref_rows), rows, PROBE_MIN_SCORE)
+            rows = detection_output(
+                boxes[0], scores[0], spec.params, PROBE_MIN_SCORE - MAX_DIFF, ids
+            )
+            bad = match_rows(only_classes(np.asarray(ref_rows), ids), rows, PROBE_MIN_SCORE)
             if bad is not None:
                 raise DetectionError(f"the ONNX export of the SSD gives other detections: {bad}")
         os.chmod(tmp, 0o644)  # mkstemp makes it private; the cache is an ordinary user folder
@@ -694,6 +758,7 @@ def export(graph: Path, pbtxt: Path, in_wh: tuple[int, int], swap_rb: bool, key:
         raise
     info = {
         "params": asdict(spec.params),
+        "class_ids": ids,
         "input_wh": list(in_wh),
         "swap_rb": swap_rb,
         "source": str(graph),
@@ -717,15 +782,16 @@ def _decode_np(loc: np.ndarray, priors: np.ndarray) -> np.ndarray:
     return np.concatenate([c - wh / 2, c + wh / 2], 1)
 
 
-def cached(key: str) -> tuple[Path, DetectionOutputParams] | None:
-    """The ONNX file and DetectionOutput settings of a complete cache entry, or None."""
+def cached(key: str) -> tuple[Path, DetectionOutputParams, list[int]] | None:
+    """The ONNX file, DetectionOutput settings and scored class ids of a complete cache entry."""
     entry = C.read_entry(C.cache_dir(SUBDIR), key)
     if entry is None:
         return None
     onnx_path, info = entry
     try:
-        return onnx_path, DetectionOutputParams(**info["params"])
-    except (KeyError, TypeError):
+        ids = [int(c) for c in info["class_ids"]]
+        return onnx_path, DetectionOutputParams(**info["params"]), ids
+    except (KeyError, TypeError, ValueError):
         return None
 
 
@@ -769,15 +835,17 @@ class OrtSsd:
         in_wh: tuple[int, int],
         swap_rb: bool,
         onnx_path: Path | None = None,
+        class_ids: list[int] | None = None,
     ):
         self.session = sess
         self.params = params
+        self.class_ids = class_ids  # the class of each score column (None: column c is class c)
         self.input_wh = in_wh
         self.swap_rb = swap_rb
         self.onnx_path = onnx_path
 
     def raw(self, image_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Decoded boxes (N, 4, normalised) and class scores (N, C) of a frame."""
+        """Decoded boxes (N, 4, normalised) and class scores (N, len(class_ids)) of a frame."""
         blob = _blob(image_bgr, self.input_wh, self.swap_rb)
         try:
             boxes, scores = self.session.run(None, {"blob": blob})
@@ -789,7 +857,7 @@ class OrtSsd:
 
     def rows(self, image_bgr: np.ndarray, floor: float = 0.0) -> np.ndarray:
         boxes, scores = self.raw(image_bgr)
-        return detection_output(boxes, scores, self.params, floor)
+        return detection_output(boxes, scores, self.params, floor, self.class_ids)
 
 
 def load(
@@ -799,10 +867,15 @@ def load(
     swap_rb: bool = True,
     runtime: str = "auto",
     threads: int | None = None,
+    class_ids: list[int] | None = None,
 ) -> OrtSsd | None:
     """The SSD of `graph` + `pbtxt` on ONNX Runtime, exported first if the cache misses; None for
     "cv2", and for "auto" when onnxruntime (or torch, for a first export) is missing or the export
-    fails its check (logged); "onnxruntime" raises instead."""
+    fails its check (logged); "onnxruntime" raises instead. With `class_ids` the export scores
+    only those classes (the class predictors are most of the network's work: the COCO SSD's
+    91 classes against the 13 the grasp categories use); its rows are the full network's rows of
+    those classes unless more than keep_top_k (100) candidates of all classes pass the NMS above
+    the floor."""
     if runtime not in RUNTIMES:
         raise DetectionError(f"ssd_runtime must be one of {', '.join(RUNTIMES)}, got '{runtime}'")
     if runtime == "cv2":
@@ -817,7 +890,9 @@ def load(
             raise
         log.debug("onnxruntime not installed: the SSD runs on cv2.dnn")
         return None
-    key = cache_key(graph, pbtxt, in_wh)
+    if class_ids is not None:
+        class_ids = sorted({int(c) for c in class_ids})
+    key = cache_key(graph, pbtxt, in_wh, class_ids)
     hit = cached(key)
     if hit is None:
         with _export_lock:  # two pipelines in one process export once
@@ -833,7 +908,7 @@ def load(
             if hit is None:
                 log.info("exporting the SSD to ONNX (once) in %s", C.cache_dir(SUBDIR))
                 try:
-                    export(graph, pbtxt, in_wh, swap_rb, key)
+                    export(graph, pbtxt, in_wh, swap_rb, key, class_ids)
                     hit = cached(key)
                     if hit is None:
                         raise DetectionError("the SSD's ONNX export cannot be read back")
@@ -848,7 +923,7 @@ def load(
                         ) from None
                     log.warning("the SSD stays on cv2.dnn (%s: %s)", type(exc).__name__, exc)
                     return None
-    onnx_path, params = hit
+    onnx_path, params, ids = hit
     try:
         sess = C.session(onnx_path, threads or DEFAULT_THREADS, PURPOSE)
     except Exception as exc:  # noqa: BLE001
@@ -856,7 +931,7 @@ def load(
             raise DetectionError(f"ONNX Runtime cannot load the SSD export: {exc}") from None
         log.warning("the SSD stays on cv2.dnn: %s", exc)
         return None
-    return OrtSsd(sess, params, in_wh, swap_rb, onnx_path)
+    return OrtSsd(sess, params, in_wh, swap_rb, onnx_path, ids)
 
 
 def info(onnx_path: Path) -> dict:
