@@ -112,8 +112,12 @@ class SsdMobileNetDetector(_DnnBase):
         cfg = cfg or DetectorConfig()
         super().__init__(cfg, COCO_TF_LABELS)
         graph, pbtxt = self.model_files(cfg)
-        # ONNX Runtime on a checked export of the same graph, or None: cv2.dnn (detector.ssd_runtime)
-        self.ort = ssd_runtime.load(graph, pbtxt, cfg.input_size, cfg.swap_rb, cfg.ssd_runtime)
+        # ONNX Runtime on a checked export of the same graph, or None: cv2.dnn (detector.ssd_runtime);
+        # it scores only the classes _make_detection keeps (the class predictors are most of a pass)
+        ids = [i for i, n in self.labels.items() if n in cfg.categories]
+        self.ort = ssd_runtime.load(
+            graph, pbtxt, cfg.input_size, cfg.swap_rb, cfg.ssd_runtime, class_ids=ids or None
+        )
         self.runtime = "cv2" if self.ort is None else "onnxruntime"
         if self.ort is not None:
             return
