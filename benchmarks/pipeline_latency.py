@@ -130,7 +130,18 @@ LEVERS = [
         "cv2",
     ),
     (
-        "+ COCO SSD on ONNX Runtime (2 threads; its graph rebuilt from cv2.dnn's weights)",
+        "+ COCO SSD on ONNX Runtime (2 threads; its graph rebuilt from cv2.dnn's weights), "
+        "all 91 classes scored",
+        0.5,
+        None,
+        "onnxruntime",
+        False,
+        True,
+        True,
+        "onnxruntime-all",
+    ),
+    (
+        "+ the SSD's class predictors cut to the 13 classes of the grasp categories",
         0.5,
         None,
         "onnxruntime",
@@ -160,7 +171,7 @@ LEVERS = [
         "onnxruntime",
     ),
 ]
-KEPT = 6  # the row of the package's defaults
+KEPT = 7  # the row of the package's defaults
 
 
 def measure_levers(
@@ -213,6 +224,20 @@ def _same_target(a, b) -> bool:
         and a.model_dump(exclude={"bbox_xyxy", "score"})
         == b.model_dump(exclude={"bbox_xyxy", "score"})
     )
+
+
+def _ssd_all_classes(ssd_ort):
+    """A copy of the ONNX Runtime SSD detector whose export scores all of COCO's classes."""
+    from visgrasp.detect import ssd_runtime as R
+    from visgrasp.detect.detector import SsdMobileNetDetector
+
+    cfg = ssd_ort.config
+    graph, pbtxt = SsdMobileNetDetector.model_files(cfg)
+    d = SsdMobileNetDetector.__new__(SsdMobileNetDetector)
+    d.__dict__.update(ssd_ort.__dict__)
+    d.ort = R.load(graph, pbtxt, cfg.input_size, cfg.swap_rb, "onnxruntime")
+    d.warm_up()
+    return d
 
 
 def _ssd_pass(pipe: Pipeline):
@@ -692,7 +717,7 @@ def material_backends(torch_clf, ort_clf, crops: list[np.ndarray], rounds: int) 
     return rows
 
 
-def detector_rows(img: np.ndarray, ssd_cv2, ssd_ort, rounds: int) -> list[str]:
+def detector_rows(img: np.ndarray, ssd_cv2, ssd_ort, ssd_all, rounds: int) -> list[str]:
     """The COCO SSD on cv2.dnn and on ONNX Runtime: loading, first pass, warm passes at 1 and 2
     threads, interleaved (the same detections on every setting)."""
     from visgrasp.detect import ssd_runtime as R
@@ -708,7 +733,10 @@ def detector_rows(img: np.ndarray, ssd_cv2, ssd_ort, rounds: int) -> list[str]:
     cv_first_ms = (time.perf_counter() - t) * 1000.0
     graph, pbtxt = SsdMobileNetDetector.model_files(cfg)
     t = time.perf_counter()
-    ort = {n: R.load(graph, pbtxt, cfg.input_size, cfg.swap_rb, "onnxruntime", n) for n in (1,)}
+    ids = ssd_ort.ort.class_ids
+    ort = {
+        n: R.load(graph, pbtxt, cfg.input_size, cfg.swap_rb, "onnxruntime", n, ids) for n in (1,)
+    }
     ort_load_ms = (time.perf_counter() - t) * 1000.0
     t = time.perf_counter()
     ort[1].rows(img, cfg.lowest_threshold())
@@ -722,6 +750,7 @@ def detector_rows(img: np.ndarray, ssd_cv2, ssd_ort, rounds: int) -> list[str]:
         ort_det[n] = d
     cv: dict[int, list[float]] = {1: [], cores: []}
     on_ort: dict[int, list[float]] = {1: [], cores: []}
+    on_all: list[float] = []
     same = True
     blob: list[float] = []
     for _ in range(rounds):
@@ -737,6 +766,10 @@ def detector_rows(img: np.ndarray, ssd_cv2, ssd_ort, rounds: int) -> list[str]:
             got = d.detect(img)
             on_ort[th].append((time.perf_counter() - t) * 1000.0)
             same = same and [x.category for x in got] == [x.category for x in first]
+        t = time.perf_counter()
+        got = ssd_all.detect(img)
+        on_all.append((time.perf_counter() - t) * 1000.0)
+        same = same and [x.category for x in got] == [x.category for x in first]
         t = time.perf_counter()
         cv2.dnn.blobFromImage(img, 1.0, tuple(cfg.input_size), (0, 0, 0), True, False)
         blob.append((time.perf_counter() - t) * 1000.0)
@@ -758,6 +791,10 @@ def detector_rows(img: np.ndarray, ssd_cv2, ssd_ort, rounds: int) -> list[str]:
         f"{' (default)' if th == R.DEFAULT_THREADS else ''} | {statistics.median(v):.1f} |"
         for th, v in on_ort.items()
     ]
+    rows.append(
+        f"| warm pass, ONNX Runtime, {R.DEFAULT_THREADS} threads, all 91 classes scored (not "
+        f"only the {len(ids)} of the categories) | {statistics.median(on_all):.1f} |"
+    )
     rows.append(
         "| of which the input blob (resize of the 1280x720 frame, BGR to RGB) | "
         f"{statistics.median(blob):.2f} |"
@@ -793,7 +830,7 @@ def ssd_sets() -> list[tuple[str, list[Path]]]:
 def ssd_equivalence(ssd_cv2, ssd_ort, floor: float = 0.1) -> list[str]:
     """Per image set: the DetectionOutput rows scored `floor` or more on both runtimes (matched by
     label and box), and the detector's own detections at the default thresholds."""
-    from visgrasp.detect.ssd_runtime import MAX_DIFF
+    from visgrasp.detect.ssd_runtime import MAX_DIFF, only_classes
 
     rows = []
     for name, files in ssd_sets():
@@ -804,7 +841,7 @@ def ssd_equivalence(ssd_cv2, ssd_ort, floor: float = 0.1) -> list[str]:
             if img is None:
                 continue
             h, w = img.shape[:2]
-            a = ssd_cv2._forward(img)[0].reshape(-1, 7)
+            a = only_classes(ssd_cv2._forward(img)[0], ssd_ort.ort.class_ids).reshape(-1, 7)
             b = ssd_ort.ort.rows(img, floor).reshape(-1, 7)
             for x, y in ((a, b), (b, a)):
                 for r in x[x[:, 2] >= floor + MAX_DIFF]:
@@ -882,7 +919,8 @@ def main() -> None:
         raise SystemExit("the default pipeline's SSD does not run on ONNX Runtime here")
     ssd_cv2 = SsdMobileNetDetector(cfg.detector.model_copy(update={"ssd_runtime": "cv2"}))
     ssd_cv2.warm_up()
-    ssds = {"cv2": ssd_cv2, "onnxruntime": ssd_ort}
+    ssd_all = _ssd_all_classes(ssd_ort)
+    ssds = {"cv2": ssd_cv2, "onnxruntime-all": ssd_all, "onnxruntime": ssd_ort}
 
     _progress("levers")
     levers = measure_levers(pipe, classifiers, ssds, img, imu, args.runs)
@@ -912,7 +950,7 @@ def main() -> None:
     _progress("material backends, detector")
     crops = _crops(pipe)
     backend_rows = material_backends(torch_clf, ort_clf, crops, max(2, args.runs // 5))
-    det_rows = detector_rows(img, ssd_cv2, ssd_ort, max(5, args.runs // 2))
+    det_rows = detector_rows(img, ssd_cv2, ssd_ort, ssd_all, max(5, args.runs // 2))
     _progress("SSD runtimes on the image sets")
     eq_rows = ssd_equivalence(ssd_cv2, ssd_ort)
     _progress("GrabCut sizes, size stage parts, stream")
@@ -967,7 +1005,7 @@ def main() -> None:
             f"The script took {minutes:.1f} min at niceness {os.nice(0)}.",
             "",
             "Frame: the shipped demo (`src/visgrasp/data/demo_fpv.jpg`); detector: the default "
-            "(COCO SSD-MobileNetV2 300x300 on the marker's ROI, on ONNX Runtime from row 7 on, "
+            "(COCO SSD-MobileNetV2 300x300 on the marker's ROI, on ONNX Runtime from row 7 on (its classes cut from row 8 on), "
             "plus the learned FPV head on ONNX Runtime); material: the shipped classifier. The paper's figures (Table "
             "6: "
             "E5-1260 CPU, YOLOv4 + ResNet50V2) are for comparison.",
@@ -1033,12 +1071,19 @@ def main() -> None:
             "the user cache (torch.onnx, opset 17) and used only if it reproduces cv2.dnn on probe "
             "frames (boxes and scores within 1e-3, the same detection rows), else the SSD stays "
             "on cv2.dnn. The per-class NMS and top-k of the DetectionOutput layer run in numpy on "
-            "the candidates above the detector's lowest threshold. A first use exports it (torch "
+            "the candidates above the detector's lowest threshold. The export scores only the "
+            "classes of `detector.categories` (13 of COCO's 91 by default): the class "
+            "predictors (3x3 convolutions to anchors x 91 channels on the 19x19 and 10x10 maps) "
+            "are most of the network's multiply-adds, and the other classes' scores are never "
+            "looked at (the rows of the kept classes are the whole network's unless more than "
+            "100 candidates of all classes pass the NMS above the threshold). A first use exports "
+            "it (torch "
             "is imported once; tens of seconds on this machine); a cache hit imports no torch and "
             "loads no cv2 graph.",
             "",
-            "The two runtimes on image sets: DetectionOutput rows scored 0.1 or more (cv2's rows "
-            "matched to ONNX Runtime's by label and nearest box, and the other way), and the "
+            "The two runtimes on image sets: DetectionOutput rows scored 0.1 or more of the "
+            "categories' classes (cv2's rows matched to ONNX Runtime's by label and nearest box, "
+            "and the other way), and the "
             "detector's detections at the default thresholds",
             "",
             "| images | n | rows >= 0.1 | rows without a match | largest box change px | "
