@@ -217,6 +217,8 @@ def test_bad_runtime_name():
     with pytest.raises(DetectionError, match="ssd_runtime must be one of"):
         R.load(graph, pbtxt, runtime="tensorflow")
     assert R.load(graph, pbtxt, runtime="cv2") is None
+    with pytest.raises(DetectionError, match="cannot read the SSD model files"):
+        R.load(graph.with_name("missing.pb"), pbtxt, runtime="auto")
 
 
 def test_the_graph_hash_is_remembered_by_size_and_mtime(tmp_path, monkeypatch):

@@ -892,7 +892,10 @@ def load(
         return None
     if class_ids is not None:
         class_ids = sorted({int(c) for c in class_ids})
-    key = cache_key(graph, pbtxt, in_wh, class_ids)
+    try:
+        key = cache_key(graph, pbtxt, in_wh, class_ids)
+    except OSError as exc:
+        raise DetectionError(f"cannot read the SSD model files: {exc}") from None
     hit = cached(key)
     if hit is None:
         with _export_lock:  # two pipelines in one process export once
