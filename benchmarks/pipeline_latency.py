@@ -1136,9 +1136,10 @@ def main() -> None:
                 for name, med, best, mem in cold_busy
             ],
             "",
-            "The first use of a checkpoint exports it (torch is imported once); every later "
-            "process loads "
-            "the cached ONNX file and never imports torch. The marker's level-prior refinement "
+            "The first use of a checkpoint, and of the SSD's graph, exports it (torch is "
+            "imported once; the SSD's rebuild, export and check against cv2.dnn are most of the "
+            "first row); every later process loads the cached ONNX files and never imports torch "
+            "or reads the SSD's TensorFlow graph (the SSD on cv2.dnn: the row marked so). The marker's level-prior refinement "
             "runs on its own Levenberg-Marquardt solver (scipy's MINPACK pose to 1e-6: "
             "tests/detect/test_marker_solver.py), so a run no longer imports scipy.optimize; "
             "scipy.special (the quantile planner's normal CDF) is imported in a thread started "
