@@ -924,7 +924,9 @@ def load(
                         raise DetectionError(
                             f"the SSD cannot run on ONNX Runtime: {type(exc).__name__}: {exc}"
                         ) from None
-                    log.warning("the SSD stays on cv2.dnn (%s: %s)", type(exc).__name__, exc)
+                    # no torch for the one-off export (extra "material"): not a fault, said quietly
+                    say = log.info if isinstance(exc, MissingDependencyError) else log.warning
+                    say("the SSD stays on cv2.dnn (%s: %s)", type(exc).__name__, exc)
                     return None
     onnx_path, params, ids = hit
     try:
