@@ -195,6 +195,7 @@ def test_cli_train_material(tiny_folder, tmp_path, capsys):
         (["--glare", "1.5"], "--glare must be in [0, 1]"),
         (["--class-views", "blobs"], "--class-views takes CLASS=N"),
         (["--class-views", "blobs=0"], "--class-views takes CLASS=N"),
+        (["--average-with", "nope.pt"], "--average-with: no checkpoint file 'nope.pt'"),
     ],
 )
 def test_cli_user_errors_are_one_line(tiny_folder, tmp_path, capsys, extra, msg):
@@ -273,3 +274,35 @@ def test_cache_parts_are_reused_and_can_be_filled_separately(tiny_folder, tmp_pa
     glare = tiny_cfg(epochs=1, cache_dir=str(cache), glare=0.9)
     T.train(tiny_folder, tmp_path / "c.pt", glare)
     assert not any("from the cache" in m for m in glare.log)  # another augmentation: new keys
+
+
+def test_average_with_makes_the_mean_of_two_tails_and_refuses_other_starts(tiny_folder, tmp_path):
+    import torch
+
+    from visgrasp.material import checkpoint as ckpt
+
+    one = dict(train_stages=1, epochs=2)
+    a = T.train(tiny_folder, tmp_path / "a.pt", tiny_cfg(lr=1e-2, lr_backbone=1e-2, **one))
+    T.train(tiny_folder, tmp_path / "b.pt", tiny_cfg(**one))
+    res = T.train(
+        tiny_folder, tmp_path / "ab.pt", tiny_cfg(average_with=[str(tmp_path / "a.pt")], **one)
+    )
+    assert res["averaged"]["with"][0]["sha256"] == a["sha256"]
+    assert set(res["averaged"]) == {"with", "val_loss_before", "val_loss_after"}
+    sa, sb, sab = (ckpt.load(tmp_path / f"{n}.pt")[0] for n in ("a", "b", "ab"))
+    tail = [k for k in sab if k.startswith(("stages.2.", "fc.")) and sab[k].is_floating_point()]
+    assert tail and any(not torch.allclose(sa[k], sb[k]) for k in tail)  # two different tails
+    for k in tail:
+        assert torch.allclose(sab[k], (sa[k] + sb[k]) / 2, atol=1e-6), k
+    for k in sab:  # the frozen prefix is untouched
+        if not k.startswith(("stages.2.", "fc.")):
+            assert torch.equal(sab[k], sb[k]), k
+    assert "tail averaged with sha256 " + a["sha256"] in ckpt.load(tmp_path / "ab.pt")[1].data
+    # a network trained deeper (its prefix moved) is not a fine-tune of the same start
+    T.train(tiny_folder, tmp_path / "deep.pt", tiny_cfg(epochs=1))
+    with pytest.raises(MaterialError, match="frozen tensor 'stages.0"):
+        T.train(
+            tiny_folder,
+            tmp_path / "x.pt",
+            tiny_cfg(average_with=[str(tmp_path / "deep.pt")], **one),
+        )

@@ -42,6 +42,7 @@ class TrainConfig:
     class_views: dict[str, int] = field(default_factory=dict)  # views per image of named classes
     glare: float = 0.2  # probability of a specular highlight per augmented view
     freeze_bn: bool = False  # keep the BN statistics of trained stages (only their affine learns)
+    average_with: list[str] = field(default_factory=list)  # checkpoints whose tails are averaged in
     synthetic: list[str] = field(default_factory=list)  # material_set folders (train/ val/ [test/])
     synthetic_views: int = 1  # augmented views per synthetic training image
     real_share: float = (
@@ -585,6 +586,58 @@ def _cache_key(parts: dict) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
+def average_tails(net, paths: list[str], split: int, backbone: str, classes: list[str], size: int):
+    """Uniform weight average ("model soup", Wortsman et al. 2022) of ``net``'s trained tail
+    (stages ``split:`` and the linear head, BN statistics included) with the same tensors of the
+    checkpoints ``paths``, in place; returns [(path, sha256)].
+
+    Averaging weights only makes sense between fine-tunes of the same starting network: each
+    checkpoint must have the same backbone, classes and input size, and its frozen prefix (stages
+    ``:split``) must equal ``net``'s (to float16 rounding), else MaterialError names the
+    difference. The run time is unchanged: the result is one network.
+    """
+    from .. import weights as W
+    from . import checkpoint as ckpt
+    from .classifier import build_net
+
+    torch = require("torch", "material", "averaging material checkpoints")
+    own = net.state_dict()
+    tail = tuple(f"stages.{i}." for i in range(split, len(net.stages))) + ("fc.",)
+    sums = {
+        k: v.detach().double().clone()
+        for k, v in own.items()
+        if k.startswith(tail) and v.is_floating_point()
+    }
+    done = []
+    for path in paths:
+        state, meta = ckpt.load(path)
+        if meta.backbone != backbone or list(meta.classes) != list(classes):
+            raise MaterialError(
+                f"cannot average with {path}: it is a '{meta.backbone}' network for classes "
+                f"{list(meta.classes)}, this run trains '{backbone}' for {list(classes)}"
+            )
+        if int(meta.input_size) != int(size):
+            raise MaterialError(
+                f"cannot average with {path}: input size {meta.input_size} px, this run {size} px"
+            )
+        other = build_net(state, meta, str(path)).state_dict()
+        for k, v in own.items():
+            if k.startswith(tail) or not v.is_floating_point():
+                continue
+            if not torch.allclose(other[k].float(), v.float(), rtol=2e-3, atol=1e-4):
+                raise MaterialError(
+                    f"cannot average with {path}: its frozen tensor '{k}' differs from this run's "
+                    "(it was trained deeper or from other starting weights; average only fine-tunes "
+                    "of the same trained stages from the same start)"
+                )
+        for k in sums:
+            sums[k] += other[k].double()
+        done.append((str(path), W.sha256_of(path)))
+    n = len(done) + 1
+    net.load_state_dict({**own, **{k: (v / n).to(own[k].dtype) for k, v in sums.items()}})
+    return done
+
+
 def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None) -> dict:
     """Train, calibrate, evaluate and save a material checkpoint; returns the metrics dict.
 
@@ -874,6 +927,21 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
             break
     net.load_state_dict(best[1])
     _, vz = evaluate(xva, yva)
+    averaged: dict = {}
+    if cfg.average_with:
+        before = balanced_nll(vz, yva.numpy())
+        pairs = average_tails(net, list(cfg.average_with), split, cfg.backbone, classes, size)
+        _, vz = evaluate(xva, yva)
+        averaged = {
+            "with": [{"path": p, "sha256": h} for p, h in pairs],
+            "val_loss_before": before,
+            "val_loss_after": balanced_nll(vz, yva.numpy()),
+        }
+        _say(
+            cfg,
+            f"averaged the trained tail with {len(pairs)} checkpoint(s): val loss "
+            f"{before:.4f} -> {averaged['val_loss_after']:.4f}",
+        )
     calib = choose_calibration(vz, yva.numpy())
     method = calib["choice"] if cfg.calibration == "auto" else cfg.calibration
     calib["used"] = method
@@ -902,6 +970,7 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         "epochs_run": len(history),
         "temperature": temperature,
         "calibration": calib,
+        "averaged": averaged,
         "history": history,
         "val": metrics(softmax(vz / temperature), yva.numpy(), classes),
         "train_seconds": round(time.perf_counter() - t_start, 1),
@@ -956,6 +1025,7 @@ def train(data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None)
         + ", ".join(f"{s} {len(v)}" for s, v in splits.items())
         + "".join(f"; synthetic {Path(f).name}" for f in cfg.synthetic)
     )
+    desc += "".join(f"; tail averaged with sha256 {a['sha256']}" for a in averaged.get("with", []))
     meta = ckpt.CheckpointMeta(
         backbone=cfg.backbone,
         classes=classes,
