@@ -103,6 +103,14 @@ def register(subparsers) -> None:
         help="keep the batch-norm statistics of the trained stages (their scale and shift learn)",
     )
     p.add_argument(
+        "--average-with",
+        action="append",
+        default=[],
+        metavar="CKPT",
+        help="average the trained tail's weights with this checkpoint's (same backbone, classes "
+        "and trained stages; a 'model soup'), before calibrating on val (repeatable)",
+    )
+    p.add_argument(
         "--synthetic",
         action="append",
         default=[],
@@ -200,6 +208,7 @@ def _cmd_train_material(args) -> int:
         class_views=class_views,
         glare=args.glare,
         freeze_bn=args.freeze_bn,
+        average_with=list(args.average_with),
         synthetic=list(args.synthetic),
         synthetic_views=args.synthetic_views,
         real_share=args.real_share,
@@ -220,6 +229,9 @@ def _cmd_train_material(args) -> int:
         raise ConfigError(
             f"--init must be 'imagenet', 'none' or an existing checkpoint, got '{cfg.init}'"
         )
+    for ck in cfg.average_with:
+        if not Path(ck).is_file():
+            raise ConfigError(f"--average-with: no checkpoint file '{ck}'")
     res = train(args.data_dir, args.out, cfg)
     split = "test" if "test" in res else "val"
     print(
