@@ -374,6 +374,45 @@ def fusion(clf, root: Path, per_class: int = 40) -> str:
     )
 
 
+def onnx_latency(checkpoints: list[tuple[str, Path]], threads: int, rounds: int = 30) -> str:
+    """ONNX Runtime ms per crop of each checkpoint (one 224-px crop, ``batch_probabilities``),
+    measured interleaved (A, B, A, B, ...) so that the machine's load hits every file alike."""
+    import cv2
+
+    from visgrasp.material import runtime
+    from visgrasp.sim.textures import render_texture
+
+    crop = cv2.cvtColor(render_texture("wood", 17, (362, 362)), cv2.COLOR_RGB2BGR)
+    clfs = []
+    for name, path in checkpoints:
+        clf = runtime.load(path, backend="onnxruntime", threads=threads)
+        for _ in range(5):
+            clf.batch_probabilities([crop])
+        clfs.append((name, clf))
+    times: dict[str, list[float]] = {name: [] for name, _ in clfs}
+    for _ in range(rounds):
+        for name, clf in clfs:
+            t0 = time.perf_counter()
+            clf.batch_probabilities([crop])
+            times[name].append((time.perf_counter() - t0) * 1000)
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    rows = [
+        [
+            f"`{name}`",
+            clf.meta.backbone,
+            f"{clf.input_size}",
+            f"{statistics.median(times[name]):.1f}",
+        ]
+        for name, clf in clfs
+    ]
+    return (
+        "ONNX Runtime, one crop, interleaved over the files:\n\n"
+        + _table(rows, ["checkpoint", "backbone", "input px", "median ms per crop"])
+        + f"\n\n({rounds} rounds, ONNX Runtime threads {threads}, load average {load} while "
+        "measuring.)"
+    )
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
@@ -386,6 +425,14 @@ def main(argv=None) -> int:
         "--real",
         default=None,
         help="materials-real folder (default: ../shared/data/materials-real)",
+    )
+    p.add_argument(
+        "--compare",
+        action="append",
+        default=[],
+        metavar="CKPT",
+        help="only time the measured checkpoint and these on ONNX Runtime, interleaved, and "
+        "write section material-backbone-latency (repeatable)",
     )
     p.add_argument("--no-write", action="store_true", help="print only")
     p.add_argument(
@@ -407,6 +454,21 @@ def main(argv=None) -> int:
         if a.checkpoint
         else MaterialClassifier.default()
     )
+    if a.compare:
+        from visgrasp import weights as W
+
+        main_ck = Path(a.checkpoint) if a.checkpoint else W.locate(W.MATERIAL_DEFAULT)
+        table = onnx_latency(
+            [(main_ck.name, main_ck)] + [(Path(c).name, Path(c)) for c in a.compare], a.threads
+        )
+        text = (
+            "## Material classifier: backbones on ONNX Runtime (`benchmarks/material.py "
+            "--compare`)\n\n" + stamp() + "\n\n" + table + "\n"
+        )
+        print(text)
+        if not a.no_write:
+            write_section("material-backbone-latency", text)
+        return 0
     if a.only_real:
         from visgrasp.material.realdata import shared_data_dir
 
