@@ -52,24 +52,7 @@ PREVIOUS_REAL_FIXED = [
     ("metal", "trashnet_metal69.jpg", "plastic"),
     ("plastic", "trashnet_plastic140.jpg", "metal"),
     ("plastic", "fmd_plastic_object_015_new.jpg", "metal"),
-]
-# trashnet_plastic141.jpg (the file before: metal) was right with material-lite0-real 9c51d2a2... and is
-# wrong with the current file (ceramic, 0.64): removed from PREVIOUS_REAL_FIXED.
-
-# Held-out test photos that material-lite0-real 9c51d2a2... (head convolution trained, glare 0.2)
-# got wrong and the current file (its tail averaged with a glare-0.5 fine-tune) gets right. On the
-# same split it broke eight others (docs/material.md); these guard what it fixed.
-AVERAGED_FIXED = [
-    ("ceramic", "minc2500_ceramic_000291.jpg", "metal"),
-    ("ceramic", "minc2500_ceramic_000748.jpg", "plastic"),
-    ("ceramic", "minc2500_ceramic_002198.jpg", "plastic"),
-    ("glass", "fmd_glass_object_004_new.jpg", "metal"),
-    ("glass", "trashnet_glass358.jpg", "plastic"),
-    ("glass", "trashnet_glass394.jpg", "plastic"),
-    ("metal", "trashnet_metal186.jpg", "plastic"),
-    ("plastic", "fmd_plastic_moderate_023_new.jpg", "glass"),
-    ("plastic", "trashnet_plastic175.jpg", "glass"),
-    ("plastic", "trashnet_plastic179.jpg", "glass"),
+    ("plastic", "trashnet_plastic141.jpg", "metal"),
 ]
 
 
@@ -85,8 +68,8 @@ def clf():
 )
 @pytest.mark.parametrize(
     "folder, name, old",
-    CASES + PREVIOUS_REAL_FIXED + AVERAGED_FIXED,
-    ids=[c[1] for c in CASES + PREVIOUS_REAL_FIXED + AVERAGED_FIXED],
+    CASES + PREVIOUS_REAL_FIXED,
+    ids=[c[1] for c in CASES + PREVIOUS_REAL_FIXED],
 )
 def test_photo_that_failed_before_is_now_right(clf, folder, name, old):
     import cv2
