@@ -145,6 +145,14 @@ class DetectorConfig(_Cfg):
     # the head's marker ROI in "ssd+learned-fpv", in marker sides (None: roi_marker_sides); 22
     # was the best of 18/22/26/30 for R_s on the head's validation renders (weights/README.md)
     learned_roi_marker_sides: float | None = Field(22.0, gt=0)
+    # the long side (px) the head's ROI pass is resized to; None: the head's own (its checkpoint's
+    # input_long_px, 384). Larger supersamples thin and small objects, at the cost of the pass
+    learned_input_long_px: int | None = Field(None, ge=32, le=4096)
+    # more head passes pooled with its ROI pass by class-aware NMS, each (marker sides, long side
+    # px): a square of that many marker sides around the marker, resized to that long side
+    learned_zoom_passes: list[
+        tuple[Annotated[float, Field(gt=0)], Annotated[int, Field(ge=32, le=4096)]]
+    ] = Field(default_factory=list)
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model
@@ -173,6 +181,10 @@ class DetectorConfig(_Cfg):
     # knife, ...) are one object (IoU >= nms_iou), the SSD's box takes the head's category
     learned_relabel_unknown: bool = True
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
+    # "ssd+learned-fpv" with a marker: two detections of different categories whose boxes overlap
+    # by this IoU or more are one object seen twice (a bowl the SSD calls a cup); the lower
+    # score goes. None: categories never suppress each other (class-aware NMS only)
+    cross_class_iou: float | None = Field(None, gt=0.0, le=1.0)
     categories: list[str] = Field(default_factory=lambda: sorted(DEFAULT_GRASP_TYPES))
     max_detections: int = Field(50, gt=0, le=10000)
     # per-category score thresholds; a category not named here uses score_threshold
