@@ -361,7 +361,7 @@ class _HandMadeHead:
         det.config, det.platt, det.classes, det.long_px = cfg.head_config(), (1.0, 0.0), CLASSES, 64
         size = np.zeros((2, *heat.shape[1:]), np.float32)
         off = np.zeros_like(size)
-        det.raw = lambda img: (InputTransform.fit(64, 64, 64), heat, size, off)
+        det.raw = lambda img, long_px=None: (InputTransform.fit(64, 64, 64), heat, size, off)
         return det
 
 
@@ -431,3 +431,72 @@ def test_marker_gated_union_gives_an_ssd_box_of_a_category_the_head_lacks_the_he
     off = cfg.model_copy(update={"learned_relabel_unknown": False})
     out = MarkerGatedUnion(ssd, head, off).detect(img, marker_corners_px=corners)
     assert "vase" in {d.category for d in out}
+
+
+class _ScaledRecorder(_Recorder):
+    """A fake head that also records the input long side each pass asked it for."""
+
+    def __init__(self, dets):
+        super().__init__(dets)
+        self.long_px: list[int | None] = []
+
+    def detect(self, image_bgr, long_px=None):
+        self.long_px.append(long_px)
+        return super().detect(image_bgr)
+
+
+def test_marker_gated_union_runs_the_head_at_its_own_input_size_and_zoom_passes():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker
+    img = np.zeros((100, 300, 3), np.uint8)
+    ssd = _Recorder([])
+    head = _ScaledRecorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
+    base = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    MarkerGatedUnion(ssd, head, base).detect(img, marker_corners_px=corners)
+    assert head.long_px == [None]  # the head's own size unless the config names one
+    head.long_px.clear(), head.shapes.clear()
+    cfg = base.model_copy(
+        update={"learned_input_long_px": 512, "learned_zoom_passes": [(6.0, 640)]}
+    )
+    det = MarkerGatedUnion(ssd, head, cfg)
+    out = det.detect(img, marker_corners_px=corners)
+    assert head.long_px == [512, 640] and head.shapes == [(100, 100), (60, 60)]
+    assert det.last_passes[-2:] == ["head:roi@0", "head-zoom0:roi@0"]
+    # the zoom pass's box (ROI x0 = 65, y0 = 15) and the main pass's (x0 = 45, y0 = 0) do not
+    # overlap: both kept, best score first (equal scores: the main pass's first)
+    assert [d.bbox_xyxy for d in out] == [(55, 10, 75, 30), (75, 25, 95, 45)]
+    # the same box from both passes is one detection after NMS
+    one = _ScaledRecorder([Detection(category="cup", bbox_xyxy=(20, 20, 60, 60), score=0.9)])
+    cfg = base.model_copy(update={"learned_zoom_passes": [(10.0, 640)]})
+    assert len(MarkerGatedUnion(ssd, one, cfg).detect(img, marker_corners_px=corners)) == 1
+    with pytest.raises(ValueError):
+        DetectorConfig(learned_zoom_passes=[(6.0, 16)])
+    with pytest.raises(ValueError):
+        DetectorConfig(learned_input_long_px=0)
+
+
+def test_cross_class_suppression_keeps_the_more_confident_label_of_one_object():
+    from visgrasp.detect.multipass import MarkerGatedUnion, cross_class_suppress
+
+    cup = Detection(category="cup", bbox_xyxy=(0, 0, 100, 100), score=0.92)
+    bowl = Detection(category="bowl", bbox_xyxy=(2, 0, 100, 98), score=0.99)
+    fork = Detection(category="fork", bbox_xyxy=(40, 40, 60, 90), score=0.5)  # inside, IoU 0.1
+    spoon = Detection(category="spoon", bbox_xyxy=(200, 0, 220, 80), score=0.3)
+    assert cross_class_suppress([cup, bowl, fork, spoon], 0.7) == [bowl, fork, spoon]
+    assert cross_class_suppress([cup, bowl], 1.0) == [cup, bowl]  # IoU under 1: both kept
+    assert cross_class_suppress([], 0.5) == []
+    # in the union: the SSD's cup and the head's bowl on one object -> the bowl alone
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    ssd = _Recorder([Detection(category="cup", bbox_xyxy=(5, 5, 55, 55), score=0.92)])
+    head = _Recorder([Detection(category="bowl", bbox_xyxy=(6, 5, 55, 55), score=0.99)])
+    base = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    both = MarkerGatedUnion(ssd, head, base).detect(img, marker_corners_px=corners)
+    assert sorted(d.category for d in both) == ["bowl", "cup"]
+    cfg = base.model_copy(update={"cross_class_iou": 0.7})
+    one = MarkerGatedUnion(ssd, head, cfg).detect(img, marker_corners_px=corners)
+    assert [d.category for d in one] == ["bowl"]
+    # without a marker the SSD is alone and nothing is suppressed
+    ssd2 = _Recorder([cup, bowl])
+    assert len(MarkerGatedUnion(ssd2, head, cfg).detect(img)) == 2

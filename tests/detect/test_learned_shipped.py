@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from visgrasp.config import DetectorConfig
@@ -89,3 +90,20 @@ def test_the_default_detector_knows_the_heads_classes_for_the_relabel():
         CLASSES
     )  # vase is not one of them: the SSD's gets relabelled
     assert "vase" not in det.head_classes
+
+
+def test_the_head_runs_at_another_input_size_when_asked(learned):
+    """``long_px`` (a supersampled pass): the input is resized to that long side, the head's
+    outputs are 1/8 of it, boxes come back in image pixels; a size out of range is one line."""
+    from visgrasp.errors import DetectionError
+
+    img = np.full((360, 640, 3), 90, np.uint8)
+    tf, heat, size, off = learned.raw(img)
+    assert (tf.input_w, tf.input_h) == (learned.long_px, 224)
+    tf, heat, size, off = learned.raw(img, 512)
+    assert (tf.input_w, tf.input_h) == (512, 288)
+    assert heat.shape[1:] == (36, 64) and size.shape == (2, 36, 64) and off.shape == (2, 36, 64)
+    for d in learned.detect(img, long_px=512):
+        assert 0 <= d.bbox_xyxy[0] < d.bbox_xyxy[2] <= 640
+    with pytest.raises(DetectionError, match="long side"):
+        learned.raw(img, 16)

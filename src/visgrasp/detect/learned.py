@@ -373,13 +373,18 @@ class LearnedFpvDetector:
         return True
 
     def raw(
-        self, image_bgr: np.ndarray
+        self, image_bgr: np.ndarray, long_px: int | None = None
     ) -> tuple[InputTransform, np.ndarray, np.ndarray, np.ndarray]:
-        """The input transform and the head's outputs (heat probabilities, log size, offset)."""
+        """The input transform and the head's outputs (heat probabilities, log size, offset).
+
+        ``long_px`` resizes the image to that long side instead of the head's own (its
+        checkpoint's ``input_long_px``): a supersampled pass for thin and small objects."""
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim != 3 or image_bgr.shape[2] != 3:
             raise DetectionError("detector input must be an HxWx3 image array")
+        if long_px is not None and not ALIGN <= long_px <= 4096:
+            raise DetectionError(f"head input long side must be {ALIGN}-4096 px, got {long_px}")
         h, w = image_bgr.shape[:2]
-        tf = InputTransform.fit(w, h, self.long_px)
+        tf = InputTransform.fit(w, h, long_px or self.long_px)
         if self.session is not None:
             try:
                 heat, size, off = self.session.run(None, {"image": preprocess(image_bgr, tf)})
@@ -396,10 +401,10 @@ class LearnedFpvDetector:
             heat, size, off = self.head(f8, f16)
         return tf, torch.sigmoid(heat)[0].numpy(), size[0].numpy(), off[0].numpy()
 
-    def detect(self, image_bgr: np.ndarray) -> list[Detection]:
+    def detect(self, image_bgr: np.ndarray, long_px: int | None = None) -> list[Detection]:
         from .categories import CategoryMapper
 
-        tf, heat, size, off = self.raw(image_bgr)
+        tf, heat, size, off = self.raw(image_bgr, long_px)
         groups = self.config.learned_merge_groups
         floor = self._raw_floor(GROUP_FLOOR if groups else None)
         boxes, raw, cls = decode(heat, size, off, floor)

@@ -127,7 +127,15 @@ class MarkerGatedUnion:
             head_cfg = head_cfg.model_copy(
                 update={"roi_marker_sides": self.config.learned_roi_marker_sides}
             )
-        self.learned = MultiPassDetector(learned, head_cfg)
+        px = self.config.learned_input_long_px
+        self.learned = MultiPassDetector(HeadAtScale(learned, px) if px else learned, head_cfg)
+        # supersampled head passes (marker sides, input long side), pooled with the one above
+        self.zooms = [
+            MultiPassDetector(
+                HeadAtScale(learned, zpx), head_cfg.model_copy(update={"roi_marker_sides": sides})
+            )
+            for sides, zpx in self.config.learned_zoom_passes
+        ]
         # the categories the head knows (None: unknown, so no SSD label is taken over)
         classes = getattr(learned, "classes", None)
         self.head_classes = frozenset(classes) if classes is not None else None
@@ -142,6 +150,12 @@ class MarkerGatedUnion:
         # passes (the rotated ones cost most) only when the head keeps no detection there
         head = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
         head_passes = [f"head:{p}" for p in self.learned.last_passes]
+        if self.zooms:
+            zoomed = [head]
+            for k, z in enumerate(self.zooms):
+                zoomed.append(z.detect(image_bgr, marker_corners_px=marker_corners_px))
+                head_passes += [f"head-zoom{k}:{p}" for p in z.last_passes]
+            head = merge_detections(zoomed, self.config.nms_iou, self.config.max_detections)
         if self.config.learned_policy == "head-first" and head:
             self.last_passes = head_passes
             return head
@@ -152,7 +166,37 @@ class MarkerGatedUnion:
         # where both see the same object the SSD's box stays, whatever the scores: the head's
         # boxes are a little tight on real objects, and GrabCut sizing needs the whole object
         head = [h for h in head if not any(_same_object(h, d, self.config.nms_iou) for d in dets)]
-        return merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
+        out = merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
+        if self.config.cross_class_iou is not None:
+            out = cross_class_suppress(out, self.config.cross_class_iou)
+        return out
+
+
+def cross_class_suppress(dets: list[Detection], min_iou: float) -> list[Detection]:
+    """``dets`` without each detection that overlaps a higher-scored one of another category by
+    ``min_iou`` (IoU) or more: one object with two labels keeps its more confident one (ties go
+    to the earlier detection). Order is kept."""
+    order = sorted(range(len(dets)), key=lambda i: -dets[i].score)
+    kept: list[int] = []
+    for i in order:
+        if not any(
+            dets[k].category != dets[i].category and _iou(dets[k], dets[i]) >= min_iou for k in kept
+        ):
+            kept.append(i)
+    return [dets[i] for i in sorted(kept)]
+
+
+class HeadAtScale:
+    """The learned head run at an input long side of its own (``LearnedFpvDetector.detect``'s
+    ``long_px``) in place of its checkpoint's: a wrapper any pass detector can call."""
+
+    learned_head = True  # thresholded at detector.learned_threshold, like the head itself
+
+    def __init__(self, head, long_px: int):
+        self.head, self.long_px = head, int(long_px)
+
+    def detect(self, image_bgr: np.ndarray) -> list[Detection]:
+        return self.head.detect(image_bgr, long_px=self.long_px)
 
 
 def relabel_unknown(
