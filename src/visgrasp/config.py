@@ -153,6 +153,8 @@ class DetectorConfig(_Cfg):
     learned_zoom_passes: list[
         tuple[Annotated[float, Field(gt=0)], Annotated[int, Field(ge=32, le=4096)]]
     ] = Field(default_factory=list)
+    # the categories the zoom passes may add (empty: all of the head's)
+    learned_zoom_categories: list[str] = Field(default_factory=list)
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model
