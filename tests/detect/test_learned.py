@@ -500,3 +500,47 @@ def test_cross_class_suppression_keeps_the_more_confident_label_of_one_object():
     # without a marker the SSD is alone and nothing is suppressed
     ssd2 = _Recorder([cup, bowl])
     assert len(MarkerGatedUnion(ssd2, head, cfg).detect(img)) == 2
+
+
+def test_a_spoon_and_a_fork_from_two_head_passes_on_one_object_keep_the_higher_label():
+    from visgrasp.detect.multipass import MarkerGatedUnion, cross_class_suppress
+
+    class _PerSize(_Recorder):
+        def __init__(self, by_px):
+            super().__init__([])
+            self.by_px = by_px
+
+        def detect(self, image_bgr, long_px=None):
+            self.shapes.append(image_bgr.shape[:2])
+            return list(self.by_px[long_px])
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    box = (20, 20, 30, 80)
+    head = _PerSize(
+        {
+            None: [Detection(category="fork", bbox_xyxy=box, score=0.6)],
+            640: [
+                Detection(category="spoon", bbox_xyxy=box, score=0.9),
+                Detection(category="cup", bbox_xyxy=box, score=0.95),  # not a zoom category
+            ],
+        }
+    )
+    cfg = DetectorConfig(
+        roi_marker_sides=10,
+        learned_roi_marker_sides=None,
+        learned_zoom_passes=[(10.0, 640)],
+        learned_zoom_categories=["spoon", "fork"],
+    )
+    out = MarkerGatedUnion(_Recorder([]), head, cfg).detect(img, marker_corners_px=corners)
+    assert [(d.category, d.score) for d in out] == [("spoon", 0.9)]
+    # without the group the two labels stay (categories never suppress each other)
+    off = cfg.model_copy(update={"learned_merge_groups": []})
+    out = MarkerGatedUnion(_Recorder([]), head, off).detect(img, marker_corners_px=corners)
+    assert sorted(d.category for d in out) == ["fork", "spoon"]
+    # groups: only categories of one group are rivals
+    cup = Detection(category="cup", bbox_xyxy=box, score=0.95)
+    spoon = Detection(category="spoon", bbox_xyxy=box, score=0.9)
+    fork = Detection(category="fork", bbox_xyxy=box, score=0.6)
+    assert cross_class_suppress([cup, spoon, fork], 0.5, [["spoon", "fork"]]) == [cup, spoon]
+    assert cross_class_suppress([cup, spoon, fork], 0.5) == [cup]

@@ -153,9 +153,16 @@ class MarkerGatedUnion:
         if self.zooms:
             zoomed = [head]
             for k, z in enumerate(self.zooms):
-                zoomed.append(z.detect(image_bgr, marker_corners_px=marker_corners_px))
+                zd = z.detect(image_bgr, marker_corners_px=marker_corners_px)
+                if only := self.config.learned_zoom_categories:
+                    zd = [d for d in zd if d.category in only]
+                zoomed.append(zd)
                 head_passes += [f"head-zoom{k}:{p}" for p in z.last_passes]
             head = merge_detections(zoomed, self.config.nms_iou, self.config.max_detections)
+            # one object that two passes call a spoon and a fork keeps its higher label only
+            # (each pass already summed its own group peaks; two passes are not two beliefs)
+            groups = self.config.learned_merge_groups
+            head = cross_class_suppress(head, self.config.nms_iou, groups) if groups else head
         if self.config.learned_policy == "head-first" and head:
             self.last_passes = head_passes
             return head
@@ -172,15 +179,23 @@ class MarkerGatedUnion:
         return out
 
 
-def cross_class_suppress(dets: list[Detection], min_iou: float) -> list[Detection]:
+def cross_class_suppress(
+    dets: list[Detection], min_iou: float, groups: Sequence[Sequence[str]] | None = None
+) -> list[Detection]:
     """``dets`` without each detection that overlaps a higher-scored one of another category by
     ``min_iou`` (IoU) or more: one object with two labels keeps its more confident one (ties go
-    to the earlier detection). Order is kept."""
+    to the earlier detection). With ``groups``, only categories of one group suppress each
+    other. Order is kept."""
+
+    def rival(a: str, b: str) -> bool:
+        return a != b and (groups is None or any(a in g and b in g for g in groups))
+
     order = sorted(range(len(dets)), key=lambda i: -dets[i].score)
     kept: list[int] = []
     for i in order:
         if not any(
-            dets[k].category != dets[i].category and _iou(dets[k], dets[i]) >= min_iou for k in kept
+            rival(dets[k].category, dets[i].category) and _iou(dets[k], dets[i]) >= min_iou
+            for k in kept
         ):
             kept.append(i)
     return [dets[i] for i in sorted(kept)]
