@@ -35,6 +35,7 @@ from visgrasp.eval.runner import evaluate  # noqa: E402
 
 LABELS = ROOT / "tests" / "data" / "real_photo_labels.json"
 THRESHOLD = 0.75  # the paper's
+NO_ZOOM = {"learned_zoom_passes": []}  # the union as it was before the head's zoom passes
 
 
 def variants(sides: float) -> dict[str, dict]:
@@ -92,13 +93,14 @@ def _multipass(base, fields: dict, threshold: float = THRESHOLD):
 class _Gated:
     """The `ssd+learned-fpv` backend's detector, built for each benchmark config."""
 
-    def __init__(self, ssd, learned, policy: str = "union"):
+    def __init__(self, ssd, learned, policy: str = "union", extra: dict | None = None):
         self.ssd, self.learned, self.policy = ssd, learned, policy
+        self.extra = dict(extra or {})  # more DetectorConfig fields for this row
 
     def with_config(self, cfg: DetectorConfig):
         from visgrasp.detect.multipass import MarkerGatedUnion
 
-        cfg = cfg.model_copy(update={"learned_policy": self.policy})
+        cfg = DetectorConfig(**{**cfg.model_dump(), "learned_policy": self.policy, **self.extra})
         return MarkerGatedUnion(self.ssd, self.learned, cfg)
 
 
@@ -498,6 +500,10 @@ def learned_main(args) -> int:
             _Gated(ssd, learned, "head-first"),
             "ssd+learned-fpv:head-first",
         ),
+        "`ssd+learned-fpv` without the head's zoom passes (before)": (
+            _Gated(ssd, learned, extra=NO_ZOOM),
+            "ssd+learned-fpv:union:no-zoom",
+        ),
     }
     default = DetectorConfig()
     passes = {
@@ -535,7 +541,12 @@ def learned_main(args) -> int:
         "two the head's ROI is `detector.learned_roi_marker_sides` = "
         f"{default.learned_roi_marker_sides:g} marker sides, and an SSD box of a category the "
         "head lacks (vase) that the head sees as one of its own takes the head's category "
-        f"(`detector.learned_relabel_unknown` = {default.learned_relabel_unknown}).",
+        f"(`detector.learned_relabel_unknown` = {default.learned_relabel_unknown}). "
+        "The head's zoom passes (`detector.learned_zoom_passes` = "
+        f"{[list(z) for z in default.learned_zoom_passes]}: marker sides, input long side px) "
+        "run the head again on the marker ROI at a larger input and add only "
+        f"{default.learned_zoom_categories or 'any category'} that the ROI pass did not find "
+        "(docs/detectors.md); the last row is the union without them.",
         "",
     ]
     sets = (
@@ -596,7 +607,9 @@ def learned_main(args) -> int:
         if backend is None:
             continue  # no backend builds it; its cost is the sum of both detectors per pass
         backend, _, policy = backend.partition(":")
+        policy, _, zoom = policy.partition(":")
         extra = {"learned_policy": policy} if policy else {}
+        extra.update(NO_ZOOM if zoom == "no-zoom" else {})
         lat = pipeline_latency({**passes, **extra}, backend=backend)
         rows.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")
     lines += [

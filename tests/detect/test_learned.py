@@ -502,8 +502,8 @@ def test_cross_class_suppression_keeps_the_more_confident_label_of_one_object():
     assert len(MarkerGatedUnion(ssd2, head, cfg).detect(img)) == 2
 
 
-def test_a_spoon_and_a_fork_from_two_head_passes_on_one_object_keep_the_higher_label():
-    from visgrasp.detect.multipass import MarkerGatedUnion, cross_class_suppress
+def test_a_zoom_pass_adds_no_part_of_an_object_the_roi_pass_found():
+    from visgrasp.detect.multipass import MarkerGatedUnion
 
     class _PerSize(_Recorder):
         def __init__(self, by_px):
@@ -511,18 +511,17 @@ def test_a_spoon_and_a_fork_from_two_head_passes_on_one_object_keep_the_higher_l
             self.by_px = by_px
 
         def detect(self, image_bgr, long_px=None):
-            self.shapes.append(image_bgr.shape[:2])
             return list(self.by_px[long_px])
 
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
     img = np.zeros((100, 300, 3), np.uint8)
-    box = (20, 20, 30, 80)
+    spoon = Detection(category="spoon", bbox_xyxy=(10, 20, 40, 80), score=0.6)
     head = _PerSize(
         {
-            None: [Detection(category="fork", bbox_xyxy=box, score=0.6)],
+            None: [spoon],
             640: [
-                Detection(category="spoon", bbox_xyxy=box, score=0.9),
-                Detection(category="cup", bbox_xyxy=box, score=0.95),  # not a zoom category
+                Detection(category="spoon", bbox_xyxy=(12, 20, 30, 40), score=0.9),  # its part
+                Detection(category="fork", bbox_xyxy=(60, 20, 70, 80), score=0.5),  # a new one
             ],
         }
     )
@@ -533,14 +532,15 @@ def test_a_spoon_and_a_fork_from_two_head_passes_on_one_object_keep_the_higher_l
         learned_zoom_categories=["spoon", "fork"],
     )
     out = MarkerGatedUnion(_Recorder([]), head, cfg).detect(img, marker_corners_px=corners)
-    assert [(d.category, d.score) for d in out] == [("spoon", 0.9)]
-    # without the group the two labels stay (categories never suppress each other)
-    off = cfg.model_copy(update={"learned_merge_groups": []})
+    assert sorted((d.category, d.bbox_xyxy) for d in out) == [
+        ("fork", (105, 20, 115, 80)),
+        ("spoon", (55, 20, 85, 80)),
+    ]
+    # a zoom category only: the zoom pass's cup is not added
+    head.by_px[640].append(Detection(category="cup", bbox_xyxy=(50, 50, 90, 90), score=0.99))
+    out = MarkerGatedUnion(_Recorder([]), head, cfg).detect(img, marker_corners_px=corners)
+    assert "cup" not in {d.category for d in out}
+    # without zoom passes the ROI pass alone
+    off = cfg.model_copy(update={"learned_zoom_passes": []})
     out = MarkerGatedUnion(_Recorder([]), head, off).detect(img, marker_corners_px=corners)
-    assert sorted(d.category for d in out) == ["fork", "spoon"]
-    # groups: only categories of one group are rivals
-    cup = Detection(category="cup", bbox_xyxy=box, score=0.95)
-    spoon = Detection(category="spoon", bbox_xyxy=box, score=0.9)
-    fork = Detection(category="fork", bbox_xyxy=box, score=0.6)
-    assert cross_class_suppress([cup, spoon, fork], 0.5, [["spoon", "fork"]]) == [cup, spoon]
-    assert cross_class_suppress([cup, spoon, fork], 0.5) == [cup]
+    assert [d.category for d in out] == ["spoon"]

@@ -152,17 +152,17 @@ class MarkerGatedUnion:
         head_passes = [f"head:{p}" for p in self.learned.last_passes]
         if self.zooms:
             zoomed = [head]
+            only = self.config.learned_zoom_categories
+            # what the ROI pass already found of the zoom's categories: a zoom box mostly inside
+            # one of these is that object again, often only a part of it (a spoon's bowl)
+            seen = [h for h in head if not only or h.category in only]
             for k, z in enumerate(self.zooms):
                 zd = z.detect(image_bgr, marker_corners_px=marker_corners_px)
-                if only := self.config.learned_zoom_categories:
-                    zd = [d for d in zd if d.category in only]
+                zd = [d for d in zd if not only or d.category in only]
+                zd = [d for d in zd if not any(_inside(d, s) for s in seen)]
                 zoomed.append(zd)
                 head_passes += [f"head-zoom{k}:{p}" for p in z.last_passes]
             head = merge_detections(zoomed, self.config.nms_iou, self.config.max_detections)
-            # one object that two passes call a spoon and a fork keeps its higher label only
-            # (each pass already summed its own group peaks; two passes are not two beliefs)
-            groups = self.config.learned_merge_groups
-            head = cross_class_suppress(head, self.config.nms_iou, groups) if groups else head
         if self.config.learned_policy == "head-first" and head:
             self.last_passes = head_passes
             return head
@@ -179,23 +179,15 @@ class MarkerGatedUnion:
         return out
 
 
-def cross_class_suppress(
-    dets: list[Detection], min_iou: float, groups: Sequence[Sequence[str]] | None = None
-) -> list[Detection]:
+def cross_class_suppress(dets: list[Detection], min_iou: float) -> list[Detection]:
     """``dets`` without each detection that overlaps a higher-scored one of another category by
     ``min_iou`` (IoU) or more: one object with two labels keeps its more confident one (ties go
-    to the earlier detection). With ``groups``, only categories of one group suppress each
-    other. Order is kept."""
-
-    def rival(a: str, b: str) -> bool:
-        return a != b and (groups is None or any(a in g and b in g for g in groups))
-
+    to the earlier detection). Order is kept."""
     order = sorted(range(len(dets)), key=lambda i: -dets[i].score)
     kept: list[int] = []
     for i in order:
         if not any(
-            rival(dets[k].category, dets[i].category) and _iou(dets[k], dets[i]) >= min_iou
-            for k in kept
+            dets[k].category != dets[i].category and _iou(dets[k], dets[i]) >= min_iou for k in kept
         ):
             kept.append(i)
     return [dets[i] for i in sorted(kept)]
@@ -233,6 +225,15 @@ def relabel_unknown(
                 d = d.model_copy(update={"category": best.category})
         out.append(d)
     return out
+
+
+def _inside(a: Detection, b: Detection, share: float = 0.5) -> bool:
+    """At least ``share`` of box ``a``'s area lies inside box ``b``."""
+    ax0, ay0, ax1, ay1 = a.bbox_xyxy
+    bx0, by0, bx1, by1 = b.bbox_xyxy
+    inter = max(0.0, min(ax1, bx1) - max(ax0, bx0)) * max(0.0, min(ay1, by1) - max(ay0, by0))
+    area = (ax1 - ax0) * (ay1 - ay0)
+    return area > 0 and inter >= share * area
 
 
 def _same_object(a: Detection, b: Detection, min_iou: float) -> bool:
