@@ -149,12 +149,17 @@ class DetectorConfig(_Cfg):
     # input_long_px, 384). Larger supersamples thin and small objects, at the cost of the pass
     learned_input_long_px: int | None = Field(None, ge=32, le=4096)
     # more head passes pooled with its ROI pass by class-aware NMS, each (marker sides, long side
-    # px): a square of that many marker sides around the marker, resized to that long side
+    # px): a square of that many marker sides around the marker, resized to that long side. A
+    # zoom box mostly inside one the ROI pass kept of learned_zoom_categories is not added.
+    # Default: the ROI pass again at 640 px for thin cutlery, which the head scores low at 384
+    # (of 512/576/640, with and without these rules: the best R_s on the head's validation
+    # renders, 76.9% -> 81.9%; docs/detectors.md)
     learned_zoom_passes: list[
         tuple[Annotated[float, Field(gt=0)], Annotated[int, Field(ge=32, le=4096)]]
-    ] = Field(default_factory=list)
-    # the categories the zoom passes may add (empty: all of the head's)
-    learned_zoom_categories: list[str] = Field(default_factory=list)
+    ] = Field(default_factory=lambda: [(22.0, 640)])
+    # the categories the zoom passes may add (empty: all of the head's); at 640 px the head adds
+    # wrong boxes of every other category (R_s 48.8% with the ROI pass itself at 640)
+    learned_zoom_categories: list[str] = Field(default_factory=lambda: ["spoon", "fork"])
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model
