@@ -165,7 +165,7 @@ class _Recorder:
     def __init__(self, dets):
         self.dets, self.shapes = list(dets), []
 
-    def detect(self, image_bgr):
+    def detect(self, image_bgr, long_px=None):
         self.shapes.append(image_bgr.shape[:2])
         return list(self.dets)
 
@@ -185,9 +185,8 @@ def test_marker_gated_union_pools_the_head_roi_pass_with_the_ssd():
 
     ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
     head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
-    det = MarkerGatedUnion(
-        ssd, head, DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
-    )
+    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None, learned_zoom_passes=[])
+    det = MarkerGatedUnion(ssd, head, cfg)
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI
     out = det.detect(np.zeros((100, 300, 3), np.uint8), marker_corners_px=corners)
     assert head.shapes == [(100, 100)]  # the ROI only, upright only
@@ -206,7 +205,10 @@ def test_marker_gated_head_first_runs_the_ssd_only_when_the_head_keeps_nothing()
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI at x 45
     img = np.zeros((100, 300, 3), np.uint8)
     cfg = DetectorConfig(
-        roi_marker_sides=10, learned_roi_marker_sides=None, learned_policy="head-first"
+        roi_marker_sides=10,
+        learned_roi_marker_sides=None,
+        learned_policy="head-first",
+        learned_zoom_passes=[],
     )
     ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
     head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
@@ -230,7 +232,7 @@ def test_marker_gated_union_can_give_the_head_its_own_roi_size():
 
     ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
     head = _Recorder([])
-    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=6)
+    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=6, learned_zoom_passes=[])
     det = MarkerGatedUnion(ssd, head, cfg)
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker
     det.detect(np.zeros((100, 300, 3), np.uint8), marker_corners_px=corners)
@@ -452,12 +454,22 @@ def test_marker_gated_union_runs_the_head_at_its_own_input_size_and_zoom_passes(
     img = np.zeros((100, 300, 3), np.uint8)
     ssd = _Recorder([])
     head = _ScaledRecorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
-    base = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    # by default: the ROI pass at the head's own size, then one zoom pass at 640 px on 22 sides
+    MarkerGatedUnion(ssd, head, DetectorConfig()).detect(img, marker_corners_px=corners)
+    assert head.long_px == [None, 640] and head.shapes == [(100, 220), (100, 220)]
+    head.long_px.clear(), head.shapes.clear()
+    base = DetectorConfig(
+        roi_marker_sides=10, learned_roi_marker_sides=None, learned_zoom_passes=[]
+    )
     MarkerGatedUnion(ssd, head, base).detect(img, marker_corners_px=corners)
     assert head.long_px == [None]  # the head's own size unless the config names one
     head.long_px.clear(), head.shapes.clear()
     cfg = base.model_copy(
-        update={"learned_input_long_px": 512, "learned_zoom_passes": [(6.0, 640)]}
+        update={
+            "learned_input_long_px": 512,
+            "learned_zoom_passes": [(6.0, 640)],
+            "learned_zoom_categories": [],
+        }
     )
     det = MarkerGatedUnion(ssd, head, cfg)
     out = det.detect(img, marker_corners_px=corners)
