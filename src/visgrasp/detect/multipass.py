@@ -127,7 +127,15 @@ class MarkerGatedUnion:
             head_cfg = head_cfg.model_copy(
                 update={"roi_marker_sides": self.config.learned_roi_marker_sides}
             )
-        self.learned = MultiPassDetector(learned, head_cfg)
+        px = self.config.learned_input_long_px
+        self.learned = MultiPassDetector(HeadAtScale(learned, px) if px else learned, head_cfg)
+        # supersampled head passes (marker sides, input long side), pooled with the one above
+        self.zooms = [
+            MultiPassDetector(
+                HeadAtScale(learned, zpx), head_cfg.model_copy(update={"roi_marker_sides": sides})
+            )
+            for sides, zpx in self.config.learned_zoom_passes
+        ]
         # the categories the head knows (None: unknown, so no SSD label is taken over)
         classes = getattr(learned, "classes", None)
         self.head_classes = frozenset(classes) if classes is not None else None
@@ -142,6 +150,19 @@ class MarkerGatedUnion:
         # passes (the rotated ones cost most) only when the head keeps no detection there
         head = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
         head_passes = [f"head:{p}" for p in self.learned.last_passes]
+        if self.zooms:
+            zoomed = [head]
+            only = self.config.learned_zoom_categories
+            # what the ROI pass already found of the zoom's categories: a zoom box mostly inside
+            # one of these is that object again, often only a part of it (a spoon's bowl)
+            seen = [h for h in head if not only or h.category in only]
+            for k, z in enumerate(self.zooms):
+                zd = z.detect(image_bgr, marker_corners_px=marker_corners_px)
+                zd = [d for d in zd if not only or d.category in only]
+                zd = [d for d in zd if not any(_inside(d, s) for s in seen)]
+                zoomed.append(zd)
+                head_passes += [f"head-zoom{k}:{p}" for p in z.last_passes]
+            head = merge_detections(zoomed, self.config.nms_iou, self.config.max_detections)
         if self.config.learned_policy == "head-first" and head:
             self.last_passes = head_passes
             return head
@@ -152,7 +173,37 @@ class MarkerGatedUnion:
         # where both see the same object the SSD's box stays, whatever the scores: the head's
         # boxes are a little tight on real objects, and GrabCut sizing needs the whole object
         head = [h for h in head if not any(_same_object(h, d, self.config.nms_iou) for d in dets)]
-        return merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
+        out = merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
+        if self.config.cross_class_iou is not None:
+            out = cross_class_suppress(out, self.config.cross_class_iou)
+        return out
+
+
+def cross_class_suppress(dets: list[Detection], min_iou: float) -> list[Detection]:
+    """``dets`` without each detection that overlaps a higher-scored one of another category by
+    ``min_iou`` (IoU) or more: one object with two labels keeps its more confident one (ties go
+    to the earlier detection). Order is kept."""
+    order = sorted(range(len(dets)), key=lambda i: -dets[i].score)
+    kept: list[int] = []
+    for i in order:
+        if not any(
+            dets[k].category != dets[i].category and _iou(dets[k], dets[i]) >= min_iou for k in kept
+        ):
+            kept.append(i)
+    return [dets[i] for i in sorted(kept)]
+
+
+class HeadAtScale:
+    """The learned head run at an input long side of its own (``LearnedFpvDetector.detect``'s
+    ``long_px``) in place of its checkpoint's: a wrapper any pass detector can call."""
+
+    learned_head = True  # thresholded at detector.learned_threshold, like the head itself
+
+    def __init__(self, head, long_px: int):
+        self.head, self.long_px = head, int(long_px)
+
+    def detect(self, image_bgr: np.ndarray) -> list[Detection]:
+        return self.head.detect(image_bgr, long_px=self.long_px)
 
 
 def relabel_unknown(
@@ -174,6 +225,15 @@ def relabel_unknown(
                 d = d.model_copy(update={"category": best.category})
         out.append(d)
     return out
+
+
+def _inside(a: Detection, b: Detection, share: float = 0.5) -> bool:
+    """At least ``share`` of box ``a``'s area lies inside box ``b``."""
+    ax0, ay0, ax1, ay1 = a.bbox_xyxy
+    bx0, by0, bx1, by1 = b.bbox_xyxy
+    inter = max(0.0, min(ax1, bx1) - max(ax0, bx0)) * max(0.0, min(ay1, by1) - max(ay0, by0))
+    area = (ax1 - ax0) * (ay1 - ay0)
+    return area > 0 and inter >= share * area
 
 
 def _same_object(a: Detection, b: Detection, min_iou: float) -> bool:
