@@ -556,3 +556,18 @@ def test_a_zoom_pass_adds_no_part_of_an_object_the_roi_pass_found():
     off = cfg.model_copy(update={"learned_zoom_passes": []})
     out = MarkerGatedUnion(_Recorder([]), head, off).detect(img, marker_corners_px=corners)
     assert [d.category for d in out] == ["spoon"]
+
+
+def test_zoom_passes_with_a_head_that_has_no_input_size_are_a_config_error():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+    from visgrasp.errors import ConfigError
+
+    class _FixedSizeHead:
+        def detect(self, image_bgr):
+            return []
+
+    with pytest.raises(ConfigError, match="learned_zoom_passes") as e:
+        MarkerGatedUnion(_Recorder([]), _FixedSizeHead(), DetectorConfig())
+    assert "_FixedSizeHead" in str(e.value) and "\n" not in str(e.value)
+    # without the zoom the same head is fine
+    MarkerGatedUnion(_Recorder([]), _FixedSizeHead(), DetectorConfig(learned_zoom_passes=[]))

@@ -4,13 +4,14 @@ turned by quarter turns), each pass's boxes mapped back to the frame and merged 
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
 
 from ..config import DetectorConfig
-from ..errors import DetectionError
+from ..errors import ConfigError, DetectionError
 from ..records import Detection
 from .nms import merge_detections
 from .occlusion import box_iou
@@ -128,6 +129,12 @@ class MarkerGatedUnion:
                 update={"roi_marker_sides": self.config.learned_roi_marker_sides}
             )
         px = self.config.learned_input_long_px
+        if (px or self.config.learned_zoom_passes) and not _takes_long_px(learned):
+            raise ConfigError(
+                "detector.learned_input_long_px / detector.learned_zoom_passes run the head at "
+                f"another input size, but {type(learned).__name__}.detect takes no long_px; "
+                "set learned_zoom_passes = [] and learned_input_long_px = None for this head"
+            )
         self.learned = MultiPassDetector(HeadAtScale(learned, px) if px else learned, head_cfg)
         # supersampled head passes (marker sides, input long side), pooled with the one above
         self.zooms = [
@@ -191,6 +198,15 @@ def cross_class_suppress(dets: list[Detection], min_iou: float) -> list[Detectio
         ):
             kept.append(i)
     return [dets[i] for i in sorted(kept)]
+
+
+def _takes_long_px(head) -> bool:
+    """Whether ``head.detect`` accepts the ``long_px`` keyword (LearnedFpvDetector's does)."""
+    try:
+        params = inspect.signature(head.detect).parameters
+    except (AttributeError, TypeError, ValueError):
+        return False
+    return "long_px" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
 
 
 class HeadAtScale:
