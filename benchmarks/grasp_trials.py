@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -79,6 +80,7 @@ def main() -> int:
         "vision no IMU": "vision + slip, no IMU (worst orientation)",
     }
     names = list(OBJECTS)
+    load_avg = [os.getloadavg()[0]]
     t0 = time.perf_counter()
     results = compare(
         names,
@@ -90,6 +92,7 @@ def main() -> int:
     )
     modes = ("vision", *variants, "baseline")
     elapsed = time.perf_counter() - t0
+    load_avg.append(os.getloadavg()[0])
 
     def rate_table(key):
         rows = {}
@@ -105,7 +108,9 @@ def main() -> int:
         f"## Grasp trials (simulated, {ESTIMATE_LABEL}): vision initial force + slip vs slip only",
         "",
         stamp()
-        + f" {seeds} seeds x {trials} trials per object and mode, {len(results)} grasps in {elapsed:.0f} s.",
+        + f" {seeds} seeds x {trials} trials per object and mode, {len(results)} grasps in {elapsed:.0f} s"
+        + f" at nice {os.nice(0)} on a {os.cpu_count()}-core machine (1-minute load average "
+        + f"{load_avg[0]:.1f} at the start, {load_avg[1]:.1f} at the end).",
         "",
         f"Mock glove (7 SEAs, {FMAX:g} N / {TMAX:g} N*mm limits from ForceConfig), SlipController defaults. "
         "Per trial the object's mass "

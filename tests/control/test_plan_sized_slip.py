@@ -195,3 +195,19 @@ def test_a_start_below_the_plan_needs_room_above_it_for_slip_control():
     ctl = prepared(cup_plan(q50=1.6), overlap_start="q50")
     assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(1.6)
     assert not any("no room above the plan" in e.message for e in ctl.events)
+
+
+def test_the_room_above_the_plan_is_checked_against_the_caps_the_gate_enforces():
+    """With max_thumb_torque_nmm set, the thumb torque's cap is that setting (the SafetyGate's),
+    not lever x force cap: a plan whose thumb torque is above its thumb force's lever equivalent
+    has room under a generous torque setting, and none without it."""
+    plan = cup_plan(q50=1.6, thumb_torque_nmm=110.0)  # 2.17 N x 42 mm = 91 N*mm
+    ctl = prepared(plan, overlap_start="q50", max_thumb_torque_nmm=300.0)
+    assert force_of(ctl, "thumb_rotation", "effort_caps") == pytest.approx(300.0)
+    assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(1.6)
+    assert not any("no room above the plan" in e.message for e in ctl.events)
+    # without the setting the torque cap is lever x 1.3 x the cap: 110 x 1.3 does not fit under it
+    ctl = prepared(plan, overlap_start="q50")
+    assert force_of(ctl, "thumb_rotation", "effort_caps") == pytest.approx(42.0 * CAP_N * 1.3)
+    assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(CAP_N)
+    assert any("no room above the plan" in e.message for e in ctl.events)

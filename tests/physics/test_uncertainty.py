@@ -197,3 +197,25 @@ def test_unknown_material_without_any_ranking_plans_over_every_known_material():
     planner = up()
     plan = planner.plan("cup", MUG, unsure({}), LEVEL)
     assert plan.p_hold > 0.3 and max(plan.finger_forces_n.values()) > 5.0
+
+
+def test_the_worst_case_plan_is_priced_on_the_mixture_plans_own_draws(monkeypatch):
+    """Material unknown: the worst-case plan's P(hold) over the mixture comes from the draws the
+    mixture's plan was made from (one draw of the required forces, not a second from the same
+    seed)."""
+    planner = up()
+    est = unsure({"ceramic": 0.5, "metal": 0.2, "plastic": 0.3})
+    calls = []
+    real = UncertaintyPlanner.required
+
+    def counting(self, *a, **kw):
+        calls.append(1)
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(UncertaintyPlanner, "required", counting)
+    plan = planner.plan("cup", MUG, est, LEVEL)
+    # one per plausible material's worst-case plan, one for the mixture: none repeated
+    plausible = sum(1 for p in est.probabilities.values() if p >= 0.05)
+    assert len(calls) == plausible + 1
+    at_cap = float(plan.planning_note.split("holds P = ")[1].split("%")[0]) / 100
+    assert 0.0 <= at_cap < plan.p_hold

@@ -278,8 +278,12 @@ class SlipController:
             # Slip persisting at the plan's cap is a drop unless the force rises: past the cap a
             # crush is possible, at the cap a drop is certain. Still within every configured limit.
             plan_cap *= cfg.over_cap_ratio
+        # Caps: the smallest of the backend's limit, the configured cap, and (vision) the plan's cap
+        # (x over_cap_ratio for an overlap plan).
+        effort_caps = self._effort_caps(caps, plan_cap)
+        if overlap is not None:
             start = overlap[0]
-            if start is not None and not self._room_above_plan(plan, contact, caps, plan_cap):
+            if start is not None and not self._room_above_plan(targets, contact, caps, effort_caps):
                 # A slide needs more squeeze to stop than a grip at rest (kinetic friction). A
                 # start below the plan is only safe when slip control may rise over_cap_ratio x
                 # past the plan: at a ceiling clipped by max_force_n or the actuators (a heavy
@@ -293,26 +297,7 @@ class SlipController:
                 )
                 start = None
             targets = self._overlap_start(targets, contact, caps, start, t0)
-        # Caps: the smallest of the backend's limit, the configured cap, and (vision) the plan's cap
-        # (x over_cap_ratio for an overlap plan).
-        force_cap = min(plan_cap, cfg.max_force_n or math.inf)
-        n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
-        # The thumb opposes all the other contacts. In vision mode the plan's cap is per contact,
-        # the thumb included; in baseline mode a per-fingertip cap allows the thumb their sum.
-        thumb_cap = force_cap if cfg.mode == "vision" else force_cap * n_opp
-        torque_cap = cfg.max_thumb_torque_nmm or (
-            cfg.lever_mm * thumb_cap
-        )  # torque = lever x thumb force
-        caps_list = []
-        for spec in caps.actuators:
-            if spec.kind is ActuatorKind.TORQUE:
-                cap = torque_cap
-            elif spec.finger == "thumb":
-                cap = thumb_cap
-            else:
-                cap = force_cap
-            caps_list.append(min(spec.max_effort, cap))
-        self.effort_caps = tuple(caps_list)
+        self.effort_caps = effort_caps
         self.gate = SafetyGate(caps, self.effort_caps)
         self._gate_n = 0
         clamped = []
@@ -411,29 +396,41 @@ class SlipController:
             v * scale if spec.finger in contact else v for spec, v in zip(caps.actuators, targets)
         ]
 
-    def _room_above_plan(
-        self, plan: GraspPlan, contact, caps: Capabilities, plan_cap: float
-    ) -> bool:
-        """Whether slip control may raise every planned contact force over_cap_ratio x past the
-        plan within max_force_n and the actuator limits (the thumb pad: its SEA and its torque
-        over the lever)."""
+    def _effort_caps(self, caps: Capabilities, plan_cap: float) -> tuple[float, ...]:
+        """The cap of every actuator, the one the SafetyGate enforces: the smallest of the
+        backend's limit, max_force_n (max_thumb_torque_nmm for the thumb's torque) and, in vision
+        mode, `plan_cap` (the plan's cap, x over_cap_ratio for an overlap plan)."""
         cfg = self.config
-        limit = min(plan_cap, cfg.max_force_n or math.inf)
+        force_cap = min(plan_cap, cfg.max_force_n or math.inf)
+        n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
+        # The thumb opposes all the other contacts. In vision mode the plan's cap is per contact,
+        # the thumb included; in baseline mode a per-fingertip cap allows the thumb their sum.
+        thumb_cap = force_cap if cfg.mode == "vision" else force_cap * n_opp
+        torque_cap = cfg.max_thumb_torque_nmm or (
+            cfg.lever_mm * thumb_cap
+        )  # torque = lever x thumb force
+        out = []
         for spec in caps.actuators:
-            if spec.finger not in contact:
-                continue
             if spec.kind is ActuatorKind.TORQUE:
-                if spec.finger != "thumb":
-                    continue
-                need = float(plan.thumb_torque_nmm) * cfg.over_cap_ratio
-                cap = min(
-                    spec.max_effort, cfg.max_thumb_torque_nmm or math.inf, cfg.lever_mm * limit
-                )
-                if need > cap * (1 + 1e-9):
-                    return False
+                cap = torque_cap
+            elif spec.finger == "thumb":
+                cap = thumb_cap
+            else:
+                cap = force_cap
+            out.append(min(spec.max_effort, cap))
+        return tuple(out)
+
+    def _room_above_plan(
+        self, targets, contact, caps: Capabilities, effort_caps: tuple[float, ...]
+    ) -> bool:
+        """Whether slip control may raise every planned contact effort (`targets`, the plan's)
+        over_cap_ratio x past the plan within the caps the SafetyGate enforces (`effort_caps`:
+        max_force_n, max_thumb_torque_nmm, the actuator limits, the plan's cap)."""
+        ratio = self.config.over_cap_ratio
+        for spec, v, cap in zip(caps.actuators, targets, effort_caps):
+            if spec.finger not in contact or v <= 0:
                 continue
-            force = float((plan.finger_forces_n or {}).get(spec.finger, 0.0))
-            if force * cfg.over_cap_ratio > min(spec.max_effort, limit) * (1 + 1e-9):
+            if v * ratio > cap * (1 + 1e-9):
                 return False
         return True
 

@@ -9,6 +9,7 @@ the slip controller closes the rest up to the crush quantile. docs/physics.md ha
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -299,7 +300,7 @@ class UncertaintyPlanner:
             return worst
         rng = np.random.default_rng(cfg.mc_seed + 1)
         # the label is what the classifier was unsure of: the search is not bounded by its cap
-        mixture = self.plan_from_samples(
+        mixture, curve = self._plan_and_curve(
             category,
             grams,
             idx,
@@ -311,10 +312,8 @@ class UncertaintyPlanner:
             grasp_type=gtype,
             overlap_search="hardware",
         )
-        rng = np.random.default_rng(cfg.mc_seed + 1)
-        at_worst = self.mixture_p_hold(
-            category, grams, idx, materials, imu, rng, max(worst.finger_forces_n.values()), gtype
-        )
+        # the worst-case plan priced on the very draws the mixture's plan was made from
+        at_worst = float(curve(np.array([max(worst.finger_forces_n.values())]))[0])
         if (
             at_worst >= WORST_CASE_STANDS_P
             or mixture.p_hold is None
@@ -382,6 +381,36 @@ class UncertaintyPlanner:
         overlap_search: str | None = None,
     ) -> GraspPlan:
         """The plan for Monte Carlo draws (`overlap_search`: the config's unless given)."""
+        return self._plan_and_curve(
+            category,
+            grams,
+            idx,
+            materials,
+            probs,
+            imu,
+            label,
+            rng,
+            cap_n=cap_n,
+            grasp_type=grasp_type,
+            overlap_search=overlap_search,
+        )[0]
+
+    def _plan_and_curve(
+        self,
+        category: str,
+        grams: np.ndarray,
+        idx: np.ndarray,
+        materials: tuple[str, ...],
+        probs: np.ndarray,
+        imu: ImuReading | None,
+        label: str,
+        rng: np.random.Generator | None = None,
+        cap_n: float | None = None,
+        grasp_type: GraspType | None = None,
+        overlap_search: str | None = None,
+    ) -> tuple[GraspPlan, Callable[[np.ndarray], np.ndarray]]:
+        """`plan_from_samples`'s plan and the P(hold at F) curve of its draws (`_p_hold_curve`),
+        so that a caller can price another force on the same draws without drawing again."""
         planner, cfg = self.planner, self.planner.config
         search = overlap_search or cfg.overlap_search
         rng = rng or np.random.default_rng(cfg.mc_seed)
@@ -390,6 +419,7 @@ class UncertaintyPlanner:
         s = self.required(
             gtype, np.asarray(grams, float), np.asarray(idx), materials, direction, rng
         )
+        p_hold_grid = self._p_hold_curve(category, materials, s)
         cap_hw = planner.hardware_cap()
         extra = [cfg.material_cap_n[m] for m in materials if m in cfg.material_cap_n]
         if category in cfg.category_cap_n:
@@ -402,7 +432,7 @@ class UncertaintyPlanner:
         if (
             finite.size == 0
         ):  # the geometry cannot hold it: the planner's infeasible result says why
-            return planner.plan_from_load(
+            infeasible = planner.plan_from_load(
                 gtype,
                 category,
                 label,
@@ -416,12 +446,12 @@ class UncertaintyPlanner:
                 crush_quantile_n=crush_q,
                 p_hold=0.0,
             )
+            return infeasible, p_hold_grid
         f_q = (
             float(np.quantile(s.required_n, cfg.force_quantile))
             if finite.size == s.required_n.size
             else math.inf
         )
-        p_hold_grid = self._p_hold_curve(category, materials, s)
 
         def p_hold(force: float) -> float:
             return float(p_hold_grid(np.array([force]))[0])
@@ -481,7 +511,7 @@ class UncertaintyPlanner:
                     ),
                 }
             )
-        return plan
+        return plan, p_hold_grid
 
     def warnings(self, plan: GraspPlan) -> list[str]:
         out = self.planner.plan_warnings(plan)

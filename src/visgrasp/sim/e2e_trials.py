@@ -19,6 +19,7 @@ from ..config import DEFAULT_GRASP_TYPES
 from ..control.controller import ControllerConfig, SlipController
 from ..control.mock import MockBackend
 from ..control.sim import OBJECTS, LiftProfile, SimObject
+from ..detect.occlusion import box_iou
 from ..errors import ConfigError, MarkerError, NoTargetError, VisgraspError
 from ..fragility import default_fragility
 from ..records import GraspPlan, WeightEstimate
@@ -265,14 +266,6 @@ def _time_to_stable(glog) -> float | None:
         return None
     last = max([t[k] for k in range(len(t)) if slip[k]], default=lift)
     return float(max(last, lift) - close)
-
-
-def _iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
 
 
 def _perception_cause(exc: VisgraspError) -> str:
@@ -527,7 +520,7 @@ def _perceive_scene(scene, pipeline, oracle=None) -> tuple[GraspPlan | None, dic
             "perception_error": f"{cause}: {' '.join(str(exc).split())[:160]}",
             "perception_cause": cause,
         }
-    ok = truth is not None and _iou(res.target.bbox_xyxy, truth["bbox_xyxy"]) >= 0.5
+    ok = truth is not None and box_iou(res.target.bbox_xyxy, truth["bbox_xyxy"]) >= 0.5
     return res.plan, {
         "perceived_category": res.target.category,
         "perceived_material": res.material.label,
