@@ -49,7 +49,7 @@ def force_of(ctl: SlipController, name: str, which: str = "targets") -> float:
 
 def test_vision_steps_are_a_fraction_of_the_plan_and_baseline_keeps_its_fixed_step():
     plan = equilibrium_plan(150, 0.4, "cylinder", force_cap_n=10.0)
-    ctl = prepared(plan)
+    ctl = prepared(plan, plan_step_fraction=0.1)
     thumb0, index0 = force_of(ctl, "thumb"), force_of(ctl, "index")
     ctl._add_force(0.0)
     d_thumb, d_index = force_of(ctl, "thumb") - thumb0, force_of(ctl, "index") - index0
@@ -99,7 +99,12 @@ def test_an_overlap_plan_starts_at_its_required_median_when_asked_and_may_pass_i
         (dict(p_hold=None), False, True),
         (dict(planning="safety-factor"), False, True),
         (dict(crush_quantile_n=None), False, True),
-        (dict(mass_factor=0.3), False, True),  # well below its cap: not limited by the failure side
+        # well below its cap, its required quantile under it: not limited by the failure side
+        (
+            dict(mass_factor=0.3, required_force_quantiles_n={"q05": 0.3, "q50": 0.5, "q95": 0.9}),
+            False,
+            True,
+        ),
     ],
 )
 def test_which_plans_are_overlap_plans(changes, overlap, start_is_plan):
@@ -211,3 +216,48 @@ def test_the_room_above_the_plan_is_checked_against_the_caps_the_gate_enforces()
     assert force_of(ctl, "thumb_rotation", "effort_caps") == pytest.approx(42.0 * CAP_N * 1.3)
     assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(CAP_N)
     assert any("no room above the plan" in e.message for e in ctl.events)
+
+
+def test_a_plan_below_its_cap_whose_required_quantile_is_above_it_is_an_overlap_plan():
+    """The planner's overlap test: its required-force quantile above its cap. Its P(hold)
+    optimum may lie a little below the cap (a 60 g guess for a 150 g cup: 2.04 N under a 2.17 N
+    cap); slip control may still pass the cap as for any overlap plan. A plan below its cap whose
+    quantile is under it is not one."""
+    low = cup_plan(p_hold=0.89, q50=1.2)
+    forces = {f: v * 2.04 / CAP_N for f, v in low.finger_forces_n.items()}
+    low = low.model_copy(
+        update={
+            "finger_forces_n": forces,
+            "thumb_torque_nmm": 2.04 * 42.0,
+            "required_force_quantiles_n": {"q05": 1.2, "q50": 1.2, "q95": 2.34},
+        }
+    )
+    ctl = prepared(low)
+    assert ctl.overlap
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * 1.3)
+    assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(2.04)
+    held = low.model_copy(
+        update={"required_force_quantiles_n": {"q05": 1.0, "q50": 1.2, "q95": 2.0}}
+    )
+    ctl = prepared(held)
+    assert not ctl.overlap
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N)
+
+
+def test_a_light_plan_with_room_above_it_steps_like_the_baseline_and_catches_the_slide():
+    """A 38 g metal spoon planned for 13 g (0.33 N per pad, cap 2.37 N): a tenth of the plan per
+    first step (0.03 N) let it slide its 8 mm before the force caught up; the default first step,
+    half the plan (0.16 N, under the baseline's 0.25 N and a quarter of the headroom), holds it."""
+    spoon = perturbed(OBJECTS["metal spoon"], mass_g=38.0)
+    plan = equilibrium_plan(13.0, 0.35, "tip", force_cap_n=2.37)
+    assert plan.finger_forces_n["thumb"] < 0.4
+    ctl = prepared(plan)
+    assert ctl._first_step_n == pytest.approx(0.5 * plan.finger_forces_n["thumb"])
+    lift = LiftProfile(peak_accel_mps2=2.0, duration_s=0.6)
+    for seed in range(3):
+        held, _ = run_trial(spoon, plan, seed=seed, lift=lift)
+        timid, _ = run_trial(
+            spoon, plan, seed=seed, lift=lift, config=ControllerConfig(plan_step_fraction=0.1)
+        )
+        assert held.success and held.max_slip_mm < 8.0
+        assert not timid.success and timid.outcome == "dropped"

@@ -82,10 +82,11 @@ class ControllerConfig(BaseModel):
     step_interval_s: float = Field(
         0.02, gt=0, le=_MAX_S
     )  # at most one step per interval (SEA settling)
-    # Vision mode sizes the steps to the plan instead (force_step_n then only bounds them): the
-    # first step of a slip adds this fraction of the plan's largest contact force (the thumb's in
-    # an opposed grasp, shared out over the opposed fingertips) ...
-    plan_step_fraction: float = Field(0.1, gt=0, le=1)
+    # Vision mode sizes the steps to the plan instead (force_step_n then also bounds them): the
+    # first step of a slip adds at most this fraction of the plan's largest contact force (the
+    # thumb's in an opposed grasp, shared out over the opposed fingertips; 0.1 until session 5
+    # let a light object planned too light slide out before the force caught up) ...
+    plan_step_fraction: float = Field(0.5, gt=0, le=1)
     # ... and at most this fraction of the headroom between the start and the ceiling.
     headroom_step_fraction: float = Field(0.25, gt=0, le=1)
     # A quantile plan whose predicted P(hold) is below this is an overlap plan (required and
@@ -996,7 +997,8 @@ def _overlap(plan: GraspPlan, cfg: ControllerConfig):
     """None for a plan that is not an overlap plan; else (start force,), None: the plan's own.
 
     An overlap plan is a quantile plan reporting P(hold) below `overlap_p_hold` and a crush
-    quantile: its force is the P(hold) optimum without slip control, at or near the cap.
+    quantile whose required-force quantile lies above its cap, or whose force is at the cap: its
+    force is the planner's P(hold) optimum, which may lie below the cap.
     """
     if (
         getattr(plan, "planning", None) != "quantile"
@@ -1009,12 +1011,21 @@ def _overlap(plan: GraspPlan, cfg: ControllerConfig):
     if not p_hold < cfg.overlap_p_hold:
         return None
     cap = _positive(getattr(plan, "force_cap_n", None))
+    if cap is None:
+        return None
     largest = max((v for v in (plan.finger_forces_n or {}).values() if _positive(v)), default=0.0)
-    if cap is None or largest < cfg.overlap_at_cap * cap:
-        return None  # below its cap the plan's optimum is not limited by the failure side
+    quantiles = getattr(plan, "required_force_quantiles_n", None) or {}
+    if not isinstance(quantiles, dict):
+        quantiles = {}
+    q = _positive(getattr(plan, "force_quantile", None))
+    need = _positive(quantiles.get(f"q{q * 100:g}")) if q is not None else None
+    # An overlap plan: its own required-force quantile is above its cap (the planner's test), or
+    # its force is at the cap. Below its cap with the quantile under it, the plan's optimum is
+    # not limited by the failure side.
+    if largest < cfg.overlap_at_cap * cap and not (need is not None and need > cap):
+        return None
     if cfg.overlap_start == "plan":
         return (None,)
-    quantiles = getattr(plan, "required_force_quantiles_n", None) or {}
     return (_positive(quantiles.get(cfg.overlap_start)) if isinstance(quantiles, dict) else None,)
 
 
