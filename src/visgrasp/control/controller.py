@@ -82,10 +82,11 @@ class ControllerConfig(BaseModel):
     step_interval_s: float = Field(
         0.02, gt=0, le=_MAX_S
     )  # at most one step per interval (SEA settling)
-    # Vision mode sizes the steps to the plan instead (force_step_n then only bounds them): the
-    # first step of a slip adds this fraction of the plan's largest contact force (the thumb's in
-    # an opposed grasp, shared out over the opposed fingertips) ...
-    plan_step_fraction: float = Field(0.1, gt=0, le=1)
+    # Vision mode sizes the steps to the plan instead (force_step_n then also bounds them): the
+    # first step of a slip adds at most this fraction of the plan's largest contact force (the
+    # thumb's in an opposed grasp, shared out over the opposed fingertips; 0.1 until session 5
+    # let a light object planned too light slide out before the force caught up) ...
+    plan_step_fraction: float = Field(0.5, gt=0, le=1)
     # ... and at most this fraction of the headroom between the start and the ceiling.
     headroom_step_fraction: float = Field(0.25, gt=0, le=1)
     # A quantile plan whose predicted P(hold) is below this is an overlap plan (required and
@@ -278,8 +279,12 @@ class SlipController:
             # Slip persisting at the plan's cap is a drop unless the force rises: past the cap a
             # crush is possible, at the cap a drop is certain. Still within every configured limit.
             plan_cap *= cfg.over_cap_ratio
+        # Caps: the smallest of the backend's limit, the configured cap, and (vision) the plan's cap
+        # (x over_cap_ratio for an overlap plan).
+        effort_caps = self._effort_caps(caps, plan_cap)
+        if overlap is not None:
             start = overlap[0]
-            if start is not None and not self._room_above_plan(plan, contact, caps, plan_cap):
+            if start is not None and not self._room_above_plan(targets, contact, caps, effort_caps):
                 # A slide needs more squeeze to stop than a grip at rest (kinetic friction). A
                 # start below the plan is only safe when slip control may rise over_cap_ratio x
                 # past the plan: at a ceiling clipped by max_force_n or the actuators (a heavy
@@ -293,26 +298,7 @@ class SlipController:
                 )
                 start = None
             targets = self._overlap_start(targets, contact, caps, start, t0)
-        # Caps: the smallest of the backend's limit, the configured cap, and (vision) the plan's cap
-        # (x over_cap_ratio for an overlap plan).
-        force_cap = min(plan_cap, cfg.max_force_n or math.inf)
-        n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
-        # The thumb opposes all the other contacts. In vision mode the plan's cap is per contact,
-        # the thumb included; in baseline mode a per-fingertip cap allows the thumb their sum.
-        thumb_cap = force_cap if cfg.mode == "vision" else force_cap * n_opp
-        torque_cap = cfg.max_thumb_torque_nmm or (
-            cfg.lever_mm * thumb_cap
-        )  # torque = lever x thumb force
-        caps_list = []
-        for spec in caps.actuators:
-            if spec.kind is ActuatorKind.TORQUE:
-                cap = torque_cap
-            elif spec.finger == "thumb":
-                cap = thumb_cap
-            else:
-                cap = force_cap
-            caps_list.append(min(spec.max_effort, cap))
-        self.effort_caps = tuple(caps_list)
+        self.effort_caps = effort_caps
         self.gate = SafetyGate(caps, self.effort_caps)
         self._gate_n = 0
         clamped = []
@@ -411,29 +397,41 @@ class SlipController:
             v * scale if spec.finger in contact else v for spec, v in zip(caps.actuators, targets)
         ]
 
-    def _room_above_plan(
-        self, plan: GraspPlan, contact, caps: Capabilities, plan_cap: float
-    ) -> bool:
-        """Whether slip control may raise every planned contact force over_cap_ratio x past the
-        plan within max_force_n and the actuator limits (the thumb pad: its SEA and its torque
-        over the lever)."""
+    def _effort_caps(self, caps: Capabilities, plan_cap: float) -> tuple[float, ...]:
+        """The cap of every actuator, the one the SafetyGate enforces: the smallest of the
+        backend's limit, max_force_n (max_thumb_torque_nmm for the thumb's torque) and, in vision
+        mode, `plan_cap` (the plan's cap, x over_cap_ratio for an overlap plan)."""
         cfg = self.config
-        limit = min(plan_cap, cfg.max_force_n or math.inf)
+        force_cap = min(plan_cap, cfg.max_force_n or math.inf)
+        n_opp = max(1, sum(1 for f in self.contact if f != "thumb"))
+        # The thumb opposes all the other contacts. In vision mode the plan's cap is per contact,
+        # the thumb included; in baseline mode a per-fingertip cap allows the thumb their sum.
+        thumb_cap = force_cap if cfg.mode == "vision" else force_cap * n_opp
+        torque_cap = cfg.max_thumb_torque_nmm or (
+            cfg.lever_mm * thumb_cap
+        )  # torque = lever x thumb force
+        out = []
         for spec in caps.actuators:
-            if spec.finger not in contact:
-                continue
             if spec.kind is ActuatorKind.TORQUE:
-                if spec.finger != "thumb":
-                    continue
-                need = float(plan.thumb_torque_nmm) * cfg.over_cap_ratio
-                cap = min(
-                    spec.max_effort, cfg.max_thumb_torque_nmm or math.inf, cfg.lever_mm * limit
-                )
-                if need > cap * (1 + 1e-9):
-                    return False
+                cap = torque_cap
+            elif spec.finger == "thumb":
+                cap = thumb_cap
+            else:
+                cap = force_cap
+            out.append(min(spec.max_effort, cap))
+        return tuple(out)
+
+    def _room_above_plan(
+        self, targets, contact, caps: Capabilities, effort_caps: tuple[float, ...]
+    ) -> bool:
+        """Whether slip control may raise every planned contact effort (`targets`, the plan's)
+        over_cap_ratio x past the plan within the caps the SafetyGate enforces (`effort_caps`:
+        max_force_n, max_thumb_torque_nmm, the actuator limits, the plan's cap)."""
+        ratio = self.config.over_cap_ratio
+        for spec, v, cap in zip(caps.actuators, targets, effort_caps):
+            if spec.finger not in contact or v <= 0:
                 continue
-            force = float((plan.finger_forces_n or {}).get(spec.finger, 0.0))
-            if force * cfg.over_cap_ratio > min(spec.max_effort, limit) * (1 + 1e-9):
+            if v * ratio > cap * (1 + 1e-9):
                 return False
         return True
 
@@ -999,7 +997,8 @@ def _overlap(plan: GraspPlan, cfg: ControllerConfig):
     """None for a plan that is not an overlap plan; else (start force,), None: the plan's own.
 
     An overlap plan is a quantile plan reporting P(hold) below `overlap_p_hold` and a crush
-    quantile: its force is the P(hold) optimum without slip control, at or near the cap.
+    quantile whose required-force quantile lies above its cap, or whose force is at the cap: its
+    force is the planner's P(hold) optimum, which may lie below the cap.
     """
     if (
         getattr(plan, "planning", None) != "quantile"
@@ -1012,12 +1011,21 @@ def _overlap(plan: GraspPlan, cfg: ControllerConfig):
     if not p_hold < cfg.overlap_p_hold:
         return None
     cap = _positive(getattr(plan, "force_cap_n", None))
+    if cap is None:
+        return None
     largest = max((v for v in (plan.finger_forces_n or {}).values() if _positive(v)), default=0.0)
-    if cap is None or largest < cfg.overlap_at_cap * cap:
-        return None  # below its cap the plan's optimum is not limited by the failure side
+    quantiles = getattr(plan, "required_force_quantiles_n", None) or {}
+    if not isinstance(quantiles, dict):
+        quantiles = {}
+    q = _positive(getattr(plan, "force_quantile", None))
+    need = _positive(quantiles.get(f"q{q * 100:g}")) if q is not None else None
+    # An overlap plan: its own required-force quantile is above its cap (the planner's test), or
+    # its force is at the cap. Below its cap with the quantile under it, the plan's optimum is
+    # not limited by the failure side.
+    if largest < cfg.overlap_at_cap * cap and not (need is not None and need > cap):
+        return None
     if cfg.overlap_start == "plan":
         return (None,)
-    quantiles = getattr(plan, "required_force_quantiles_n", None) or {}
     return (_positive(quantiles.get(cfg.overlap_start)) if isinstance(quantiles, dict) else None,)
 
 
