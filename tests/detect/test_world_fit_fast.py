@@ -114,6 +114,38 @@ def test_the_cell_table_decides_as_the_bilinear_samples():
     np.testing.assert_array_equal(sdf.at_uv(uv), sdf.at(uv[:, 0], uv[:, 1]))
 
 
+def test_the_cell_table_decides_as_the_bilinear_samples_inside_the_crop():
+    """The usual case, every point inside the sampled crop (no point is replaced): the cell index
+    taken by truncation, on points on pixel edges and corners, at zero, on the crop's last
+    usable coordinate and just past it, as `at_uv`'s flooring takes it."""
+    mask, _, _ = _cases()["cup with a handle"]
+    sdf = _SignedDistance(mask)
+    rng = np.random.default_rng(7)
+    h, w = sdf.sdf.shape
+    u = rng.uniform(0.0, w - 1.001, (200, 48))
+    v = rng.uniform(0.0, h - 1.001, (200, 48))
+    # rows near one point: some lie inside, some outside, some cross the outline
+    u, v = u[:, :1] + 0.04 * (u - u[:, :1]), v[:, :1] + 0.04 * (v - v[:, :1])
+    u[::3] = np.round(u[::3] * 2.0) / 2.0  # pixel edges and centres of the crop
+    v[1::3] = np.round(v[1::3])
+    u[5, :4], v[5, :4] = 0.0, -0.0  # the crop's first corner (and a negative zero)
+    u[6, :4], v[6, :4] = w - 1.001, h - 1.001  # its last usable point
+    uv = np.stack([u + sdf.x0, v + sdf.y0], axis=1)
+    edge = uv.copy()
+    edge[9, 0, 2] = sdf.x0 + w - 1.0005  # just past it: that row counts as outside
+    for pts in (uv, edge):
+        for thr in (-0.6, 0.0, 1.5):
+            arc = rng.random((200, 48)) < 0.7
+            for ar in (None, arc):
+                s = sdf.at_uv(pts)
+                if ar is not None:
+                    s = np.where(ar, s, np.inf)
+                ref = s.min(axis=-1) >= thr
+                np.testing.assert_array_equal(sdf.all_at_least(pts, thr, None, ar), ref)
+                assert 0 < ref.sum() < len(ref)
+    assert not sdf.all_at_least(edge, -1e2)[9] and sdf.all_at_least(uv, -1e2)[9]
+
+
 @pytest.mark.parametrize("lookahead", [2, 4, 5])
 def test_largest_tests_several_bisection_steps_at_once_with_the_same_answer(lookahead, monkeypatch):
     mask, up, marker = _cases()["cup with a handle"]
