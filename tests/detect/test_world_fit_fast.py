@@ -115,9 +115,9 @@ def test_the_cell_table_decides_as_the_bilinear_samples():
 
 
 def test_the_cell_table_decides_as_the_bilinear_samples_inside_the_crop():
-    """The usual case, every point inside the sampled crop (no point is replaced): the cell index
-    taken by truncation, on points on pixel edges and corners, at zero, on the crop's last
-    usable coordinate and just past it, as `at_uv`'s flooring takes it."""
+    """The usual case, every point inside the sampled crop (no point is replaced, a path the test
+    above never takes): points on pixel edges and centres, at zero (and -0.0), on the crop's last
+    usable coordinate and just past it."""
     mask, _, _ = _cases()["cup with a handle"]
     sdf = _SignedDistance(mask)
     rng = np.random.default_rng(7)
@@ -126,10 +126,11 @@ def test_the_cell_table_decides_as_the_bilinear_samples_inside_the_crop():
     v = rng.uniform(0.0, h - 1.001, (200, 48))
     # rows near one point: some lie inside, some outside, some cross the outline
     u, v = u[:, :1] + 0.04 * (u - u[:, :1]), v[:, :1] + 0.04 * (v - v[:, :1])
-    u[::3] = np.round(u[::3] * 2.0) / 2.0  # pixel edges and centres of the crop
-    v[1::3] = np.round(v[1::3])
+    u[::3] = np.floor(u[::3] * 2.0) / 2.0  # pixel edges and centres of the crop
+    v[1::3] = np.floor(v[1::3])
     u[5, :4], v[5, :4] = 0.0, -0.0  # the crop's first corner (and a negative zero)
     u[6, :4], v[6, :4] = w - 1.001, h - 1.001  # its last usable point
+    assert u.min() >= 0 and v.min() >= 0 and u.max() <= w - 1.001 and v.max() <= h - 1.001
     uv = np.stack([u + sdf.x0, v + sdf.y0], axis=1)
     edge = uv.copy()
     edge[9, 0, 2] = sdf.x0 + w - 1.0005  # just past it: that row counts as outside

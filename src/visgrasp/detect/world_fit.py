@@ -396,15 +396,14 @@ class _SignedDistance:
         interpolated, with `at_uv`'s arithmetic."""
         d = uv_px - self.offset
         h, w = self.sdf.shape
-        # u and v each in one contiguous row: two plain reductions, faster than over axes (0, 2)
-        uv_rows = d.transpose(1, 0, 2).reshape(2, -1)
-        lo, hi = uv_rows.min(axis=1), uv_rows.max(axis=1)
+        lo, hi = d.min(axis=(0, 2)), d.max(axis=(0, 2))
         every = bool(lo[0] >= 0 and lo[1] >= 0 and hi[0] <= w - 1.001 and hi[1] <= h - 1.001)
         if not every:
             ok = (d[:, 0] >= 0) & (d[:, 1] >= 0) & (d[:, 0] <= w - 1.001) & (d[:, 1] <= h - 1.001)
             d = np.where(ok[:, None], d, 0.0)
             valid = ok if valid is None else valid & ok
-        ij = d.astype(np.intp)  # every d >= 0 here: truncating is flooring, one call fewer
+        f = np.floor(d)
+        ij = f.astype(np.intp)
         idx = ij[:, 1] * w + ij[:, 0]
         st = self._state(thr).take(idx)
         if valid is not None:
@@ -414,7 +413,7 @@ class _SignedDistance:
         out = st.min(axis=-1) >= 0
         rows, cols = np.nonzero((st == 0) & out[:, None])
         if len(rows):
-            fr = d[rows, :, cols] - ij[rows, :, cols]  # (K, 2)
+            fr = d[rows, :, cols] - f[rows, :, cols]  # (K, 2)
             val = self._bilinear(idx[rows, cols], fr[:, 0], fr[:, 1])
             out[rows[~(val >= thr)]] = False
         return out
