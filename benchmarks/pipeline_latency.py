@@ -66,7 +66,8 @@ def _planned_all(*args, **kw):
 
 # (name, marker coarse-to-fine scale, OpenCV + torch threads, material backend, the weight
 # stage plans every material first, the material classified beside the size stage, the world fit's
-# fast paths, where the COCO SSD runs); each row is measured against the one above it
+# fast paths, where the COCO SSD runs, the head's zoom passes in a worker thread beside its other
+# passes); each row is measured against the one above it
 LEVERS = [
     (
         "full-frame marker search, material on torch, default threads (before)",
@@ -77,6 +78,7 @@ LEVERS = [
         False,
         False,
         "cv2",
+        False,
     ),
     (
         "+ marker found on the frame at 1/2, read at full resolution",
@@ -87,6 +89,7 @@ LEVERS = [
         False,
         False,
         "cv2",
+        False,
     ),
     (
         "+ material classifier on ONNX Runtime (1 thread)",
@@ -97,6 +100,7 @@ LEVERS = [
         False,
         False,
         "cv2",
+        False,
     ),
     (
         "+ weight stage: the conservative material without a plan per material",
@@ -107,6 +111,7 @@ LEVERS = [
         False,
         False,
         "cv2",
+        False,
     ),
     (
         "+ material classified in a worker thread beside the size stage",
@@ -117,10 +122,11 @@ LEVERS = [
         True,
         False,
         "cv2",
+        False,
     ),
     (
-        "+ world fit: stacked disc tests, axis search stopped once its comparisons are settled, "
-        "4 bisection steps per batch",
+        "+ world fit: stacked disc tests, axis search stopped once its comparisons are "
+        "settled, 4 bisection steps per batch",
         0.5,
         None,
         "onnxruntime",
@@ -128,10 +134,11 @@ LEVERS = [
         True,
         True,
         "cv2",
+        False,
     ),
     (
-        "+ COCO SSD on ONNX Runtime (2 threads; its graph rebuilt from cv2.dnn's weights), "
-        "all 91 classes scored",
+        "+ COCO SSD on ONNX Runtime (2 threads; its graph rebuilt from cv2.dnn's weights), all "
+        "91 classes scored",
         0.5,
         None,
         "onnxruntime",
@@ -139,6 +146,7 @@ LEVERS = [
         True,
         True,
         "onnxruntime-all",
+        False,
     ),
     (
         "+ the SSD's class predictors cut to the 13 classes of the grasp categories",
@@ -149,6 +157,18 @@ LEVERS = [
         True,
         True,
         "onnxruntime",
+        False,
+    ),
+    (
+        "+ the head's cutlery zoom pass in a worker thread beside its ROI pass and the SSD",
+        0.5,
+        None,
+        "onnxruntime",
+        False,
+        True,
+        True,
+        "onnxruntime",
+        True,
     ),
     (
         "+ marker found on the frame at 1/4 (not 1/2)",
@@ -159,6 +179,7 @@ LEVERS = [
         True,
         True,
         "onnxruntime",
+        True,
     ),
     (
         "+ one thread for OpenCV (and torch)",
@@ -169,9 +190,10 @@ LEVERS = [
         True,
         True,
         "onnxruntime",
+        True,
     ),
 ]
-KEPT = 7  # the row of the package's defaults
+KEPT = 8  # the row of the package's defaults
 
 
 def measure_levers(
@@ -183,8 +205,9 @@ def measure_levers(
 
     choice = P.conservative_choice
     for _ in range(rounds):
-        for name, scale, threads, backend, plan_all, beside, fast_fit, ssd in LEVERS:
+        for name, scale, threads, backend, plan_all, beside, fast_fit, ssd, par in LEVERS:
             _ssd_pass(pipe).base = ssds[ssd]
+            _parallel_passes(pipe, par)
             pipe.marker_coarse_scale = scale
             pipe.material_beside_size = beside
             _fast_world_fit(fast_fit)
@@ -243,6 +266,13 @@ def _ssd_all_classes(ssd_ort):
 def _ssd_pass(pipe: Pipeline):
     """The default detector's SSD passes (a MultiPassDetector whose `base` is the SSD)."""
     return pipe.detector.ssd  # type: ignore[attr-defined]
+
+
+def _parallel_passes(pipe: Pipeline, on: bool) -> None:
+    """The default detector's zoom passes in a worker thread (detector.parallel_passes) or in turn
+    (the same detections: tests/detect/test_learned.py)."""
+    det = pipe.detector
+    det.config = det.config.model_copy(update={"parallel_passes": on})  # type: ignore[attr-defined]
 
 
 def _fast_world_fit(on: bool) -> None:

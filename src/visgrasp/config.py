@@ -164,6 +164,9 @@ class DetectorConfig(_Cfg):
     # the categories the zoom passes may add (empty: all of the head's); at 640 px the head adds
     # wrong boxes of every other category (R_s 48.8% with the ROI pass itself at 640)
     learned_zoom_categories: list[str] = Field(default_factory=lambda: ["spoon", "fork"])
+    # under learned_policy "union", run the zoom passes in a worker thread beside the head's ROI
+    # pass and the SSD (the same detections as in turn; docs/benchmarks.md, pipeline-latency)
+    parallel_passes: bool = True
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model

@@ -454,12 +454,16 @@ def test_marker_gated_union_runs_the_head_at_its_own_input_size_and_zoom_passes(
     img = np.zeros((100, 300, 3), np.uint8)
     ssd = _Recorder([])
     head = _ScaledRecorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
-    # by default: the ROI pass at the head's own size, then one zoom pass at 640 px on 22 sides
+    # by default: the ROI pass at the head's own size, and one zoom pass at 640 px on 22 sides
+    # (in a worker thread beside it: in either order)
     MarkerGatedUnion(ssd, head, DetectorConfig()).detect(img, marker_corners_px=corners)
-    assert head.long_px == [None, 640] and head.shapes == [(100, 220), (100, 220)]
+    assert sorted(head.long_px, key=str) == [640, None] and head.shapes == [(100, 220)] * 2
     head.long_px.clear(), head.shapes.clear()
     base = DetectorConfig(
-        roi_marker_sides=10, learned_roi_marker_sides=None, learned_zoom_passes=[]
+        roi_marker_sides=10,
+        learned_roi_marker_sides=None,
+        learned_zoom_passes=[],
+        parallel_passes=False,  # the passes in turn: their order below is the config's
     )
     MarkerGatedUnion(ssd, head, base).detect(img, marker_corners_px=corners)
     assert head.long_px == [None]  # the head's own size unless the config names one
@@ -571,3 +575,53 @@ def test_zoom_passes_with_a_head_that_has_no_input_size_are_a_config_error():
     assert "_FixedSizeHead" in str(e.value) and "\n" not in str(e.value)
     # without the zoom the same head is fine
     MarkerGatedUnion(_Recorder([]), _FixedSizeHead(), DetectorConfig(learned_zoom_passes=[]))
+
+
+def test_zoom_passes_in_a_worker_thread_give_the_detections_of_the_passes_in_turn():
+    import threading
+
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    class _Threads(_Recorder):
+        def __init__(self, by_px):
+            super().__init__([])
+            self.by_px, self.threads = by_px, {}
+
+        def detect(self, image_bgr, long_px=None):
+            self.threads[long_px] = threading.current_thread().name
+            return list(self.by_px[long_px])
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    head = _Threads(
+        {
+            None: [Detection(category="cup", bbox_xyxy=(10, 10, 40, 40), score=0.9)],
+            640: [
+                Detection(category="spoon", bbox_xyxy=(50, 20, 60, 80), score=0.6),
+                Detection(
+                    category="fork", bbox_xyxy=(12, 12, 30, 30), score=0.5
+                ),  # in the cup: kept
+                Detection(category="cup", bbox_xyxy=(70, 0, 90, 20), score=0.99),  # not zoom's
+            ],
+        }
+    )
+    ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(0, 60, 30, 95), score=0.8)])
+    cfg = DetectorConfig(
+        roi_marker_sides=10, learned_roi_marker_sides=None, learned_zoom_passes=[(10.0, 640)]
+    )
+    outs, passes = {}, {}
+    for par in (False, True):
+        det = MarkerGatedUnion(ssd, head, cfg.model_copy(update={"parallel_passes": par}))
+        outs[par] = det.detect(img, marker_corners_px=corners)
+        passes[par] = det.last_passes
+        if par:
+            assert head.threads[640] != head.threads[None] == threading.current_thread().name
+        else:
+            assert head.threads[640] == head.threads[None]
+    assert outs[True] == outs[False] and passes[True] == passes[False]
+    assert sorted(d.category for d in outs[True]) == ["bowl", "cup", "fork", "spoon"]
+    # a zoom pass that raises raises in the caller, as in turn
+    head.by_px[640] = None  # list(None): TypeError inside the worker
+    det = MarkerGatedUnion(ssd, head, cfg)
+    with pytest.raises(TypeError):
+        det.detect(img, marker_corners_px=corners)

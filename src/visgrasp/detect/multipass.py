@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
@@ -147,24 +148,39 @@ class MarkerGatedUnion:
         classes = getattr(learned, "classes", None)
         self.head_classes = frozenset(classes) if classes is not None else None
         self.last_passes: list[str] = []  # the SSD's passes, then the head's ("head:roi@0")
+        self._pool: ThreadPoolExecutor | None = None  # the zoom passes' worker, made on first use
 
     def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
         if marker_corners_px is None:
-            dets = self.ssd.detect(image_bgr, marker_corners_px=None)
+            alone = self.ssd.detect(image_bgr, marker_corners_px=None)
             self.last_passes = list(self.ssd.last_passes)
-            return dets
+            return alone
         # with config.learned_policy "head-first" the head's ROI pass runs first, and the SSD's
         # passes (the rotated ones cost most) only when the head keeps no detection there
+        # The zoom passes depend on nothing the other passes find, so under "union" they run in
+        # a worker thread beside the head's ROI pass and the SSD (ONNX Runtime and cv2.dnn release
+        # the GIL; each pass keeps its own state); their results are pooled exactly as in turn.
+        union = self.config.learned_policy == "union"
+        pending = None
+        if self.zooms and union and self.config.parallel_passes:
+            pending = self._worker().submit(self._zoom_raw, image_bgr, marker_corners_px)
         head = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
         head_passes = [f"head:{p}" for p in self.learned.last_passes]
+        dets: list[Detection] | None = None
+        if pending is not None:
+            dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
         if self.zooms:
+            raw = (
+                pending.result()
+                if pending is not None
+                else self._zoom_raw(image_bgr, marker_corners_px)
+            )
             zoomed = [head]
             only = self.config.learned_zoom_categories
             # what the ROI pass already found of the zoom's categories: a zoom box mostly inside
             # one of these is that object again, often only a part of it (a spoon's bowl)
             seen = [h for h in head if not only or h.category in only]
-            for k, z in enumerate(self.zooms):
-                zd = z.detect(image_bgr, marker_corners_px=marker_corners_px)
+            for k, (z, zd) in enumerate(zip(self.zooms, raw)):
                 zd = [d for d in zd if not only or d.category in only]
                 zd = [d for d in zd if not any(_inside(d, s) for s in seen)]
                 zoomed.append(zd)
@@ -173,7 +189,8 @@ class MarkerGatedUnion:
         if self.config.learned_policy == "head-first" and head:
             self.last_passes = head_passes
             return head
-        dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
+        if dets is None:
+            dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
         self.last_passes = list(self.ssd.last_passes) + head_passes
         if self.config.learned_relabel_unknown and self.head_classes is not None:
             dets = relabel_unknown(dets, head, self.head_classes, self.config.nms_iou)
@@ -184,6 +201,15 @@ class MarkerGatedUnion:
         if self.config.cross_class_iou is not None:
             out = cross_class_suppress(out, self.config.cross_class_iou)
         return out
+
+    def _zoom_raw(self, image_bgr: np.ndarray, marker_corners_px) -> list[list[Detection]]:
+        """Each zoom pass's detections, in the order of ``learned_zoom_passes``."""
+        return [z.detect(image_bgr, marker_corners_px=marker_corners_px) for z in self.zooms]
+
+    def _worker(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visgrasp-zoom")
+        return self._pool
 
 
 def cross_class_suppress(dets: list[Detection], min_iou: float) -> list[Detection]:
