@@ -10,7 +10,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import tempfile
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from .errors import WeightsFileError, require
 
@@ -40,6 +45,50 @@ def file_sha256(path: str | Path) -> str:
         while block := fh.read(1 << 20):
             h.update(block)
     return h.hexdigest()
+
+
+@contextmanager
+def staged_onnx(folder: Path, key: str) -> Iterator[str]:
+    """A temporary file in `folder` for the export of `key`. When the block ends without an error
+    it becomes `folder/key.onnx` in one step (readable like any file of the user's cache);
+    otherwise it is removed and the error goes on. A reader sees no file or the whole one."""
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".onnx", dir=folder)
+    os.close(fd)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; the cache is an ordinary user folder
+        os.replace(tmp, folder / f"{key}.onnx")
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def torch_export(
+    torch: Any,
+    module: Any,
+    example: Any,
+    path: str,
+    opset: int,
+    input_names: list[str],
+    output_names: list[str],
+    dynamic_axes: dict | None = None,
+) -> None:
+    """`torch.onnx.export` of `module` on `example` to `path` with the TorchScript exporter (no
+    grad; its deprecation notes silenced). `torch` is the caller's module: this floor never
+    imports it."""
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            module,
+            example,
+            path,
+            dynamo=False,
+            opset_version=opset,
+            input_names=input_names,
+            output_names=output_names,
+            dynamic_axes=dynamic_axes,
+        )
 
 
 def write_json_atomic(path: Path, data: dict) -> None:

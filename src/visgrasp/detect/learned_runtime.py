@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
-import tempfile
 import threading
 from pathlib import Path
 from typing import Any
@@ -78,7 +76,6 @@ def export(trunk, head, meta: dict, key: str) -> Path:
     the entry (ONNX file, then the JSON whose presence marks it complete). Returns the ONNX path."""
     torch = require("torch", "material", PURPOSE)
     folder = C.cache_dir(SUBDIR)
-    folder.mkdir(parents=True, exist_ok=True)
     onnx_path, meta_path = folder / f"{key}.onnx", folder / f"{key}.json"
 
     module_base: Any = torch.nn.Module  # torch is imported at run time (no stubs to check)
@@ -93,24 +90,18 @@ def export(trunk, head, meta: dict, key: str) -> Path:
             return torch.sigmoid(heat), size, off
 
     net = Whole().eval()
-    fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".onnx", dir=folder)
-    os.close(fd)
-    try:
-        import warnings
-
-        dyn = {0: "batch", 2: "h", 3: "w"}
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notes
-            torch.onnx.export(
-                net,
-                torch.zeros(1, 3, 224, 384),
-                tmp,
-                dynamo=False,
-                opset_version=OPSET,
-                input_names=["image"],
-                output_names=list(OUTPUTS),
-                dynamic_axes={"image": dyn, **{n: dyn for n in OUTPUTS}},
-            )
+    dyn = {0: "batch", 2: "h", 3: "w"}
+    with C.staged_onnx(folder, key) as tmp:
+        C.torch_export(
+            torch,
+            net,
+            torch.zeros(1, 3, 224, 384),
+            tmp,
+            OPSET,
+            ["image"],
+            list(OUTPUTS),
+            {"image": dyn, **{n: dyn for n in OUTPUTS}},
+        )
         sess = C.session(tmp, purpose=PURPOSE)
         diff = 0.0
         for x in probe_inputs():
@@ -125,11 +116,6 @@ def export(trunk, head, meta: dict, key: str) -> Path:
             raise DetectionError(
                 f"the ONNX export of the detector differs from torch by {diff:.2g}"
             )
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; the cache is an ordinary user folder
-        os.replace(tmp, onnx_path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     info = {
         "meta": {k: meta[k] for k in META_KEYS},
         "onnx_sha256": C.file_sha256(onnx_path),

@@ -23,9 +23,7 @@ import hashlib
 import json
 import logging
 import math
-import os
 import re
-import tempfile
 import threading
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -704,24 +702,11 @@ def export(
     module = _torch_module(steps, priors, len(ids))
     out_name = net.getUnconnectedOutLayersNames()[0]
     folder = C.cache_dir(SUBDIR)
-    folder.mkdir(parents=True, exist_ok=True)
     onnx_path, meta_path = folder / f"{key}.onnx", folder / f"{key}.json"
-    fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".onnx", dir=folder)
-    os.close(fd)
-    try:
-        import warnings
-
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notes
-            torch.onnx.export(
-                module,
-                torch.zeros(1, 3, h, w),
-                tmp,
-                dynamo=False,
-                opset_version=OPSET,
-                input_names=["blob"],
-                output_names=["boxes", "scores"],
-            )
+    with C.staged_onnx(folder, key) as tmp:
+        C.torch_export(
+            torch, module, torch.zeros(1, 3, h, w), tmp, OPSET, ["blob"], ["boxes", "scores"]
+        )
         sess = C.session(tmp, DEFAULT_THREADS, PURPOSE)
         diff = 0.0
         for img in probe_images():
@@ -751,11 +736,6 @@ def export(
             bad = match_rows(only_classes(np.asarray(ref_rows), ids), rows, PROBE_MIN_SCORE)
             if bad is not None:
                 raise DetectionError(f"the ONNX export of the SSD gives other detections: {bad}")
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; the cache is an ordinary user folder
-        os.replace(tmp, onnx_path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     info = {
         "params": asdict(spec.params),
         "class_ids": ids,

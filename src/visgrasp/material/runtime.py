@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
-import tempfile
 import threading
 from dataclasses import asdict
 from pathlib import Path
@@ -120,25 +118,18 @@ def export(
     check that ONNX Runtime gives torch's probabilities, and return the ONNX path."""
     torch = clf.torch
     size = clf.input_size
-    out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path, meta_path = out_dir / f"{key}.onnx", out_dir / f"{key}.json"
-    fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".onnx", dir=out_dir)
-    os.close(fd)
-    try:
-        import warnings
-
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notes
-            torch.onnx.export(
-                clf.net.eval(),
-                torch.zeros(1, 3, size, size),
-                tmp,
-                dynamo=False,
-                opset_version=OPSET,
-                input_names=["input"],
-                output_names=["logits"],
-                dynamic_axes={"input": {0: "batch"}, "logits": {0: "batch"}},
-            )
+    with C.staged_onnx(out_dir, key) as tmp:
+        C.torch_export(
+            torch,
+            clf.net.eval(),
+            torch.zeros(1, 3, size, size),
+            tmp,
+            OPSET,
+            ["input"],
+            ["logits"],
+            {"input": {0: "batch"}, "logits": {0: "batch"}},
+        )
         x = _probe_inputs(size)
         with torch.inference_mode():
             ref = clf.net(torch.from_numpy(x)).numpy().astype(np.float64)
@@ -148,11 +139,6 @@ def export(
         )
         if not diff <= MAX_PROB_DIFF:
             raise MaterialError(f"the ONNX export differs from torch by {diff:.2g} in probability")
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; the cache is an ordinary user folder
-        os.replace(tmp, onnx_path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     meta = {
         "meta": asdict(clf.meta),
         "source": clf.source,
