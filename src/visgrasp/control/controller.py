@@ -84,7 +84,7 @@ class ControllerConfig(BaseModel):
     )  # at most one step per interval (SEA settling)
     # Vision mode sizes the steps to the plan instead (force_step_n then also bounds them): the
     # first step of a slip adds at most this fraction of the plan's largest contact force (the
-    # thumb's in an opposed grasp, shared out over the opposed fingertips; 0.1 until session 5
+    # thumb's in an opposed grasp, shared out over the opposed fingertips; 0.1 until 2026-12-22
     # let a light object planned too light slide out before the force caught up) ...
     plan_step_fraction: float = Field(0.5, gt=0, le=1)
     # ... and at most this fraction of the headroom between the start and the ceiling.
