@@ -34,3 +34,23 @@ def test_a_failed_export_leaves_nothing_and_keeps_the_old_entry(tmp_path):
         with C.staged_onnx(tmp_path, "k2"):
             raise KeyboardInterrupt
     assert sorted(p.name for p in tmp_path.iterdir()) == ["k1.onnx"]
+
+
+def test_finishing_an_entry_records_the_file_and_old_entries_are_evicted(tmp_path):
+    import json
+
+    for i in range(3):
+        (tmp_path / f"k{i}.onnx").write_bytes(b"x" * (i + 1))
+        out = C.finish_entry(tmp_path, f"k{i}", {"max_diff": 0.5}, "9.9")
+        assert out == tmp_path / f"k{i}.onnx"
+        os.utime(tmp_path / f"k{i}.json", (i, i))  # k0 oldest
+    data = json.loads((tmp_path / "k2.json").read_text())
+    assert data == {
+        "max_diff": 0.5,
+        "onnx_sha256": C.file_sha256(tmp_path / "k2.onnx"),
+        "onnx_bytes": 3,
+        "torch": "9.9",
+    }
+    C.evict(tmp_path, keep=2)  # the least recently used entry goes, its ONNX file with it
+    assert sorted(p.name for p in tmp_path.glob("*.json")) == ["k1.json", "k2.json"]
+    assert not (tmp_path / "k0.onnx").exists()

@@ -91,6 +91,22 @@ def torch_export(
         )
 
 
+def finish_entry(folder: Path, key: str, info: dict, torch_version: str) -> Path:
+    """Complete the entry of `folder/key.onnx`: its JSON is `info` plus the file's sha256 and size
+    and the torch that exported it, written last (its presence marks the entry complete); then
+    the least recently used entries beyond MAX_CACHED go. Returns the ONNX path."""
+    onnx_path = folder / f"{key}.onnx"
+    data = {
+        **info,
+        "onnx_sha256": file_sha256(onnx_path),
+        "onnx_bytes": onnx_path.stat().st_size,
+        "torch": torch_version,
+    }
+    write_json_atomic(folder / f"{key}.json", data)
+    evict(folder)
+    return onnx_path
+
+
 def write_json_atomic(path: Path, data: dict) -> None:
     """Write `data` to `path` so that a reader sees the old file or the whole new one."""
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.json")

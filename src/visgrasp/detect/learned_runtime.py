@@ -76,7 +76,6 @@ def export(trunk, head, meta: dict, key: str) -> Path:
     the entry (ONNX file, then the JSON whose presence marks it complete). Returns the ONNX path."""
     torch = require("torch", "material", PURPOSE)
     folder = C.cache_dir(SUBDIR)
-    onnx_path, meta_path = folder / f"{key}.onnx", folder / f"{key}.json"
 
     module_base: Any = torch.nn.Module  # torch is imported at run time (no stubs to check)
 
@@ -116,16 +115,8 @@ def export(trunk, head, meta: dict, key: str) -> Path:
             raise DetectionError(
                 f"the ONNX export of the detector differs from torch by {diff:.2g}"
             )
-    info = {
-        "meta": {k: meta[k] for k in META_KEYS},
-        "onnx_sha256": C.file_sha256(onnx_path),
-        "onnx_bytes": onnx_path.stat().st_size,
-        "max_diff": diff,
-        "torch": torch.__version__,
-    }
-    C.write_json_atomic(meta_path, info)
-    C.evict(folder)
-    return onnx_path
+    info = {"meta": {k: meta[k] for k in META_KEYS}, "max_diff": diff}
+    return C.finish_entry(folder, key, info, torch.__version__)
 
 
 def available(backend: str) -> bool:

@@ -702,7 +702,6 @@ def export(
     module = _torch_module(steps, priors, len(ids))
     out_name = net.getUnconnectedOutLayersNames()[0]
     folder = C.cache_dir(SUBDIR)
-    onnx_path, meta_path = folder / f"{key}.onnx", folder / f"{key}.json"
     with C.staged_onnx(folder, key) as tmp:
         C.torch_export(
             torch, module, torch.zeros(1, 3, h, w), tmp, OPSET, ["blob"], ["boxes", "scores"]
@@ -742,14 +741,9 @@ def export(
         "input_wh": list(in_wh),
         "swap_rb": swap_rb,
         "source": str(graph),
-        "onnx_sha256": C.file_sha256(onnx_path),
-        "onnx_bytes": onnx_path.stat().st_size,
         "max_diff": diff,
-        "torch": torch.__version__,
     }
-    C.write_json_atomic(meta_path, info)
-    C.evict(folder)
-    return onnx_path
+    return C.finish_entry(folder, key, info, torch.__version__)
 
 
 def _decode_np(loc: np.ndarray, priors: np.ndarray) -> np.ndarray:

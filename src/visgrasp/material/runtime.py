@@ -118,7 +118,6 @@ def export(
     check that ONNX Runtime gives torch's probabilities, and return the ONNX path."""
     torch = clf.torch
     size = clf.input_size
-    onnx_path, meta_path = out_dir / f"{key}.onnx", out_dir / f"{key}.json"
     with C.staged_onnx(out_dir, key) as tmp:
         C.torch_export(
             torch,
@@ -139,17 +138,8 @@ def export(
         )
         if not diff <= MAX_PROB_DIFF:
             raise MaterialError(f"the ONNX export differs from torch by {diff:.2g} in probability")
-    meta = {
-        "meta": asdict(clf.meta),
-        "source": clf.source,
-        "onnx_sha256": _file_sha256(onnx_path),
-        "onnx_bytes": onnx_path.stat().st_size,
-        "max_prob_diff": diff,
-        "torch": torch.__version__,
-    }
-    C.write_json_atomic(meta_path, meta)  # the json last: its presence means the entry is complete
-    C.evict(out_dir)
-    return onnx_path
+    info = {"meta": asdict(clf.meta), "source": clf.source, "max_prob_diff": diff}
+    return C.finish_entry(out_dir, key, info, torch.__version__)
 
 
 def _cached(folder: Path, key: str) -> tuple[Path, CheckpointMeta] | None:
