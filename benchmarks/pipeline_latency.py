@@ -23,6 +23,7 @@ import sys
 import time
 from importlib import resources
 from pathlib import Path
+from typing import NamedTuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -64,135 +65,87 @@ def _planned_all(*args, **kw):
     return mat, weight, plan.force_cap_n
 
 
-# (name, marker coarse-to-fine scale, OpenCV + torch threads, material backend, the weight
-# stage plans every material first, the material classified beside the size stage, the world fit's
-# fast paths, where the COCO SSD runs, the head's zoom passes in a worker thread beside its other
-# passes); each row is measured against the one above it
-LEVERS = [
-    (
-        "full-frame marker search, material on torch, default threads (before)",
-        None,
-        None,
-        "torch",
-        True,
-        False,
-        False,
-        "cv2",
-        False,
-    ),
-    (
-        "+ marker found on the frame at 1/2, read at full resolution",
-        0.5,
-        None,
-        "torch",
-        True,
-        False,
-        False,
-        "cv2",
-        False,
-    ),
-    (
-        "+ material classifier on ONNX Runtime (1 thread)",
-        0.5,
-        None,
-        "onnxruntime",
-        True,
-        False,
-        False,
-        "cv2",
-        False,
-    ),
-    (
-        "+ weight stage: the conservative material without a plan per material",
-        0.5,
-        None,
-        "onnxruntime",
-        False,
-        False,
-        False,
-        "cv2",
-        False,
-    ),
-    (
-        "+ material classified in a worker thread beside the size stage",
-        0.5,
-        None,
-        "onnxruntime",
-        False,
-        True,
-        False,
-        "cv2",
-        False,
-    ),
-    (
-        "+ world fit: stacked disc tests, axis search stopped once its comparisons are "
-        "settled, 4 bisection steps per batch",
-        0.5,
-        None,
-        "onnxruntime",
-        False,
-        True,
-        True,
-        "cv2",
-        False,
-    ),
-    (
-        "+ COCO SSD on ONNX Runtime (2 threads; its graph rebuilt from cv2.dnn's weights), all "
-        "91 classes scored",
-        0.5,
-        None,
-        "onnxruntime",
-        False,
-        True,
-        True,
-        "onnxruntime-all",
-        False,
-    ),
-    (
-        "+ the SSD's class predictors cut to the 13 classes of the grasp categories",
-        0.5,
-        None,
-        "onnxruntime",
-        False,
-        True,
-        True,
-        "onnxruntime",
-        False,
-    ),
-    (
-        "+ the head's cutlery zoom pass in a worker thread beside its ROI pass and the SSD",
-        0.5,
-        None,
-        "onnxruntime",
-        False,
-        True,
-        True,
-        "onnxruntime",
-        True,
-    ),
-    (
-        "+ marker found on the frame at 1/4 (not 1/2)",
-        0.25,
-        None,
-        "onnxruntime",
-        False,
-        True,
-        True,
-        "onnxruntime",
-        True,
-    ),
-    (
-        "+ one thread for OpenCV (and torch)",
-        0.5,
-        1,
-        "onnxruntime",
-        False,
-        True,
-        True,
-        "onnxruntime",
-        True,
-    ),
-]
+class Lever(NamedTuple):
+    """One row of the lever table: the pipeline's settings while it is measured."""
+
+    name: str
+    scale: float | None  # the marker's coarse-to-fine search scale (None: the full frame)
+    threads: int | None  # OpenCV + torch threads (None: their defaults)
+    backend: str  # the material classifier's backend
+    plan_all: bool  # the weight stage plans every material first
+    beside: bool  # the material classified in a worker thread beside the size stage
+    fast_fit: bool  # the world fit's fast paths
+    ssd: str  # where the COCO SSD runs (a key of the SSD table below)
+    parallel: bool  # the head's zoom passes in a worker thread beside its other passes
+
+
+def _levers() -> list[Lever]:
+    """Each row measured against the one above it, and written as what it changes of it."""
+    rows = [
+        Lever(
+            name="full-frame marker search, material on torch, default threads (before)",
+            scale=None,
+            threads=None,
+            backend="torch",
+            plan_all=True,
+            beside=False,
+            fast_fit=False,
+            ssd="cv2",
+            parallel=False,
+        )
+    ]
+    steps: list[dict] = [
+        dict(
+            name="+ marker found on the frame at 1/2, read at full resolution",
+            scale=0.5,
+        ),
+        dict(
+            name="+ material classifier on ONNX Runtime (1 thread)",
+            backend="onnxruntime",
+        ),
+        dict(
+            name="+ weight stage: the conservative material without a plan per material",
+            plan_all=False,
+        ),
+        dict(
+            name="+ material classified in a worker thread beside the size stage",
+            beside=True,
+        ),
+        dict(
+            name="+ world fit: stacked disc tests, axis search stopped once its comparisons are "
+            "settled, 4 bisection steps per batch",
+            fast_fit=True,
+        ),
+        dict(
+            name="+ COCO SSD on ONNX Runtime (2 threads; its graph rebuilt from cv2.dnn's weights), "
+            "all 91 classes scored",
+            ssd="onnxruntime-all",
+        ),
+        dict(
+            name="+ the SSD's class predictors cut to the 13 classes of the grasp categories",
+            ssd="onnxruntime",
+        ),
+        dict(
+            name="+ the head's cutlery zoom pass in a worker thread beside its ROI pass and the "
+            "SSD",
+            parallel=True,
+        ),
+        dict(
+            name="+ marker found on the frame at 1/4 (not 1/2)",
+            scale=0.25,
+        ),
+        dict(
+            name="+ one thread for OpenCV (and torch)",
+            scale=0.5,  # against the package's 1/2, not the row above's 1/4
+            threads=1,
+        ),
+    ]
+    for step in steps:
+        rows.append(rows[-1]._replace(**step))
+    return rows
+
+
+LEVERS = _levers()
 KEPT = 8  # the row of the package's defaults
 
 
