@@ -16,10 +16,11 @@ import cv2
 import numpy as np
 import pytest
 
+from visgrasp.detect.occlusion import box_iou as iou
 from visgrasp.errors import ConfigError
 from visgrasp.pipeline import Pipeline
 from visgrasp.records import Detection, ImuReading, ObjectSize
-from visgrasp.stream import SizeFusion, StreamFrame, StreamOptions, iou
+from visgrasp.stream import SizeFusion, StreamFrame, StreamOptions
 
 HALF = dict(width=640, height=360, fx=592.0, fy=624.5, cx=320.0, cy=180.0)
 N_FRAMES = 8

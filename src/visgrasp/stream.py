@@ -132,9 +132,6 @@ class StreamOptions:
             )
 
 
-iou = box_iou  # the detector's own (detect/occlusion.py); kept under this name for callers
-
-
 class SizeFusion:
     """Inverse-variance fusion of per-view sizes (width and height separately).
 
@@ -205,7 +202,7 @@ class _Track:
         """Whether a detection is of this track's object: the same category overlapping the box
         the track had on that frame (``box_then``) by ``same_track_iou``, or any category
         overlapping it by ``relabel_iou`` (the detector relabelling the same object)."""
-        overlap = iou(target.bbox_xyxy, box_then)
+        overlap = box_iou(target.bbox_xyxy, box_then)
         if target.category == self.category:
             return overlap >= opt.same_track_iou
         return overlap >= opt.relabel_iou
