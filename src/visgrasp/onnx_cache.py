@@ -7,7 +7,6 @@ this module only knows where entries live, how they are written safely and how t
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
@@ -18,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import WeightsFileError, require
+from .weights import sha256_of
 
 ENV_CACHE = "VISGRASP_CACHE_DIR"
 """Environment variable naming the folder of cached exports (default: ~/.cache/visgrasp)."""
@@ -39,12 +39,8 @@ def cache_dir(sub: str = "") -> Path:
     return root / sub if sub else root
 
 
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(1 << 20):
-            h.update(block)
-    return h.hexdigest()
+file_sha256 = sha256_of
+"""Hex sha256 of a file (`visgrasp.weights.sha256_of`): what the entries key exports by."""
 
 
 @contextmanager
