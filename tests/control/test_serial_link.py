@@ -33,8 +33,9 @@ def exchange(b, value=1.0, n=1, period_s=0.0):
 def test_pty_handshake_and_grasp_with_the_controller(emulator):
     emu = emulator("--object", "wine glass")
     assert emu.path.startswith("/dev/pts/")
-    # Generous watchdogs: this test is about the link, and the test machine may be loaded.
-    with SerialBackend(emu.url, link_timeout_ms=500) as b:
+    # Generous watchdogs and reply timeout: this test is about the link, and the test machine may
+    # be loaded (at load > 10 the emulator's reply missed the default 20 ms and was re-sent).
+    with SerialBackend(emu.url, timeout_s=0.5, link_timeout_ms=500) as b:
         caps = b.capabilities
         assert (
             caps.n_actuators == 7
