@@ -102,9 +102,10 @@ def _bowl(rng):
 SHAPES = (_cup, _bottle, _wine_glass, _bowl)
 
 
-def _exact_scene(rng, table_free: bool):
+def _exact_scene(rng, table_below_cm: tuple[float, float]):
     """(category, mask, true (w, h), marker corners, rvec, tvec, imu, world up, true horizontal
-    distance camera -> object axis) of one exact scene, or None."""
+    distance camera -> object axis, table below the marker's centre) of one exact scene, or None.
+    The table lies uniformly ``table_below_cm`` below the marker's centre."""
     pitch = rng.uniform(15.0, 50.0)
     up = level_camera_up(pitch)
     mu, mv = rng.uniform(0.55, 0.72) * CAM.width, rng.uniform(0.5, 0.68) * CAM.height
@@ -121,7 +122,8 @@ def _exact_scene(rng, table_free: bool):
     R = np.column_stack([x, np.cross(z, x), z])
     R = cv2.Rodrigues(x * math.radians(rng.uniform(-10, 10)))[0] @ R
     rvec = cv2.Rodrigues(R)[0].ravel()
-    table = float(t_m @ up) - (rng.uniform(0.0, 15.0) if table_free else rng.uniform(1.5, 5.0))
+    below = rng.uniform(*table_below_cm)
+    table = float(t_m @ up) - below
     if rng.random() < 0.2:
         cat, r = "sports ball", rng.uniform(3.0, 6.0)
         half, true = r, (2 * r, 2 * r)
@@ -144,20 +146,34 @@ def _exact_scene(rng, table_free: bool):
     corners = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + t_m
     px = CAM.project(corners) + rng.normal(0.0, 0.2, (4, 2))
     axis_cm = float(np.hypot(along, lateral))  # the axis (a ball's centre) from the camera, level
-    return cat, mask, true, px, rvec, t_m, imu_for_marker(rvec, pitch), up, axis_cm
+    return cat, mask, true, px, rvec, t_m, imu_for_marker(rvec, pitch), up, axis_cm, below
 
 
-def run_exact(n: int, seed: int, table_free: bool, sizing: SizingConfig | None = None) -> dict:
-    rng = np.random.default_rng([seed, int(table_free)])
+TABLE_ON = (1.5, 5.0)  # the glove resting on or hovering just above the table
+TABLE_FREE = (0.0, 15.0)
+
+
+def run_exact(
+    n: int,
+    seed: int,
+    table_below_cm: tuple[float, float] = TABLE_ON,
+    sizing: SizingConfig | None = None,
+    stream: int | None = None,
+) -> dict:
+    """The exact rows' figures on ``n`` scenes; ``stream`` picks the random stream (default: 0 for
+    the table at TABLE_ON, 1 otherwise, the streams the two families have always used)."""
+    if stream is None:
+        stream = 0 if tuple(table_below_cm) == TABLE_ON else 1
+    rng = np.random.default_rng([seed, stream])
     sizer = ArucoSizer(ArucoConfig(), CAM, sizing or SizingConfig())
     ape, by_cat, up_err, pose_bad, amb, fails, times = [], defaultdict(list), [], 0, 0, 0, []
     ape_true_depth = []
     done = 0
     while done < n:
-        sc = _exact_scene(rng, table_free)
+        sc = _exact_scene(rng, table_below_cm)
         if sc is None:
             continue
-        cat, mask, true, px, rvec, t_m, imu, up, axis_cm = sc
+        cat, mask, true, px, rvec, t_m, imu, up, axis_cm, _below = sc
         done += 1
         try:
             mk = sizer.pose_from_corners(px, 0, imu=imu)
@@ -239,12 +255,12 @@ def main() -> int:
     niceness = os.nice(0)
 
     ex = {}
-    for label, free, sizing in (
-        ("table 1.5-5 cm below the marker", False, None),
-        ("table free (0-15 cm below), support cue on", True, None),
-        ("table free, support cue off", True, SizingConfig(support_below_marker_cm=None)),
+    for label, table, sizing in (
+        ("table 1.5-5 cm below the marker", TABLE_ON, None),
+        ("table free (0-15 cm below), support cue on", TABLE_FREE, None),
+        ("table free, support cue off", TABLE_FREE, SizingConfig(support_below_marker_cm=None)),
     ):
-        ex[label] = run_exact(args.n_exact, args.seed, free, sizing)
+        ex[label] = run_exact(args.n_exact, args.seed, table, sizing)
         print(label, ex[label], flush=True)
     rd = run_render(args.n_render, args.seed, args.cache)
     for k, r in rd["results"].items():
