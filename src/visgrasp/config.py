@@ -340,11 +340,14 @@ class SizingConfig(_Cfg):
     world_fit_boxes: bool = False  # also fit a bbox (as a rectangle silhouette: a cylinder)
     # the object's axis stands within this many cm of the marker's horizontal range (uniform)
     object_depth_bound_cm: float = Field(5.0, ge=0.0)
-    # The support (table) lies this far below the marker's centre (cm, a uniform range): the glove
-    # rests on or hovers just above the table the object stands on. The object's lowest point on
-    # that plane bounds its depth a second time; the two bounds are intersected (when they do not
-    # overlap the support is ignored, with a note). None: no support-plane cue.
+    # The support (table) lies this far below the marker's centre (cm, a uniform range) when the
+    # glove rests on or hovers just above the table the object stands on, with probability
+    # support_weight; otherwise anywhere in support_other_below_marker_cm (the hand held above
+    # it). The object's lowest point on that plane narrows its depth within the bound above
+    # (`detect.sizing.depth_from_support`). None: no support-plane cue.
     support_below_marker_cm: tuple[float, float] | None = (1.5, 5.0)
+    support_other_below_marker_cm: tuple[float, float] | None = (0.0, 30.0)
+    support_weight: float = Field(0.5, ge=0.0, le=1.0)
     # without an IMU the glasses' pitch is the config's, known to about this much (1 sigma, deg)
     no_imu_pitch_std_deg: float = Field(10.0, ge=0.0)
     # an upright fit that explains less of the mask than this is rejected (a lying bottle)
