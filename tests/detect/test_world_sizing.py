@@ -303,3 +303,65 @@ def test_a_bowls_hidden_foot_is_not_put_too_deep():
     err = np.asarray(ratios) - 1.0
     assert abs(float(np.mean(err))) < 0.03  # no bias either way
     assert float(np.mean(np.abs(err))) < 0.065
+
+
+# ------------------------------------------------------------------ the support cue and the depth
+def _support(weight=0.5, other=(0.0, 30.0)):
+    from visgrasp.detect.sizing import SupportPrior
+
+    return SupportPrior((1.5, 5.0), other, weight)
+
+
+def _below(d, d0=40.0, base=-30.0, marker_up=-25.0):
+    """Height of the support below the marker's centre when the object is at distance d."""
+    return marker_up - base * d / d0
+
+
+def test_a_support_the_bound_fully_allows_puts_the_object_on_it():
+    from visgrasp.detect.sizing import depth_from_support
+
+    # marker 25 cm below the eyes, the object's lowest point 30 cm below at the marker's range:
+    # the table 5 cm below the marker; the resting range 1.5-5 cm is d in [35.3, 40]
+    d, sd, note = depth_from_support(40.0, -30.0, -25.0, 5.0, _support(weight=1.0, other=None))
+    assert note is None and 1.5 <= _below(d) <= 5.0
+    assert sd < 10 / math.sqrt(12)  # narrower than the bound alone
+    # a resting range that is likelier than the other one still wins where both are possible
+    d2, _, _ = depth_from_support(40.0, -30.0, -25.0, 5.0, _support())
+    assert 1.5 <= _below(d2) <= 5.0
+
+
+def test_the_support_cue_pulls_less_where_it_allows_less_of_the_bound():
+    from visgrasp.detect.sizing import depth_from_support
+
+    # the lowest point 24.4 cm below the eyes at the marker's range: the resting range allows
+    # only d in [43.5, 45] of the bound [35, 45]; taken as certain the object goes there, weighed
+    # against the hand held anywhere above the table it stays nearer the marker's range
+    base = -26.5 * 40.0 / 43.5
+    sure, sd_sure, _ = depth_from_support(40.0, base, -25.0, 5.0, _support(1.0, None))
+    mixed, sd_mixed, note = depth_from_support(40.0, base, -25.0, 5.0, _support())
+    assert note is None
+    assert 43.5 <= sure <= 45.0
+    assert 40.0 < mixed < sure
+    assert sd_mixed > sd_sure
+
+
+def test_a_support_beyond_the_bound_is_ignored_with_a_note_and_the_depth_stays_bounded():
+    from visgrasp.detect.sizing import depth_from_support
+
+    # the lowest point far below the marker (a hand held high): no d in the bound puts the
+    # table 1.5-5 cm below the marker
+    d, sd, note = depth_from_support(40.0, -60.0, -25.0, 5.0, _support())
+    assert note is not None and "ignored" in note
+    assert 35.0 <= d <= 45.0 and sd > 0
+    # no support cue at all: the marker's range, the bound's uniform sigma
+    d0, sd0, n0 = depth_from_support(40.0, -60.0, -25.0, 5.0, None)
+    assert (d0, n0) == (40.0, None) and sd0 == pytest.approx(10 / math.sqrt(12))
+
+
+def test_the_object_cannot_stand_above_the_hand():
+    from visgrasp.detect.sizing import depth_from_support
+
+    # at the marker's range the object's lowest point would be 1 cm above the marker's centre;
+    # only farther than 41.7 cm is the table below the hand
+    d, _, note = depth_from_support(40.0, -24.0, -25.0, 5.0, _support(weight=0.0))
+    assert _below(d, base=-24.0) >= 0.0 and 41.6 < d <= 45.0 and note is None

@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -27,6 +28,76 @@ from .world_fit import (
     measure_mask,
     prepare_mask,
 )
+
+
+@dataclass(frozen=True)
+class SupportPrior:
+    """Where the support the object stands on lies below the marker's centre (cm, positive down):
+    ``resting`` (uniform) with probability ``weight`` (the glove rests on or hovers just above that
+    table), else ``other`` (uniform: the hand held anywhere above it)."""
+
+    resting: tuple[float, float]
+    other: tuple[float, float] | None
+    weight: float
+
+
+def depth_from_support(
+    d0_cm: float,
+    base_cm: float,
+    marker_up_cm: float,
+    bound_cm: float,
+    support: SupportPrior | None,
+    n: int = 401,
+) -> tuple[float, float, str | None]:
+    """The object's horizontal distance (cm), its 1-sigma and a note (or None), from the marker's
+    range ``d0_cm`` (the object within +-``bound_cm`` of it, uniform) and the support prior.
+
+    A silhouette fixes the object up to a scale about the camera: at distance d its lowest point
+    is ``base_cm`` * d / d0 along world up (camera at 0), i.e. below(d) = marker_up - base * d / d0
+    below the marker's centre, and nothing in the image says which d is right. The support prior
+    is a density over that height: a mixture of the resting range (weight w) and the other range
+    (1 - w), so the image says how far to trust the resting range only through how much of the
+    depth bound each range allows. The depth is the one that minimises the expected relative error
+    of the area (d^2) under that posterior, its 1-sigma the posterior's. Where the resting range
+    does not overlap the bound at all the result is that of the other range alone (with a note).
+    """
+    lo, hi = d0_cm - bound_cm, d0_cm + bound_cm
+    if support is None or not base_cm < 0 or bound_cm <= 0:
+        return d0_cm, (hi - lo) / math.sqrt(12.0), None
+    d = np.linspace(lo, hi, n)
+    below = marker_up_cm - base_cm * d / d0_cm
+
+    def density(rng: tuple[float, float] | None) -> np.ndarray:
+        if rng is None:
+            return np.zeros_like(d)
+        a, b = sorted(map(float, rng))
+        inside = (below >= a) & (below <= b)
+        return inside / max(b - a, 1e-6)
+
+    rest = density(support.resting)
+    p = support.weight * rest + (1.0 - support.weight) * density(support.other)
+    note = None
+    s_lo, s_hi = support.resting
+    if not rest.any():
+        shift = 0.5 * (s_lo + s_hi) - float(np.interp(d0_cm, d, below))
+        note = (
+            f"the support plane ({s_lo:g}-{s_hi:g} cm below the marker) would put the object "
+            f"{shift / abs(base_cm / d0_cm):+.0f} cm off the marker's range, beyond the "
+            f"{bound_cm:g} cm bound: the support is ignored"
+        )
+    if not p.any():  # no support range is consistent with the bound: the bound alone
+        return d0_cm, (hi - lo) / math.sqrt(12.0), note
+    p = p / p.sum()
+    # the d minimising the expected |area / true area - 1| = |d^2 / d_true^2 - 1|: the median of
+    # the posterior weighted by 1 / d_true^2
+    q = p / (d * d)
+    q = q / q.sum()
+    c = np.cumsum(q)
+    best = float(np.interp(0.5, c - 0.5 * q, d))
+    mean = float(p @ d)
+    sd = math.sqrt(max(float(p @ (d - mean) ** 2), 0.0))
+    return best, max(sd, (hi - lo) / (n - 1)), note
+
 
 WORLD_POSE_MARGIN = (
     0.004  # unexplained share of the mask by which one IPPE pose must beat the other
@@ -335,26 +406,16 @@ class ArucoSizer(MarkerDetector):
         def placed(up_v, t_v):
             """The fit at the depth both bounds allow: (fit, 1-sigma of the depth, note or None)."""
             f0 = fit(up_v, t_v)
-            d0, b = f0.depth_cm, sz.object_depth_bound_cm
-            lo, hi = d0 - b, d0 + b
-            note = None
+            d0 = f0.depth_cm
+            support = None
             if sz.support_below_marker_cm is not None and f0.base_height_cm < -1e-3:
-                zm = float(t_v @ up_v)
-                s_lo, s_hi = sz.support_below_marker_cm
-                # the lowest point at depth d is at base * d / d0; it must lie on the support
-                p_lo, p_hi = sorted(
-                    ((zm - s_lo) * d0 / f0.base_height_cm, (zm - s_hi) * d0 / f0.base_height_cm)
+                support = SupportPrior(
+                    sz.support_below_marker_cm, sz.support_other_below_marker_cm, sz.support_weight
                 )
-                if p_lo <= hi and p_hi >= lo:
-                    lo, hi = max(lo, p_lo), min(hi, p_hi)
-                else:
-                    note = (
-                        f"the support plane ({s_lo:g}-{s_hi:g} cm below the marker) puts the object "
-                        f"{0.5 * (p_lo + p_hi) - d0:+.0f} cm off the marker's range, beyond the "
-                        f"{b:g} cm bound: the support is ignored"
-                    )
-            d = 0.5 * (lo + hi)
-            return f0.scaled(d / d0), (hi - lo) / math.sqrt(12.0), note
+            d, sd, note = depth_from_support(
+                d0, f0.base_height_cm, float(t_v @ up_v), sz.object_depth_bound_cm, support
+            )
+            return f0.scaled(d / d0), sd, note
 
         res, depth_sd, note = placed(up, t)
         ambiguous = marker.ambiguous and marker.alternative_tvec_cm is not None
