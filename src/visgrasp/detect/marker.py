@@ -221,6 +221,22 @@ def levenberg_marquardt(
     return None
 
 
+# Two IPPE poses refined towards level glasses (`MarkerDetector._refine_level`) that end within
+# this many degrees of each other are one pose; otherwise the one whose refined cost
+# (`_level_cost`, -2 log likelihood) is lower by more than the margin wins (a likelihood ratio of
+# e^(margin / 2) = 20).
+AMBIGUITY_MERGE_DEG = 1.0
+AMBIGUITY_COST_MARGIN = 6.0
+
+
+def _rotation_deg(rvec_a, rvec_b) -> float:
+    """The angle (deg) of the rotation between two poses' orientations."""
+    ra = cv2.Rodrigues(np.asarray(rvec_a, float))[0]
+    rb = cv2.Rodrigues(np.asarray(rvec_b, float))[0]
+    c = (float(np.trace(ra.T @ rb)) - 1.0) / 2.0
+    return math.degrees(math.acos(float(np.clip(c, -1.0, 1.0))))
+
+
 @dataclass(frozen=True)
 class _PoseCandidate:
     rvec: np.ndarray
@@ -339,7 +355,15 @@ class MarkerDetector:
             )
             for r, t, e in zip(rvecs, tvecs, errs)
         ]
-        if min(p.error_px for p in cands) > 1.0:
+        # IPPE can return nan for an exactly symmetric view (seen at a marker facing the glasses)
+        cands = [
+            p
+            for p in cands
+            if np.all(np.isfinite(p.rvec))
+            and np.all(np.isfinite(p.tvec))
+            and np.isfinite(p.error_px)
+        ]
+        if not cands or min(p.error_px for p in cands) > 1.0:
             # IPPE degenerates for an exactly fronto-parallel, centred square; SQPnP does not.
             ok2, r2, t2 = cv2.solvePnP(
                 self._object_points,
@@ -352,6 +376,8 @@ class MarkerDetector:
                 proj, _ = cv2.projectPoints(self._object_points, r2, t2, cam.K, cam.dist)
                 err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img_pts) ** 2, axis=1))))
                 cands.append(_PoseCandidate(r2.ravel(), t2.ravel(), err))
+        if not cands:
+            raise MarkerError("marker pose could not be solved (degenerate corners)")
         # Poses that put the marker behind the camera or facing away from it are not physical.
         cands = [
             p for p in cands if p.tvec[2] > 0 and cv2.Rodrigues(p.rvec)[0][:, 2] @ p.tvec < 0
@@ -437,6 +463,21 @@ class MarkerDetector:
             ups[id(best)] = camera_up_from_imu(
                 cv2.Rodrigues(best.rvec)[0], imu, cfg.marker_mount_yaw_deg
             )
+            if ambiguous and alt is not None:
+                # the glove's full orientation and level glasses, refined from either IPPE pose:
+                # when both end in the same pose (a marker seen nearly face-on, whose two IPPE
+                # poses are two guesses at one poorly fixed tilt) or one fits the corners and the
+                # level-glasses prior clearly better, the ambiguity is settled
+                alt_r = self._refine_level(alt, img_pts, cam, imu)
+                apart = _rotation_deg(best.rvec, alt_r.rvec)
+                c_best, c_alt = (self._level_cost(p, img_pts, cam, imu) for p in (best, alt_r))
+                if apart < AMBIGUITY_MERGE_DEG or abs(c_best - c_alt) > AMBIGUITY_COST_MARGIN:
+                    if apart >= AMBIGUITY_MERGE_DEG and c_alt < c_best:
+                        best, alt = alt_r, best
+                        ups[id(best)] = camera_up_from_imu(
+                            cv2.Rodrigues(best.rvec)[0], imu, cfg.marker_mount_yaw_deg
+                        )
+                    ambiguous, choice = False, "orientation-prior-refined"
         up_best = ups.get(id(best)) if imu is not None else None
         up_alt = ups.get(id(alt)) if (imu is not None and alt is not None) else None
         if (
@@ -510,6 +551,19 @@ class MarkerDetector:
         proj, _ = cv2.projectPoints(self._object_points, x[:3], x[3:], cam.K, cam.dist)
         err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img_pts) ** 2, axis=1))))
         return _PoseCandidate(x[:3].copy(), x[3:].copy(), err)
+
+    def _level_cost(
+        self, cand: _PoseCandidate, img_pts: np.ndarray, cam: Camera, imu: ImuReading
+    ) -> float:
+        """`_refine_level`'s objective at a pose: the squared corner residual over corner_noise_px
+        plus the squared camera roll over camera_roll_std_deg (-2 log of the likelihood, up to a
+        constant)."""
+        cfg = self.config
+        proj, _ = cv2.projectPoints(self._object_points, cand.rvec, cand.tvec, cam.K, cam.dist)
+        r_px = (proj.reshape(-1, 2) - img_pts).ravel() / max(cfg.corner_noise_px, 1e-3)
+        up = camera_up_from_imu(cv2.Rodrigues(cand.rvec)[0], imu, cfg.marker_mount_yaw_deg)
+        roll = camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg
+        return float(r_px @ r_px + roll * roll)
 
     def _implausibility(self, up_cam: np.ndarray) -> float:
         """Degrees by which glasses seeing world up as ``up_cam`` are rolled or pitched out of range."""
