@@ -365,3 +365,50 @@ def test_the_object_cannot_stand_above_the_hand():
     # only farther than 41.7 cm is the table below the hand
     d, _, note = depth_from_support(40.0, -24.0, -25.0, 5.0, _support(weight=0.0))
     assert _below(d, base=-24.0) >= 0.0 and 41.6 < d <= 45.0 and note is None
+
+
+def test_a_bottle_whose_top_the_frame_cuts_off_gets_its_height_from_its_proportions():
+    import dataclasses
+
+    prof = np.array([[0, 0], [3.5, 0], [3.5, 16.0], [1.2, 20.0], [1.2, 24.0], [0, 24.0]])
+    pitch = 35.0
+    up, marker, base = upright_scene(pitch, 8.0, range_cm=45.0)
+    rvec = _upright_marker(pitch, marker)
+    mask = lathe_silhouette(prof, base, up, CAM)
+    assert _in_view(mask)
+    sizer = ArucoSizer(ArucoConfig(), CAM)
+    mk = sizer.pose_from_corners(
+        np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=imu_for_marker(rvec, pitch)
+    )
+    whole = sizer.measure_world(mask, "bottle", mk)
+    assert whole.height_cm == pytest.approx(24.0, rel=0.1)
+    assert not any("outside the frame" in n for n in whole.notes)
+    # the same view framed lower: the top third of the bottle above the frame's top edge (the
+    # same rays, the principal point moved up by the rows cut off)
+    ys = np.flatnonzero(mask.any(axis=1))
+    cut = int(ys[0] + (ys[-1] - ys[0]) // 3)
+    framed = np.zeros_like(mask)
+    framed[: mask.shape[0] - cut] = mask[cut:]
+    cam = dataclasses.replace(CAM, cy=CAM.cy - cut)
+    size = sizer.measure_world(framed, "bottle", mk, cam)
+    note = [n for n in size.notes if "outside the frame" in n]
+    assert note, size.notes
+    visible = float(note[0].split("at least ")[1].split(" cm")[0])
+    assert visible < 0.85 * 24.0  # the silhouette alone loses the top
+    assert 2.0 * size.width_cm <= size.height_cm <= 4.5 * size.width_cm
+    assert abs(size.height_cm - 24.0) < abs(visible - 24.0)
+    assert size.height_std_cm > 2 * whole.height_std_cm
+
+
+def test_a_marker_whose_ippe_poses_come_out_nan_still_gets_a_finite_pose():
+    # an upright marker facing the glasses, placed so that IPPE_SQUARE returns nan for both poses
+    up, marker, _ = upright_scene(35.0, 8.0, range_cm=45.0)
+    rvec = _upright_marker(35.0, marker)
+    sizer = ArucoSizer(ArucoConfig(), CAM)
+    mk = sizer.pose_from_corners(
+        np.asarray(_marker_record(rvec, marker).corners_px), 0, imu=imu_for_marker(rvec, 35.0)
+    )
+    assert np.all(np.isfinite(mk.rvec)) and np.all(np.isfinite(mk.tvec_cm))
+    assert np.allclose(mk.tvec_cm, marker, atol=0.5)
+    r_err = cv2.Rodrigues(cv2.Rodrigues(np.asarray(mk.rvec))[0].T @ cv2.Rodrigues(rvec)[0])[0]
+    assert math.degrees(float(np.linalg.norm(r_err))) < 3.0

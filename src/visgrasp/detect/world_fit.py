@@ -254,6 +254,20 @@ WORLD_SHAPES: dict[str, str] = {
 ROUNDED_BASE = frozenset({"bowl"})
 
 
+# Height over widest diameter of upright objects (a uniform range), for one whose top the frame
+# cuts off: then the silhouette gives only a lower bound on the height. Typical of real objects:
+# bottles 2-4.5 (a 500 mL PET bottle 6.5 x 21 cm, a wine bottle 7.5 x 30, a small vitamin bottle
+# 4 x 8), wine glasses 1.5-3, cups and mugs 0.8-1.8, vases 1-3, bowls 0.3-0.45 (as
+# BOWL_DEPTH_FRACTION's range).
+HEIGHT_OVER_WIDTH: dict[str, tuple[float, float]] = {
+    "bottle": (2.0, 4.5),
+    "wine glass": (1.5, 3.0),
+    "cup": (0.8, 1.8),
+    "vase": (1.0, 3.0),
+    "bowl": (0.3, 0.45),
+}
+
+
 # thickness of flat objects (cm), for the side wall a view from above adds to their outline
 FLAT_THICKNESS_CM: dict[str, float] = {k: v[1] for k, v in SHAPE_PRIORS.items() if v[0] == "flat"}
 
