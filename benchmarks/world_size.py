@@ -8,8 +8,10 @@ balls), standing on a table beside the marker at their own depth (+-5 cm along t
 sight), glasses pitched 15-50 deg, the marker upright or turned to the glasses (+-20 deg yaw,
 +-10 deg pitch), drawn analytically with cv2 (`visgrasp.sim.geometry.lathe_silhouette`), the marker's
 corners projected with 0.2 px noise and the glove IMU exact (`visgrasp.sim.geometry.imu_for_marker`).
-Variant "table free": the table anywhere 0-15 cm below the marker, which breaks the default
-support-plane assumption (`sizing.support_below_marker_cm` = 1.5-5 cm). Each exact row also gives
+Variants "table free": the table anywhere 0-15 cm (or 0-30 cm) below the marker, which breaks the
+glove-resting assumption (`sizing.support_below_marker_cm` = 1.5-5 cm); each family is sized
+with the support cue weighed (the default), with the resting range taken as certain (as before)
+and with no support cue, on the same scenes. Each exact row also gives
 the MAPE with every size rescaled to the object's true depth (shape error alone), and the cost of
 `measure_world` per mask. A second rendered set holds bowls only (the category whose foot the
 view hides).
@@ -151,23 +153,30 @@ def _exact_scene(rng, table_below_cm: tuple[float, float]):
 
 TABLE_ON = (1.5, 5.0)  # the glove resting on or hovering just above the table
 TABLE_FREE = (0.0, 15.0)
+TABLE_FREE_30 = (0.0, 30.0)  # the hand held higher: a distribution the defaults were not chosen on
 
 
 def run_exact(
     n: int,
     seed: int,
     table_below_cm: tuple[float, float] = TABLE_ON,
-    sizing: SizingConfig | None = None,
+    sizing: SizingConfig | dict[str, SizingConfig] | None = None,
     stream: int | None = None,
 ) -> dict:
     """The exact rows' figures on ``n`` scenes; ``stream`` picks the random stream (default: 0 for
-    the table at TABLE_ON, 1 otherwise, the streams the two families have always used)."""
+    the table at TABLE_ON, 1 otherwise, the streams the two families have always used).
+    ``sizing`` a dict: every config sized on the same scenes, {label: figures}."""
     if stream is None:
         stream = 0 if tuple(table_below_cm) == TABLE_ON else 1
     rng = np.random.default_rng([seed, stream])
-    sizer = ArucoSizer(ArucoConfig(), CAM, sizing or SizingConfig())
-    ape, by_cat, up_err, pose_bad, amb, fails, times = [], defaultdict(list), [], 0, 0, 0, []
-    ape_true_depth = []
+    many = isinstance(sizing, dict)
+    configs = sizing if isinstance(sizing, dict) else {"": sizing or SizingConfig()}
+    sizers = {k: ArucoSizer(ArucoConfig(), CAM, c) for k, c in configs.items()}
+    acc = {
+        k: {"ape": [], "by_cat": defaultdict(list), "up": [], "td": [], "t": [], "fails": 0}
+        for k in configs
+    }
+    pose_bad = amb = 0
     done = 0
     while done < n:
         sc = _exact_scene(rng, table_below_cm)
@@ -175,39 +184,49 @@ def run_exact(
             continue
         cat, mask, true, px, rvec, t_m, imu, up, axis_cm, _below = sc
         done += 1
-        try:
-            mk = sizer.pose_from_corners(px, 0, imu=imu)
-            t0 = time.perf_counter()
-            size = sizer.measure_world(mask, cat, mk)
-        except VisgraspError:
-            fails += 1
-            continue
-        times.append(time.perf_counter() - t0)
-        r_err = cv2.Rodrigues(cv2.Rodrigues(np.asarray(mk.rvec))[0].T @ cv2.Rodrigues(rvec)[0])[0]
-        pose_bad += math.degrees(float(np.linalg.norm(r_err))) > 5.0
-        amb += mk.ambiguous
-        up_err.append(math.degrees(math.acos(min(1.0, float(np.dot(size.world_up_cam, up))))))
-        a = abs(size.width_cm * size.height_cm / (true[0] * true[1]) - 1) * 100
-        ape.append(a)
-        by_cat[cat].append(a)
-        k = axis_cm / size.depth_cm  # the same silhouette at the true depth: sizes scale with it
-        ape_true_depth.append(
-            abs(k * k * size.width_cm * size.height_cm / (true[0] * true[1]) - 1) * 100
-        )
-    return {
-        "n": done,
-        "mape": float(np.mean(ape)),
-        "median": float(np.median(ape)),
-        "mape_true_depth": float(np.mean(ape_true_depth)),
-        "fails": fails,
-        "per_cat": {k: (len(v), float(np.mean(v))) for k, v in sorted(by_cat.items())},
-        "up_err_median": float(np.median(up_err)),
-        "up_err_p95": float(np.percentile(up_err, 95)),
-        "pose_bad": pose_bad,
-        "ambiguous": amb,
-        "ms": 1000 * float(np.mean(times)),
-        "ms_p95": 1000 * float(np.percentile(times, 95)),
+        mk = None
+        for k, sizer in sizers.items():
+            r = acc[k]
+            try:
+                if mk is None:  # the marker stage does not depend on the sizing config
+                    mk = sizer.pose_from_corners(px, 0, imu=imu)
+                    r_err = cv2.Rodrigues(
+                        cv2.Rodrigues(np.asarray(mk.rvec))[0].T @ cv2.Rodrigues(rvec)[0]
+                    )[0]
+                    pose_bad += math.degrees(float(np.linalg.norm(r_err))) > 5.0
+                    amb += mk.ambiguous
+                t0 = time.perf_counter()
+                size = sizer.measure_world(mask, cat, mk)
+            except VisgraspError:
+                r["fails"] += 1
+                continue
+            r["t"].append(time.perf_counter() - t0)
+            r["up"].append(math.degrees(math.acos(min(1.0, float(np.dot(size.world_up_cam, up))))))
+            a = abs(size.width_cm * size.height_cm / (true[0] * true[1]) - 1) * 100
+            r["ape"].append(a)
+            r["by_cat"][cat].append(a)
+            kd = axis_cm / size.depth_cm  # the same silhouette at the true depth: sizes scale
+            r["td"].append(
+                abs(kd * kd * size.width_cm * size.height_cm / (true[0] * true[1]) - 1) * 100
+            )
+    out = {
+        k: {
+            "n": done,
+            "mape": float(np.mean(r["ape"])),
+            "median": float(np.median(r["ape"])),
+            "mape_true_depth": float(np.mean(r["td"])),
+            "fails": r["fails"],
+            "per_cat": {c: (len(v), float(np.mean(v))) for c, v in sorted(r["by_cat"].items())},
+            "up_err_median": float(np.median(r["up"])),
+            "up_err_p95": float(np.percentile(r["up"], 95)),
+            "pose_bad": pose_bad,
+            "ambiguous": amb,
+            "ms": 1000 * float(np.mean(r["t"])),
+            "ms_p95": 1000 * float(np.percentile(r["t"], 95)),
+        }
+        for k, r in acc.items()
     }
+    return out if many else out[""]
 
 
 def run_render(
@@ -255,13 +274,28 @@ def main() -> int:
     niceness = os.nice(0)
 
     ex = {}
-    for label, table, sizing in (
-        ("table 1.5-5 cm below the marker", TABLE_ON, None),
-        ("table free (0-15 cm below), support cue on", TABLE_FREE, None),
-        ("table free, support cue off", TABLE_FREE, SizingConfig(support_below_marker_cm=None)),
+    resting_only = SizingConfig(support_other_below_marker_cm=None, support_weight=1.0)
+    cue_off = SizingConfig(support_below_marker_cm=None)
+    for family, table in (
+        ("table 1.5-5 cm below the marker", TABLE_ON),
+        ("table free (0-15 cm below)", TABLE_FREE),
+        ("table free (0-30 cm below)", TABLE_FREE_30),
     ):
-        ex[label] = run_exact(args.n_exact, args.seed, table, sizing)
-        print(label, ex[label], flush=True)
+        stream = {TABLE_ON: 0, TABLE_FREE: 1, TABLE_FREE_30: 2}[table]
+        got = run_exact(
+            args.n_exact,
+            args.seed,
+            table,
+            {
+                "support cue weighed (default)": SizingConfig(),
+                "resting range only (as before)": resting_only,
+                "support cue off": cue_off,
+            },
+            stream=stream,
+        )
+        for k, r in got.items():
+            ex[f"{family}, {k}"] = r
+            print(family, k, r, flush=True)
     rd = run_render(args.n_render, args.seed, args.cache)
     for k, r in rd["results"].items():
         print(k, r["size_mape_pct"], r["size_mape_pct_per_category"], flush=True)
@@ -325,16 +359,20 @@ def main() -> int:
         ]
     lines += [
         "",
-        "The support-plane cue (the table 1.5-5 cm below the marker's centre, the glove resting on "
-        "or hovering just above it) narrows the object's depth; where the table is elsewhere the cue "
-        "is wrong or rejected (its bound does not overlap the +-5 cm depth bound) and the depth is "
-        "the marker's range with its +-5 cm uncertainty, which alone costs about 2 x 2.5/40 = 12% of "
-        'area on average at 40 cm. "At the true depth" rescales each size to the object\'s true '
-        "distance: what is left is the fit's own error (shape, world up, a bowl's hidden foot). A "
-        "silhouette with a known world up fixes the object only up to a scale about the camera (every "
-        "image cue, the rim ellipse's eccentricity included, is the same for the object twice as big "
-        "twice as far), so the gap between the two columns is the depth, and without the support cue "
-        "(the table elsewhere) only the marker's range bounds it.",
+        "The support-plane cue: the table 1.5-5 cm below the marker's centre when the glove rests "
+        "on or hovers just above it, else anywhere 0-30 cm below (the hand held above it), even "
+        "odds (`sizing.support_weight` = 0.5); the object's lowest point on that table gives a "
+        "posterior over its depth within the marker's +-5 cm bound, and the depth minimising the "
+        'expected area error is taken (`detect.sizing.depth_from_support`). "Resting range only" '
+        "is the cue as it was: the resting range taken as certain wherever it overlaps the bound. "
+        "The 0-30 cm family is a distribution the defaults were not chosen on (they were chosen on "
+        'seed 6000 of the first two). "At the true depth" rescales each size to the object\'s '
+        "true distance: what is left is the fit's own error (shape, world up, a bowl's hidden "
+        "foot). A silhouette with a known world up fixes the object only up to a scale about the "
+        "camera (every image cue, the rim ellipse's eccentricity and the base's contact with a "
+        "hypothesised plane included, is the same for the object twice as big twice as far), so "
+        "no image test can tell a right support cue from a wrong one: the weight trades the "
+        "tabletop family against the free ones, and the gap between the two columns is the depth.",
     ]
     write_section("world-size", "\n".join(lines))
     print("wrote the world-size section of docs/benchmarks.md")
