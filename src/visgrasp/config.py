@@ -347,7 +347,7 @@ class SizingConfig(_Cfg):
     # (`detect.sizing.depth_from_support`). None: no support-plane cue.
     support_below_marker_cm: tuple[float, float] | None = (1.5, 5.0)
     support_other_below_marker_cm: tuple[float, float] | None = (0.0, 30.0)
-    support_weight: float = Field(0.5, ge=0.0, le=1.0)
+    support_weight: float = Field(0.75, ge=0.0, le=1.0)
     # without an IMU the glasses' pitch is the config's, known to about this much (1 sigma, deg)
     no_imu_pitch_std_deg: float = Field(10.0, ge=0.0)
     # an upright fit that explains less of the mask than this is rejected (a lying bottle)
