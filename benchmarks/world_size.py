@@ -153,7 +153,7 @@ def _exact_scene(rng, table_below_cm: tuple[float, float]):
 
 TABLE_ON = (1.5, 5.0)  # the glove resting on or hovering just above the table
 TABLE_FREE = (0.0, 15.0)
-TABLE_FREE_30 = (0.0, 30.0)  # the hand held higher: a distribution the defaults were not chosen on
+TABLE_FREE_30 = (0.0, 30.0)  # the hand held higher
 
 
 def run_exact(
@@ -360,13 +360,13 @@ def main() -> int:
     lines += [
         "",
         "The support-plane cue: the table 1.5-5 cm below the marker's centre when the glove rests "
-        "on or hovers just above it, else anywhere 0-30 cm below (the hand held above it), even "
-        "odds (`sizing.support_weight` = 0.5); the object's lowest point on that table gives a "
+        "on or hovers just above it, else anywhere 0-30 cm below (the hand held above it), 3 to 1 "
+        "(`sizing.support_weight` = 0.75); the object's lowest point on that table gives a "
         "posterior over its depth within the marker's +-5 cm bound, and the depth minimising the "
         'expected area error is taken (`detect.sizing.depth_from_support`). "Resting range only" '
         "is the cue as it was: the resting range taken as certain wherever it overlaps the bound. "
-        "The 0-30 cm family is a distribution the defaults were not chosen on (they were chosen on "
-        'seed 6000 of the first two). "At the true depth" rescales each size to the object\'s '
+        "The weight and the other range were chosen on seed 6000 of the three families, not on "
+        'these scenes. "At the true depth" rescales each size to the object\'s '
         "true distance: what is left is the fit's own error (shape, world up, a bowl's hidden "
         "foot). A silhouette with a known world up fixes the object only up to a scale about the "
         "camera (every image cue, the rim ellipse's eccentricity and the base's contact with a "
