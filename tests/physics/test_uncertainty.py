@@ -219,3 +219,46 @@ def test_the_worst_case_plan_is_priced_on_the_mixture_plans_own_draws(monkeypatc
     assert len(calls) == plausible + 1
     at_cap = float(plan.planning_note.split("holds P = ")[1].split("%")[0]) / 100
     assert 0.0 <= at_cap < plan.p_hold
+
+
+# -- a failure-quantile cap under which the grasp more likely fails than holds -----------------
+
+BOWL = ObjectSize(width_cm=16.5, height_cm=9.0, width_std_cm=0.4, height_std_cm=0.4)
+WIDE_PLASTIC_CUP = ObjectSize(width_cm=12.3, height_cm=10.7, width_std_cm=0.4, height_std_cm=0.4)
+
+
+def test_a_cap_that_more_likely_drops_than_holds_is_set_aside_for_a_clearly_better_force(
+    monkeypatch,
+):
+    """A large ceramic bowl of unknown fill: at its 5% failure quantile (11 N) it holds with P
+    about 0.1; P(hold), which weighs the failure force of every draw, is much higher above it."""
+    import visgrasp.physics.uncertainty as U
+
+    planner = up()
+    plan = planner.plan("bowl", BOWL, mat("ceramic"), LEVEL)
+    monkeypatch.setattr(U, "CAP_STANDS_P", 0.0)
+    capped = up().plan("bowl", BOWL, mat("ceramic"), LEVEL)
+    assert max(capped.finger_forces_n.values()) <= capped.crush_quantile_n + 1e-9
+    assert capped.p_hold < 0.5
+    force = max(plan.finger_forces_n.values())
+    assert capped.crush_quantile_n < force <= planner.planner.hardware_cap() + 1e-9
+    assert plan.p_hold >= capped.p_hold + U.CAP_SET_ASIDE_GAIN
+    assert plan.force_cap_n == pytest.approx(force)  # the controller's ceiling follows the plan
+    assert U.CAP_SET_ASIDE_OVERLAP_NOTE in plan.planning_note
+    # "mixture" keeps the failure quantile's cap, whatever P(hold) says
+    strict = up(overlap_search="mixture").plan("bowl", BOWL, mat("ceramic"), LEVEL)
+    assert max(strict.finger_forces_n.values()) <= strict.crush_quantile_n + 1e-9
+
+
+def test_a_thin_plastic_cup_keeps_its_cap_when_passing_it_gains_little():
+    # a wide plastic cup of unknown fill holds with P ~0.24 at its 2.2 N cap; past the cap its
+    # failure force takes back almost all that a larger force would hold
+    plan = up().plan("cup", WIDE_PLASTIC_CUP, mat("plastic"), LEVEL)
+    assert plan.p_hold < 0.5
+    assert max(plan.finger_forces_n.values()) <= plan.crush_quantile_n + 1e-9
+    assert "set aside" not in (plan.planning_note or "")
+
+
+def test_a_configured_hard_cap_bounds_the_set_aside_search():
+    plan = up(category_cap_n={"bowl": 13.0}).plan("bowl", BOWL, mat("ceramic"), LEVEL)
+    assert max(plan.finger_forces_n.values()) <= 13.0 + 1e-9
