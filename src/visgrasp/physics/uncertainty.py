@@ -30,7 +30,7 @@ CAP_SET_ASIDE_NOTE = "material unknown: the most fragile plausible material's ca
 # On overlap, the P(hold) optimum is searched up to the crush quantile (or the label's); where it
 # holds with P below this there, the search goes on up to the hardware cap (0: never).
 CAP_STANDS_P = 0.5
-CAP_SET_ASIDE_GAIN = 0.05  # ... and only for at least this much more P(hold)
+CAP_SET_ASIDE_GAIN = 0.1  # ... and only for at least this much more P(hold)
 CAP_SET_ASIDE_OVERLAP_NOTE = "set aside the failure quantile's cap"
 _CURVE_CACHE_SIZE = 256
 
