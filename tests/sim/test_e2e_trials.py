@@ -341,39 +341,3 @@ def test_trials_holdable_only_without_a_slide_are_counted_and_reported():
     s2 = summarize([inside, outside])
     assert s2["no_slip_window"] == 1
     assert "never lets the object slide" in markdown_report({0: s2}, "paper")
-
-
-def test_a_heavy_bowl_under_its_failure_quantile_cap_is_held_once_the_cap_is_set_aside(
-    monkeypatch,
-):
-    """A 863 g ceramic bowl needing 14.7 N at rest (validation seed 4, trial 13): the plan at the
-    ceramic failure force's 5% quantile (11 N, P(hold) ~0.1) slides beyond slip control's 1.3 x
-    ceiling; the plan past that cap (P(hold) higher by more than CAP_SET_ASIDE_GAIN) holds it."""
-    import visgrasp.physics.uncertainty as U
-    from visgrasp.control.sim import LiftProfile, SimObject, required_squeeze_n
-    from visgrasp.physics.uncertainty import UncertaintyPlanner
-    from visgrasp.records import ImuReading, MaterialEstimate, ObjectSize
-    from visgrasp.sim.e2e_trials import execute, grasp_type_for
-
-    obj = SimObject(
-        name="ceramic bowl",
-        mass_g=863.0,
-        friction=0.317,
-        grasp_type=grasp_type_for("bowl"),
-        crush_force_n=21.1,
-        material="ceramic",
-        category="bowl",
-    )
-    lift = LiftProfile(peak_accel_mps2=2.0, duration_s=0.6)
-    assert required_squeeze_n(obj, lift) > 1.3 * 11.0  # beyond the capped plan's ceiling
-    size = ObjectSize(width_cm=17.3, height_cm=10.2, width_std_cm=0.4, height_std_cm=0.4)
-    ceramic = MaterialEstimate(label="ceramic", probabilities={"ceramic": 1.0})
-    level = ImuReading(roll_deg=-90)
-    plan = UncertaintyPlanner().plan("bowl", size, ceramic, level)
-    monkeypatch.setattr(U, "CAP_STANDS_P", 0.0)
-    capped = UncertaintyPlanner().plan("bowl", size, ceramic, level)
-    assert max(capped.finger_forces_n.values()) <= capped.crush_quantile_n + 1e-9
-    assert max(plan.finger_forces_n.values()) < obj.crush_force_n
-    for seed in (0, 1):
-        assert execute(obj, plan, "oracle_slip", seed=seed, lift=lift).success
-        assert execute(obj, capped, "oracle_slip", seed=seed, lift=lift).outcome == "dropped"

@@ -27,11 +27,6 @@ _MU_GRID = np.geomspace(0.05, 2.0, 14)
 WORST_CASE_STANDS_P = 0.5
 # how the planning note of a plan that set the worst-case cap aside begins
 CAP_SET_ASIDE_NOTE = "material unknown: the most fragile plausible material's cap"
-# On overlap, the P(hold) optimum is searched up to the crush quantile (or the label's); where it
-# holds with P below this there, the search goes on up to the hardware cap (0: never).
-CAP_STANDS_P = 0.5
-CAP_SET_ASIDE_GAIN = 0.1  # ... and only for at least this much more P(hold)
-CAP_SET_ASIDE_OVERLAP_NOTE = "set aside the failure quantile's cap"
 _CURVE_CACHE_SIZE = 256
 
 
@@ -472,33 +467,12 @@ class UncertaintyPlanner:
                 top = (materials[int(np.argmax(probs))],)
                 wider = self.crush_quantile(category, top, np.ones(1), cfg.crush_quantile)
             cap = max(cap, float(min([cap_hw, wider, *extra])))
-        set_aside: tuple[float, float] | None = None
         if overlap:
             grid = np.linspace(min(float(finite.min()), cap) * 0.5, cap, 240)
             ph = p_hold_grid(grid)
             # no force up to the cap holds any draw (a heavy container under a fragile material's
             # cap): press at the cap, the best effort, rather than at the grid's first point
             force = float(grid[int(np.argmax(ph))]) if ph.max() > 0 else cap
-            hard = float(min([cap_hw, *extra]))
-            if (
-                search != "mixture"  # "mixture": the failure quantile's cap is kept, whatever
-                and CAP_STANDS_P > 0
-                and float(ph.max()) < CAP_STANDS_P
-                and hard > cap * (1 + 1e-9)
-            ):
-                # A crush-quantile cap under which the grasp more likely fails than holds
-                # protects nothing on balance (a heavy ceramic bowl: P(hold) 0.12 at its 11 N
-                # cap). P(hold) already weighs every draw's failure force: search on up to the
-                # hardware (and any configured hard cap) and keep the optimum if it is clearly
-                # likelier to hold (a thin plastic cup gains a point or two past its cap: not
-                # worth the crush).
-                wide = np.linspace(cap, hard, 240)
-                pw = p_hold_grid(wide)
-                k = int(np.argmax(pw))
-                if float(pw[k]) >= float(ph.max()) + CAP_SET_ASIDE_GAIN:
-                    set_aside = (cap, float(ph.max()))
-                    force = float(wide[k])
-                    cap = force  # the plan presses at its cap; the controller's ceiling follows
         else:
             force = f_q
         quantiles = {
@@ -528,17 +502,15 @@ class UncertaintyPlanner:
             p_hold=min(1.0, max(0.0, p_hold(force))),
         )
         if overlap:
-            note = (
-                f"required force ({cfg.force_quantile:.0%} quantile {f_q:.2f} N) and failure force "
-                f"({cfg.crush_quantile:.0%} quantile {crush_q:.2f} N) overlap: planned {force:.2f} N, "
-                f"the most likely to hold (P = {plan.p_hold:.0%}); slip control closes the rest"
+            plan = plan.model_copy(
+                update={
+                    "planning_note": (
+                        f"required force ({cfg.force_quantile:.0%} quantile {f_q:.2f} N) and failure force "
+                        f"({cfg.crush_quantile:.0%} quantile {crush_q:.2f} N) overlap: planned {force:.2f} N, "
+                        f"the most likely to hold (P = {plan.p_hold:.0%}); slip control closes the rest"
+                    ),
+                }
             )
-            if set_aside is not None:
-                note += (
-                    f"; {CAP_SET_ASIDE_OVERLAP_NOTE} ({set_aside[0]:.2f} N, P(hold) at most "
-                    f"{set_aside[1]:.0%})"
-                )
-            plan = plan.model_copy(update={"planning_note": note})
         return plan, p_hold_grid
 
     def warnings(self, plan: GraspPlan) -> list[str]:
