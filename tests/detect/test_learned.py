@@ -12,6 +12,7 @@ import pytest
 from visgrasp.config import DetectorConfig
 from visgrasp.detect.detector import GivenBoxesDetector
 from visgrasp.detect.learned import (
+    CLASSES,
     STRIDE,
     InputTransform,
     UnionDetector,
@@ -625,3 +626,87 @@ def test_zoom_passes_in_a_worker_thread_give_the_detections_of_the_passes_in_tur
     det = MarkerGatedUnion(ssd, head, cfg)
     with pytest.raises(TypeError):
         det.detect(img, marker_corners_px=corners)
+
+
+def test_relabel_known_gives_an_ssd_box_the_head_s_surer_category_of_the_same_object():
+    from visgrasp.detect.multipass import MarkerGatedUnion, relabel_known
+
+    classes = frozenset(CLASSES)
+    cup = Detection(category="cup", bbox_xyxy=(0, 0, 100, 100), score=0.92)
+    bowl = Detection(category="bowl", bbox_xyxy=(0, 10, 100, 100), score=0.99)  # IoU 0.9
+    out = relabel_known([cup], [bowl], classes, 0.5)
+    assert [(d.category, d.bbox_xyxy, d.score) for d in out] == [("bowl", cup.bbox_xyxy, 0.92)]
+    # a less sure head, a box overlapping too little, a category the head lacks: unchanged
+    assert relabel_known([cup], [bowl.model_copy(update={"score": 0.9})], classes, 0.5) == [cup]
+    assert relabel_known([cup], [bowl], classes, 0.95) == [cup]
+    vase = cup.model_copy(update={"category": "vase"})
+    assert relabel_known([vase], [bowl], classes, 0.5) == [vase]
+    assert relabel_known([cup], [cup.model_copy(update={"score": 0.99})], classes, 0.5) == [cup]
+    # in the union: off by default (both labels stay), on: one bowl with the SSD's box
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    ssd = _Recorder([Detection(category="cup", bbox_xyxy=(5, 5, 55, 55), score=0.92)])
+    head = _Recorder([Detection(category="bowl", bbox_xyxy=(6, 10, 55, 55), score=0.99)])
+    head.classes = CLASSES
+    base = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    both = MarkerGatedUnion(ssd, head, base).detect(img, marker_corners_px=corners)
+    assert sorted(d.category for d in both) == ["bowl", "cup"]
+    cfg = base.model_copy(update={"learned_relabel_known_iou": 0.5})
+    one = MarkerGatedUnion(ssd, head, cfg).detect(img, marker_corners_px=corners)
+    assert [(d.category, d.bbox_xyxy) for d in one] == [("bowl", (50, 5, 100, 55))]
+
+
+def test_the_fallback_threshold_keeps_the_head_s_best_guess_only_when_nothing_else_is_kept():
+    from visgrasp.detect.multipass import MarkerGatedUnion, floored
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    weak = Detection(category="cup", bbox_xyxy=(10, 10, 40, 40), score=0.3)  # under 0.4
+    head = _Recorder([weak])
+    base = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    assert MarkerGatedUnion(_Recorder([]), head, base).detect(img, marker_corners_px=corners) == []
+    cfg = base.model_copy(update={"learned_fallback_threshold": 0.2})
+    det = MarkerGatedUnion(_Recorder([]), head, cfg)
+    out = det.detect(img, marker_corners_px=corners)
+    assert [(d.category, d.bbox_xyxy, d.score) for d in out] == [("cup", (55, 10, 85, 40), 0.3)]
+    assert det.last_passes[-1] == "head:fallback"
+    # under the fallback threshold: still nothing
+    low = cfg.model_copy(update={"learned_fallback_threshold": 0.35})
+    assert MarkerGatedUnion(_Recorder([]), head, low).detect(img, marker_corners_px=corners) == []
+    # something kept (here the SSD's bottle): the weak cup is not added
+    ssd = _Recorder([Detection(category="bottle", bbox_xyxy=(150, 10, 170, 60), score=0.9)])
+    out = MarkerGatedUnion(ssd, head, cfg).detect(img, marker_corners_px=corners)
+    assert [d.category for d in out] == ["bottle"]
+    # the head kept at its own threshold, the fallback's floor under every one of them
+    f = floored(DetectorConfig(learned_class_thresholds={"wine glass": 0.1}), 0.2).head_config()
+    assert f.threshold_for("cup") == 0.2 and f.threshold_for("wine glass") == 0.1
+
+
+def test_the_full_frame_fallback_sees_an_object_the_marker_rois_cut():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    class _WholeOnly(_Recorder):
+        """Finds its box on the whole 100 x 300 frame only (in any ROI crop it is cut)."""
+
+        def detect(self, image_bgr, long_px=None):
+            self.shapes.append(image_bgr.shape[:2])
+            return list(self.dets) if image_bgr.shape[:2] == (100, 300) else []
+
+    corners = [(190, 40), (200, 40), (200, 50), (190, 50)]  # 10 px marker: ROI x 145-245
+    img = np.zeros((100, 300, 3), np.uint8)
+    big = Detection(category="bowl", bbox_xyxy=(20, 5, 180, 95), score=0.9)
+    cfg = DetectorConfig(
+        roi_marker_sides=10, learned_roi_marker_sides=None, tta_rotations_deg=[]
+    ).model_copy(update={"learned_zoom_passes": []})
+    ssd, head = _WholeOnly([big]), _WholeOnly([])
+    assert MarkerGatedUnion(ssd, head, cfg).detect(img, marker_corners_px=corners) == []
+    assert (100, 300) not in ssd.shapes  # ROI only: the whole frame never ran
+    on = cfg.model_copy(update={"learned_fallback_full_frame": True})
+    det = MarkerGatedUnion(ssd, head, on)
+    assert [d.bbox_xyxy for d in det.detect(img, marker_corners_px=corners)] == [big.bbox_xyxy]
+    assert "fallback:full@0" in det.last_passes and "fallback:head:full@0" in det.last_passes
+    # a frame where the ROI passes keep something never runs the whole frame
+    ssd2 = _Recorder([Detection(category="cup", bbox_xyxy=(40, 40, 60, 60), score=0.9)])
+    det.ssd.base = det.ssd_full.base = ssd2
+    out = det.detect(img, marker_corners_px=corners)
+    assert [d.category for d in out] == ["cup"] and ssd2.shapes == [(100, 100)]

@@ -245,11 +245,15 @@ def build_detector(cfg: DetectorConfig) -> Detector:
         return DarknetDetector(cfg)
     if cfg.backend in ("learned-fpv", "ssd+learned-fpv"):
         from .learned import LearnedFpvDetector
-        from .multipass import MarkerGatedUnion
+        from .multipass import MarkerGatedUnion, floored
 
-        learned = LearnedFpvDetector(cfg, cfg.learned_head_path)
         if cfg.backend == "learned-fpv":
-            return learned
+            return LearnedFpvDetector(cfg, cfg.learned_head_path)
+        # the union's fallback needs the head's detections down to its own threshold
+        fb = cfg.learned_fallback_threshold
+        learned = LearnedFpvDetector(
+            floored(cfg, fb) if fb is not None else cfg, cfg.learned_head_path
+        )
         return MarkerGatedUnion(SsdMobileNetDetector(cfg), learned, cfg)  # runs its own passes
     if cfg.backend == "torchvision":
         from .torchvision_models import TorchvisionDetector

@@ -129,6 +129,11 @@ class MarkerGatedUnion:
             head_cfg = head_cfg.model_copy(
                 update={"roi_marker_sides": self.config.learned_roi_marker_sides}
             )
+        # the head's thresholds; its passes keep detections down to the fallback threshold
+        self.head_keep = head_cfg
+        fallback = self.config.learned_fallback_threshold
+        if fallback is not None:
+            head_cfg = floored(head_cfg, fallback)
         px = self.config.learned_input_long_px
         if (px or self.config.learned_zoom_passes) and not _takes_long_px(learned):
             raise ConfigError(
@@ -144,6 +149,11 @@ class MarkerGatedUnion:
             )
             for sides, zpx in self.config.learned_zoom_passes
         ]
+        # the whole frame, for learned_fallback_full_frame (the SSD with its rotations)
+        self.ssd_full = MultiPassDetector(ssd, self.config.model_copy(update={"roi": "off"}))
+        self.head_full = MultiPassDetector(
+            HeadAtScale(learned, px) if px else learned, head_cfg.model_copy(update={"roi": "off"})
+        )
         # the categories the head knows (None: unknown, so no SSD label is taken over)
         classes = getattr(learned, "classes", None)
         self.head_classes = frozenset(classes) if classes is not None else None
@@ -164,7 +174,8 @@ class MarkerGatedUnion:
         pending = None
         if self.zooms and union and self.config.parallel_passes:
             pending = self._worker().submit(self._zoom_raw, image_bgr, marker_corners_px)
-        head = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
+        head_low = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
+        head = self._head_kept(head_low)
         head_passes = [f"head:{p}" for p in self.learned.last_passes]
         dets: list[Detection] | None = None
         if pending is not None:
@@ -175,25 +186,33 @@ class MarkerGatedUnion:
                 if pending is not None
                 else self._zoom_raw(image_bgr, marker_corners_px)
             )
-            zoomed = [head]
-            only = self.config.learned_zoom_categories
-            # what the ROI pass already found of the zoom's categories: a zoom box mostly inside
-            # one of these is that object again, often only a part of it (a spoon's bowl)
-            seen = [h for h in head if not only or h.category in only]
-            for k, (z, zd) in enumerate(zip(self.zooms, raw)):
-                zd = [d for d in zd if not only or d.category in only]
-                zd = [d for d in zd if not any(_inside(d, s) for s in seen)]
-                zoomed.append(zd)
-                head_passes += [f"head-zoom{k}:{p}" for p in z.last_passes]
-            head = merge_detections(zoomed, self.config.nms_iou, self.config.max_detections)
+            head = self._with_zooms(head, [self._head_kept(zd) for zd in raw])
+            if self.config.learned_fallback_threshold is not None:
+                head_low = self._with_zooms(head_low, raw)
+            head_passes += [
+                f"head-zoom{k}:{p}" for k, z in enumerate(self.zooms) for p in z.last_passes
+            ]
         if self.config.learned_policy == "head-first" and head:
             self.last_passes = head_passes
             return head
         if dets is None:
             dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
         self.last_passes = list(self.ssd.last_passes) + head_passes
+        if not dets and not head and self.config.learned_fallback_full_frame:
+            dets = self.ssd_full.detect(image_bgr)
+            full_low = self.head_full.detect(image_bgr)
+            head, head_low = self._head_kept(full_low), head_low + full_low
+            self.last_passes += [f"fallback:{p}" for p in self.ssd_full.last_passes]
+            self.last_passes += [f"fallback:head:{p}" for p in self.head_full.last_passes]
+        if not dets and not head and self.config.learned_fallback_threshold is not None:
+            # nothing kept anywhere: the head's best guesses, down to the fallback threshold
+            self.last_passes.append("head:fallback")
+            return merge_detections([head_low], self.config.nms_iou, self.config.max_detections)
         if self.config.learned_relabel_unknown and self.head_classes is not None:
             dets = relabel_unknown(dets, head, self.head_classes, self.config.nms_iou)
+        known_iou = self.config.learned_relabel_known_iou
+        if known_iou is not None and self.head_classes is not None:
+            dets = relabel_known(dets, head, self.head_classes, known_iou)
         # where both see the same object the SSD's box stays, whatever the scores: the head's
         # boxes are a little tight on real objects, and GrabCut sizing needs the whole object
         head = [h for h in head if not any(_same_object(h, d, self.config.nms_iou) for d in dets)]
@@ -201,6 +220,27 @@ class MarkerGatedUnion:
         if self.config.cross_class_iou is not None:
             out = cross_class_suppress(out, self.config.cross_class_iou)
         return out
+
+    def _head_kept(self, dets: list[Detection]) -> list[Detection]:
+        """The head's detections that pass its own thresholds (its passes may keep lower ones,
+        for the fallback)."""
+        return [d for d in dets if d.score >= self.head_keep.threshold_for(d.category)]
+
+    def _with_zooms(self, head: list[Detection], zooms: list[list[Detection]]) -> list[Detection]:
+        """The ROI pass's detections pooled with the zoom passes' (class-aware NMS): only
+        ``learned_zoom_categories``, and none mostly inside one the ROI pass found."""
+        only = self.config.learned_zoom_categories
+        # what the ROI pass already found: a zoom box mostly inside one of these is that object
+        # again, often only a part of it (a spoon's bowl, a cup's handle)
+        if self.config.learned_zoom_inside == "any":
+            seen = list(head)
+        else:
+            seen = [h for h in head if not only or h.category in only]
+        pooled = [head]
+        for zd in zooms:
+            zd = [d for d in zd if not only or d.category in only]
+            pooled.append([d for d in zd if not any(_inside(d, s) for s in seen)])
+        return merge_detections(pooled, self.config.nms_iou, self.config.max_detections)
 
     def _zoom_raw(self, image_bgr: np.ndarray, marker_corners_px) -> list[list[Detection]]:
         """Each zoom pass's detections, in the order of ``learned_zoom_passes``."""
@@ -267,6 +307,48 @@ def relabel_unknown(
                 d = d.model_copy(update={"category": best.category})
         out.append(d)
     return out
+
+
+def relabel_known(
+    dets: list[Detection], head: list[Detection], head_classes: frozenset[str], min_iou: float
+) -> list[Detection]:
+    """The SSD's detections, each of a category the head knows that the head sees, with a
+    higher score, as another of its own categories (a head box overlapping by ``min_iou`` IoU or
+    more; the highest-scored one) given the head's category; box and score stay the SSD's.
+
+    On first-person views the SSD calls rendered bowls cups or sports balls where the head,
+    trained on such views, is surer that they are bowls (docs/detectors.md)."""
+    out = []
+    for d in dets:
+        if d.category in head_classes:
+            rivals = [
+                h
+                for h in head
+                if h.category in head_classes
+                and h.category != d.category
+                and h.score > d.score
+                and _iou(h, d) >= min_iou
+            ]
+            if rivals:
+                best = max(rivals, key=lambda h: h.score)
+                d = d.model_copy(update={"category": best.category})
+        out.append(d)
+    return out
+
+
+def floored(cfg: DetectorConfig, floor: float) -> DetectorConfig:
+    """``cfg`` with every threshold the head applies lowered to ``floor`` at most."""
+    low = cfg.learned_threshold if cfg.learned_threshold is not None else cfg.score_threshold
+    return cfg.model_copy(
+        update={
+            "score_threshold": min(cfg.score_threshold, floor),
+            "learned_threshold": min(low, floor),
+            "class_thresholds": {k: min(v, floor) for k, v in cfg.class_thresholds.items()},
+            "learned_class_thresholds": {
+                k: min(v, floor) for k, v in cfg.learned_class_thresholds.items()
+            },
+        }
+    )
 
 
 def _inside(a: Detection, b: Detection, share: float = 0.5) -> bool:
