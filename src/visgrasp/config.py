@@ -164,21 +164,23 @@ class DetectorConfig(_Cfg):
     # the categories the zoom passes may add (empty: all of the head's); at 640 px the head adds
     # wrong boxes of every other category (R_s 48.8% with the ROI pass itself at 640)
     learned_zoom_categories: list[str] = Field(default_factory=lambda: ["spoon", "fork"])
-    # which of the ROI pass's detections a zoom box mostly inside is dropped for: those of
-    # learned_zoom_categories ("zoom-categories") or any of them ("any": also a cup's handle
-    # the zoom pass calls a fork)
-    learned_zoom_inside: Literal["zoom-categories", "any"] = "zoom-categories"
     # "ssd+learned-fpv" with a marker: where the head's box and an SSD box of another category
     # the head knows overlap by this IoU or more and the head's score is higher, the SSD's box
-    # takes the head's category (a bowl the SSD calls a cup or a sports ball). None: off
-    learned_relabel_known_iou: float | None = Field(None, gt=0.0, le=1.0)
-    # "ssd+learned-fpv" with a marker: when no pass keeps a detection, the head's detections
-    # (ROI and zoom passes) down to this score are kept instead. None: off
-    learned_fallback_threshold: float | None = Field(None, ge=0.0, le=1.0)
-    # "ssd+learned-fpv" with a marker: when no pass keeps a detection, the SSD's passes and the
-    # head's pass run on the whole frame as well (an object larger than the ROIs is cut by them,
-    # and a cut box is dropped)
-    learned_fallback_full_frame: bool = False
+    # takes the head's category (a bowl the SSD calls a cup or a sports ball). None: off.
+    # 0.5 (0.3 the same): e2e validation trials (seeds 3, 4) 3 more targets right, the
+    # validation renders and real scenes with a marker unchanged (docs/detectors.md)
+    learned_relabel_known_iou: float | None = Field(0.5, gt=0.0, le=1.0)
+    # "ssd+learned-fpv" with a marker: when no pass keeps a detection (after the full-frame
+    # fallback below), the head's detections (ROI, zoom and full-frame passes) down to this
+    # score are kept instead. None: off. Of 0.1/0.2/0.3 on the e2e validation trials, 0.2
+    # (docs/detectors.md)
+    learned_fallback_threshold: float | None = Field(0.2, ge=0.0, le=1.0)
+    # "ssd+learned-fpv" with a marker: the SSD's passes and the head's pass run on the whole
+    # frame as well ("empty": when no pass keeps a detection; "cut": also when a pass dropped a
+    # box its ROI cut), pooled with the rest: an object larger than the ROIs is cut by them, and
+    # a cut box is dropped. "off": never. "empty": on the e2e validation trials 3 bowls, cups
+    # and wine glasses found that nothing was found for; "cut" no better, and costs more
+    learned_fallback_full_frame: Literal["off", "empty", "cut"] = "empty"
     # under learned_policy "union", run the zoom passes in a worker thread beside the head's ROI
     # pass and the SSD (the same detections as in turn; docs/benchmarks.md, pipeline-latency)
     parallel_passes: bool = True
