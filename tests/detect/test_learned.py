@@ -273,6 +273,7 @@ def test_the_head_keeps_its_own_threshold_and_the_ssd_the_papers():
     ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.7)])
     head = _Recorder([Detection(category="cup", bbox_xyxy=(30, 30, 50, 50), score=0.65)])
     own = dict(roi_marker_sides=10, learned_roi_marker_sides=None, score_threshold=0.75)
+    own.update(learned_fallback_threshold=None, learned_fallback_full_frame="off")  # no fallbacks
     det = MarkerGatedUnion(ssd, head, DetectorConfig(**own, learned_threshold=0.6))
     out = det.detect(img, marker_corners_px=corners)
     assert [(d.category, d.score) for d in out] == [("cup", 0.65)]  # the SSD's 0.7 < 0.75
@@ -418,11 +419,14 @@ def test_marker_gated_union_gives_an_ssd_box_of_a_category_the_head_lacks_the_he
         ]
     )
     head.classes = ("bottle", "cup", "bowl")
-    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    cfg = DetectorConfig(
+        roi_marker_sides=10, learned_roi_marker_sides=None, learned_relabel_known_iou=None
+    )
     out = MarkerGatedUnion(ssd, head, cfg).detect(img, marker_corners_px=corners)
     got = sorted((d.category, d.bbox_xyxy, d.score) for d in out)
-    # the vase is the head's bottle, in the SSD's box at the SSD's score; the head's cup does
-    # not overrule the SSD's bowl (a category the head knows): both stay; no head box on the knife
+    # the vase is the head's bottle, in the SSD's box at the SSD's score; without
+    # learned_relabel_known_iou the head's cup does not overrule the SSD's bowl (a category the
+    # head knows): both stay; no head box on the knife
     assert got == sorted(
         [
             ("bottle", (50, 5, 70, 45), 0.9),
@@ -431,6 +435,11 @@ def test_marker_gated_union_gives_an_ssd_box_of_a_category_the_head_lacks_the_he
             ("knife", (85, 5, 95, 30), 0.8),
         ]
     )
+    # by default the head, surer, gives the SSD's bowl box its cup (relabel_known)
+    on = cfg.model_copy(update={"learned_relabel_known_iou": 0.5})
+    out = MarkerGatedUnion(ssd, head, on).detect(img, marker_corners_px=corners)
+    assert ("cup", (105, 60, 135, 80), 0.8) in [(d.category, d.bbox_xyxy, d.score) for d in out]
+    assert "bowl" not in {d.category for d in out}
     off = cfg.model_copy(update={"learned_relabel_unknown": False})
     out = MarkerGatedUnion(ssd, head, off).detect(img, marker_corners_px=corners)
     assert "vase" in {d.category for d in out}
@@ -642,16 +651,16 @@ def test_relabel_known_gives_an_ssd_box_the_head_s_surer_category_of_the_same_ob
     vase = cup.model_copy(update={"category": "vase"})
     assert relabel_known([vase], [bowl], classes, 0.5) == [vase]
     assert relabel_known([cup], [cup.model_copy(update={"score": 0.99})], classes, 0.5) == [cup]
-    # in the union: off by default (both labels stay), on: one bowl with the SSD's box
+    # in the union: off, both labels stay; on (the default), one bowl with the SSD box
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
     img = np.zeros((100, 300, 3), np.uint8)
     ssd = _Recorder([Detection(category="cup", bbox_xyxy=(5, 5, 55, 55), score=0.92)])
     head = _Recorder([Detection(category="bowl", bbox_xyxy=(6, 10, 55, 55), score=0.99)])
     head.classes = CLASSES
-    base = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
-    both = MarkerGatedUnion(ssd, head, base).detect(img, marker_corners_px=corners)
+    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    off = cfg.model_copy(update={"learned_relabel_known_iou": None})
+    both = MarkerGatedUnion(ssd, head, off).detect(img, marker_corners_px=corners)
     assert sorted(d.category for d in both) == ["bowl", "cup"]
-    cfg = base.model_copy(update={"learned_relabel_known_iou": 0.5})
     one = MarkerGatedUnion(ssd, head, cfg).detect(img, marker_corners_px=corners)
     assert [(d.category, d.bbox_xyxy) for d in one] == [("bowl", (50, 5, 100, 55))]
 
@@ -662,10 +671,13 @@ def test_the_fallback_threshold_keeps_the_head_s_best_guess_only_when_nothing_el
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
     img = np.zeros((100, 300, 3), np.uint8)
     weak = Detection(category="cup", bbox_xyxy=(10, 10, 40, 40), score=0.3)  # under 0.4
-    head = _Recorder([weak])
-    base = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None)
+    head = _Recorder([weak])  # the same box on every pass
+    cfg = DetectorConfig(
+        roi_marker_sides=10, learned_roi_marker_sides=None, learned_fallback_full_frame="off"
+    )
+    base = cfg.model_copy(update={"learned_fallback_threshold": None})
     assert MarkerGatedUnion(_Recorder([]), head, base).detect(img, marker_corners_px=corners) == []
-    cfg = base.model_copy(update={"learned_fallback_threshold": 0.2})
+    assert cfg.learned_fallback_threshold == 0.2  # the default
     det = MarkerGatedUnion(_Recorder([]), head, cfg)
     out = det.detect(img, marker_corners_px=corners)
     assert [(d.category, d.bbox_xyxy, d.score) for d in out] == [("cup", (55, 10, 85, 40), 0.3)]
@@ -697,11 +709,11 @@ def test_the_full_frame_fallback_sees_an_object_the_marker_rois_cut():
     big = Detection(category="bowl", bbox_xyxy=(20, 5, 180, 95), score=0.9)
     cfg = DetectorConfig(
         roi_marker_sides=10, learned_roi_marker_sides=None, tta_rotations_deg=[]
-    ).model_copy(update={"learned_zoom_passes": []})
+    ).model_copy(update={"learned_zoom_passes": [], "learned_fallback_full_frame": "off"})
     ssd, head = _WholeOnly([big]), _WholeOnly([])
     assert MarkerGatedUnion(ssd, head, cfg).detect(img, marker_corners_px=corners) == []
     assert (100, 300) not in ssd.shapes  # ROI only: the whole frame never ran
-    on = cfg.model_copy(update={"learned_fallback_full_frame": True})
+    on = cfg.model_copy(update={"learned_fallback_full_frame": "empty"})
     det = MarkerGatedUnion(ssd, head, on)
     assert [d.bbox_xyxy for d in det.detect(img, marker_corners_px=corners)] == [big.bbox_xyxy]
     assert "fallback:full@0" in det.last_passes and "fallback:head:full@0" in det.last_passes

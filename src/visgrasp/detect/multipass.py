@@ -42,6 +42,7 @@ class MultiPassDetector:
         self.last_passes: list[
             str
         ] = []  # names of the passes the last call ran, for benchmarks and tests
+        self.last_cut = 0  # boxes the last call dropped because an ROI cut them (above threshold)
 
     def detect(
         self, image_bgr: np.ndarray, marker_corners_px: Sequence[Sequence[float]] | None = None
@@ -58,6 +59,7 @@ class MultiPassDetector:
         full = roi is None or cfg.roi == "add"
         passes: list[list[Detection]] = []
         self.last_passes = []
+        self.last_cut = 0
         for angle in (0, *cfg.tta_rotations_deg):
             if angle and cfg.tta_when == "empty" and any(self._kept(p) for p in passes):
                 break
@@ -72,7 +74,11 @@ class MultiPassDetector:
                     rotate_image(crop, angle) if angle else np.ascontiguousarray(crop)
                 )
                 dets = detections_to_original(dets, angle, (x1 - x0, y1 - y0))
-                passes.append(boxes_to_frame(dets, roi, (w, h), drop_cut=self.drop_cut))
+                kept = boxes_to_frame(dets, roi, (w, h), drop_cut=self.drop_cut)
+                if self.drop_cut:
+                    whole = boxes_to_frame(dets, roi, (w, h), drop_cut=False)
+                    self.last_cut += len(self._kept(whole)) - len(self._kept(kept))
+                passes.append(kept)
                 self.last_passes.append(f"roi@{angle}")
         return merge_detections([self._kept(p) for p in passes], cfg.nms_iou, cfg.max_detections)
 
@@ -198,10 +204,16 @@ class MarkerGatedUnion:
         if dets is None:
             dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
         self.last_passes = list(self.ssd.last_passes) + head_passes
-        if not dets and not head and self.config.learned_fallback_full_frame:
-            dets = self.ssd_full.detect(image_bgr)
+        whole = self.config.learned_fallback_full_frame
+        cut = self.ssd.last_cut + self.learned.last_cut + sum(z.last_cut for z in self.zooms)
+        if (whole == "empty" and not dets and not head) or (
+            whole == "cut" and (cut or not (dets or head))
+        ):
+            n = self.config.nms_iou, self.config.max_detections
+            dets = merge_detections([dets, self.ssd_full.detect(image_bgr)], *n)
             full_low = self.head_full.detect(image_bgr)
-            head, head_low = self._head_kept(full_low), head_low + full_low
+            head = merge_detections([head, self._head_kept(full_low)], *n)
+            head_low = head_low + full_low
             self.last_passes += [f"fallback:{p}" for p in self.ssd_full.last_passes]
             self.last_passes += [f"fallback:head:{p}" for p in self.head_full.last_passes]
         if not dets and not head and self.config.learned_fallback_threshold is not None:
@@ -231,11 +243,8 @@ class MarkerGatedUnion:
         ``learned_zoom_categories``, and none mostly inside one the ROI pass found."""
         only = self.config.learned_zoom_categories
         # what the ROI pass already found: a zoom box mostly inside one of these is that object
-        # again, often only a part of it (a spoon's bowl, a cup's handle)
-        if self.config.learned_zoom_inside == "any":
-            seen = list(head)
-        else:
-            seen = [h for h in head if not only or h.category in only]
+        # again, often only a part of it (a spoon's bowl)
+        seen = [h for h in head if not only or h.category in only]
         pooled = [head]
         for zd in zooms:
             zd = [d for d in zd if not only or d.category in only]
