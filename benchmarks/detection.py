@@ -36,6 +36,13 @@ from visgrasp.eval.runner import evaluate  # noqa: E402
 LABELS = ROOT / "tests" / "data" / "real_photo_labels.json"
 THRESHOLD = 0.75  # the paper's
 NO_ZOOM = {"learned_zoom_passes": []}  # the union as it was before the head's zoom passes
+# the union as it was before its fallbacks (full frame, the head's lower threshold) and the
+# head's label on an SSD box of another known category
+NO_FALLBACK = {
+    "learned_relabel_known_iou": None,
+    "learned_fallback_full_frame": "off",
+    "learned_fallback_threshold": None,
+}
 
 
 def variants(sides: float) -> dict[str, dict]:
@@ -483,11 +490,14 @@ def learned_main(args) -> int:
     """SSD alone (today's default passes), the learned FPV head alone, and both pooled by
     class-aware NMS: committed and fresh renders, real photos, the demo frame's latency."""
     from visgrasp.detect.learned import LearnedFpvDetector, UnionDetector
+    from visgrasp.detect.multipass import floored
     from visgrasp.weights import DETECTOR_DEFAULT, locate, sha256_of
 
     raw_cfg = DetectorConfig(score_threshold=0.0)
     ssd = SsdMobileNetDetector(raw_cfg)
-    learned = LearnedFpvDetector(raw_cfg)
+    # the head keeps detections down to the union's fallback threshold, as the factory builds it
+    fb = raw_cfg.learned_fallback_threshold
+    learned = LearnedFpvDetector(floored(raw_cfg, fb) if fb is not None else raw_cfg)
     bases = {
         "COCO SSD (before)": (ssd, "ssd-mobilenet-v2"),
         "learned FPV head": (learned, "learned-fpv"),
@@ -503,6 +513,10 @@ def learned_main(args) -> int:
         "`ssd+learned-fpv` without the head's zoom passes (before)": (
             _Gated(ssd, learned, extra=NO_ZOOM),
             "ssd+learned-fpv:union:no-zoom",
+        ),
+        "`ssd+learned-fpv` without the fallbacks and the known-category relabel (before)": (
+            _Gated(ssd, learned, extra=NO_FALLBACK),
+            "ssd+learned-fpv:union:no-fallback",
         ),
     }
     default = DetectorConfig()
@@ -546,7 +560,14 @@ def learned_main(args) -> int:
         f"{[list(z) for z in default.learned_zoom_passes]}: marker sides, input long side px) "
         "run the head again on the marker ROI at a larger input and add only "
         f"{default.learned_zoom_categories or 'any category'} that the ROI pass did not find "
-        "(docs/detectors.md); the last row is the union without them.",
+        "(docs/detectors.md). Where the head sees, surer, another of its categories on an SSD "
+        "box (IoU >= `detector.learned_relabel_known_iou` = "
+        f"{default.learned_relabel_known_iou}), the SSD box takes it; when no pass keeps "
+        "anything, the SSD's passes and the head's run on the whole frame "
+        f"(`detector.learned_fallback_full_frame` = {default.learned_fallback_full_frame!r}), "
+        "then the head's detections down to `detector.learned_fallback_threshold` = "
+        f"{default.learned_fallback_threshold} are kept. The last two rows are the union "
+        "without the zoom passes, and without these fallbacks and that relabel.",
         "",
     ]
     sets = (
@@ -609,7 +630,7 @@ def learned_main(args) -> int:
         backend, _, policy = backend.partition(":")
         policy, _, zoom = policy.partition(":")
         extra = {"learned_policy": policy} if policy else {}
-        extra.update(NO_ZOOM if zoom == "no-zoom" else {})
+        extra.update({"no-zoom": NO_ZOOM, "no-fallback": NO_FALLBACK}.get(zoom, {}))
         lat = pipeline_latency({**passes, **extra}, backend=backend)
         rows.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")
     lines += [
