@@ -722,3 +722,19 @@ def test_the_full_frame_fallback_sees_an_object_the_marker_rois_cut():
     det.ssd.base = det.ssd_full.base = ssd2
     out = det.detect(img, marker_corners_px=corners)
     assert [d.category for d in out] == ["cup"] and ssd2.shapes == [(100, 100)]
+    # "cut": a pass that dropped a box its ROI cut runs the whole frame too, pooled with the rest
+    cut_cfg = on.model_copy(update={"learned_fallback_full_frame": "cut"})
+    cutter = _Recorder([Detection(category="cup", bbox_xyxy=(40, 40, 60, 60), score=0.9)])
+    cutter.dets.append(Detection(category="bowl", bbox_xyxy=(0, 5, 50, 95), score=0.9))  # cut
+    det = MarkerGatedUnion(cutter, _WholeOnly([]), cut_cfg)
+    out = det.detect(img, marker_corners_px=corners)
+    assert det.ssd.last_cut == 1 and "fallback:full@0" in det.last_passes
+    # the fake finds the same boxes in every pass: the ROI's cup (x0 = 145) and, from the whole
+    # frame, the bowl the ROI cut and a cup at its frame position
+    assert sorted((d.category, d.bbox_xyxy) for d in out) == [
+        ("bowl", (0, 5, 50, 95)),
+        ("cup", (40, 40, 60, 60)),
+        ("cup", (185, 40, 205, 60)),
+    ]
+    det = MarkerGatedUnion(cutter, _WholeOnly([]), on)  # "empty": the cup is enough
+    assert [d.category for d in det.detect(img, marker_corners_px=corners)] == ["cup"]
