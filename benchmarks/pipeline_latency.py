@@ -388,8 +388,21 @@ def size_parts(pipe: Pipeline, img, imu, rounds: int) -> list[str]:
     ]
 
 
-# (crop's longer side px, GrabCut iterations); the first is the package's default
-GRABCUT_VARIANTS = [(200, 3), (200, 2), (200, 1), (160, 3), (128, 3), (96, 3)]
+# (crop's longer side px, GrabCut iterations, coarse side px, coarse iterations); the first is the
+# package's default; a coarse side runs GrabCut there first and starts the iterations at the
+# crop's side from its mask
+GRABCUT_VARIANTS = [
+    (200, 3, None, 0),
+    (200, 2, None, 0),
+    (200, 1, None, 0),
+    (160, 3, None, 0),
+    (128, 3, None, 0),
+    (96, 3, None, 0),
+    (200, 1, 128, 3),
+    (200, 1, 100, 3),
+    (200, 2, 100, 2),
+    (200, 1, 128, 2),
+]
 
 
 def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
@@ -407,7 +420,7 @@ def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
     for ann in ds:
         img = ds.load_image(ann)
         try:
-            marker = sizer.detect_marker(img)
+            marker = sizer.detect_marker(img, imu=ann.imu)  # as the pipeline does
         except MarkerError:
             continue
         t = ann.target
@@ -418,10 +431,17 @@ def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
     got: dict[tuple, list] = {v: [] for v in variants}  # (mask, width, height) per image
     for _round in range(2):  # two interleaved passes; the timing is the median over both
         for v in variants:
-            side, iters = v
+            side, iters, coarse, coarse_iters = v
             for img, marker, det, _truth in items:
                 a = time.perf_counter()
-                mask = refine_mask_in_box(img, det.bbox_xyxy, iterations=iters, max_side_px=side)
+                mask = refine_mask_in_box(
+                    img,
+                    det.bbox_xyxy,
+                    iterations=iters,
+                    max_side_px=side,
+                    coarse_side_px=coarse,
+                    coarse_iterations=coarse_iters,
+                )
                 times[v].append((time.perf_counter() - a) * 1000.0)
                 if _round == 0:
                     size = sizer.measure(det, marker, mask=mask, camera=ds.camera)
@@ -435,10 +455,11 @@ def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
             change.append(max(abs(w - rw) / rw, abs(h - rh) / rh))
             ious.append((mask & rmask).sum() / max(1, (mask | rmask).sum()))
         default = " (default)" if v == variants[0] else ""
+        first = "" if v[2] is None else f"; first {v[3]} at {v[2]} px"
         out.append(
-            f"| {v[0]} | {v[1]}{default} | {statistics.median(times[v]):.1f} | "
+            f"| {v[0]} | {v[1]}{default}{first} | {statistics.median(times[v]):.1f} | "
             f"{100.0 * float(np.mean(errs)):.2f} | {100.0 * max(change):.1f} | "
-            f"{sum(c > 0.02 for c in change)} | {min(ious):.3f} |"
+            f"{sum(c > 0.01 for c in change)} | {min(ious):.3f} |"
         )
     return [
         f"GrabCut's working size and iterations on the {len(items)} committed FPV images (true "
@@ -446,7 +467,7 @@ def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
         "errors) and against the default's own mask and size",
         "",
         "| crop's longer side px | iterations | GrabCut median ms | size MAPE % | largest size "
-        "change vs default % | images whose size moves > 2% | smallest mask IoU with default |",
+        "change vs default % | images whose size moves > 1% | smallest mask IoU with default |",
         "|---|---|---|---|---|---|---|",
         *out,
     ]

@@ -19,7 +19,9 @@ from .world_fit import (
     FLAT_THICKNESS_CM,
     MIN_MASK_PIXELS,
     ROUNDED_BASE,
+    SCAN_QUALITY,
     WORLD_SHAPES,
+    FitQuality,
     _Level,
     fit_lying,
     fit_round,
@@ -27,6 +29,14 @@ from .world_fit import (
     measure_mask,
     prepare_mask,
 )
+
+# The step counts of the pitch scan's upright fits (`world_fit.FitQuality`; None: the full fit's).
+# The pitch the scan finds is refitted at full quality; benchmarks/world_fit_scan.py measures the
+# sizes against a scan at full quality.
+PITCH_SCAN_QUALITY: FitQuality | None = None
+# with a cheaper scan quality, whether the centre is refitted at it too (so that every coverage the
+# scan compares has the same bias; False: the full fit's coverage stands for the centre)
+PITCH_SCAN_REFIT_CENTRE = True
 
 WORLD_POSE_MARGIN = (
     0.004  # unexplained share of the mask by which one IPPE pose must beat the other
@@ -61,6 +71,8 @@ def refine_mask_in_box(
     margin: float = 0.15,
     max_side_px: int | None = 200,
     notes: list[str] | None = None,
+    coarse_side_px: int | None = None,
+    coarse_iterations: int = 3,
 ) -> np.ndarray:
     """The object's mask inside a detector box by GrabCut, as an (H, W) bool array.
 
@@ -70,6 +82,9 @@ def refine_mask_in_box(
     note saying so is appended to ``notes``).
     A crop larger than ``max_side_px`` is segmented at that size and the mask scaled back (GrabCut's
     cost grows with the pixel count; None keeps full resolution).
+    With ``coarse_side_px`` GrabCut first runs ``coarse_iterations`` times on the crop at that
+    size, and its mask, scaled up, starts ``iterations`` more at ``max_side_px`` (a coarse-to-fine
+    mask; measured against the default by benchmarks/pipeline_latency.py's GrabCut table).
     """
     import cv2
 
@@ -102,7 +117,27 @@ def refine_mask_in_box(
     gc = np.zeros(small.shape[:2], np.uint8)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(0)  # GrabCut seeds its colour models by k-means: make the mask repeatable
-    cv2.grabCut(small, gc, rect, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
+    if coarse_side_px is not None and max(small.shape[:2]) > coarse_side_px:
+        k = coarse_side_px / max(small.shape[:2])
+        tiny = cv2.resize(small, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
+        r0 = (
+            int(rect[0] * k),
+            int(rect[1] * k),
+            max(1, int(np.ceil(rect[2] * k))),
+            max(1, int(np.ceil(rect[3] * k))),
+        )
+        g0 = np.zeros(tiny.shape[:2], np.uint8)
+        cv2.grabCut(tiny, g0, r0, bgd, fgd, int(coarse_iterations), cv2.GC_INIT_WITH_RECT)
+        f0 = ((g0 == cv2.GC_FGD) | (g0 == cv2.GC_PR_FGD)).astype(np.float32)
+        f0 = cv2.resize(f0, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_LINEAR)
+        gc[:] = cv2.GC_BGD  # outside the box: background, as the rectangle makes it
+        x, y, w_r, h_r = rect
+        inner = np.where(f0[y : y + h_r, x : x + w_r] >= 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
+        gc[y : y + h_r, x : x + w_r] = inner
+        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        cv2.grabCut(small, gc, None, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_MASK)
+    else:
+        cv2.grabCut(small, gc, rect, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
     fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
     if scale != 1.0:
         up = cv2.resize(
@@ -294,15 +329,19 @@ class ArucoSizer(MarkerDetector):
         prepared = prepare_mask(mask, cam)  # checked once; outline and signed distance are shared
         fits: dict[tuple, object] = {}
 
-        def fit(up, t):
+        def fit(up, t, quality=None):
             # the same world up and marker give the same fit: the pose choice and the uncertainty
             # ask for some twice
-            key = (tuple(np.asarray(up, float).tolist()), tuple(np.asarray(t, float).tolist()))
+            key = (
+                tuple(np.asarray(up, float).tolist()),
+                tuple(np.asarray(t, float).tolist()),
+                quality,
+            )
             if key not in fits:
-                fits[key] = fit_once(up, t)
+                fits[key] = fit_once(up, t, quality)
             return fits[key]
 
-        def fit_once(up, t):
+        def fit_once(up, t, quality=None):
             if shape == "round":
                 return fit_round(prepared, cam, up, t)
             if shape == "lying":
@@ -314,7 +353,9 @@ class ArucoSizer(MarkerDetector):
                     plane="horizontal",
                     thickness_cm=FLAT_THICKNESS_CM.get(category, 0.0),
                 )
-            f = fit_upright(prepared, cam, up, t, rounded_base=category in ROUNDED_BASE)
+            f = fit_upright(
+                prepared, cam, up, t, rounded_base=category in ROUNDED_BASE, quality=quality
+            )
             if f.coverage >= sz.upright_min_coverage and f.height_cm > 0:
                 return f
             # a rough mask (GrabCut, a handle, a shadow) also leaves some of itself unexplained;
@@ -399,15 +440,20 @@ class ArucoSizer(MarkerDetector):
             centre = len(deltas) // 2
             misfit = [math.inf] * len(deltas)  # inf: not fitted
             misfit[centre] = 1.0 - res.coverage
+            # the scan's fits only rank coverages: cheaper searches (PITCH_SCAN_QUALITY), the
+            # centre refitted with them too so that every value it compares has the same bias
+            quality = PITCH_SCAN_QUALITY
 
             def scan(i: int) -> float:
                 u2 = cv2.Rodrigues(axis * math.radians(float(deltas[i])))[0] @ up
                 try:
-                    return 1.0 - fit(u2, t).coverage
+                    return 1.0 - fit(u2, t, quality).coverage
                 except SizingError:
                     return 1.0
 
             if misfit[centre] > WORLD_POSE_MARGIN:  # else no pitch can beat it by the margin
+                if quality is not None and PITCH_SCAN_REFIT_CENTRE:
+                    misfit[centre] = scan(centre)
                 # downhill from the centre on either side, stopping where the misfit rises: the
                 # scan's minimum whenever the misfit has one valley per side (each fit is costly)
                 for step in (-1, 1):

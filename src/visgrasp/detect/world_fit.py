@@ -561,6 +561,23 @@ class _Discs:
         return np.where(ok0, lo, -1.0)
 
 
+@dataclass(frozen=True)
+class FitQuality:
+    """Step counts of `fit_upright`'s searches."""
+
+    widest_bisect: int = 10  # bisection steps of the widest disc per candidate axis
+    axis_candidates: int = 13  # axes tried across the silhouette before the golden section
+    golden_steps: int = 8  # golden-section steps around the best candidate
+    largest_bisect: int = 12  # bisection steps of the top and base discs
+    profile_heights: int = 32  # heights of the carved solid whose coverage is measured
+    profile_bisect: int = 14  # bisection steps of the radius at each height
+
+
+FULL_QUALITY = FitQuality()
+# The pitch scan's fits: they only rank coverages, and the pitch found is refitted at full quality
+SCAN_QUALITY = FitQuality(golden_steps=4, largest_bisect=8, profile_bisect=9)
+
+
 def _virtual_y(rays: np.ndarray, lv: _Level, alpha: float) -> np.ndarray:
     """Image y (down, in units of focal length) of rays in a level camera facing azimuth alpha."""
     e_a, _ = lv.facing(alpha)
@@ -574,6 +591,7 @@ def fit_upright(
     marker_cam,
     tol_px: float = 0.6,
     rounded_base: bool = False,
+    quality: FitQuality | None = None,
 ) -> WorldFit:
     """Diameter and height of a solid of revolution about world-up whose projection is the mask.
 
@@ -591,7 +609,12 @@ def fit_upright(
     base's front arc (the rounded wall hides the foot), the hidden bottom is placed inside the cone
     of rays that hides it (`_hidden_bottom`). Cups, bottles and glasses stand on flat
     bases (a chamfer at the base touches the outline less, but hides next to nothing).
+
+    ``quality`` sets the searches' step counts (None: `FULL_QUALITY`, the measurement);
+    `SCAN_QUALITY` is the cheaper one `ArucoSizer.measure_world`'s pitch scan compares coverages
+    with (benchmarks/world_fit_scan.py: the sizes it leads to against the full one's).
     """
+    q = quality or FULL_QUALITY
     pm = prepare_mask(mask, camera)
     m, camera = pm.mask, pm.camera
     lv = _Level(np.asarray(up_cam, float), np.asarray(marker_cam, float))
@@ -619,7 +642,7 @@ def fit_upright(
             zs[i] = np.linspace(-float(y.max()) * d, -float(y.min()) * d, n_z)
         r_hi = np.array([d * math.sin(max(a - a_min, a_max - a)) for a, d in zip(alphas, dist)])
         dsc = DiscBatch(sdf, camera, lv.e_u, lv.e1, lv.e2, np.asarray(alphas, float), dist, tol_px)
-        return dsc.widest_bounds(zs, r_hi, 10, decided)
+        return dsc.widest_bounds(zs, r_hi, q.widest_bisect, decided)
 
     # the axis: the middle of the azimuth extent, unless a handle or another one-sided part widens
     # the silhouette on one side; then it is where the widest disc fits
@@ -627,10 +650,10 @@ def fit_upright(
     alpha = mid
     r_sym = lv.marker_range_cm / math.cos(mid) * math.sin(half)
     if _widest_below(lambda d: body([mid], d), 0.97 * r_sym):
-        cands = mid + half * np.linspace(-0.6, 0.6, 13)
+        cands = mid + half * np.linspace(-0.6, 0.6, q.axis_candidates)
         k = _widest_argmax(lambda d: body(cands, d))
         lo, hi = cands[max(0, k - 1)], cands[min(len(cands) - 1, k + 1)]
-        for _ in range(8):  # golden-section search around the best candidate
+        for _ in range(q.golden_steps):  # golden-section search around the best candidate
             a1, a2 = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
             if _widest_first_at_least_second(lambda d, a1=a1, a2=a2: body([a1, a2], d)):
                 hi = a2
@@ -656,7 +679,10 @@ def fit_upright(
     r_wide = D * math.sin(half) if alpha == mid else r_hi
     one = DiscBatch(sdf, camera, lv.e_u, lv.e1, lv.e2, np.array([alpha]), np.array([D]), tol_px)
     top, bot = one.largest(
-        [z_top, z_bot], r_hi, [back, ~back & (np.cos(dsc.theta) <= -math.cos(math.radians(75.0)))]
+        [z_top, z_bot],
+        r_hi,
+        [back, ~back & (np.cos(dsc.theta) <= -math.cos(math.radians(75.0)))],
+        n_bisect=q.largest_bisect,
     )
     r_top, r_base = min(top, r_wide), min(bot, r_wide)
     zt, zb = float(z_top(np.array([r_top]))[0]), float(z_bot(np.array([r_base]))[0])
@@ -664,8 +690,8 @@ def fit_upright(
     height = zt - zb
     width = D * (math.sin(alpha - a_min) + math.sin(a_max - alpha))
     # the solid between base and top, carved to the silhouette, and how much of the mask it explains
-    zs = np.linspace(zb, zt, 32) if height > 0 else np.array([zb, zb])
-    prof = one.profile(zs[None, :], np.array([r_hi]))[0]
+    zs = np.linspace(zb, zt, q.profile_heights) if height > 0 else np.array([zb, zb])
+    prof = one.profile(zs[None, :], np.array([r_hi]), q.profile_bisect)[0]
     r_body = float(prof.max()) if len(prof) else 0.0
     coverage = _coverage(m, camera, dsc, zs, np.maximum(prof, 0.0), pm.bbox, pm.n_pixels)
     hidden_std = 0.0
