@@ -135,7 +135,7 @@ def refine_mask_in_box(
         inner = np.where(f0[y : y + h_r, x : x + w_r] >= 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
         gc[y : y + h_r, x : x + w_r] = inner
         bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-        cv2.grabCut(small, gc, None, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_MASK)
+        cv2.grabCut(small, gc, (0, 0, 1, 1), bgd, fgd, int(iterations), cv2.GC_INIT_WITH_MASK)
     else:
         cv2.grabCut(small, gc, rect, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
     fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
