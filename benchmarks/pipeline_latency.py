@@ -628,6 +628,172 @@ def import_time_s(repeats: int = 5) -> float:
     )
 
 
+def detect_passes(pipe: Pipeline, img, imu, rounds: int) -> list[str]:
+    """The default detector's three passes on the demo frame as they run in `detect` (the zoom
+    pass in its worker thread beside the head's ROI pass and then the SSD on the main thread):
+    wall and thread CPU time of each, interleaved with the same detect with the passes in turn
+    and with the zoom pass on a head session of two ONNX Runtime threads (not one)."""
+    import copy
+
+    from visgrasp import onnx_cache as C
+
+    r = pipe.run(img, imu)
+    det, corners = pipe.detector, r.marker.corners_px
+    zoom = det.zooms[0]  # type: ignore[attr-defined]
+    head = zoom.base.head
+    rec: dict[str, list[tuple[float, float]]] = {}
+    passes = {"ssd": det.ssd, "head roi": det.learned, "head zoom": zoom}  # type: ignore[attr-defined]
+
+    def timed(obj, name):
+        f = obj.detect
+
+        def g(*a, **k):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            out = f(*a, **k)
+            rec.setdefault(name, []).append(
+                ((time.perf_counter() - t0) * 1000.0, (time.thread_time() - c0) * 1000.0)
+            )
+            return out
+
+        obj.detect = g
+
+    for name, obj in passes.items():
+        timed(obj, name)
+    two = None
+    if getattr(head, "session", None) is not None and getattr(head, "onnx_path", None):
+        two = copy.copy(head)
+        two.session = C.session(head.onnx_path, 2, "head, 2 threads")
+    variants = {"beside": (True, head), "in turn": (False, head)}
+    if two is not None:
+        variants["beside, zoom on 2 threads"] = (True, two)
+    tot: dict[str, list[float]] = {k: [] for k in variants}
+    outs: dict[str, list] = {}
+    pass_t: dict[str, dict[str, list]] = {k: {} for k in variants}
+    cfg0 = det.config
+    try:
+        for _ in range(rounds + 1):  # the first round warms up
+            for name, (beside, h) in variants.items():
+                det.config = cfg0.model_copy(update={"parallel_passes": beside})
+                zoom.base.head = h
+                rec.clear()
+                t0 = time.perf_counter()
+                outs[name] = det.detect(img, marker_corners_px=corners)
+                tot[name].append((time.perf_counter() - t0) * 1000.0)
+                for k, v in rec.items():
+                    pass_t[name].setdefault(k, []).append(v[0])
+    finally:
+        det.config, zoom.base.head = cfg0, head
+        for obj in passes.values():
+            del obj.detect  # the class's method again
+    ref = [(d.category, d.bbox_xyxy, d.score) for d in outs["beside"]]
+    rows = []
+    for name in variants:
+        same = [(d.category, d.bbox_xyxy, d.score) for d in outs[name]] == ref
+        cells = []
+        for k in passes:
+            v = pass_t[name].get(k, [])[1:]
+            cells.append(
+                f"{statistics.median(x[0] for x in v):.1f} / {statistics.median(x[1] for x in v):.1f}"
+                if v
+                else ""
+            )
+        rows.append(
+            f"| {name} | {' | '.join(cells)} | {statistics.median(tot[name][1:]):.1f} | "
+            f"{'yes' if same else 'NO'} |"
+        )
+    return [
+        f"The detect stage's passes on the demo frame as they run ({rounds} rounds, interleaved; "
+        "each pass: wall ms / CPU ms of the thread that runs it, ONNX Runtime's own worker "
+        "threads not counted; the zoom pass runs in a worker thread beside the other two, which "
+        "run one after the other on the main thread)",
+        "",
+        "| detect | SSD (2 threads) | head ROI pass, 384 px (1 thread) | head zoom pass, 640 px "
+        "(1 thread) | detect ms (median) | the same detections |",
+        "|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def zoom_roi_sides(pipe: Pipeline, sides=(22.0, 18.0, 16.0, 14.0)) -> list[str]:
+    """The head's zoom pass on a smaller square around the marker at the same pixels per marker
+    side as the default (22 sides at 640 px), on the committed FPV set: detect time, the images
+    whose detections differ from the default's, and the targets found (IoU >= 0.5)."""
+    from visgrasp.detect.multipass import HeadAtScale, MultiPassDetector
+    from visgrasp.detect.occlusion import box_iou
+    from visgrasp.detect.roi import marker_roi
+    from visgrasp.errors import MarkerError
+    from visgrasp.eval.dataset import load_dataset
+
+    ds = load_dataset(Path(__file__).resolve().parent.parent / "tests" / "data" / "fpv")
+    det = pipe.detector
+    z0 = det.zooms[0]  # type: ignore[attr-defined]
+    head, (s0, px0) = z0.base.head, det.config.learned_zoom_passes[0]  # type: ignore[attr-defined]
+    times: dict[float, list[float]] = {s: [] for s in sides}
+    outs: dict[float, list] = {s: [] for s in sides}
+    found = dict.fromkeys(sides, 0)
+    n = 0
+    try:
+        for ann in ds:
+            img = ds.load_image(ann)
+            try:
+                mk = pipe.sizer.detect_marker(img, imu=ann.imu, camera=ds.camera)
+            except MarkerError:
+                continue
+            n += 1
+            wh = (img.shape[1], img.shape[0])
+            r0 = marker_roi(mk.corners_px, wh, s0)
+            for s in sides:
+                rs = marker_roi(mk.corners_px, wh, s)
+                px = round(
+                    max(rs[2] - rs[0], rs[3] - rs[1]) * px0 / max(r0[2] - r0[0], r0[3] - r0[1])
+                )
+                det.zooms = [  # type: ignore[attr-defined]
+                    MultiPassDetector(
+                        HeadAtScale(head, max(32, px)),
+                        z0.config.model_copy(update={"roi_marker_sides": s}),
+                    )
+                ]
+                t0 = time.perf_counter()
+                got = det.detect(img, marker_corners_px=mk.corners_px)
+                times[s].append((time.perf_counter() - t0) * 1000.0)
+                outs[s].append(got)
+                t = ann.target
+                found[s] += any(
+                    d.category == t.category and box_iou(d.bbox_xyxy, t.bbox_xyxy) >= 0.5
+                    for d in got
+                )
+    finally:
+        det.zooms = [z0]  # type: ignore[attr-defined]
+
+    def same(a, b) -> bool:
+        key = lambda d: (d.category, d.bbox_xyxy)  # noqa: E731
+        a, b = sorted(a, key=key), sorted(b, key=key)
+        return len(a) == len(b) and all(
+            p.category == q.category
+            and max(abs(u - v) for u, v in zip(p.bbox_xyxy, q.bbox_xyxy)) <= 1.0
+            and abs(p.score - q.score) <= 1e-3
+            for p, q in zip(a, b)
+        )
+
+    rows = []
+    for s in sides:
+        differ = sum(not same(a, b) for a, b in zip(outs[sides[0]], outs[s]))
+        rows.append(
+            f"| {s:g}{' (default)' if s == s0 else ''} | {statistics.median(times[s]):.1f} | "
+            f"{differ} | {found[s]}/{n} |"
+        )
+    return [
+        f"The zoom pass on a smaller square around the marker, at the default's pixels per marker "
+        f"side ({s0:g} sides at {px0} px), on the {n} committed FPV images (the marker as "
+        "detected with the image's IMU reading): detect ms, images whose detections differ from "
+        "the default's (label, box > 1 px, score > 1e-3), targets found (IoU >= 0.5)",
+        "",
+        "| zoom square, marker sides | detect median ms | images that differ | targets found |",
+        "|---|---|---|---|",
+        *rows,
+    ]
+
+
 def _crops(pipe: Pipeline, n: int = 30) -> list[np.ndarray]:
     """The material classifier's centre crops of the committed FPV set's targets."""
     from visgrasp.eval.dataset import load_dataset
@@ -955,6 +1121,9 @@ def main() -> None:
     crops = _crops(pipe)
     backend_rows = material_backends(torch_clf, ort_clf, crops, max(2, args.runs // 5))
     det_rows = detector_rows(img, ssd_cv2, ssd_ort, ssd_all, max(5, args.runs // 2))
+    pass_rows = detect_passes(pipe, img, imu, max(5, args.runs // 2))
+    _progress("zoom pass squares on the FPV set")
+    zoom_rows = zoom_roi_sides(pipe)
     _progress("SSD runtimes on the image sets")
     eq_rows = ssd_equivalence(ssd_cv2, ssd_ort)
     _progress("GrabCut sizes, size stage parts, stream")
@@ -1095,6 +1264,29 @@ def main() -> None:
             "differ (label, > 1 px or > 1e-3) |",
             "|---|---|---|---|---|---|---|---|",
             *eq_rows,
+            "",
+            "### The detect stage's three passes",
+            "",
+            *pass_rows,
+            "",
+            "The zoom pass (the head again on the ROI pass's square of 22 marker sides, resized to "
+            "640 px instead of 384, for thin cutlery) is most of the detect stage's CPU and its "
+            "critical path: the worker thread runs it while the main thread runs the head's ROI "
+            "pass and then the SSD. It cannot reuse the ROI pass's trunk features: the two passes "
+            "see the same crop at two input scales (384 and 640 px long side), so the trunk's "
+            "stride-8 and stride-16 maps are different tensors (at one scale they would be the "
+            "ROI pass itself, which at 640 px adds wrong boxes of every category: "
+            "docs/detectors.md). The zoom pass on two ONNX Runtime threads (a second session of "
+            "the same file) gives the same detections; it is not the default unless its row is "
+            "faster when measured quiet (the second core is busy with the main thread's passes "
+            "for most of the zoom pass).",
+            "",
+            *zoom_rows,
+            "",
+            "A smaller zoom square is kept only if the detections stay the default's on every "
+            "FPV image (detector accuracy is the detector's benchmarks' to change, not a latency "
+            "lever's); the zoom's square stays at 22 sides (`detector.learned_zoom_passes`, its "
+            "own, not `learned_roi_marker_sides`) unless the table shows one that does.",
             "",
             *parts_rows,
             "",
