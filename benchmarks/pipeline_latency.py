@@ -77,6 +77,7 @@ class Lever(NamedTuple):
     fast_fit: bool  # the world fit's fast paths
     ssd: str  # where the COCO SSD runs (a key of the SSD table below)
     parallel: bool  # the head's zoom passes in a worker thread beside its other passes
+    scan: bool = False  # the world fit's pitch scan at world_fit.SCAN_QUALITY (refit at full)
 
 
 def _levers() -> list[Lever]:
@@ -139,6 +140,13 @@ def _levers() -> list[Lever]:
             scale=0.5,  # against the package's 1/2, not the row above's 1/4
             threads=1,
         ),
+        dict(
+            name="the package's defaults (row 9) + the world fit's pitch scan at fewer search steps "
+            "(world_fit.SCAN_QUALITY, its pitch refitted at full quality; sizes within 0.5%: "
+            "benchmarks/world_fit_scan.py)",
+            threads=None,
+            scan=True,
+        ),
     ]
     for step in steps:
         rows.append(rows[-1]._replace(**step))
@@ -154,11 +162,13 @@ def measure_levers(
 ) -> dict[str, dict[str, list[float]]]:
     out: dict[str, dict[str, list[float]]] = {name: {} for name, *_ in LEVERS}
     results = {}
+    import visgrasp.detect.sizing as S
     import visgrasp.pipeline as P
 
-    choice = P.conservative_choice
+    choice, scan0 = P.conservative_choice, S.PITCH_SCAN_QUALITY
     for _ in range(rounds):
-        for name, scale, threads, backend, plan_all, beside, fast_fit, ssd, par in LEVERS:
+        for name, scale, threads, backend, plan_all, beside, fast_fit, ssd, par, scan in LEVERS:
+            _scan_quality(scan)
             _ssd_pass(pipe).base = ssds[ssd]
             _parallel_passes(pipe, par)
             pipe.marker_coarse_scale = scale
@@ -172,11 +182,13 @@ def measure_levers(
             for k, v in r.timings_ms.items():
                 out[name].setdefault(k, []).append(v)
     ref = results[LEVERS[0][0]].model_copy(update={"timings_ms": {}})
+    scans = {lv.name: lv.scan for lv in LEVERS}
     for name, r in results.items():  # a lever that changes the answer is no lever
         same = r.model_copy(update={"timings_ms": {}})
         if (
-            not _same_plan(same.plan, ref.plan)
-            or same.size != ref.size
+            # the weight goes with width^2 x height: a plan within three times the size's bound
+            not _same_plan(same.plan, ref.plan, 1e-4 if not scans[name] else 3 * SCAN_BOUND)
+            or not _same_size(same.size, ref.size, 0.0 if not scans[name] else SCAN_BOUND)
             or not _same_target(same.target, ref.target)
             or same.material.label != ref.material.label
         ):
@@ -184,7 +196,32 @@ def measure_levers(
             out[name]["_changed"] = [1.0]
     P.conservative_choice = choice  # type: ignore[assignment]
     _fast_world_fit(True)
+    S.PITCH_SCAN_QUALITY = scan0
     return out
+
+
+# the pitch scan lever's bound: sizes (and the plan's figures) within this share of the full scan's
+SCAN_BOUND = 0.005
+
+
+def _scan_quality(on: bool) -> None:
+    """The pitch scan's fits at world_fit.SCAN_QUALITY, or at full quality (the scan before)."""
+    import visgrasp.detect.sizing as S
+    from visgrasp.detect.world_fit import SCAN_QUALITY
+
+    S.PITCH_SCAN_QUALITY = SCAN_QUALITY if on else None
+
+
+def _same_size(a, b, rel: float) -> bool:
+    """Sizes equal (rel 0), or their width and height within rel (the notes' words the same)."""
+    if a is None or b is None or rel == 0.0:
+        return a == b
+    return (
+        abs(a.width_cm - b.width_cm) <= rel * abs(b.width_cm)
+        and abs(a.height_cm - b.height_cm) <= rel * abs(b.height_cm)
+        and a.model == b.model
+        and [n.split()[:3] for n in a.notes] == [n.split()[:3] for n in b.notes]
+    )
 
 
 def _same_target(a, b) -> bool:
@@ -1292,9 +1329,13 @@ def main() -> None:
             "",
             *grabcut_rows,
             "",
-            "A smaller crop or fewer iterations is kept only if the mask and the size stay the "
-            "default's (within 2% on every image); the default stays at 200 px and 3 iterations "
-            "unless the table shows one that does.",
+            "A smaller crop, fewer iterations or a coarse-to-fine mask (GrabCut first on the crop "
+            "at a smaller side, its mask scaled up to start the iterations at 200 px: "
+            "`refine_mask_in_box(coarse_side_px=...)`) is kept only if the size stays the "
+            "default's within 1% on every image; the default stays at 200 px and 3 iterations "
+            "unless the table shows one that does. The default's own mask is not settled after 3 "
+            "iterations (a fourth, or one fewer, moves it), so any other path to a mask moves the "
+            "sizes of some images by more than that.",
             "",
             f"### Warm single frame, per stage (the package's defaults: row {KEPT + 1} above)",
             "",

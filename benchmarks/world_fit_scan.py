@@ -37,27 +37,28 @@ from _report import stamp, write_section  # noqa: E402
 
 import visgrasp.detect.sizing as S  # noqa: E402
 from visgrasp.config import ArucoConfig, SizingConfig  # noqa: E402
-from visgrasp.detect.world_fit import FitQuality  # noqa: E402
+from visgrasp.detect.world_fit import SCAN_QUALITY, FitQuality  # noqa: E402
+from visgrasp.detect.world_geometry import DiscBatch  # noqa: E402
 from visgrasp.errors import VisgraspError  # noqa: E402
 
 BOUND = 0.005  # largest relative size change a kept variant may make on any scene
 
 # (label, the scan's quality); the first is the reference, the second the package's default
-Q11 = FitQuality(profile_bisect=11, largest_bisect=10)
-# (label, the scan's quality, the centre refitted at it); the first is the reference
-VARIANTS: list[tuple[str, FitQuality | None, bool]] = [
-    ("full quality (the package's)", None, True),
-    ("profile radii 11 bisections, top/base discs 10", Q11, True),
-    ("the same, the centre's full-quality coverage kept", Q11, False),
+# (label, the scan's quality); the first is the reference (the package's default)
+VARIANTS: list[tuple[str, FitQuality | None]] = [
+    ("full quality (the default)", None),
     (
-        "profile radii 11, top/base discs 10, golden section 6 steps",
-        FitQuality(profile_bisect=11, largest_bisect=10, golden_steps=6),
-        True,
+        "profile radii 11 bisections, top/base discs 10",
+        FitQuality(profile_bisect=11, largest_bisect=10),
     ),
+    ("the same, golden section 6 steps (`world_fit.SCAN_QUALITY`)", SCAN_QUALITY),
     (
         "profile radii 9, top/base discs 8, golden section 4 steps",
         FitQuality(profile_bisect=9, largest_bisect=8, golden_steps=4),
-        True,
+    ),
+    (
+        "profile radii 11, top/base discs 10, no axis search (the middle azimuth)",
+        FitQuality(profile_bisect=11, largest_bisect=10, axis_search=False),
     ),
 ]
 
@@ -127,36 +128,45 @@ def exact_cases(n: int, seed: int, table_free: bool, sizing: SizingConfig | None
 
 
 def measure(cases: list[tuple], rounds: int) -> dict:
-    """Per variant: the sizes (None: a SizingError) and the ms per mask (median over rounds),
-    after one untimed call per variant; the variants' order rotates from round to round."""
+    """Per variant: the sizes (None: a SizingError), the disc tests (`DiscBatch.inside_at`'s
+    discs, a cost that does not depend on the machine's load) and the ms per mask (median over
+    the rounds; the variants' order rotates from round to round)."""
     names = [v[0] for v in VARIANTS]
     sizes: dict[str, list] = {v: [] for v in names}
+    discs: dict[str, list[int]] = {v: [] for v in names}
     ms: dict[str, list[float]] = {v: [] for v in names}
-    saved = S.PITCH_SCAN_QUALITY, S.PITCH_SCAN_REFIT_CENTRE
+    saved, inside_at = S.PITCH_SCAN_QUALITY, DiscBatch.inside_at
+    count = [0]
 
-    def run(sizer, mask, cat, marker, q, centre):
-        S.PITCH_SCAN_QUALITY, S.PITCH_SCAN_REFIT_CENTRE = q, centre
-        try:
-            return sizer.measure_world(mask, cat, marker)
-        except VisgraspError:
-            return None
+    def counting(self, axis, z, r, arc=None):
+        if len(axis) <= self.CHUNK:  # the blocks of a larger call count themselves
+            count[0] += len(axis)
+        return inside_at(self, axis, z, r, arc)
 
+    DiscBatch.inside_at = counting  # type: ignore[method-assign]
     try:
         for sizer, mask, cat, marker in cases:
-            for name, q, centre in VARIANTS:
-                sizes[name].append(run(sizer, mask, cat, marker, q, centre))
             per: dict[str, list[float]] = {v: [] for v in names}
             for k in range(rounds):
                 for j in range(len(VARIANTS)):
-                    name, q, centre = VARIANTS[(j + k) % len(VARIANTS)]
+                    name, q = VARIANTS[(j + k) % len(VARIANTS)]
+                    S.PITCH_SCAN_QUALITY = q
+                    count[0] = 0
                     t0 = time.perf_counter()
-                    run(sizer, mask, cat, marker, q, centre)
+                    try:
+                        got = sizer.measure_world(mask, cat, marker)
+                    except VisgraspError:
+                        got = None
                     per[name].append((time.perf_counter() - t0) * 1000.0)
+                    if k == 0:
+                        sizes[name].append(got)
+                        discs[name].append(count[0])
             for name in names:
                 ms[name].append(statistics.median(per[name]))
     finally:
-        S.PITCH_SCAN_QUALITY, S.PITCH_SCAN_REFIT_CENTRE = saved
-    return {"sizes": sizes, "ms": ms}
+        S.PITCH_SCAN_QUALITY = saved
+        DiscBatch.inside_at = inside_at  # type: ignore[method-assign]
+    return {"sizes": sizes, "ms": ms, "discs": discs}
 
 
 def _scanned(size) -> bool:
@@ -167,7 +177,8 @@ def rows(label: str, res: dict) -> list[str]:
     ref = res["sizes"][VARIANTS[0][0]]
     out = []
     n_turned = sum(_scanned(s) for s in ref)
-    for name, *_ in VARIANTS:
+    d0 = max(1, sum(res["discs"][VARIANTS[0][0]]))
+    for name, _ in VARIANTS:
         got = res["sizes"][name]
         change, flips = [], 0
         for a, b in zip(ref, got):
@@ -184,6 +195,7 @@ def rows(label: str, res: dict) -> list[str]:
         ok = "yes" if worst <= BOUND and not flips else "no"
         out.append(
             f"| {label} | {len(ref)} ({n_turned} turned) | {name} | "
+            f"{sum(res['discs'][name]) / d0:.3f} | "
             f"{statistics.mean(res['ms'][name]):.1f} | {max(res['ms'][name]):.1f} | "
             f"{100.0 * worst:.3f} | {sum(c > 1e-12 for c in change)} | {flips} | {ok} |"
         )
@@ -194,11 +206,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n-exact", type=int, default=80, help="scenes per exact family")
     ap.add_argument("--seed", type=int, default=5000, help="world_size.py's seed")
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds per case")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved timing rounds per case")
     ap.add_argument("--quick", action="store_true", help="fewer scenes, not written to the page")
     args = ap.parse_args()
     if args.quick:
         args.n_exact, args.rounds = min(args.n_exact, 10), 1
+    args.rounds = max(1, args.rounds)
     load0 = os.getloadavg()
     t_start = time.perf_counter()
     sets = [
@@ -234,7 +247,9 @@ def main() -> None:
             f"end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min, 2 cores shared "
             f"with other work); {minutes:.1f} min at niceness {os.nice(0)}. Each mask is measured "
             f"{args.rounds} times per variant, the variants interleaved; ms is the median per "
-            "mask, averaged over the set (and its largest).",
+            "mask, averaged over the set (and its largest). Disc tests: the discs the fits test "
+            "against the silhouette (`DiscBatch.inside_at`), summed over the set, against the "
+            "full-quality scan's: the cost without the load's noise.",
             "",
             "The scan's fits rank coverages only; the pitch found is refitted at full quality. "
             "Size change: the largest relative change of width or height against the full-quality "
@@ -242,9 +257,9 @@ def main() -> None:
             f"other did not (or one failed). Kept: every change within {100 * BOUND:.1f}% and no "
             "flip. Turned: scenes where the full-quality scan turned world up.",
             "",
-            "| set | scenes | scan's step counts | measure_world ms (mean) | max ms | largest size "
-            "change % | scenes changed | flips | within the bound |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| set | scenes | scan's step counts | disc tests vs full | measure_world ms (mean) | "
+            "max ms | largest size change % | scenes changed | flips | within the bound |",
+            "|---|---|---|---|---|---|---|---|---|---|",
             *table,
         ]
     )

@@ -184,3 +184,21 @@ def test_grabcut_losing_the_object_falls_back_to_the_box():
         and (ys.max() - ys.min()) > 0.9 * (y1 - y0)
         and m.sum() < 0.8 * (x1 - x0) * (y1 - y0)
     )
+
+
+def test_coarse_to_fine_grabcut_finds_the_object_and_is_off_by_default():
+    rng = np.random.default_rng(1)
+    img = (rng.normal(120, 25, (480, 640, 3))).clip(0, 255).astype(np.uint8)
+    img = cv2.GaussianBlur(img, (0, 0), 2)
+    truth = np.zeros((480, 640), np.uint8)
+    cv2.ellipse(truth, (320, 240), (150, 60), 20, 0, 360, 255, -1)
+    img[truth > 0] = (30, 60, 200)
+    ys, xs = np.nonzero(truth)
+    box = (xs.min() - 4, ys.min() - 4, xs.max() + 5, ys.max() + 5)
+    t = truth > 0
+    default = refine_mask_in_box(img, box)
+    # a coarse side at least the working size's: no coarse pass, the default's mask exactly
+    assert np.array_equal(refine_mask_in_box(img, box, coarse_side_px=200), default)
+    m = refine_mask_in_box(img, box, iterations=1, coarse_side_px=100, coarse_iterations=2)
+    assert m.shape == t.shape and (m & t).sum() / (m | t).sum() > 0.9
+    assert not np.array_equal(m, default)  # the coarse pass ran: another mask

@@ -19,7 +19,6 @@ from .world_fit import (
     FLAT_THICKNESS_CM,
     MIN_MASK_PIXELS,
     ROUNDED_BASE,
-    SCAN_QUALITY,
     WORLD_SHAPES,
     FitQuality,
     _Level,
@@ -30,13 +29,11 @@ from .world_fit import (
     prepare_mask,
 )
 
-# The step counts of the pitch scan's upright fits (`world_fit.FitQuality`; None: the full fit's).
-# The pitch the scan finds is refitted at full quality; benchmarks/world_fit_scan.py measures the
-# sizes against a scan at full quality.
+# The step counts of the pitch scan's upright fits (`world_fit.FitQuality`; None: the full fit's,
+# the default). The pitch the scan finds is refitted at full quality. benchmarks/world_fit_scan.py
+# measures the sizes of cheaper scans against the full one's: world_fit.SCAN_QUALITY keeps them
+# within 0.5% there but saves under a tenth of the disc tests, so it is not the default.
 PITCH_SCAN_QUALITY: FitQuality | None = None
-# with a cheaper scan quality, whether the centre is refitted at it too (so that every coverage the
-# scan compares has the same bias; False: the full fit's coverage stands for the centre)
-PITCH_SCAN_REFIT_CENTRE = True
 
 WORLD_POSE_MARGIN = (
     0.004  # unexplained share of the mask by which one IPPE pose must beat the other
@@ -440,8 +437,9 @@ class ArucoSizer(MarkerDetector):
             centre = len(deltas) // 2
             misfit = [math.inf] * len(deltas)  # inf: not fitted
             misfit[centre] = 1.0 - res.coverage
-            # the scan's fits only rank coverages: cheaper searches (PITCH_SCAN_QUALITY), the
-            # centre refitted with them too so that every value it compares has the same bias
+            # the scan's fits only rank coverages: they may run cheaper searches
+            # (PITCH_SCAN_QUALITY; the centre keeps its full fit's, refitting it costs more than
+            # the cheaper searches save)
             quality = PITCH_SCAN_QUALITY
 
             def scan(i: int) -> float:
@@ -452,8 +450,6 @@ class ArucoSizer(MarkerDetector):
                     return 1.0
 
             if misfit[centre] > WORLD_POSE_MARGIN:  # else no pitch can beat it by the margin
-                if quality is not None and PITCH_SCAN_REFIT_CENTRE:
-                    misfit[centre] = scan(centre)
                 # downhill from the centre on either side, stopping where the misfit rises: the
                 # scan's minimum whenever the misfit has one valley per side (each fit is costly)
                 for step in (-1, 1):

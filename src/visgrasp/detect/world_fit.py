@@ -571,11 +571,15 @@ class FitQuality:
     largest_bisect: int = 12  # bisection steps of the top and base discs
     profile_heights: int = 32  # heights of the carved solid whose coverage is measured
     profile_bisect: int = 14  # bisection steps of the radius at each height
+    # False: the axis at the middle of the silhouette's azimuth extent, without testing for a
+    # one-sided part (a handle) that moves it
+    axis_search: bool = True
 
 
 FULL_QUALITY = FitQuality()
-# The pitch scan's fits: they only rank coverages, and the pitch found is refitted at full quality
-SCAN_QUALITY = FitQuality(golden_steps=4, largest_bisect=8, profile_bisect=9)
+# The cheapest step counts found whose pitch scan kept every size within 0.5% of the full scan's
+# (benchmarks/world_fit_scan.py; sizing.PITCH_SCAN_QUALITY, not the default)
+SCAN_QUALITY = FitQuality(profile_bisect=11, largest_bisect=10, golden_steps=6)
 
 
 def _virtual_y(rays: np.ndarray, lv: _Level, alpha: float) -> np.ndarray:
@@ -611,8 +615,9 @@ def fit_upright(
     bases (a chamfer at the base touches the outline less, but hides next to nothing).
 
     ``quality`` sets the searches' step counts (None: `FULL_QUALITY`, the measurement);
-    `SCAN_QUALITY` is the cheaper one `ArucoSizer.measure_world`'s pitch scan compares coverages
-    with (benchmarks/world_fit_scan.py: the sizes it leads to against the full one's).
+    `SCAN_QUALITY` is a cheaper one for `ArucoSizer.measure_world`'s pitch scan, which only
+    compares coverages (benchmarks/world_fit_scan.py: the sizes it leads to against the full
+    one's).
     """
     q = quality or FULL_QUALITY
     pm = prepare_mask(mask, camera)
@@ -649,7 +654,7 @@ def fit_upright(
     mid = 0.5 * (a_min + a_max)
     alpha = mid
     r_sym = lv.marker_range_cm / math.cos(mid) * math.sin(half)
-    if _widest_below(lambda d: body([mid], d), 0.97 * r_sym):
+    if q.axis_search and _widest_below(lambda d: body([mid], d), 0.97 * r_sym):
         cands = mid + half * np.linspace(-0.6, 0.6, q.axis_candidates)
         k = _widest_argmax(lambda d: body(cands, d))
         lo, hi = cands[max(0, k - 1)], cands[min(len(cands) - 1, k + 1)]
