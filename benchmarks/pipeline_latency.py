@@ -1249,7 +1249,11 @@ def main() -> None:
             "found the same corners on the demo frame and the 30 FPV images but is not the default: "
             "a smaller or farther marker than these falls back to the full-frame search. Thread "
             "counts: OpenCV's is process-wide and left at its default (one per core) for the "
-            "application to set; the last row measures one thread.",
+            "application to set; the row before last measures one thread. The last row is the "
+            "package's defaults with the world fit's pitch scan on cheaper searches "
+            "(`sizing.PITCH_SCAN_QUALITY = world_fit.SCAN_QUALITY`; its sizes count as the same "
+            "within 0.5%, the plan's figures within 1.5%): not the default, it saves under a "
+            "tenth of the scan's disc tests (benchmarks/world_fit_scan.py).",
             "",
             "### Material classifier backends (EfficientNet-Lite0 + head, 256 px input; "
             f"{len(crops)} target "
