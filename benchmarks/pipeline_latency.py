@@ -142,8 +142,8 @@ def _levers() -> list[Lever]:
         ),
         dict(
             name="the package's defaults (row 9) + the world fit's pitch scan at fewer search steps "
-            "(world_fit.SCAN_QUALITY, its pitch refitted at full quality; sizes within 0.5%: "
-            "benchmarks/world_fit_scan.py)",
+            "(world_fit.SCAN_QUALITY, the centre refitted at it, the pitch found refitted at full "
+            "quality; not the default: benchmarks/world_fit_scan.py)",
             threads=None,
             scan=True,
         ),
@@ -1252,8 +1252,9 @@ def main() -> None:
             "application to set; the row before last measures one thread. The last row is the "
             "package's defaults with the world fit's pitch scan on cheaper searches "
             "(`sizing.PITCH_SCAN_QUALITY = world_fit.SCAN_QUALITY`; its sizes count as the same "
-            "within 0.5%, the plan's figures within 1.5%): not the default, it saves under a "
-            "tenth of the scan's disc tests (benchmarks/world_fit_scan.py).",
+            "within 0.5%, the plan's figures within 1.5%): not the default "
+            "(benchmarks/world_fit_scan.py: with the centre refitted the scan tests more discs "
+            "than the full one, without it a turn flips on one exact scene).",
             "",
             "### Material classifier backends (EfficientNet-Lite0 + head, 256 px input; "
             f"{len(crops)} target "

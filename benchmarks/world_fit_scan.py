@@ -43,22 +43,23 @@ from visgrasp.errors import VisgraspError  # noqa: E402
 
 BOUND = 0.005  # largest relative size change a kept variant may make on any scene
 
-# (label, the scan's quality); the first is the reference, the second the package's default
-# (label, the scan's quality); the first is the reference (the package's default)
-VARIANTS: list[tuple[str, FitQuality | None]] = [
-    ("full quality (the default)", None),
-    (
-        "profile radii 11 bisections, top/base discs 10",
-        FitQuality(profile_bisect=11, largest_bisect=10),
-    ),
-    ("the same, golden section 6 steps (`world_fit.SCAN_QUALITY`)", SCAN_QUALITY),
+Q11 = FitQuality(profile_bisect=11, largest_bisect=10)
+# (label, the scan's quality, the centre refitted at it); the first is the reference (the
+# package's default)
+VARIANTS: list[tuple[str, FitQuality | None, bool]] = [
+    ("full quality (the default)", None, True),
+    ("profile radii 11 bisections, top/base discs 10, centre refitted", Q11, True),
+    ("profile radii 11 bisections, top/base discs 10", Q11, False),
+    ("the same, golden section 6 steps (`world_fit.SCAN_QUALITY`)", SCAN_QUALITY, False),
     (
         "profile radii 9, top/base discs 8, golden section 4 steps",
         FitQuality(profile_bisect=9, largest_bisect=8, golden_steps=4),
+        False,
     ),
     (
         "profile radii 11, top/base discs 10, no axis search (the middle azimuth)",
         FitQuality(profile_bisect=11, largest_bisect=10, axis_search=False),
+        False,
     ),
 ]
 
@@ -135,7 +136,8 @@ def measure(cases: list[tuple], rounds: int) -> dict:
     sizes: dict[str, list] = {v: [] for v in names}
     discs: dict[str, list[int]] = {v: [] for v in names}
     ms: dict[str, list[float]] = {v: [] for v in names}
-    saved, inside_at = S.PITCH_SCAN_QUALITY, DiscBatch.inside_at
+    saved = S.PITCH_SCAN_QUALITY, S.PITCH_SCAN_REFIT_CENTRE
+    inside_at = DiscBatch.inside_at
     count = [0]
 
     def counting(self, axis, z, r, arc=None):
@@ -149,8 +151,8 @@ def measure(cases: list[tuple], rounds: int) -> dict:
             per: dict[str, list[float]] = {v: [] for v in names}
             for k in range(rounds):
                 for j in range(len(VARIANTS)):
-                    name, q = VARIANTS[(j + k) % len(VARIANTS)]
-                    S.PITCH_SCAN_QUALITY = q
+                    name, q, centre = VARIANTS[(j + k) % len(VARIANTS)]
+                    S.PITCH_SCAN_QUALITY, S.PITCH_SCAN_REFIT_CENTRE = q, centre
                     count[0] = 0
                     t0 = time.perf_counter()
                     try:
@@ -164,7 +166,7 @@ def measure(cases: list[tuple], rounds: int) -> dict:
             for name in names:
                 ms[name].append(statistics.median(per[name]))
     finally:
-        S.PITCH_SCAN_QUALITY = saved
+        S.PITCH_SCAN_QUALITY, S.PITCH_SCAN_REFIT_CENTRE = saved
         DiscBatch.inside_at = inside_at  # type: ignore[method-assign]
     return {"sizes": sizes, "ms": ms, "discs": discs}
 
@@ -178,7 +180,7 @@ def rows(label: str, res: dict) -> list[str]:
     out = []
     n_turned = sum(_scanned(s) for s in ref)
     d0 = max(1, sum(res["discs"][VARIANTS[0][0]]))
-    for name, _ in VARIANTS:
+    for name, *_ in VARIANTS:
         got = res["sizes"][name]
         change, flips = [], 0
         for a, b in zip(ref, got):
@@ -252,6 +254,8 @@ def main() -> None:
             "full-quality scan's: the cost without the load's noise.",
             "",
             "The scan's fits rank coverages only; the pitch found is refitted at full quality. "
+            "The centre's coverage is its full fit's unless the row says it is refitted at the "
+            "cheaper quality (`sizing.PITCH_SCAN_REFIT_CENTRE`). "
             "Size change: the largest relative change of width or height against the full-quality "
             "scan on any scene of the set; flips: scenes where one scan turned world up and the "
             f"other did not (or one failed). Kept: every change within {100 * BOUND:.1f}% and no "

@@ -31,9 +31,13 @@ from .world_fit import (
 
 # The step counts of the pitch scan's upright fits (`world_fit.FitQuality`; None: the full fit's,
 # the default). The pitch the scan finds is refitted at full quality. benchmarks/world_fit_scan.py
-# measures the sizes of cheaper scans against the full one's: world_fit.SCAN_QUALITY keeps them
-# within 0.5% there but saves under a tenth of the disc tests, so it is not the default.
+# measures the sizes of cheaper scans against the full one's: with the centre's full-quality
+# coverage beside cheaper ones, each cheaper scan found turned world up on a scene where the full
+# one did not (a 1.2% size change); with the centre refitted at the cheaper quality
+# (PITCH_SCAN_REFIT_CENTRE) the sizes held but the scan tested more discs than the full one. So
+# the scan stays at full quality.
 PITCH_SCAN_QUALITY: FitQuality | None = None
+PITCH_SCAN_REFIT_CENTRE = True  # with a cheaper PITCH_SCAN_QUALITY: the centre refitted at it
 
 WORLD_POSE_MARGIN = (
     0.004  # unexplained share of the mask by which one IPPE pose must beat the other
@@ -438,8 +442,8 @@ class ArucoSizer(MarkerDetector):
             misfit = [math.inf] * len(deltas)  # inf: not fitted
             misfit[centre] = 1.0 - res.coverage
             # the scan's fits only rank coverages: they may run cheaper searches
-            # (PITCH_SCAN_QUALITY; the centre keeps its full fit's, refitting it costs more than
-            # the cheaper searches save)
+            # (PITCH_SCAN_QUALITY), the centre refitted with them so that every coverage compared
+            # has the same bias (PITCH_SCAN_REFIT_CENTRE)
             quality = PITCH_SCAN_QUALITY
 
             def scan(i: int) -> float:
@@ -450,6 +454,8 @@ class ArucoSizer(MarkerDetector):
                     return 1.0
 
             if misfit[centre] > WORLD_POSE_MARGIN:  # else no pitch can beat it by the margin
+                if quality is not None and PITCH_SCAN_REFIT_CENTRE:
+                    misfit[centre] = scan(centre)
                 # downhill from the centre on either side, stopping where the misfit rises: the
                 # scan's minimum whenever the misfit has one valley per side (each fit is costly)
                 for step in (-1, 1):

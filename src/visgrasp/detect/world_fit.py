@@ -577,8 +577,8 @@ class FitQuality:
 
 
 FULL_QUALITY = FitQuality()
-# The cheapest step counts found whose pitch scan kept every size within 0.5% of the full scan's
-# (benchmarks/world_fit_scan.py; sizing.PITCH_SCAN_QUALITY, not the default)
+# A cheaper quality for the pitch scan's fits, measured by benchmarks/world_fit_scan.py (as
+# sizing.PITCH_SCAN_QUALITY; not the default: see there)
 SCAN_QUALITY = FitQuality(profile_bisect=11, largest_bisect=10, golden_steps=6)
 
 
