@@ -1312,8 +1312,8 @@ def main() -> None:
             *pass_rows,
             "",
             "The zoom pass (the head again on the ROI pass's square of 22 marker sides, resized to "
-            "640 px instead of 384, for thin cutlery) is most of the detect stage's CPU and its "
-            "critical path: the worker thread runs it while the main thread runs the head's ROI "
+            "640 px instead of 384, for thin cutlery) is about half the detect stage's CPU and "
+            "its critical path: the worker thread runs it while the main thread runs the head's ROI "
             "pass and then the SSD. It cannot reuse the ROI pass's trunk features: the two passes "
             "see the same crop at two input scales (384 and 640 px long side), so the trunk's "
             "stride-8 and stride-16 maps are different tensors (at one scale they would be the "
@@ -1339,8 +1339,8 @@ def main() -> None:
             "`refine_mask_in_box(coarse_side_px=...)`) is kept only if the size stays the "
             "default's within 1% on every image; the default stays at 200 px and 3 iterations "
             "unless the table shows one that does. The default's own mask is not settled after 3 "
-            "iterations (a fourth, or one fewer, moves it), so any other path to a mask moves the "
-            "sizes of some images by more than that.",
+            "iterations (one fewer moves the size of several images by more than 1%), and no "
+            "other path to a mask measured here keeps every size within 1%.",
             "",
             f"### Warm single frame, per stage (the package's defaults: row {KEPT + 1} above)",
             "",
