@@ -11,8 +11,8 @@ if every size stays within BOUND of the full-quality scan's on every scene of th
 
 Sets: the committed FPV photos (tests/data/fpv, their IMU readings, the marker as detected, the
 mask GrabCut finds in the true box, as the pipeline measures it, and the oracle mask), the shipped
-demo frame, and the three exact scene families of benchmarks/world_size.py (table 1.5-5 cm below
-the marker; table free with the support cue on; table free with it off).
+demo frame, and the three exact scene families of benchmarks/world_size.py (the table 1.5-5 cm,
+0-15 cm and 0-30 cm below the marker; the default sizing config).
 
 Run: .venv/bin/python benchmarks/world_fit_scan.py [--n-exact 80] [--rounds 3] [--quick]
 """
@@ -106,20 +106,21 @@ def demo_case() -> list[tuple]:
     return [(pipe.sizer, mask, r.target.category, r.marker)]
 
 
-def exact_cases(n: int, seed: int, table_free: bool, sizing: SizingConfig | None) -> list[tuple]:
-    """The scenes of benchmarks/world_size.py's exact rows (the same generator and seeds)."""
+def exact_cases(n: int, seed: int, table_below_cm: tuple[float, float], stream: int) -> list:
+    """The scenes of benchmarks/world_size.py's exact families (the same generator, seeds and
+    random streams), sized with the default config."""
     import world_size as W
 
     from visgrasp.detect.sizing import ArucoSizer
 
-    rng = np.random.default_rng([seed, int(table_free)])
-    sizer = ArucoSizer(ArucoConfig(), W.CAM, sizing or SizingConfig())
+    rng = np.random.default_rng([seed, stream])
+    sizer = ArucoSizer(ArucoConfig(), W.CAM, SizingConfig())
     out = []
     while len(out) < n:
-        sc = W._exact_scene(rng, table_free)
+        sc = W._exact_scene(rng, table_below_cm)
         if sc is None:
             continue
-        cat, mask, _true, px, _rvec, _t, imu, _up, _axis = sc
+        cat, mask, _true, px, _rvec, _t, imu, _up, _axis, _below = sc
         try:
             mk = sizer.pose_from_corners(px, 0, imu=imu)
         except VisgraspError:
@@ -214,6 +215,8 @@ def main() -> None:
     if args.quick:
         args.n_exact, args.rounds = min(args.n_exact, 10), 1
     args.rounds = max(1, args.rounds)
+    import world_size as W
+
     load0 = os.getloadavg()
     t_start = time.perf_counter()
     sets = [
@@ -222,15 +225,15 @@ def main() -> None:
         ("committed FPV set, oracle masks", fpv_cases(oracle=True)),
         (
             "exact, table 1.5-5 cm below the marker",
-            exact_cases(args.n_exact, args.seed, False, None),
+            exact_cases(args.n_exact, args.seed, W.TABLE_ON, 0),
         ),
         (
-            "exact, table free, support cue on",
-            exact_cases(args.n_exact, args.seed, True, None),
+            "exact, table free 0-15 cm below",
+            exact_cases(args.n_exact, args.seed, W.TABLE_FREE, 1),
         ),
         (
-            "exact, table free, support cue off",
-            exact_cases(args.n_exact, args.seed, True, SizingConfig(support_below_marker_cm=None)),
+            "exact, table free 0-30 cm below",
+            exact_cases(args.n_exact, args.seed, W.TABLE_FREE_30, 2),
         ),
     ]
     table = []
