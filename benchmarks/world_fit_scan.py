@@ -268,6 +268,10 @@ def main() -> None:
             "max ms | largest size change % | scenes changed | flips | within the bound |",
             "|---|---|---|---|---|---|---|---|---|---|",
             *table,
+            "",
+            "A variant is kept only if it is within the bound on every set and tests fewer discs "
+            "than the full scan. The measure_world ms of one round per variant put the full "
+            "scan first for every mask (its first call), so the disc tests are the cost to go by.",
         ]
     )
     if not args.quick:

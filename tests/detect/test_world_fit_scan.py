@@ -1,7 +1,7 @@
 """The world fit's step counts (`world_fit.FitQuality`) and the pitch scan at a cheaper quality:
 the default quality is today's fit bit for bit, and on the committed FPV photos a cheaper scan's
 sizes stay within 0.5% of the full-quality scan's with the same turns (benchmarks/world_fit_scan.py
-measures the same on more scenes, where cheaper scans without the centre refitted do not hold)."""
+measures the same on more scenes, where no cheaper scan holds on every scene: not the default)."""
 
 from __future__ import annotations
 

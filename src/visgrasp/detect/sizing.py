@@ -34,10 +34,10 @@ from .world_fit import (
 # The step counts of the pitch scan's upright fits (`world_fit.FitQuality`; None: the full fit's,
 # the default). The pitch the scan finds is refitted at full quality. benchmarks/world_fit_scan.py
 # measures the sizes of cheaper scans against the full one's: with the centre's full-quality
-# coverage beside cheaper ones, each cheaper scan found turned world up on a scene where the full
-# one did not (a 1.2% size change); with the centre refitted at the cheaper quality
-# (PITCH_SCAN_REFIT_CENTRE) the sizes held but the scan tested more discs than the full one. So
-# the scan stays at full quality.
+# coverage beside cheaper ones, every cheaper scan tried turned world up differently from the full
+# one on a scene or two (sizes 1.1-2.9% off); with the centre refitted at the cheaper quality
+# (PITCH_SCAN_REFIT_CENTRE) one scene still flipped (2.9%) and the scan tested 4-7% more discs
+# than the full one. So the scan stays at full quality.
 PITCH_SCAN_QUALITY: FitQuality | None = None
 PITCH_SCAN_REFIT_CENTRE = True  # with a cheaper PITCH_SCAN_QUALITY: the centre refitted at it
 
