@@ -77,6 +77,7 @@ class Lever(NamedTuple):
     fast_fit: bool  # the world fit's fast paths
     ssd: str  # where the COCO SSD runs (a key of the SSD table below)
     parallel: bool  # the head's zoom passes in a worker thread beside its other passes
+    scan: bool = False  # the world fit's pitch scan at world_fit.SCAN_QUALITY (refit at full)
 
 
 def _levers() -> list[Lever]:
@@ -139,6 +140,13 @@ def _levers() -> list[Lever]:
             scale=0.5,  # against the package's 1/2, not the row above's 1/4
             threads=1,
         ),
+        dict(
+            name="the package's defaults (row 9) + the world fit's pitch scan at fewer search steps "
+            "(world_fit.SCAN_QUALITY, the centre refitted at it, the pitch found refitted at full "
+            "quality; not the default: benchmarks/world_fit_scan.py)",
+            threads=None,
+            scan=True,
+        ),
     ]
     for step in steps:
         rows.append(rows[-1]._replace(**step))
@@ -154,11 +162,13 @@ def measure_levers(
 ) -> dict[str, dict[str, list[float]]]:
     out: dict[str, dict[str, list[float]]] = {name: {} for name, *_ in LEVERS}
     results = {}
+    import visgrasp.detect.sizing as S
     import visgrasp.pipeline as P
 
-    choice = P.conservative_choice
+    choice, scan0 = P.conservative_choice, S.PITCH_SCAN_QUALITY
     for _ in range(rounds):
-        for name, scale, threads, backend, plan_all, beside, fast_fit, ssd, par in LEVERS:
+        for name, scale, threads, backend, plan_all, beside, fast_fit, ssd, par, scan in LEVERS:
+            _scan_quality(scan)
             _ssd_pass(pipe).base = ssds[ssd]
             _parallel_passes(pipe, par)
             pipe.marker_coarse_scale = scale
@@ -172,11 +182,13 @@ def measure_levers(
             for k, v in r.timings_ms.items():
                 out[name].setdefault(k, []).append(v)
     ref = results[LEVERS[0][0]].model_copy(update={"timings_ms": {}})
+    scans = {lv.name: lv.scan for lv in LEVERS}
     for name, r in results.items():  # a lever that changes the answer is no lever
         same = r.model_copy(update={"timings_ms": {}})
         if (
-            not _same_plan(same.plan, ref.plan)
-            or same.size != ref.size
+            # the weight goes with width^2 x height: a plan within three times the size's bound
+            not _same_plan(same.plan, ref.plan, 1e-4 if not scans[name] else 3 * SCAN_BOUND)
+            or not _same_size(same.size, ref.size, 0.0 if not scans[name] else SCAN_BOUND)
             or not _same_target(same.target, ref.target)
             or same.material.label != ref.material.label
         ):
@@ -184,7 +196,32 @@ def measure_levers(
             out[name]["_changed"] = [1.0]
     P.conservative_choice = choice  # type: ignore[assignment]
     _fast_world_fit(True)
+    S.PITCH_SCAN_QUALITY = scan0
     return out
+
+
+# the pitch scan lever's bound: sizes (and the plan's figures) within this share of the full scan's
+SCAN_BOUND = 0.005
+
+
+def _scan_quality(on: bool) -> None:
+    """The pitch scan's fits at world_fit.SCAN_QUALITY, or at full quality (the scan before)."""
+    import visgrasp.detect.sizing as S
+    from visgrasp.detect.world_fit import SCAN_QUALITY
+
+    S.PITCH_SCAN_QUALITY = SCAN_QUALITY if on else None
+
+
+def _same_size(a, b, rel: float) -> bool:
+    """Sizes equal (rel 0), or their width and height within rel (the notes' words the same)."""
+    if a is None or b is None or rel == 0.0:
+        return a == b
+    return (
+        abs(a.width_cm - b.width_cm) <= rel * abs(b.width_cm)
+        and abs(a.height_cm - b.height_cm) <= rel * abs(b.height_cm)
+        and a.model == b.model
+        and [n.split()[:3] for n in a.notes] == [n.split()[:3] for n in b.notes]
+    )
 
 
 def _same_target(a, b) -> bool:
@@ -388,8 +425,21 @@ def size_parts(pipe: Pipeline, img, imu, rounds: int) -> list[str]:
     ]
 
 
-# (crop's longer side px, GrabCut iterations); the first is the package's default
-GRABCUT_VARIANTS = [(200, 3), (200, 2), (200, 1), (160, 3), (128, 3), (96, 3)]
+# (crop's longer side px, GrabCut iterations, coarse side px, coarse iterations); the first is the
+# package's default; a coarse side runs GrabCut there first and starts the iterations at the
+# crop's side from its mask
+GRABCUT_VARIANTS = [
+    (200, 3, None, 0),
+    (200, 2, None, 0),
+    (200, 1, None, 0),
+    (160, 3, None, 0),
+    (128, 3, None, 0),
+    (96, 3, None, 0),
+    (200, 1, 128, 3),
+    (200, 1, 100, 3),
+    (200, 2, 100, 2),
+    (200, 1, 128, 2),
+]
 
 
 def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
@@ -407,7 +457,7 @@ def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
     for ann in ds:
         img = ds.load_image(ann)
         try:
-            marker = sizer.detect_marker(img)
+            marker = sizer.detect_marker(img, imu=ann.imu)  # as the pipeline does
         except MarkerError:
             continue
         t = ann.target
@@ -418,10 +468,17 @@ def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
     got: dict[tuple, list] = {v: [] for v in variants}  # (mask, width, height) per image
     for _round in range(2):  # two interleaved passes; the timing is the median over both
         for v in variants:
-            side, iters = v
+            side, iters, coarse, coarse_iters = v
             for img, marker, det, _truth in items:
                 a = time.perf_counter()
-                mask = refine_mask_in_box(img, det.bbox_xyxy, iterations=iters, max_side_px=side)
+                mask = refine_mask_in_box(
+                    img,
+                    det.bbox_xyxy,
+                    iterations=iters,
+                    max_side_px=side,
+                    coarse_side_px=coarse,
+                    coarse_iterations=coarse_iters,
+                )
                 times[v].append((time.perf_counter() - a) * 1000.0)
                 if _round == 0:
                     size = sizer.measure(det, marker, mask=mask, camera=ds.camera)
@@ -435,10 +492,11 @@ def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
             change.append(max(abs(w - rw) / rw, abs(h - rh) / rh))
             ious.append((mask & rmask).sum() / max(1, (mask | rmask).sum()))
         default = " (default)" if v == variants[0] else ""
+        first = "" if v[2] is None else f"; first {v[3]} at {v[2]} px"
         out.append(
-            f"| {v[0]} | {v[1]}{default} | {statistics.median(times[v]):.1f} | "
+            f"| {v[0]} | {v[1]}{default}{first} | {statistics.median(times[v]):.1f} | "
             f"{100.0 * float(np.mean(errs)):.2f} | {100.0 * max(change):.1f} | "
-            f"{sum(c > 0.02 for c in change)} | {min(ious):.3f} |"
+            f"{sum(c > 0.01 for c in change)} | {min(ious):.3f} |"
         )
     return [
         f"GrabCut's working size and iterations on the {len(items)} committed FPV images (true "
@@ -446,7 +504,7 @@ def grabcut_sides(variants=GRABCUT_VARIANTS) -> list[str]:
         "errors) and against the default's own mask and size",
         "",
         "| crop's longer side px | iterations | GrabCut median ms | size MAPE % | largest size "
-        "change vs default % | images whose size moves > 2% | smallest mask IoU with default |",
+        "change vs default % | images whose size moves > 1% | smallest mask IoU with default |",
         "|---|---|---|---|---|---|---|",
         *out,
     ]
@@ -605,6 +663,172 @@ def import_time_s(repeats: int = 5) -> float:
         )
         for _ in range(repeats)
     )
+
+
+def detect_passes(pipe: Pipeline, img, imu, rounds: int) -> list[str]:
+    """The default detector's three passes on the demo frame as they run in `detect` (the zoom
+    pass in its worker thread beside the head's ROI pass and then the SSD on the main thread):
+    wall and thread CPU time of each, interleaved with the same detect with the passes in turn
+    and with the zoom pass on a head session of two ONNX Runtime threads (not one)."""
+    import copy
+
+    from visgrasp import onnx_cache as C
+
+    r = pipe.run(img, imu)
+    det, corners = pipe.detector, r.marker.corners_px
+    zoom = det.zooms[0]  # type: ignore[attr-defined]
+    head = zoom.base.head
+    rec: dict[str, list[tuple[float, float]]] = {}
+    passes = {"ssd": det.ssd, "head roi": det.learned, "head zoom": zoom}  # type: ignore[attr-defined]
+
+    def timed(obj, name):
+        f = obj.detect
+
+        def g(*a, **k):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            out = f(*a, **k)
+            rec.setdefault(name, []).append(
+                ((time.perf_counter() - t0) * 1000.0, (time.thread_time() - c0) * 1000.0)
+            )
+            return out
+
+        obj.detect = g
+
+    for name, obj in passes.items():
+        timed(obj, name)
+    two = None
+    if getattr(head, "session", None) is not None and getattr(head, "onnx_path", None):
+        two = copy.copy(head)
+        two.session = C.session(head.onnx_path, 2, "head, 2 threads")
+    variants = {"beside": (True, head), "in turn": (False, head)}
+    if two is not None:
+        variants["beside, zoom on 2 threads"] = (True, two)
+    tot: dict[str, list[float]] = {k: [] for k in variants}
+    outs: dict[str, list] = {}
+    pass_t: dict[str, dict[str, list]] = {k: {} for k in variants}
+    cfg0 = det.config
+    try:
+        for _ in range(rounds + 1):  # the first round warms up
+            for name, (beside, h) in variants.items():
+                det.config = cfg0.model_copy(update={"parallel_passes": beside})
+                zoom.base.head = h
+                rec.clear()
+                t0 = time.perf_counter()
+                outs[name] = det.detect(img, marker_corners_px=corners)
+                tot[name].append((time.perf_counter() - t0) * 1000.0)
+                for k, v in rec.items():
+                    pass_t[name].setdefault(k, []).append(v[0])
+    finally:
+        det.config, zoom.base.head = cfg0, head
+        for obj in passes.values():
+            del obj.detect  # the class's method again
+    ref = [(d.category, d.bbox_xyxy, d.score) for d in outs["beside"]]
+    rows = []
+    for name in variants:
+        same = [(d.category, d.bbox_xyxy, d.score) for d in outs[name]] == ref
+        cells = []
+        for k in passes:
+            v = pass_t[name].get(k, [])[1:]
+            cells.append(
+                f"{statistics.median(x[0] for x in v):.1f} / {statistics.median(x[1] for x in v):.1f}"
+                if v
+                else ""
+            )
+        rows.append(
+            f"| {name} | {' | '.join(cells)} | {statistics.median(tot[name][1:]):.1f} | "
+            f"{'yes' if same else 'NO'} |"
+        )
+    return [
+        f"The detect stage's passes on the demo frame as they run ({rounds} rounds, interleaved; "
+        "each pass: wall ms / CPU ms of the thread that runs it, ONNX Runtime's own worker "
+        "threads not counted; the zoom pass runs in a worker thread beside the other two, which "
+        "run one after the other on the main thread)",
+        "",
+        "| detect | SSD (2 threads) | head ROI pass, 384 px (1 thread) | head zoom pass, 640 px "
+        "(1 thread) | detect ms (median) | the same detections |",
+        "|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def zoom_roi_sides(pipe: Pipeline, sides=(22.0, 18.0, 16.0, 14.0)) -> list[str]:
+    """The head's zoom pass on a smaller square around the marker at the same pixels per marker
+    side as the default (22 sides at 640 px), on the committed FPV set: detect time, the images
+    whose detections differ from the default's, and the targets found (IoU >= 0.5)."""
+    from visgrasp.detect.multipass import HeadAtScale, MultiPassDetector
+    from visgrasp.detect.occlusion import box_iou
+    from visgrasp.detect.roi import marker_roi
+    from visgrasp.errors import MarkerError
+    from visgrasp.eval.dataset import load_dataset
+
+    ds = load_dataset(Path(__file__).resolve().parent.parent / "tests" / "data" / "fpv")
+    det = pipe.detector
+    z0 = det.zooms[0]  # type: ignore[attr-defined]
+    head, (s0, px0) = z0.base.head, det.config.learned_zoom_passes[0]  # type: ignore[attr-defined]
+    times: dict[float, list[float]] = {s: [] for s in sides}
+    outs: dict[float, list] = {s: [] for s in sides}
+    found = dict.fromkeys(sides, 0)
+    n = 0
+    try:
+        for ann in ds:
+            img = ds.load_image(ann)
+            try:
+                mk = pipe.sizer.detect_marker(img, imu=ann.imu, camera=ds.camera)
+            except MarkerError:
+                continue
+            n += 1
+            wh = (img.shape[1], img.shape[0])
+            r0 = marker_roi(mk.corners_px, wh, s0)
+            for s in sides:
+                rs = marker_roi(mk.corners_px, wh, s)
+                px = round(
+                    max(rs[2] - rs[0], rs[3] - rs[1]) * px0 / max(r0[2] - r0[0], r0[3] - r0[1])
+                )
+                det.zooms = [  # type: ignore[attr-defined]
+                    MultiPassDetector(
+                        HeadAtScale(head, max(32, px)),
+                        z0.config.model_copy(update={"roi_marker_sides": s}),
+                    )
+                ]
+                t0 = time.perf_counter()
+                got = det.detect(img, marker_corners_px=mk.corners_px)
+                times[s].append((time.perf_counter() - t0) * 1000.0)
+                outs[s].append(got)
+                t = ann.target
+                found[s] += any(
+                    d.category == t.category and box_iou(d.bbox_xyxy, t.bbox_xyxy) >= 0.5
+                    for d in got
+                )
+    finally:
+        det.zooms = [z0]  # type: ignore[attr-defined]
+
+    def same(a, b) -> bool:
+        key = lambda d: (d.category, d.bbox_xyxy)  # noqa: E731
+        a, b = sorted(a, key=key), sorted(b, key=key)
+        return len(a) == len(b) and all(
+            p.category == q.category
+            and max(abs(u - v) for u, v in zip(p.bbox_xyxy, q.bbox_xyxy)) <= 1.0
+            and abs(p.score - q.score) <= 1e-3
+            for p, q in zip(a, b)
+        )
+
+    rows = []
+    for s in sides:
+        differ = sum(not same(a, b) for a, b in zip(outs[sides[0]], outs[s]))
+        rows.append(
+            f"| {s:g}{' (default)' if s == s0 else ''} | {statistics.median(times[s]):.1f} | "
+            f"{differ} | {found[s]}/{n} |"
+        )
+    return [
+        f"The zoom pass on a smaller square around the marker, at the default's pixels per marker "
+        f"side ({s0:g} sides at {px0} px), on the {n} committed FPV images (the marker as "
+        "detected with the image's IMU reading): detect ms, images whose detections differ from "
+        "the default's (label, box > 1 px, score > 1e-3), targets found (IoU >= 0.5)",
+        "",
+        "| zoom square, marker sides | detect median ms | images that differ | targets found |",
+        "|---|---|---|---|",
+        *rows,
+    ]
 
 
 def _crops(pipe: Pipeline, n: int = 30) -> list[np.ndarray]:
@@ -934,6 +1158,9 @@ def main() -> None:
     crops = _crops(pipe)
     backend_rows = material_backends(torch_clf, ort_clf, crops, max(2, args.runs // 5))
     det_rows = detector_rows(img, ssd_cv2, ssd_ort, ssd_all, max(5, args.runs // 2))
+    pass_rows = detect_passes(pipe, img, imu, max(5, args.runs // 2))
+    _progress("zoom pass squares on the FPV set")
+    zoom_rows = zoom_roi_sides(pipe)
     _progress("SSD runtimes on the image sets")
     eq_rows = ssd_equivalence(ssd_cv2, ssd_ort)
     _progress("GrabCut sizes, size stage parts, stream")
@@ -1022,7 +1249,12 @@ def main() -> None:
             "found the same corners on the demo frame and the 30 FPV images but is not the default: "
             "a smaller or farther marker than these falls back to the full-frame search. Thread "
             "counts: OpenCV's is process-wide and left at its default (one per core) for the "
-            "application to set; the last row measures one thread.",
+            "application to set; the row before last measures one thread. The last row is the "
+            "package's defaults with the world fit's pitch scan on cheaper searches "
+            "(`sizing.PITCH_SCAN_QUALITY = world_fit.SCAN_QUALITY`; its sizes count as the same "
+            "within 0.5%, the plan's figures within 1.5%): not the default "
+            "(benchmarks/world_fit_scan.py: with the centre refitted the scan tests more discs "
+            "than the full one, without it a turn flips on one exact scene).",
             "",
             "### Material classifier backends (EfficientNet-Lite0 + head, 256 px input; "
             f"{len(crops)} target "
@@ -1075,13 +1307,40 @@ def main() -> None:
             "|---|---|---|---|---|---|---|---|",
             *eq_rows,
             "",
+            "### The detect stage's three passes",
+            "",
+            *pass_rows,
+            "",
+            "The zoom pass (the head again on the ROI pass's square of 22 marker sides, resized to "
+            "640 px instead of 384, for thin cutlery) is about half the detect stage's CPU and "
+            "its critical path: the worker thread runs it while the main thread runs the head's ROI "
+            "pass and then the SSD. It cannot reuse the ROI pass's trunk features: the two passes "
+            "see the same crop at two input scales (384 and 640 px long side), so the trunk's "
+            "stride-8 and stride-16 maps are different tensors (at one scale they would be the "
+            "ROI pass itself, which at 640 px adds wrong boxes of every category: "
+            "docs/detectors.md). The zoom pass on two ONNX Runtime threads (a second session of "
+            "the same file) gives the same detections; it is not the default unless its row is "
+            "faster when measured quiet (the second core is busy with the main thread's passes "
+            "for most of the zoom pass).",
+            "",
+            *zoom_rows,
+            "",
+            "A smaller zoom square is kept only if the detections stay the default's on every "
+            "FPV image (detector accuracy is the detector's benchmarks' to change, not a latency "
+            "lever's); the zoom's square stays at 22 sides (`detector.learned_zoom_passes`, its "
+            "own, not `learned_roi_marker_sides`) unless the table shows one that does.",
+            "",
             *parts_rows,
             "",
             *grabcut_rows,
             "",
-            "A smaller crop or fewer iterations is kept only if the mask and the size stay the "
-            "default's (within 2% on every image); the default stays at 200 px and 3 iterations "
-            "unless the table shows one that does.",
+            "A smaller crop, fewer iterations or a coarse-to-fine mask (GrabCut first on the crop "
+            "at a smaller side, its mask scaled up to start the iterations at 200 px: "
+            "`refine_mask_in_box(coarse_side_px=...)`) is kept only if the size stays the "
+            "default's within 1% on every image; the default stays at 200 px and 3 iterations "
+            "unless the table shows one that does. The default's own mask is not settled after 3 "
+            "iterations (one fewer moves the size of several images by more than 1%), and no "
+            "other path to a mask measured here keeps every size within 1%.",
             "",
             f"### Warm single frame, per stage (the package's defaults: row {KEPT + 1} above)",
             "",
