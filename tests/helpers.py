@@ -1,5 +1,6 @@
 """Helpers the tests share (not part of the package): finding the rectangle of a synthetic board,
-posing the board in front of the camera, and exporting a constant ONNX model.
+posing the board in front of the camera, exporting a constant ONNX model, and running code in a
+fresh Python process (for what a new process imports or finds in a cache).
 
 The tests import this as `helpers` (pyproject's pytest `pythonpath` puts tests/ on the path).
 """
@@ -7,11 +8,35 @@ The tests import this as `helpers` (pyproject's pytest `pythonpath` puts tests/ 
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+
+def fresh_python(code: str, *, timeout_s: float = 300.0, **env: str) -> subprocess.CompletedProcess:
+    """Run `code` with `python -c` in a new process that imports visgrasp from this checkout's src/
+    (extra environment variables as keywords); output captured as text. A non-zero exit raises
+    `subprocess.CalledProcessError` with the child's stderr attached, so a failure says why."""
+    try:
+        return subprocess.run(
+            [sys.executable, "-c", code],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=timeout_s,
+            env={**os.environ, "PYTHONPATH": str(SRC), **env},
+        )
+    except subprocess.CalledProcessError as exc:
+        exc.add_note(f"stderr of the child process:\n{(exc.stderr or '')[-2000:]}")
+        raise
 
 
 def rect_bbox(img):

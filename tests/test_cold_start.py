@@ -15,18 +15,10 @@ import pytest
 from visgrasp.cli import COMMAND_MODULES, _command_word
 from visgrasp.errors import DetectionError
 
+from helpers import fresh_python
+
 SRC = Path(__file__).resolve().parents[1] / "src"
 DATA = resources.files("visgrasp") / "data"
-
-
-def _python(code: str, **env) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        check=True,
-        env={**os.environ, "PYTHONPATH": str(SRC), **env},
-    )
 
 
 @pytest.mark.parametrize(
@@ -43,13 +35,13 @@ def test_the_command_word_is_the_first_non_option(argv, word):
 
 
 def test_run_builds_the_command_line_without_the_other_folders_commands():
-    out = _python(
+    out = fresh_python(
         "import sys; from visgrasp.cli import build_parser, COMMAND_MODULES; "
         "build_parser('run').parse_args(['run', 'x.jpg', '--json']); "
         "print(sorted(m for m in COMMAND_MODULES if m in sys.modules))"
     )
     assert out.stdout.strip() == "['visgrasp.cli.run']"
-    full = _python(
+    full = fresh_python(
         "import sys; from visgrasp.cli import build_parser, COMMAND_MODULES; build_parser(); "
         "print(sum(m in sys.modules for m in COMMAND_MODULES))"
     )
@@ -58,7 +50,7 @@ def test_run_builds_the_command_line_without_the_other_folders_commands():
 
 
 def test_a_pipeline_without_classifier_imports_neither_torch_nor_onnxruntime():
-    out = _python(
+    out = fresh_python(
         "import sys; from visgrasp.pipeline import Pipeline; "
         "from visgrasp.detect.detector import GivenBoxesDetector; "
         "Pipeline(detector=GivenBoxesDetector([]), load_default_material_classifier=False); "
@@ -122,7 +114,7 @@ def test_a_cold_run_with_a_cached_export_imports_no_torch(tmp_path):
         "print('TORCH', 'torch' in sys.modules, rc, file=sys.stderr)"
     )
     try:
-        out = _python(code, VISGRASP_CACHE_DIR=str(cache))
+        out = fresh_python(code, VISGRASP_CACHE_DIR=str(cache))
     except subprocess.CalledProcessError as exc:
         pytest.skip(f"visgrasp run does not complete here: {exc.stderr.strip()[-200:]}")
     assert "TORCH False 0" in out.stderr

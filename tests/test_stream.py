@@ -22,6 +22,8 @@ from visgrasp.pipeline import Pipeline
 from visgrasp.records import Detection, ImuReading, ObjectSize
 from visgrasp.stream import SizeFusion, StreamFrame, StreamOptions
 
+from helpers import fresh_python
+
 HALF = dict(width=640, height=360, fx=592.0, fy=624.5, cx=320.0, cy=180.0)
 N_FRAMES = 8
 
@@ -315,15 +317,12 @@ def test_cli_stream_errors_are_one_line(argv, text, capsys):
 
 def test_import_and_command_line_stay_light():
     """`import visgrasp` and building the command line load neither torch, cv2 nor the renderer."""
-    import subprocess
-    import sys
-
     code = (
         "import sys, visgrasp; from visgrasp.cli import build_parser; build_parser(); "
         "heavy = [m for m in ('torch', 'cv2', 'pybullet', 'torchvision', 'scipy', 'matplotlib') if m in sys.modules]; "
         "assert not heavy, heavy"
     )
-    subprocess.run([sys.executable, "-c", code], check=True)
+    fresh_python(code)
 
 
 def test_material_classifier_loaded_in_the_background_gives_the_same_result():

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import ast
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 import visgrasp.control as control
+
+from helpers import fresh_python
 
 
 @pytest.mark.parametrize("name", control.__all__)
@@ -59,4 +59,4 @@ def test_pyserial_is_not_imported_by_importing_control():
         "import visgrasp.control.emulator, visgrasp.control.mock\n"
         "assert 'serial' not in sys.modules, 'pyserial imported at module level'\n"
     )
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+    fresh_python(code, timeout_s=60)

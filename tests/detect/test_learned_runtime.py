@@ -3,9 +3,6 @@ cache entry that a fresh process loads without torch, and torch kept when the ex
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +17,8 @@ from visgrasp.config import DetectorConfig  # noqa: E402
 from visgrasp.detect import learned_runtime as R  # noqa: E402
 from visgrasp.detect.learned import LearnedFpvDetector  # noqa: E402
 from visgrasp.errors import DetectionError  # noqa: E402
+
+from helpers import fresh_python
 
 ROOT = Path(__file__).resolve().parents[2]
 FPV = ROOT / "tests" / "data" / "fpv"
@@ -77,13 +76,7 @@ def test_a_cache_hit_in_a_fresh_process_imports_no_torch(pair, cache):
         "d.detect(np.zeros((240, 320, 3), np.uint8)); "
         "print(d.backend, 'torch' in sys.modules)"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        check=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT / "src"), C.ENV_CACHE: str(cache)},
-    )
+    out = fresh_python(code, **{C.ENV_CACHE: str(cache)})
     assert out.stdout.strip() == "onnxruntime False"
 
 

@@ -5,11 +5,7 @@ the marker stage.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from importlib import resources
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -18,8 +14,9 @@ import pytest
 from visgrasp.detect import marker as M
 from visgrasp.records import ImuReading
 
+from helpers import fresh_python
+
 DATA = resources.files("visgrasp") / "data"
-SRC = Path(__file__).resolve().parents[2] / "src"
 
 
 def test_levenberg_marquardt_finds_the_least_squares_minimum():
@@ -87,12 +84,6 @@ def test_the_marker_stage_does_not_import_scipy_optimize():
         "m = MarkerDetector().detect_marker(cv2.imread(str(d / 'demo_fpv.jpg')), imu=imu); "
         "print(m.world_up_source, 'scipy.optimize' in sys.modules)"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        check=True,
-        env={**os.environ, "PYTHONPATH": str(SRC)},
-    )
+    out = fresh_python(code)
     source, imported = out.stdout.split()
     assert source == "imu" and imported == "False"

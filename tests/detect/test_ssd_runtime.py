@@ -8,8 +8,6 @@ import importlib.util
 import json
 import logging
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +27,8 @@ from visgrasp.config import DetectorConfig  # noqa: E402
 from visgrasp.detect import ssd_runtime as R  # noqa: E402
 from visgrasp.detect.detector import SsdMobileNetDetector  # noqa: E402
 from visgrasp.errors import DetectionError  # noqa: E402
+
+from helpers import fresh_python
 
 ROOT = Path(__file__).resolve().parents[2]
 FRAMES = (
@@ -122,13 +122,7 @@ def test_a_fresh_process_loads_the_cached_export_without_torch(pair, cache):
         "d = SsdMobileNetDetector(DetectorConfig(score_threshold=0.2))\n"
         "print(d.runtime, 'torch' in sys.modules)"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        check=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT / "src"), C.ENV_CACHE: str(cache)},
-    )
+    out = fresh_python(code, **{C.ENV_CACHE: str(cache)})
     assert out.stdout.strip() == "onnxruntime False"
 
 

@@ -3,9 +3,6 @@ The red/blue network of conftest.py has known answers, so these tests check the 
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
@@ -13,6 +10,7 @@ from visgrasp.errors import ImageError, InputError, MaterialError
 from visgrasp.records import Detection, MaskRLE, MaterialEstimate
 
 from .conftest import half_image, torch
+from helpers import fresh_python
 
 BOX = Detection(category="cup", bbox_xyxy=(10, 10, 190, 190))
 
@@ -155,4 +153,4 @@ def test_importing_visgrasp_and_the_material_modules_does_not_import_torch():
         "visgrasp.cli.build_parser(); "
         "assert 'torch' not in sys.modules and 'pydensecrf' not in sys.modules, 'heavy import'"
     )
-    subprocess.run([sys.executable, "-c", code], check=True)
+    fresh_python(code)

@@ -3,13 +3,10 @@ cache that is used, checked and repaired, and a cold load that imports no torch.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+
+from helpers import fresh_python
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("onnxruntime")
@@ -21,7 +18,6 @@ from visgrasp.material.classifier import MaterialClassifier  # noqa: E402
 from visgrasp.records import Detection  # noqa: E402
 
 CLASSES = ["ceramic", "glass", "metal", "plastic", "wood"]
-SRC = Path(__file__).resolve().parents[2] / "src"
 
 
 @pytest.fixture
@@ -178,10 +174,7 @@ def test_a_cached_load_imports_no_torch(tiny_checkpoint, cache):
         "import numpy as np; p = c.probabilities(np.full((80, 80, 3), 90, np.uint8)); "
         "print(c.backend, 'torch' in sys.modules, round(float(p.sum()), 6))"
     )
-    env = {**os.environ, R.ENV_CACHE: str(cache), "PYTHONPATH": str(SRC)}
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
-    )
+    out = fresh_python(code, **{R.ENV_CACHE: str(cache)})
     assert out.stdout.split() == ["onnxruntime", "False", "1.0"]
 
 
