@@ -181,6 +181,24 @@ class DetectorConfig(_Cfg):
     # a cut box is dropped. "off": never. "empty": on the e2e validation trials 3 bowls, cups
     # and wine glasses found that nothing was found for; "cut" no better, and costs more
     learned_fallback_full_frame: Literal["off", "empty", "cut"] = "empty"
+    # "ssd+learned-fpv" with a marker, when a pass kept a detection: where an ROI cut a box
+    # (kept at its pass's threshold; "nearer": only one whose centre is nearer the marker than
+    # that of every detection kept; "always": any), the SSD's and the head's passes run on the
+    # whole frame and only their boxes of the cut objects are added (same category, half the
+    # cut box's area or more inside): a cup close to the glasses, wider than the ROIs, is
+    # otherwise lost to a smaller object farther away. "off": never. "nearer": e2e validation
+    # trials (seeds 3-6) one cup more found, nothing else changed; "always" one more, but more
+    # unmatched boxes on real scenes with a marker (docs/detectors.md)
+    learned_recover_cut: Literal["off", "nearer", "always"] = "nearer"
+    # "ssd+learned-fpv" with a marker: a spoon, fork or knife box with this share of its area
+    # or more inside a higher-scored cup box, and whose top is not above the cup's, is the
+    # cup's handle and is dropped (a spoon standing in a cup reaches above its rim). None: off.
+    # e2e validation trials: a cup's handle the head called a fork (docs/detectors.md)
+    cutlery_in_cup_share: float | None = Field(0.5, gt=0.0, le=1.0)
+    # "ssd+learned-fpv" with a marker: when nothing is kept anywhere, the last resort also takes
+    # the zoom passes' detections of every category that pass the head's thresholds (not only
+    # learned_zoom_categories); e2e validation trials: a cell phone only the zoom pass saw
+    learned_fallback_zoom_all: bool = True
     # under learned_policy "union", run the zoom passes in a worker thread beside the head's ROI
     # pass and the SSD (the same detections as in turn; docs/benchmarks.md, pipeline-latency)
     parallel_passes: bool = True

@@ -617,7 +617,10 @@ def test_zoom_passes_in_a_worker_thread_give_the_detections_of_the_passes_in_tur
     )
     ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(0, 60, 30, 95), score=0.8)])
     cfg = DetectorConfig(
-        roi_marker_sides=10, learned_roi_marker_sides=None, learned_zoom_passes=[(10.0, 640)]
+        roi_marker_sides=10,
+        learned_roi_marker_sides=None,
+        learned_zoom_passes=[(10.0, 640)],
+        cutlery_in_cup_share=None,  # the fork in the cup would go as its handle
     )
     outs, passes = {}, {}
     for par in (False, True):
@@ -738,3 +741,140 @@ def test_the_full_frame_fallback_sees_an_object_the_marker_rois_cut():
     ]
     det = MarkerGatedUnion(cutter, _WholeOnly([]), on)  # "empty": the cup is enough
     assert [d.category for d in det.detect(img, marker_corners_px=corners)] == ["cup"]
+
+
+class _ByShape(_Recorder):
+    """A fake detector whose boxes depend on the shape of the image it is given."""
+
+    def __init__(self, by_shape):
+        super().__init__([])
+        self.by_shape = by_shape
+
+    def detect(self, image_bgr, long_px=None):
+        self.shapes.append(image_bgr.shape[:2])
+        return list(self.by_shape.get(image_bgr.shape[:2], []))
+
+
+def _cut_scene(kept_box):
+    """An SSD that, in the 100 x 100 ROI at x 145, finds a cup the ROI cuts (its left edge on
+    the crop's) and a bottle at ``kept_box``; on the whole frame, the whole cup and a bowl."""
+    roi = [
+        Detection(category="cup", bbox_xyxy=(0, 5, 50, 95), score=0.9),  # frame x 145-195: cut
+        Detection(category="bottle", bbox_xyxy=kept_box, score=0.9),
+    ]
+    whole = [
+        Detection(category="cup", bbox_xyxy=(20, 5, 194, 95), score=0.85),  # the cup, whole
+        Detection(category="bowl", bbox_xyxy=(250, 10, 290, 40), score=0.9),  # another object
+    ]
+    return _ByShape({(100, 100): roi, (100, 300): whole})
+
+
+def test_a_box_the_rois_cut_is_recovered_whole_from_the_whole_frame():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    corners = [(190, 40), (200, 40), (200, 50), (190, 50)]  # 10 px marker: ROI x 145-245
+    img = np.zeros((100, 300, 3), np.uint8)
+    cfg = DetectorConfig(
+        roi_marker_sides=10, learned_roi_marker_sides=None, tta_rotations_deg=[]
+    ).model_copy(update={"learned_zoom_passes": []})
+    assert cfg.learned_recover_cut == "nearer"  # the default
+
+    def run(mode, kept_box):
+        ssd = _cut_scene(kept_box)
+        c = cfg.model_copy(update={"learned_recover_cut": mode})
+        det = MarkerGatedUnion(ssd, _Recorder([]), c)
+        out = det.detect(img, marker_corners_px=corners)
+        return sorted((d.category, d.bbox_xyxy) for d in out), det, ssd
+
+    far, near = (80, 40, 88, 60), (60, 40, 70, 60)  # the bottle 34 / 15 px from the marker
+    got, det, ssd = run("always", near)
+    # the whole cup is added, not the bowl the whole frame also sees; the cut box stays dropped
+    assert got == [("bottle", (205, 40, 215, 60)), ("cup", (20, 5, 194, 95))]
+    assert "recover-cut:full@0" in det.last_passes and (100, 300) in ssd.shapes
+    got, det, ssd = run("off", near)
+    assert got == [("bottle", (205, 40, 215, 60))] and (100, 300) not in ssd.shapes
+    # "nearer": only when the cut box is nearer the marker than everything kept
+    got, _, ssd = run("nearer", near)
+    assert got == [("bottle", (205, 40, 215, 60))] and (100, 300) not in ssd.shapes
+    got, _, _ = run("nearer", far)
+    assert got == [("bottle", (225, 40, 233, 60)), ("cup", (20, 5, 194, 95))]
+    # nothing cut: the whole frame never runs
+    ssd = _ByShape({(100, 100): [Detection(category="bottle", bbox_xyxy=near, score=0.9)]})
+    MarkerGatedUnion(ssd, _Recorder([]), cfg).detect(img, marker_corners_px=corners)
+    assert (100, 300) not in ssd.shapes
+    with pytest.raises(ValueError):
+        DetectorConfig(learned_recover_cut="sometimes")
+
+
+@pytest.mark.parametrize(
+    "cutlery, cup_score, dropped",
+    [
+        ((80, 30, 120, 90), 0.9, True),  # the handle: at the cup's side, under its rim
+        ((40, 30, 60, 90), 0.9, True),  # wholly inside, under the rim
+        ((40, 0, 60, 60), 0.9, False),  # reaches above the rim: a spoon standing in the cup
+        ((80, 30, 120, 90), 0.3, False),  # the cup less sure than the fork
+        ((95, 30, 140, 90), 0.9, False),  # less than half inside
+    ],
+)
+def test_a_fork_on_a_cup_s_handle_is_dropped(cutlery, cup_score, dropped):
+    from visgrasp.detect.multipass import drop_cup_handles
+
+    cup = Detection(category="cup", bbox_xyxy=(0, 20, 100, 100), score=cup_score)
+    fork = Detection(category="fork", bbox_xyxy=cutlery, score=0.45)
+    bowl = Detection(category="bowl", bbox_xyxy=cutlery, score=0.45)  # not cutlery: stays
+    out = drop_cup_handles([cup, fork, bowl], 0.5)
+    assert out == ([cup, bowl] if dropped else [cup, fork, bowl])
+
+
+def test_the_union_drops_a_cup_s_handle_by_default():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    head = _Recorder(
+        [
+            Detection(category="cup", bbox_xyxy=(10, 10, 60, 90), score=0.94),
+            Detection(category="fork", bbox_xyxy=(50, 30, 70, 80), score=0.43),  # its handle
+        ]
+    )
+    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None, learned_zoom_passes=[])
+    assert cfg.cutlery_in_cup_share == 0.5  # the default
+    out = MarkerGatedUnion(_Recorder([]), head, cfg).detect(img, marker_corners_px=corners)
+    assert [d.category for d in out] == ["cup"]
+    off = cfg.model_copy(update={"cutlery_in_cup_share": None})
+    out = MarkerGatedUnion(_Recorder([]), head, off).detect(img, marker_corners_px=corners)
+    assert sorted(d.category for d in out) == ["cup", "fork"]
+
+
+def test_the_last_resort_takes_the_zoom_pass_s_other_categories():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    class _ZoomOnly(_Recorder):
+        def detect(self, image_bgr, long_px=None):
+            return list(self.dets) if long_px == 640 else []
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    phone = Detection(category="cell phone", bbox_xyxy=(10, 10, 40, 30), score=0.95)
+    cfg = DetectorConfig(
+        roi_marker_sides=10,
+        learned_roi_marker_sides=None,
+        learned_zoom_passes=[(10.0, 640)],
+        tta_rotations_deg=[],
+    )
+    assert cfg.learned_fallback_zoom_all  # the default
+    det = MarkerGatedUnion(_Recorder([]), _ZoomOnly([phone]), cfg)
+    out = det.detect(img, marker_corners_px=corners)
+    assert [(d.category, d.bbox_xyxy) for d in out] == [("cell phone", (55, 10, 85, 30))]
+    assert det.last_passes[-1] == "head:fallback"
+    off = cfg.model_copy(update={"learned_fallback_zoom_all": False})
+    assert (
+        MarkerGatedUnion(_Recorder([]), _ZoomOnly([phone]), off).detect(
+            img, marker_corners_px=corners
+        )
+        == []
+    )
+    # a frame where a pass keeps something: the zoom's phone is not added
+    ssd = _Recorder([Detection(category="bottle", bbox_xyxy=(60, 10, 70, 40), score=0.9)])
+    out = MarkerGatedUnion(ssd, _ZoomOnly([phone]), cfg).detect(img, marker_corners_px=corners)
+    assert [d.category for d in out] == ["bottle"]

@@ -16,7 +16,7 @@ from ..errors import ConfigError, DetectionError
 from ..records import Detection
 from .nms import merge_detections
 from .occlusion import box_iou
-from .roi import boxes_to_frame, marker_roi
+from .roi import boxes_to_frame, is_cut, marker_roi
 from .tta import detections_to_original, rotate_image
 
 if TYPE_CHECKING:  # annotations only: detector.py builds these wrappers in its factory
@@ -43,6 +43,7 @@ class MultiPassDetector:
             str
         ] = []  # names of the passes the last call ran, for benchmarks and tests
         self.last_cut = 0  # boxes the last call dropped because an ROI cut them (above threshold)
+        self.last_cut_boxes: list[Detection] = []  # those boxes, in frame pixels (as cut)
 
     def detect(
         self, image_bgr: np.ndarray, marker_corners_px: Sequence[Sequence[float]] | None = None
@@ -60,6 +61,7 @@ class MultiPassDetector:
         passes: list[list[Detection]] = []
         self.last_passes = []
         self.last_cut = 0
+        self.last_cut_boxes = []
         for angle in (0, *cfg.tta_rotations_deg):
             if angle and cfg.tta_when == "empty" and any(self._kept(p) for p in passes):
                 break
@@ -78,6 +80,12 @@ class MultiPassDetector:
                 if self.drop_cut:
                     whole = boxes_to_frame(dets, roi, (w, h), drop_cut=False)
                     self.last_cut += len(self._kept(whole)) - len(self._kept(kept))
+                    cut = [
+                        f
+                        for d, f in zip(dets, whole, strict=True)
+                        if is_cut(d.bbox_xyxy, roi, (w, h))
+                    ]
+                    self.last_cut_boxes += self._kept(cut)
                 passes.append(kept)
                 self.last_passes.append(f"roi@{angle}")
         return merge_detections([self._kept(p) for p in passes], cfg.nms_iou, cfg.max_detections)
@@ -186,6 +194,7 @@ class MarkerGatedUnion:
         dets: list[Detection] | None = None
         if pending is not None:
             dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
+        raw: list[list[Detection]] = []
         if self.zooms:
             raw = (
                 pending.result()
@@ -206,9 +215,11 @@ class MarkerGatedUnion:
         self.last_passes = list(self.ssd.last_passes) + head_passes
         whole = self.config.learned_fallback_full_frame
         cut = self.ssd.last_cut + self.learned.last_cut + sum(z.last_cut for z in self.zooms)
+        ran_full = False
         if (whole == "empty" and not dets and not head) or (
             whole == "cut" and (cut or not (dets or head))
         ):
+            ran_full = True
             n = self.config.nms_iou, self.config.max_detections
             dets = merge_detections([dets, self.ssd_full.detect(image_bgr)], *n)
             full_low = self.head_full.detect(image_bgr)
@@ -216,10 +227,25 @@ class MarkerGatedUnion:
             head_low = head_low + full_low
             self.last_passes += [f"fallback:{p}" for p in self.ssd_full.last_passes]
             self.last_passes += [f"fallback:head:{p}" for p in self.head_full.last_passes]
+        recover = self.config.learned_recover_cut
+        if recover != "off" and not ran_full and (dets or head):
+            near = self._cut_boxes(dets + head, marker_corners_px if recover == "nearer" else None)
+            if near:
+                # the whole frame's boxes of the cut objects only (not its other objects)
+                n = self.config.nms_iou, self.config.max_detections
+                full = _covering(self.ssd_full.detect(image_bgr), near)
+                dets = merge_detections([dets, full], *n)
+                full_head = _covering(self._head_kept(self.head_full.detect(image_bgr)), near)
+                head = merge_detections([head, full_head], *n)
+                self.last_passes += [f"recover-cut:{p}" for p in self.ssd_full.last_passes]
+                self.last_passes += [f"recover-cut:head:{p}" for p in self.head_full.last_passes]
         if not dets and not head and self.config.learned_fallback_threshold is not None:
             # nothing kept anywhere: the head's best guesses, down to the fallback threshold
             self.last_passes.append("head:fallback")
-            return merge_detections([head_low], self.config.nms_iou, self.config.max_detections)
+            pool = [head_low]
+            if self.config.learned_fallback_zoom_all:
+                pool.append([d for zd in raw for d in self._head_kept(zd)])
+            return merge_detections(pool, self.config.nms_iou, self.config.max_detections)
         if self.config.learned_relabel_unknown and self.head_classes is not None:
             dets = relabel_unknown(dets, head, self.head_classes, self.config.nms_iou)
         known_iou = self.config.learned_relabel_known_iou
@@ -231,7 +257,27 @@ class MarkerGatedUnion:
         out = merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
         if self.config.cross_class_iou is not None:
             out = cross_class_suppress(out, self.config.cross_class_iou)
+        if self.config.cutlery_in_cup_share is not None:
+            out = drop_cup_handles(out, self.config.cutlery_in_cup_share)
         return out
+
+    def _cut_boxes(self, kept: list[Detection], marker_corners_px=None) -> list[Detection]:
+        """The boxes the passes' ROIs cut (at their passes' thresholds); with the marker's
+        corners, only those whose centre is nearer the marker's than that of every detection in
+        ``kept``."""
+        only = self.config.learned_zoom_categories
+        cut = list(self.ssd.last_cut_boxes) + self._head_kept(self.learned.last_cut_boxes)
+        for z in self.zooms:
+            cut += [d for d in self._head_kept(z.last_cut_boxes) if not only or d.category in only]
+        if not cut or marker_corners_px is None:
+            return cut
+        mx, my = np.asarray(marker_corners_px, dtype=float).reshape(4, 2).mean(axis=0)
+
+        def dist(d: Detection) -> float:
+            return float(np.hypot(d.center[0] - mx, d.center[1] - my))
+
+        nearest = min((dist(d) for d in kept), default=float("inf"))
+        return [c for c in cut if dist(c) < nearest]
 
     def _head_kept(self, dets: list[Detection]) -> list[Detection]:
         """The head's detections that pass its own thresholds (its passes may keep lower ones,
@@ -259,6 +305,31 @@ class MarkerGatedUnion:
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visgrasp-zoom")
         return self._pool
+
+
+CUTLERY = frozenset({"spoon", "fork", "knife"})
+
+
+def drop_cup_handles(dets: list[Detection], share: float) -> list[Detection]:
+    """``dets`` without each spoon, fork or knife that is a cup's handle: ``share`` of its box's
+    area or more inside the box of a higher-scored cup, and its top not above the cup's (a spoon
+    standing in a cup reaches above the rim). Order is kept."""
+    cups = [d for d in dets if d.category == "cup"]
+    return [
+        d
+        for d in dets
+        if d.category not in CUTLERY
+        or not any(
+            c.score > d.score and d.bbox_xyxy[1] >= c.bbox_xyxy[1] and _inside(d, c, share)
+            for c in cups
+        )
+    ]
+
+
+def _covering(dets: list[Detection], cut: list[Detection], share: float = 0.5) -> list[Detection]:
+    """The detections of ``dets`` that are one of the ``cut`` boxes' objects, whole: the same
+    category, and ``share`` of the cut box's area or more inside."""
+    return [d for d in dets if any(c.category == d.category and _inside(c, d, share) for c in cut)]
 
 
 def cross_class_suppress(dets: list[Detection], min_iou: float) -> list[Detection]:

@@ -53,6 +53,22 @@ def marker_roi(
     return x0, y0, x1, y1
 
 
+def is_cut(
+    box_xyxy: Sequence[float], roi_xyxy: tuple[int, int, int, int], image_wh: tuple[int, int]
+) -> bool:
+    """Whether a box in the crop's pixels touches an edge of crop `roi_xyxy` that is not also an
+    edge of the frame (within CUT_MARGIN_PX): the crop cut that object."""
+    x0, y0, x1, y1 = roi_xyxy
+    w, h = image_wh
+    bx0, by0, bx1, by1 = box_xyxy
+    return (
+        (x0 > 0 and bx0 <= CUT_MARGIN_PX)
+        or (y0 > 0 and by0 <= CUT_MARGIN_PX)
+        or (x1 < w and bx1 >= x1 - x0 - CUT_MARGIN_PX)
+        or (y1 < h and by1 >= y1 - y0 - CUT_MARGIN_PX)
+    )
+
+
 def boxes_to_frame(
     dets: Sequence[Detection],
     roi_xyxy: tuple[int, int, int, int],
@@ -70,12 +86,7 @@ def boxes_to_frame(
     out = []
     for d in dets:
         bx0, by0, bx1, by1 = d.bbox_xyxy
-        if drop_cut and (
-            (x0 > 0 and bx0 <= CUT_MARGIN_PX)
-            or (y0 > 0 and by0 <= CUT_MARGIN_PX)
-            or (x1 < w and bx1 >= cw - CUT_MARGIN_PX)
-            or (y1 < h and by1 >= ch - CUT_MARGIN_PX)
-        ):
+        if drop_cut and is_cut(d.bbox_xyxy, roi_xyxy, image_wh):
             continue
         update: dict = {"bbox_xyxy": (bx0 + x0, by0 + y0, bx1 + x0, by1 + y0)}
         if d.mask is not None:
