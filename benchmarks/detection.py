@@ -43,6 +43,14 @@ NO_FALLBACK = {
     "learned_fallback_full_frame": "off",
     "learned_fallback_threshold": None,
 }
+# the union as it was before the rules for the e2e validation trials' detection failures: a cup's
+# handle dropped, a cut box nearer the marker than all kept recovered from the whole frame, and
+# the zoom passes' every category in the last resort
+NO_RECOVER = {
+    "cutlery_in_cup_share": None,
+    "learned_recover_cut": "off",
+    "learned_fallback_zoom_all": False,
+}
 
 
 def variants(sides: float) -> dict[str, dict]:
@@ -518,6 +526,11 @@ def learned_main(args) -> int:
             _Gated(ssd, learned, extra=NO_FALLBACK),
             "ssd+learned-fpv:union:no-fallback",
         ),
+        "`ssd+learned-fpv` without the cup-handle, cut-recovery and zoom last-resort rules "
+        "(before)": (
+            _Gated(ssd, learned, extra=NO_RECOVER),
+            "ssd+learned-fpv:union:no-recover",
+        ),
     }
     default = DetectorConfig()
     passes = {
@@ -566,8 +579,16 @@ def learned_main(args) -> int:
         "anything, the SSD's passes and the head's run on the whole frame "
         f"(`detector.learned_fallback_full_frame` = {default.learned_fallback_full_frame!r}), "
         "then the head's detections down to `detector.learned_fallback_threshold` = "
-        f"{default.learned_fallback_threshold} are kept. The last two rows are the union "
-        "without the zoom passes, and without these fallbacks and that relabel.",
+        f"{default.learned_fallback_threshold} are kept, together with the zoom passes' "
+        "detections of every category "
+        f"(`detector.learned_fallback_zoom_all` = {default.learned_fallback_zoom_all}). A spoon, "
+        "fork or knife box mostly inside a higher-scored cup's box and not above its top is "
+        "the cup's handle and is dropped (`detector.cutlery_in_cup_share` = "
+        f"{default.cutlery_in_cup_share}); where an ROI cut a box nearer the marker than every "
+        "detection kept, the whole frame's boxes of that object are added "
+        f"(`detector.learned_recover_cut` = {default.learned_recover_cut!r}). The last three "
+        "rows are the union without the zoom passes, without these fallbacks and that relabel, "
+        "and without the last three rules (each row leaves the other rules on).",
         "",
     ]
     sets = (
@@ -630,7 +651,9 @@ def learned_main(args) -> int:
         backend, _, policy = backend.partition(":")
         policy, _, zoom = policy.partition(":")
         extra = {"learned_policy": policy} if policy else {}
-        extra.update({"no-zoom": NO_ZOOM, "no-fallback": NO_FALLBACK}.get(zoom, {}))
+        extra.update(
+            {"no-zoom": NO_ZOOM, "no-fallback": NO_FALLBACK, "no-recover": NO_RECOVER}.get(zoom, {})
+        )
         lat = pipeline_latency({**passes, **extra}, backend=backend)
         rows.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")
     lines += [
