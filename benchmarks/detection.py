@@ -105,6 +105,17 @@ def _multipass(base, fields: dict, threshold: float = THRESHOLD):
     return MultiPassDetector(base, cfg)
 
 
+def default_passes() -> dict:
+    """The default config's pass fields (ROI, its size, the rotations and when they run)."""
+    d = DetectorConfig()
+    return {
+        "roi": d.roi,
+        "roi_marker_sides": d.roi_marker_sides,
+        "tta_rotations_deg": list(d.tta_rotations_deg),
+        "tta_when": d.tta_when,
+    }
+
+
 class _Gated:
     """The `ssd+learned-fpv` backend's detector, built for each benchmark config."""
 
@@ -533,12 +544,7 @@ def learned_main(args) -> int:
         ),
     }
     default = DetectorConfig()
-    passes = {
-        "roi": default.roi,
-        "roi_marker_sides": default.roi_marker_sides,
-        "tta_rotations_deg": list(default.tta_rotations_deg),
-        "tta_when": default.tta_when,
-    }
+    passes = default_passes()
     head = locate(DETECTOR_DEFAULT, check=False)
     committed = load_dataset(ROOT / "tests" / "data" / "fpv")
     rendered = _fresh(args)

@@ -204,13 +204,7 @@ def detection(study: Study, variant: dict, args) -> None:
     raw = DetectorConfig(score_threshold=0.0)
     ssd, head = study.bases("bench-", raw)
     gated = B._Gated(ssd, head, extra=variant)
-    d = DetectorConfig()
-    passes = {
-        "roi": d.roi,
-        "roi_marker_sides": d.roi_marker_sides,
-        "tta_rotations_deg": list(d.tta_rotations_deg),
-        "tta_when": d.tta_when,
-    }
+    passes = B.default_passes()
     args.n, args.seed = 60, 2000  # benchmarks/detection.py's fresh render
     for name, ds in (
         ("committed FPV set", load_dataset(ROOT / "tests" / "data" / "fpv")),

@@ -120,17 +120,25 @@ def test_bad_masks_raise(mask):
         measure_mask(mask, _marker(), CAM)
 
 
-def test_grabcut_recovers_object_in_box():
-    rng = np.random.default_rng(0)
-    img = (rng.normal(120, 25, (240, 320, 3))).clip(0, 255).astype(np.uint8)
+def _ellipse_on_noise(
+    seed: int, hw: tuple[int, int], axes: tuple[int, int], angle: float, pad: int
+):
+    """A red ellipse at the centre of a blurred grey noise image: the image, its true mask and
+    its box padded by `pad` px."""
+    h, w = hw
+    img = (np.random.default_rng(seed).normal(120, 25, (h, w, 3))).clip(0, 255).astype(np.uint8)
     img = cv2.GaussianBlur(img, (0, 0), 2)
-    truth = np.zeros((240, 320), np.uint8)
-    cv2.ellipse(truth, (160, 120), (70, 25), 30, 0, 360, 255, -1)
+    truth = np.zeros((h, w), np.uint8)
+    cv2.ellipse(truth, (w // 2, h // 2), axes, angle, 0, 360, 255, -1)
     img[truth > 0] = (30, 60, 200)
     ys, xs = np.nonzero(truth)
-    box = (xs.min() - 3, ys.min() - 3, xs.max() + 4, ys.max() + 4)
+    box = (xs.min() - pad, ys.min() - pad, xs.max() + pad + 1, ys.max() + pad + 1)
+    return img, truth > 0, box
+
+
+def test_grabcut_recovers_object_in_box():
+    img, t, box = _ellipse_on_noise(0, (240, 320), (70, 25), 30, pad=3)
     m = refine_mask_in_box(img, box)
-    t = truth > 0
     iou = (m & t).sum() / (m | t).sum()
     assert m.shape == t.shape and iou > 0.9
     with pytest.raises(SizingError):
@@ -187,15 +195,7 @@ def test_grabcut_losing_the_object_falls_back_to_the_box():
 
 
 def test_coarse_to_fine_grabcut_finds_the_object_and_is_off_by_default():
-    rng = np.random.default_rng(1)
-    img = (rng.normal(120, 25, (480, 640, 3))).clip(0, 255).astype(np.uint8)
-    img = cv2.GaussianBlur(img, (0, 0), 2)
-    truth = np.zeros((480, 640), np.uint8)
-    cv2.ellipse(truth, (320, 240), (150, 60), 20, 0, 360, 255, -1)
-    img[truth > 0] = (30, 60, 200)
-    ys, xs = np.nonzero(truth)
-    box = (xs.min() - 4, ys.min() - 4, xs.max() + 5, ys.max() + 5)
-    t = truth > 0
+    img, t, box = _ellipse_on_noise(1, (480, 640), (150, 60), 20, pad=4)
     default = refine_mask_in_box(img, box)
     # a coarse side at least the working size's: no coarse pass, the default's mask exactly
     assert np.array_equal(refine_mask_in_box(img, box, coarse_side_px=200), default)
