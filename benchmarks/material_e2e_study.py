@@ -164,14 +164,6 @@ def true_mask(item: dict) -> np.ndarray:
     return np.unpackbits(item["true_mask"])[: h * w].reshape(h, w).astype(bool)
 
 
-def policy(pipe, est):
-    """The pipeline's material policy (Pipeline._material after the classifier)."""
-    mcfg = pipe.config.material
-    if not mcfg.is_confident(est) or est.label not in pipe.config.force.friction:
-        return est.model_copy(update={"source": "conservative"})
-    return est
-
-
 def replay_trial(pipe, item: dict, arm: str, material_fn=None):
     """(ArmOutcome, MaterialEstimate or None) of `arm` on the cached trial, the material from
     `material_fn(item, perception entry) -> MaterialEstimate (before the confidence policy)`, or
@@ -187,18 +179,12 @@ def replay_trial(pipe, item: dict, arm: str, material_fn=None):
     if material_fn is None:
         mat, plan = res.material, res.plan
     else:
-        est = policy(pipe, material_fn(item, perc))
+        est = pipe.material_policy(material_fn(item, perc))
         occluded = bool(res.occlusion.occluded) if res.occlusion is not None else False
         mat, _, plan, _ = pipe.plan_for(res.target.category, res.size, est, res.imu, occluded)
     out = E.execute(obj, plan, arm, seed=item["sensor_seed"], lift=item["lift"])
-    if not out.success:
-        ok = E.box_iou(res.target.bbox_xyxy, _truth_box(item)) >= 0.5
-        seen = res.target.category
-        if not ok or seen != obj.category:
-            out = E._with_cause(out, "target" if arm == E.ORACLE_ARM else "detection")
-        elif mat.label not in (None, obj.material):
-            out = E._with_cause(out, "material")
-    return out, mat
+    ok = E.box_iou(res.target.bbox_xyxy, _truth_box(item)) >= 0.5
+    return E.blame_perception(out, arm, obj, ok, res.target.category, mat.label), mat
 
 
 def _truth_box(item: dict):
@@ -355,7 +341,7 @@ def evaluate(pipe, items, probs, vector_fn, arms=REPLAY_ARMS, min_conf=None, gra
                         fails[base.cause] += 1
                     continue
                 v = vector_fn(pr[key], r.target.category)
-                est = policy(pipe, estimate_from(v, classes))
+                est = pipe.material_policy(estimate_from(v, classes))
                 obj = it["obj"]
                 true_target = r.target.category == obj.category and (
                     E.box_iou(r.target.bbox_xyxy, _truth_box(it)) >= 0.5

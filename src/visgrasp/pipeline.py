@@ -622,9 +622,18 @@ class Pipeline:
                 f"material classifier could not run ({exc}): planning for the conservative material"
             )
             return MaterialEstimate(label="unknown", source="conservative", confidence=0.0)
+        return self.material_policy(est, warnings)
+
+    def material_policy(
+        self, est: MaterialEstimate, warnings: list[str] | None = None
+    ) -> MaterialEstimate:
+        """The classifier's estimate as the plan takes it: as it is when confident
+        (`MaterialConfig.is_confident`) in a material with a friction coefficient, else marked
+        for the conservative material (with a note in ``warnings``)."""
         mcfg = self.config.material
         if not mcfg.is_confident(est) or est.label not in self.config.force.friction:
-            warnings.append(mcfg.unsure_note(est))
+            if warnings is not None:
+                warnings.append(mcfg.unsure_note(est))
             return est.model_copy(update={"source": "conservative"})
         return est
 

@@ -529,23 +529,30 @@ class MarkerDetector:
             world_up_source=source,
         )
 
+    def _level_residual(
+        self, x: np.ndarray, img_pts: np.ndarray, cam: Camera, imu: ImuReading
+    ) -> np.ndarray:
+        """The residuals of pose ``x`` (rvec, tvec) that `_refine_level` minimises: the corners'
+        (over corner_noise_px) and the camera roll it implies with the IMU (over
+        camera_roll_std_deg)."""
+        cfg = self.config
+        proj, _ = cv2.projectPoints(self._object_points, x[:3], x[3:], cam.K, cam.dist)
+        r_px = (proj.reshape(-1, 2) - img_pts).ravel() / max(cfg.corner_noise_px, 1e-3)
+        up = camera_up_from_imu(cv2.Rodrigues(x[:3])[0], imu, cfg.marker_mount_yaw_deg)
+        return np.append(r_px, camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg)
+
     def _refine_level(
         self, cand: _PoseCandidate, img_pts: np.ndarray, cam: Camera, imu: ImuReading
     ) -> _PoseCandidate:
         """The pose that fits the corners (to corner_noise_px) with the least camera roll implied
         by it and the IMU (to camera_roll_std_deg): a nearly face-on marker's tilt is poorly fixed
         by its corners, and level glasses are the likelier explanation within that freedom."""
-        cfg = self.config
-        sig_px = max(cfg.corner_noise_px, 1e-3)
-
-        def resid(x):
-            proj, _ = cv2.projectPoints(self._object_points, x[:3], x[3:], cam.K, cam.dist)
-            r_px = (proj.reshape(-1, 2) - img_pts).ravel() / sig_px
-            up = camera_up_from_imu(cv2.Rodrigues(x[:3])[0], imu, cfg.marker_mount_yaw_deg)
-            return np.append(r_px, camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg)
-
         x0 = np.concatenate([cand.rvec, cand.tvec])
-        x = levenberg_marquardt(resid, x0, np.array([0.01, 0.01, 0.01, 0.1, 0.1, 1.0]))
+        x = levenberg_marquardt(
+            lambda x: self._level_residual(x, img_pts, cam, imu),
+            x0,
+            np.array([0.01, 0.01, 0.01, 0.1, 0.1, 1.0]),
+        )
         if x is None:
             return cand
         proj, _ = cv2.projectPoints(self._object_points, x[:3], x[3:], cam.K, cam.dist)
@@ -555,15 +562,10 @@ class MarkerDetector:
     def _level_cost(
         self, cand: _PoseCandidate, img_pts: np.ndarray, cam: Camera, imu: ImuReading
     ) -> float:
-        """`_refine_level`'s objective at a pose: the squared corner residual over corner_noise_px
-        plus the squared camera roll over camera_roll_std_deg (-2 log of the likelihood, up to a
-        constant)."""
-        cfg = self.config
-        proj, _ = cv2.projectPoints(self._object_points, cand.rvec, cand.tvec, cam.K, cam.dist)
-        r_px = (proj.reshape(-1, 2) - img_pts).ravel() / max(cfg.corner_noise_px, 1e-3)
-        up = camera_up_from_imu(cv2.Rodrigues(cand.rvec)[0], imu, cfg.marker_mount_yaw_deg)
-        roll = camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg
-        return float(r_px @ r_px + roll * roll)
+        """`_refine_level`'s objective at a pose: its squared residuals summed (-2 log of the
+        likelihood, up to a constant)."""
+        r = self._level_residual(np.concatenate([cand.rvec, cand.tvec]), img_pts, cam, imu)
+        return float(r @ r)
 
     def _implausibility(self, up_cam: np.ndarray) -> float:
         """Degrees by which glasses seeing world up as ``up_cam`` are rolled or pitched out of range."""

@@ -42,8 +42,13 @@ class MultiPassDetector:
         self.last_passes: list[
             str
         ] = []  # names of the passes the last call ran, for benchmarks and tests
-        self.last_cut = 0  # boxes the last call dropped because an ROI cut them (above threshold)
-        self.last_cut_boxes: list[Detection] = []  # those boxes, in frame pixels (as cut)
+        # boxes (above threshold) the last call dropped because an ROI cut them, in frame pixels
+        self.last_cut_boxes: list[Detection] = []
+
+    @property
+    def last_cut(self) -> int:
+        """How many boxes (above threshold) the last call dropped because an ROI cut them."""
+        return len(self.last_cut_boxes)
 
     def detect(
         self, image_bgr: np.ndarray, marker_corners_px: Sequence[Sequence[float]] | None = None
@@ -60,7 +65,6 @@ class MultiPassDetector:
         full = roi is None or cfg.roi == "add"
         passes: list[list[Detection]] = []
         self.last_passes = []
-        self.last_cut = 0
         self.last_cut_boxes = []
         for angle in (0, *cfg.tta_rotations_deg):
             if angle and cfg.tta_when == "empty" and any(self._kept(p) for p in passes):
@@ -76,17 +80,10 @@ class MultiPassDetector:
                     rotate_image(crop, angle) if angle else np.ascontiguousarray(crop)
                 )
                 dets = detections_to_original(dets, angle, (x1 - x0, y1 - y0))
-                kept = boxes_to_frame(dets, roi, (w, h), drop_cut=self.drop_cut)
-                if self.drop_cut:
-                    whole = boxes_to_frame(dets, roi, (w, h), drop_cut=False)
-                    self.last_cut += len(self._kept(whole)) - len(self._kept(kept))
-                    cut = [
-                        f
-                        for d, f in zip(dets, whole, strict=True)
-                        if is_cut(d.bbox_xyxy, roi, (w, h))
-                    ]
-                    self.last_cut_boxes += self._kept(cut)
-                passes.append(kept)
+                whole = boxes_to_frame(dets, roi, (w, h), drop_cut=False)
+                cut = [self.drop_cut and is_cut(d.bbox_xyxy, roi, (w, h)) for d in dets]
+                self.last_cut_boxes += self._kept([f for f, c in zip(whole, cut) if c])
+                passes.append([f for f, c in zip(whole, cut) if not c])
                 self.last_passes.append(f"roi@{angle}")
         return merge_detections([self._kept(p) for p in passes], cfg.nms_iou, cfg.max_detections)
 

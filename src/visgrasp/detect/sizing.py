@@ -558,19 +558,16 @@ class ArucoSizer(MarkerDetector):
         var_w, var_h = res.fit_std_cm[0] ** 2, res.fit_std_cm[1] ** 2
         if prepared.bbox[1] <= 0 and res.model == "upright":
             # the frame cuts the object's top off: the fitted height is only a lower bound
+            note = (
+                f"the {category}'s top is outside the frame: its height is at least "
+                f"{res.height_cm:.1f} cm"
+            )
             ratio = HEIGHT_OVER_WIDTH.get(category)
             if ratio is not None:
                 lo_h, hi_h = max(h, ratio[0] * w), max(h, ratio[1] * w)
                 h, var_h = 0.5 * (lo_h + hi_h), var_h + (hi_h - lo_h) ** 2 / 12.0
-                notes.append(
-                    f"the {category}'s top is outside the frame: its height is at least "
-                    f"{res.height_cm:.1f} cm, taken as {h:.1f} cm from a {category}'s proportions"
-                )
-            else:
-                notes.append(
-                    f"the {category}'s top is outside the frame: its height is at least "
-                    f"{res.height_cm:.1f} cm"
-                )
+                note += f", taken as {h:.1f} cm from a {category}'s proportions"
+            notes.append(note)
         # scale: the depth bounds, the marker's own scale, the model error
         corners = np.asarray(marker.corners_px, float)
         side_px = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))

@@ -463,18 +463,38 @@ def run_trials(
                 )
                 continue
             res = execute(obj, p, arm, seed=sensor_seed, lift=lift)
-            if not res.success and arm != "slip_only":
-                # the grasp failed on a plan made for the wrong object, category (hence grasp
-                # type) or material: perception's fault (with true boxes: the target choice's)
-                seen = inf.get("perceived_category")
-                wrong_object = inf.get("target_ok") is False or seen not in (None, obj.category)
-                if wrong_object:
-                    res = _with_cause(res, "target" if arm == ORACLE_ARM else "detection")
-                elif inf.get("perceived_material") not in (None, obj.material):
-                    res = _with_cause(res, "material")
+            if arm != "slip_only":
+                res = blame_perception(
+                    res,
+                    arm,
+                    obj,
+                    inf.get("target_ok"),
+                    inf.get("perceived_category"),
+                    inf.get("perceived_material"),
+                )
             trial.arms[arm] = res
         out.append(trial)
     return out
+
+
+def blame_perception(
+    res: ArmOutcome,
+    arm: str,
+    obj: SimObject,
+    target_ok: bool | None,
+    category: str | None,
+    material: str | None,
+) -> ArmOutcome:
+    """A vision arm's failed grasp on a plan made for the wrong object (``target_ok`` False),
+    category (hence grasp type) or material is perception's fault: its cause becomes
+    "detection" ("target" for the oracle arm, whose boxes are true) or "material"."""
+    if res.success:
+        return res
+    if target_ok is False or category not in (None, obj.category):
+        return _with_cause(res, "target" if arm == ORACLE_ARM else "detection")
+    if material not in (None, obj.material):
+        return _with_cause(res, "material")
+    return res
 
 
 def _with_cause(res: ArmOutcome, cause: str) -> ArmOutcome:
