@@ -4,6 +4,11 @@ whole default Pipeline, grasps on the mock glove's physics; writes section "e2e-
 
 Run: nice -n 15 env PYTHONPATH=src .venv/bin/python benchmarks/e2e_trials.py
      [--protocol paper|extended] [--seed 0 1 2] [--limit N] [--no-oracle] [--any-fill] [--out DIR]
+     [--arms ARM ...] [--no-write]
+
+`--arms` runs a subset of the arms (default: all four); a run without every one of vision_slip,
+slip_only and vision_only compares nothing with the paper, so it prints its figures and writes
+nothing (it needs --no-write, said so up front).
 
 `--protocol paper` redraws a container's fill level while no arm could hold the true object (the
 paper's 64 trials were real lifts of objects its glove held); `--any-fill` keeps the draw as it
@@ -25,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 from _report import stamp, write_section  # noqa: E402
 
 from visgrasp.sim.e2e_trials import (  # noqa: E402
+    ALL_ARMS,
     ARMS,
     MATERIAL_FRICTION,
     MAX_FILL_REDRAWS,
@@ -73,6 +79,12 @@ def main() -> int:
     ap.add_argument("--limit", type=int)
     ap.add_argument("--no-oracle", action="store_true", help=f"leave out the {ORACLE_ARM} arm")
     ap.add_argument(
+        "--arms",
+        nargs="+",
+        choices=ALL_ARMS,
+        help="run only these arms (a subset of the paper's three arms needs --no-write)",
+    )
+    ap.add_argument(
         "--any-fill",
         action="store_true",
         help="paper protocol: keep the fill level as drawn even where no arm can hold the object",
@@ -80,10 +92,21 @@ def main() -> int:
     ap.add_argument("--out", default="", help="also write the full report (markdown + PNG) here")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
+    if args.arms:
+        if args.no_oracle:
+            ap.error("--arms and --no-oracle together: name the arms with --arms alone")
+        arms = tuple(a for a in ALL_ARMS if a in args.arms)  # the report's order
+        if not args.no_write and not set(ARMS) <= set(arms):
+            ap.error(
+                f"--arms {' '.join(arms)} leaves out "
+                f"{', '.join(a for a in ARMS if a not in arms)}: the e2e-trials section compares "
+                "all three of the paper's arms; add --no-write to run a subset"
+            )
+    else:
+        arms = ARMS if args.no_oracle else ALL_ARMS
     logging.disable(logging.ERROR)
     from visgrasp.pipeline import Pipeline
 
-    arms = ARMS if args.no_oracle else (*ARMS, ORACLE_ARM)
     load_avg = [os.getloadavg()[0]]
     t0 = time.perf_counter()
     pipe = Pipeline.default()  # loaded once for every seed
@@ -106,16 +129,21 @@ def main() -> int:
         write_report(Path(args.out), by_seed, args.protocol)
     n = len(by_seed[args.seed[0]])
     seeds = " ".join(map(str, args.seed))
+    niceness = os.nice(0)
     cmd = (
-        "nice -n 15 env PYTHONPATH=src .venv/bin/python benchmarks/e2e_trials.py "
-        f"--protocol {args.protocol} --seed {seeds}"
+        (f"nice -n {niceness} " if niceness else "")
+        + "env PYTHONPATH=src .venv/bin/python benchmarks/e2e_trials.py "
+        + f"--protocol {args.protocol} --seed {seeds}"
     )
     cmd += f" --limit {args.limit}" if args.limit else ""
-    cmd += " --no-oracle" if args.no_oracle else ""
+    cmd += " --no-oracle" if args.no_oracle and not args.arms else ""
+    cmd += f" --arms {' '.join(arms)}" if args.arms else ""
     any_fill = args.any_fill and args.protocol == "paper"
     cmd += " --any-fill" if any_fill else ""
     cli = f"visgrasp trials --protocol {args.protocol} --seed {seeds}"
-    cli += "" if args.no_oracle else " --oracle-perception"
+    cli_arms = [a for a in arms if a != ORACLE_ARM]
+    cli += "" if cli_arms == list(ARMS) else f" --arms {' '.join(cli_arms)}"
+    cli += " --oracle-perception" if ORACLE_ARM in arms else ""
     cli += " --any-fill" if any_fill else ""
     agg = over_seeds(list(summaries.values()))
     tot = {
@@ -163,7 +191,7 @@ def main() -> int:
         f"pipeline run per perception, {len(arms)} grasps): "
         + ", ".join(f"seed {s} {wall[s]:.0f} s" for s in args.seed)
         + f"; one pipeline for every seed (built in {load_s:.1f} s; its models load lazily, inside "
-        f"the first seed's time). Run at nice {os.nice(0)} on a 2-core "
+        f"the first seed's time). Run at nice {niceness} on a 2-core "
         f"machine (1-minute load average {load_avg[0]:.1f} at the start, "
         f"{load_avg[1]:.1f} at the end)."
     )

@@ -341,3 +341,30 @@ def test_trials_holdable_only_without_a_slide_are_counted_and_reported():
     s2 = summarize([inside, outside])
     assert s2["no_slip_window"] == 1
     assert "never lets the object slide" in markdown_report({0: s2}, "paper")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--arms", "slip_only"], "leaves out vision_slip, vision_only"),
+        (["--arms", "vision_slip", "--no-oracle", "--no-write"], "--arms and --no-oracle"),
+        (["--arms", "slip_hard"], "invalid choice: 'slip_hard'"),
+    ],
+)
+def test_benchmark_arms_checked_before_any_trial(argv, message):
+    """benchmarks/e2e_trials.py refuses a subset of the paper's arms that would overwrite the docs'
+    section, and contradictory or unknown arms, with one line, before it loads a model."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "e2e_trials.py"
+    done = subprocess.run(
+        [sys.executable, str(script), "--limit", "1", *argv],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2
+    assert message in done.stderr
+    assert "Traceback" not in done.stderr
