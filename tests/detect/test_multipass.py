@@ -13,7 +13,12 @@ from visgrasp.detect.multipass import (
     wrap_for_config,
 )
 from visgrasp.detect.roi import boxes_to_frame, marker_roi, marker_side_px
-from visgrasp.detect.tta import box_to_original, detections_to_original, rotate_image
+from visgrasp.detect.tta import (
+    box_to_original,
+    detections_to_original,
+    rotate_image,
+    rotate_image_reference,
+)
 from visgrasp.errors import ConfigError, DetectionError
 from visgrasp.records import Detection, MaskRLE
 
@@ -75,6 +80,26 @@ def test_quarter_turn_is_counter_clockwise_and_box_mapping_is_its_inverse():
         assert box_to_original(fwd(box), angle, (160, 100)) == pytest.approx(box)
     with pytest.raises(DetectionError, match="rotation must be one of"):
         rotate_image(img, 45)
+
+
+@pytest.mark.parametrize("angle", [0, 90, 180, 270])
+@pytest.mark.parametrize(
+    "view",
+    [
+        lambda a: a,
+        lambda a: a[37:611, 101:1099],  # an ROI crop of a frame, as the passes hand it over
+        lambda a: a[::2, ::3],
+        lambda a: a[..., ::-1],
+        lambda a: a[..., 0],  # one channel
+        lambda a: a.astype(np.float32),  # another dtype: numpy's path
+    ],
+)
+def test_rotate_image_gives_the_numpy_reference_pixels(angle, view):
+    rng = np.random.default_rng(angle)
+    img = view(rng.integers(0, 256, (720, 1280, 3), dtype=np.uint8))
+    new, ref = rotate_image(img, angle), rotate_image_reference(img, angle)
+    assert new.dtype == ref.dtype and new.shape == ref.shape and new.flags["C_CONTIGUOUS"]
+    assert np.array_equal(new, ref)
 
 
 def test_marker_roi_size_position_and_clipping():

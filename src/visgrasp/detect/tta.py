@@ -21,8 +21,25 @@ def _turns(angle_deg: int) -> int:
 
 
 def rotate_image(image: np.ndarray, angle_deg: int) -> np.ndarray:
-    """The image turned counter-clockwise by `angle_deg` (as it appears on screen), contiguous."""
+    """The image turned counter-clockwise by `angle_deg` (as it appears on screen), contiguous:
+    `rotate_image_reference`'s pixels, by cv2.rotate for a uint8 frame (one pass, several
+    times faster than numpy's strided copy; tests/detect/test_multipass.py compares the two)."""
+    k = _turns(angle_deg)
+    if k and image.dtype == np.uint8 and image.ndim in (2, 3) and image.size:
+        import cv2
+
+        return cv2.rotate(image, _CV2_TURNS[k])
+    return rotate_image_reference(image, angle_deg)
+
+
+def rotate_image_reference(image: np.ndarray, angle_deg: int) -> np.ndarray:
+    """`rotate_image` by numpy (any dtype and shape)."""
     return np.ascontiguousarray(np.rot90(image, _turns(angle_deg)))
+
+
+# cv2.rotate's codes for 1, 2 and 3 counter-clockwise quarter turns (cv2's values, without
+# importing it here: ROTATE_90_COUNTERCLOCKWISE, ROTATE_180, ROTATE_90_CLOCKWISE)
+_CV2_TURNS = {1: 2, 2: 1, 3: 0}
 
 
 def box_to_original(
