@@ -19,6 +19,7 @@ from visgrasp.detect.learned import (
     calibrate,
     decode,
     preprocess,
+    preprocess_reference,
 )
 from visgrasp.errors import DetectionError, WeightsFileError
 from visgrasp.records import Detection
@@ -117,6 +118,31 @@ def test_preprocess_layout_and_range():
     x = preprocess(img, InputTransform.fit(1280, 720, 384))
     assert x.shape == (1, 3, 224, 384) and x.dtype == np.float32
     assert x[0, 0].min() == pytest.approx(1.0) and x[0, 2].max() == pytest.approx(-1.0)  # RGB order
+
+
+@pytest.mark.parametrize(
+    "shape, long_px, view",
+    [
+        ((720, 1280, 3), 384, False),  # shrunk (INTER_AREA)
+        ((200, 150, 3), 640, False),  # enlarged (INTER_LINEAR)
+        ((256, 384, 3), 384, False),  # already the input size: no resize
+        ((720, 1280, 3), 640, True),  # a crop view of a frame, as the ROI passes hand it over
+    ],
+)
+def test_preprocess_looks_up_the_reference_arithmetic_bit_for_bit(shape, long_px, view):
+    rng = np.random.default_rng(sum(shape) + long_px)
+    img = rng.integers(0, 256, shape, dtype=np.uint8)
+    img[0, :3] = [[0, 0, 0], [255, 255, 255], [1, 128, 254]]  # the table's ends are in it
+    if view:
+        img = img[37:611, 101:1099]
+    tf = InputTransform.fit(img.shape[1], img.shape[0], long_px)
+    new, ref = preprocess(img, tf), preprocess_reference(img, tf)
+    assert new.shape == ref.shape == (1, 3, tf.input_h, tf.input_w)
+    assert new.dtype == ref.dtype == np.float32 and new.flags["C_CONTIGUOUS"]
+    assert np.array_equal(new.view(np.uint32), ref.view(np.uint32))
+    # a float image keeps the arithmetic path
+    f = img.astype(np.float64)
+    assert np.array_equal(preprocess(f, tf), preprocess_reference(f, tf))
 
 
 def test_calibration_is_monotone_and_the_floor_inverts_it():

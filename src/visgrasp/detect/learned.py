@@ -80,17 +80,41 @@ class InputTransform:
         return np.asarray(boxes_in, dtype=np.float64).reshape(-1, 4) * np.array([sx, sy, sx, sy])
 
 
-def preprocess(image_bgr: np.ndarray, tf: InputTransform) -> np.ndarray:
-    """(1, 3, H_in, W_in) float32 RGB in [-1, 1]."""
-    import cv2
+# The input value of each uint8 level, made with `preprocess_reference`'s float32 operations (an
+# elementwise map: looking it up gives the same numbers bit for bit, in one pass per channel)
+_LEVELS = (np.arange(256, dtype=np.float32) / 255.0 - MEAN) / STD
 
-    img = image_bgr
-    if (tf.input_w, tf.input_h) != (tf.image_w, tf.image_h):
-        interp = cv2.INTER_AREA if tf.input_w < tf.image_w else cv2.INTER_LINEAR
-        img = cv2.resize(img, (tf.input_w, tf.input_h), interpolation=interp)
+
+def preprocess(image_bgr: np.ndarray, tf: InputTransform) -> np.ndarray:
+    """(1, 3, H_in, W_in) float32 RGB in [-1, 1]: `preprocess_reference`'s array, its values
+    looked up per channel (tests/detect/test_learned.py compares the two)."""
+    img = _resized(image_bgr, tf)
+    if img.dtype != np.uint8:
+        return _scaled(img)
+    out = np.empty((1, 3, *img.shape[:2]), np.float32)
+    for c in range(3):  # RGB planes from BGR
+        np.take(_LEVELS, img[..., 2 - c], out=out[0, c])
+    return out
+
+
+def preprocess_reference(image_bgr: np.ndarray, tf: InputTransform) -> np.ndarray:
+    """`preprocess` as arithmetic on the whole array (the reference; any dtype)."""
+    return _scaled(_resized(image_bgr, tf))
+
+
+def _scaled(img: np.ndarray) -> np.ndarray:
     x = img[..., ::-1].astype(np.float32) / 255.0
     x = (x - MEAN) / STD
     return np.ascontiguousarray(x.transpose(2, 0, 1)[None])
+
+
+def _resized(image_bgr: np.ndarray, tf: InputTransform) -> np.ndarray:
+    import cv2
+
+    if (tf.input_w, tf.input_h) == (tf.image_w, tf.image_h):
+        return image_bgr
+    interp = cv2.INTER_AREA if tf.input_w < tf.image_w else cv2.INTER_LINEAR
+    return cv2.resize(image_bgr, (tf.input_w, tf.input_h), interpolation=interp)
 
 
 def decode(
