@@ -87,3 +87,29 @@ def test_the_marker_stage_does_not_import_scipy_optimize():
     out = fresh_python(code)
     source, imported = out.stdout.split()
     assert source == "imu" and imported == "False"
+
+
+def test_the_residual_with_the_imu_rotation_made_once_is_the_same_bit_for_bit():
+    """_refine_level makes `marker_in_world` once per refinement; the residual and the camera up
+    at any pose are those of the IMU and the mount yaw given each time."""
+    rng = np.random.default_rng(7)
+    det = M.MarkerDetector()
+    cam = det.camera
+    img_pts = rng.uniform(200, 900, (4, 2))
+    for _ in range(50):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        imu = ImuReading(quaternion_wxyz=tuple(float(v) for v in q))
+        x = np.concatenate([rng.normal(0, 1.0, 3), rng.uniform(-10, 10, 2), rng.uniform(20, 60, 1)])
+        yaw = float(rng.uniform(-180, 180))
+        rmat = cv2.Rodrigues(x[:3])[0]
+        # camera_up_from_imu as it was written before (one product of three)
+        r_world_cam = imu.rotation_world_from_glove() @ M.marker_in_glove(yaw) @ rmat.T
+        ref = r_world_cam.T @ np.array([0.0, 0.0, 1.0])
+        ref = ref / np.linalg.norm(ref)
+        assert np.array_equal(M.camera_up_from_imu(rmat, imu, yaw), ref)
+        r_wm = M.marker_in_world(imu, det.config.marker_mount_yaw_deg)
+        assert np.array_equal(
+            det._level_residual(x, img_pts, cam, imu, r_wm),
+            det._level_residual(x, img_pts, cam, imu),
+        )

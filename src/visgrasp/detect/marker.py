@@ -63,11 +63,21 @@ def camera_up_from_imu(
 
     R_world_cam = R_world_glove . R_glove_marker . R_marker_cam, so up_cam = R_world_cam^T e_z.
     """
-    r_world_cam = (
-        imu.rotation_world_from_glove()
-        @ marker_in_glove(mount_yaw_deg)
-        @ np.asarray(rmat_cam_marker).T
-    )
+    return camera_up_from_marker_in_world(rmat_cam_marker, marker_in_world(imu, mount_yaw_deg))
+
+
+def marker_in_world(imu: ImuReading, mount_yaw_deg: float) -> np.ndarray:
+    """R_world_marker = R_world_glove . R_glove_marker: the part of `camera_up_from_imu` that does
+    not depend on the marker's pose (a pose search makes it once for all its poses)."""
+    return imu.rotation_world_from_glove() @ marker_in_glove(mount_yaw_deg)
+
+
+def camera_up_from_marker_in_world(
+    rmat_cam_marker: np.ndarray, r_world_marker: np.ndarray
+) -> np.ndarray:
+    """`camera_up_from_imu` from `marker_in_world`'s rotation (the same products in the same
+    order: the same numbers)."""
+    r_world_cam = r_world_marker @ np.asarray(rmat_cam_marker).T
     up = r_world_cam.T @ np.array([0.0, 0.0, 1.0])
     return up / np.linalg.norm(up)
 
@@ -530,15 +540,22 @@ class MarkerDetector:
         )
 
     def _level_residual(
-        self, x: np.ndarray, img_pts: np.ndarray, cam: Camera, imu: ImuReading
+        self,
+        x: np.ndarray,
+        img_pts: np.ndarray,
+        cam: Camera,
+        imu: ImuReading,
+        r_world_marker: np.ndarray | None = None,
     ) -> np.ndarray:
         """The residuals of pose ``x`` (rvec, tvec) that `_refine_level` minimises: the corners'
         (over corner_noise_px) and the camera roll it implies with the IMU (over
-        camera_roll_std_deg)."""
+        camera_roll_std_deg). ``r_world_marker``: `marker_in_world` of the IMU, if made already."""
         cfg = self.config
         proj, _ = cv2.projectPoints(self._object_points, x[:3], x[3:], cam.K, cam.dist)
         r_px = (proj.reshape(-1, 2) - img_pts).ravel() / max(cfg.corner_noise_px, 1e-3)
-        up = camera_up_from_imu(cv2.Rodrigues(x[:3])[0], imu, cfg.marker_mount_yaw_deg)
+        if r_world_marker is None:
+            r_world_marker = marker_in_world(imu, cfg.marker_mount_yaw_deg)
+        up = camera_up_from_marker_in_world(cv2.Rodrigues(x[:3])[0], r_world_marker)
         return np.append(r_px, camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg)
 
     def _refine_level(
@@ -548,8 +565,9 @@ class MarkerDetector:
         by it and the IMU (to camera_roll_std_deg): a nearly face-on marker's tilt is poorly fixed
         by its corners, and level glasses are the likelier explanation within that freedom."""
         x0 = np.concatenate([cand.rvec, cand.tvec])
+        r_wm = marker_in_world(imu, self.config.marker_mount_yaw_deg)  # the same at every pose
         x = levenberg_marquardt(
-            lambda x: self._level_residual(x, img_pts, cam, imu),
+            lambda x: self._level_residual(x, img_pts, cam, imu, r_wm),
             x0,
             np.array([0.01, 0.01, 0.01, 0.1, 0.1, 1.0]),
         )
