@@ -147,6 +147,29 @@ def test_the_cell_table_decides_as_the_bilinear_samples_inside_the_crop():
     assert not sdf.all_at_least(edge, -1e2)[9] and sdf.all_at_least(uv, -1e2)[9]
 
 
+def test_the_crop_check_per_coordinate_is_the_one_over_both_axes():
+    """`_SignedDistance._all_in_crop` (a reduction per coordinate) against the reduction over
+    axes (0, 2) it replaced, on points in and around the crop, on its edges and with nan."""
+    mask, _, _ = _cases()["cup"]
+    sdf = _SignedDistance(mask)
+    h, w = sdf.sdf.shape
+    rng = np.random.default_rng(11)
+
+    def before(d):
+        lo, hi = d.min(axis=(0, 2)), d.max(axis=(0, 2))
+        return bool(lo[0] >= 0 and lo[1] >= 0 and hi[0] <= w - 1.001 and hi[1] <= h - 1.001)
+
+    seen = set()
+    for k in range(400):
+        m, n = int(rng.integers(1, 40)), int(rng.integers(1, 50))
+        d = np.stack([rng.uniform(0, w - 1.001, (m, n)), rng.uniform(0, h - 1.001, (m, n))], axis=1)
+        i, c, j = rng.integers(0, m), rng.integers(0, 2), rng.integers(0, n)
+        d[i, c, j] = [0.0, -0.0, -1e-9, w - 1.001, h - 1.001, w - 1.0, h - 1.0, np.nan][k % 8]
+        seen.add(before(d))
+        assert sdf._all_in_crop(d) == before(d)
+    assert seen == {True, False}
+
+
 @pytest.mark.parametrize("lookahead", [2, 4, 5])
 def test_largest_tests_several_bisection_steps_at_once_with_the_same_answer(lookahead, monkeypatch):
     mask, up, marker = _cases()["cup with a handle"]

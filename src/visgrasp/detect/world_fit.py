@@ -362,9 +362,8 @@ class _SignedDistance:
         """`at` for points stacked as (M, 2, n) (u and v in axis 1): (M, n), the same numbers in
         fewer array operations (the world fit's disc tests call it hundreds of times a mask)."""
         d = uv_px - self.offset
+        every = self._all_in_crop(d)
         h, w = self.sdf.shape
-        lo, hi = d.min(axis=(0, 2)), d.max(axis=(0, 2))  # nan propagates: `every` fails on it
-        every = bool(lo[0] >= 0 and lo[1] >= 0 and hi[0] <= w - 1.001 and hi[1] <= h - 1.001)
         if not every:
             ok = (d[:, 0] >= 0) & (d[:, 1] >= 0) & (d[:, 0] <= w - 1.001) & (d[:, 1] <= h - 1.001)
             d = np.where(ok[:, None], d, 0.0)
@@ -374,6 +373,14 @@ class _SignedDistance:
         fr = d - f
         val = self._bilinear(idx, fr[:, 0], fr[:, 1])
         return val if every else np.where(ok, val, -1e3)
+
+    def _all_in_crop(self, d: np.ndarray) -> bool:
+        """Whether every point of ``d`` (M, 2, n), crop coordinates (u, v in axis 1), lies where
+        `at` samples without replacing it (nan fails: it propagates through min and max). One
+        reduction per coordinate: the same extremes as one over axes (0, 2), at half the cost."""
+        h, w = self.sdf.shape
+        u, v = d[:, 0], d[:, 1]
+        return bool(u.min() >= 0 and v.min() >= 0 and u.max() <= w - 1.001 and v.max() <= h - 1.001)
 
     # How far inside its four corners' range a bilinear sample is certain to fall: the weights sum
     # to one within a few ulps, and the distances are at most thousands of pixels.
@@ -409,9 +416,8 @@ class _SignedDistance:
         where the bilinear sample can fall; only the samples in cells that straddle thr are
         interpolated, with `at_uv`'s arithmetic."""
         d = uv_px - self.offset
+        every = self._all_in_crop(d)
         h, w = self.sdf.shape
-        lo, hi = d.min(axis=(0, 2)), d.max(axis=(0, 2))
-        every = bool(lo[0] >= 0 and lo[1] >= 0 and hi[0] <= w - 1.001 and hi[1] <= h - 1.001)
         if not every:
             ok = (d[:, 0] >= 0) & (d[:, 1] >= 0) & (d[:, 0] <= w - 1.001) & (d[:, 1] <= h - 1.001)
             d = np.where(ok[:, None], d, 0.0)
