@@ -113,3 +113,100 @@ def test_the_residual_with_the_imu_rotation_made_once_is_the_same_bit_for_bit():
             det._level_residual(x, img_pts, cam, imu, r_wm),
             det._level_residual(x, img_pts, cam, imu),
         )
+
+
+def _refine_corners_by_edges_before(gray, corners, iterations=2):
+    """refine_corners_by_edges as it was written before its per-row loop was vectorised."""
+    img = gray.astype(np.float32)
+    c = np.asarray(corners, dtype=np.float64).reshape(4, 2).copy()
+    offsets = np.arange(-3.0, 3.0001, 0.25)
+    for _ in range(iterations):
+        lines = []
+        for k in range(4):
+            a, b = c[k], c[(k + 1) % 4]
+            d = b - a
+            length = float(np.linalg.norm(d))
+            if length < 8:
+                return np.asarray(corners, dtype=np.float64).reshape(4, 2)
+            d /= length
+            n = np.array([-d[1], d[0]])
+            ts = np.linspace(0.12, 0.88, max(8, int(length // 3)))
+            pts = a[None] + ts[:, None] * (b - a)[None]
+            samp = pts[:, None, :] + offsets[None, :, None] * n[None, None, :]
+            prof = cv2.remap(
+                img,
+                samp[..., 0].astype(np.float32),
+                samp[..., 1].astype(np.float32),
+                interpolation=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_REPLICATE,
+            )
+            grad = np.abs(np.diff(prof, axis=1))
+            edge_pts = []
+            centers = offsets[:-1] + 0.125
+            for i in range(grad.shape[0]):
+                g = grad[i]
+                j = int(np.argmax(g))
+                if g[j] < 4.0 or j == 0 or j == g.size - 1:
+                    continue
+                lo, hi = j, j
+                while lo > 0 and g[lo - 1] > 0.2 * g[j]:
+                    lo -= 1
+                while hi < g.size - 1 and g[hi + 1] > 0.2 * g[j]:
+                    hi += 1
+                w = g[lo : hi + 1]
+                s_off = float(np.sum(w * centers[lo : hi + 1]) / np.sum(w))
+                edge_pts.append(pts[i] + s_off * n)
+            if len(edge_pts) < 4:
+                return np.asarray(corners, dtype=np.float64).reshape(4, 2)
+            e = np.asarray(edge_pts)
+            mu = e.mean(axis=0)
+            _, _, vt = np.linalg.svd(e - mu)
+            lines.append((mu, vt[0]))
+        new = np.empty_like(c)
+        for k in range(4):
+            (p1, d1), (p2, d2) = lines[k - 1], lines[k]
+            m = np.column_stack([d1, -d2])
+            if abs(np.linalg.det(m)) < 1e-6:
+                return np.asarray(corners, dtype=np.float64).reshape(4, 2)
+            st = np.linalg.solve(m, p2 - p1)
+            new[k] = p1 + st[0] * d1
+        if np.max(np.abs(new - c)) > 3.0:
+            return np.asarray(corners, dtype=np.float64).reshape(4, 2)
+        c = new
+    return c
+
+
+def test_edge_refined_corners_are_the_per_row_loops_bit_for_bit():
+    """The vectorised peak search of refine_corners_by_edges against the loop it replaced: random
+    dark quadrilaterals on light noise (blurred, some faint, some tiny, some off the frame's
+    edge), started from corners a pixel or two off, and the demo frame's marker."""
+    rng = np.random.default_rng(5)
+    refined = 0
+    for k in range(60):
+        h, w = 240, 320
+        img = np.full((h, w), rng.uniform(120, 250), np.float64)
+        cx, cy = rng.uniform(-10, w + 10), rng.uniform(-10, h + 10)
+        side = rng.uniform(5, 90)
+        ang = rng.uniform(0, np.pi / 2)
+        quad = np.array(
+            [
+                [cx + side * np.cos(ang + q * np.pi / 2), cy + side * np.sin(ang + q * np.pi / 2)]
+                for q in range(4)
+            ]
+        ) * rng.uniform(0.85, 1.0, (4, 1)) + rng.uniform(-3, 3, (1, 2))
+        cv2.fillConvexPoly(img, np.round(quad * 16).astype(np.int32), rng.uniform(0, 110), 16, 4)
+        img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.3, 2.0)) + rng.normal(0, 3, img.shape)
+        gray = np.clip(img, 0, 255).astype(np.uint8)
+        start = quad + rng.normal(0, 1.0, quad.shape)
+        got = M.refine_corners_by_edges(gray, start)
+        ref = _refine_corners_by_edges_before(gray, start)
+        assert np.array_equal(got, ref), k
+        refined += not np.array_equal(got, start)
+    assert refined >= 10  # most refine (the rest fall back, as the loop did)
+    img = cv2.imread(str(DATA / "demo_fpv.jpg"))
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    corners = np.array(M.MarkerDetector().detect_marker(img).corners_px)
+    for start in (corners, corners + rng.normal(0, 0.7, corners.shape)):
+        got = M.refine_corners_by_edges(gray, start)
+        assert np.array_equal(got, _refine_corners_by_edges_before(gray, start))
+        assert not np.array_equal(got, start)

@@ -143,25 +143,30 @@ def refine_corners_by_edges(
                 borderMode=cv2.BORDER_REPLICATE,
             )
             grad = np.abs(np.diff(prof, axis=1))
-            edge_pts = []
             centers = offsets[:-1] + 0.125  # position of each finite difference
-            for i in range(grad.shape[0]):
-                g = grad[i]
-                j = int(np.argmax(g))
-                if g[j] < 4.0 or j == 0 or j == g.size - 1:
-                    continue
-                # centroid of the gradient peak: unbiased for blurred and for hard steps alike
+            last = grad.shape[1] - 1
+            # per sample row: the gradient's peak, and whether it is one (strong, not at an end)
+            peak_at = np.argmax(grad, axis=1)
+            peak = grad[np.arange(len(grad)), peak_at]
+            keep = ~(peak < 4.0) & (peak_at != 0) & (peak_at != last)
+            # the peak's extent: the run of differences above a fifth of it (float32, as the
+            # scalar comparisons g[k] > 0.2 * g[j] made it), walked in plain Python floats
+            above = (grad > (0.2 * peak)[:, None]).tolist()
+            rows, s_offs = [], []
+            for i in np.flatnonzero(keep).tolist():
+                up_i, j = above[i], int(peak_at[i])
                 lo, hi = j, j
-                while lo > 0 and g[lo - 1] > 0.2 * g[j]:
+                while lo > 0 and up_i[lo - 1]:
                     lo -= 1
-                while hi < g.size - 1 and g[hi + 1] > 0.2 * g[j]:
+                while hi < last and up_i[hi + 1]:
                     hi += 1
-                w = g[lo : hi + 1]
-                s_off = float(np.sum(w * centers[lo : hi + 1]) / np.sum(w))
-                edge_pts.append(pts[i] + s_off * n)
-            if len(edge_pts) < 4:
+                # centroid of the gradient peak: unbiased for blurred and for hard steps alike
+                w = grad[i, lo : hi + 1]
+                s_offs.append(float(np.sum(w * centers[lo : hi + 1]) / np.sum(w)))
+                rows.append(i)
+            if len(rows) < 4:
                 return np.asarray(corners, dtype=np.float64).reshape(4, 2)
-            e = np.asarray(edge_pts)
+            e = pts[rows] + np.array(s_offs)[:, None] * n[None, :]
             mu = e.mean(axis=0)
             _, _, vt = np.linalg.svd(e - mu)
             lines.append((mu, vt[0]))
