@@ -210,3 +210,15 @@ def test_edge_refined_corners_are_the_per_row_loops_bit_for_bit():
         got = M.refine_corners_by_edges(gray, start)
         assert np.array_equal(got, _refine_corners_by_edges_before(gray, start))
         assert not np.array_equal(got, start)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_a_row_sum_adds_in_the_order_of_a_sum_of_the_row_alone(dtype):
+    """What refine_corners_by_edges relies on to sum peaks of equal length together: numpy's sum
+    over the last axis of an (R, L) array gives each row's own np.sum, bit for bit."""
+    rng = np.random.default_rng(int(np.dtype(dtype).itemsize))
+    for length in range(1, 25):
+        a = (rng.random((40, length)) * rng.uniform(0.1, 100.0, (40, 1))).astype(dtype)
+        rows = np.sum(a, axis=1)
+        alone = np.array([np.sum(r) for r in a], dtype)
+        assert np.array_equal(rows.view(np.uint8), alone.view(np.uint8)), length

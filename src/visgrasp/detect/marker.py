@@ -152,21 +152,30 @@ def refine_corners_by_edges(
             # the peak's extent: the run of differences above a fifth of it (float32, as the
             # scalar comparisons g[k] > 0.2 * g[j] made it), walked in plain Python floats
             above = (grad > (0.2 * peak)[:, None]).tolist()
-            rows, s_offs = [], []
-            for i in np.flatnonzero(keep).tolist():
+            rows = np.flatnonzero(keep)
+            if len(rows) < 4:
+                return np.asarray(corners, dtype=np.float64).reshape(4, 2)
+            los, runs = [], []
+            for i in rows.tolist():
                 up_i, j = above[i], int(peak_at[i])
                 lo, hi = j, j
                 while lo > 0 and up_i[lo - 1]:
                     lo -= 1
                 while hi < last and up_i[hi + 1]:
                     hi += 1
-                # centroid of the gradient peak: unbiased for blurred and for hard steps alike
-                w = grad[i, lo : hi + 1]
-                s_offs.append(float(np.sum(w * centers[lo : hi + 1]) / np.sum(w)))
-                rows.append(i)
-            if len(rows) < 4:
-                return np.asarray(corners, dtype=np.float64).reshape(4, 2)
-            e = pts[rows] + np.array(s_offs)[:, None] * n[None, :]
+                los.append(lo)
+                runs.append(hi + 1 - lo)
+            # centroid of the gradient peak: unbiased for blurred and for hard steps alike; the
+            # rows whose peaks are equally long summed together (a row sum over the last axis
+            # adds in the order a sum of the row alone does: tests/detect/test_marker_solver.py)
+            lo_a, run_a = np.array(los), np.array(runs)
+            s_off = np.empty(len(rows))
+            for length in np.unique(run_a).tolist():
+                sel = np.flatnonzero(run_a == length)
+                cols = lo_a[sel, None] + np.arange(length)
+                w = grad[rows[sel, None], cols]
+                s_off[sel] = np.sum(w * centers[cols], axis=1) / np.sum(w, axis=1)
+            e = pts[rows] + s_off[:, None] * n[None, :]
             mu = e.mean(axis=0)
             _, _, vt = np.linalg.svd(e - mu)
             lines.append((mu, vt[0]))
