@@ -109,10 +109,18 @@ def test_the_residual_with_the_imu_rotation_made_once_is_the_same_bit_for_bit():
         ref = ref / np.linalg.norm(ref)
         assert np.array_equal(M.camera_up_from_imu(rmat, imu, yaw), ref)
         r_wm = M.marker_in_world(imu, det.config.marker_mount_yaw_deg)
-        assert np.array_equal(
-            det._level_residual(x, img_pts, cam, imu, r_wm),
-            det._level_residual(x, img_pts, cam, imu),
-        )
+        got = det._level_residual(x, img_pts, cam, imu, r_wm)
+        assert np.array_equal(got, det._level_residual(x, img_pts, cam, imu))
+        # the residual as it was written before (np.linalg.norm, roll from camera_roll_pitch_deg)
+        cfg = det.config
+        proj, _ = cv2.projectPoints(det._object_points, x[:3], x[3:], cam.K, cam.dist)
+        r_px = (proj.reshape(-1, 2) - img_pts).ravel() / max(cfg.corner_noise_px, 1e-3)
+        up = imu.rotation_world_from_glove() @ M.marker_in_glove(cfg.marker_mount_yaw_deg)
+        up = (up @ cv2.Rodrigues(x[:3])[0].T).T @ np.array([0.0, 0.0, 1.0])
+        up = up / np.linalg.norm(up)
+        roll = M.camera_roll_pitch_deg(up)[0]
+        assert np.array_equal(got, np.append(r_px, roll / cfg.camera_roll_std_deg))
+        assert M._norm(up) == np.linalg.norm(up) and M._norm(x) == np.linalg.norm(x)
 
 
 def _refine_corners_by_edges_before(gray, corners, iterations=2):

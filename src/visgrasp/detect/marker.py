@@ -79,7 +79,13 @@ def camera_up_from_marker_in_world(
     order: the same numbers)."""
     r_world_cam = r_world_marker @ np.asarray(rmat_cam_marker).T
     up = r_world_cam.T @ np.array([0.0, 0.0, 1.0])
-    return up / np.linalg.norm(up)
+    return up / _norm(up)
+
+
+def _norm(v: np.ndarray) -> float:
+    """np.linalg.norm of a float64 vector, by its own arithmetic (sqrt of v.v), without its
+    argument handling (the marker's pose refinement calls it a few hundred times a frame)."""
+    return math.sqrt(float(v.dot(v)))
 
 
 def camera_roll_pitch_deg(up_cam: np.ndarray) -> tuple[float, float]:
@@ -88,6 +94,12 @@ def camera_roll_pitch_deg(up_cam: np.ndarray) -> tuple[float, float]:
     return math.degrees(math.atan2(u[0], -u[1])), math.degrees(
         math.asin(float(np.clip(-u[2], -1.0, 1.0)))
     )
+
+
+def _camera_roll_deg(up_cam: np.ndarray) -> float:
+    """`camera_roll_pitch_deg`'s roll alone, of a float64 vector (the same numbers)."""
+    u = up_cam / _norm(up_cam)
+    return math.degrees(math.atan2(u[0], -u[1]))
 
 
 def camera_up_from_normal(
@@ -570,7 +582,7 @@ class MarkerDetector:
         if r_world_marker is None:
             r_world_marker = marker_in_world(imu, cfg.marker_mount_yaw_deg)
         up = camera_up_from_marker_in_world(cv2.Rodrigues(x[:3])[0], r_world_marker)
-        return np.append(r_px, camera_roll_pitch_deg(up)[0] / cfg.camera_roll_std_deg)
+        return np.append(r_px, _camera_roll_deg(up) / cfg.camera_roll_std_deg)
 
     def _refine_level(
         self, cand: _PoseCandidate, img_pts: np.ndarray, cam: Camera, imu: ImuReading
