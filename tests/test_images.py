@@ -78,6 +78,20 @@ def test_truncation_is_seen_from_the_end_marker():
     assert truncation(b"BM" + b"\x00" * 100) is None  # other formats: the decoder decides
 
 
+@pytest.mark.parametrize("shape", [(720, 1280, 3), (37, 53, 3), (40, 60, 4), (40, 60, 2)])
+def test_channel_spread_is_the_reduction_over_the_channels(shape):
+    from visgrasp.images import channel_spread
+
+    rng = np.random.default_rng(shape[0])
+    img = rng.integers(0, 256, shape, dtype=np.uint8)
+    img[: shape[0] // 2] //= 60  # darker, nearly grey rows too
+    sub = img[::4, ::4, :3].astype(np.int16)
+    ref = sub.max(axis=2) - sub.min(axis=2)
+    got = channel_spread(img)
+    assert got.dtype == ref.dtype and np.array_equal(got, ref)
+    assert np.percentile(got, 99.5) == np.percentile(ref, 99.5)
+
+
 def test_colourless_frames():
     import cv2
 

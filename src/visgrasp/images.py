@@ -82,9 +82,18 @@ def is_colourless(image_bgr: np.ndarray, tolerance: int = 3) -> bool:
     img = np.asarray(image_bgr)
     if img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 1):
         return True
-    sub = img[::4, ::4, :3].astype(np.int16)
-    spread = sub.max(axis=2) - sub.min(axis=2)
-    return float(np.percentile(spread, 99.5)) <= tolerance
+    return float(np.percentile(channel_spread(img), 99.5)) <= tolerance
+
+
+def channel_spread(image: np.ndarray) -> np.ndarray:
+    """Max minus min over the (first three) channels on every 4th pixel (int16): `is_colourless`'s
+    statistic. Three channels are compared plane by plane (a reduction over a last axis of 3 costs
+    ten times more; the same integers)."""
+    sub = image[::4, ::4, :3].astype(np.int16)
+    if sub.shape[2] != 3:
+        return sub.max(axis=2) - sub.min(axis=2)
+    b, g, r = sub[..., 0], sub[..., 1], sub[..., 2]
+    return np.maximum(np.maximum(b, g), r) - np.minimum(np.minimum(b, g), r)
 
 
 def ensure_bgr_uint8(
