@@ -8,7 +8,8 @@ a shared machine falls on both alike. A round is one warm `Pipeline.run` of the 
 the first --fpv images of the committed FPV set. Per stage the CPU time of the whole process
 (`time.process_time`: every thread, ONNX Runtime's and OpenCV's too) is recorded; the material
 classifier and the head's zoom pass run in turn here (not in their worker threads), so that each
-stage's CPU is its own. Prints the median per frame, summed over the round's frames, per stage.
+stage's CPU is its own. Prints the median per frame, summed over the round's frames, per stage,
+and how much of the whole is ONNX Runtime's inference (every network) and GrabCut.
 Not a benchmark page section: the figures are CPU time under whatever load the machine has.
 """
 
@@ -44,6 +45,24 @@ def worker(n_fpv: int) -> None:
 
     cpu: dict[str, float] = {}
     P._timed = Timed  # type: ignore[attr-defined,misc]
+
+    def counted(name: str, f):
+        def timed(*a, **k):
+            c = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                cpu[name] = cpu.get(name, 0.0) + (time.process_time() - c) * 1000.0
+
+        return timed
+
+    # the parts no exact rewrite can make cheaper: the networks' inference and GrabCut
+    import onnxruntime
+
+    onnxruntime.InferenceSession.run = counted(  # type: ignore[method-assign]
+        "of which ONNX Runtime inference", onnxruntime.InferenceSession.run
+    )
+    cv2.grabCut = counted("of which GrabCut", cv2.grabCut)
     data = ROOT / "src" / "visgrasp" / "data"
     frames = [
         (
@@ -115,7 +134,8 @@ def main() -> int:
         p.stdin.close()
         p.wait()
     load1 = os.getloadavg()
-    keys = [k for k in got[0][0] if k not in ("frame", "wall")] + ["frame", "wall"]
+    keys = [k for k in got[0][0] if k not in ("frame", "wall") and not k.startswith("of which")]
+    keys += ["frame", *(k for k in got[0][0] if k.startswith("of which")), "wall"]
     print(f"{args.rounds} interleaved rounds of {1 + args.fpv} frames (demo + {args.fpv} FPV)")
     print(
         "load average (1/5/15 min) at the start "
