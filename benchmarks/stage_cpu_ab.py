@@ -90,6 +90,8 @@ def worker(n_fpv: int) -> None:
             pipe.run(img, imu)
             wall += time.perf_counter() - t0
         cpu["frame"] = (time.process_time() - c0) * 1000.0
+        stages = sum(v for k, v in cpu.items() if k in P.STAGES)
+        cpu["load, outside the stages"] = cpu["frame"] - stages
         cpu["wall"] = wall * 1000.0
         print(json.dumps({k: v / len(frames) for k, v in cpu.items()}), flush=True)
 
