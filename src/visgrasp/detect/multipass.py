@@ -262,10 +262,9 @@ class MarkerGatedUnion:
         """The boxes the passes' ROIs cut (at their passes' thresholds); with the marker's
         corners, only those whose centre is nearer the marker's than that of every detection in
         ``kept``."""
-        only = self.config.learned_zoom_categories
         cut = list(self.ssd.last_cut_boxes) + self._head_kept(self.learned.last_cut_boxes)
         for z in self.zooms:
-            cut += [d for d in self._head_kept(z.last_cut_boxes) if not only or d.category in only]
+            cut += self._zoom_categories(self._head_kept(z.last_cut_boxes))
         if not cut or marker_corners_px is None:
             return cut
         mx, my = np.asarray(marker_corners_px, dtype=float).reshape(4, 2).mean(axis=0)
@@ -281,16 +280,21 @@ class MarkerGatedUnion:
         for the fallback)."""
         return [d for d in dets if d.score >= self.head_keep.threshold_for(d.category)]
 
+    def _zoom_categories(self, dets: list[Detection]) -> list[Detection]:
+        """The detections of the categories the zoom passes may add (``learned_zoom_categories``;
+        every category when it is empty)."""
+        only = self.config.learned_zoom_categories
+        return [d for d in dets if not only or d.category in only]
+
     def _with_zooms(self, head: list[Detection], zooms: list[list[Detection]]) -> list[Detection]:
         """The ROI pass's detections pooled with the zoom passes' (class-aware NMS): only
         ``learned_zoom_categories``, and none mostly inside one the ROI pass found."""
-        only = self.config.learned_zoom_categories
         # what the ROI pass already found: a zoom box mostly inside one of these is that object
         # again, often only a part of it (a spoon's bowl)
-        seen = [h for h in head if not only or h.category in only]
+        seen = self._zoom_categories(head)
         pooled = [head]
         for zd in zooms:
-            zd = [d for d in zd if not only or d.category in only]
+            zd = self._zoom_categories(zd)
             pooled.append([d for d in zd if not any(_inside(d, s) for s in seen)])
         return merge_detections(pooled, self.config.nms_iou, self.config.max_detections)
 
