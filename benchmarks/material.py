@@ -232,12 +232,53 @@ def _fg_box(img) -> tuple[int, int, int, int]:
     return int(x0), int(y0), int(x1) + 1, int(y1) + 1
 
 
-def real_split(clf, root: Path):
+def real_split(clf, root: Path, split: str = "test"):
     """The held-out (test) split of materials-real: the training command's deterministic split."""
     from visgrasp.material.train import TrainConfig, discover
 
     classes, splits = discover(root, TrainConfig(classes=list(clf.classes)))
-    return splits["test"]
+    return splits[split]
+
+
+def val_splits(clf, root: Path, synth: Path | None) -> str:
+    """The validation figures `visgrasp train material` chooses on, for any checkpoint through the
+    run-time crop (box = the image): the real val split (312 photos) and a synthetic set's val/.
+    The real val loss is the class-balanced NLL of the uncalibrated logits (T * log p)."""
+    import cv2
+
+    from visgrasp.material.train import balanced_nll, metrics
+    from visgrasp.records import Detection
+
+    lines = []
+    sets = [("real val", real_split(clf, root, "val"))]
+    if synth is not None:
+        sets.append(
+            (
+                "synthetic val",
+                [
+                    (f, ci)
+                    for ci, c in enumerate(clf.classes)
+                    for f in sorted((synth / "val" / c).glob("*.png"))
+                ],
+            )
+        )
+    for name, items in sets:
+        probs, ys = [], []
+        for f, y in items:
+            img = cv2.imread(str(f))
+            h, w = img.shape[:2]
+            est = clf.classify(img, Detection(category="object", bbox_xyxy=(0, 0, w, h)))
+            probs.append([est.probabilities[c] for c in clf.classes])
+            ys.append(y)
+        p, y = np.array(probs), np.array(ys)
+        m = metrics(p, y, clf.classes)
+        loss = balanced_nll(clf.temperature * np.log(np.clip(p, 1e-12, None)), y)
+        per = " ".join(f"{c} {v['recall']:.2f}" for c, v in m["per_class"].items())
+        lines.append(
+            f"{name} ({len(y)}): loss {loss:.3f} mean per-class {m['mean_class_accuracy']:.3f} "
+            f"acc {m['accuracy']:.3f} ECE {m['ece']:.3f} NLL {m['nll']:.3f} ({per})"
+        )
+    return "\n".join(lines)
 
 
 def real_heldout(clf, root: Path, label: str = "", dump: str | None = None) -> tuple[str, dict]:
@@ -443,6 +484,15 @@ def main(argv=None) -> int:
     p.add_argument(
         "--dump", default=None, help="write per-photo probabilities of the real held-out split here"
     )
+    p.add_argument(
+        "--val-splits",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="SYNTH_DIR",
+        help="only the validation figures: real val split, and SYNTH_DIR/val when given "
+        "(implies --no-write)",
+    )
     a = p.parse_args(argv)
     import torch
 
@@ -468,6 +518,12 @@ def main(argv=None) -> int:
         print(text)
         if not a.no_write:
             write_section("material-backbone-latency", text)
+        return 0
+    if a.val_splits is not None:
+        from visgrasp.material.realdata import shared_data_dir
+
+        real = Path(a.real) if a.real else shared_data_dir() / "materials-real"
+        print(val_splits(clf, real, Path(a.val_splits) if a.val_splits else None))
         return 0
     if a.only_real:
         from visgrasp.material.realdata import shared_data_dir

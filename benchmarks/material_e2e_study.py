@@ -502,6 +502,62 @@ def study(
                 print(f"    flip {arm}: {row}", flush=True)
 
 
+def weights_step(cache_dir: Path, seeds: list[int], paths: list[str]) -> None:
+    """Replay material -> policy -> plan -> grasp with other weight files (`--weights`; the word
+    `shipped` is the default file), centre crop as the pipeline's default `estimate`; only trials
+    whose estimate changes against the cached one are re-grasped. With the shipped file nothing
+    changes (the check). Also the label figures and the readings of the containers."""
+    from visgrasp.material.classifier import MaterialClassifier
+    from visgrasp.pipeline import Pipeline
+
+    pipe = Pipeline.default()
+    items = load(cache_dir, seeds)
+    classes = list(pipe.material_classifier.classes)
+    containers = ("cup", "bowl", "bottle", "wine glass")
+    for path in paths:
+        t0 = time.time()
+        clf = (
+            pipe.material_classifier
+            if path == "shipped"
+            else MaterialClassifier.from_checkpoint(path, pipe.config.material)
+        )
+        if list(clf.classes) != classes:
+            raise SystemExit(f"{path}: classes {clf.classes} differ from {classes}")
+        recs = []
+        for it in items:
+            img, rec = image(it), {}
+            for key in ("vision", "oracle"):
+                r = it[key]["result"] if it[key] is not None else None
+                if r is None or r.target is None:
+                    continue
+                est = clf.estimate(img, r.target)
+                rec[key] = np.array([est.probabilities[c] for c in classes])
+            recs.append(rec)
+        r = evaluate(pipe, items, recs, lambda v, _cat: v)
+        print(f"## weights {path} ({time.time() - t0:.0f} s)", flush=True)
+        for arm, v in r.items():
+            print(
+                f"  {arm} {v['ok']}/{v['n']} {v['fails']} acc {v['label_acc']:.3f} "
+                f"nll {v['nll']:.3f} unsure {v['unsure']}/{v['n_lab']} replayed {v['changed']}",
+                flush=True,
+            )
+        for arm, v in r.items():
+            for row in v["flips"]:
+                print(f"    flip {arm}: {row}", flush=True)
+        # the oracle arm's containers (true boxes): how each material is read
+        tab: dict = {}
+        for it, rec in zip(items, recs):
+            obj = it["obj"]
+            if "oracle" not in rec or obj.category not in containers:
+                continue
+            p = rec["oracle"]
+            got = classes[int(np.argmax(p))]
+            got = got if p.max() >= pipe.config.material.min_confidence else "unsure"
+            tab.setdefault(obj.material, Counter())[got] += 1
+        for m, c in sorted(tab.items()):
+            print(f"  oracle containers, true {m}: {dict(sorted(c.items()))}", flush=True)
+
+
 def dump_crops(cache_dir: Path, seeds: list[int], out: Path) -> None:
     """For every trial whose target is a cup or bowl, or whose material label is wrong: the
     target's region with the centre crop (red), the box tiles (blue), the GrabCut tiles (green)
@@ -597,13 +653,21 @@ def photos(root: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("step", choices=("cache", "probs", "replay", "study", "crops", "photos"))
+    ap.add_argument(
+        "step", choices=("cache", "probs", "replay", "study", "crops", "photos", "weights")
+    )
     ap.add_argument("--seed", type=int, nargs="+", default=[3, 4, 5, 6])
     ap.add_argument("--out", "--cache", dest="cache", default="/tmp/mat7cache")
     ap.add_argument("--limit", type=int)
     ap.add_argument("--labels-only", action="store_true", help="study: label figures, no grasps")
     ap.add_argument(
         "--only", nargs="*", help="study: the variants whose name contains one of these"
+    )
+    ap.add_argument(
+        "--weights",
+        nargs="+",
+        default=["shipped"],
+        help="weights: material checkpoints to replay (`shipped`: the default file)",
     )
     a = ap.parse_args(argv)
     if any(s in (0, 1, 2) for s in a.seed):
@@ -621,6 +685,9 @@ def main(argv=None) -> int:
         return 0
     if a.step == "crops":
         dump_crops(Path(a.cache), a.seed, Path(a.cache) / "crops")
+        return 0
+    if a.step == "weights":
+        weights_step(Path(a.cache), a.seed, a.weights)
         return 0
     if a.step == "study":
         study(Path(a.cache), a.seed, a.only, grasp=not a.labels_only)

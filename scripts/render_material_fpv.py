@@ -1,0 +1,99 @@
+"""Render FPV scenes whose targets are Table 3's containers, as the end-to-end trials render them,
+for the material classifier's synthetic set (`python -m visgrasp.sim.material_set --fpv DIR:SPLIT`).
+
+  python scripts/render_material_fpv.py OUT_DIR --n 400 --seed 5000000 [--texture-split train]
+
+Scene k (render seed SEED + k) holds the Table 3 object ROWS[k % len(ROWS)], built by
+`sim.catalog.paper_instance` as `sim.e2e_trials.trial_targets` builds a trial's target, and
+rendered by `sim.render.render_scene` with the trials' scene sampler (default SceneConfig: lighting,
+distractors, pose ranges) except the textures: `--texture-split train` (the default), so no test-split
+texture (the trials') is ever trained on. The default rows balance the four container materials:
+ceramic cup and bowl, plastic cup and bottles, two metal cups, glass cup and wine glass.
+Render seeds must stay disjoint from the trials' (S * 100000 + i, S 0-9, i < 128): refused if not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+ROWS = (
+    "ceramic cup",
+    "ceramic bowl",
+    "plastic cup",
+    "plastic bottle A",
+    "metal cup",
+    "metal cup",
+    "glass cup",
+    "wine glass",
+    "ceramic cup",
+    "ceramic bowl",
+    "plastic cup",
+    "plastic bottle B",
+    "metal cup",
+    "metal cup",
+    "glass cup",
+    "wine glass",
+)
+
+
+def is_trial_seed(s: int) -> bool:
+    return 0 <= s < 10 * 100_000 and s % 100_000 < 128
+
+
+def render(out_dir: str, n: int, seed: int, split: str, rows=ROWS) -> str:
+    from visgrasp.eval.dataset import DatasetWriter, MarkerInfo, MarkerTruth
+    from visgrasp.sim.catalog import paper_instance
+    from visgrasp.sim.geometry import imu_for_marker
+    from visgrasp.sim.render import SceneConfig, render_scene, to_annotation_objects
+
+    seeds = range(seed, seed + n)
+    bad = [s for s in seeds if is_trial_seed(s)]
+    if bad:
+        raise SystemExit(f"render seeds {bad[0]}... are end-to-end trial seeds: choose others")
+    cfg = SceneConfig(texture_split=split)
+    writer = DatasetWriter(
+        out_dir,
+        cfg.camera(),
+        MarkerInfo(dictionary=cfg.dictionary, marker_id=cfg.marker_id, side_cm=cfg.marker_side_cm),
+        description=f"Table 3 container targets, {n} scenes from seed {seed}, {split} textures",
+        jpeg_quality=cfg.jpeg_quality,
+    )
+    for k, s in enumerate(seeds):
+        inst = paper_instance(rows[k % len(rows)], np.random.default_rng([20263, s]))
+        sc = render_scene(s, cfg, target=inst)
+        marker = MarkerTruth(
+            rvec=tuple(map(float, sc.marker_rvec)),
+            tvec_cm=tuple(map(float, sc.marker_tvec_cm)),
+            corners_px=tuple(tuple(map(float, c)) for c in sc.marker_corners_px),
+        )
+        scene = {key: v for key, v in sc.scene.items() if v is not None}
+        imu = imu_for_marker(sc.marker_rvec, float(scene["camera_pitch_deg"]))
+        writer.add(
+            sc.image_bgr,
+            to_annotation_objects(sc),
+            marker,
+            scene=scene,
+            file=f"{s:07d}.jpg",
+            imu=imu,
+        )
+        if (k + 1) % 50 == 0:
+            print(f"{k + 1}/{n}", flush=True)
+    return str(writer.close())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out_dir")
+    ap.add_argument("--n", type=int, required=True)
+    ap.add_argument("--seed", type=int, required=True)
+    ap.add_argument("--texture-split", default="train", choices=("train", "val", "test"))
+    a = ap.parse_args(argv)
+    print(render(a.out_dir, a.n, a.seed, a.texture_split))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
