@@ -17,7 +17,9 @@ with STEP, in order: `cache` (renders and runs the trials, ~2.5 min per seed), `
 crop policy's probabilities), `replay` (check: re-planned from the cached estimates, the same
 outcomes as run_trials), `study [--labels-only] [--only NAME ...]` (the variants' label figures
 and grasp outcomes), `crops` (PNGs of the crops of cups, bowls and misread targets), `photos`
-(the crop variants on the real held-out and whole-object photos; no --seed needed).
+(the crop variants on the real held-out and whole-object photos; no --seed needed). `weights
+--weights shipped CKPT ...` replays the trials with other material checkpoints (docs/material.md,
+"Tried on 2026-12-22 (fourth session)").
 """
 
 from __future__ import annotations
