@@ -616,6 +616,9 @@ class ForceConfig(_Cfg):
     mc_seed: int = 0
     friction_log_sigma: float = Field(0.2, ge=0.0, le=1.0)  # spread of mu around the table value
     density_log_sigma: float = Field(0.1, ge=0.0, le=1.0)  # spread of density within a material
+    # The unknown fill level of a container in the Monte Carlo: Beta(a, b) on 0..1; (1, 1) is the
+    # uniform prior (drawn as before). docs/physics.md has what a non-uniform prior did.
+    fill_beta: tuple[float, float] = (1.0, 1.0)
     grasp_types: dict[str, GraspType] = Field(default_factory=lambda: dict(DEFAULT_GRASP_TYPES))
     grasp_overrides_file: Path | None = (
         None  # user-taught category -> grasp type (physics/grasp_select.py)
@@ -658,6 +661,9 @@ class ForceConfig(_Cfg):
         for k, v in {**self.material_cap_n, **self.category_cap_n}.items():
             if not 0 < v <= 100.0:
                 raise ValueError(f"force cap of '{k}' must be in (0, 100] N, got {v}")
+        a, b = self.fill_beta
+        if not (0.05 <= a <= 100.0 and 0.05 <= b <= 100.0):
+            raise ValueError(f"fill_beta's shape parameters must be in [0.05, 100], got {a}, {b}")
         return self
 
 

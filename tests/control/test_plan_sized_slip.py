@@ -18,6 +18,7 @@ from visgrasp.sim.trials import equilibrium_plan, run_trial
 CUP = OBJECTS["plastic cup"]
 LIFT = LiftProfile(peak_accel_mps2=2.5, duration_s=0.6)
 CAP_N = 2.17  # the cup's failure force, 5% quantile (docs/physics.md)
+RATIO = ControllerConfig().over_cap_ratio  # slip control's ceiling over an overlap plan's cap
 
 
 def cup_plan(
@@ -75,7 +76,7 @@ def test_an_overlap_plan_starts_at_the_plan_by_default_and_may_pass_its_cap():
     ctl = prepared(plan)
     assert ctl.overlap and ControllerConfig().overlap_start == "plan"
     assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(plan.finger_forces_n["thumb"])
-    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * 1.3)
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * RATIO)
 
 
 def test_an_overlap_plan_starts_at_its_required_median_when_asked_and_may_pass_its_cap():
@@ -87,7 +88,7 @@ def test_an_overlap_plan_starts_at_its_required_median_when_asked_and_may_pass_i
     scale = 1.6 / plan.finger_forces_n["thumb"]
     index0 = plan.finger_forces_n["index"]
     assert force_of(ctl, "index", "initial_targets") == pytest.approx(index0 * scale)
-    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * 1.3)
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * RATIO)
     assert any(e.kind == "overlap" for e in ctl.events)
 
 
@@ -114,7 +115,7 @@ def test_which_plans_are_overlap_plans(changes, overlap, start_is_plan):
     if start_is_plan:
         thumb0 = plan.finger_forces_n["thumb"]
         assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(thumb0)
-    cap = CAP_N * (1.3 if overlap else 1.0)
+    cap = CAP_N * (RATIO if overlap else 1.0)
     assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(cap)
 
 
@@ -160,7 +161,7 @@ def test_slip_at_the_cap_of_an_overlap_plan_is_held_past_it_and_dropped_without(
     assert not dropped.success and dropped.outcome == "dropped"
     names = glog.actuator_names
     peak = glog.peak_command[names.index("thumb")]
-    assert CAP_N < peak <= CAP_N * 1.3 + 1e-9
+    assert CAP_N < peak <= CAP_N * RATIO + 1e-9
     for spec, p in zip(DEFAULT_ACTUATORS, glog.peak_command):
         assert p <= spec.max_effort
 
@@ -211,9 +212,9 @@ def test_the_room_above_the_plan_is_checked_against_the_caps_the_gate_enforces()
     assert force_of(ctl, "thumb_rotation", "effort_caps") == pytest.approx(300.0)
     assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(1.6)
     assert not any("no room above the plan" in e.message for e in ctl.events)
-    # without the setting the torque cap is lever x 1.3 x the cap: 110 x 1.3 does not fit under it
+    # without the setting the torque cap is lever x ratio x the cap: 110 x ratio does not fit under it
     ctl = prepared(plan, overlap_start="q50")
-    assert force_of(ctl, "thumb_rotation", "effort_caps") == pytest.approx(42.0 * CAP_N * 1.3)
+    assert force_of(ctl, "thumb_rotation", "effort_caps") == pytest.approx(42.0 * CAP_N * RATIO)
     assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(CAP_N)
     assert any("no room above the plan" in e.message for e in ctl.events)
 
@@ -234,7 +235,7 @@ def test_a_plan_below_its_cap_whose_required_quantile_is_above_it_is_an_overlap_
     )
     ctl = prepared(low)
     assert ctl.overlap
-    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * 1.3)
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * RATIO)
     assert force_of(ctl, "thumb", "initial_targets") == pytest.approx(2.04)
     held = low.model_copy(
         update={"required_force_quantiles_n": {"q05": 1.0, "q50": 1.2, "q95": 2.0}}
@@ -261,3 +262,23 @@ def test_a_light_plan_with_room_above_it_steps_like_the_baseline_and_catches_the
         )
         assert held.success and held.max_slip_mm < 8.0
         assert not timid.success and timid.outcome == "dropped"
+
+
+def test_the_default_ceiling_over_an_overlap_plans_cap_is_the_narrowest_failure_median():
+    """The default `over_cap_ratio` (1.4 since 2026-12-22, fourth session; 1.3 before) lets slip
+    control reach about the failure median of the narrowest fragility entry (the thin plastic
+    cup, log-sd 0.2: its median is 1.39 x its 5% quantile) and stays below every wider entry's
+    (docs/control.md, "Overlap plans")."""
+    from scipy.stats import norm
+
+    from visgrasp.fragility import default_fragility
+
+    z = -norm.ppf(0.05)
+    narrow = min(e.log_sigma for e in default_fragility().entries.values() if e.log_sigma > 0)
+    assert narrow == pytest.approx(0.2)
+    assert 1.3 < RATIO <= math.exp(z * narrow) * 1.01  # 1.39 x 1.01
+    plan = cup_plan(q50=1.6)
+    ctl = prepared(plan)
+    assert ctl.overlap
+    assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * RATIO)
+    assert CAP_N * RATIO == pytest.approx(3.0, abs=0.05)  # the cup's failure median

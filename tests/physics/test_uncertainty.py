@@ -63,6 +63,38 @@ def test_fill_given_narrows_the_distribution():
     assert spread(half) < spread(free)
 
 
+def _fill_draws(**kw):
+    u = up(**kw)
+    g, _ = u.sample_mass("cup", CUP, ("glass",), np.ones(1), np.random.default_rng(0), 4000)
+    return g
+
+
+def test_the_uniform_fill_prior_draws_as_before():
+    # Beta(1, 1) is the uniform prior, drawn with the same generator calls as before the option
+    u = up()
+    rng = np.random.default_rng(3)
+    assert np.array_equal(u._fill(rng, 50), np.random.default_rng(3).uniform(0.0, 1.0, 50))
+
+
+def test_a_fill_prior_towards_empty_lowers_the_mass_draws_of_a_container():
+    uniform, empty = _fill_draws(), _fill_draws(fill_beta=(1.0, 3.0))
+    assert np.median(empty) < np.median(uniform)
+    # the empty-glass end of the draws is the same object either way: only the fluid moves
+    assert np.quantile(empty, 0.01) == pytest.approx(np.quantile(uniform, 0.01), rel=0.15)
+    # not a container: the fill prior changes nothing
+    u3 = up(fill_beta=(1.0, 3.0))
+    args = ("apple", CUP, ("plastic",), np.ones(1))
+    a, _ = u3.sample_mass(*args, np.random.default_rng(0), 100)
+    b, _ = up().sample_mass(*args, np.random.default_rng(0), 100)
+    assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("beta", [(0.0, 1.0), (1.0, -2.0), (1.0, 500.0)])
+def test_fill_beta_out_of_range_is_refused(beta):
+    with pytest.raises(Exception, match="fill_beta"):
+        ForceConfig(fill_beta=beta)
+
+
 def test_fixed_seed_is_reproducible():
     a = up().plan("bottle", BOTTLE, mat("plastic"))
     b = up().plan("bottle", BOTTLE, mat("plastic"))
@@ -156,6 +188,20 @@ def test_unknown_material_heavy_mug_is_not_capped_at_a_plastic_cups_failure_forc
     assert at_cap < plan.p_hold - 0.3
     # never past the hardware
     assert max(plan.finger_forces_n.values()) <= planner.planner.hardware_cap() + 1e-9
+
+
+def test_a_mixture_plan_below_mixture_replaces_p_keeps_the_worst_case_plan(monkeypatch):
+    """MIXTURE_REPLACES_P (0 by default: off; 0.5 was tried on 2026-12-22, docs/physics.md): the
+    mixture's optimum replaces the worst-case plan only if it holds at least that likely."""
+    import visgrasp.physics.uncertainty as U
+
+    est = unsure({"ceramic": 0.5, "metal": 0.2, "plastic": 0.3})
+    default = up().plan("cup", MUG, est, LEVEL)
+    assert "material unknown" in default.planning_note and default.p_hold < 0.99
+    monkeypatch.setattr(U, "MIXTURE_REPLACES_P", 0.99)
+    kept = up().plan("cup", MUG, est, LEVEL)
+    assert kept.planning_note is None or "material unknown" not in kept.planning_note
+    assert max(kept.finger_forces_n.values()) < max(default.finger_forces_n.values())
 
 
 def test_unknown_material_light_cup_keeps_the_worst_case_plan():

@@ -25,6 +25,8 @@ _MU_GRID = np.geomspace(0.05, 2.0, 14)
 # is the safety policy and stands while it is at least as likely to hold as not; below that it
 # protects nothing on balance, and the P(hold) optimum over the classifier's materials is planned.
 WORST_CASE_STANDS_P = 0.5
+# ... and the mixture's optimum replaces it only if that holds with at least this probability
+MIXTURE_REPLACES_P = 0.0
 # how the planning note of a plan that set the worst-case cap aside begins
 CAP_SET_ASIDE_NOTE = "material unknown: the most fragile plausible material's cap"
 _CURVE_CACHE_SIZE = 256
@@ -169,9 +171,7 @@ class UncertaintyPlanner:
         rho = np.array([wm.density(m) for m in materials])[idx]
         rho = rho * np.exp(cfg.density_log_sigma * rng.standard_normal(n))
         if category in wm.CONTAINERS:
-            fill = (
-                np.full(n, fill_fraction) if fill_fraction is not None else rng.uniform(0.0, 1.0, n)
-            )
+            fill = np.full(n, fill_fraction) if fill_fraction is not None else self._fill(rng, n)
         else:
             fill = np.full(n, wcfg.fill_fraction)
         grams = np.empty(n)
@@ -180,6 +180,13 @@ class UncertaintyPlanner:
             if sel.any():
                 grams[sel] = wm.grams_array(category, w[sel], h[sel], rho[sel], fill[sel], m)
         return np.clip(grams, 1e-3, None), idx
+
+    def _fill(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """Draws of an unknown fill level: Beta(`fill_beta`), uniform at (1, 1)."""
+        a, b = self.planner.config.fill_beta
+        if a == 1.0 and b == 1.0:
+            return rng.uniform(0.0, 1.0, n)
+        return rng.beta(a, b, n)
 
     def required(
         self,
@@ -318,6 +325,7 @@ class UncertaintyPlanner:
             at_worst >= WORST_CASE_STANDS_P
             or mixture.p_hold is None
             or not mixture.p_hold > at_worst
+            or mixture.p_hold < MIXTURE_REPLACES_P
         ):
             return worst
         note = (
