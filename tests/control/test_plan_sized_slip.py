@@ -264,11 +264,11 @@ def test_a_light_plan_with_room_above_it_steps_like_the_baseline_and_catches_the
         assert not timid.success and timid.outcome == "dropped"
 
 
-def test_the_default_ceiling_over_an_overlap_plans_cap_is_the_narrowest_failure_median():
-    """The default `over_cap_ratio` (1.4 since 2026-12-22, fourth session; 1.3 before) lets slip
-    control reach about the failure median of the narrowest fragility entry (the thin plastic
-    cup, log-sd 0.2: its median is 1.39 x its 5% quantile) and stays below every wider entry's
-    (docs/control.md, "Overlap plans")."""
+def test_the_default_ceiling_over_an_overlap_plans_cap_stays_below_every_failure_median():
+    """The default `over_cap_ratio` (1.3) lets slip control pass an overlap plan's cap, but not
+    up to the failure median of even the narrowest fragility entry (the thin plastic cup, log-sd
+    0.2: its median is 1.39 x its 5% quantile); 1.4, about that median, was tried on 2026-12-22
+    and crushed more held-out objects than it saved (docs/control.md, "Overlap plans")."""
     from scipy.stats import norm
 
     from visgrasp.fragility import default_fragility
@@ -276,9 +276,9 @@ def test_the_default_ceiling_over_an_overlap_plans_cap_is_the_narrowest_failure_
     z = -norm.ppf(0.05)
     narrow = min(e.log_sigma for e in default_fragility().entries.values() if e.log_sigma > 0)
     assert narrow == pytest.approx(0.2)
-    assert 1.3 < RATIO <= math.exp(z * narrow) * 1.01  # 1.39 x 1.01
+    assert 1.0 < RATIO < math.exp(z * narrow)  # 1.39
     plan = cup_plan(q50=1.6)
     ctl = prepared(plan)
     assert ctl.overlap
     assert force_of(ctl, "thumb", "effort_caps") == pytest.approx(CAP_N * RATIO)
-    assert CAP_N * RATIO == pytest.approx(3.0, abs=0.05)  # the cup's failure median
+    assert CAP_N * RATIO < 3.0  # below the cup's failure median

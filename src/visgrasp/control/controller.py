@@ -96,9 +96,9 @@ class ControllerConfig(BaseModel):
     overlap_p_hold: float = Field(0.95, ge=0, le=1)
     overlap_at_cap: float = Field(0.95, gt=0, le=1)  # ... whose largest force is this near its cap
     overlap_start: Literal["plan", "q05", "q50", "q95"] = "plan"
-    # 1.4 (1.3 until 2026-12-22, fourth session): about the failure median of the narrowest
-    # fragility entry (thin plastic cup, 1.39 x its 5% quantile), below every wider one's
-    over_cap_ratio: float = Field(1.4, ge=1, le=2)
+    # 1.3: below the failure median of every fragility entry (the narrowest, the thin plastic
+    # cup's, is 1.39 x its 5% quantile). 1.4 won on validation and lost held out (docs/control.md)
+    over_cap_ratio: float = Field(1.3, ge=1, le=2)
     max_force_n: float | None = Field(
         None, gt=0, le=_MAX_N
     )  # cap; None: plan cap (vision) / backend limit
