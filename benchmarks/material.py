@@ -240,14 +240,28 @@ def real_split(clf, root: Path, split: str = "test"):
     return splits[split]
 
 
+def whole_image_probs(clf, items) -> tuple[np.ndarray, np.ndarray]:
+    """Probabilities (rows in `clf.classes` order) and labels of (file, class index) items, each
+    photo seen as the pipeline sees a target whose box is the whole image."""
+    import cv2
+
+    from visgrasp.records import Detection
+
+    probs, ys = [], []
+    for f, y in items:
+        img = cv2.imread(str(f))
+        h, w = img.shape[:2]
+        est = clf.classify(img, Detection(category="object", bbox_xyxy=(0, 0, w, h)))
+        probs.append([est.probabilities[c] for c in clf.classes])
+        ys.append(y)
+    return np.array(probs), np.array(ys)
+
+
 def val_splits(clf, root: Path, synth: Path | None) -> str:
     """The validation figures `visgrasp train material` chooses on, for any checkpoint through the
     run-time crop (box = the image): the real val split (312 photos) and a synthetic set's val/.
     The real val loss is the class-balanced NLL of the uncalibrated logits (T * log p)."""
-    import cv2
-
     from visgrasp.material.train import balanced_nll, metrics
-    from visgrasp.records import Detection
 
     lines = []
     sets = [("real val", real_split(clf, root, "val"))]
@@ -263,14 +277,7 @@ def val_splits(clf, root: Path, synth: Path | None) -> str:
             )
         )
     for name, items in sets:
-        probs, ys = [], []
-        for f, y in items:
-            img = cv2.imread(str(f))
-            h, w = img.shape[:2]
-            est = clf.classify(img, Detection(category="object", bbox_xyxy=(0, 0, w, h)))
-            probs.append([est.probabilities[c] for c in clf.classes])
-            ys.append(y)
-        p, y = np.array(probs), np.array(ys)
+        p, y = whole_image_probs(clf, items)
         m = metrics(p, y, clf.classes)
         loss = balanced_nll(clf.temperature * np.log(np.clip(p, 1e-12, None)), y)
         per = " ".join(f"{c} {v['recall']:.2f}" for c, v in m["per_class"].items())
@@ -283,22 +290,12 @@ def val_splits(clf, root: Path, synth: Path | None) -> str:
 
 def real_heldout(clf, root: Path, label: str = "", dump: str | None = None) -> tuple[str, dict]:
     """Whole held-out photos through the run-time crop policy (box = the image)."""
-    import cv2
-
     from visgrasp.material.realdata import source_of
     from visgrasp.material.train import metrics
-    from visgrasp.records import Detection
 
     items = real_split(clf, root)
-    probs, ys, srcs = [], [], []
-    for f, y in items:
-        img = cv2.imread(str(f))
-        h, w = img.shape[:2]
-        est = clf.classify(img, Detection(category="object", bbox_xyxy=(0, 0, w, h)))
-        probs.append([est.probabilities[c] for c in clf.classes])
-        ys.append(y)
-        srcs.append(source_of(f))
-    probs, y, srcs = np.array(probs), np.array(ys), np.array(srcs)
+    probs, y = whole_image_probs(clf, items)
+    srcs = np.array([source_of(f) for f, _ in items])
     if dump:
         import json
 

@@ -44,10 +44,9 @@ def is_trial_seed(s: int) -> bool:
 
 
 def render(out_dir: str, n: int, seed: int, split: str, rows=ROWS) -> str:
-    from visgrasp.eval.dataset import DatasetWriter, MarkerInfo, MarkerTruth
+    from visgrasp.eval.dataset import DatasetWriter, MarkerInfo
     from visgrasp.sim.catalog import paper_instance
-    from visgrasp.sim.geometry import imu_for_marker
-    from visgrasp.sim.render import SceneConfig, render_scene, to_annotation_objects
+    from visgrasp.sim.render import SceneConfig, render_scene, write_scene
 
     seeds = range(seed, seed + n)
     bad = [s for s in seeds if is_trial_seed(s)]
@@ -63,22 +62,7 @@ def render(out_dir: str, n: int, seed: int, split: str, rows=ROWS) -> str:
     )
     for k, s in enumerate(seeds):
         inst = paper_instance(rows[k % len(rows)], np.random.default_rng([20263, s]))
-        sc = render_scene(s, cfg, target=inst)
-        marker = MarkerTruth(
-            rvec=tuple(map(float, sc.marker_rvec)),
-            tvec_cm=tuple(map(float, sc.marker_tvec_cm)),
-            corners_px=tuple(tuple(map(float, c)) for c in sc.marker_corners_px),
-        )
-        scene = {key: v for key, v in sc.scene.items() if v is not None}
-        imu = imu_for_marker(sc.marker_rvec, float(scene["camera_pitch_deg"]))
-        writer.add(
-            sc.image_bgr,
-            to_annotation_objects(sc),
-            marker,
-            scene=scene,
-            file=f"{s:07d}.jpg",
-            imu=imu,
-        )
+        write_scene(writer, render_scene(s, cfg, target=inst), f"{s:07d}.jpg")
         if (k + 1) % 50 == 0:
             print(f"{k + 1}/{n}", flush=True)
     return str(writer.close())

@@ -771,6 +771,22 @@ def to_annotation_objects(scene: RenderedScene) -> list:
     return out
 
 
+def write_scene(writer, sc: RenderedScene, file: str) -> None:
+    """Add one rendered scene to an FPV set (`eval.dataset.DatasetWriter`) as `file`: the image,
+    every object's annotation, the marker's true pose, the scene's parameters and the glove IMU
+    consistent with the rendered marker (its normal is the glove's dorsal axis)."""
+    from ..eval.dataset import MarkerTruth
+
+    marker = MarkerTruth(
+        rvec=tuple(map(float, sc.marker_rvec)),
+        tvec_cm=tuple(map(float, sc.marker_tvec_cm)),
+        corners_px=tuple(tuple(map(float, c)) for c in sc.marker_corners_px),
+    )
+    scene = {k: v for k, v in sc.scene.items() if v is not None}
+    imu = imu_for_marker(sc.marker_rvec, float(scene["camera_pitch_deg"]))
+    writer.add(sc.image_bgr, to_annotation_objects(sc), marker, scene=scene, file=file, imu=imu)
+
+
 def render_dataset(
     out_dir,
     n: int,
@@ -780,7 +796,7 @@ def render_dataset(
     description: str = "",
 ) -> Path:
     """Render ``n`` scenes (seeds ``seed .. seed+n-1``) into an FPV set folder; returns annotations.json."""
-    from ..eval.dataset import DatasetWriter, MarkerInfo, MarkerTruth
+    from ..eval.dataset import DatasetWriter, MarkerInfo
 
     if n < 1:
         raise ConfigError(f"--n must be >= 1, got {n}")
@@ -803,21 +819,5 @@ def render_dataset(
         except ImportError:  # the progress bar is optional
             pass
     for s in it:
-        sc = render_scene(s, cfg)
-        marker = MarkerTruth(
-            rvec=tuple(map(float, sc.marker_rvec)),
-            tvec_cm=tuple(map(float, sc.marker_tvec_cm)),
-            corners_px=tuple(tuple(map(float, c)) for c in sc.marker_corners_px),
-        )
-        scene = {k: v for k, v in sc.scene.items() if v is not None}
-        # the glove IMU consistent with the rendered marker (its normal is the glove's dorsal axis)
-        imu = imu_for_marker(sc.marker_rvec, float(scene["camera_pitch_deg"]))
-        writer.add(
-            sc.image_bgr,
-            to_annotation_objects(sc),
-            marker,
-            scene=scene,
-            file=f"{s:06d}.jpg",
-            imu=imu,
-        )
+        write_scene(writer, render_scene(s, cfg), f"{s:06d}.jpg")
     return writer.close()
