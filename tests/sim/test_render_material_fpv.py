@@ -50,3 +50,28 @@ def test_default_rows_balance_the_container_materials(script):
     mats = Counter("glass" if r == "wine glass" else r.split()[0] for r in script.ROWS)
     assert set(mats) == {"ceramic", "plastic", "metal", "glass"}
     assert len(set(mats.values())) == 1
+
+
+def test_random_rows_balance_the_materials_and_draw_catalogue_instances(script):
+    """--random: the targets are random catalogue containers of each row's category and material,
+    the same draw for the same render seed, and the four materials come equally often."""
+    from visgrasp.sim.catalog import random_instance
+
+    mats = Counter(m for _, m in script.RANDOM_ROWS)
+    assert set(mats) == {"ceramic", "plastic", "metal", "glass"} and len(set(mats.values())) == 1
+    for k, s in [(0, 6_000_000), (4, 6_000_004), (11, 6_000_011)]:
+        got = script.target(k, s, random=True)
+        category, material = script.RANDOM_ROWS[k]
+        assert got.model.category == category and got.model.material == material
+        import numpy as np
+
+        again = random_instance(category, np.random.default_rng([20263, s]), material=material)
+        for name in (
+            "name",
+            "density_g_cm3",
+            "shell_volume_cm3",
+            "fluid_volume_cm3",
+            "fill_fraction",
+        ):
+            assert getattr(got.model, name) == getattr(again.model, name)
+        assert got.orientation == again.orientation
