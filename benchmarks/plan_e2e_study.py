@@ -157,15 +157,17 @@ def run_variant(pipe, items, force: dict, ctrl: dict, patches=None, arms=ARMS):
 
 def quantile_ratio(pipe, it, arm, q: float) -> float:
     """Failure quantile q over the 5% quantile for the perceived category and the plan's
-    material (the fragility table; 1.3 where perception gave no plan), within [1, 2]."""
+    material (the fragility table; the default `over_cap_ratio` where perception gave no plan),
+    within [1, 2]."""
     from scipy.stats import norm
 
     import visgrasp.sim.e2e_trials as E
+    from visgrasp.control.controller import ControllerConfig
 
     perc = it["oracle"] if arm == E.ORACLE_ARM else it["vision"]
     res = perc["result"] if perc is not None else None
     if res is None or res.plan is None:
-        return 1.3
+        return ControllerConfig().over_cap_ratio
     fr = pipe.planner.fragility(res.target.category, res.plan.material)
     z = norm.ppf(q) - norm.ppf(pipe.planner.config.crush_quantile)
     return float(min(2.0, max(1.0, np.exp(z * fr.log_sigma))))

@@ -28,18 +28,14 @@ def rotate_image(image: np.ndarray, angle_deg: int) -> np.ndarray:
     if k and image.dtype == np.uint8 and image.ndim in (2, 3) and image.size:
         import cv2
 
-        return cv2.rotate(image, _CV2_TURNS[k])
+        code = (cv2.ROTATE_90_COUNTERCLOCKWISE, cv2.ROTATE_180, cv2.ROTATE_90_CLOCKWISE)[k - 1]
+        return cv2.rotate(image, code)
     return rotate_image_reference(image, angle_deg)
 
 
 def rotate_image_reference(image: np.ndarray, angle_deg: int) -> np.ndarray:
     """`rotate_image` by numpy (any dtype and shape)."""
     return np.ascontiguousarray(np.rot90(image, _turns(angle_deg)))
-
-
-# cv2.rotate's codes for 1, 2 and 3 counter-clockwise quarter turns (cv2's values, without
-# importing it here: ROTATE_90_COUNTERCLOCKWISE, ROTATE_180, ROTATE_90_CLOCKWISE)
-_CV2_TURNS = {1: 2, 2: 1, 3: 0}
 
 
 def box_to_original(
