@@ -10,7 +10,9 @@ the first --fpv images of the committed FPV set. Per stage the CPU time of the w
 classifier and the head's zoom pass run in turn here (not in their worker threads), so that each
 stage's CPU is its own. Prints the median per frame, summed over the round's frames, per stage,
 and how much of the whole is ONNX Runtime's inference (every network) and GrabCut.
-Not a benchmark page section: the figures are CPU time under whatever load the machine has.
+The figures are CPU time under whatever load the machine has (printed with the run). `--write`
+also puts them in section "stage-cpu-ab" of docs/benchmarks.md, naming the trees by `--labels`
+(e.g. the commits they are checkouts of).
 """
 
 from __future__ import annotations
@@ -101,6 +103,8 @@ def main() -> int:
     ap.add_argument("trees", nargs="*", help="two src folders (old, new)")
     ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--fpv", type=int, default=5)
+    ap.add_argument("--labels", nargs=2, help="names of the two trees in the report (old, new)")
+    ap.add_argument("--write", action="store_true", help='write section "stage-cpu-ab"')
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -138,21 +142,40 @@ def main() -> int:
     load1 = os.getloadavg()
     keys = [k for k in got[0][0] if k not in ("frame", "wall") and not k.startswith("of which")]
     keys += ["frame", *(k for k in got[0][0] if k.startswith("of which")), "wall"]
-    print(f"{args.rounds} interleaved rounds of {1 + args.fpv} frames (demo + {args.fpv} FPV)")
-    print(
+    old, new = args.labels or args.trees
+    lines = [
+        f"{args.rounds} interleaved rounds of {1 + args.fpv} frames (demo + {args.fpv} FPV)",
         "load average (1/5/15 min) at the start "
         + " / ".join(f"{v:.1f}" for v in load0)
         + ", at the end "
-        + " / ".join(f"{v:.1f}" for v in load1)
-    )
-    print("| stage | old CPU ms | new CPU ms | change |")
-    print("|---|---|---|---|")
+        + " / ".join(f"{v:.1f}" for v in load1),
+        "",
+        f"| stage | {old} CPU ms | {new} CPU ms | change |",
+        "|---|---|---|---|",
+    ]
     for k in keys:
         a = statistics.median(r[k] for r in got[0])
         b = statistics.median(r[k] for r in got[1])
         name = {"frame": "whole run (CPU)", "wall": "whole run (wall)"}.get(k, k)
         ch = f"{(b - a) / a:+.0%}" if a > 0.05 else ""
-        print(f"| {name} | {a:.1f} | {b:.1f} | {ch} |")
+        lines.append(f"| {name} | {a:.1f} | {b:.1f} | {ch} |")
+    print("\n".join(lines))
+    if args.write:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from _report import stamp, write_section
+
+        head = [
+            "## CPU time per stage, two source trees interleaved (`benchmarks/stage_cpu_ab.py`)",
+            "",
+            f"{stamp()} Command: `env PYTHONPATH=src .venv/bin/python benchmarks/stage_cpu_ab.py "
+            f"OLD/src src --rounds {args.rounds} --fpv {args.fpv} --labels {old} {new} --write`. "
+            "One warm default Pipeline per tree in its own process, taking turns a round at a "
+            "time; per stage the process's CPU time (every thread), median per frame; the "
+            "material classifier and the head's zoom pass run in turn here, not in their "
+            "worker threads, so the wall row is not the pipeline-latency section's.",
+            "",
+        ]
+        write_section("stage-cpu-ab", "\n".join(head + lines))
     return 0
 
 
