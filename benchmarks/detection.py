@@ -51,6 +51,8 @@ NO_RECOVER = {
     "learned_recover_cut": "off",
     "learned_fallback_zoom_all": False,
 }
+# photos without a marker as before the photo check: the SSD's passes alone
+NO_PHOTO_CHECK = {"photo_check": "off"}
 
 
 def variants(sides: float) -> dict[str, dict]:
@@ -190,11 +192,14 @@ def photo_recall(data: Path, labels: dict, base, fields: dict, threshold: float)
     det = _multipass(base, fields, threshold)
     found = wrong = n = 0
     cans: dict[str, int] = {}
+    ms = []
     for p in labels["photos"]:
         img = cv2.imread(str(data / p["file"]))
         if img is None:
             raise SystemExit(f"cannot read {data / p['file']}")
+        t0 = time.perf_counter()
         cats = {d.category for d in det.detect(img)}
+        ms.append((time.perf_counter() - t0) * 1000.0)
         if p["category"] == "can":
             for c in cats or {"nothing"}:
                 cans[c] = cans.get(c, 0) + 1
@@ -202,7 +207,7 @@ def photo_recall(data: Path, labels: dict, base, fields: dict, threshold: float)
         n += 1
         found += p["category"] in cats
         wrong += bool(cats - {p["category"]})
-    return {"n": n, "found": found, "wrong": wrong, "cans": cans}
+    return {"n": n, "found": found, "wrong": wrong, "cans": cans, "ms": float(np.median(ms))}
 
 
 def _hits(d, o) -> bool:
@@ -542,6 +547,10 @@ def learned_main(args) -> int:
             _Gated(ssd, learned, extra=NO_RECOVER),
             "ssd+learned-fpv:union:no-recover",
         ),
+        "`ssd+learned-fpv` without the photo check (before)": (
+            _Gated(ssd, learned, extra=NO_PHOTO_CHECK),
+            "ssd+learned-fpv:union:no-photo-check",
+        ),
     }
     default = DetectorConfig()
     passes = default_passes()
@@ -592,9 +601,16 @@ def learned_main(args) -> int:
         "the cup's handle and is dropped (`detector.cutlery_in_cup_share` = "
         f"{default.cutlery_in_cup_share}); where an ROI cut a box nearer the marker than every "
         "detection kept, the whole frame's boxes of that object are added "
-        f"(`detector.learned_recover_cut` = {default.learned_recover_cut!r}). The last three "
-        "rows are the union without the zoom passes, without these fallbacks and that relabel, "
-        "and without the last three rules (each row leaves the other rules on).",
+        f"(`detector.learned_recover_cut` = {default.learned_recover_cut!r}). On photos "
+        f"without a marker (`detector.photo_check` = {default.photo_check!r}) the SSD's boxes "
+        f"of {default.photo_check_min_score} or more (every rotation) are cropped and "
+        "classified by EfficientNet-Lite0's ImageNet classifier, and a box whose category's "
+        "ImageNet classes sum to "
+        f"`detector.photo_check_threshold` = {default.photo_check_threshold} or more is added "
+        "as that category (detect/photo_check.py; frames with a marker never run it). The last "
+        "four rows are the union without the zoom passes, without these fallbacks and that "
+        "relabel, without the last three rules, and without the photo check (each row leaves "
+        "the other rules on).",
         "",
     ]
     sets = (
@@ -632,8 +648,8 @@ def learned_main(args) -> int:
             "",
             "| detector | TrashNet: true category found | TrashNet: another category "
             "| real-scenes: found | unmatched | marker beside each object: found | unmatched "
-            "| coffee.png |",
-            "|---|---|---|---|---|---|---|---|",
+            "| coffee.png | TrashNet: detect ms per photo (median) |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for name, (base, _) in bases.items():
             p = photo_recall(data, labels, base, photo, THRESHOLD)
@@ -645,7 +661,7 @@ def learned_main(args) -> int:
                 f"| {name} | {_pct(p['found'], p['n'])} | {_pct(p['wrong'], p['n'])} "
                 f"| {_pct(s['found'], s['n'])} ({cats}) | {_pct(s['fp'], s['n_det'])} "
                 f"| {_pct(m['found'], m['n'])} ({mcats}) | {_pct(m['fp'], m['n_det'])} "
-                f"| {coffee(base, photo, THRESHOLD)} |"
+                f"| {coffee(base, photo, THRESHOLD)} | {p['ms']:.0f} |"
             )
             print(name, p, s, m, file=sys.stderr, flush=True)
         lines.append("")
@@ -658,7 +674,12 @@ def learned_main(args) -> int:
         policy, _, zoom = policy.partition(":")
         extra = {"learned_policy": policy} if policy else {}
         extra.update(
-            {"no-zoom": NO_ZOOM, "no-fallback": NO_FALLBACK, "no-recover": NO_RECOVER}.get(zoom, {})
+            {
+                "no-zoom": NO_ZOOM,
+                "no-fallback": NO_FALLBACK,
+                "no-recover": NO_RECOVER,
+                "no-photo-check": NO_PHOTO_CHECK,
+            }.get(zoom, {})
         )
         lat = pipeline_latency({**passes, **extra}, backend=backend)
         rows.append(f"| {name} | {lat['detect']:.0f} | {lat['total']:.0f} | {lat['target']} |")

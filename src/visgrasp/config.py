@@ -202,6 +202,16 @@ class DetectorConfig(_Cfg):
     # under learned_policy "union", run the zoom passes in a worker thread beside the head's ROI
     # pass and the SSD (the same detections as in turn; docs/benchmarks.md, pipeline-latency)
     parallel_passes: bool = True
+    # "ssd+learned-fpv" without a marker (photos): the SSD's boxes of photo_check_min_score or
+    # more (its passes with every rotation) are cropped and classified by EfficientNet-Lite0's
+    # ImageNet classifier; a box whose category's ImageNet classes sum to photo_check_threshold
+    # or more is added as a detection of that category (detect/photo_check.py). "off": the SSD
+    # alone. Chosen on real TrashNet photos outside the benchmark's labelled ones: bottles
+    # found 7 -> 13 of 18, no photo with a wrong category more (docs/detectors.md)
+    photo_check: Literal["off", "no-marker"] = "no-marker"
+    photo_check_min_score: float = Field(0.1, ge=0.0, le=1.0)
+    photo_check_threshold: float = Field(0.5, gt=0.0, le=1.0)
+    photo_check_max_boxes: int = Field(8, ge=1, le=100)
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model

@@ -22,7 +22,10 @@ PHOTOS = sorted((Path(__file__).resolve().parents[1] / "data" / "trashnet_bottle
 
 @pytest.fixture(scope="module")
 def detectors():
-    cfg, upright_cfg = DetectorConfig(), DetectorConfig(tta_rotations_deg=[])
+    # upright: the SSD's upright pass alone (the photo check, which also finds some of these
+    # bottles, is tests/detect/test_photo_check.py's)
+    cfg = DetectorConfig()
+    upright_cfg = DetectorConfig(tta_rotations_deg=[], photo_check="off")
     return wrap_for_config(build_detector(cfg), cfg), wrap_for_config(
         build_detector(upright_cfg), upright_cfg
     )

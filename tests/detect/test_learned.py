@@ -202,9 +202,13 @@ def test_marker_gated_union_is_the_ssd_alone_without_a_marker():
 
     ssd = _Recorder([])
     head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
-    det = MarkerGatedUnion(ssd, head, DetectorConfig())
+    det = MarkerGatedUnion(ssd, head, DetectorConfig(photo_check="off"))
     assert det.detect(np.zeros((100, 200, 3), np.uint8)) == []
     assert head.shapes == [] and ssd.shapes == [(100, 200), (200, 100), (200, 100)]  # SSD's TTA ran
+    # with the photo check (the default, tests/detect/test_photo_check.py) the SSD's weak passes
+    # run as well; the head still never does
+    det = MarkerGatedUnion(ssd, head, DetectorConfig())
+    assert det.detect(np.zeros((100, 200, 3), np.uint8)) == [] and head.shapes == []
 
 
 def test_marker_gated_union_pools_the_head_roi_pass_with_the_ssd():

@@ -121,7 +121,8 @@ class MarkerGatedUnion:
     The head was trained on first-person renders beside the glove's marker; on photos without a
     marker (and on the whole frame) it added wrong boxes and, pooled in every pass, stopped the
     SSD's rotation passes from running (benchmarks/detection.py --learned). So without a marker
-    this is exactly the SSD's multi-pass detector; with one, the head's ROI pass (upright, no
+    this is the SSD's multi-pass detector, plus (``photo_check`` "no-marker") its weak boxes that
+    an ImageNet classifier confirms (detect/photo_check.py); with one, the head's ROI pass (upright, no
     rotations) is pooled with the SSD's passes by class-aware NMS (``learned_policy`` "union"; a
     head box on an object the SSD also found gives way to the SSD's box),
     or stands alone when it keeps a detection ("head-first": the SSD runs only when it keeps none).
@@ -170,12 +171,30 @@ class MarkerGatedUnion:
         self.head_classes = frozenset(classes) if classes is not None else None
         self.last_passes: list[str] = []  # the SSD's passes, then the head's ("head:roi@0")
         self._pool: ThreadPoolExecutor | None = None  # the zoom passes' worker, made on first use
+        # photos without a marker: the SSD's weak boxes (every rotation), for the photo check
+        self.ssd_weak: MultiPassDetector | None = None
+        self.photo_check = None
+        if self.config.photo_check == "no-marker":
+            from .photo_check import PhotoCheck
+
+            weak_cfg = floored(self.config, self.config.photo_check_min_score).model_copy(
+                update={"roi": "off", "tta_when": "always"}
+            )
+            self.ssd_weak = MultiPassDetector(_with_config(ssd, weak_cfg), weak_cfg)
+            self.photo_check = PhotoCheck(self.config)
 
     def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
         if marker_corners_px is None:
             alone = self.ssd.detect(image_bgr, marker_corners_px=None)
             self.last_passes = list(self.ssd.last_passes)
-            return alone
+            if self.ssd_weak is None or self.photo_check is None:
+                return alone
+            weak = self.ssd_weak.detect(image_bgr, marker_corners_px=None)
+            self.last_passes += [f"weak:{p}" for p in self.ssd_weak.last_passes] + ["photo-check"]
+            added = self.photo_check.confirm(image_bgr, weak, alone)
+            if not added:
+                return alone
+            return merge_detections([alone, added], self.config.nms_iou, self.config.max_detections)
         # with config.learned_policy "head-first" the head's ROI pass runs first, and the SSD's
         # passes (the rotated ones cost most) only when the head keeps no detection there
         # The zoom passes depend on nothing the other passes find, so under "union" they run in
@@ -415,6 +434,18 @@ def relabel_known(
                 d = d.model_copy(update={"category": best.category})
         out.append(d)
     return out
+
+
+def _with_config(base, cfg: DetectorConfig):
+    """``base`` (a detector that filters with its ``config``) as a shallow copy filtering with
+    ``cfg``: the same loaded network, other thresholds. One without a config is used as is."""
+    if not hasattr(base, "config"):
+        return base
+    import copy
+
+    twin = copy.copy(base)
+    twin.config = cfg
+    return twin
 
 
 def floored(cfg: DetectorConfig, floor: float) -> DetectorConfig:
