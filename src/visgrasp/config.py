@@ -207,9 +207,9 @@ class DetectorConfig(_Cfg):
     # ImageNet classifier; a box whose category's ImageNet classes sum to photo_check_threshold
     # or more is added as a detection of that category (detect/photo_check.py). "off": the SSD
     # alone. Chosen on real TrashNet photos outside the benchmark's labelled ones: bottles
-    # found 7 -> 13 of 18, no photo with a wrong category more (docs/detectors.md)
+    # found 7 -> 15 of 18, no photo with a wrong category more (docs/detectors.md)
     photo_check: Literal["off", "no-marker"] = "no-marker"
-    photo_check_min_score: float = Field(0.1, ge=0.0, le=1.0)
+    photo_check_min_score: float = Field(0.05, ge=0.0, le=1.0)
     photo_check_threshold: float = Field(0.5, gt=0.0, le=1.0)
     photo_check_max_boxes: int = Field(8, ge=1, le=100)
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
