@@ -212,6 +212,13 @@ class DetectorConfig(_Cfg):
     photo_check_min_score: float = Field(0.05, ge=0.0, le=1.0)
     photo_check_threshold: float = Field(0.5, gt=0.0, le=1.0)
     photo_check_max_boxes: int = Field(8, ge=1, le=100)
+    # "ssd+learned-fpv" with a marker: the head's boxes the SSD did not also find are classified
+    # the same way, and one the classifier gives to another category (its sum reaching
+    # photo_check_threshold and above the head category's) takes that category. The head was
+    # trained on renders and calls real bowls sports balls; on renders (e2e validation seeds
+    # 3-6, both FPV sets) no target and no R_s changed; real scenes with a marker beside each
+    # object: the target right 21 -> 23 of 29 (docs/detectors.md)
+    photo_check_head: bool = True
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model

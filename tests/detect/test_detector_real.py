@@ -95,12 +95,15 @@ def test_real_scenes_mugs_and_bowls_found_with_the_marker_beside_them(default_de
 @needs_shared
 def test_rotation_tta_finds_sideways_bottles_the_upright_pass_misses(default_detector):
     """TrashNet bottles lying on their side: the rotated passes find more than the upright one."""
-    upright_cfg = DetectorConfig(tta_rotations_deg=[])
+    # the SSD's passes alone on both sides (the photo check is tests/detect/test_photo_check.py's)
+    upright_cfg = DetectorConfig(tta_rotations_deg=[], photo_check="off")
     upright = wrap_for_config(build_detector(upright_cfg), upright_cfg)
+    tta_cfg = DetectorConfig(photo_check="off")
+    tta = wrap_for_config(build_detector(tta_cfg), tta_cfg)
     bottles = [p["file"] for p in LABELS["photos"] if p["category"] == "bottle"][:20]
     n_up = n_tta = 0
     for f in bottles:
         img = cv2.imread(str(SHARED / f))
         n_up += any(d.category == "bottle" for d in upright.detect(img))
-        n_tta += any(d.category == "bottle" for d in default_detector.detect(img))
+        n_tta += any(d.category == "bottle" for d in tta.detect(img))
     assert n_tta >= n_up + 3, (n_up, n_tta)

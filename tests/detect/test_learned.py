@@ -216,7 +216,12 @@ def test_marker_gated_union_pools_the_head_roi_pass_with_the_ssd():
 
     ssd = _Recorder([Detection(category="bowl", bbox_xyxy=(5, 5, 15, 15), score=0.8)])
     head = _Recorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
-    cfg = DetectorConfig(roi_marker_sides=10, learned_roi_marker_sides=None, learned_zoom_passes=[])
+    cfg = DetectorConfig(
+        roi_marker_sides=10,
+        learned_roi_marker_sides=None,
+        learned_zoom_passes=[],
+        photo_check_head=False,
+    )
     det = MarkerGatedUnion(ssd, head, cfg)
     corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: a 100 x 100 ROI
     out = det.detect(np.zeros((100, 300, 3), np.uint8), marker_corners_px=corners)
@@ -496,7 +501,10 @@ def test_marker_gated_union_runs_the_head_at_its_own_input_size_and_zoom_passes(
     head = _ScaledRecorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
     # by default: the ROI pass at the head's own size, and one zoom pass at 640 px on 22 sides
     # (in a worker thread beside it: in either order)
-    MarkerGatedUnion(ssd, head, DetectorConfig()).detect(img, marker_corners_px=corners)
+    # (the photo check's relabel of head-only boxes off: tests/detect/test_photo_check.py's)
+    MarkerGatedUnion(ssd, head, DetectorConfig(photo_check_head=False)).detect(
+        img, marker_corners_px=corners
+    )
     assert sorted(head.long_px, key=str) == [640, None] and head.shapes == [(100, 220)] * 2
     head.long_px.clear(), head.shapes.clear()
     base = DetectorConfig(
@@ -504,6 +512,7 @@ def test_marker_gated_union_runs_the_head_at_its_own_input_size_and_zoom_passes(
         learned_roi_marker_sides=None,
         learned_zoom_passes=[],
         parallel_passes=False,  # the passes in turn: their order below is the config's
+        photo_check_head=False,
     )
     MarkerGatedUnion(ssd, head, base).detect(img, marker_corners_px=corners)
     assert head.long_px == [None]  # the head's own size unless the config names one

@@ -144,7 +144,7 @@ def test_union_checks_weak_boxes_on_photos_without_a_marker_only():
 
 def test_union_with_the_check_off_is_the_ssd_alone():
     weak = _det("vase", (20, 10, 80, 90), 0.3)
-    det, ssd, _ = _union([weak], DetectorConfig(photo_check="off"), None)
+    det, ssd, _ = _union([weak], DetectorConfig(photo_check="off", photo_check_head=False), None)
     assert det.photo_check is None and det.ssd_weak is None
     assert det.detect(np.full((100, 200, 3), 128, np.uint8)) == []
     assert ssd.shapes == [(100, 200), (200, 100), (200, 100)]
@@ -202,3 +202,68 @@ def test_real_bottle_photos_found_by_the_check(real_detectors, rel):
     assert "bottle" not in {d.category for d in off.detect(img)}
     found = [d for d in on.detect(img) if d.category == "bottle"]
     assert found and found[0].source == "PhotoCheck" and found[0].score >= 0.5
+
+
+def test_relabel_gives_a_box_the_category_the_classifier_is_sure_of():
+    img = np.full((120, 160, 3), 128, np.uint8)
+    ball = _det("sports ball", (10, 10, 80, 110), 0.8)
+    fork = _det("fork", (90, 10, 150, 60), 0.6)  # no ImageNet class: never classified
+    clf = _FakeClassifier("bowl", 0.7)
+    out = PhotoCheck(DetectorConfig(), clf).relabel(img, [ball, fork])
+    assert [(d.category, d.score, d.bbox_xyxy) for d in out] == [
+        ("bowl", 0.8, (10, 10, 80, 110)),
+        ("fork", 0.6, (90, 10, 150, 60)),
+    ]
+    assert out[0].source.endswith("+PhotoCheck") and clf.batches == [(2, 224, 224, 3)]
+    unsure = PhotoCheck(DetectorConfig(), _FakeClassifier("bowl", 0.4)).relabel(img, [ball])
+    assert unsure == [ball]  # below photo_check_threshold
+    same = PhotoCheck(DetectorConfig(), _FakeClassifier("sports ball", 0.9)).relabel(img, [ball])
+    assert same == [ball]
+
+
+def test_union_relabels_only_the_head_boxes_the_ssd_did_not_find():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    ssd_cup = _det("cup", (150, 5, 190, 45), 0.9)
+    head_ball = _det("sports ball", (10, 10, 60, 60), 0.8)
+    cfg = DetectorConfig(
+        roi="off", learned_roi_marker_sides=None, learned_zoom_passes=[], tta_rotations_deg=[]
+    )
+    ssd, head = _Recorder([ssd_cup]), _Recorder([head_ball])
+    det = MarkerGatedUnion(ssd, head, cfg.model_copy(update={"roi": "only"}))
+    clf = _FakeClassifier("bowl", 0.9)
+    det.photo_check._classifier = clf
+    corners = [(95, 45), (105, 45), (105, 55), (95, 55)]
+    out = det.detect(np.full((100, 200, 3), 128, np.uint8), marker_corners_px=corners)
+    cats = sorted((d.category, d.source) for d in out)
+    assert ("bowl", "detector+PhotoCheck") in cats and ("cup", "detector") in cats
+    assert clf.batches == [(2, 224, 224, 3)]  # the head's box only, not the SSD's cup
+    assert "photo-check:head" in det.last_passes
+    off, _, _ = _union([ssd_cup], cfg.model_copy(update={"photo_check_head": False}), clf)
+    assert off.photo_check is not None  # still there for photos without a marker
+
+
+def test_onnx_runtime_classifier_gives_torch_probabilities(tmp_path, monkeypatch):
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("torch")
+    from visgrasp.detect.photo_check import ImageNetClassifier
+
+    monkeypatch.setenv("VISGRASP_CACHE_DIR", str(tmp_path))
+    ort = ImageNetClassifier()
+    assert ort.runtime == "onnxruntime" and list(tmp_path.rglob("*.onnx"))
+    ref = ImageNetClassifier(backend="torch")
+    rgb = np.random.default_rng(1).integers(0, 256, (3, 224, 224, 3), dtype=np.uint8)
+    assert np.abs(ort.probs(rgb) - ref.probs(rgb)).max() < 1e-4
+    assert ImageNetClassifier().runtime == "onnxruntime"  # the cached export, no second export
+
+
+def test_classifier_names_a_bad_backend_and_a_bad_weights_file(tmp_path):
+    from visgrasp.detect.photo_check import ImageNetClassifier
+    from visgrasp.errors import DetectionError, WeightsFileError
+
+    with pytest.raises(DetectionError, match="photo check backend"):
+        ImageNetClassifier(backend="tensorrt")
+    bad = tmp_path / "bad.pth"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(WeightsFileError, match="bad.pth"):
+        ImageNetClassifier(weights_path=bad, backend="torch")

@@ -174,14 +174,15 @@ class MarkerGatedUnion:
         # photos without a marker: the SSD's weak boxes (every rotation), for the photo check
         self.ssd_weak: MultiPassDetector | None = None
         self.photo_check = None
-        if self.config.photo_check == "no-marker":
+        if self.config.photo_check == "no-marker" or self.config.photo_check_head:
             from .photo_check import PhotoCheck
 
+            self.photo_check = PhotoCheck(self.config)
+        if self.config.photo_check == "no-marker":
             weak_cfg = floored(self.config, self.config.photo_check_min_score).model_copy(
                 update={"roi": "off", "tta_when": "always"}
             )
             self.ssd_weak = MultiPassDetector(_with_config(ssd, weak_cfg), weak_cfg)
-            self.photo_check = PhotoCheck(self.config)
 
     def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
         if marker_corners_px is None:
@@ -270,6 +271,9 @@ class MarkerGatedUnion:
         # where both see the same object the SSD's box stays, whatever the scores: the head's
         # boxes are a little tight on real objects, and GrabCut sizing needs the whole object
         head = [h for h in head if not any(_same_object(h, d, self.config.nms_iou) for d in dets)]
+        if self.config.photo_check_head and self.photo_check is not None and head:
+            head = self.photo_check.relabel(image_bgr, head)
+            self.last_passes.append("photo-check:head")
         out = merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
         if self.config.cross_class_iou is not None:
             out = cross_class_suppress(out, self.config.cross_class_iou)

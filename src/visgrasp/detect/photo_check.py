@@ -17,15 +17,18 @@ real TrashNet photos that are not among the benchmark's labelled ones (docs/dete
 
 from __future__ import annotations
 
+import hashlib
 import os
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .. import onnx_cache as C
 from ..config import DetectorConfig
-from ..errors import WeightsFileError, require
+from ..errors import DetectionError, MissingDependencyError, WeightsFileError, require
 from ..records import Detection
 from .occlusion import box_iou
 
@@ -37,6 +40,12 @@ MARGIN = 0.1  # of the box's width and height, added on each side of the crop
 MEAN, STD = 0.5, 0.5  # Lite0 takes RGB scaled to [-1, 1]
 SAME_PLACE_IOU = 0.7  # weak boxes overlapping this much (any categories) are cropped once
 PART_SHARE = 0.7  # a confirmed box this much inside a larger one of its category is a part of it
+SUBDIR = "photo-check"  # its ONNX export, beside the material and detector exports
+EXPORT_VERSION = 1  # bump when the graph or its check change: old entries then miss
+OPSET = 17
+MAX_DIFF = 1e-4  # largest probability change against torch on the probe inputs
+PURPOSE = "the detector's photo check"
+_export_lock = threading.Lock()
 
 # visgrasp category -> ImageNet-1k class indices (name) whose probabilities are summed.
 # Categories without an ImageNet class (fork, knife) are not checked. Vase is left out: the SSD
@@ -107,36 +116,122 @@ def category_sums(probs: np.ndarray, categories: Sequence[str]) -> dict[str, flo
 
 class ImageNetClassifier:
     """EfficientNet-Lite0 with its ImageNet-1k classifier (the shipped package's weights, or a
-    user's own copy of the same file); ``probs(rgb_batch)`` -> softmax (N, 1000)."""
+    user's own copy of the same file); ``probs(rgb_batch)`` -> softmax (N, 1000).
 
-    def __init__(self, weights_path: str | Path | None = None, threads: int = 1):
-        torch = require("torch", "material", "the photo check")
-        lite = require("efficientnet_lite_pytorch", "material", "the EfficientNet-Lite0 classifier")
+    With onnxruntime installed (``backend`` "auto") it runs an ONNX export kept in the user cache
+    (made once per weights file, with torch, and used only if it reproduces torch on probe
+    inputs); a cache hit needs no torch. "torch" always runs the torch network."""
+
+    def __init__(
+        self, weights_path: str | Path | None = None, threads: int = 1, backend: str = "auto"
+    ):
         from .. import weights as W
 
-        net = lite.EfficientNet.from_name("efficientnet-lite0", image_size=INPUT_PX)
-        p = Path(weights_path) if weights_path else W.locate(W.EFFICIENTNET_LITE0_IMAGENET)
+        if backend not in ("auto", "torch", "onnxruntime"):
+            raise DetectionError(
+                f"photo check backend must be auto, torch or onnxruntime, got '{backend}'"
+            )
+        self.path = Path(weights_path) if weights_path else W.locate(W.EFFICIENTNET_LITE0_IMAGENET)
+        self.threads = int(threads)
+        self.session: Any = None
+        self.net: Any = None
+        self._torch: Any = None
+        if backend != "torch" and self._ort_usable(backend):
+            key = _export_key(self.path)
+            entry = C.read_entry(C.cache_dir(SUBDIR), key)
+            onnx_path = entry[0] if entry is not None else self._export(key)
+            self.session = C.session(onnx_path, threads=self.threads, purpose=PURPOSE)
+            self.runtime = "onnxruntime"
+        else:
+            self._build_torch()
+            self.runtime = "torch"
+
+    @staticmethod
+    def _ort_usable(backend: str) -> bool:
         try:
-            net.load_state_dict(torch.load(p, map_location="cpu", weights_only=True))
+            C.ort(PURPOSE)
+        except MissingDependencyError:
+            if backend == "onnxruntime":
+                raise
+            return False
+        return True
+
+    def _build_torch(self) -> None:
+        if self.net is not None:
+            return
+        torch = require("torch", "material", PURPOSE)
+        lite = require("efficientnet_lite_pytorch", "material", "the EfficientNet-Lite0 classifier")
+        net = lite.EfficientNet.from_name("efficientnet-lite0", image_size=INPUT_PX)
+        try:
+            net.load_state_dict(torch.load(self.path, map_location="cpu", weights_only=True))
         except Exception as exc:  # noqa: BLE001 - corrupt file, wrong tensors
             raise WeightsFileError(
-                f"cannot load EfficientNet-Lite0 ImageNet weights {p}: {type(exc).__name__}: {exc}"
+                f"cannot load EfficientNet-Lite0 ImageNet weights {self.path}: "
+                f"{type(exc).__name__}: {exc}"
             ) from None
-        self._torch: Any = torch
+        self._torch = torch
         self.net = net.eval()
-        self.threads = int(threads)
 
-    def probs(self, rgb: np.ndarray) -> np.ndarray:
+    def _torch_probs(self, x: np.ndarray) -> np.ndarray:
         torch = self._torch
-        x = (rgb.astype(np.float32) / 255.0 - MEAN) / STD
-        t = torch.from_numpy(np.ascontiguousarray(x.transpose(0, 3, 1, 2)))
         before = torch.get_num_threads()
         torch.set_num_threads(self.threads)
         try:
             with torch.no_grad():
-                return torch.softmax(self.net(t), dim=1).numpy()
+                return torch.softmax(self.net(torch.from_numpy(x)), dim=1).numpy()
         finally:
             torch.set_num_threads(before)
+
+    def _export(self, key: str) -> Path:
+        """Export the torch network once into the user cache and check it on probe inputs."""
+        with _export_lock:
+            entry = C.read_entry(C.cache_dir(SUBDIR), key)
+            if entry is not None:
+                return entry[0]
+            self._build_torch()
+            torch = self._torch
+            folder = C.cache_dir(SUBDIR)
+            module_base: Any = torch.nn.Module
+
+            class Softmax(module_base):
+                def __init__(self, net):
+                    super().__init__()
+                    self.net = net
+
+                def forward(self, x):
+                    return torch.softmax(self.net(x), dim=1)
+
+            whole = Softmax(self.net).eval()
+            with C.staged_onnx(folder, key) as tmp:
+                example = torch.zeros(1, 3, INPUT_PX, INPUT_PX)
+                C.torch_export(
+                    torch, whole, example, tmp, OPSET, ["image"], ["probs"], {"image": {0: "n"}}
+                )
+                sess = C.session(tmp, purpose=PURPOSE)
+                rng = np.random.default_rng(0)
+                probe = rng.uniform(-1.0, 1.0, (2, 3, INPUT_PX, INPUT_PX)).astype(np.float32)
+                ref = self._torch_probs(probe)
+                got = sess.run(None, {"image": probe})[0]
+                diff = float(np.abs(ref - got).max())
+                if not diff <= MAX_DIFF:
+                    raise DetectionError(
+                        f"the ONNX export of the ImageNet classifier differs from torch by {diff:.2g}"
+                    )
+            return C.finish_entry(folder, key, {"max_diff": diff}, torch.__version__)
+
+    def probs(self, rgb: np.ndarray) -> np.ndarray:
+        x = np.ascontiguousarray(
+            ((rgb.astype(np.float32) / 255.0 - MEAN) / STD).transpose(0, 3, 1, 2)
+        )
+        if self.session is not None:
+            return np.asarray(self.session.run(None, {"image": x})[0])
+        return self._torch_probs(x)
+
+
+def _export_key(weights: Path) -> str:
+    h = hashlib.sha256(f"visgrasp-photo-check-onnx/{EXPORT_VERSION}/opset{OPSET}".encode())
+    h.update(C.file_sha256(weights).encode())
+    return h.hexdigest()[:32]
 
 
 class PhotoCheck:
@@ -193,6 +288,39 @@ class PhotoCheck:
                     )
                 )
         return drop_parts(confirmed, kept)
+
+    def relabel(self, image_bgr: np.ndarray, dets: Sequence[Detection]) -> list[Detection]:
+        """``dets`` with the category of each box the classifier gives to another category: that
+        category's sum reaches ``photo_check_threshold`` and exceeds the box's own category's sum
+        (both with ImageNet classes; box and score stay). For the head's boxes on frames with a
+        marker (``photo_check_head``)."""
+        idx = [k for k, d in enumerate(dets) if d.category in IMAGENET_CLASSES]
+        views, owner = [], []
+        for k in idx:
+            v = crop_views(image_bgr, dets[k].bbox_xyxy)
+            views += v
+            owner += [k] * len(v)
+        out = list(dets)
+        if not views or not self.categories:
+            return out
+        probs = self.classifier.probs(np.stack(views))
+        best: dict[int, dict[str, float]] = {}
+        for k, p in zip(owner, probs):
+            seen = best.setdefault(k, {})
+            for c, val in category_sums(p, self.categories).items():
+                seen[c] = max(seen.get(c, 0.0), val)
+        for k, sums in best.items():
+            own = dets[k].category
+            cat = max(sums, key=lambda c: sums[c])
+            if (
+                cat != own
+                and sums[cat] >= self.config.photo_check_threshold
+                and sums[cat] > sums.get(own, 0.0)
+            ):
+                out[k] = dets[k].model_copy(
+                    update={"category": cat, "source": f"{dets[k].source}+PhotoCheck"}
+                )
+        return out
 
 
 def _area(b: Sequence[float]) -> float:
