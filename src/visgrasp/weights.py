@@ -82,7 +82,7 @@ MOBILENETV2_IMAGENET = WeightsRecord(
 MATERIAL_DEFAULT = WeightsRecord(
     name="material-lite0-real",
     filename="material_real_lite0.pt",
-    sha256="9c51d2a23d0041e54f943d542178d07c0553a34df328cb1258eea95976183bb0",
+    sha256="e9cb09656a53b1c3b4c997c5c2e92011085e16d0f7507a54359582d1ed001b0f",
     description="EfficientNet-Lite0 material classifier trained on real photos + synthetic (fp16 overlay)",
 )
 

@@ -55,6 +55,26 @@ PREVIOUS_REAL_FIXED = [
     ("plastic", "trashnet_plastic141.jpg", "metal"),
 ]
 
+# Held-out test photos that the previous material-lite0-real (sha256 9c51d2a2..., the shipped
+# recipe without the container renders) got wrong and the current file (e9cb0965..., its tail
+# averaged with that file's) gets right: all 13 such photos (it breaks 5 others, docs/material.md).
+PREVIOUS_AVERAGED_FIXED = [
+    ("ceramic", "minc2500_ceramic_000748.jpg", "plastic"),
+    ("ceramic", "minc2500_ceramic_002198.jpg", "plastic"),
+    ("ceramic", "minc2500_ceramic_000208.jpg", "glass"),
+    ("ceramic", "minc2500_ceramic_000291.jpg", "metal"),
+    ("glass", "fmd_glass_object_004_new.jpg", "metal"),
+    ("glass", "fmd_glass_object_003_new.jpg", "plastic"),
+    ("glass", "trashnet_glass394.jpg", "plastic"),
+    ("metal", "trashnet_metal186.jpg", "plastic"),
+    ("plastic", "trashnet_plastic468.jpg", "glass"),
+    ("plastic", "trashnet_plastic171.jpg", "glass"),
+    ("plastic", "trashnet_plastic175.jpg", "glass"),
+    ("plastic", "trashnet_plastic179.jpg", "glass"),
+    ("plastic", "trashnet_plastic476.jpg", "glass"),
+]
+ALL_CASES = CASES + PREVIOUS_REAL_FIXED + PREVIOUS_AVERAGED_FIXED
+
 
 @pytest.fixture(scope="module")
 def clf():
@@ -68,8 +88,8 @@ def clf():
 )
 @pytest.mark.parametrize(
     "folder, name, old",
-    CASES + PREVIOUS_REAL_FIXED,
-    ids=[c[1] for c in CASES + PREVIOUS_REAL_FIXED],
+    ALL_CASES,
+    ids=[c[1] for c in ALL_CASES],
 )
 def test_photo_that_failed_before_is_now_right(clf, folder, name, old):
     import cv2
@@ -91,5 +111,5 @@ def test_at_least_three_cases_per_class():
     counts = Counter(c[0] for c in CASES)
     assert set(counts) == {"ceramic", "glass", "metal", "plastic", "wood"}
     assert min(counts.values()) >= 3
-    assert all(old != folder for folder, _, old in CASES + PREVIOUS_REAL_FIXED)
-    assert not {c[1] for c in CASES} & {c[1] for c in PREVIOUS_REAL_FIXED}
+    assert all(old != folder for folder, _, old in ALL_CASES)
+    assert len({c[1] for c in ALL_CASES}) == len(ALL_CASES)
