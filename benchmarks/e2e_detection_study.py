@@ -4,7 +4,9 @@ trials' detection failures, on four seeds"): prints only, never writes docs/benc
 The paper protocol's scenes of the given seeds are rendered once and cached (pickle, in --cache);
 the detector's SSD and head forwards are memoized by input crop (the same cache), so that a
 detector config variant (DetectorConfig fields as JSON) re-runs only the union's rules, the target
-choice and what follows. Use validation seeds (3 and up), never the reported seeds 0-2.
+choice and what follows. A variant's `learned_head_path` selects the head file the forwards run
+(the default: the shipped head); the head's memo entries are keyed by that file's sha256, so two
+heads never share them. Use validation seeds (3 and up), never the reported seeds 0-2.
 
   trials  VARIANT          the vision_slip and oracle_slip arms of `run_trials` on the cached
                            scenes; per seed successes and failure causes, then the detection
@@ -101,7 +103,7 @@ class Study:
         )
         return (
             Memo(SsdMobileNetDetector(cfg), f"{tag}ssd", self.store),
-            Memo(head, f"{tag}head", self.store),
+            Memo(head, f"{tag}head@{head_key(cfg.learned_head_path)}", self.store),
         )
 
     def pipeline(self, variant: dict):
@@ -112,8 +114,19 @@ class Study:
 
         pc = PipelineConfig()
         pc = pc.model_copy(update={"detector": pc.detector.model_copy(update=variant)})
-        ssd, head = self.bases("", PipelineConfig().detector)
+        base = PipelineConfig().detector.model_copy(
+            update={"learned_head_path": pc.detector.learned_head_path}
+        )
+        ssd, head = self.bases("", base)
         return Pipeline(pc, detector=MarkerGatedUnion(ssd, head, pc.detector))
+
+
+def head_key(path) -> str:
+    """The first 16 hex digits of the sha256 of the head file `path` (None: the shipped head's
+    file), the part of a memo key that tells two heads' forwards apart."""
+    from visgrasp import weights as W
+
+    return W.sha256_of(Path(path) if path else W.locate(W.DETECTOR_DEFAULT))[:16]
 
 
 def _fmt(d) -> tuple:
@@ -201,7 +214,7 @@ def detection(study: Study, variant: dict, args) -> None:
 
     from visgrasp.eval.dataset import load_dataset
 
-    raw = DetectorConfig(score_threshold=0.0)
+    raw = DetectorConfig(score_threshold=0.0, learned_head_path=variant.get("learned_head_path"))
     ssd, head = study.bases("bench-", raw)
     gated = B._Gated(ssd, head, extra=variant)
     passes = B.default_passes()
