@@ -8,7 +8,7 @@ choice and what follows. Use validation seeds (3 and up), never the reported see
 
   trials  VARIANT          the vision_slip and oracle_slip arms of `run_trials` on the cached
                            scenes; per seed successes and failure causes, then the detection
-                           failures with their detections
+                           failures with their detections (--sizing: SizingConfig fields too)
   replay  VARIANT ...      detection and the target choice only: a trial is right when the target's
                            box has IoU >= 0.5 with the true one and its category is the true one;
                            the trials each variant flips against the first
@@ -90,29 +90,37 @@ class Study:
         f.write_bytes(pickle.dumps(out))
         return out
 
-    def bases(self, tag: str, cfg: DetectorConfig):
+    def bases(self, tag: str, cfg: DetectorConfig, variant: dict | None = None):
+        """The memoized SSD (built with ``cfg``) and head (``cfg`` with ``variant``'s fields: its
+        floor is the variant's, lower when the variant's zoom gate is under the fallback)."""
         from visgrasp.detect.detector import SsdMobileNetDetector
         from visgrasp.detect.learned import LearnedFpvDetector
-        from visgrasp.detect.multipass import floored
+        from visgrasp.detect.multipass import floored, head_floor
 
-        fb = cfg.learned_fallback_threshold
+        hcfg = cfg.model_copy(update=variant or {})
+        fb = head_floor(hcfg)
         head = LearnedFpvDetector(
-            floored(cfg, fb) if fb is not None else cfg, cfg.learned_head_path
+            floored(hcfg, fb) if fb is not None else hcfg, hcfg.learned_head_path
         )
+        # the head's detections down to another floor are other entries of the store
+        floor = "" if fb == hcfg.learned_fallback_threshold else f"@{fb}"
         return (
             Memo(SsdMobileNetDetector(cfg), f"{tag}ssd", self.store),
-            Memo(head, f"{tag}head", self.store),
+            Memo(head, f"{tag}head{floor}", self.store),
         )
 
-    def pipeline(self, variant: dict):
-        """The default Pipeline with `variant`'s detector fields, on memoized base detectors (built
-        with the default config, so that variants share the store)."""
+    def pipeline(self, variant: dict, sizing: dict | None = None):
+        """The default Pipeline with `variant`'s detector fields (and `sizing`'s SizingConfig
+        fields), on memoized base detectors (built with the default config, so that variants share
+        the store)."""
         from visgrasp.detect.multipass import MarkerGatedUnion
         from visgrasp.pipeline import Pipeline
 
         pc = PipelineConfig()
         pc = pc.model_copy(update={"detector": pc.detector.model_copy(update=variant)})
-        ssd, head = self.bases("", PipelineConfig().detector)
+        if sizing:
+            pc = pc.model_copy(update={"sizing": pc.sizing.model_copy(update=sizing)})
+        ssd, head = self.bases("", PipelineConfig().detector, variant)
         return Pipeline(pc, detector=MarkerGatedUnion(ssd, head, pc.detector))
 
 
@@ -120,14 +128,19 @@ def _fmt(d) -> tuple:
     return (d.category, round(d.score, 2), tuple(round(v) for v in d.bbox_xyxy))
 
 
-def trials(study: Study, variant: dict, seeds: list[int]) -> None:
-    pipe = study.pipeline(variant)
+def trials(study: Study, variant: dict, seeds: list[int], sizing: dict | None = None) -> None:
+    pipe = study.pipeline(variant, sizing)
     last: dict = {}
     inner = pipe.detector.detect
+
+    zoom = [0, 0]  # detections with a marker that ran the head's zoom passes, of all such
 
     def recording(img, marker_corners_px=None):
         dets = inner(img, marker_corners_px=marker_corners_px)
         last["dets"] = [_fmt(d) for d in dets]
+        if marker_corners_px is not None:
+            zoom[0] += bool(getattr(pipe.detector, "zoom_ran", True))
+            zoom[1] += 1
         return dets
 
     pipe.detector.detect = recording  # type: ignore[method-assign]
@@ -161,6 +174,7 @@ def trials(study: Study, variant: dict, seeds: list[int]) -> None:
         study.save()
     for arm, (k, n, f) in total.items():
         print(f"all seeds {arm}: {k}/{n} {dict(sorted(f.items()))}")
+    print(f"the head's zoom passes ran on {zoom[0]} of {zoom[1]} detections with a marker")
 
 
 def replay(study: Study, variant: dict, seeds: list[int]) -> dict:
@@ -202,7 +216,7 @@ def detection(study: Study, variant: dict, args) -> None:
     from visgrasp.eval.dataset import load_dataset
 
     raw = DetectorConfig(score_threshold=0.0)
-    ssd, head = study.bases("bench-", raw)
+    ssd, head = study.bases("bench-", raw, variant)
     gated = B._Gated(ssd, head, extra=variant)
     passes = B.default_passes()
     args.n, args.seed = 60, 2000  # benchmarks/detection.py's fresh render
@@ -267,13 +281,14 @@ def main() -> int:
     ap.add_argument("--seed", type=int, nargs="+", default=[3, 4, 5, 6])
     ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "visgrasp-e2e-study"))
     ap.add_argument("--shared-data", default=None)
+    ap.add_argument("--sizing", default="{}", help="SizingConfig fields as JSON (trials only)")
     args = ap.parse_args()
     if any(s in (0, 1, 2) for s in args.seed):
         ap.error("seeds 0-2 are the reported held-out trials: study on 3 and up")
     study = Study(Path(args.cache))
     variants = [json.loads(v) for v in args.variants]
     if args.what == "trials":
-        trials(study, variants[0], args.seed)
+        trials(study, variants[0], args.seed, json.loads(args.sizing))
     elif args.what == "detection":
         args.cache = str(Path(tempfile.gettempdir()) / "visgrasp-detect-bench")
         detection(study, variants[0], args)

@@ -78,6 +78,7 @@ class Lever(NamedTuple):
     ssd: str  # where the COCO SSD runs (a key of the SSD table below)
     parallel: bool  # the head's zoom passes in a worker thread beside its other passes
     scan: bool = False  # the world fit's pitch scan at world_fit.SCAN_QUALITY (refit at full)
+    gate: bool = False  # the zoom passes only on a spoon/fork of the ROI pass (learned_zoom_gate)
 
 
 def _levers() -> list[Lever]:
@@ -132,6 +133,11 @@ def _levers() -> list[Lever]:
             parallel=True,
         ),
         dict(
+            name="+ the zoom pass only when the head's ROI pass has a spoon or fork at 0.05 or "
+            "more, or nothing is kept (detector.learned_zoom_gate)",
+            gate=True,
+        ),
+        dict(
             name="+ marker found on the frame at 1/4 (not 1/2)",
             scale=0.25,
         ),
@@ -141,7 +147,7 @@ def _levers() -> list[Lever]:
             threads=1,
         ),
         dict(
-            name="the package's defaults (row 9) + the world fit's pitch scan at fewer search steps "
+            name="the package's defaults (row 10) + the world fit's pitch scan at fewer search steps "
             "(world_fit.SCAN_QUALITY, the centre refitted at it, the pitch found refitted at full "
             "quality; not the default: benchmarks/world_fit_scan.py)",
             threads=None,
@@ -154,7 +160,7 @@ def _levers() -> list[Lever]:
 
 
 LEVERS = _levers()
-KEPT = 8  # the row of the package's defaults
+KEPT = 9  # the row of the package's defaults
 
 
 def measure_levers(
@@ -167,10 +173,23 @@ def measure_levers(
 
     choice, scan0 = P.conservative_choice, S.PITCH_SCAN_QUALITY
     for _ in range(rounds):
-        for name, scale, threads, backend, plan_all, beside, fast_fit, ssd, par, scan in LEVERS:
+        for (
+            name,
+            scale,
+            threads,
+            backend,
+            plan_all,
+            beside,
+            fast_fit,
+            ssd,
+            par,
+            scan,
+            gate,
+        ) in LEVERS:
             _scan_quality(scan)
             _ssd_pass(pipe).base = ssds[ssd]
             _parallel_passes(pipe, par)
+            _zoom_gate(pipe, gate)
             pipe.marker_coarse_scale = scale
             pipe.material_beside_size = beside
             _fast_world_fit(fast_fit)
@@ -263,6 +282,16 @@ def _parallel_passes(pipe: Pipeline, on: bool) -> None:
     (the same detections: tests/detect/test_learned.py)."""
     det = pipe.detector
     det.config = det.config.model_copy(update={"parallel_passes": on})  # type: ignore[attr-defined]
+
+
+def _zoom_gate(pipe: Pipeline, on: bool) -> None:
+    """The default detector's zoom passes gated by its ROI pass (the package's
+    detector.learned_zoom_gate; the detector is built with it) or run on every frame (None)."""
+    from visgrasp.config import DetectorConfig
+
+    det = pipe.detector
+    gate = DetectorConfig().learned_zoom_gate if on else None
+    det.config = det.config.model_copy(update={"learned_zoom_gate": gate})  # type: ignore[attr-defined]
 
 
 def _fast_world_fit(on: bool) -> None:
@@ -710,7 +739,10 @@ def detect_passes(pipe: Pipeline, img, imu, rounds: int) -> list[str]:
     try:
         for _ in range(rounds + 1):  # the first round warms up
             for name, (beside, h) in variants.items():
-                det.config = cfg0.model_copy(update={"parallel_passes": beside})
+                # the zoom pass on every frame: the demo frame's gate would skip it
+                det.config = cfg0.model_copy(
+                    update={"parallel_passes": beside, "learned_zoom_gate": None}
+                )
                 zoom.base.head = h
                 rec.clear()
                 t0 = time.perf_counter()
@@ -769,6 +801,8 @@ def zoom_roi_sides(pipe: Pipeline, sides=(22.0, 18.0, 16.0, 14.0)) -> list[str]:
     outs: dict[float, list] = {s: [] for s in sides}
     found = dict.fromkeys(sides, 0)
     n = 0
+    cfg0 = det.config
+    det.config = cfg0.model_copy(update={"learned_zoom_gate": None})  # type: ignore[attr-defined]
     try:
         for ann in ds:
             img = ds.load_image(ann)
@@ -801,6 +835,7 @@ def zoom_roi_sides(pipe: Pipeline, sides=(22.0, 18.0, 16.0, 14.0)) -> list[str]:
                 )
     finally:
         det.zooms = [z0]  # type: ignore[attr-defined]
+        det.config = cfg0  # type: ignore[attr-defined]
 
     def same(a, b) -> bool:
         key = lambda d: (d.category, d.bbox_xyxy)  # noqa: E731
@@ -1245,7 +1280,13 @@ def main() -> None:
             "bisection steps of the largest-disc search per batch: the same sizes bit for bit, "
             "tests/detect/test_world_fit_fast.py; GrabCut, the other half of the size stage, is "
             "unchanged: see its table below), and the COCO SSD on ONNX Runtime (the same "
-            "detections as cv2.dnn: tests/detect/test_ssd_runtime.py and the SSD tables below). The search at 1/4 "
+            "detections as cv2.dnn: tests/detect/test_ssd_runtime.py and the SSD tables below), "
+            "and the head's zoom pass only where its ROI pass saw a spoon or fork at 0.05 or "
+            "more or nothing is kept (`detector.learned_zoom_gate`: it changes the detections "
+            "on frames where the zoom pass would have added cutlery the ROI pass did not see at "
+            "all, and was kept on accuracy, the e2e validation trials and the FPV and detection "
+            "benchmarks unchanged: docs/detectors.md; the demo frame skips the zoom pass; on a "
+            "frame that runs it, it starts after the ROI pass instead of beside it). The search at 1/4 "
             "found the same corners on the demo frame and the 30 FPV images but is not the default: "
             "a smaller or farther marker than these falls back to the full-frame search. Thread "
             "counts: OpenCV's is process-wide and left at its default (one per core) for the "

@@ -1,6 +1,6 @@
 """CPU time per pipeline stage of two source trees, measured interleaved on the same frames.
 
-    python benchmarks/stage_cpu_ab.py OLD_SRC NEW_SRC [--rounds 10] [--fpv 5]
+    python benchmarks/stage_cpu_ab.py OLD_SRC NEW_SRC [--rounds 10] [--fpv 5] [--new-fields JSON]
 
 One worker process per tree (PYTHONPATH=<tree>), each with a warm default Pipeline; they take
 turns, one round each at a time (never both computing at once), so a load that comes and goes on
@@ -10,6 +10,8 @@ the first --fpv images of the committed FPV set. Per stage the CPU time of the w
 classifier and the head's zoom pass run in turn here (not in their worker threads), so that each
 stage's CPU is its own. Prints the median per frame, summed over the round's frames, per stage,
 and how much of the whole is ONNX Runtime's inference (every network) and GrabCut.
+`--new-fields` gives the second worker's Pipeline config fields of its own (a lever that changes
+outputs, measured on one tree: `src src --new-fields '{"detector": {...}}'`).
 The figures are CPU time under whatever load the machine has (printed with the run). `--write`
 also puts them in section "stage-cpu-ab" of docs/benchmarks.md, naming the trees by `--labels`
 (e.g. the commits they are checkouts of).
@@ -29,7 +31,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def worker(n_fpv: int) -> None:
+def worker(n_fpv: int, fields: dict | None = None) -> None:
     import cv2
 
     import visgrasp.pipeline as P
@@ -75,6 +77,12 @@ def worker(n_fpv: int) -> None:
     ds = load_dataset(ROOT / "tests" / "data" / "fpv")
     frames += [(ds.load_image(a), a.imu) for a in list(ds)[:n_fpv]]
     pipe = P.Pipeline.default()
+    fields = fields or {}
+    if fields:  # config fields for this worker's Pipeline: {"detector": {...}, "sizing": {...}}
+        cfg = pipe.config.model_copy(
+            update={k: getattr(pipe.config, k).model_copy(update=v) for k, v in fields.items()}
+        )
+        pipe = P.Pipeline(cfg)
     pipe.material_beside_size = False
     det = pipe.detector
     det.config = det.config.model_copy(update={"parallel_passes": False})  # type: ignore[attr-defined]
@@ -105,18 +113,26 @@ def main() -> int:
     ap.add_argument("--fpv", type=int, default=5)
     ap.add_argument("--labels", nargs=2, help="names of the two trees in the report (old, new)")
     ap.add_argument("--write", action="store_true", help='write section "stage-cpu-ab"')
+    ap.add_argument(
+        "--new-fields",
+        default="{}",
+        help='config fields for the second tree\'s Pipeline only, as JSON: {"detector": {...}, '
+        '"sizing": {...}} (both trees may then be one: src src)',
+    )
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--fields", default="{}", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
-        worker(args.fpv)
+        worker(args.fpv, json.loads(args.fields))
         return 0
     if len(args.trees) != 2:
         ap.error("give two src folders: old and new")
     procs = []
-    for tree in args.trees:
+    for i, tree in enumerate(args.trees):
         env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
+        fields = args.new_fields if i == 1 else "{}"
         p = subprocess.Popen(
-            [sys.executable, __file__, "--worker", "--fpv", str(args.fpv)],
+            [sys.executable, __file__, "--worker", "--fpv", str(args.fpv), "--fields", fields],
             env=env,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,

@@ -202,6 +202,16 @@ class DetectorConfig(_Cfg):
     # under learned_policy "union", run the zoom passes in a worker thread beside the head's ROI
     # pass and the SSD (the same detections as in turn; docs/benchmarks.md, pipeline-latency)
     parallel_passes: bool = True
+    # "ssd+learned-fpv" with a marker: the zoom passes run only when the head's ROI pass has a
+    # detection of learned_zoom_categories scored this much or more (the ROI pass keeps its
+    # detections down to this score for the check), or when no other pass keeps a detection (the
+    # last resort still takes theirs); they then start after the ROI pass, not beside it. None:
+    # on every frame. 0.05: e2e validation seeds 3-8 the same trials and failures (the zoom pass
+    # ran on 223 of 384 frames; the lowest ROI-pass score of a spoon or fork target of seeds 3-6
+    # was 0.059; 0.1 lost 3 spoons and forks), the detection and FPV benchmarks the same; the demo
+    # frame's detect stage 135 -> 65 ms CPU (docs/detectors.md). A gate under 0.05
+    # (detect.learned.GROUP_FLOOR) also sums lower spoon and fork peaks into the head's scores.
+    learned_zoom_gate: float | None = Field(0.05, ge=0.0, le=1.0)
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model

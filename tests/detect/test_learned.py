@@ -491,15 +491,21 @@ def test_marker_gated_union_runs_the_head_at_its_own_input_size_and_zoom_passes(
     ssd = _Recorder([])
     head = _ScaledRecorder([Detection(category="cup", bbox_xyxy=(10, 10, 30, 30), score=0.9)])
     # by default: the ROI pass at the head's own size, and one zoom pass at 640 px on 22 sides
-    # (in a worker thread beside it: in either order)
-    MarkerGatedUnion(ssd, head, DetectorConfig()).detect(img, marker_corners_px=corners)
+    # (in a worker thread beside it: in either order) when the zoom gate is off
+    every = DetectorConfig(learned_zoom_gate=None)
+    MarkerGatedUnion(ssd, head, every).detect(img, marker_corners_px=corners)
     assert sorted(head.long_px, key=str) == [640, None] and head.shapes == [(100, 220)] * 2
+    head.long_px.clear(), head.shapes.clear()
+    # the default gate: a cup and no spoon or fork in the ROI pass, so no zoom pass
+    MarkerGatedUnion(ssd, head, DetectorConfig()).detect(img, marker_corners_px=corners)
+    assert head.long_px == [None]
     head.long_px.clear(), head.shapes.clear()
     base = DetectorConfig(
         roi_marker_sides=10,
         learned_roi_marker_sides=None,
         learned_zoom_passes=[],
         parallel_passes=False,  # the passes in turn: their order below is the config's
+        learned_zoom_gate=None,
     )
     MarkerGatedUnion(ssd, head, base).detect(img, marker_corners_px=corners)
     assert head.long_px == [None]  # the head's own size unless the config names one
@@ -647,6 +653,7 @@ def test_zoom_passes_in_a_worker_thread_give_the_detections_of_the_passes_in_tur
         learned_roi_marker_sides=None,
         learned_zoom_passes=[(10.0, 640)],
         cutlery_in_cup_share=None,  # the fork in the cup would go as its handle
+        learned_zoom_gate=None,  # the zoom pass beside the ROI pass, not after it
     )
     outs, passes = {}, {}
     for par in (False, True):
@@ -904,3 +911,65 @@ def test_the_last_resort_takes_the_zoom_pass_s_other_categories():
     ssd = _Recorder([Detection(category="bottle", bbox_xyxy=(60, 10, 70, 40), score=0.9)])
     out = MarkerGatedUnion(ssd, _ZoomOnly([phone]), cfg).detect(img, marker_corners_px=corners)
     assert [d.category for d in out] == ["bottle"]
+
+
+class _PerSizeRecorder(_ScaledRecorder):
+    """A fake head whose detections depend on the input long side it is asked for."""
+
+    def __init__(self, by_px):
+        super().__init__([])
+        self.by_px = by_px
+
+    def detect(self, image_bgr, long_px=None):
+        self.long_px.append(long_px)
+        return list(self.by_px[long_px])
+
+
+@pytest.mark.parametrize("parallel", [True, False])
+def test_the_zoom_gate_runs_the_zoom_pass_only_on_a_cutlery_peak_or_when_nothing_is_kept(parallel):
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    cup = Detection(category="cup", bbox_xyxy=(60, 10, 90, 40), score=0.9)
+    fork = Detection(category="fork", bbox_xyxy=(10, 20, 20, 80), score=0.5)  # zoom pass only
+    zoom_cup = Detection(category="cup", bbox_xyxy=(0, 50, 30, 90), score=0.95)
+    always = DetectorConfig(
+        roi_marker_sides=10,
+        learned_roi_marker_sides=None,
+        learned_zoom_passes=[(10.0, 640)],
+        parallel_passes=parallel,
+        learned_zoom_gate=None,
+    )
+    gated = always.model_copy(update={"learned_zoom_gate": 0.3})
+
+    def run(cfg, roi_dets, ssd_dets=()):
+        head = _PerSizeRecorder({None: roi_dets, 640: [fork, zoom_cup]})
+        det = MarkerGatedUnion(_Recorder(list(ssd_dets)), head, cfg)
+        out = det.detect(img, marker_corners_px=corners)
+        return sorted((d.category, d.bbox_xyxy) for d in out), 640 in head.long_px, det
+
+    # a cup and no cutlery in the ROI pass: ungated the zoom pass adds its fork, gated it never runs
+    out, ran, _ = run(always, [cup])
+    assert ran and ("fork", (55, 20, 65, 80)) in out
+    out, ran, det = run(gated, [cup])
+    assert not ran and not det.zoom_ran and out == [("cup", (105, 10, 135, 40))]
+    assert not any("zoom" in p for p in det.last_passes)
+    # a spoon peak at the gate (under the head's 0.4, over its 0.2 floor): the zoom pass runs and
+    # the result is the ungated one
+    weak = Detection(category="spoon", bbox_xyxy=(70, 50, 80, 90), score=0.3)
+    assert run(gated, [cup, weak])[:2] == run(always, [cup, weak])[:2]
+    assert run(gated, [cup, weak])[1]
+    under = weak.model_copy(update={"score": 0.29})
+    assert not run(gated, [cup, under])[1]
+    # an SSD detection but nothing from the head: gated off as well
+    ssd_cup = Detection(category="cup", bbox_xyxy=(5, 5, 35, 35), score=0.9)
+    out, ran, _ = run(gated, [], [ssd_cup])
+    assert not ran and [c for c, _ in out] == ["cup"]
+    # nothing kept by the ROI pass or the SSD: the zoom pass runs anyway, as ungated (its fork is
+    # kept, and the last resort would take its other categories)
+    out, ran, det = run(gated, [])
+    assert ran and det.zoom_ran and (out, ran) == run(always, [])[:2]
+    assert ("fork", (55, 20, 65, 80)) in out
+    with pytest.raises(ValueError):
+        DetectorConfig(learned_zoom_gate=1.5)

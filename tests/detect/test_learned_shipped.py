@@ -107,3 +107,52 @@ def test_the_head_runs_at_another_input_size_when_asked(learned):
         assert 0 <= d.bbox_xyxy[0] < d.bbox_xyxy[2] <= 640
     with pytest.raises(DetectionError, match="long side"):
         learned.raw(img, 16)
+
+
+def test_the_zoom_gate_skips_the_zoom_pass_only_where_it_adds_nothing():
+    """``detector.learned_zoom_gate`` (the default) on the committed FPV frames (the marker at its
+    annotated corners): the detections are those with the zoom pass on every frame; the zoom pass
+    runs on every frame whose target is a spoon or fork, and is skipped on others."""
+    from visgrasp.detect.detector import build_detector
+
+    ds = load_dataset(FPV)
+    gated = DetectorConfig(parallel_passes=False)
+    assert gated.learned_zoom_gate == 0.05
+    det = build_detector(gated)
+    always = det.config.model_copy(update={"learned_zoom_gate": None})
+    skipped = 0
+    for ann in ds:
+        img = ds.load_image(ann)
+        corners = ann.marker.corners_px
+        det.config = gated
+        a = det.detect(img, marker_corners_px=corners)
+        ran = det.zoom_ran
+        det.config = always
+        b = det.detect(img, marker_corners_px=corners)
+        assert det.zoom_ran and a == b, ann.file
+        if ann.target.category in ("spoon", "fork"):
+            assert ran, ann.file
+        skipped += not ran
+    assert skipped >= 5, f"the zoom pass skipped on {skipped} of {len(ds)} frames"
+
+
+def test_the_demo_frame_needs_no_zoom_pass_and_keeps_its_result():
+    """The shipped demo frame (a bottle, no cutlery): the default pipeline skips the zoom pass
+    and gives the target, size and plan it gives with the zoom pass on."""
+    import cv2
+
+    from visgrasp.pipeline import Pipeline
+    from visgrasp.records import ImuReading
+
+    data = Path(__file__).resolve().parents[2] / "src" / "visgrasp" / "data"
+    img = cv2.imread(str(data / "demo_fpv.jpg"))
+    imu = ImuReading.model_validate_json((data / "demo_imu.json").read_text())
+    pipe = Pipeline(load_default_material_classifier=False)
+    gated = pipe.run(img, imu, material="glass")
+    det = pipe.detector
+    assert not det.zoom_ran and not any("zoom" in p for p in det.last_passes)
+    det.config = det.config.model_copy(update={"learned_zoom_gate": None})
+    every = pipe.run(img, imu, material="glass")
+    assert det.zoom_ran
+    assert gated.target == every.target and gated.target.category == "bottle"
+    assert gated.size == every.size and gated.plan == every.plan

@@ -245,12 +245,12 @@ def build_detector(cfg: DetectorConfig) -> Detector:
         return DarknetDetector(cfg)
     if cfg.backend in ("learned-fpv", "ssd+learned-fpv"):
         from .learned import LearnedFpvDetector
-        from .multipass import MarkerGatedUnion, floored
+        from .multipass import MarkerGatedUnion, floored, head_floor
 
         if cfg.backend == "learned-fpv":
             return LearnedFpvDetector(cfg, cfg.learned_head_path)
-        # the union's fallback needs the head's detections down to its own threshold
-        fb = cfg.learned_fallback_threshold
+        # the union's fallback (and its zoom gate) need the head's detections down to their scores
+        fb = head_floor(cfg)
         learned = LearnedFpvDetector(
             floored(cfg, fb) if fb is not None else cfg, cfg.learned_head_path
         )

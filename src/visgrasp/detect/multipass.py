@@ -145,6 +145,13 @@ class MarkerGatedUnion:
         fallback = self.config.learned_fallback_threshold
         if fallback is not None:
             head_cfg = floored(head_cfg, fallback)
+        self.head_low_cfg = head_cfg  # what the last resort may take of the head's passes
+        # the ROI pass keeps detections down to the zoom gate too, when it is lower (the gate
+        # looks at them; every other use takes only those that pass head_low_cfg)
+        gate = self.config.learned_zoom_gate
+        roi_cfg = head_cfg
+        if gate is not None and self.config.learned_zoom_passes:
+            roi_cfg = floored(head_cfg, gate)
         px = self.config.learned_input_long_px
         if (px or self.config.learned_zoom_passes) and not _takes_long_px(learned):
             raise ConfigError(
@@ -152,7 +159,7 @@ class MarkerGatedUnion:
                 f"another input size, but {type(learned).__name__}.detect takes no long_px; "
                 "set learned_zoom_passes = [] and learned_input_long_px = None for this head"
             )
-        self.learned = MultiPassDetector(HeadAtScale(learned, px) if px else learned, head_cfg)
+        self.learned = MultiPassDetector(HeadAtScale(learned, px) if px else learned, roi_cfg)
         # supersampled head passes (marker sides, input long side), pooled with the one above
         self.zooms = [
             MultiPassDetector(
@@ -170,6 +177,7 @@ class MarkerGatedUnion:
         self.head_classes = frozenset(classes) if classes is not None else None
         self.last_passes: list[str] = []  # the SSD's passes, then the head's ("head:roi@0")
         self._pool: ThreadPoolExecutor | None = None  # the zoom passes' worker, made on first use
+        self.zoom_ran = False  # whether the last call ran the zoom passes (learned_zoom_gate)
 
     def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
         if marker_corners_px is None:
@@ -181,18 +189,34 @@ class MarkerGatedUnion:
         # The zoom passes depend on nothing the other passes find, so under "union" they run in
         # a worker thread beside the head's ROI pass and the SSD (ONNX Runtime and cv2.dnn release
         # the GIL; each pass keeps its own state); their results are pooled exactly as in turn.
+        # With learned_zoom_gate set the zoom passes run only when the ROI pass saw a zoom
+        # category at that score or more, or when no other pass keeps a detection (the last
+        # resort takes the zoom passes' detections): they start after the ROI pass.
         union = self.config.learned_policy == "union"
+        gate = self.config.learned_zoom_gate
+        beside = bool(self.zooms) and union and self.config.parallel_passes
         pending = None
-        if self.zooms and union and self.config.parallel_passes:
+        if beside and gate is None:
             pending = self._worker().submit(self._zoom_raw, image_bgr, marker_corners_px)
-        head_low = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
+        roi_low = self.learned.detect(image_bgr, marker_corners_px=marker_corners_px)
+        head_low = self._head_low(roi_low)
         head = self._head_kept(head_low)
         head_passes = [f"head:{p}" for p in self.learned.last_passes]
+        zoom_on = bool(self.zooms) and (gate is None or self._zoom_wanted(roi_low, gate))
+        if beside and gate is not None and zoom_on:
+            pending = self._worker().submit(self._zoom_raw, image_bgr, marker_corners_px)
         dets: list[Detection] | None = None
         if pending is not None:
             dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
+        if self.zooms and not zoom_on and not head:
+            # gated off, but the ROI pass kept nothing: if the SSD keeps nothing either, the
+            # zoom passes run after all (the full-frame fallback and the last resort see them)
+            if dets is None:
+                dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
+            zoom_on = not dets
+        self.zoom_ran = zoom_on
         raw: list[list[Detection]] = []
-        if self.zooms:
+        if zoom_on:
             raw = (
                 pending.result()
                 if pending is not None
@@ -211,7 +235,8 @@ class MarkerGatedUnion:
             dets = self.ssd.detect(image_bgr, marker_corners_px=marker_corners_px)
         self.last_passes = list(self.ssd.last_passes) + head_passes
         whole = self.config.learned_fallback_full_frame
-        cut = self.ssd.last_cut + self.learned.last_cut + sum(z.last_cut for z in self.zooms)
+        cut = len(self._head_low(self.learned.last_cut_boxes))
+        cut += self.ssd.last_cut + sum(z.last_cut for z in self._ran())
         ran_full = False
         if (whole == "empty" and not dets and not head) or (
             whole == "cut" and (cut or not (dets or head))
@@ -263,7 +288,7 @@ class MarkerGatedUnion:
         corners, only those whose centre is nearer the marker's than that of every detection in
         ``kept``."""
         cut = list(self.ssd.last_cut_boxes) + self._head_kept(self.learned.last_cut_boxes)
-        for z in self.zooms:
+        for z in self._ran():
             cut += self._zoom_categories(self._head_kept(z.last_cut_boxes))
         if not cut or marker_corners_px is None:
             return cut
@@ -274,6 +299,21 @@ class MarkerGatedUnion:
 
         nearest = min((dist(d) for d in kept), default=float("inf"))
         return [c for c in cut if dist(c) < nearest]
+
+    def _ran(self) -> list[MultiPassDetector]:
+        """The zoom passes, when the last call ran them (their cut boxes are that call's)."""
+        return self.zooms if self.zoom_ran else []
+
+    def _zoom_wanted(self, roi_low: list[Detection], gate: float) -> bool:
+        """Whether the ROI pass saw one of the zoom categories scored ``gate`` or more (among
+        its detections and the boxes its ROI cut)."""
+        seen = self._zoom_categories(roi_low + list(self.learned.last_cut_boxes))
+        return any(d.score >= gate for d in seen)
+
+    def _head_low(self, dets: list[Detection]) -> list[Detection]:
+        """The ROI pass's detections that its other uses take (down to the fallback threshold;
+        the pass keeps lower ones for the zoom gate)."""
+        return [d for d in dets if d.score >= self.head_low_cfg.threshold_for(d.category)]
 
     def _head_kept(self, dets: list[Detection]) -> list[Detection]:
         """The head's detections that pass its own thresholds (its passes may keep lower ones,
@@ -415,6 +455,14 @@ def relabel_known(
                 d = d.model_copy(update={"category": best.category})
         out.append(d)
     return out
+
+
+def head_floor(cfg: DetectorConfig) -> float | None:
+    """The score down to which the union's head passes need the head's detections: the fallback
+    threshold, or the zoom gate when that is lower (None: the head's own thresholds)."""
+    gate = cfg.learned_zoom_gate if cfg.learned_zoom_passes else None
+    low = [v for v in (cfg.learned_fallback_threshold, gate) if v is not None]
+    return min(low) if low else None
 
 
 def floored(cfg: DetectorConfig, floor: float) -> DetectorConfig:
