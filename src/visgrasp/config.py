@@ -404,6 +404,8 @@ class SizingConfig(_Cfg):
     # a target with no mask of its own is segmented inside its box (GrabCut) for the mask
     # method; "off" measures the box itself. Colourless frames always measure the box.
     segmentation: Literal["grabcut", "off"] = "grabcut"
+    # GrabCut's iterations for that mask (detect.sizing.refine_mask_in_box, at its 200 px crop)
+    grabcut_iterations: int = Field(3, ge=1, le=20)
 
 
 class WeightConfig(_Cfg):

@@ -202,3 +202,28 @@ def test_coarse_to_fine_grabcut_finds_the_object_and_is_off_by_default():
     m = refine_mask_in_box(img, box, iterations=1, coarse_side_px=100, coarse_iterations=2)
     assert m.shape == t.shape and (m & t).sum() / (m | t).sum() > 0.9
     assert not np.array_equal(m, default)  # the coarse pass ran: another mask
+
+
+def test_the_size_stage_runs_grabcut_for_the_configured_iterations(monkeypatch):
+    """``sizing.grabcut_iterations`` is what `segment_target` hands `refine_mask_in_box` (3 by
+    default), and the count is validated."""
+    import visgrasp.detect.sizing as S
+    from visgrasp.config import SizingConfig
+    from visgrasp.records import Detection
+
+    img, _, box = _ellipse_on_noise(3, (240, 320), (80, 30), 20, pad=12)
+    target = Detection(category="cup", bbox_xyxy=box, score=0.9)
+    seen: list[int] = []
+    real = S.refine_mask_in_box
+
+    def spy(*a, iterations=3, **k):
+        seen.append(iterations)
+        return real(*a, iterations=iterations, **k)
+
+    monkeypatch.setattr(S, "refine_mask_in_box", spy)
+    for cfg in (SizingConfig(), SizingConfig(grabcut_iterations=2)):
+        m = S.segment_target(img, target, cfg, False, [])
+        assert m is not None and np.array_equal(m, real(img, box, iterations=seen[-1]))
+    assert seen == [3, 2]
+    with pytest.raises(ValueError):
+        SizingConfig(grabcut_iterations=0)

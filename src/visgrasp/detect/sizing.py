@@ -654,7 +654,9 @@ def segment_target(
             "colourless frame: no segmentation inside the target box, the box itself was measured"
         )
         return None
-    return refine_mask_in_box(image_bgr, target.bbox_xyxy, notes=notes)
+    return refine_mask_in_box(
+        image_bgr, target.bbox_xyxy, iterations=sizing.grabcut_iterations, notes=notes
+    )
 
 
 def size_warnings(size: ObjectSize, sizing: SizingConfig) -> list[str]:
