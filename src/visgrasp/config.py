@@ -404,8 +404,13 @@ class SizingConfig(_Cfg):
     # a target with no mask of its own is segmented inside its box (GrabCut) for the mask
     # method; "off" measures the box itself. Colourless frames always measure the box.
     segmentation: Literal["grabcut", "off"] = "grabcut"
-    # GrabCut's iterations for that mask (detect.sizing.refine_mask_in_box, at its 200 px crop)
+    # GrabCut's iterations for that mask (detect.sizing.refine_mask_in_box, at its 200 px crop);
+    # 2 was tried and not kept (docs/decisions.md)
     grabcut_iterations: int = Field(3, ge=1, le=20)
+    # a coarse-to-fine mask: GrabCut first grabcut_coarse_iterations times on the crop at this
+    # side (px), its mask starting the grabcut_iterations above. None: off (docs/decisions.md)
+    grabcut_coarse_side_px: int | None = Field(None, ge=16, le=1000)
+    grabcut_coarse_iterations: int = Field(3, ge=1, le=20)
 
 
 class WeightConfig(_Cfg):

@@ -227,3 +227,24 @@ def test_the_size_stage_runs_grabcut_for_the_configured_iterations(monkeypatch):
     assert seen == [3, 2]
     with pytest.raises(ValueError):
         SizingConfig(grabcut_iterations=0)
+
+
+def test_a_coarse_mask_without_foreground_starts_grabcut_from_the_rectangle():
+    """On a flat noisy frame the coarse pass (``coarse_side_px``) finds no foreground, which
+    GrabCut's mask start cannot take (OpenCV asserted on it): the fine pass starts from the box's
+    rectangle instead, exactly as without the coarse pass; the sizing config passes it through."""
+    import visgrasp.detect.sizing as S
+    from visgrasp.config import SizingConfig
+    from visgrasp.records import Detection
+
+    rng = np.random.default_rng(0)
+    img = np.clip(rng.normal(120, 3, (400, 600, 3)), 0, 255).astype(np.uint8)
+    box = (100, 80, 375, 314)
+    m = refine_mask_in_box(img, box, iterations=1, coarse_side_px=128, coarse_iterations=2)
+    assert np.array_equal(m, refine_mask_in_box(img, box, iterations=1))
+    cfg = SizingConfig(
+        grabcut_iterations=1, grabcut_coarse_side_px=128, grabcut_coarse_iterations=2
+    )
+    target = Detection(category="cup", bbox_xyxy=box, score=0.9)
+    assert np.array_equal(S.segment_target(img, target, cfg, False, []), m)
+    assert SizingConfig().grabcut_coarse_side_px is None

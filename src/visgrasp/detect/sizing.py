@@ -190,7 +190,8 @@ def refine_mask_in_box(
     gc = np.zeros(small.shape[:2], np.uint8)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(0)  # GrabCut seeds its colour models by k-means: make the mask repeatable
-    if coarse_side_px is not None and max(small.shape[:2]) > coarse_side_px:
+    coarse = coarse_side_px is not None and max(small.shape[:2]) > coarse_side_px
+    if coarse:
         k = coarse_side_px / max(small.shape[:2])
         tiny = cv2.resize(small, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
         r0 = (
@@ -208,8 +209,14 @@ def refine_mask_in_box(
         inner = np.where(f0[y : y + h_r, x : x + w_r] >= 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
         gc[y : y + h_r, x : x + w_r] = inner
         bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-        cv2.grabCut(small, gc, (0, 0, 1, 1), bgd, fgd, int(iterations), cv2.GC_INIT_WITH_MASK)
-    else:
+        fg0 = gc == cv2.GC_PR_FGD
+        coarse = bool(fg0.any()) and not bool(fg0.all())  # GrabCut needs both kinds of sample
+        if coarse:
+            cv2.grabCut(small, gc, (0, 0, 1, 1), bgd, fgd, int(iterations), cv2.GC_INIT_WITH_MASK)
+        else:  # the coarse mask found nothing (or everything): start from the rectangle
+            gc[:] = 0
+            cv2.setRNGSeed(0)
+    if not coarse:
         cv2.grabCut(small, gc, rect, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
     fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
     if scale != 1.0:
@@ -655,7 +662,12 @@ def segment_target(
         )
         return None
     return refine_mask_in_box(
-        image_bgr, target.bbox_xyxy, iterations=sizing.grabcut_iterations, notes=notes
+        image_bgr,
+        target.bbox_xyxy,
+        iterations=sizing.grabcut_iterations,
+        notes=notes,
+        coarse_side_px=sizing.grabcut_coarse_side_px,
+        coarse_iterations=sizing.grabcut_coarse_iterations,
     )
 
 
