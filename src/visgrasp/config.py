@@ -219,6 +219,16 @@ class DetectorConfig(_Cfg):
     # 3-6, both FPV sets) no target and no R_s changed; real scenes with a marker beside each
     # object: the target right 21 -> 23 of 29 (docs/detectors.md)
     photo_check_head: bool = True
+    # "ssd+learned-fpv" with a marker: the zoom passes run only when the head's ROI pass has a
+    # detection of learned_zoom_categories scored this much or more (the ROI pass keeps its
+    # detections down to this score for the check), or when no other pass keeps a detection (the
+    # last resort still takes theirs); they then start after the ROI pass, not beside it. None:
+    # on every frame. 0.05: e2e validation seeds 3-8 the same trials and failures (the zoom pass
+    # ran on 223 of 384 frames; the lowest ROI-pass score of a spoon or fork target of seeds 3-6
+    # was 0.059; 0.1 lost 3 spoons and forks), the detection and FPV benchmarks the same; the demo
+    # frame's detect stage 135 -> 65 ms CPU (docs/detectors.md). A gate under 0.05
+    # (detect.learned.GROUP_FLOOR) also sums lower spoon and fork peaks into the head's scores.
+    learned_zoom_gate: float | None = Field(0.05, ge=0.0, le=1.0)
     model_path: Path | None = None  # a user's own frozen graph / ONNX / Darknet weights
     config_path: Path | None = None  # its .pbtxt / .cfg, where the format needs one
     labels: list[str] | None = None  # class-id -> name for a user's own model
@@ -411,6 +421,13 @@ class SizingConfig(_Cfg):
     # a target with no mask of its own is segmented inside its box (GrabCut) for the mask
     # method; "off" measures the box itself. Colourless frames always measure the box.
     segmentation: Literal["grabcut", "off"] = "grabcut"
+    # GrabCut's iterations for that mask (detect.sizing.refine_mask_in_box, at its 200 px crop);
+    # 2 was tried and not kept (docs/decisions.md)
+    grabcut_iterations: int = Field(3, ge=1, le=20)
+    # a coarse-to-fine mask: GrabCut first grabcut_coarse_iterations times on the crop at this
+    # side (px), its mask starting the grabcut_iterations above. None: off (docs/decisions.md)
+    grabcut_coarse_side_px: int | None = Field(None, ge=16, le=1000)
+    grabcut_coarse_iterations: int = Field(3, ge=1, le=20)
 
 
 class WeightConfig(_Cfg):
