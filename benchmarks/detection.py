@@ -51,8 +51,9 @@ NO_RECOVER = {
     "learned_recover_cut": "off",
     "learned_fallback_zoom_all": False,
 }
-# photos without a marker as before the photo check: the SSD's passes alone
-NO_PHOTO_CHECK = {"photo_check": "off"}
+# as before the photo check: photos without a marker get the SSD's passes alone, and the head's
+# boxes on frames with a marker keep the head's category
+NO_PHOTO_CHECK = {"photo_check": "off", "photo_check_head": False}
 
 
 def variants(sides: float) -> dict[str, dict]:
