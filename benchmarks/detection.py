@@ -515,13 +515,15 @@ def learned_main(args) -> int:
     """SSD alone (today's default passes), the learned FPV head alone, and both pooled by
     class-aware NMS: committed and fresh renders, real photos, the demo frame's latency."""
     from visgrasp.detect.learned import LearnedFpvDetector, UnionDetector
-    from visgrasp.detect.multipass import floored
+    from visgrasp.detect.multipass import floored, head_floor
     from visgrasp.weights import DETECTOR_DEFAULT, locate, sha256_of
 
     raw_cfg = DetectorConfig(score_threshold=0.0)
     ssd = SsdMobileNetDetector(raw_cfg)
-    # the head keeps detections down to the union's fallback threshold, as the factory builds it
-    fb = raw_cfg.learned_fallback_threshold
+    # the head keeps detections down to the union's fallback threshold and its zoom gate (the
+    # lower of the two), as the factory builds it: with the fallback's floor alone the gate
+    # never sees the ROI pass's spoons and forks under 0.2
+    fb = head_floor(raw_cfg)
     learned = LearnedFpvDetector(floored(raw_cfg, fb) if fb is not None else raw_cfg)
     bases = {
         "COCO SSD (before)": (ssd, "ssd-mobilenet-v2"),
