@@ -261,20 +261,7 @@ class PhotoCheck:
                 break
             if all(box_iou(d.bbox_xyxy, b.bbox_xyxy) < SAME_PLACE_IOU for b in boxes):
                 boxes.append(d)
-        views, owner = [], []
-        for k, d in enumerate(boxes):
-            v = crop_views(image_bgr, d.bbox_xyxy)
-            views += v
-            owner += [k] * len(v)
-        if not views or not self.categories:
-            return []
-        probs = self.classifier.probs(np.stack(views))
-        best: dict[int, dict[str, float]] = {}
-        for k, p in zip(owner, probs):
-            sums = category_sums(p, self.categories)
-            seen = best.setdefault(k, {})
-            for c, s in sums.items():
-                seen[c] = max(seen.get(c, 0.0), s)
+        best = self.best_sums(image_bgr, boxes)
         confirmed = []
         for k, sums in best.items():
             cat = max(sums, key=lambda c: sums[c])
@@ -289,26 +276,35 @@ class PhotoCheck:
                 )
         return drop_parts(confirmed, kept)
 
+    def best_sums(
+        self, image_bgr: np.ndarray, boxes: Sequence[Detection]
+    ) -> dict[int, dict[str, float]]:
+        """Per box (by index; boxes without a crop are left out), each category's ImageNet sum,
+        the higher of its two views; one batched forward for all of them."""
+        views, owner = [], []
+        for k, d in enumerate(boxes):
+            v = crop_views(image_bgr, d.bbox_xyxy)
+            views += v
+            owner += [k] * len(v)
+        best: dict[int, dict[str, float]] = {}
+        if not views or not self.categories:
+            return best
+        for k, p in zip(owner, self.classifier.probs(np.stack(views))):
+            seen = best.setdefault(k, {})
+            for c, val in category_sums(p, self.categories).items():
+                seen[c] = max(seen.get(c, 0.0), val)
+        return best
+
     def relabel(self, image_bgr: np.ndarray, dets: Sequence[Detection]) -> list[Detection]:
         """``dets`` with the category of each box the classifier gives to another category: that
         category's sum reaches ``photo_check_threshold`` and exceeds the box's own category's sum
         (both with ImageNet classes; box and score stay). For the head's boxes on frames with a
         marker (``photo_check_head``)."""
-        idx = [k for k, d in enumerate(dets) if d.category in IMAGENET_CLASSES]
-        views, owner = [], []
-        for k in idx:
-            v = crop_views(image_bgr, dets[k].bbox_xyxy)
-            views += v
-            owner += [k] * len(v)
         out = list(dets)
-        if not views or not self.categories:
-            return out
-        probs = self.classifier.probs(np.stack(views))
-        best: dict[int, dict[str, float]] = {}
-        for k, p in zip(owner, probs):
-            seen = best.setdefault(k, {})
-            for c, val in category_sums(p, self.categories).items():
-                seen[c] = max(seen.get(c, 0.0), val)
+        checked = [d for d in dets if d.category in IMAGENET_CLASSES]
+        by_index = self.best_sums(image_bgr, checked)
+        where = [k for k, d in enumerate(dets) if d.category in IMAGENET_CLASSES]
+        best = {where[j]: sums for j, sums in by_index.items()}
         for k, sums in best.items():
             own = dets[k].category
             cat = max(sums, key=lambda c: sums[c])
