@@ -4,6 +4,7 @@ turned by quarter turns), each pass's boxes mapped back to the frame and merged 
 
 from __future__ import annotations
 
+import copy
 import inspect
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -485,8 +486,6 @@ def _with_config(base, cfg: DetectorConfig):
     ``cfg``: the same loaded network, other thresholds. One without a config is used as is."""
     if not hasattr(base, "config"):
         return base
-    import copy
-
     twin = copy.copy(base)
     twin.config = cfg
     return twin

@@ -31,6 +31,7 @@ from ..config import DetectorConfig
 from ..errors import DetectionError, MissingDependencyError, WeightsFileError, require
 from ..records import Detection
 from .occlusion import box_iou
+from .tta import rotate_image
 
 # set before torch is first imported (see visgrasp.material); a user's own setting wins
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -99,7 +100,7 @@ def crop_views(image_bgr: np.ndarray, box: Sequence[float]) -> list[np.ndarray]:
         return []
     crop = image_bgr[r0:r1, c0:c1]
     views = []
-    for turned in (crop, cv2.rotate(crop, cv2.ROTATE_90_CLOCKWISE)):
+    for turned in (crop, rotate_image(crop, 270)):  # 270 counter-clockwise: a clockwise quarter
         x = cv2.resize(turned, (INPUT_PX, INPUT_PX), interpolation=cv2.INTER_AREA)
         views.append(np.ascontiguousarray(x[:, :, ::-1]))
     return views
@@ -137,7 +138,9 @@ class ImageNetClassifier:
         self.net: Any = None
         self._torch: Any = None
         if backend != "torch" and self._ort_usable(backend):
-            key = _export_key(self.path)
+            # the shipped file was verified against the registry's sha256 by locate: not hashed again
+            sha = W.EFFICIENTNET_LITE0_IMAGENET.sha256 if not weights_path else None
+            key = _export_key(self.path, sha)
             entry = C.read_entry(C.cache_dir(SUBDIR), key)
             onnx_path = entry[0] if entry is not None else self._export(key)
             self.session = C.session(onnx_path, threads=self.threads, purpose=PURPOSE)
@@ -228,9 +231,11 @@ class ImageNetClassifier:
         return self._torch_probs(x)
 
 
-def _export_key(weights: Path) -> str:
+def _export_key(weights: Path, weights_sha256: str | None = None) -> str:
+    """Key of an export: the weights file's content (its sha256, computed unless given) and the
+    export version."""
     h = hashlib.sha256(f"visgrasp-photo-check-onnx/{EXPORT_VERSION}/opset{OPSET}".encode())
-    h.update(C.file_sha256(weights).encode())
+    h.update((weights_sha256 or C.file_sha256(weights)).encode())
     return h.hexdigest()[:32]
 
 
@@ -301,11 +306,9 @@ class PhotoCheck:
         (both with ImageNet classes; box and score stay). For the head's boxes on frames with a
         marker (``photo_check_head``)."""
         out = list(dets)
-        checked = [d for d in dets if d.category in IMAGENET_CLASSES]
-        by_index = self.best_sums(image_bgr, checked)
         where = [k for k, d in enumerate(dets) if d.category in IMAGENET_CLASSES]
-        best = {where[j]: sums for j, sums in by_index.items()}
-        for k, sums in best.items():
+        for j, sums in self.best_sums(image_bgr, [dets[k] for k in where]).items():
+            k = where[j]
             own = dets[k].category
             cat = max(sums, key=lambda c: sums[c])
             if (
