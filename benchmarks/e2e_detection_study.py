@@ -146,8 +146,8 @@ def trials(study: Study, variant: dict, seeds: list[int], sizing: dict | None = 
 
     zoom = [0, 0]  # detections with a marker that ran the head's zoom passes, of all such
 
-    def recording(img, marker_corners_px=None):
-        dets = inner(img, marker_corners_px=marker_corners_px)
+    def recording(img, marker_corners_px=None, **kw):  # kw: the pipeline's target_rank
+        dets = inner(img, marker_corners_px=marker_corners_px, **kw)
         last["dets"] = [_fmt(d) for d in dets]
         if marker_corners_px is not None:
             zoom[0] += bool(getattr(pipe.detector, "zoom_ran", True))

@@ -219,6 +219,12 @@ class DetectorConfig(_Cfg):
     # 3-6, both FPV sets) no target and no R_s changed; real scenes with a marker beside each
     # object: the target right 21 -> 23 of 29 (docs/detectors.md)
     photo_check_head: bool = True
+    # which head boxes the check classifies when the caller hands the detector its target rule
+    # (the pipeline does, for Eq. 4-5's own selectors): "target" only those that can be the grasp
+    # target (the target is the one "all" gives; the boxes skipped keep the head's category and
+    # say "+unchecked" in their source: detect/target_check.py), "all" every head box. Without a
+    # target rule (Detector.detect alone) every head box is checked
+    photo_check_head_scope: Literal["all", "target"] = "target"
     # "ssd+learned-fpv" with a marker: the zoom passes run only when the head's ROI pass has a
     # detection of learned_zoom_categories scored this much or more (the ROI pass keeps its
     # detections down to this score for the check), or when no other pass keeps a detection (the

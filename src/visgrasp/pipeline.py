@@ -20,7 +20,7 @@ from .detect.marker import MarkerDetector, locate_marker
 from .detect.multipass import detect_with_marker, wrap_for_config
 from .detect.occlusion import assess_occlusion, occlusion_warning, plan_for_upper_bound, widen_size
 from .detect.sizing import ArucoSizer, segment_target, size_warnings
-from .detect.target import TargetSelector, drop_marker_only
+from .detect.target import TargetSelector, drop_marker_only, target_rank
 from .errors import (
     ConfigError,
     ImuError,
@@ -334,11 +334,22 @@ class Pipeline:
 
     def _detect_stage(self, run: _Run) -> list[Detection]:
         marker = run.state["marker"]
+        rank = self._target_rank(marker)
         with self._lock:  # cv2.dnn nets are not re-entrant
-            dets = detect_with_marker(self.detector, run.frame()[0], marker.corners_px)
+            dets = detect_with_marker(self.detector, run.frame()[0], marker.corners_px, rank)
         dets = drop_marker_only(dets, marker, self.config.aruco)
         run.state["detections"] = dets
         return dets
+
+    def _target_rank(self, marker: MarkerPose):
+        """The target stage's rule as a rank of detections, for a detector that spares work on
+        boxes that cannot be the target; None (no sparing) unless the selector is Eq. 4-5's own
+        (`TargetSelector` or `ArucoSizer`, select_target not overridden)."""
+        sel = self.target_selector
+        rule = getattr(type(sel), "select_target", None)
+        if rule not in (TargetSelector.select_target, ArucoSizer.select_target):
+            return None
+        return target_rank(marker, sel.config, self.config.aruco)
 
     def _target_stage(self, run: _Run) -> TargetSelection:
         dets, marker = run.state["detections"], run.state["marker"]

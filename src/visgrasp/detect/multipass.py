@@ -8,7 +8,7 @@ import copy
 import inspect
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import TYPE_CHECKING, Protocol, cast
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
 
@@ -100,11 +100,17 @@ class _UsesMarker(Protocol):
 
 
 def detect_with_marker(
-    detector: Detector, image_bgr: np.ndarray, marker_corners_px
+    detector: Detector, image_bgr: np.ndarray, marker_corners_px, target_rank=None
 ) -> list[Detection]:
-    """Run `detector` on the frame, handing it the marker's corners when it can use them."""
+    """Run `detector` on the frame, handing it the marker's corners when it can use them, and
+    ``target_rank`` (the target rule's rank of detections) when it takes one
+    (``takes_target_rank``)."""
     if getattr(detector, "uses_marker", False):
         aware = cast(_UsesMarker, detector)
+        if target_rank is not None and getattr(detector, "takes_target_rank", False):
+            return cast(Any, detector).detect(
+                image_bgr, marker_corners_px=marker_corners_px, target_rank=target_rank
+            )
         return aware.detect(image_bgr, marker_corners_px=marker_corners_px)
     return detector.detect(image_bgr)
 
@@ -130,6 +136,7 @@ class MarkerGatedUnion:
     """
 
     uses_marker = True
+    takes_target_rank = True  # detect_with_marker hands it the caller's target rule
 
     def __init__(self, ssd, learned, cfg: DetectorConfig | None = None):
         self.config = cfg or DetectorConfig()
@@ -192,8 +199,16 @@ class MarkerGatedUnion:
             )
             self.ssd_weak = MultiPassDetector(_with_config(ssd, weak_cfg), weak_cfg)
         self.zoom_ran = False  # whether the last call ran the zoom passes (learned_zoom_gate)
+        self.last_checked = 0  # how many head boxes the last call's photo check classified
 
-    def detect(self, image_bgr: np.ndarray, marker_corners_px=None) -> list[Detection]:
+    def detect(
+        self, image_bgr: np.ndarray, marker_corners_px=None, target_rank=None
+    ) -> list[Detection]:
+        """The union's detections. ``target_rank`` (the caller's target rule as a rank per
+        detection, smaller first: `detect.target.target_rank`) limits the photo check of the
+        head's boxes, under ``photo_check_head_scope`` "target", to those that can be the target;
+        the boxes it skips say UNCHECKED in their source (detect/target_check.py)."""
+        self.last_checked = 0
         if marker_corners_px is None:
             alone = self.ssd.detect(image_bgr, marker_corners_px=None)
             self.last_passes = list(self.ssd.last_passes)
@@ -298,13 +313,41 @@ class MarkerGatedUnion:
         # boxes are a little tight on real objects, and GrabCut sizing needs the whole object
         head = [h for h in head if not any(_same_object(h, d, self.config.nms_iou) for d in dets)]
         if self.config.photo_check_head and self.photo_check is not None and head:
+            if target_rank is not None and self.config.photo_check_head_scope == "target":
+                return self._check_for_target(image_bgr, dets, head, target_rank)
+            from .photo_check import IMAGENET_CLASSES
+
+            self.last_checked = sum(h.category in IMAGENET_CLASSES for h in head)
             head = self.photo_check.relabel(image_bgr, head)
             self.last_passes.append("photo-check:head")
+        return self._finish(dets, head)
+
+    def _finish(self, dets: list[Detection], head: list[Detection]) -> list[Detection]:
+        """The SSD's and the head's detections pooled (class-aware NMS), then the union's rules
+        that drop a box for another one it overlaps."""
         out = merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
         if self.config.cross_class_iou is not None:
             out = cross_class_suppress(out, self.config.cross_class_iou)
         if self.config.cutlery_in_cup_share is not None:
             out = drop_cup_handles(out, self.config.cutlery_in_cup_share)
+        return out
+
+    def _check_for_target(self, image_bgr, dets, head, target_rank) -> list[Detection]:
+        """The photo check on the head boxes that can decide the target (detect/target_check.py)."""
+        from .photo_check import PhotoCheck
+        from .target_check import check_for_target
+
+        check = cast(PhotoCheck, self.photo_check)  # detect calls this only when there is one
+        out, self.last_checked = check_for_target(
+            image_bgr,
+            dets,
+            head,
+            check.relabel,
+            self._finish,
+            target_rank,
+            self.config.max_detections,
+        )
+        self.last_passes.append(f"photo-check:head:target ({self.last_checked})")
         return out
 
     def _cut_boxes(self, kept: list[Detection], marker_corners_px=None) -> list[Detection]:

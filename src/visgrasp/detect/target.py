@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -83,6 +84,27 @@ def select_target(
         w1=cfg.w1,
         handedness=cfg.handedness,
     )
+
+
+def target_rank(
+    marker: MarkerPose, config: ArucoConfig | None = None, drop_config: ArucoConfig | None = None
+) -> Callable[[list[Detection]], Sequence[float]]:
+    """The order in which `select_target` (with ``config``) after `drop_marker_only` (with
+    ``drop_config``, default ``config``) prefers detections, as a rank per detection (smaller
+    first): Eq. 4's distance, inf for a box `drop_marker_only` drops. A detector that takes it
+    (``takes_target_rank``) may skip work on boxes that cannot be the target
+    (detect/target_check.py)."""
+    cfg = config or ArucoConfig()
+    max_sides = (drop_config or cfg).marker_only_max_sides
+
+    def rank(detections: list[Detection]) -> list[float]:
+        dists = selection_distances(detections, marker, cfg)
+        return [
+            math.inf if max_sides is not None and covers_marker_only(d, marker, max_sides) else r
+            for d, r in zip(detections, dists)
+        ]
+
+    return rank
 
 
 class TargetSelector:
