@@ -1,5 +1,5 @@
-"""An exact saving in the photo check's detector, against the way it was: prints only, never
-writes docs/benchmarks.md (docs/detectors.md has the figures).
+"""Two exact savings in the photo check's detector, each against the way it was: prints only,
+never writes docs/benchmarks.md (docs/detectors.md has the figures).
 
 With a marker, the check of the head's boxes on every head-only box against only where it can
 change the target (``detector.photo_check_head_scope`` "all" / "target", detect/target_check.py):
@@ -15,9 +15,16 @@ change the target (``detector.photo_check_head_scope`` "all" / "target", detect/
            SSD and head forwards; the photo check's forwards are not memoized): the targets
            (category, score, box, source) of both, the detection lists, detect CPU ms
 
+Without a marker, the SSD's own passes run, or taken from the weak passes' detections
+(MarkerGatedUnion.derive_alone False / True, the factory's detector for DetectorConfig()):
+  photos   the labelled TrashNet photos and the 9 real scenes (shared data), and coffee.png:
+           whether the detections are identical, TrashNet true category found, real-scene
+           objects found, detect CPU ms; interleaved per photo, alternating which runs first
+
 Run: nice -n 10 env PYTHONPATH=src .venv/bin/python benchmarks/photo_check_cost.py frames
      nice -n 10 env PYTHONPATH=src .venv/bin/python benchmarks/photo_check_cost.py replay \
          --seed 3 4 5 6 --cache DIR
+     nice -n 10 env PYTHONPATH=src .venv/bin/python benchmarks/photo_check_cost.py photos
 """
 
 from __future__ import annotations
@@ -28,6 +35,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -226,9 +235,61 @@ def replay(args) -> None:
         )
 
 
+def photos(args) -> None:
+    import cv2
+    import detection as B
+
+    from visgrasp.config import DetectorConfig
+    from visgrasp.detect.detector import build_detector
+
+    det = build_detector(DetectorConfig())
+    if not getattr(det, "derive_alone", False):
+        print("the default detector does not take its SSD passes from the weak ones")
+        return
+    data = B.shared_data(args.shared_data)
+    labels = json.loads(B.LABELS.read_text())
+    todo = [("coffee.png", None, None)]
+    if data is not None:
+        todo += [(p["file"], "photo", p) for p in labels["photos"]]
+        todo += [(f, "scene", objs) for f, objs in labels["scenes"].items()]
+    cpu: dict[bool, list[float]] = {True: [], False: []}
+    found = {True: [0, 0], False: [0, 0]}  # TrashNet true category found, scene objects found
+    n_photo = n_obj = same = 0
+    for k, (f, kind, lab) in enumerate(todo):
+        if kind is None:
+            from skimage import data as skd
+
+            img = np.ascontiguousarray(skd.coffee()[:, :, ::-1])
+        else:
+            img = cv2.imread(str(data / f))
+        got = {}
+        for derive in (True, False) if k % 2 else (False, True):
+            det.derive_alone = derive
+            c0 = time.process_time()
+            got[derive] = det.detect(img)
+            cpu[derive].append((time.process_time() - c0) * 1000.0)
+            cats = {d.category for d in got[derive]}
+            if kind == "photo" and lab["category"] != "can":
+                found[derive][0] += lab["category"] in cats
+            if kind == "scene":
+                found[derive][1] += sum(any(B._hits(q, o) for q in got[derive]) for o in lab)
+        n_photo += kind == "photo" and lab["category"] != "can"
+        n_obj += len(lab) if kind == "scene" else 0
+        same += got[True] == got[False]
+        if got[True] != got[False]:
+            print(f"  {f}: {got[False]} -> {got[True]}")
+    print(f"identical detections on {same}/{len(todo)} photos (coffee.png, TrashNet, scenes)")
+    for derive in (False, True):
+        name = "from the weak passes" if derive else "its own passes"
+        print(
+            f"the SSD {name}: TrashNet found {found[derive][0]}/{n_photo}, real-scene objects "
+            f"found {found[derive][1]}/{n_obj}, detect CPU ms {_summary(cpu[derive])}"
+        )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("frames", "replay"))
+    ap.add_argument("what", choices=("frames", "replay", "photos"))
     ap.add_argument("--reps", type=int, default=1, help="passes over the committed FPV set")
     ap.add_argument("--seed", type=int, nargs="+", default=[3, 4])
     ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "visgrasp-e2e-study"))
@@ -236,7 +297,7 @@ def main() -> int:
     args = ap.parse_args()
     if any(s < 3 for s in args.seed):
         ap.error("seeds 0-2 are the reported held-out trials: use validation seeds (3 and up)")
-    {"frames": frames, "replay": replay}[args.what](args)
+    {"frames": frames, "replay": replay, "photos": photos}[args.what](args)
     return 0
 
 

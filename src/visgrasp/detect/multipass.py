@@ -45,6 +45,7 @@ class MultiPassDetector:
         ] = []  # names of the passes the last call ran, for benchmarks and tests
         # boxes (above threshold) the last call dropped because an ROI cut them, in frame pixels
         self.last_cut_boxes: list[Detection] = []
+        self.last_pass_dets: list[list[Detection]] = []
 
     @property
     def last_cut(self) -> int:
@@ -86,6 +87,7 @@ class MultiPassDetector:
                 self.last_cut_boxes += self._kept([f for f, c in zip(whole, cut) if c])
                 passes.append([f for f, c in zip(whole, cut) if not c])
                 self.last_passes.append(f"roi@{angle}")
+        self.last_pass_dets = passes  # each pass's detections in frame pixels, before _kept
         return merge_detections([self._kept(p) for p in passes], cfg.nms_iou, cfg.max_detections)
 
     def _kept(self, dets: list[Detection]) -> list[Detection]:
@@ -199,6 +201,11 @@ class MarkerGatedUnion:
             )
             self.ssd_weak = MultiPassDetector(_with_config(ssd, weak_cfg), weak_cfg)
         self.zoom_ran = False  # whether the last call ran the zoom passes (learned_zoom_gate)
+        # photos without a marker: the SSD's own passes taken from the weak passes' detections
+        # (_alone_from_weak) when its network runs them with the same settings but thresholds
+        self.derive_alone = self.ssd_weak is not None and _same_but_thresholds(
+            getattr(ssd, "config", None), self.ssd_weak.base
+        )
         self.last_checked = 0  # how many head boxes the last call's photo check classified
 
     def detect(
@@ -210,11 +217,17 @@ class MarkerGatedUnion:
         the boxes it skips say UNCHECKED in their source (detect/target_check.py)."""
         self.last_checked = 0
         if marker_corners_px is None:
-            alone = self.ssd.detect(image_bgr, marker_corners_px=None)
-            self.last_passes = list(self.ssd.last_passes)
             if self.ssd_weak is None or self.photo_check is None:
+                alone = self.ssd.detect(image_bgr, marker_corners_px=None)
+                self.last_passes = list(self.ssd.last_passes)
                 return alone
             weak = self.ssd_weak.detect(image_bgr, marker_corners_px=None)
+            derived = self._alone_from_weak() if self.derive_alone else None
+            if derived is None:
+                alone = self.ssd.detect(image_bgr, marker_corners_px=None)
+                self.last_passes = list(self.ssd.last_passes)
+            else:
+                alone, self.last_passes = derived
             self.last_passes += [f"weak:{p}" for p in self.ssd_weak.last_passes] + ["photo-check"]
             added = self.photo_check.confirm(image_bgr, weak, alone)
             if not added:
@@ -349,6 +362,34 @@ class MarkerGatedUnion:
         )
         self.last_passes.append(f"photo-check:head:target ({self.last_checked})")
         return out
+
+    def _alone_from_weak(self) -> tuple[list[Detection], list[str]] | None:
+        """What ``self.ssd.detect`` gives on the frame the weak passes just ran on, and its pass
+        names, from their detections; None when it cannot be told exactly.
+
+        Both run the same network on the same inputs (the frame and its quarter turns; without
+        a marker no ROI), and their configs differ only in thresholds. The SSD's greedy NMS and
+        its DetectionOutput layer suppress a candidate only for a higher-scored one, so its
+        boxes above the SSD's own thresholds (none under the weak ones: `_same_but_thresholds`)
+        are the weak pass's boxes above them, unless the weak pass was cut at
+        ``max_detections`` (a per-category threshold then makes the cut differ): then None, and
+        the caller runs the SSD."""
+        ssd_cfg: DetectorConfig = getattr(self.ssd.base, "config")  # noqa: B009 - a Detector
+        cfg = self.ssd.config
+        weak = self.ssd_weak.last_pass_dets if self.ssd_weak is not None else []
+        if any(len(p) >= ssd_cfg.max_detections for p in weak):
+            return None
+        passes: list[list[Detection]] = []
+        names: list[str] = []
+        for k, angle in enumerate((0, *cfg.tta_rotations_deg)):
+            if angle and cfg.tta_when == "empty" and any(self.ssd._kept(q) for q in passes):
+                break
+            if k >= len(weak):
+                return None  # the weak passes ran fewer turns than the SSD would
+            passes.append([d for d in weak[k] if d.score >= ssd_cfg.threshold_for(d.category)])
+            names.append(f"full@{angle}")
+        kept = [self.ssd._kept(p) for p in passes]
+        return merge_detections(kept, cfg.nms_iou, cfg.max_detections), names
 
     def _cut_boxes(self, kept: list[Detection], marker_corners_px=None) -> list[Detection]:
         """The boxes the passes' ROIs cut (at their passes' thresholds); with the marker's
@@ -532,6 +573,26 @@ def _with_config(base, cfg: DetectorConfig):
     twin = copy.copy(base)
     twin.config = cfg
     return twin
+
+
+def _same_but_thresholds(cfg: DetectorConfig | None, twin) -> bool:
+    """Whether ``twin`` (the weak passes' SSD) is the SSD with ``cfg`` save its thresholds (and
+    the pass fields, which a base detector does not read), none of them above ``cfg``'s: then
+    every box the SSD keeps is among the twin's."""
+    other = getattr(twin, "config", None)
+    if cfg is None or other is None:
+        return False
+    if any(other.threshold_for(c) > cfg.threshold_for(c) for c in cfg.categories):
+        return False
+    skip = {
+        "score_threshold",
+        "learned_threshold",
+        "class_thresholds",
+        "learned_class_thresholds",
+        "roi",
+        "tta_when",
+    }
+    return cfg.model_dump(exclude=skip) == other.model_dump(exclude=skip)
 
 
 def head_floor(cfg: DetectorConfig) -> float | None:
