@@ -241,6 +241,19 @@ def test_union_checks_for_the_target_only_when_handed_the_rule():
     }
 
 
+def test_a_subclass_whose_detect_takes_no_rule_is_called_without_it():
+    from visgrasp.detect.multipass import MarkerGatedUnion, detect_with_marker
+
+    class Old(MarkerGatedUnion):
+        def detect(self, image_bgr, marker_corners_px=None):
+            return super().detect(image_bgr, marker_corners_px=marker_corners_px)
+
+    cfg = DetectorConfig(learned_zoom_passes=[], tta_rotations_deg=[])
+    old = Old(_Fixed([]), _Fixed([]), cfg)
+    m = _marker()
+    assert detect_with_marker(old, IMG, m.corners_px, target_rank(m)) == []
+
+
 def test_pipeline_hands_the_rule_only_for_eq4_selectors():
     from visgrasp.detect.target import TargetSelector
     from visgrasp.pipeline import Pipeline

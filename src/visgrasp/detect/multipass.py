@@ -109,7 +109,11 @@ def detect_with_marker(
     (``takes_target_rank``)."""
     if getattr(detector, "uses_marker", False):
         aware = cast(_UsesMarker, detector)
-        if target_rank is not None and getattr(detector, "takes_target_rank", False):
+        if (
+            target_rank is not None
+            and getattr(detector, "takes_target_rank", False)
+            and _takes_keyword(detector.detect, "target_rank")
+        ):
             return cast(Any, detector).detect(
                 image_bgr, marker_corners_px=marker_corners_px, target_rank=target_rank
             )
@@ -497,11 +501,16 @@ def cross_class_suppress(dets: list[Detection], min_iou: float) -> list[Detectio
 
 def _takes_long_px(head) -> bool:
     """Whether ``head.detect`` accepts the ``long_px`` keyword (LearnedFpvDetector's does)."""
+    return _takes_keyword(getattr(head, "detect", None), "long_px")
+
+
+def _takes_keyword(fn, name: str) -> bool:
+    """Whether the callable ``fn`` accepts the keyword argument ``name``."""
     try:
-        params = inspect.signature(head.detect).parameters
+        params = inspect.signature(fn).parameters
     except (AttributeError, TypeError, ValueError):
         return False
-    return "long_px" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
+    return name in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
 
 
 class HeadAtScale:
