@@ -199,6 +199,16 @@ class DetectorConfig(_Cfg):
     # the zoom passes' detections of every category that pass the head's thresholds (not only
     # learned_zoom_categories); e2e validation trials: a cell phone only the zoom pass saw
     learned_fallback_zoom_all: bool = True
+    # "ssd+learned-fpv" with a marker: a spoon or fork (learned_zoom_categories) of the head's
+    # ROI pass scored this much or more but under its threshold, whose centre is nearer the
+    # marker's than that of every detection kept and which overlaps none of them, is added (the
+    # highest-scored such box): the user reaches for the object next to the glove, and the head
+    # scores thin cutlery low. The ROI pass keeps boxes down to learned_fallback_threshold
+    # (learned_zoom_gate when that is lower and zoom passes are on): the rule sees none under
+    # that. None: off. 0.1: e2e validation seeds 3-8 vision_slip 344 -> 349 of 384, detection
+    # failures 13 -> 8 (0.2: 347, 10), oracle_slip and the detection benchmarks unchanged
+    # (docs/detectors.md, "Weak cutlery next to the glove")
+    learned_near_cutlery_floor: float | None = Field(0.1, ge=0.0, le=1.0)
     # under learned_policy "union", run the zoom passes in a worker thread beside the head's ROI
     # pass and the SSD (the same detections as in turn; docs/benchmarks.md, pipeline-latency)
     parallel_passes: bool = True

@@ -985,3 +985,62 @@ def test_the_zoom_gate_runs_the_zoom_pass_only_on_a_cutlery_peak_or_when_nothing
     assert ("fork", (55, 20, 65, 80)) in out
     with pytest.raises(ValueError):
         DetectorConfig(learned_zoom_gate=1.5)
+
+
+@pytest.mark.parametrize(
+    "box, score, added",
+    [
+        ((60, 50, 90, 60), 0.3, True),  # beside the marker, nearer than the cup: added
+        ((60, 50, 90, 60), 0.05, False),  # under the floor
+        ((0, 80, 10, 95), 0.3, False),  # farther from the marker than the cup
+        ((40, 20, 90, 60), 0.3, False),  # overlaps the kept cup (a part of it)
+    ],
+)
+def test_a_weak_spoon_nearer_the_marker_than_everything_kept_is_added(box, score, added):
+    from visgrasp.detect.multipass import add_nearer_weak
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # centre (95, 45)
+    cup = Detection(category="cup", bbox_xyxy=(0, 5, 50, 30), score=0.9)  # centre 54 px away
+    spoon = Detection(category="spoon", bbox_xyxy=box, score=score, source="head")
+    out = add_nearer_weak([cup], [spoon], corners, 0.1)
+    if added:
+        assert out == [cup, spoon.model_copy(update={"source": "head+near"})]
+    else:
+        assert out == [cup]
+    # of several nearer ones, the highest-scored only
+    fork = spoon.model_copy(update={"category": "fork", "score": 0.35})
+    if added:
+        assert add_nearer_weak([cup], [spoon, fork], corners, 0.1) == [
+            cup,
+            fork.model_copy(update={"source": "head+near"}),
+        ]
+
+
+def test_the_union_adds_the_head_s_weak_spoon_beside_the_glove_by_default():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x0 = 45
+    img = np.zeros((100, 300, 3), np.uint8)
+    ssd = _Recorder([Detection(category="cup", bbox_xyxy=(5, 5, 25, 30), score=0.9)])
+    near = Detection(category="spoon", bbox_xyxy=(20, 55, 45, 65), score=0.3)  # under 0.4
+    far = Detection(category="fork", bbox_xyxy=(2, 80, 12, 95), score=0.35)  # none cut
+    cfg = DetectorConfig(
+        roi_marker_sides=10,
+        learned_roi_marker_sides=None,
+        learned_zoom_passes=[],
+        tta_rotations_deg=[],
+        photo_check_head=False,
+    )
+    assert cfg.learned_near_cutlery_floor == 0.1  # the default
+    out = MarkerGatedUnion(ssd, _Recorder([near, far]), cfg).detect(img, marker_corners_px=corners)
+    assert [(d.category, d.bbox_xyxy, d.score) for d in out] == [
+        ("cup", (50, 5, 70, 30), 0.9),  # centre 45 px from the marker's
+        ("spoon", (65, 55, 90, 65), 0.3),  # 23 px
+    ]
+    assert out[1].source.endswith("+near")
+    # only the farther fork: nothing added; the rule off: nothing added
+    out = MarkerGatedUnion(ssd, _Recorder([far]), cfg).detect(img, marker_corners_px=corners)
+    assert [d.category for d in out] == ["cup"]
+    off = cfg.model_copy(update={"learned_near_cutlery_floor": None})
+    out = MarkerGatedUnion(ssd, _Recorder([near]), off).detect(img, marker_corners_px=corners)
+    assert [d.category for d in out] == ["cup"]

@@ -303,6 +303,12 @@ class MarkerGatedUnion:
         out = merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
         if self.config.cross_class_iou is not None:
             out = cross_class_suppress(out, self.config.cross_class_iou)
+        if self.config.learned_near_cutlery_floor is not None:
+            # the ROI pass's boxes only: the zoom passes do not run on every frame (the gate)
+            weak = self._zoom_categories(roi_low)
+            out = add_nearer_weak(
+                out, weak, marker_corners_px, self.config.learned_near_cutlery_floor
+            )
         if self.config.cutlery_in_cup_share is not None:
             out = drop_cup_handles(out, self.config.cutlery_in_cup_share)
         return out
@@ -389,6 +395,29 @@ def drop_cup_handles(dets: list[Detection], share: float) -> list[Detection]:
             for c in cups
         )
     ]
+
+
+def add_nearer_weak(
+    dets: list[Detection], weak: list[Detection], marker_corners_px, floor: float
+) -> list[Detection]:
+    """``dets`` with the highest-scored box of ``weak`` scored ``floor`` or more whose centre is
+    nearer the marker's centre than that of every box of ``dets`` and which overlaps none of
+    them (its source gains "+near"); ``dets`` unchanged when there is none."""
+    mx, my = np.asarray(marker_corners_px, dtype=float).reshape(4, 2).mean(axis=0)
+
+    def dist(d: Detection) -> float:
+        return float(np.hypot(d.center[0] - mx, d.center[1] - my))
+
+    nearest = min((dist(d) for d in dets), default=float("inf"))
+    cand = [
+        w
+        for w in weak
+        if w.score >= floor and dist(w) < nearest and not any(_iou(w, d) > 0 for d in dets)
+    ]
+    if not cand:
+        return dets
+    best = max(cand, key=lambda w: w.score)
+    return [*dets, best.model_copy(update={"source": f"{best.source}+near"})]
 
 
 def _covering(dets: list[Detection], cut: list[Detection], share: float = 0.5) -> list[Detection]:
