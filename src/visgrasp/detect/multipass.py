@@ -331,13 +331,27 @@ class MarkerGatedUnion:
         head = [h for h in head if not any(_same_object(h, d, self.config.nms_iou) for d in dets)]
         if self.config.photo_check_head and self.photo_check is not None and head:
             if target_rank is not None and self.config.photo_check_head_scope == "target":
-                return self._check_for_target(image_bgr, dets, head, target_rank)
+                out = self._check_for_target(image_bgr, dets, head, target_rank)
+                return self._near_cutlery(out, roi_low, marker_corners_px)
             from .photo_check import IMAGENET_CLASSES
 
             self.last_checked = sum(h.category in IMAGENET_CLASSES for h in head)
             head = self.photo_check.relabel(image_bgr, head)
             self.last_passes.append("photo-check:head")
-        return self._finish(dets, head)
+        return self._near_cutlery(self._finish(dets, head), roi_low, marker_corners_px)
+
+    def _near_cutlery(
+        self, out: list[Detection], roi_low: list[Detection], marker_corners_px
+    ) -> list[Detection]:
+        """``learned_near_cutlery_floor``: a weak spoon or fork of the ROI pass next to the glove
+        added to the final detections (after the rules of `_finish`, so a cup's handle dropped
+        there does not count as a detection nearer the marker). It compares boxes far apart, so
+        it runs after the photo check, never inside it (detect/target_check.py's groups)."""
+        floor = self.config.learned_near_cutlery_floor
+        if floor is None:
+            return out
+        # the ROI pass's boxes only: the zoom passes do not run on every frame (the gate)
+        return add_nearer_weak(out, self._zoom_categories(roi_low), marker_corners_px, floor)
 
     def _finish(self, dets: list[Detection], head: list[Detection]) -> list[Detection]:
         """The SSD's and the head's detections pooled (class-aware NMS), then the union's rules
@@ -345,12 +359,6 @@ class MarkerGatedUnion:
         out = merge_detections([dets, head], self.config.nms_iou, self.config.max_detections)
         if self.config.cross_class_iou is not None:
             out = cross_class_suppress(out, self.config.cross_class_iou)
-        if self.config.learned_near_cutlery_floor is not None:
-            # the ROI pass's boxes only: the zoom passes do not run on every frame (the gate)
-            weak = self._zoom_categories(roi_low)
-            out = add_nearer_weak(
-                out, weak, marker_corners_px, self.config.learned_near_cutlery_floor
-            )
         if self.config.cutlery_in_cup_share is not None:
             out = drop_cup_handles(out, self.config.cutlery_in_cup_share)
         return out
