@@ -410,6 +410,17 @@ class SizingConfig(_Cfg):
     support_below_marker_cm: tuple[float, float] | None = (1.5, 5.0)
     support_other_below_marker_cm: tuple[float, float] | None = (0.0, 30.0)
     support_weight: float = Field(0.75, ge=0.0, le=1.0)
+    # Objects of a category have typical sizes (a mug ~8 cm across, a 500 mL bottle ~21 cm tall):
+    # "on" multiplies that depth posterior by a per-category log-normal over the object's own
+    # width and height (`detect.size_prior`; size_prior_file, None: the packaged
+    # visgrasp/data/size_prior.toml, a source per row), raised to size_prior_weight (0: none).
+    # A category without a row gets no prior. On: on validation it helps every exact family
+    # (most where the table is not where the glove rests) and the rendered set is not worse;
+    # weight 1 is the sources' spreads as written, sharper was worse on the rendered set
+    # (docs/decisions.md, "Size in the world", has the figures).
+    size_prior: Literal["on", "off"] = "on"
+    size_prior_file: str | None = None
+    size_prior_weight: float = Field(1.0, ge=0.0, le=10.0)
     # without an IMU the glasses' pitch is the config's, known to about this much (1 sigma, deg)
     no_imu_pitch_std_deg: float = Field(10.0, ge=0.0)
     # an upright fit that explains less of the mask than this is rejected (a lying bottle)

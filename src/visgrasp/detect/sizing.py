@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -16,6 +17,7 @@ from ..errors import ConfigError, MarkerError, SizingError
 from ..records import Detection, MarkerPose, ObjectSize, TargetSelection
 from . import target as _target
 from .marker import MarkerDetector
+from .size_prior import SizePrior, load_size_priors
 from .world_fit import (
     FLAT_THICKNESS_CM,
     HEIGHT_OVER_WIDTH,
@@ -60,21 +62,27 @@ def depth_from_support(
     bound_cm: float,
     support: SupportPrior | None,
     n: int = 401,
+    log_size_prior: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[float, float, str | None]:
     """The object's horizontal distance (cm), its 1-sigma and a note (or None), from the marker's
-    range ``d0_cm`` (the object within +-``bound_cm`` of it, uniform) and the support prior.
+    range ``d0_cm`` (the object within +-``bound_cm`` of it, uniform), the support prior and,
+    if given, the object's size prior.
 
     A silhouette fixes the object up to a scale about the camera: at distance d its lowest point
     is ``base_cm`` * d / d0 along world up (camera at 0), i.e. below(d) = marker_up - base * d / d0
     below the marker's centre, and nothing in the image says which d is right. The support prior
     is a density over that height: a mixture of the resting range (weight w) and the other range
     (1 - w), so the image says how far to trust the resting range only through how much of the
-    depth bound each range allows. The depth is the one that minimises the expected relative error
-    of the area (d^2) under that posterior, its 1-sigma the posterior's. Where the resting range
-    does not overlap the bound at all the result is that of the other range alone (with a note).
+    depth bound each range allows. ``log_size_prior`` (the log density, up to a constant, of the
+    sizes the fit implies at the scales d / d0, an array) multiplies that posterior: a depth that
+    makes a cup 16 cm wide loses weight. The depth is the one that minimises the expected relative
+    error of the area (d^2) under the posterior, its 1-sigma the posterior's (the size prior's
+    effect included). Where the resting range does not overlap the bound at all the result is
+    that of the other range alone (with a note).
     """
     lo, hi = d0_cm - bound_cm, d0_cm + bound_cm
-    if support is None or not base_cm < 0 or bound_cm <= 0:
+    cue = support is not None and base_cm < 0
+    if bound_cm <= 0 or (not cue and log_size_prior is None):
         return d0_cm, (hi - lo) / math.sqrt(12.0), None
     d = np.linspace(lo, hi, n)
     below = marker_up_cm - base_cm * d / d0_cm
@@ -86,19 +94,29 @@ def depth_from_support(
         inside = (below >= a) & (below <= b)
         return inside / max(b - a, 1e-6)
 
-    rest = density(support.resting)
-    p = support.weight * rest + (1.0 - support.weight) * density(support.other)
     note = None
-    s_lo, s_hi = support.resting
-    if not rest.any():
-        shift = 0.5 * (s_lo + s_hi) - float(np.interp(d0_cm, d, below))
-        note = (
-            f"the support plane ({s_lo:g}-{s_hi:g} cm below the marker) would put the object "
-            f"{shift / abs(base_cm / d0_cm):+.0f} cm off the marker's range, beyond the "
-            f"{bound_cm:g} cm bound: the support is ignored"
-        )
-    if not p.any():  # no support range is consistent with the bound: the bound alone
-        return d0_cm, (hi - lo) / math.sqrt(12.0), note
+    if cue:
+        assert support is not None
+        rest = density(support.resting)
+        p = support.weight * rest + (1.0 - support.weight) * density(support.other)
+        s_lo, s_hi = support.resting
+        if not rest.any():
+            shift = 0.5 * (s_lo + s_hi) - float(np.interp(d0_cm, d, below))
+            note = (
+                f"the support plane ({s_lo:g}-{s_hi:g} cm below the marker) would put the object "
+                f"{shift / abs(base_cm / d0_cm):+.0f} cm off the marker's range, beyond the "
+                f"{bound_cm:g} cm bound: the support is ignored"
+            )
+        if not p.any():  # no support range is consistent with the bound: the bound alone
+            if log_size_prior is None:
+                return d0_cm, (hi - lo) / math.sqrt(12.0), note
+            p = np.ones_like(d)
+    else:
+        p = np.ones_like(d)
+    if log_size_prior is not None:
+        lp = np.asarray(log_size_prior(d / d0_cm), float)
+        top = float(np.max(lp[p > 0]))
+        p = np.where(p > 0, p * np.exp(np.minimum(lp - top, 0.0)), 0.0)
     p = p / p.sum()
     # the d minimising the expected |area / true area - 1| = |d^2 / d_true^2 - 1|: the median of
     # the posterior weighted by 1 / d_true^2
@@ -265,6 +283,18 @@ class ArucoSizer(MarkerDetector):
     ) -> None:
         super().__init__(config, camera)
         self.sizing = sizing or SizingConfig()
+        # read at construction so that a bad file fails here, naming its row
+        self.size_priors = (
+            load_size_priors(self.sizing.size_prior_file)
+            if self.sizing.size_prior == "on"
+            else None
+        )
+
+    def size_prior_for(self, category: str) -> SizePrior | None:
+        """The category's own-size prior when ``sizing.size_prior`` is on (None: no row, or off)."""
+        if self.size_priors is None or self.sizing.size_prior_weight <= 0:
+            return None
+        return self.size_priors.get(category)
 
     # ------------------------------------------------------------------------------- target
     def selection_distances(self, detections: list[Detection], marker: MarkerPose) -> list[float]:
@@ -405,6 +435,7 @@ class ArucoSizer(MarkerDetector):
         cam = camera or self.camera
         sz = self.sizing
         shape = WORLD_SHAPES[category]
+        prior = self.size_prior_for(category)
         notes: list[str] = []
         prepared = prepare_mask(mask, cam)  # checked once; outline and signed distance are shared
         fits: dict[tuple, object] = {}
@@ -462,8 +493,20 @@ class ArucoSizer(MarkerDetector):
                 support = SupportPrior(
                     sz.support_below_marker_cm, sz.support_other_below_marker_cm, sz.support_weight
                 )
+            log_prior = None
+            if prior is not None and f0.model == shape:  # a fallback's w x h mean other things
+                w0, h0, k = f0.width_cm, f0.height_cm, sz.size_prior_weight
+
+                def log_prior(scale: np.ndarray) -> np.ndarray:
+                    return k * prior.log_density(scale, w0, h0)
+
             d, sd, note = depth_from_support(
-                d0, f0.base_height_cm, float(t_v @ up_v), sz.object_depth_bound_cm, support
+                d0,
+                f0.base_height_cm,
+                float(t_v @ up_v),
+                sz.object_depth_bound_cm,
+                support,
+                log_size_prior=log_prior,
             )
             return f0.scaled(d / d0), sd, note
 
