@@ -10,8 +10,9 @@ sight), glasses pitched 15-50 deg, the marker upright or turned to the glasses (
 corners projected with 0.2 px noise and the glove IMU exact (`visgrasp.sim.geometry.imu_for_marker`).
 Variants "table free": the table anywhere 0-15 cm (or 0-30 cm) below the marker, which breaks the
 glove-resting assumption (`sizing.support_below_marker_cm` = 1.5-5 cm); each family is sized
-with the support cue weighed (the default), with the resting range taken as certain (as before)
-and with no support cue, on the same scenes. Each exact row also gives
+with the support cue weighed (the default, with the size prior `sizing.size_prior`), the same
+without the size prior, with the resting range taken as certain (as before) and with no support
+cue, on the same scenes. Each exact row also gives
 the MAPE with every size rescaled to the object's true depth (shape error alone), and the cost of
 `measure_world` per mask. A second rendered set holds bowls only (the category whose foot the
 view hides).
@@ -288,6 +289,7 @@ def main() -> int:
             table,
             {
                 "support cue weighed (default)": SizingConfig(),
+                "support cue weighed, size prior off": SizingConfig(size_prior="off"),
                 "resting range only (as before)": resting_only,
                 "support cue off": cue_off,
             },
