@@ -368,7 +368,13 @@ def main() -> int:
         'expected area error is taken (`detect.sizing.depth_from_support`). "Resting range only" '
         "is the cue as it was: the resting range taken as certain wherever it overlaps the bound. "
         "The weight and the other range were chosen on seed 6000 of the three families, not on "
-        'these scenes. "At the true depth" rescales each size to the object\'s '
+        "these scenes. The size prior (`sizing.size_prior`, on by default; visgrasp/data/"
+        "size_prior.toml: per category a log-normal over the object's own width and height, "
+        "written from the paper's Table 3 and everyday dimensions with a source per row) "
+        "multiplies that posterior, so a depth that makes the object an unusual size for its "
+        'category loses weight; "size prior off" is the cue alone, and the other rows have the '
+        "prior on (its weight, 1, was chosen on seed 6000: docs/decisions.md). "
+        '"At the true depth" rescales each size to the object\'s '
         "true distance: what is left is the fit's own error (shape, world up, a bowl's hidden "
         "foot). A silhouette with a known world up fixes the object only up to a scale about the "
         "camera (every image cue, the rim ellipse's eccentricity and the base's contact with a "
