@@ -94,6 +94,21 @@ class HardwareError(VisgraspError):
     """A hardware backend failed; the backend is in its safe state when this is raised."""
 
 
+def read_toml(path, what: str) -> dict:
+    """The table in the TOML file at ``path``; a missing file or one that does not parse raises
+    ConfigError naming ``what`` (e.g. "glove") and the path."""
+    import tomllib
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{what} file not found: {p}")
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot parse {what} file {p}: {exc}") from None
+
+
 def require(package: str, extra: str, purpose: str = ""):
     """Import an optional dependency or raise MissingDependencyError naming the extra.
 

@@ -14,7 +14,7 @@ from importlib.resources import files
 from pathlib import Path
 from statistics import NormalDist
 
-from .errors import ConfigError
+from .errors import ConfigError, read_toml
 
 _STD_NORMAL = NormalDist()
 
@@ -97,14 +97,7 @@ class FragilityTable:
 
     @classmethod
     def load(cls, path: str | Path) -> FragilityTable:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"fragility file not found: {p}")
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"cannot parse fragility file {p}: {exc}") from None
-        return cls.from_dict(data, origin=str(p))
+        return cls.from_dict(read_toml(path, "fragility"), origin=str(Path(path)))
 
 
 @lru_cache(maxsize=1)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import ConfigError, from_validation
+from .errors import ConfigError, from_validation, read_toml
 from .vocabulary import FINGERS, GraspType
 
 _DEFAULT_FILE = "glove.toml"
@@ -100,14 +100,7 @@ class GloveModel(_Strict):
     @classmethod
     def load(cls, path: str | Path) -> GloveModel:
         """Read a glove description from TOML; errors name the file and the field."""
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"glove file not found: {p}")
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"cannot parse glove file {p}: {exc}") from None
-        return cls.from_dict(data, origin=str(p))
+        return cls.from_dict(read_toml(path, "glove"), origin=str(Path(path)))
 
     @classmethod
     def from_dict(cls, data: dict, origin: str = "glove") -> GloveModel:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, read_toml
 
 _FIELDS = {"width_cm", "width_log_sigma", "height_cm", "height_log_sigma", "source"}
 # the spread below which a row is refused: a prior that tight would swamp the image's cues
@@ -100,14 +100,7 @@ class SizePriorTable:
 
     @classmethod
     def load(cls, path: str | Path) -> SizePriorTable:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"size prior file not found: {p}")
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"cannot parse size prior file {p}: {exc}") from None
-        return cls.from_dict(data, origin=str(p))
+        return cls.from_dict(read_toml(path, "size prior"), origin=str(Path(path)))
 
 
 @lru_cache(maxsize=8)
