@@ -102,3 +102,52 @@ def upright_scene(
     e2 = np.cross(up, e1)
     base = e1 * d_m + e2 * lateral_cm + up * (marker @ up - 4.0)
     return up, marker, base
+
+
+def marker_record(cam, rvec, tvec, tilt_deg: float = 20.0, **kw):
+    """A MarkerPose of a 2 cm marker at the pose (rvec, tvec cm) as ``cam`` sees it, exact corners."""
+    from visgrasp.records import MarkerPose
+
+    R = cv2.Rodrigues(np.asarray(rvec, float))[0]
+    c = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + np.asarray(tvec)
+    px = cam.project(c)
+    return MarkerPose(
+        marker_id=0,
+        dictionary="DICT_4X4_50",
+        side_cm=2.0,
+        corners_px=[tuple(p) for p in px],
+        center_px=tuple(px.mean(0)),
+        rvec=tuple(map(float, rvec)),
+        tvec_cm=tuple(map(float, tvec)),
+        reprojection_error_px=0.0,
+        tilt_deg=tilt_deg,
+        **kw,
+    )
+
+
+def square_marker(
+    cx: float,
+    cy: float,
+    half_side_px: float,
+    *,
+    rvec=(0.0, 0.0, 0.0),
+    z_cm=30.0,
+    reprojection_error_px=0.0,
+):
+    """A MarkerPose of a 2 cm marker drawn as an axis-aligned square centred at (cx, cy) px, for
+    tests of the image-plane rules (target choice); its pose fields are placeholders."""
+    from visgrasp.records import MarkerPose
+
+    h = half_side_px
+    corners = ((cx - h, cy - h), (cx + h, cy - h), (cx + h, cy + h), (cx - h, cy + h))
+    return MarkerPose(
+        marker_id=0,
+        dictionary="DICT_4X4_50",
+        side_cm=2.0,
+        corners_px=corners,
+        center_px=(cx, cy),
+        rvec=tuple(rvec),
+        tvec_cm=(0.0, 0.0, z_cm),
+        reprojection_error_px=reprojection_error_px,
+        tilt_deg=0.0,
+    )

@@ -21,7 +21,7 @@ from visgrasp.errors import ConfigError
 from visgrasp.records import MarkerPose
 from visgrasp.sim.geometry import lathe_silhouette
 
-from helpers import upright_scene
+from helpers import marker_record, upright_scene
 
 CAM = Camera.paper_default()
 DEFAULT_WEIGHT = SizingConfig().size_prior_weight
@@ -110,21 +110,8 @@ def _marker(tvec, up) -> MarkerPose:
     z = -fwd / np.linalg.norm(fwd)
     x = np.cross(up, z)
     rvec = cv2.Rodrigues(np.column_stack([x, np.cross(z, x), z]))[0].ravel()
-    R = cv2.Rodrigues(rvec)[0]
-    c = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + np.asarray(tvec)
-    px = CAM.project(c)
-    return MarkerPose(
-        marker_id=0,
-        dictionary="DICT_4X4_50",
-        side_cm=2.0,
-        corners_px=[tuple(p) for p in px],
-        center_px=tuple(px.mean(0)),
-        rvec=tuple(map(float, rvec)),
-        tvec_cm=tuple(map(float, tvec)),
-        reprojection_error_px=0.0,
-        tilt_deg=40.0,
-        world_up_cam=tuple(map(float, up)),
-        world_up_source="imu",
+    return marker_record(
+        CAM, rvec, tvec, 40.0, world_up_cam=tuple(map(float, up)), world_up_source="imu"
     )
 
 

@@ -15,22 +15,14 @@ from visgrasp.detect.target import (
 from visgrasp.errors import NoTargetError
 from visgrasp.records import Detection, MarkerPose
 
+from helpers import square_marker
+
 SIDE_PX = 40.0
 
 
 def _marker(cx: float = 600.0, cy: float = 400.0) -> MarkerPose:
-    h = SIDE_PX / 2
-    corners = ((cx - h, cy - h), (cx + h, cy - h), (cx + h, cy + h), (cx - h, cy + h))
-    return MarkerPose(
-        marker_id=0,
-        dictionary="DICT_4X4_50",
-        side_cm=2.0,
-        corners_px=corners,
-        center_px=(cx, cy),
-        rvec=(3.14159, 0.0, 0.0),
-        tvec_cm=(0.0, 0.0, 40.0),
-        reprojection_error_px=0.1,
-        tilt_deg=0.0,
+    return square_marker(
+        cx, cy, SIDE_PX / 2, rvec=(3.14159, 0.0, 0.0), z_cm=40.0, reprojection_error_px=0.1
     )
 
 

@@ -12,7 +12,9 @@ from visgrasp.detect.photo_check import IMAGENET_CLASSES
 from visgrasp.detect.target import drop_marker_only, select_target, target_rank
 from visgrasp.detect.target_check import UNCHECKED, check_for_target, overlap_groups
 from visgrasp.errors import NoTargetError
-from visgrasp.records import Detection, MarkerPose
+from visgrasp.records import Detection
+
+from helpers import square_marker
 
 IMG = np.zeros((480, 640, 3), np.uint8)
 CATS = ["cup", "bowl", "bottle", "spoon", "sports ball", "fork"]  # fork: no ImageNet class
@@ -23,18 +25,7 @@ def _det(cat, box, score=0.8, source="head"):
 
 
 def _marker(cx=320.0, cy=240.0, s=8.0):
-    corners = ((cx - s, cy - s), (cx + s, cy - s), (cx + s, cy + s), (cx - s, cy + s))
-    return MarkerPose(
-        marker_id=0,
-        dictionary="DICT_4X4_50",
-        side_cm=2.0,
-        corners_px=corners,
-        center_px=(cx, cy),
-        rvec=(0.0, 0.0, 0.0),
-        tvec_cm=(0.0, 0.0, 30.0),
-        reprojection_error_px=0.0,
-        tilt_deg=0.0,
-    )
+    return square_marker(cx, cy, s)
 
 
 class _Relabel:

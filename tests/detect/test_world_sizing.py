@@ -26,7 +26,7 @@ from visgrasp.sim.geometry import (
     sphere_silhouette,
 )
 
-from helpers import upright_scene
+from helpers import marker_record, upright_scene
 
 CAM = Camera.paper_default()
 
@@ -98,21 +98,7 @@ def test_the_depth_scales_the_size_and_the_uncertainty_covers_the_bound():
 
 
 def _marker_record(rvec, tvec, **kw) -> MarkerPose:
-    R = cv2.Rodrigues(np.asarray(rvec, float))[0]
-    c = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + np.asarray(tvec)
-    px = CAM.project(c)
-    return MarkerPose(
-        marker_id=0,
-        dictionary="DICT_4X4_50",
-        side_cm=2.0,
-        corners_px=[tuple(p) for p in px],
-        center_px=tuple(px.mean(0)),
-        rvec=tuple(map(float, rvec)),
-        tvec_cm=tuple(map(float, tvec)),
-        reprojection_error_px=0.0,
-        tilt_deg=20.0,
-        **kw,
-    )
+    return marker_record(CAM, rvec, tvec, **kw)
 
 
 def _upright_marker(pitch: float, marker_cam: np.ndarray) -> np.ndarray:
