@@ -17,6 +17,7 @@ heads never share them. Use validation seeds (3 and up), never the reported seed
   detection VARIANT        benchmarks/detection.py --learned's figures for the ssd+learned-fpv row
                            alone (R_s on the committed and fresh FPV sets, real scenes with a
                            marker beside each object) and the target Eq. 4-5 picks there
+                           (--rank: the real scenes' detector gets the target rule's rank)
 
 Run: nice -n 10 env PYTHONPATH=src .venv/bin/python benchmarks/e2e_detection_study.py trials '{}'
      [--seed 3 4 5 6] [--cache DIR]
@@ -255,7 +256,10 @@ def detection(study: Study, variant: dict, args) -> None:
             x, y = o["point_xy"]
             mx, s = x + 50.0, 8.5
             corners = [(mx - s, y - s), (mx + s, y - s), (mx + s, y + s), (mx - s, y + s)]
-            dets = det.detect(img, marker_corners_px=corners)
+            if args.rank:  # the target rule's rank, as the pipeline hands it (Eq. 4-5 below)
+                dets = det.detect(img, marker_corners_px=corners, target_rank=_rank(corners))
+            else:
+                dets = det.detect(img, marker_corners_px=corners)
             n += 1
             found += any(B._hits(q, o) for q in dets)
             n_det += len(dets)
@@ -285,6 +289,28 @@ def detection(study: Study, variant: dict, args) -> None:
     study.save()
 
 
+def _rank(corners):
+    """`detect.target.target_rank` for a marker at ``corners`` with the default ArucoConfig
+    (w0 = w1 = 0.5, right hand, marker-only boxes of 2 sides), the rule the picks below apply."""
+    from visgrasp.detect.target import target_rank
+    from visgrasp.records import MarkerPose
+
+    c = np.asarray(corners, dtype=float)
+    cx, cy = c.mean(axis=0)
+    pose = MarkerPose(
+        marker_id=0,
+        dictionary="DICT_4X4_50",
+        side_cm=2.0,
+        corners_px=tuple(map(tuple, c)),
+        center_px=(float(cx), float(cy)),
+        rvec=(3.14159, 0.0, 0.0),
+        tvec_cm=(0.0, 0.0, 40.0),
+        reprojection_error_px=0.1,
+        tilt_deg=0.0,
+    )
+    return target_rank(pose)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", choices=("trials", "replay", "detection"))
@@ -292,6 +318,12 @@ def main() -> int:
     ap.add_argument("--seed", type=int, nargs="+", default=[3, 4, 5, 6])
     ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "visgrasp-e2e-study"))
     ap.add_argument("--shared-data", default=None)
+    ap.add_argument(
+        "--rank",
+        action="store_true",
+        help="detection: hand the detector the target rule's rank on the real scenes, as the "
+        "pipeline does (the FPV sets' R_s runs the pipeline, which always does)",
+    )
     ap.add_argument("--sizing", default="{}", help="SizingConfig fields as JSON (trials only)")
     args = ap.parse_args()
     if any(s in (0, 1, 2) for s in args.seed):

@@ -190,6 +190,14 @@ class DetectorConfig(_Cfg):
     # trials (seeds 3-6) one cup more found, nothing else changed; "always" one more, but more
     # unmatched boxes on real scenes with a marker (docs/detectors.md)
     learned_recover_cut: Literal["off", "nearer", "always"] = "nearer"
+    # what "nearer the marker" means in learned_recover_cut "nearer": "centre", the box centre's
+    # pixel distance to the marker's; "target", the target rule's own rank (Eq. 4-5's distance,
+    # inf for a marker-only box) when the caller hands it (MarkerGatedUnion.detect's
+    # target_rank; the pipeline does when its selector is Eq. 4-5's), the centres' otherwise.
+    # "target": e2e validation seeds 3-8 vision_slip 351 of 384 with learned_near_cutlery_by
+    # "target" (350 with "centre" here; +2 cut targets, -1 cup lost to its handle), oracle_slip
+    # and the detection benchmarks unchanged (docs/detectors.md, "The target rule's distance")
+    learned_recover_cut_by: Literal["centre", "target"] = "target"
     # "ssd+learned-fpv" with a marker: a spoon, fork or knife box with this share of its area
     # or more inside a higher-scored cup box, and whose top is not above the cup's, is the
     # cup's handle and is dropped (a spoon standing in a cup reaches above its rim). None: off.
@@ -209,6 +217,11 @@ class DetectorConfig(_Cfg):
     # failures 13 -> 8 (0.2: 347, 10), oracle_slip and the detection benchmarks unchanged
     # (docs/detectors.md, "Weak cutlery next to the glove")
     learned_near_cutlery_floor: float | None = Field(0.1, ge=0.0, le=1.0)
+    # what "nearer the marker" means in learned_near_cutlery_floor's rule: "centre" or "target"
+    # (as learned_recover_cut_by: the target rule's rank when the caller hands it). "target":
+    # e2e validation seeds 3-8 vision_slip 349 -> 350 of 384 (the recovery by centres), one
+    # wood spoon more and none lost; oracle_slip and the detection benchmarks unchanged
+    learned_near_cutlery_by: Literal["centre", "target"] = "target"
     # under learned_policy "union", run the zoom passes in a worker thread beside the head's ROI
     # pass and the SSD (the same detections as in turn; docs/benchmarks.md, pipeline-latency)
     parallel_passes: bool = True

@@ -1044,3 +1044,108 @@ def test_the_union_adds_the_head_s_weak_spoon_beside_the_glove_by_default():
     off = cfg.model_copy(update={"learned_near_cutlery_floor": None})
     out = MarkerGatedUnion(ssd, _Recorder([near]), off).detect(img, marker_corners_px=corners)
     assert [d.category for d in out] == ["cup"]
+
+
+def _pose(corners):
+    from visgrasp.records import MarkerPose
+
+    c = np.asarray(corners, dtype=float)
+    cx, cy = c.mean(axis=0)
+    return MarkerPose(
+        marker_id=0,
+        dictionary="DICT_4X4_50",
+        side_cm=2.0,
+        corners_px=tuple(map(tuple, c)),
+        center_px=(float(cx), float(cy)),
+        rvec=(3.14159, 0.0, 0.0),
+        tvec_cm=(0.0, 0.0, 40.0),
+        reprojection_error_px=0.1,
+        tilt_deg=0.0,
+    )
+
+
+def test_the_near_cutlery_rule_ranks_by_the_target_rule_when_it_is_handed():
+    from visgrasp.detect.multipass import add_nearer_weak
+    from visgrasp.detect.target import target_rank
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # centre (95, 45), right hand
+    rank = target_rank(_pose(corners))  # Eq. 4-5 at w0 = w1 = 0.5
+    cup = Detection(category="cup", bbox_xyxy=(45, 35, 65, 55), score=0.9)  # 40 px; Eq. 4: 20
+    # right of the marker (the thumb's side): 30 px but Eq. 4 45
+    right = Detection(category="spoon", bbox_xyxy=(115, 42, 135, 48), score=0.3)
+    # below and left: 42.4 px but Eq. 4 12.4
+    below = Detection(category="fork", bbox_xyxy=(55, 70, 75, 80), score=0.2)
+    assert [round(k, 1) for k in rank([cup, right, below])] == [20.0, 45.0, 12.4]
+    near = below.model_copy(update={"source": "detector+near"})
+    assert add_nearer_weak([cup], [right, below], corners, 0.1, rank) == [cup, near]
+    # without the rank: the centres' distance, which takes the spoon on the thumb's side
+    assert add_nearer_weak([cup], [right, below], corners, 0.1) == [
+        cup,
+        right.model_copy(update={"source": "detector+near"}),
+    ]
+    # a box the target rule drops (the marker itself, rank inf) is nearer than nothing
+    marker_box = Detection(category="cell phone", bbox_xyxy=(88, 38, 102, 52), score=0.9)
+    assert add_nearer_weak([marker_box, cup], [right, below], corners, 0.1) == [marker_box, cup]
+    assert add_nearer_weak([marker_box, cup], [right, below], corners, 0.1, rank) == [
+        marker_box,
+        cup,
+        near,
+    ]
+
+
+def test_the_union_s_nearness_rules_take_the_target_rank_only_when_asked():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+    from visgrasp.detect.target import target_rank
+
+    corners = [(90, 40), (100, 40), (100, 50), (90, 50)]  # 10 px marker: ROI x 45-145
+    rank = target_rank(_pose(corners))
+    img = np.zeros((100, 300, 3), np.uint8)
+    ssd = _Recorder([Detection(category="cup", bbox_xyxy=(5, 35, 25, 55), score=0.9)])
+    # frame (60, 70, 80, 80): 39.1 px from the marker, Eq. 4 11.5; the cup 35 px, Eq. 4 17.5
+    fork = Detection(category="fork", bbox_xyxy=(15, 70, 35, 80), score=0.3)
+    cfg = DetectorConfig(
+        roi_marker_sides=10,
+        learned_roi_marker_sides=None,
+        learned_zoom_passes=[],
+        tta_rotations_deg=[],
+        photo_check_head=False,
+    )
+    assert cfg.learned_near_cutlery_by == "target"  # the default
+
+    def cats(c, r):
+        det = MarkerGatedUnion(ssd, _Recorder([fork]), c)
+        return [d.category for d in det.detect(img, marker_corners_px=corners, target_rank=r)]
+
+    by_centre = cfg.model_copy(update={"learned_near_cutlery_by": "centre"})
+    assert cats(cfg, rank) == ["cup", "fork"]
+    assert cats(cfg, None) == ["cup"]  # no rank handed: the centres'
+    assert cats(by_centre, rank) == ["cup"]
+
+
+def test_the_cut_recovery_ranks_by_the_target_rule_when_asked():
+    from visgrasp.detect.multipass import MarkerGatedUnion
+    from visgrasp.detect.target import target_rank
+
+    corners = [(190, 40), (200, 40), (200, 50), (190, 50)]  # 10 px marker: ROI x 145-245
+    rank = target_rank(_pose(corners))
+    img = np.zeros((100, 300, 3), np.uint8)
+    cfg = DetectorConfig(
+        roi_marker_sides=10, learned_roi_marker_sides=None, tta_rotations_deg=[]
+    ).model_copy(update={"learned_zoom_passes": []})
+    assert cfg.learned_recover_cut_by == "target"  # the default
+
+    def run(c, r):
+        # the cut cup's centre (170, 50): 25.5 px, Eq. 4 10.5; the bottle's (210, 50): 15.8 px,
+        # Eq. 4 20.8
+        ssd = _cut_scene((60, 40, 70, 60))
+        det = MarkerGatedUnion(ssd, _Recorder([]), c)
+        out = det.detect(img, marker_corners_px=corners, target_rank=r)
+        return sorted((d.category, d.bbox_xyxy) for d in out)
+
+    bottle = ("bottle", (205, 40, 215, 60))
+    by_centre = cfg.model_copy(update={"learned_recover_cut_by": "centre"})
+    assert run(cfg, rank) == [bottle, ("cup", (20, 5, 194, 95))]
+    assert run(cfg, None) == [bottle]  # no rank handed: the centres'
+    assert run(by_centre, rank) == [bottle]
+    with pytest.raises(ValueError):
+        DetectorConfig(learned_recover_cut_by="nearest")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import inspect
+import math
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any, Protocol, cast
@@ -304,7 +305,10 @@ class MarkerGatedUnion:
             self.last_passes += [f"fallback:head:{p}" for p in self.head_full.last_passes]
         recover = self.config.learned_recover_cut
         if recover != "off" and not ran_full and (dets or head):
-            near = self._cut_boxes(dets + head, marker_corners_px if recover == "nearer" else None)
+            rank = target_rank if self.config.learned_recover_cut_by == "target" else None
+            near = self._cut_boxes(
+                dets + head, marker_corners_px if recover == "nearer" else None, rank
+            )
             if near:
                 # the whole frame's boxes of the cut objects only (not its other objects)
                 n = self.config.nms_iou, self.config.max_detections
@@ -332,26 +336,29 @@ class MarkerGatedUnion:
         if self.config.photo_check_head and self.photo_check is not None and head:
             if target_rank is not None and self.config.photo_check_head_scope == "target":
                 out = self._check_for_target(image_bgr, dets, head, target_rank)
-                return self._near_cutlery(out, roi_low, marker_corners_px)
+                return self._near_cutlery(out, roi_low, marker_corners_px, target_rank)
             from .photo_check import IMAGENET_CLASSES
 
             self.last_checked = sum(h.category in IMAGENET_CLASSES for h in head)
             head = self.photo_check.relabel(image_bgr, head)
             self.last_passes.append("photo-check:head")
-        return self._near_cutlery(self._finish(dets, head), roi_low, marker_corners_px)
+        return self._near_cutlery(self._finish(dets, head), roi_low, marker_corners_px, target_rank)
 
     def _near_cutlery(
-        self, out: list[Detection], roi_low: list[Detection], marker_corners_px
+        self, out: list[Detection], roi_low: list[Detection], marker_corners_px, target_rank=None
     ) -> list[Detection]:
         """``learned_near_cutlery_floor``: a weak spoon or fork of the ROI pass next to the glove
         added to the final detections (after the rules of `_finish`, so a cup's handle dropped
         there does not count as a detection nearer the marker). It compares boxes far apart, so
-        it runs after the photo check, never inside it (detect/target_check.py's groups)."""
+        it runs after the photo check, never inside it (detect/target_check.py's groups).
+        "Nearer" is the target rule's rank under ``learned_near_cutlery_by`` "target" when
+        ``target_rank`` is given, the centres' pixel distance otherwise."""
         floor = self.config.learned_near_cutlery_floor
         if floor is None:
             return out
+        rank = target_rank if self.config.learned_near_cutlery_by == "target" else None
         # the ROI pass's boxes only: the zoom passes do not run on every frame (the gate)
-        return add_nearer_weak(out, self._zoom_categories(roi_low), marker_corners_px, floor)
+        return add_nearer_weak(out, self._zoom_categories(roi_low), marker_corners_px, floor, rank)
 
     def _finish(self, dets: list[Detection], head: list[Detection]) -> list[Detection]:
         """The SSD's and the head's detections pooled (class-aware NMS), then the union's rules
@@ -409,22 +416,20 @@ class MarkerGatedUnion:
         kept = [self.ssd._kept(p) for p in passes]
         return merge_detections(kept, cfg.nms_iou, cfg.max_detections), names
 
-    def _cut_boxes(self, kept: list[Detection], marker_corners_px=None) -> list[Detection]:
+    def _cut_boxes(
+        self, kept: list[Detection], marker_corners_px=None, target_rank=None
+    ) -> list[Detection]:
         """The boxes the passes' ROIs cut (at their passes' thresholds); with the marker's
-        corners, only those whose centre is nearer the marker's than that of every detection in
-        ``kept``."""
+        corners, only those nearer the marker than every detection in ``kept`` (`nearness`:
+        ``target_rank`` when given, else the centres' pixel distance)."""
         cut = list(self.ssd.last_cut_boxes) + self._head_kept(self.learned.last_cut_boxes)
         for z in self._ran():
             cut += self._zoom_categories(self._head_kept(z.last_cut_boxes))
         if not cut or marker_corners_px is None:
             return cut
-        mx, my = np.asarray(marker_corners_px, dtype=float).reshape(4, 2).mean(axis=0)
-
-        def dist(d: Detection) -> float:
-            return float(np.hypot(d.center[0] - mx, d.center[1] - my))
-
-        nearest = min((dist(d) for d in kept), default=float("inf"))
-        return [c for c in cut if dist(c) < nearest]
+        keys = nearness([*kept, *cut], marker_corners_px, target_rank)
+        nearest = min(keys[: len(kept)], default=math.inf)
+        return [c for c, k in zip(cut, keys[len(kept) :]) if k < nearest]
 
     def _ran(self) -> list[MultiPassDetector]:
         """The zoom passes, when the last call ran them (their cut boxes are that call's)."""
@@ -493,22 +498,34 @@ def drop_cup_handles(dets: list[Detection], share: float) -> list[Detection]:
     ]
 
 
-def add_nearer_weak(
-    dets: list[Detection], weak: list[Detection], marker_corners_px, floor: float
-) -> list[Detection]:
-    """``dets`` with the highest-scored box of ``weak`` scored ``floor`` or more whose centre is
-    nearer the marker's centre than that of every box of ``dets`` and which overlaps none of
-    them (its source gains "+near"); ``dets`` unchanged when there is none."""
+def nearness(dets: list[Detection], marker_corners_px, target_rank=None) -> list[float]:
+    """How near the marker each detection is, smaller nearer: ``target_rank(dets)`` (the target
+    rule's rank, `detect.target.target_rank`: Eq. 4-5's distance, inf for a box the rule drops),
+    rounded as `select_target` rounds, when given; else the box centre's pixel distance to the
+    marker's centre (the detector alone knows neither Eq. 4's weights nor the hand)."""
+    if target_rank is not None:
+        return [round(float(k), 6) for k in target_rank(dets)]
     mx, my = np.asarray(marker_corners_px, dtype=float).reshape(4, 2).mean(axis=0)
+    return [float(np.hypot(d.center[0] - mx, d.center[1] - my)) for d in dets]
 
-    def dist(d: Detection) -> float:
-        return float(np.hypot(d.center[0] - mx, d.center[1] - my))
 
-    nearest = min((dist(d) for d in dets), default=float("inf"))
+def add_nearer_weak(
+    dets: list[Detection],
+    weak: list[Detection],
+    marker_corners_px,
+    floor: float,
+    target_rank=None,
+) -> list[Detection]:
+    """``dets`` with the highest-scored box of ``weak`` scored ``floor`` or more that is nearer
+    the marker than every box of ``dets`` (`nearness`: the target rule's rank when
+    ``target_rank`` is given, else the centres' pixel distance) and which overlaps none of them
+    (its source gains "+near"); ``dets`` unchanged when there is none."""
+    keys = nearness([*dets, *weak], marker_corners_px, target_rank)
+    nearest = min(keys[: len(dets)], default=math.inf)
     cand = [
         w
-        for w in weak
-        if w.score >= floor and dist(w) < nearest and not any(_iou(w, d) > 0 for d in dets)
+        for w, k in zip(weak, keys[len(dets) :])
+        if w.score >= floor and k < nearest and not any(_iou(w, d) > 0 for d in dets)
     ]
     if not cand:
         return dets
