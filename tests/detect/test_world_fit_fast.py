@@ -147,6 +147,18 @@ def test_the_cell_table_decides_as_the_bilinear_samples_inside_the_crop():
     assert not sdf.all_at_least(edge, -1e2)[9] and sdf.all_at_least(uv, -1e2)[9]
 
 
+def test_the_corner_table_holds_the_four_samples_bilinear_takes():
+    mask, _, _ = _cases()["bottle"]
+    sdf = _SignedDistance(mask)
+    h, w = sdf.sdf.shape
+    q, s = sdf._corners(), sdf.sdf.ravel()
+    assert q.shape == (h * w, 4) and q.dtype == s.dtype
+    i = np.arange(h * w - w - 1)  # every cell a sample in the crop can fall in, and more
+    for k, step in enumerate((0, 1, w, w + 1)):
+        np.testing.assert_array_equal(q[i, k], s[i + step])
+    assert sdf._corners() is q  # made once per mask
+
+
 def test_the_crop_check_per_coordinate_is_the_one_over_both_axes():
     """`_SignedDistance._all_in_crop` (a reduction per coordinate) against the reduction over
     axes (0, 2) it replaced, on points in and around the crop, on its edges and with nan."""
@@ -256,12 +268,11 @@ def test_a_photos_grabcut_mask_is_sized_alike_on_both_paths(monkeypatch):
     ds = load_dataset(Path(__file__).resolve().parents[1] / "data" / "fpv")
     sizer = ArucoSizer(camera=ds.camera)
     done, scanned = 0, []
-    for ann in list(ds)[:6]:
-        if (
-            ann.target.category not in WF.WORLD_SHAPES
-            or WF.WORLD_SHAPES[ann.target.category] != "upright"
-        ):
-            continue
+    anns = list(ds)
+    upright = [a for a in anns if WF.WORLD_SHAPES.get(a.target.category) == "upright"]
+    # the first two upright targets, and frame 12: the package's demo photo (data/demo_fpv.jpg)
+    assert anns[12] in upright and anns[12] not in upright[:2]
+    for ann in upright[:2] + [anns[12]]:
         img = ds.load_image(ann)
         marker = sizer.detect_marker(img)
         det = Detection(category=ann.target.category, bbox_xyxy=ann.target.bbox_xyxy)
@@ -281,9 +292,7 @@ def test_a_photos_grabcut_mask_is_sized_alike_on_both_paths(monkeypatch):
                 ref = sizer.measure(det, mk, mask=mask, camera=ds.camera)
             assert fast == ref
         done += 1
-        if done == 2:
-            break
-    assert done == 2 and any(scanned)  # a face-on marker's pitch scan ran at least once
+    assert done == 3 and any(scanned)  # a face-on marker's pitch scan ran at least once
 
 
 def test_contours_on_the_masks_box_are_the_whole_frames():

@@ -319,6 +319,7 @@ class _SignedDistance:
         self.sdf = cv2.GaussianBlur(sdf, (0, 0), 1.0)
         self.offset = np.array([[float(self.x0)], [float(self.y0)]])  # (2, 1): subtracts (u, v)
         self._states: dict[float, np.ndarray] = {}
+        self._corner_table: np.ndarray | None = None
 
     def __call__(self, uv: np.ndarray) -> np.ndarray:
         return self.at(np.asarray(uv[..., 0], float), np.asarray(uv[..., 1], float))
@@ -379,8 +380,8 @@ class _SignedDistance:
         `at` samples without replacing it (nan fails: it propagates through min and max). One
         reduction per coordinate: the same extremes as one over axes (0, 2), at half the cost."""
         h, w = self.sdf.shape
-        u, v = d[:, 0], d[:, 1]
-        return bool(u.min() >= 0 and v.min() >= 0 and u.max() <= w - 1.001 and v.max() <= h - 1.001)
+        # one reduction for both lower limits (nan fails it as it fails each coordinate's)
+        return bool(d.min() >= 0 and d[:, 0].max() <= w - 1.001 and d[:, 1].max() <= h - 1.001)
 
     # How far inside its four corners' range a bilinear sample is certain to fall: the weights sum
     # to one within a few ulps, and the distances are at most thousands of pixels.
@@ -416,27 +417,61 @@ class _SignedDistance:
         where the bilinear sample can fall; only the samples in cells that straddle thr are
         interpolated, with `at_uv`'s arithmetic."""
         d = uv_px - self.offset
-        every = self._all_in_crop(d)
+        return self.all_at_least_in_crop(d.transpose(1, 0, 2), thr, valid, arc)
+
+    def all_at_least_in_crop(
+        self,
+        d: np.ndarray,
+        thr: float,
+        valid: np.ndarray | None = None,
+        arc: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """`all_at_least` for points given in crop coordinates (u, v minus the crop's origin)
+        stacked as (2, M, n), u and v each in one block (`DiscBatch` makes them so: the
+        reductions and the index then run over contiguous memory). The same decisions."""
         h, w = self.sdf.shape
+        mn, mx = np.minimum.reduce, np.maximum.reduce  # ndarray.min and max, without wrappers
+        every = bool(
+            mn(d, axis=None) >= 0
+            and mx(d[0], axis=None) <= w - 1.001
+            and mx(d[1], axis=None) <= h - 1.001
+        )
         if not every:
-            ok = (d[:, 0] >= 0) & (d[:, 1] >= 0) & (d[:, 0] <= w - 1.001) & (d[:, 1] <= h - 1.001)
-            d = np.where(ok[:, None], d, 0.0)
+            ok = (d[0] >= 0) & (d[1] >= 0) & (d[0] <= w - 1.001) & (d[1] <= h - 1.001)
+            d = np.where(ok, d, 0.0)
             valid = ok if valid is None else valid & ok
-        f = np.floor(d)
-        ij = f.astype(np.intp)
-        idx = ij[:, 1] * w + ij[:, 0]
+        # every coordinate is >= 0 here (a point outside the crop was moved to 0): truncation is
+        # np.floor, and the cell's corner as a float is np.floor's value
+        ij = d.astype(np.intp)
+        idx = ij[1] * w + ij[0]
         st = self._state(thr).take(idx)
         if valid is not None:
             st = np.where(valid, st, -1)
         if arc is not None:
             st = np.where(arc, st, 1)
-        out = st.min(axis=-1) >= 0
-        rows, cols = np.nonzero((st == 0) & out[:, None])
-        if len(rows):
-            fr = d[rows, :, cols] - f[rows, :, cols]  # (K, 2)
-            val = self._bilinear(idx[rows, cols], fr[:, 0], fr[:, 1])
+        low = mn(st, axis=-1)
+        out = low >= 0
+        open_rows = (low == 0).nonzero()[0]  # rows no cell decides: every cell >= 0, some 0
+        if len(open_rows):
+            sub, cols = np.nonzero(st[open_rows] == 0)
+            rows = open_rows[sub]
+            fr = d[:, rows, cols] - ij[:, rows, cols]  # (2, K): fu, fv
+            g = 1 - fr
+            q = self._corners().take(idx[rows, cols], axis=0)  # (K, 4), as _bilinear's 4 takes
+            fu, fv, gu, gv = fr[0], fr[1], g[0], g[1]
+            val = q[:, 0] * gu * gv + q[:, 1] * fu * gv + q[:, 2] * gu * fv + q[:, 3] * fu * fv
             out[rows[~(val >= thr)]] = False
         return out
+
+    def _corners(self) -> np.ndarray:
+        """(cells, 4): per flat index i the four samples `_bilinear` takes for it, s[i], s[i + 1],
+        s[i + w], s[i + w + 1] (0 past the table's end, where no sample in the crop looks)."""
+        if self._corner_table is None:
+            s = self.sdf.ravel()
+            n, w = len(s), self.sdf.shape[1]
+            pad = np.concatenate([s, np.zeros(w + 1, s.dtype)])
+            self._corner_table = np.stack([pad[k : k + n] for k in (0, 1, w, w + 1)], axis=1)
+        return self._corner_table
 
 
 @dataclass(frozen=True)

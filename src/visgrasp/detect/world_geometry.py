@@ -50,6 +50,9 @@ class PreparedMask:
         return self._memo[key]
 
 
+# the reductions of the disc tests' hot path, called without ndarray.min's and max's wrappers
+_MIN, _MAX = np.minimum.reduce, np.maximum.reduce
+
 # cos and sin of the ring's angles, per number of ring points (the same for every batch)
 _RING_TRIG: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -91,7 +94,7 @@ class DiscBatch:
         cos_t, sin_t = _RING_TRIG[n_theta]
         self.ring = cos_t * e_a[:, None, :] + sin_t * e_b[:, None, :]  # (A, n, 3)
         self._ring_c: list[np.ndarray] | None = None  # (A, n) per coordinate, made on first use
-        self.ring_t = np.ascontiguousarray(self.ring.transpose(0, 2, 1))  # (A, 3, n)
+        self.ring_t = np.ascontiguousarray(self.ring.transpose(2, 0, 1))  # (3, A, n)
         self.base = self.D[:, None] * e_a  # the axes' foot points at eye level (A, 3)
         k = camera.K
         # the stacked path (`_inside_at_stacked`) needs a pinhole camera without skew; it gives
@@ -100,10 +103,10 @@ class DiscBatch:
             self.use_stacked
             and not np.any(camera.dist)
             and k[0, 1] == 0.0
-            and hasattr(sdf, "all_at_least")
+            and hasattr(sdf, "all_at_least_in_crop")
         )
-        self._k_scale = np.array([[k[0, 0]], [k[1, 1]]])
-        self._k_centre = np.array([[k[0, 2]], [k[1, 2]]])
+        self._k_scale = np.array([[[k[0, 0]]], [[k[1, 1]]]])  # (2, 1, 1)
+        self._k_centre = np.array([[[k[0, 2]]], [[k[1, 2]]]])
 
     def inside(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
         """(A, K) bool: whether each disc lies inside the silhouette (within tol_px)."""
@@ -140,19 +143,21 @@ class DiscBatch:
         the same operations per point, a third of the array calls."""
         one = len(self.D) == 1
         base = self.base if one else self.base[axis]  # (M, 3)
-        ring = self.ring_t if one else self.ring_t[axis]  # (1 | M, 3, n)
-        c = base + z[:, None] * self.e_u  # (M, 3)
-        p = c[:, :, None] + r[:, None, None] * ring  # (M, 3, n)
-        zc = p[:, 2]
-        front = zc > 1e-3
-        every = bool(front.all())
+        ring = self.ring_t if one else self.ring_t[:, axis]  # (3, 1 | M, n)
+        c = base.T + self.e_u[:, None] * z  # (3, M)
+        p = c[:, :, None] + r[:, None] * ring  # (3, M, n)
+        zc = p[2]
+        every = bool(_MIN(zc, axis=None) > 1e-3)  # nan fails it, as it fails zc > 1e-3
         if every:
-            xy = p[:, :2]
+            d = p[:2] / zc
+            front = None
         else:  # as Camera.project of a point moved to (0, 0, 1); those count as outside
-            xy = np.where(front[:, None], p[:, :2], 0.0)
-            zc = np.where(front, zc, 1.0)
-        uv = (xy / zc[:, None]) * self._k_scale + self._k_centre  # no skew: k01 * y adds zero
-        return self.sdf.all_at_least(uv, -self.tol, None if every else front, arc)
+            front = zc > 1e-3
+            d = np.where(front, p[:2], 0.0) / np.where(front, zc, 1.0)
+        d *= self._k_scale  # no skew: k01 * y adds zero
+        d += self._k_centre
+        d -= self.sdf.offset[:, :, None]  # crop coordinates, as `all_at_least` makes them
+        return self.sdf.all_at_least_in_crop(d, -self.tol, front, arc)
 
     def _inside_at_reference(
         self, axis: np.ndarray, z: np.ndarray, r: np.ndarray, arc: np.ndarray | None
@@ -226,14 +231,17 @@ class DiscBatch:
             # midpoint is the one the step-by-step bisection computes on that path.
             depth = min(self.LOOKAHEAD, steps)
             n_nodes = 2**depth - 1
-            n_lo, n_hi, n_mid = (np.empty((n_a, n_nodes)) for _ in range(3))
-            n_lo[:, 0], n_hi[:, 0] = lo_a, hi_a
-            for q in range(n_nodes):
-                m = 0.5 * (n_lo[:, q] + n_hi[:, q])
-                n_mid[:, q] = m
-                if 2 * q + 2 < n_nodes:
-                    n_lo[:, 2 * q + 1], n_hi[:, 2 * q + 1] = n_lo[:, q], m
-                    n_lo[:, 2 * q + 2], n_hi[:, 2 * q + 2] = m, n_hi[:, q]
+            n_mid = np.empty((n_a, n_nodes))
+            # level by level: the level's nodes q0 .. 2 q0 have brackets (b_lo, b_hi), their
+            # children 2q+1 (a miss: (lo, mid)) and 2q+2 (a fit: (mid, hi)) follow in that order
+            b_lo, b_hi = lo_a[:, None], hi_a[:, None]
+            for level in range(depth):
+                q0 = 2**level - 1
+                m = 0.5 * (b_lo + b_hi)
+                n_mid[:, q0 : 2 * q0 + 1] = m
+                if level + 1 < depth:
+                    b_lo = np.stack([b_lo, m], axis=2).reshape(n_a, -1)
+                    b_hi = np.stack([m, b_hi], axis=2).reshape(n_a, -1)
             zs = np.concatenate([z_of_r[i](n_mid[j]) for j, i in enumerate(active)])
             good = self.inside_at(
                 np.zeros(n_a * n_nodes, np.intp),
@@ -254,14 +262,17 @@ class DiscBatch:
     def profile(self, z: np.ndarray, r_hi: np.ndarray, n_bisect: int = 14) -> np.ndarray:
         """(A, K) largest inside radius at each height of each axis (-1 where none fits)."""
         z = np.asarray(z, float)
-        lo = np.zeros_like(z)
-        hi = np.broadcast_to(np.asarray(r_hi, float)[:, None], z.shape).copy()
-        ok0 = self.inside(z, lo)
+        shape = z.shape
+        axis = np.broadcast_to(np.arange(len(self.D))[:, None], shape).ravel()
+        zf = z.ravel()
+        lo = np.zeros(zf.shape)
+        hi = np.broadcast_to(np.asarray(r_hi, float)[:, None], shape).ravel().copy()
+        ok0 = self.inside_at(axis, zf, lo)
         for _ in range(n_bisect):
             mid = 0.5 * (lo + hi)
-            ok = self.inside(z, mid)
+            ok = self.inside_at(axis, zf, mid)
             lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
-        return np.where(ok0, lo, -1.0)
+        return np.where(ok0, lo, -1.0).reshape(shape)
 
     def widest(self, z: np.ndarray, r_hi: np.ndarray, n_bisect: int = 14) -> np.ndarray:
         """(A,) the largest radius of `profile` over each axis's heights (-1 where none fits).
@@ -293,25 +304,27 @@ class DiscBatch:
         n_a = len(self.D)
         lo = np.zeros(n_a)
         hi = np.asarray(r_hi, float).copy()
-        ai, ki = np.nonzero(np.ones(z.shape, bool))
-        alive = self.inside_at(ai, z[ai, ki], np.zeros(len(ai)))
+        # the heights still in the running: their axes ai and the heights zk themselves
+        ai = np.repeat(np.arange(n_a), z.shape[1])
+        zk = z.ravel()
+        alive = self.inside_at(ai, zk, np.zeros(len(ai)))
         any0 = np.zeros(n_a, bool)
         any0[ai[alive]] = True
-        ai, ki = ai[alive], ki[alive]
+        ai, zk = ai[alive], zk[alive]
         active = np.ones(n_a, bool)
         if decided is not None and decided(lo, hi, any0, active):
             return lo, hi, any0
         for _ in range(n_bisect):
             if not active.all():
                 keep = active[ai]
-                ai, ki = ai[keep], ki[keep]
+                ai, zk = ai[keep], zk[keep]
             mid = 0.5 * (lo + hi)
-            ok = self.inside_at(ai, z[ai, ki], mid[ai]) if len(ai) else np.zeros(0, bool)
+            ok = self.inside_at(ai, zk, mid[ai]) if len(ai) else np.zeros(0, bool)
             hit = np.zeros(n_a, bool)
             hit[ai[ok]] = True
             lo, hi = np.where(hit, mid, lo), np.where(hit, hi, mid)
             keep = ok | ~hit[ai]  # an axis whose step failed keeps its heights
-            ai, ki = ai[keep], ki[keep]
+            ai, zk = ai[keep], zk[keep]
             if decided is not None and decided(lo, hi, any0, active):
                 break
         return lo, hi, any0
