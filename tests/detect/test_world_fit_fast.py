@@ -159,6 +159,43 @@ def test_the_corner_table_holds_the_four_samples_bilinear_takes():
     assert sdf._corners() is q  # made once per mask
 
 
+def test_the_cell_table_is_the_corners_range_against_thr_in_float64():
+    """`_SignedDistance._state` (float32 corners against float64 limits, no int64 temporaries)
+    against the formula it replaced, at thresholds on and between the corners' own values."""
+    mask, _, _ = _cases()["cup with a handle"]
+    sdf = _SignedDistance(mask)
+    q = sdf.sdf
+    a, b, c, d = q[:-1, :-1], q[:-1, 1:], q[1:, :-1], q[1:, 1:]
+    lo = np.minimum(np.minimum(a, b), np.minimum(c, d)).astype(np.float64)
+    hi = np.maximum(np.maximum(a, b), np.maximum(c, d)).astype(np.float64)
+    m = sdf.STATE_MARGIN_PX
+    for thr in (-0.6, 0.0, 1.5, float(q[5, 7]), float(q[5, 7]) - m, float(q[9, 3]) + m):
+        ref = np.zeros(q.shape, np.int8)
+        ref[:-1, :-1] = np.where(lo >= thr + m, 1, np.where(hi < thr - m, -1, 0))
+        got = sdf._state(thr)
+        np.testing.assert_array_equal(got, ref.ravel())
+        assert {-1, 0, 1} <= set(np.unique(got).tolist())
+
+
+def test_the_prepared_masks_centroid_is_the_mean_of_its_pixels():
+    from visgrasp.detect.world_geometry import PreparedMask
+
+    rng = np.random.default_rng(4)
+    masks = [case[0] for case in _cases().values()]
+    for _ in range(40):  # ragged blobs, some on the frame's edges
+        m = np.zeros((int(rng.integers(30, 400)), int(rng.integers(30, 600))), bool)
+        y, x = int(rng.integers(0, m.shape[0])), int(rng.integers(0, m.shape[1]))
+        m[max(0, y - 80) : y + 60, max(0, x - 50) : x + 90] = True
+        masks.append(m & (rng.random(m.shape) < 0.8))
+    for m in masks:
+        pm = PreparedMask(m, CAM, CAM)
+        x0, y0, x1, y1 = pm.bbox
+        ys, xs = np.nonzero(m[y0:y1, x0:x1])
+        assert pm.n_pixels == len(xs) == int(m.sum())
+        ref = np.array([(xs + x0).mean(), (ys + y0).mean()])
+        np.testing.assert_array_equal(pm.centroid_px, ref)
+
+
 def test_the_crop_check_per_coordinate_is_the_one_over_both_axes():
     """`_SignedDistance._all_in_crop` (a reduction per coordinate) against the reduction over
     axes (0, 2) it replaced, on points in and around the crop, on its edges and with nan."""

@@ -313,7 +313,7 @@ class _SignedDistance:
         self.x0, self.y0 = self.x0 - 1, self.y0 - 1
         d_in = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         d_out = cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        sdf = np.where(m > 0, d_in - 0.5, 0.5 - d_out).astype(np.float32)
+        sdf = np.where(m > 0, d_in - 0.5, 0.5 - d_out).astype(np.float32, copy=False)
         # a slanted or curved outline is a staircase of pixels, half a pixel either side of the true
         # edge; smoothing the (locally linear) distance over ~2 px follows the edge instead
         self.sdf = cv2.GaussianBlur(sdf, (0, 0), 1.0)
@@ -393,14 +393,14 @@ class _SignedDistance:
         if thr not in self._states:
             q = self.sdf
             a, b, c, d = q[:-1, :-1], q[:-1, 1:], q[1:, :-1], q[1:, 1:]
-            lo = np.minimum(np.minimum(a, b), np.minimum(c, d)).astype(np.float64)
-            hi = np.maximum(np.maximum(a, b), np.maximum(c, d)).astype(np.float64)
+            lo = np.minimum(np.minimum(a, b), np.minimum(c, d))
+            hi = np.maximum(np.maximum(a, b), np.maximum(c, d))
+            # compared in float64 (a float64 scalar promotes the float32 corners, as astype did);
+            # lo >= thr + margin and hi < thr - margin never hold together (lo <= hi)
+            above = lo >= np.float64(thr + self.STATE_MARGIN_PX)
+            below = hi < np.float64(thr - self.STATE_MARGIN_PX)
             st = np.zeros(q.shape, np.int8)
-            st[:-1, :-1] = np.where(
-                lo >= thr + self.STATE_MARGIN_PX,
-                1,
-                np.where(hi < thr - self.STATE_MARGIN_PX, -1, 0),
-            )
+            np.subtract(above.view(np.int8), below.view(np.int8), out=st[:-1, :-1])
             self._states[thr] = st.ravel()
         return self._states[thr]
 

@@ -39,9 +39,18 @@ class PreparedMask:
         self.source_camera = source_camera  # the camera the caller gave
         # the mask's box (x0, y0, x1, y1), end exclusive: work restricted to it counts the same
         self.bbox = mask_box(mask)
-        ys, xs = np.nonzero(mask[self.bbox[1] : self.bbox[3], self.bbox[0] : self.bbox[2]])
-        self.n_pixels = len(xs)
-        self.centroid_px = np.array([(xs + self.bbox[0]).mean(), (ys + self.bbox[1]).mean()])
+        x0, y0, x1, y1 = self.bbox
+        sub = mask[y0:y1, x0:x1]
+        # the pixels' mean position from their counts per column and per row: the sums are exact
+        # integers, as np.mean's of the pixels' coordinates are (below 2**53), and each is divided
+        # by the count once, so the centroid is the mean's to the last bit
+        per_col = np.count_nonzero(sub, axis=0)
+        per_row = np.count_nonzero(sub, axis=1)
+        n = int(per_col.sum())
+        self.n_pixels = n
+        sx = int(per_col @ np.arange(x0, x1, dtype=np.int64))
+        sy = int(per_row @ np.arange(y0, y1, dtype=np.int64))
+        self.centroid_px = np.array([sx / n, sy / n]) if n else np.array([np.nan, np.nan])
         self._memo: dict[Any, Any] = {}
 
     def memo(self, key: Any, make: Callable[[], Any]) -> Any:
