@@ -16,24 +16,13 @@ from visgrasp.detect.sizing import measure_mask, refine_mask_in_box
 from visgrasp.errors import SizingError
 from visgrasp.records import MarkerPose
 
+from helpers import marker_record
+
 CAM = Camera.paper_default()
 
 
 def _marker(rvec=(0.35, -0.2, 0.05), tvec=(4.0, 3.0, 40.0)) -> MarkerPose:
-    R, _ = cv2.Rodrigues(np.asarray(rvec, float))
-    c = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) @ R.T + np.asarray(tvec)
-    px = CAM.project(c)
-    return MarkerPose(
-        marker_id=0,
-        dictionary="DICT_4X4_50",
-        side_cm=2.0,
-        corners_px=[tuple(p) for p in px],
-        center_px=tuple(px.mean(0)),
-        rvec=rvec,
-        tvec_cm=tvec,
-        reprojection_error_px=0.0,
-        tilt_deg=20.0,
-    )
+    return marker_record(CAM, rvec, tvec)
 
 
 def _draw(outline_xy_cm: np.ndarray, marker: MarkerPose) -> np.ndarray:
