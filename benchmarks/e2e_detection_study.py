@@ -289,15 +289,14 @@ def detection(study: Study, variant: dict, args) -> None:
     study.save()
 
 
-def _rank(corners):
-    """`detect.target.target_rank` for a marker at ``corners`` with the default ArucoConfig
-    (w0 = w1 = 0.5, right hand, marker-only boxes of 2 sides), the rule the picks below apply."""
-    from visgrasp.detect.target import target_rank
+def image_marker(corners):
+    """A MarkerPose at the image corners ``corners`` for the image-plane rules only (target
+    choice, the union's nearness rules): its pose fields are placeholders."""
     from visgrasp.records import MarkerPose
 
-    c = np.asarray(corners, dtype=float)
+    c = np.asarray(corners, dtype=float).reshape(4, 2)
     cx, cy = c.mean(axis=0)
-    pose = MarkerPose(
+    return MarkerPose(
         marker_id=0,
         dictionary="DICT_4X4_50",
         side_cm=2.0,
@@ -308,7 +307,14 @@ def _rank(corners):
         reprojection_error_px=0.1,
         tilt_deg=0.0,
     )
-    return target_rank(pose)
+
+
+def _rank(corners):
+    """`detect.target.target_rank` for a marker at ``corners`` with the default ArucoConfig
+    (w0 = w1 = 0.5, right hand, marker-only boxes of 2 sides), the rule the picks below apply."""
+    from visgrasp.detect.target import target_rank
+
+    return target_rank(image_marker(corners))
 
 
 def main() -> int:

@@ -45,21 +45,9 @@ SCOPES = ("all", "target")
 
 
 def _pose(corners):
-    from visgrasp.records import MarkerPose
+    import e2e_detection_study as S
 
-    c = tuple((float(p[0]), float(p[1])) for p in corners)
-    centre = (sum(p[0] for p in c) / 4.0, sum(p[1] for p in c) / 4.0)
-    return MarkerPose(
-        marker_id=0,
-        dictionary="DICT_4X4_50",
-        side_cm=2.0,
-        corners_px=c,
-        center_px=centre,
-        rvec=(0.0, 0.0, 0.0),
-        tvec_cm=(0.0, 0.0, 30.0),
-        reprojection_error_px=0.0,
-        tilt_deg=0.0,
-    )
+    return S.image_marker(corners)
 
 
 def _target(dets, marker):

@@ -125,6 +125,27 @@ def marker_record(cam, rvec, tvec, tilt_deg: float = 20.0, **kw):
     )
 
 
+def marker_at_corners(corners, *, rvec=(0.0, 0.0, 0.0), z_cm=30.0, reprojection_error_px=0.0):
+    """A MarkerPose of a 2 cm marker at the image corners ``corners`` (4 x (x, y) px), for tests
+    of the image-plane rules (target choice, the union's nearness rules); its pose fields are
+    placeholders."""
+    from visgrasp.records import MarkerPose
+
+    c = np.asarray(corners, dtype=float).reshape(4, 2)
+    cx, cy = c.mean(axis=0)
+    return MarkerPose(
+        marker_id=0,
+        dictionary="DICT_4X4_50",
+        side_cm=2.0,
+        corners_px=tuple(map(tuple, c)),
+        center_px=(float(cx), float(cy)),
+        rvec=tuple(rvec),
+        tvec_cm=(0.0, 0.0, z_cm),
+        reprojection_error_px=reprojection_error_px,
+        tilt_deg=0.0,
+    )
+
+
 def square_marker(
     cx: float,
     cy: float,
@@ -134,20 +155,9 @@ def square_marker(
     z_cm=30.0,
     reprojection_error_px=0.0,
 ):
-    """A MarkerPose of a 2 cm marker drawn as an axis-aligned square centred at (cx, cy) px, for
-    tests of the image-plane rules (target choice); its pose fields are placeholders."""
-    from visgrasp.records import MarkerPose
-
+    """`marker_at_corners` for an axis-aligned square centred at (cx, cy) px."""
     h = half_side_px
     corners = ((cx - h, cy - h), (cx + h, cy - h), (cx + h, cy + h), (cx - h, cy + h))
-    return MarkerPose(
-        marker_id=0,
-        dictionary="DICT_4X4_50",
-        side_cm=2.0,
-        corners_px=corners,
-        center_px=(cx, cy),
-        rvec=tuple(rvec),
-        tvec_cm=(0.0, 0.0, z_cm),
-        reprojection_error_px=reprojection_error_px,
-        tilt_deg=0.0,
+    return marker_at_corners(
+        corners, rvec=rvec, z_cm=z_cm, reprojection_error_px=reprojection_error_px
     )

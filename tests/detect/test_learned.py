@@ -24,6 +24,8 @@ from visgrasp.detect.learned import (
 from visgrasp.errors import DetectionError, WeightsFileError
 from visgrasp.records import Detection
 
+from helpers import marker_at_corners
+
 FPV = Path(__file__).resolve().parents[1] / "data" / "fpv"
 
 
@@ -1047,20 +1049,8 @@ def test_the_union_adds_the_head_s_weak_spoon_beside_the_glove_by_default():
 
 
 def _pose(corners):
-    from visgrasp.records import MarkerPose
-
-    c = np.asarray(corners, dtype=float)
-    cx, cy = c.mean(axis=0)
-    return MarkerPose(
-        marker_id=0,
-        dictionary="DICT_4X4_50",
-        side_cm=2.0,
-        corners_px=tuple(map(tuple, c)),
-        center_px=(float(cx), float(cy)),
-        rvec=(3.14159, 0.0, 0.0),
-        tvec_cm=(0.0, 0.0, 40.0),
-        reprojection_error_px=0.1,
-        tilt_deg=0.0,
+    return marker_at_corners(
+        corners, rvec=(3.14159, 0.0, 0.0), z_cm=40.0, reprojection_error_px=0.1
     )
 
 

@@ -500,11 +500,11 @@ def drop_cup_handles(dets: list[Detection], share: float) -> list[Detection]:
 
 def nearness(dets: list[Detection], marker_corners_px, target_rank=None) -> list[float]:
     """How near the marker each detection is, smaller nearer: ``target_rank(dets)`` (the target
-    rule's rank, `detect.target.target_rank`: Eq. 4-5's distance, inf for a box the rule drops),
-    rounded as `select_target` rounds, when given; else the box centre's pixel distance to the
+    rule's rank, `detect.target.target_rank`: Eq. 4-5's distance as `select_target` compares
+    it, inf for a box the rule drops) when given; else the box centre's pixel distance to the
     marker's centre (the detector alone knows neither Eq. 4's weights nor the hand)."""
     if target_rank is not None:
-        return [round(float(k), 6) for k in target_rank(dets)]
+        return [float(k) for k in target_rank(dets)]
     mx, my = np.asarray(marker_corners_px, dtype=float).reshape(4, 2).mean(axis=0)
     return [float(np.hypot(d.center[0] - mx, d.center[1] - my)) for d in dets]
 

@@ -56,6 +56,12 @@ def selection_distances(
     return out
 
 
+def _tie_key(distance: float) -> float:
+    """Eq. 5's comparison key of a weighted distance: rounded so that distances equal but for
+    float noise tie (and the tie goes to the score, then the list order)."""
+    return round(distance, 6)
+
+
 def select_target(
     detections: list[Detection], marker: MarkerPose, config: ArucoConfig | None = None
 ) -> TargetSelection:
@@ -66,7 +72,7 @@ def select_target(
         raise NoTargetError("marker found but no graspable object was detected in the image")
     dists = selection_distances(detections, marker, cfg)
     order = sorted(
-        range(len(detections)), key=lambda i: (round(dists[i], 6), -detections[i].score, i)
+        range(len(detections)), key=lambda i: (_tie_key(dists[i]), -detections[i].score, i)
     )
     idx = order[0]
     limit = cfg.max_target_distance_px
@@ -91,7 +97,8 @@ def target_rank(
 ) -> Callable[[list[Detection]], Sequence[float]]:
     """The order in which `select_target` (with ``config``) after `drop_marker_only` (with
     ``drop_config``, default ``config``) prefers detections, as a rank per detection (smaller
-    first): Eq. 4's distance, inf for a box `drop_marker_only` drops. A detector that takes it
+    first): Eq. 4's distance as `select_target` compares it (rounded: equal ranks tie), inf
+    for a box `drop_marker_only` drops. A detector that takes it
     (``takes_target_rank``) may skip work on boxes that cannot be the target
     (detect/target_check.py)."""
     cfg = config or ArucoConfig()
@@ -100,7 +107,9 @@ def target_rank(
     def rank(detections: list[Detection]) -> list[float]:
         dists = selection_distances(detections, marker, cfg)
         return [
-            math.inf if max_sides is not None and covers_marker_only(d, marker, max_sides) else r
+            math.inf
+            if max_sides is not None and covers_marker_only(d, marker, max_sides)
+            else _tie_key(r)
             for d, r in zip(detections, dists)
         ]
 

@@ -80,7 +80,7 @@ def check_for_target(
     if max_detections and len(pooled) > max_detections:  # the cap couples far boxes
         return finish(dets, relabel(image_bgr, head)), len(todo)
     group = overlap_groups([d.bbox_xyxy for d in pooled])
-    keys = [round(float(k), 6) for k in rank(pooled)]
+    keys = [float(k) for k in rank(pooled)]  # as select_target compares them (target_rank)
     n = len(dets)
     bound: dict[int, float] = {}
     for g, k in zip(group, keys):
